@@ -1,0 +1,54 @@
+"""The `rvehom` command: one sub-command per stage (mesh, elastic, strength, demo)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from .errors import InputError, MeshCheckError, SimulationError
+
+#: sub-command name -> module in rvehom.commands exposing add_arguments(p) and run(args)
+COMMANDS = {
+    "mesh": "Build a periodic unit-cell mesh, or check any .msh against the tag contract",
+    "elastic": "Implicit periodic homogenisation: C*, E*, nu*",
+    "strength": "Explicit dynamic pass with Rankine/rotating-crack softening: curve and peak",
+    "demo": "The main job on the embedded default scene",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every available sub-command."""
+    from . import __version__
+    p = argparse.ArgumentParser(prog="rvehom", description=__doc__)
+    p.add_argument("--version", action="version", version=f"rvehom {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    for name, help_ in COMMANDS.items():
+        try:
+            mod = importlib.import_module(f"rvehom.commands.{name}")
+        except ModuleNotFoundError as e:
+            if e.name == f"rvehom.commands.{name}":
+                continue  # not built yet
+            raise
+        sp = sub.add_parser(name, help=help_, description=help_)
+        mod.add_arguments(sp)
+        sp.set_defaults(_run=mod.run)
+    return p
+
+
+def main(argv=None) -> int:
+    """Entry point: parse, run, and turn input errors into one clear line and exit 2."""
+    args = build_parser().parse_args(argv)
+    try:
+        rc = args._run(args)
+    except (InputError, MeshCheckError) as e:
+        print(f"rvehom {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except SimulationError as e:
+        print(f"rvehom {args.command}: stopped: {e}", file=sys.stderr)
+        return 3
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

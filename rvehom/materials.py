@@ -1,0 +1,194 @@
+"""Materials: Table 1 presets, fracture energy (eq 25), plane-strain Lame constants. SI units.
+
+The ceramic's tensile strength f_t is not in the paper's Table 1. Default 250 MPa: the
+homogenised tension cut-off the paper reports is 210-252 MPa (Tables 3-4, quasi-static to
+1 s^-1), and 250 MPa sits in the usual 200-300 MPa range of dense structural ceramics
+(alumina, silicon nitride). It is an input (`f_t`), not a constant of the code.
+The polymer is linear elastic by default (f_t = None), as in the paper.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import InputError, check_range
+
+#: default ceramic tensile strength (Pa); see the module docstring for its source
+CERAMIC_FT_DEFAULT = 250e6
+
+
+@dataclass(frozen=True)
+class Material:
+    """An isotropic linear elastic phase, optionally brittle (f_t) with K_IC or G_f."""
+
+    name: str
+    E: float            # Young's modulus, Pa
+    nu: float           # Poisson's ratio, -
+    rho: float          # density, kg/m^3
+    K_IC: float | None = None   # fracture toughness, Pa*m^0.5
+    f_t: float | None = None    # tensile strength, Pa (None: never cracks)
+    G_f_given: float | None = None  # fracture energy override, N/m
+
+    def __post_init__(self):
+        check_range(f"{self.name}.E", self.E, 0.0, None, lo_open=True)
+        check_range(f"{self.name}.nu", self.nu, -1.0, 0.5, lo_open=True, hi_open=True)
+        check_range(f"{self.name}.rho", self.rho, 0.0, None, lo_open=True)
+        if self.K_IC is not None:
+            check_range(f"{self.name}.K_IC", self.K_IC, 0.0, None, lo_open=True)
+        if self.f_t is not None:
+            check_range(f"{self.name}.f_t", self.f_t, 0.0, None, lo_open=True)
+        if self.G_f_given is not None:
+            check_range(f"{self.name}.G_f", self.G_f_given, 0.0, None, lo_open=True)
+
+    @property
+    def G_f(self) -> float | None:
+        """Fracture energy, N/m: the given one, else plane-strain (1 - nu^2) K_IC^2 / E (eq 25)."""
+        if self.G_f_given is not None:
+            return self.G_f_given
+        if self.K_IC is None:
+            return None
+        return fracture_energy(self.E, self.nu, self.K_IC)
+
+    @property
+    def lame(self) -> tuple[float, float]:
+        """Lame constants (lambda, mu), Pa; the 3D ones, used as such in plane strain."""
+        return lame(self.E, self.nu)
+
+    def C_plane_strain(self):
+        """3x3 plane-strain stiffness in Voigt [11, 22, 12] with engineering shear, Pa."""
+        return plane_strain_C(self.E, self.nu)
+
+    @property
+    def wave_speed(self) -> float:
+        """P-wave speed sqrt((lambda + 2 mu)/rho), m/s (sets the explicit time step)."""
+        lam, mu = self.lame
+        return math.sqrt((lam + 2 * mu) / self.rho)
+
+    def snapback_size(self) -> float | None:
+        """Largest crack-band width without snap-back for linear softening, 2 E G_f / f_t^2, m."""
+        if self.f_t is None or self.G_f is None:
+            return None
+        return 2.0 * self.E * self.G_f / self.f_t ** 2
+
+    def replace(self, **kw) -> "Material":
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **kw)
+
+    def to_dict(self) -> dict:
+        """Plain dict with the derived G_f, for result files."""
+        d = dataclasses.asdict(self)
+        d["G_f"] = self.G_f
+        return d
+
+
+def fracture_energy(E: float, nu: float, K_IC: float) -> float:
+    """Plane-strain fracture energy G_f = (1 - nu^2) K_IC^2 / E (eq 25), N/m."""
+    return (1.0 - nu ** 2) * K_IC ** 2 / E
+
+
+def lame(E: float, nu: float) -> tuple[float, float]:
+    """Lame constants (lambda, mu) in Pa from E (Pa) and nu."""
+    return E * nu / ((1 + nu) * (1 - 2 * nu)), E / (2 * (1 + nu))
+
+
+def plane_strain_C(E: float, nu: float):
+    """Plane-strain stiffness (eqs 8-9) as 3x3 numpy array, Voigt [11,22,12], eng. shear."""
+    import numpy as np
+    lam, mu = lame(E, nu)
+    return np.array([[lam + 2 * mu, lam, 0.0], [lam, lam + 2 * mu, 0.0], [0.0, 0.0, mu]])
+
+
+def E_nu_from_C(C) -> tuple[float, float]:
+    """E*, nu* from the uniaxial-strain case (eqs 14-15): C11, C12 of a 3x3 Voigt C."""
+    C11, C12 = float(C[0][0]), float(C[0][1])
+    return (C11 + 2 * C12) * (C11 - C12) / (C11 + C12), C12 / (C11 + C12)
+
+
+def ceramic(**kw) -> Material:
+    """Table 1 ceramic: E 304 GPa, nu 0.21, rho 3163 kg/m^3, K_IC 3.5 MPa m^0.5; f_t 250 MPa."""
+    base = dict(name="ceramic", E=304e9, nu=0.21, rho=3163.0, K_IC=3.5e6, f_t=CERAMIC_FT_DEFAULT)
+    base.update(kw)
+    return Material(**base)
+
+
+def polymer(**kw) -> Material:
+    """Table 1 polymer: E 25 GPa, nu 0.16, rho 1783 kg/m^3, K_IC 2.5 MPa m^0.5; linear elastic."""
+    base = dict(name="polymer", E=25e9, nu=0.16, rho=1783.0, K_IC=2.5e6, f_t=None)
+    base.update(kw)
+    return Material(**base)
+
+
+@dataclass(frozen=True)
+class MaterialSet:
+    """The two phases of a cell, by the tag contract: 1 ceramic, 2 polymer."""
+
+    ceramic: Material = dataclasses.field(default_factory=ceramic)
+    polymer: Material = dataclasses.field(default_factory=polymer)
+
+    def by_tag(self) -> dict[int, Material]:
+        """Map physical surface tag -> Material (1 ceramic, 2 polymer)."""
+        return {1: self.ceramic, 2: self.polymer}
+
+    def to_dict(self) -> dict:
+        """Plain dict for result files."""
+        return {"ceramic": self.ceramic.to_dict(), "polymer": self.polymer.to_dict()}
+
+
+_FIELDS = {"E", "nu", "rho", "K_IC", "f_t", "G_f"}
+
+
+def _phase_from_dict(base: Material, d: dict, where: str) -> Material:
+    unknown = set(d) - _FIELDS
+    if unknown:
+        raise InputError(f"{where} keys", sorted(unknown), f"a subset of {sorted(_FIELDS)}")
+    kw = {("G_f_given" if k == "G_f" else k): (None if v in ("none", "None") else v) for k, v in d.items()}
+    return base.replace(**kw)
+
+
+def load_materials(path=None, overrides: dict | None = None) -> MaterialSet:
+    """Table 1 defaults, then a materials TOML ([ceramic]/[polymer] tables), then overrides.
+
+    overrides: {"ceramic": {"E": ...}, "polymer": {...}} (e.g. from --ceramic-E).
+    """
+    cer, pol = ceramic(), polymer()
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise InputError("materials file", str(path), "an existing TOML file")
+        data = tomllib.loads(p.read_text())
+        unknown = set(data) - {"ceramic", "polymer"}
+        if unknown:
+            raise InputError(f"{path} tables", sorted(unknown), "[ceramic] and/or [polymer]")
+        cer = _phase_from_dict(cer, data.get("ceramic", {}), f"{path} [ceramic]")
+        pol = _phase_from_dict(pol, data.get("polymer", {}), f"{path} [polymer]")
+    for phase, d in (overrides or {}).items():
+        d = {k: v for k, v in d.items() if v is not None}
+        if phase == "ceramic":
+            cer = _phase_from_dict(cer, d, "ceramic overrides")
+        elif phase == "polymer":
+            pol = _phase_from_dict(pol, d, "polymer overrides")
+        else:
+            raise InputError("material phase", phase, "'ceramic' or 'polymer'")
+    return MaterialSet(cer, pol)
+
+
+def add_material_arguments(parser) -> None:
+    """Add --materials FILE and --ceramic-E/--polymer-nu/... options to an argparse parser."""
+    g = parser.add_argument_group("materials (SI; defaults: paper Table 1)")
+    g.add_argument("--materials", metavar="TOML", help="materials file with [ceramic]/[polymer] tables")
+    for phase in ("ceramic", "polymer"):
+        for f, unit in (("E", "Pa"), ("nu", "-"), ("rho", "kg/m^3"), ("K_IC", "Pa m^0.5"),
+                        ("f_t", "Pa"), ("G_f", "N/m")):
+            g.add_argument(f"--{phase}-{f}", type=float, default=None, metavar=unit,
+                           dest=f"{phase}_{f}")
+
+
+def materials_from_args(args) -> MaterialSet:
+    """Build the MaterialSet from parsed add_material_arguments options."""
+    ov = {ph: {f: getattr(args, f"{ph}_{f}", None) for f in ("E", "nu", "rho", "K_IC", "f_t", "G_f")}
+          for ph in ("ceramic", "polymer")}
+    return load_materials(getattr(args, "materials", None), ov)

@@ -1,0 +1,42 @@
+import math
+
+import numpy as np
+import pytest
+
+from rvehom.errors import InputError
+from rvehom.materials import E_nu_from_C, ceramic, load_materials, plane_strain_C, polymer
+
+
+def test_fracture_energy_eq25():
+    c = ceramic()
+    assert c.G_f == pytest.approx((1 - 0.21 ** 2) * 3.5e6 ** 2 / 304e9, rel=1e-14)
+    assert 38 < c.G_f < 39  # NUMERICS.md: about 38.5 N/m
+    assert polymer().f_t is None
+
+
+def test_E_nu_roundtrip_from_plane_strain_C():
+    for E, nu in ((304e9, 0.21), (25e9, 0.16), (1.0, 0.45)):
+        E2, nu2 = E_nu_from_C(plane_strain_C(E, nu))
+        assert E2 == pytest.approx(E, rel=1e-13) and nu2 == pytest.approx(nu, rel=1e-13)
+
+
+def test_bad_inputs_named(tmp_path):
+    with pytest.raises(InputError, match=r"ceramic.nu = 0.6"):
+        ceramic(nu=0.6)
+    with pytest.raises(InputError, match="polymer.E"):
+        polymer(E=-1)
+    f = tmp_path / "m.toml"
+    f.write_text("[ceramic]\nE = 4e11\n[polymer]\nf_t = 5e7\n")
+    ms = load_materials(f, {"ceramic": {"nu": 0.25}})
+    assert ms.ceramic.E == 4e11 and ms.ceramic.nu == 0.25 and ms.polymer.f_t == 5e7
+    f.write_text("[ceramic]\nYoung = 4e11\n")
+    with pytest.raises(InputError, match="Young"):
+        load_materials(f)
+
+
+def test_snapback_size_matches_numerics_note():
+    c = ceramic()
+    assert c.snapback_size() == pytest.approx(2 * c.E * c.G_f / 250e6 ** 2)
+    assert 3.5e-4 < c.snapback_size() < 3.9e-4
+    assert math.isclose(c.wave_speed, math.sqrt((c.lame[0] + 2 * c.lame[1]) / c.rho))
+    assert np.allclose(c.C_plane_strain(), c.C_plane_strain().T)
