@@ -1,0 +1,157 @@
+"""Fracture topology: facets, periodic pairs, facet choice, node duplication (pure numpy)."""
+
+import numpy as np
+import pytest
+
+from rvehom.fracture import (build_topology, cell_areas, choose_facets, duplicate_nodes,
+                             lumped_mass)
+
+
+def grid(n, L=1.0):
+    """Structured n x n square grid, each square split by its (0,0)-(1,1) diagonal."""
+    x = np.linspace(0.0, L, n + 1)
+    X, Y = np.meshgrid(x, x, indexing="xy")
+    coords = np.c_[X.ravel(), Y.ravel()]
+    j, i = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    a = (j * (n + 1) + i).ravel()
+    b, c, d = a + 1, a + n + 2, a + n + 1
+    cells = np.stack([np.c_[a, b, c], np.c_[a, c, d]], axis=1).reshape(-1, 3)
+    return cells, coords
+
+
+def facets_on_line(topo, axis, value, lo=-np.inf, hi=np.inf):
+    """Facets lying on the line x[axis] = value, with the other coordinate in (lo, hi)."""
+    X = topo.coords[topo.facets]
+    on = (np.abs(X[:, :, axis] - value) < 1e-12).all(axis=1)
+    mid = X.mean(axis=1)[:, 1 - axis]
+    return np.flatnonzero(on & (mid > lo) & (mid < hi))
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+def test_straight_crack_duplicates_expected_nodes(periodic):
+    n = 8
+    cells, coords = grid(n)
+    topo = build_topology(cells, coords, (0, 0), (1, 1) if periodic else None)
+    assert len(topo.facets) == 3 * n * n + 2 * n
+    assert (topo.partner >= 0).sum() == (4 * n if periodic else 0)
+    crack = facets_on_line(topo, 1, 0.5)
+    assert len(crack) == n
+    s = duplicate_nodes(topo, crack)
+    # non-periodic: every node of the line splits (n + 1); periodic: n - 1 interior nodes
+    # plus the left and right end nodes (one periodic point split into two copies, 2 nodes each)
+    assert s.n_new_nodes == n + 1
+    assert s.cells.shape == cells.shape
+    assert np.allclose(cell_areas(s.cells, s.coords), cell_areas(cells, coords), rtol=0, atol=1e-15)
+    rho = np.where(np.arange(len(cells)) % 3 == 0, 3163.0, 1783.0)
+    m_old = lumped_mass(cells, coords, rho)
+    m_new = lumped_mass(s.cells, s.coords, rho)
+    assert abs(m_new.sum() - m_old.sum()) <= 1e-14 * m_old.sum()
+    assert np.allclose(np.bincount(s.parent, m_new), m_old, rtol=1e-15, atol=0)
+    # every node is used, copies sit exactly where their parent was
+    assert np.array_equal(np.unique(s.cells), np.arange(len(s.coords)))
+    assert np.array_equal(s.coords, coords[s.parent])
+    # cells above keep the original nodes, cells below use the copies (or vice versa)
+    assert len(s.pairs) == n
+    assert np.all(s.pairs.a1 != s.pairs.a2) and np.all(s.pairs.b1 != s.pairs.b2)
+    assert np.allclose(np.abs(s.pairs.normal[:, 1]), 1.0)
+    # the split mesh has 2 n more boundary facets
+    t2 = build_topology(s.cells, s.coords, (0, 0), (1, 1) if periodic else None, node_class=s.node_class)
+    assert (t2.facet_cells[:, 1] < 0).sum() == (topo.facet_cells[:, 1] < 0).sum() + 2 * n
+    if periodic:
+        # 6 n + ... : the line's n periodic points become 2 n points
+        assert len(np.unique(s.node_class)) == len(np.unique(topo.node_class)) + n
+        # the two copies at x = 0 and x = 1 of each side stay periodic images of each other
+        ends = np.flatnonzero(np.isclose(s.coords[:, 1], 0.5) & (np.isclose(s.coords[:, 0], 0) | np.isclose(s.coords[:, 0], 1)))
+        assert len(ends) == 4 and len(np.unique(s.node_class[ends])) == 2
+        assert t2.partner.tolist().count(-1) == len(t2.partner) - 4 * n
+
+
+def test_state_transfer_exact():
+    cells, coords = grid(6)
+    topo = build_topology(cells, coords, (0, 0), (1, 1))
+    s = duplicate_nodes(topo, facets_on_line(topo, 1, 0.5))
+    rng = np.random.default_rng(1)
+    u = rng.normal(size=(len(coords), 2))
+    damage = rng.random(len(cells))
+    u_new = s.transfer(u)
+    assert np.array_equal(u_new[: len(coords)], u)
+    assert np.array_equal(u_new[s.parent], u[s.parent[s.parent]])
+    # a P1 field transferred by parent has identical values in every cell
+    assert np.array_equal(u_new[s.cells], u[cells])
+    assert s.cells.shape[0] == damage.shape[0]   # cell state keeps its order: no transfer needed
+
+
+def test_crack_tips_stay_closed():
+    cells, coords = grid(8)
+    topo = build_topology(cells, coords)
+    one = facets_on_line(topo, 1, 0.5, 0.4, 0.5)
+    assert duplicate_nodes(topo, one).n_new_nodes == 0          # both ends are tips
+    two = facets_on_line(topo, 1, 0.5, 0.35, 0.6)
+    assert len(two) == 2 and duplicate_nodes(topo, two).n_new_nodes == 1
+    edge = facets_on_line(topo, 1, 0.5, 0.0, 0.3)               # reaches the free boundary
+    assert len(edge) == 2 and duplicate_nodes(topo, edge).n_new_nodes == 2
+
+
+def test_crack_along_periodic_boundary_only_unpairs():
+    cells, coords = grid(6)
+    topo = build_topology(cells, coords, (0, 0), (1, 1))
+    bottom = facets_on_line(topo, 1, 0.0)
+    s = duplicate_nodes(topo, bottom)
+    assert s.n_new_nodes == 0                  # the faces are already distinct nodes
+    assert len(s.opened) == 6                  # the image at y = 1 opens with it (one per pair)
+    bot = np.flatnonzero(np.isclose(coords[:, 1], 0.0))
+    top = np.flatnonzero(np.isclose(coords[:, 1], 1.0))
+    assert np.intersect1d(s.node_class[bot], s.node_class[top]).size == 0
+    assert np.allclose(s.pairs.shift, [0.0, 1.0]) or np.allclose(s.pairs.shift, [0.0, -1.0])
+
+
+def test_crack_continues_across_periodic_boundary():
+    n = 6
+    cells, coords = grid(n)
+    topo = build_topology(cells, coords, (0, 0), (1, 1))
+    right_half = facets_on_line(topo, 1, 0.5, 0.5, 1.0)
+    c = 2 * (3 * n + 0) + 1          # upper triangle of the left-column square above y = 0.5
+    d = [[0.0, 1.0]]
+    alone = choose_facets(topo, [c], d)
+    cont = choose_facets(topo, [c], d, opened=right_half)
+    X = topo.coords[topo.facets]
+    assert np.allclose(X[alone[0], :, 1], 2 / 3)               # best aligned: its top edge
+    # with the crack ending at x = 1, y = 0.5: the diagonal from (0, 0.5) continues it
+    assert sorted(map(tuple, X[cont[0]])) == [(0.0, 0.5), (1 / 6, 2 / 3)]
+    # the lower triangle of the same square continues it straight along y = 0.5
+    low = choose_facets(topo, [2 * (3 * n)], d, opened=right_half)
+    assert np.allclose(X[low[0], :, 1], 0.5)
+    s = duplicate_nodes(topo, np.r_[right_half, low])
+    # the crack now wraps: the point (0|1, 0.5) splits into two periodic points
+    ends = np.flatnonzero(np.isclose(s.coords[:, 1], 0.5) & (np.isclose(s.coords[:, 0], 0) | np.isclose(s.coords[:, 0], 1)))
+    assert len(ends) == 4 and len(np.unique(s.node_class[ends])) == 2
+
+
+def test_choose_facets_skips_open_and_free_boundary_edges():
+    cells, coords = grid(4)
+    topo = build_topology(cells, coords)          # not periodic: bottom edges cannot open
+    f = choose_facets(topo, [0], [[0.0, 1.0]])    # cell 0 = bottom-left lower triangle
+    X = topo.coords[topo.facets[f[0]]]
+    assert not np.allclose(X[:, 1], 0.0)
+    again = choose_facets(topo, [0, 0], [[0.0, 1.0], [0.0, 1.0]])
+    assert again[0] != again[1]                    # the second sees the first opened
+
+
+def test_random_mesh_invariants():
+    from scipy.spatial import Delaunay
+    rng = np.random.default_rng(3)
+    pts = np.r_[rng.random((150, 2)), [[0, 0], [1, 0], [0, 1], [1, 1]]]
+    tri = Delaunay(pts).simplices
+    topo = build_topology(tri, pts)
+    interior = np.flatnonzero(topo.facet_cells[:, 1] >= 0)
+    opened = rng.choice(interior, 60, replace=False)
+    s = duplicate_nodes(topo, opened)
+    assert np.array_equal(np.unique(s.cells), np.arange(len(s.coords)))
+    assert np.isclose(cell_areas(s.cells, s.coords).sum(), cell_areas(tri, pts).sum(), rtol=1e-14)
+    t2 = build_topology(s.cells, s.coords)
+    # every opened facet whose two faces got different nodes is now two boundary facets
+    sep = (s.pairs.a1 != s.pairs.a2) | (s.pairs.b1 != s.pairs.b2)
+    assert (t2.facet_cells[:, 1] < 0).sum() == (topo.facet_cells[:, 1] < 0).sum() + 2 * sep.sum()
+    # idempotent: splitting the same set again from the original gives the same mesh
+    s2 = duplicate_nodes(topo, opened[::-1])
+    assert np.array_equal(s2.cells, s.cells) and np.array_equal(s2.parent, s.parent)
