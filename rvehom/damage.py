@@ -1,0 +1,338 @@
+"""Rankine / rotating-crack softening for P1 triangles, vectorised over cells (numpy). SI units.
+
+The law (one value per cell, plane strain, isotropic phases), written as a free energy so
+that the stress, the rotation of the crack and the dissipated energy are consistent:
+
+* effective (undamaged) stress s = C eps, principal values s1 >= s2, major direction n,
+  minor principal strain e2 (closed-form 2x2 eigen-decomposition; when the principal
+  values are equal the direction is undefined and n = e_x is used: the stress stays
+  continuous because the damage terms depend on principal values only);
+* split of the elastic energy in principal axes (M = lambda + 2 mu, the constrained
+  modulus, Mt = (M^2 - lambda^2)/M the modulus left across a fully open crack):
+      psi0 = 1/2 eps.C.eps = Y1 + Y2 + Yc,   Y1 = <s1>^2/(2M),  Y2 = Mt <e2>^2/2
+  (Yc is the compressive remainder), and the damaged energy
+      psi = psi0 - omega (Y1 + Y2),
+  so sigma = d psi/d eps gives, in the principal frame, sigma_nn = (1 - omega) s1
+  (eq 23: the stiffness is degraded along the major principal direction, and the crack
+  rotates with the principal axes: a rotating crack); the second term degrades the
+  stiffness left in the tangential direction when that one is stretched too, so that
+  "the strength degradation occurs in all stress directions" (the paper, section 3.2)
+  and a fully damaged cell (omega = 1) carries no tension in any direction, but keeps
+  its full stiffness in compression (crack closure: <.> are positive parts).
+  Compression never damages.
+* initiation (eq 22): the major principal stress s1 reaches f_t, i.e. the equivalent
+  strain e = <s1>/M reaches e0 = f_t/M; history kappa = max_t e.
+* softening: on the reference path (uniaxial strain normal to the crack, s1 = M e,
+  e2 = 0) the normal stress is f(kappa): linear f = f_t (ef - e)/(ef - e0) or
+  exponential f = f_t exp(-(e - e0)/es), i.e. omega = 1 - f/(M kappa). The area under
+  f is G_f / h (crack band, Bazant-Oh) with h the cell's band width:
+  ef = 2 G_f/(h f_t), es = G_f/(h f_t) - e0/2. On that path the dissipated energy per
+  unit volume is the closed form D1 = f_t e0/2 + int_e0^kappa f - kappa f/2, which
+  reaches exactly G_f/h at full damage; the part due to Y2 (biaxial tension, a second
+  crack family) is accumulated incrementally, D2 += Y2 d omega.
+* snap-back: the band needs ef > e0, i.e. h < h_max = 2 M G_f / f_t^2 (with the
+  constrained modulus M, the modulus of the reference path; materials.snapback_size()
+  quotes the same with E). Cells with h >= h_max/(1 + snap_margin) get their strength
+  reduced to f_t,eff = sqrt(2 M G_f / (h (1 + snap_margin))) so that ef = (1 + margin) e0
+  (the usual crack-band practice: the dissipated energy stays G_f per crack length,
+  the cell's strength drops). This is counted (`n_snapback`) and warned about.
+
+The per-cell state (kappa, omega, crack angles, D2) lives in `DamageState`; cells keep
+their order when the fracture module duplicates nodes, so the state transfers as is.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError, check_range
+
+LAWS = ("linear", "exponential")
+
+
+@dataclass
+class DamageState:
+    """Per-cell history: equivalent-strain history, damage, crack normal angles (rad)."""
+
+    kappa: np.ndarray       # max equivalent strain <s1>/M reached, -
+    omega: np.ndarray       # damage in [0, 1], -
+    angle: np.ndarray       # current crack normal angle from x (rad), NaN while undamaged
+    angle0: np.ndarray      # crack normal angle at initiation (rad), NaN while undamaged
+    d2: np.ndarray          # dissipation of the biaxial (second-direction) term, J/m^3
+
+    @classmethod
+    def zeros(cls, n: int) -> "DamageState":
+        """Virgin state for n cells."""
+        nan = np.full(n, np.nan)
+        return cls(np.zeros(n), np.zeros(n), nan, nan.copy(), np.zeros(n))
+
+    def copy(self) -> "DamageState":
+        """Deep copy."""
+        return DamageState(*(a.copy() for a in dataclasses.astuple(self)))
+
+    def take(self, idx) -> "DamageState":
+        """State of the cells idx (for transfer to a renumbered/redistributed mesh)."""
+        return DamageState(*(np.asarray(a)[idx].copy() for a in dataclasses.astuple(self)))
+
+    def as_dict(self) -> dict:
+        """Arrays by name (checkpoints)."""
+        return dataclasses.asdict(self)
+
+
+def principal(eps_or_sig: np.ndarray):
+    """Major principal value, cos(2 phi), sin(2 phi) of Voigt (n,3) tensors; stress-like shear.
+
+    phi is the angle of the major principal direction from x. When both principal values
+    are equal the direction is undefined and phi = 0 is returned.
+    """
+    a = np.asarray(eps_or_sig)
+    d = 0.5 * (a[:, 0] - a[:, 1])
+    t = a[:, 2]
+    r = np.sqrt(d * d + t * t)
+    ok = r > 1e-14 * (np.abs(a[:, 0]) + np.abs(a[:, 1]) + np.abs(t)) + 1e-300
+    inv = np.divide(1.0, r, out=np.zeros_like(r), where=ok)
+    c2 = np.where(ok, d * inv, 1.0)
+    s2 = t * inv
+    return 0.5 * (a[:, 0] + a[:, 1]) + r, c2, s2
+
+
+class RotatingCrack:
+    """Rankine initiation + rotating-crack softening on n cells (per-cell parameters).
+
+    lam, mu: Lame constants per cell (Pa); f_t: tensile strength per cell (Pa, inf or NaN
+    = never cracks); G_f: fracture energy per cell (N/m); h: crack-band width per cell (m).
+    """
+
+    def __init__(self, lam, mu, f_t, G_f, h, law: str = "linear", snap_margin: float = 0.05,
+                 warn: bool = True):
+        if law not in LAWS:
+            raise InputError("softening law", law, f"one of {LAWS}")
+        self.law = law
+        self.snap_margin = check_range("snap_margin", snap_margin, 0.0, None, lo_open=True)
+        n = len(np.atleast_1d(lam))
+        bc = lambda a: np.broadcast_to(np.asarray(a, dtype=float), (n,)).copy()  # noqa: E731
+        self.lam, self.mu = bc(lam), bc(mu)
+        self.M = self.lam + 2.0 * self.mu
+        self.Mt = (self.M ** 2 - self.lam ** 2) / self.M
+        ft = bc(f_t)
+        ft[~np.isfinite(ft)] = np.inf
+        self.G_f, self.h = bc(G_f), bc(h)
+        self.brittle = np.isfinite(ft)
+        if np.any(self.brittle & ~(self.G_f > 0)):
+            raise InputError("G_f", "missing or <= 0 for a cell with finite f_t", "> 0 N/m")
+        if np.any(self.brittle & ~(self.h > 0)):
+            raise InputError("crack band width h", "<= 0", "> 0 m")
+        self.f_t_nominal = ft.copy()
+        self.state = DamageState.zeros(n)
+        self._set_strength(ft, warn)
+
+    # ----------------------------------------------------------------- parameters
+    def _set_strength(self, ft, warn):
+        """Derive e0, ef/es per cell and apply the snap-back strength reduction."""
+        b = self.brittle
+        Gh = np.where(b, self.G_f / np.where(b, self.h, 1.0), 0.0)       # G_f/h, J/m^3
+        need = (1.0 + self.snap_margin) * ft ** 2 / (2.0 * self.M)        # min G_f/h without snap-back
+        snap = b & (Gh < need)
+        self.snapback = snap
+        self.n_snapback = int(snap.sum())
+        ft = ft.copy()
+        ft[snap] = np.sqrt(2.0 * self.M[snap] * Gh[snap] / (1.0 + self.snap_margin))
+        self.f_t = ft
+        self.h_max = np.where(b, 2.0 * self.M * self.G_f / np.where(b, self.f_t_nominal, 1.0) ** 2,
+                              np.inf)
+        self.e0 = np.where(b, ft / self.M, np.inf)
+        ftb = np.where(b, ft, 1.0)
+        self.ef = np.where(b, 2.0 * Gh / ftb, np.inf)                      # linear: zero-stress strain
+        self.es = np.where(b, Gh / ftb - 0.5 * np.where(b, self.e0, 0.0), np.inf)  # exponential scale
+        self.Gh = Gh
+        if warn and self.n_snapback:
+            warnings.warn(
+                f"crack band: {self.n_snapback} cell(s) wider than h_max = 2 M G_f / f_t^2 "
+                f"(min {np.min(self.h_max[snap]):.3e} m, widest cell h {np.max(self.h[snap]):.3e} m): "
+                f"their strength is reduced to f_t,eff = sqrt(2 M G_f / (h (1+{self.snap_margin}))) "
+                f"(min {np.min(ft[snap]) / 1e6:.1f} MPa) so that G_f is still dissipated; refine the "
+                f"mesh to avoid this", stacklevel=3)
+
+    def info(self) -> dict:
+        """Summary for result files: law, snap-back count and limits."""
+        b = self.brittle
+        return {
+            "law": self.law, "snap_margin": self.snap_margin, "n_brittle_cells": int(b.sum()),
+            "n_snapback": self.n_snapback,
+            "h_max_min_m": float(np.min(self.h_max[b])) if b.any() else None,
+            "f_t_eff_min_Pa": float(np.min(self.f_t[b])) if b.any() else None,
+            "h_range_m": [float(np.min(self.h[b])), float(np.max(self.h[b]))] if b.any() else None,
+        }
+
+    # ----------------------------------------------------------------- law
+    def softening(self, e: np.ndarray, idx=slice(None)) -> np.ndarray:
+        """Normal stress f(e) (Pa) of the reference path at equivalent strain e >= e0 (cells idx)."""
+        ft, e0 = self.f_t[idx], self.e0[idx]
+        if self.law == "linear":
+            ef = self.ef[idx]
+            return ft * np.clip((ef - e) / (ef - e0), 0.0, 1.0)
+        es = self.es[idx]
+        return ft * np.exp(-np.maximum(e - e0, 0.0) / es)
+
+    def omega_of(self, kappa: np.ndarray, idx=None) -> np.ndarray:
+        """Damage omega(kappa) for cells idx (index array; None = all): 0 below e0, 1 when broken."""
+        idx = np.arange(self.M.size) if idx is None else np.asarray(idx)
+        act = kappa > self.e0[idx]
+        out = np.zeros_like(kappa)
+        if np.any(act):
+            k, ii = kappa[act], idx[act]
+            out[act] = 1.0 - self.softening(k, ii) / (self.M[ii] * k)
+        return np.clip(out, 0.0, 1.0)
+
+    def dissipation_density(self, kappa: np.ndarray | None = None) -> np.ndarray:
+        """Energy dissipated per unit volume (J/m^3): closed form D1(kappa) + accumulated D2."""
+        if kappa is None:
+            return self.reference_dissipation(self.state.kappa) + self.state.d2
+        return self.reference_dissipation(kappa)
+
+    def reference_dissipation(self, k: np.ndarray) -> np.ndarray:
+        """D1(kappa), J/m^3: dissipation on the reference path up to history kappa (closed form)."""
+        out = np.zeros_like(k)
+        act = k > self.e0
+        if not np.any(act):
+            return out
+        i = np.flatnonzero(act)
+        ki, ft, e0 = k[i], self.f_t[i], self.e0[i]
+        f = self.softening(ki, i)
+        if self.law == "linear":
+            ef = self.ef[i]
+            x = np.minimum(ki, ef) - e0
+            F = ft * x - ft * x * x / (2.0 * (ef - e0))
+        else:
+            es = self.es[i]
+            F = ft * es * (1.0 - np.exp(-(ki - e0) / es))
+        out[i] = 0.5 * ft * e0 + F - 0.5 * ki * f
+        return out
+
+    # ----------------------------------------------------------------- update
+    def effective(self, eps: np.ndarray):
+        """Undamaged stress s = C eps (n,3) Pa, from Voigt strain eps (n,3) with gamma12."""
+        lam, mu, M = self.lam, self.mu, self.M
+        s = np.empty_like(eps)
+        s[:, 0] = M * eps[:, 0] + lam * eps[:, 1]
+        s[:, 1] = lam * eps[:, 0] + M * eps[:, 1]
+        s[:, 2] = mu * eps[:, 2]
+        return s
+
+    def _split(self, eps):
+        """Effective stress, s1, cos 2phi, sin 2phi, positive parts <s1>, <e2> of strains eps."""
+        s = self.effective(eps)
+        s1, c2, sn2 = principal(s)
+        s1p = np.maximum(s1, 0.0)
+        smin = s[:, 0] + s[:, 1] - s1
+        e2p = np.maximum((self.M * smin - self.lam * s1) / (self.M ** 2 - self.lam ** 2), 0.0)
+        return s, s1, c2, sn2, s1p, e2p
+
+    def stress(self, eps: np.ndarray, update: bool = True, out: np.ndarray | None = None) -> np.ndarray:
+        """Stress (n,3) Pa for strains eps (n,3); update=True advances kappa/omega (irreversible)."""
+        st = self.state
+        s, s1, c2, sn2, s1p, e2p = self._split(eps)
+        if update:
+            e = s1p / self.M
+            grow = e > st.kappa
+            if np.any(grow):
+                i = np.flatnonzero(grow)
+                st.kappa[i] = e[i]
+                new = np.maximum(st.omega[i], self.omega_of(e[i], i))
+                first = (new > 0) & (st.omega[i] == 0)
+                st.d2[i] += 0.5 * self.Mt[i] * e2p[i] ** 2 * (new - st.omega[i])
+                st.omega[i] = new
+                if np.any(first):
+                    j = i[first]
+                    st.angle0[j] = 0.5 * np.arctan2(sn2[j], c2[j])
+        if out is not None:
+            out[...] = s
+            s = out
+        sig = s
+        dam = np.flatnonzero(st.omega > 0)
+        if dam.size:
+            lam, mu, om = self.lam[dam], self.mu[dam], st.omega[dam]
+            a = om * s1p[dam] / self.M[dam]
+            b = 0.5 * om * self.Mt[dam] * e2p[dam]
+            c, sn = c2[dam], sn2[dam]
+            sig[dam, 0] -= a * (lam + mu * (1.0 + c)) + b * (1.0 - c)
+            sig[dam, 1] -= a * (lam + mu * (1.0 - c)) + b * (1.0 + c)
+            sig[dam, 2] -= (a * mu - b) * sn
+        return sig
+
+    def energy_density(self, eps: np.ndarray) -> np.ndarray:
+        """Recoverable (elastic) energy per unit volume psi(eps, omega), J/m^3."""
+        s, _, _, _, s1p, e2p = self._split(eps)
+        Y = s1p * s1p / (2.0 * self.M) + 0.5 * self.Mt * e2p * e2p
+        return 0.5 * np.einsum("ij,ij->i", s, eps) - self.state.omega * Y
+
+    def update_angles(self, eps: np.ndarray) -> None:
+        """Set the current crack normal angle (rad) of damaged cells from strains eps (n,3)."""
+        st = self.state
+        _, c2, s2 = principal(self.effective(eps))
+        phi = 0.5 * np.arctan2(s2, c2)
+        st.angle[:] = np.where(st.omega > 0, phi, np.nan)
+
+    def failed(self, residual: float = 1e-3) -> np.ndarray:
+        """Mask of cells whose tensile strength is exhausted: f(kappa) <= residual * f_t."""
+        st = self.state
+        out = np.zeros(st.kappa.shape, bool)
+        act = st.kappa > self.e0
+        if np.any(act):
+            i = np.flatnonzero(act)
+            out[i] = self.softening(st.kappa[i], i) <= residual * self.f_t[i]
+        return out
+
+    def residual_strength(self) -> np.ndarray:
+        """Current tensile strength per cell (Pa): f_t before initiation, f(kappa) after."""
+        st = self.state
+        out = self.f_t.copy()
+        act = st.kappa > self.e0
+        if np.any(act):
+            i = np.flatnonzero(act)
+            out[i] = self.softening(st.kappa[i], i)
+        return out
+
+    def damaged_count(self) -> int:
+        """Number of cells with omega > 0."""
+        return int(np.count_nonzero(self.state.omega > 0))
+
+    def reorder(self, idx) -> None:
+        """Permute/select per-cell parameters and state (cells renumbered by a new mesh)."""
+        for name in ("lam", "mu", "M", "Mt", "G_f", "h", "brittle", "f_t_nominal", "snapback", "f_t",
+                     "h_max", "e0", "ef", "es", "Gh"):
+            setattr(self, name, np.asarray(getattr(self, name))[idx].copy())
+        self.n_snapback = int(self.snapback.sum())
+        self.state = self.state.take(idx)
+
+
+def band_width(area: np.ndarray) -> np.ndarray:
+    """Crack-band width per triangle (m): sqrt(2 area), the leg of the equal right triangle."""
+    return np.sqrt(2.0 * np.asarray(area, dtype=float))
+
+
+def from_materials(materials: dict, cell_tag: np.ndarray, area: np.ndarray, law="linear",
+                   snap_margin=0.05, h=None, warn=True) -> RotatingCrack:
+    """Per-cell law from {tag: Material} and cell tags; polymer/no-f_t phases stay elastic."""
+    cell_tag = np.asarray(cell_tag)
+    n = cell_tag.size
+    lam, mu, ft, G = np.zeros(n), np.zeros(n), np.full(n, np.inf), np.zeros(n)
+    seen = np.zeros(n, bool)
+    for tag, m in materials.items():
+        sel = cell_tag == tag
+        seen |= sel
+        lam[sel], mu[sel] = m.lame
+        if m.f_t is not None:
+            if m.G_f is None:
+                raise InputError(f"{m.name}.G_f", None, "a fracture energy (give G_f or K_IC)",
+                                 "a phase with f_t needs G_f")
+            ft[sel], G[sel] = m.f_t, m.G_f
+    if not np.all(seen):
+        bad = sorted(set(np.unique(cell_tag[~seen]).tolist()))
+        raise InputError("cell tags", bad, f"tags with a material: {sorted(materials)}")
+    hh = band_width(area) if h is None else np.broadcast_to(h, (n,))
+    return RotatingCrack(lam, mu, ft, G, hh, law=law, snap_margin=snap_margin, warn=warn)
