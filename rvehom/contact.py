@@ -1,0 +1,256 @@
+"""Penalty contact between the two faces of every opened facet (vectorised numpy, SI units).
+
+Written by hand for rvehom: the contact pairs come from our own node duplication
+(`rvehom.fracture`), which no library knows about. Per-pair arithmetic is vectorised over
+all pairs; nothing loops over nodes or pairs in Python inside a time step.
+
+Model (node-to-node on the duplicated copies, lumped over each facet):
+* every opened facet of reference length L contributes two node pairs (its two ends),
+  side 1 (cell c1) node i and side 2 (cell c2) node j, each with weight w = L / 2 (m, per
+  unit thickness);
+* gap vector g = (u_j - u_i) - H s, where s is the reference lattice vector between the
+  two copies (0 inside the cell, a period across the periodic boundary) and H the macro
+  displacement gradient (only needed when u is the *total* displacement); the normal n is
+  the current outward normal of the side-1 facet, g_n = g . n (> 0 open), g_t = g . t;
+* normal penalty p = factor * E / h (Pa/m; E the larger modulus of the two cells, h the
+  mean cell size), pair stiffness k_n = p w (N/m per m); force only under closure,
+  f_n = max(k_n <-g_n> - c v_n, 0) with contact damping c = 2 zeta sqrt(k_n m_eff) acting
+  only on closed pairs: an open crack carries no traction (no cohesion, no adhesion);
+* tangential penalty k_t = ratio_t k_n with Coulomb friction: an elastic tangential spring
+  s_t (history per pair) is returned to |k_t s_t| <= mu f_n (stick/slip);
+* energies: stored = sum 1/2 k_n <-g_n>^2 + 1/2 k_t s_t^2 (J/m); dissipated = friction
+  (mu f_n |slip|) + damping (work of the damping force), accumulated; `work` = work of
+  the contact forces, counted as energy taken FROM the nodes, both on the leapfrog-centred
+  increment (u_{n+1} - u_{n-1}) / 2 (so
+  work - stored - dissipated measures the energy the discrete penalty scheme gains (NUMERICS: penalty contact can gain energy);
+* stable step: the contact springs add at most max_i 2 sum_p k_p / m_i to omega^2
+  (Gershgorin on M^-1 K_c), `omega2_bound`; the integrator adds it to its own omega_max^2
+  and recomputes dt when contact pairs appear.
+
+Penetration: under a closing traction sigma the penetration is sigma / p = sigma h /
+(factor E), i.e. sigma / (factor E) of the cell size (Munjiza); at the ceramic's f_t
+(250 MPa, E 304 GPa) and the default factor 2 that is 4e-4 h.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import check_range
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    """Penalty contact parameters (dimensionless unless stated)."""
+
+    penalty_factor: float = 2.0     # p = factor * E / h
+    tangential_ratio: float = 0.5   # k_t / k_n
+    friction: float = 0.3           # Coulomb coefficient mu
+    damping: float = 0.1            # contact damping, fraction of critical per pair
+    search: bool = False            # buffer-zone search for non-partner faces (only when asked)
+    buffer: float = 0.5             # buffer-zone size for that search, in cell sizes h
+
+    def __post_init__(self):
+        check_range("contact penalty factor", self.penalty_factor, 0.0, 1e4, lo_open=True)
+        check_range("contact tangential ratio", self.tangential_ratio, 0.0, 10.0)
+        check_range("contact friction", self.friction, 0.0, 10.0)
+        check_range("contact damping", self.damping, 0.0, 1.0)
+        check_range("contact buffer", self.buffer, 0.0, 10.0, lo_open=True)
+
+
+class PenaltyContact:
+    """Penalty contact on node pairs of opened facets; state = tangential springs + energies."""
+
+    def __init__(self, pairs, coords, mass, E_cell, h_cell, params: ContactParams | None = None):
+        """pairs: fracture.FacePairs (node ids in the current numbering); coords (nn, 2) m;
+        mass (nn,) lumped nodal mass, kg/m; E_cell, h_cell: per-cell modulus (Pa), size (m)."""
+        self.params = params or ContactParams()
+        P = self.params
+        k = len(pairs)
+        self.i = np.concatenate([pairs.a1, pairs.b1]).astype(np.int64)
+        self.j = np.concatenate([pairs.a2, pairs.b2]).astype(np.int64)
+        self.ia = np.concatenate([pairs.a1, pairs.a1]).astype(np.int64)   # side-1 facet ends
+        self.ib = np.concatenate([pairs.b1, pairs.b1]).astype(np.int64)
+        self.shift = np.concatenate([pairs.shift, pairs.shift]).reshape(-1, 2)
+        w = np.concatenate([pairs.length, pairs.length]) / 2.0
+        c1 = np.concatenate([pairs.c1, pairs.c1]).astype(np.int64)
+        c2 = np.concatenate([pairs.c2, pairs.c2]).astype(np.int64)
+        E_cell = np.asarray(E_cell, float)
+        h_cell = np.asarray(h_cell, float)
+        E = np.maximum(E_cell[c1], E_cell[c2]) if k else np.zeros(0)
+        h = 0.5 * (h_cell[c1] + h_cell[c2]) if k else np.zeros(0)
+        # the reference normal fixes the orientation sign of the current one
+        X = np.asarray(coords, float)[:, :2]
+        t0 = X[self.ib] - X[self.ia]
+        n0 = np.concatenate([pairs.normal, pairs.normal]).reshape(-1, 2)
+        self.sign = np.where(t0[:, 1] * n0[:, 0] - t0[:, 0] * n0[:, 1] >= 0, 1.0, -1.0)
+        self.X = X
+        self.live = self.i != self.j            # crack tips not split yet: inert pairs
+        self.kn = P.penalty_factor * E / np.maximum(h, 1e-300) * w * self.live
+        self.kt = P.tangential_ratio * self.kn
+        mass = np.asarray(mass, float)
+        mi, mj = mass[self.i], mass[self.j]
+        meff = mi * mj / np.maximum(mi + mj, 1e-300)
+        self.c = 2.0 * P.damping * np.sqrt(self.kn * meff)
+        self.n_nodes = len(X)
+        self.st = np.zeros(len(self.i))          # elastic tangential spring, m
+        self.gt_prev = None
+        self.F = np.zeros((len(self.i), 2))      # last pair force on the side-2 node, N/m
+        self.Fd = np.zeros((len(self.i), 2))     # damping part of it, N/m
+        self.d_prev = None                       # relative displacement u_j - u_i at t_n, m
+        self.d_prev2 = None                      # ... and at t_{n-1}, m
+        self.stored = 0.0
+        self.dissipated = 0.0
+        self.work = 0.0
+        self.n_closed = 0
+        self.max_penetration = 0.0               # largest <-g_n> seen, m
+        self.h = h
+
+    def __len__(self) -> int:
+        return int(self.live.sum())
+
+    # ------------------------------------------------------------------ kinematics
+    def _normals(self, u):
+        """Current unit normal (k, 2) outward from side 1, and tangent."""
+        xa = self.X[self.ia] + u[self.ia]
+        xb = self.X[self.ib] + u[self.ib]
+        t = xb - xa
+        t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
+        n = self.sign[:, None] * np.stack([t[:, 1], -t[:, 0]], axis=1)
+        return n, t
+
+    def gaps(self, u, H=None):
+        """Normal and tangential gaps (k,), m, and normals/tangents for displacement u (nn, 2)."""
+        u = np.asarray(u, float).reshape(-1, 2)
+        g = u[self.j] - u[self.i]
+        if H is not None:
+            g = g - self.shift @ np.asarray(H, float).T
+        n, t = self._normals(u)
+        return np.einsum("kd,kd->k", g, n), np.einsum("kd,kd->k", g, t), n, t
+
+    # ------------------------------------------------------------------ forces
+    def forces(self, u, v, dt, H=None, Hdot=None) -> np.ndarray:
+        """Contact forces (nn, 2), N/m, on the nodes for displacement u and velocity v (nn, 2).
+
+        Advances the tangential springs and the energy counters by one step dt (s): call
+        once per time step, with the displacement at which the internal forces are taken.
+        """
+        u = np.asarray(u, float).reshape(-1, 2)
+        v = np.asarray(v, float).reshape(-1, 2)
+        f = np.zeros((self.n_nodes, 2))
+        if len(self.i) == 0:
+            return f
+        gn, gt, n, t = self.gaps(u, H)
+        vr = v[self.j] - v[self.i]
+        if Hdot is not None:
+            vr = vr - self.shift @ np.asarray(Hdot, float).T
+        vn = np.einsum("kd,kd->k", vr, n)
+        pen = np.maximum(-gn, 0.0) * self.live
+        closed = pen > 0
+        fn = np.where(closed, np.maximum(self.kn * pen - self.c * vn, 0.0), 0.0)   # compressive
+        # tangential spring with Coulomb return
+        dgt = np.zeros_like(gt) if self.gt_prev is None else gt - self.gt_prev
+        self.gt_prev = gt
+        st_trial = np.where(closed, self.st + dgt, 0.0)
+        ft_trial = self.kt * st_trial
+        lim = self.params.friction * fn
+        slip = np.abs(ft_trial) > lim
+        ft = np.where(slip, np.sign(ft_trial) * lim, ft_trial)
+        st_new = np.where(self.kt > 0, ft / np.where(self.kt > 0, self.kt, 1.0), 0.0)
+        d_fric = np.abs(ft) * np.abs(st_trial - st_new)
+        # springs released on opening: their energy leaves the stored account as dissipation
+        d_open = np.where(~closed, 0.5 * self.kt * self.st ** 2, 0.0)
+        self.st = st_new
+        Fd = np.where(closed, fn - self.kn * pen, 0.0)[:, None] * n   # damping part of the force
+        # force on side-2 node j: push along +n (apart) and resist tangential sliding
+        F = fn[:, None] * n - ft[:, None] * t
+        np.add.at(f, self.j, F)
+        np.add.at(f, self.i, -F)
+        # energies (J per m thickness), leapfrog-consistent: the force taken at t_n works on
+        # the centred increment (d_{n+1} - d_{n-1}) / 2, accounted one step late
+        d = u[self.j] - u[self.i]
+        if self.d_prev is not None and self.d_prev2 is not None:
+            dd = 0.5 * (d - self.d_prev2)
+            self.work -= float(np.sum(self.F * dd))
+            self.dissipated -= float(np.sum(self.Fd * dd))
+        self.d_prev2, self.d_prev = self.d_prev, d
+        self.F, self.Fd = F, Fd
+        self.stored = float(np.sum(0.5 * self.kn * pen ** 2 + 0.5 * self.kt * self.st ** 2))
+        self.dissipated += float(d_fric.sum() + d_open.sum())
+        self.n_closed = int(closed.sum())
+        if closed.any():
+            self.max_penetration = max(self.max_penetration, float(pen.max()))
+        return f
+
+    @property
+    def energy(self) -> float:
+        """Contact energy, J/m: stored penalty energy + friction/damping dissipation."""
+        return self.stored + self.dissipated
+
+    @property
+    def energy_gain(self) -> float:
+        """Energy the penalty scheme created, J/m: work - stored - dissipated (0 if exact)."""
+        return self.work - self.stored - self.dissipated
+
+    def macro_stress(self, area: float) -> np.ndarray:
+        """Contribution of the last contact forces across the periodic boundary to the
+        average stress, Voigt [11, 22, 12] in Pa: (1/A) sum sym(F (x) s) over the pairs."""
+        if len(self.i) == 0:
+            return np.zeros(3)
+        S = np.einsum("ka,kb->ab", self.F, self.shift) / area
+        S = 0.5 * (S + S.T)
+        return np.array([S[0, 0], S[1, 1], S[0, 1]])
+
+    # ------------------------------------------------------------------ time step
+    def omega2_bound(self, mass) -> float:
+        """Upper bound of the largest eigenvalue of M^-1 K_contact, 1/s^2 (Gershgorin)."""
+        if len(self.i) == 0:
+            return 0.0
+        k = np.maximum(self.kn, self.kt)
+        s = np.bincount(self.i, k, minlength=self.n_nodes) + np.bincount(self.j, k, minlength=self.n_nodes)
+        mass = np.asarray(mass, float)
+        ok = mass > 0
+        return float(np.max(2.0 * s[ok] / mass[ok], initial=0.0))
+
+    def damping_dt_factor(self) -> float:
+        """Central-difference stability reduction sqrt(1 + zeta^2) - zeta for contact damping."""
+        z = self.params.damping
+        return float(np.sqrt(1.0 + z * z) - z)
+
+    # ------------------------------------------------------------------ state transfer
+    def pair_keys(self, facets) -> np.ndarray:
+        """Key per pair: 2 * facet id + end (0: a, 1: b), from the facet ids of the FacePairs."""
+        f = np.asarray(facets, dtype=np.int64)
+        return np.concatenate([2 * f, 2 * f + 1])
+
+
+def transfer_contact(old: PenaltyContact | None, new: PenaltyContact, old_facets, new_facets,
+                     u=None, H=None) -> None:
+    """Carry springs, last forces, relative displacements and energy counters to new pairs.
+
+    old_facets/new_facets: facet ids (of the original mesh) of the FacePairs each was built
+    from; ends are matched by (facet, end). The nodal state must have been transferred
+    exactly, so matched pairs see the same relative displacement; u (nn_new, 2) is the
+    current displacement on the new numbering (H the macro displacement gradient if u is total).
+    """
+    if u is not None:
+        u = np.asarray(u, float).reshape(-1, 2)
+        new.d_prev = u[new.j] - u[new.i]
+        new.d_prev2 = None if old.d_prev2 is None else new.d_prev.copy()
+        new.gt_prev = new.gaps(u, H)[1]
+    if old is None:
+        return
+    new.dissipated, new.work, new.stored = old.dissipated, old.work, old.stored
+    new.max_penetration = old.max_penetration
+    ko, kn = old.pair_keys(old_facets), new.pair_keys(new_facets)
+    pos = {int(k): p for p, k in enumerate(ko)}
+    idx = np.array([pos.get(int(k), -1) for k in kn], dtype=np.int64)
+    has = idx >= 0
+    new.st[has] = old.st[idx[has]]
+    new.F[has] = old.F[idx[has]]
+    new.Fd[has] = old.Fd[idx[has]]
+    if u is not None and old.d_prev2 is not None:
+        # the centred increment of the pending step: d_prev2 carried by pair
+        new.d_prev2[has] = old.d_prev2[idx[has]]

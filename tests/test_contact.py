@@ -1,0 +1,202 @@
+"""Penalty contact on crack faces: no traction in tension, closure, energy, time step (numpy).
+
+A tiny P1 plane-strain central-difference integrator (numpy/scipy) drives two blocks
+separated by a duplicated crack, so these tests do not depend on rvehom.explicit.
+"""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from rvehom.contact import ContactParams, PenaltyContact, transfer_contact
+from rvehom.fracture import build_topology, cell_areas, duplicate_nodes, lumped_mass
+from rvehom.materials import ceramic, plane_strain_C
+
+from test_fracture import facets_on_line, grid
+
+MAT = ceramic()
+L = 0.0204
+
+
+def stiffness(cells, coords, C):
+    """Assembled P1 plane-strain stiffness (2 nn x 2 nn), interleaved dofs, N/m per m."""
+    p = coords[cells]
+    x, y = p[..., 0], p[..., 1]
+    A2 = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
+    b = np.stack([y[:, 1] - y[:, 2], y[:, 2] - y[:, 0], y[:, 0] - y[:, 1]], 1) / A2[:, None]
+    c = np.stack([x[:, 2] - x[:, 1], x[:, 0] - x[:, 2], x[:, 1] - x[:, 0]], 1) / A2[:, None]
+    B = np.zeros((len(cells), 3, 6))
+    B[:, 0, 0::2], B[:, 1, 1::2] = b, c
+    B[:, 2, 0::2], B[:, 2, 1::2] = c, b
+    Ke = np.einsum("cki,kl,clj->cij", B, C, B) * (0.5 * np.abs(A2))[:, None, None]
+    dofs = np.stack([2 * cells, 2 * cells + 1], axis=2).reshape(-1, 6)
+    rows = np.repeat(dofs, 6, axis=1).ravel()
+    cols = np.tile(dofs, (1, 6)).ravel()
+    n = 2 * len(coords)
+    return sp.csr_matrix((Ke.ravel(), (rows, cols)), shape=(n, n))
+
+
+def cracked_block(n=8):
+    """Square cell with a straight crack at y = L/2 across the whole width (not periodic)."""
+    cells, coords = grid(n, L)
+    topo = build_topology(cells, coords)
+    s = duplicate_nodes(topo, facets_on_line(topo, 1, L / 2))
+    return topo, s
+
+
+def run(s, v0_upper, steps, params=ContactParams(), dt_factor=0.9, reverse_at=None):
+    """Central-difference run of the cracked block, upper block moving at v0_upper (m/s)."""
+    K = stiffness(s.cells, s.coords, MAT.C_plane_strain())
+    rho = np.full(len(s.cells), MAT.rho)
+    m = lumped_mass(s.cells, s.coords, rho)
+    E = np.full(len(s.cells), MAT.E)
+    h = np.sqrt(2 * cell_areas(s.cells, s.coords))
+    con = PenaltyContact(s.pairs, s.coords, m, E, h, params)
+    # stable step: power iteration on M^-1 K, plus the contact bound
+    Mi = 1.0 / np.repeat(m, 2)
+    x = np.random.default_rng(0).random(K.shape[0])
+    for _ in range(200):
+        x = Mi * (K @ x)
+        lam = np.linalg.norm(x)
+        x /= lam
+    w2 = 1.02 * lam
+    dt0 = dt_factor * 2 / np.sqrt(w2)
+    dt = dt_factor * 2 / np.sqrt(w2 + con.omega2_bound(m)) * con.damping_dt_factor()
+    up = s.coords[:, 1] > L / 2 - 1e-12
+    upper = np.zeros(len(s.coords), bool)
+    upper[np.unique(s.cells[s.coords[s.cells][:, :, 1].mean(axis=1) > L / 2])] = True
+    u = np.zeros((len(s.coords), 2))
+    v = np.zeros_like(u)
+    v[upper, 1] = v0_upper
+    v[~upper, 1] = -v0_upper
+    mm = m[:, None]
+    hist = []
+    E0 = None
+    for k in range(steps):
+        if reverse_at is not None and k == reverse_at:
+            v = -v                      # load reversal: the blocks now move towards each other
+            E0 = None
+        fc = con.forces(u, v, dt)
+        fint = (K @ u.ravel()).reshape(-1, 2)
+        v_new = v + dt * (fc - fint) / mm
+        kin = 0.5 * float(np.sum(mm * v * v_new))     # leapfrog-consistent kinetic energy at t_n
+        ela = 0.5 * float(u.ravel() @ (K @ u.ravel()))
+        tot = kin + ela + con.energy
+        E0 = tot if E0 is None else E0
+        hist.append((kin, ela, con.stored, con.dissipated, tot, con.n_closed, np.abs(fc).max()))
+        v = v_new
+        u = u + dt * v
+    return dict(hist=np.array(hist), con=con, dt=dt, dt0=dt0, u=u, upper=upper, h=h.mean())
+
+
+def test_no_traction_in_tension():
+    topo, s = cracked_block()
+    r = run(s, +0.5, 400)
+    H = r["hist"]
+    assert H[:, 5].max() == 0 and H[:, 6].max() == 0.0          # never closed, zero force
+    # the two blocks fly apart rigidly: kinetic energy constant, no elastic energy
+    assert np.allclose(H[:, 0], H[0, 0], rtol=1e-12)
+    assert np.abs(H[:, 1]).max() <= 1e-9 * H[0, 0]          # round-off of K u for a translation
+    gn = r["con"].gaps(r["u"])[0]
+    assert (gn[r["con"].live] > 0).all()
+
+
+def test_faces_close_after_reversal_without_interpenetration():
+    topo, s = cracked_block()
+    r = run(s, +0.5, 1600, reverse_at=200)
+    con = r["con"]
+    H = r["hist"]
+    assert H[:, 5].max() > 0                                       # contact happened
+    assert con.max_penetration < 1e-3 * r["h"]
+    # energy: kinetic + elastic + contact (stored + dissipated) conserved within 3 %
+    tot = H[200:, 4]
+    assert np.abs(tot - tot[0]).max() < 0.03 * tot[0]
+    # the contact impulse reversed the blocks: they end up separating again
+    gn = con.gaps(r["u"])[0]
+    assert gn[con.live].mean() > 0
+
+
+@pytest.mark.parametrize("factor", [1.0, 4.0, 16.0])
+def test_penetration_scales_with_penalty(factor):
+    # compress statically: a uniform closing traction sigma gives <-g_n> = sigma h / (factor E)
+    topo, s = cracked_block(4)
+    m = lumped_mass(s.cells, s.coords, np.full(len(s.cells), MAT.rho))
+    h = np.sqrt(2 * cell_areas(s.cells, s.coords))
+    con = PenaltyContact(s.pairs, s.coords, m, np.full(len(s.cells), MAT.E), h,
+                         ContactParams(penalty_factor=factor, damping=0.0))
+    u = np.zeros((len(s.coords), 2))
+    pen = 1e-7
+    u[con.j, 1] = -pen                                             # side 2 (below) pushed up into side 1? sign by normal
+    gn = con.gaps(u)[0]
+    f = con.forces(u, np.zeros_like(u), 1e-9)
+    closed = gn < 0
+    assert closed.any()
+    # force per unit facet length = p * penetration, summed over the crack = p * pen * L
+    total = np.abs(f[np.unique(con.j[closed])].sum(axis=0)[1])
+    assert np.isclose(total, factor * MAT.E / h.mean() * pen * L, rtol=1e-10)
+    assert np.isclose(con.stored, 0.5 * factor * MAT.E / h.mean() * pen ** 2 * L, rtol=1e-10)
+
+
+def test_coulomb_friction_stick_and_slip():
+    topo, s = cracked_block(4)
+    m = lumped_mass(s.cells, s.coords, np.full(len(s.cells), MAT.rho))
+    h = np.sqrt(2 * cell_areas(s.cells, s.coords))
+    P = ContactParams(damping=0.0, friction=0.3, tangential_ratio=0.5)
+    con = PenaltyContact(s.pairs, s.coords, m, np.full(len(s.cells), MAT.E), h, P)
+    live = con.live
+    u = np.zeros((len(s.coords), 2))
+    n0 = con.gaps(u)[2][0]
+    u[con.j] += -1e-7 * n0                       # closed by 1e-7 m
+    con.forces(u, 0 * u, 1e-9)
+    # small tangential motion: stick (|f_t| = k_t s < mu f_n)
+    u2 = u.copy()
+    u2[con.j, 0] += 1e-9
+    con.forces(u2, 0 * u2, 1e-9)
+    assert np.allclose(np.abs(con.st[live]), 1e-9, rtol=1e-9) and con.dissipated == 0.0
+    # large tangential motion: slip, the spring is capped at mu f_n / k_t and energy is dissipated
+    u3 = u.copy()
+    u3[con.j, 0] += 1e-6
+    con.forces(u3, 0 * u3, 1e-9)
+    cap = P.friction * 1e-7 / P.tangential_ratio
+    assert np.allclose(np.abs(con.st[live]), cap, rtol=1e-6)
+    assert con.dissipated > 0
+    # reopening: no force at all, springs released
+    u4 = np.zeros_like(u)
+    u4[con.j] += 1e-7 * n0
+    f = con.forces(u4, 0 * u4, 1e-9)
+    assert np.abs(f).max() == 0.0 and np.all(con.st == 0)
+
+
+def test_contact_raises_the_stable_frequency_and_dt_is_recomputed():
+    topo, s = cracked_block()
+    r1 = run(s, 0.0, 1, ContactParams(penalty_factor=1.0))
+    r4 = run(s, 0.0, 1, ContactParams(penalty_factor=16.0))
+    assert r4["dt"] < r1["dt"] < r1["dt0"]
+
+
+def test_transfer_keeps_springs_and_energy():
+    topo, s = cracked_block(6)
+    m = lumped_mass(s.cells, s.coords, np.full(len(s.cells), MAT.rho))
+    h = np.sqrt(2 * cell_areas(s.cells, s.coords))
+    E = np.full(len(s.cells), MAT.E)
+    con = PenaltyContact(s.pairs, s.coords, m, E, h)
+    u = np.zeros((len(s.coords), 2))
+    u[con.j] += -1e-7 * con.gaps(u)[2]
+    con.forces(u, 0 * u, 1e-9)
+    u[con.j, 0] += 1e-9
+    con.forces(u, 0 * u, 1e-9)
+    # a second crack elsewhere: re-split from the original, pairs rebuilt on the new numbering
+    more = np.r_[s.opened, facets_on_line(topo, 0, L / 2, L / 2 + 1e-9, L)]
+    s2 = duplicate_nodes(topo, more)
+    prev = np.empty(len(s2.coords), dtype=np.int64)
+    prev[s2.cells.ravel()] = s.cells.ravel()
+    u2 = u[prev]
+    m2 = lumped_mass(s2.cells, s2.coords, np.full(len(s2.cells), MAT.rho))
+    con2 = PenaltyContact(s2.pairs, s2.coords, m2, E, h)
+    transfer_contact(con, con2, s.pairs.facet, s2.pairs.facet, u2)
+    assert con2.dissipated == con.dissipated and con2.stored == con.stored
+    keep = np.isin(con2.pair_keys(s2.pairs.facet), con.pair_keys(s.pairs.facet))
+    assert np.allclose(np.sort(con2.st[keep]), np.sort(con.st))
+    f1 = con.forces(u, 0 * u, 1e-9)
+    f2 = con2.forces(u2, 0 * u2, 1e-9)
+    assert np.allclose(np.bincount(prev, f2[:, 1], len(s.coords)), f1[:, 1], rtol=1e-12, atol=1e-12 * np.abs(f1).max())
