@@ -480,3 +480,245 @@ def lumped_mass(cells, coords, rho_cell) -> np.ndarray:
     m = np.zeros(len(coords))
     np.add.at(m, cells.reshape(-1), np.repeat(rho_cell * cell_areas(cells, coords) / 3.0, 3))
     return m
+
+
+# =========================================================================== DOLFINx layer
+# The topology above works on global arrays. On a distributed DOLFINx mesh the driver
+# gathers the (small) global cell/node arrays to every rank (allgather: each rank then runs
+# the same deterministic split), builds the new mesh from rank 0's copy with
+# dolfinx.mesh.create_mesh (DOLFINx's partitioner redistributes it), and moves state by
+# global ids: cells by original_cell_index, nodes by geometry.input_global_indices.
+
+
+def _dolfinx():
+    """Import dolfinx after dolfinx_solver (the wheel needs it first)."""
+    import dolfinx_solver  # noqa: F401
+    import dolfinx
+    return dolfinx
+
+
+def _allgather_concat(comm, a: np.ndarray) -> np.ndarray:
+    """Concatenate the arrays of all ranks (rank order) on every rank."""
+    parts = comm.allgather(np.ascontiguousarray(a))
+    return np.concatenate(parts, axis=0) if parts else a
+
+
+@dataclass
+class GlobalMesh:
+    """Replicated global arrays of a distributed P1 mesh in a fixed (rank independent) order."""
+
+    cells: np.ndarray          # (nc, 3) global node ids, row = original cell index
+    coords: np.ndarray         # (nn, 2) m, row = global node id
+    tags: np.ndarray           # (nc,) phase tag per cell
+    input_ids: np.ndarray      # (nn,) the mesh's input node index of each global node id
+
+
+def owned_cell_ids(mesh) -> np.ndarray:
+    """Original (input) index of each owned cell of mesh."""
+    n = mesh.topology.index_map(mesh.topology.dim).size_local
+    return np.asarray(mesh.topology.original_cell_index[:n], dtype=np.int64)
+
+
+def node_ids(mesh, input_ids: np.ndarray | None = None) -> np.ndarray:
+    """Global node id of every local geometry node (owned + ghost).
+
+    input_ids: sorted input indices defining the global numbering (None: the input
+    indices themselves, as for a mesh built by rebuild_mesh).
+    """
+    inp = np.asarray(mesh.geometry.input_global_indices, dtype=np.int64)
+    if input_ids is None:
+        return inp
+    return np.searchsorted(input_ids, inp)
+
+
+def gather_mesh(mesh, cell_tags) -> GlobalMesh:
+    """The global cells/coords/tags of a distributed mesh, on every rank."""
+    comm = mesh.comm
+    tdim = mesh.topology.dim
+    n_own = mesh.topology.index_map(tdim).size_local
+    gdm = mesh.geometry.dofmaps[0][:n_own]
+    inp = np.asarray(mesh.geometry.input_global_indices, dtype=np.int64)
+    x = mesh.geometry.x[:, :2]
+    cid = owned_cell_ids(mesh)
+    tag = np.zeros(len(mesh.topology.original_cell_index), dtype=np.int32)
+    tag[cell_tags.indices] = cell_tags.values
+    all_cid = _allgather_concat(comm, cid)
+    all_cells_inp = _allgather_concat(comm, inp[gdm])
+    all_tags = _allgather_concat(comm, tag[:n_own])
+    all_inp = _allgather_concat(comm, inp)
+    all_x = _allgather_concat(comm, x)
+    input_ids, first = np.unique(all_inp, return_index=True)
+    coords = all_x[first]
+    nc = len(all_cid)
+    cells = np.empty((nc, 3), dtype=np.int64)
+    cells[all_cid] = np.searchsorted(input_ids, all_cells_inp)
+    tags = np.empty(nc, dtype=np.int32)
+    tags[all_cid] = all_tags
+    return GlobalMesh(cells, coords, tags, input_ids)
+
+
+def rebuild_mesh(comm, cells, coords, tags, x0, lengths, like=None, path=None, sha256=None):
+    """A new distributed RVEMesh from global arrays (rank 0's copy is used), same cell order.
+
+    Cell tags come from `tags` through original_cell_index; facet tags 11-14 are the
+    exterior facets on the cell's sides (crack faces inside the cell get none).
+    """
+    dolfinx = _dolfinx()
+    from dolfinx import mesh as dmesh
+    tdim = 2
+    if comm.rank == 0:
+        c = np.asarray(cells, dtype=np.int64)
+        x = np.asarray(coords, dtype=np.float64)[:, :2]
+    else:
+        c = np.zeros((0, 3), dtype=np.int64)
+        x = np.zeros((0, 2), dtype=np.float64)
+    import basix.ufl
+    import ufl
+    # a fresh ufl domain (sharing the old one would confuse forms between the two meshes)
+    domain = ufl.Mesh(basix.ufl.element("Lagrange", "triangle", 1, shape=(2,)))
+    msh = dmesh.create_mesh(comm, c, domain, x)
+    ncl = msh.topology.index_map(tdim).size_local + msh.topology.index_map(tdim).num_ghosts
+    oci = np.asarray(msh.topology.original_cell_index, dtype=np.int64)[:ncl]
+    tags = np.asarray(tags)
+    ct = dmesh.meshtags(msh, tdim, np.arange(ncl, dtype=np.int32), tags[oci].astype(np.int32))
+    ct.name = "phase"
+    msh.topology.create_connectivity(tdim - 1, tdim)
+    x0 = np.asarray(x0, float)
+    L = np.asarray(lengths, float)
+    tol = 1e-9 * float(L.max())
+    fac, val = [], []
+    for tag, (ax, v) in {11: (0, x0[0]), 12: (0, x0[0] + L[0]), 13: (1, x0[1]), 14: (1, x0[1] + L[1])}.items():
+        f = dmesh.locate_entities_boundary(msh, tdim - 1, lambda p, ax=ax, v=v: np.abs(p[ax] - v) < tol)
+        fac.append(f)
+        val.append(np.full(len(f), tag, np.int32))
+    fac, val = np.concatenate(fac), np.concatenate(val)
+    order = np.argsort(fac, kind="stable")
+    ft = dmesh.meshtags(msh, tdim - 1, fac[order].astype(np.int32), val[order])
+    ft.name = "sides"
+    try:
+        from .mesh import RVEMesh
+    except ImportError:                             # pragma: no cover
+        from .periodic import BoxRVE as RVEMesh
+    return RVEMesh(mesh=msh, cell_tags=ct, facet_tags=ft, path=path, sha256=sha256,
+                   x0=tuple(map(float, x0)), lengths=tuple(map(float, L)),
+                   report={"cells": int(comm.allreduce(msh.topology.index_map(tdim).size_local)),
+                           "cracked": True})
+
+
+def dof_node_ids(V, geom_node_ids: np.ndarray) -> np.ndarray:
+    """Global node id of every local node (owned + ghost) of a P1 space V on its mesh."""
+    mesh = V.mesh
+    imap = V.dofmap.index_map
+    n_loc = imap.size_local + imap.num_ghosts
+    out = np.full(n_loc, -1, dtype=np.int64)
+    dl = V.dofmap.list
+    gl = mesh.geometry.dofmaps[0]
+    if dl.shape != gl.shape:
+        raise InputError("function space degree", dl.shape[1], "P1 (same nodes as the geometry)")
+    out[dl.ravel()] = geom_node_ids[gl.ravel()]
+    return out
+
+
+def gather_nodal(comm, values_local: np.ndarray, ids_local: np.ndarray, n_owned: int, n_global: int) -> np.ndarray:
+    """Global (n_global, ...) array from the owned rows of a local nodal array, on every rank."""
+    v = np.asarray(values_local)[:n_owned]
+    ids = _allgather_concat(comm, np.asarray(ids_local)[:n_owned])
+    vals = _allgather_concat(comm, v)
+    out = np.zeros((n_global,) + v.shape[1:], dtype=v.dtype)
+    out[ids] = vals
+    return out
+
+
+def gather_cellwise(comm, values_owned: np.ndarray, cell_ids_owned: np.ndarray, n_global: int) -> np.ndarray:
+    """Global (n_cells, ...) array, row = original cell index, from owned cell values."""
+    v = np.asarray(values_owned)
+    ids = _allgather_concat(comm, np.asarray(cell_ids_owned))
+    vals = _allgather_concat(comm, v)
+    out = np.zeros((n_global,) + v.shape[1:], dtype=v.dtype)
+    out[ids] = vals
+    return out
+
+
+# --------------------------------------------------------------------------- periodicity
+
+
+def class_masters(node_class: np.ndarray, coords: np.ndarray, x0, lengths, tol=None) -> np.ndarray:
+    """Master node per node: in each class, the member off the right/top sides (lowest id).
+
+    This replaces coordinate pairing once copies share coordinates: two copies of a split
+    periodic point are different classes even at the same place.
+    """
+    coords = np.asarray(coords, float)
+    x0 = np.asarray(x0, float)
+    L = np.asarray(lengths, float)
+    if tol is None:
+        tol = 1e-8 * float(L.max())
+    slave_like = (np.abs(coords[:, 0] - x0[0] - L[0]) < tol).astype(int) + \
+                 (np.abs(coords[:, 1] - x0[1] - L[1]) < tol).astype(int)
+    n = len(coords)
+    order = np.lexsort((np.arange(n), slave_like, node_class))
+    cls_sorted = node_class[order]
+    first = np.r_[True, cls_sorted[1:] != cls_sorted[:-1]]
+    master_sorted = order[np.maximum.accumulate(np.where(first, np.arange(n), 0))]
+    master = np.empty(n, dtype=np.int64)
+    master[order] = master_sorted
+    return master
+
+
+def _periodic_base():
+    """rvehom.periodic.PeriodicMap (the elastic engineer's), imported lazily."""
+    from .periodic import PeriodicMap
+    return PeriodicMap
+
+
+def class_periodic_map(V, rve, node_ids_local: np.ndarray, master_global: np.ndarray):
+    """A PeriodicMap-compatible object pairing nodes by class instead of by coordinates.
+
+    Adapter (ours): PeriodicMap pairs by coordinates, which is ambiguous once a split
+    periodic point has two copies at one place. This builds the same attributes (P,
+    master_of, reduced_of, is_slave, n_reduced_*, ...) from master_global (global node
+    id -> master global node id, see class_masters), reusing PeriodicMap's methods.
+    """
+    PeriodicMap = _periodic_base()
+    from mpi4py import MPI
+    pm = PeriodicMap.__new__(PeriodicMap)
+    comm = V.mesh.comm
+    imap = V.dofmap.index_map
+    pm.V, pm.comm = V, comm
+    pm.bs = V.dofmap.index_map_bs
+    n_owned, n_ghost = imap.size_local, imap.num_ghosts
+    n_loc = n_owned + n_ghost
+    glob = imap.local_to_global(np.arange(n_loc, dtype=np.int32)).astype(np.int64)
+    X = V.tabulate_dof_coordinates()[:n_loc, :2]
+    pm.x0, pm.lengths = np.asarray(rve.x0, float), np.asarray(rve.lengths, float)
+    pm.tol = 1e-8 * float(np.max(pm.lengths))
+    ids = np.asarray(node_ids_local[:n_loc], dtype=np.int64)
+    mid = np.asarray(master_global, dtype=np.int64)[ids]
+    slave = mid != ids
+    owned = np.arange(n_loc) < n_owned
+    indep_owned = owned & ~slave
+    n_red_loc = int(indep_owned.sum())
+    start = comm.exscan(n_red_loc) or 0
+    n_red = comm.allreduce(n_red_loc)
+    # reduced index and V-global index of every independent node, by global node id
+    red_ids = _allgather_concat(comm, ids[indep_owned])
+    red_num = _allgather_concat(comm, start + np.arange(n_red_loc, dtype=np.int64))
+    red_glob = _allgather_concat(comm, glob[indep_owned])
+    n_ids = len(master_global)
+    red_of_id = np.full(n_ids, -1, dtype=np.int64)
+    glob_of_id = np.full(n_ids, -1, dtype=np.int64)
+    red_of_id[red_ids] = red_num
+    glob_of_id[red_ids] = red_glob
+    pm.reduced_of = red_of_id[mid]
+    pm.master_of = glob_of_id[mid]
+    if (pm.reduced_of < 0).any():
+        raise RuntimeError("class periodic map: a master node is not an independent node")
+    pm.is_slave = slave
+    pm.max_mismatch = 0.0
+    pm.n_reduced_local = n_red_loc
+    pm.n_reduced_global = int(n_red)
+    pm.reduced_range = (int(start), int(start + n_red_loc))
+    pm.reduced_coordinates = X[indep_owned].copy()
+    pm.n_slaves_global = comm.allreduce(int((slave & owned).sum()), op=MPI.SUM)
+    pm.P = pm._build_P(n_owned, imap.size_global, pm.reduced_of[:n_owned])
+    return pm
