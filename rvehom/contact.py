@@ -91,6 +91,7 @@ class PenaltyContact:
         self.kn = P.penalty_factor * E / np.maximum(h, 1e-300) * w * self.live
         self.kt = P.tangential_ratio * self.kn
         mass = np.asarray(mass, float)
+        self.mass = mass
         mi, mj = mass[self.i], mass[self.j]
         meff = mi * mj / np.maximum(mi + mj, 1e-300)
         self.c = 2.0 * P.damping * np.sqrt(self.kn * meff)
@@ -254,3 +255,108 @@ def transfer_contact(old: PenaltyContact | None, new: PenaltyContact, old_facets
     if u is not None and old.d_prev2 is not None:
         # the centred increment of the pending step: d_prev2 carried by pair
         new.d_prev2[has] = old.d_prev2[idx[has]]
+
+
+# =========================================================================== explicit hook
+
+
+class CrackContact:
+    """`model.add_force` contributor: penalty contact on the opened facets of a FractureHook.
+
+    The pairs are few: every rank computes all of them on the gathered displacements and
+    velocities of the pair nodes (one small allreduce per step) and returns the forces on
+    the nodes it owns, so each pair force is counted once. The local index maps are rebuilt
+    lazily when the model's function space changes (after a Remesh).
+    """
+
+    def __init__(self, hook, params: ContactParams | None = None):
+        self.hook = hook                  # rvehom.fracture.FractureHook (pairs, node ids, E, h)
+        self.params = params or hook.params.contact
+        self._V = None
+        self.pc: PenaltyContact | None = None
+        self._facets = np.zeros(0, np.int64)
+
+    # ------------------------------------------------------------------ maps
+    def _refresh(self, model):
+        """(Re)build the pair-node maps and the PenaltyContact for the model's current V."""
+        if self._V is model.V:
+            return
+        hook = self.hook
+        split = hook.split
+        comm = model.mesh.comm
+        ids = hook.local_node_ids(model)             # global node id of each local V node
+        n_owned = model.V.dofmap.index_map.size_local
+        if split is None or len(split.pairs) == 0:
+            self._V, self.pc = model.V, None
+            self._nodes = np.zeros(0, np.int64)
+            return
+        pairs = split.pairs
+        nodes = np.unique(np.concatenate([pairs.a1, pairs.b1, pairs.a2, pairs.b2]))
+        self._nodes = nodes
+        pos = np.full(len(split.coords), -1, dtype=np.int64)
+        pos[nodes] = np.arange(len(nodes))
+        own = pos[ids[:n_owned]] >= 0
+        self._loc = np.flatnonzero(own)               # local owned rows holding pair nodes
+        self._cmp = pos[ids[:n_owned][own]]           # their compact index
+        mass_loc = np.asarray(model.nodal_mass())[:n_owned]
+        mass = np.zeros(len(nodes))
+        mass[self._cmp] = mass_loc[own]
+        mass = comm.allreduce(mass) if comm.size > 1 else mass
+        from .fracture import FacePairs
+        cp = FacePairs(pos[pairs.a1], pos[pairs.b1], pos[pairs.a2], pos[pairs.b2], pairs.c1, pairs.c2,
+                       pairs.shift, pairs.length, pairs.normal, pairs.facet)
+        new = PenaltyContact(cp, split.coords[nodes], mass, hook.E_cell, hook.h_cell, self.params)
+        u, _ = self._gather(model, model.full_displacement(), model.full_velocity())
+        transfer_contact(self.pc, new, self._facets, pairs.facet, u, self._H(model))
+        self.pc, self._facets, self._V = new, pairs.facet.copy(), model.V
+
+    def _gather(self, model, u, v):
+        """Displacement and velocity (k, 2) of the pair nodes, on every rank."""
+        buf = np.zeros((len(self._nodes), 4))
+        buf[self._cmp, :2] = np.asarray(u)[self._loc]
+        buf[self._cmp, 2:] = np.asarray(v)[self._loc]
+        comm = model.mesh.comm
+        if comm.size > 1:
+            buf = comm.allreduce(buf)
+        return buf[:, :2], buf[:, 2:]
+
+    @staticmethod
+    def _H(model):
+        """Macro displacement gradient E(t) (2x2 symmetric strain), u = E (x - x0) + u~."""
+        e = np.asarray(model.path.strain(model.t), float)
+        return np.array([[e[0], 0.5 * e[2]], [0.5 * e[2], e[1]]])
+
+    @staticmethod
+    def _Hdot(model):
+        """Its rate, 1/s."""
+        e = np.asarray(model.path.strain_rate, float)
+        return np.array([[e[0], 0.5 * e[2]], [0.5 * e[2], e[1]]])
+
+    # ------------------------------------------------------------------ hook API
+    def force(self, model, u, v):
+        """Contact forces on the owned nodes of this rank (n_local_nodes, 2), N/m."""
+        self._refresh(model)
+        f = np.zeros_like(np.asarray(u, float))
+        if self.pc is None:
+            return f
+        ug, vg = self._gather(model, u, v)
+        fc = self.pc.forces(ug, vg, model.dt, self._H(model), self._Hdot(model))
+        f[self._loc] = fc[self._cmp]
+        return f
+
+    def omega2_bound(self, model) -> float:
+        """Upper bound of the largest eigenvalue of M^-1 K_contact, 1/s^2."""
+        self._refresh(model)
+        if self.pc is None:
+            return 0.0
+        return self.pc.omega2_bound(self.pc.mass) / self.pc.damping_dt_factor() ** 2
+
+    def energy(self, model) -> dict:
+        """Contact energies for the output rows, J/m."""
+        pc = self.pc
+        if pc is None:
+            return {"opened_facets": self.hook.n_opened, "contact_stored": 0.0,
+                    "contact_dissipated": 0.0, "contact_closed_pairs": 0, "contact_max_penetration": 0.0}
+        return {"opened_facets": self.hook.n_opened, "contact_stored": pc.stored,
+                "contact_dissipated": pc.dissipated, "contact_closed_pairs": pc.n_closed,
+                "contact_max_penetration": pc.max_penetration}

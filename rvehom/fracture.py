@@ -722,3 +722,296 @@ def class_periodic_map(V, rve, node_ids_local: np.ndarray, master_global: np.nda
     pm.n_slaves_global = comm.allreduce(int((slave & owned).sum()), op=MPI.SUM)
     pm.P = pm._build_P(n_owned, imap.size_global, pm.reduced_of[:n_owned])
     return pm
+
+
+# =========================================================================== explicit hook
+
+
+@dataclass
+class RemeshData:
+    """Same fields as rvehom.explicit.Remesh (used when explicit.py is not importable)."""
+
+    rve: object
+    node_parent: np.ndarray
+    cell_parent: np.ndarray
+    periodic_pairs: object = None
+
+
+@dataclass(frozen=True)
+class FractureParams:
+    """Options of the discrete fracture pass."""
+
+    every: int = 10                 # check for failed cells every k explicit steps
+    residual: float = 1e-3          # a cell has failed when f(kappa) <= residual * f_t
+    continue_cos: float = 0.5       # continuing edge must satisfy |n.d| >= this
+    max_per_event: int = 0          # cap of facets opened per event (0: no cap)
+    output_every: int = 0           # write the crack line mesh every k steps (0: at events only)
+    contact: "object" = None        # rvehom.contact.ContactParams (None: defaults)
+
+    def __post_init__(self):
+        from .errors import check_range
+        check_range("fracture every", self.every, 1, 10 ** 7)
+        check_range("fracture residual", self.residual, 0.0, 1.0, lo_open=True, hi_open=True)
+        check_range("fracture continue_cos", self.continue_cos, 0.0, 1.0)
+        check_range("fracture max_per_event", self.max_per_event, 0, 10 ** 9)
+        check_range("fracture output_every", self.output_every, 0, 10 ** 9)
+        if self.contact is None:
+            from .contact import ContactParams
+            object.__setattr__(self, "contact", ContactParams())
+
+
+class FractureHook:
+    """`model.add_callback` hook: opens failed facets, returns an explicit.Remesh.
+
+    Also owns the contact contributor (`self.contact`, for `model.add_force`), the crack
+    outputs (line mesh series, picture) and the event log with timings.
+    """
+
+    def __init__(self, rve, materials, bc: str = "periodic", params: FractureParams | None = None,
+                 out_dir=None):
+        self.params = params or FractureParams()
+        self.bc = bc
+        self.periodic = bc == "periodic"
+        comm = rve.mesh.comm
+        self.comm = comm
+        self.rve0 = rve
+        self.x0, self.lengths = tuple(rve.x0), tuple(rve.lengths)
+        self.g = gather_mesh(rve.mesh, rve.cell_tags)
+        self.topo = build_topology(self.g.cells, self.g.coords, self.x0,
+                                   self.lengths if self.periodic else None)
+        by_tag = materials.by_tag() if hasattr(materials, "by_tag") else dict(materials)
+        self.E_cell = np.array([by_tag[int(t)].E for t in self.g.tags], dtype=float)
+        self.h_cell = np.sqrt(2.0 * cell_areas(self.g.cells, self.g.coords))
+        self.area = float(cell_areas(self.g.cells, self.g.coords).sum())
+        self.opened = np.zeros(0, dtype=np.int64)
+        self.split: Split | None = None
+        self.cells_cur = self.g.cells
+        self.coords_cur = self.g.coords
+        self.class_cur = self.topo.node_class
+        self.mesh_cur = rve.mesh
+        self.rve_cur = rve
+        self.processed = np.zeros(len(self.g.cells), dtype=bool)
+        self.events: list[dict] = []
+        self.out_dir = out_dir
+        self._series: list[tuple[float, str]] = []
+        from .contact import CrackContact
+        self.contact = CrackContact(self, self.params.contact)
+
+    # ------------------------------------------------------------------ numbering
+    @property
+    def n_opened(self) -> int:
+        """Number of opened facets (a periodic pair counts once)."""
+        return int(len(self.opened))
+
+    def _geom_ids(self, mesh) -> np.ndarray:
+        """Global node id (fracture numbering) of each local geometry node of mesh."""
+        return node_ids(mesh, self.g.input_ids if mesh is self.rve0.mesh else None)
+
+    def local_node_ids(self, model) -> np.ndarray:
+        """Global node id of each local node (owned + ghost) of model.V."""
+        return dof_node_ids(model.V, self._geom_ids(model.V.mesh))
+
+    def _local_cell_ids(self, model) -> np.ndarray:
+        """Original cell index of each row of the model's cell arrays (owned cells)."""
+        oci = np.asarray(model.mesh.topology.original_cell_index, dtype=np.int64)
+        return oci[np.asarray(model.cells)]
+
+    # ------------------------------------------------------------------ callback
+    def __call__(self, model):
+        """Open the facets of newly failed cells; a Remesh, or None when nothing opens."""
+        comm = self.comm
+        failed = np.asarray(model.damage.failed(self.params.residual), dtype=bool)
+        rows = self._local_cell_ids(model)
+        new = failed & ~self.processed[rows]
+        if comm.allreduce(int(new.sum())) == 0:
+            self._maybe_output(model)
+            return None
+        t0 = _time()
+        model.damage.update_angles(model.eps.T)
+        ang = np.asarray(model.damage.state.angle)[new]
+        cid = _allgather_concat(comm, rows[new])
+        ang = _allgather_concat(comm, ang)
+        o = np.argsort(cid, kind="stable")
+        cid, ang = cid[o], ang[o]
+        ang = np.where(np.isfinite(ang), ang, 0.0)
+        self.processed[cid] = True
+        d = np.c_[np.cos(ang), np.sin(ang)]
+        f = choose_facets(self.topo, cid, d, self.opened, self.params.continue_cos)
+        f = f[f >= 0]
+        if self.params.max_per_event:
+            f = f[: self.params.max_per_event]
+        f = np.setdiff1d(canonical_opened(self.topo, f), self.opened)
+        if len(f) == 0:
+            self._maybe_output(model)
+            return None
+        opened = np.union1d(self.opened, f)
+        split = duplicate_nodes(self.topo, opened)
+        t1 = _time()
+        new_rve = rebuild_mesh(comm, split.cells, split.coords, self.g.tags, self.x0, self.lengths,
+                               path=getattr(self.rve0, "path", None), sha256=getattr(self.rve0, "sha256", None))
+        t2 = _time()
+        remesh = self._remesh(model, split, new_rve)
+        t3 = _time()
+        self.events.append({"t": float(model.t), "step": int(model.nstep), "new_facets": int(len(f)),
+                            "opened_facets": int(len(opened)), "new_nodes": int(split.n_new_nodes),
+                            "nodes": int(len(split.coords)), "time_topology": t1 - t0,
+                            "time_create_mesh": t2 - t1, "time_maps": t3 - t2})
+        self.opened, self.split = opened, split
+        self.cells_cur, self.coords_cur, self.class_cur = split.cells, split.coords, split.node_class
+        self.mesh_cur, self.rve_cur = new_rve.mesh, new_rve
+        if hasattr(model, "request_dt_update"):
+            model.request_dt_update()
+        return remesh
+
+    def _remesh(self, model, split: Split, new_rve):
+        """The explicit.Remesh for the new mesh: node and cell parents, periodic factory."""
+        dolfinx = _dolfinx()
+        comm = self.comm
+        try:
+            from .explicit import Remesh
+        except ImportError:                       # explicit.py absent: same fields, ours
+            Remesh = RemeshData
+        # old numbering: fracture id -> old V global node index
+        Vold = model.V
+        imap = Vold.dofmap.index_map
+        n_own = imap.size_local
+        ids_old = self.local_node_ids(model)
+        glob_old = imap.local_to_global(np.arange(n_own, dtype=np.int32)).astype(np.int64)
+        id2glob = np.full(len(self.coords_cur), -1, dtype=np.int64)
+        id2glob[_allgather_concat(comm, ids_old[:n_own])] = _allgather_concat(comm, glob_old)
+        # new fracture id -> previous fracture id (the groups only ever refine)
+        prev = np.empty(len(split.coords), dtype=np.int64)
+        prev[split.cells.ravel()] = self.cells_cur.ravel()
+        Vnew = dolfinx.fem.functionspace(new_rve.mesh, ("Lagrange", 1, (2,)))
+        ids_new = dof_node_ids(Vnew, node_ids(new_rve.mesh))
+        node_parent = id2glob[prev[ids_new]]
+        # cells: original index -> old global cell index
+        tdim = model.mesh.topology.dim
+        cim = model.mesh.topology.index_map(tdim)
+        nco = cim.size_local
+        oci_old = np.asarray(model.mesh.topology.original_cell_index, dtype=np.int64)[:nco]
+        o2g = np.full(len(split.cells), -1, dtype=np.int64)
+        o2g[_allgather_concat(comm, oci_old)] = _allgather_concat(
+            comm, cim.local_range[0] + np.arange(nco, dtype=np.int64))
+        ncn = new_rve.mesh.topology.index_map(tdim).size_local
+        cell_parent = o2g[np.asarray(new_rve.mesh.topology.original_cell_index, dtype=np.int64)[:ncn]]
+        factory = None
+        if self.periodic:
+            master = class_masters(split.node_class, split.coords, self.x0, self.lengths)
+
+            def factory(V, rve, master=master):
+                return class_periodic_map(V, rve, dof_node_ids(V, node_ids(rve.mesh)), master)
+        return Remesh(rve=new_rve, node_parent=node_parent, cell_parent=cell_parent,
+                      periodic_pairs=factory)
+
+    # ------------------------------------------------------------------ outputs
+    def global_displacement(self, model) -> np.ndarray:
+        """Total displacement (n_nodes, 2) in the fracture numbering, on every rank, m."""
+        ids = self.local_node_ids(model)
+        n_own = model.V.dofmap.index_map.size_local
+        return gather_nodal(self.comm, np.asarray(model.full_displacement()), ids, n_own,
+                            len(self.coords_cur))
+
+    def global_cell_values(self, model, values) -> np.ndarray:
+        """Per-cell values of the model's rows, gathered by original cell index."""
+        return gather_cellwise(self.comm, np.asarray(values), self._local_cell_ids(model),
+                               len(self.g.cells))
+
+    def crack_segments(self, u=None) -> np.ndarray:
+        """(k, 2, 2) current end points of the opened facets (side 1), m."""
+        if self.split is None or len(self.split.pairs) == 0:
+            return np.zeros((0, 2, 2))
+        p = self.split.pairs
+        X = self.coords_cur if u is None else self.coords_cur + u
+        return np.stack([X[p.a1], X[p.b1]], axis=1)
+
+    def _maybe_output(self, model, force=False):
+        """Write the crack line mesh when an output step (or an event) is due."""
+        k = self.params.output_every
+        if self.out_dir is None or not (force or (k and model.nstep % k == 0)):
+            return
+        self.write_cracks(model)
+
+    def write_cracks(self, model, path=None) -> str | None:
+        """Opened facets as a VTK line mesh (meshio .vtu) + a .pvd time series; rank 0 writes."""
+        import os
+        u = self.global_displacement(model)
+        seg = self.crack_segments(u)
+        if self.comm.rank != 0:
+            return None
+        import meshio
+        d = self.out_dir or "."
+        os.makedirs(d, exist_ok=True)
+        name = path or os.path.join(d, f"cracks_{len(self._series):04d}.vtu")
+        pts = np.zeros((2 * len(seg), 3))
+        pts[:, :2] = seg.reshape(-1, 2)
+        lines = np.arange(2 * len(seg)).reshape(-1, 2)
+        meshio.write(name, meshio.Mesh(pts, [("line", lines)] if len(seg) else [("line", np.zeros((0, 2), int))]))
+        self._series.append((float(model.t), os.path.basename(name)))
+        pvd = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1">', "<Collection>"]
+        pvd += [f'<DataSet timestep="{t:.9g}" file="{f}"/>' for t, f in self._series]
+        pvd += ["</Collection>", "</VTKFile>"]
+        from .provenance import atomic_write_text
+        atomic_write_text(os.path.join(d, "cracks.pvd"), "\n".join(pvd) + "\n")
+        return name
+
+    def picture(self, model, path, scale: float | None = None, title: str | None = None) -> str | None:
+        """Off-screen PNG of the deformed cracked cell over its damage field (paper Fig 4)."""
+        u = self.global_displacement(model)
+        omega = self.global_cell_values(model, model.damage.state.omega)
+        if self.comm.rank != 0:
+            return None
+        return render_crack_picture(path, self.cells_cur, self.coords_cur, u, omega,
+                                    self.crack_nodes(), scale=scale, title=title)
+
+    def crack_nodes(self) -> np.ndarray:
+        """(k, 2, 2) node ids [[a1, b1], [a2, b2]] of both faces of each opened facet."""
+        if self.split is None or len(self.split.pairs) == 0:
+            return np.zeros((0, 2, 2), dtype=np.int64)
+        p = self.split.pairs
+        return np.stack([np.c_[p.a1, p.b1], np.c_[p.a2, p.b2]], axis=1)
+
+    def summary(self) -> dict:
+        """Counts and timings for the result JSON."""
+        ev = self.events
+        return {"opened_facets": self.n_opened, "events": len(ev),
+                "nodes_added": int(len(self.coords_cur) - len(self.g.coords)),
+                "time_topology": float(sum(e["time_topology"] for e in ev)),
+                "time_create_mesh": float(sum(e["time_create_mesh"] for e in ev)),
+                "time_maps": float(sum(e["time_maps"] for e in ev)),
+                "event_log": ev, "params": {k: (v if not hasattr(v, "__dataclass_fields__") else
+                                                 dict(v.__dict__)) for k, v in self.params.__dict__.items()}}
+
+
+def _time() -> float:
+    """Wall clock, s."""
+    import time
+    return time.perf_counter()
+
+
+def render_crack_picture(path, cells, coords, u, omega, crack_nodes, scale=None, title=None) -> str:
+    """pyvista off-screen PNG: deformed mesh (u x scale) coloured by damage, crack faces in black."""
+    import pyvista as pv
+    pv.OFF_SCREEN = True
+    L = float(np.ptp(coords, axis=0).max())
+    umax = float(np.abs(u).max()) if len(u) else 0.0
+    if scale is None:
+        scale = 0.05 * L / umax if umax > 0 else 1.0
+    pts = np.zeros((len(coords), 3))
+    pts[:, :2] = coords + scale * u
+    grid = pv.UnstructuredGrid(np.c_[np.full(len(cells), 3), cells].ravel(),
+                               np.full(len(cells), pv.CellType.TRIANGLE, dtype=np.uint8), pts)
+    grid.cell_data["damage"] = np.asarray(omega, float)
+    pl = pv.Plotter(off_screen=True, window_size=(900, 900))
+    pl.add_mesh(grid, scalars="damage", cmap="viridis", clim=(0.0, 1.0), show_edges=False,
+                scalar_bar_args={"title": "damage omega"})
+    cn = np.asarray(crack_nodes).reshape(-1, 2)
+    if len(cn):
+        lines = pv.PolyData(pts[cn.ravel()])
+        lines.lines = np.c_[np.full(len(cn), 2), np.arange(2 * len(cn)).reshape(-1, 2)].ravel()
+        pl.add_mesh(lines, color="black", line_width=2)
+    pl.add_text(title or f"deformed x{scale:.3g}; damage; crack faces black", font_size=10)
+    pl.view_xy()
+    pl.screenshot(str(path))
+    pl.close()
+    return str(path)

@@ -155,3 +155,22 @@ def test_random_mesh_invariants():
     # idempotent: splitting the same set again from the original gives the same mesh
     s2 = duplicate_nodes(topo, opened[::-1])
     assert np.array_equal(s2.cells, s.cells) and np.array_equal(s2.parent, s.parent)
+
+
+def _synthetic(mpi, n, tmp_path):
+    import json
+    out = tmp_path / f"syn{n}.json"
+    mpi(n, ["tests/mpi_fracture.py", "synthetic", str(out)])
+    return json.loads(out.read_text())
+
+
+def test_same_facets_and_maps_on_1_and_2_ranks(mpi, tmp_path):
+    """Gather -> choose -> split -> create_mesh -> Remesh maps: rank independent and exact."""
+    r1, r2 = _synthetic(mpi, 1, tmp_path), _synthetic(mpi, 2, tmp_path)
+    assert r1["opened"] > 5 and r1["segments"] == r2["segments"]
+    for r in (r1, r2):
+        assert r["node_parent_max_dist"] < 1e-15      # every new node copies a node at its place
+        assert r["cells"] == 128 and r["cell_parent_ok"]
+        assert abs(r["area"] - 0.0204 ** 2) < 1e-15
+        assert r["n_reduced"] == 64 + r["new_nodes"] - 1 or r["n_reduced"] > 64
+    assert r1["new_nodes"] == r2["new_nodes"] and r1["n_reduced"] == r2["n_reduced"]
