@@ -541,7 +541,8 @@ def gather_mesh(mesh, cell_tags) -> GlobalMesh:
     x = mesh.geometry.x[:, :2]
     cid = owned_cell_ids(mesh)
     tag = np.zeros(len(mesh.topology.original_cell_index), dtype=np.int32)
-    tag[cell_tags.indices] = cell_tags.values
+    if cell_tags is not None:
+        tag[cell_tags.indices] = cell_tags.values
     all_cid = _allgather_concat(comm, cid)
     all_cells_inp = _allgather_concat(comm, inp[gdm])
     all_tags = _allgather_concat(comm, tag[:n_own])
@@ -1015,3 +1016,87 @@ def render_crack_picture(path, cells, coords, u, omega, crack_nodes, scale=None,
     pl.screenshot(str(path))
     pl.close()
     return str(path)
+
+
+# =========================================================================== command line
+
+
+def add_fracture_arguments(parser) -> None:
+    """Add --fracture, --picture and the fracture/contact options to `rvehom strength`."""
+    g = parser.add_argument_group("discrete fracture and contact (off unless --fracture)")
+    g.add_argument("--fracture", action="store_true",
+                   help="open failed facets (node duplication) and add penalty contact on them")
+    g.add_argument("--picture", metavar="PNG", default=None,
+                   help="write an off-screen picture of the deformed cracked cell over its damage")
+    g.add_argument("--fracture-every", type=int, default=10, metavar="STEPS",
+                   help="look for failed cells every k steps (default 10)")
+    g.add_argument("--fracture-residual", type=float, default=1e-3, metavar="-",
+                   help="a cell has failed when its residual strength is below this share of f_t")
+    g.add_argument("--crack-dir", metavar="DIR", default=None,
+                   help="write the opened facets as VTK line meshes (cracks_*.vtu + cracks.pvd)")
+    g.add_argument("--crack-output-every", type=int, default=0, metavar="STEPS",
+                   help="also write the crack line mesh every k steps (0: at insertion events)")
+    g.add_argument("--contact-penalty", type=float, default=2.0, metavar="-",
+                   help="normal penalty factor: p = factor * E / h (default 2)")
+    g.add_argument("--contact-friction", type=float, default=0.3, metavar="-",
+                   help="Coulomb friction coefficient (default 0.3)")
+    g.add_argument("--contact-tangential", type=float, default=0.5, metavar="-",
+                   help="tangential / normal penalty ratio (default 0.5)")
+    g.add_argument("--contact-damping", type=float, default=0.1, metavar="-",
+                   help="contact damping, fraction of critical per pair (default 0.1)")
+
+
+def fracture_params_from_args(args) -> FractureParams:
+    """FractureParams (with ContactParams) from parsed add_fracture_arguments options."""
+    from .contact import ContactParams
+    cp = ContactParams(penalty_factor=args.contact_penalty, friction=args.contact_friction,
+                       tangential_ratio=args.contact_tangential, damping=args.contact_damping)
+    return FractureParams(every=args.fracture_every, residual=args.fracture_residual,
+                          output_every=args.crack_output_every, contact=cp)
+
+
+def make_fracture_hook(args, model, rve, materials) -> FractureHook | None:
+    """Attach the fracture callback and the contact force to an ExplicitRVE; None if off.
+
+    Call before model.run(...); afterwards `finish_fracture(hook, model, args, result)`.
+    """
+    if not getattr(args, "fracture", False):
+        return None
+    p = fracture_params_from_args(args)
+    bc = getattr(args, "bc", "periodic") or "periodic"
+    hook = FractureHook(rve, materials, bc, p, out_dir=getattr(args, "crack_dir", None))
+    model.add_callback(hook, every=p.every)
+    model.add_force(hook.contact)
+    return hook
+
+
+def finish_fracture(hook: FractureHook | None, model, args, result: dict | None = None) -> dict:
+    """After the run: picture, last crack line mesh; returns the JSON block `fracture`."""
+    if hook is None:
+        if getattr(args, "picture", None):
+            damage_picture(model, args.picture)
+        return {}
+    if hook.out_dir is not None:
+        hook.write_cracks(model)
+    if getattr(args, "picture", None):
+        hook.picture(model, args.picture)
+    out = hook.summary()
+    out["contact"] = hook.contact.energy(model)
+    if result is not None:
+        result["fracture"] = out
+    return out
+
+
+def damage_picture(model, path) -> str | None:
+    """Picture of the deformed (uncracked) cell over its damage, for runs without --fracture."""
+    mesh = model.mesh
+    g = gather_mesh(mesh, None)
+    comm = mesh.comm
+    ids = dof_node_ids(model.V, np.searchsorted(g.input_ids, np.asarray(mesh.geometry.input_global_indices)))
+    n_own = model.V.dofmap.index_map.size_local
+    u = gather_nodal(comm, np.asarray(model.full_displacement()), ids, n_own, len(g.coords))
+    oci = np.asarray(mesh.topology.original_cell_index, dtype=np.int64)[np.asarray(model.cells)]
+    omega = gather_cellwise(comm, np.asarray(model.damage.state.omega), oci, len(g.cells))
+    if comm.rank != 0:
+        return None
+    return render_crack_picture(path, g.cells, g.coords, u, omega, np.zeros((0, 2, 2), int))

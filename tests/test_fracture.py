@@ -172,5 +172,7 @@ def test_same_facets_and_maps_on_1_and_2_ranks(mpi, tmp_path):
         assert r["node_parent_max_dist"] < 1e-15      # every new node copies a node at its place
         assert r["cells"] == 128 and r["cell_parent_ok"]
         assert abs(r["area"] - 0.0204 ** 2) < 1e-15
-        assert r["n_reduced"] == 64 + r["new_nodes"] - 1 or r["n_reduced"] > 64
+        # the crack ends inside (tip) and at x = 0 (its fan closes through x = 1): no boundary
+        # copies, so every new node is a new periodic point
+        assert r["n_reduced"] == 64 + r["new_nodes"]
     assert r1["new_nodes"] == r2["new_nodes"] and r1["n_reduced"] == r2["n_reduced"]
