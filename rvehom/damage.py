@@ -149,6 +149,7 @@ class RotatingCrack:
         self.ef = np.where(b, 2.0 * Gh / ftb, np.inf)                      # linear: zero-stress strain
         self.es = np.where(b, Gh / ftb - 0.5 * np.where(b, self.e0, 0.0), np.inf)  # exponential scale
         self.Gh = Gh
+        self._sync_cache()
         if warn and self.n_snapback:
             warnings.warn(
                 f"crack band: {self.n_snapback} cell(s) wider than h_max = 2 M G_f / f_t^2 "
@@ -156,6 +157,23 @@ class RotatingCrack:
                 f"their strength is reduced to f_t,eff = sqrt(2 M G_f / (h (1+{self.snap_margin}))) "
                 f"(min {np.min(ft[snap]) / 1e6:.1f} MPa) so that G_f is still dissipated; refine the "
                 f"mesh to avoid this", stacklevel=3)
+
+    def _sync_cache(self) -> None:
+        """Hot-path caches from the state: stress threshold M max(kappa, e0), damaged cells."""
+        st = self.state
+        self._thr = self.M * np.maximum(st.kappa, self.e0)
+        self._dam = np.flatnonzero(st.omega > 0)
+
+    def set_strength(self, f_t, warn: bool = True) -> None:
+        """Replace the nominal tensile strength per cell (Pa; inf = elastic) before loading."""
+        ft = np.broadcast_to(np.asarray(f_t, dtype=float), self.M.shape).copy()
+        ft[~np.isfinite(ft)] = np.inf
+        if np.any(self.state.kappa > 0):
+            raise InputError("set_strength", "called on a loaded state", "a virgin state")
+        self.brittle = np.isfinite(ft) & (self.G_f > 0)
+        ft[~self.brittle] = np.inf
+        self.f_t_nominal = ft.copy()
+        self._set_strength(ft, warn)
 
     def info(self) -> dict:
         """Summary for result files: law, snap-back count and limits."""
@@ -232,33 +250,61 @@ class RotatingCrack:
         e2p = np.maximum((self.M * smin - self.lam * s1) / (self.M ** 2 - self.lam ** 2), 0.0)
         return s, s1, c2, sn2, s1p, e2p
 
+    def _sub(self, s, idx):
+        """cos 2phi, sin 2phi, <s1>, <e2> of effective stresses s (n,3) on cells idx."""
+        t = s[idx]
+        s1, c2, sn2 = principal(t)
+        s1p = np.maximum(s1, 0.0)
+        M, lam = self.M[idx], self.lam[idx]
+        smin = t[:, 0] + t[:, 1] - s1
+        e2p = np.maximum((M * smin - lam * s1) / (M * M - lam * lam), 0.0)
+        return c2, sn2, s1p, e2p
+
     def stress(self, eps: np.ndarray, update: bool = True, out: np.ndarray | None = None) -> np.ndarray:
-        """Stress (n,3) Pa for strains eps (n,3); update=True advances kappa/omega (irreversible)."""
+        """Stress (n,3) Pa for strains eps (n,3); update=True advances kappa/omega (irreversible).
+
+        Fast path for explicit steps: pass eps and out as transposed views of (3, n)
+        component-major buffers so that each column is contiguous. kappa stays 0 until
+        the cell first reaches e0 (initiation).
+        """
         st = self.state
-        s, s1, c2, sn2, s1p, e2p = self._split(eps)
+        sig = np.empty_like(eps) if out is None else out
+        e11, e22, g = eps[:, 0], eps[:, 1], eps[:, 2]
+        s11, s22, s12 = sig[:, 0], sig[:, 1], sig[:, 2]
+        np.multiply(self.M, e11, out=s11)
+        s11 += self.lam * e22
+        np.multiply(self.lam, e11, out=s22)
+        s22 += self.M * e22
+        np.multiply(self.mu, g, out=s12)
         if update:
-            e = s1p / self.M
-            grow = e > st.kappa
-            if np.any(grow):
+            r = s11 - s22
+            r *= 0.5
+            r *= r
+            r += s12 * s12
+            np.sqrt(r, out=r)
+            s1 = s11 + s22
+            s1 *= 0.5
+            s1 += r
+            grow = s1 > self._thr
+            if grow.any():
                 i = np.flatnonzero(grow)
-                st.kappa[i] = e[i]
-                new = np.maximum(st.omega[i], self.omega_of(e[i], i))
-                first = (new > 0) & (st.omega[i] == 0)
-                st.d2[i] += 0.5 * self.Mt[i] * e2p[i] ** 2 * (new - st.omega[i])
+                c2, sn2, s1p, e2p = self._sub(sig, i)
+                e = s1p / self.M[i]
+                st.kappa[i] = e
+                self._thr[i] = s1p
+                new = np.maximum(st.omega[i], self.omega_of(e, i))
+                first = st.omega[i] == 0
+                st.d2[i] += 0.5 * self.Mt[i] * e2p ** 2 * (new - st.omega[i])
                 st.omega[i] = new
-                if np.any(first):
-                    j = i[first]
-                    st.angle0[j] = 0.5 * np.arctan2(sn2[j], c2[j])
-        if out is not None:
-            out[...] = s
-            s = out
-        sig = s
-        dam = np.flatnonzero(st.omega > 0)
+                if first.any():
+                    st.angle0[i[first]] = 0.5 * np.arctan2(sn2[first], c2[first])
+                    self._dam = np.union1d(self._dam, i[first])
+        dam = self._dam
         if dam.size:
+            c, sn, s1p, e2p = self._sub(sig, dam)
             lam, mu, om = self.lam[dam], self.mu[dam], st.omega[dam]
-            a = om * s1p[dam] / self.M[dam]
-            b = 0.5 * om * self.Mt[dam] * e2p[dam]
-            c, sn = c2[dam], sn2[dam]
+            a = om * s1p / self.M[dam]
+            b = 0.5 * om * self.Mt[dam] * e2p
             sig[dam, 0] -= a * (lam + mu * (1.0 + c)) + b * (1.0 - c)
             sig[dam, 1] -= a * (lam + mu * (1.0 - c)) + b * (1.0 + c)
             sig[dam, 2] -= (a * mu - b) * sn
@@ -308,6 +354,12 @@ class RotatingCrack:
             setattr(self, name, np.asarray(getattr(self, name))[idx].copy())
         self.n_snapback = int(self.snapback.sum())
         self.state = self.state.take(idx)
+        self._sync_cache()
+
+    def set_state(self, state: DamageState) -> None:
+        """Install a (transferred or restored) per-cell state."""
+        self.state = state
+        self._sync_cache()
 
 
 def band_width(area: np.ndarray) -> np.ndarray:

@@ -1,0 +1,141 @@
+"""Volume averages, stress-strain curves, energy balance and peak detection. SI units.
+
+The averages themselves are computed by the explicit model (rvehom.explicit.ExplicitRVE:
+<sig> = sum(area sig)/V, <eps> likewise; reaction-based stress R/b for the simplified kind).
+This module holds what works on the resulting rows: the CSV writer (flushed row by row
+so a blow-up keeps the history), the reader, the energy balance error, the peak (the
+specimen's strength, section 5.2) and `plot_curve(csv_path, png_path)`.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+#: the curve CSV columns, in order
+CSV_COLUMNS = ("t", "eps11", "eps22", "eps12", "sig11", "sig22", "sig12", "kinetic", "elastic",
+               "dissipated", "damping", "external", "damaged_cells")
+
+
+def volume_average(values: np.ndarray, area: np.ndarray, comm=None) -> np.ndarray:
+    """Area-weighted average of per-cell values (3, n) or (n,) over all ranks."""
+    v = np.asarray(values, float)
+    loc = np.append(v @ area if v.ndim == 2 else np.dot(v, area), float(np.sum(area)))
+    g = comm.allreduce(loc) if comm is not None and comm.size > 1 else loc
+    return g[:-1] / g[-1]
+
+
+def energy_balance_error(row: dict) -> float:
+    """|external - (kinetic + elastic + dissipated + damping + contact)| / max(external, total)."""
+    tot = sum(float(row.get(k, 0.0)) for k in ("kinetic", "elastic", "dissipated", "damping", "contact"))
+    ext = float(row["external"])
+    return abs(ext - tot) / max(abs(ext), tot, 1e-300)
+
+
+def loading_measure(rows, direction) -> np.ndarray:
+    """Stress projected on the strain direction, sig11 d1 + sig22 d2 + sig12 d3 (Pa) per row."""
+    d = np.asarray(direction, float)
+    n = np.linalg.norm(d[:2]) or 1.0
+    return np.array([(r["sig11"] * d[0] + r["sig22"] * d[1] + r["sig12"] * d[2]) / n for r in rows])
+
+
+def find_peak(rows, direction) -> dict | None:
+    """The row of largest stress along the loading direction (the strength, section 5.2)."""
+    if not rows:
+        return None
+    s = loading_measure(rows, direction)
+    i = int(np.argmax(s))
+    r = rows[i]
+    out = {k: float(r[k]) for k in ("sig11", "sig22", "sig12", "eps11", "eps22", "eps12", "t")}
+    out["index"] = i
+    out["measure"] = float(s[i])
+    out["post_peak_drop"] = float(1.0 - s[-1] / s[i]) if s[i] > 0 else 0.0
+    return out
+
+
+def max_energy_error(rows, until_t: float | None = None) -> float:
+    """Largest energy balance error over rows (up to time until_t)."""
+    errs = [energy_balance_error(r) for r in rows if until_t is None or r["t"] <= until_t + 1e-300]
+    return float(max(errs)) if errs else 0.0
+
+
+class CurveWriter:
+    """CSV writer of the curve, one flushed row per output step (rank 0 writes)."""
+
+    def __init__(self, path, comm=None, append: bool = False):
+        self.enabled = comm is None or comm.rank == 0
+        self.path = Path(path)
+        self._f = None
+        if self.enabled:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            new = not (append and self.path.exists())
+            self._f = open(self.path, "w" if new else "a", newline="")
+            self._w = csv.writer(self._f)
+            if new:
+                self._w.writerow(CSV_COLUMNS)
+                self._f.flush()
+
+    def write(self, row: dict) -> None:
+        """Append one row (the CSV columns) and flush."""
+        if self._f is None:
+            return
+        self._w.writerow([repr(float(row[k])) if k != "damaged_cells" else int(row[k]) for k in CSV_COLUMNS])
+        self._f.flush()
+
+    def close(self) -> None:
+        """Close the file."""
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+
+def read_curve(path) -> dict[str, np.ndarray]:
+    """Read a curve CSV into column arrays."""
+    with open(path, newline="") as f:
+        r = csv.reader(f)
+        head = next(r)
+        data = [list(map(float, row)) for row in r if row]
+    a = np.array(data).reshape(-1, len(head))
+    return {h: a[:, i] for i, h in enumerate(head)}
+
+
+def plot_curve(csv_path, png_path, title: str | None = None) -> Path:
+    """Stress-strain curve (and energies) of a curve CSV as a PNG (matplotlib Agg)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    c = read_curve(csv_path)
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    e = np.hypot(c["eps11"], c["eps22"])
+    for k, lab in (("sig11", r"$\sigma_{11}$"), ("sig22", r"$\sigma_{22}$"), ("sig12", r"$\sigma_{12}$")):
+        if np.any(c[k] != 0):
+            ax.plot(e * 1e3, c[k] / 1e6, label=lab)
+    ax.set_xlabel(r"macro strain magnitude $|\bar\varepsilon|$ (1e-3)")
+    ax.set_ylabel("average stress (MPa)")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    for k in ("external", "kinetic", "elastic", "dissipated", "damping"):
+        if np.any(c[k] != 0):
+            ax2.plot(c["t"] * 1e6, c[k], label=k)
+    ax2.set_xlabel(r"t ($\mu$s)")
+    ax2.set_ylabel("energy (J/m)")
+    ax2.grid(True, alpha=0.3)
+    ax2.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    png_path = Path(png_path)
+    png_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = png_path.with_name(f".{png_path.name}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(png_path)
+    return png_path
+
+
+def isfinite_rows(rows) -> bool:
+    """True if every value of every row is finite."""
+    return all(math.isfinite(float(v)) for r in rows for v in r.values())
