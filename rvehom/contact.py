@@ -237,9 +237,10 @@ def transfer_contact(old: PenaltyContact | None, new: PenaltyContact, old_facets
     current displacement on the new numbering (H the macro displacement gradient if u is total).
     """
     if u is not None:
+        # new pairs start from the current configuration (their copies coincide: no force)
         u = np.asarray(u, float).reshape(-1, 2)
         new.d_prev = u[new.j] - u[new.i]
-        new.d_prev2 = None if old.d_prev2 is None else new.d_prev.copy()
+        new.d_prev2 = new.d_prev.copy()
         new.gt_prev = new.gaps(u, H)[1]
     if old is None:
         return
@@ -252,9 +253,11 @@ def transfer_contact(old: PenaltyContact | None, new: PenaltyContact, old_facets
     new.st[has] = old.st[idx[has]]
     new.F[has] = old.F[idx[has]]
     new.Fd[has] = old.Fd[idx[has]]
-    if u is not None and old.d_prev2 is not None:
-        # the centred increment of the pending step: d_prev2 carried by pair
-        new.d_prev2[has] = old.d_prev2[idx[has]]
+    # matched pairs keep their pending centred-increment account (d_n, d_{n-1}, F_n)
+    for name in ("d_prev", "d_prev2", "gt_prev"):
+        a_old, a_new = getattr(old, name), getattr(new, name)
+        if a_old is not None and a_new is not None:
+            a_new[has] = a_old[idx[has]]
 
 
 # =========================================================================== explicit hook

@@ -228,51 +228,108 @@ def edge_normals(cells, coords) -> np.ndarray:
 
 
 def choose_facets(topo: Topology, failed_cells, directions, opened=None,
-                  continue_cos: float = 0.5) -> np.ndarray:
+                  continue_cos: float = 0.8, shadow_cos: float = 0.9,
+                  return_shadowed: bool = False):
     """Facet to open per failed cell (-1: none), given major principal directions (k, 2).
 
-    Score of an edge = |n . d|. Among the edges that continue an existing crack (share a
-    node with an opened facet) and are aligned within acos(continue_cos), the best one is
-    taken; otherwise the best aligned edge. Boundary edges without a periodic image and
-    already opened edges are never chosen. Cells are processed in index order, each seeing
-    the cracks opened before it (deterministic, rank independent).
+    Score of an edge = |n . d| (n its normal, d the crack-opening direction). The batch
+    grows cracks front by front, deterministically (no dependence on rank or cell order):
+    1. extension first: among the remaining cells, the edges that share a node (periodic
+       class) with an opened facet and score >= continue_cos; the best one (ties: lowest
+       cell index) opens, and the search repeats, so a crack runs through a failed band;
+    2. when nothing extends, a new crack starts at the best-scoring remaining cell that is
+       not *shadowed*: a cell is shadowed when an opened facet aligned with its direction
+       (|n_f . d| >= shadow_cos) already touches it (one crack per crack band, not one per
+       failed cell).
+    Boundary edges without a periodic image and opened edges are never chosen. Shadowed
+    cells get -1 (with return_shadowed, their mask is returned too: they may extend a crack
+    at a later event).
     """
     failed_cells = np.asarray(failed_cells, dtype=np.int64)
     d = np.asarray(directions, dtype=float).reshape(-1, 2)
     if len(d) != len(failed_cells):
         raise InputError("directions length", len(d), f"{len(failed_cells)} (one per failed cell)")
-    if len(failed_cells) == 0:
-        return np.zeros(0, dtype=np.int64)
-    order = np.argsort(failed_cells, kind="stable")
+    k = len(failed_cells)
+    out = np.full(k, -1, dtype=np.int64)
+    shadowed = np.zeros(k, dtype=bool)
+    if k == 0:
+        return (out, shadowed) if return_shadowed else out
     n = edge_normals(topo.cells[failed_cells], topo.coords)
     dn = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
     score = np.abs(np.einsum("ckj,cj->ck", n, dn))          # (k, 3)
-    cf = topo.cell_facets[failed_cells]
+    cf = topo.cell_facets[failed_cells]                      # (k, 3)
     openable = (topo.facet_cells[cf, 1] >= 0) | (topo.partner[cf] >= 0)
     score[~openable] = -1.0
     is_open = np.zeros(topo.n_facets, dtype=bool)
     if opened is not None and len(opened):
         is_open[np.asarray(opened, dtype=np.int64)] = True
         is_open[topo.partner[is_open & (topo.partner >= 0)]] = True
-    crack_node = np.zeros(len(topo.coords), dtype=bool)
-    crack_node[topo.facets[is_open].reshape(-1)] = True
-    crack_class = np.zeros(len(topo.coords), dtype=bool)
-    crack_class[topo.node_class[crack_node]] = True
-    out = np.full(len(failed_cells), -1, dtype=np.int64)
-    for i in order:                                # few cells per insertion event
-        s = score[i].copy()
-        s[is_open[cf[i]]] = -1.0
-        if s.max() < 0:
-            continue
-        cont = crack_class[topo.node_class[topo.facets[cf[i]]]].any(axis=1) & (s >= continue_cos)
-        k = int(np.argmax(np.where(cont, s, -1.0))) if cont.any() else int(np.argmax(s))
-        f = cf[i, k]
+    cls = topo.node_class
+    nn = len(topo.coords)
+    crack_class = np.zeros(nn, dtype=bool)
+    crack_class[cls[topo.facets[is_open].reshape(-1)]] = True
+    # unit normals of the opened facets, by node class (for the shadow test)
+    X = topo.coords
+
+    def facet_normal(f):
+        t = X[topo.facets[f, 1]] - X[topo.facets[f, 0]]
+        return np.array([t[1], -t[0]]) / np.linalg.norm(t)
+
+    class_normals: dict[int, list] = {}
+    for f in np.flatnonzero(is_open):
+        nf = facet_normal(f)
+        for c in cls[topo.facets[f]]:
+            class_normals.setdefault(int(c), []).append(nf)
+    edge_cls = cls[topo.facets[cf]]                          # (k, 3, 2)
+    cell_cls = cls[topo.cells[failed_cells]]                 # (k, 3)
+    remaining = np.ones(k, dtype=bool)
+
+    def open_facet(i, e):
+        f = int(cf[i, e])
         out[i] = f
-        is_open[f] = True
-        if topo.partner[f] >= 0:
-            is_open[topo.partner[f]] = True
-        crack_class[topo.node_class[topo.facets[f]]] = True
-    return out
+        remaining[i] = False
+        for ff in (f, int(topo.partner[f])):
+            if ff >= 0:
+                is_open[ff] = True
+        nf = facet_normal(f)
+        for c in cls[topo.facets[f]]:
+            crack_class[c] = True
+            class_normals.setdefault(int(c), []).append(nf)
+
+    while remaining.any():                                   # few cells per insertion event
+        s = np.where(is_open[cf], -1.0, score)
+        s[~remaining] = -1.0
+        touches = crack_class[edge_cls].any(axis=2)          # (k, 3) edge shares a crack node
+        ext = np.where(touches & (s >= continue_cos), s, -1.0)
+        if ext.max() >= 0:
+            i, e = np.unravel_index(np.argmax(ext), ext.shape)   # first max: lowest cell row
+            open_facet(i, e)
+            continue
+        # no extension possible: start a new crack at the best unshadowed cell
+        cand = np.flatnonzero(remaining & (s.max(axis=1) >= 0))
+        if len(cand) == 0:
+            break
+        best = cand[np.lexsort((failed_cells[cand], -s[cand].max(axis=1)))]
+        started = False
+        for i in best:
+            shade = False
+            for c in cell_cls[i]:
+                for nf in class_normals.get(int(c), ()):
+                    if abs(float(nf @ dn[i])) >= shadow_cos:
+                        shade = True
+                        break
+                if shade:
+                    break
+            if shade:
+                shadowed[i] = True
+                remaining[i] = False
+                continue
+            open_facet(i, int(np.argmax(s[i])))
+            started = True
+            break
+        if not started:
+            break
+    return (out, shadowed) if return_shadowed else out
 
 
 # --------------------------------------------------------------------------- duplication
@@ -735,7 +792,7 @@ class RemeshData:
     rve: object
     node_parent: np.ndarray
     cell_parent: np.ndarray
-    periodic_pairs: object = None
+    periodic_factory: object = None
 
 
 @dataclass(frozen=True)
@@ -744,7 +801,8 @@ class FractureParams:
 
     every: int = 10                 # check for failed cells every k explicit steps
     residual: float = 1e-3          # a cell has failed when f(kappa) <= residual * f_t
-    continue_cos: float = 0.5       # continuing edge must satisfy |n.d| >= this
+    continue_cos: float = 0.8       # an edge extends a crack when |n.d| >= this
+    shadow_cos: float = 0.9         # an aligned crack touching a cell shadows it (no new crack)
     max_per_event: int = 0          # cap of facets opened per event (0: no cap)
     output_every: int = 0           # write the crack line mesh every k steps (0: at events only)
     contact: "object" = None        # rvehom.contact.ContactParams (None: defaults)
@@ -754,6 +812,7 @@ class FractureParams:
         check_range("fracture every", self.every, 1, 10 ** 7)
         check_range("fracture residual", self.residual, 0.0, 1.0, lo_open=True, hi_open=True)
         check_range("fracture continue_cos", self.continue_cos, 0.0, 1.0)
+        check_range("fracture shadow_cos", self.shadow_cos, 0.0, 1.0)
         check_range("fracture max_per_event", self.max_per_event, 0, 10 ** 9)
         check_range("fracture output_every", self.output_every, 0, 10 ** 9)
         if self.contact is None:
@@ -837,7 +896,10 @@ class FractureHook:
         ang = np.where(np.isfinite(ang), ang, 0.0)
         self.processed[cid] = True
         d = np.c_[np.cos(ang), np.sin(ang)]
-        f = choose_facets(self.topo, cid, d, self.opened, self.params.continue_cos)
+        f, shadowed = choose_facets(self.topo, cid, d, self.opened, self.params.continue_cos,
+                                    self.params.shadow_cos, return_shadowed=True)
+        # shadowed cells stay pending: a later crack front may extend through them
+        self.processed[cid[shadowed]] = False
         f = f[f >= 0]
         if self.params.max_per_event:
             f = f[: self.params.max_per_event]
@@ -902,8 +964,10 @@ class FractureHook:
 
             def factory(V, rve, master=master):
                 return class_periodic_map(V, rve, dof_node_ids(V, node_ids(rve.mesh)), master)
-        return Remesh(rve=new_rve, node_parent=node_parent, cell_parent=cell_parent,
-                      periodic_pairs=factory)
+        import dataclasses
+        names = {f.name for f in dataclasses.fields(Remesh)}
+        key = "periodic_factory" if "periodic_factory" in names else "periodic_pairs"
+        return Remesh(rve=new_rve, node_parent=node_parent, cell_parent=cell_parent, **{key: factory})
 
     # ------------------------------------------------------------------ outputs
     def global_displacement(self, model) -> np.ndarray:

@@ -77,7 +77,7 @@ def synthetic(out):
     Xg = comm.allreduce(Xg)
     Xnew = V1.tabulate_dof_coordinates()[:, :2]
     err_nodes = comm.allreduce(float(np.abs(Xg[r.node_parent] - Xnew).max()), op=MPI.MAX)
-    pm = r.periodic_pairs(V1, r.rve)
+    pm = r.periodic_factory(V1, r.rve)
     area = comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(
         dolfinx.fem.Constant(r.rve.mesh, 1.0) * __import__("ufl").dx(domain=r.rve.mesh))))
     res = {"ranks": comm.size, "opened": hook.n_opened, "segments": seg,

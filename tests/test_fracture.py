@@ -116,8 +116,9 @@ def test_crack_continues_across_periodic_boundary():
     cont = choose_facets(topo, [c], d, opened=right_half)
     X = topo.coords[topo.facets]
     assert np.allclose(X[alone[0], :, 1], 2 / 3)               # best aligned: its top edge
-    # with the crack ending at x = 1, y = 0.5: the diagonal from (0, 0.5) continues it
-    assert sorted(map(tuple, X[cont[0]])) == [(0.0, 0.5), (1 / 6, 2 / 3)]
+    # with the crack ending at x = 1, y = 0.5 (= x = 0 periodically) the aligned crack
+    # already touches this cell at (0, 0.5): it is shadowed, no parallel crack starts
+    assert cont[0] == -1
     # the lower triangle of the same square continues it straight along y = 0.5
     low = choose_facets(topo, [2 * (3 * n)], d, opened=right_half)
     assert np.allclose(X[low[0], :, 1], 0.5)
@@ -125,6 +126,27 @@ def test_crack_continues_across_periodic_boundary():
     # the crack now wraps: the point (0|1, 0.5) splits into two periodic points
     ends = np.flatnonzero(np.isclose(s.coords[:, 1], 0.5) & (np.isclose(s.coords[:, 0], 0) | np.isclose(s.coords[:, 0], 1)))
     assert len(ends) == 4 and len(np.unique(s.node_class[ends])) == 2
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+def test_failed_band_gives_one_straight_crack(periodic):
+    n = 8
+    cells, coords = grid(n)
+    topo = build_topology(cells, coords, (0, 0), (1, 1) if periodic else None)
+    mid = coords[cells].mean(axis=1)
+    band = np.flatnonzero((mid[:, 1] > 0.5) & (mid[:, 1] < 0.5 + 1 / n))   # one row of squares
+    rng = np.random.default_rng(0)
+    order = rng.permutation(len(band))                                       # any order
+    f = choose_facets(topo, band[order], np.tile([[0.0, 1.0]], (len(band), 1)))
+    opened = f[f >= 0]
+    X = topo.coords[topo.facets[opened]]
+    # n facets on a single horizontal line, which cuts the cell in two
+    assert len(opened) == n
+    assert np.ptp(X[:, :, 1]) == 0.0
+    s = duplicate_nodes(topo, opened)
+    assert s.n_new_nodes == n + 1
+    f2 = choose_facets(topo, band, np.tile([[0.0, 1.0]], (len(band), 1)))
+    assert np.array_equal(np.sort(f2[f2 >= 0]), np.sort(opened))            # order independent
 
 
 def test_choose_facets_skips_open_and_free_boundary_edges():
