@@ -150,6 +150,7 @@ class PenaltyContact:
         vn = np.einsum("kd,kd->k", vr, n)
         pen = np.maximum(-gn, 0.0) * self.live
         closed = pen > 0
+        self.gn_last = gn                        # normal gaps of the last call, m
         fn = np.where(closed, np.maximum(self.kn * pen - self.c * vn, 0.0), 0.0)   # compressive
         # tangential spring with Coulomb return
         dgt = np.zeros_like(gt) if self.gt_prev is None else gt - self.gt_prev

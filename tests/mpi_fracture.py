@@ -89,6 +89,46 @@ def synthetic(out):
         json.dump(res, open(out, "w"))
 
 
+def explicit_run(n=12, rate=5.0, t_end=1.5e-4, every=5, picture=None, G_f=500.0, comm=None):
+    """A fractured explicit run: ceramic cell in y tension with a 20 % weaker row of squares.
+
+    G_f is raised (500 N/m) so that the coarse cells need no snap-back strength reduction
+    and the weak row is really weaker. Returns (model, hook, history).
+    """
+    from rvehom.explicit import ExplicitOptions, ExplicitRVE
+    from rvehom.loading import StrainPath
+    from rvehom.materials import ceramic
+    comm = comm or MPI.COMM_WORLD
+    mats = MaterialSet(ceramic=ceramic(G_f_given=G_f))
+    rve = box_rve((n, n), (L, L), comm=comm)
+    model = ExplicitRVE(rve, mats, StrainPath(theta_deg=90, rate=rate), ExplicitOptions(bc="periodic"))
+    mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
+    band = np.abs(mid[:, 1] - (L / 2 + 0.25 * L / n)) < 0.5 * L / n
+    model.damage.set_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
+    hook = fr.FractureHook(rve, mats, "periodic", fr.FractureParams(every=every))
+    model.add_callback(hook, every=every)
+    model.add_force(hook.contact)
+    hist = model.run(t_end, n_output=150)
+    if picture:
+        hook.picture(model, picture)
+    return model, hook, hist
+
+
+def explicit(out):
+    comm = MPI.COMM_WORLD
+    model, hook, hist = explicit_run()
+    seg = np.round(hook.crack_segments() / L * 1e6).astype(int)
+    seg = sorted(tuple(sorted(map(tuple, s))) for s in seg.tolist())
+    rows = hist.rows
+    res = {"ranks": comm.size, "opened": hook.n_opened, "segments": seg,
+           "events": [(e["step"], e["new_facets"], e["new_nodes"]) for e in hook.events],
+           "sig22": [r["sig22"] for r in rows], "peak": hist.peak,
+           "energy_error": max(r["energy_error"] for r in rows),
+           "contact": hook.contact.energy(model)}
+    if comm.rank == 0:
+        json.dump(res, open(out, "w"), default=float)
+
+
 if __name__ == "__main__":
     mode, out = sys.argv[1], sys.argv[2]
-    {"synthetic": synthetic}[mode](out)
+    {"synthetic": synthetic, "explicit": explicit}[mode](out)

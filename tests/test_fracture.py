@@ -198,3 +198,123 @@ def test_same_facets_and_maps_on_1_and_2_ranks(mpi, tmp_path):
         # copies, so every new node is a new periodic point
         assert r["n_reduced"] == 64 + r["new_nodes"]
     assert r1["new_nodes"] == r2["new_nodes"] and r1["n_reduced"] == r2["n_reduced"]
+
+
+# --------------------------------------------------------------------------- with explicit.py
+
+def _explicit_run(**kw):
+    pytest.importorskip("rvehom.explicit")
+    import importlib.util
+    import sys
+    from pathlib import Path
+    here = Path(__file__).parent
+    spec = importlib.util.spec_from_file_location("mpi_fracture", here / "mpi_fracture.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("mpi_fracture", mod)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_state_transfer_exact_through_explicit_rebuild():
+    mod = _explicit_run()
+    import dolfinx
+    from rvehom.explicit import ExplicitOptions, ExplicitRVE
+    from rvehom.loading import StrainPath
+    from rvehom.materials import MaterialSet, ceramic
+    from rvehom import fracture as fr
+    L, n = mod.L, 12
+    mats = MaterialSet(ceramic=ceramic(G_f_given=500.0))
+    rve = mod.box_rve((n, n), (L, L))
+    model = ExplicitRVE(rve, mats, StrainPath(theta_deg=90, rate=5.0), ExplicitOptions())
+    mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
+    band = np.abs(mid[:, 1] - (L / 2 + 0.25 * L / n)) < 0.5 * L / n
+    model.damage.set_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
+    hook = fr.FractureHook(rve, mats, "periodic")
+    model.add_force(hook.contact)
+    r = None
+    for _ in range(400):
+        model.step(5)
+        u_old = hook.global_displacement(model)
+        v_old = fr.gather_nodal(model.comm, model.full_velocity(), hook.local_node_ids(model),
+                                model.V.dofmap.index_map.size_local, len(hook.coords_cur))
+        om_old = hook.global_cell_values(model, model.damage.state.omega)
+        ka_old = hook.global_cell_values(model, model.damage.state.kappa)
+        m_old = fr.gather_nodal(model.comm, model.nodal_mass(), hook.local_node_ids(model),
+                                model.V.dofmap.index_map.size_local, len(hook.coords_cur))
+        r = hook(model)
+        if r is not None:
+            break
+    assert r is not None, "no insertion happened"
+    model.rebuild(r)
+    s = hook.split
+    assert s.n_new_nodes == n + 1                       # a straight crack across the periodic cell
+    u_new = hook.global_displacement(model)
+    v_new = fr.gather_nodal(model.comm, model.full_velocity(), hook.local_node_ids(model),
+                            model.V.dofmap.index_map.size_local, len(hook.coords_cur))
+    # the model keeps the fluctuation: total = affine + fluctuation is rebuilt, so round-off
+    assert np.abs(u_new - u_old[s.parent]).max() <= 1e-14 * np.abs(u_old).max()
+    assert np.abs(v_new - v_old[s.parent]).max() <= 1e-14 * np.abs(v_old).max()
+    assert np.array_equal(hook.global_cell_values(model, model.damage.state.omega), om_old)
+    assert np.array_equal(hook.global_cell_values(model, model.damage.state.kappa), ka_old)
+    m_new = fr.gather_nodal(model.comm, model.nodal_mass(), hook.local_node_ids(model),
+                            model.V.dofmap.index_map.size_local, len(hook.coords_cur))
+    assert np.allclose(np.bincount(s.parent, m_new), m_old, rtol=1e-13, atol=0)
+    assert np.isclose(model.volume, L * L, rtol=1e-13)
+
+
+def test_fractured_run_energy_contact_and_softening(tmp_path):
+    mod = _explicit_run()
+    import meshio
+    png = tmp_path / "crack.png"
+    model, hook, hist = mod.explicit_run(picture=str(png))
+    L, n = mod.L, 12
+    rows = hist.rows
+    # the weak row cracks straight across the periodic cell first, then a second crack
+    assert hook.events[0]["new_facets"] == n and hook.events[0]["new_nodes"] == n + 1
+    assert hook.n_opened >= n
+    # energy balance through fracture, with the contact energies accounted independently
+    # (stored penalty energy + friction/damping dissipation), not by the work of the forces
+    e = model.energy()
+    c = hook.contact.energy(model)
+    tot = e["kinetic"] + e["elastic"] + e["dissipated"] + e["damping"] + c["contact_stored"] + c["contact_dissipated"]
+    assert abs(tot - e["external"]) < 0.03 * e["external"]
+    assert max(r["energy_error"] for r in rows) < 0.03
+    pc = hook.contact.pc
+    assert abs(pc.energy_gain) < 0.01 * e["external"]
+    # the faces closed during the post-fracture oscillation, penetration below 1e-3 h
+    assert c["contact_max_penetration"] > 0
+    assert c["contact_max_penetration"] < 1e-3 * L / n
+    # open faces carry no traction
+    open_ = pc.gn_last > 0
+    assert open_.any() and np.all(np.linalg.norm(pc.F[open_], axis=1) == 0.0)
+    # the curve drops after the peak and oscillates without blow-up
+    s22 = np.array([r["sig22"] for r in rows])
+    k = int(np.argmax(s22))
+    peak = s22[k]
+    post = s22[k + 1:]
+    assert np.all(np.isfinite(s22)) and len(post) > 10
+    assert post.min() < 0.5 * peak
+    assert np.abs(post).max() < 1.5 * peak
+    sgn = np.sign(post - post.mean())
+    assert np.count_nonzero(sgn[1:] != sgn[:-1]) >= 2
+    # outputs: picture and crack line mesh
+    assert png.exists() and png.stat().st_size > 10_000
+    hook.out_dir = str(tmp_path)
+    vtu = hook.write_cracks(model)
+    m = meshio.read(vtu)
+    assert m.cells_dict["line"].shape == (hook.n_opened, 2)
+    assert (tmp_path / "cracks.pvd").exists()
+
+
+def test_same_facets_in_a_fractured_run_on_1_and_2_ranks(mpi, tmp_path):
+    pytest.importorskip("rvehom.explicit")
+    import json
+    res = []
+    for n in (1, 2):
+        out = tmp_path / f"ex{n}.json"
+        mpi(n, ["tests/mpi_fracture.py", "explicit", str(out)])
+        res.append(json.loads(out.read_text()))
+    a, b = res
+    assert a["opened"] >= 12 and a["segments"] == b["segments"] and a["events"] == b["events"]
+    # the peak precedes fracture; it agrees to the rank dependence of the explicit dt estimate
+    assert abs(a["peak"]["sig22"] - b["peak"]["sig22"]) < 1e-3 * a["peak"]["sig22"]
