@@ -37,7 +37,7 @@ VF_RANGE = {                        # buildable ceramic volume fractions (closed
     "rectangular": (0.30, 0.995),
     "diamond": (0.30, 0.995),
     "hexagonal": (0.30, 0.995),
-    "pellets": (0.20, 0.75),
+    "pellets": (0.20, 0.72),
 }
 PELLET_SIZES = (1.0, 0.7, 0.45)     # relative pellet diameters
 PELLET_MIX = (0.3, 0.35, 0.35)      # number fractions of each diameter
@@ -120,7 +120,7 @@ def strip_width(config: str, vf: float, side: float = SIDE, gap: float | None = 
 
 def default_gap(side: float = SIDE) -> float:
     """Default smallest polymer gap between pellets and pellet-to-edge clearance basis (m)."""
-    return side / 50
+    return side / 100
 
 
 def _inside_box(lo: np.ndarray, hi: np.ndarray, A: float, B: float) -> bool:
@@ -193,20 +193,22 @@ def _pellet_radii(vf: float, A: float, B: float, n: int) -> np.ndarray:
 
 
 def _pellet_violations(c, r, L, gap, clear):
-    """Displacements (m) that reduce gap/edge/corner violations, and the worst violation (m)."""
-    n = len(r)
+    """Displacements (m) that reduce gap/edge/corner violations, and the worst violation (m).
+
+    Pellets i, j need |c_i - c_j| >= r_i + r_j + gap (nearest periodic image); a pellet must
+    clear every cell edge line and corner by clear_i, or cross it by at least clear_i.
+    """
     d = c[:, None, :] - c[None, :, :]
     d -= L * np.round(d / L)
     dist = np.linalg.norm(d, axis=2)
     np.fill_diagonal(dist, np.inf)
     over = (r[:, None] + r[None, :] + gap) - dist
-    over[~np.isfinite(over)] = -np.inf
     np.fill_diagonal(over, -np.inf)
     worst = max(0.0, float(over.max()))
-    push = np.where(over > 0, over, 0.0) * 0.5
+    w = r[None, :] ** 2 / (r[:, None] ** 2 + r[None, :] ** 2)  # small pellets move more
+    push = np.where(over > 0, over, 0.0) * w
     unit = np.divide(d, dist[..., None], out=np.zeros_like(d), where=np.isfinite(dist)[..., None])
     move = (push[..., None] * unit).sum(axis=1)
-    # edges: a pellet must clear each cell edge line or cross it by at least `clear`
     for k in range(2):
         u = np.mod(c[:, k], L[k])
         near0 = u < L[k] / 2
@@ -215,41 +217,50 @@ def _pellet_violations(c, r, L, gap, clear):
         gapl = np.abs(dl - r)
         bad = gapl < clear
         if bad.any():
-            worst = max(worst, float((clear - gapl[bad]).max()))
-            tgt_out, tgt_in = r + clear, r - clear
-            shift = np.where(np.abs(tgt_out - dl) <= np.abs(dl - tgt_in), tgt_out - dl, tgt_in - dl)
-            move[bad, k] += shift[bad] * away[bad]
-    # corners: the same clearance between a pellet outline and the cell corners
+            worst = max(worst, float((clear - gapl)[bad].max()))
+            out_, in_ = r + clear - dl, r - clear - dl
+            shift = np.where(np.abs(out_) <= np.abs(in_), out_, in_)
+            move[bad, k] += (shift * away)[bad]
     dc = c - L * np.round(c / L)
     rc = np.linalg.norm(dc, axis=1)
     gapc = np.abs(rc - r)
     bad = gapc < clear
     if bad.any():
-        worst = max(worst, float((clear - gapc[bad]).max()))
-        tgt = np.where(rc >= r, r + clear, r - clear)
+        worst = max(worst, float((clear - gapc)[bad].max()))
+        tgt = np.where(rc >= r, r + clear, np.maximum(r - clear, 0.0))
         uc = dc / np.maximum(rc, 1e-300)[:, None]
         move[bad] += ((tgt - rc)[:, None] * uc)[bad]
     return move, worst
 
 
+def pellet_clearance(r: np.ndarray, gap: float) -> np.ndarray:
+    """Edge/corner clearance (m) per pellet: max(gap/2, 0.12 r), so edge crossings are not
+    shallower than about 30 degrees (no slivers at the cell boundary)."""
+    return np.maximum(gap / 2, 0.12 * r)
+
+
 def _place_pellets(r: np.ndarray, L: np.ndarray, gap: float, seed: int,
-                   max_tries: int = 12, max_iter: int = 4000) -> np.ndarray:
-    """Seeded centres (m) with gaps >= gap and edge/corner clearance >= gap/2; or InputError."""
+                   max_tries: int = 8, stages: int = 30, iters: int = 300) -> np.ndarray:
+    """Seeded centres (m) satisfying the gap and clearance rules; radii grow in stages
+    from 60 % to full size while overlaps are relaxed (compression from a dilute state)."""
     rng = np.random.default_rng(seed)
-    clear = gap / 2
+    clear = pellet_clearance(r, gap)
     for _ in range(max_tries):
         c = rng.random((len(r), 2)) * L
-        for it in range(max_iter):
-            move, worst = _pellet_violations(c, r, L, gap * 1.02, clear * 1.02)
-            if worst <= 0:
-                if _pellet_violations(c, r, L, gap, clear)[1] <= 0:
-                    return np.mod(c, L)
-            c = c + 1.05 * move
-            if it % 200 == 199:  # shake a jammed state a little
-                c += rng.normal(scale=0.05 * gap, size=c.shape)
-    raise InputError("vf", None, "a lower pellet volume fraction (or fewer/larger pellets, "
-                     "a smaller gap)", f"could not place {len(r)} pellets with gap {gap:.3g} m "
-                     f"after {max_tries} seeded tries")
+        for k, s in enumerate(np.linspace(0.6, 1.0, stages)):
+            for it in range(iters * (4 if k == stages - 1 else 1)):
+                # push with 5 % margins, accept on the nominal rules: finite convergence
+                move, _ = _pellet_violations(c, s * r, L, gap * 1.05, clear * 1.05)
+                if _pellet_violations(c, s * r, L, gap, clear)[1] <= 0:
+                    break
+                c = c + 1.1 * move
+                if it % 100 == 99:  # shake a jammed arrangement
+                    c += rng.normal(scale=0.02 * gap, size=c.shape)
+        if _pellet_violations(c, r, L, gap, clear)[1] <= 0:
+            return np.mod(c, L)
+    raise InputError("vf", None, "a lower pellet volume fraction (or other n_pellets/gap)",
+                     f"could not place {len(r)} pellets with gap {gap:.3g} m after "
+                     f"{max_tries} seeded tries")
 
 
 def _layout_pellets(vf, p, n, seed, n_pellets, gap):
@@ -292,7 +303,7 @@ def layout(config: str, vf: float, side: float = SIDE, tiles: int = 1, seed: int
 
 
 def default_sizes(lay: Layout, side: float = SIDE) -> tuple[float, float]:
-    """Default (h, h_ceramic) in m: >= 2.5 elements across a strip, ceramic up to side/12."""
+    """Default (h, h_ceramic) in m: h = strip/2.5 (>= 2 elements across), ceramic up to side/12."""
     h = min(lay.strip / 2.5, side / 30)
     return h, max(side / 12, h)
 
@@ -373,9 +384,10 @@ def _pair_and_set_periodic(sides: dict, A: float, B: float, tol: float) -> int:
     return n
 
 
-def _size_field(interfaces: list[int], h: float, hc: float, grading: float, near: float,
-                longest: float) -> int:
-    """Background size (model units): h within `near` of the interfaces, growing to hc."""
+def _size_field(interfaces: list[int], polymer: list[int] | None, h: float, hc: float,
+                grading: float, near: float, longest: float) -> int:
+    """Background size (model units): h in the polymer surfaces (if given) and within `near`
+    of the interfaces, growing linearly by `grading` per unit distance up to hc."""
     import gmsh
     f = gmsh.model.mesh.field
     dist = f.add("Distance")
@@ -387,8 +399,64 @@ def _size_field(interfaces: list[int], h: float, hc: float, grading: float, near
     f.setNumber(th, "SizeMax", hc)
     f.setNumber(th, "DistMin", near)
     f.setNumber(th, "DistMax", near + max(hc - h, 0.0) / grading)
-    f.setAsBackgroundMesh(th)
-    return th
+    fields = [th]
+    if polymer:
+        const = f.add("Constant")
+        f.setNumber(const, "VIn", h)
+        f.setNumber(const, "VOut", hc)
+        f.setNumbers(const, "SurfacesList", polymer)
+        f.setNumber(const, "IncludeBoundary", 1)
+        fields.append(const)
+    fmin = f.add("Min")
+    f.setNumbers(fmin, "FieldsList", fields)
+    f.setAsBackgroundMesh(fmin)
+    return fmin
+
+
+def pellet_size_grid(lay: Layout, h: float, hc: float, grading: float, curve_elements: int):
+    """Sizes (m) for pellets on a periodic grid: (x nodes, y nodes, size table).
+
+    Grid spacing min(h, gap). Size = min(hc, max(h, local gap / 2.5), 2 pi r / curve_elements + grading * distance to
+    the nearest outline); the local gap is the sum of the two nearest outline distances.
+    """
+    P = np.array(lay.pellets, dtype=float)
+    A, B = lay.lengths
+    s_curv = 2 * math.pi * P[:, 2] / curve_elements
+    ds = min(h, lay.strip)
+    nx, ny = int(math.ceil(A / ds)), int(math.ceil(B / ds))
+    xs, ys = np.linspace(0, A, nx + 1), np.linspace(0, B, ny + 1)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    grid = np.full(X.shape, hc)
+    d1 = np.full(X.shape, np.inf)
+    d2 = np.full(X.shape, np.inf)
+    for (cx, cy, r), sc in zip(P, s_curv):
+        dx = X - cx
+        dy = Y - cy
+        dx -= A * np.round(dx / A)
+        dy -= B * np.round(dy / B)
+        d = np.abs(np.hypot(dx, dy) - r)
+        grid = np.minimum(grid, sc + grading * d)
+        d2 = np.where(d < d1, d1, np.minimum(d2, d))
+        d1 = np.minimum(d1, d)
+    return xs, ys, np.minimum(grid, np.maximum(h, (d1 + d2) / 2.5))
+
+
+def _grid_background(xs: np.ndarray, ys: np.ndarray, table: np.ndarray) -> int:
+    """Install a tabulated size (model units) as gmsh background field (a list-data view)."""
+    import gmsh
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    corners = [(slice(None, -1), slice(None, -1)), (slice(1, None), slice(None, -1)),
+               (slice(1, None), slice(1, None)), (slice(None, -1), slice(1, None))]
+    cx = np.stack([X[c].ravel() for c in corners], axis=1)
+    cy = np.stack([Y[c].ravel() for c in corners], axis=1)
+    cv = np.stack([table[c].ravel() for c in corners], axis=1)
+    data = np.concatenate([cx, cy, np.zeros_like(cx), cv], axis=1)  # SQ: x1..4 y1..4 z1..4 v1..4
+    view = gmsh.view.add("rvehom_size")
+    gmsh.view.addListData(view, "SQ", len(data), data.ravel().tolist())
+    f = gmsh.model.mesh.field.add("PostView")
+    gmsh.model.mesh.field.setNumber(f, "ViewTag", view)
+    gmsh.model.mesh.field.setAsBackgroundMesh(f)
+    return view
 
 
 def _orient_ccw(surfaces: list[int]) -> None:
@@ -410,27 +478,51 @@ def _orient_ccw(surfaces: list[int]) -> None:
         gmsh.model.mesh.reverse(flip)
 
 
-def _strip_elements(lay: Layout) -> float:
-    """Lower bound on polymer elements across the narrowest strip: strip / max edge there."""
+def _mesh_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Current gmsh mesh as (xy in m, triangles as node rows, phase tag per triangle)."""
     import gmsh
     tags, xyz, _ = gmsh.model.mesh.getNodes()
     pos = np.zeros(int(tags.max()) + 1, dtype=np.int64)
     pos[tags] = np.arange(len(tags))
     xy = xyz.reshape(-1, 3)[:, :2] / UNIT
-    tris = []
-    for s in gmsh.model.getEntitiesForPhysicalGroup(2, 2):
-        _, _, nodes = gmsh.model.mesh.getElements(2, s)
-        tris.append(pos[np.asarray(nodes[0], dtype=np.int64).reshape(-1, 3)])
-    tri = np.concatenate(tris)
-    p = xy[tri]
+    tris, phase = [], []
+    for t in (1, 2):
+        for s in gmsh.model.getEntitiesForPhysicalGroup(2, t):
+            _, _, nodes = gmsh.model.mesh.getElements(2, s)
+            tri = pos[np.asarray(nodes[0], dtype=np.int64).reshape(-1, 3)]
+            tris.append(tri)
+            phase.append(np.full(len(tri), t))
+    return xy, np.concatenate(tris), np.concatenate(phase)
+
+
+def strip_resolution(xy: np.ndarray, tri: np.ndarray, phase: np.ndarray, width: float,
+                     circles=None) -> dict:
+    """How well the polymer strips are resolved (m, counts).
+
+    ``spanning_edges``: polymer edges joining two interface nodes without being an interface
+    edge, i.e. places where a strip (or a gap between pellets) is one element thick; 0 means
+    every mesh path across a strip has at least two edges (>= 2 elements across).
+    ``bound``: width / longest polymer edge, a lower bound on the edges on such a path.
+    """
+    e = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    ph = np.tile(phase, 3)
+    inter_nodes = np.intersect1d(tri[phase == 1].ravel(), tri[phase == 2].ravel())
+    is_inter = np.zeros(len(xy), dtype=bool)
+    is_inter[inter_nodes] = True
+    key = e[:, 0].astype(np.int64) * len(xy) + e[:, 1]
+    cer_keys = np.unique(key[ph == 1])
+    poly = ph == 2
+    pk, pe = key[poly], e[poly]
+    both = is_inter[pe[:, 0]] & is_inter[pe[:, 1]] & ~np.isin(pk, cer_keys)
+    span = np.unique(pk[both])
+    p = xy[tri[phase == 2]]
     edge = np.max([np.linalg.norm(p[:, i] - p[:, (i + 1) % 3], axis=1) for i in range(3)], axis=0)
-    if lay.config == "pellets":  # only the polymer in narrow gaps: within gap/2 of a pellet
+    if circles:  # pellets: only the polymer where the local gap is < 1.5 x the minimum gap
         cen = p.mean(axis=1)
-        d = np.full(len(cen), np.inf)
-        for cx, cy, r in lay.circles:
-            d = np.minimum(d, np.abs(np.hypot(cen[:, 0] - cx, cen[:, 1] - cy) - r))
-        edge = edge[d <= lay.strip / 2]
-    return float(lay.strip / edge.max()) if len(edge) else float("nan")
+        d = np.sort(np.stack([np.abs(np.hypot(cen[:, 0] - cx, cen[:, 1] - cy) - r)
+                              for cx, cy, r in circles], axis=1), axis=1)
+        edge = edge[d[:, 0] + d[:, 1] <= 1.5 * width]
+    return {"spanning_edges": int(len(span)), "bound": float(width / edge.max())}
 
 
 def _mesh_layout(lay: Layout, path: Path, h: float, hc: float, grading: float,
@@ -480,18 +572,27 @@ def _mesh_layout(lay: Layout, path: Path, h: float, hc: float, grading: float,
             gmsh.model.addPhysicalGroup(1, sides[name], tag, name)
         longest = max(float(np.ptp(_curve_samples(c, 50), axis=0).max()) for c in interfaces) \
             if not lay.circles else max(2 * math.pi * r * U for _, _, r in lay.circles)
-        _size_field(interfaces, h * U, hc * U, grading, lay.strip * U / 2, longest)
+        # strips: h in all the polymer, grading from the interface into the ceramic;
+        # pellets: h within gap/2 of every pellet, graded in both phases beyond
+        if lay.circles:
+            xs, ys, table = pellet_size_grid(lay, h, hc, grading, curve_elements)
+            view = _grid_background(xs * U, ys * U, table * U)
+        else:
+            _size_field(interfaces, polymer, h * U, hc * U, grading, 0.0, longest)
         gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
         gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
-        gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", curve_elements if lay.circles else 0)
+        gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
         gmsh.option.setNumber("Mesh.MeshSizeMax", hc * U)
         gmsh.option.setNumber("Mesh.Algorithm", algorithm)
         gmsh.option.setNumber("Mesh.ElementOrder", 1)
         gmsh.model.mesh.generate(2)
+        if lay.circles:
+            gmsh.view.remove(view)
         _orient_ccw(ceramic + polymer)
         gmsh.model.mesh.renumberNodes()
         gmsh.model.mesh.renumberElements()
-        n_across = _strip_elements(lay)
+        xy, tri, phase = _mesh_arrays()
+        strips = strip_resolution(xy, tri, phase, lay.strip, lay.circles)
         gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
         gmsh.option.setNumber("Mesh.Binary", 0)
         gmsh.option.setNumber("Mesh.SaveAll", 0)
@@ -500,7 +601,8 @@ def _mesh_layout(lay: Layout, path: Path, h: float, hc: float, grading: float,
         gmsh.write(str(tmp))
         os.replace(tmp, path)
         return {"periodic_curve_pairs": n_pairs, "interface_curves": len(interfaces),
-                "strip_elements_across": n_across,
+                "strip_spanning_edges": strips["spanning_edges"],
+                "strip_elements_bound": strips["bound"],
                 "surfaces": {"ceramic": len(ceramic), "polymer": len(polymer)}}
     finally:
         gmsh.model.remove()
@@ -509,7 +611,7 @@ def _mesh_layout(lay: Layout, path: Path, h: float, hc: float, grading: float,
 
 
 def build(config: str, vf: float, path, side: float = SIDE, h: float | None = None,
-          h_ceramic: float | None = None, grading: float = 0.5, tiles: int = 1, seed: int = 0,
+          h_ceramic: float | None = None, grading: float = 0.6, tiles: int = 1, seed: int = 0,
           n_pellets: int | None = None, gap: float | None = None, curve_elements: int = 64,
           algorithm: int = 6) -> dict:
     """Mesh a configuration at ceramic volume fraction vf into a .msh (m); return a summary.
