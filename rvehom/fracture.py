@@ -898,8 +898,8 @@ class FractureHook:
         d = np.c_[np.cos(ang), np.sin(ang)]
         f, shadowed = choose_facets(self.topo, cid, d, self.opened, self.params.continue_cos,
                                     self.params.shadow_cos, return_shadowed=True)
-        # shadowed cells stay pending: a later crack front may extend through them
-        self.processed[cid[shadowed]] = False
+        # shadowed cells count as cracked: the discrete crack beside them represents their
+        # band (re-examining them later with their rotated direction would chop the band)
         f = f[f >= 0]
         if self.params.max_per_event:
             f = f[: self.params.max_per_event]
