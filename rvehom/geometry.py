@@ -84,7 +84,7 @@ def check_vf(config: str, vf) -> float:
         raise InputError("vf", vf, f"a number in [{lo}, {hi}] for {config}") from None
     if not (math.isfinite(v) and lo <= v <= hi):
         raise InputError("vf", vf, f"a ceramic volume fraction in [{lo}, {hi}] for {config}",
-                         "the paper studies 0.90-0.99; pellets reach about 0.75")
+                         "the paper studies 0.90-0.99; pellets reach about 0.72")
     return v
 
 
@@ -459,6 +459,23 @@ def _grid_background(xs: np.ndarray, ys: np.ndarray, table: np.ndarray) -> int:
     return view
 
 
+def _snap_boundary_nodes(A: float, B: float, tol: float) -> int:
+    """Put nodes within tol of a cell edge exactly on it (removes OCC round-off); count."""
+    import gmsh
+    tags, xyz, _ = gmsh.model.mesh.getNodes()
+    p = xyz.reshape(-1, 3).copy()
+    n = 0
+    for k, L in ((0, A), (1, B)):
+        for v in (0.0, L):
+            m = (np.abs(p[:, k] - v) < tol) & (p[:, k] != v)
+            p[m, k] = v
+            n += int(m.sum())
+    moved = np.flatnonzero(np.any(p != xyz.reshape(-1, 3), axis=1))
+    for i in moved:
+        gmsh.model.mesh.setNode(int(tags[i]), p[i].tolist(), [])
+    return n
+
+
 def _orient_ccw(surfaces: list[int]) -> None:
     """Reverse the triangles of surfaces whose mesh is clockwise (so every cell is CCW)."""
     import gmsh
@@ -591,6 +608,7 @@ def _mesh_layout(lay: Layout, path: Path, h: float, hc: float, grading: float,
         _orient_ccw(ceramic + polymer)
         gmsh.model.mesh.renumberNodes()
         gmsh.model.mesh.renumberElements()
+        _snap_boundary_nodes(A, B, 1e-13 * max(A, B))
         xy, tri, phase = _mesh_arrays()
         strips = strip_resolution(xy, tri, phase, lay.strip, lay.circles)
         gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)

@@ -347,7 +347,7 @@ def inspect_msh(path, periodic_tol_rel: float = PERIODIC_TOL_REL,
 def _local_areas(mesh) -> np.ndarray:
     """Areas (m^2) of the locally owned cells of a P1 triangle mesh."""
     n = mesh.topology.index_map(mesh.topology.dim).size_local
-    dm = mesh.geometry.dofmap[:n]
+    dm = mesh.geometry.dofmaps[0][:n]
     x = mesh.geometry.x[:, :2]
     s, _, _ = _triangle_geometry(x, dm)
     return np.abs(s)

@@ -1,0 +1,120 @@
+"""`rvehom mesh`: build a periodic unit-cell mesh, or check any .msh against the tag contract.
+
+    rvehom mesh CONFIG --vf 0.95 [--side 0.0204] [--h H] [--h-ceramic HC] [--tiles N]
+                [--seed S] -o meshes/NAME.msh [--json S.json]
+    rvehom mesh --check FILE.msh [--json S.json]      (also under mpirun -n N)
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..errors import InputError
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of `rvehom mesh` (lengths in m)."""
+    from ..geometry import CONFIGS, SIDE
+    p.add_argument("config", nargs="?", help="configuration: " + ", ".join(CONFIGS))
+    p.add_argument("--vf", type=float, help="ceramic volume fraction (paper: 0.90-0.99)")
+    p.add_argument("--side", type=float, default=SIDE, help="pattern pitch / cell side (m)")
+    p.add_argument("--h", type=float, default=None,
+                   help="element size in the polymer strips (m; default strip width / 2.5)")
+    p.add_argument("--h-ceramic", type=float, default=None,
+                   help="largest element size away from interfaces (m; default side/12)")
+    p.add_argument("--grading", type=float, default=0.6,
+                   help="size growth per unit distance from the interfaces (-)")
+    p.add_argument("--tiles", type=int, default=1, help="pattern repetitions per direction")
+    p.add_argument("--seed", type=int, default=0, help="pellets: random seed")
+    p.add_argument("--n-pellets", type=int, default=None, help="pellets: number (default 16)")
+    p.add_argument("--gap", type=float, default=None,
+                   help="pellets: smallest polymer gap (m; default side/100)")
+    p.add_argument("-o", "--output", default=None,
+                   help="output .msh (default out/meshes/<config>_<VF%%>.msh)")
+    p.add_argument("--json", default=None, help="write the summary with its inputs as JSON")
+    p.add_argument("--check", metavar="FILE", default=None,
+                   help="run the load checks on any .msh (tags, periodicity, VF, quality)")
+
+
+def format_summary(s: dict) -> str:
+    """Human-readable mesh summary (SI units)."""
+    L = max(s["lengths"])
+    mm = s.get("periodic_mismatch")
+    lines = [f"mesh {s['path']}  (sha256 {s['sha256'][:12]})"]
+    if "config" in s:
+        lines.append(f"  config {s['config']}, vf requested {s['vf_requested']:g}, "
+                     f"tiles {s.get('tiles', 1)}")
+    lines.append(f"  cell {s['lengths'][0]:.6g} x {s['lengths'][1]:.6g} m at "
+                 f"({s['x0'][0]:.3g}, {s['x0'][1]:.3g})")
+    cpt = s.get("cells_per_tag", {})
+    lines.append(f"  nodes {s['nodes']}, cells {s['cells']} (ceramic {cpt.get(1, 0)}, "
+                 f"polymer {cpt.get(2, 0)})")
+    vf = f"  measured vf {s['vf']:.6f}"
+    if "vf_rel_error" in s:
+        vf += f" (relative error {s['vf_rel_error']:.2e})"
+    lines.append(vf)
+    lines.append("  periodic mismatch " + ("n/a" if mm is None else
+                                           f"{mm:.2e} m = {mm / L:.2e} x cell length"))
+    lines.append(f"  min angle {s['min_angle_deg']:.2f} deg, edges {s['edge_min']:.3e}"
+                 f"..{s['edge_max']:.3e} m")
+    if "strip" in s:
+        lines.append(f"  strip/gap {s['strip']:.4e} m, h {s['h']:.3e} m, h_ceramic "
+                     f"{s['h_ceramic']:.3e} m; one-element-thick spots "
+                     f"{s['strip_spanning_edges']}, strip/max polymer edge "
+                     f"{s['strip_elements_bound']:.2f}")
+    if "distributed" in s:
+        d = s["distributed"]
+        lines.append(f"  DOLFINx on {d['ranks']} rank(s): {d['cells_global']} cells, area per tag "
+                     + ", ".join(f"{k}: {v:.10g}" for k, v in d["area_per_tag"].items()) + " m^2")
+    return "\n".join(lines)
+
+
+def _check(args) -> int:
+    """`--check FILE`: full load checks with DOLFINx on COMM_WORLD."""
+    from mpi4py import MPI
+
+    from .. import mesh as rmesh
+    from ..provenance import provenance, write_json
+    comm = MPI.COMM_WORLD
+    rve = rmesh.load(args.check, comm, check=True)
+    rep = dict(rve.report, path=str(args.check))
+    if comm.rank == 0:
+        print(format_summary(rep))
+        print("  checks passed")
+        if args.json:
+            write_json(args.json, {"inputs": provenance({"mesh": str(args.check),
+                                                         "mesh_sha256": rve.sha256,
+                                                         "options": {"check": True}},
+                                                        ranks=comm.size),
+                                   "summary": rep})
+    return 0
+
+
+def run(args) -> int:
+    """Build (or check) a mesh and print its summary; exit code 0 on success."""
+    if args.check:
+        return _check(args)
+    from .. import geometry
+    from ..provenance import provenance, write_json
+    if args.config is None:
+        raise InputError("config", None, "one of " + ", ".join(geometry.CONFIGS)
+                         + " (or --check FILE)")
+    geometry.check_config(args.config)
+    if args.vf is None:
+        lo, hi = geometry.vf_range(args.config)
+        raise InputError("--vf", None, f"a ceramic volume fraction in [{lo}, {hi}]")
+    out = Path(args.output) if args.output else \
+        Path("out/meshes") / f"{args.config}_{round(100 * args.vf, 3):g}.msh"
+    if out.suffix != ".msh":
+        raise InputError("-o", str(out), "a file name ending in .msh")
+    kw = dict(side=args.side, h=args.h, h_ceramic=args.h_ceramic, grading=args.grading,
+              tiles=args.tiles, seed=args.seed, n_pellets=args.n_pellets, gap=args.gap)
+    summary = geometry.build(args.config, args.vf, out, **kw)
+    print(format_summary(summary))
+    if args.json:
+        write_json(args.json, {"inputs": provenance({"config": args.config, "vf": args.vf,
+                                                     "options": kw, "mesh": str(out),
+                                                     "mesh_sha256": summary["sha256"]}),
+                               "summary": summary})
+    return 0
