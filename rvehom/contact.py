@@ -49,7 +49,7 @@ class ContactParams:
     tangential_ratio: float = 0.5   # k_t / k_n
     friction: float = 0.3           # Coulomb coefficient mu
     damping: float = 0.1            # contact damping, fraction of critical per pair
-    search: bool = False            # buffer-zone search for non-partner faces (only when asked)
+    search: bool = False            # buffer-zone search for non-partner faces: NOT implemented
     buffer: float = 0.5             # buffer-zone size for that search, in cell sizes h
 
     def __post_init__(self):
@@ -68,6 +68,10 @@ class PenaltyContact:
         mass (nn,) lumped nodal mass, kg/m; E_cell, h_cell: per-cell modulus (Pa), size (m)."""
         self.params = params or ContactParams()
         P = self.params
+        if P.search:
+            from .errors import InputError
+            raise InputError("contact search", True, "False",
+                             "the buffer-zone search for non-partner faces is not implemented")
         k = len(pairs)
         self.i = np.concatenate([pairs.a1, pairs.b1]).astype(np.int64)
         self.j = np.concatenate([pairs.a2, pairs.b2]).astype(np.int64)
