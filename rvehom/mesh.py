@@ -320,9 +320,22 @@ def _inspect_model(path: Path, periodic_tol_rel: float, min_angle_deg: float,
     return report, problems
 
 
+def _vf_problem(report: dict, expected_vf: float | None, vf_tol_rel: float) -> list[str]:
+    """A problem line when the measured VF is off the expected one by more than vf_tol_rel."""
+    if expected_vf is None:
+        return []
+    err = abs(report["vf"] - expected_vf) / expected_vf
+    report["vf_expected"], report["vf_rel_error"] = float(expected_vf), err
+    if err > vf_tol_rel:
+        return [f"measured ceramic volume fraction {report['vf']:.6f} differs from the expected "
+                f"{expected_vf} by {100 * err:.3f} % (> {100 * vf_tol_rel:g} %)"]
+    return []
+
+
 def inspect_msh(path, periodic_tol_rel: float = PERIODIC_TOL_REL,
                 min_angle_deg: float = MIN_ANGLE_DEG, require_phases: bool = True,
-                check: bool = True) -> dict:
+                check: bool = True, expected_vf: float | None = None,
+                vf_tol_rel: float = 0.005) -> dict:
     """Check a .msh against the tag contract with gmsh alone; return the report (SI units).
 
     Raises MeshCheckError naming the file and every problem found when ``check``.
@@ -332,6 +345,7 @@ def inspect_msh(path, periodic_tol_rel: float = PERIODIC_TOL_REL,
     try:
         _open_model(path)
         report, problems = _inspect_model(path, periodic_tol_rel, min_angle_deg, require_phases)
+        problems += _vf_problem(report, expected_vf, vf_tol_rel)
     finally:
         _gmsh_close(mine, prev)
     report["problems"] = problems
@@ -378,10 +392,15 @@ def distributed_summary(rve_mesh, cell_tags, facet_tags, comm) -> dict:
 
 
 def load(path, comm=None, check: bool = True, periodic_tol_rel: float = PERIODIC_TOL_REL,
-         min_angle_deg: float = MIN_ANGLE_DEG, require_phases: bool = True) -> RVEMesh:
+         min_angle_deg: float = MIN_ANGLE_DEG, require_phases: bool = True,
+         expected_vf: float | None = None, vf_tol_rel: float = 0.005) -> RVEMesh:
     """Read a contract-following .msh on rank 0, check it, and distribute it over comm.
 
-    Every rank raises the same MeshCheckError when a check fails (and ``check``).
+    Checks: tags 1, 2, 11-14 present (and nothing else), linear triangles, every boundary
+    edge tagged and on its side, opposite side nodes equal under translation (worst
+    mismatch <= periodic_tol_rel x cell length), no inverted/zero-area cells, cells tile
+    the bounding rectangle, min angle >= min_angle_deg, measured VF (vs expected_vf if
+    given). Every rank raises the same MeshCheckError when a check fails (and ``check``).
     """
     import dolfinx_solver  # noqa: F401  (must precede dolfinx)
     from dolfinx.io import gmsh as dgmsh
@@ -399,6 +418,7 @@ def load(path, comm=None, check: bool = True, periodic_tol_rel: float = PERIODIC
             _open_model(path)
             report, problems = _inspect_model(path, periodic_tol_rel, min_angle_deg,
                                               require_phases)
+            problems += _vf_problem(report, expected_vf, vf_tol_rel)
             report["problems"] = problems
             report["sha256"] = file_sha256(path)
             fatal = [p for p in problems if "not contiguous" in p or "physical curve tag" in p
@@ -501,7 +521,7 @@ def from_config(config: str, vf: float, comm=None, cache: str | os.PathLike | No
     if err is not None:
         raise _rebuild_error(err)
     comm.barrier()
-    rve = load(path, comm, check=check)
+    rve = load(path, comm, check=check, expected_vf=float(vf))
     rve.report["config"] = config
     rve.report["vf_requested"] = float(vf)
     rve.report["geometry_kw"] = dict(geometry_kw)

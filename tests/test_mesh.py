@@ -176,3 +176,12 @@ def test_cli_build_and_check(tmp_path, capsys):
     assert "missing physical curve" in capsys.readouterr().err
     assert cli_main(["mesh", "hexagonal", "--vf", "1.2", "-o", str(tmp_path / "x.msh")]) == 2
     assert "vf = 1.2" in capsys.readouterr().err
+
+
+def test_expected_vf_checked(tmp_path):
+    """A wrong expected volume fraction is reported with both numbers."""
+    path = tmp_path / "f.msh"
+    vf = foreign_mesh(path)
+    assert mesh.inspect_msh(path, expected_vf=vf)["vf_rel_error"] < 1e-12
+    with pytest.raises(MeshCheckError, match=r"differs from the expected 0\.2"):
+        mesh.load(path, MPI.COMM_SELF, expected_vf=0.2)

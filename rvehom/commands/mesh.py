@@ -17,7 +17,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of `rvehom mesh` (lengths in m)."""
     from ..geometry import CONFIGS, SIDE
     p.add_argument("config", nargs="?", help="configuration: " + ", ".join(CONFIGS))
-    p.add_argument("--vf", type=float, help="ceramic volume fraction (paper: 0.90-0.99)")
+    p.add_argument("--vf", type=float,
+                   help="ceramic volume fraction (paper: 0.90-0.99); with --check: expected VF")
     p.add_argument("--side", type=float, default=SIDE, help="pattern pitch / cell side (m)")
     p.add_argument("--h", type=float, default=None,
                    help="element size in the polymer strips (m; default strip width / 2.5)")
@@ -52,7 +53,7 @@ def format_summary(s: dict) -> str:
                  f"polymer {cpt.get(2, 0)})")
     vf = f"  measured vf {s['vf']:.6f}"
     if "vf_rel_error" in s:
-        vf += f" (relative error {s['vf_rel_error']:.2e})"
+        vf += f" (relative error {s['vf_rel_error']:.2e} vs {s.get('vf_expected', s.get('vf_requested'))})"
     lines.append(vf)
     lines.append("  periodic mismatch " + ("n/a" if mm is None else
                                            f"{mm:.2e} m = {mm / L:.2e} x cell length"))
@@ -77,7 +78,7 @@ def _check(args) -> int:
     from .. import mesh as rmesh
     from ..provenance import provenance, write_json
     comm = MPI.COMM_WORLD
-    rve = rmesh.load(args.check, comm, check=True)
+    rve = rmesh.load(args.check, comm, check=True, expected_vf=args.vf)
     rep = dict(rve.report, path=str(args.check))
     if comm.rank == 0:
         print(format_summary(rep))
