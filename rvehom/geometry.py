@@ -11,10 +11,11 @@ repeated ``tiles`` times per direction:
 - ``pellets``: circular pellets of three diameters, seeded, wrapped across the edges.
 
 The geometry is computed analytically from the requested ceramic volume fraction (exact
-for polygons; pellets lose only the chord error of meshed circles). gmsh's OCC kernel runs
-in millimetres (its tolerance is 1e-7 model units, far below a 0.1 mm strip); the file is
-written in metres. Periodicity uses ``setPeriodic`` on curve pairs found by evaluating the
-curves and paired by their end points; it is verified on the written file.
+for polygons; pellets lose only the chord error of meshed circles). gmsh's OCC kernel works
+in metres (its 1e-7 tolerance is 500x below the thinnest half-strip; gmsh's
+Mesh.ScalingFactor was tried for a mm model and left some periodic nodes unscaled).
+Periodicity uses ``setPeriodic`` on curve pairs found by evaluating the curves and paired
+by their end points; it is verified on the written file.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from .errors import InputError, MeshCheckError, check_range
 CONFIGS = ("laminate", "rectangular", "diamond", "hexagonal", "pellets")
 SIDE = 0.0204                       # default pattern pitch / cell side (m)
 GEOMETRY_VERSION = 1                # bump when generated meshes change (cache key)
-UNIT = 1.0                          # gmsh model units per metre
+UNIT = 1.0                          # gmsh model units per metre (kept explicit)
 VF_RANGE = {                        # buildable ceramic volume fractions (closed interval)
     "laminate": (0.30, 0.995),
     "rectangular": (0.30, 0.995),
