@@ -12,7 +12,7 @@ repeated ``tiles`` times per direction:
 
 The geometry is computed analytically from the requested ceramic volume fraction (exact
 for polygons; pellets lose only the chord error of meshed circles). gmsh's OCC kernel works
-in metres (its 1e-7 tolerance is 500x below the thinnest half-strip; gmsh's
+in metres (its 1e-7 tolerance is > 200x below the thinnest half-strip; gmsh's
 Mesh.ScalingFactor was tried for a mm model and left some periodic nodes unscaled).
 Periodicity uses ``setPeriodic`` on curve pairs found by evaluating the curves and paired
 by their end points; it is verified on the written file.
