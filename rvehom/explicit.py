@@ -332,11 +332,16 @@ class ExplicitRVE:
         # deterministic start: a function of the periodic-invariant position of each dof
         red_pos = np.zeros((self.n_own,))
         own = (self.dof_local >= 0) & (self.dof_local < self.n_own)
+        if self.pm is not None:             # only the independent node of each periodic class
+            own &= ~np.repeat(np.asarray(self.pm.is_slave, bool)[: self.n_nodes_local], 2)
         Xd = np.repeat(self.X, 2, axis=0)
-        Xm = np.mod(Xd, self.lengths) / self.lengths
-        comp = np.tile([0.0, 1.0], self.n_nodes_local)
-        val = np.sin(12.9898 * Xm[:, 0] * 97 + 78.233 * Xm[:, 1] * 89 + 3.7 * comp) * 43758.5453
-        red_pos[self.dof_local[own]] = val[own] - np.floor(val[own]) - 0.5
+        # integer hash of the rounded position: identical on any partition (coordinates may
+        # differ in their last bits between partitions, so no smooth-but-steep hash)
+        q = np.rint(np.mod(Xd / self.lengths, 1.0) * 2 ** 20).astype(np.int64) % (2 ** 20)
+        comp = np.tile(np.array([0, 1], np.int64), self.n_nodes_local)
+        hsh = (q[:, 0] * 73856093) ^ (q[:, 1] * 19349663) ^ (comp * 83492791)
+        val = (hsh % 10007) / 10007.0
+        red_pos[self.dof_local[own]] = val[own] - 0.5
         x = red_pos
         lam = 0.0
         saved = self._u_arr.copy()
@@ -365,7 +370,8 @@ class ExplicitRVE:
 
     def _element_bound(self) -> float:
         """max over cells of lambda_max(K_e, M_e) (lumped), an upper bound of omega_max^2 (1/s^2)."""
-        d = self.S.data.reshape(3, self.nc, 6).transpose(1, 0, 2) * self.inv_area[:, None, None]
+        _, _, data = self.B.getValuesCSR()      # full B: 6 entries per row, rows 3*cell + comp
+        d = np.asarray(data).reshape(self.nc, 3, 6) * self.inv_area[:, None, None]
         lam, mu = self.damage.lam, self.damage.mu
         C = np.zeros((self.nc, 3, 3))
         C[:, 0, 0] = C[:, 1, 1] = lam + 2 * mu

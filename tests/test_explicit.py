@@ -1,0 +1,211 @@
+"""Explicit lumped-mass RVE: peak, crack-band objectivity, slope vs implicit C*, stability, MPI."""
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+import dolfinx_solver  # noqa: F401
+import dolfinx
+
+from rvehom.averaging import find_peak, max_energy_error
+from rvehom.errors import InputError, SimulationError
+from rvehom.explicit import ExplicitOptions, ExplicitRVE, Remesh
+from rvehom.loading import StrainPath
+from rvehom.materials import MaterialSet, ceramic, plane_strain_C, polymer
+from rvehom.periodic import box_rve
+
+L = 0.0204
+GF_DUCTILE = 4000.0      # N/m: a cell whose released elastic energy the band can absorb
+
+
+def single(n, G_f=GF_DUCTILE, **kw):
+    """Single-material (ceramic) n x n box RVE and its material map."""
+    mat = ceramic(G_f_given=G_f, **kw)
+    return box_rve((n, n), lengths=(L, L)), {1: mat, 2: mat}, mat
+
+
+def weak_column(model, factor=0.95):
+    """Lower f_t in one column of cells right of x = L/2 (a single clean crack band)."""
+    mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
+    n = round(L / np.sqrt(2 * model.cell_area[0]))
+    col = (mid[:, 0] > L / 2) & (mid[:, 0] < L / 2 + L / n)
+    ft = model.damage.f_t_nominal.copy()
+    ft[col] *= factor
+    model.damage.set_strength(ft)
+    return col
+
+
+def test_uniaxial_peak_equals_ft_and_slope_and_energy():
+    rve, mats, mat = single(6)
+    m = ExplicitRVE(rve, mats, StrainPath(0, 100.0))
+    C = plane_strain_C(mat.E, mat.nu)
+    t_peak = mat.f_t / C[0, 0] / 100.0
+    h = m.run(1.5 * t_peak, n_output=300)
+    pk = h.peak
+    assert pk["sig11"] == pytest.approx(mat.f_t, rel=0.01)              # eq 22, within 1 %
+    pre = [r for r in h.rows if 0 < r["t"] < 0.9 * t_peak]
+    e = np.array([r["eps11"] for r in pre])
+    s = np.array([[r["sig11"], r["sig22"]] for r in pre])
+    slope = np.polyfit(e, s, 1)[0]
+    np.testing.assert_allclose(slope, C[:2, 0], rtol=0.01)                # C11, C21
+    assert max_energy_error(h.rows, until_t=pk["t"]) < 0.02
+    assert max_energy_error(h.rows) < 0.02
+    assert h.rows[-1]["damaged_cells"] == m.nc
+
+
+def test_crack_band_objectivity_three_meshes():
+    """Dissipated energy = G_f x crack length (2 %), spread over 3 meshes < 5 %."""
+    ratios = []
+    for n in (6, 12, 18):
+        rve, mats, _ = single(n)
+        m = ExplicitRVE(rve, mats, StrainPath(0, 20.0))
+        col = weak_column(m)
+        h = m.run(4e-3 / 20.0, n_output=40)
+        last = h.rows[-1]
+        assert m.damage.failed()[col].all()
+        assert last["damaged_cells"] == int(col.sum())                       # one band only
+        assert last["sig11"] < 0.05 * h.peak["sig11"]                         # fully broken
+        ratios.append(last["dissipated"] / (GF_DUCTILE * L))
+        assert max_energy_error(h.rows) < 0.02
+    ratios = np.array(ratios)
+    np.testing.assert_allclose(ratios, 1.0, rtol=0.02)
+    assert ratios.max() / ratios.min() - 1 < 0.05
+
+
+def test_slope_matches_implicit_C_two_phase():
+    from rvehom.elastic import homogenise
+    rve = box_rve((12, 12), lengths=(L, L),
+                  ceramic=lambda x: ~((x[1] > 0.4 * L) & (x[1] < 0.5 * L)) & ~((x[0] > 0.3 * L) & (x[0] < 0.4 * L)))
+    ms = MaterialSet(ceramic(f_t=None), polymer())
+    C = homogenise(rve, ms).C
+    for th, j in ((0, 0), (90, 1)):
+        m = ExplicitRVE(rve, ms, StrainPath(th, 100.0), ExplicitOptions(damping=1e6))
+        h = m.run(1e-5, n_output=200)
+        half = h.rows[len(h.rows) // 2:]
+        e = np.array([r["eps11" if j == 0 else "eps22"] for r in half])
+        s = np.array([[r["sig11"], r["sig22"]] for r in half])
+        slope = np.polyfit(e, s, 1)[0]
+        np.testing.assert_allclose(slope, C[:2, j], rtol=0.01)
+        assert max_energy_error(h.rows) < 0.02
+        assert h.rows[-1]["damping"] > 0
+
+
+def test_dt_limits_refused_and_blowup_detected():
+    rve, mats, _ = single(4)
+    m = ExplicitRVE(rve, mats, StrainPath(0, 100.0))
+    assert m.dt == pytest.approx(0.9 * m.dt_crit)
+    assert m.dt_crit_element <= m.dt_crit * (1 + 1e-9)                    # element bound is safe
+    with pytest.raises(InputError) as ei:
+        ExplicitRVE(rve, mats, StrainPath(0, 100.0), ExplicitOptions(dt=1.05 * m.dt_crit))
+    msg = str(ei.value)
+    assert f"{1.05 * m.dt_crit!r}"[:6] in msg and f"{m.dt_crit:.6g}" in msg
+    two = box_rve((4, 4), lengths=(L, L), ceramic=lambda x: x[0] < 0.6 * L)  # excites fluctuations
+    ms = MaterialSet(ceramic(f_t=None), polymer())
+    ok = ExplicitRVE(two, ms, StrainPath(0, 100.0))                          # 0.9 dt_crit: stable
+    assert max_energy_error(ok.run(2000 * ok.dt, n_output=50).rows) < 0.02
+    bad = ExplicitRVE(two, ms, StrainPath(0, 100.0), ExplicitOptions(dt=1.3 * ok.dt_crit, unchecked_dt=True))
+    rows = []
+
+    class Keep:
+        def write(self, row):
+            rows.append(row)
+
+    with pytest.raises(SimulationError, match="blow-up|energy growth"):
+        bad.run(2000 * bad.dt, writer=Keep(), n_output=400)
+    assert len(rows) > 1 and rows[0]["t"] == 0.0                             # history kept
+
+
+def test_simplified_bc_reactions_homogeneous():
+    rve, mats, mat = single(5, f_t=None)
+    C = plane_strain_C(mat.E, mat.nu)
+    for th in (0, 45):
+        m = ExplicitRVE(rve, mats, StrainPath(th, 100.0), ExplicitOptions(bc="simplified"))
+        h = m.run(2e-6, n_output=5)
+        r = h.rows[-1]
+        E = np.array([r["eps11"], r["eps22"], 0.0])
+        np.testing.assert_allclose([r["sig11"], r["sig22"]], (C @ E)[:2], rtol=1e-8)
+        np.testing.assert_allclose([r["sig11_volume"], r["sig22_volume"]], (C @ E)[:2], rtol=1e-8)
+    with pytest.raises(InputError, match="shear"):
+        ExplicitRVE(rve, mats, StrainPath(0, 100.0, shear=1.0), ExplicitOptions(bc="simplified"))
+
+
+def test_identity_remesh_and_extra_force_hooks():
+    """A Remesh onto the same mesh changes nothing; an extra spring keeps the energy balance."""
+    rve, mats, _ = single(6)
+
+    def make():
+        m = ExplicitRVE(rve, mats, StrainPath(30, 100.0))
+        weak_column(m)
+        return m
+
+    a, b = make(), make()
+    a.run(8e-6, n_output=20)
+
+    def identity(model):
+        imap = model.V.dofmap.index_map
+        nl = imap.size_local + imap.num_ghosts
+        cm = model.mesh.topology.index_map(2)
+        return Remesh(rve, imap.local_to_global(np.arange(nl, dtype=np.int32)),
+                      cm.local_to_global(np.arange(cm.size_local, dtype=np.int32)))
+
+    b.add_callback(identity, every=25)
+    b.run(8e-6, n_output=20)
+    assert b.timings()["rebuilds"] > 0 and b.damage.damaged_count() > 0
+    np.testing.assert_allclose(b.sig, a.sig, rtol=1e-9, atol=1e-9 * np.abs(a.sig).max())
+    np.testing.assert_array_equal(b.damage.state.omega, a.damage.state.omega)
+
+    class Spring:
+        """A stiff spring between two interior nodes (a stand-in for a contact pair)."""
+
+        def __init__(self, model, k):
+            X = model.X
+            self.i = int(np.argmin(np.linalg.norm(X - [0.3 * L, 0.3 * L], axis=1)))
+            self.j = int(np.argmin(np.linalg.norm(X - [0.7 * L, 0.6 * L], axis=1)))
+            self.k = k
+
+        def force(self, model, u, v):
+            f = np.zeros_like(u)
+            d = u[self.i] - u[self.j]
+            f[self.i] -= self.k * d
+            f[self.j] += self.k * d
+            return f
+
+        def omega2_bound(self, model):
+            mass = model.nodal_mass()
+            return self.k * (1 / mass[self.i] + 1 / mass[self.j])
+
+    c = ExplicitRVE(rve, mats, StrainPath(30, 100.0))
+    dt0 = c.dt
+    sp_ = Spring(c, 50 * ceramic().E)
+    c.add_force(sp_)
+    assert c.dt < dt0                                                     # stiffer: dt lowered
+    h = c.run(8e-6, n_output=40)
+    u1 = c.full_displacement()                              # u_{n+1}
+    u0 = u1 - c.dt * c.full_velocity()                      # u_n, the time of the row
+    # leapfrog identity for a linear spring: sum_n f_n (u_{n+1} - u_{n-1})/2 = k d_n . d_{n+1} / 2
+    stored = 0.5 * sp_.k * np.dot(u0[sp_.i] - u0[sp_.j], u1[sp_.i] - u1[sp_.j])
+    assert h.rows[-1]["contact"] > 0
+    assert max_energy_error(h.rows) < 0.02
+    assert h.rows[-1]["contact"] == pytest.approx(stored, rel=1e-6)
+
+
+def test_one_vs_two_ranks_same_peak(mpi, tmp_path):
+    out1, out2 = tmp_path / "r1.json", tmp_path / "r2.json"
+    mpi(1, ["tests/mpi_explicit.py", str(out1)])
+    mpi(2, ["tests/mpi_explicit.py", str(out2)])
+    a, b = json.loads(out1.read_text()), json.loads(out2.read_text())
+    assert b["ranks"] == 2 and a["ranks"] == 1
+    assert b["dt"] == pytest.approx(a["dt"], rel=1e-10)
+    for th in a["peaks"]:
+        for k in ("sig11", "sig22", "t"):
+            assert b["peaks"][th][k] == pytest.approx(a["peaks"][th][k], rel=1e-6, abs=1e-6 * abs(a["peaks"][th]["sig11"]))
+        assert b["dissipated"][th] == pytest.approx(a["dissipated"][th], rel=1e-6)
+
+
+def test_find_peak_picks_largest_along_direction():
+    rows = [dict(t=i, eps11=i, eps22=0, eps12=0, sig11=s, sig22=-s, sig12=0) for i, s in enumerate([0, 3, 5, 2])]
+    assert find_peak(rows, (1, 0, 0))["sig11"] == 5
+    assert find_peak(rows, (0, -1, 0))["sig11"] == 5
+    assert find_peak(rows, (0, 1, 0))["sig11"] == 0
