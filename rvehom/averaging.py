@@ -19,6 +19,8 @@ import numpy as np
 CSV_COLUMNS = ("t", "eps11", "eps22", "eps12", "sig11", "sig22", "sig12", "kinetic", "elastic",
                "dissipated", "damping", "external", "damaged_cells")
 
+INT_COLUMNS = ("damaged_cells", "opened_facets")
+
 
 def volume_average(values: np.ndarray, area: np.ndarray, comm=None) -> np.ndarray:
     """Area-weighted average of per-cell values (3, n) or (n,) over all ranks."""
@@ -65,7 +67,8 @@ def max_energy_error(rows, until_t: float | None = None) -> float:
 class CurveWriter:
     """CSV writer of the curve, one flushed row per output step (rank 0 writes)."""
 
-    def __init__(self, path, comm=None, append: bool = False):
+    def __init__(self, path, comm=None, append: bool = False, columns=CSV_COLUMNS):
+        self.columns = tuple(columns)
         self.enabled = comm is None or comm.rank == 0
         self.path = Path(path)
         self._f = None
@@ -75,14 +78,14 @@ class CurveWriter:
             self._f = open(self.path, "w" if new else "a", newline="")
             self._w = csv.writer(self._f)
             if new:
-                self._w.writerow(CSV_COLUMNS)
+                self._w.writerow(self.columns)
                 self._f.flush()
 
     def write(self, row: dict) -> None:
         """Append one row (the CSV columns) and flush."""
         if self._f is None:
             return
-        self._w.writerow([repr(float(row[k])) if k != "damaged_cells" else int(row[k]) for k in CSV_COLUMNS])
+        self._w.writerow([int(row[k]) if k in INT_COLUMNS else repr(float(row[k])) for k in self.columns])
         self._f.flush()
 
     def close(self) -> None:

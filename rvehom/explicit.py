@@ -158,6 +158,8 @@ class ExplicitRVE:
         self.Edot = np.asarray(path.strain_rate, dtype=float)
         self._callbacks: list = []
         self._forces: list = []
+        self._row_fields: list = []
+        self.rows: list = []         # output rows so far (kept across run() calls, checkpoints)
         self.t = 0.0
         self.nstep = 0
         self.energies = {k: 0.0 for k in ENERGY_KEYS}
@@ -465,6 +467,10 @@ class ExplicitRVE:
         """Call fn(model) after every `every` steps; a returned Remesh rebuilds the model."""
         self._callbacks.append((fn, max(1, int(every))))
 
+    def add_row_field(self, name: str, fn):
+        """Add a column `name` = fn(model) to every output row (e.g. opened_facets)."""
+        self._row_fields.append((name, fn))
+
     def add_force(self, contrib):
         """Register an extra-force contributor (penalty contact); dt_crit is recomputed."""
         self._forces.append(contrib)
@@ -623,6 +629,8 @@ class ExplicitRVE:
         r["contact"] = e["contact"]
         r["damaged_cells"] = e["damaged_cells"]
         r["energy_error"] = e["energy_error"]
+        for name, fn in self._row_fields:
+            r[name] = fn(self)
         return r
 
     # ------------------------------------------------------------------ run
@@ -631,14 +639,16 @@ class ExplicitRVE:
         """Step to t_end, recording n_output rows; stop(model, row) -> True ends early."""
         from .averaging import find_peak
         check_range("t_end", t_end, 0.0, None, lo_open=True)
-        hist = History()
+        hist = History(rows=self.rows)
         nsteps = max(1, int(math.ceil((t_end - self.t) / self.dt - 1e-9)))
-        every = max(1, nsteps // max(1, int(n_output)))
+        # output spacing from the whole run (t = 0 to t_end), so a resumed run writes the same rows
+        every = max(1, int(math.ceil(t_end / self.dt - 1e-9)) // max(1, int(n_output)))
         bar = _Progress(nsteps, enabled=progress and self.comm.rank == 0)
+        done = 0
         if self.nstep == 0:
             self.step(1)
             self._emit(hist, writer)
-        done = 0
+            done = 1
         stop_now = False
         while done < nsteps and not stop_now:
             k = min(every - (self.nstep % every) or every, nsteps - done)
@@ -646,16 +656,16 @@ class ExplicitRVE:
                 k = min(k, ev - (self.nstep % ev) or ev)
             self.step(k)
             done += k
-            for fn, ev in self._callbacks:
-                if self.nstep % ev == 0:
-                    res = fn(self)
-                    if isinstance(res, Remesh):
-                        self.rebuild(res)
             if self.nstep % every == 0 or done >= nsteps:
                 row = self._emit(hist, writer)
                 bar.update(done, row)
                 if stop is not None and stop(self, row):
                     stop_now = True
+            for fn, ev in self._callbacks:       # after the row: a remesh does not change it
+                if self.nstep % ev == 0:
+                    res = fn(self)
+                    if res is not None and hasattr(res, "node_parent"):
+                        self.rebuild(res)
         bar.close()
         hist.peak = find_peak(hist.rows, self.path.direction)
         hist.timings = self.timings()

@@ -209,3 +209,35 @@ def test_find_peak_picks_largest_along_direction():
     assert find_peak(rows, (1, 0, 0))["sig11"] == 5
     assert find_peak(rows, (0, -1, 0))["sig11"] == 5
     assert find_peak(rows, (0, 1, 0))["sig11"] == 0
+
+
+def test_strength_command_csv_json_png_and_resume(tmp_path):
+    from rvehom.averaging import CSV_COLUMNS, read_curve
+    from rvehom.cli import main
+    msh = "meshes/rectangular_95.msh"
+    base = ["strength", "--mesh", msh, "--theta", "45", "--rate", "1000", "--n-output", "20", "--no-progress"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")                    # snap-back warning on this coarse mesh
+        assert main(base + ["--t-end", "6e-7", "--json", str(tmp_path / "a.json"), "--csv", str(tmp_path / "a.csv"),
+                            "--png", str(tmp_path / "a.png")]) == 0
+        # interrupted run (checkpoint at step 20), then resumed to the same end
+        ck = str(tmp_path / "ck.npz")
+        assert main(base + ["--t-end", "4e-7", "--json", str(tmp_path / "b0.json"), "--csv", str(tmp_path / "b.csv"),
+                            "--checkpoint", ck, "--checkpoint-every", "20"]) == 0
+        assert main(base + ["--t-end", "6e-7", "--json", str(tmp_path / "b.json"), "--csv", str(tmp_path / "b.csv"),
+                            "--checkpoint", ck, "--resume"]) == 0
+        assert main(base + ["--t-end", "1e-7", "--dt", "1e-6", "--json", str(tmp_path / "c.json"),
+                            "--csv", str(tmp_path / "c.csv")]) == 2             # dt above dt_crit refused
+    head = (tmp_path / "a.csv").read_text().splitlines()[0].split(",")
+    assert tuple(head) == CSV_COLUMNS
+    a = json.loads((tmp_path / "a.json").read_text())
+    for k in ("peak", "theta_deg", "rate", "dt", "dt_crit", "steps", "energy_balance_error", "timings", "inputs"):
+        assert k in a
+    assert set(a["peak"]) == {"sig11", "sig22", "sig12", "eps11", "eps22", "eps12", "t"}
+    assert a["inputs"]["mesh_sha256"] and a["inputs"]["ranks"] == 1 and a["energy_balance_error"] < 0.02
+    assert (tmp_path / "a.png").stat().st_size > 1000
+    b = json.loads((tmp_path / "b.json").read_text())
+    assert b["resumed"] and b["steps"] == a["steps"]
+    ca, cb = read_curve(tmp_path / "a.csv"), read_curve(tmp_path / "b.csv")
+    np.testing.assert_allclose(cb["sig11"][-1], ca["sig11"][-1], rtol=1e-12)
+    np.testing.assert_allclose(cb["dissipated"][-1], ca["dissipated"][-1], rtol=1e-12)
