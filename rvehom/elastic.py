@@ -1,0 +1,554 @@
+"""Implicit linear elastic homogenisation of a 2D RVE: C*, E*, nu* (plane strain, SI units).
+
+Load cases impose a macroscopic strain E (or stress, for `traction`); three unit cases give
+the full 3x3 C* in Voigt [11, 22, 12] with engineering shear (column j = volume-averaged
+stress for unit strain j). Boundary-condition kinds:
+
+- ``periodic``  u = E x + w, w periodic (PeriodicMap): solve P^T K P w_r = -P^T K u_E with
+  one reduced node pinned (removes the rigid translation), w = P w_r.
+- ``kinematic`` u = E x on the whole boundary (upper estimate).
+- ``traction``  uniform traction t = Sigma n on the boundary, three unit stresses; rigid
+  motions removed by the minimal kinematic constraints (corner pinned, one more y dof);
+  C* = S*^-1 from the volume-averaged strains (lower estimate).
+- ``simplified`` the paper's section 2.4: left side restrained in x, bottom and top in y,
+  the released right side moved by u_x = a eps; E*, nu* from the reaction forces
+  (eqs 14-17 with sigma_11 = R1/b, sigma_22 = R2/a). The y-direction case gives C22, C21.
+  No shear case: C66 (and the normal-shear coupling) are NaN (null in JSON).
+  Note: the paper's eq 17 prints nu* = R1/(R1+R2); with its eq 15 it must be R2/(R1+R2),
+  which is what we use.
+
+Solvers: ``direct`` (MUMPS LU) and ``iterative`` (CG + GAMG with the rigid-body
+near-null space). Every solve's true residual is checked.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import dolfinx_solver  # noqa: F401  (must precede dolfinx / petsc4py)
+import dolfinx
+import dolfinx.fem.petsc
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from . import __version__
+from .bounds import all_bounds
+from .errors import InputError, MeshCheckError, SimulationError
+from .materials import E_nu_from_C, MaterialSet
+from .periodic import PeriodicMap, rve_box
+
+BC_KINDS = ("periodic", "simplified", "kinematic", "traction")
+SOLVERS = ("direct", "iterative")
+DEGREES = (1, 2)
+
+#: unit macro strains (tensor components) for Voigt columns [11, 22, 12 (gamma = 1)]
+UNIT_STRAINS = [np.array([[1.0, 0.0], [0.0, 0.0]]), np.array([[0.0, 0.0], [0.0, 1.0]]),
+                np.array([[0.0, 0.5], [0.5, 0.0]])]
+#: unit macro stresses (tensor components) for Voigt [11, 22, 12]
+UNIT_STRESSES = [np.array([[1.0, 0.0], [0.0, 0.0]]), np.array([[0.0, 0.0], [0.0, 1.0]]),
+                 np.array([[0.0, 1.0], [1.0, 0.0]])]
+
+
+@dataclass
+class ElasticResult:
+    """Effective plane-strain stiffness of one RVE and how it was obtained."""
+
+    C: np.ndarray                 # 3x3 Voigt [11,22,12], Pa (NaN where a bc kind gives nothing)
+    E_star: float                 # Pa, eqs 14-15 from C11, C12
+    nu_star: float
+    bc: str
+    degree: int
+    solver: str
+    ndofs: int                    # full vector dofs
+    ndofs_solved: int             # dofs of the solved system (reduced for periodic)
+    ranks: int
+    timings: dict                 # assemble_s, solve_s, total_s (s)
+    bounds: dict                  # name -> {E, nu, C}
+    anisotropy: dict
+    vf: float                     # ceramic area fraction of the mesh
+    volume: float                 # cell area, m^2
+    residuals: list               # relative true residual per load case
+    checks: dict                  # self-checks (average strain vs imposed, ...)
+    inputs: dict
+    fields: list = field(default_factory=list, repr=False)   # displacement Functions (optional)
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (NaN -> None), without the field Functions."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "fields"}
+        d["C"] = [[None if not math.isfinite(v) else float(v) for v in row] for row in np.asarray(self.C)]
+        return _nan_to_none(d)
+
+
+def _nan_to_none(o):
+    """Recursively replace non-finite floats by None (strict JSON)."""
+    if isinstance(o, dict):
+        return {k: _nan_to_none(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_nan_to_none(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _nan_to_none(o.tolist())
+    if isinstance(o, (float, np.floating)):
+        return float(o) if math.isfinite(o) else None
+    if isinstance(o, np.integer):
+        return int(o)
+    return o
+
+
+def E_nu_22(C) -> tuple[float, float]:
+    """E*, nu* from the y-direction uniaxial-strain case: eqs 14-15 with C22, C12, Pa."""
+    C22, C12 = float(C[1][1]), float(C[0][1])
+    return (C22 + 2 * C12) * (C22 - C12) / (C22 + C12), C12 / (C22 + C12)
+
+
+def anisotropy(C) -> dict:
+    """C11 vs C22 and C66 vs (C11-C12)/2 (= 1 for isotropy); E*, nu* from C22 too."""
+    C = np.asarray(C, float)
+    E22, nu22 = E_nu_22(C)
+    c_iso = 0.5 * (C[0, 0] - C[0, 1])
+    return {"C22_over_C11": C[1, 1] / C[0, 0], "E_star_22": E22, "nu_star_22": nu22,
+            "C66": C[2, 2], "C66_isotropic": c_iso, "shear_ratio": C[2, 2] / c_iso}
+
+
+# --- forms ------------------------------------------------------------------------------
+
+def _eps(u):
+    """Small strain tensor."""
+    return ufl.sym(ufl.grad(u))
+
+
+def _sigma(e, lam, mu):
+    """Plane-strain Hooke's law on a strain tensor e, Pa."""
+    return lam * ufl.tr(e) * ufl.Identity(2) + 2 * mu * e
+
+
+def material_fields(rve, materials: MaterialSet):
+    """DG0 Lame fields lambda, mu (Pa) from the cell tags; every owned cell must be tagged."""
+    mesh = rve.mesh
+    Q = dolfinx.fem.functionspace(mesh, ("DG", 0))
+    lam, mu, tag_f = dolfinx.fem.Function(Q), dolfinx.fem.Function(Q), dolfinx.fem.Function(Q)
+    for f in (lam, mu):
+        f.x.array[:] = np.nan
+    by_tag = materials.by_tag()
+    for tag, m in by_tag.items():
+        cells = Q.dofmap.list[rve.cell_tags.find(tag), 0]  # DG0 dof of each tagged cell
+        lam_m, mu_m = m.lame
+        lam.x.array[cells], mu.x.array[cells] = lam_m, mu_m
+        tag_f.x.array[cells] = 1.0 if tag == 1 else 0.0
+    n_own = mesh.topology.index_map(mesh.topology.dim).size_local
+    missing = mesh.comm.allreduce(int(np.isnan(lam.x.array[:n_own]).sum()))
+    if missing:
+        raise MeshCheckError(getattr(rve, "path", None) or "<mesh>",
+                             f"{missing} cells carry no material tag in {sorted(by_tag)}")
+    for f in (lam, mu, tag_f):
+        f.x.scatter_forward()
+    return lam, mu, tag_f
+
+
+def _assemble_scalar(form) -> float:
+    """Assemble a scalar form over all ranks."""
+    comm = form.mesh.comm
+    return comm.allreduce(dolfinx.fem.assemble_scalar(form), op=MPI.SUM)
+
+
+# --- linear algebra ---------------------------------------------------------------------
+
+class _Solver:
+    """A constrained SPD solve A u = b with rows R fixed (A copied, rows/cols zeroed)."""
+
+    def __init__(self, A: PETSc.Mat, rows: np.ndarray, kind: str, near_null, rtol: float, prefix: str):
+        self.A0 = A
+        self.rows = np.asarray(rows, dtype=PETSc.IntType)
+        diag = A.getDiagonal()
+        n = diag.getSize()
+        self.dscale = diag.sum() / n  # keeps the constrained rows well scaled for CG
+        self.A = A.copy()
+        self.A.zeroRowsColumns(self.rows, diag=self.dscale)
+        if near_null is not None:
+            self.A.setNearNullSpace(near_null)
+        ksp = PETSc.KSP().create(A.getComm())
+        ksp.setOptionsPrefix(prefix)
+        ksp.setOperators(self.A)
+        if kind == "direct":
+            ksp.setType("preonly")
+            ksp.getPC().setType("lu")
+            ksp.getPC().setFactorSolverType("mumps")
+        else:
+            ksp.setType("cg")
+            ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+            ksp.getPC().setType("gamg")
+            ksp.setTolerances(rtol=rtol, atol=0.0, max_it=5000)
+        ksp.setFromOptions()
+        self.ksp, self.kind = ksp, kind
+        self.its = []
+
+    def setup(self):
+        """Factorise / build the preconditioner."""
+        self.ksp.setUp()
+
+    def solve(self, f: PETSc.Vec, g: PETSc.Vec | None) -> tuple[PETSc.Vec, float]:
+        """Solve with load f and values g (read on the constrained rows only; None: zero).
+
+        Returns (u, relative true residual of the constrained system)."""
+        b = f.copy()
+        lo, hi = b.getOwnershipRange()
+        vals = np.zeros(len(self.rows)) if g is None else g.getArray()[self.rows - lo].copy()
+        if g is not None:
+            # lifting with g restricted to the constrained rows only
+            gr = b.duplicate()
+            gr.set(0.0)
+            gr.setValues(self.rows, vals)
+            gr.assemble()
+            tmp = b.duplicate()
+            self.A0.mult(gr, tmp)
+            b.axpy(-1.0, tmp)
+        b.setValues(self.rows, self.dscale * vals)
+        b.assemble()
+        u = b.duplicate()
+        u.set(0.0)
+        self.ksp.solve(b, u)
+        r = b.duplicate()
+        self.A.mult(u, r)
+        r.axpy(-1.0, b)
+        bn = b.norm()
+        res = r.norm() / bn if bn > 0 else r.norm()
+        self.its.append(self.ksp.getIterationNumber())
+        reason = self.ksp.getConvergedReason()
+        if reason < 0 or not np.isfinite(res) or res > 1e-8:
+            raise SimulationError(f"linear solve failed: KSP reason {reason}, relative residual {res:.3g}")
+        return u, res
+
+    def destroy(self):
+        """Free PETSc objects."""
+        self.ksp.destroy()
+        self.A.destroy()
+
+
+def _rigid_modes_full(V, x0) -> PETSc.NullSpace:
+    """Translations and rotation on the full space V (owned dofs), orthonormalised."""
+    n = V.dofmap.index_map.size_local
+    X = V.tabulate_dof_coordinates()[:n, :2] - np.asarray(x0)[:2]
+    vecs = []
+    for k in range(3):
+        a = np.zeros((n, 2))
+        if k < 2:
+            a[:, k] = 1.0
+        else:
+            a[:, 0], a[:, 1] = -X[:, 1], X[:, 0]
+        v = PETSc.Vec().createMPI((2 * n, PETSc.DECIDE), bsize=2, comm=V.mesh.comm)
+        v.setArray(a.ravel())
+        vecs.append(v)
+    for i, v in enumerate(vecs):
+        for w in vecs[:i]:
+            v.axpy(-v.dot(w), w)
+        v.scale(1.0 / v.norm())
+    return PETSc.NullSpace().create(vectors=vecs, comm=V.mesh.comm)
+
+
+# --- the homogenisation -----------------------------------------------------------------
+
+class _Cell:
+    """Forms, fields and boundary-dof sets of one RVE, shared by all bc kinds."""
+
+    def __init__(self, rve, materials: MaterialSet, degree: int):
+        self.rve, self.mesh = rve, rve.mesh
+        mesh = self.mesh
+        self.comm = mesh.comm
+        self.V = V = dolfinx.fem.functionspace(mesh, ("Lagrange", degree, (2,)))
+        self.lam, self.mu, self.tag = material_fields(rve, materials)
+        u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+        dx = ufl.Measure("dx", domain=mesh)
+        self.a = dolfinx.fem.form(ufl.inner(_sigma(_eps(u), self.lam, self.mu), _eps(v)) * dx)
+        self.u = dolfinx.fem.Function(V, name="u")
+        s = _sigma(_eps(self.u), self.lam, self.mu)
+        e = _eps(self.u)
+        idx = [(0, 0), (1, 1), (0, 1)]
+        self.avg_sigma = [dolfinx.fem.form(s[i, j] * dx) for i, j in idx]
+        self.avg_eps = [dolfinx.fem.form(e[i, j] * dx) for i, j in idx]
+        self.volume = _assemble_scalar(dolfinx.fem.form(1.0 * dx))
+        self.vf = _assemble_scalar(dolfinx.fem.form(self.tag * dx)) / self.volume
+        imap = V.dofmap.index_map
+        self.n_owned = imap.size_local
+        self.ndofs = 2 * imap.size_global
+        self.start = imap.local_range[0]
+        X = V.tabulate_dof_coordinates()[: self.n_owned, :2]
+        self.X = X
+        x0, L = rve_box(rve, V.tabulate_dof_coordinates(), self.comm)
+        self.x0, self.L = x0, L
+        from .periodic import min_cell_size, TOL_FRACTION_OF_H
+        tol = TOL_FRACTION_OF_H * min_cell_size(mesh)
+        self.tol = tol
+        self.left = np.abs(X[:, 0] - x0[0]) < tol
+        self.right = np.abs(X[:, 0] - x0[0] - L[0]) < tol
+        self.bottom = np.abs(X[:, 1] - x0[1]) < tol
+        self.top = np.abs(X[:, 1] - x0[1] - L[1]) < tol
+        area_box = L[0] * L[1]
+        if abs(self.volume - area_box) > 1e-8 * area_box:
+            raise MeshCheckError(getattr(rve, "path", None) or "<mesh>",
+                                 f"cell area {self.volume:.9g} m^2 differs from a*b = {area_box:.9g} m^2")
+
+    def rows(self, mask: np.ndarray, comp: int) -> np.ndarray:
+        """Global row indices of component comp of the owned nodes in mask."""
+        return 2 * (self.start + np.flatnonzero(mask)) + comp
+
+    def affine(self, E: np.ndarray, f: dolfinx.fem.Function | None = None) -> dolfinx.fem.Function:
+        """Interpolated u = E (x - x0), m (exact for P1/P2)."""
+        f = f or dolfinx.fem.Function(self.V)
+        x0 = self.x0
+        f.interpolate(lambda x: np.vstack([E[0, 0] * (x[0] - x0[0]) + E[0, 1] * (x[1] - x0[1]),
+                                           E[1, 0] * (x[0] - x0[0]) + E[1, 1] * (x[1] - x0[1])]))
+        return f
+
+    def averages(self) -> tuple[np.ndarray, np.ndarray]:
+        """Volume averages of stress (Pa) and strain (Voigt, engineering shear) of self.u."""
+        s = np.array([_assemble_scalar(f) for f in self.avg_sigma]) / self.volume
+        e = np.array([_assemble_scalar(f) for f in self.avg_eps]) / self.volume
+        e[2] *= 2.0
+        return s, e
+
+    def owned_vec_array(self, vec: PETSc.Vec) -> np.ndarray:
+        """Owned part of a full-space PETSc vector as (n_owned, 2)."""
+        return vec.getArray()[: 2 * self.n_owned].reshape(-1, 2)
+
+
+def _check_options(bc, degree, solver):
+    """Validate the option names."""
+    if bc not in BC_KINDS:
+        raise InputError("bc", bc, f"one of {BC_KINDS}")
+    if degree not in DEGREES:
+        raise InputError("degree", degree, f"one of {DEGREES}")
+    if solver not in SOLVERS:
+        raise InputError("solver", solver, f"one of {SOLVERS}")
+
+
+def _find_node(cell: _Cell, point) -> int:
+    """Global node index of the owned node at `point` (m) on some rank, else -1 everywhere."""
+    d = np.linalg.norm(cell.X - np.asarray(point)[None, :], axis=1) if len(cell.X) else np.array([np.inf])
+    k = int(np.argmin(d))
+    g = cell.start + k if d[k] < cell.tol else -1
+    return cell.comm.allreduce(g, op=MPI.MAX)
+
+
+def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", degree: int = 1,
+               solver: str = "direct", rtol: float = 1e-12, keep_fields: bool = False) -> ElasticResult:
+    """Effective plane-strain C*, E*, nu* of the RVE for one boundary-condition kind."""
+    _check_options(bc, degree, solver)
+    materials = materials or MaterialSet()
+    t0 = time.perf_counter()
+    cell = _Cell(rve, materials, degree)
+    comm = cell.comm
+    K = dolfinx.fem.petsc.assemble_matrix(cell.a)
+    K.assemble()
+    t_asm = time.perf_counter() - t0
+    run = {"periodic": _run_periodic, "kinematic": _run_kinematic,
+           "traction": _run_traction, "simplified": _run_simplified}[bc]
+    C, residuals, checks, t_asm2, t_solve, nsolved, fields = run(cell, K, solver, rtol, keep_fields)
+    K.destroy()
+    total = time.perf_counter() - t0
+    timings = {"assemble_s": t_asm + t_asm2, "solve_s": t_solve, "total_s": total}
+    timings = {k: comm.allreduce(v, op=MPI.MAX) for k, v in timings.items()}
+    E_star, nu_star = E_nu_from_C(C)
+    bounds = {k: {"E": e.E, "nu": e.nu} for k, e in all_bounds(materials.ceramic, materials.polymer,
+                                                                min(max(cell.vf, 0.0), 1.0)).items()}
+    inputs = {"materials": materials.to_dict(),
+              "mesh": {"file": getattr(rve, "path", None), "sha256": getattr(rve, "sha256", None),
+                       "x0": list(cell.x0), "lengths": list(cell.L)},
+              "options": {"bc": bc, "degree": degree, "solver": solver, "rtol": rtol},
+              "version": __version__, "ranks": comm.size}
+    return ElasticResult(C=C, E_star=E_star, nu_star=nu_star, bc=bc, degree=degree, solver=solver,
+                         ndofs=cell.ndofs, ndofs_solved=nsolved, ranks=comm.size, timings=timings,
+                         bounds=bounds, anisotropy=anisotropy(C), vf=cell.vf, volume=cell.volume,
+                         residuals=residuals, checks=checks, inputs=inputs, fields=fields)
+
+
+def _keep(cell, keep_fields, fields):
+    """Store a copy of the current displacement if asked."""
+    if keep_fields:
+        f = dolfinx.fem.Function(cell.V, name=f"u{len(fields)}")
+        f.x.array[:] = cell.u.x.array
+        fields.append(f)
+
+
+def periodic_fields(rve, strains, materials: MaterialSet | None = None, degree: int = 1,
+                    solver: str = "direct") -> list[dict]:
+    """Periodic solutions for given macro strains (2x2 tensors): [{'u', 'sigma', 'eps'}].
+
+    u: total displacement Function (m, per unit strain), sigma/eps: volume averages in
+    Voigt [11, 22, 12] (Pa; engineering shear).
+    """
+    _check_options("periodic", degree, solver)
+    cell = _Cell(rve, materials or MaterialSet(), degree)
+    K = dolfinx.fem.petsc.assemble_matrix(cell.a)
+    K.assemble()
+    strains = [np.asarray(E, float).reshape(2, 2) for E in strains]
+    C, res, checks, *_, fields = _run_periodic(cell, K, solver, 1e-12, True, strains)
+    K.destroy()
+    return [{"u": f, "sigma": C[:, j], "eps": checks["avg_strain"][j], "residual": res[j]}
+            for j, f in enumerate(fields)]
+
+
+def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None):
+    """Periodic fluctuation on the reduced system; each macro strain -> a column of averaged stress."""
+    strains = UNIT_STRAINS if strains is None else strains
+    t0 = time.perf_counter()
+    pm = PeriodicMap(cell.V, cell.rve, tol=cell.tol)
+    A = K.ptap(pm.P)
+    # pin the reduced node of the lower-left corner (rigid translation)
+    g = _find_node(cell, cell.x0)
+    if g < 0:
+        raise MeshCheckError(getattr(cell.rve, "path", None) or "<mesh>", "no node at the lower-left corner")
+    # reduced index of that node: it is independent, so its own reduced number
+    r = -1
+    own = np.flatnonzero(cell.start + np.arange(cell.n_owned) == g)
+    if len(own):
+        r = int(pm.reduced_of[own[0]])
+    r = cell.comm.allreduce(r, op=MPI.MAX)
+    lo, hi = pm.reduced_range
+    pin = np.array([2 * r, 2 * r + 1]) if lo <= r < hi else np.zeros(0, int)
+    near = pm.rigid_modes() if solver == "iterative" else None
+    S = _Solver(A, pin, solver, near, rtol, "rvehom_per_")
+    u_aff = dolfinx.fem.Function(cell.V)
+    Ku = K.createVecLeft()
+    t_asm = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    S.setup()
+    t_solve = time.perf_counter() - t1
+    C = np.zeros((3, len(strains)))
+    res, eps_err, fields, eps_avg = [], 0.0, [], []
+    for j, E in enumerate(strains):
+        ta = time.perf_counter()
+        cell.affine(E, u_aff)
+        K.mult(u_aff.x.petsc_vec, Ku)
+        Ku.scale(-1.0)
+        b = pm.reduce(Ku)
+        t_asm += time.perf_counter() - ta
+        ts = time.perf_counter()
+        w, rr = S.solve(b, None)
+        t_solve += time.perf_counter() - ts
+        pm.expand(w, cell.u)
+        cell.u.x.array[:] += u_aff.x.array
+        s, e = cell.averages()
+        C[:, j] = s
+        e_imp = np.array([E[0, 0], E[1, 1], 2 * E[0, 1]])
+        eps_err = max(eps_err, float(np.abs(e - e_imp).max()))
+        eps_avg.append(e)
+        res.append(rr)
+        _keep(cell, keep_fields, fields)
+    S.destroy()
+    checks = {"max_avg_strain_error": eps_err, "periodic_max_mismatch_m": pm.max_mismatch,
+              "iterations": S.its, "n_reduced_nodes": pm.n_reduced_global,
+              "n_offrank_pairs": pm.n_offrank_pairs_global,
+              "avg_strain": [e.tolist() for e in eps_avg]}
+    return C, res, checks, t_asm, t_solve, 2 * pm.n_reduced_global, fields
+
+
+def _solve_full(cell, K, rows, solver, rtol, prefix):
+    """Set up a constrained full-space solver and time its setup."""
+    near = _rigid_modes_full(cell.V, cell.x0) if solver == "iterative" else None
+    S = _Solver(K, rows, solver, near, rtol, prefix)
+    t1 = time.perf_counter()
+    S.setup()
+    return S, time.perf_counter() - t1
+
+
+def _run_kinematic(cell: _Cell, K, solver, rtol, keep_fields):
+    """Affine displacement on the whole boundary; three unit strains -> C columns."""
+    bnd = cell.left | cell.right | cell.bottom | cell.top
+    rows = np.sort(np.concatenate([cell.rows(bnd, 0), cell.rows(bnd, 1)]))
+    S, t_solve = _solve_full(cell, K, rows, solver, rtol, "rvehom_kin_")
+    u_aff = dolfinx.fem.Function(cell.V)
+    zero = K.createVecLeft()
+    zero.set(0.0)
+    C, res, fields, t_asm = np.zeros((3, 3)), [], [], 0.0
+    for j, E in enumerate(UNIT_STRAINS):
+        cell.affine(E, u_aff)
+        ts = time.perf_counter()
+        u, rr = S.solve(zero, u_aff.x.petsc_vec)
+        t_solve += time.perf_counter() - ts
+        cell.u.x.petsc_vec.array[:] = u.getArray()
+        cell.u.x.scatter_forward()
+        C[:, j], _ = cell.averages()
+        res.append(rr)
+        _keep(cell, keep_fields, fields)
+    S.destroy()
+    return C, res, {"iterations": S.its}, t_asm, t_solve, cell.ndofs, fields
+
+
+def _run_traction(cell: _Cell, K, solver, rtol, keep_fields):
+    """Uniform traction Sigma n for three unit stresses; C = inverse of the averaged-strain compliance."""
+    t0 = time.perf_counter()
+    a_node = _find_node(cell, cell.x0)
+    b_node = _find_node(cell, cell.x0 + np.array([cell.L[0], 0.0]))
+    if a_node < 0 or b_node < 0:
+        raise MeshCheckError(getattr(cell.rve, "path", None) or "<mesh>", "no nodes at the bottom corners")
+    lo, hi = cell.start, cell.start + cell.n_owned
+    rows = [2 * a_node, 2 * a_node + 1] if lo <= a_node < hi else []
+    rows += [2 * b_node + 1] if lo <= b_node < hi else []
+    Sig = dolfinx.fem.Constant(cell.mesh, np.zeros((2, 2)))
+    v = ufl.TestFunction(cell.V)
+    n = ufl.FacetNormal(cell.mesh)
+    L = dolfinx.fem.form(ufl.inner(ufl.dot(Sig, n), v) * ufl.ds)
+    t_asm = time.perf_counter() - t0
+    S, t_solve = _solve_full(cell, K, np.array(sorted(rows), dtype=np.int64), solver, rtol, "rvehom_tra_")
+    Scomp, res, fields, sig_err = np.zeros((3, 3)), [], [], 0.0
+    for j, T in enumerate(UNIT_STRESSES):
+        ta = time.perf_counter()
+        Sig.value[:] = T
+        f = dolfinx.fem.petsc.assemble_vector(L)
+        f.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        t_asm += time.perf_counter() - ta
+        ts = time.perf_counter()
+        u, rr = S.solve(f, None)
+        t_solve += time.perf_counter() - ts
+        cell.u.x.petsc_vec.array[:] = u.getArray()
+        cell.u.x.scatter_forward()
+        s, e = cell.averages()
+        Scomp[:, j] = e
+        sig_err = max(sig_err, float(np.abs(s - np.array([T[0, 0], T[1, 1], T[0, 1]])).max()))
+        res.append(rr)
+        f.destroy()
+        _keep(cell, keep_fields, fields)
+    S.destroy()
+    C = np.linalg.inv(Scomp)
+    return C, res, {"iterations": S.its, "max_avg_stress_error_Pa_per_Pa": sig_err}, t_asm, t_solve, \
+        cell.ndofs, fields
+
+
+def _run_simplified(cell: _Cell, K, solver, rtol, keep_fields):
+    """Paper sec 2.4: restrained sides, prescribed u on the released side; C from reactions."""
+    a, b = cell.L
+    rows = np.sort(np.concatenate([cell.rows(cell.left | cell.right, 0),
+                                   cell.rows(cell.bottom | cell.top, 1)]))
+    S, t_solve = _solve_full(cell, K, rows, solver, rtol, "rvehom_sim_")
+    zero = K.createVecLeft()
+    zero.set(0.0)
+    react = K.createVecLeft()
+    C, res, fields, t_asm = np.full((3, 3), np.nan), [], [], 0.0
+    reactions = []
+    for j, (side, comp, length) in enumerate([(cell.right, 0, a), (cell.top, 1, b)]):
+        g = K.createVecLeft()
+        g.set(0.0)
+        ga = g.getArray()
+        # unit strain: the released side moves by length * 1 in its normal direction
+        ga[cell.rows(side, comp) - 2 * cell.start] = length * 1.0
+        g.setArray(ga)
+        ts = time.perf_counter()
+        u, rr = S.solve(zero, g)
+        t_solve += time.perf_counter() - ts
+        K.mult(u, react)
+        r = cell.owned_vec_array(react)
+        R1 = cell.comm.allreduce(float(r[cell.right, 0].sum()))   # x-force on the right side, N/m
+        R2 = cell.comm.allreduce(float(r[cell.top, 1].sum()))     # y-force on the top side, N/m
+        C[0, j], C[1, j] = R1 / b, R2 / a                         # sigma_11, sigma_22 for eps = 1
+        reactions.append({"R1_N_per_m": R1, "R2_N_per_m": R2})
+        cell.u.x.petsc_vec.array[:] = u.getArray()
+        cell.u.x.scatter_forward()
+        res.append(rr)
+        _keep(cell, keep_fields, fields)
+    S.destroy()
+    return C, res, {"iterations": S.its, "reactions": reactions}, t_asm, t_solve, cell.ndofs, fields
