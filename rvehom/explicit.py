@@ -267,8 +267,11 @@ class ExplicitRVE:
         n_ext = self.n_own + ghosts.size
         S = sp.csr_matrix((np.asarray(dat), to_local(ix), np.asarray(ip)), shape=(3 * nc, n_ext))
         perm = (np.arange(nc)[None, :] * 3 + np.arange(3)[:, None]).ravel()   # component-major rows
-        self.S = S[perm].tocsr()
+        self.S = S[perm].tocsr()                          # area * strain (used for forces, B_r^T)
         self.ST = self.S.T.tocsr()
+        inv_a = np.tile(1.0 / self.cell_area, 3)
+        self.Se = sp.diags(inv_a) @ self.S                # strain operator (1/area folded in)
+        self.Se = self.Se.tocsr()
         self.dof_local = np.where(red_of_dof >= 0, to_local(np.maximum(red_of_dof, 0)), -1)
         # ghosted vectors on our numpy buffers
         gi = ghosts.astype(PETSc.IntType)
@@ -480,11 +483,13 @@ class ExplicitRVE:
     def _internal(self):
         """Strains, stresses and reduced internal (+extra) forces at the current u_r, t."""
         e = self.eps
-        e.ravel()[:] = self.S @ self._u_arr
-        e *= self.inv_area
-        e += self.macro_strain()[:, None]
+        E = self.macro_strain()
+        for k in range(3):
+            e[k].fill(E[k])
+        _matvec_add(self.Se, self._u_arr, e.ravel())       # eps = E(t) + B_r u / area
         self.damage.stress(e.T, out=self.sig.T)
-        self._f_arr[:] = self.ST @ self.sig.ravel()
+        self._f_arr.fill(0.0)
+        _matvec_add(self.ST, self.sig.ravel(), self._f_arr)  # f = B_r^T sig
         P = float(np.vdot(self._AEdot, self.sig))
         if self._forces:
             u = self.full_displacement()
@@ -794,6 +799,20 @@ class ExplicitRVE:
         self._timings["rebuilds"] += 1
         self._timings.setdefault("rebuild_s", 0.0)
         self._timings["rebuild_s"] += time.perf_counter() - t0
+
+
+def _matvec_add(A, x, y):
+    """y += A x for a scipy CSR A, in place (scipy's compiled kernel; no temporaries)."""
+    try:
+        _csr_matvec(A.shape[0], A.shape[1], A.indptr, A.indices, A.data, x, y)
+    except Exception:  # noqa: BLE001 - private scipy API moved: fall back to the public one
+        y += A @ x
+
+
+try:
+    from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
+except ImportError:  # pragma: no cover
+    _csr_matvec = None
 
 
 class _Progress:

@@ -1,0 +1,333 @@
+"""Explicit step speed: time per step and cell-updates/s for 5k-320k cells on 1 and 2 ranks,
+against the memory-bandwidth bound of the same machine, and Akantu's explicit lumped-mass
+SolidMechanicsModel on the same mesh (optional peer, if `import akantu` works).
+
+    python bench/explicit_speed.py                       # all sizes, 1 and 2 ranks, Akantu if present
+    python bench/explicit_speed.py --sizes 5000,20000 --ranks 1 --no-akantu
+    python bench/explicit_speed.py --write-results       # also append/replace the "## Explicit"
+                                                          # section of bench/RESULTS.md
+
+Each measurement runs in a fresh `mpirun -n R python bench/explicit_speed.py --worker ...`
+process on a structured box RVE (ceramic, rotating-crack law active but below f_t, so
+every step evaluates the full law). Keep it short: the machine is shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+L = 0.0204
+
+
+def copy_bandwidth(nbytes=64 * 2 ** 20, repeat=7) -> float:
+    """Measured memory copy bandwidth, bytes/s (read + write counted), best of `repeat`."""
+    a = np.ones(nbytes // 8)
+    b = np.empty_like(a)
+    best = math.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        np.copyto(b, a)
+        best = min(best, time.perf_counter() - t)
+    return 2 * a.nbytes / best
+
+
+def bytes_per_step(model) -> int:
+    """Bytes one step must move with this layout: both CSR operators once, cell strain/stress
+    written and read, the law's per-cell parameters, and the nodal vectors."""
+    S, ST = model.S, model.ST
+    mats = sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in (S, ST))
+    nc, nd = model.nc, model.n_own
+    cells = 2 * 24 * nc + 2 * 24 * nc + 4 * 8 * nc         # eps w+r, sig w+r, lam/mu/M/threshold
+    nodal = 8 * (model._u_arr.size * 3 + nd * 6)             # u read, f write+read, a/v/u/m updates
+    return int(mats + cells + nodal)
+
+
+def worker(ncells: int, steps: int, out: str) -> None:
+    """Time `steps` explicit steps on an n x n box (2 n^2 ~ ncells) under the current MPI world."""
+    import dolfinx_solver  # noqa: F401
+    from mpi4py import MPI
+
+    from rvehom.explicit import ExplicitRVE
+    from rvehom.loading import StrainPath
+    from rvehom.materials import ceramic
+    from rvehom.periodic import box_rve
+
+    comm = MPI.COMM_WORLD
+    n = int(round(math.sqrt(ncells / 2)))
+    t0 = time.perf_counter()
+    rve = box_rve((n, n), lengths=(L, L), comm=comm)
+    mat = ceramic(G_f_given=4000.0)
+    model = ExplicitRVE(rve, {1: mat, 2: mat}, StrainPath(30, 1.0))
+    setup = time.perf_counter() - t0
+    model.step(5)
+    comm.Barrier()
+    t = time.perf_counter()
+    model.step(steps)
+    comm.Barrier()
+    per = (time.perf_counter() - t) / steps
+    res = {"ranks": comm.size, "n": n, "cells": comm.allreduce(model.nc), "steps": steps,
+           "per_step_s": per, "setup_s": setup, "dt": model.dt, "dt_crit": model.dt_crit,
+           "dofs_reduced": model.n_red_global}
+    res["cell_updates_per_s"] = res["cells"] / per
+    res["cell_updates_per_s_per_core"] = res["cell_updates_per_s"] / comm.size
+    res["bytes_per_step"] = comm.allreduce(bytes_per_step(model))
+    if comm.size == 1:
+        res["breakdown_ms"] = breakdown(model)
+        res["layouts_ms"] = layouts(model)
+        res["copy_bandwidth_GBs"] = copy_bandwidth() / 1e9
+        res["bandwidth_bound_s"] = res["bytes_per_step"] / (res["copy_bandwidth_GBs"] * 1e9)
+    if comm.rank == 0:
+        Path(out).write_text(json.dumps(res, indent=1))
+
+
+def _tm(fn, k=20) -> float:
+    """Mean wall time of fn() over k calls after one warm-up, ms."""
+    fn()
+    t = time.perf_counter()
+    for _ in range(k):
+        fn()
+    return (time.perf_counter() - t) / k * 1e3
+
+
+def breakdown(model) -> dict:
+    """Per-part cost of a step (ms): strain mat-vec, law, force mat-vec, nodal update."""
+    u, e, s = model._u_arr, model.eps, model.sig
+    out = {
+        "strain_matvec": _tm(lambda: np.copyto(e.reshape(-1), model.S @ u)),
+        "law": _tm(lambda: model.damage.stress(e.T, out=s.T)),
+        "force_matvec": _tm(lambda: model.ST @ s.ravel()),
+    }
+    v = model.v_r
+    a = np.empty_like(v)
+    out["nodal_update"] = _tm(lambda: (np.multiply(model._f_arr[: model.n_own], model.inv_m, out=a),
+                                       v.__iadd__(a * 1e-30), u[: model.n_own].__iadd__(v * 1e-30)))
+    return out
+
+
+def layouts(model) -> dict:
+    """The storage layouts measured before choosing (ms per strain + force pair)."""
+    import dolfinx_solver  # noqa: F401
+    from petsc4py import PETSc
+    res = {"scipy_csr_component_major": _tm(lambda: (model.S @ model._u_arr, model.ST @ model.sig.ravel()))}
+    Br = model.B.matMult(model.P)
+    x, y = Br.createVecRight(), Br.createVecLeft()
+    x.set(1e-6)
+    z = Br.createVecRight()
+    res["petsc_aij_mult_multTranspose"] = _tm(lambda: (Br.mult(x, y), Br.multTranspose(y, z)))
+    BrT = Br.transpose()
+    res["petsc_aij_explicit_transpose"] = _tm(lambda: (BrT.multTranspose(x, y), BrT.mult(y, z)))
+    # dense per-cell gather -> 3x6 einsum -> scatter-add (bincount)
+    S = model.S
+    nc = model.nc
+    if np.all(np.diff(S.indptr) == 6):
+        cols = S.indices.reshape(3, nc, 6)
+        if np.all(cols[0] == cols[1]) and np.all(cols[0] == cols[2]):
+            cd = cols[0].copy()
+            Bc = np.ascontiguousarray(S.data.reshape(3, nc, 6))
+            uu = model._u_arr
+            sg = model.sig
+            flat = cd.ravel()
+
+            def gather_scatter():
+                e = np.einsum("icj,cj->ic", Bc, uu[cd])
+                w = np.einsum("icj,ic->cj", Bc, sg)
+                return e, np.bincount(flat, weights=w.ravel(), minlength=uu.size)
+            res["dense_gather_einsum_bincount"] = _tm(gather_scatter)
+    return res
+
+
+def akantu_worker(ncells: int, steps: int, out: str) -> None:
+    """Akantu SolidMechanicsModel, explicit lumped mass, same box mesh and ceramic, elastic."""
+    import akantu as aka
+    import meshio
+    n = int(round(math.sqrt(ncells / 2)))
+    import dolfinx_solver  # noqa: F401
+    from mpi4py import MPI
+    from rvehom.periodic import box_rve
+    rve = box_rve((n, n), lengths=(L, L), comm=MPI.COMM_SELF)
+    x = rve.mesh.geometry.x[:, :2]
+    cells = np.array(rve.mesh.geometry.dofmap, dtype=np.int64)
+    p0, p1, p2 = x[cells[:, 0]], x[cells[:, 1]], x[cells[:, 2]]
+    cw = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p1[:, 1] - p0[:, 1]) * (p2[:, 0] - p0[:, 0]) < 0
+    cells[cw] = cells[cw][:, [0, 2, 1]]                        # Akantu wants counter-clockwise
+    from rvehom.materials import ceramic
+    mat = ceramic()
+    with tempfile.TemporaryDirectory() as d:
+        mp = Path(d) / "box.msh"
+        meshio.write(str(mp), meshio.Mesh(np.column_stack([x, np.zeros(len(x))]), [("triangle", cells)]),
+                     file_format="gmsh22", binary=False)
+        mf = Path(d) / "material.dat"
+        mf.write_text(f"material elastic [\n  name = ceramic\n  rho = {mat.rho}\n  E = {mat.E}\n"
+                      f"  nu = {mat.nu}\n  Plane_Stress = false\n]\n")
+        t0 = time.perf_counter()
+        aka.parseInput(str(mf))
+        mesh = aka.Mesh(2)
+        mesh.read(str(mp))
+        model = aka.SolidMechanicsModel(mesh)
+        model.initFull(_analysis_method=aka._explicit_lumped_mass)
+        dt = 0.9 * model.getStableTimeStep()
+        model.setTimeStep(dt)
+        disp = model.getDisplacement()
+        disp[:, 0] = 1e-4 * mesh.getNodes()[:, 0]            # a strained start
+        setup = time.perf_counter() - t0
+        for _ in range(3):
+            model.solveStep()
+        t = time.perf_counter()
+        for _ in range(steps):
+            model.solveStep()
+        per = (time.perf_counter() - t) / steps
+        res = {"cells": int(mesh.getNbElement(type=aka._triangle_3)), "per_step_s": per, "setup_s": setup,
+               "dt": dt, "version": getattr(aka, "__version__", "?")}
+    res["cell_updates_per_s"] = res["cells"] / per
+    Path(out).write_text(json.dumps(res, indent=1))
+
+
+def spawn(args, ranks, timeout=900):
+    """Run a worker under mpirun -n ranks; its JSON result or an error dict."""
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "r.json"
+        mpirun = Path(sys.executable).parent / "mpirun"
+        cmd = [str(mpirun), "-n", str(ranks), sys.executable, __file__, *args, "--out", str(out)]
+        env = dict(os.environ, OMP_NUM_THREADS="1")
+        r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env, timeout=timeout)
+        if r.returncode != 0 or not out.exists():
+            return {"error": (r.stderr or r.stdout)[-800:]}
+        return json.loads(out.read_text())
+
+
+def steps_for(ncells: int) -> int:
+    """Enough steps for a stable timing, few enough to stay short."""
+    return int(max(20, min(400, 4e6 / ncells)))
+
+
+def markdown(results, akantu, machine) -> str:
+    """The '## Explicit' section of bench/RESULTS.md."""
+    lines = ["## Explicit", "",
+             "`python bench/explicit_speed.py --write-results` (structured box RVE, ceramic, rotating-crack "
+             "law active below f_t; each row a fresh `mpirun -n R` process; machine shared, numbers are "
+             "indicative).", "",
+             f"Machine: {machine.get('cpu', '?')}, {machine.get('cpus')} cores, Python {machine.get('python')}, "
+             f"numpy {machine.get('numpy')}, scipy {machine.get('scipy')}, dolfinx {machine.get('dolfinx')}.", "",
+             "| cells | ranks | ms/step | cell-updates/s | per core | bandwidth bound ms | step / bound | akantu ms/step | speed-up vs akantu |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    bounds = {}
+    for r in results:
+        if "error" in r:
+            lines.append(f"| {r.get('req_cells')} | {r.get('ranks')} | error: {r['error'][:60]!r} | | | | | | |")
+            continue
+        if r["ranks"] == 1 and "bandwidth_bound_s" in r:
+            bounds[r["cells"]] = r["bandwidth_bound_s"]
+        b = bounds.get(r["cells"])
+        ak = akantu.get(r["cells"]) if r["ranks"] == 1 else None
+        ak_ms = f"{ak['per_step_s'] * 1e3:.2f}" if ak and "per_step_s" in ak else ""
+        sp = f"{ak['per_step_s'] / r['per_step_s']:.1f}x" if ak and "per_step_s" in ak else ""
+        lines.append(f"| {r['cells']} | {r['ranks']} | {r['per_step_s'] * 1e3:.3f} | {r['cell_updates_per_s']:.3g} | "
+                     f"{r['cell_updates_per_s_per_core']:.3g} | {'' if b is None else f'{b * 1e3:.3f}'} | "
+                     f"{'' if b is None else f'{r['per_step_s'] / b:.1f}'} | {ak_ms} | {sp} |")
+    one = [r for r in results if r.get("ranks") == 1 and "breakdown_ms" in r]
+    if one:
+        lines += ["", "Step breakdown on 1 rank (ms) and the storage layouts measured for the two mat-vecs "
+                  "(strain B_r u and force B_r^T sigma, ms per pair):", "",
+                  "| cells | strain mat-vec | law | force mat-vec | nodal update | scipy CSR (chosen) | PETSc AIJ mult+multT | PETSc explicit transpose | dense gather/einsum/bincount | copy GB/s |",
+                  "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for r in one:
+            b, lay = r["breakdown_ms"], r["layouts_ms"]
+            lines.append(f"| {r['cells']} | {b['strain_matvec']:.3f} | {b['law']:.3f} | {b['force_matvec']:.3f} | "
+                         f"{b['nodal_update']:.3f} | {lay.get('scipy_csr_component_major', float('nan')):.3f} | "
+                         f"{lay.get('petsc_aij_mult_multTranspose', float('nan')):.3f} | "
+                         f"{lay.get('petsc_aij_explicit_transpose', float('nan')):.3f} | "
+                         f"{lay.get('dense_gather_einsum_bincount', float('nan')):.3f} | {r['copy_bandwidth_GBs']:.1f} |")
+    if not akantu:
+        lines += ["", "Akantu: not measured (not importable or --no-akantu)."]
+    elif any("error" in a for a in akantu.values()):
+        lines += ["", "Akantu errors: " + "; ".join(f"{k}: {v['error'][:120]!r}" for k, v in akantu.items() if "error" in v)]
+    else:
+        v = next(iter(akantu.values())).get("version", "?")
+        lines += ["", f"Akantu {v} (PyPI wheel), `SolidMechanicsModel` with `_explicit_lumped_mass`, linear elastic "
+                  "plane strain on the same mesh, serial, `solveStep()` from Python; its step computes "
+                  "quadrature-point strains/stresses and assembles the residual in C++."]
+    lines += ["", "The bandwidth bound is (bytes a step must move with this layout: both CSR operators, "
+              "cell strain and stress written and read, the law's per-cell parameters, the nodal vectors) / "
+              "(measured numpy copy bandwidth, read+write). The law is ~15 numpy passes over the cells, "
+              "each a separate memory sweep, which is what keeps a step above the bound.", ""]
+    return "\n".join(lines)
+
+
+def write_section(text: str, path=ROOT / "bench" / "RESULTS.md") -> None:
+    """Replace (or append) the '## Explicit' section of RESULTS.md, leaving the others alone."""
+    path = Path(path)
+    old = path.read_text() if path.exists() else "# Benchmark results\n"
+    start = old.find("## Explicit")
+    if start < 0:
+        new = old.rstrip("\n") + "\n\n" + text
+    else:
+        nxt = old.find("\n## ", start + 5)
+        new = old[:start] + text + ("" if nxt < 0 else old[nxt:])
+    path.write_text(new if new.endswith("\n") else new + "\n")
+
+
+def main(argv=None) -> int:
+    """Driver: spawn the workers, print the table, optionally write RESULTS.md."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", default="5000,20000,80000,320000")
+    p.add_argument("--ranks", default="1,2")
+    p.add_argument("--no-akantu", action="store_true")
+    p.add_argument("--akantu-max", type=int, default=320000, help="largest mesh given to Akantu")
+    p.add_argument("--write-results", action="store_true")
+    p.add_argument("--json", default=str(ROOT / "bench" / "explicit_speed.json"))
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--akantu-worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--cells", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--steps", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--out", help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    if a.worker:
+        worker(a.cells, a.steps, a.out)
+        return 0
+    if a.akantu_worker:
+        akantu_worker(a.cells, a.steps, a.out)
+        return 0
+    sys.path.insert(0, str(ROOT))
+    from rvehom.provenance import machine_info, write_json
+    sizes = [int(s) for s in a.sizes.split(",")]
+    ranks = [int(r) for r in a.ranks.split(",")]
+    results, akantu = [], {}
+    try:
+        import akantu as _aka  # noqa: F401
+        have_akantu = not a.no_akantu
+    except Exception:  # noqa: BLE001 - optional peer
+        have_akantu = False
+    for nc in sizes:
+        for r in ranks:
+            res = spawn(["--worker", "--cells", str(nc), "--steps", str(steps_for(nc))], r)
+            res.setdefault("ranks", r)
+            res["req_cells"] = nc
+            results.append(res)
+            print(json.dumps({k: v for k, v in res.items() if not isinstance(v, dict)}), flush=True)
+        if have_akantu and nc <= a.akantu_max:
+            ak = spawn(["--akantu-worker", "--cells", str(nc), "--steps", str(max(10, steps_for(nc) // 4))], 1)
+            key = results[-1].get("cells", nc)
+            akantu[key] = ak
+            print("akantu", json.dumps(ak)[:300], flush=True)
+    machine = machine_info()
+    write_json(a.json, {"results": results, "akantu": {str(k): v for k, v in akantu.items()}, "machine": machine})
+    text = markdown(results, akantu, machine)
+    print(text)
+    if a.write_results:
+        write_section(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
