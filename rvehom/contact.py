@@ -37,6 +37,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from .errors import check_range
 
@@ -49,8 +51,12 @@ class ContactParams:
     tangential_ratio: float = 0.5   # k_t / k_n
     friction: float = 0.3           # Coulomb coefficient mu
     damping: float = 0.1            # contact damping, fraction of critical per pair
-    search: bool = False            # buffer-zone search for non-partner faces: NOT implemented
+    search: bool = False            # buffer-zone node-to-segment search for non-partner faces
     buffer: float = 0.5             # buffer-zone size for that search, in cell sizes h
+    search_every: int = 20          # rebuild the candidate list at least every k steps
+    oppose_cos: float = 0.5         # a node meets a segment only if n_node . n_seg < -oppose_cos
+    max_contacts: int = 2           # node-segment contacts per node assumed by the dt bound
+    segment_extension: float = 0.1  # a node projecting within this share beyond a segment end counts
 
     def __post_init__(self):
         check_range("contact penalty factor", self.penalty_factor, 0.0, 1e4, lo_open=True)
@@ -58,6 +64,10 @@ class ContactParams:
         check_range("contact friction", self.friction, 0.0, 10.0)
         check_range("contact damping", self.damping, 0.0, 1.0)
         check_range("contact buffer", self.buffer, 0.0, 10.0, lo_open=True)
+        check_range("contact search every", self.search_every, 1, 10 ** 7)
+        check_range("contact oppose cos", self.oppose_cos, 0.0, 1.0)
+        check_range("contact max contacts", self.max_contacts, 1, 100)
+        check_range("contact segment extension", self.segment_extension, 0.0, 0.5)
 
 
 class PenaltyContact:
@@ -68,10 +78,6 @@ class PenaltyContact:
         mass (nn,) lumped nodal mass, kg/m; E_cell, h_cell: per-cell modulus (Pa), size (m)."""
         self.params = params or ContactParams()
         P = self.params
-        if P.search:
-            from .errors import InputError
-            raise InputError("contact search", True, "False",
-                             "the buffer-zone search for non-partner faces is not implemented")
         k = len(pairs)
         self.i = np.concatenate([pairs.a1, pairs.b1]).astype(np.int64)
         self.j = np.concatenate([pairs.a2, pairs.b2]).astype(np.int64)
@@ -265,6 +271,344 @@ def transfer_contact(old: PenaltyContact | None, new: PenaltyContact, old_facets
             a_new[has] = a_old[idx[has]]
 
 
+# =========================================================================== buffer-zone search
+
+
+@dataclass
+class Segments:
+    """Crack-face segments for the buffer-zone search (node ids in the contact numbering)."""
+
+    a: np.ndarray              # (ns,) first node
+    b: np.ndarray              # (ns,) second node
+    normal: np.ndarray         # (ns, 2) reference unit normal, outward from the segment's material
+    E: np.ndarray              # (ns,) modulus of the segment's cell, Pa
+    h: np.ndarray              # (ns,) size of the segment's cell, m
+    group: np.ndarray          # (ns,) facet id: the two faces of one facet share it (partner faces)
+
+    def __len__(self) -> int:
+        return len(self.a)
+
+
+def segments_from_pairs(pairs, E_cell, h_cell) -> Segments:
+    """Both faces of every opened facet whose faces are separated (a crack tip end may not be)."""
+    live = (pairs.a1 != pairs.a2) | (pairs.b1 != pairs.b2)
+    k = np.flatnonzero(live)
+    E_cell = np.asarray(E_cell, float)
+    h_cell = np.asarray(h_cell, float)
+    c1, c2 = np.asarray(pairs.c1)[k], np.asarray(pairs.c2)[k]
+    n = np.asarray(pairs.normal, float).reshape(-1, 2)[k]
+    return Segments(np.r_[pairs.a1[k], pairs.a2[k]].astype(np.int64),
+                    np.r_[pairs.b1[k], pairs.b2[k]].astype(np.int64),
+                    np.r_[n, -n], np.r_[E_cell[c1], E_cell[c2]], np.r_[h_cell[c1], h_cell[c2]],
+                    np.r_[k, k].astype(np.int64))
+
+
+def ring_classes(cells, node_class) -> sp.csr_matrix:
+    """(n_class x n_class) pattern: classes that share a cell (the 1-ring, periodic too)."""
+    cells = np.asarray(cells, dtype=np.int64)
+    cls = np.asarray(node_class, dtype=np.int64)
+    n = int(cls.max()) + 1 if len(cls) else 0
+    C = sp.csr_matrix((np.ones(cells.size, np.int8), (cls[cells].ravel(), np.repeat(np.arange(len(cells)), 3))),
+                      shape=(n, len(cells)))
+    R = (C @ C.T).tocsr()
+    R.data[:] = 1
+    return R
+
+
+class SearchContact:
+    """Node-to-segment penalty contact between crack faces that are NOT partners (SI units).
+
+    Fragments can meet faces other than their partner face (large sliding, rotated pieces,
+    a fragment pushed into another crack). Candidates (node, segment, periodic image) are
+    found by a scipy cKDTree over the current node positions within a buffer distance
+    `params.buffer * h` of each segment image and rebuilt only every `params.search_every`
+    steps or as soon as a node has moved more than half the buffer since the last search
+    (then no contact can be missed in between). Per step everything is vectorised over the
+    candidates. Excluded: a segment touching the node's 1-ring (same piece, periodic classes
+    included), the two faces of a facet the node lies on (the partner node-to-node contact
+    handles them), segments whose current normal does not oppose the node's normal
+    (n_node . n_seg >= -oppose_cos) and nodes deeper than the buffer.
+
+    Two-pass symmetric: every crack-face node is a slave against every other face, with half
+    the penalty of a node-to-node pair (so a flat face pressed onto another one carries the
+    same stiffness p per unit length). Normal penalty p = factor * E / h, contact damping,
+    tangential penalty with Coulomb friction and the energy accounts (stored, dissipated,
+    work on the centred increment) are those of PenaltyContact. The reaction on the segment
+    is distributed linearly to its two nodes at the projection xi.
+    """
+
+    def __init__(self, segs: Segments, coords, mass, node_class, ring, lengths=None,
+                 params: ContactParams | None = None, origin=None):
+        """segs: the faces; coords (nn, 2) reference positions, m; mass (nn,) kg/m;
+        node_class (nn,) periodic class; ring: ring_classes(...) pattern; lengths: periodic
+        (a, b) in m or None; origin (nn,): the point of the uncracked medium each node copies
+        (copies of one point are partners: a segment ending at a copy of the node is left to
+        the node-to-node partner contact); None: every node its own point."""
+        P = self.params = params or ContactParams()
+        self.segs = segs
+        self.X = np.asarray(coords, float)[:, :2]
+        self.n_nodes = len(self.X)
+        self.mass = np.asarray(mass, float)
+        self.cls = np.asarray(node_class, dtype=np.int64)
+        self.origin = np.arange(len(self.cls)) if origin is None else np.asarray(origin, dtype=np.int64)
+        self.ring = ring
+        ns = len(segs)
+        # orientation sign of the current normal (rotated tangent) from the reference normal
+        t0 = self.X[segs.b] - self.X[segs.a]
+        self.sign = np.where(t0[:, 1] * segs.normal[:, 0] - t0[:, 0] * segs.normal[:, 1] >= 0, 1.0, -1.0)
+        L0 = np.linalg.norm(t0, axis=1)
+        # slave nodes: every node of a face; tributary length, modulus and size per node
+        self.w = np.bincount(segs.a, L0 / 2, self.n_nodes) + np.bincount(segs.b, L0 / 2, self.n_nodes)
+        self.E_node = np.zeros(self.n_nodes)
+        np.maximum.at(self.E_node, np.r_[segs.a, segs.b], np.r_[segs.E, segs.E])
+        cnt = np.bincount(np.r_[segs.a, segs.b], minlength=self.n_nodes)
+        self.h_node = (np.bincount(segs.a, segs.h, self.n_nodes) + np.bincount(segs.b, segs.h, self.n_nodes)) \
+            / np.maximum(cnt, 1)
+        self.slaves = np.flatnonzero(cnt > 0)
+        self.buffer = P.buffer * (float(segs.h.mean()) if ns else 0.0)   # m
+        if lengths is None:
+            self.lattice = np.zeros((1, 2))
+        else:
+            a, b = map(float, lengths)
+            self.lattice = np.array([[i * a, j * b] for i in (-1, 0, 1) for j in (-1, 0, 1)])
+        # partner exclusion: the four nodes of each facet id, by segment
+        gmax = int(segs.group.max()) + 1 if ns else 0
+        fn = np.full((gmax, 4), -1, dtype=np.int64)
+        order = np.argsort(segs.group, kind="stable")
+        g_sorted = segs.group[order]
+        start = np.r_[0, np.flatnonzero(np.diff(g_sorted)) + 1]
+        for off in (0, 1):
+            pos = start + off
+            ok = pos < len(order)
+            ok[ok] &= g_sorted[pos[ok]] == g_sorted[start[ok]]
+            s_ = order[pos[ok]]
+            fn[segs.group[s_], 2 * off] = segs.a[s_]
+            fn[segs.group[s_], 2 * off + 1] = segs.b[s_]
+        self.group_nodes = fn
+        self._empty_candidates()
+        self.stored = self.dissipated = self.work = 0.0
+        self.n_closed = 0
+        self.max_penetration = 0.0
+        self.n_searches = 0
+        self.omega2_seen = 0.0                    # largest Gershgorin bound of the active pairs, 1/s^2
+        self._x_search = None
+        self._since = 0
+        self._hist = []                           # (x, lat) of the last two calls, for the work account
+
+    # ------------------------------------------------------------------ candidates
+    def _empty_candidates(self):
+        z = np.zeros(0, dtype=np.int64)
+        self.ci, self.cs, self.cl, self.key = z, z, z, z
+        self.st = np.zeros(0)
+        self.F = np.zeros((0, 2))
+        self.Fd = np.zeros((0, 2))
+        self.xi_F = np.zeros(0)
+
+    def _positions(self, u, H):
+        """Current node positions (nn, 2) and current lattice offsets (nl, 2), m."""
+        x = self.X + u
+        lat = self.lattice if H is None else self.lattice @ (np.eye(2) + np.asarray(H, float)).T
+        return x, lat
+
+    def _search(self, x, lat):
+        """Rebuild the candidate list (node, segment, image) within the buffer; keep matched state."""
+        segs = self.segs
+        ns = len(segs)
+        r = self.buffer
+        self.n_searches += 1
+        if ns == 0 or len(self.slaves) == 0:
+            self._empty_candidates()
+            return
+        xa = (x[segs.a][None, :, :] + lat[:, None, :]).reshape(-1, 2)      # (nl * ns, 2)
+        xb = (x[segs.b][None, :, :] + lat[:, None, :]).reshape(-1, 2)
+        mid = 0.5 * (xa + xb)
+        half = 0.5 * np.linalg.norm(xb - xa, axis=1)
+        tree_n = cKDTree(x[self.slaves])
+        tree_s = cKDTree(mid)
+        M = tree_s.sparse_distance_matrix(tree_n, r + float(half.max()), output_type="ndarray")
+        img, node = M["i"].astype(np.int64), self.slaves[M["j"].astype(np.int64)]
+        seg = img % ns
+        lid = img // ns
+        # point-segment distance within the buffer
+        ab = xb[img] - xa[img]
+        l2 = np.maximum(np.einsum("kd,kd->k", ab, ab), 1e-300)
+        xi = np.clip(np.einsum("kd,kd->k", x[node] - xa[img], ab) / l2, 0.0, 1.0)
+        dist = np.linalg.norm(x[node] - xa[img] - xi[:, None] * ab, axis=1)
+        keep = dist <= r
+        # exclusions: own 1-ring (same piece), faces of a facet the node lies on
+        ring = self.ring
+        ci, ca, cb = self.cls[node], self.cls[segs.a[seg]], self.cls[segs.b[seg]]
+        in_ring = (np.asarray(ring[ci, ca]).ravel() > 0) | (np.asarray(ring[ci, cb]).ravel() > 0)
+        on_facet = (self.group_nodes[segs.group[seg]] == node[:, None]).any(axis=1)
+        o = self.origin
+        copy_end = (o[segs.a[seg]] == o[node]) | (o[segs.b[seg]] == o[node])
+        keep &= ~in_ring & ~on_facet & ~copy_end
+        node, seg, lid = node[keep], seg[keep], lid[keep]
+        key = (node * ns + seg) * len(self.lattice) + lid
+        o = np.argsort(key)
+        node, seg, lid, key = node[o], seg[o], lid[o], key[o]
+        # carry the state of candidates present before (springs, pending work account)
+        st = np.zeros(len(key))
+        F = np.zeros((len(key), 2))
+        Fd = np.zeros((len(key), 2))
+        xiF = np.zeros(len(key))
+        if len(self.key):
+            p = np.minimum(np.searchsorted(self.key, key), len(self.key) - 1)
+            has = self.key[p] == key
+            st[has] = self.st[p[has]]
+            F[has] = self.F[p[has]]
+            Fd[has] = self.Fd[p[has]]
+            xiF[has] = self.xi_F[p[has]]
+            # springs of candidates that left the list are released (dissipated)
+            gone = np.ones(len(self.key), bool)
+            gone[p[has]] = False
+            self.dissipated += float(np.sum(0.5 * self._kt(self.ci[gone], self.cs[gone]) * self.st[gone] ** 2))
+        self.ci, self.cs, self.cl, self.key = node, seg, lid, key
+        self.st, self.F, self.Fd, self.xi_F = st, F, Fd, xiF
+        self._x_search = x.copy()
+        self._lat_search = lat.copy()
+        self._since = 0
+
+    def _need_search(self, x, lat) -> bool:
+        """True when k steps have passed or something moved more than half the buffer."""
+        if self._x_search is None or self._since >= self.params.search_every:
+            return True
+        dx = float(np.max(np.linalg.norm(x[self.slaves] - self._x_search[self.slaves], axis=1), initial=0.0))
+        dl = float(np.max(np.linalg.norm(lat - self._lat_search, axis=1), initial=0.0))
+        return dx + dl > 0.5 * self.buffer
+
+    # ------------------------------------------------------------------ stiffness
+    def _kn(self, node, seg):
+        """Normal pair stiffness (N/m per m): half of p * tributary length (two-pass)."""
+        s = self.segs
+        E = np.maximum(self.E_node[node], s.E[seg])
+        h = 0.5 * (self.h_node[node] + s.h[seg])
+        return 0.5 * self.params.penalty_factor * E / np.maximum(h, 1e-300) * self.w[node]
+
+    def _kt(self, node, seg):
+        """Tangential pair stiffness, N/m per m."""
+        return self.params.tangential_ratio * self._kn(node, seg)
+
+    def omega2_bound(self, mass=None) -> float:
+        """Estimate of the largest eigenvalue of M^-1 K_search, 1/s^2: Gershgorin with at most
+        `max_contacts` node-segment contacts of stiffness p_max w / 2 per node (a slave row
+        sums 2 k, a segment-node row at most 2 k per slave), and never below the largest
+        row actually seen (`omega2_seen`, checked every step)."""
+        if len(self.slaves) == 0:
+            return 0.0
+        s = self.segs
+        pmax = self.params.penalty_factor * float(s.E.max()) / float(s.h.min())
+        m = (self.mass if mass is None else np.asarray(mass, float))[self.slaves]
+        w = self.w[self.slaves]
+        ok = m > 0
+        k = 0.5 * pmax * w[ok] * max(1.0, self.params.tangential_ratio)
+        est = float(np.max(2.0 * self.params.max_contacts * k / m[ok]))
+        return max(est, self.omega2_seen)
+
+    # ------------------------------------------------------------------ forces
+    def forces(self, u, v, dt, H=None, Hdot=None) -> np.ndarray:
+        """Node-to-segment contact forces (nn, 2), N/m, for total u, v (nn, 2); once per step."""
+        u = np.asarray(u, float).reshape(-1, 2)
+        v = np.asarray(v, float).reshape(-1, 2)
+        f = np.zeros((self.n_nodes, 2))
+        if len(self.segs) == 0:
+            return f
+        x, lat = self._positions(u, H)
+        if self._need_search(x, lat):
+            self._search(x, lat)
+        self._since += 1
+        segs = self.segs
+        i, s, li = self.ci, self.cs, self.cl
+        if len(i) == 0:
+            self.stored, self.n_closed = 0.0, 0
+            self._hist = (self._hist + [(x, lat)])[-2:]
+            return f
+        # current segment geometry and normals (all segments), node normals
+        ta = x[segs.b] - x[segs.a]
+        la = np.maximum(np.linalg.norm(ta, axis=1), 1e-300)
+        ns_all = self.sign[:, None] * np.stack([ta[:, 1], -ta[:, 0]], axis=1) / la[:, None]
+        nn_ = np.zeros((self.n_nodes, 2))
+        np.add.at(nn_, segs.a, ns_all)
+        np.add.at(nn_, segs.b, ns_all)
+        nn_ /= np.maximum(np.linalg.norm(nn_, axis=1, keepdims=True), 1e-300)
+        a, b = segs.a[s], segs.b[s]
+        off = lat[li]
+        xa = x[a] + off
+        t = ta[s] / la[s, None]
+        n = ns_all[s]
+        r = x[i] - xa
+        xi = np.einsum("kd,kd->k", r, t) / la[s]
+        g = np.einsum("kd,kd->k", r, n)
+        opp = np.einsum("kd,kd->k", nn_[i], n) < -self.params.oppose_cos
+        ext = self.params.segment_extension      # covers the gaps at convex vertices
+        closed = opp & (xi >= -ext) & (xi <= 1.0 + ext) & (g < 0.0) & (g > -self.buffer)
+        pen = np.where(closed, -g, 0.0)
+        xc = np.clip(xi, 0.0, 1.0)
+        # a node touching several segments at once (e.g. at a vertex) shares its penalty
+        cnt = np.bincount(i[closed], minlength=self.n_nodes)[i]
+        kn = self._kn(i, s) / np.maximum(cnt, 1)
+        kt = self.params.tangential_ratio * kn
+        voff = 0.0 if (Hdot is None) else self.lattice[li] @ np.asarray(Hdot, float).T
+        vrel = v[i] - ((1 - xc)[:, None] * v[a] + xc[:, None] * v[b]) - voff
+        vn = np.einsum("kd,kd->k", vrel, n)
+        vt = np.einsum("kd,kd->k", vrel, t)
+        ma, mb, mi = self.mass[a], self.mass[b], self.mass[i]
+        ms = (1 - xc) * ma + xc * mb
+        c = 2.0 * self.params.damping * np.sqrt(kn * mi * ms / np.maximum(mi + ms, 1e-300))
+        fn = np.where(closed, np.maximum(kn * pen - c * vn, 0.0), 0.0)
+        # tangential spring (relative sliding of the node over the segment) with Coulomb return
+        st_trial = np.where(closed, self.st + vt * dt, 0.0)
+        ft_trial = kt * st_trial
+        lim = self.params.friction * fn
+        slip = np.abs(ft_trial) > lim
+        ft = np.where(slip, np.sign(ft_trial) * lim, ft_trial)
+        st_new = np.where(kt > 0, ft / np.where(kt > 0, kt, 1.0), 0.0)
+        d_fric = np.abs(ft) * np.abs(st_trial - st_new)
+        d_open = np.where(~closed, 0.5 * kt * self.st ** 2, 0.0)
+        self.st = st_new
+        F = fn[:, None] * n - ft[:, None] * t                      # on the slave node
+        Fd = np.where(closed, fn - kn * pen, 0.0)[:, None] * n
+        np.add.at(f, i, F)
+        np.add.at(f, a, -(1 - xc)[:, None] * F)
+        np.add.at(f, b, -xc[:, None] * F)
+        # energies: the force of the last call (F_n, projection xi_n) works on the centred
+        # increment (d_{n+1} - d_{n-1}) / 2 of its contact point, d = x_i - x(xi_n) (leapfrog)
+        if len(self._hist) == 2 and len(self.F):
+            (x1, lat1), _ = self._hist
+            xo = lat1[li]
+            dd = 0.5 * (self._rel(x, off, i, a, b, self.xi_F) - self._rel(x1, xo, i, a, b, self.xi_F))
+            self.work -= float(np.sum(self.F * dd))
+            self.dissipated -= float(np.sum(self.Fd * dd))
+        self._hist = (self._hist + [(x, lat)])[-2:]
+        self.F, self.Fd, self.xi_F = F, Fd, xc
+        self.stored = float(np.sum(0.5 * kn * pen ** 2 + 0.5 * kt * self.st ** 2))
+        self.dissipated += float(d_fric.sum() + d_open.sum())
+        self.n_closed = int(closed.sum())
+        if self.n_closed:
+            self.max_penetration = max(self.max_penetration, float(pen.max()))
+            k = np.where(closed, np.maximum(kn, kt), 0.0)
+            row = np.bincount(i, 2 * k, self.n_nodes) + np.bincount(a, 2 * k * (1 - xc), self.n_nodes) \
+                + np.bincount(b, 2 * k * xc, self.n_nodes)
+            ok = self.mass > 0
+            self.omega2_seen = max(self.omega2_seen, float(np.max(row[ok] / self.mass[ok])))
+        return f
+
+    @staticmethod
+    def _rel(x, off, i, a, b, xi):
+        """Position of the node relative to the segment point at xi, (k, 2) m."""
+        return x[i] - ((1 - xi)[:, None] * (x[a] + off) + xi[:, None] * (x[b] + off))
+
+    @property
+    def energy(self) -> float:
+        """Stored + dissipated contact energy of the search pairs, J/m."""
+        return self.stored + self.dissipated
+
+    @property
+    def energy_gain(self) -> float:
+        """work - stored - dissipated, J/m (0 for an exact scheme)."""
+        return self.work - self.stored - self.dissipated
+
+
 # =========================================================================== explicit hook
 
 
@@ -282,7 +626,9 @@ class CrackContact:
         self.params = params or hook.params.contact
         self._V = None
         self.pc: PenaltyContact | None = None
+        self.search: SearchContact | None = None     # only with params.search (off: no cost)
         self._facets = np.zeros(0, np.int64)
+        self._omega2_reported = 0.0
 
     # ------------------------------------------------------------------ maps
     def _refresh(self, model):
@@ -295,7 +641,7 @@ class CrackContact:
         ids = hook.local_node_ids(model)             # global node id of each local V node
         n_owned = model.V.dofmap.index_map.size_local
         if split is None or len(split.pairs) == 0:
-            self._V, self.pc = model.V, None
+            self._V, self.pc, self.search = model.V, None, None
             self._nodes = np.zeros(0, np.int64)
             return
         pairs = split.pairs
@@ -316,7 +662,26 @@ class CrackContact:
         new = PenaltyContact(cp, split.coords[nodes], mass, hook.E_cell, hook.h_cell, self.params)
         u, _ = self._gather(model, model.full_displacement(), model.full_velocity())
         transfer_contact(self.pc, new, self._facets, pairs.facet, u, self._H(model))
+        if self.params.search:
+            self.search = self._new_search(hook, split, nodes, cp, mass, self.search)
         self.pc, self._facets, self._V = new, pairs.facet.copy(), model.V
+
+    def _new_search(self, hook, split, nodes, cp, mass, old):
+        """SearchContact on the crack faces (compact numbering); counters carried from old.
+
+        Candidate springs are not carried over an insertion (the node numbering changes);
+        their stored energy moves to the dissipated account, so the balance is kept."""
+        segs = segments_from_pairs(cp, hook.E_cell, hook.h_cell)
+        ring = ring_classes(split.cells, split.node_class)
+        lengths = hook.lengths if hook.periodic else None
+        origin = hook.topo.node_class[split.parent[nodes]]
+        sc = SearchContact(segs, split.coords[nodes], mass, split.node_class[nodes], ring, lengths,
+                           self.params, origin=origin)
+        if old is not None:
+            sc.work, sc.dissipated = old.work, old.dissipated + old.stored
+            sc.max_penetration, sc.n_searches = old.max_penetration, old.n_searches
+            sc.omega2_seen = 0.0
+        return sc
 
     def _gather(self, model, u, v):
         """Displacement and velocity (k, 2) of the pair nodes, on every rank."""
@@ -348,16 +713,30 @@ class CrackContact:
         if self.pc is None:
             return f
         ug, vg = self._gather(model, u, v)
-        fc = self.pc.forces(ug, vg, model.dt, self._H(model), self._Hdot(model))
+        H, Hd = self._H(model), self._Hdot(model)
+        fc = self.pc.forces(ug, vg, model.dt, H, Hd)
+        if self.search is not None:
+            fc += self.search.forces(ug, vg, model.dt, H, Hd)
         f[self._loc] = fc[self._cmp]
         return f
+
+    @property
+    def dt_update_needed(self) -> bool:
+        """True when the search saw a stiffer contact row than the bound given to the model."""
+        return self.search is not None and self.search.omega2_seen > self._omega2_reported * (1 + 1e-12) \
+            and self._omega2_reported > 0
 
     def omega2_bound(self, model) -> float:
         """Upper bound of the largest eigenvalue of M^-1 K_contact, 1/s^2."""
         self._refresh(model)
         if self.pc is None:
             return 0.0
-        return self.pc.omega2_bound(self.pc.mass) / self.pc.damping_dt_factor() ** 2
+        w2 = self.pc.omega2_bound(self.pc.mass)
+        if self.search is not None:
+            ws = self.search.omega2_bound()
+            self._omega2_reported = ws
+            w2 += ws
+        return w2 / self.pc.damping_dt_factor() ** 2
 
     def energy(self, model) -> dict:
         """Contact energies for the output rows, J/m."""
@@ -365,6 +744,21 @@ class CrackContact:
         if pc is None:
             return {"opened_facets": self.hook.n_opened, "contact_stored": 0.0,
                     "contact_dissipated": 0.0, "contact_closed_pairs": 0, "contact_max_penetration": 0.0}
-        return {"opened_facets": self.hook.n_opened, "contact_stored": pc.stored,
-                "contact_dissipated": pc.dissipated, "contact_closed_pairs": pc.n_closed,
-                "contact_max_penetration": pc.max_penetration}
+        sc = self.search
+        out = {"opened_facets": self.hook.n_opened, "contact_stored": pc.stored,
+               "contact_dissipated": pc.dissipated, "contact_closed_pairs": pc.n_closed,
+               "contact_max_penetration": pc.max_penetration}
+        if sc is not None:
+            out["contact_stored"] += sc.stored
+            out["contact_dissipated"] += sc.dissipated
+            out["contact_closed_pairs"] += sc.n_closed
+            out["contact_max_penetration"] = max(pc.max_penetration, sc.max_penetration)
+            out["contact_search_closed"] = sc.n_closed
+            out["contact_searches"] = sc.n_searches
+        return out
+
+    @property
+    def energy_gain(self) -> float:
+        """Energy created by the penalty schemes (partner + search), J/m."""
+        g = 0.0 if self.pc is None else self.pc.energy_gain
+        return g + (0.0 if self.search is None else self.search.energy_gain)

@@ -880,6 +880,8 @@ class FractureHook:
     def __call__(self, model):
         """Open the facets of newly failed cells; a Remesh, or None when nothing opens."""
         comm = self.comm
+        if self.contact.dt_update_needed and hasattr(model, "request_dt_update"):
+            model.request_dt_update()         # the search met a stiffer contact than estimated
         failed = np.asarray(model.damage.failed(self.params.residual), dtype=bool)
         rows = self._local_cell_ids(model)
         new = failed & ~self.processed[rows]
@@ -1108,13 +1110,22 @@ def add_fracture_arguments(parser) -> None:
                    help="tangential / normal penalty ratio (default 0.5)")
     g.add_argument("--contact-damping", type=float, default=0.1, metavar="-",
                    help="contact damping, fraction of critical per pair (default 0.1)")
+    g.add_argument("--contact-search", action="store_true",
+                   help="also search contact between non-partner crack faces (KD-tree buffer zone)")
+    g.add_argument("--contact-buffer", type=float, default=0.5, metavar="H",
+                   help="buffer-zone size of that search, in cell sizes (default 0.5)")
+    g.add_argument("--contact-search-every", type=int, default=20, metavar="STEPS",
+                   help="rebuild the search candidates at least every k steps (default 20)")
 
 
 def fracture_params_from_args(args) -> FractureParams:
     """FractureParams (with ContactParams) from parsed add_fracture_arguments options."""
     from .contact import ContactParams
     cp = ContactParams(penalty_factor=args.contact_penalty, friction=args.contact_friction,
-                       tangential_ratio=args.contact_tangential, damping=args.contact_damping)
+                       tangential_ratio=args.contact_tangential, damping=args.contact_damping,
+                       search=bool(getattr(args, "contact_search", False)),
+                       buffer=getattr(args, "contact_buffer", 0.5),
+                       search_every=getattr(args, "contact_search_every", 20))
     return FractureParams(every=args.fracture_every, residual=args.fracture_residual,
                           output_every=args.crack_output_every, contact=cp)
 

@@ -200,3 +200,171 @@ def test_transfer_keeps_springs_and_energy():
     f1 = con.forces(u, 0 * u, 1e-9)
     f2 = con2.forces(u2, 0 * u2, 1e-9)
     assert np.allclose(np.bincount(prev, f2[:, 1], len(s.coords)), f1[:, 1], rtol=1e-12, atol=1e-12 * np.abs(f1).max())
+
+
+# --------------------------------------------------------------------------- buffer-zone search
+
+from rvehom.contact import SearchContact, Segments, ring_classes, segments_from_pairs  # noqa: E402
+
+
+def two_blocks(n_low=8, n_up=7, gap=1e-5):
+    """Two separate blocks, lower [0,L]x[0,L/2] and upper [0,L]x[L/2+gap, L+gap], mismatched meshes;
+    the facing sides are the crack faces (no partner pairs: every contact is non-partner)."""
+    c1, x1 = grid(n_low, L)
+    x1 = x1.copy()
+    x1[:, 1] *= 0.5
+    c2, x2 = grid(n_up, L)
+    x2 = x2.copy()
+    x2[:, 1] = 0.5 * x2[:, 1] + L / 2 + gap
+    cells = np.r_[c1, c2 + len(x1)]
+    coords = np.r_[x1, x2]
+    topo = build_topology(cells, coords)
+    bnd = np.flatnonzero(topo.facet_cells[:, 1] < 0)
+    X = coords[topo.facets[bnd]]
+    low = bnd[np.isclose(X[:, :, 1], L / 2).all(axis=1)]
+    up = bnd[np.isclose(X[:, :, 1], L / 2 + gap).all(axis=1)]
+    f = np.r_[low, up]
+    nrm = np.r_[np.tile([0.0, 1.0], (len(low), 1)), np.tile([0.0, -1.0], (len(up), 1))]
+    cell = topo.facet_cells[f, 0]
+    h = np.sqrt(2 * cell_areas(cells, coords))
+    segs = Segments(topo.facets[f, 0], topo.facets[f, 1], nrm, np.full(len(f), MAT.E), h[cell],
+                    np.arange(len(f)))
+    upper = np.zeros(len(coords), bool)
+    upper[len(x1):] = True
+    return cells, coords, segs, upper
+
+
+def integrate(cells, coords, v_init, steps, contact=None, dt_factor=0.9, u_init=None, probe=None):
+    """Central difference of a free P1 body (numpy), optional contact; energies per step.
+    probe(u) is called after every step."""
+    K = stiffness(cells, coords, MAT.C_plane_strain())
+    m = lumped_mass(cells, coords, np.full(len(cells), MAT.rho))
+    Mi = 1.0 / np.repeat(m, 2)
+    x = np.random.default_rng(0).random(K.shape[0])
+    for _ in range(200):
+        x = Mi * (K @ x)
+        lam = np.linalg.norm(x)
+        x /= lam
+    w2 = 1.02 * lam + (contact.omega2_bound(m) if contact is not None else 0.0)
+    damp = contact.params.damping if contact is not None else 0.0
+    dt = dt_factor * 2 / np.sqrt(w2) * (np.sqrt(1 + damp ** 2) - damp)
+    u = np.zeros((len(coords), 2)) if u_init is None else np.array(u_init, float)
+    v = np.array(v_init, float)
+    mm = m[:, None]
+    hist = []
+    for _ in range(steps):
+        fc = contact.forces(u, v, dt) if contact is not None else 0.0 * u
+        fint = (K @ u.ravel()).reshape(-1, 2)
+        v_new = v + dt * (fc - fint) / mm
+        kin = 0.5 * float(np.sum(mm * v * v_new))
+        ela = 0.5 * float(u.ravel() @ (K @ u.ravel()))
+        ce = contact.energy if contact is not None else 0.0
+        hist.append((kin, ela, ce, kin + ela + ce))
+        v = v_new
+        u = u + dt * v
+        if probe is not None:
+            probe(u)
+    return u, np.array(hist), dt, m
+
+
+def overlap(u, coords, upper, gap):
+    """Largest interpenetration of the upper block's bottom into the lower block's top, m."""
+    X = coords + u
+    bot_up = upper & np.isclose(coords[:, 1], L / 2 + gap)
+    top_lo = ~upper & np.isclose(coords[:, 1], L / 2)
+    # the lower top surface as a piecewise linear function of x
+    o = np.argsort(X[top_lo, 0])
+    y_lo = np.interp(X[bot_up, 0], X[top_lo, 0][o], X[top_lo, 1][o])
+    return float(np.max(y_lo - X[bot_up, 1], initial=0.0))
+
+
+def test_search_stops_non_partner_interpenetration():
+    gap = 1e-5
+    cells, coords, segs, upper = two_blocks(gap=gap)
+    v0 = np.zeros((len(coords), 2))
+    v0[upper] = [2.0, -5.0]                  # sliding approach: friction and normal contact
+    v0[~upper] = [0.0, 5.0]
+    m = lumped_mass(cells, coords, np.full(len(cells), MAT.rho))
+    h = float(segs.h.mean())
+    P = ContactParams(search=True)
+    sc = SearchContact(segs, coords, m, np.arange(len(coords)), ring_classes(cells, np.arange(len(coords))),
+                       None, P)
+    steps = 400
+    u, H, dt, _ = integrate(cells, coords, v0, steps, sc)
+    # without contact they pass through each other: the test scene is meaningful
+    u0, _, _, _ = integrate(cells, coords, v0, steps)
+    assert overlap(u0, coords, upper, gap) > 100 * 1e-3 * h
+    assert sc.max_penetration > 0                                     # they met
+    assert sc.max_penetration < 1e-3 * h                              # stated tolerance
+    assert overlap(u, coords, upper, gap) < 1e-3 * h
+    # the blocks bounced: the upper one moves up again, the gap is open at the end
+    assert u[upper, 1].mean() > u[~upper, 1].mean()
+    assert sc.n_searches < steps / 2                                   # list reused between searches
+    # energy: kinetic + elastic + contact (stored + dissipated) within 3 %, penalty gain small
+    tot = H[:, 3]
+    assert np.abs(tot - tot[0]).max() < 0.03 * tot[0]
+    assert abs(sc.energy_gain) < 0.01 * tot[0]
+    assert sc.dissipated > 0                                           # friction/damping acted
+    # the a-priori dt bound covers every active Gershgorin row seen
+    assert sc.omega2_seen <= sc.omega2_bound(m)
+
+
+def test_search_ignores_own_piece_and_partner_faces():
+    # a crack across a block: the partner faces are excluded, the search finds nothing to push
+    topo, s = cracked_block(8)
+    m = lumped_mass(s.cells, s.coords, np.full(len(s.cells), MAT.rho))
+    h = np.sqrt(2 * cell_areas(s.cells, s.coords))
+    segs = segments_from_pairs(s.pairs, np.full(len(s.cells), MAT.E), h)
+    assert len(segs) == 2 * len(s.pairs)
+    sc = SearchContact(segs, s.coords, m, s.node_class, ring_classes(s.cells, s.node_class), None,
+                       ContactParams(search=True))
+    u = np.zeros((len(s.coords), 2))
+    below = np.unique(s.cells[s.coords[s.cells][:, :, 1].mean(axis=1) < L / 2])
+    u[below, 1] = 1e-7                                   # the lower piece pushed into the upper one
+    f = sc.forces(u, 0 * u, 1e-9)
+    assert sc.n_searches == 1 and len(sc.ci) == 0        # only partner/own-ring candidates: none kept
+    assert np.abs(f).max() == 0.0
+
+
+def test_search_across_the_periodic_boundary_after_large_sliding():
+    # periodic cell cut into two strips (cracks at y = L/2 and along y = 0 ~ L); the upper
+    # strip has slid 1.5 facets along x, so its faces meet NON-partner faces of the lower
+    # strip; the strips then close across the periodic boundary (y = L meets y = 0 + L)
+    n = 8
+    cells, coords = grid(n, L)
+    topo = build_topology(cells, coords, (0, 0), (L, L))
+    s = duplicate_nodes(topo, np.r_[facets_on_line(topo, 1, L / 2), facets_on_line(topo, 1, 0.0)])
+    m = lumped_mass(s.cells, s.coords, np.full(len(s.cells), MAT.rho))
+    h = np.sqrt(2 * cell_areas(s.cells, s.coords))
+    segs = segments_from_pairs(s.pairs, np.full(len(s.cells), MAT.E), h)
+    # undamped, frictionless: sustained full-face contact at 10 m/s with damping or friction loses energy
+    # numerically (partner contact alike, see docs/fracture.md); dt factor 0.5
+    sc = SearchContact(segs, s.coords, m, s.node_class, ring_classes(s.cells, s.node_class), (L, L),
+                       ContactParams(search=True, damping=0.0, friction=0.0), origin=topo.node_class[s.parent])
+    up_cells = s.coords[s.cells][:, :, 1].mean(axis=1) > L / 2
+    upper = np.zeros(len(s.coords), bool)
+    upper[np.unique(s.cells[up_cells])] = True
+    u = np.zeros((len(s.coords), 2))
+    u[upper, 0] = 1.5 * L / n
+    v = np.zeros_like(u)
+    v[:, 1] = np.where(upper, 5.0, -5.0)         # closing across y = L ~ 0, opening at y = L/2
+    top = upper & np.isclose(s.coords[:, 1], L)
+    bot = ~upper & np.isclose(s.coords[:, 1], 0.0)
+    gmin = [np.inf]
+
+    def probe(u):
+        # opening across the periodic boundary: the image (y + L) of the lower strip's bottom
+        # above the upper strip's top, at the same x after sliding
+        y_lo = np.interp(s.coords[top, 0] + u[top, 0], s.coords[bot, 0] + u[bot, 0],
+                         s.coords[bot, 1] + u[bot, 1] + L, period=L)
+        gmin[0] = min(gmin[0], float(np.min(y_lo - s.coords[top, 1] - u[top, 1])))
+
+    u, H, dt, _ = integrate(s.cells, s.coords, v, 500, sc, u_init=u, probe=probe, dt_factor=0.5)
+    gmin = gmin[0]
+    tot = H[:, 3]
+    hm = float(h.mean())
+    assert sc.max_penetration > 0 and sc.n_closed >= 0
+    assert -gmin < 1e-3 * hm                                      # no interpenetration across y = L
+    assert gmin < 0                                               # ... but they did touch
+    assert len(np.unique(sc.cl)) > 1                              # periodic images were used
+    assert np.abs(tot - tot[0]).max() < 0.03 * tot[0]
