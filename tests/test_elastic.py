@@ -198,3 +198,15 @@ def test_result_json_schema(tmp_path):
         assert set(d["bounds"][k]) >= {"E", "nu"}
     assert d["inputs"]["mesh"]["sha256"] and d["inputs"]["mesh"]["file"].endswith("rectangular_95.msh")
     json.loads(write_json(tmp_path / "r.json", d).read_text())
+
+
+def test_command_line_writes_json(tmp_path, capsys):
+    from rvehom.cli import main
+    out = tmp_path / "e.json"
+    assert main(["elastic", "--mesh", str(MESHES / "rectangular_95.msh"), "--bc", "kinematic",
+                 "--polymer-E", "30e9", "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["bc"] == "kinematic" and d["inputs"]["materials"]["polymer"]["E"] == 30e9
+    assert d["inputs"]["mesh"]["sha256"]
+    assert "E* =" in capsys.readouterr().out
+    assert main(["elastic", "--config", "rectangular"]) == 2  # --vf missing: a clear error
