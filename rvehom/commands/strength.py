@@ -32,7 +32,10 @@ def add_arguments(p) -> None:
     src.add_argument("--mesh", metavar="MSH", help="a periodic .msh following the tag contract")
     src.add_argument("--config", metavar="NAME", help="build the mesh: laminate, rectangular, diamond, hexagonal, pellets")
     p.add_argument("--vf", type=float, default=None, help="ceramic volume fraction for --config (0-1)")
-    p.add_argument("--h", type=float, default=None, metavar="m", help="mesh size for --config (m)")
+    p.add_argument("--h", type=float, default=None, metavar="m", help="mesh size in the polymer strips for --config (m)")
+    p.add_argument("--h-ceramic", type=float, default=None, metavar="m",
+                   help="largest ceramic cell size for --config (m); below 2 M G_f/f_t^2 (0.42 mm for "
+                        "the paper's ceramic) no cell needs the snap-back strength reduction")
     p.add_argument("--theta", type=float, default=0.0, metavar="deg", help="macro-strain angle, eq 27 (default 0)")
     p.add_argument("--rate", type=float, default=100.0, metavar="1/s", help="strain rate (default 100 s^-1)")
     p.add_argument("--bc", choices=BC_KINDS, default="periodic", help="boundary conditions (default periodic)")
@@ -73,7 +76,7 @@ def _load_rve(args, comm):
         return meshmod.load(args.mesh, comm=comm)
     if args.vf is None:
         raise InputError("--vf", None, "a ceramic volume fraction in (0, 1) with --config")
-    kw = {} if args.h is None else {"h": args.h}
+    kw = {k: v for k, v in (("h", args.h), ("h_ceramic", args.h_ceramic)) if v is not None}
     return meshmod.from_config(args.config, args.vf, comm=comm, **kw)
 
 
