@@ -645,25 +645,26 @@ class ExplicitRVE:
         from .averaging import find_peak
         check_range("t_end", t_end, 0.0, None, lo_open=True)
         hist = History(rows=self.rows)
-        nsteps = max(1, int(math.ceil((t_end - self.t) / self.dt - 1e-9)))
-        # output spacing from the whole run (t = 0 to t_end), so a resumed run writes the same rows
+        # output spacing from the whole run (t = 0 to t_end), so a resumed run writes the same rows;
+        # the loop is on time: dt may be lowered on the way (contact stiffness)
         every = max(1, int(math.ceil(t_end / self.dt - 1e-9)) // max(1, int(n_output)))
-        bar = _Progress(nsteps, enabled=progress and self.comm.rank == 0)
-        done = 0
+        t_stop = t_end * (1.0 - 1e-12)
+        total = max(1, int(math.ceil((t_end - self.t) / self.dt - 1e-9)))
+        bar = _Progress(total, enabled=progress and self.comm.rank == 0)
+        t_first = self.t
         if self.nstep == 0:
             self.step(1)
             self._emit(hist, writer)
-            done = 1
         stop_now = False
-        while done < nsteps and not stop_now:
-            k = min(every - (self.nstep % every) or every, nsteps - done)
+        while self.t < t_stop and not stop_now:
+            remaining = max(1, int(math.ceil((t_end - self.t) / self.dt - 1e-9)))
+            k = min(every - (self.nstep % every) or every, remaining)
             for _, ev in self._callbacks:
                 k = min(k, ev - (self.nstep % ev) or ev)
             self.step(k)
-            done += k
-            if self.nstep % every == 0 or done >= nsteps:
+            if self.nstep % every == 0 or self.t >= t_stop:
                 row = self._emit(hist, writer)
-                bar.update(done, row)
+                bar.update(int(total * (self.t - t_first) / max(t_end - t_first, 1e-300)), row)
                 if stop is not None and stop(self, row):
                     stop_now = True
             for fn, ev in self._callbacks:       # after the row: a remesh does not change it
