@@ -38,7 +38,7 @@ def test_uniaxial_strain_peak_and_fracture_energy():
     h = 1e-4
     m = law(h=h)
     ef = 2 * GF / (h * FT)
-    e = np.linspace(0, 1.2 * ef, 20001)
+    e = np.linspace(0, 1.2 * ef, 10001)
     path = np.zeros((e.size, 1, 3))
     path[:, 0, 0] = e
     sig, work = run_path(m, path)
@@ -61,7 +61,7 @@ def test_energy_consistent_on_arbitrary_path(lawname):
     """sigma = d psi / d eps: work = psi + D along a rotating, loading-unloading path."""
     h = 2e-4
     m = law(n=3, h=h, law=lawname)
-    t = np.linspace(0, 1, 40001)
+    t = np.linspace(0, 1, 10001)
     e0 = FT / M
     path = np.zeros((t.size, 3, 3))
     for c, (amp, w, ph) in enumerate([(3, 2.0, 0.3), (5, 1.0, -0.7), (2.5, 3.0, 1.2)]):

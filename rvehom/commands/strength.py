@@ -141,7 +141,13 @@ def run(args) -> int:
     check_range("--t-end", t_end, 0.0, None, lo_open=True)
     rve = _load_rve(args, comm)
     t_mesh = time.perf_counter() - t_start
-    model = ExplicitRVE(rve, materials, path, opts)
+    import warnings
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = ExplicitRVE(rve, materials, path, opts)
+    if comm.rank == 0:
+        for w in caught:
+            print(f"rvehom strength: warning: {w.message}", file=sys.stderr)
 
     hook = None
     if getattr(args, "fracture", False):
