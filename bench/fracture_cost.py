@@ -10,6 +10,7 @@ y tension at 5 /s, a 20 % weaker row of squares at mid height (tests/mpi_fractur
 import argparse
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -39,14 +40,170 @@ def smeared_run(n, t_end):
     return model, hist, time.perf_counter() - t0
 
 
+def balance(model, hook, hist):
+    """Energy-balance measures of a fractured run (fractions of the external work)."""
+    e = model.energy()
+    c = hook.contact.energy(model)
+    tot = e["kinetic"] + e["elastic"] + e["dissipated"] + e["damping"] + c["contact_stored"] + c["contact_dissipated"]
+    return {"energy_error_max": max(r["energy_error"] for r in hist.rows),
+            "balance_independent": (tot - e["external"]) / e["external"],
+            "penalty_gain": hook.contact.energy_gain / e["external"],
+            "max_penetration_over_h": c["contact_max_penetration"] / (scene.L / 12)}
+
+
+def dt_sweep(factors, n, t_end, search=False):
+    """The integrated fractured run at several dt factors: energy balance per factor."""
+    rows = []
+    for f in factors:
+        t0 = time.perf_counter()
+        m, hook, h = scene.explicit_run(n=n, t_end=t_end, dt_factor=f, search=search)
+        rec = {"dt_factor": f, "n": n, "search": search, "steps": m.nstep, "dt": m.dt, "opened": hook.n_opened,
+               "wall_s": time.perf_counter() - t0, **balance(m, hook, h)}
+        rec["max_penetration_over_h"] = hook.contact.energy(m)["contact_max_penetration"] / (scene.L / n)
+        rows.append(rec)
+        if MPI.COMM_WORLD.rank == 0:
+            print(json.dumps(rec), flush=True)
+    return rows
+
+
+def akantu_cohesive(n=12, rate=5.0, t_end=1.5e-4, dt_factor=0.9, G_f=500.0):
+    """Akantu peer: SolidMechanicsModelCohesive, extrinsic insertion (sigma_c = 0.8 f_t, G_c = G_f),
+    same structured plate and ceramic, y tension at `rate` with top/bottom y blocked (Akantu has no
+    periodic cell here). Step time before/after the first insertion; energy accounts as reported.
+    The external work is our own bookkeeping of the top reaction (NOT validated)."""
+    import akantu as aka
+    import meshio
+    import dolfinx_solver  # noqa
+    from mpi4py import MPI
+    from rvehom.periodic import box_rve
+    from rvehom.materials import ceramic
+    L = 0.0204
+    rve = box_rve((n, n), lengths=(L, L), comm=MPI.COMM_SELF)
+    x = rve.mesh.geometry.x[:, :2].copy()
+    cells = np.array(rve.mesh.geometry.dofmaps[0], dtype=np.int64)
+    p0, p1, p2 = x[cells[:, 0]], x[cells[:, 1]], x[cells[:, 2]]
+    cw = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p1[:, 1] - p0[:, 1]) * (p2[:, 0] - p0[:, 0]) < 0
+    cells[cw] = cells[cw][:, [0, 2, 1]]
+    mat = ceramic(G_f_given=G_f)
+    res = {"n": n, "dt_factor": dt_factor, "version": getattr(aka, "__version__", "?")}
+    with tempfile.TemporaryDirectory() as d:
+        mp = Path(d) / "plate.msh"
+        meshio.write(str(mp), meshio.Mesh(np.column_stack([x, np.zeros(len(x))]), [("triangle", cells)]),
+                     file_format="gmsh22", binary=False)
+        mf = Path(d) / "material.dat"
+        mf.write_text(f"""model solid_mechanics_model_cohesive [
+  cohesive_inserter [
+    bounding_box = [[{-1e-9},{L + 1e-9}],[{-1e-9},{L + 1e-9}]]
+  ]
+  material elastic [
+    name = ceramic
+    rho = {mat.rho}
+    E = {mat.E}
+    nu = {mat.nu}
+    Plane_Stress = false
+  ]
+  material cohesive_linear [
+    name = cohesive
+    sigma_c = {0.8 * mat.f_t}
+    G_c = {G_f}
+    beta = 1.
+    penalty = 2.
+  ]
+]
+""")
+        aka.parseInput(str(mf))
+        mesh = aka.Mesh(2)
+        mesh.read(str(mp))
+        model = aka.SolidMechanicsModelCohesive(mesh)
+        model.initFull(_analysis_method=aka._explicit_lumped_mass, _is_extrinsic=True)
+        dt = dt_factor * model.getStableTimeStep()
+        model.setTimeStep(dt)
+        X = mesh.getNodes()
+        top = np.flatnonzero(np.isclose(X[:, 1], L))
+        bot = np.flatnonzero(np.isclose(X[:, 1], 0.0))
+        blocked = model.getBlockedDOFs()
+        blocked[top, 1] = True
+        blocked[bot, 1] = True
+        vel = model.getVelocity()
+        vel[:, 1] = rate * X[:, 1]                 # uniform strain rate start, like ours
+        disp = model.getDisplacement()
+        steps = int(t_end / dt)
+        Wext = 0.0
+        t_before, t_after, n_before, n_after = 0.0, 0.0, 0, 0
+        ncoh0 = mesh.getNbElement(type=aka._cohesive_2d_4) if hasattr(aka, "_cohesive_2d_4") else 0
+        rows = []
+        f_prev = None
+        for k in range(steps):
+            disp = model.getDisplacement()        # re-fetched: insertion reallocates the arrays
+            disp[top, 1] = rate * L * (k + 1) * dt
+            disp[bot, 1] = 0.0
+            t0 = time.perf_counter()
+            model.checkCohesiveStress()
+            model.solveStep()
+            el = time.perf_counter() - t0
+            nc = model.getMesh().getNbElement(type=aka._cohesive_2d_4)
+            if nc == 0:
+                t_before += el; n_before += 1
+            else:
+                t_after += el; n_after += 1
+            fint = model.getInternalForce()
+            # reaction on the loaded top = -internal force there; work on the top's increment
+            f_top = -float(np.sum(fint[top, 1]))
+            if f_prev is not None:
+                Wext += 0.5 * (f_top + f_prev) * rate * L * dt
+            f_prev = f_top
+            if k % 20 == 0 or k == steps - 1:
+                ek = model.getEnergy("kinetic"); ep = model.getEnergy("potential")
+                try:
+                    edis = model.getEnergy("dissipated")
+                except Exception:
+                    edis = float("nan")
+                try:
+                    erev = model.getEnergy("reversible")
+                except Exception:
+                    erev = 0.0
+                try:
+                    econ = model.getEnergy("contact")
+                except Exception:
+                    econ = 0.0
+                rows.append({"step": k, "t": (k + 1) * dt, "kinetic": ek, "potential": ep, "dissipated": edis,
+                             "reversible": erev, "contact": econ, "external": Wext, "cohesive": int(nc)})
+        ek0 = 0.5 * mat.rho * (rate ** 2) * L ** 3 / 3.0          # initial kinetic energy (v = rate y)
+        last = rows[-1]
+        tot = last["kinetic"] + last["potential"] + last["dissipated"] + last["reversible"] + last["contact"]
+        res.update({"dt": dt, "steps": steps, "ms_step_before": 1e3 * t_before / max(n_before, 1),
+                    "ms_step_after": 1e3 * t_after / max(n_after, 1), "steps_before": n_before,
+                    "steps_after": n_after, "cohesive_elements": last["cohesive"],
+                    "balance_error": (tot - ek0 - last["external"]) / max(last["external"], 1e-300),
+                    "rows": rows})
+    return res
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--sizes", type=int, nargs="+", default=[12, 24, 48])
+    ap.add_argument("--sizes", type=int, nargs="*", default=[12, 24, 48])
     ap.add_argument("--t-end", type=float, default=1.5e-4)
+    ap.add_argument("--dt-factors", type=float, nargs="*", default=[])
+    ap.add_argument("--sweep-size", type=int, default=12)
+    ap.add_argument("--search", action="store_true", help="also time the run with --contact-search")
+    ap.add_argument("--akantu", action="store_true", help="Akantu cohesive peer at the --dt-factors")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     comm = MPI.COMM_WORLD
+    from rvehom.provenance import machine_info
+    if comm.rank == 0:
+        print(json.dumps({"machine": machine_info(), "ranks": comm.size}), flush=True)
     out = []
+    sweep = dt_sweep(a.dt_factors, a.sweep_size, a.t_end) if a.dt_factors else []
+    peer = []
+    if a.akantu and comm.rank == 0:
+        for f in a.dt_factors or [0.9]:
+            try:
+                r = akantu_cohesive(n=a.sweep_size, t_end=a.t_end, dt_factor=f)
+            except Exception as e:          # recorded, not hidden
+                r = {"dt_factor": f, "error": repr(e)}
+            print(json.dumps({k: v for k, v in r.items() if k != "rows"}), flush=True)
+            peer.append(r)
     for n in a.sizes:
         m0, h0, w0 = smeared_run(n, a.t_end)
         t0 = time.perf_counter()
@@ -65,11 +222,22 @@ def main():
                "energy_error_max": max(r["energy_error"] for r in h1.rows)}
         ins = sum(rec[k] or 0 for k in ("event_topology_ms", "event_create_mesh_ms", "event_maps_ms")) + rec["model_rebuild_ms"]
         rec["insertion_over_step"] = ins / rec["smeared_step_ms"]
+        rec.update({k: v for k, v in balance(m1, hook, h1).items() if k != "energy_error_max"})
+        if a.search:
+            t0 = time.perf_counter()
+            m2, hook2, h2 = scene.explicit_run(n=n, t_end=a.t_end, search=True)
+            rec["search_wall_s"] = time.perf_counter() - t0
+            rec["search_slowdown"] = rec["search_wall_s"] / w0
+            rec["search_step_ms"] = 1e3 * m2.timings()["per_step_s"]
+            rec["search_opened"] = hook2.n_opened
+            rec["search_energy_error_max"] = max(r["energy_error"] for r in h2.rows)
         out.append(rec)
         if comm.rank == 0:
             print(json.dumps(rec))
     if a.json and comm.rank == 0:
-        Path(a.json).write_text(json.dumps(out, indent=1))
+        from rvehom.provenance import machine_info, write_json
+        write_json(a.json, {"sizes": out, "dt_sweep": sweep, "akantu": peer, "ranks": comm.size, "machine": machine_info(),
+                            "inputs": {"t_end": a.t_end, "scene": "tests/mpi_fracture.py explicit_run"}})
 
 
 if __name__ == "__main__":

@@ -89,7 +89,8 @@ def synthetic(out):
         json.dump(res, open(out, "w"))
 
 
-def explicit_run(n=12, rate=5.0, t_end=1.5e-4, every=5, picture=None, G_f=500.0, comm=None):
+def explicit_run(n=12, rate=5.0, t_end=1.5e-4, every=5, picture=None, G_f=500.0, comm=None,
+                 dt_factor=None, search=False):
     """A fractured explicit run: ceramic cell in y tension with a 20 % weaker row of squares.
 
     G_f is raised (500 N/m) so that the coarse cells need no snap-back strength reduction
@@ -101,11 +102,13 @@ def explicit_run(n=12, rate=5.0, t_end=1.5e-4, every=5, picture=None, G_f=500.0,
     comm = comm or MPI.COMM_WORLD
     mats = MaterialSet(ceramic=ceramic(G_f_given=G_f))
     rve = box_rve((n, n), (L, L), comm=comm)
-    model = ExplicitRVE(rve, mats, StrainPath(theta_deg=90, rate=rate), ExplicitOptions(bc="periodic"))
+    opt = ExplicitOptions(bc="periodic") if dt_factor is None else ExplicitOptions(bc="periodic", dt_factor=dt_factor)
+    model = ExplicitRVE(rve, mats, StrainPath(theta_deg=90, rate=rate), opt)
     mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
     band = np.abs(mid[:, 1] - (L / 2 + 0.25 * L / n)) < 0.5 * L / n
     model.damage.set_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
-    hook = fr.FractureHook(rve, mats, "periodic", fr.FractureParams(every=every))
+    from rvehom.contact import ContactParams
+    hook = fr.FractureHook(rve, mats, "periodic", fr.FractureParams(every=every, contact=ContactParams(search=search)))
     model.add_callback(hook, every=every)
     model.add_force(hook.contact)
     hist = model.run(t_end, n_output=150)
