@@ -13,6 +13,8 @@ COMMANDS = {
     "mesh": "Build a periodic unit-cell mesh, or check any .msh against the tag contract",
     "elastic": "Implicit periodic homogenisation: C*, E*, nu*",
     "strength": "Explicit dynamic pass with Rankine/rotating-crack softening: curve and peak",
+    "sweep": "Many strength runs (angles x rates) over MPI sub-communicators, resumable",
+    "fit": "Yield surface, Modified Mohr-Coulomb + Rankine fit, DIF table, material cards",
     "demo": "The main job on the embedded default scene",
 }
 
