@@ -215,8 +215,8 @@ def markdown(results, akantu, machine) -> str:
     """The '## Explicit' section of bench/RESULTS.md."""
     lines = ["## Explicit", "",
              "`python bench/explicit_speed.py --write-results` (structured box RVE, ceramic, rotating-crack "
-             "law active below f_t; each row a fresh `mpirun -n R` process; machine shared, numbers are "
-             "indicative).", "",
+             "law active below f_t; each row the fastest of 2 fresh `mpirun -n R` processes; the machine is "
+             "shared with other jobs, so the numbers are indicative).", "",
              f"Machine: {machine.get('cpu', '?')}, {machine.get('cpus')} cores, Python {machine.get('python')}, "
              f"numpy {machine.get('numpy')}, scipy {machine.get('scipy')}, dolfinx {machine.get('dolfinx')}.", "",
              "| cells | ranks | ms/step | cell-updates/s | per core | bandwidth bound ms | step / bound | akantu ms/step | speed-up vs akantu |",
@@ -285,6 +285,7 @@ def main(argv=None) -> int:
     p.add_argument("--no-akantu", action="store_true")
     p.add_argument("--akantu-max", type=int, default=320000, help="largest mesh given to Akantu")
     p.add_argument("--write-results", action="store_true")
+    p.add_argument("--repeat", type=int, default=2, help="fresh runs per row, the fastest is kept")
     p.add_argument("--json", default=str(ROOT / "bench" / "explicit_speed.json"))
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--akantu-worker", action="store_true", help=argparse.SUPPRESS)
@@ -310,13 +311,20 @@ def main(argv=None) -> int:
         have_akantu = False
     for nc in sizes:
         for r in ranks:
-            res = spawn(["--worker", "--cells", str(nc), "--steps", str(steps_for(nc))], r)
+            # best of a.repeat fresh processes: the machine is shared, the minimum is the least disturbed
+            tries = [spawn(["--worker", "--cells", str(nc), "--steps", str(steps_for(nc))], r) for _ in range(a.repeat)]
+            ok = [t for t in tries if "per_step_s" in t]
+            res = min(ok, key=lambda t: t["per_step_s"]) if ok else tries[0]
+            res["repeats"] = a.repeat
             res.setdefault("ranks", r)
             res["req_cells"] = nc
             results.append(res)
             print(json.dumps({k: v for k, v in res.items() if not isinstance(v, dict)}), flush=True)
         if have_akantu and nc <= a.akantu_max:
-            ak = spawn(["--akantu-worker", "--cells", str(nc), "--steps", str(max(10, steps_for(nc) // 4))], 1)
+            aks = [spawn(["--akantu-worker", "--cells", str(nc), "--steps", str(max(10, steps_for(nc) // 4))], 1)
+                   for _ in range(a.repeat)]
+            okk = [t for t in aks if "per_step_s" in t]
+            ak = min(okk, key=lambda t: t["per_step_s"]) if okk else aks[0]
             key = results[-1].get("cells", nc)
             akantu[key] = ak
             print("akantu", json.dumps(ak)[:300], flush=True)

@@ -55,6 +55,7 @@ def find_peak(rows, direction) -> dict | None:
     out["index"] = i
     out["measure"] = float(s[i])
     out["post_peak_drop"] = float(1.0 - s[-1] / s[i]) if s[i] > 0 else 0.0
+    out["at_end"] = i == len(rows) - 1          # no drop yet: the run ended before any failure
     return out
 
 

@@ -194,7 +194,7 @@ def run(args) -> int:
         "steps": model.nstep, "t_end": hist.rows[-1]["t"],
         "energy_balance_error": max_energy_error(hist.rows, until_t=peak["t"]),
         "energy_balance_error_max": max_energy_error(hist.rows),
-        "post_peak_drop": peak["post_peak_drop"],
+        "post_peak_drop": peak["post_peak_drop"], "peak_at_end": peak["at_end"],
         "damaged_cells": hist.rows[-1]["damaged_cells"],
         "model": info, "resumed": resumed,
         "timings": {**hist.timings, "mesh_s": t_mesh, "total_s": time.perf_counter() - t_start},
@@ -215,4 +215,7 @@ def run(args) -> int:
         print(f"peak sig11 {p['sig11'] / 1e6:.2f} MPa, sig22 {p['sig22'] / 1e6:.2f} MPa at t {p['t']:.4g} s "
               f"({model.nstep} steps, dt {model.dt:.3g} s = {model.dt / model.dt_crit:.2f} dt_crit, "
               f"energy error {result['energy_balance_error']:.2e}) -> {args.json}, {args.csv}")
+        if peak["at_end"]:
+            print("rvehom strength: note: the stress still grows at the end of the run (no failure yet): "
+                  "the 'peak' is the last row; raise --strain-end / --t-end", file=sys.stderr)
     return 0
