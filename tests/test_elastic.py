@@ -210,3 +210,14 @@ def test_command_line_writes_json(tmp_path, capsys):
     assert d["inputs"]["mesh"]["sha256"]
     assert "E* =" in capsys.readouterr().out
     assert main(["elastic", "--config", "rectangular"]) == 2  # --vf missing: a clear error
+
+
+def test_sfepy_peer_gives_the_same_C(tmp_path):
+    """Optional (benchmark extra): sfepy's periodic HomogenizationApp on the same mesh."""
+    pytest.importorskip("sfepy")
+    import sys
+    sys.path.insert(0, str(MESHES.parent / "bench"))
+    from sfepy_periodic import sfepy_C
+    Cs, _ = sfepy_C(MESHES / "hexagonal_90.msh", MaterialSet(), tmp_path)
+    C = result("hexagonal_90.msh").C
+    assert np.abs(C - Cs).max() / np.abs(Cs).max() < 1e-8
