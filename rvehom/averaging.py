@@ -31,7 +31,10 @@ def volume_average(values: np.ndarray, area: np.ndarray, comm=None) -> np.ndarra
 
 
 def energy_balance_error(row: dict) -> float:
-    """|external - (kinetic + elastic + dissipated + damping + contact)| / max(external, total)."""
+    """The row's energy balance error (the model's `energy_error` when present), else
+    |external - (kinetic + elastic + dissipated + damping + contact)| / max(external, total)."""
+    if "energy_error" in row:
+        return float(row["energy_error"])
     tot = sum(float(row.get(k, 0.0)) for k in ("kinetic", "elastic", "dissipated", "damping", "contact"))
     ext = float(row["external"])
     return abs(ext - tot) / max(abs(ext), tot, 1e-300)

@@ -596,7 +596,11 @@ class ExplicitRVE:
         e["contact"] = self._Wc
         e["external"] = self.KE_aff + self._W_int + g[3]
         tot = e["kinetic"] + e["elastic"] + e["dissipated"] + e["damping"] + e["contact"]
+        # relative to the larger of the external work (which includes KE(0), the initial kinetic
+        # energy of the uniform motion, as in the usual "energy ratio") and the total energy
         e["energy_error"] = abs(e["external"] - tot) / max(abs(e["external"]), tot, 1e-300)
+        # the strict variant, relative to the work done since t = 0 only
+        e["energy_error_work"] = abs(e["external"] - tot) / max(abs(e["external"] - self.KE_aff), 1e-300)
         e["damaged_cells"] = int(round(g[4]))
         return e
 
@@ -634,6 +638,7 @@ class ExplicitRVE:
         r["contact"] = e["contact"]
         r["damaged_cells"] = e["damaged_cells"]
         r["energy_error"] = e["energy_error"]
+        r["energy_error_work"] = e["energy_error_work"]
         for name, fn in self._row_fields:
             r[name] = fn(self)
         return r

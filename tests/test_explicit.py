@@ -52,6 +52,7 @@ def test_uniaxial_peak_equals_ft_and_slope_and_energy():
     np.testing.assert_allclose(slope, C[:2, 0], rtol=0.01)                # C11, C21
     assert max_energy_error(h.rows, until_t=pk["t"]) < 0.02
     assert max_energy_error(h.rows) < 0.02
+    assert h.rows[pk["index"]]["energy_error_work"] < 0.02            # without KE(0) in the scale
     assert h.rows[-1]["damaged_cells"] == m.nc
 
 
@@ -69,6 +70,7 @@ def test_crack_band_objectivity_three_meshes():
         assert last["sig11"] < 0.05 * h.peak["sig11"]                         # fully broken
         ratios.append(last["dissipated"] / (GF_DUCTILE * L))
         assert max_energy_error(h.rows) < 0.02
+        assert last["energy_error_work"] < 0.02
     ratios = np.array(ratios)
     np.testing.assert_allclose(ratios, 1.0, rtol=0.02)
     assert ratios.max() / ratios.min() - 1 < 0.05

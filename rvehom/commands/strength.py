@@ -194,6 +194,7 @@ def run(args) -> int:
         "steps": model.nstep, "t_end": hist.rows[-1]["t"],
         "energy_balance_error": max_energy_error(hist.rows, until_t=peak["t"]),
         "energy_balance_error_max": max_energy_error(hist.rows),
+        "energy_residual_over_work_at_peak": hist.rows[peak["index"]].get("energy_error_work"),
         "post_peak_drop": peak["post_peak_drop"], "peak_at_end": peak["at_end"],
         "damaged_cells": hist.rows[-1]["damaged_cells"],
         "model": info, "resumed": resumed,
