@@ -1,0 +1,534 @@
+"""Many explicit strength runs (meshes x rates x angles) over MPI sub-communicators, resumable.
+
+A scene file (TOML) lists the meshes (a .msh file, or a configuration + ceramic volume
+fraction built by rvehom.geometry), materials, macro-strain angles (eq 27), strain rates,
+boundary-condition kind, run length and explicit/fracture options. `run_sweep` splits
+COMM_WORLD into groups of `ranks_per_case` ranks (comm.Split by colour), hands each group
+its cases (longest first, greedy by the estimated cost ~ cells / rate) and runs each
+case through the public explicit API (rvehom.explicit.ExplicitRVE, rvehom.fracture hooks),
+exactly as `rvehom strength` does, on the group's communicator.
+
+Output folder:
+    manifest.json          scene, its hash, every case with its hash (written first)
+    cases/<id>.json        one result per case (atomic), status "ok" or "error"
+    cases/<id>.csv         its curve (written as <id>.csv.part, renamed when the case ends)
+    summary.json           all case results in one file (rank 0, at the end)
+
+Resume: a case whose result file exists with status "ok" and the same case hash (mesh
+sha256, materials, options, angle, rate, run length) is skipped; a changed scene gives
+new hashes so old results are re-run. Failed cases are retried unless keep_failed.
+A case that raises records its error and the sweep goes on.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import re
+import sys
+import time
+import tomllib
+import traceback
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from .errors import InputError, MeshCheckError, check_range
+
+#: keys allowed in each scene table
+SCENE_KEYS = {
+    "": {"name", "description", "mesh", "meshes", "materials", "load", "explicit", "fracture", "output"},
+    "mesh": {"file", "config", "vf", "h", "h_ceramic", "label"},
+    "load": {"thetas", "rates", "bc", "strain_end", "t_end", "stop_drop"},
+    "explicit": {"dt", "dt_factor", "damping", "law", "snap_margin"},
+    "output": {"n_output"},
+}
+DEFAULT_STRAIN_END = 2.0e-3
+
+
+# ---------------------------------------------------------------------------------------
+# scene
+
+@dataclass
+class MeshSpec:
+    """One mesh of a scene: a file, or config + vf (+ h, h_ceramic) built into the mesh cache."""
+
+    label: str
+    file: str | None = None
+    config: str | None = None
+    vf: float | None = None
+    h: float | None = None
+    h_ceramic: float | None = None
+
+    def geometry_kw(self) -> dict:
+        """Keyword arguments for rvehom.mesh.from_config."""
+        return {k: v for k, v in (("h", self.h), ("h_ceramic", self.h_ceramic)) if v is not None}
+
+
+@dataclass
+class Scene:
+    """A parsed scene: meshes, materials overrides, load and solver options (SI units)."""
+
+    name: str
+    meshes: list
+    thetas: list
+    rates: list
+    bc: str = "periodic"
+    strain_end: float | None = DEFAULT_STRAIN_END
+    t_end: float | None = None
+    stop_drop: float | None = None
+    materials: dict = field(default_factory=dict)
+    explicit: dict = field(default_factory=dict)
+    fracture: dict = field(default_factory=dict)
+    n_output: int = 200
+    path: str | None = None
+    sha256: str | None = None
+
+    def to_dict(self) -> dict:
+        """Plain dict (for the manifest)."""
+        return asdict(self)
+
+
+def _check_keys(table: dict, where: str, allowed: set) -> None:
+    """Refuse unknown keys in a scene table."""
+    bad = set(table) - allowed
+    if bad:
+        raise InputError(f"scene {where or 'top-level'} keys", sorted(bad), f"a subset of {sorted(allowed)}")
+
+
+def _label(spec: dict) -> str:
+    """Default mesh label: the file stem, or config_VF%."""
+    if spec.get("file"):
+        return Path(spec["file"]).stem
+    return f"{spec['config']}_{round(100 * float(spec['vf']), 3):g}"
+
+
+def _mesh_spec(d: dict, base: Path) -> MeshSpec:
+    """Validate one [mesh] table."""
+    if not isinstance(d, dict):
+        raise InputError("scene mesh", d, "a table with file = ... or config = ..., vf = ...")
+    _check_keys(d, "mesh", SCENE_KEYS["mesh"])
+    if bool(d.get("file")) == bool(d.get("config")):
+        raise InputError("scene mesh", d, "exactly one of file = '...msh' or config = 'NAME' (with vf)")
+    if d.get("file"):
+        f = Path(d["file"])
+        f = f if f.is_absolute() or f.exists() else (base / f)
+        if not f.is_file():
+            raise InputError("scene mesh file", d["file"], "an existing .msh file (relative to the cwd or the scene)")
+        return MeshSpec(label=str(d.get("label") or _label(d)), file=str(f))
+    from .geometry import CONFIGS
+    if d["config"] not in CONFIGS:
+        raise InputError("scene mesh config", d["config"], "one of " + ", ".join(CONFIGS))
+    if "vf" not in d:
+        raise InputError("scene mesh vf", None, "a ceramic volume fraction in (0, 1) with config")
+    vf = check_range("scene mesh vf", d["vf"], 0.0, 1.0, lo_open=True, hi_open=True)
+    for k in ("h", "h_ceramic"):
+        if d.get(k) is not None:
+            check_range(f"scene mesh {k}", d[k], 0.0, 0.1, lo_open=True)
+    return MeshSpec(label=str(d.get("label") or _label(d)), config=d["config"], vf=vf, h=d.get("h"),
+                    h_ceramic=d.get("h_ceramic"))
+
+
+def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha256: str | None = None) -> Scene:
+    """Validate a scene dict (the TOML's content) into a Scene; relative mesh files from base."""
+    from .loading import BC_KINDS, PAPER_ANGLES_DEG
+    base = Path(base)
+    _check_keys(data, "", SCENE_KEYS[""])
+    if ("mesh" in data) == ("meshes" in data):
+        raise InputError("scene mesh", None, "either a [mesh] table or a [[meshes]] list")
+    mlist = [data["mesh"]] if "mesh" in data else data["meshes"]
+    if not isinstance(mlist, list) or not mlist:
+        raise InputError("scene meshes", mlist, "a non-empty list of mesh tables")
+    meshes = [_mesh_spec(m, base) for m in mlist]
+    labels = [m.label for m in meshes]
+    if len(set(labels)) != len(labels):
+        raise InputError("scene mesh labels", labels, "distinct labels (set label = ...)")
+    load = data.get("load", {})
+    _check_keys(load, "load", SCENE_KEYS["load"])
+    thetas = load.get("thetas", [0.0])
+    if thetas == "paper":
+        thetas = list(PAPER_ANGLES_DEG)
+    if not isinstance(thetas, list) or not thetas:
+        raise InputError("scene load.thetas", thetas, "a non-empty list of angles in degrees, or 'paper'")
+    # angles are numbers; their range is checked by each case (a bad one fails that case only)
+    for t in thetas:
+        if not isinstance(t, (int, float)) or not math.isfinite(t):
+            raise InputError("scene load.thetas entry", t, "a finite number (degrees)")
+    rates = load.get("rates", [100.0])
+    if not isinstance(rates, list) or not rates:
+        raise InputError("scene load.rates", rates, "a non-empty list of strain rates (1/s)")
+    for r in rates:
+        check_range("scene load.rates entry", r, 0.0, 1e6, lo_open=True)
+    bc = load.get("bc", "periodic")
+    if bc not in BC_KINDS:
+        raise InputError("scene load.bc", bc, f"one of {BC_KINDS}")
+    if "strain_end" in load and "t_end" in load:
+        raise InputError("scene load", "strain_end and t_end", "only one of strain_end, t_end")
+    t_end = load.get("t_end")
+    strain_end = None if t_end is not None else load.get("strain_end", DEFAULT_STRAIN_END)
+    if t_end is not None:
+        check_range("scene load.t_end", t_end, 0.0, None, lo_open=True)
+    else:
+        check_range("scene load.strain_end", strain_end, 0.0, 1.0, lo_open=True)
+    sd = load.get("stop_drop")
+    if sd is not None:
+        check_range("scene load.stop_drop", sd, 0.0, 1.0, lo_open=True, hi_open=True)
+    mats = data.get("materials", {})
+    if set(mats) - {"ceramic", "polymer"}:
+        raise InputError("scene materials tables", sorted(mats), "[materials.ceramic] and/or [materials.polymer]")
+    from .materials import load_materials
+    load_materials(None, mats)                              # validates now
+    ex = data.get("explicit", {})
+    _check_keys(ex, "explicit", SCENE_KEYS["explicit"])
+    fr = dict(data.get("fracture", {}))
+    if fr and not isinstance(fr.get("enabled", False), bool):
+        raise InputError("scene fracture.enabled", fr.get("enabled"), "true or false")
+    out = data.get("output", {})
+    _check_keys(out, "output", SCENE_KEYS["output"])
+    n_output = int(check_range("scene output.n_output", out.get("n_output", 200), 1, 1e6))
+    return Scene(name=str(data.get("name", Path(path).stem if path else "scene")), meshes=meshes,
+                 thetas=[float(t) for t in thetas], rates=[float(r) for r in rates], bc=bc,
+                 strain_end=None if strain_end is None else float(strain_end),
+                 t_end=None if t_end is None else float(t_end), stop_drop=sd, materials=mats,
+                 explicit=dict(ex), fracture=fr, n_output=n_output, path=path, sha256=sha256)
+
+
+def load_scene(path) -> Scene:
+    """Read and validate a scene TOML file."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("scene", str(path), "an existing TOML file")
+    raw = p.read_bytes()
+    try:
+        data = tomllib.loads(raw.decode())
+    except tomllib.TOMLDecodeError as e:
+        raise InputError("scene", str(path), "valid TOML", str(e)) from None
+    return parse_scene(data, base=p.parent, path=str(p), sha256=hashlib.sha256(raw).hexdigest())
+
+
+# ---------------------------------------------------------------------------------------
+# cases
+
+@dataclass
+class Case:
+    """One strength run of a sweep."""
+
+    id: str
+    index: int
+    mesh: MeshSpec
+    theta_deg: float
+    rate: float
+    t_end: float
+    mesh_sha256: str | None = None
+    cells: int | None = None
+    hash: str | None = None
+
+    def cost(self) -> float:
+        """Relative cost estimate: cells x simulated time (the step is set by the mesh)."""
+        return float(self.cells or 1) * self.t_end
+
+
+def _slug(x: float) -> str:
+    """A number as a file-name-safe token (-45.5 -> m45p5)."""
+    return re.sub(r"[^0-9A-Za-z]", "", f"{x:g}".replace("-", "m").replace(".", "p").replace("+", ""))
+
+
+def make_cases(scene: Scene) -> list[Case]:
+    """All cases of a scene: meshes x rates x thetas (ids are file-name safe and unique)."""
+    cases = []
+    for m in scene.meshes:
+        for r in scene.rates:
+            t_end = scene.t_end if scene.t_end is not None else scene.strain_end / r
+            for th in scene.thetas:
+                cid = f"{m.label}_r{_slug(r)}_t{_slug(th)}"
+                cases.append(Case(cid, len(cases), m, th, r, t_end))
+    ids = [c.id for c in cases]
+    if len(set(ids)) != len(ids):
+        raise InputError("scene cases", "duplicate angle/rate entries", "distinct thetas and rates")
+    return cases
+
+
+def case_hash(case: Case, scene: Scene) -> str:
+    """Hash of everything that defines a case's result (mesh bytes, materials, options, load)."""
+    blob = {"mesh_sha256": case.mesh_sha256, "mesh": asdict(case.mesh) | {"file": None, "label": None},
+            "theta": case.theta_deg, "rate": case.rate, "t_end": case.t_end, "bc": scene.bc,
+            "stop_drop": scene.stop_drop, "materials": scene.materials, "explicit": scene.explicit,
+            "fracture": scene.fracture, "n_output": scene.n_output}
+    return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+def assign_groups(cases: list[Case], n_groups: int) -> list[list[Case]]:
+    """Greedy longest-first assignment of cases to groups by estimated cost (deterministic)."""
+    loads = [0.0] * n_groups
+    out: list[list[Case]] = [[] for _ in range(n_groups)]
+    for c in sorted(cases, key=lambda c: (-c.cost(), c.index)):
+        g = min(range(n_groups), key=lambda i: (loads[i], i))
+        out[g].append(c)
+        loads[g] += c.cost()
+    return out
+
+
+def result_path(out_dir, case: Case) -> Path:
+    """The result JSON of a case."""
+    return Path(out_dir) / "cases" / f"{case.id}.json"
+
+
+def valid_result(out_dir, case: Case) -> dict | None:
+    """The existing result of a case if it is complete ('ok') and has this case's hash, else None."""
+    p = result_path(out_dir, case)
+    try:
+        d = json.loads(p.read_text())
+    except (OSError, ValueError):
+        return None
+    if d.get("status") != "ok" or d.get("case_hash") != case.hash:
+        return None
+    csv = p.with_suffix(".csv")
+    return d if csv.is_file() else None
+
+
+# ---------------------------------------------------------------------------------------
+# running one case
+
+def _fracture_namespace(scene: Scene):
+    """argparse Namespace with the fracture module's defaults + the scene's [fracture] values."""
+    import argparse
+
+    from .fracture import add_fracture_arguments
+    p = argparse.ArgumentParser()
+    add_fracture_arguments(p)
+    ns = p.parse_args([])
+    fr = {k: v for k, v in scene.fracture.items() if k != "enabled"}
+    for k, v in fr.items():
+        key = k.replace("-", "_")
+        # scene keys may be given without their CLI prefix: every -> fracture_every, ...
+        for cand in (key, f"fracture_{key}", f"contact_{key}"):
+            if hasattr(ns, cand):
+                setattr(ns, cand, v)
+                break
+        else:
+            raise InputError("scene fracture key", k, "an option of `rvehom strength` fracture/contact group")
+    ns.fracture = True
+    ns.bc = scene.bc
+    return ns
+
+
+def load_case_mesh(spec: MeshSpec, comm):
+    """The RVEMesh of a mesh spec on comm (a built config comes from the mesh cache)."""
+    from . import mesh as meshmod
+    if spec.file:
+        return meshmod.load(spec.file, comm=comm)
+    return meshmod.from_config(spec.config, spec.vf, comm=comm, **spec.geometry_kw())
+
+
+def run_case(case: Case, scene: Scene, out_dir, comm) -> dict:
+    """Run one strength case on comm; write its curve CSV; return the result dict (status 'ok')."""
+    import warnings
+
+    from . import provenance
+    from .averaging import CSV_COLUMNS, CurveWriter, find_peak, loading_measure, max_energy_error
+    from .explicit import ExplicitOptions, ExplicitRVE
+    from .loading import StrainPath
+    from .materials import load_materials
+
+    t0 = time.perf_counter()
+    path = StrainPath(case.theta_deg, case.rate)
+    materials = load_materials(None, scene.materials)
+    opts = ExplicitOptions(bc=scene.bc, **scene.explicit)
+    rve = load_case_mesh(case.mesh, comm)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = ExplicitRVE(rve, materials, path, opts)
+    hook = None
+    if scene.fracture.get("enabled", False):
+        from .fracture import make_fracture_hook
+        hook = make_fracture_hook(_fracture_namespace(scene), model, rve, materials)
+        model.add_row_field("opened_facets", lambda m: hook.n_opened)
+    columns = CSV_COLUMNS + (("contact", "opened_facets") if hook is not None else ())
+    csv_final = result_path(out_dir, case).with_suffix(".csv")
+    csv_part = csv_final.with_name(csv_final.name + ".part")
+    writer = CurveWriter(csv_part, comm, columns=columns)
+    stop = None
+    if scene.stop_drop is not None:
+        def stop(m, row):
+            s = loading_measure(m.rows, path.direction)
+            return s.max() > 0 and s[-1] < (1.0 - scene.stop_drop) * s.max()
+    try:
+        hist = model.run(case.t_end, writer=writer, n_output=scene.n_output, progress=False, stop=stop)
+    finally:
+        writer.close()
+    peak = find_peak(hist.rows, path.direction)
+    result = {
+        "status": "ok", "case": case.id, "case_hash": case.hash, "index": case.index,
+        "mesh_label": case.mesh.label, "theta_deg": case.theta_deg, "rate": case.rate, "bc": scene.bc,
+        "peak": {k: peak[k] for k in ("sig11", "sig22", "sig12", "eps11", "eps22", "eps12", "t")},
+        "peak_index": peak["index"], "rows": len(hist.rows), "post_peak_drop": peak["post_peak_drop"],
+        "direction": list(path.direction), "dt": model.dt, "dt_crit": model.dt_crit, "steps": model.nstep,
+        "t_end": hist.rows[-1]["t"], "t_end_requested": case.t_end,
+        "energy_balance_error": max_energy_error(hist.rows, until_t=peak["t"]),
+        "energy_balance_error_max": max_energy_error(hist.rows),
+        "damaged_cells": hist.rows[-1]["damaged_cells"], "dissipated_end": hist.rows[-1]["dissipated"],
+        "cell_lengths": list(rve.lengths), "vf": getattr(rve, "report", {}).get("vf"),
+        "model": model.info(), "warnings": [str(w.message) for w in caught],
+        "timings": {**hist.timings, "total_s": time.perf_counter() - t0},
+        "csv": csv_final.name, "columns": list(columns),
+        "inputs": provenance.provenance({
+            "scene": scene.path, "scene_sha256": scene.sha256, "materials": materials.to_dict(),
+            "mesh": getattr(rve, "path", None), "mesh_sha256": getattr(rve, "sha256", None),
+            "mesh_spec": asdict(case.mesh), "strain_path": path.to_dict(), "options": opts.to_dict(),
+            "t_end": case.t_end, "n_output": scene.n_output, "stop_drop": scene.stop_drop,
+            "fracture": scene.fracture}, ranks=comm.size),
+    }
+    if hook is not None:
+        from .fracture import finish_fracture
+        ns = _fracture_namespace(scene)
+        ns.picture = None
+        finish_fracture(hook, model, ns, result)
+    if comm.rank == 0:
+        os.replace(csv_part, csv_final)
+    return result
+
+
+def _error_result(case: Case, exc: BaseException, comm_size: int, elapsed: float) -> dict:
+    """The result record of a failed case."""
+    from . import provenance
+    return {"status": "error", "case": case.id, "case_hash": case.hash, "index": case.index,
+            "mesh_label": case.mesh.label, "theta_deg": case.theta_deg, "rate": case.rate,
+            "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=8),
+            "timings": {"total_s": elapsed},
+            "inputs": provenance.provenance({"mesh_spec": asdict(case.mesh)}, ranks=comm_size)}
+
+
+# ---------------------------------------------------------------------------------------
+# the sweep
+
+def _prepare_meshes(scene: Scene, world) -> dict:
+    """Build config meshes once (world rank 0), hash files; {label: (sha256, cells)} on every rank."""
+    from . import mesh as meshmod
+    from .provenance import file_sha256
+    info, err = {}, None
+    if world.rank == 0:
+        try:
+            from mpi4py import MPI
+            for m in scene.meshes:
+                if m.file:
+                    rep = meshmod.inspect_msh(m.file)
+                    info[m.label] = (file_sha256(m.file), int(rep.get("cells", 0)))
+                else:
+                    rve = meshmod.from_config(m.config, m.vf, comm=MPI.COMM_SELF, **m.geometry_kw())
+                    info[m.label] = (rve.sha256, int(rve.report.get("cells", 0)))
+        except InputError as e:  # every rank raises the same error (picklable parts only)
+            err = ("input", e.name, e.value, e.allowed, str(e))
+        except MeshCheckError as e:
+            err = ("mesh", e.path, e.problem)
+        except Exception as e:  # noqa: BLE001
+            err = ("other", f"{type(e).__name__}: {e}")
+    err, info = world.bcast((err, info), root=0)
+    if err is not None:
+        if err[0] == "input":
+            ex = InputError(*err[1:4])
+            ex.args = (err[4],)
+            raise ex
+        if err[0] == "mesh":
+            raise MeshCheckError(*err[1:])
+        raise RuntimeError(err[1])
+    return info
+
+
+def _done_count(out_dir, cases) -> int:
+    """Number of cases with a valid result file now."""
+    return sum(valid_result(out_dir, c) is not None for c in cases)
+
+
+def run_sweep(scene: Scene, out_dir, ranks_per_case: int = 1, comm=None, keep_failed: bool = False,
+              progress=True, only: list | None = None) -> dict:
+    """Run (or resume) a sweep; returns the summary {cases, ok, failed, skipped, results}."""
+    import dolfinx_solver  # noqa: F401
+    from mpi4py import MPI
+
+    from . import provenance
+    world = MPI.COMM_WORLD if comm is None else comm
+    rpc = int(check_range("--ranks-per-case", ranks_per_case, 1, world.size))
+    if world.size % rpc:
+        raise InputError("--ranks-per-case", ranks_per_case, f"a divisor of the rank count {world.size}")
+    out = Path(out_dir)
+    t0 = time.perf_counter()
+    cases = make_cases(scene)
+    if only:
+        cases = [c for c in cases if c.id in set(only)]
+    minfo = _prepare_meshes(scene, world)
+    for c in cases:
+        c.mesh_sha256, c.cells = minfo[c.mesh.label]
+        c.hash = case_hash(c, scene)
+    todo = []
+    skipped = 0
+    for c in cases:
+        if valid_result(out, c) is not None:
+            skipped += 1
+            continue
+        if keep_failed:
+            p = result_path(out, c)
+            try:
+                if json.loads(p.read_text()).get("status") == "error" and json.loads(p.read_text()).get("case_hash") == c.hash:
+                    skipped += 1
+                    continue
+            except (OSError, ValueError):
+                pass
+        todo.append(c)
+    world.barrier()                                   # everyone decided from the same files
+    n_groups = world.size // rpc
+    color = world.rank // rpc
+    sub = world.Split(color, world.rank)
+    mine = assign_groups(todo, n_groups)[color]
+    if world.rank == 0:
+        provenance.write_json(out / "manifest.json", {
+            "scene": scene.to_dict(), "scene_file": scene.path, "scene_sha256": scene.sha256,
+            "ranks": world.size, "ranks_per_case": rpc, "groups": n_groups,
+            "cases": [{"id": c.id, "hash": c.hash, "mesh_label": c.mesh.label, "theta_deg": c.theta_deg,
+                       "rate": c.rate, "t_end": c.t_end, "mesh_sha256": c.mesh_sha256} for c in cases],
+            "inputs": provenance.provenance({"scene": scene.path}, ranks=world.size)})
+        if progress:
+            print(f"[sweep] {scene.name}: {len(cases)} cases, {skipped} already done, {len(todo)} to run "
+                  f"on {n_groups} group(s) of {rpc} rank(s) -> {out}", flush=True)
+    (out / "cases").mkdir(parents=True, exist_ok=True)
+    n_total = len(cases)
+    ran = 0
+    for c in mine:
+        tc = time.perf_counter()
+        try:
+            res = run_case(c, scene, out, sub)
+        except Exception as e:  # noqa: BLE001 - record and go on with the next case
+            res = _error_result(c, e, sub.size, time.perf_counter() - tc)
+        ran += 1
+        if sub.rank == 0:
+            provenance.write_json(result_path(out, c), res)
+            if progress:
+                done = _done_count(out, cases)
+                el = time.perf_counter() - t0
+                rate = ran / el
+                left = (len(mine) - ran) / rate if rate > 0 else float("nan")
+                msg = (f"peak {res['peak']['sig11'] / 1e6:8.2f} {res['peak']['sig22'] / 1e6:8.2f} MPa"
+                       if res["status"] == "ok" else f"FAILED: {res['error'][:160]}")
+                print(f"[sweep g{color}] case {done}/{n_total} {c.id} ({res['timings']['total_s']:.1f} s) {msg}; "
+                      f"group eta {left:.0f} s", flush=True)
+    sub.Free()
+    world.barrier()
+    summary = None
+    if world.rank == 0:
+        results = []
+        for c in cases:
+            try:
+                results.append(json.loads(result_path(out, c).read_text()))
+            except (OSError, ValueError):
+                results.append({"status": "missing", "case": c.id})
+        ok = sum(r.get("status") == "ok" for r in results)
+        failed = [r["case"] for r in results if r.get("status") == "error"]
+        summary = {"scene": scene.name, "cases": n_total, "ok": ok, "failed": failed, "skipped": skipped,
+                   "ran": len(todo), "wall_s": time.perf_counter() - t0, "results": results,
+                   "inputs": provenance.provenance({"scene": scene.path, "scene_sha256": scene.sha256,
+                                                    "ranks_per_case": rpc}, ranks=world.size)}
+        provenance.write_json(out / "summary.json", summary)
+        if progress:
+            print(f"[sweep] done: {ok}/{n_total} ok, {len(failed)} failed, {skipped} skipped, "
+                  f"{summary['wall_s']:.1f} s wall", flush=True)
+    return world.bcast(summary, root=0)
