@@ -218,7 +218,10 @@ def markdown(results, akantu, machine) -> str:
              "law active below f_t; each row the fastest of 2 fresh `mpirun -n R` processes; the machine is "
              "shared with other jobs, so the numbers are indicative).", "",
              f"Machine: {machine.get('cpu', '?')}, {machine.get('cpus')} cores, Python {machine.get('python')}, "
-             f"numpy {machine.get('numpy')}, scipy {machine.get('scipy')}, dolfinx {machine.get('dolfinx')}.", "",
+             f"numpy {machine.get('numpy')}, scipy {machine.get('scipy')}, dolfinx {machine.get('dolfinx')}; "
+             f"load average before/after the run {machine.get('loadavg_before', '?')} / "
+             f"{machine.get('loadavg_after', '?')} (other jobs on the 2 cores slow the 2-rank rows "
+             "most: the second rank then shares a core).", "",
              "| cells | ranks | ms/step | cell-updates/s | per core | bandwidth bound ms | step / bound | akantu ms/step | speed-up vs akantu |",
              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     bounds = {}
@@ -286,6 +289,7 @@ def main(argv=None) -> int:
     p.add_argument("--akantu-max", type=int, default=320000, help="largest mesh given to Akantu")
     p.add_argument("--write-results", action="store_true")
     p.add_argument("--repeat", type=int, default=2, help="fresh runs per row, the fastest is kept")
+    p.add_argument("--from-json", default=None, help="only re-render the section from a saved JSON")
     p.add_argument("--json", default=str(ROOT / "bench" / "explicit_speed.json"))
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--akantu-worker", action="store_true", help=argparse.SUPPRESS)
@@ -301,6 +305,14 @@ def main(argv=None) -> int:
         return 0
     sys.path.insert(0, str(ROOT))
     from rvehom.provenance import machine_info, write_json
+    if a.from_json:
+        d = json.loads(Path(a.from_json).read_text())
+        text = markdown(d["results"], {int(k): v for k, v in d["akantu"].items()}, d["machine"])
+        print(text)
+        if a.write_results:
+            write_section(text)
+        return 0
+    load0 = os.getloadavg()[0]
     sizes = [int(s) for s in a.sizes.split(",")]
     ranks = [int(r) for r in a.ranks.split(",")]
     results, akantu = [], {}
@@ -329,6 +341,10 @@ def main(argv=None) -> int:
             akantu[key] = ak
             print("akantu", json.dumps(ak)[:300], flush=True)
     machine = machine_info()
+    import dolfinx_solver  # noqa: F401
+    import dolfinx
+    machine["dolfinx"] = dolfinx.__version__
+    machine["loadavg_before"], machine["loadavg_after"] = round(load0, 2), round(os.getloadavg()[0], 2)
     write_json(a.json, {"results": results, "akantu": {str(k): v for k, v in akantu.items()}, "machine": machine})
     text = markdown(results, akantu, machine)
     print(text)
