@@ -317,7 +317,34 @@ def fit_modified_mc(points, out_of_plane="ignore", assign: str = "active", max_i
 
 
 # ---------------------------------------------------------------------------------------
-# curves: elastic part, dilation, fracture energy
+# curves: strength point, elastic part, dilation, fracture energy
+
+def strength_point(curve: dict, direction, min_drop: float = 0.05) -> dict:
+    """The row where the specimen fails (its strength), with whether failure was reached.
+
+    Rule (stated choice): if the major in-plane principal stress is tensile somewhere and
+    falls by at least min_drop of its maximum after it, the strength point is that
+    maximum (the tensile failure of a tension or tension-compression path: on the latter
+    the compressive component keeps growing elastically after the crack has formed, so
+    the stress along the path would never peak). Otherwise it is the maximum of the stress
+    along the path, sig . d (rvehom.averaging.find_peak's measure); `reached` says whether
+    the curve fell by min_drop after it (False: the run ended before failure, the point
+    is only a lower bound and is not fitted).
+    """
+    check_range("min_drop", min_drop, 0.0, 1.0, lo_open=True, hi_open=True)
+    s12 = curve.get("sig12", np.zeros_like(curve["sig11"]))
+    a, _, _ = principal_in_plane(curve["sig11"], curve["sig22"], s12)
+    n = len(a)
+    if n == 0:
+        raise InputError("curve rows", 0, "at least one row")
+    ia = int(np.argmax(a))
+    if a[ia] > 0 and ia < n - 1 and np.min(a[ia:]) <= (1.0 - min_drop) * a[ia]:
+        return {"index": ia, "kind": "tension_peak", "reached": True,
+                "drop": float(1.0 - a[-1] / a[ia])}
+    _, s = path_measures(curve, direction)
+    i = int(np.argmax(s))
+    drop = float(1.0 - np.min(s[i:]) / s[i]) if s[i] > 0 else 0.0
+    return {"index": i, "kind": "path_peak", "reached": bool(s[i] > 0 and drop >= min_drop), "drop": drop}
 
 def path_measures(curve: dict, direction) -> tuple[np.ndarray, np.ndarray]:
     """(strain along the path, stress along the path) per row: eps.d and sig.d, d the unit direction."""
@@ -603,3 +630,118 @@ def json_card(name: str, props: dict, dif: dict | None = None, inputs: dict | No
             "parameters": {k: props.get(k) for k in ("E", "nu", "rho", "c", "phi_deg", "psi_deg", "sigma_t",
                                                       "sigma_c", "k", "G_f")},
             "dif": dif, "inputs": inputs or {}}
+
+
+# ---------------------------------------------------------------------------------------
+# a whole sweep: cases (result dicts with their curves) -> law, DIF, card properties
+
+def _cell_size(res: dict) -> float:
+    """Cell size L = sqrt(a b) (m) of a case result."""
+    a, b = res.get("cell_lengths") or (0.0204, 0.0204)
+    return math.sqrt(a * b)
+
+
+def case_points(cases: list, min_drop: float = 0.05) -> list[dict]:
+    """Strength point of each case: {case, theta, rate, index, kind, reached, sig11, sig22, sig12, point}."""
+    out = []
+    for res, cv in cases:
+        sp = strength_point(cv, res["direction"], min_drop)
+        i = sp["index"]
+        s = {k: float(cv[k][i]) if k in cv else 0.0 for k in ("sig11", "sig22", "sig12", "eps11", "eps22")}
+        p = surface_points([s["sig11"]], [s["sig22"]], [s["sig12"]])[0]
+        out.append({"case": res["case"], "theta_deg": res["theta_deg"], "rate": res["rate"], **sp, **s,
+                    "point": p.tolist()})
+    return out
+
+
+def analyse_cases(cases: list, out_of_plane="ignore", min_drop: float = 0.05, reference_rate=None,
+                  reference_strength=None, rate0: float = JH2_RATE0, dilation_window: float = 1.0,
+                  rho: float | None = None) -> dict:
+    """Fit one material (mesh) from its cases [(result dict, curve dict)]: law per rate, DIF, card.
+
+    The law of the reference rate (lowest unless given) is the card's; sigma_t per rate
+    gives the DIF table. E*, nu* from the elastic rows of the reference-rate curves.
+    """
+    if not cases:
+        raise InputError("cases", 0, "at least one successful case")
+    pts = case_points(cases, min_drop)
+    rates = sorted({p["rate"] for p in pts})
+    ref = float(min(rates)) if reference_rate is None else float(reference_rate)
+    if not any(math.isclose(r, ref, rel_tol=1e-9) for r in rates):
+        raise InputError("reference_rate", reference_rate, f"one of the swept rates {rates}")
+    per_rate = {}
+    for r in rates:
+        idx = [i for i, p in enumerate(pts) if p["rate"] == r and p["reached"]]
+        entry = {"rate": r, "cases": [pts[i]["case"] for i in idx],
+                 "censored": [p["case"] for p in pts if p["rate"] == r and not p["reached"]]}
+        if idx:
+            P = np.array([pts[i]["point"] for i in idx])
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", FitWarning)
+                f = fit_modified_mc(P, out_of_plane=out_of_plane)
+            d = f.to_dict()
+            d["mc_points"] = [entry["cases"][j] for j in f.mc_points]
+            d["cutoff_points"] = [entry["cases"][j] for j in f.cutoff_points]
+            entry["fit"] = d
+            entry["warnings"] = [str(w.message) for w in caught]
+        else:
+            entry["fit"] = None
+            entry["warnings"] = ["no case reached failure at this rate"]
+        per_rate[r] = entry
+    ref_entry = per_rate[[r for r in rates if math.isclose(r, ref, rel_tol=1e-9)][0]]
+    law = ref_entry["fit"] or {}
+    # elastic stiffness from the reference-rate curves
+    ref_cases = [(res, cv) for res, cv in cases if math.isclose(res["rate"], ref, rel_tol=1e-9)]
+    peak_idx = {p["case"]: p["index"] for p in pts}
+    C2 = E = nu = None
+    try:
+        C2 = elastic_from_curves([cv for _, cv in ref_cases], [peak_idx[res["case"]] for res, _ in ref_cases],
+                                 [res["direction"] for res, _ in ref_cases])
+        E, nu = E_nu_from_C2(C2)
+    except InputError as e:
+        law.setdefault("notes", []).append(f"E*, nu* not determinable: {e}")
+    # dilation on the MC-governed reference-rate cases
+    dil = {}
+    if C2 is not None and law.get("mc_points"):
+        for res, cv in ref_cases:
+            if res["case"] in law["mc_points"]:
+                dil[res["case"]] = dilation_angle(cv, C2, peak_idx[res["case"]], window=dilation_window)
+    psis = [d["psi_deg"] for d in dil.values() if d.get("psi_deg") is not None]
+    psi = float(np.median(psis)) if psis else None
+    psi_reason = "median over MC-governed cases" if psis else (
+        "not determinable: no MC-governed case with inelastic strain after its peak" if C2 is not None
+        else "not determinable: no elastic stiffness")
+    # fracture energy on the cut-off (tension) cases of the reference rate
+    gfs = {}
+    for res, cv in ref_cases:
+        if res["case"] in (law.get("cutoff_points") or []):
+            e, s = path_measures(cv, res["direction"])
+            g = fracture_energy_from_curve(e, s, _cell_size(res))
+            if res.get("dissipated_end") is not None:   # cross-check: dissipated energy (J/m) / L
+                g["G_f_dissipated"] = float(res["dissipated_end"]) / _cell_size(res)
+            gfs[res["case"]] = g
+    complete = [g["G_f"] for g in gfs.values() if g.get("G_f") is not None and g["complete"]]
+    lower = [g["G_f"] for g in gfs.values() if g.get("G_f") is not None and not g["complete"]]
+    G_f = float(np.mean(complete)) if complete else (float(np.mean(lower)) if lower else None)
+    G_f_basis = ("mean over tension cases softened to < 10 % of their peak" if complete else
+                 "LOWER BOUND: mean over tension cases that ended before full softening" if lower else
+                 "not determinable: no tension case")
+    # DIF of sigma_t
+    dif = None
+    st_rates = [(r, per_rate[r]["fit"]["sigma_t"]) for r in rates
+                if per_rate[r]["fit"] and per_rate[r]["fit"].get("sigma_t")]
+    if st_rates and (len(st_rates) >= 2 or reference_strength is not None):
+        rr, ss = zip(*st_rates)
+        dif = dif_table(rr, ss, reference_rate=None if reference_strength is not None else ref,
+                        reference_strength=reference_strength, rate0=rate0)
+    props = {"E": E, "nu": nu, "rho": rho, "c": law.get("c"), "phi_deg": law.get("phi_deg"), "psi_deg": psi,
+             "sigma_t": law.get("sigma_t"), "sigma_c": law.get("sigma_c"), "k": law.get("k"), "G_f": G_f}
+    return {"reference_rate": ref, "rates": rates, "points": pts, "per_rate": {f"{r:g}": v for r, v in per_rate.items()},
+            "law": law, "C2": None if C2 is None else C2.tolist(), "dilation": {"psi_deg": psi, "basis": psi_reason,
+                                                                              "cases": dil},
+            "fracture_energy": {"G_f": G_f, "basis": G_f_basis, "formula":
+                                "G_f = L [int_0^e_end s de - s_end^2/(2 s_peak/e_peak)], L = sqrt(a b)",
+                                "cases": gfs},
+            "dif": dif, "properties": props,
+            "options": {"out_of_plane": out_of_plane, "min_drop": min_drop, "reference_strength": reference_strength,
+                        "rate0": rate0, "dilation_window": dilation_window}}

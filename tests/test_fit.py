@@ -222,3 +222,19 @@ def test_cards():
     card = fit.json_card("ceramic_composite", props)
     json.dumps(card)
     assert card["parameters"]["phi_deg"] == 35.64
+
+
+def test_strength_point_tension_compression_and_censored():
+    n = 100
+    t = np.linspace(0, 1, n)
+    # mixed path: sig22 tensile peaks at row 40 then softens, sig11 compressive keeps growing
+    s22 = np.where(t <= 0.4, 100e6 * t / 0.4, 100e6 * np.maximum(0.0, 1 - (t - 0.4) / 0.3))
+    s11 = -300e6 * t
+    cv = {"eps11": -1e-3 * t, "eps22": 1e-3 * t, "sig11": s11, "sig22": s22}
+    d = (-math.sqrt(0.5), math.sqrt(0.5), 0.0)
+    sp = fit.strength_point(cv, d)
+    assert sp["kind"] == "tension_peak" and sp["index"] == int(np.argmax(s22)) and sp["reached"]
+    # biaxial compression without failure: path peak at the end, not reached
+    cv2 = {"eps11": -1e-3 * t, "eps22": -1e-3 * t, "sig11": -300e6 * t, "sig22": -300e6 * t}
+    sp2 = fit.strength_point(cv2, (-math.sqrt(0.5), -math.sqrt(0.5), 0.0))
+    assert sp2["kind"] == "path_peak" and sp2["index"] == n - 1 and not sp2["reached"]

@@ -1,0 +1,112 @@
+"""rvehom.sweep + `rvehom fit` on a tiny sweep: serial vs 2 ranks, resume, scene changes, failures."""
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import MESHES, ROOT, run_mpi
+from rvehom.errors import InputError
+
+SCENE = """
+name = "t"
+[mesh]
+file = "{mesh}"
+[load]
+thetas = {thetas}
+rates = {rates}
+strain_end = {strain_end}
+[output]
+n_output = 40
+"""
+
+
+def write_scene(path, thetas="[0, 135]", rates="[1000, 3000]", strain_end=1.2e-3):
+    path.write_text(SCENE.format(mesh=MESHES / "rectangular_95.msh", thetas=thetas, rates=rates,
+                                 strain_end=strain_end))
+    return path
+
+
+def cli(*args):
+    from rvehom.cli import main
+    return main([str(a) for a in args])
+
+
+def peaks(folder):
+    s = json.loads((Path(folder) / "summary.json").read_text())
+    return {r["case"]: (r["peak"]["sig11"], r["peak"]["sig22"]) for r in s["results"] if r["status"] == "ok"}
+
+
+def test_scene_validation(tmp_path):
+    from rvehom.sweep import load_scene, parse_scene
+    with pytest.raises(InputError, match="load keys"):
+        parse_scene({"mesh": {"file": str(MESHES / "rectangular_95.msh")}, "load": {"thetaz": [0]}})
+    with pytest.raises(InputError, match=r"rates entry = -1"):
+        parse_scene({"mesh": {"file": str(MESHES / "rectangular_95.msh")}, "load": {"rates": [-1]}})
+    with pytest.raises(InputError, match="scene mesh file"):
+        parse_scene({"mesh": {"file": "nope.msh"}})
+    with pytest.raises(InputError, match="exactly one of"):
+        parse_scene({"mesh": {"file": str(MESHES / "rectangular_95.msh"), "config": "laminate"}})
+    s = load_scene(ROOT / "workflows/scenes/paper.toml")
+    assert len(s.thetas) == 19 and s.meshes[0].file
+
+
+def test_sweep_serial_mpi_resume_fit(tmp_path):
+    scene = write_scene(tmp_path / "s.toml")
+    ser, par = tmp_path / "serial", tmp_path / "par"
+    assert cli("sweep", scene, "-o", ser, "--quiet") == 0
+    p_ser = peaks(ser)
+    assert len(p_ser) == 4
+    run_mpi(2, ["-m", "rvehom.cli", "sweep", str(scene), "-o", str(par), "--ranks-per-case", "1"])
+    p_par = peaks(par)
+    assert p_par.keys() == p_ser.keys()
+    for k in p_ser:                                     # one rank per case: the same serial computation
+        assert p_par[k] == pytest.approx(p_ser[k], rel=1e-12, abs=1e-6)
+    ranks = {json.loads(p.read_text())["inputs"]["ranks"] for p in (par / "cases").glob("*.json")}
+    assert ranks == {1}
+    assert json.loads((par / "manifest.json").read_text())["groups"] == 2
+
+    # resume: nothing re-run, result files untouched
+    mt = {p.name: p.stat().st_mtime_ns for p in (ser / "cases").glob("*")}
+    from rvehom.sweep import load_scene, run_sweep
+    s = run_sweep(load_scene(scene), ser, progress=False)
+    assert s["skipped"] == 4 and s["ran"] == 0 and s["ok"] == 4
+    assert {p.name: p.stat().st_mtime_ns for p in (ser / "cases").glob("*")} == mt
+    # a deleted result is re-run alone
+    (ser / "cases" / "rectangular_95_r3000_t135.json").unlink()
+    s = run_sweep(load_scene(scene), ser, progress=False)
+    assert s["ran"] == 1 and s["skipped"] == 3
+    # a changed scene invalidates the old results (new case hashes)
+    write_scene(scene, strain_end=1.0e-3)
+    s = run_sweep(load_scene(scene), ser, progress=False)
+    assert s["ran"] == 4 and s["skipped"] == 0
+
+    # fit of the 2-rate sweep: surface, curves, DIF table, cards
+    fo = tmp_path / "fit"
+    assert cli("fit", par, "-o", fo) == 0
+    for f in ("fit.json", "yield_surface.png", "curves.png", "dif.md", "dif.csv", "card.json"):
+        assert (fo / f).stat().st_size > 0, f
+    g = json.loads((fo / "fit.json").read_text())["groups"]["rectangular_95"]
+    assert g["reference_rate"] == 1000.0
+    assert g["law"]["sigma_t"] > 0
+    rows = g["dif"]["rows"]
+    assert rows[0]["dif"] == pytest.approx(1.0) and rows[1]["rate"] == 3000.0
+    st = {r: v["fit"]["sigma_t"] for r, v in g["per_rate"].items()}
+    assert rows[1]["dif"] == pytest.approx(st["3000"] / st["1000"])
+
+
+def test_failing_case_does_not_stop_the_sweep(tmp_path):
+    scene = write_scene(tmp_path / "s.toml", thetas="[0, 400]", rates="[3000]")
+    out = tmp_path / "o"
+    assert cli("sweep", scene, "-o", out, "--quiet") == 3          # some case failed
+    s = json.loads((out / "summary.json").read_text())
+    assert s["ok"] == 1 and s["failed"] == ["rectangular_95_r3000_t400"]
+    bad = json.loads((out / "cases" / "rectangular_95_r3000_t400.json").read_text())
+    assert bad["status"] == "error" and "theta" in bad["error"]
+    assert not list((out / "cases").glob("*.part"))
+    # --keep-failed: the failed case is not retried
+    from rvehom.sweep import load_scene, run_sweep
+    r = run_sweep(load_scene(scene), out, keep_failed=True, progress=False)
+    assert r["ran"] == 0
