@@ -279,6 +279,10 @@ class ExplicitRVE:
         self._f_arr = np.zeros(n_ext)
         self._u_vec = PETSc.Vec().createGhostWithArray(gi, self._u_arr, size=(self.n_own, self.n_red_global), comm=self.comm)
         self._f_vec = PETSc.Vec().createGhostWithArray(gi, self._f_arr, size=(self.n_own, self.n_red_global), comm=self.comm)
+        self._v_ext = np.zeros(n_ext)
+        self._x_ext = np.zeros(n_ext)
+        self._x_vec = PETSc.Vec().createGhostWithArray(gi, self._x_ext, size=(self.n_own, self.n_red_global), comm=self.comm)
+        self._v_vec = PETSc.Vec().createGhostWithArray(gi, self._v_ext, size=(self.n_own, self.n_red_global), comm=self.comm)
         self._par = self.comm.size > 1
         # reduced lumped mass (P^T m, diagonal)
         mr = P.createVecRight()
@@ -444,12 +448,10 @@ class ExplicitRVE:
 
     def full_velocity(self) -> np.ndarray:
         """Total velocity at local nodes (half-step value of the fluctuation), m/s."""
-        ext = np.zeros_like(self._u_arr)
+        ext = self._v_ext
         ext[: self.n_own] = self.v_r
         if self._par:
-            vec = PETSc.Vec().createGhostWithArray(self.ghosts.astype(PETSc.IntType), ext,
-                                                   size=(self.n_own, self.n_red_global), comm=self.comm)
-            vec.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+            self._v_vec.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         return self._aff_rate + self._full_from_red(ext)
 
     def nodal_mass(self) -> np.ndarray:
@@ -535,9 +537,9 @@ class ExplicitRVE:
                 # work absorbed by the extra forces over this step: f_n . u_dot dt (midpoint)
                 fx = self._fx_red
                 ok = self.dof_local >= 0
-                fr = np.bincount(self.dof_local[ok], weights=fx[ok], minlength=self._u_arr.size)[:n_own]
+                fr = np.bincount(self.dof_local[ok], weights=fx[ok], minlength=self._u_arr.size)
                 # reverse-scattered reduced force of the contributors on owned dofs
-                fr = self._owned_extra(fr)
+                fr = self._owned_extra(fr)[:n_own]
                 vavg = 0.5 * (vm + vp)
                 own = slice(0, 2 * self.n_nodes_owned)
                 dWc = float(np.dot(fr, vavg)) + float(np.dot(fx[own], self._aff_rate[: self.n_nodes_owned].ravel()))
@@ -556,11 +558,9 @@ class ExplicitRVE:
         """Owned part of reduced extra forces after adding ghost contributions (parallel)."""
         if not self._par:
             return fr_local_ext
-        arr = np.zeros_like(self._u_arr)
-        arr[: fr_local_ext.size] = fr_local_ext
-        vec = PETSc.Vec().createGhostWithArray(self.ghosts.astype(PETSc.IntType), arr,
-                                               size=(self.n_own, self.n_red_global), comm=self.comm)
-        vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        arr = self._x_ext
+        arr[:] = fr_local_ext
+        self._x_vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         return arr[: self.n_own]
 
     def _sum(self, x):
