@@ -117,8 +117,6 @@ def breakdown(model) -> dict:
 
 def layouts(model) -> dict:
     """The storage layouts measured before choosing (ms per strain + force pair)."""
-    import dolfinx_solver  # noqa: F401
-    from petsc4py import PETSc
     res = {"scipy_csr_component_major": _tm(lambda: (model.S @ model._u_arr, model.ST @ model.sig.ravel()))}
     Br = model.B.matMult(model.P)
     x, y = Br.createVecRight(), Br.createVecLeft()

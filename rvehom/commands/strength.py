@@ -11,7 +11,6 @@ the JSON (peak, dt, dt_crit, energy balance, timings, inputs) is written at the 
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 import time
