@@ -39,12 +39,20 @@ def machine_info() -> dict:
                     break
     except OSError:
         pass
-    for mod in ("dolfinx", "numpy", "scipy", "gmsh"):
+    from importlib import metadata
+    for key, dist in (("dolfinx", "dolfinx-solver-real"), ("basix", "fenics-basix"),
+                      ("ffcx", "fenics-ffcx"), ("ufl", "fenics-ufl"), ("numpy", "numpy"),
+                      ("scipy", "scipy"), ("gmsh", "gmsh"), ("mpich", "mpich"), ("mpi4py", "mpi4py")):
         try:
-            m = __import__(mod)
-            info[mod] = getattr(m, "__version__", "?")
-        except Exception:  # noqa: BLE001 - informative only
+            info[key] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
             pass
+    try:
+        import dolfinx_solver  # noqa: F401
+        from petsc4py import PETSc
+        info["petsc"] = ".".join(map(str, PETSc.Sys.getVersion()))
+    except Exception:  # noqa: BLE001 - informative only
+        pass
     return info
 
 
