@@ -165,7 +165,8 @@ def envelope_2d(c: float, phi_deg: float, sigma_t: float | None, out_of_plane="i
 
     Rays from the origin at n angles; on each, the first surface it meets. Rays that never
     meet a surface (e.g. biaxial compression with out_of_plane="ignore": the in-plane MC
-    is open there) are clipped at scale_cap (Pa, default 3 sigma_c) and marked NaN-free.
+    is open there) or meet it beyond scale_cap (Pa, default 3 sigma_c) are NaN, so a plot
+    shows a gap there instead of an invented cap.
     """
     k, sc = mc_k_sigma_c(c, phi_deg)
     cap = 3.0 * sc if scale_cap is None else float(scale_cap)
@@ -173,7 +174,8 @@ def envelope_2d(c: float, phi_deg: float, sigma_t: float | None, out_of_plane="i
     d = np.column_stack([np.cos(a), np.sin(a)])
     s1, s3 = major_minor(d, out_of_plane)
     lam_mc, lam_r = ray_limits(s1, s3, k, sc, sigma_t)
-    lam = np.minimum(np.minimum(lam_mc, lam_r), cap)
+    lam = np.minimum(lam_mc, lam_r)
+    lam[lam > cap] = np.nan
     return d * lam[:, None]
 
 
@@ -262,7 +264,7 @@ def consistency_warnings(checks: dict, sigma_t: float) -> list[str]:
 
 
 def fit_modified_mc(points, out_of_plane="ignore", assign: str = "active", max_iter: int = 20,
-                    warn: bool = True) -> MCFit:
+                    warn: bool = True, min_spread_deg: float = 2.0) -> MCFit:
     """Fit MC (c, phi) + Rankine cut-off sigma_t to yield-surface points (n, 2) in Pa.
 
     assign="quadrant": points whose minor principal stress is >= 0 (all tension) go to the
@@ -271,6 +273,8 @@ def fit_modified_mc(points, out_of_plane="ignore", assign: str = "active", max_i
     assignment is stable (a tensile-compressive point can lie on the cut-off).
     Least squares: orthogonal distance to the MC line in (sigma_1, sigma_3); the cut-off is
     the mean major stress of its points (the least-squares solution of sigma_1 - sigma_t = 0).
+    The MC line needs >= 2 points whose (sigma_1, sigma_3) directions differ by at least
+    min_spread_deg (mirror-image paths, e.g. theta 135 and 315, give the same point).
     """
     if assign not in ("active", "quadrant"):
         raise InputError("assign", assign, "'active' or 'quadrant'")
@@ -287,7 +291,8 @@ def fit_modified_mc(points, out_of_plane="ignore", assign: str = "active", max_i
         mc_idx, cut_idx = np.flatnonzero(~cut), np.flatnonzero(cut)
         st = float(np.mean(s1[cut_idx])) if cut_idx.size else None
         rms_cut = float(np.sqrt(np.mean((s1[cut_idx] - st) ** 2))) if cut_idx.size else None
-        if mc_idx.size >= 2 and np.ptp(np.arctan2(s3[mc_idx], s1[mc_idx])) > 1e-9:
+        spread = math.degrees(float(np.ptp(np.arctan2(s3[mc_idx], s1[mc_idx])))) if mc_idx.size else 0.0
+        if mc_idx.size >= 2 and spread >= min_spread_deg:
             k, sc, rms_mc = fit_line_mc(s1[mc_idx], s3[mc_idx])
         else:
             k = sc = rms_mc = None
@@ -295,18 +300,32 @@ def fit_modified_mc(points, out_of_plane="ignore", assign: str = "active", max_i
             break
         lam_mc, lam_r = ray_limits(s1, s3, k, sc, st)
         new = lam_r < lam_mc
-        if np.array_equal(new, cut) or new.all() or (~new).sum() < 2:
+        # keep the last assignment that leaves both surfaces determined
+        if np.array_equal(new, cut) or not new.any() or new.all():
+            break
+        mc_new = np.flatnonzero(~new)
+        if mc_new.size < 2 or math.degrees(float(np.ptp(np.arctan2(s3[mc_new], s1[mc_new])))) < min_spread_deg:
             break
         cut = new
     if k is None:
-        notes.append(f"c, phi not determinable: {int((~cut).sum())} point(s) off the cut-off "
-                     f"(need >= 2 in different directions)")
+        notes.append(f"c, phi not determinable: {int((~cut).sum())} point(s) off the cut-off, spanning "
+                     f"{spread:.2g} deg in (sigma_1, sigma_3) (need >= 2 spanning >= {min_spread_deg:g} deg)")
     if st is None:
         notes.append("sigma_t not determinable: no point on the tension cut-off")
     c = phi = None
     checks: dict = {}
     if k is not None:
         c, phi = mc_c_phi(k, sc)
+        failed_c = -np.min(s3) if np.min(s3) < 0 else 0.0
+        if sc > 2.0 * failed_c:
+            notes.append(f"sigma_c = {sc / 1e6:.4g} MPa (uniaxial compressive strength of the fitted MC) is an "
+                         f"extrapolation: the most compressive fitted point has sigma_3 = {-failed_c / 1e6:.4g} MPa")
+        if phi > 85.0:
+            msg = (f"phi = {phi:.2f} deg: the MC line is nearly sigma_1 = const, i.e. the points off the "
+                   f"cut-off fail in tension too; c and phi are ill-determined (no compressive failure)")
+            notes.append(msg)
+            if warn:
+                warnings.warn(msg, FitWarning, stacklevel=2)
         if st is not None:
             checks = check_consistency(c, phi, st)
             notes += consistency_warnings(checks, st) if warn else []
@@ -608,6 +627,9 @@ def abaqus_card(name: str, props: dict, dif: dict | None = None) -> str:
     if psi is None:
         lines.append("** WARNING: dilation angle not determinable from these runs; 0 (non-dilatant) written")
         psi = 0.0
+    if psi > props["phi_deg"]:
+        lines.append(f"** WARNING: dilation angle {psi:.4g} deg exceeds the friction angle {props['phi_deg']:.4g} deg "
+                     f"(measured from crack opening; check before use)")
     lines += ["*MOHR COULOMB", f" {props['phi_deg']:.6g}, {max(psi, 0.0):.6g}",
               "*MOHR COULOMB HARDENING", f" {props['c']:.6g}, 0.",
               "*TENSION CUTOFF", f" {props['sigma_t']:.6g}, 0."]
@@ -720,12 +742,22 @@ def analyse_cases(cases: list, out_of_plane="ignore", min_drop: float = 0.05, re
             if res.get("dissipated_end") is not None:   # cross-check: dissipated energy (J/m) / L
                 g["G_f_dissipated"] = float(res["dissipated_end"]) / _cell_size(res)
             gfs[res["case"]] = g
-    complete = [g["G_f"] for g in gfs.values() if g.get("G_f") is not None and g["complete"]]
-    lower = [g["G_f"] for g in gfs.values() if g.get("G_f") is not None and not g["complete"]]
-    G_f = float(np.mean(complete)) if complete else (float(np.mean(lower)) if lower else None)
-    G_f_basis = ("mean over tension cases softened to < 10 % of their peak" if complete else
-                 "LOWER BOUND: mean over tension cases that ended before full softening" if lower else
-                 "not determinable: no tension case")
+    def _mean(key, done):
+        v = [g[key] for g in gfs.values() if g.get(key) is not None and g.get("G_f") is not None
+             and g["complete"] == done]
+        return float(np.mean(v)) if v else None
+
+    G_f_curve = _mean("G_f", True)
+    G_f_diss = _mean("G_f_dissipated", True)
+    basis = "mean over tension cases softened to < 10 % of their peak"
+    if G_f_curve is None:
+        G_f_curve, G_f_diss = _mean("G_f", False), _mean("G_f_dissipated", False)
+        basis = "LOWER BOUND: mean over tension cases that ended before full softening"
+    # the card takes the dissipated energy when the runs report it: the curve area of an
+    # undamped dynamic run also holds the kinetic energy released at the snap
+    G_f = G_f_diss if G_f_diss is not None else G_f_curve
+    G_f_basis = ("not determinable: no tension case" if G_f is None else
+                 f"{basis}; {'dissipated energy / L' if G_f_diss is not None else 'curve area x L'}")
     # DIF of sigma_t
     dif = None
     st_rates = [(r, per_rate[r]["fit"]["sigma_t"]) for r in rates
@@ -739,8 +771,11 @@ def analyse_cases(cases: list, out_of_plane="ignore", min_drop: float = 0.05, re
     return {"reference_rate": ref, "rates": rates, "points": pts, "per_rate": {f"{r:g}": v for r, v in per_rate.items()},
             "law": law, "C2": None if C2 is None else C2.tolist(), "dilation": {"psi_deg": psi, "basis": psi_reason,
                                                                               "cases": dil},
-            "fracture_energy": {"G_f": G_f, "basis": G_f_basis, "formula":
+            "fracture_energy": {"G_f": G_f, "G_f_curve": G_f_curve, "G_f_dissipated": G_f_diss,
+                                "basis": G_f_basis, "formula_curve":
                                 "G_f = L [int_0^e_end s de - s_end^2/(2 s_peak/e_peak)], L = sqrt(a b)",
+                                "formula_dissipated": "G_f = D_end / L (D_end: dissipated energy, J/m; "
+                                                      "= dissipated energy per volume x L)",
                                 "cases": gfs},
             "dif": dif, "properties": props,
             "options": {"out_of_plane": out_of_plane, "min_drop": min_drop, "reference_strength": reference_strength,

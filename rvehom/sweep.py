@@ -507,7 +507,7 @@ def run_sweep(scene: Scene, out_dir, ranks_per_case: int = 1, comm=None, keep_fa
                 el = time.perf_counter() - t0
                 rate = ran / el
                 left = (len(mine) - ran) / rate if rate > 0 else float("nan")
-                msg = (f"peak {res['peak']['sig11'] / 1e6:8.2f} {res['peak']['sig22'] / 1e6:8.2f} MPa"
+                msg = (f"path peak sig11 {res['peak']['sig11'] / 1e6:.2f}, sig22 {res['peak']['sig22'] / 1e6:.2f} MPa"
                        if res["status"] == "ok" else f"FAILED: {res['error'][:160]}")
                 print(f"[sweep g{color}] case {done}/{n_total} {c.id} ({res['timings']['total_s']:.1f} s) {msg}; "
                       f"group eta {left:.0f} s", flush=True)

@@ -238,3 +238,11 @@ def test_strength_point_tension_compression_and_censored():
     cv2 = {"eps11": -1e-3 * t, "eps22": -1e-3 * t, "sig11": -300e6 * t, "sig22": -300e6 * t}
     sp2 = fit.strength_point(cv2, (-math.sqrt(0.5), -math.sqrt(0.5), 0.0))
     assert sp2["kind"] == "path_peak" and sp2["index"] == n - 1 and not sp2["reached"]
+
+
+def test_mirror_points_do_not_determine_mc():
+    # theta 135 and 315 give the same (sigma_1, sigma_3): one direction, no MC line
+    pts = np.array([[100e6, 20e6], [20e6, 100e6], [95e6, 95e6], [-100e6, 100e6], [100e6, -100e6]])
+    r = fit.fit_modified_mc(pts)
+    assert r.c is None and r.sigma_t is not None
+    assert any("spanning" in n for n in r.notes)

@@ -195,7 +195,8 @@ def run(args) -> int:
         fmt = lambda v, s=1e6, f=".2f": "n/a" if v is None else f"{v / s:{f}}"  # noqa: E731
         print(f"{label}: ref rate {g['reference_rate']:g} 1/s: c {fmt(L.get('c'))} MPa, phi {fmt(L.get('phi_deg'), 1)} deg, "
               f"sigma_t {fmt(L.get('sigma_t'))} MPa, psi {fmt(g['dilation']['psi_deg'], 1)} deg, "
-              f"G_f {fmt(g['fracture_energy']['G_f'], 1, '.1f')} N/m; "
+              f"G_f {fmt(g['fracture_energy']['G_f'], 1, '.1f')} N/m (curve area x L: "
+              f"{fmt(g['fracture_energy']['G_f_curve'], 1, '.1f')} N/m); "
               f"{sum(p['reached'] for p in g['points'])}/{len(g['points'])} cases failed")
         for n in L.get("notes", []):
             print(f"  note: {n}")
