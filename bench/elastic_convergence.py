@@ -9,7 +9,7 @@ x {direct MUMPS, iterative CG+GAMG} x ranks {1, 2}. Every case runs in its own p
 (`mpirun -n R python bench/elastic_convergence.py --worker ...`), timings from
 rvehom.elastic's assemble_s / solve_s / total_s. Error of E*, nu* against the Richardson
 extrapolation of the three finest P2 meshes (refinement ratio 2 in h). Writes
-<out>/elastic_convergence.json, <out>/elastic_error_vs_time.png and the "## Elastic"
+bench/elastic_convergence.json, bench/elastic_error_vs_time.png (--artifacts) and the "## Elastic"
 section of bench/RESULTS.md (machine info from provenance.machine_info()).
 """
 
@@ -121,7 +121,10 @@ def results_section(rows, refs, machine, cmd, sfepy_note) -> str:
              "Periodic BC, 3 load cases (full C*), one factorisation / preconditioner for all three. "
              "Error: relative to the Richardson extrapolation of the three finest P2 meshes "
              "(h = strip/2 * 2^-k). Times in seconds (assemble = K, P, P^T K P, right-hand sides; "
-             "solve = factorisation/setup + 3 solves).", ""]
+             "solve = factorisation/setup + 3 solves). Iterative: CG (unpreconditioned residual, rtol "
+             f"{RTOL:g}) + GAMG with translations and rotation as near-null space. The reference is itself "
+             "P2-based, so the finest P2 errors are optimistic. Plot: `bench/elastic_error_vs_time.png`; "
+             "data: `bench/elastic_convergence.json`.", ""]
     for c, ref in refs.items():
         lines.append(f"- {c} 0.95: E* extrapolated {ref['E'] / 1e9:.4f} GPa (observed order {ref['p_E']:.2f}; "
                      f"P1 sequence extrapolates to {ref['E_P1'] / 1e9:.4f} GPa), nu* {ref['nu']:.5f}")
@@ -195,7 +198,9 @@ def main(argv=None) -> int:
     p.add_argument("--rtol", type=float, default=1e-10, help="CG relative tolerance (unpreconditioned residual)")
     p.add_argument("--levels", type=int, default=4, help="finest P1 level k (P2 goes to levels-1)")
     p.add_argument("--configs", nargs="+", default=["rectangular", "hexagonal"])
-    p.add_argument("--out", default=str(ROOT / "bench" / "out" / "elastic"))
+    p.add_argument("--out", default=str(ROOT / "bench" / "out" / "elastic"), help="work folder (meshes)")
+    p.add_argument("--artifacts", default=str(ROOT / "bench"),
+                   help="where elastic_convergence.json and elastic_error_vs_time.png go")
     p.add_argument("--no-mpi", action="store_true", help="skip the 2-rank runs")
     p.add_argument("--min-k-mpi", type=int, default=2, help="2-rank runs only from this level")
     p.add_argument("--results-md", default=str(ROOT / "bench" / "RESULTS.md"))
@@ -208,6 +213,7 @@ def main(argv=None) -> int:
         return worker(a)
     global RTOL
     RTOL = a.rtol
+    import dolfinx_solver  # noqa: F401  (so that machine_info can import dolfinx)
     from rvehom.provenance import machine_info, provenance, write_json
     out = Path(a.out)
     mdir = out / "meshes"
@@ -215,6 +221,8 @@ def main(argv=None) -> int:
     rows = []
     if a.from_json:
         prev = json.loads(Path(a.from_json).read_text())
+        if prev["machine"].get("dolfinx") is None:  # recorded before the import-order fix; same venv
+            prev["machine"]["dolfinx"] = machine_info().get("dolfinx")
         return report(prev["rows"], prev["reference"], prev["machine"], prev["command"], a, out)
     for c in a.configs:
         for k in range(a.levels + 1):
@@ -246,7 +254,7 @@ def main(argv=None) -> int:
         r["err_nu"] = abs(r["nu"] - ref["nu"]) / ref["nu"]
     machine = machine_info()
     cmd = ("python bench/elastic_convergence.py " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
-    write_json(out / "elastic_convergence.json",
+    write_json(Path(a.artifacts) / "elastic_convergence.json",
                {"rows": rows, "reference": refs, "machine": machine, "command": cmd,
                 "inputs": provenance({"vf": VF, "rtol": RTOL}, 1)})
     return report(rows, refs, machine, cmd, a, out)
@@ -258,9 +266,10 @@ def report(rows, refs, machine, cmd, a, out: Path) -> int:
                   "bench/sfepy_periodic.py).")
     if a.sfepy_note and Path(a.sfepy_note).exists():
         sfepy_note = Path(a.sfepy_note).read_text().strip()
-    plot(rows, out / "elastic_error_vs_time.png")
+    png = Path(a.artifacts) / "elastic_error_vs_time.png"
+    plot(rows, png)
     write_results_md(results_section(rows, refs, machine, cmd, sfepy_note), Path(a.results_md))
-    print(f"wrote {out / 'elastic_error_vs_time.png'}, {a.results_md}")
+    print(f"wrote {png}, {a.results_md}")
     return 0
 
 

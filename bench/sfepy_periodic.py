@@ -105,6 +105,18 @@ def sfepy_C(msh: Path, materials, workdir: Path) -> tuple[np.ndarray, float]:
     return np.asarray(coefs.D, float), t
 
 
+def sfepy_direct_solver() -> str:
+    """Which solver sfepy's ls.auto_direct ends up with here (it tries MUMPS, UMFPACK, SuperLU)."""
+    import importlib.util
+    for mod, name in (("mumpspy", "ls.mumps"), ("mumps", "ls.mumps"), ("scikits.umfpack", "ls.scipy_umfpack")):
+        try:
+            if importlib.util.find_spec(mod) is not None:
+                return name + " (binding found; check the sfepy log)"
+        except ModuleNotFoundError:
+            pass
+    return "ls.scipy_superlu (no MUMPS or UMFPACK binding in the venv)"
+
+
 def compare(paths, note: Path | None, js: Path | None) -> str:
     """Run both codes on each mesh; Markdown note."""
     import dolfinx_solver  # noqa: F401
@@ -131,8 +143,8 @@ def compare(paths, note: Path | None, js: Path | None) -> str:
             print(f"{p.name}: {r.ndofs} dofs, max rel diff {diff:.2e}, sfepy {ts:.2f} s, rvehom total "
                   f"{r.timings['total_s']:.2f} s", flush=True)
     lines = [f"sfepy {sfepy.__version__} installed from PyPI into the venv (sdist, compiled here), its "
-             "`HomogenizationApp` with the three periodic corrector problems (P1, `ls.auto_direct` with presolve as in sfepy's own example, corners "
-             "fixed), on the very same meshes (converted .msh -> medit .mesh with the phase tags). "
+             "`HomogenizationApp` with the three periodic corrector problems (P1, `ls.auto_direct` with presolve "
+             f"as in sfepy's own example, which chose {sfepy_direct_solver()}; corners fixed), on the very same meshes (converted .msh -> medit .mesh with the phase tags). "
              "rvehom: P1, periodic, MUMPS. Both single process. sfepy time = problem set-up + 3 correctors + "
              "coefficients (its whole app run, after a warm-up run); rvehom total = forms, assembly, P, P^T K P, factorisation, "
              "3 solves, averages (JIT forms cached).", "",
@@ -141,6 +153,14 @@ def compare(paths, note: Path | None, js: Path | None) -> str:
     for r in rows:
         lines.append(f"| {r['mesh']} | {r['ndofs']} | {r['max_rel_diff']:.1e} | {r['sfepy_s']:.2f} | "
                      f"{r['rvehom_total_s']:.2f} | {r['rvehom_solve_s']:.2f} | {r['sfepy_s'] / r['rvehom_total_s']:.1f} |")
+    band = [r for r in rows if 40_000 <= r["ndofs"] <= 300_000]
+    if band:
+        worst = min(r["sfepy_s"] / r["rvehom_total_s"] for r in band)
+        lines += ["", f"Goal (issue 3) >= 3x faster than sfepy from 40k to 300k dofs, one core each: smallest "
+                  f"speed-up in that range {worst:.1f}x -> {'met' if worst >= 3 else 'not met'}. "
+                  "Goal C* equal to 1e-8 relative: largest difference "
+                  f"{max(r['max_rel_diff'] for r in rows):.1e} -> "
+                  f"{'met' if max(r['max_rel_diff'] for r in rows) < 1e-8 else 'not met'}."]
     text = "\n".join(lines) + "\n"
     if note:
         from rvehom.provenance import atomic_write_text

@@ -212,6 +212,7 @@ def test_command_line_writes_json(tmp_path, capsys):
     assert main(["elastic", "--config", "rectangular"]) == 2  # --vf missing: a clear error
 
 
+@pytest.mark.filterwarnings("ignore")
 def test_sfepy_peer_gives_the_same_C(tmp_path):
     """Optional (benchmark extra): sfepy's periodic HomogenizationApp on the same mesh."""
     pytest.importorskip("sfepy")
@@ -221,3 +222,10 @@ def test_sfepy_peer_gives_the_same_C(tmp_path):
     Cs, _ = sfepy_C(MESHES / "hexagonal_90.msh", MaterialSet(), tmp_path)
     C = result("hexagonal_90.msh").C
     assert np.abs(C - Cs).max() / np.abs(Cs).max() < 1e-8
+
+
+def test_hexagonal_cell_is_isotropic_in_plane():
+    # six-fold symmetry: C11 = C22 and C66 = (C11 - C12)/2 up to discretisation error
+    a = result("hexagonal_95.msh").anisotropy
+    assert abs(a["C22_over_C11"] - 1) < 3e-3
+    assert abs(a["shear_ratio"] - 1) < 3e-3
