@@ -605,13 +605,18 @@ class ExplicitRVE:
         return e
 
     def averages(self) -> dict:
-        """Volume-averaged strain and stress (Voigt, gamma12 -> eps12 = gamma/2) at t_n."""
+        """Macro strain E(t_n) and volume-averaged stress (and strain, *_volume) at t_n; eps12 = gamma/2."""
         A = self.cell_area
         loc = np.concatenate([self.eps @ A, self.sig @ A])
         g = self.comm.allreduce(loc) if self._par else loc
         g /= self.volume
-        out = {"eps11": g[0], "eps22": g[1], "eps12": 0.5 * g[2],
-               "sig11": g[3], "sig22": g[4], "sig12": g[5]}
+        # the homogenised strain is the imposed macro strain E(t_n) (eqs 4-6: the change of the
+        # periodicity vectors); the volume average of the cell strains equals it only while the
+        # cell is continuous: once cracks open it misses their opening, so it is kept apart
+        E = self.macro_strain(self.t - (self._dt_prev or 0.0))
+        out = {"eps11": float(E[0]), "eps22": float(E[1]), "eps12": 0.5 * float(E[2]),
+               "sig11": g[3], "sig22": g[4], "sig12": g[5],
+               "eps11_volume": g[0], "eps22_volume": g[1], "eps12_volume": 0.5 * g[2]}
         if self.options.bc == "simplified":
             r = self.reaction_stress()
             out["sig11_volume"], out["sig22_volume"] = out["sig11"], out["sig22"]

@@ -299,6 +299,14 @@ def test_fractured_run_energy_contact_and_softening(tmp_path):
     assert np.abs(post).max() < 1.5 * peak
     sgn = np.sign(post - post.mean())
     assert np.count_nonzero(sgn[1:] != sgn[:-1]) >= 2
+    # the curve's strain is the imposed macro strain (eq 27), also once cracks have opened;
+    # the volume average of the cell strains then falls short of it by the crack opening
+    E = np.array([[r["eps11"], r["eps22"]] for r in rows])
+    t = np.array([r["t"] for r in rows])
+    Edot = model.Edot[:2]
+    assert np.allclose(E, np.outer(t, Edot), rtol=1e-12, atol=1e-18)
+    last = rows[-1]
+    assert last["eps22_volume"] < 0.99 * last["eps22"]
     # outputs: picture and crack line mesh
     assert png.exists() and png.stat().st_size > 10_000
     hook.out_dir = str(tmp_path)

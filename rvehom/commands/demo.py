@@ -3,7 +3,7 @@
 Default scene: a rectangular-tile cell, ceramic volume fraction 0.95, side 0.0204 m,
 paper Table 1 materials. Stages: mesh (build + summary) -> implicit periodic
 homogenisation (C*, E*, nu* beside the bounds) -> one short explicit strength pass
-(coarse mesh, high rate) whose stress-strain curve is written as CSV and PNG.
+(ceramic cells below the snap-back size, rate 100 1/s, discrete fracture on) whose stress-strain curve is written as CSV and PNG.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ DEFAULT_SCENE = {
     "config": "rectangular",
     "vf": 0.95,
     "side": 0.0204,
-    "strength": {"theta_deg": 0.0, "rate": 1000.0},
+    "strength": {"theta_deg": 0.0, "rate": 100.0, "h_ceramic": 2.8e-4, "strain_end": 2e-3},
 }
 
 
@@ -67,12 +67,12 @@ def run(args) -> int:
         sc = DEFAULT_SCENE["strength"]
         _say(f"[strength] explicit pass: theta {sc['theta_deg']} deg, rate {sc['rate']} 1/s")
         csv, png = out / "curve.csv", out / "curve.png"
-        _cli(["strength", "--mesh", str(path), "--theta", str(sc["theta_deg"]), "--rate", str(sc["rate"]),
-              "--json", str(out / "peak.json"), "--csv", str(csv)])
-        from rvehom import averaging
-        from mpi4py import MPI
-        if MPI.COMM_WORLD.rank == 0:
-            averaging.plot_curve(csv, png)
-            _say(f"[strength] curve: {csv}, {png}")
+        # ceramic cells below the snap-back size 2 M G_f / f_t^2 (0.42 mm): no strength reduction
+        _cli(["strength", "--config", DEFAULT_SCENE["config"], "--vf", str(DEFAULT_SCENE["vf"]),
+              "--h-ceramic", str(sc["h_ceramic"]), "--theta", str(sc["theta_deg"]), "--rate", str(sc["rate"]),
+              "--strain-end", str(sc["strain_end"]), "--stop-drop", "0.8", "--fracture",
+              "--picture", str(out / "crack.png"),
+              "--json", str(out / "peak.json"), "--csv", str(csv), "--png", str(png)])
+        _say(f"[strength] curve: {csv}, {png}; picture: {out / 'crack.png'}")
     _say(f"[demo] done in {time.perf_counter() - t0:.1f} s; results in {out}/")
     return 0
