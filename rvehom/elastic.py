@@ -41,7 +41,7 @@ from . import __version__
 from .bounds import all_bounds
 from .errors import InputError, MeshCheckError, SimulationError
 from .materials import E_nu_from_C, MaterialSet
-from .periodic import PeriodicMap, rve_box
+from .periodic import TOL_FRACTION_OF_H, PeriodicMap, min_cell_size, rve_box
 
 BC_KINDS = ("periodic", "simplified", "kinematic", "traction")
 SOLVERS = ("direct", "iterative")
@@ -280,7 +280,6 @@ class _Cell:
         self.X = X
         x0, L = rve_box(rve, V.tabulate_dof_coordinates(), self.comm)
         self.x0, self.L = x0, L
-        from .periodic import min_cell_size, TOL_FRACTION_OF_H
         tol = TOL_FRACTION_OF_H * min_cell_size(mesh)
         self.tol = tol
         self.left = np.abs(X[:, 0] - x0[0]) < tol

@@ -128,3 +128,15 @@ def test_two_ranks_same_C_and_periodic(tile_msh, mpi, tmp_path):
     C2 = np.array(d["C"])
     assert np.abs(C2 - serial.C).max() / np.abs(serial.C).max() < 1e-10
     assert d["edge_periodicity_error_m"] < 1e-15
+
+
+@pytest.mark.parametrize("bc", ["periodic", "traction"])
+def test_two_ranks_P2(tile_msh, mpi, tmp_path, bc):
+    rve = load_msh(tile_msh)
+    serial = homogenise(rve, bc=bc, degree=2)
+    out = tmp_path / "r2.json"
+    mpi(2, ["tests/mpi_elastic.py", tile_msh, str(out), "--degree", "2", "--bc", bc], timeout=180)
+    d = json.loads(out.read_text())
+    assert np.abs(np.array(d["C"]) - serial.C).max() / np.abs(serial.C).max() < 1e-10
+    if bc == "periodic":
+        assert d["edge_periodicity_error_m"] < 1e-15
