@@ -112,12 +112,13 @@ def plot(rows: list[dict], path: Path) -> None:
     fig.savefig(path, dpi=120)
 
 
-def results_section(rows, refs, machine, cmd, sfepy_note) -> str:
+def results_section(rows, refs, machine, cmd, sfepy_note, load="?") -> str:
     """The '## Elastic' section of bench/RESULTS.md (Markdown)."""
     lines = ["## Elastic", "",
              f"Command: `{cmd}`. Machine: {machine.get('cpu', '?')}, {machine.get('cpus')} cores, "
              f"dolfinx {machine.get('dolfinx', '?')}, Python {machine.get('python')} "
-             "(shared by several engineers at the time: timings are indicative).", "",
+             f"(shared by several engineers at the time, 1-min load average {load} on 2 cores: timings are "
+             "indicative, and a second rank mostly shares a busy core).", "",
              "Periodic BC, 3 load cases (full C*), one factorisation / preconditioner for all three. "
              "Error: relative to the Richardson extrapolation of the three finest P2 meshes "
              "(h = strip/2 * 2^-k). Times in seconds (assemble = K, P, P^T K P, right-hand sides; "
@@ -202,6 +203,8 @@ def main(argv=None) -> int:
     p.add_argument("--artifacts", default=str(ROOT / "bench"),
                    help="where elastic_convergence.json and elastic_error_vs_time.png go")
     p.add_argument("--no-mpi", action="store_true", help="skip the 2-rank runs")
+    p.add_argument("--p1-extra-level", action="store_true",
+                   help="also run level levels+1 with P1 (direct, iterative; 1, 2 ranks) for the first config")
     p.add_argument("--min-k-mpi", type=int, default=2, help="2-rank runs only from this level")
     p.add_argument("--results-md", default=str(ROOT / "bench" / "RESULTS.md"))
     p.add_argument("--sfepy-note", default=None,
@@ -219,11 +222,13 @@ def main(argv=None) -> int:
     mdir = out / "meshes"
     mdir.mkdir(parents=True, exist_ok=True)
     rows = []
+    load_before = os.getloadavg()[0]
     if a.from_json:
         prev = json.loads(Path(a.from_json).read_text())
         if prev["machine"].get("dolfinx") is None:  # recorded before the import-order fix; same venv
             prev["machine"]["dolfinx"] = machine_info().get("dolfinx")
-        return report(prev["rows"], prev["reference"], prev["machine"], prev["command"], a, out)
+        return report(prev["rows"], prev["reference"], prev["machine"], prev["command"], a, out,
+                      prev.get("load_average", "?"))
     for c in a.configs:
         for k in range(a.levels + 1):
             path = mesh_path(c, k, mdir)
@@ -239,6 +244,16 @@ def main(argv=None) -> int:
                         rows.append(r)
                         print(f"{c} k={k} P{degree} {solver} n={ranks}: {r['ndofs']} dofs E*={r['E'] / 1e9:.5f} "
                               f"solve {r['timings']['solve_s']:.3f} s", flush=True)
+    if a.p1_extra_level:
+        c, k = a.configs[0], a.levels + 1
+        path = mesh_path(c, k, mdir)
+        for solver in ("direct", "iterative"):
+            for ranks in ((1,) if a.no_mpi else (1, 2)):
+                r = run_case(path, 1, solver, ranks)
+                r.update(config=c, k=k, degree=1, solver=solver, mesh=str(path))
+                rows.append(r)
+                print(f"{c} k={k} P1 {solver} n={ranks}: {r['ndofs']} dofs solve {r['timings']['solve_s']:.3f} s",
+                      flush=True)
     refs = {}
     for c in a.configs:
         seq = lambda deg, key: [r[key] for r in sorted((r for r in rows if r["config"] == c and r["degree"] == deg
@@ -246,7 +261,7 @@ def main(argv=None) -> int:
                                                         key=lambda r: r["k"])]
         E2, p2 = richardson(seq(2, "E"))
         nu2, _ = richardson(seq(2, "nu"))
-        E1, p1 = richardson(seq(1, "E"))
+        E1, p1 = richardson(seq(1, "E")[: a.levels + 1])
         refs[c] = {"E": E2, "p_E": p2, "nu": nu2, "E_P1": E1, "p_E_P1": p1}
     for r in rows:
         ref = refs[r["config"]]
@@ -254,13 +269,14 @@ def main(argv=None) -> int:
         r["err_nu"] = abs(r["nu"] - ref["nu"]) / ref["nu"]
     machine = machine_info()
     cmd = ("python bench/elastic_convergence.py " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
+    load = f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after"
     write_json(Path(a.artifacts) / "elastic_convergence.json",
-               {"rows": rows, "reference": refs, "machine": machine, "command": cmd,
+               {"rows": rows, "reference": refs, "machine": machine, "command": cmd, "load_average": load,
                 "inputs": provenance({"vf": VF, "rtol": RTOL}, 1)})
-    return report(rows, refs, machine, cmd, a, out)
+    return report(rows, refs, machine, cmd, a, out, load)
 
 
-def report(rows, refs, machine, cmd, a, out: Path) -> int:
+def report(rows, refs, machine, cmd, a, out: Path, load="?") -> int:
     """PNG and the RESULTS.md section from measured rows."""
     sfepy_note = ("sfepy was not compared in this run (pass --sfepy-note with the output of "
                   "bench/sfepy_periodic.py).")
@@ -268,7 +284,7 @@ def report(rows, refs, machine, cmd, a, out: Path) -> int:
         sfepy_note = Path(a.sfepy_note).read_text().strip()
     png = Path(a.artifacts) / "elastic_error_vs_time.png"
     plot(rows, png)
-    write_results_md(results_section(rows, refs, machine, cmd, sfepy_note), Path(a.results_md))
+    write_results_md(results_section(rows, refs, machine, cmd, sfepy_note, load), Path(a.results_md))
     print(f"wrote {png}, {a.results_md}")
     return 0
 
