@@ -47,7 +47,7 @@ def balance(model, hook, hist):
     tot = e["kinetic"] + e["elastic"] + e["dissipated"] + e["damping"] + c["contact_stored"] + c["contact_dissipated"]
     return {"energy_error_max": max(r["energy_error"] for r in hist.rows),
             "balance_independent": (tot - e["external"]) / e["external"],
-            "penalty_gain": hook.contact.energy_gain / e["external"],
+            "penalty_gain": c["contact_energy_gain"] / e["external"],
             "max_penetration_over_h": c["contact_max_penetration"] / (scene.L / 12)}
 
 

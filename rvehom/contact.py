@@ -615,10 +615,15 @@ class SearchContact:
 class CrackContact:
     """`model.add_force` contributor: penalty contact on the opened facets of a FractureHook.
 
-    The pairs are few: every rank computes all of them on the gathered displacements and
-    velocities of the pair nodes (one small allreduce per step) and returns the forces on
-    the nodes it owns, so each pair force is counted once. The local index maps are rebuilt
-    lazily when the model's function space changes (after a Remesh).
+    The pairs are few, so one rank (rank 0, the worker) computes all of them: it asks the
+    explicit model for nodal access to the pair nodes (`nodes(model)`: their global node
+    indices; the model ghosts their reduced dofs on that rank), receives the total u and v at
+    just those nodes every step (`force_at`) and returns the forces there; the model adds
+    them through its usual reverse ghost scatter. No per-step communication and no
+    whole-mesh field is built. Every rank keeps the same PenaltyContact (for the dt bound);
+    the counters (stored, dissipated, work) live on the worker and `energy(model)`
+    broadcasts them. The maps are rebuilt lazily when the model's function space changes
+    (after a Remesh). The whole-mesh `force(model, u, v)` of the first version is kept.
     """
 
     def __init__(self, hook, params: ContactParams | None = None):
@@ -643,6 +648,7 @@ class CrackContact:
         if split is None or len(split.pairs) == 0:
             self._V, self.pc, self.search = model.V, None, None
             self._nodes = np.zeros(0, np.int64)
+            self._gv = np.zeros(0, np.int64)
             return
         pairs = split.pairs
         nodes = np.unique(np.concatenate([pairs.a1, pairs.b1, pairs.a2, pairs.b2]))
@@ -656,6 +662,10 @@ class CrackContact:
         mass = np.zeros(len(nodes))
         mass[self._cmp] = mass_loc[own]
         mass = comm.allreduce(mass) if comm.size > 1 else mass
+        gv = np.zeros(len(nodes), np.int64)           # global V node index of each compact node
+        gv[self._cmp] = model.V.dofmap.index_map.local_range[0] + self._loc
+        self._gv = comm.allreduce(gv) if comm.size > 1 else gv
+        self._worker = comm.rank == 0
         from .fracture import FacePairs
         cp = FacePairs(pos[pairs.a1], pos[pairs.b1], pos[pairs.a2], pos[pairs.b2], pairs.c1, pairs.c2,
                        pairs.shift, pairs.length, pairs.normal, pairs.facet)
@@ -706,6 +716,29 @@ class CrackContact:
         return np.array([[e[0], 0.5 * e[2]], [0.5 * e[2], e[1]]])
 
     # ------------------------------------------------------------------ hook API
+    def nodes(self, model) -> np.ndarray:
+        """Global node indices (model.V) whose total u, v this rank needs: all pair nodes on
+        the worker, none elsewhere (collective: called by the model after each rebuild)."""
+        self._refresh(model)
+        if self.pc is None or not self._worker:
+            return np.zeros(0, np.int64)
+        return self._gv
+
+    def force_at(self, model, u, v):
+        """Contact forces (k, 2), N/m, on the nodes of `nodes(model)` for their total u, v (k, 2)."""
+        if self.pc is None or not self._worker:
+            return np.zeros((0, 2))
+        H, Hd = self._H(model), self._Hdot(model)
+        fc = self.pc.forces(u, v, model.dt, H, Hd)
+        if self.search is not None:
+            fc += self.search.forces(u, v, model.dt, H, Hd)
+        return fc
+
+    def _bcast(self, model, x):
+        """x from the worker rank (rank 0) on every rank."""
+        comm = model.mesh.comm
+        return comm.bcast(x, root=0) if comm.size > 1 else x
+
     def force(self, model, u, v):
         """Contact forces on the owned nodes of this rank (n_local_nodes, 2), N/m."""
         self._refresh(model)
@@ -720,11 +753,14 @@ class CrackContact:
         f[self._loc] = fc[self._cmp]
         return f
 
-    @property
-    def dt_update_needed(self) -> bool:
-        """True when the search saw a stiffer contact row than the bound given to the model."""
-        return self.search is not None and self.search.omega2_seen > self._omega2_reported * (1 + 1e-12) \
+    def dt_update_needed(self, model=None) -> bool:
+        """True when the search saw a stiffer contact row than the bound given to the model
+        (collective when model is given and the search is on: the worker's answer)."""
+        need = self.search is not None and self.search.omega2_seen > self._omega2_reported * (1 + 1e-12) \
             and self._omega2_reported > 0
+        if self.search is not None and model is not None:
+            need = bool(self._bcast(model, need))
+        return need
 
     def omega2_bound(self, model) -> float:
         """Upper bound of the largest eigenvalue of M^-1 K_contact, 1/s^2."""
@@ -733,21 +769,25 @@ class CrackContact:
             return 0.0
         w2 = self.pc.omega2_bound(self.pc.mass)
         if self.search is not None:
-            ws = self.search.omega2_bound()
+            ws = float(self._bcast(model, self.search.omega2_bound()))   # omega2_seen: worker's
             self._omega2_reported = ws
             w2 += ws
         return w2 / self.pc.damping_dt_factor() ** 2
 
     def energy(self, model) -> dict:
-        """Contact energies for the output rows, J/m."""
+        """Contact energies for the output rows, J/m (the worker's counters, on every rank: collective)."""
+        return self._bcast(model, self._energy(model))
+
+    def _energy(self, model) -> dict:
         pc = self.pc
         if pc is None:
             return {"opened_facets": self.hook.n_opened, "contact_stored": 0.0,
-                    "contact_dissipated": 0.0, "contact_closed_pairs": 0, "contact_max_penetration": 0.0}
+                    "contact_dissipated": 0.0, "contact_closed_pairs": 0, "contact_max_penetration": 0.0,
+                    "contact_energy_gain": 0.0}
         sc = self.search
         out = {"opened_facets": self.hook.n_opened, "contact_stored": pc.stored,
                "contact_dissipated": pc.dissipated, "contact_closed_pairs": pc.n_closed,
-               "contact_max_penetration": pc.max_penetration}
+               "contact_max_penetration": pc.max_penetration, "contact_energy_gain": self.energy_gain}
         if sc is not None:
             out["contact_stored"] += sc.stored
             out["contact_dissipated"] += sc.dissipated
@@ -759,6 +799,7 @@ class CrackContact:
 
     @property
     def energy_gain(self) -> float:
-        """Energy created by the penalty schemes (partner + search), J/m."""
+        """Energy created by the penalty schemes (partner + search), J/m (valid on the worker,
+        rank 0; `energy(model)["contact_energy_gain"]` on every rank)."""
         g = 0.0 if self.pc is None else self.pc.energy_gain
         return g + (0.0 if self.search is None else self.search.energy_gain)

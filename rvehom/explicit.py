@@ -93,6 +93,26 @@ class Remesh:
 
 
 @dataclass
+class _NodeAccess:
+    """Nodal-access contributors' nodes: local extended reduced indices (k, 2), mask of free dofs,
+    positions X - x0 (m), affine velocity (m/s), fluctuation u (m) and half-step velocity (m/s),
+    last internal force (N/m) there; parts = [(contributor, slice)]."""
+
+    idx: np.ndarray
+    mask: np.ndarray
+    X: np.ndarray
+    parts: list
+    aff_rate: np.ndarray = None
+    uc: np.ndarray = None
+    vc: np.ndarray = None
+    f_int: np.ndarray = None
+
+    @property
+    def n(self) -> int:
+        return len(self.X)
+
+
+@dataclass
 class History:
     """Output rows of a run (dicts with the CSV columns), peak and timings."""
 
@@ -273,6 +293,10 @@ class ExplicitRVE:
         self.Se = sp.diags(inv_a) @ self.S                # strain operator (1/area folded in)
         self.Se = self.Se.tocsr()
         self.dof_local = np.where(red_of_dof >= 0, to_local(np.maximum(red_of_dof, 0)), -1)
+        self._red_of_dof = red_of_dof                     # local full dof -> global reduced (-1 fixed)
+        self._r0 = r0
+        self._extra_ghosts = np.zeros(0, np.int64)        # reduced dofs ghosted for nodal-access forces
+        self._acc = None
         # ghosted vectors on our numpy buffers
         gi = ghosts.astype(PETSc.IntType)
         self._u_arr = np.zeros(n_ext)
@@ -479,7 +503,99 @@ class ExplicitRVE:
     def add_force(self, contrib):
         """Register an extra-force contributor (penalty contact); dt_crit is recomputed."""
         self._forces.append(contrib)
+        self._setup_access()
         self.request_dt_update()
+
+    @property
+    def _forces_old(self):
+        """Contributors using the whole-mesh `force(model, u, v)` API."""
+        return [c for c in self._forces if not hasattr(c, "nodes")]
+
+    def _setup_access(self):
+        """Index arrays for the contributors with `nodes(model)` (collective): their nodes' reduced
+        dofs become ghosts of this rank's vectors where needed, so a step reads the total u, v there
+        and adds their forces through the usual reverse ghost scatter (no extra communication)."""
+        parts, glob = [], []
+        k = 0
+        for c in self._forces:
+            if hasattr(c, "nodes"):
+                g = np.asarray(c.nodes(self), np.int64).ravel()
+                parts.append((c, slice(k, k + g.size)))
+                glob.append(g)
+                k += g.size
+        if not parts:
+            self._acc = None
+            return
+        g = np.concatenate(glob)
+        comm = self.comm
+        imap = self.V.dofmap.index_map
+        n0 = imap.local_range[0]
+        # owners answer for the requested global nodes: 2 reduced dofs (+1, 0 = fixed) and X - x0
+        req = np.concatenate(comm.allgather(g)) if self._par else g
+        ans = np.zeros((req.size, 4))
+        mine = (req >= n0) & (req < n0 + self.n_nodes_owned)
+        loc = (req[mine] - n0).astype(np.int64)
+        rd = self._red_of_dof.reshape(-1, 2)
+        ans[mine, :2] = rd[loc] + 1
+        ans[mine, 2:] = self.X[loc]
+        if self._par:
+            ans = comm.allreduce(ans)
+            off = np.cumsum([0] + comm.allgather(g.size))[comm.rank]
+            ans = ans[off: off + g.size]
+        red = np.rint(ans[:, :2]).astype(np.int64) - 1          # (k, 2) global reduced dof, -1 fixed
+        mask = (red >= 0).astype(float)
+        r = np.maximum(red, 0).ravel()
+        r0, n_own = self._r0, self.n_own
+        idx = np.where(r >= r0, r - r0, 0)
+        off = ((r < r0) | (r >= r0 + n_own)) & (mask.ravel() > 0)
+        idx[mask.ravel() == 0] = 0
+        if self._par:
+            rr = r[off]
+            extra = np.setdiff1d(np.setdiff1d(rr, self.ghosts), self._extra_ghosts)
+            if comm.allreduce(int(extra.size)):
+                self._add_ghosts(extra)                  # collective (every rank, maybe nothing)
+            allg = np.concatenate([self.ghosts, self._extra_ghosts])
+            order = np.argsort(allg, kind="stable")
+            idx[off] = n_own + order[np.searchsorted(allg[order], rr)]
+        idx = idx.reshape(-1, 2)
+        acc = _NodeAccess(idx=idx, mask=mask, X=ans[:, 2:].copy(), parts=parts)
+        E = self.Edot
+        acc.aff_rate = np.column_stack([E[0] * acc.X[:, 0] + 0.5 * E[2] * acc.X[:, 1],
+                                        0.5 * E[2] * acc.X[:, 0] + E[1] * acc.X[:, 1]]) * mask
+        # current fluctuation displacement and half-step velocity at the nodes
+        self._scatter_u()
+        acc.uc = self._u_arr[idx] * mask
+        ext = self._v_ext
+        ext[: n_own] = self.v_r
+        if self._par:
+            self._v_vec.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        acc.vc = ext[idx] * mask
+        acc.f_int = np.zeros_like(acc.X)
+        self._acc = acc
+
+    def _add_ghosts(self, extra):
+        """Extend the ghosted reduced vectors by the global reduced dofs `extra` (sorted, collective
+        through the PETSc Vec creation); existing local indices stay valid."""
+        self._extra_ghosts = np.union1d(self._extra_ghosts, extra).astype(np.int64)
+        allg = np.concatenate([self.ghosts, self._extra_ghosts])
+        n_ext = self.n_own + allg.size
+        gi = allg.astype(PETSc.IntType)
+
+        def grow(a):
+            b = np.zeros(n_ext)
+            b[: a.size] = a[: min(a.size, n_ext)]
+            return b
+        self._u_arr, self._f_arr = grow(self._u_arr), grow(self._f_arr)
+        self._v_ext, self._x_ext = grow(self._v_ext), grow(self._x_ext)
+        self.u_r = self._u_arr
+        size = (self.n_own, self.n_red_global)
+        self._u_vec = PETSc.Vec().createGhostWithArray(gi, self._u_arr, size=size, comm=self.comm)
+        self._f_vec = PETSc.Vec().createGhostWithArray(gi, self._f_arr, size=size, comm=self.comm)
+        self._x_vec = PETSc.Vec().createGhostWithArray(gi, self._x_ext, size=size, comm=self.comm)
+        self._v_vec = PETSc.Vec().createGhostWithArray(gi, self._v_ext, size=size, comm=self.comm)
+        for name in ("S", "Se"):
+            getattr(self, name).resize((3 * self.nc, n_ext))
+        self.ST.resize((n_ext, 3 * self.nc))
 
     # ------------------------------------------------------------------ stepping
     def _internal(self):
@@ -493,11 +609,27 @@ class ExplicitRVE:
         self._f_arr.fill(0.0)
         _matvec_add(self.ST, self.sig.ravel(), self._f_arr)  # f = B_r^T sig
         P = float(np.vdot(self._AEdot, self.sig))
-        if self._forces:
+        acc = self._acc
+        if acc is not None and acc.n:
+            E = self.macro_strain()
+            X = acc.X
+            u = np.empty_like(X)
+            u[:, 0] = E[0] * X[:, 0] + 0.5 * E[2] * X[:, 1]
+            u[:, 1] = 0.5 * E[2] * X[:, 0] + E[1] * X[:, 1]
+            u += acc.uc
+            v = acc.vc + acc.aff_rate
+            fint = np.zeros_like(X)
+            for c, sl in acc.parts:
+                fint[sl] -= np.asarray(c.force_at(self, u[sl], v[sl]), float).reshape(-1, 2)
+            fint *= acc.mask
+            np.add.at(self._f_arr, acc.idx, fint)
+            P += float(np.vdot(fint, acc.aff_rate))
+            acc.f_int = fint
+        if self._forces_old:
             u = self.full_displacement()
             v = self.full_velocity()
             fx = np.zeros(2 * self.n_nodes_local)
-            for c in self._forces:
+            for c in self._forces_old:
                 fx -= np.asarray(c.force(self, u, v), float).ravel()   # internal = -force on body
             ok = self.dof_local >= 0
             self._f_arr += np.bincount(self.dof_local[ok], weights=fx[ok], minlength=self._f_arr.size)
@@ -516,11 +648,10 @@ class ExplicitRVE:
         for _ in range(int(n)):
             dt = self.dt
             dtm = dt if self._dt_prev is None else 0.5 * (dt + self._dt_prev)
-            Pn = self._internal()
-            local_pext = self.comm.allreduce(Pn) if self._par else Pn
-            if self.nstep > 0:
-                self._W_int += 0.5 * self._dt_prev * (self._P_prev + local_pext)
-            self._P_prev = local_pext
+            Pn = self._internal()           # this rank's part of V <sig>.dE/dt (+ extra forces)
+            if self.nstep > 0:              # partial sums, added over ranks in energy(): no allreduce here
+                self._W_int += 0.5 * self._dt_prev * (self._P_prev + Pn)
+            self._P_prev = Pn
             a = self._f_arr[:n_own] * self.inv_m
             a *= -1.0
             vm, vp = self.v_r, self._v_prev
@@ -533,7 +664,7 @@ class ExplicitRVE:
             else:
                 np.multiply(a, dtm, out=vp)
                 vp += vm
-            if self._forces:
+            if self._forces_old:
                 # work absorbed by the extra forces over this step: f_n . u_dot dt (midpoint)
                 fx = self._fx_red
                 ok = self.dof_local >= 0
@@ -543,10 +674,19 @@ class ExplicitRVE:
                 vavg = 0.5 * (vm + vp)
                 own = slice(0, 2 * self.n_nodes_owned)
                 dWc = float(np.dot(fr, vavg)) + float(np.dot(fx[own], self._aff_rate[: self.n_nodes_owned].ravel()))
-                self._Wc += dtm * self._sum(dWc)
+                self._Wc += dtm * dWc
             self._v_prev, self.v_r = vm, vp
             self._u_arr[:n_own] += dt * vp
             self._scatter_u()
+            acc = self._acc
+            if acc is not None and acc.n:
+                # nodal-access contributors: fluctuation velocity v_{n+1/2} at their nodes from
+                # the (ghost-updated) displacements, work of f_n on the midpoint velocity
+                uc = self._u_arr[acc.idx]
+                uc *= acc.mask
+                vplus = (uc - acc.uc) / dt
+                self._Wc += dtm * float(np.vdot(acc.f_int, 0.5 * (acc.vc + vplus) + acc.aff_rate))
+                acc.uc, acc.vc = uc, vplus
             self._dt_prev = dt
             self.t += dt
             self.nstep += 1
@@ -586,6 +726,8 @@ class ExplicitRVE:
             float(np.dot(A, self.damage.dissipation_density())),
             float(self.w @ vn),
             float(self.damage.damaged_count()),
+            self._W_int,
+            self._Wc,
         ])
         g = self.comm.allreduce(loc) if self._par else loc
         e = self.energies
@@ -593,8 +735,8 @@ class ExplicitRVE:
         e["elastic"] = g[1]
         e["dissipated"] = g[2]
         e["damping"] = self._Dd
-        e["contact"] = self._Wc
-        e["external"] = self.KE_aff + self._W_int + g[3]
+        e["contact"] = g[6]                      # _W_int and _Wc are this rank's partial sums
+        e["external"] = self.KE_aff + g[5] + g[3]
         tot = e["kinetic"] + e["elastic"] + e["dissipated"] + e["damping"] + e["contact"]
         # relative to the larger of the external work (which includes KE(0), the initial kinetic
         # energy of the uniform motion, as in the usual "energy ratio") and the total energy
@@ -806,6 +948,7 @@ class ExplicitRVE:
         self.v_r[self.dof_local[ok]] = v_new.ravel()[ok]
         self._v_prev = self.v_r.copy()
         self.u_r = self._u_arr
+        self._setup_access()
         self._set_dt(keep=True)
         self._timings["rebuilds"] += 1
         self._timings.setdefault("rebuild_s", 0.0)

@@ -880,7 +880,7 @@ class FractureHook:
     def __call__(self, model):
         """Open the facets of newly failed cells; a Remesh, or None when nothing opens."""
         comm = self.comm
-        if self.contact.dt_update_needed and hasattr(model, "request_dt_update"):
+        if self.contact.dt_update_needed(model) and hasattr(model, "request_dt_update"):
             model.request_dt_update()         # the search met a stiffer contact than estimated
         failed = np.asarray(model.damage.failed(self.params.residual), dtype=bool)
         rows = self._local_cell_ids(model)
