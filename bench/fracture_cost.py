@@ -187,6 +187,7 @@ def main():
     ap.add_argument("--sweep-size", type=int, default=12)
     ap.add_argument("--search", action="store_true", help="also time the run with --contact-search")
     ap.add_argument("--akantu", action="store_true", help="Akantu cohesive peer at the --dt-factors")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per size; the fastest wall time is kept")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     comm = MPI.COMM_WORLD
@@ -205,13 +206,21 @@ def main():
             print(json.dumps({k: v for k, v in r.items() if k != "rows"}), flush=True)
             peer.append(r)
     for n in a.sizes:
-        m0, h0, w0 = smeared_run(n, a.t_end)
-        t0 = time.perf_counter()
-        m1, hook, h1 = scene.explicit_run(n=n, t_end=a.t_end)
-        w1 = time.perf_counter() - t0
+        best0 = best1 = None
+        for _ in range(max(1, a.repeat)):        # alternating, fastest of each kept (shared machine)
+            r0 = smeared_run(n, a.t_end)
+            if best0 is None or r0[2] < best0[2]:
+                best0 = r0
+            t0 = time.perf_counter()
+            r1 = scene.explicit_run(n=n, t_end=a.t_end)
+            r1 = (*r1, time.perf_counter() - t0)
+            if best1 is None or r1[3] < best1[3]:
+                best1 = r1
+        m0, h0, w0 = best0
+        m1, hook, h1, w1 = best1
         ev = hook.events
         tim = m1.timings()
-        rec = {"n": n, "cells": 2 * n * n, "ranks": comm.size,
+        rec = {"n": n, "cells": 2 * n * n, "ranks": comm.size, "repeat": a.repeat,
                "smeared_wall_s": w0, "smeared_step_ms": 1e3 * m0.timings()["per_step_s"], "smeared_steps": m0.nstep,
                "fractured_wall_s": w1, "fractured_step_ms": 1e3 * tim["per_step_s"], "fractured_steps": m1.nstep,
                "slowdown": w1 / w0, "events": len(ev), "opened": hook.n_opened,

@@ -118,6 +118,7 @@ class PenaltyContact:
         self.n_closed = 0
         self.max_penetration = 0.0               # largest <-g_n> seen, m
         self.h = h
+        self._idle = True                        # no force, no tangential spring (fast path)
 
     def __len__(self) -> int:
         return int(self.live.sum())
@@ -154,6 +155,13 @@ class PenaltyContact:
         if len(self.i) == 0:
             return f
         gn, gt, n, t = self.gaps(u, H)
+        if self._idle and not np.any((gn < 0) & self.live):
+            # fast path: nothing closed now nor at the last call (no force, no spring, no
+            # pending work): only the kinematic history advances
+            self.gn_last, self.gt_prev = gn, gt
+            self.d_prev2, self.d_prev = self.d_prev, u[self.j] - u[self.i]
+            self.stored, self.n_closed = 0.0, 0
+            return f
         vr = v[self.j] - v[self.i]
         if Hdot is not None:
             vr = vr - self.shift @ np.asarray(Hdot, float).T
@@ -192,8 +200,9 @@ class PenaltyContact:
         self.stored = float(np.sum(0.5 * self.kn * pen ** 2 + 0.5 * self.kt * self.st ** 2))
         self.dissipated += float(d_fric.sum() + d_open.sum())
         self.n_closed = int(closed.sum())
-        if closed.any():
+        if self.n_closed:
             self.max_penetration = max(self.max_penetration, float(pen.max()))
+        self._idle = self.n_closed == 0            # then F = Fd = 0 and st = 0
         return f
 
     @property
@@ -264,6 +273,7 @@ def transfer_contact(old: PenaltyContact | None, new: PenaltyContact, old_facets
     new.st[has] = old.st[idx[has]]
     new.F[has] = old.F[idx[has]]
     new.Fd[has] = old.Fd[idx[has]]
+    new._idle = not (np.any(new.st) or np.any(new.F) or np.any(new.Fd))
     # matched pairs keep their pending centred-increment account (d_n, d_{n-1}, F_n)
     for name in ("d_prev", "d_prev2", "gt_prev"):
         a_old, a_new = getattr(old, name), getattr(new, name)

@@ -883,9 +883,12 @@ class FractureHook:
         if self.contact.dt_update_needed(model) and hasattr(model, "request_dt_update"):
             model.request_dt_update()         # the search met a stiffer contact than estimated
         failed = np.asarray(model.damage.failed(self.params.residual), dtype=bool)
-        rows = self._local_cell_ids(model)
+        if getattr(self, "_rows_V", None) is not model.V:     # cached per function space
+            self._rows, self._rows_V = self._local_cell_ids(model), model.V
+        rows = self._rows
         new = failed & ~self.processed[rows]
-        if comm.allreduce(int(new.sum())) == 0:
+        n_new = int(np.count_nonzero(new))
+        if (comm.allreduce(n_new) if comm.size > 1 else n_new) == 0:
             self._maybe_output(model)
             return None
         t0 = _time()

@@ -90,11 +90,12 @@ def synthetic(out):
 
 
 def explicit_run(n=12, rate=5.0, t_end=1.5e-4, every=5, picture=None, G_f=500.0, comm=None,
-                 dt_factor=None, search=False):
+                 dt_factor=None, search=False, setup=None):
     """A fractured explicit run: ceramic cell in y tension with a 20 % weaker row of squares.
 
     G_f is raised (500 N/m) so that the coarse cells need no snap-back strength reduction
-    and the weak row is really weaker. Returns (model, hook, history).
+    and the weak row is really weaker. setup(model, hook), if given, is called before the run
+    (e.g. to add row fields). Returns (model, hook, history).
     """
     from rvehom.explicit import ExplicitOptions, ExplicitRVE
     from rvehom.loading import StrainPath
@@ -111,6 +112,8 @@ def explicit_run(n=12, rate=5.0, t_end=1.5e-4, every=5, picture=None, G_f=500.0,
     hook = fr.FractureHook(rve, mats, "periodic", fr.FractureParams(every=every, contact=ContactParams(search=search)))
     model.add_callback(hook, every=every)
     model.add_force(hook.contact)
+    if setup is not None:
+        setup(model, hook)
     hist = model.run(t_end, n_output=150)
     if picture:
         hook.picture(model, picture)

@@ -328,3 +328,32 @@ def test_same_facets_in_a_fractured_run_on_1_and_2_ranks(mpi, tmp_path):
     assert a["opened"] >= 12 and a["segments"] == b["segments"] and a["events"] == b["events"]
     # the peak precedes fracture; it agrees to the rank dependence of the explicit dt estimate
     assert abs(a["peak"]["sig22"] - b["peak"]["sig22"]) < 1e-3 * a["peak"]["sig22"]
+
+
+def test_two_insertion_events_independent_energy_balance():
+    """Several insertion events (dt factor 0.7: the crack grows in 4 events): the balance with the
+    contact energy counted independently (stored + dissipated, carried across every re-split)
+    closes within 3 % at every output row, and the model's contact work matches the contact's own."""
+    mod = _explicit_run()
+
+    def setup(model, hook):
+        def contact_sd(m):
+            c = hook.contact.energy(m)
+            return c["contact_stored"] + c["contact_dissipated"]
+        model.add_row_field("contact_sd", contact_sd)
+        model.add_row_field("contact_diss", lambda m: hook.contact.energy(m)["contact_dissipated"])
+        model.add_row_field("contact_work", lambda m: hook.contact.pc.work if hook.contact.pc is not None else 0.0)
+
+    model, hook, hist = mod.explicit_run(dt_factor=0.7, setup=setup)
+    assert len(hook.events) >= 2
+    ext = np.array([r["external"] for r in hist.rows])
+    tot = np.array([r["kinetic"] + r["elastic"] + r["dissipated"] + r["damping"] + r["contact_sd"]
+                    for r in hist.rows])
+    assert np.all(np.abs(tot - ext) < 0.03 * ext)
+    # the contact's own work account follows the model's (one step late at most)
+    wc = np.array([r["contact"] for r in hist.rows])
+    wp = np.array([r["contact_work"] for r in hist.rows])
+    assert np.all(np.abs(wc - wp) < 0.01 * ext)
+    # the dissipated contact energy never drops across an event (counters carried over)
+    diss = np.array([r["contact_diss"] for r in hist.rows])
+    assert diss[-1] > 0 and np.all(np.diff(diss) >= -1e-12 * diss[-1])
