@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import io
 import json
+import os
+import re
 import sys
 import tempfile
 import time
@@ -85,7 +86,6 @@ def sfepy_C(msh: Path, materials, workdir: Path) -> tuple[np.ndarray, float]:
     from sfepy.base.conf import ProblemConf, get_standard_keywords
     from sfepy.base.base import output
     from sfepy.homogenization.homogen_app import HomogenizationApp
-    output.set_output(quiet=True)
     mesh = workdir / (msh.stem + ".mesh")
     lo, hi = to_medit(msh, mesh)
     hmin = 1e-6 * float((hi - lo).max())
@@ -99,10 +99,35 @@ def sfepy_C(msh: Path, materials, workdir: Path) -> tuple[np.ndarray, float]:
     conf = ProblemConf.from_file(str(prob), required, other)
     opts = Struct(output_filename_trunk=None, save_ebc=False, save_ebc_nodes=False, save_regions=False,
                   save_regions_as_groups=False, solve_not=False)
-    with contextlib.redirect_stdout(io.StringIO()):
+    log = workdir / "sfepy_stdout.log"
+    with captured_stdout_fd(log):
         coefs = HomogenizationApp(conf, opts, "homogen:")()
     t = time.perf_counter() - t0
+    sfepy_C.last_solve_s = solve_time(log.read_text())
     return np.asarray(coefs.D, float), t
+
+
+@contextlib.contextmanager
+def captured_stdout_fd(path: Path):
+    """Send file descriptor 1 (sfepy's log printing holds the original stream) to a file."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    with open(path, "w") as f:
+        os.dup2(f.fileno(), 1)
+        try:
+            yield
+        finally:
+            sys.stdout.flush()
+            os.dup2(saved, 1)
+            os.close(saved)
+
+
+def solve_time(log: str) -> float:
+    """Sum of sfepy's reported linear-solver times ('presolve:' factorisations and 'solve:'), s."""
+    total = 0.0
+    for m in re.finditer(r"\b(?:presolve|solve):\s+([0-9.eE+-]+) \[s\]", log):
+        total += float(m.group(1))
+    return total
 
 
 def sfepy_direct_solver() -> str:
@@ -138,7 +163,7 @@ def compare(paths, note: Path | None, js: Path | None) -> str:
             diff = float(np.abs(r.C - Cs).max() / np.abs(Cs).max())
             rows.append({"mesh": str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p), "ndofs": r.ndofs,
                          "C_sfepy": Cs.tolist(), "C_rvehom": r.C.tolist(), "max_rel_diff": diff,
-                         "sfepy_s": ts, "rvehom_total_s": r.timings["total_s"], "rvehom_solve_s": r.timings["solve_s"],
+                         "sfepy_s": ts, "sfepy_solve_s": sfepy_C.last_solve_s, "rvehom_total_s": r.timings["total_s"], "rvehom_solve_s": r.timings["solve_s"],
                          "rvehom_wall_s": t_ours})
             print(f"{p.name}: {r.ndofs} dofs, max rel diff {diff:.2e}, sfepy {ts:.2f} s, rvehom total "
                   f"{r.timings['total_s']:.2f} s", flush=True)
@@ -147,12 +172,16 @@ def compare(paths, note: Path | None, js: Path | None) -> str:
              f"as in sfepy's own example, which chose {sfepy_direct_solver()}; corners fixed), on the very same meshes (converted .msh -> medit .mesh with the phase tags). "
              "rvehom: P1, periodic, MUMPS. Both single process. sfepy time = problem set-up + 3 correctors + "
              "coefficients (its whole app run, after a warm-up run); rvehom total = forms, assembly, P, P^T K P, factorisation, "
-             "3 solves, averages (JIT forms cached).", "",
-             "| mesh | dofs | max rel. diff of C* | sfepy s | rvehom total s | rvehom solve s | speed-up (total) |",
-             "|---|---|---|---|---|---|---|"]
+             "3 solves, averages (JIT forms cached). Solve times: sfepy's own reported presolve (factorisation) + "
+             "solve times summed over its corrector problems; ours: factorisation + 3 solves.", "",
+             "| mesh | dofs | max rel. diff of C* | sfepy total s | rvehom total s | speed-up (total) | "
+             "sfepy solve s | rvehom solve s | solve-time ratio |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['mesh']} | {r['ndofs']} | {r['max_rel_diff']:.1e} | {r['sfepy_s']:.2f} | "
-                     f"{r['rvehom_total_s']:.2f} | {r['rvehom_solve_s']:.2f} | {r['sfepy_s'] / r['rvehom_total_s']:.1f} |")
+                     f"{r['rvehom_total_s']:.2f} | {r['sfepy_s'] / r['rvehom_total_s']:.1f} | "
+                     f"{r['sfepy_solve_s']:.2f} | {r['rvehom_solve_s']:.2f} | "
+                     f"{r['sfepy_solve_s'] / max(r['rvehom_solve_s'], 1e-9):.1f} |")
     band = [r for r in rows if 40_000 <= r["ndofs"] <= 300_000]
     if band:
         worst = min(r["sfepy_s"] / r["rvehom_total_s"] for r in band)
