@@ -37,6 +37,28 @@ that the stress, the rotation of the crack and the dissipated energy are consist
   (the usual crack-band practice: the dissipated energy stays G_f per crack length,
   the cell's strength drops). This is counted (`n_snapback`) and warned about.
 
+Optional compressive (shear) failure (off unless f_c is given per cell; docs/compression.md):
+
+* initiation: Mohr-Coulomb (eq 19) on the principal values of the effective stress,
+  in-plane s_a >= s_b and the plane-strain out-of-plane s33 = nu (s11 + s22) (exact for
+  the undamaged plane-strain cell): sigma_1 = max(s_a, s33), sigma_3 = min(s_b, s33)
+  (tension positive), tau = k sigma_1 - sigma_3 reaches f_c, k = (1 + sin phi)/(1 - sin phi).
+  Uniaxial in-plane compression (s22 = 0, s33 = nu s11) fails at s11 = -f_c.
+* equivalent strain e_c = tau / Eb (Eb = Mt = E/(1 - nu^2), the plane-strain uniaxial-stress
+  modulus; e_c = |eps11| on that path), history kappa_c = max e_c, scalar shear damage
+  d = omega_c(kappa_c);
+* free energy psi = (1 - d) psi_t + d psi_r, psi_t the tensile law's energy above,
+  psi_r = K <tr eps>_-^2 / 2 (K = lambda + 2 mu/3, tr eps = eps11 + eps22): a crushed cell
+  keeps its volumetric compression stiffness only (no shear, no tension); stress
+  sigma = (1 - d) sigma_t + d K <tr eps>_- [1, 1, 0]. Driving force Y_d = psi_t - psi_r >= 0.
+* softening, crack band: on the reference path (uniaxial in-plane compression strain
+  history eps = e [1, -lambda/M, 0]) Y_d = Q e^2/2, Q = Eb - K (2 mu/M)^2; the law
+  1 - d = f_c(kappa)/(Q kappa) with the tensile law's shapes (linear / exponential) and
+  strength q0 = Q e_c0 (e_c0 = f_c/Eb), area G_c/h: the band dissipates G_c per unit
+  length there; snap-back handled as for tension (f_c reduced, counted in n_snapback_c).
+* dissipation accumulated per step: D_c += Y_d dd, and, when the tensile damage grows in a
+  partly crushed cell, D_c -= d (Y1 + Y2) d omega (the tensile terms are scaled by 1 - d).
+
 The per-cell state (kappa, omega, crack angles, D2) lives in `DamageState`; cells keep
 their order when the fracture module duplicates nodes, so the state transfers as is.
 """
@@ -63,6 +85,20 @@ class DamageState:
     angle: np.ndarray       # current crack normal angle from x (rad), NaN while undamaged
     angle0: np.ndarray      # crack normal angle at initiation (rad), NaN while undamaged
     d2: np.ndarray          # dissipation of the biaxial (second-direction) term, J/m^3
+    kappa_c: np.ndarray | None = None   # max compressive equivalent strain tau/Eb reached, -
+    omega_c: np.ndarray | None = None   # shear (compressive) damage in [0, 1], -
+    dc: np.ndarray | None = None        # dissipation of the compressive law, J/m^3
+
+    def __post_init__(self):
+        n = np.shape(self.kappa)[0]
+        for name in ("kappa_c", "omega_c", "dc"):
+            if getattr(self, name) is None:     # 5-field states (older checkpoints / transfers)
+                setattr(self, name, np.zeros(n))
+
+    @property
+    def has_compressive(self) -> bool:
+        """True when any compressive history is non-zero."""
+        return bool(np.any(self.kappa_c > 0))
 
     @classmethod
     def zeros(cls, n: int) -> "DamageState":
@@ -108,7 +144,7 @@ class RotatingCrack:
     """
 
     def __init__(self, lam, mu, f_t, G_f, h, law: str = "linear", snap_margin: float = 0.05,
-                 warn: bool = True):
+                 warn: bool = True, f_c=None, phi_deg=30.0, G_c=None):
         if law not in LAWS:
             raise InputError("softening law", law, f"one of {LAWS}")
         self.law = law
@@ -128,7 +164,9 @@ class RotatingCrack:
             raise InputError("crack band width h", "<= 0", "> 0 m")
         self.f_t_nominal = ft.copy()
         self.state = DamageState.zeros(n)
+        self._init_compressive(f_c, phi_deg, G_c, n)
         self._set_strength(ft, warn)
+        self._set_compressive(warn)
 
     # ----------------------------------------------------------------- parameters
     def _set_strength(self, ft, warn):
@@ -163,6 +201,68 @@ class RotatingCrack:
         st = self.state
         self._thr = self.M * np.maximum(st.kappa, self.e0)
         self._dam = np.flatnonzero(st.omega > 0)
+        if getattr(self, "compressive", False) and hasattr(self, "ec0"):
+            ci = self._comp_idx
+            self._thr_c = self.Eb[ci] * np.maximum(st.kappa_c[ci], self.ec0[ci])
+            self._damc = np.flatnonzero(st.omega_c > 0)
+        else:
+            self._damc = np.zeros(0, np.int64)
+
+    def _init_compressive(self, f_c, phi_deg, G_c, n):
+        """Per-cell Mohr-Coulomb parameters (f_c None/inf/NaN = compression never fails)."""
+        bc = lambda a: np.broadcast_to(np.asarray(a, dtype=float), (n,)).copy()  # noqa: E731
+        fc = np.full(n, np.inf) if f_c is None else bc(f_c)
+        fc[~np.isfinite(fc)] = np.inf
+        comp = np.isfinite(fc)
+        if np.any(comp & ~(fc > 0)):
+            raise InputError("f_c", "<= 0 for a cell", "> 0 Pa (or None: compression never fails)")
+        phi = bc(phi_deg)
+        if np.any(comp & ~((phi > 0) & (phi < 90))):
+            raise InputError("phi_deg", float(np.min(phi[comp])) if comp.any() else phi_deg, "(0, 90) deg")
+        Gc = np.zeros(n) if G_c is None else bc(G_c)
+        if np.any(comp & ~(Gc > 0)):
+            raise InputError("G_c", "missing or <= 0 for a cell with finite f_c", "> 0 N/m")
+        if np.any(comp & ~(self.h > 0)):
+            raise InputError("crack band width h", "<= 0", "> 0 m")
+        self.comp = comp
+        self.compressive = bool(comp.any())
+        self._comp_idx = np.flatnonzero(comp)
+        self.f_c_nominal = fc
+        sp = np.sin(np.radians(np.where(comp, phi, 30.0)))
+        self.phi_deg = np.where(comp, phi, np.nan)
+        self.k_mc = (1.0 + sp) / (1.0 - sp)
+        self.G_c = Gc
+        self.nu_p = self.lam / (2.0 * (self.lam + self.mu))       # Poisson ratio: s33 = nu (s11 + s22)
+        self.K = self.lam + 2.0 * self.mu / 3.0                    # bulk modulus, Pa
+        self.Eb = self.Mt                                          # E / (1 - nu^2), Pa
+        self.Q = self.Eb - self.K * (2.0 * self.mu / self.M) ** 2  # reference-path modulus of Y_d, Pa
+
+    def _set_compressive(self, warn):
+        """Derive e_c0, e_cf/e_cs per cell and apply the snap-back reduction of f_c."""
+        c = self.comp
+        fc = self.f_c_nominal.copy()
+        Gh = np.where(c, self.G_c / np.where(c, self.h, 1.0), 0.0)
+        need = (1.0 + self.snap_margin) * self.Q * fc ** 2 / (2.0 * self.Eb ** 2)
+        snap = c & (Gh < need)
+        self.snapback_c = snap
+        self.n_snapback_c = int(snap.sum())
+        fc[snap] = self.Eb[snap] * np.sqrt(2.0 * Gh[snap] / ((1.0 + self.snap_margin) * self.Q[snap]))
+        self.f_c = fc
+        self.ec0 = np.where(c, fc / self.Eb, np.inf)
+        q0 = np.where(c, self.Q * self.ec0, 1.0)
+        self.q0 = np.where(c, q0, np.inf)
+        self.ecf = np.where(c, 2.0 * Gh / q0, np.inf)
+        self.ecs = np.where(c, Gh / q0 - 0.5 * np.where(c, self.ec0, 0.0), np.inf)
+        self.Gch = Gh
+        self.h_max_c = np.where(c, 2.0 * self.G_c * self.Eb ** 2 / (self.Q * np.where(c, self.f_c_nominal, 1.0) ** 2),
+                                np.inf)
+        self._sync_cache()
+        if warn and self.n_snapback_c:
+            warnings.warn(
+                f"crack band (compression): {self.n_snapback_c} cell(s) wider than h_max,c = 2 G_c Eb^2/(Q f_c^2) "
+                f"(min {np.min(self.h_max_c[snap]):.3e} m, widest cell h {np.max(self.h[snap]):.3e} m): their "
+                f"compressive strength is reduced (min {np.min(fc[snap]) / 1e6:.1f} MPa) so that G_c is still "
+                f"dissipated; refine the mesh or raise G_c to avoid this", stacklevel=3)
 
     def set_strength(self, f_t, warn: bool = True) -> None:
         """Replace the nominal tensile strength per cell (Pa; inf = elastic) before loading."""
@@ -184,6 +284,21 @@ class RotatingCrack:
             "h_max_min_m": float(np.min(self.h_max[b])) if b.any() else None,
             "f_t_eff_min_Pa": float(np.min(self.f_t[b])) if b.any() else None,
             "h_range_m": [float(np.min(self.h[b])), float(np.max(self.h[b]))] if b.any() else None,
+            **({"compressive": self.compressive_info()} if self.compressive else {}),
+        }
+
+    def compressive_info(self) -> dict:
+        """Summary of the compressive (Mohr-Coulomb) law on this rank's cells (SI)."""
+        c = self.comp
+        return {
+            "n_cells": int(c.sum()), "n_snapback_c": self.n_snapback_c,
+            "f_c_Pa": [float(np.min(self.f_c_nominal[c])), float(np.max(self.f_c_nominal[c]))],
+            "f_c_eff_min_Pa": float(np.min(self.f_c[c])),
+            "phi_deg": [float(np.min(self.phi_deg[c])), float(np.max(self.phi_deg[c]))],
+            "G_c_N_per_m": [float(np.min(self.G_c[c])), float(np.max(self.G_c[c]))],
+            "h_max_c_min_m": float(np.min(self.h_max_c[c])),
+            "n_crushed": int(np.count_nonzero(self.state.omega_c[c] >= 1.0 - 1e-3)),
+            "out_of_plane": "sigma33 = nu (s11 + s22) of the effective stress",
         }
 
     # ----------------------------------------------------------------- law
@@ -206,10 +321,61 @@ class RotatingCrack:
             out[act] = 1.0 - self.softening(k, ii) / (self.M[ii] * k)
         return np.clip(out, 0.0, 1.0)
 
+    def softening_c(self, e: np.ndarray, idx) -> np.ndarray:
+        """Compressive reference-path conjugate stress f_c(e) (Pa) at e >= e_c0 (cells idx)."""
+        q0, e0 = self.q0[idx], self.ec0[idx]
+        if self.law == "linear":
+            ef = self.ecf[idx]
+            return q0 * np.clip((ef - e) / (ef - e0), 0.0, 1.0)
+        return q0 * np.exp(-np.maximum(e - e0, 0.0) / self.ecs[idx])
+
+    def omega_c_of(self, kappa_c: np.ndarray, idx) -> np.ndarray:
+        """Shear damage d(kappa_c) for cells idx (index array): 0 below e_c0, 1 when crushed."""
+        idx = np.asarray(idx)
+        act = kappa_c > self.ec0[idx]
+        out = np.zeros_like(kappa_c)
+        if np.any(act):
+            k, ii = kappa_c[act], idx[act]
+            out[act] = 1.0 - self.softening_c(k, ii) / (self.Q[ii] * k)
+        return np.clip(out, 0.0, 1.0)
+
+    def mc_measure(self, s: np.ndarray, idx) -> np.ndarray:
+        """tau = k sigma_1 - sigma_3 (Pa) of effective stresses s (m,3) on cells idx (sigma33 = nu tr s)."""
+        t11, t22, t12 = s[:, 0], s[:, 1], s[:, 2]
+        mean = 0.5 * (t11 + t22)
+        r = np.sqrt((0.5 * (t11 - t22)) ** 2 + t12 * t12)
+        s33 = self.nu_p[idx] * (t11 + t22)
+        s1 = np.maximum(mean + r, s33)
+        s3 = np.minimum(mean - r, s33)
+        return self.k_mc[idx] * s1 - s3
+
+    def _psi_t_sub(self, eps, s, idx):
+        """Tensile-law energy psi_t (J/m^3) of strains eps / effective stresses s (m,3) on cells idx."""
+        _, _, s1p, e2p = self._sub_cells(s, idx)
+        Y = s1p * s1p / (2.0 * self.M[idx]) + 0.5 * self.Mt[idx] * e2p * e2p
+        return 0.5 * np.einsum("ij,ij->i", s, eps) - self.state.omega[idx] * Y, Y
+
+    def _sub_cells(self, t, idx):
+        """cos 2phi, sin 2phi, <s1>, <e2> of effective stresses t (m,3) that belong to cells idx."""
+        s1, c2, sn2 = principal(t)
+        s1p = np.maximum(s1, 0.0)
+        M, lam = self.M[idx], self.lam[idx]
+        smin = t[:, 0] + t[:, 1] - s1
+        e2p = np.maximum((M * smin - lam * s1) / (M * M - lam * lam), 0.0)
+        return c2, sn2, s1p, e2p
+
+    def residual_energy(self, eps: np.ndarray, idx=slice(None)) -> np.ndarray:
+        """psi_r = K <tr eps>_-^2 / 2 (J/m^3): the energy a crushed cell keeps (cells idx)."""
+        tr = np.minimum(eps[:, 0] + eps[:, 1], 0.0)
+        return 0.5 * self.K[idx] * tr * tr
+
     def dissipation_density(self, kappa: np.ndarray | None = None) -> np.ndarray:
-        """Energy dissipated per unit volume (J/m^3): closed form D1(kappa) + accumulated D2."""
+        """Energy dissipated per unit volume (J/m^3): closed form D1(kappa) + accumulated D2 (+ D_c)."""
         if kappa is None:
-            return self.reference_dissipation(self.state.kappa) + self.state.d2
+            out = self.reference_dissipation(self.state.kappa) + self.state.d2
+            if self.compressive:
+                out = out + self.state.dc
+            return out
         return self.reference_dissipation(kappa)
 
     def reference_dissipation(self, k: np.ndarray) -> np.ndarray:
@@ -295,10 +461,15 @@ class RotatingCrack:
                 new = np.maximum(st.omega[i], self.omega_of(e, i))
                 first = st.omega[i] == 0
                 st.d2[i] += 0.5 * self.Mt[i] * e2p ** 2 * (new - st.omega[i])
+                if self.compressive:      # tensile terms are scaled by (1 - d) in a partly crushed cell
+                    Y = s1p * s1p / (2.0 * self.M[i]) + 0.5 * self.Mt[i] * e2p ** 2
+                    st.dc[i] -= st.omega_c[i] * Y * (new - st.omega[i])
                 st.omega[i] = new
                 if first.any():
                     st.angle0[i[first]] = 0.5 * np.arctan2(sn2[first], c2[first])
                     self._dam = np.union1d(self._dam, i[first])
+            if self.compressive:
+                self._grow_compressive(eps, sig)
         dam = self._dam
         if dam.size:
             c, sn, s1p, e2p = self._sub(sig, dam)
@@ -308,13 +479,52 @@ class RotatingCrack:
             sig[dam, 0] -= a * (lam + mu * (1.0 + c)) + b * (1.0 - c)
             sig[dam, 1] -= a * (lam + mu * (1.0 - c)) + b * (1.0 + c)
             sig[dam, 2] -= (a * mu - b) * sn
+        damc = self._damc
+        if damc.size:              # crushed part: sigma = (1 - d) sigma_t + d K <tr eps>_- [1, 1, 0]
+            d = st.omega_c[damc]
+            p = d * self.K[damc] * np.minimum(eps[damc, 0] + eps[damc, 1], 0.0)
+            keep = 1.0 - d
+            sig[damc, 0] = keep * sig[damc, 0] + p
+            sig[damc, 1] = keep * sig[damc, 1] + p
+            sig[damc, 2] *= keep
         return sig
+
+    def _grow_compressive(self, eps, sig):
+        """Advance kappa_c, omega_c and D_c where the Mohr-Coulomb measure of the effective stress sig grows."""
+        st = self.state
+        ci = self._comp_idx
+        tau = self.mc_measure(sig[ci], ci)
+        growc = tau > self._thr_c
+        if not growc.any():
+            return
+        j = np.flatnonzero(growc)
+        i = ci[j]
+        e = tau[j] / self.Eb[i]
+        st.kappa_c[i] = e
+        self._thr_c[j] = tau[j]
+        old = st.omega_c[i]
+        new = np.maximum(old, self.omega_c_of(e, i))
+        dd = new - old
+        if np.any(dd > 0):
+            ei, si = eps[i], sig[i]
+            psi_t, _ = self._psi_t_sub(ei, si, i)
+            Yd = np.maximum(psi_t - self.residual_energy(ei, i), 0.0)
+            st.dc[i] += Yd * dd
+        first = (old == 0) & (new > 0)
+        st.omega_c[i] = new
+        if first.any():
+            self._damc = np.union1d(self._damc, i[first])
 
     def energy_density(self, eps: np.ndarray) -> np.ndarray:
         """Recoverable (elastic) energy per unit volume psi(eps, omega), J/m^3."""
         s, _, _, _, s1p, e2p = self._split(eps)
         Y = s1p * s1p / (2.0 * self.M) + 0.5 * self.Mt * e2p * e2p
-        return 0.5 * np.einsum("ij,ij->i", s, eps) - self.state.omega * Y
+        psi = 0.5 * np.einsum("ij,ij->i", s, eps) - self.state.omega * Y
+        damc = self._damc
+        if damc.size:
+            d = self.state.omega_c[damc]
+            psi[damc] = (1.0 - d) * psi[damc] + d * self.residual_energy(eps[damc], damc)
+        return psi
 
     def update_angles(self, eps: np.ndarray) -> None:
         """Set the current crack normal angle (rad) of damaged cells from strains eps (n,3)."""
@@ -333,6 +543,10 @@ class RotatingCrack:
             out[i] = self.softening(st.kappa[i], i) <= residual * self.f_t[i]
         return out
 
+    def crushed(self, residual: float = 1e-3) -> np.ndarray:
+        """Mask of cells whose shear (compressive) strength is exhausted: omega_c >= 1 - residual."""
+        return self.state.omega_c >= 1.0 - residual
+
     def residual_strength(self) -> np.ndarray:
         """Current tensile strength per cell (Pa): f_t before initiation, f(kappa) after."""
         st = self.state
@@ -344,15 +558,21 @@ class RotatingCrack:
         return out
 
     def damaged_count(self) -> int:
-        """Number of cells with omega > 0."""
+        """Number of cells with omega > 0 (or, with the compressive law, omega_c > 0)."""
+        if self.compressive:
+            return int(np.count_nonzero((self.state.omega > 0) | (self.state.omega_c > 0)))
         return int(np.count_nonzero(self.state.omega > 0))
 
     def reorder(self, idx) -> None:
         """Permute/select per-cell parameters and state (cells renumbered by a new mesh)."""
         for name in ("lam", "mu", "M", "Mt", "G_f", "h", "brittle", "f_t_nominal", "snapback", "f_t",
-                     "h_max", "e0", "ef", "es", "Gh"):
+                     "h_max", "e0", "ef", "es", "Gh", "comp", "f_c_nominal", "phi_deg", "k_mc", "G_c", "nu_p",
+                     "K", "Eb", "Q", "snapback_c", "f_c", "ec0", "q0", "ecf", "ecs", "Gch", "h_max_c"):
             setattr(self, name, np.asarray(getattr(self, name))[idx].copy())
         self.n_snapback = int(self.snapback.sum())
+        self.n_snapback_c = int(self.snapback_c.sum())
+        self._comp_idx = np.flatnonzero(self.comp)
+        self.compressive = bool(self.comp.any())
         self.state = self.state.take(idx)
         self._sync_cache()
 
@@ -373,6 +593,7 @@ def from_materials(materials: dict, cell_tag: np.ndarray, area: np.ndarray, law=
     cell_tag = np.asarray(cell_tag)
     n = cell_tag.size
     lam, mu, ft, G = np.zeros(n), np.zeros(n), np.full(n, np.inf), np.zeros(n)
+    fc, phi, Gc = np.full(n, np.inf), np.full(n, 30.0), np.zeros(n)
     seen = np.zeros(n, bool)
     for tag, m in materials.items():
         sel = cell_tag == tag
@@ -383,8 +604,12 @@ def from_materials(materials: dict, cell_tag: np.ndarray, area: np.ndarray, law=
                 raise InputError(f"{m.name}.G_f", None, "a fracture energy (give G_f or K_IC)",
                                  "a phase with f_t needs G_f")
             ft[sel], G[sel] = m.f_t, m.G_f
+        if getattr(m, "f_c", None) is not None:
+            fc[sel], phi[sel], Gc[sel] = m.f_c, m.phi_deg, m.G_c
     if not np.all(seen):
         bad = sorted(set(np.unique(cell_tag[~seen]).tolist()))
         raise InputError("cell tags", bad, f"tags with a material: {sorted(materials)}")
     hh = band_width(area) if h is None else np.broadcast_to(h, (n,))
-    return RotatingCrack(lam, mu, ft, G, hh, law=law, snap_margin=snap_margin, warn=warn)
+    comp = bool(np.isfinite(fc).any())
+    return RotatingCrack(lam, mu, ft, G, hh, law=law, snap_margin=snap_margin, warn=warn,
+                         f_c=fc if comp else None, phi_deg=phi, G_c=Gc if comp else None)

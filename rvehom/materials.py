@@ -5,6 +5,14 @@ homogenised tension cut-off the paper reports is 210-252 MPa (Tables 3-4, quasi-
 1 s^-1), and 250 MPa sits in the usual 200-300 MPa range of dense structural ceramics
 (alumina, silicon nitride). It is an input (`f_t`), not a constant of the code.
 The polymer is linear elastic by default (f_t = None), as in the paper.
+
+Optional compressive (Mohr-Coulomb shear) failure, off by default (f_c = None): f_c is
+the uniaxial compressive strength (Pa), phi_deg the internal friction angle (deg, default
+30: a common value for dense ceramics in Mohr-Coulomb/Drucker-Prager fits and the order of
+the paper's homogenised 35.64 deg), G_c the crushing energy (N/m; default
+GC_RATIO_DEFAULT x G_f). The paper (section 5.1) estimates the ceramic's compressive
+strength at 10 x its tensile strength; that is a suggestion for f_c, not a default (the
+law stays off unless f_c is given). See docs/compression.md.
 """
 
 from __future__ import annotations
@@ -20,6 +28,14 @@ from .errors import InputError, check_range
 #: default ceramic tensile strength (Pa); see the module docstring for its source
 CERAMIC_FT_DEFAULT = 250e6
 
+#: default crushing energy G_c / G_f when f_c is given and G_c is not (stated choice:
+#: quasi-brittle compressive fracture energies are one to two orders of magnitude above G_f;
+#: concrete practice uses G_c ~ 50-100 G_f); see docs/compression.md
+GC_RATIO_DEFAULT = 100.0
+
+#: default friction angle (deg) of the compressive law
+PHI_DEG_DEFAULT = 30.0
+
 
 @dataclass(frozen=True)
 class Material:
@@ -32,6 +48,9 @@ class Material:
     K_IC: float | None = None   # fracture toughness, Pa*m^0.5
     f_t: float | None = None    # tensile strength, Pa (None: never cracks)
     G_f_given: float | None = None  # fracture energy override, N/m
+    f_c: float | None = None    # uniaxial compressive strength, Pa (None: compression never fails)
+    phi_deg: float = PHI_DEG_DEFAULT  # Mohr-Coulomb friction angle, deg (used when f_c is given)
+    G_c_given: float | None = None  # crushing energy override, N/m (default GC_RATIO_DEFAULT x G_f)
 
     def __post_init__(self):
         check_range(f"{self.name}.E", self.E, 0.0, None, lo_open=True)
@@ -43,6 +62,18 @@ class Material:
             check_range(f"{self.name}.f_t", self.f_t, 0.0, None, lo_open=True)
         if self.G_f_given is not None:
             check_range(f"{self.name}.G_f", self.G_f_given, 0.0, None, lo_open=True)
+        check_range(f"{self.name}.phi_deg", self.phi_deg, 0.0, 90.0, lo_open=True, hi_open=True)
+        if self.G_c_given is not None:
+            check_range(f"{self.name}.G_c", self.G_c_given, 0.0, None, lo_open=True)
+        if self.f_c is not None:
+            check_range(f"{self.name}.f_c", self.f_c, 0.0, None, lo_open=True)
+            if self.f_t is not None and not self.f_c > self.f_t:
+                raise InputError(f"{self.name}.f_c", self.f_c, f"> f_t = {self.f_t:g} Pa",
+                                 "the compressive strength of a brittle phase exceeds its tensile one")
+            if self.G_c is None:
+                raise InputError(f"{self.name}.G_c", None, "a crushing energy > 0 N/m",
+                                 "give G_c, or G_f / K_IC (then G_c = "
+                                 f"{GC_RATIO_DEFAULT:g} x G_f)")
 
     @property
     def G_f(self) -> float | None:
@@ -52,6 +83,32 @@ class Material:
         if self.K_IC is None:
             return None
         return fracture_energy(self.E, self.nu, self.K_IC)
+
+    @property
+    def G_c(self) -> float | None:
+        """Crushing energy, N/m: the given one, else GC_RATIO_DEFAULT x G_f (None without either)."""
+        if self.G_c_given is not None:
+            return self.G_c_given
+        g = self.G_f
+        return None if g is None else GC_RATIO_DEFAULT * g
+
+    @property
+    def compressive(self) -> bool:
+        """True when the Mohr-Coulomb compressive failure law is on (f_c given)."""
+        return self.f_c is not None
+
+    @property
+    def mc_k(self) -> float:
+        """Mohr-Coulomb k = (1 + sin phi)/(1 - sin phi), - (eq 19)."""
+        sp = math.sin(math.radians(self.phi_deg))
+        return (1.0 + sp) / (1.0 - sp)
+
+    def mc_cohesion(self) -> float | None:
+        """Cohesion c = f_c (1 - sin phi)/(2 cos phi), Pa, from f_c = 2 c cos phi/(1 - sin phi)."""
+        if self.f_c is None:
+            return None
+        p = math.radians(self.phi_deg)
+        return self.f_c * (1.0 - math.sin(p)) / (2.0 * math.cos(p))
 
     @property
     def lame(self) -> tuple[float, float]:
@@ -82,6 +139,7 @@ class Material:
         """Plain dict with the derived G_f, for result files."""
         d = dataclasses.asdict(self)
         d["G_f"] = self.G_f
+        d["G_c"] = self.G_c if self.f_c is not None else None
         return d
 
 
@@ -138,14 +196,20 @@ class MaterialSet:
         return {"ceramic": self.ceramic.to_dict(), "polymer": self.polymer.to_dict()}
 
 
-_FIELDS = {"E", "nu", "rho", "K_IC", "f_t", "G_f"}
+_FIELDS = {"E", "nu", "rho", "K_IC", "f_t", "G_f", "f_c", "phi_deg", "G_c"}
+#: command-line material options and their units (also the TOML keys)
+_CLI_FIELDS = (("E", "Pa"), ("nu", "-"), ("rho", "kg/m^3"), ("K_IC", "Pa m^0.5"), ("f_t", "Pa"),
+               ("G_f", "N/m"), ("f_c", "Pa"), ("phi_deg", "deg"), ("G_c", "N/m"))
+_RENAME = {"G_f": "G_f_given", "G_c": "G_c_given"}
 
 
 def _phase_from_dict(base: Material, d: dict, where: str) -> Material:
     unknown = set(d) - _FIELDS
     if unknown:
         raise InputError(f"{where} keys", sorted(unknown), f"a subset of {sorted(_FIELDS)}")
-    kw = {("G_f_given" if k == "G_f" else k): (None if v in ("none", "None") else v) for k, v in d.items()}
+    kw = {_RENAME.get(k, k): (None if v in ("none", "None") else v) for k, v in d.items()}
+    if kw.get("phi_deg", 0.0) is None:
+        raise InputError(f"{where} phi_deg", None, "an angle in (0, 90) deg")
     return base.replace(**kw)
 
 
@@ -181,14 +245,13 @@ def add_material_arguments(parser) -> None:
     g = parser.add_argument_group("materials (SI; defaults: paper Table 1)")
     g.add_argument("--materials", metavar="TOML", help="materials file with [ceramic]/[polymer] tables")
     for phase in ("ceramic", "polymer"):
-        for f, unit in (("E", "Pa"), ("nu", "-"), ("rho", "kg/m^3"), ("K_IC", "Pa m^0.5"),
-                        ("f_t", "Pa"), ("G_f", "N/m")):
+        for f, unit in _CLI_FIELDS:
             g.add_argument(f"--{phase}-{f}", type=float, default=None, metavar=unit,
                            dest=f"{phase}_{f}")
 
 
 def materials_from_args(args) -> MaterialSet:
     """Build the MaterialSet from parsed add_material_arguments options."""
-    ov = {ph: {f: getattr(args, f"{ph}_{f}", None) for f in ("E", "nu", "rho", "K_IC", "f_t", "G_f")}
+    ov = {ph: {f: getattr(args, f"{ph}_{f}", None) for f, _ in _CLI_FIELDS}
           for ph in ("ceramic", "polymer")}
     return load_materials(getattr(args, "materials", None), ov)

@@ -166,3 +166,157 @@ def test_from_materials_polymer_elastic_and_inputs():
         law(law="bilinear")
     st = m.state.take([2, 0])
     assert st.kappa.shape == (2,) and st.omega[0] == m.state.omega[2]
+
+
+# ------------------------------------------------------------------ compressive (Mohr-Coulomb) law
+FC, GC = 10 * FT, 100 * GF          # the paper's f_c ~ 10 f_t; G_c = 100 G_f (materials default)
+EB = (M * M - LAM * LAM) / M        # E / (1 - nu^2)
+
+
+def claw(n=1, h=1e-4, phi=30.0, fc=FC, gc=GC, **kw):
+    """Ceramic-like law with the compressive law on."""
+    return RotatingCrack(np.full(n, LAM), np.full(n, MU), np.full(n, FT), np.full(n, GF), np.full(n, h),
+                         f_c=fc, phi_deg=phi, G_c=gc, **kw)
+
+
+def mixed_path(m, e11_end, r, nstep=3000):
+    """Drive eps11 0 -> e11_end with eps12 = 0 and eps22 solved per cell so that sigma22 = r sigma11.
+
+    r: (n,) stress ratios; Newton with a finite-difference slope on the frozen state before each
+    update (vectorised over cells). Returns the stress history (nstep, n, 3).
+    """
+    n = len(r)
+    e22 = np.zeros(n)
+    out = []
+
+    def strain(e11, x):
+        return np.column_stack([np.full(n, e11), x, np.zeros(n)])
+
+    def solve(e11, x):
+        for _ in range(8):
+            s0 = m.stress(strain(e11, x), update=False)
+            d = 1e-9 + 1e-6 * abs(e11)
+            s1 = m.stress(strain(e11, x + d), update=False)
+            g0, k = s0[:, 1] - r * s0[:, 0], ((s1[:, 1] - r * s1[:, 0]) - (s0[:, 1] - r * s0[:, 0])) / d
+            x = x - np.divide(g0, k, out=np.zeros(n), where=k != 0)
+        return x
+
+    for e11 in np.linspace(0.0, e11_end, nstep):
+        e22 = solve(e11, e22)
+        m.stress(strain(e11, e22))                  # advance the state
+        e22 = solve(e11, e22)                       # re-balance on the new state
+        out.append(m.stress(strain(e11, e22), update=False).copy())
+    return np.array(out)
+
+
+def test_compressive_off_by_default_identical():
+    """No f_c: identical to the law without the option; f_c given but not reached: identical too."""
+    rng = np.random.default_rng(1)
+    a, b = law(n=20), claw(n=20, fc=np.inf)
+    c = claw(n=20, fc=1e13, gc=1e15)                     # on, never reached
+    assert not a.compressive and not b.compressive and c.compressive
+    eps = np.zeros((20, 3))
+    for _ in range(400):
+        eps += rng.normal(0, 3e-5, (20, 3)) + 2e-6
+        sa = a.stress(eps.copy())
+        np.testing.assert_array_equal(sa, b.stress(eps.copy()))
+        np.testing.assert_array_equal(sa, c.stress(eps.copy()))
+    assert a.state.omega.max() > 0
+    np.testing.assert_array_equal(a.energy_density(eps), c.energy_density(eps))
+    np.testing.assert_array_equal(a.dissipation_density(), c.dissipation_density())
+    assert "compressive" not in a.info() and c.info()["compressive"]["n_crushed"] == 0
+    m = from_materials({1: ceramic(), 2: polymer()}, np.array([1, 2]), np.full(2, 1e-8))
+    assert not m.compressive
+    eps = np.array([[-5e-2, -1e-2, 3e-3]] * 2)
+    np.testing.assert_allclose(m.stress(eps.copy()), m.effective(eps))                    # elastic
+
+
+def test_uniaxial_compression_peaks_at_fc():
+    """Uniaxial in-plane compression (sigma22 = 0): peak |sigma11| = f_c; then crushed to zero stress."""
+    for lawname in ("linear", "exponential"):
+        m = claw(h=2e-4, law=lawname)
+        sig = mixed_path(m, -4 * FC / EB, np.zeros(1), nstep=1500)
+        held = np.abs(sig[:, 0, 1]) < 1e-3 * FC              # rows where the helper's Newton held sigma22 = 0
+        assert held[: int(0.26 * held.size)].all()            # through the peak (eps11 = -f_c/Eb at 25 %)
+        assert -sig[held, 0, 0].min() == pytest.approx(FC, rel=2e-3)
+        if lawname == "linear":
+            assert np.abs(sig[:, 0, 1]).max() < 1e-6 * FC       # sigma22 = 0 held
+            assert m.crushed()[0] and abs(sig[-1, 0, 0]) < 1e-3 * FC
+            assert m.state.omega_c[0] == 1.0
+
+
+def test_confinement_raises_strength_as_mohr_coulomb():
+    """Proportional lateral stress sigma22 = r sigma11: peak sigma11 = -f_c / (1 - k min(r, nu (1 + r)))."""
+    phi = 20.0
+    k = (1 + np.sin(np.radians(phi))) / (1 - np.sin(np.radians(phi)))
+    r = np.array([0.0, 0.1, 0.2, 0.3])        # 0.3: the out-of-plane sigma33 = nu (1 + r) sigma11 governs
+    m = claw(n=4, h=2e-4, phi=phi)
+    pred = FC / (1 - k * np.minimum(r, NU * (1 + r)))
+    sig = mixed_path(m, -1.5 * pred.max() / EB * 1.6, r, nstep=1500)
+    peak = -sig[:, :, 0].min(axis=0)
+    np.testing.assert_allclose(peak, pred, rtol=5e-3)
+    assert np.all(np.diff(peak) > 0) and peak[1] / peak[0] > 1.2       # confinement raises the strength
+    assert np.all(m.state.omega_c > 0.99)
+
+
+def test_compressive_energy_consistent():
+    """work = psi + D on strain paths through crushing, with rotation, unloading and tension."""
+    h = 2e-4
+    m = claw(n=3, h=h)
+    ec0 = FC / EB
+    t = np.linspace(0, 1, 10001)
+    path = np.zeros((t.size, 3, 3))
+    for c, (amp, lat, w, ph) in enumerate([(1.6, -LAM / M, 0.5, 0.2), (2.5, -0.1, 1.0, -0.4), (1.3, -0.6, 2.0, 1.0)]):
+        e_main = -ec0 * amp * np.sin(np.pi * t) ** 2                       # compress, then unload
+        e_lat = lat * e_main + 4 * FT / M * np.sin(2 * np.pi * t) ** 2 * (t > 0.5)   # then tension
+        for kk in range(t.size):
+            path[kk, c] = rot((e_lat[kk], e_main[kk]), ph + w * t[kk])
+    _, work = run_path(m, path)
+    psi, D = m.energy_density(path[-1]), m.dissipation_density()
+    assert np.all(m.state.omega_c > 0) and np.all(D > 0) and m.state.omega.max() > 0
+    np.testing.assert_allclose(work, psi + D, rtol=2e-3)
+    assert psi.min() >= 0
+
+
+def test_compressive_crack_band_objective():
+    """Reference path (eps = e [1, -lambda/M, 0], e < 0): D_c h = G_c on three band widths; snap-back keeps G_c."""
+    hs = np.array([5e-5, 1.5e-4, 4e-4])
+    m = claw(n=3, h=hs)
+    h_max = 2 * GC * EB ** 2 / (m.Q[0] * FC ** 2)
+    assert hs.max() < h_max / 1.05 and m.n_snapback_c == 0
+    e = np.linspace(0, -1.05 * m.ecf.max(), 20001)
+    path = np.zeros((e.size, 3, 3))
+    path[:, :, 0] = e[:, None]
+    path[:, :, 1] = -LAM / M * e[:, None]
+    sig, work = run_path(m, path)
+    np.testing.assert_allclose(m.dissipation_density() * hs, GC, rtol=2e-3)
+    np.testing.assert_allclose(-sig[:, :, 0].min(axis=0) >= 0.999 * FC, True)
+    assert np.all(m.crushed()) and np.all(m.state.omega == 0)          # no tensile damage on this path
+    np.testing.assert_allclose(work, m.energy_density(path[-1]) + m.dissipation_density(), rtol=2e-3)
+    with pytest.warns(UserWarning, match="compression"):
+        s = claw(h=3 * h_max)
+    assert s.n_snapback_c == 1 and s.f_c[0] < FC and s.ecf[0] > s.ec0[0]
+    e = np.linspace(0, -1.01 * s.ecf[0], 5001)
+    p1 = np.zeros((e.size, 1, 3))
+    p1[:, 0, 0], p1[:, 0, 1] = e, -LAM / M * e
+    run_path(s, p1)
+    assert s.dissipation_density()[0] * 3 * h_max == pytest.approx(GC, rel=2e-3)
+
+
+def test_compressive_inputs_and_transfer():
+    with pytest.raises(InputError, match="phi_deg"):
+        claw(phi=90.0)
+    with pytest.raises(InputError, match="G_c"):
+        claw(gc=0.0)
+    with pytest.raises(InputError, match="f_c"):
+        claw(fc=-1.0)
+    m = from_materials({1: ceramic(f_c=FC, phi_deg=25.0), 2: polymer()}, np.array([1, 2, 1]), np.full(3, 1e-8))
+    assert list(m.comp) == [True, False, True] and m.G_c[0] == pytest.approx(100 * ceramic().G_f)
+    m.stress(np.array([[-3 * FC / EB, 0.0, 0.0]] * 3))
+    assert m.state.omega_c[0] > 0 and m.state.omega_c[1] == 0 and m.damaged_count() == 2
+    st = m.state.take([2, 0])
+    assert st.omega_c[0] == m.state.omega_c[2]
+    old = type(st)(*(getattr(st, k) for k in ("kappa", "omega", "angle", "angle0", "d2")))   # 5-field form
+    assert np.all(old.omega_c == 0) and old.dc.shape == (2,)
+    m.reorder([2, 0, 1])
+    assert list(m.comp) == [True, True, False] and m.damaged_count() == 2

@@ -40,3 +40,36 @@ def test_snapback_size_matches_numerics_note():
     assert 3.5e-4 < c.snapback_size() < 3.9e-4
     assert math.isclose(c.wave_speed, math.sqrt((c.lame[0] + 2 * c.lame[1]) / c.rho))
     assert np.allclose(c.C_plane_strain(), c.C_plane_strain().T)
+
+
+def test_compressive_fields_validated_and_cli(tmp_path):
+    import argparse
+
+    from rvehom.materials import GC_RATIO_DEFAULT, add_material_arguments, materials_from_args
+    c = ceramic()
+    assert c.f_c is None and not c.compressive and c.to_dict()["G_c"] is None
+    c = ceramic(f_c=2.5e9)
+    assert c.compressive and c.phi_deg == 30.0 and c.G_c == pytest.approx(GC_RATIO_DEFAULT * c.G_f)
+    assert c.mc_k == pytest.approx(3.0)
+    p = math.radians(30.0)
+    assert 2 * c.mc_cohesion() * math.cos(p) / (1 - math.sin(p)) == pytest.approx(2.5e9)
+    with pytest.raises(InputError, match=r"ceramic.f_c"):
+        ceramic(f_c=-1.0)
+    with pytest.raises(InputError, match=r"ceramic.f_c"):
+        ceramic(f_c=1e8)                                    # below f_t = 250 MPa
+    with pytest.raises(InputError, match=r"ceramic.phi_deg"):
+        ceramic(f_c=2.5e9, phi_deg=95.0)
+    with pytest.raises(InputError, match=r"ceramic.G_c"):
+        ceramic(f_c=2.5e9, G_c_given=0.0)
+    with pytest.raises(InputError, match=r"G_c"):
+        polymer(f_c=1e9, K_IC=None)                         # no G_f to scale from
+    f = tmp_path / "m.toml"
+    f.write_text("[ceramic]\nf_c = 2.5e9\nphi_deg = 35.0\nG_c = 5000.0\n")
+    ms = load_materials(f)
+    assert (ms.ceramic.f_c, ms.ceramic.phi_deg, ms.ceramic.G_c) == (2.5e9, 35.0, 5000.0)
+    ap = argparse.ArgumentParser()
+    add_material_arguments(ap)
+    args = ap.parse_args(["--ceramic-f_c", "2e9", "--ceramic-phi_deg", "25", "--ceramic-G_c", "3000"])
+    ms = materials_from_args(args)
+    assert (ms.ceramic.f_c, ms.ceramic.phi_deg, ms.ceramic.G_c) == (2e9, 25.0, 3000.0)
+    assert materials_from_args(ap.parse_args([])).ceramic.f_c is None
