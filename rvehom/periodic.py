@@ -167,7 +167,11 @@ class PeriodicMap:
         return np.rint(vec.array).astype(np.int64)  # exact below 2^53
 
     def _build_P(self, n_owned: int, n_global: int, red_owned: np.ndarray) -> PETSc.Mat:
-        """MPI AIJ prolongation, one unit entry per owned full row, global column indices."""
+        """MPI AIJ prolongation, one unit entry per owned full row, global column indices.
+
+        Also used by rvehom.fracture.class_periodic_map (pairing by node class after crack
+        insertion): keep its signature and the attribute names set in __init__ stable.
+        """
         bs = self.bs
         cols = (bs * red_owned[:, None] + np.arange(bs)[None, :]).ravel().astype(PETSc.IntType)
         indptr = np.arange(len(cols) + 1, dtype=PETSc.IntType)
