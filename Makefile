@@ -6,7 +6,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.rvehom-installed
 OUT    ?= out/demo
 
-.PHONY: demo test venv bench meshes clean
+.PHONY: demo test venv bench bench-extras meshes table2 yield-surface clean
 
 demo: $(STAMP)
 	$(VENV)/bin/rvehom demo --out $(OUT)
@@ -25,8 +25,20 @@ $(STAMP): pyproject.toml
 meshes: $(STAMP)
 	$(VENV)/bin/python workflows/make_meshes.py
 
+# the studies (minutes each); peers need the optional extras: make bench-extras
 bench: $(STAMP)
 	PATH=$(CURDIR)/$(VENV)/bin:$$PATH $(PY) bench/elastic_convergence.py
+	PATH=$(CURDIR)/$(VENV)/bin:$$PATH $(PY) bench/explicit_speed.py --write-results
+	PATH=$(CURDIR)/$(VENV)/bin:$$PATH $(PY) bench/fracture_cost.py
+
+bench-extras: $(STAMP)
+	$(PY) -m pip install -q -e '.[bench]'
+
+table2: $(STAMP)
+	PATH=$(CURDIR)/$(VENV)/bin:$$PATH $(PY) workflows/table2.py
+
+yield-surface: $(STAMP)
+	PATH=$(CURDIR)/$(VENV)/bin:$$PATH $(VENV)/bin/mpirun -n 2 $(PY) workflows/yield_surface.py --mesh meshes/rectangular_95.msh --rates 10 100 1000 -o out/yield_surface
 
 clean:
 	rm -rf out .pytest_cache
