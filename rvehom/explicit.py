@@ -911,17 +911,28 @@ class ExplicitRVE:
         g_nodes = imap.local_to_global(np.arange(self.n_nodes_owned, dtype=np.int32)).astype(np.int64)
         u_old = self.full_displacement()[own] - self._affine(self.macro_strain())[own]
         v_old = self.full_velocity()[own] - self._aff_rate[own]
+        ext = self._v_ext                                   # previous half-step velocity (energy() uses both)
+        ext[: self.n_own] = self._v_prev
+        if self._par:
+            self._v_vec.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        vp_old = self._full_from_red(ext)[own]
         gn = np.concatenate(comm.allgather(g_nodes))
         U = np.zeros((imap.size_global, 2))
         Vv = np.zeros((imap.size_global, 2))
         U[gn] = np.concatenate(comm.allgather(u_old))
         Vv[gn] = np.concatenate(comm.allgather(v_old))
+        Vp = np.zeros((imap.size_global, 2))
+        Vp[gn] = np.concatenate(comm.allgather(vp_old))
         cg = np.concatenate(comm.allgather(self.cell_global))
         old_state = self.damage.state.as_dict()
         old_par = {k: getattr(self.damage, k) for k in ("f_t_nominal",)}
         ncg = self.mesh.topology.index_map(self.mesh.topology.dim).size_global
         S_all = {}
-        for k, v in {**old_state, **old_par}.items():
+        # the cell strain/stress of the last step (state t_n) travel with their cells, so a row or
+        # energy() taken right after a rebuild (before the next step) is not zero
+        cellwise = {**old_state, **old_par, **{f"eps{c}": self.eps[c] for c in range(3)},
+                    **{f"sig{c}": self.sig[c] for c in range(3)}}
+        for k, v in cellwise.items():
             a = np.zeros(ncg)
             a[cg] = np.concatenate(comm.allgather(np.asarray(v, float)))
             S_all[k] = a
@@ -937,6 +948,9 @@ class ExplicitRVE:
         self.damage = self._make_damage(h=h_all[cp_rows], warn=False)
         self.damage.set_strength(S_all["f_t_nominal"][cp_rows], warn=False)
         self.damage.set_state(dmg.DamageState(*(S_all[k][cp_rows].copy() for k in ("kappa", "omega", "angle", "angle0", "d2"))))
+        for c in range(3):
+            self.eps[c] = S_all[f"eps{c}"][cp_rows]
+            self.sig[c] = S_all[f"sig{c}"][cp_rows]
         npar = np.asarray(remesh.node_parent, np.int64)
         u_new, v_new = U[npar], Vv[npar]                  # fluctuation at new local nodes
         # injection onto the reduced dofs (owned): any node of a reduced dof carries its value
@@ -946,7 +960,8 @@ class ExplicitRVE:
         self._scatter_u()
         self.v_r = np.zeros(self.n_own)
         self.v_r[self.dof_local[ok]] = v_new.ravel()[ok]
-        self._v_prev = self.v_r.copy()
+        self._v_prev = np.zeros(self.n_own)
+        self._v_prev[self.dof_local[ok]] = Vp[npar].ravel()[ok]
         self.u_r = self._u_arr
         self._setup_access()
         self._set_dt(keep=True)

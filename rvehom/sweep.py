@@ -322,12 +322,11 @@ def load_case_mesh(spec: MeshSpec, comm):
 
 
 def run_case(case: Case, scene: Scene, out_dir, comm) -> dict:
-    """Run one strength case on comm; write its curve CSV; return the result dict (status 'ok')."""
-    import warnings
-
+    """Run one strength case on comm (rvehom.commands.strength.run_strength, the same code as
+    `rvehom strength`); write its curve CSV; return the result dict (status 'ok')."""
     from . import provenance
-    from .averaging import CSV_COLUMNS, CurveWriter, find_peak, loading_measure, max_energy_error
-    from .explicit import ExplicitOptions, ExplicitRVE
+    from .commands.strength import run_strength
+    from .explicit import ExplicitOptions
     from .loading import StrainPath
     from .materials import load_materials
 
@@ -336,54 +335,28 @@ def run_case(case: Case, scene: Scene, out_dir, comm) -> dict:
     materials = load_materials(None, scene.materials)
     opts = ExplicitOptions(bc=scene.bc, **scene.explicit)
     rve = load_case_mesh(case.mesh, comm)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        model = ExplicitRVE(rve, materials, path, opts)
-    hook = None
+    frac = None
     if scene.fracture.get("enabled", False):
-        from .fracture import make_fracture_hook
-        hook = make_fracture_hook(_fracture_namespace(scene), model, rve, materials)
-        model.add_row_field("opened_facets", lambda m: hook.n_opened)
-    columns = CSV_COLUMNS + (("contact", "opened_facets") if hook is not None else ())
+        frac = _fracture_namespace(scene)
+        frac.picture = None
     csv_final = result_path(out_dir, case).with_suffix(".csv")
     csv_part = csv_final.with_name(csv_final.name + ".part")
-    writer = CurveWriter(csv_part, comm, columns=columns)
-    stop = None
-    if scene.stop_drop is not None:
-        def stop(m, row):
-            s = loading_measure(m.rows, path.direction)
-            return s.max() > 0 and s[-1] < (1.0 - scene.stop_drop) * s.max()
-    try:
-        hist = model.run(case.t_end, writer=writer, n_output=scene.n_output, progress=False, stop=stop)
-    finally:
-        writer.close()
-    peak = find_peak(hist.rows, path.direction)
-    result = {
-        "status": "ok", "case": case.id, "case_hash": case.hash, "index": case.index,
-        "mesh_label": case.mesh.label, "theta_deg": case.theta_deg, "rate": case.rate, "bc": scene.bc,
-        "peak": {k: peak[k] for k in ("sig11", "sig22", "sig12", "eps11", "eps22", "eps12", "t")},
-        "peak_index": peak["index"], "rows": len(hist.rows), "post_peak_drop": peak["post_peak_drop"],
-        "direction": list(path.direction), "dt": model.dt, "dt_crit": model.dt_crit, "steps": model.nstep,
-        "t_end": hist.rows[-1]["t"], "t_end_requested": case.t_end,
-        "energy_balance_error": max_energy_error(hist.rows, until_t=peak["t"]),
-        "energy_balance_error_max": max_energy_error(hist.rows),
-        "damaged_cells": hist.rows[-1]["damaged_cells"], "dissipated_end": hist.rows[-1]["dissipated"],
+    sr = run_strength(rve, materials, path, opts, case.t_end, csv_part, n_output=scene.n_output,
+                      stop_drop=scene.stop_drop, fracture_args=frac, progress=False)
+    result = {"status": "ok", "case": case.id, "case_hash": case.hash, "index": case.index,
+              "mesh_label": case.mesh.label, **sr.result}
+    result.update({
+        "t_end_requested": case.t_end,
         "cell_lengths": list(rve.lengths), "vf": getattr(rve, "report", {}).get("vf"),
-        "model": model.info(), "warnings": [str(w.message) for w in caught],
-        "timings": {**hist.timings, "total_s": time.perf_counter() - t0},
-        "csv": csv_final.name, "columns": list(columns),
+        "timings": {**sr.result["timings"], "total_s": time.perf_counter() - t0},
+        "csv": csv_final.name,
         "inputs": provenance.provenance({
             "scene": scene.path, "scene_sha256": scene.sha256, "materials": materials.to_dict(),
             "mesh": getattr(rve, "path", None), "mesh_sha256": getattr(rve, "sha256", None),
             "mesh_spec": asdict(case.mesh), "strain_path": path.to_dict(), "options": opts.to_dict(),
             "t_end": case.t_end, "n_output": scene.n_output, "stop_drop": scene.stop_drop,
             "fracture": scene.fracture}, ranks=comm.size),
-    }
-    if hook is not None:
-        from .fracture import finish_fracture
-        ns = _fracture_namespace(scene)
-        ns.picture = None
-        finish_fracture(hook, model, ns, result)
+    })
     if comm.rank == 0:
         os.replace(csv_part, csv_final)
     return result

@@ -357,3 +357,29 @@ def test_two_insertion_events_independent_energy_balance():
     # the dissipated contact energy never drops across an event (counters carried over)
     diss = np.array([r["contact_diss"] for r in hist.rows])
     assert diss[-1] > 0 and np.all(np.diff(diss) >= -1e-12 * diss[-1])
+
+
+def test_row_right_after_rebuild_equals_row_before():
+    """A row taken right after an insertion event (before the next step) shows the same stress,
+    strain and energies as just before it: the cell strain/stress travel with the cells."""
+    mod = _explicit_run()
+    seen = []
+
+    def setup(model, hook):
+        fn, ev = model._callbacks[0]
+
+        def wrapped(m):
+            before = m.row()
+            res = fn(m)
+            if res is not None:
+                m.rebuild(res)
+                seen.append((before, m.row()))
+            return None
+        model._callbacks[0] = (wrapped, ev)
+
+    mod.explicit_run(t_end=1.25e-4, setup=setup)
+    assert seen
+    for before, after in seen:
+        for k in ("sig11", "sig22", "sig12", "eps22", "elastic", "kinetic", "dissipated", "external"):
+            assert after[k] == pytest.approx(before[k], rel=1e-9, abs=1e-12 * abs(before["external"])), k
+        assert after["sig22"] != 0.0

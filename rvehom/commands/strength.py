@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from dataclasses import dataclass
 
 from ..errors import InputError, check_range
 
@@ -112,14 +113,90 @@ def _load_checkpoint(path: Path, model, key: str) -> bool:
     return True
 
 
+@dataclass
+class StrengthRun:
+    """What `run_strength` returns: the model, its history and peak, the fracture hook (or None),
+    the CSV columns and the result fields shared by `rvehom strength` and `rvehom sweep`."""
+
+    model: object
+    hist: object
+    peak: dict
+    hook: object
+    columns: tuple
+    result: dict
+    warnings: list
+
+
+def run_strength(rve, materials, path, options, t_end: float, csv, *, n_output: int = 200,
+                 stop_drop: float | None = None, fracture_args=None, progress: bool = False,
+                 setup=None) -> StrengthRun:
+    """One strength pass on rve's communicator (any, e.g. a sweep's sub-communicator).
+
+    rve: RVEMesh on that communicator; materials: MaterialSet; path: loading.StrainPath;
+    options: explicit.ExplicitOptions; t_end (s); csv: curve file (written row by row);
+    stop_drop: end once the loading stress fell by this fraction of its peak;
+    fracture_args: argparse-like namespace of the fracture options (`fracture=True` turns the
+    module on; `picture` also works without it), None: off; setup(model, hook, writer, warnings)
+    is called before the run (checkpoint/resume, printing the set-up warnings). Warnings of the model set-up are captured
+    and returned (not printed). Collective over rve.mesh.comm."""
+    import warnings as _warnings
+
+    from ..averaging import CSV_COLUMNS, CurveWriter, find_peak, loading_measure, max_energy_error
+    from ..explicit import ExplicitRVE
+
+    comm = rve.mesh.comm
+    t0 = time.perf_counter()
+    with _warnings.catch_warnings(record=True) as caught:
+        _warnings.simplefilter("always")
+        model = ExplicitRVE(rve, materials, path, options)
+    hook = None
+    if fracture_args is not None and getattr(fracture_args, "fracture", False):
+        from ..fracture import make_fracture_hook
+        hook = make_fracture_hook(fracture_args, model, rve, materials)
+        model.add_row_field("opened_facets", lambda m: hook.n_opened)
+    columns = CSV_COLUMNS + (("contact", "opened_facets") if hook is not None else ())
+    writer = CurveWriter(csv, comm, columns=columns)
+    stop = None
+    if stop_drop is not None:
+        def stop(m, row):
+            s = loading_measure(m.rows, path.direction)
+            return s.max() > 0 and s[-1] < (1.0 - stop_drop) * s.max()
+    try:
+        if setup is not None:
+            setup(model, hook, writer, [str(w.message) for w in caught])
+        hist = model.run(t_end, writer=writer, n_output=n_output, progress=progress, stop=stop)
+    finally:
+        writer.close()
+    peak = find_peak(hist.rows, path.direction)
+    result = {
+        "peak": {k: peak[k] for k in ("sig11", "sig22", "sig12", "eps11", "eps22", "eps12", "t")},
+        "peak_index": peak["index"], "theta_deg": path.theta_deg, "rate": path.rate, "bc": options.bc,
+        "direction": list(path.direction),
+        "dt": model.dt, "dt_crit": model.dt_crit, "dt_crit_element_bound": model.dt_crit_element,
+        "steps": model.nstep, "rows": len(hist.rows), "t_end": hist.rows[-1]["t"],
+        "energy_balance_error": max_energy_error(hist.rows, until_t=peak["t"]),
+        "energy_balance_error_max": max_energy_error(hist.rows),
+        "energy_residual_over_work_at_peak": hist.rows[peak["index"]].get("energy_error_work"),
+        "post_peak_drop": peak["post_peak_drop"], "peak_at_end": peak["at_end"],
+        "damaged_cells": hist.rows[-1]["damaged_cells"], "dissipated_end": hist.rows[-1]["dissipated"],
+        "model": model.info(), "warnings": [str(w.message) for w in caught],
+        "timings": {**hist.timings, "run_s": time.perf_counter() - t0},
+        "columns": list(columns),
+    }
+    if hook is not None or getattr(fracture_args, "picture", None):
+        from ..fracture import finish_fracture
+        finish_fracture(hook, model, fracture_args, result)
+    return StrengthRun(model, hist, peak, hook, columns, result, list(caught))
+
+
 def run(args) -> int:
     """Run the strength pass; write CSV (progressively), JSON and optionally PNG."""
     import dolfinx_solver  # noqa: F401
     from mpi4py import MPI
 
     from .. import provenance
-    from ..averaging import CSV_COLUMNS, CurveWriter, find_peak, max_energy_error, plot_curve
-    from ..explicit import ExplicitOptions, ExplicitRVE
+    from ..averaging import plot_curve
+    from ..explicit import ExplicitOptions
     from ..loading import StrainPath
     from ..materials import materials_from_args
 
@@ -140,73 +217,41 @@ def run(args) -> int:
     check_range("--t-end", t_end, 0.0, None, lo_open=True)
     rve = _load_rve(args, comm)
     t_mesh = time.perf_counter() - t_start
-    import warnings
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        model = ExplicitRVE(rve, materials, path, opts)
-    if comm.rank == 0:
-        for w in caught:
-            print(f"rvehom strength: warning: {w.message}", file=sys.stderr)
-
-    hook = None
-    if getattr(args, "fracture", False):
-        from ..fracture import make_fracture_hook
-        hook = make_fracture_hook(args, model, rve, materials)
-        model.add_row_field("opened_facets", lambda m: hook.n_opened)
-    columns = CSV_COLUMNS + (("contact", "opened_facets") if hook is not None else ())
-
     key = f"{getattr(rve, 'sha256', None)}|{opts.to_dict()}|{path.to_dict()}|{comm.size}"
     ck = _ckpt_path(args.checkpoint, comm) if args.checkpoint else None
     resumed = False
-    if ck is not None and args.resume:
-        if hook is not None:
-            raise InputError("--resume", True, "a run without --fracture", "the cracked topology is not checkpointed")
-        resumed = _load_checkpoint(ck, model, key)
-    writer = CurveWriter(args.csv, comm, columns=columns)
-    for r in model.rows:                       # resumed rows first
-        writer.write(r)
-    if ck is not None and args.checkpoint_every > 0:
-        model.add_callback(lambda m: _save_checkpoint(ck, m, key), every=args.checkpoint_every)
 
-    stop = None
-    if args.stop_drop is not None:
-        from ..averaging import loading_measure
+    def setup(model, hook, writer, warns):
+        nonlocal resumed
+        if comm.rank == 0:
+            for w in warns:
+                print(f"rvehom strength: warning: {w}", file=sys.stderr)
+        if ck is not None and args.resume:
+            if hook is not None:
+                raise InputError("--resume", True, "a run without --fracture", "the cracked topology is not checkpointed")
+            resumed = _load_checkpoint(ck, model, key)
+        for r in model.rows:                   # resumed rows first
+            writer.write(r)
+        if ck is not None and args.checkpoint_every > 0:
+            model.add_callback(lambda m: _save_checkpoint(ck, m, key), every=args.checkpoint_every)
 
-        def stop(m, row):
-            s = loading_measure(m.rows, path.direction)
-            return s.max() > 0 and s[-1] < (1.0 - args.stop_drop) * s.max()
-
-    try:
-        hist = model.run(t_end, writer=writer, n_output=args.n_output,
-                         progress=not args.no_progress and sys.stderr.isatty() or
-                         (not args.no_progress and os.environ.get("RVEHOM_PROGRESS") == "1"), stop=stop)
-    finally:
-        writer.close()
-    peak = find_peak(hist.rows, path.direction)
-    info = model.info()
+    progress = not args.no_progress and sys.stderr.isatty() or \
+        (not args.no_progress and os.environ.get("RVEHOM_PROGRESS") == "1")
+    sr = run_strength(rve, materials, path, opts, t_end, args.csv, n_output=args.n_output,
+                      stop_drop=args.stop_drop, fracture_args=args, progress=progress, setup=setup)
+    model, peak = sr.model, sr.peak
     mesh_inputs = {"mesh": getattr(rve, "path", None), "mesh_sha256": getattr(rve, "sha256", None),
                    "config": args.config, "vf": args.vf, "mesh_report": getattr(rve, "report", {})}
-    result = {
-        "peak": {k: peak[k] for k in ("sig11", "sig22", "sig12", "eps11", "eps22", "eps12", "t")},
-        "theta_deg": args.theta, "rate": args.rate, "bc": args.bc,
-        "dt": model.dt, "dt_crit": model.dt_crit, "dt_crit_element_bound": model.dt_crit_element,
-        "steps": model.nstep, "t_end": hist.rows[-1]["t"],
-        "energy_balance_error": max_energy_error(hist.rows, until_t=peak["t"]),
-        "energy_balance_error_max": max_energy_error(hist.rows),
-        "energy_residual_over_work_at_peak": hist.rows[peak["index"]].get("energy_error_work"),
-        "post_peak_drop": peak["post_peak_drop"], "peak_at_end": peak["at_end"],
-        "damaged_cells": hist.rows[-1]["damaged_cells"],
-        "model": info, "resumed": resumed,
-        "timings": {**hist.timings, "mesh_s": t_mesh, "total_s": time.perf_counter() - t_start},
-        "csv": str(args.csv), "columns": list(columns),
+    result = dict(sr.result)
+    result.update({
+        "resumed": resumed,
+        "timings": {**sr.result["timings"], "mesh_s": t_mesh, "total_s": time.perf_counter() - t_start},
+        "csv": str(args.csv),
         "inputs": provenance.provenance({
             "materials": materials.to_dict(), **mesh_inputs, "strain_path": path.to_dict(),
             "options": opts.to_dict(), "t_end": t_end, "n_output": args.n_output,
             "stop_drop": args.stop_drop}, ranks=comm.size),
-    }
-    if hook is not None or getattr(args, "picture", None):
-        from ..fracture import finish_fracture
-        finish_fracture(hook, model, args, result)
+    })
     if comm.rank == 0:
         provenance.write_json(args.json, result)
         if args.png:
