@@ -290,6 +290,8 @@ class RotatingCrack:
     def compressive_info(self) -> dict:
         """Summary of the compressive (Mohr-Coulomb) law on this rank's cells (SI)."""
         c = self.comp
+        if not np.any(c):
+            return {"n_cells": 0, "n_snapback_c": 0, "n_crushed": 0}
         return {
             "n_cells": int(c.sum()), "n_snapback_c": self.n_snapback_c,
             "f_c_Pa": [float(np.min(self.f_c_nominal[c])), float(np.max(self.f_c_nominal[c]))],

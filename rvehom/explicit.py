@@ -31,6 +31,7 @@ step so that external = kinetic + elastic + dissipated + damping + contact.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -875,7 +876,25 @@ class ExplicitRVE:
             d[k] = self.comm.allreduce(np.inf if v is None else v, op=op)
             d[k] = None if not math.isfinite(d[k]) else d[k]
         d["n_brittle_cells"] = self.comm.allreduce(d["n_brittle_cells"])
+        if self.comm.allreduce(bool(self.damage.compressive), op=MPI.LOR):   # same branch on every rank
+            d["compressive"] = self._reduce_compressive(d.get("compressive"))
         return d
+
+    def _reduce_compressive(self, c: dict | None) -> dict:
+        """The compressive-law summary over all ranks (a rank may hold no brittle cell)."""
+        c = c or {}
+        out = {}
+        for k in ("n_cells", "n_snapback_c", "n_crushed"):
+            out[k] = int(self.comm.allreduce(int(c.get(k, 0))))
+        for k in ("f_c_eff_min_Pa", "h_max_c_min_m"):
+            v = self.comm.allreduce(c.get(k, math.inf), op=MPI.MIN)
+            out[k] = v if math.isfinite(v) else None
+        for k in ("f_c_Pa", "phi_deg", "G_c_N_per_m"):
+            lo, hi = c.get(k, [math.inf, -math.inf])
+            lo, hi = self.comm.allreduce(lo, op=MPI.MIN), self.comm.allreduce(hi, op=MPI.MAX)
+            out[k] = [lo, hi] if math.isfinite(lo) else None
+        out["out_of_plane"] = c.get("out_of_plane", "sigma33 = nu (s11 + s22) of the effective stress")
+        return out
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
@@ -897,7 +916,8 @@ class ExplicitRVE:
         self.t, self.nstep, self.dt = float(d["t"]), int(d["nstep"]), float(d["dt"])
         self._dt_prev = None if float(d["dt_prev"]) < 0 else float(d["dt_prev"])
         self._W_int, self._P_prev, self._Dd, self._Wc = (float(d[k]) for k in ("W_int", "P_prev", "Dd", "Wc"))
-        st = dmg.DamageState(*(np.asarray(d[f"damage_{k}"]).copy() for k in ("kappa", "omega", "angle", "angle0", "d2")))
+        fields = [f.name for f in dataclasses.fields(dmg.DamageState)]
+        st = dmg.DamageState(**{k: np.asarray(d[f"damage_{k}"]).copy() for k in fields if f"damage_{k}" in d})
         self.damage.set_state(st)
 
     # ------------------------------------------------------------------ remesh (fracture)
@@ -947,7 +967,8 @@ class ExplicitRVE:
         cp_rows = cp[self.cells]
         self.damage = self._make_damage(h=h_all[cp_rows], warn=False)
         self.damage.set_strength(S_all["f_t_nominal"][cp_rows], warn=False)
-        self.damage.set_state(dmg.DamageState(*(S_all[k][cp_rows].copy() for k in ("kappa", "omega", "angle", "angle0", "d2"))))
+        # every history field travels, the compressive ones (kappa_c, omega_c, dc) included
+        self.damage.set_state(dmg.DamageState(**{k: S_all[k][cp_rows].copy() for k in old_state}))
         for c in range(3):
             self.eps[c] = S_all[f"eps{c}"][cp_rows]
             self.sig[c] = S_all[f"sig{c}"][cp_rows]

@@ -243,3 +243,37 @@ def test_strength_command_csv_json_png_and_resume(tmp_path):
     ca, cb = read_curve(tmp_path / "a.csv"), read_curve(tmp_path / "b.csv")
     np.testing.assert_allclose(cb["sig11"][-1], ca["sig11"][-1], rtol=1e-12)
     np.testing.assert_allclose(cb["dissipated"][-1], ca["dissipated"][-1], rtol=1e-12)
+
+
+def test_compressive_history_survives_remesh_and_checkpoint():
+    """With the compressive law on, crushing history travels through a Remesh and a checkpoint."""
+    mat = ceramic(G_f_given=GF_DUCTILE, f_c=3.0e8, phi_deg=30.0, G_c_given=2.0e5)
+    rve = box_rve((6, 6), lengths=(L, L))
+    mats = {1: mat, 2: mat}
+    path = StrainPath(180.0, 1000.0)          # uniaxial compressive strain along x
+    t_end = 8e-6
+
+    def identity(model):
+        imap = model.V.dofmap.index_map
+        nl = imap.size_local + imap.num_ghosts
+        cm = model.mesh.topology.index_map(2)
+        return Remesh(rve, imap.local_to_global(np.arange(nl, dtype=np.int32)),
+                      cm.local_to_global(np.arange(cm.size_local, dtype=np.int32)))
+
+    a = ExplicitRVE(rve, mats, path)
+    a.run(t_end, n_output=20)
+    assert np.any(a.damage.state.kappa_c > 0), "the path must reach the compressive law"
+    b = ExplicitRVE(rve, mats, path)
+    b.add_callback(identity, every=25)
+    b.run(t_end, n_output=20)
+    assert b.timings()["rebuilds"] > 0
+    np.testing.assert_array_equal(b.damage.state.kappa_c, a.damage.state.kappa_c)
+    np.testing.assert_array_equal(b.damage.state.omega_c, a.damage.state.omega_c)
+    np.testing.assert_allclose(b.sig, a.sig, rtol=1e-9, atol=1e-9 * np.abs(a.sig).max())
+    # checkpoint round trip keeps the compressive fields
+    c = ExplicitRVE(rve, mats, path)
+    c.load_state(a.state_dict())
+    np.testing.assert_array_equal(c.damage.state.kappa_c, a.damage.state.kappa_c)
+    np.testing.assert_array_equal(c.damage.state.dc, a.damage.state.dc)
+    info = a.info()
+    assert "compressive" in json.dumps(info, default=str)
