@@ -75,6 +75,12 @@ from .errors import InputError, check_range
 
 LAWS = ("linear", "exponential")
 
+# Elastic fast path of RotatingCrack.stress: the exact major principal stress s1 is only
+# evaluated on cells whose cheap upper bound max(s11, s22) + |s12| >= s1 reaches
+# (1 - BOUND_MARGIN) x their threshold; the margin covers the round-off of both sides
+# (a few ulp of |s11| + |s22| + |s12|) for stresses up to ~1e7 x the threshold.
+BOUND_MARGIN = 1e-8
+
 
 @dataclass
 class DamageState:
@@ -200,6 +206,9 @@ class RotatingCrack:
         """Hot-path caches from the state: stress threshold M max(kappa, e0), damaged cells."""
         st = self.state
         self._thr = self.M * np.maximum(st.kappa, self.e0)
+        self._thr_lo = self._thr * (1.0 - BOUND_MARGIN)          # candidate test of the fast path
+        n = self.M.size
+        self._b1, self._b2, self._bm = np.empty(n), np.empty(n), np.empty(n, bool)   # hot-path buffers
         self._dam = np.flatnonzero(st.omega > 0)
         if getattr(self, "compressive", False) and hasattr(self, "ec0"):
             ci = self._comp_idx
@@ -428,48 +437,53 @@ class RotatingCrack:
         e2p = np.maximum((M * smin - lam * s1) / (M * M - lam * lam), 0.0)
         return c2, sn2, s1p, e2p
 
-    def stress(self, eps: np.ndarray, update: bool = True, out: np.ndarray | None = None) -> np.ndarray:
+    def stress(self, eps: np.ndarray, update: bool = True, out: np.ndarray | None = None,
+               fast: bool = True) -> np.ndarray:
         """Stress (n,3) Pa for strains eps (n,3); update=True advances kappa/omega (irreversible).
 
         Fast path for explicit steps: pass eps and out as transposed views of (3, n)
         component-major buffers so that each column is contiguous. kappa stays 0 until
-        the cell first reaches e0 (initiation).
+        the cell first reaches e0 (initiation). fast=True (default) evaluates the exact
+        principal stress only on the cells whose bound max(s11, s22) + |s12| reaches their
+        threshold (the others stay elastic / on their current damage); fast=False evaluates
+        it on every cell. Both give bit-identical results (tests/test_damage.py).
         """
         st = self.state
         sig = np.empty_like(eps) if out is None else out
         e11, e22, g = eps[:, 0], eps[:, 1], eps[:, 2]
         s11, s22, s12 = sig[:, 0], sig[:, 1], sig[:, 2]
-        np.multiply(self.M, e11, out=s11)
-        s11 += self.lam * e22
+        b1, b2 = self._b1, self._b2
+        if b1.shape[0] != s11.shape[0]:
+            raise InputError("strain", f"{s11.shape[0]} cells", f"{b1.shape[0]} cells (one row per cell)")
+        np.multiply(self.M, e11, out=s11)            # s = C eps, written in place (no temporaries)
+        np.multiply(self.lam, e22, out=b1)
+        s11 += b1
         np.multiply(self.lam, e11, out=s22)
-        s22 += self.M * e22
+        np.multiply(self.M, e22, out=b1)
+        s22 += b1
         np.multiply(self.mu, g, out=s12)
         if update:
-            r = s11 - s22
-            r *= 0.5
-            r *= r
-            r += s12 * s12
-            np.sqrt(r, out=r)
-            s1 = s11 + s22
-            s1 *= 0.5
-            s1 += r
-            grow = s1 > self._thr
-            if grow.any():
-                i = np.flatnonzero(grow)
-                c2, sn2, s1p, e2p = self._sub(sig, i)
-                e = s1p / self.M[i]
-                st.kappa[i] = e
-                self._thr[i] = s1p
-                new = np.maximum(st.omega[i], self.omega_of(e, i))
-                first = st.omega[i] == 0
-                st.d2[i] += 0.5 * self.Mt[i] * e2p ** 2 * (new - st.omega[i])
-                if self.compressive:      # tensile terms are scaled by (1 - d) in a partly crushed cell
-                    Y = s1p * s1p / (2.0 * self.M[i]) + 0.5 * self.Mt[i] * e2p ** 2
-                    st.dc[i] -= st.omega_c[i] * Y * (new - st.omega[i])
-                st.omega[i] = new
-                if first.any():
-                    st.angle0[i[first]] = 0.5 * np.arctan2(sn2[first], c2[first])
-                    self._dam = np.union1d(self._dam, i[first])
+            if fast:
+                np.maximum(s11, s22, out=b1)          # s1 <= max(s11, s22) + |s12|
+                np.abs(s12, out=b2)
+                b1 += b2
+                cand = np.greater_equal(b1, self._thr_lo, out=self._bm)
+                j = np.flatnonzero(cand) if cand.any() else None
+            else:
+                j = np.arange(s11.shape[0])
+            if j is not None and j.size:
+                t11, t22, t12 = s11[j], s22[j], s12[j]
+                r = t11 - t22
+                r *= 0.5
+                r *= r
+                r += t12 * t12
+                np.sqrt(r, out=r)
+                s1 = t11 + t22
+                s1 *= 0.5
+                s1 += r
+                grow = s1 > self._thr[j]
+                if grow.any():
+                    self._grow_tensile(sig, j[grow])
             if self.compressive:
                 self._grow_compressive(eps, sig)
         dam = self._dam
@@ -490,6 +504,25 @@ class RotatingCrack:
             sig[damc, 1] = keep * sig[damc, 1] + p
             sig[damc, 2] *= keep
         return sig
+
+    def _grow_tensile(self, sig, i):
+        """Advance kappa, omega, D2 (and D_c) of the cells i whose s1 exceeds their threshold."""
+        st = self.state
+        c2, sn2, s1p, e2p = self._sub(sig, i)
+        e = s1p / self.M[i]
+        st.kappa[i] = e
+        self._thr[i] = s1p
+        self._thr_lo[i] = s1p * (1.0 - BOUND_MARGIN)
+        new = np.maximum(st.omega[i], self.omega_of(e, i))
+        first = st.omega[i] == 0
+        st.d2[i] += 0.5 * self.Mt[i] * e2p ** 2 * (new - st.omega[i])
+        if self.compressive:      # tensile terms are scaled by (1 - d) in a partly crushed cell
+            Y = s1p * s1p / (2.0 * self.M[i]) + 0.5 * self.Mt[i] * e2p ** 2
+            st.dc[i] -= st.omega_c[i] * Y * (new - st.omega[i])
+        st.omega[i] = new
+        if first.any():
+            st.angle0[i[first]] = 0.5 * np.arctan2(sn2[first], c2[first])
+            self._dam = np.union1d(self._dam, i[first])
 
     def _grow_compressive(self, eps, sig):
         """Advance kappa_c, omega_c and D_c where the Mohr-Coulomb measure of the effective stress sig grows."""

@@ -289,6 +289,10 @@ class ExplicitRVE:
         S = sp.csr_matrix((np.asarray(dat), to_local(ix), np.asarray(ip)), shape=(3 * nc, n_ext))
         perm = (np.arange(nc)[None, :] * 3 + np.arange(3)[:, None]).ravel()   # component-major rows
         self.S = S[perm].tocsr()                          # area * strain (used for forces, B_r^T)
+        # the assembled element blocks store exact zeros (e11 rows on y dofs, e22 rows on x
+        # dofs, and zero gradients of right-angled cells): dropping them changes no sum and
+        # makes the force mat-vec ~2x cheaper (the strain operator below drops them already)
+        self.S.eliminate_zeros()
         self.ST = self.S.T.tocsr()
         inv_a = np.tile(1.0 / self.cell_area, 3)
         self.Se = sp.diags(inv_a) @ self.S                # strain operator (1/area folded in)
@@ -609,7 +613,7 @@ class ExplicitRVE:
         self.damage.stress(e.T, out=self.sig.T)
         self._f_arr.fill(0.0)
         _matvec_add(self.ST, self.sig.ravel(), self._f_arr)  # f = B_r^T sig
-        P = float(np.vdot(self._AEdot, self.sig))
+        P = _dot(self._AEdot, self.sig)
         acc = self._acc
         if acc is not None and acc.n:
             E = self.macro_strain()
@@ -624,7 +628,7 @@ class ExplicitRVE:
                 fint[sl] -= np.asarray(c.force_at(self, u[sl], v[sl]), float).reshape(-1, 2)
             fint *= acc.mask
             np.add.at(self._f_arr, acc.idx, fint)
-            P += float(np.vdot(fint, acc.aff_rate))
+            P += _dot(fint, acc.aff_rate)
             acc.f_int = fint
         if self._forces_old:
             u = self.full_displacement()
@@ -636,7 +640,7 @@ class ExplicitRVE:
             self._f_arr += np.bincount(self.dof_local[ok], weights=fx[ok], minlength=self._f_arr.size)
             own = np.zeros(self.n_nodes_local, bool)
             own[: self.n_nodes_owned] = True
-            P += float(np.dot(fx.reshape(-1, 2)[own].ravel(), self._aff_rate[own].ravel()))
+            P += _dot(fx.reshape(-1, 2)[own].ravel(), self._aff_rate[own].ravel())
             self._fx_red = fx
         self._scatter_f()
         return P
@@ -653,18 +657,18 @@ class ExplicitRVE:
             if self.nstep > 0:              # partial sums, added over ranks in energy(): no allreduce here
                 self._W_int += 0.5 * self._dt_prev * (self._P_prev + Pn)
             self._P_prev = Pn
-            a = self._f_arr[:n_own] * self.inv_m
-            a *= -1.0
+            a = self._nodal_buf(n_own)
+            np.multiply(self._f_arr[:n_own], self.inv_m, out=a)   # -acceleration f_r / m_r
             vm, vp = self.v_r, self._v_prev
             if alpha:
                 c = 0.5 * alpha * dtm
                 np.multiply(vm, (1.0 - c) / (1.0 + c), out=vp)
-                vp += a * (dtm / (1.0 + c))
+                vp -= a * (dtm / (1.0 + c))
                 vavg = 0.5 * (vm + vp)
-                self._Dd += alpha * dtm * self._sum(float(np.dot(vavg * self.m_r, vavg)))
+                self._Dd += alpha * dtm * self._sum(_dot(vavg * self.m_r, vavg))
             else:
-                np.multiply(a, dtm, out=vp)
-                vp += vm
+                a *= dtm
+                np.subtract(vm, a, out=vp)
             if self._forces_old:
                 # work absorbed by the extra forces over this step: f_n . u_dot dt (midpoint)
                 fx = self._fx_red
@@ -674,10 +678,11 @@ class ExplicitRVE:
                 fr = self._owned_extra(fr)[:n_own]
                 vavg = 0.5 * (vm + vp)
                 own = slice(0, 2 * self.n_nodes_owned)
-                dWc = float(np.dot(fr, vavg)) + float(np.dot(fx[own], self._aff_rate[: self.n_nodes_owned].ravel()))
+                dWc = _dot(fr, vavg) + _dot(fx[own], self._aff_rate[: self.n_nodes_owned].ravel())
                 self._Wc += dtm * dWc
             self._v_prev, self.v_r = vm, vp
-            self._u_arr[:n_own] += dt * vp
+            np.multiply(vp, dt, out=a)
+            self._u_arr[:n_own] += a
             self._scatter_u()
             acc = self._acc
             if acc is not None and acc.n:
@@ -686,7 +691,7 @@ class ExplicitRVE:
                 uc = self._u_arr[acc.idx]
                 uc *= acc.mask
                 vplus = (uc - acc.uc) / dt
-                self._Wc += dtm * float(np.vdot(acc.f_int, 0.5 * (acc.vc + vplus) + acc.aff_rate))
+                self._Wc += dtm * _dot(acc.f_int, 0.5 * (acc.vc + vplus) + acc.aff_rate)
                 acc.uc, acc.vc = uc, vplus
             self._dt_prev = dt
             self.t += dt
@@ -694,6 +699,13 @@ class ExplicitRVE:
             if self.nstep % self.options.check_every == 0:
                 self._check_finite()
         self._timings["steps_s"] += time.perf_counter() - t0
+
+    def _nodal_buf(self, n):
+        """Work array of n floats for the nodal update (reused across steps)."""
+        b = getattr(self, "_nbuf", None)
+        if b is None or b.shape[0] != n:
+            b = self._nbuf = np.empty(n)
+        return b
 
     def _owned_extra(self, fr_local_ext):
         """Owned part of reduced extra forces after adding ghost contributions (parallel)."""
@@ -708,7 +720,7 @@ class ExplicitRVE:
         return self.comm.allreduce(x) if self._par else x
 
     def _check_finite(self):
-        s = self._sum(float(np.dot(self._u_arr[: self.n_own], self._u_arr[: self.n_own])))
+        s = self._sum(_dot(self._u_arr[: self.n_own], self._u_arr[: self.n_own]))
         if not math.isfinite(s):
             raise SimulationError(
                 f"blow-up at step {self.nstep}, t = {self.t:.6g} s: the displacement is not finite "
@@ -722,10 +734,10 @@ class ExplicitRVE:
         A = self.cell_area
         eps_T = self.eps.T
         loc = np.array([
-            float(np.dot(self.w, vn)) + 0.5 * float(np.dot(vn * self.m_r, vn)),
-            float(np.dot(A, self.damage.energy_density(eps_T))),
-            float(np.dot(A, self.damage.dissipation_density())),
-            float(self.w @ vn),
+            _dot(self.w, vn) + 0.5 * _dot(vn * self.m_r, vn),
+            _dot(A, self.damage.energy_density(eps_T)),
+            _dot(A, self.damage.dissipation_density()),
+            _dot(self.w, vn),
             float(self.damage.damaged_count()),
             self._W_int,
             self._Wc,
@@ -750,7 +762,7 @@ class ExplicitRVE:
     def averages(self) -> dict:
         """Macro strain E(t_n) and volume-averaged stress (and strain, *_volume) at t_n; eps12 = gamma/2."""
         A = self.cell_area
-        loc = np.concatenate([self.eps @ A, self.sig @ A])
+        loc = np.concatenate([np.einsum("ij,j->i", self.eps, A), np.einsum("ij,j->i", self.sig, A)])
         g = self.comm.allreduce(loc) if self._par else loc
         g /= self.volume
         # the homogenised strain is the imposed macro strain E(t_n) (eqs 4-6: the change of the
@@ -989,6 +1001,13 @@ class ExplicitRVE:
         self._timings["rebuilds"] += 1
         self._timings.setdefault("rebuild_s", 0.0)
         self._timings["rebuild_s"] += time.perf_counter() - t0
+
+
+def _dot(a, b) -> float:
+    """Sum of a * b over all entries, without BLAS (einsum's own loop): a BLAS call in the
+    step loop wakes OpenBLAS's worker threads, whose spinning slowed a step ~5x on this
+    shared 2-core machine (measured, bench/RESULTS.md)."""
+    return float(np.einsum("i,i->", np.ravel(a), np.ravel(b)))
 
 
 def _matvec_add(A, x, y):

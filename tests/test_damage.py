@@ -320,3 +320,56 @@ def test_compressive_inputs_and_transfer():
     assert np.all(old.omega_c == 0) and old.dc.shape == (2,)
     m.reorder([2, 0, 1])
     assert list(m.comp) == [True, True, False] and m.damaged_count() == 2
+
+
+def _random_history(rng, n, nstep, e0):
+    """Strain paths (nstep, n, 3): loading past e0 (some cells in one step), unloading,
+    rotation of the principal axes, compression, with per-cell random amplitudes."""
+    t = np.linspace(0.0, 1.0, nstep)[:, None]
+    amp = rng.uniform(0.2, 6.0, n) * e0                      # some cells never reach e0
+    phi0, dphi = rng.uniform(0, np.pi, n), rng.uniform(-2.0, 2.0, n)
+    ratio = rng.uniform(-1.0, 1.0, n)                        # e2 / e1: biaxial ... shear-like
+    shape = np.sin(2.5 * np.pi * t) + 0.3 * np.sin(7 * np.pi * t)   # load, unload, compress, reload
+    e1 = amp * shape
+    jump = rng.random(n) < 0.2                               # cells that cross e0 within one step
+    e1[:, jump] = np.where(t > 0.3, 3.0 * e0, 0.5 * e0) * np.ones((1, jump.sum()))
+    phi = phi0 + dphi * t
+    c, s = np.cos(phi), np.sin(phi)
+    e2 = ratio * e1
+    eps = np.stack([e1 * c * c + e2 * s * s, e1 * s * s + e2 * c * c, 2 * (e1 - e2) * c * s], axis=-1)
+    return eps + rng.normal(0.0, 0.02 * e0, eps.shape)
+
+
+@pytest.mark.parametrize("variant", ["linear", "exponential", "compressive", "snapback"])
+def test_fast_path_equals_full_law(variant):
+    """The elastic fast path (exact s1 only on candidate cells) is bit-identical to the full law."""
+    rng = np.random.default_rng(7)
+    n, nstep = 600, 80
+    lam = np.where(np.arange(n) % 5 == 0, 2.0e9, LAM)        # every 5th cell polymer-like
+    mu = np.where(np.arange(n) % 5 == 0, 0.8e9, MU)
+    ft = np.where(np.arange(n) % 5 == 0, np.inf, FT)
+    h = rng.uniform(2e-5, 1.5e-3 if variant == "snapback" else 1.5e-4, n)
+    kw = dict(law="exponential" if variant == "exponential" else "linear", warn=False)
+    if variant == "compressive":
+        kw.update(f_c=np.where(np.arange(n) % 5 == 0, np.inf, 0.9 * FT), phi_deg=30.0, G_c=5 * GF)
+    laws = [RotatingCrack(lam, mu, ft, np.full(n, GF), h, **kw) for _ in range(2)]
+    hist = _random_history(rng, n, nstep, FT / M)
+    fast_sig = np.empty((3, n))
+    for k in range(nstep):
+        e = np.ascontiguousarray(hist[k].T)                 # component-major as in the explicit step
+        s_fast = laws[0].stress(e.T, out=fast_sig.T, fast=True)
+        s_full = laws[1].stress(hist[k].copy(), fast=False)
+        np.testing.assert_array_equal(s_fast, s_full)
+    a, b = laws[0].state, laws[1].state
+    for name in ("kappa", "omega", "angle0", "d2", "kappa_c", "omega_c", "dc"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    np.testing.assert_array_equal(laws[0]._dam, laws[1]._dam)
+    # the history is not trivial: cells damaged, some broken, some stayed elastic, compression seen
+    om = a.omega[ft < np.inf]
+    assert np.count_nonzero(om > 0) > 50 and np.count_nonzero(om == 0) > 20
+    assert np.count_nonzero(om > 0.99) > 5
+    assert np.min(hist[..., 0] + hist[..., 1]) < -FT / M
+    if variant == "compressive":
+        assert np.count_nonzero(a.omega_c > 0) > 5
+    if variant == "snapback":
+        assert laws[0].n_snapback > 20
