@@ -209,6 +209,9 @@ class RotatingCrack:
         self._thr_lo = self._thr * (1.0 - BOUND_MARGIN)          # candidate test of the fast path
         n = self.M.size
         self._b1, self._b2, self._bm = np.empty(n), np.empty(n), np.empty(n, bool)   # hot-path buffers
+        # one phase on these cells: C eps with scalar moduli (same products, a third less memory traffic)
+        uni = n > 0 and np.all(self.lam == self.lam[0]) and np.all(self.mu == self.mu[0])
+        self._C0 = (float(self.M[0]), float(self.lam[0]), float(self.mu[0])) if uni else None
         self._dam = np.flatnonzero(st.omega > 0)
         if getattr(self, "compressive", False) and hasattr(self, "ec0"):
             ci = self._comp_idx
@@ -455,13 +458,14 @@ class RotatingCrack:
         b1, b2 = self._b1, self._b2
         if b1.shape[0] != s11.shape[0]:
             raise InputError("strain", f"{s11.shape[0]} cells", f"{b1.shape[0]} cells (one row per cell)")
-        np.multiply(self.M, e11, out=s11)            # s = C eps, written in place (no temporaries)
-        np.multiply(self.lam, e22, out=b1)
+        M, lam, mu = (self.M, self.lam, self.mu) if self._C0 is None else self._C0
+        np.multiply(M, e11, out=s11)                 # s = C eps, written in place (no temporaries)
+        np.multiply(lam, e22, out=b1)
         s11 += b1
-        np.multiply(self.lam, e11, out=s22)
-        np.multiply(self.M, e22, out=b1)
+        np.multiply(lam, e11, out=s22)
+        np.multiply(M, e22, out=b1)
         s22 += b1
-        np.multiply(self.mu, g, out=s12)
+        np.multiply(mu, g, out=s12)
         if update:
             if fast:
                 np.maximum(s11, s22, out=b1)          # s1 <= max(s11, s22) + |s12|

@@ -613,7 +613,9 @@ class ExplicitRVE:
         self.damage.stress(e.T, out=self.sig.T)
         self._f_arr.fill(0.0)
         _matvec_add(self.ST, self.sig.ravel(), self._f_arr)  # f = B_r^T sig
-        P = _dot(self._AEdot, self.sig)
+        r = np.einsum("ij,j->i", self.sig, self.cell_area)   # sum of area x stress (no BLAS)
+        Ed = self.Edot
+        P = float(r[0] * Ed[0] + r[1] * Ed[1] + r[2] * Ed[2])
         acc = self._acc
         if acc is not None and acc.n:
             E = self.macro_strain()

@@ -340,19 +340,23 @@ def _random_history(rng, n, nstep, e0):
     return eps + rng.normal(0.0, 0.02 * e0, eps.shape)
 
 
-@pytest.mark.parametrize("variant", ["linear", "exponential", "compressive", "snapback"])
+@pytest.mark.parametrize("variant", ["linear", "exponential", "compressive", "snapback", "uniform"])
 def test_fast_path_equals_full_law(variant):
-    """The elastic fast path (exact s1 only on candidate cells) is bit-identical to the full law."""
+    """The elastic fast path (exact s1 only on candidate cells) is bit-identical to the full law;
+    "uniform" (one phase): the scalar-moduli C eps is bit-identical to the per-cell arrays."""
     rng = np.random.default_rng(7)
     n, nstep = 600, 80
-    lam = np.where(np.arange(n) % 5 == 0, 2.0e9, LAM)        # every 5th cell polymer-like
-    mu = np.where(np.arange(n) % 5 == 0, 0.8e9, MU)
-    ft = np.where(np.arange(n) % 5 == 0, np.inf, FT)
+    soft = (np.arange(n) % 5 == 0) & (variant != "uniform")  # every 5th cell polymer-like
+    lam = np.where(soft, 2.0e9, LAM)
+    mu = np.where(soft, 0.8e9, MU)
+    ft = np.where(soft, np.inf, FT)
     h = rng.uniform(2e-5, 1.5e-3 if variant == "snapback" else 1.5e-4, n)
     kw = dict(law="exponential" if variant == "exponential" else "linear", warn=False)
     if variant == "compressive":
         kw.update(f_c=np.where(np.arange(n) % 5 == 0, np.inf, 0.9 * FT), phi_deg=30.0, G_c=5 * GF)
     laws = [RotatingCrack(lam, mu, ft, np.full(n, GF), h, **kw) for _ in range(2)]
+    assert (laws[0]._C0 is not None) == (variant == "uniform")
+    laws[1]._C0 = None                                       # reference: per-cell moduli arrays
     hist = _random_history(rng, n, nstep, FT / M)
     fast_sig = np.empty((3, n))
     for k in range(nstep):
