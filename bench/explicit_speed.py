@@ -43,18 +43,20 @@ def copy_bandwidth(nbytes=64 * 2 ** 20, repeat=7) -> float:
 
 
 def bytes_per_step(model) -> int:
-    """Bytes one step must move with this layout: both CSR operators once, cell strain/stress
-    written and read, the law's per-cell parameters, and the nodal vectors."""
-    S, ST = model.S, model.ST
-    mats = sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in (S, ST))
+    """Bytes one step must move with this layout: both CSR operators once (strain Se, force ST),
+    cell strain/stress written and read, the law's per-cell parameters, and the nodal vectors."""
+    Se, ST = model.Se, model.ST
+    mats = sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in (Se, ST))
     nc, nd = model.nc, model.n_own
-    cells = 2 * 24 * nc + 2 * 24 * nc + 4 * 8 * nc         # eps w+r, sig w+r, lam/mu/M/threshold
+    npar = 1 if getattr(model.damage, "_C0", None) is not None else 4    # threshold (+ lam/mu/M per cell)
+    cells = 2 * 24 * nc + 2 * 24 * nc + npar * 8 * nc       # eps w+r, sig w+r, law parameters
     nodal = 8 * (model._u_arr.size * 3 + nd * 6)             # u read, f write+read, a/v/u/m updates
     return int(mats + cells + nodal)
 
 
-def worker(ncells: int, steps: int, out: str) -> None:
-    """Time `steps` explicit steps on an n x n box (2 n^2 ~ ncells) under the current MPI world."""
+def worker(ncells: int, steps: int, out: str, two_phase: bool = False) -> None:
+    """Time `steps` explicit steps on an n x n box (2 n^2 ~ ncells) under the current MPI world;
+    two_phase: a central ceramic tile in a polymer frame (~19 % of the cells), per-cell moduli."""
     import dolfinx_solver  # noqa: F401
     from mpi4py import MPI
 
@@ -66,9 +68,11 @@ def worker(ncells: int, steps: int, out: str) -> None:
     comm = MPI.COMM_WORLD
     n = int(round(math.sqrt(ncells / 2)))
     t0 = time.perf_counter()
-    rve = box_rve((n, n), lengths=(L, L), comm=comm)
+    tile = (lambda m: (np.abs(m[0] - L / 2) < 0.45 * L) & (np.abs(m[1] - L / 2) < 0.45 * L)) if two_phase else None
+    rve = box_rve((n, n), lengths=(L, L), comm=comm, ceramic=tile)
     mat = ceramic(G_f_given=4000.0)
-    model = ExplicitRVE(rve, {1: mat, 2: mat}, StrainPath(30, 1.0))
+    from rvehom.materials import polymer
+    model = ExplicitRVE(rve, {1: mat, 2: polymer() if two_phase else mat}, StrainPath(30, 1.0))
     setup = time.perf_counter() - t0
     model.step(5)
     comm.Barrier()
@@ -76,7 +80,7 @@ def worker(ncells: int, steps: int, out: str) -> None:
     model.step(steps)
     comm.Barrier()
     per = (time.perf_counter() - t) / steps
-    res = {"ranks": comm.size, "n": n, "cells": comm.allreduce(model.nc), "steps": steps,
+    res = {"ranks": comm.size, "n": n, "two_phase": bool(two_phase), "cells": comm.allreduce(model.nc), "steps": steps,
            "per_step_s": per, "setup_s": setup, "dt": model.dt, "dt_crit": model.dt_crit,
            "dofs_reduced": model.n_red_global}
     res["cell_updates_per_s"] = res["cells"] / per
@@ -100,25 +104,62 @@ def _tm(fn, k=20) -> float:
     return (time.perf_counter() - t) / k * 1e3
 
 
+def _inplace(A, x, y):
+    """y += A x with scipy's compiled CSR kernel, as the step does."""
+    from rvehom.explicit import _matvec_add
+    _matvec_add(A, x, y)
+
+
 def breakdown(model) -> dict:
-    """Per-part cost of a step (ms): strain mat-vec, law, force mat-vec, nodal update."""
-    u, e, s = model._u_arr, model.eps, model.sig
-    out = {
-        "strain_matvec": _tm(lambda: np.copyto(e.reshape(-1), model.S @ u)),
-        "law": _tm(lambda: model.damage.stress(e.T, out=s.T)),
-        "force_matvec": _tm(lambda: model.ST @ s.ravel()),
-    }
-    v = model.v_r
-    a = np.empty_like(v)
-    out["nodal_update"] = _tm(lambda: (np.multiply(model._f_arr[: model.n_own], model.inv_m, out=a),
-                                       v.__iadd__(a * 1e-30), u[: model.n_own].__iadd__(v * 1e-30)))
+    """Per-part cost of a step (ms), the operations of ExplicitRVE._internal/step in place:
+    strain mat-vec (fill E + Se u), law, force mat-vec (zero + ST sigma), power (sum area sigma
+    . dE/dt), nodal update."""
+    u, e, s, f = model._u_arr, model.eps, model.sig, model._f_arr
+    E = model.macro_strain()
+
+    def strain():
+        for k in range(3):
+            e[k].fill(E[k])
+        _inplace(model.Se, u, e.reshape(-1))
+
+    def force():
+        f.fill(0.0)
+        _inplace(model.ST, s.reshape(-1), f)
+    out = {"strain_matvec": _tm(strain), "law": _tm(lambda: model.damage.stress(e.T, out=s.T)),
+           "force_matvec": _tm(force),
+           "power": _tm(lambda: np.einsum("ij,j->i", s, model.cell_area))}
+    n = model.n_own
+    v, a, vp = model.v_r.copy(), np.empty(n), np.empty(n)
+
+    def nodal():
+        np.multiply(f[:n], model.inv_m, out=a)
+        np.multiply(a, 1e-30, out=a)
+        np.subtract(v, a, out=vp)
+        np.multiply(vp, 1e-30, out=a)
+        u[:n] += a
+    out["nodal_update"] = _tm(nodal)
     return out
 
 
 def layouts(model) -> dict:
     """The storage layouts measured before choosing (ms per strain + force pair)."""
-    res = {"scipy_csr_component_major": _tm(lambda: (model.S @ model._u_arr, model.ST @ model.sig.ravel()))}
+    u, e, s, f = model._u_arr, model.eps, model.sig, model._f_arr
+    res = {"scipy_csr_component_major": _tm(lambda: (_inplace(model.Se, u, e.reshape(-1)),
+                                                     _inplace(model.ST, s.reshape(-1), f)))}
+    # the same CSR pair with the assembled element blocks' exact zeros kept (the layout before)
+    import scipy.sparse as sp
     Br = model.B.matMult(model.P)
+    ip, ix, dat = Br.getValuesCSR()
+    if model.comm.size == 1:
+        Z = sp.csr_matrix((np.asarray(dat), np.asarray(ix), np.asarray(ip)), shape=(3 * model.nc, u.size))
+        ZT = Z.T.tocsr()
+        res["scipy_csr_with_stored_zeros"] = _tm(lambda: (_inplace(Z, u, e.reshape(-1)),
+                                                          _inplace(ZT, s.reshape(-1), f)))
+        # node-paired layout: one (cells x nodes) operator per gradient component, two vectors
+        # per call (scipy csr_matvecs), half the index bytes; needs x/y of a node adjacent
+        pair = _paired_ops(model)
+        if pair is not None:
+            res["scipy_csr_paired_nodes_matvecs"] = _tm(pair)
     x, y = Br.createVecRight(), Br.createVecLeft()
     x.set(1e-6)
     z = Br.createVecRight()
@@ -143,6 +184,37 @@ def layouts(model) -> dict:
                 return e, np.bincount(flat, weights=w.ravel(), minlength=uu.size)
             res["dense_gather_einsum_bincount"] = _tm(gather_scatter)
     return res
+
+
+def _paired_ops(model):
+    """Strain + force with node-paired operators (csr_matvecs, 2 vectors), or None if the
+    reduced dofs are not (x, y) pairs; ms per pair measured by the caller."""
+    import scipy.sparse as sp
+    from scipy.sparse._sparsetools import csr_matvecs
+    nc, Se = model.nc, model.Se
+    if Se.shape[1] % 2:
+        return None
+
+    def part(rows, parity):
+        B = Se[rows].tocoo()
+        keep = (B.col % 2 == parity) & (B.data != 0)
+        return sp.csr_matrix((B.data[keep], (B.row[keep], B.col[keep] // 2)), shape=(len(rows), Se.shape[1] // 2))
+    G, H = part(np.arange(nc), 0), part(np.arange(nc, 2 * nc), 1)
+    A = sp.vstack([G, H]).tocsr()
+    AT = sp.hstack([(sp.diags(model.cell_area) @ G).T, (sp.diags(model.cell_area) @ H).T]).tocsr()
+    U, Y, X = model._u_arr.reshape(-1, 2), np.zeros((2 * nc, 2)), np.zeros((2 * nc, 2))
+    e, s, f = model.eps, model.sig, model._f_arr
+
+    def run():
+        Y.fill(0.0)
+        csr_matvecs(A.shape[0], A.shape[1], 2, A.indptr, A.indices, A.data, U, Y.ravel())
+        np.copyto(e[0], Y[:nc, 0])
+        np.copyto(e[1], Y[nc:, 1])
+        np.add(Y[:nc, 1], Y[nc:, 0], out=e[2])
+        X[:nc, 0], X[:nc, 1], X[nc:, 0], X[nc:, 1] = s[0], s[2], s[2], s[1]
+        f.fill(0.0)
+        csr_matvecs(AT.shape[0], AT.shape[1], 2, AT.indptr, AT.indices, AT.data, X.ravel(), f)
+    return run
 
 
 def akantu_worker(ncells: int, steps: int, out: str) -> None:
@@ -209,6 +281,30 @@ def steps_for(ncells: int) -> int:
     return int(max(20, min(400, 4e6 / ncells)))
 
 
+# Measured before/after notes kept in the section (earlier runs of this script and A/B runs).
+HISTORY = [
+    "**Before / after the law fast path and operator clean-up** (commits 88e372f, e05e5fd; before = 1c02949). "
+    "Previous `--write-results` run (load 2.6): 5k 0.189, 20k 0.625, 80k 2.689, 320k 20.995 ms/step on 1 rank "
+    "(2.97e7 cell-updates/s at 80k); Akantu was then 2.5-8.5x slower. A/B of both versions back to back (80k, "
+    "1 rank, OMP_NUM_THREADS=1, load 0.5-0.8, best of 5 x 200 steps): 2.59-2.69 ms before, 1.77-1.81 ms after. "
+    "What changed: (1) law: s = C eps in place into preallocated buffers (scalar moduli when the rank's cells "
+    "are one phase), the exact major principal stress only on the cells whose bound max(s11, s22) + |s12| "
+    "reaches (1 - 1e-8) x their threshold (bit-identical to evaluating it everywhere; test "
+    "`test_fast_path_equals_full_law`): 0.80-1.2 -> 0.41-0.46 ms at 80k (two-phase, per-cell moduli: 0.60); "
+    "(2) the force operator kept the assembled element blocks' exact zeros (18 stored entries per cell, "
+    "10 of them zero on the box mesh): dropped, 1.24 -> 0.43-0.49 ms; (3) no BLAS call in the step loop "
+    "(np.vdot / np.dot woke OpenBLAS's threads: in a plain `python` process on the loaded machine, load 4.4, "
+    "a step of the old code took 24.8 ms, 4.7 ms with OPENBLAS_NUM_THREADS=1; the bench workers set "
+    "OMP_NUM_THREADS=1, so its rows never showed it; new code in the same plain setting at load 3.2: 1.97 ms). "
+    "Tried and not kept: node-paired operators with scipy csr_matvecs (2 vectors per index, half the index "
+    "bytes: slower, see the table), CSC kernels on the transpose (force 0.51 vs 0.43 ms, strain 0.49 vs "
+    "0.47 ms), a cached dt/m for the nodal update (no measurable gain). "
+    "Goal of 5e7 cell-updates/s per core at 80k: **not met** (4.45e7 one phase, 3.97e7 two-phase); the two "
+    "CSR mat-vecs (~1 ms) and the 11 law passes (~0.4 ms) are at numpy/scipy's per-pass memory speed; "
+    "step / bound is within 3x (goal met).",
+]
+
+
 def markdown(results, akantu, machine) -> str:
     """The '## Explicit' section of bench/RESULTS.md."""
     lines = ["## Explicit", "",
@@ -227,25 +323,30 @@ def markdown(results, akantu, machine) -> str:
         if "error" in r:
             lines.append(f"| {r.get('req_cells')} | {r.get('ranks')} | error: {r['error'][:60]!r} | | | | | | |")
             continue
+        tp = bool(r.get("two_phase"))
         if r["ranks"] == 1 and "bandwidth_bound_s" in r:
-            bounds[r["cells"]] = r["bandwidth_bound_s"]
-        b = bounds.get(r["cells"])
-        ak = akantu.get(r["cells"]) if r["ranks"] == 1 else None
+            bounds[(r["cells"], tp)] = r["bandwidth_bound_s"]
+        b = bounds.get((r["cells"], tp))
+        ak = akantu.get(r["cells"]) if r["ranks"] == 1 and not tp else None
         ak_ms = f"{ak['per_step_s'] * 1e3:.2f}" if ak and "per_step_s" in ak else ""
         sp = f"{ak['per_step_s'] / r['per_step_s']:.1f}x" if ak and "per_step_s" in ak else ""
-        lines.append(f"| {r['cells']} | {r['ranks']} | {r['per_step_s'] * 1e3:.3f} | {r['cell_updates_per_s']:.3g} | "
+        lines.append(f"| {r['cells']}{' two-phase' if tp else ''} | {r['ranks']} | {r['per_step_s'] * 1e3:.3f} | {r['cell_updates_per_s']:.3g} | "
                      f"{r['cell_updates_per_s_per_core']:.3g} | {'' if b is None else f'{b * 1e3:.3f}'} | "
                      f"{'' if b is None else f'{r['per_step_s'] / b:.1f}'} | {ak_ms} | {sp} |")
     one = [r for r in results if r.get("ranks") == 1 and "breakdown_ms" in r]
     if one:
         lines += ["", "Step breakdown on 1 rank (ms) and the storage layouts measured for the two mat-vecs "
                   "(strain B_r u and force B_r^T sigma, ms per pair):", "",
-                  "| cells | strain mat-vec | law | force mat-vec | nodal update | scipy CSR (chosen) | PETSc AIJ mult+multT | PETSc explicit transpose | dense gather/einsum/bincount | copy GB/s |",
-                  "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+                  "| cells | strain mat-vec | law | force mat-vec | power | nodal update | scipy CSR (chosen) | CSR with stored zeros (before) | node-paired csr_matvecs | PETSc AIJ mult+multT | PETSc explicit transpose | dense gather/einsum/bincount | copy GB/s |",
+                  "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        nan = float("nan")
         for r in one:
             b, lay = r["breakdown_ms"], r["layouts_ms"]
-            lines.append(f"| {r['cells']} | {b['strain_matvec']:.3f} | {b['law']:.3f} | {b['force_matvec']:.3f} | "
-                         f"{b['nodal_update']:.3f} | {lay.get('scipy_csr_component_major', float('nan')):.3f} | "
+            lines.append(f"| {r['cells']}{' two-phase' if r.get('two_phase') else ''} | {b['strain_matvec']:.3f} | "
+                         f"{b['law']:.3f} | {b['force_matvec']:.3f} | {b.get('power', nan):.3f} | "
+                         f"{b['nodal_update']:.3f} | {lay.get('scipy_csr_component_major', nan):.3f} | "
+                         f"{lay.get('scipy_csr_with_stored_zeros', nan):.3f} | "
+                         f"{lay.get('scipy_csr_paired_nodes_matvecs', nan):.3f} | "
                          f"{lay.get('petsc_aij_mult_multTranspose', float('nan')):.3f} | "
                          f"{lay.get('petsc_aij_explicit_transpose', float('nan')):.3f} | "
                          f"{lay.get('dense_gather_einsum_bincount', float('nan')):.3f} | {r['copy_bandwidth_GBs']:.1f} |")
@@ -260,8 +361,12 @@ def markdown(results, akantu, machine) -> str:
                   "quadrature-point strains/stresses and assembles the residual in C++."]
     lines += ["", "The bandwidth bound is (bytes a step must move with this layout: both CSR operators, "
               "cell strain and stress written and read, the law's per-cell parameters, the nodal vectors) / "
-              "(measured numpy copy bandwidth, read+write). The law is ~15 numpy passes over the cells, "
-              "each a separate memory sweep, which is what keeps a step above the bound.", ""]
+              "(measured numpy copy bandwidth, read+write). The law is 11 numpy passes over the cells "
+              "(7 for s = C eps, 4 for the bound max(s11, s22) + |s12| >= threshold; the exact principal "
+              "stress and the damage update only on the candidate and damaged cells), each a separate "
+              "memory sweep. The box mesh's right-angled cells have zero gradient entries, so its operators "
+              "hold 8 non-zeros per cell (an unstructured mesh: 12). Workers run with OMP_NUM_THREADS=1.", "",
+              *HISTORY, ""]
     return "\n".join(lines)
 
 
@@ -289,6 +394,9 @@ def main(argv=None) -> int:
     p.add_argument("--repeat", type=int, default=2, help="fresh runs per row, the fastest is kept")
     p.add_argument("--from-json", default=None, help="only re-render the section from a saved JSON")
     p.add_argument("--json", default=str(ROOT / "bench" / "explicit_speed.json"))
+    p.add_argument("--two-phase-sizes", default="80000",
+                   help="sizes also run on 1 rank with a ceramic tile in a polymer frame (per-cell moduli); '' = none")
+    p.add_argument("--two-phase", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--akantu-worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--cells", type=int, help=argparse.SUPPRESS)
@@ -296,7 +404,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.worker:
-        worker(a.cells, a.steps, a.out)
+        worker(a.cells, a.steps, a.out, two_phase=a.two_phase)
         return 0
     if a.akantu_worker:
         akantu_worker(a.cells, a.steps, a.out)
@@ -338,6 +446,16 @@ def main(argv=None) -> int:
             key = results[-1].get("cells", nc)
             akantu[key] = ak
             print("akantu", json.dumps(ak)[:300], flush=True)
+    for nc in [int(x) for x in a.two_phase_sizes.split(",") if x.strip()]:
+        tries = [spawn(["--worker", "--two-phase", "--cells", str(nc), "--steps", str(steps_for(nc))], 1)
+                 for _ in range(a.repeat)]
+        ok = [t for t in tries if "per_step_s" in t]
+        res = min(ok, key=lambda t: t["per_step_s"]) if ok else tries[0]
+        res.update(repeats=a.repeat, req_cells=nc)
+        res.setdefault("ranks", 1)
+        res.setdefault("two_phase", True)
+        results.append(res)
+        print(json.dumps({k: v for k, v in res.items() if not isinstance(v, dict)}), flush=True)
     machine = machine_info()
     import dolfinx_solver  # noqa: F401
     import dolfinx
