@@ -216,6 +216,11 @@ class RotatingCrack:
         if getattr(self, "compressive", False) and hasattr(self, "ec0"):
             ci = self._comp_idx
             self._thr_c = self.Eb[ci] * np.maximum(st.kappa_c[ci], self.ec0[ci])
+            self._thr_c_lo = np.full(n, np.inf)                  # per cell, inf where compression never fails
+            self._thr_c_lo[ci] = self._thr_c * (1.0 - BOUND_MARGIN)
+            self._pos_c = np.full(n, -1, np.int64)               # cell -> position in _comp_idx
+            self._pos_c[ci] = np.arange(ci.size)
+            self._cb = np.empty((4, n))                          # buffers of the compressive bound
             self._damc = np.flatnonzero(st.omega_c > 0)
         else:
             self._damc = np.zeros(0, np.int64)
@@ -489,7 +494,7 @@ class RotatingCrack:
                 if grow.any():
                     self._grow_tensile(sig, j[grow])
             if self.compressive:
-                self._grow_compressive(eps, sig)
+                self._grow_compressive(eps, sig, fast)
         dam = self._dam
         if dam.size:
             c, sn, s1p, e2p = self._sub(sig, dam)
@@ -528,19 +533,48 @@ class RotatingCrack:
             st.angle0[i[first]] = 0.5 * np.arctan2(sn2[first], c2[first])
             self._dam = np.union1d(self._dam, i[first])
 
-    def _grow_compressive(self, eps, sig):
-        """Advance kappa_c, omega_c and D_c where the Mohr-Coulomb measure of the effective stress sig grows."""
+    def _grow_compressive(self, eps, sig, fast=True):
+        """Advance kappa_c, omega_c and D_c where the Mohr-Coulomb measure of the effective stress sig grows.
+
+        fast: the exact measure only on cells whose bound k max(b, s33) - min(l, s33) >= tau reaches
+        (1 - BOUND_MARGIN) x their threshold (b = max(s11, s22) + |s12| >= s_a, l = min(s11, s22) - |s12|
+        <= s_b); bit-identical to evaluating every compressive cell.
+        """
         st = self.state
         ci = self._comp_idx
-        tau = self.mc_measure(sig[ci], ci)
-        growc = tau > self._thr_c
-        if not growc.any():
+        if fast:
+            s11, s22, s12 = sig[:, 0], sig[:, 1], sig[:, 2]
+            hi, lo, s33, a = self._cb
+            np.abs(s12, out=a)
+            np.maximum(s11, s22, out=hi)
+            hi += a
+            np.minimum(s11, s22, out=lo)
+            lo -= a
+            np.add(s11, s22, out=s33)
+            s33 *= self.nu_p
+            np.maximum(hi, s33, out=hi)
+            hi *= self.k_mc
+            np.minimum(lo, s33, out=lo)
+            hi -= lo
+            cand = np.flatnonzero(hi >= self._thr_c_lo)
+            pos = self._pos_c[cand]
+            cand, pos = cand[pos >= 0], pos[pos >= 0]
+            if not cand.size:
+                return
+            tau_c = self.mc_measure(sig[cand], cand)
+            g = tau_c > self._thr_c[pos]
+            j, tau_j = pos[g], tau_c[g]
+        else:
+            tau = self.mc_measure(sig[ci], ci)
+            j = np.flatnonzero(tau > self._thr_c)
+            tau_j = tau[j]
+        if not j.size:
             return
-        j = np.flatnonzero(growc)
         i = ci[j]
-        e = tau[j] / self.Eb[i]
+        e = tau_j / self.Eb[i]
         st.kappa_c[i] = e
-        self._thr_c[j] = tau[j]
+        self._thr_c[j] = tau_j
+        self._thr_c_lo[i] = tau_j * (1.0 - BOUND_MARGIN)
         old = st.omega_c[i]
         new = np.maximum(old, self.omega_c_of(e, i))
         dd = new - old

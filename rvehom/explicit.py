@@ -613,9 +613,10 @@ class ExplicitRVE:
         self.damage.stress(e.T, out=self.sig.T)
         self._f_arr.fill(0.0)
         _matvec_add(self.ST, self.sig.ravel(), self._f_arr)  # f = B_r^T sig
-        r = np.einsum("ij,j->i", self.sig, self.cell_area)   # sum of area x stress (no BLAS)
-        Ed = self.Edot
-        P = float(r[0] * Ed[0] + r[1] * Ed[1] + r[2] * Ed[2])
+        Ed, P = self.Edot, 0.0
+        for k in range(3):                                   # sum of area x stress . dE/dt (no BLAS)
+            if Ed[k] != 0.0:
+                P += float(Ed[k] * np.einsum("i,i->", self.sig[k], self.cell_area))
         acc = self._acc
         if acc is not None and acc.n:
             E = self.macro_strain()
