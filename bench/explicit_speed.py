@@ -54,9 +54,10 @@ def bytes_per_step(model) -> int:
     return int(mats + cells + nodal)
 
 
-def worker(ncells: int, steps: int, out: str, two_phase: bool = False) -> None:
+def worker(ncells: int, steps: int, out: str, two_phase: bool = False, compressive: bool = False) -> None:
     """Time `steps` explicit steps on an n x n box (2 n^2 ~ ncells) under the current MPI world;
-    two_phase: a central ceramic tile in a polymer frame (~19 % of the cells), per-cell moduli."""
+    two_phase: a central ceramic tile in a polymer frame (~19 % of the cells), per-cell moduli;
+    compressive: the Mohr-Coulomb compressive law on too (f_c = 2.5 GPa, 10 f_t)."""
     import dolfinx_solver  # noqa: F401
     from mpi4py import MPI
 
@@ -70,7 +71,7 @@ def worker(ncells: int, steps: int, out: str, two_phase: bool = False) -> None:
     t0 = time.perf_counter()
     tile = (lambda m: (np.abs(m[0] - L / 2) < 0.45 * L) & (np.abs(m[1] - L / 2) < 0.45 * L)) if two_phase else None
     rve = box_rve((n, n), lengths=(L, L), comm=comm, ceramic=tile)
-    mat = ceramic(G_f_given=4000.0)
+    mat = ceramic(G_f_given=4000.0, **({"f_c": 2.5e9} if compressive else {}))
     from rvehom.materials import polymer
     model = ExplicitRVE(rve, {1: mat, 2: polymer() if two_phase else mat}, StrainPath(30, 1.0))
     setup = time.perf_counter() - t0
@@ -80,7 +81,7 @@ def worker(ncells: int, steps: int, out: str, two_phase: bool = False) -> None:
     model.step(steps)
     comm.Barrier()
     per = (time.perf_counter() - t) / steps
-    res = {"ranks": comm.size, "n": n, "two_phase": bool(two_phase), "cells": comm.allreduce(model.nc), "steps": steps,
+    res = {"ranks": comm.size, "n": n, "two_phase": bool(two_phase), "compressive": bool(compressive), "cells": comm.allreduce(model.nc), "steps": steps,
            "per_step_s": per, "setup_s": setup, "dt": model.dt, "dt_crit": model.dt_crit,
            "dofs_reduced": model.n_red_global}
     res["cell_updates_per_s"] = res["cells"] / per
@@ -127,7 +128,7 @@ def breakdown(model) -> dict:
         _inplace(model.ST, s.reshape(-1), f)
     out = {"strain_matvec": _tm(strain), "law": _tm(lambda: model.damage.stress(e.T, out=s.T)),
            "force_matvec": _tm(force),
-           "power": _tm(lambda: np.einsum("ij,j->i", s, model.cell_area))}
+           "power": _tm(lambda: [np.einsum("i,i->", s[k], model.cell_area) for k in range(3) if model.Edot[k]])}
     n = model.n_own
     v, a, vp = model.v_r.copy(), np.empty(n), np.empty(n)
 
@@ -166,9 +167,11 @@ def layouts(model) -> dict:
     res["petsc_aij_mult_multTranspose"] = _tm(lambda: (Br.mult(x, y), Br.multTranspose(y, z)))
     BrT = Br.transpose()
     res["petsc_aij_explicit_transpose"] = _tm(lambda: (BrT.multTranspose(x, y), BrT.mult(y, z)))
-    # dense per-cell gather -> 3x6 einsum -> scatter-add (bincount)
-    S = model.S
+    # dense per-cell gather -> 3x6 einsum -> scatter-add (bincount), on the 6-entry element rows
     nc = model.nc
+    if model.comm.size > 1:
+        return res
+    S = Z[(np.arange(nc)[None, :] * 3 + np.arange(3)[:, None]).ravel()].tocsr()
     if np.all(np.diff(S.indptr) == 6):
         cols = S.indices.reshape(3, nc, 6)
         if np.all(cols[0] == cols[1]) and np.all(cols[0] == cols[2]):
@@ -299,7 +302,10 @@ HISTORY = [
     "Tried and not kept: node-paired operators with scipy csr_matvecs (2 vectors per index, half the index "
     "bytes: slower, see the table), CSC kernels on the transpose (force 0.51 vs 0.43 ms, strain 0.49 vs "
     "0.47 ms), a cached dt/m for the nodal update (no measurable gain). "
-    "Goal of 5e7 cell-updates/s per core at 80k: **not met** (4.45e7 one phase, 3.97e7 two-phase); the two "
+    "(4) the compressive (Mohr-Coulomb) check, when that law is on, evaluates its exact measure only on "
+    "cells whose bound k max(b, s33) - min(l, s33) reaches the threshold (commit 92b0971; A/B at 80k, "
+    "1 rank: 3.55 -> 2.38 ms/step with f_c = 2.5 GPa). "
+    "Goal of 5e7 cell-updates/s per core at 80k: **not met** (4.4-4.5e7 one phase, 4.0-4.1e7 two-phase); the two "
     "CSR mat-vecs (~1 ms) and the 11 law passes (~0.4 ms) are at numpy/scipy's per-pass memory speed; "
     "step / bound is within 3x (goal met).",
 ]
@@ -323,14 +329,14 @@ def markdown(results, akantu, machine) -> str:
         if "error" in r:
             lines.append(f"| {r.get('req_cells')} | {r.get('ranks')} | error: {r['error'][:60]!r} | | | | | | |")
             continue
-        tp = bool(r.get("two_phase"))
+        tp = " two-phase" if r.get("two_phase") else " compressive law" if r.get("compressive") else ""
         if r["ranks"] == 1 and "bandwidth_bound_s" in r:
             bounds[(r["cells"], tp)] = r["bandwidth_bound_s"]
         b = bounds.get((r["cells"], tp))
         ak = akantu.get(r["cells"]) if r["ranks"] == 1 and not tp else None
         ak_ms = f"{ak['per_step_s'] * 1e3:.2f}" if ak and "per_step_s" in ak else ""
         sp = f"{ak['per_step_s'] / r['per_step_s']:.1f}x" if ak and "per_step_s" in ak else ""
-        lines.append(f"| {r['cells']}{' two-phase' if tp else ''} | {r['ranks']} | {r['per_step_s'] * 1e3:.3f} | {r['cell_updates_per_s']:.3g} | "
+        lines.append(f"| {r['cells']}{tp} | {r['ranks']} | {r['per_step_s'] * 1e3:.3f} | {r['cell_updates_per_s']:.3g} | "
                      f"{r['cell_updates_per_s_per_core']:.3g} | {'' if b is None else f'{b * 1e3:.3f}'} | "
                      f"{'' if b is None else f'{r['per_step_s'] / b:.1f}'} | {ak_ms} | {sp} |")
     one = [r for r in results if r.get("ranks") == 1 and "breakdown_ms" in r]
@@ -342,7 +348,8 @@ def markdown(results, akantu, machine) -> str:
         nan = float("nan")
         for r in one:
             b, lay = r["breakdown_ms"], r["layouts_ms"]
-            lines.append(f"| {r['cells']}{' two-phase' if r.get('two_phase') else ''} | {b['strain_matvec']:.3f} | "
+            tp = " two-phase" if r.get("two_phase") else " compressive law" if r.get("compressive") else ""
+            lines.append(f"| {r['cells']}{tp} | {b['strain_matvec']:.3f} | "
                          f"{b['law']:.3f} | {b['force_matvec']:.3f} | {b.get('power', nan):.3f} | "
                          f"{b['nodal_update']:.3f} | {lay.get('scipy_csr_component_major', nan):.3f} | "
                          f"{lay.get('scipy_csr_with_stored_zeros', nan):.3f} | "
@@ -395,8 +402,10 @@ def main(argv=None) -> int:
     p.add_argument("--from-json", default=None, help="only re-render the section from a saved JSON")
     p.add_argument("--json", default=str(ROOT / "bench" / "explicit_speed.json"))
     p.add_argument("--two-phase-sizes", default="80000",
-                   help="sizes also run on 1 rank with a ceramic tile in a polymer frame (per-cell moduli); '' = none")
+                   help="sizes also run on 1 rank with a ceramic tile in a polymer frame (per-cell moduli) and "
+                        "with the compressive law on; '' = none")
     p.add_argument("--two-phase", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--compressive", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--akantu-worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--cells", type=int, help=argparse.SUPPRESS)
@@ -404,7 +413,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.worker:
-        worker(a.cells, a.steps, a.out, two_phase=a.two_phase)
+        worker(a.cells, a.steps, a.out, two_phase=a.two_phase, compressive=a.compressive)
         return 0
     if a.akantu_worker:
         akantu_worker(a.cells, a.steps, a.out)
@@ -446,14 +455,15 @@ def main(argv=None) -> int:
             key = results[-1].get("cells", nc)
             akantu[key] = ak
             print("akantu", json.dumps(ak)[:300], flush=True)
-    for nc in [int(x) for x in a.two_phase_sizes.split(",") if x.strip()]:
-        tries = [spawn(["--worker", "--two-phase", "--cells", str(nc), "--steps", str(steps_for(nc))], 1)
+    for nc, flag in [(int(x), f) for x in a.two_phase_sizes.split(",") if x.strip()
+                     for f in ("--two-phase", "--compressive")]:
+        tries = [spawn(["--worker", flag, "--cells", str(nc), "--steps", str(steps_for(nc))], 1)
                  for _ in range(a.repeat)]
         ok = [t for t in tries if "per_step_s" in t]
         res = min(ok, key=lambda t: t["per_step_s"]) if ok else tries[0]
         res.update(repeats=a.repeat, req_cells=nc)
         res.setdefault("ranks", 1)
-        res.setdefault("two_phase", True)
+        res.setdefault(flag.strip("-").replace("-", "_"), True)
         results.append(res)
         print(json.dumps({k: v for k, v in res.items() if not isinstance(v, dict)}), flush=True)
     machine = machine_info()
