@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+import os
+
+# one BLAS thread per MPI rank: OpenBLAS worker threads spinning beside the explicit step
+# slowed it ~5x on a loaded 2-core machine (bench/RESULTS.md "Explicit"); override by env
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
 import argparse
 import importlib
 import sys
