@@ -41,7 +41,7 @@ from . import __version__
 from .bounds import all_bounds
 from .errors import InputError, MeshCheckError, SimulationError
 from .materials import E_nu_from_C, MaterialSet
-from .periodic import TOL_FRACTION_OF_H, PeriodicMap, min_cell_size, rve_box
+from .periodic import TOL_FRACTION_OF_H, PeriodicMap, min_cell_size, rigid_body_nullspace, rve_box
 
 BC_KINDS = ("periodic", "simplified", "kinematic", "traction")
 SOLVERS = ("direct", "iterative")
@@ -233,21 +233,8 @@ def _rigid_modes_full(V, x0) -> PETSc.NullSpace:
     """Translations and rotation on the full space V (owned dofs), orthonormalised."""
     n = V.dofmap.index_map.size_local
     X = V.tabulate_dof_coordinates()[:n, :2] - np.asarray(x0)[:2]
-    vecs = []
-    for k in range(3):
-        a = np.zeros((n, 2))
-        if k < 2:
-            a[:, k] = 1.0
-        else:
-            a[:, 0], a[:, 1] = -X[:, 1], X[:, 0]
-        v = PETSc.Vec().createMPI((2 * n, PETSc.DECIDE), bsize=2, comm=V.mesh.comm)
-        v.setArray(a.ravel())
-        vecs.append(v)
-    for i, v in enumerate(vecs):
-        for w in vecs[:i]:
-            v.axpy(-v.dot(w), w)
-        v.scale(1.0 / v.norm())
-    return PETSc.NullSpace().create(vectors=vecs, comm=V.mesh.comm)
+    return rigid_body_nullspace(
+        X, lambda: PETSc.Vec().createMPI((2 * n, PETSc.DECIDE), bsize=2, comm=V.mesh.comm))
 
 
 # --- the homogenisation -----------------------------------------------------------------

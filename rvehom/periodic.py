@@ -214,24 +214,7 @@ class PeriodicMap:
 
     def rigid_modes(self) -> PETSc.NullSpace:
         """Near-null space on the reduced dofs: x/y translations and the in-plane rotation."""
-        n, bs = self.n_reduced_local, self.bs
-        c = self.reduced_coordinates - self.x0
-        vecs = []
-        for k in range(3):
-            v = self.create_reduced_vec()
-            a = np.zeros((n, bs))
-            if k < 2:
-                a[:, k] = 1.0
-            else:
-                a[:, 0], a[:, 1] = -c[:, 1], c[:, 0]
-            v.setArray(a.ravel())
-            vecs.append(v)
-        # orthonormalise (Gram-Schmidt) as PETSc.NullSpace requires
-        for i, v in enumerate(vecs):
-            for w in vecs[:i]:
-                v.axpy(-v.dot(w), w)
-            v.scale(1.0 / v.norm())
-        return PETSc.NullSpace().create(vectors=vecs, comm=self.comm)
+        return rigid_body_nullspace(self.reduced_coordinates - self.x0, self.create_reduced_vec)
 
 
 # ----------------------------------------------------------------------------------------
@@ -280,3 +263,27 @@ def box_rve(n=(8, 8), lengths=(0.0204, 0.0204), x0=(0.0, 0.0), ceramic=None,
     ft = dolfinx.mesh.meshtags(mesh, tdim - 1, fac[order], val[order])
     return BoxRVE(mesh, ct, ft, None, None, tuple(x0), tuple(lengths),
                   {"cells": mesh.topology.index_map(tdim).size_global, "structured": True})
+
+
+def rigid_body_nullspace(coords, new_vec) -> PETSc.NullSpace:
+    """Orthonormal x/y translations and in-plane rotation about the origin of coords (n, 2) m.
+
+    new_vec() returns an empty blocked (bs 2) PETSc Vec whose owned part matches coords.
+    """
+    c = np.asarray(coords)[:, :2]
+    vecs = []
+    for k in range(3):
+        v = new_vec()
+        a = np.zeros((c.shape[0], 2))
+        if k < 2:
+            a[:, k] = 1.0
+        else:
+            a[:, 0], a[:, 1] = -c[:, 1], c[:, 0]
+        v.setArray(a.ravel())
+        vecs.append(v)
+    # orthonormalise (Gram-Schmidt) as PETSc.NullSpace requires
+    for i, v in enumerate(vecs):
+        for w in vecs[:i]:
+            v.axpy(-v.dot(w), w)
+        v.scale(1.0 / v.norm())
+    return PETSc.NullSpace().create(vectors=vecs, comm=vecs[0].getComm())

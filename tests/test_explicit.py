@@ -37,6 +37,17 @@ def weak_column(model, factor=0.95):
     return col
 
 
+def identity_remesh(rve):
+    """A fracture-style callback that remeshes onto the same mesh (nothing may change)."""
+    def identity(model):
+        imap = model.V.dofmap.index_map
+        nl = imap.size_local + imap.num_ghosts
+        cm = model.mesh.topology.index_map(2)
+        return Remesh(rve, imap.local_to_global(np.arange(nl, dtype=np.int32)),
+                      cm.local_to_global(np.arange(cm.size_local, dtype=np.int32)))
+    return identity
+
+
 def test_uniaxial_peak_equals_ft_and_slope_and_energy():
     rve, mats, mat = single(6)
     m = ExplicitRVE(rve, mats, StrainPath(0, 100.0))
@@ -145,14 +156,7 @@ def test_identity_remesh_and_extra_force_hooks():
     a, b = make(), make()
     a.run(8e-6, n_output=20)
 
-    def identity(model):
-        imap = model.V.dofmap.index_map
-        nl = imap.size_local + imap.num_ghosts
-        cm = model.mesh.topology.index_map(2)
-        return Remesh(rve, imap.local_to_global(np.arange(nl, dtype=np.int32)),
-                      cm.local_to_global(np.arange(cm.size_local, dtype=np.int32)))
-
-    b.add_callback(identity, every=25)
+    b.add_callback(identity_remesh(rve), every=25)
     b.run(8e-6, n_output=20)
     assert b.timings()["rebuilds"] > 0 and b.damage.damaged_count() > 0
     np.testing.assert_allclose(b.sig, a.sig, rtol=1e-9, atol=1e-9 * np.abs(a.sig).max())
@@ -253,18 +257,11 @@ def test_compressive_history_survives_remesh_and_checkpoint():
     path = StrainPath(180.0, 1000.0)          # uniaxial compressive strain along x
     t_end = 8e-6
 
-    def identity(model):
-        imap = model.V.dofmap.index_map
-        nl = imap.size_local + imap.num_ghosts
-        cm = model.mesh.topology.index_map(2)
-        return Remesh(rve, imap.local_to_global(np.arange(nl, dtype=np.int32)),
-                      cm.local_to_global(np.arange(cm.size_local, dtype=np.int32)))
-
     a = ExplicitRVE(rve, mats, path)
     a.run(t_end, n_output=20)
     assert np.any(a.damage.state.kappa_c > 0), "the path must reach the compressive law"
     b = ExplicitRVE(rve, mats, path)
-    b.add_callback(identity, every=25)
+    b.add_callback(identity_remesh(rve), every=25)
     b.run(t_end, n_output=20)
     assert b.timings()["rebuilds"] > 0
     np.testing.assert_array_equal(b.damage.state.kappa_c, a.damage.state.kappa_c)
