@@ -70,7 +70,25 @@ class ContactParams:
         check_range("contact segment extension", self.segment_extension, 0.0, 0.5)
 
 
-class PenaltyContact:
+class _EnergyAccounts:
+    """Contact energy accounts shared by partner and search contact (J/m, per unit thickness)."""
+
+    stored: float
+    dissipated: float
+    work: float
+
+    @property
+    def energy(self) -> float:
+        """Contact energy, J/m: stored penalty energy + friction/damping dissipation."""
+        return self.stored + self.dissipated
+
+    @property
+    def energy_gain(self) -> float:
+        """Energy the penalty scheme created, J/m: work - stored - dissipated (0 if exact)."""
+        return self.work - self.stored - self.dissipated
+
+
+class PenaltyContact(_EnergyAccounts):
     """Penalty contact on node pairs of opened facets; state = tangential springs + energies."""
 
     def __init__(self, pairs, coords, mass, E_cell, h_cell, params: ContactParams | None = None):
@@ -205,15 +223,6 @@ class PenaltyContact:
         self._idle = self.n_closed == 0            # then F = Fd = 0 and st = 0
         return f
 
-    @property
-    def energy(self) -> float:
-        """Contact energy, J/m: stored penalty energy + friction/damping dissipation."""
-        return self.stored + self.dissipated
-
-    @property
-    def energy_gain(self) -> float:
-        """Energy the penalty scheme created, J/m: work - stored - dissipated (0 if exact)."""
-        return self.work - self.stored - self.dissipated
 
     def macro_stress(self, area: float) -> np.ndarray:
         """Contribution of the last contact forces across the periodic boundary to the
@@ -325,7 +334,7 @@ def ring_classes(cells, node_class) -> sp.csr_matrix:
     return R
 
 
-class SearchContact:
+class SearchContact(_EnergyAccounts):
     """Node-to-segment penalty contact between crack faces that are NOT partners (SI units).
 
     Fragments can meet faces other than their partner face (large sliding, rotated pieces,
@@ -608,15 +617,6 @@ class SearchContact:
         """Position of the node relative to the segment point at xi, (k, 2) m."""
         return x[i] - ((1 - xi)[:, None] * (x[a] + off) + xi[:, None] * (x[b] + off))
 
-    @property
-    def energy(self) -> float:
-        """Stored + dissipated contact energy of the search pairs, J/m."""
-        return self.stored + self.dissipated
-
-    @property
-    def energy_gain(self) -> float:
-        """work - stored - dissipated, J/m (0 for an exact scheme)."""
-        return self.work - self.stored - self.dissipated
 
 
 # =========================================================================== explicit hook

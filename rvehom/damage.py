@@ -323,40 +323,20 @@ class RotatingCrack:
     # ----------------------------------------------------------------- law
     def softening(self, e: np.ndarray, idx=slice(None)) -> np.ndarray:
         """Normal stress f(e) (Pa) of the reference path at equivalent strain e >= e0 (cells idx)."""
-        ft, e0 = self.f_t[idx], self.e0[idx]
-        if self.law == "linear":
-            ef = self.ef[idx]
-            return ft * np.clip((ef - e) / (ef - e0), 0.0, 1.0)
-        es = self.es[idx]
-        return ft * np.exp(-np.maximum(e - e0, 0.0) / es)
+        return _soften(self.law, self.f_t[idx], self.e0[idx], e, self.ef, self.es, idx)
 
     def omega_of(self, kappa: np.ndarray, idx=None) -> np.ndarray:
         """Damage omega(kappa) for cells idx (index array; None = all): 0 below e0, 1 when broken."""
         idx = np.arange(self.M.size) if idx is None else np.asarray(idx)
-        act = kappa > self.e0[idx]
-        out = np.zeros_like(kappa)
-        if np.any(act):
-            k, ii = kappa[act], idx[act]
-            out[act] = 1.0 - self.softening(k, ii) / (self.M[ii] * k)
-        return np.clip(out, 0.0, 1.0)
+        return _damage_of(kappa, idx, self.e0, self.M, self.softening)
 
     def softening_c(self, e: np.ndarray, idx) -> np.ndarray:
         """Compressive reference-path conjugate stress f_c(e) (Pa) at e >= e_c0 (cells idx)."""
-        q0, e0 = self.q0[idx], self.ec0[idx]
-        if self.law == "linear":
-            ef = self.ecf[idx]
-            return q0 * np.clip((ef - e) / (ef - e0), 0.0, 1.0)
-        return q0 * np.exp(-np.maximum(e - e0, 0.0) / self.ecs[idx])
+        return _soften(self.law, self.q0[idx], self.ec0[idx], e, self.ecf, self.ecs, idx)
 
     def omega_c_of(self, kappa_c: np.ndarray, idx) -> np.ndarray:
         """Shear damage d(kappa_c) for cells idx (index array): 0 below e_c0, 1 when crushed."""
-        idx = np.asarray(idx)
-        act = kappa_c > self.ec0[idx]
-        out = np.zeros_like(kappa_c)
-        if np.any(act):
-            k, ii = kappa_c[act], idx[act]
-            out[act] = 1.0 - self.softening_c(k, ii) / (self.Q[ii] * k)
-        return np.clip(out, 0.0, 1.0)
+        return _damage_of(kappa_c, np.asarray(idx), self.ec0, self.Q, self.softening_c)
 
     def mc_measure(self, s: np.ndarray, idx) -> np.ndarray:
         """tau = k sigma_1 - sigma_3 (Pa) of effective stresses s (m,3) on cells idx (sigma33 = nu tr s)."""
@@ -437,13 +417,7 @@ class RotatingCrack:
 
     def _sub(self, s, idx):
         """cos 2phi, sin 2phi, <s1>, <e2> of effective stresses s (n,3) on cells idx."""
-        t = s[idx]
-        s1, c2, sn2 = principal(t)
-        s1p = np.maximum(s1, 0.0)
-        M, lam = self.M[idx], self.lam[idx]
-        smin = t[:, 0] + t[:, 1] - s1
-        e2p = np.maximum((M * smin - lam * s1) / (M * M - lam * lam), 0.0)
-        return c2, sn2, s1p, e2p
+        return self._sub_cells(s[idx], idx)
 
     def stress(self, eps: np.ndarray, update: bool = True, out: np.ndarray | None = None,
                fast: bool = True) -> np.ndarray:
@@ -686,3 +660,21 @@ def from_materials(materials: dict, cell_tag: np.ndarray, area: np.ndarray, law=
     comp = bool(np.isfinite(fc).any())
     return RotatingCrack(lam, mu, ft, G, hh, law=law, snap_margin=snap_margin, warn=warn,
                          f_c=fc if comp else None, phi_deg=phi, G_c=Gc if comp else None)
+
+
+def _soften(law: str, q0, e0, e, ef_all, es_all, idx):
+    """Softening curve q(e) (Pa) from q0 at e0: linear to zero at ef, or exponential with scale es."""
+    if law == "linear":
+        ef = ef_all[idx]
+        return q0 * np.clip((ef - e) / (ef - e0), 0.0, 1.0)
+    return q0 * np.exp(-np.maximum(e - e0, 0.0) / es_all[idx])
+
+
+def _damage_of(kappa, idx, e0_all, modulus_all, soften):
+    """Secant damage 1 - q(kappa) / (modulus kappa) on cells idx, 0 below e0, clipped to [0, 1]."""
+    act = kappa > e0_all[idx]
+    out = np.zeros_like(kappa)
+    if np.any(act):
+        k, ii = kappa[act], idx[act]
+        out[act] = 1.0 - soften(k, ii) / (modulus_all[ii] * k)
+    return np.clip(out, 0.0, 1.0)

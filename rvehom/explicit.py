@@ -668,7 +668,7 @@ class ExplicitRVE:
                 np.multiply(vm, (1.0 - c) / (1.0 + c), out=vp)
                 vp -= a * (dtm / (1.0 + c))
                 vavg = 0.5 * (vm + vp)
-                self._Dd += alpha * dtm * self._sum(_dot(vavg * self.m_r, vavg))
+                self._Dd += alpha * dtm * _dot(vavg * self.m_r, vavg)   # this rank's part, summed in energy()
             else:
                 a *= dtm
                 np.subtract(vm, a, out=vp)
@@ -744,14 +744,15 @@ class ExplicitRVE:
             float(self.damage.damaged_count()),
             self._W_int,
             self._Wc,
+            self._Dd,
         ])
         g = self.comm.allreduce(loc) if self._par else loc
         e = self.energies
         e["kinetic"] = self.KE_aff + g[0]
         e["elastic"] = g[1]
         e["dissipated"] = g[2]
-        e["damping"] = self._Dd
-        e["contact"] = g[6]                      # _W_int and _Wc are this rank's partial sums
+        e["damping"] = g[7]
+        e["contact"] = g[6]                      # _W_int, _Wc, _Dd are this rank's partial sums
         e["external"] = self.KE_aff + g[5] + g[3]
         tot = e["kinetic"] + e["elastic"] + e["dissipated"] + e["damping"] + e["contact"]
         # relative to the larger of the external work (which includes KE(0), the initial kinetic

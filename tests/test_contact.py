@@ -53,13 +53,7 @@ def run(s, v0_upper, steps, params=ContactParams(), dt_factor=0.9, reverse_at=No
     h = np.sqrt(2 * cell_areas(s.cells, s.coords))
     con = PenaltyContact(s.pairs, s.coords, m, E, h, params)
     # stable step: power iteration on M^-1 K, plus the contact bound
-    Mi = 1.0 / np.repeat(m, 2)
-    x = np.random.default_rng(0).random(K.shape[0])
-    for _ in range(200):
-        x = Mi * (K @ x)
-        lam = np.linalg.norm(x)
-        x /= lam
-    w2 = 1.02 * lam
+    w2 = 1.02 * omega2_max(K, m)
     dt0 = dt_factor * 2 / np.sqrt(w2)
     dt = dt_factor * 2 / np.sqrt(w2 + con.omega2_bound(m)) * con.damping_dt_factor()
     up = s.coords[:, 1] > L / 2 - 1e-12
@@ -234,18 +228,24 @@ def two_blocks(n_low=8, n_up=7, gap=1e-5):
     return cells, coords, segs, upper
 
 
+def omega2_max(K, m, iterations=200):
+    """Largest eigenvalue of M^-1 K (1/s^2) by power iteration, lumped nodal masses m."""
+    Mi = 1.0 / np.repeat(m, 2)
+    x = np.random.default_rng(0).random(K.shape[0])
+    lam = 0.0
+    for _ in range(iterations):
+        x = Mi * (K @ x)
+        lam = np.linalg.norm(x)
+        x /= lam
+    return lam
+
+
 def integrate(cells, coords, v_init, steps, contact=None, dt_factor=0.9, u_init=None, probe=None):
     """Central difference of a free P1 body (numpy), optional contact; energies per step.
     probe(u) is called after every step."""
     K = stiffness(cells, coords, MAT.C_plane_strain())
     m = lumped_mass(cells, coords, np.full(len(cells), MAT.rho))
-    Mi = 1.0 / np.repeat(m, 2)
-    x = np.random.default_rng(0).random(K.shape[0])
-    for _ in range(200):
-        x = Mi * (K @ x)
-        lam = np.linalg.norm(x)
-        x /= lam
-    w2 = 1.02 * lam + (contact.omega2_bound(m) if contact is not None else 0.0)
+    w2 = 1.02 * omega2_max(K, m) + (contact.omega2_bound(m) if contact is not None else 0.0)
     damp = contact.params.damping if contact is not None else 0.0
     dt = dt_factor * 2 / np.sqrt(w2) * (np.sqrt(1 + damp ** 2) - damp)
     u = np.zeros((len(coords), 2)) if u_init is None else np.array(u_init, float)
