@@ -26,7 +26,7 @@ Periodicity after duplication: pairing periodic nodes by coordinates breaks once
 copies share a coordinate, so the topology carries node *classes* (a class = the set of
 nodes that are one point of the periodic medium: 1 interior, 2 edge, 4 corner nodes);
 duplication splits a class by group. `Topology.node_class` is the contract the periodic
-rebuild uses (see `periodic_master` and `ClassPeriodicMap`).
+rebuild uses (see `class_masters` and `class_periodic_map`).
 """
 
 from __future__ import annotations
@@ -723,63 +723,20 @@ def class_masters(node_class: np.ndarray, coords: np.ndarray, x0, lengths, tol=N
     return master
 
 
-def _periodic_base():
-    """rvehom.periodic.PeriodicMap (the elastic engineer's), imported lazily."""
-    from .periodic import PeriodicMap
-    return PeriodicMap
-
-
 def class_periodic_map(V, rve, node_ids_local: np.ndarray, master_global: np.ndarray):
-    """A PeriodicMap-compatible object pairing nodes by class instead of by coordinates.
-
-    Adapter (ours): PeriodicMap pairs by coordinates, which is ambiguous once a split
-    periodic point has two copies at one place. This builds the same attributes (P,
-    master_of, reduced_of, is_slave, n_reduced_*, ...) from master_global (global node
-    id -> master global node id, see class_masters), reusing PeriodicMap's methods.
-    """
-    PeriodicMap = _periodic_base()
-    from mpi4py import MPI
-    pm = PeriodicMap.__new__(PeriodicMap)
+    """The PeriodicMap pairing nodes by class (master_global: fracture node id -> master id,
+    see class_masters) instead of by coordinates, through PeriodicMap.from_masters."""
+    from .periodic import PeriodicMap
     comm = V.mesh.comm
     imap = V.dofmap.index_map
-    pm.V, pm.comm = V, comm
-    pm.bs = V.dofmap.index_map_bs
-    n_owned, n_ghost = imap.size_local, imap.num_ghosts
-    n_loc = n_owned + n_ghost
+    n_owned = imap.size_local
+    n_loc = n_owned + imap.num_ghosts
     glob = imap.local_to_global(np.arange(n_loc, dtype=np.int32)).astype(np.int64)
-    X = V.tabulate_dof_coordinates()[:n_loc, :2]
-    pm.x0, pm.lengths = np.asarray(rve.x0, float), np.asarray(rve.lengths, float)
-    pm.tol = 1e-8 * float(np.max(pm.lengths))
     ids = np.asarray(node_ids_local[:n_loc], dtype=np.int64)
-    mid = np.asarray(master_global, dtype=np.int64)[ids]
-    slave = mid != ids
-    owned = np.arange(n_loc) < n_owned
-    indep_owned = owned & ~slave
-    n_red_loc = int(indep_owned.sum())
-    start = comm.exscan(n_red_loc) or 0
-    n_red = comm.allreduce(n_red_loc)
-    # reduced index and V-global index of every independent node, by global node id
-    red_ids = _allgather_concat(comm, ids[indep_owned])
-    red_num = _allgather_concat(comm, start + np.arange(n_red_loc, dtype=np.int64))
-    red_glob = _allgather_concat(comm, glob[indep_owned])
-    n_ids = len(master_global)
-    red_of_id = np.full(n_ids, -1, dtype=np.int64)
-    glob_of_id = np.full(n_ids, -1, dtype=np.int64)
-    red_of_id[red_ids] = red_num
-    glob_of_id[red_ids] = red_glob
-    pm.reduced_of = red_of_id[mid]
-    pm.master_of = glob_of_id[mid]
-    if (pm.reduced_of < 0).any():
-        raise RuntimeError("class periodic map: a master node is not an independent node")
-    pm.is_slave = slave
-    pm.max_mismatch = 0.0
-    pm.n_reduced_local = n_red_loc
-    pm.n_reduced_global = int(n_red)
-    pm.reduced_range = (int(start), int(start + n_red_loc))
-    pm.reduced_coordinates = X[indep_owned].copy()
-    pm.n_slaves_global = comm.allreduce(int((slave & owned).sum()), op=MPI.SUM)
-    pm.P = pm._build_P(n_owned, imap.size_global, pm.reduced_of[:n_owned])
-    return pm
+    # V-global index of every fracture node id (owned nodes answer)
+    glob_of_id = np.full(len(master_global), -1, dtype=np.int64)
+    glob_of_id[_allgather_concat(comm, ids[:n_owned])] = _allgather_concat(comm, glob[:n_owned])
+    return PeriodicMap.from_masters(V, rve, glob_of_id[np.asarray(master_global, dtype=np.int64)[ids]])
 
 
 # =========================================================================== explicit hook

@@ -81,27 +81,46 @@ def min_cell_size(mesh) -> float:
 
 
 class PeriodicMap:
-    """Periodic reduction of a blocked vector P1/P2 space V (bs=2) on an RVEMesh."""
+    """Periodic reduction of a blocked vector P1/P2 space V (bs=2) on an RVEMesh.
 
-    def __init__(self, V, rve, tol: float | None = None):
+    Two constructors feed one build path (`_build`, from a master per local node):
+    ``PeriodicMap(V, rve)`` pairs the nodes by coordinates; ``PeriodicMap.from_masters(V,
+    rve, master_of)`` takes the masters as given (the crack module's node classes, where
+    two copies of a split periodic point share one coordinate).
+    """
+
+    def __init__(self, V, rve, tol: float | None = None, *, master_of: np.ndarray | None = None):
         mesh = V.mesh
         comm = mesh.comm
-        self.V, self.comm = V, comm
         imap = V.dofmap.index_map
-        self.bs = bs = V.dofmap.index_map_bs
-        if bs != 2:
-            raise InputError("function space block size", bs, "2 (a 2D vector space)")
-        n_owned, n_ghost = imap.size_local, imap.num_ghosts
-        n_loc = n_owned + n_ghost
-        glob = imap.local_to_global(np.arange(n_loc, dtype=np.int32)).astype(np.int64)
+        if V.dofmap.index_map_bs != 2:
+            raise InputError("function space block size", V.dofmap.index_map_bs, "2 (a 2D vector space)")
+        n_loc = imap.size_local + imap.num_ghosts
         X = V.tabulate_dof_coordinates()[:n_loc, :2]
         x0, L = rve_box(rve, X, comm)
-        self.x0, self.lengths = x0, L
+        if master_of is not None:
+            self._build(V, x0, L, np.asarray(master_of, dtype=np.int64)[:n_loc], 1e-8 * float(np.max(L)), 0.0)
+            return
         if tol is None:
             tol = TOL_FRACTION_OF_H * min_cell_size(mesh)
-        self.tol = tol
-        path = getattr(rve, "path", None) or "<in-memory mesh>"
+        master, mism = self._pair_by_coordinates(V, rve, X, x0, L, tol)
+        self._build(V, x0, L, master, tol, mism)
 
+    @classmethod
+    def from_masters(cls, V, rve, master_of: np.ndarray) -> "PeriodicMap":
+        """The map with given masters: master_of[i] = GLOBAL V node index of local node i's master
+        (itself for an independent node); no coordinate pairing."""
+        return cls(V, rve, master_of=master_of)
+
+    @staticmethod
+    def _pair_by_coordinates(V, rve, X, x0, L, tol) -> tuple[np.ndarray, float]:
+        """Global master node of every local node: right/top images to the left/bottom edges, every
+        corner straight to the lower-left one; and the largest image distance (m)."""
+        comm = V.mesh.comm
+        imap = V.dofmap.index_map
+        n_owned, n_loc = imap.size_local, len(X)
+        glob = imap.local_to_global(np.arange(n_loc, dtype=np.int32)).astype(np.int64)
+        path = getattr(rve, "path", None) or "<in-memory mesh>"
         on_left = np.abs(X[:, 0] - x0[0]) < tol
         on_right = np.abs(X[:, 0] - (x0[0] + L[0])) < tol
         on_bot = np.abs(X[:, 1] - x0[1]) < tol
@@ -109,24 +128,11 @@ class PeriodicMap:
         slave = on_right | on_top
         # both shifts at once: every corner goes straight to the lower-left corner
         image = X - np.column_stack([on_right * L[0], on_top * L[1]])
-
-        # reduced numbering: owned independent nodes, in local order, rank by rank
-        owned = np.arange(n_loc) < n_owned
-        indep_owned = owned & ~slave
-        n_red_loc = int(indep_owned.sum())
-        start = comm.exscan(n_red_loc) or 0
-        n_red = comm.allreduce(n_red_loc)
-        red_own = np.full(n_loc, -1, dtype=np.int64)
-        red_own[indep_owned] = start + np.arange(n_red_loc)
-        red_all = self._ghost_forward(imap, red_own)  # ghosts get their owner's number
-
         # masters live on the left/bottom edges: gather those (owned) from all ranks
-        cand = indep_owned & (on_left | on_bot)
+        cand = (np.arange(n_loc) < n_owned) & ~slave & (on_left | on_bot)
         cx = np.concatenate(comm.allgather(X[cand]))
         cg = np.concatenate(comm.allgather(glob[cand]))
-        cr = np.concatenate(comm.allgather(red_all[cand]))
-        master_of = glob.copy()
-        reduced_of = red_all.copy()
+        master = glob.copy()
         si = np.flatnonzero(slave)
         mism = 0.0
         if len(si):
@@ -140,12 +146,47 @@ class PeriodicMap:
                     path, f"boundary node at ({X[k, 0]:.9g}, {X[k, 1]:.9g}) m has no periodic image "
                           f"within {tol:.3g} m (nearest {dist.max():.3g} m): the mesh is not periodic")
             mism = float(dist.max())
-            master_of[si] = cg[j]
-            reduced_of[si] = cr[j]
+            master[si] = cg[j]
+        return master, mism
+
+    def _build(self, V, x0, L, master_of: np.ndarray, tol: float, mismatch: float) -> None:
+        """Reduced numbering, maps and P from the global master node of every local node."""
+        comm = V.mesh.comm
+        self.V, self.comm = V, comm
+        imap = V.dofmap.index_map
+        self.bs = 2
+        n_owned = imap.size_local
+        n_loc = n_owned + imap.num_ghosts
+        glob = imap.local_to_global(np.arange(n_loc, dtype=np.int32)).astype(np.int64)
+        X = V.tabulate_dof_coordinates()[:n_loc, :2]
+        self.x0, self.lengths, self.tol = np.asarray(x0, float), np.asarray(L, float), tol
+        slave = master_of != glob
+        # reduced numbering: owned independent nodes, in local order, rank by rank
+        owned = np.arange(n_loc) < n_owned
+        indep_owned = owned & ~slave
+        n_red_loc = int(indep_owned.sum())
+        start = comm.exscan(n_red_loc) or 0
+        n_red = comm.allreduce(n_red_loc)
+        red_own = np.full(n_loc, -1, dtype=np.int64)
+        red_own[indep_owned] = start + np.arange(n_red_loc)
+        red_all = self._ghost_forward(imap, red_own)  # ghosts get their owner's number
+        # the reduced number of each slave's master, answered by the master's owner
+        si = np.flatnonzero(slave)
+        req = np.concatenate(comm.allgather(master_of[si]))
+        lo, hi = imap.local_range
+        mine = (req >= lo) & (req < hi)
+        ans = np.full(req.size, -1, dtype=np.int64)
+        ans[mine] = red_all[(req[mine] - lo).astype(np.int64)]
+        if comm.size > 1:
+            comm.Allreduce(MPI.IN_PLACE, ans, op=MPI.MAX)
+        off = np.cumsum([0] + comm.allgather(si.size))[comm.rank]
+        reduced_of = red_all.copy()
+        reduced_of[si] = ans[off: off + si.size]
         if (reduced_of < 0).any():
-            raise MeshCheckError(path, "internal: a node has no reduced index")
+            raise MeshCheckError(getattr(V.mesh, "name", "mesh"),
+                                 "internal: a node's master is not an independent node")
         self.master_of = master_of
-        self.max_mismatch = comm.allreduce(mism, op=MPI.MAX)  # m, largest image distance
+        self.max_mismatch = comm.allreduce(mismatch, op=MPI.MAX)  # m, largest image distance
         self.reduced_of = reduced_of
         self.is_slave = slave
         self.n_reduced_local = n_red_loc
@@ -153,7 +194,6 @@ class PeriodicMap:
         self.reduced_range = (int(start), int(start + n_red_loc))
         self.reduced_coordinates = X[indep_owned].copy()
         self.n_slaves_global = comm.allreduce(int((slave & owned).sum()))
-        lo, hi = imap.local_range
         off = slave & owned & ((master_of < lo) | (master_of >= hi))
         self.n_offrank_pairs_global = comm.allreduce(int(off.sum()))  # slave and master on different ranks
         self.P = self._build_P(n_owned, imap.size_global, reduced_of[:n_owned])
@@ -167,11 +207,7 @@ class PeriodicMap:
         return np.rint(vec.array).astype(np.int64)  # exact below 2^53
 
     def _build_P(self, n_owned: int, n_global: int, red_owned: np.ndarray) -> PETSc.Mat:
-        """MPI AIJ prolongation, one unit entry per owned full row, global column indices.
-
-        Also used by rvehom.fracture.class_periodic_map (pairing by node class after crack
-        insertion): keep its signature and the attribute names set in __init__ stable.
-        """
+        """MPI AIJ prolongation, one unit entry per owned full row, global column indices."""
         bs = self.bs
         cols = (bs * red_owned[:, None] + np.arange(bs)[None, :]).ravel().astype(PETSc.IntType)
         indptr = np.arange(len(cols) + 1, dtype=PETSc.IntType)
