@@ -34,7 +34,7 @@ def smeared_run(n, t_end):
     model = ExplicitRVE(rve, mats, StrainPath(theta_deg=90, rate=5.0), ExplicitOptions(bc="periodic"))
     mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
     band = np.abs(mid[:, 1] - (L / 2 + 0.25 * L / n)) < 0.5 * L / n
-    model.damage.set_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
+    model.set_cell_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
     t0 = time.perf_counter()
     hist = model.run(t_end, n_output=150)
     return model, hist, time.perf_counter() - t0

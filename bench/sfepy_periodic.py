@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import re
 import sys
@@ -84,7 +83,6 @@ def sfepy_C(msh: Path, materials, workdir: Path) -> tuple[np.ndarray, float]:
     """sfepy's periodic C* (3x3 Voigt [11,22,12], Pa) and its wall time (s, conf to coefficients)."""
     from sfepy.base.base import Struct
     from sfepy.base.conf import ProblemConf, get_standard_keywords
-    from sfepy.base.base import output
     from sfepy.homogenization.homogen_app import HomogenizationApp
     mesh = workdir / (msh.stem + ".mesh")
     lo, hi = to_medit(msh, mesh)

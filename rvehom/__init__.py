@@ -8,9 +8,4 @@ fracture -> averaged curves, yield surface, Mohr-Coulomb fit and DIF table. SI u
 __version__ = "0.1.0"
 
 
-def _import_dolfinx_solver():
-    """Import dolfinx_solver first: the wheel requires it before dolfinx/petsc4py."""
-    import dolfinx_solver  # noqa: F401
-
-
 __all__ = ["__version__"]

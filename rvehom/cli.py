@@ -33,12 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"rvehom {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     for name, help_ in COMMANDS.items():
-        try:
-            mod = importlib.import_module(f"rvehom.commands.{name}")
-        except ModuleNotFoundError as e:
-            if e.name == f"rvehom.commands.{name}":
-                continue  # not built yet
-            raise
+        mod = importlib.import_module(f"rvehom.commands.{name}")
         sp = sub.add_parser(name, help=help_, description=help_)
         mod.add_arguments(sp)
         sp.set_defaults(_run=mod.run)

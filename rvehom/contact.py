@@ -772,6 +772,10 @@ class CrackContact:
             need = bool(self._bcast(model, need))
         return need
 
+    def needs_dt_update(self, model) -> bool:
+        """The model's contributor protocol name of dt_update_needed (collective)."""
+        return self.dt_update_needed(model)
+
     def omega2_bound(self, model) -> float:
         """Upper bound of the largest eigenvalue of M^-1 K_contact, 1/s^2."""
         self._refresh(model)

@@ -43,7 +43,7 @@ from .errors import InputError, MeshCheckError, SimulationError
 from .materials import E_nu_from_C, MaterialSet
 from .periodic import TOL_FRACTION_OF_H, PeriodicMap, min_cell_size, rigid_body_nullspace, rve_box
 
-BC_KINDS = ("periodic", "simplified", "kinematic", "traction")
+from .loading import BC_KINDS  # noqa: E402  (one list for every command)
 SOLVERS = ("direct", "iterative")
 DEGREES = (1, 2)
 

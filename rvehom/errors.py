@@ -5,7 +5,7 @@ class InputError(ValueError):
     """A user input is outside what rvehom can do; the message says what and why."""
 
     def __init__(self, name: str, value, allowed: str, hint: str = ""):
-        self.name, self.value, self.allowed = name, value, allowed
+        self.name, self.value, self.allowed, self.hint = name, value, allowed, hint
         msg = f"{name} = {value!r} is not allowed: expected {allowed}"
         if hint:
             msg += f" ({hint})"

@@ -617,7 +617,7 @@ def abaqus_card(name: str, props: dict, dif: dict | None = None) -> str:
     for key in ("c", "phi_deg", "sigma_t"):
         if props.get(key) is None:
             raise InputError(f"card {key}", None, "a fitted value (the fit did not determine it)")
-    lines = [f"** rvehom homogenised Modified Mohr-Coulomb card (SI: Pa, kg/m^3, N/m)",
+    lines = ["** rvehom homogenised Modified Mohr-Coulomb card (SI: Pa, kg/m^3, N/m)",
              f"*MATERIAL, NAME={name.upper()}"]
     if props.get("rho") is not None:
         lines += ["*DENSITY", f" {props['rho']:.6g},"]

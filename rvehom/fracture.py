@@ -837,9 +837,7 @@ class FractureHook:
     def __call__(self, model):
         """Open the facets of newly failed cells; a Remesh, or None when nothing opens."""
         comm = self.comm
-        if self.contact.dt_update_needed(model) and hasattr(model, "request_dt_update"):
-            model.request_dt_update()         # the search met a stiffer contact than estimated
-        failed = np.asarray(model.damage.failed(self.params.residual), dtype=bool)
+        failed = np.asarray(model.failed_cells(self.params.residual), dtype=bool)
         if getattr(self, "_rows_V", None) is not model.V:     # cached per function space
             self._rows, self._rows_V = self._local_cell_ids(model), model.V
         rows = self._rows
@@ -849,8 +847,7 @@ class FractureHook:
             self._maybe_output(model)
             return None
         t0 = _time()
-        model.damage.update_angles(model.eps.T)
-        ang = np.asarray(model.damage.state.angle)[new]
+        ang = np.asarray(model.crack_angles())[new]
         cid = _allgather_concat(comm, rows[new])
         ang = _allgather_concat(comm, ang)
         o = np.argsort(cid, kind="stable")
@@ -884,8 +881,6 @@ class FractureHook:
         self.opened, self.split = opened, split
         self.cells_cur, self.coords_cur, self.class_cur = split.cells, split.coords, split.node_class
         self.mesh_cur, self.rve_cur = new_rve.mesh, new_rve
-        if hasattr(model, "request_dt_update"):
-            model.request_dt_update()
         return remesh
 
     def _remesh(self, model, split: Split, new_rve):
@@ -985,7 +980,7 @@ class FractureHook:
     def picture(self, model, path, scale: float | None = None, title: str | None = None) -> str | None:
         """Off-screen PNG of the deformed cracked cell over its damage field (paper Fig 4)."""
         u = self.global_displacement(model)
-        omega = self.global_cell_values(model, model.damage.state.omega)
+        omega = self.global_cell_values(model, model.damage_field())
         if self.comm.rank != 0:
             return None
         return render_crack_picture(path, self.cells_cur, self.coords_cur, u, omega,
@@ -1044,77 +1039,30 @@ def render_crack_picture(path, cells, coords, u, omega, crack_nodes, scale=None,
     return str(path)
 
 
-# =========================================================================== command line
+def make_fracture_hook(params: FractureParams, model, rve, materials, bc: str = "periodic",
+                       out_dir=None) -> FractureHook:
+    """Attach the fracture callback and the contact force to an ExplicitRVE.
 
-
-def add_fracture_arguments(parser) -> None:
-    """Add --fracture, --picture and the fracture/contact options to `rvehom strength`."""
-    g = parser.add_argument_group("discrete fracture and contact (off unless --fracture)")
-    g.add_argument("--fracture", action="store_true",
-                   help="open failed facets (node duplication) and add penalty contact on them")
-    g.add_argument("--picture", metavar="PNG", default=None,
-                   help="write an off-screen picture of the deformed cracked cell over its damage")
-    g.add_argument("--fracture-every", type=int, default=10, metavar="STEPS",
-                   help="look for failed cells every k steps (default 10)")
-    g.add_argument("--fracture-residual", type=float, default=1e-3, metavar="-",
-                   help="a cell has failed when its residual strength is below this share of f_t")
-    g.add_argument("--crack-dir", metavar="DIR", default=None,
-                   help="write the opened facets as VTK line meshes (cracks_*.vtu + cracks.pvd)")
-    g.add_argument("--crack-output-every", type=int, default=0, metavar="STEPS",
-                   help="also write the crack line mesh every k steps (0: at insertion events)")
-    g.add_argument("--contact-penalty", type=float, default=2.0, metavar="-",
-                   help="normal penalty factor: p = factor * E / h (default 2)")
-    g.add_argument("--contact-friction", type=float, default=0.3, metavar="-",
-                   help="Coulomb friction coefficient (default 0.3)")
-    g.add_argument("--contact-tangential", type=float, default=0.5, metavar="-",
-                   help="tangential / normal penalty ratio (default 0.5)")
-    g.add_argument("--contact-damping", type=float, default=0.1, metavar="-",
-                   help="contact damping, fraction of critical per pair (default 0.1)")
-    g.add_argument("--contact-search", action="store_true",
-                   help="also search contact between non-partner crack faces (KD-tree buffer zone)")
-    g.add_argument("--contact-buffer", type=float, default=0.5, metavar="H",
-                   help="buffer-zone size of that search, in cell sizes (default 0.5)")
-    g.add_argument("--contact-search-every", type=int, default=20, metavar="STEPS",
-                   help="rebuild the search candidates at least every k steps (default 20)")
-
-
-def fracture_params_from_args(args) -> FractureParams:
-    """FractureParams (with ContactParams) from parsed add_fracture_arguments options."""
-    from .contact import ContactParams
-    cp = ContactParams(penalty_factor=args.contact_penalty, friction=args.contact_friction,
-                       tangential_ratio=args.contact_tangential, damping=args.contact_damping,
-                       search=bool(getattr(args, "contact_search", False)),
-                       buffer=getattr(args, "contact_buffer", 0.5),
-                       search_every=getattr(args, "contact_search_every", 20))
-    return FractureParams(every=args.fracture_every, residual=args.fracture_residual,
-                          output_every=args.crack_output_every, contact=cp)
-
-
-def make_fracture_hook(args, model, rve, materials) -> FractureHook | None:
-    """Attach the fracture callback and the contact force to an ExplicitRVE; None if off.
-
-    Call before model.run(...); afterwards `finish_fracture(hook, model, args, result)`.
+    Call before model.run(...); afterwards `finish_fracture(hook, model, picture, result)`.
     """
-    if not getattr(args, "fracture", False):
-        return None
-    p = fracture_params_from_args(args)
-    bc = getattr(args, "bc", "periodic") or "periodic"
-    hook = FractureHook(rve, materials, bc, p, out_dir=getattr(args, "crack_dir", None))
-    model.add_callback(hook, every=p.every)
+    hook = FractureHook(rve, materials, bc, params, out_dir=out_dir)
+    model.add_callback(hook, every=params.every)
     model.add_force(hook.contact)
     return hook
 
 
-def finish_fracture(hook: FractureHook | None, model, args, result: dict | None = None) -> dict:
-    """After the run: picture, last crack line mesh; returns the JSON block `fracture`."""
+def finish_fracture(hook: FractureHook | None, model, picture: str | None = None,
+                    result: dict | None = None) -> dict:
+    """After the run: picture, last crack line mesh; returns the JSON block `fracture` (also put
+    into result when given). Without a hook only the damage picture is drawn (if asked)."""
     if hook is None:
-        if getattr(args, "picture", None):
-            damage_picture(model, args.picture)
+        if picture:
+            damage_picture(model, picture)
         return {}
     if hook.out_dir is not None:
         hook.write_cracks(model)
-    if getattr(args, "picture", None):
-        hook.picture(model, args.picture)
+    if picture:
+        hook.picture(model, picture)
     out = hook.summary()
     out["contact"] = hook.contact.energy(model)
     if result is not None:
@@ -1131,7 +1079,7 @@ def damage_picture(model, path) -> str | None:
     n_own = model.V.dofmap.index_map.size_local
     u = gather_nodal(comm, np.asarray(model.full_displacement()), ids, n_own, len(g.coords))
     oci = np.asarray(mesh.topology.original_cell_index, dtype=np.int64)[np.asarray(model.cells)]
-    omega = gather_cellwise(comm, np.asarray(model.damage.state.omega), oci, len(g.cells))
+    omega = gather_cellwise(comm, np.asarray(model.damage_field()), oci, len(g.cells))
     if comm.rank != 0:
         return None
     return render_crack_picture(path, g.cells, g.coords, u, omega, np.zeros((0, 2, 2), int))

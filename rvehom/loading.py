@@ -17,8 +17,10 @@ from .errors import InputError, check_range
 PAPER_ANGLES_DEG = (0, 20, 45, 70, 90, 110, 135, 150, 160, 170, 190, 225, 235, 250,
                     280, 315, 320, 330, 340)
 
-#: boundary-condition kinds: periodic fluctuation, or the paper's simplified restrained sides
-BC_KINDS = ("periodic", "simplified")
+#: boundary-condition kinds (one list for every command): periodic fluctuation, the paper's simplified
+#: restrained sides (both for elastic and explicit runs); kinematic (affine) and traction (uniform
+#: stress) bounds, elastic only
+BC_KINDS = ("periodic", "simplified", "kinematic", "traction")
 
 
 @dataclass(frozen=True)
@@ -66,7 +68,3 @@ def check_bc(kind: str) -> str:
                          "periodic: fluctuation periodic; simplified: restrained sides (section 2.4)")
     return kind
 
-
-def paper_paths(rate: float) -> list[StrainPath]:
-    """The paper's 19 macro-strain paths at one strain rate."""
-    return [StrainPath(float(a), rate) for a in PAPER_ANGLES_DEG]

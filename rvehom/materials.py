@@ -196,62 +196,54 @@ class MaterialSet:
         return {"ceramic": self.ceramic.to_dict(), "polymer": self.polymer.to_dict()}
 
 
+#: the keys of a phase table (TOML) or of the --ceramic-X / --polymer-X options
 _FIELDS = {"E", "nu", "rho", "K_IC", "f_t", "G_f", "f_c", "phi_deg", "G_c"}
-#: command-line material options and their units (also the TOML keys)
-_CLI_FIELDS = (("E", "Pa"), ("nu", "-"), ("rho", "kg/m^3"), ("K_IC", "Pa m^0.5"), ("f_t", "Pa"),
-               ("G_f", "N/m"), ("f_c", "Pa"), ("phi_deg", "deg"), ("G_c", "N/m"))
 _RENAME = {"G_f": "G_f_given", "G_c": "G_c_given"}
 
 
-def _phase_from_dict(base: Material, d: dict, where: str) -> Material:
+def _phase_from_dict(base: Material, d: dict, name_of) -> Material:
+    """base with the phase table d applied; name_of(key) names a key in messages."""
     unknown = set(d) - _FIELDS
     if unknown:
-        raise InputError(f"{where} keys", sorted(unknown), f"a subset of {sorted(_FIELDS)}")
+        raise InputError(name_of(sorted(unknown)[0]), sorted(unknown), f"keys in {sorted(_FIELDS)}")
+    for k, v in d.items():
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) or v in ("none", "None")):
+            raise InputError(name_of(k), v, "a number in SI units (or \"none\" where a value is optional)")
     kw = {_RENAME.get(k, k): (None if v in ("none", "None") else v) for k, v in d.items()}
     if kw.get("phi_deg", 0.0) is None:
-        raise InputError(f"{where} phi_deg", None, "an angle in (0, 90) deg")
-    return base.replace(**kw)
+        raise InputError(name_of("phi_deg"), None, "an angle in (0, 90) deg")
+    try:
+        return base.replace(**kw)
+    except InputError as e:          # name the key as the user wrote it
+        raise InputError(name_of(e.name.split(".")[-1]), e.value, e.allowed, e.hint) from None
 
 
-def load_materials(path=None, overrides: dict | None = None) -> MaterialSet:
+def load_materials(path=None, overrides: dict | None = None,
+                   override_name: str = "{phase} overrides {key}") -> MaterialSet:
     """Table 1 defaults, then a materials TOML ([ceramic]/[polymer] tables), then overrides.
 
-    overrides: {"ceramic": {"E": ...}, "polymer": {...}} (e.g. from --ceramic-E).
+    overrides: {"ceramic": {"E": ...}, "polymer": {...}} (e.g. from --ceramic-E); override_name
+    formats the name of an override in messages (e.g. "--{phase}-{key}").
     """
     cer, pol = ceramic(), polymer()
     if path is not None:
         p = Path(path)
         if not p.is_file():
-            raise InputError("materials file", str(path), "an existing TOML file")
-        data = tomllib.loads(p.read_text())
+            raise InputError("--materials", str(path), "an existing TOML file")
+        try:
+            data = tomllib.loads(p.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+            raise InputError("--materials", str(path), "valid TOML", str(e)) from None
         unknown = set(data) - {"ceramic", "polymer"}
-        if unknown:
-            raise InputError(f"{path} tables", sorted(unknown), "[ceramic] and/or [polymer]")
-        cer = _phase_from_dict(cer, data.get("ceramic", {}), f"{path} [ceramic]")
-        pol = _phase_from_dict(pol, data.get("polymer", {}), f"{path} [polymer]")
+        if unknown or not all(isinstance(data.get(k, {}), dict) for k in ("ceramic", "polymer")):
+            raise InputError(f"{path} tables", sorted(data), "[ceramic] and/or [polymer] tables")
+        cer = _phase_from_dict(cer, data.get("ceramic", {}), lambda k: f"{path} [ceramic] {k}")
+        pol = _phase_from_dict(pol, data.get("polymer", {}), lambda k: f"{path} [polymer] {k}")
+    phases = {"ceramic": cer, "polymer": pol}
     for phase, d in (overrides or {}).items():
+        if phase not in phases or not isinstance(d, dict):
+            raise InputError("material phase", phase, "'ceramic' or 'polymer' with a table of values")
         d = {k: v for k, v in d.items() if v is not None}
-        if phase == "ceramic":
-            cer = _phase_from_dict(cer, d, "ceramic overrides")
-        elif phase == "polymer":
-            pol = _phase_from_dict(pol, d, "polymer overrides")
-        else:
-            raise InputError("material phase", phase, "'ceramic' or 'polymer'")
-    return MaterialSet(cer, pol)
-
-
-def add_material_arguments(parser) -> None:
-    """Add --materials FILE and --ceramic-E/--polymer-nu/... options to an argparse parser."""
-    g = parser.add_argument_group("materials (SI; defaults: paper Table 1)")
-    g.add_argument("--materials", metavar="TOML", help="materials file with [ceramic]/[polymer] tables")
-    for phase in ("ceramic", "polymer"):
-        for f, unit in _CLI_FIELDS:
-            g.add_argument(f"--{phase}-{f}", type=float, default=None, metavar=unit,
-                           dest=f"{phase}_{f}")
-
-
-def materials_from_args(args) -> MaterialSet:
-    """Build the MaterialSet from parsed add_material_arguments options."""
-    ov = {ph: {f: getattr(args, f"{ph}_{f}", None) for f, _ in _CLI_FIELDS}
-          for ph in ("ceramic", "polymer")}
-    return load_materials(getattr(args, "materials", None), ov)
+        phases[phase] = _phase_from_dict(phases[phase], d,
+                                         lambda k, ph=phase: override_name.format(phase=ph, key=k))
+    return MaterialSet(phases["ceramic"], phases["polymer"])

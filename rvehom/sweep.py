@@ -5,8 +5,9 @@ fraction built by rvehom.geometry), materials, macro-strain angles (eq 27), stra
 boundary-condition kind, run length and explicit/fracture options. `run_sweep` splits
 COMM_WORLD into groups of `ranks_per_case` ranks (comm.Split by colour), hands each group
 its cases (longest first, greedy by the estimated cost ~ cells / rate) and runs each
-case through the public explicit API (rvehom.explicit.ExplicitRVE, rvehom.fracture hooks),
-exactly as `rvehom strength` does, on the group's communicator.
+case through rvehom.strength.run_strength with typed parameters built from the scene (the same
+code as `rvehom strength`), on the group's communicator. Every case is validated when the scene
+is read (angles, rates, explicit and fracture options), so a bad scene stops before anything runs.
 
 Output folder:
     manifest.json          scene, its hash, every case with its hash (written first)
@@ -24,47 +25,41 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import re
-import sys
 import time
 import tomllib
 import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from . import mesh as meshmod
+from . import provenance
+from .contact import ContactParams
 from .errors import InputError, MeshCheckError, check_range
+from .explicit import ExplicitOptions
+from .fracture import FractureParams
+from .loading import BC_KINDS, PAPER_ANGLES_DEG
+from .materials import load_materials
+from .provenance import file_sha256
+from .source import MeshSource
+from .strength import DEFAULT_STRAIN_END, StrengthParams, run_strength
 
 #: keys allowed in each scene table
 SCENE_KEYS = {
     "": {"name", "description", "mesh", "meshes", "materials", "load", "explicit", "fracture", "output"},
-    "mesh": {"file", "config", "vf", "h", "h_ceramic", "label"},
     "load": {"thetas", "rates", "bc", "strain_end", "t_end", "stop_drop"},
     "explicit": {"dt", "dt_factor", "damping", "law", "snap_margin"},
     "output": {"n_output"},
 }
-DEFAULT_STRAIN_END = 2.0e-3
+#: [fracture] keys -> FractureParams / ContactParams fields (the CLI names without prefixes)
+FRACTURE_KEYS = {"every": "every", "residual": "residual", "output_every": "output_every"}
+CONTACT_KEYS = {"penalty": "penalty_factor", "friction": "friction", "tangential": "tangential_ratio",
+                "damping": "damping", "search": "search", "buffer": "buffer", "search_every": "search_every"}
 
 
 # ---------------------------------------------------------------------------------------
 # scene
-
-@dataclass
-class MeshSpec:
-    """One mesh of a scene: a file, or config + vf (+ h, h_ceramic) built into the mesh cache."""
-
-    label: str
-    file: str | None = None
-    config: str | None = None
-    vf: float | None = None
-    h: float | None = None
-    h_ceramic: float | None = None
-
-    def geometry_kw(self) -> dict:
-        """Keyword arguments for rvehom.mesh.from_config."""
-        return {k: v for k, v in (("h", self.h), ("h_ceramic", self.h_ceramic)) if v is not None}
-
 
 @dataclass
 class Scene:
@@ -82,6 +77,7 @@ class Scene:
     explicit: dict = field(default_factory=dict)
     fracture: dict = field(default_factory=dict)
     n_output: int = 200
+    fracture_params: FractureParams | None = None
     path: str | None = None
     sha256: str | None = None
 
@@ -97,42 +93,31 @@ def _check_keys(table: dict, where: str, allowed: set) -> None:
         raise InputError(f"scene {where or 'top-level'} keys", sorted(bad), f"a subset of {sorted(allowed)}")
 
 
-def _label(spec: dict) -> str:
-    """Default mesh label: the file stem, or config_VF%."""
-    if spec.get("file"):
-        return Path(spec["file"]).stem
-    return f"{spec['config']}_{round(100 * float(spec['vf']), 3):g}"
-
-
-def _mesh_spec(d: dict, base: Path) -> MeshSpec:
-    """Validate one [mesh] table."""
-    if not isinstance(d, dict):
-        raise InputError("scene mesh", d, "a table with file = ... or config = ..., vf = ...")
-    _check_keys(d, "mesh", SCENE_KEYS["mesh"])
-    if bool(d.get("file")) == bool(d.get("config")):
-        raise InputError("scene mesh", d, "exactly one of file = '...msh' or config = 'NAME' (with vf)")
-    if d.get("file"):
-        f = Path(d["file"])
-        f = f if f.is_absolute() or f.exists() else (base / f)
-        if not f.is_file():
-            raise InputError("scene mesh file", d["file"], "an existing .msh file (relative to the cwd or the scene)")
-        return MeshSpec(label=str(d.get("label") or _label(d)), file=str(f))
-    from .geometry import CONFIGS
-    if d["config"] not in CONFIGS:
-        raise InputError("scene mesh config", d["config"], "one of " + ", ".join(CONFIGS))
-    if "vf" not in d:
-        raise InputError("scene mesh vf", None, "a ceramic volume fraction in (0, 1) with config")
-    vf = check_range("scene mesh vf", d["vf"], 0.0, 1.0, lo_open=True, hi_open=True)
-    for k in ("h", "h_ceramic"):
-        if d.get(k) is not None:
-            check_range(f"scene mesh {k}", d[k], 0.0, 0.1, lo_open=True)
-    return MeshSpec(label=str(d.get("label") or _label(d)), config=d["config"], vf=vf, h=d.get("h"),
-                    h_ceramic=d.get("h_ceramic"))
+def _fracture_params(fr: dict) -> FractureParams | None:
+    """FractureParams from a scene's [fracture] table (None unless enabled = true)."""
+    if not fr:
+        return None
+    enabled = fr.get("enabled")
+    if not isinstance(enabled, bool):
+        raise InputError("scene fracture.enabled", enabled, "true or false (other [fracture] keys need it)")
+    kw, ckw = {}, {}
+    for k, v in fr.items():
+        if k == "enabled":
+            continue
+        key = k.replace("-", "_").removeprefix("fracture_").removeprefix("contact_")
+        if key in FRACTURE_KEYS:
+            kw[FRACTURE_KEYS[key]] = v
+        elif key in CONTACT_KEYS:
+            ckw[CONTACT_KEYS[key]] = v
+        else:
+            raise InputError("scene fracture key", k, f"one of enabled, {', '.join([*FRACTURE_KEYS, *CONTACT_KEYS])}")
+        if isinstance(v, bool) != (key == "search"):
+            raise InputError(f"scene fracture.{k}", v, "true or false" if key == "search" else "a number")
+    return FractureParams(**kw, contact=ContactParams(**ckw)) if enabled else None
 
 
 def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha256: str | None = None) -> Scene:
     """Validate a scene dict (the TOML's content) into a Scene; relative mesh files from base."""
-    from .loading import BC_KINDS, PAPER_ANGLES_DEG
     base = Path(base)
     _check_keys(data, "", SCENE_KEYS[""])
     if ("mesh" in data) == ("meshes" in data):
@@ -140,8 +125,8 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
     mlist = [data["mesh"]] if "mesh" in data else data["meshes"]
     if not isinstance(mlist, list) or not mlist:
         raise InputError("scene meshes", mlist, "a non-empty list of mesh tables")
-    meshes = [_mesh_spec(m, base) for m in mlist]
-    labels = [m.label for m in meshes]
+    meshes = [MeshSource.from_table(m, base) for m in mlist]
+    labels = [m.name for m in meshes]
     if len(set(labels)) != len(labels):
         raise InputError("scene mesh labels", labels, "distinct labels (set label = ...)")
     load = data.get("load", {})
@@ -151,14 +136,16 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
         thetas = list(PAPER_ANGLES_DEG)
     if not isinstance(thetas, list) or not thetas:
         raise InputError("scene load.thetas", thetas, "a non-empty list of angles in degrees, or 'paper'")
-    # angles are numbers; their range is checked by each case (a bad one fails that case only)
     for t in thetas:
-        if not isinstance(t, (int, float)) or not math.isfinite(t):
-            raise InputError("scene load.thetas entry", t, "a finite number (degrees)")
+        if isinstance(t, bool) or not isinstance(t, (int, float)):
+            raise InputError("scene load.thetas entry", t, "a number of degrees in [-360, 360]")
+        check_range("scene load.thetas entry", t, -360.0, 360.0)
     rates = load.get("rates", [100.0])
     if not isinstance(rates, list) or not rates:
         raise InputError("scene load.rates", rates, "a non-empty list of strain rates (1/s)")
     for r in rates:
+        if isinstance(r, bool):
+            raise InputError("scene load.rates entry", r, "a strain rate in (0, 1e6] 1/s")
         check_range("scene load.rates entry", r, 0.0, 1e6, lo_open=True)
     bc = load.get("bc", "periodic")
     if bc not in BC_KINDS:
@@ -175,15 +162,17 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
     if sd is not None:
         check_range("scene load.stop_drop", sd, 0.0, 1.0, lo_open=True, hi_open=True)
     mats = data.get("materials", {})
-    if set(mats) - {"ceramic", "polymer"}:
+    if not isinstance(mats, dict) or set(mats) - {"ceramic", "polymer"}:
         raise InputError("scene materials tables", sorted(mats), "[materials.ceramic] and/or [materials.polymer]")
-    from .materials import load_materials
-    load_materials(None, mats)                              # validates now
+    load_materials(None, mats, override_name="scene materials.{phase}.{key}")   # validates now
     ex = data.get("explicit", {})
     _check_keys(ex, "explicit", SCENE_KEYS["explicit"])
+    try:
+        ExplicitOptions(bc=bc, **ex)                         # validates now
+    except InputError as e:
+        raise InputError(f"scene explicit.{e.name}", e.value, e.allowed, e.hint) from None
     fr = dict(data.get("fracture", {}))
-    if fr and not isinstance(fr.get("enabled", False), bool):
-        raise InputError("scene fracture.enabled", fr.get("enabled"), "true or false")
+    fparams = _fracture_params(fr)
     out = data.get("output", {})
     _check_keys(out, "output", SCENE_KEYS["output"])
     n_output = int(check_range("scene output.n_output", out.get("n_output", 200), 1, 1e6))
@@ -191,7 +180,8 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
                  thetas=[float(t) for t in thetas], rates=[float(r) for r in rates], bc=bc,
                  strain_end=None if strain_end is None else float(strain_end),
                  t_end=None if t_end is None else float(t_end), stop_drop=sd, materials=mats,
-                 explicit=dict(ex), fracture=fr, n_output=n_output, path=path, sha256=sha256)
+                 explicit=dict(ex), fracture=fr, n_output=n_output, path=path, sha256=sha256,
+                 fracture_params=fparams)
 
 
 def load_scene(path) -> Scene:
@@ -216,7 +206,7 @@ class Case:
 
     id: str
     index: int
-    mesh: MeshSpec
+    mesh: MeshSource
     theta_deg: float
     rate: float
     t_end: float
@@ -241,7 +231,7 @@ def make_cases(scene: Scene) -> list[Case]:
         for r in scene.rates:
             t_end = scene.t_end if scene.t_end is not None else scene.strain_end / r
             for th in scene.thetas:
-                cid = f"{m.label}_r{_slug(r)}_t{_slug(th)}"
+                cid = f"{m.name}_r{_slug(r)}_t{_slug(th)}"
                 cases.append(Case(cid, len(cases), m, th, r, t_end))
     ids = [c.id for c in cases]
     if len(set(ids)) != len(ids):
@@ -251,7 +241,7 @@ def make_cases(scene: Scene) -> list[Case]:
 
 def case_hash(case: Case, scene: Scene) -> str:
     """Hash of everything that defines a case's result (mesh bytes, materials, options, load)."""
-    blob = {"mesh_sha256": case.mesh_sha256, "mesh": asdict(case.mesh) | {"file": None, "label": None},
+    blob = {"mesh_sha256": case.mesh_sha256, "mesh": case.mesh.to_dict() | {"file": None, "label": None},
             "theta": case.theta_deg, "rate": case.rate, "t_end": case.t_end, "bc": scene.bc,
             "stop_drop": scene.stop_drop, "materials": scene.materials, "explicit": scene.explicit,
             "fracture": scene.fracture, "n_output": scene.n_output}
@@ -290,61 +280,25 @@ def valid_result(out_dir, case: Case) -> dict | None:
 # ---------------------------------------------------------------------------------------
 # running one case
 
-def _fracture_namespace(scene: Scene):
-    """argparse Namespace with the fracture module's defaults + the scene's [fracture] values."""
-    import argparse
-
-    from .fracture import add_fracture_arguments
-    p = argparse.ArgumentParser()
-    add_fracture_arguments(p)
-    ns = p.parse_args([])
-    fr = {k: v for k, v in scene.fracture.items() if k != "enabled"}
-    for k, v in fr.items():
-        key = k.replace("-", "_")
-        # scene keys may be given without their CLI prefix: every -> fracture_every, ...
-        for cand in (key, f"fracture_{key}", f"contact_{key}"):
-            if hasattr(ns, cand):
-                setattr(ns, cand, v)
-                break
-        else:
-            raise InputError("scene fracture key", k, "an option of `rvehom strength` fracture/contact group")
-    ns.fracture = True
-    ns.bc = scene.bc
-    return ns
-
-
-def load_case_mesh(spec: MeshSpec, comm):
-    """The RVEMesh of a mesh spec on comm (a built config comes from the mesh cache)."""
-    from . import mesh as meshmod
-    if spec.file:
-        return meshmod.load(spec.file, comm=comm)
-    return meshmod.from_config(spec.config, spec.vf, comm=comm, **spec.geometry_kw())
+def case_params(case: Case, scene: Scene) -> StrengthParams:
+    """The typed strength parameters of one case."""
+    return StrengthParams(theta_deg=case.theta_deg, rate=case.rate, t_end=case.t_end, stop_drop=scene.stop_drop,
+                          n_output=scene.n_output, explicit=ExplicitOptions(bc=scene.bc, **scene.explicit),
+                          fracture=scene.fracture_params)
 
 
 def run_case(case: Case, scene: Scene, out_dir, comm) -> dict:
-    """Run one strength case on comm (rvehom.commands.strength.run_strength, the same code as
-    `rvehom strength`); write its curve CSV; return the result dict (status 'ok')."""
-    from . import provenance
-    from .commands.strength import run_strength
-    from .explicit import ExplicitOptions
-    from .loading import StrainPath
-    from .materials import load_materials
-
+    """Run one strength case on comm (rvehom.strength.run_strength, the same code as `rvehom
+    strength`); write its curve CSV; return the result dict (status 'ok')."""
     t0 = time.perf_counter()
-    path = StrainPath(case.theta_deg, case.rate)
+    params = case_params(case, scene)
     materials = load_materials(None, scene.materials)
-    opts = ExplicitOptions(bc=scene.bc, **scene.explicit)
-    rve = load_case_mesh(case.mesh, comm)
-    frac = None
-    if scene.fracture.get("enabled", False):
-        frac = _fracture_namespace(scene)
-        frac.picture = None
+    rve = case.mesh.load(comm)
     csv_final = result_path(out_dir, case).with_suffix(".csv")
     csv_part = csv_final.with_name(csv_final.name + ".part")
-    sr = run_strength(rve, materials, path, opts, case.t_end, csv_part, n_output=scene.n_output,
-                      stop_drop=scene.stop_drop, fracture_args=frac, progress=False)
+    sr = run_strength(rve, materials, params, csv_part)
     result = {"status": "ok", "case": case.id, "case_hash": case.hash, "index": case.index,
-              "mesh_label": case.mesh.label, **sr.result}
+              "mesh_label": case.mesh.name, **sr.result}
     result.update({
         "t_end_requested": case.t_end,
         "cell_lengths": list(rve.lengths), "vf": getattr(rve, "report", {}).get("vf"),
@@ -353,7 +307,8 @@ def run_case(case: Case, scene: Scene, out_dir, comm) -> dict:
         "inputs": provenance.provenance({
             "scene": scene.path, "scene_sha256": scene.sha256, "materials": materials.to_dict(),
             "mesh": getattr(rve, "path", None), "mesh_sha256": getattr(rve, "sha256", None),
-            "mesh_spec": asdict(case.mesh), "strain_path": path.to_dict(), "options": opts.to_dict(),
+            "mesh_spec": case.mesh.to_dict(), "strain_path": params.path.to_dict(),
+            "options": params.explicit.to_dict(), "strength": params.to_dict(),
             "t_end": case.t_end, "n_output": scene.n_output, "stop_drop": scene.stop_drop,
             "fracture": scene.fracture}, ranks=comm.size),
     })
@@ -364,12 +319,11 @@ def run_case(case: Case, scene: Scene, out_dir, comm) -> dict:
 
 def _error_result(case: Case, exc: BaseException, comm_size: int, elapsed: float) -> dict:
     """The result record of a failed case."""
-    from . import provenance
     return {"status": "error", "case": case.id, "case_hash": case.hash, "index": case.index,
-            "mesh_label": case.mesh.label, "theta_deg": case.theta_deg, "rate": case.rate,
+            "mesh_label": case.mesh.name, "theta_deg": case.theta_deg, "rate": case.rate,
             "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=8),
             "timings": {"total_s": elapsed},
-            "inputs": provenance.provenance({"mesh_spec": asdict(case.mesh)}, ranks=comm_size)}
+            "inputs": provenance.provenance({"mesh_spec": case.mesh.to_dict()}, ranks=comm_size)}
 
 
 # ---------------------------------------------------------------------------------------
@@ -377,8 +331,6 @@ def _error_result(case: Case, exc: BaseException, comm_size: int, elapsed: float
 
 def _prepare_meshes(scene: Scene, world) -> dict:
     """Build config meshes once (world rank 0), hash files; {label: (sha256, cells)} on every rank."""
-    from . import mesh as meshmod
-    from .provenance import file_sha256
     info, err = {}, None
     if world.rank == 0:
         try:
@@ -386,10 +338,10 @@ def _prepare_meshes(scene: Scene, world) -> dict:
             for m in scene.meshes:
                 if m.file:
                     rep = meshmod.inspect_msh(m.file)
-                    info[m.label] = (file_sha256(m.file), int(rep.get("cells", 0)))
+                    info[m.name] = (file_sha256(m.file), int(rep.get("cells", 0)))
                 else:
-                    rve = meshmod.from_config(m.config, m.vf, comm=MPI.COMM_SELF, **m.geometry_kw())
-                    info[m.label] = (rve.sha256, int(rve.report.get("cells", 0)))
+                    rve = m.load(MPI.COMM_SELF)
+                    info[m.name] = (rve.sha256, int(rve.report.get("cells", 0)))
         except InputError as e:  # every rank raises the same error (picklable parts only)
             err = ("input", e.name, e.value, e.allowed, str(e))
         except MeshCheckError as e:
@@ -416,10 +368,8 @@ def _done_count(out_dir, cases) -> int:
 def run_sweep(scene: Scene, out_dir, ranks_per_case: int = 1, comm=None, keep_failed: bool = False,
               progress=True, only: list | None = None) -> dict:
     """Run (or resume) a sweep; returns the summary {cases, ok, failed, skipped, results}."""
-    import dolfinx_solver  # noqa: F401
     from mpi4py import MPI
 
-    from . import provenance
     world = MPI.COMM_WORLD if comm is None else comm
     rpc = int(check_range("--ranks-per-case", ranks_per_case, 1, world.size))
     if world.size % rpc:
@@ -428,10 +378,13 @@ def run_sweep(scene: Scene, out_dir, ranks_per_case: int = 1, comm=None, keep_fa
     t0 = time.perf_counter()
     cases = make_cases(scene)
     if only:
+        unknown = sorted(set(only) - {c.id for c in cases})
+        if unknown:
+            raise InputError("--only", unknown, "case ids of this scene (see `rvehom sweep SCENE --list`)")
         cases = [c for c in cases if c.id in set(only)]
     minfo = _prepare_meshes(scene, world)
     for c in cases:
-        c.mesh_sha256, c.cells = minfo[c.mesh.label]
+        c.mesh_sha256, c.cells = minfo[c.mesh.name]
         c.hash = case_hash(c, scene)
     todo = []
     skipped = 0
@@ -457,7 +410,7 @@ def run_sweep(scene: Scene, out_dir, ranks_per_case: int = 1, comm=None, keep_fa
         provenance.write_json(out / "manifest.json", {
             "scene": scene.to_dict(), "scene_file": scene.path, "scene_sha256": scene.sha256,
             "ranks": world.size, "ranks_per_case": rpc, "groups": n_groups,
-            "cases": [{"id": c.id, "hash": c.hash, "mesh_label": c.mesh.label, "theta_deg": c.theta_deg,
+            "cases": [{"id": c.id, "hash": c.hash, "mesh_label": c.mesh.name, "theta_deg": c.theta_deg,
                        "rate": c.rate, "t_end": c.t_end, "mesh_sha256": c.mesh_sha256} for c in cases],
             "inputs": provenance.provenance({"scene": scene.path}, ranks=world.size)})
         if progress:

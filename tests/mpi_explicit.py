@@ -6,7 +6,6 @@ Usage: mpirun -n N python tests/mpi_explicit.py out.json
 import json
 import sys
 
-import numpy as np
 
 import dolfinx_solver  # noqa: F401
 import dolfinx
@@ -29,9 +28,9 @@ def main(out):
         m = ExplicitRVE(rve, {1: mat, 2: mat}, StrainPath(th, 100.0))
         mid = dolfinx.mesh.compute_midpoints(m.mesh, 2, m.cells)
         col = (mid[:, 0] > L / 2) & (mid[:, 0] < L / 2 + L / 10)
-        ft = m.damage.f_t_nominal.copy()
+        ft = m.law.tensile.f_t_nominal.copy()
         ft[col] *= 0.95
-        m.damage.set_strength(ft)
+        m.set_cell_strength(ft)
         h = m.run(2.5e-5, n_output=100)
         res["peaks"][str(th)] = h.peak
         res["dissipated"][str(th)] = h.rows[-1]["dissipated"]

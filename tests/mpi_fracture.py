@@ -15,7 +15,7 @@ import numpy as np
 from mpi4py import MPI
 
 from rvehom import fracture as fr
-from rvehom.damage import from_materials
+from rvehom.laws import from_materials
 from rvehom.materials import MaterialSet
 from rvehom.periodic import box_rve
 
@@ -38,23 +38,31 @@ class FakeModel:
         keep = ct.indices < n
         tag[ct.indices[keep]] = ct.values[keep]
         area = np.full(n, (L / 8) ** 2 / 2)
-        self.damage = from_materials(mats.by_tag(), tag, area, warn=False)
+        self.law = from_materials(mats.by_tag(), tag, area, warn=False)
+        self.state = self.law.initial_state()
         self.t, self.nstep, self.dt = 0.0, 0, 1e-8
         # a horizontal band fails: strain along y with a tilt so directions are not trivial
         self.eps = np.zeros((3, n))
         self.eps[1] = 1.0
         self.eps[2] = 0.2
         band = np.abs(self.mid[:, 1] - 0.52 * L) < L / 16
-        st = self.damage.state
+        st = self.state
         st.kappa[band] = 1.0
         st.omega[band] = 1.0
+        st.damaged = np.flatnonzero(st.omega > 0)
+
+    def failed_cells(self, residual=1e-3):
+        return self.law.failed(self.state, residual)
+
+    def crack_angles(self):
+        return self.law.crack_angles(self.eps.T, self.state)
+
+    def damage_field(self):
+        return self.state.omega
 
     def full_displacement(self):
         imap = self.V.dofmap.index_map
         return np.zeros((imap.size_local + imap.num_ghosts, 2))
-
-    def request_dt_update(self):
-        pass
 
 
 def synthetic(out):
@@ -107,7 +115,7 @@ def explicit_run(n=12, rate=5.0, t_end=1.5e-4, every=5, picture=None, G_f=500.0,
     model = ExplicitRVE(rve, mats, StrainPath(theta_deg=90, rate=rate), opt)
     mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
     band = np.abs(mid[:, 1] - (L / 2 + 0.25 * L / n)) < 0.5 * L / n
-    model.damage.set_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
+    model.set_cell_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
     from rvehom.contact import ContactParams
     hook = fr.FractureHook(rve, mats, "periodic", fr.FractureParams(every=every, contact=ContactParams(search=search)))
     model.add_callback(hook, every=every)

@@ -31,9 +31,9 @@ def weak_column(model, factor=0.95):
     mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
     n = round(L / np.sqrt(2 * model.cell_area[0]))
     col = (mid[:, 0] > L / 2) & (mid[:, 0] < L / 2 + L / n)
-    ft = model.damage.f_t_nominal.copy()
+    ft = model.law.tensile.f_t_nominal.copy()
     ft[col] *= factor
-    model.damage.set_strength(ft)
+    model.set_cell_strength(ft)
     return col
 
 
@@ -76,7 +76,7 @@ def test_crack_band_objectivity_three_meshes():
         col = weak_column(m)
         h = m.run(4e-3 / 20.0, n_output=40)
         last = h.rows[-1]
-        assert m.damage.failed()[col].all()
+        assert m.failed_cells()[col].all()
         assert last["damaged_cells"] == int(col.sum())                       # one band only
         assert last["sig11"] < 0.05 * h.peak["sig11"]                         # fully broken
         ratios.append(last["dissipated"] / (GF_DUCTILE * L))
@@ -118,7 +118,8 @@ def test_dt_limits_refused_and_blowup_detected():
     ms = MaterialSet(ceramic(f_t=None), polymer())
     ok = ExplicitRVE(two, ms, StrainPath(0, 100.0))                          # 0.9 dt_crit: stable
     assert max_energy_error(ok.run(2000 * ok.dt, n_output=50).rows) < 0.02
-    bad = ExplicitRVE(two, ms, StrainPath(0, 100.0), ExplicitOptions(dt=1.3 * ok.dt_crit, unchecked_dt=True))
+    bad = ExplicitRVE(two, ms, StrainPath(0, 100.0))
+    bad.dt = 1.3 * bad.dt_crit                          # forced above the stable step
     rows = []
 
     class Keep:
@@ -158,29 +159,32 @@ def test_identity_remesh_and_extra_force_hooks():
 
     b.add_callback(identity_remesh(rve), every=25)
     b.run(8e-6, n_output=20)
-    assert b.timings()["rebuilds"] > 0 and b.damage.damaged_count() > 0
+    assert b.timings()["rebuilds"] > 0 and b.law.damaged_count(b.state) > 0
     np.testing.assert_allclose(b.sig, a.sig, rtol=1e-9, atol=1e-9 * np.abs(a.sig).max())
-    np.testing.assert_array_equal(b.damage.state.omega, a.damage.state.omega)
+    np.testing.assert_array_equal(b.state.omega, a.state.omega)
 
     class Spring:
         """A stiff spring between two interior nodes (a stand-in for a contact pair)."""
 
         def __init__(self, model, k):
-            X = model.X
+            X = model.ops.X
             self.i = int(np.argmin(np.linalg.norm(X - [0.3 * L, 0.3 * L], axis=1)))
             self.j = int(np.argmin(np.linalg.norm(X - [0.7 * L, 0.6 * L], axis=1)))
             self.k = k
 
-        def force(self, model, u, v):
-            f = np.zeros_like(u)
-            d = u[self.i] - u[self.j]
-            f[self.i] -= self.k * d
-            f[self.j] += self.k * d
-            return f
+        def nodes(self, model):
+            return np.array([self.i, self.j])               # serial: local = global node index
+
+        def force_at(self, model, u, v):
+            d = u[0] - u[1]
+            return np.array([-self.k * d, self.k * d])
 
         def omega2_bound(self, model):
             mass = model.nodal_mass()
             return self.k * (1 / mass[self.i] + 1 / mass[self.j])
+
+        def needs_dt_update(self, model):
+            return False
 
     c = ExplicitRVE(rve, mats, StrainPath(30, 100.0))
     dt0 = c.dt
@@ -221,7 +225,7 @@ def test_strength_command_csv_json_png_and_resume(tmp_path):
     from rvehom.averaging import CSV_COLUMNS, read_curve
     from rvehom.cli import main
     msh = "meshes/rectangular_95.msh"
-    base = ["strength", "--mesh", msh, "--theta", "45", "--rate", "1000", "--n-output", "20", "--no-progress"]
+    base = ["strength", "--mesh", msh, "--theta", "45", "--rate", "1000", "--n-output", "20", "--quiet"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")                    # snap-back warning on this coarse mesh
         assert main(base + ["--t-end", "6e-7", "--json", str(tmp_path / "a.json"), "--csv", str(tmp_path / "a.csv"),
@@ -259,18 +263,18 @@ def test_compressive_history_survives_remesh_and_checkpoint():
 
     a = ExplicitRVE(rve, mats, path)
     a.run(t_end, n_output=20)
-    assert np.any(a.damage.state.kappa_c > 0), "the path must reach the compressive law"
+    assert np.any(a.state.kappa_c > 0), "the path must reach the compressive law"
     b = ExplicitRVE(rve, mats, path)
     b.add_callback(identity_remesh(rve), every=25)
     b.run(t_end, n_output=20)
     assert b.timings()["rebuilds"] > 0
-    np.testing.assert_array_equal(b.damage.state.kappa_c, a.damage.state.kappa_c)
-    np.testing.assert_array_equal(b.damage.state.omega_c, a.damage.state.omega_c)
+    np.testing.assert_array_equal(b.state.kappa_c, a.state.kappa_c)
+    np.testing.assert_array_equal(b.state.omega_c, a.state.omega_c)
     np.testing.assert_allclose(b.sig, a.sig, rtol=1e-9, atol=1e-9 * np.abs(a.sig).max())
     # checkpoint round trip keeps the compressive fields
     c = ExplicitRVE(rve, mats, path)
     c.load_state(a.state_dict())
-    np.testing.assert_array_equal(c.damage.state.kappa_c, a.damage.state.kappa_c)
-    np.testing.assert_array_equal(c.damage.state.dc, a.damage.state.dc)
+    np.testing.assert_array_equal(c.state.kappa_c, a.state.kappa_c)
+    np.testing.assert_array_equal(c.state.dc, a.state.dc)
     info = a.info()
     assert "compressive" in json.dumps(info, default=str)

@@ -228,7 +228,7 @@ def test_state_transfer_exact_through_explicit_rebuild():
     model = ExplicitRVE(rve, mats, StrainPath(theta_deg=90, rate=5.0), ExplicitOptions())
     mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
     band = np.abs(mid[:, 1] - (L / 2 + 0.25 * L / n)) < 0.5 * L / n
-    model.damage.set_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
+    model.set_cell_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
     hook = fr.FractureHook(rve, mats, "periodic")
     model.add_force(hook.contact)
     r = None
@@ -237,8 +237,8 @@ def test_state_transfer_exact_through_explicit_rebuild():
         u_old = hook.global_displacement(model)
         v_old = fr.gather_nodal(model.comm, model.full_velocity(), hook.local_node_ids(model),
                                 model.V.dofmap.index_map.size_local, len(hook.coords_cur))
-        om_old = hook.global_cell_values(model, model.damage.state.omega)
-        ka_old = hook.global_cell_values(model, model.damage.state.kappa)
+        om_old = hook.global_cell_values(model, model.state.omega)
+        ka_old = hook.global_cell_values(model, model.state.kappa)
         m_old = fr.gather_nodal(model.comm, model.nodal_mass(), hook.local_node_ids(model),
                                 model.V.dofmap.index_map.size_local, len(hook.coords_cur))
         r = hook(model)
@@ -254,8 +254,8 @@ def test_state_transfer_exact_through_explicit_rebuild():
     # the model keeps the fluctuation: total = affine + fluctuation is rebuilt, so round-off
     assert np.abs(u_new - u_old[s.parent]).max() <= 1e-14 * np.abs(u_old).max()
     assert np.abs(v_new - v_old[s.parent]).max() <= 1e-14 * np.abs(v_old).max()
-    assert np.array_equal(hook.global_cell_values(model, model.damage.state.omega), om_old)
-    assert np.array_equal(hook.global_cell_values(model, model.damage.state.kappa), ka_old)
+    assert np.array_equal(hook.global_cell_values(model, model.state.omega), om_old)
+    assert np.array_equal(hook.global_cell_values(model, model.state.kappa), ka_old)
     m_new = fr.gather_nodal(model.comm, model.nodal_mass(), hook.local_node_ids(model),
                             model.V.dofmap.index_map.size_local, len(hook.coords_cur))
     assert np.allclose(np.bincount(s.parent, m_new), m_old, rtol=1e-13, atol=0)

@@ -45,7 +45,8 @@ def test_snapback_size_matches_numerics_note():
 def test_compressive_fields_validated_and_cli(tmp_path):
     import argparse
 
-    from rvehom.materials import GC_RATIO_DEFAULT, add_material_arguments, materials_from_args
+    from rvehom.commands.options import add_material_arguments, materials_from_args
+    from rvehom.materials import GC_RATIO_DEFAULT
     c = ceramic()
     assert c.f_c is None and not c.compressive and c.to_dict()["G_c"] is None
     c = ceramic(f_c=2.5e9)
@@ -73,3 +74,24 @@ def test_compressive_fields_validated_and_cli(tmp_path):
     ms = materials_from_args(args)
     assert (ms.ceramic.f_c, ms.ceramic.phi_deg, ms.ceramic.G_c) == (2e9, 25.0, 3000.0)
     assert materials_from_args(ap.parse_args([])).ceramic.f_c is None
+
+
+def test_materials_input_names_the_option(tmp_path):
+    """A bad value names the option or file key it came from; a boolean or a string is refused."""
+    import argparse
+
+    from rvehom.commands.options import add_material_arguments, materials_from_args
+    ap = argparse.ArgumentParser()
+    add_material_arguments(ap)
+    with pytest.raises(InputError, match=r"^--polymer-nu = 0\.5 "):
+        materials_from_args(ap.parse_args(["--polymer-nu", "0.5"]))
+    f = tmp_path / "m.toml"
+    f.write_text("[ceramic]\nE = true\n")
+    with pytest.raises(InputError, match=r"\[ceramic\] E = True"):
+        load_materials(f)
+    f.write_text("[ceramic]\nE = '3e11'\n")
+    with pytest.raises(InputError, match=r"\[ceramic\] E"):
+        load_materials(f)
+    f.write_text("[ceramic\nE = 3e11\n")
+    with pytest.raises(InputError, match=r"valid TOML"):
+        load_materials(f)

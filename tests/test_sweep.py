@@ -1,8 +1,6 @@
 """rvehom.sweep + `rvehom fit` on a tiny sweep: serial vs 2 ranks, resume, scene changes, failures."""
 
 import json
-import os
-import sys
 from pathlib import Path
 
 import pytest
@@ -97,16 +95,28 @@ def test_sweep_serial_mpi_resume_fit(tmp_path):
     assert rows[1]["dif"] == pytest.approx(st["3000"] / st["1000"])
 
 
-def test_failing_case_does_not_stop_the_sweep(tmp_path):
-    scene = write_scene(tmp_path / "s.toml", thetas="[0, 400]", rates="[3000]")
+def test_failing_case_does_not_stop_the_sweep(tmp_path, monkeypatch):
+    """A case that raises while running is recorded as an error and the sweep goes on; a bad angle
+    is refused when the scene is read (exit 2), before anything runs."""
+    import rvehom.sweep as sw
+    bad_scene = write_scene(tmp_path / "b.toml", thetas="[0, 400]", rates="[3000]")
+    assert cli("sweep", bad_scene, "-o", tmp_path / "nothing", "--quiet") == 2
+    assert not (tmp_path / "nothing").exists()
+    scene = write_scene(tmp_path / "s.toml", thetas="[0, 45]", rates="[3000]")
     out = tmp_path / "o"
-    assert cli("sweep", scene, "-o", out, "--quiet") == 3          # some case failed
-    s = json.loads((out / "summary.json").read_text())
-    assert s["ok"] == 1 and s["failed"] == ["rectangular_95_r3000_t400"]
-    bad = json.loads((out / "cases" / "rectangular_95_r3000_t400.json").read_text())
-    assert bad["status"] == "error" and "theta" in bad["error"]
+    real = sw.run_case
+
+    def flaky(case, scene_, out_dir, comm):
+        if case.theta_deg == 45:
+            raise FloatingPointError("a numerical failure of this case")
+        return real(case, scene_, out_dir, comm)
+
+    monkeypatch.setattr(sw, "run_case", flaky)
+    r = sw.run_sweep(sw.load_scene(scene), out, progress=False)
+    assert r["ok"] == 1 and r["failed"] == ["rectangular_95_r3000_t45"]
+    bad = json.loads((out / "cases" / "rectangular_95_r3000_t45.json").read_text())
+    assert bad["status"] == "error" and "numerical failure" in bad["error"]
     assert not list((out / "cases").glob("*.part"))
     # --keep-failed: the failed case is not retried
-    from rvehom.sweep import load_scene, run_sweep
-    r = run_sweep(load_scene(scene), out, keep_failed=True, progress=False)
+    r = sw.run_sweep(sw.load_scene(scene), out, keep_failed=True, progress=False)
     assert r["ran"] == 0

@@ -10,40 +10,21 @@ from __future__ import annotations
 
 import argparse
 
-from ..errors import InputError
+from .options import (add_bc, add_common_outputs, add_material_arguments, add_mesh_source, check_outputs,
+                      materials_from_args, mesh_source_from_args, number)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of `rvehom elastic` (SI units)."""
-    from ..elastic import BC_KINDS, DEGREES, SOLVERS
-    from ..materials import add_material_arguments
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--mesh", metavar="FILE", help="a .msh following the tag contract")
-    src.add_argument("--config", help="build a configuration: laminate, rectangular, diamond, "
-                                      "hexagonal, pellets (with --vf)")
-    p.add_argument("--vf", type=float, default=None, help="ceramic volume fraction for --config")
-    p.add_argument("--h", type=float, default=None, help="--config: polymer element size (m)")
-    p.add_argument("--h-ceramic", type=float, default=None, help="--config: largest element size (m)")
-    p.add_argument("--side", type=float, default=None, help="--config: cell side (m; default 0.0204)")
-    p.add_argument("--bc", choices=BC_KINDS, default="periodic", help="boundary-condition kind")
-    p.add_argument("--degree", type=int, choices=DEGREES, default=1, help="Lagrange degree")
+    from ..elastic import DEGREES, SOLVERS
+    add_mesh_source(p)
+    add_bc(p)
+    p.add_argument("--degree", type=int, choices=DEGREES, default=1, help="Lagrange degree (default 1)")
     p.add_argument("--solver", choices=SOLVERS, default="direct",
                    help="direct: MUMPS LU; iterative: CG + GAMG with rigid-body near-null space")
-    p.add_argument("--rtol", type=float, default=1e-12, help="iterative: relative tolerance")
-    p.add_argument("--json", default=None, help="write the result with its inputs as JSON")
+    p.add_argument("--rtol", type=number, default=1e-12, help="iterative: relative tolerance (default 1e-12)")
+    add_common_outputs(p, "write the result with its inputs as JSON")
     add_material_arguments(p)
-
-
-def load_rve(args):
-    """The RVEMesh from --mesh or --config/--vf (built on rank 0, cached)."""
-    from .. import mesh as rmesh
-    if args.mesh:
-        return rmesh.load(args.mesh)
-    if args.vf is None:
-        raise InputError("--vf", None, "a ceramic volume fraction with --config")
-    kw = {k: v for k, v in (("h", args.h), ("h_ceramic", args.h_ceramic), ("side", args.side))
-          if v is not None}
-    return rmesh.from_config(args.config, args.vf, **kw)
 
 
 def format_result(r) -> str:
@@ -69,22 +50,30 @@ def format_result(r) -> str:
     return "\n".join(lines)
 
 
-def run(args) -> int:
-    """Homogenise, print the table on rank 0, write JSON if asked."""
+def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "direct", rtol: float = 1e-12,
+            json_path=None, quiet: bool = False):
+    """Homogenise the cell of a MeshSource, print the table on rank 0, write the JSON if asked;
+    returns the ElasticResult."""
     from mpi4py import MPI
 
     from ..elastic import homogenise
-    from ..materials import materials_from_args
     from ..provenance import provenance, write_json
-    mats = materials_from_args(args)
-    rve = load_rve(args)
-    r = homogenise(rve, mats, bc=args.bc, degree=args.degree, solver=args.solver, rtol=args.rtol)
+    rve = source.load()
+    r = homogenise(rve, mats, bc=bc, degree=degree, solver=solver, rtol=rtol)
     if MPI.COMM_WORLD.rank == 0:
-        print(format_result(r))
-        if args.json:
+        if not quiet:
+            print(format_result(r))
+        if json_path:
             d = r.to_dict()
-            d["inputs"] = provenance({**d["inputs"], "config": args.config, "vf_requested": args.vf},
-                                     ranks=r.ranks)
-            write_json(args.json, d)
-            print(f"wrote {args.json}")
+            d["inputs"] = provenance({**d["inputs"], "mesh_source": source.to_dict()}, ranks=r.ranks)
+            write_json(json_path, d)
+            print(f"wrote {json_path}")
+    return r
+
+
+def run(args) -> int:
+    """Homogenise, print the table on rank 0, write JSON if asked."""
+    check_outputs({"--json": args.json}, {"--mesh": args.mesh, "--materials": args.materials})
+    execute(mesh_source_from_args(args), materials_from_args(args), bc=args.bc, degree=args.degree,
+            solver=args.solver, rtol=args.rtol, json_path=args.json, quiet=args.quiet)
     return 0

@@ -9,7 +9,6 @@ card_<label>.json.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np

@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import InputError
+from .options import add_common_outputs
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -31,9 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n-pellets", type=int, default=None, help="pellets: number (default 16)")
     p.add_argument("--gap", type=float, default=None,
                    help="pellets: smallest polymer gap (m; default side/100)")
-    p.add_argument("-o", "--output", default=None,
+    p.add_argument("-o", "--out", default=None, metavar="FILE",
                    help="output .msh (default out/meshes/<config>_<VF%%>.msh)")
-    p.add_argument("--json", default=None, help="write the summary with its inputs as JSON")
+    add_common_outputs(p, "write the summary with its inputs as JSON")
     p.add_argument("--check", metavar="FILE", default=None,
                    help="run the load checks on any .msh (tags, periodicity, VF, quality)")
 
@@ -105,7 +106,7 @@ def run(args) -> int:
     if args.vf is None:
         lo, hi = geometry.vf_range(args.config)
         raise InputError("--vf", None, f"a ceramic volume fraction in [{lo}, {hi}]")
-    out = Path(args.output) if args.output else \
+    out = Path(args.out) if args.out else \
         Path("out/meshes") / f"{args.config}_{round(100 * args.vf, 3):g}.msh"
     if out.suffix != ".msh":
         raise InputError("-o", str(out), "a file name ending in .msh")

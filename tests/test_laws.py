@@ -1,11 +1,14 @@
-"""Rankine / rotating-crack law on strain histories (pure numpy, no mesh)."""
+"""The composed law (rvehom.laws) on strain histories (pure numpy, no mesh).
+
+The tests drive `CellLaw.update(eps, state)` through `Stateful`, a small holder of one law and
+its current state, so that a strain history reads as a sequence of steps."""
 
 import warnings
 
 import numpy as np
 import pytest
 
-from rvehom.damage import RotatingCrack, band_width, from_materials, principal
+from rvehom.laws import CellLaw, band_width, from_materials, principal
 from rvehom.errors import InputError
 from rvehom.materials import ceramic, lame, polymer
 
@@ -14,10 +17,55 @@ LAM, MU = lame(E, NU)
 M = LAM + 2 * MU
 
 
-def law(n=1, h=1e-4, **kw):
-    """A ceramic-like law on n cells of band width h (m)."""
-    return RotatingCrack(np.full(n, LAM), np.full(n, MU), np.full(n, FT), np.full(n, GF),
-                         np.full(n, h), **kw)
+class Stateful:
+    """A law with its current state: stress(eps) advances the history (update=False: frozen)."""
+
+    def __init__(self, law: CellLaw):
+        self.law, self.state = law, law.initial_state()
+
+    def stress(self, eps, update=True):
+        if not update:
+            return self.law.stress(eps, self.state)
+        sig, new = self.law.update(eps, self.state)
+        self.state = new
+        return sig
+
+    def energy_density(self, eps):
+        return self.law.energy_density(eps, self.state)
+
+    def dissipation_density(self):
+        return self.law.dissipation_density(self.state)
+
+    def failed(self):
+        return self.law.failed(self.state)
+
+    def crushed(self):
+        return self.law.crushed(self.state)
+
+    def damaged_count(self):
+        return self.law.damaged_count(self.state)
+
+    def info(self):
+        return self.law.info(self.state)
+
+    def effective(self, eps):
+        return self.law.effective(eps)
+
+    @property
+    def compressive(self):
+        return self.law.has_compressive
+
+    def __getattr__(self, name):          # per-cell parameters: tensile first, then compressive
+        for part in (self.__dict__["law"].tensile, self.__dict__["law"].compressive):
+            if hasattr(part, name):
+                return getattr(part, name)
+        raise AttributeError(name)
+
+
+def law(n=1, h=1e-4, f_c=None, phi_deg=30.0, G_c=None, **kw):
+    """A ceramic-like law on n cells of band width h (m) with its state."""
+    return Stateful(CellLaw.build(np.full(n, LAM), np.full(n, MU), np.full(n, FT), np.full(n, GF),
+                                  np.broadcast_to(h, (n,)), f_c=f_c, phi_deg=phi_deg, G_c=G_c, **kw))
 
 
 def rot(eps_principal, phi):
@@ -91,8 +139,7 @@ def test_rotating_crack_follows_principal_axes():
         S = np.array([[sig[0], sig[2]], [sig[2], sig[1]]])
         assert n @ S @ n == pytest.approx((1 - om) * 2 * e0 * M, rel=1e-9)   # eq 23 on the new axis
         assert m.state.kappa[0] == kap and m.state.omega[0] == om             # no new damage
-    m.update_angles(np.array([rot((2 * e0, 0.0), 1.0)]))
-    assert m.state.angle[0] == pytest.approx(1.0)
+    assert m.law.crack_angles(np.array([rot((2 * e0, 0.0), 1.0)]), m.state)[0] == pytest.approx(1.0)
 
 
 def test_compression_elastic_and_crack_closure():
@@ -155,7 +202,7 @@ def test_exponential_dissipates_Gf_over_h():
 def test_from_materials_polymer_elastic_and_inputs():
     tags = np.array([1, 2, 1, 2])
     area = np.full(4, 1e-8)
-    m = from_materials({1: ceramic(), 2: polymer()}, tags, area)
+    m = Stateful(from_materials({1: ceramic(), 2: polymer()}, tags, area))
     assert list(m.brittle) == [True, False, True, False]
     np.testing.assert_allclose(m.h, band_width(area))
     m.stress(np.full((4, 3), [1e-2, 0, 0]))
@@ -175,8 +222,7 @@ EB = (M * M - LAM * LAM) / M        # E / (1 - nu^2)
 
 def claw(n=1, h=1e-4, phi=30.0, fc=FC, gc=GC, **kw):
     """Ceramic-like law with the compressive law on."""
-    return RotatingCrack(np.full(n, LAM), np.full(n, MU), np.full(n, FT), np.full(n, GF), np.full(n, h),
-                         f_c=fc, phi_deg=phi, G_c=gc, **kw)
+    return law(n=n, h=h, f_c=fc, phi_deg=phi, G_c=gc, **kw)
 
 
 def mixed_path(m, e11_end, r, nstep=3000):
@@ -225,7 +271,7 @@ def test_compressive_off_by_default_identical():
     np.testing.assert_array_equal(a.energy_density(eps), c.energy_density(eps))
     np.testing.assert_array_equal(a.dissipation_density(), c.dissipation_density())
     assert "compressive" not in a.info() and c.info()["compressive"]["n_crushed"] == 0
-    m = from_materials({1: ceramic(), 2: polymer()}, np.array([1, 2]), np.full(2, 1e-8))
+    m = Stateful(from_materials({1: ceramic(), 2: polymer()}, np.array([1, 2]), np.full(2, 1e-8)))
     assert not m.compressive
     eps = np.array([[-5e-2, -1e-2, 3e-3]] * 2)
     np.testing.assert_allclose(m.stress(eps.copy()), m.effective(eps))                    # elastic
@@ -310,16 +356,17 @@ def test_compressive_inputs_and_transfer():
         claw(gc=0.0)
     with pytest.raises(InputError, match="f_c"):
         claw(fc=-1.0)
-    m = from_materials({1: ceramic(f_c=FC, phi_deg=25.0), 2: polymer()}, np.array([1, 2, 1]), np.full(3, 1e-8))
+    m = Stateful(from_materials({1: ceramic(f_c=FC, phi_deg=25.0), 2: polymer()}, np.array([1, 2, 1]),
+                                np.full(3, 1e-8)))
     assert list(m.comp) == [True, False, True] and m.G_c[0] == pytest.approx(100 * ceramic().G_f)
     m.stress(np.array([[-3 * FC / EB, 0.0, 0.0]] * 3))
     assert m.state.omega_c[0] > 0 and m.state.omega_c[1] == 0 and m.damaged_count() == 2
     st = m.state.take([2, 0])
-    assert st.omega_c[0] == m.state.omega_c[2]
-    old = type(st)(*(getattr(st, k) for k in ("kappa", "omega", "angle", "angle0", "d2")))   # 5-field form
-    assert np.all(old.omega_c == 0) and old.dc.shape == (2,)
-    m.reorder([2, 0, 1])
-    assert list(m.comp) == [True, True, False] and m.damaged_count() == 2
+    assert st.omega_c[0] == m.state.omega_c[2] and list(st.crushed) == [0, 1]
+    r = Stateful(m.law.take([2, 0, 1]))
+    r.state = m.state.take([2, 0, 1])
+    assert list(r.comp) == [True, True, False] and r.damaged_count() == 2
+    np.testing.assert_array_equal(r.state.omega_c, m.state.omega_c[[2, 0, 1]])
 
 
 def _random_history(rng, n, nstep, e0):
@@ -340,10 +387,25 @@ def _random_history(rng, n, nstep, e0):
     return eps + rng.normal(0.0, 0.02 * e0, eps.shape)
 
 
+class FullLaw(CellLaw):
+    """The reference: exact principal stresses on every cell, per-cell moduli arrays."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        object.__setattr__(self, "uniform", None)
+
+    def _tensile_candidates(self, sig, st):
+        return np.arange(self.n)
+
+    def _compressive_candidates(self, sig, st):
+        return np.flatnonzero(self.compressive.comp)
+
+
 @pytest.mark.parametrize("variant", ["linear", "exponential", "compressive", "snapback", "uniform"])
 def test_fast_path_equals_full_law(variant):
     """The elastic fast path (exact s1 only on candidate cells) is bit-identical to the full law;
-    "uniform" (one phase): the scalar-moduli C eps is bit-identical to the per-cell arrays."""
+    "uniform" (one phase): the scalar-moduli C eps is bit-identical to the per-cell arrays; the
+    in-place update equals the pure one."""
     rng = np.random.default_rng(7)
     n, nstep = 600, 80
     soft = (np.arange(n) % 5 == 0) & (variant != "uniform")  # every 5th cell polymer-like
@@ -354,20 +416,25 @@ def test_fast_path_equals_full_law(variant):
     kw = dict(law="exponential" if variant == "exponential" else "linear", warn=False)
     if variant == "compressive":
         kw.update(f_c=np.where(np.arange(n) % 5 == 0, np.inf, 0.9 * FT), phi_deg=30.0, G_c=5 * GF)
-    laws = [RotatingCrack(lam, mu, ft, np.full(n, GF), h, **kw) for _ in range(2)]
-    assert (laws[0]._C0 is not None) == (variant == "uniform")
-    laws[1]._C0 = None                                       # reference: per-cell moduli arrays
+    fast = CellLaw.build(lam, mu, ft, np.full(n, GF), h, **kw)
+    full = FullLaw(fast.tensile, fast.compressive)
+    assert (fast.uniform is not None) == (variant == "uniform") and full.uniform is None
     hist = _random_history(rng, n, nstep, FT / M)
     fast_sig = np.empty((3, n))
+    a, b, c = fast.initial_state(), full.initial_state(), fast.initial_state()
     for k in range(nstep):
         e = np.ascontiguousarray(hist[k].T)                 # component-major as in the explicit step
-        s_fast = laws[0].stress(e.T, out=fast_sig.T, fast=True)
-        s_full = laws[1].stress(hist[k].copy(), fast=False)
+        s_fast, a = fast.update(e.T, a, out=fast_sig.T, inplace=True)
+        s_full, b = full.update(hist[k].copy(), b)
+        s_pure, c2 = fast.update(hist[k].copy(), c)
+        if c2 is not c:                                      # the pure update left c unchanged
+            assert c2.omega.sum() >= c.omega.sum() and c2.kappa.sum() >= c.kappa.sum()
+        c = c2
         np.testing.assert_array_equal(s_fast, s_full)
-    a, b = laws[0].state, laws[1].state
-    for name in ("kappa", "omega", "angle0", "d2", "kappa_c", "omega_c", "dc"):
+        np.testing.assert_array_equal(s_pure, s_full)
+    for name in ("kappa", "omega", "angle0", "d2", "kappa_c", "omega_c", "dc", "damaged", "crushed"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-    np.testing.assert_array_equal(laws[0]._dam, laws[1]._dam)
+        np.testing.assert_array_equal(getattr(c, name), getattr(b, name), err_msg=name)
     # the history is not trivial: cells damaged, some broken, some stayed elastic, compression seen
     om = a.omega[ft < np.inf]
     assert np.count_nonzero(om > 0) > 50 and np.count_nonzero(om == 0) > 20
@@ -376,4 +443,18 @@ def test_fast_path_equals_full_law(variant):
     if variant == "compressive":
         assert np.count_nonzero(a.omega_c > 0) > 5
     if variant == "snapback":
-        assert laws[0].n_snapback > 20
+        assert fast.tensile.n_snapback > 20
+
+
+def test_pure_update_keeps_the_state():
+    """update(eps, state) without inplace never modifies the state passed in."""
+    m = law(n=4, h=1e-4, f_c=FC, phi_deg=30.0, G_c=GC)
+    st = m.state
+    before = {k: v.copy() for k, v in st.per_cell().items()}
+    eps = np.array([[3 * FT / M, 0, 0], [0, 2 * FT / M, 0], [-3 * FC / EB, 3 * LAM / M * FC / EB, 0], [0, 0, 0]])
+    _, new = m.law.update(eps, st)
+    assert new is not st and new.omega[0] > 0 and new.omega_c[2] > 0
+    for k, v in st.per_cell().items():
+        np.testing.assert_array_equal(v, before[k], err_msg=k)
+    _, same = m.law.update(np.zeros((4, 3)), st)
+    assert same is st                                          # nothing grew: no copy

@@ -1,0 +1,156 @@
+"""Option groups shared by the sub-commands, and their conversion to typed library values.
+
+One set of names across commands (docs/cli.md): `--mesh FILE` or `--config NAME --vf VF`
+(+ `--h`, `--h-ceramic`, `--side`) for the cell, `--materials TOML` and `--ceramic-E ...` for
+the phases, `--bc` with one list of kinds, `--json FILE` for the result, `-o/--out` for the
+main output, `--quiet` for no progress output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from ..contact import ContactParams
+from ..errors import InputError
+from ..fracture import FractureParams
+from ..geometry import CONFIGS
+from ..loading import BC_KINDS
+from ..materials import MaterialSet, load_materials
+from ..source import MeshSource
+
+#: material fields on the command line and their units (also the TOML keys) and defaults text
+MATERIAL_FIELDS = (("E", "Pa", "Young's modulus"), ("nu", "-", "Poisson ratio"),
+                   ("rho", "kg/m^3", "density"), ("K_IC", "Pa m^0.5", "fracture toughness"),
+                   ("f_t", "Pa", "tensile strength"), ("G_f", "N/m", "fracture energy (default from K_IC, eq 25)"),
+                   ("f_c", "Pa", "compressive strength (default: compression never fails)"),
+                   ("phi_deg", "deg", "friction angle of the compressive law (default 30)"),
+                   ("G_c", "N/m", "crushing energy (default 100 G_f)"))
+
+
+def number(text: str) -> float:
+    """argparse type for floats that also reads negative e-notation (e.g. -1e-9) as a value."""
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+def add_mesh_source(p: argparse.ArgumentParser, required: bool = True) -> None:
+    """--mesh FILE | --config NAME with --vf, --h, --h-ceramic, --side (m)."""
+    src = p.add_mutually_exclusive_group(required=required)
+    src.add_argument("--mesh", metavar="FILE", help="a periodic .msh following the tag contract")
+    src.add_argument("--config", metavar="NAME", choices=CONFIGS,
+                     help="build the cell with gmsh: " + ", ".join(CONFIGS) + " (with --vf)")
+    p.add_argument("--vf", type=number, default=None, help="ceramic volume fraction for --config (0-1)")
+    p.add_argument("--h", type=number, default=None, metavar="m", help="--config: mesh size in the polymer strips (m)")
+    p.add_argument("--h-ceramic", type=number, default=None, metavar="m",
+                   help="--config: largest ceramic cell size (m); below 2 M G_f/f_t^2 (0.42 mm for the paper's "
+                        "ceramic) no cell needs the snap-back strength reduction")
+    p.add_argument("--side", type=number, default=None, metavar="m", help="--config: cell side (m; default 0.0204)")
+
+
+def mesh_source_from_args(args) -> MeshSource:
+    """The MeshSource of add_mesh_source options."""
+    return MeshSource(file=args.mesh, config=args.config, vf=args.vf, h=args.h, h_ceramic=args.h_ceramic,
+                      side=args.side)
+
+
+def add_material_arguments(p: argparse.ArgumentParser) -> None:
+    """--materials FILE and --ceramic-E/--polymer-nu/... (SI; defaults: the paper's Table 1)."""
+    g = p.add_argument_group("materials (SI; defaults: paper Table 1, ceramic f_t 250 MPa)")
+    g.add_argument("--materials", metavar="TOML", help="materials file with [ceramic]/[polymer] tables")
+    defaults = MaterialSet()
+    for phase in ("ceramic", "polymer"):
+        base = getattr(defaults, phase)
+        for f, unit, what in MATERIAL_FIELDS:
+            val = getattr(base, f, None)
+            dflt = "none" if val is None else f"{val:g}"
+            g.add_argument(f"--{phase}-{f}", type=number, default=None, metavar=unit, dest=f"{phase}_{f}",
+                           help=f"{phase} {what} ({unit}; default {dflt})")
+
+
+def materials_from_args(args) -> MaterialSet:
+    """The MaterialSet of add_material_arguments options."""
+    ov = {ph: {f: getattr(args, f"{ph}_{f}", None) for f, _, _ in MATERIAL_FIELDS} for ph in ("ceramic", "polymer")}
+    return load_materials(getattr(args, "materials", None), ov, override_name="--{phase}-{key}")
+
+
+def add_bc(p: argparse.ArgumentParser, kinds=BC_KINDS) -> None:
+    """--bc with the package's one list of boundary-condition kinds."""
+    p.add_argument("--bc", choices=BC_KINDS, default="periodic",
+                   help="boundary conditions: " + ", ".join(kinds) + " (default periodic)")
+
+
+def add_common_outputs(p: argparse.ArgumentParser, json_help: str) -> None:
+    """--json FILE and --quiet."""
+    p.add_argument("--json", metavar="FILE", default=None, help=json_help)
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def add_fracture_arguments(parser: argparse.ArgumentParser) -> None:
+    """--fracture, --picture and the fracture/contact options of `rvehom strength`."""
+    g = parser.add_argument_group("discrete fracture and contact (off unless --fracture)")
+    g.add_argument("--fracture", action="store_true",
+                   help="open failed facets (node duplication) and add penalty contact on them")
+    g.add_argument("--picture", metavar="PNG", default=None,
+                   help="write an off-screen picture of the deformed cracked cell over its damage")
+    g.add_argument("--fracture-every", type=int, default=10, metavar="STEPS",
+                   help="look for failed cells every k steps (default 10)")
+    g.add_argument("--fracture-residual", type=number, default=1e-3, metavar="-",
+                   help="a cell has failed when its residual strength is below this share of f_t (default 1e-3)")
+    g.add_argument("--crack-dir", metavar="DIR", default=None,
+                   help="write the opened facets as VTK line meshes (cracks_*.vtu + cracks.pvd)")
+    g.add_argument("--crack-output-every", type=int, default=0, metavar="STEPS",
+                   help="also write the crack line mesh every k steps (0: at insertion events)")
+    g.add_argument("--contact-penalty", type=number, default=2.0, metavar="-",
+                   help="normal penalty factor: p = factor * E / h (default 2)")
+    g.add_argument("--contact-friction", type=number, default=0.3, metavar="-",
+                   help="Coulomb friction coefficient (default 0.3)")
+    g.add_argument("--contact-tangential", type=number, default=0.5, metavar="-",
+                   help="tangential / normal penalty ratio (default 0.5)")
+    g.add_argument("--contact-damping", type=number, default=0.1, metavar="-",
+                   help="contact damping, fraction of critical per pair (default 0.1)")
+    g.add_argument("--contact-search", action="store_true",
+                   help="also search contact between non-partner crack faces (KD-tree buffer zone)")
+    g.add_argument("--contact-buffer", type=number, default=0.5, metavar="H",
+                   help="buffer-zone size of that search, in cell sizes (default 0.5)")
+    g.add_argument("--contact-search-every", type=int, default=20, metavar="STEPS",
+                   help="rebuild the search candidates at least every k steps (default 20)")
+
+
+def fracture_params_from_args(args):
+    """FractureParams (with ContactParams) of add_fracture_arguments options; None without --fracture."""
+    if not args.fracture:
+        return None
+    cp = ContactParams(penalty_factor=args.contact_penalty, friction=args.contact_friction,
+                       tangential_ratio=args.contact_tangential, damping=args.contact_damping,
+                       search=args.contact_search, buffer=args.contact_buffer,
+                       search_every=args.contact_search_every)
+    return FractureParams(every=args.fracture_every, residual=args.fracture_residual,
+                          output_every=args.crack_output_every, contact=cp)
+
+
+
+def check_outputs(outputs: dict, inputs: dict) -> None:
+    """Refuse, before anything is computed, an output that is an input file or another output
+    (resolved paths), or whose folder cannot be created or written. Values may be None (unused)."""
+    seen = {}
+    ins = {Path(v).resolve(): k for k, v in inputs.items() if v}
+    for name, p in outputs.items():
+        if not p:
+            continue
+        r = Path(p).resolve()
+        if r in ins:
+            raise InputError(name, str(p), f"a file other than the input {ins[r]}", "it would overwrite it")
+        if r in seen:
+            raise InputError(name, str(p), f"a file other than {seen[r]}", "two outputs on one file")
+        seen[r] = name
+        if r.is_dir():
+            raise InputError(name, str(p), "a file path, not a folder")
+        d = r.parent
+        while not d.exists() and d != d.parent:
+            d = d.parent
+        if not os.access(d, os.W_OK):
+            raise InputError(name, str(p), "a path in a writable folder", f"{d} is not writable")

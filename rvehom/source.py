@@ -1,0 +1,93 @@
+"""Where a cell comes from: a contract-following .msh file, or a configuration built by gmsh.
+
+One resolver for every command and the sweep: `MeshSource(...).load(comm)` returns the
+RVEMesh (a built configuration comes from the mesh cache, rvehom.mesh.from_config).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from .errors import InputError, check_range
+from .geometry import CONFIGS
+
+
+@dataclass(frozen=True)
+class MeshSource:
+    """A .msh file, or config + ceramic volume fraction vf (+ h, h_ceramic, side in m)."""
+
+    file: str | None = None
+    config: str | None = None
+    vf: float | None = None
+    h: float | None = None
+    h_ceramic: float | None = None
+    side: float | None = None
+    label: str | None = None
+
+    def __post_init__(self):
+        if bool(self.file) == bool(self.config):
+            raise InputError("mesh source", self.file or self.config,
+                             "exactly one of a mesh file (--mesh FILE) or a configuration (--config NAME --vf VF)")
+        if self.file:
+            p = Path(self.file)
+            if p.is_dir():
+                raise InputError("--mesh", self.file, "a .msh file, not a directory")
+            if not p.is_file():
+                raise InputError("--mesh", self.file, "an existing .msh file")
+            return
+        if self.config not in CONFIGS:
+            raise InputError("--config", self.config, "one of " + ", ".join(CONFIGS))
+        if self.vf is None:
+            raise InputError("--vf", None, "a ceramic volume fraction in (0, 1) with --config")
+        check_range("--vf", self.vf, 0.0, 1.0, lo_open=True, hi_open=True)
+        for k in ("h", "h_ceramic", "side"):
+            v = getattr(self, k)
+            if v is not None:
+                check_range(f"--{k.replace('_', '-')}", v, 0.0, 1.0, lo_open=True)
+
+    @property
+    def name(self) -> str:
+        """The label, or the file stem, or config_VF%."""
+        if self.label:
+            return self.label
+        if self.file:
+            return Path(self.file).stem
+        return f"{self.config}_{round(100 * float(self.vf), 3):g}"
+
+    def geometry_kw(self) -> dict:
+        """Keyword arguments of rvehom.mesh.from_config (the sizes that were given)."""
+        return {k: getattr(self, k) for k in ("h", "h_ceramic", "side") if getattr(self, k) is not None}
+
+    def load(self, comm=None):
+        """The RVEMesh on comm (COMM_WORLD by default); checked on load."""
+        from . import mesh as meshmod
+        if self.file:
+            return meshmod.load(self.file, comm=comm)
+        return meshmod.from_config(self.config, self.vf, comm=comm, **self.geometry_kw())
+
+    def to_dict(self) -> dict:
+        """Plain dict for result files and hashes."""
+        return asdict(self)
+
+    @classmethod
+    def from_table(cls, d: dict, base: Path | str = ".", where: str = "scene mesh") -> "MeshSource":
+        """From a scene's [mesh] table (keys file | config, vf, h, h_ceramic, side, label); a
+        relative file is looked up from the current directory, then from base."""
+        if not isinstance(d, dict):
+            raise InputError(where, d, "a table with file = ... or config = ..., vf = ...")
+        allowed = {"file", "config", "vf", "h", "h_ceramic", "side", "label"}
+        bad = set(d) - allowed
+        if bad:
+            raise InputError(f"{where} keys", sorted(bad), f"a subset of {sorted(allowed)}")
+        f = d.get("file")
+        if f:
+            p = Path(f)
+            f = str(p if p.is_absolute() or p.exists() else Path(base) / p)
+        try:
+            return cls(file=f, config=d.get("config"), vf=d.get("vf"), h=d.get("h"),
+                       h_ceramic=d.get("h_ceramic"), side=d.get("side"),
+                       label=None if d.get("label") is None else str(d["label"]))
+        except InputError as e:          # the scene's key names instead of the CLI options
+            key = {"--mesh": "file"}.get(e.name, e.name.lstrip("-").replace("-", "_"))
+            raise InputError(f"{where} {key}", e.value, e.allowed, e.hint) from None
