@@ -404,7 +404,7 @@ class ExplicitRVE:
                     res = fn(self)
                     if res is not None:
                         self.rebuild(res)
-            if any(c.needs_dt_update(self) for c in self._forces):
+            if any([c.needs_dt_update(self) for c in self._forces]):   # every contributor asked (collective)
                 self.update_dt()
         bar.close()
         hist.peak = find_peak(hist.rows, self.path.direction)
