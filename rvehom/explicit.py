@@ -496,6 +496,20 @@ class ExplicitRVE:
         uf.x.array[: 2 * self.n_nodes_local] = self.full_displacement().ravel()
         return uf
 
+    # ------------------------------------------------------------------ crack accessors
+    def failed_cells(self, residual: float) -> np.ndarray:
+        """Bool mask per cell row: residual tensile strength below residual * f_t."""
+        return np.asarray(self.damage.failed(residual), dtype=bool)
+
+    def crack_angles(self) -> np.ndarray:
+        """Current crack normal angle per cell row (rad from x), NaN where undamaged."""
+        self.damage.update_angles(self.eps.T)
+        return np.array(self.damage.state.angle, dtype=float)
+
+    def damage_field(self) -> np.ndarray:
+        """Tensile damage omega per cell row (-)."""
+        return np.array(self.damage.state.omega, dtype=float)
+
     # ------------------------------------------------------------------ hooks
     def add_callback(self, fn, every: int = 1):
         """Call fn(model) after every `every` steps; a returned Remesh rebuilds the model."""
