@@ -24,17 +24,7 @@ import mpi_fracture as scene  # noqa: E402
 
 def smeared_run(n, t_end):
     """Same scene, fracture off."""
-    import dolfinx
-    from rvehom.explicit import ExplicitOptions, ExplicitRVE
-    from rvehom.loading import StrainPath
-    from rvehom.materials import MaterialSet, ceramic
-    L = scene.L
-    mats = MaterialSet(ceramic=ceramic(G_f_given=500.0))
-    rve = scene.box_rve((n, n), (L, L))
-    model = ExplicitRVE(rve, mats, StrainPath(theta_deg=90, rate=5.0), ExplicitOptions(bc="periodic"))
-    mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
-    band = np.abs(mid[:, 1] - (L / 2 + 0.25 * L / n)) < 0.5 * L / n
-    model.damage.set_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
+    model = scene.weak_row_model(n)[0]
     t0 = time.perf_counter()
     hist = model.run(t_end, n_output=150)
     return model, hist, time.perf_counter() - t0
@@ -42,12 +32,13 @@ def smeared_run(n, t_end):
 
 def balance(model, hook, hist):
     """Energy-balance measures of a fractured run (fractions of the external work)."""
+    from rvehom.crack.contact import penalty_energy_gain
     e = model.energy()
     c = hook.contact.energy(model)
     tot = e["kinetic"] + e["elastic"] + e["dissipated"] + e["damping"] + c["contact_stored"] + c["contact_dissipated"]
     return {"energy_error_max": max(r["energy_error"] for r in hist.rows),
             "balance_independent": (tot - e["external"]) / e["external"],
-            "penalty_gain": c["contact_energy_gain"] / e["external"],
+            "penalty_gain": penalty_energy_gain(e["contact"], c) / e["external"],
             "max_penetration_over_h": c["contact_max_penetration"] / (scene.L / 12)}
 
 

@@ -5,7 +5,7 @@ fraction built by rvehom.geometry), materials, macro-strain angles (eq 27), stra
 boundary-condition kind, run length and explicit/fracture options. `run_sweep` splits
 COMM_WORLD into groups of `ranks_per_case` ranks (comm.Split by colour), hands each group
 its cases (longest first, greedy by the estimated cost ~ cells / rate) and runs each
-case through the public explicit API (rvehom.explicit.ExplicitRVE, rvehom.fracture hooks),
+case through the public explicit API (rvehom.explicit.ExplicitRVE, rvehom.crack hooks),
 exactly as `rvehom strength` does, on the group's communicator.
 
 Output folder:
@@ -290,27 +290,10 @@ def valid_result(out_dir, case: Case) -> dict | None:
 # ---------------------------------------------------------------------------------------
 # running one case
 
-def _fracture_namespace(scene: Scene):
-    """argparse Namespace with the fracture module's defaults + the scene's [fracture] values."""
-    import argparse
-
-    from .fracture import add_fracture_arguments
-    p = argparse.ArgumentParser()
-    add_fracture_arguments(p)
-    ns = p.parse_args([])
-    fr = {k: v for k, v in scene.fracture.items() if k != "enabled"}
-    for k, v in fr.items():
-        key = k.replace("-", "_")
-        # scene keys may be given without their CLI prefix: every -> fracture_every, ...
-        for cand in (key, f"fracture_{key}", f"contact_{key}"):
-            if hasattr(ns, cand):
-                setattr(ns, cand, v)
-                break
-        else:
-            raise InputError("scene fracture key", k, "an option of `rvehom strength` fracture/contact group")
-    ns.fracture = True
-    ns.bc = scene.bc
-    return ns
+def _fracture_params(scene: Scene):
+    """The FractureParams of the scene's [fracture] table (CLI defaults for what it leaves out)."""
+    from .commands.fracture_options import fracture_params_from_table
+    return fracture_params_from_table({k: v for k, v in scene.fracture.items() if k != "enabled"})
 
 
 def load_case_mesh(spec: MeshSpec, comm):
@@ -337,12 +320,12 @@ def run_case(case: Case, scene: Scene, out_dir, comm) -> dict:
     rve = load_case_mesh(case.mesh, comm)
     frac = None
     if scene.fracture.get("enabled", False):
-        frac = _fracture_namespace(scene)
+        frac = _fracture_params(scene)
         frac.picture = None
     csv_final = result_path(out_dir, case).with_suffix(".csv")
     csv_part = csv_final.with_name(csv_final.name + ".part")
     sr = run_strength(rve, materials, path, opts, case.t_end, csv_part, n_output=scene.n_output,
-                      stop_drop=scene.stop_drop, fracture_args=frac, progress=False)
+                      stop_drop=scene.stop_drop, fracture=frac, progress=False)
     result = {"status": "ok", "case": case.id, "case_hash": case.hash, "index": case.index,
               "mesh_label": case.mesh.label, **sr.result}
     result.update({

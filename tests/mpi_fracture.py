@@ -14,7 +14,8 @@ import dolfinx
 import numpy as np
 from mpi4py import MPI
 
-from rvehom import fracture as fr
+from rvehom.crack import hook as hk
+from rvehom.crack.contact import ContactParams
 from rvehom.damage import from_materials
 from rvehom.materials import MaterialSet
 from rvehom.periodic import box_rve
@@ -23,7 +24,7 @@ L = 0.0204
 
 
 class FakeModel:
-    """The attributes of explicit.ExplicitRVE that FractureHook uses, without dynamics."""
+    """What FractureHook reads of the explicit model (hook.CrackModel), without dynamics."""
 
     def __init__(self, rve, mats):
         self.mesh = rve.mesh
@@ -53,8 +54,15 @@ class FakeModel:
         imap = self.V.dofmap.index_map
         return np.zeros((imap.size_local + imap.num_ghosts, 2))
 
-    def request_dt_update(self):
-        pass
+    def failed_cells(self, residual):
+        return np.asarray(self.damage.failed(residual), dtype=bool)
+
+    def crack_angles(self):
+        self.damage.update_angles(self.eps.T)
+        return np.array(self.damage.state.angle)
+
+    def damage_field(self):
+        return np.array(self.damage.state.omega)
 
 
 def synthetic(out):
@@ -62,7 +70,7 @@ def synthetic(out):
     mats = MaterialSet()
     rve = box_rve((8, 8), (L, L), ceramic=lambda x: x[0] < 0.7 * L, comm=comm)
     model = FakeModel(rve, mats)
-    hook = fr.FractureHook(rve, mats, "periodic")
+    hook = hk.FractureHook(rve, mats, "periodic")
     r = hook(model)
     seg = np.round(hook.crack_segments() / L * 1e6).astype(int)
     seg = sorted(tuple(sorted(map(tuple, s))) for s in seg.tolist())
@@ -89,13 +97,11 @@ def synthetic(out):
         json.dump(res, open(out, "w"))
 
 
-def explicit_run(n=12, rate=5.0, t_end=1.5e-4, every=5, picture=None, G_f=500.0, comm=None,
-                 dt_factor=None, search=False, setup=None):
-    """A fractured explicit run: ceramic cell in y tension with a 20 % weaker row of squares.
+def weak_row_model(n=12, rate=5.0, G_f=500.0, comm=None, dt_factor=None):
+    """The test scene without fracture: ceramic cell in y tension with a 20 % weaker row of squares.
 
     G_f is raised (500 N/m) so that the coarse cells need no snap-back strength reduction
-    and the weak row is really weaker. setup(model, hook), if given, is called before the run
-    (e.g. to add row fields). Returns (model, hook, history).
+    and the weak row is really weaker. Returns (model, rve, materials).
     """
     from rvehom.explicit import ExplicitOptions, ExplicitRVE
     from rvehom.loading import StrainPath
@@ -108,10 +114,19 @@ def explicit_run(n=12, rate=5.0, t_end=1.5e-4, every=5, picture=None, G_f=500.0,
     mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
     band = np.abs(mid[:, 1] - (L / 2 + 0.25 * L / n)) < 0.5 * L / n
     model.damage.set_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
-    from rvehom.contact import ContactParams
-    hook = fr.FractureHook(rve, mats, "periodic", fr.FractureParams(every=every, contact=ContactParams(search=search)))
-    model.add_callback(hook, every=every)
-    model.add_force(hook.contact)
+    return model, rve, mats
+
+
+def explicit_run(n=12, rate=5.0, t_end=1.5e-4, every=5, picture=None, G_f=500.0, comm=None,
+                 dt_factor=None, search=False, setup=None):
+    """A fractured explicit run of the weak-row scene (weak_row_model).
+
+    setup(model, hook), if given, is called before the run (e.g. to add row fields).
+    Returns (model, hook, history).
+    """
+    model, rve, mats = weak_row_model(n, rate, G_f, comm, dt_factor)
+    params = hk.FractureParams(every=every, contact=ContactParams(search=search))
+    hook = hk.make_fracture_hook(params, model, rve, mats, "periodic")
     if setup is not None:
         setup(model, hook)
     hist = model.run(t_end, n_output=150)

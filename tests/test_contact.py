@@ -8,14 +8,11 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from rvehom.contact import ContactParams, PenaltyContact, transfer_contact
-from rvehom.fracture import build_topology, cell_areas, duplicate_nodes, lumped_mass
-from rvehom.materials import ceramic, plane_strain_C
+from rvehom.crack.contact import (ContactParams, PenaltyContact, SearchContact, Segments, ring_classes,
+                                  segments_from_pairs, transfer_contact)
+from rvehom.crack.topology import build_topology, cell_areas, duplicate_nodes, lumped_mass
 
-from test_fracture import facets_on_line, grid
-
-MAT = ceramic()
-L = 0.0204
+from helpers import MAT, L, cell_fields, cracked_block, facets_on_line, grid
 
 
 def stiffness(cells, coords, C):
@@ -36,21 +33,10 @@ def stiffness(cells, coords, C):
     return sp.csr_matrix((Ke.ravel(), (rows, cols)), shape=(n, n))
 
 
-def cracked_block(n=8):
-    """Square cell with a straight crack at y = L/2 across the whole width (not periodic)."""
-    cells, coords = grid(n, L)
-    topo = build_topology(cells, coords)
-    s = duplicate_nodes(topo, facets_on_line(topo, 1, L / 2))
-    return topo, s
-
-
 def run(s, v0_upper, steps, params=ContactParams(), dt_factor=0.9, reverse_at=None):
     """Central-difference run of the cracked block, upper block moving at v0_upper (m/s)."""
     K = stiffness(s.cells, s.coords, MAT.C_plane_strain())
-    rho = np.full(len(s.cells), MAT.rho)
-    m = lumped_mass(s.cells, s.coords, rho)
-    E = np.full(len(s.cells), MAT.E)
-    h = np.sqrt(2 * cell_areas(s.cells, s.coords))
+    m, E, h = cell_fields(s.cells, s.coords)
     con = PenaltyContact(s.pairs, s.coords, m, E, h, params)
     # stable step: power iteration on M^-1 K, plus the contact bound
     w2 = 1.02 * omega2_max(K, m)
@@ -114,10 +100,8 @@ def test_faces_close_after_reversal_without_interpenetration():
 def test_penetration_scales_with_penalty(factor):
     # compress statically: a uniform closing traction sigma gives <-g_n> = sigma h / (factor E)
     topo, s = cracked_block(4)
-    m = lumped_mass(s.cells, s.coords, np.full(len(s.cells), MAT.rho))
-    h = np.sqrt(2 * cell_areas(s.cells, s.coords))
-    con = PenaltyContact(s.pairs, s.coords, m, np.full(len(s.cells), MAT.E), h,
-                         ContactParams(penalty_factor=factor, damping=0.0))
+    m, E, h = cell_fields(s.cells, s.coords)
+    con = PenaltyContact(s.pairs, s.coords, m, E, h, ContactParams(penalty_factor=factor, damping=0.0))
     u = np.zeros((len(s.coords), 2))
     pen = 1e-7
     u[con.j, 1] = -pen                                             # side 2 (below) pushed up into side 1? sign by normal
@@ -133,10 +117,9 @@ def test_penetration_scales_with_penalty(factor):
 
 def test_coulomb_friction_stick_and_slip():
     topo, s = cracked_block(4)
-    m = lumped_mass(s.cells, s.coords, np.full(len(s.cells), MAT.rho))
-    h = np.sqrt(2 * cell_areas(s.cells, s.coords))
+    m, E, h = cell_fields(s.cells, s.coords)
     P = ContactParams(damping=0.0, friction=0.3, tangential_ratio=0.5)
-    con = PenaltyContact(s.pairs, s.coords, m, np.full(len(s.cells), MAT.E), h, P)
+    con = PenaltyContact(s.pairs, s.coords, m, E, h, P)
     live = con.live
     u = np.zeros((len(s.coords), 2))
     n0 = con.gaps(u)[2][0]
@@ -170,9 +153,7 @@ def test_contact_raises_the_stable_frequency_and_dt_is_recomputed():
 
 def test_transfer_keeps_springs_and_energy():
     topo, s = cracked_block(6)
-    m = lumped_mass(s.cells, s.coords, np.full(len(s.cells), MAT.rho))
-    h = np.sqrt(2 * cell_areas(s.cells, s.coords))
-    E = np.full(len(s.cells), MAT.E)
+    m, E, h = cell_fields(s.cells, s.coords)
     con = PenaltyContact(s.pairs, s.coords, m, E, h)
     u = np.zeros((len(s.coords), 2))
     u[con.j] += -1e-7 * con.gaps(u)[2]
@@ -185,7 +166,7 @@ def test_transfer_keeps_springs_and_energy():
     prev = np.empty(len(s2.coords), dtype=np.int64)
     prev[s2.cells.ravel()] = s.cells.ravel()
     u2 = u[prev]
-    m2 = lumped_mass(s2.cells, s2.coords, np.full(len(s2.cells), MAT.rho))
+    m2 = cell_fields(s2.cells, s2.coords)[0]
     con2 = PenaltyContact(s2.pairs, s2.coords, m2, E, h)
     transfer_contact(con, con2, s.pairs.facet, s2.pairs.facet, u2)
     assert con2.dissipated == con.dissipated and con2.stored == con.stored
@@ -197,8 +178,6 @@ def test_transfer_keeps_springs_and_energy():
 
 
 # --------------------------------------------------------------------------- buffer-zone search
-
-from rvehom.contact import SearchContact, Segments, ring_classes, segments_from_pairs  # noqa: E402
 
 
 def two_blocks(n_low=8, n_up=7, gap=1e-5):
@@ -241,7 +220,9 @@ def omega2_max(K, m, iterations=200):
 
 
 def integrate(cells, coords, v_init, steps, contact=None, dt_factor=0.9, u_init=None, probe=None):
-    """Central difference of a free P1 body (numpy), optional contact; energies per step.
+    """Central difference of a free P1 body (numpy), optional contact; energies per step
+    (kinetic, elastic, contact stored + dissipated, their sum, the work of the contact forces:
+    this integrator's ledger, the energy they take from the nodes on the centred increment).
     probe(u) is called after every step."""
     K = stiffness(cells, coords, MAT.C_plane_strain())
     m = lumped_mass(cells, coords, np.full(len(cells), MAT.rho))
@@ -252,6 +233,7 @@ def integrate(cells, coords, v_init, steps, contact=None, dt_factor=0.9, u_init=
     v = np.array(v_init, float)
     mm = m[:, None]
     hist = []
+    work = 0.0
     for _ in range(steps):
         fc = contact.forces(u, v, dt) if contact is not None else 0.0 * u
         fint = (K @ u.ravel()).reshape(-1, 2)
@@ -259,7 +241,8 @@ def integrate(cells, coords, v_init, steps, contact=None, dt_factor=0.9, u_init=
         kin = 0.5 * float(np.sum(mm * v * v_new))
         ela = 0.5 * float(u.ravel() @ (K @ u.ravel()))
         ce = contact.energy if contact is not None else 0.0
-        hist.append((kin, ela, ce, kin + ela + ce))
+        hist.append((kin, ela, ce, kin + ela + ce, work))
+        work -= 0.5 * dt * float(np.sum(fc * (v + v_new)))       # f_n on (u_{n+1} - u_{n-1}) / 2
         v = v_new
         u = u + dt * v
         if probe is not None:
@@ -303,7 +286,9 @@ def test_search_stops_non_partner_interpenetration():
     # energy: kinetic + elastic + contact (stored + dissipated) within 3 %, penalty gain small
     tot = H[:, 3]
     assert np.abs(tot - tot[0]).max() < 0.03 * tot[0]
-    assert abs(sc.energy_gain) < 0.01 * tot[0]
+    # penalty gain = the integrator's contact work - stored - dissipated (H: work before step n)
+    gain = H[-1, 4] - H[-1, 2]
+    assert abs(gain) < 0.01 * tot[0]
     assert sc.dissipated > 0                                           # friction/damping acted
     # the a-priori dt bound covers every active Gershgorin row seen
     assert sc.omega2_seen <= sc.omega2_bound(m)
@@ -312,9 +297,8 @@ def test_search_stops_non_partner_interpenetration():
 def test_search_ignores_own_piece_and_partner_faces():
     # a crack across a block: the partner faces are excluded, the search finds nothing to push
     topo, s = cracked_block(8)
-    m = lumped_mass(s.cells, s.coords, np.full(len(s.cells), MAT.rho))
-    h = np.sqrt(2 * cell_areas(s.cells, s.coords))
-    segs = segments_from_pairs(s.pairs, np.full(len(s.cells), MAT.E), h)
+    m, E, h = cell_fields(s.cells, s.coords)
+    segs = segments_from_pairs(s.pairs, E, h)
     assert len(segs) == 2 * len(s.pairs)
     sc = SearchContact(segs, s.coords, m, s.node_class, ring_classes(s.cells, s.node_class), None,
                        ContactParams(search=True))
@@ -334,9 +318,8 @@ def test_search_across_the_periodic_boundary_after_large_sliding():
     cells, coords = grid(n, L)
     topo = build_topology(cells, coords, (0, 0), (L, L))
     s = duplicate_nodes(topo, np.r_[facets_on_line(topo, 1, L / 2), facets_on_line(topo, 1, 0.0)])
-    m = lumped_mass(s.cells, s.coords, np.full(len(s.cells), MAT.rho))
-    h = np.sqrt(2 * cell_areas(s.cells, s.coords))
-    segs = segments_from_pairs(s.pairs, np.full(len(s.cells), MAT.E), h)
+    m, E, h = cell_fields(s.cells, s.coords)
+    segs = segments_from_pairs(s.pairs, E, h)
     # undamped, frictionless: sustained full-face contact at 10 m/s with damping or friction loses energy
     # numerically (partner contact alike, see docs/fracture.md); dt factor 0.5
     sc = SearchContact(segs, s.coords, m, s.node_class, ring_classes(s.cells, s.node_class), (L, L),

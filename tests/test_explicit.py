@@ -163,7 +163,8 @@ def test_identity_remesh_and_extra_force_hooks():
     np.testing.assert_array_equal(b.damage.state.omega, a.damage.state.omega)
 
     class Spring:
-        """A stiff spring between two interior nodes (a stand-in for a contact pair)."""
+        """A stiff spring between two interior nodes (a stand-in for a contact pair), through the
+        force-contributor contract: nodes / force_at / omega2_bound / needs_dt_update."""
 
         def __init__(self, model, k):
             X = model.X
@@ -171,16 +172,20 @@ def test_identity_remesh_and_extra_force_hooks():
             self.j = int(np.argmin(np.linalg.norm(X - [0.7 * L, 0.6 * L], axis=1)))
             self.k = k
 
-        def force(self, model, u, v):
-            f = np.zeros_like(u)
-            d = u[self.i] - u[self.j]
-            f[self.i] -= self.k * d
-            f[self.j] += self.k * d
-            return f
+        def nodes(self, model):
+            glob = model.V.dofmap.index_map.local_to_global(np.array([self.i, self.j], dtype=np.int32))
+            return glob.astype(np.int64)
+
+        def force_at(self, model, u, v):
+            d = u[0] - u[1]
+            return np.array([-self.k * d, self.k * d])
 
         def omega2_bound(self, model):
             mass = model.nodal_mass()
             return self.k * (1 / mass[self.i] + 1 / mass[self.j])
+
+        def needs_dt_update(self, model):
+            return False
 
     c = ExplicitRVE(rve, mats, StrainPath(30, 100.0))
     dt0 = c.dt

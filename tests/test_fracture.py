@@ -3,28 +3,9 @@
 import numpy as np
 import pytest
 
-from rvehom.fracture import (build_topology, cell_areas, choose_facets, duplicate_nodes,
-                             lumped_mass)
+from rvehom.crack.topology import build_topology, cell_areas, choose_facets, duplicate_nodes, lumped_mass
 
-
-def grid(n, L=1.0):
-    """Structured n x n square grid, each square split by its (0,0)-(1,1) diagonal."""
-    x = np.linspace(0.0, L, n + 1)
-    X, Y = np.meshgrid(x, x, indexing="xy")
-    coords = np.c_[X.ravel(), Y.ravel()]
-    j, i = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-    a = (j * (n + 1) + i).ravel()
-    b, c, d = a + 1, a + n + 2, a + n + 1
-    cells = np.stack([np.c_[a, b, c], np.c_[a, c, d]], axis=1).reshape(-1, 3)
-    return cells, coords
-
-
-def facets_on_line(topo, axis, value, lo=-np.inf, hi=np.inf):
-    """Facets lying on the line x[axis] = value, with the other coordinate in (lo, hi)."""
-    X = topo.coords[topo.facets]
-    on = (np.abs(X[:, :, axis] - value) < 1e-12).all(axis=1)
-    mid = X.mean(axis=1)[:, 1 - axis]
-    return np.flatnonzero(on & (mid > lo) & (mid < hi))
+from helpers import facets_on_line, grid
 
 
 @pytest.mark.parametrize("periodic", [False, True])
@@ -202,45 +183,36 @@ def test_same_facets_and_maps_on_1_and_2_ranks(mpi, tmp_path):
 
 # --------------------------------------------------------------------------- with explicit.py
 
-def _explicit_run(**kw):
-    pytest.importorskip("rvehom.explicit")
-    import importlib.util
-    import sys
-    from pathlib import Path
-    here = Path(__file__).parent
-    spec = importlib.util.spec_from_file_location("mpi_fracture", here / "mpi_fracture.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("mpi_fracture", mod)
-    spec.loader.exec_module(mod)
-    return mod
+def _scene():
+    """The weak-row explicit scene of tests/mpi_fracture.py (imported here: it loads DOLFINx)."""
+    import mpi_fracture
+    return mpi_fracture
+
+
+def _gather_nodal(hook, model, values):
+    """A local nodal array of the model as a global array in the crack numbering."""
+    from rvehom.crack.distributed import gather_nodal
+    return gather_nodal(model.comm, values, hook.local_node_ids(model),
+                        model.V.dofmap.index_map.size_local, len(hook.coords_cur))
 
 
 def test_state_transfer_exact_through_explicit_rebuild():
-    mod = _explicit_run()
-    import dolfinx
-    from rvehom.explicit import ExplicitOptions, ExplicitRVE
-    from rvehom.loading import StrainPath
-    from rvehom.materials import MaterialSet, ceramic
-    from rvehom import fracture as fr
+    mod = _scene()
+    from rvehom.crack.hook import CrackModel, FractureHook
+    from rvehom.crack.contact import ForceContributor
     L, n = mod.L, 12
-    mats = MaterialSet(ceramic=ceramic(G_f_given=500.0))
-    rve = mod.box_rve((n, n), (L, L))
-    model = ExplicitRVE(rve, mats, StrainPath(theta_deg=90, rate=5.0), ExplicitOptions())
-    mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
-    band = np.abs(mid[:, 1] - (L / 2 + 0.25 * L / n)) < 0.5 * L / n
-    model.damage.set_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
-    hook = fr.FractureHook(rve, mats, "periodic")
+    model, rve, mats = mod.weak_row_model(n)
+    hook = FractureHook(rve, mats, "periodic")
+    assert isinstance(model, CrackModel) and isinstance(hook.contact, ForceContributor)
     model.add_force(hook.contact)
     r = None
     for _ in range(400):
         model.step(5)
         u_old = hook.global_displacement(model)
-        v_old = fr.gather_nodal(model.comm, model.full_velocity(), hook.local_node_ids(model),
-                                model.V.dofmap.index_map.size_local, len(hook.coords_cur))
-        om_old = hook.global_cell_values(model, model.damage.state.omega)
+        v_old = _gather_nodal(hook, model, model.full_velocity())
+        om_old = hook.global_cell_values(model, model.damage_field())
         ka_old = hook.global_cell_values(model, model.damage.state.kappa)
-        m_old = fr.gather_nodal(model.comm, model.nodal_mass(), hook.local_node_ids(model),
-                                model.V.dofmap.index_map.size_local, len(hook.coords_cur))
+        m_old = _gather_nodal(hook, model, model.nodal_mass())
         r = hook(model)
         if r is not None:
             break
@@ -249,21 +221,21 @@ def test_state_transfer_exact_through_explicit_rebuild():
     s = hook.split
     assert s.n_new_nodes == n + 1                       # a straight crack across the periodic cell
     u_new = hook.global_displacement(model)
-    v_new = fr.gather_nodal(model.comm, model.full_velocity(), hook.local_node_ids(model),
-                            model.V.dofmap.index_map.size_local, len(hook.coords_cur))
+    v_new = _gather_nodal(hook, model, model.full_velocity())
     # the model keeps the fluctuation: total = affine + fluctuation is rebuilt, so round-off
     assert np.abs(u_new - u_old[s.parent]).max() <= 1e-14 * np.abs(u_old).max()
     assert np.abs(v_new - v_old[s.parent]).max() <= 1e-14 * np.abs(v_old).max()
-    assert np.array_equal(hook.global_cell_values(model, model.damage.state.omega), om_old)
+    assert np.array_equal(hook.global_cell_values(model, model.damage_field()), om_old)
     assert np.array_equal(hook.global_cell_values(model, model.damage.state.kappa), ka_old)
-    m_new = fr.gather_nodal(model.comm, model.nodal_mass(), hook.local_node_ids(model),
-                            model.V.dofmap.index_map.size_local, len(hook.coords_cur))
+    m_new = _gather_nodal(hook, model, model.nodal_mass())
     assert np.allclose(np.bincount(s.parent, m_new), m_old, rtol=1e-13, atol=0)
     assert np.isclose(model.volume, L * L, rtol=1e-13)
 
 
 def test_fractured_run_energy_contact_and_softening(tmp_path):
-    mod = _explicit_run()
+    from rvehom.crack.contact import penalty_energy_gain
+    from rvehom.crack.hook import finish_fracture
+    mod = _scene()
     import meshio
     png = tmp_path / "crack.png"
     model, hook, hist = mod.explicit_run(picture=str(png))
@@ -280,8 +252,12 @@ def test_fractured_run_energy_contact_and_softening(tmp_path):
     assert abs(tot - e["external"]) < 0.03 * e["external"]
     assert max(r["energy_error"] for r in rows) < 0.03
     pc = hook.contact.pc
-    # penalty energy gain: 1.1 % of the external work with explicit.py of c1ddf02 (dt factor 0.9)
-    assert abs(pc.energy_gain) < 0.02 * e["external"]
+    # penalty energy gain = the model's contact work (the one ledger) - stored - dissipated:
+    # 2.1 % of the external work at the end (4 pairs closed; 1.85 % at the last row with all
+    # pairs open: while pairs are closed the ledger already holds the last step's contact work)
+    gain = penalty_energy_gain(e["contact"], c)
+    assert abs(gain) < 0.03 * e["external"]
+    assert finish_fracture(hook, model, None)["contact"]["contact_energy_gain"] == pytest.approx(gain, rel=1e-12)
     assert hook.contact.search is None            # the buffer-zone search is off by default
     # the faces closed during the post-fracture oscillation, penetration below 1e-3 h
     assert c["contact_max_penetration"] > 0
@@ -317,7 +293,6 @@ def test_fractured_run_energy_contact_and_softening(tmp_path):
 
 
 def test_same_facets_in_a_fractured_run_on_1_and_2_ranks(mpi, tmp_path):
-    pytest.importorskip("rvehom.explicit")
     import json
     res = []
     for n in (1, 2):
@@ -333,8 +308,9 @@ def test_same_facets_in_a_fractured_run_on_1_and_2_ranks(mpi, tmp_path):
 def test_two_insertion_events_independent_energy_balance():
     """Several insertion events (dt factor 0.7: the crack grows in 4 events): the balance with the
     contact energy counted independently (stored + dissipated, carried across every re-split)
-    closes within 3 % at every output row, and the model's contact work matches the contact's own."""
-    mod = _explicit_run()
+    closes within 3 % at every output row, and the model's contact work (the one ledger of the
+    contact work) exceeds stored + dissipated by less than 1 % of the external work."""
+    mod = _scene()
 
     def setup(model, hook):
         def contact_sd(m):
@@ -342,7 +318,6 @@ def test_two_insertion_events_independent_energy_balance():
             return c["contact_stored"] + c["contact_dissipated"]
         model.add_row_field("contact_sd", contact_sd)
         model.add_row_field("contact_diss", lambda m: hook.contact.energy(m)["contact_dissipated"])
-        model.add_row_field("contact_work", lambda m: hook.contact.pc.work if hook.contact.pc is not None else 0.0)
 
     model, hook, hist = mod.explicit_run(dt_factor=0.7, setup=setup)
     assert len(hook.events) >= 2
@@ -350,10 +325,10 @@ def test_two_insertion_events_independent_energy_balance():
     tot = np.array([r["kinetic"] + r["elastic"] + r["dissipated"] + r["damping"] + r["contact_sd"]
                     for r in hist.rows])
     assert np.all(np.abs(tot - ext) < 0.03 * ext)
-    # the contact's own work account follows the model's (one step late at most)
+    # penalty energy gain at every row: the model's contact work - stored - dissipated
     wc = np.array([r["contact"] for r in hist.rows])
-    wp = np.array([r["contact_work"] for r in hist.rows])
-    assert np.all(np.abs(wc - wp) < 0.01 * ext)
+    sd = np.array([r["contact_sd"] for r in hist.rows])
+    assert np.all(np.abs(wc - sd) < 0.01 * ext)
     # the dissipated contact energy never drops across an event (counters carried over)
     diss = np.array([r["contact_diss"] for r in hist.rows])
     assert diss[-1] > 0 and np.all(np.diff(diss) >= -1e-12 * diss[-1])
@@ -362,7 +337,7 @@ def test_two_insertion_events_independent_energy_balance():
 def test_row_right_after_rebuild_equals_row_before():
     """A row taken right after an insertion event (before the next step) shows the same stress,
     strain and energies as just before it: the cell strain/stress travel with the cells."""
-    mod = _explicit_run()
+    mod = _scene()
     seen = []
 
     def setup(model, hook):

@@ -20,6 +20,7 @@ import numpy as np
 from dataclasses import dataclass
 
 from ..errors import InputError, check_range
+from .fracture_options import add_fracture_arguments, fracture_params_from_args
 
 DEFAULT_STRAIN_END = 2.0e-3
 
@@ -61,12 +62,7 @@ def add_arguments(p) -> None:
     p.add_argument("--resume", action="store_true", help="continue from --checkpoint if it exists")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     add_material_arguments(p)
-    try:
-        from ..fracture import add_fracture_arguments
-    except ImportError:  # pragma: no cover - fracture module not installed
-        pass
-    else:
-        add_fracture_arguments(p)
+    add_fracture_arguments(p)
 
 
 def _load_rve(args, comm):
@@ -128,15 +124,16 @@ class StrengthRun:
 
 
 def run_strength(rve, materials, path, options, t_end: float, csv, *, n_output: int = 200,
-                 stop_drop: float | None = None, fracture_args=None, progress: bool = False,
-                 setup=None) -> StrengthRun:
+                 stop_drop: float | None = None, fracture=None, picture: str | None = None,
+                 crack_dir: str | None = None, progress: bool = False, setup=None) -> StrengthRun:
     """One strength pass on rve's communicator (any, e.g. a sweep's sub-communicator).
 
     rve: RVEMesh on that communicator; materials: MaterialSet; path: loading.StrainPath;
     options: explicit.ExplicitOptions; t_end (s); csv: curve file (written row by row);
     stop_drop: end once the loading stress fell by this fraction of its peak;
-    fracture_args: argparse-like namespace of the fracture options (`fracture=True` turns the
-    module on; `picture` also works without it), None: off; setup(model, hook, writer, warnings)
+    fracture: crack.hook.FractureParams (None: no discrete fracture); picture: PNG of the
+    deformed cell over its damage (also without fracture); crack_dir: folder of the crack line
+    series (with fracture); setup(model, hook, writer, warnings)
     is called before the run (checkpoint/resume, printing the set-up warnings). Warnings of the model set-up are captured
     and returned (not printed). Collective over rve.mesh.comm."""
     import warnings as _warnings
@@ -150,9 +147,9 @@ def run_strength(rve, materials, path, options, t_end: float, csv, *, n_output: 
         _warnings.simplefilter("always")
         model = ExplicitRVE(rve, materials, path, options)
     hook = None
-    if fracture_args is not None and getattr(fracture_args, "fracture", False):
-        from ..fracture import make_fracture_hook
-        hook = make_fracture_hook(fracture_args, model, rve, materials)
+    if fracture is not None:
+        from ..crack.hook import make_fracture_hook
+        hook = make_fracture_hook(fracture, model, rve, materials, options.bc, out_dir=crack_dir)
         model.add_row_field("opened_facets", lambda m: hook.n_opened)
     columns = CSV_COLUMNS + (("contact", "opened_facets") if hook is not None else ())
     writer = CurveWriter(csv, comm, columns=columns)
@@ -183,9 +180,9 @@ def run_strength(rve, materials, path, options, t_end: float, csv, *, n_output: 
         "timings": {**hist.timings, "run_s": time.perf_counter() - t0},
         "columns": list(columns),
     }
-    if hook is not None or getattr(fracture_args, "picture", None):
-        from ..fracture import finish_fracture
-        finish_fracture(hook, model, fracture_args, result)
+    if hook is not None or picture:
+        from ..crack.hook import finish_fracture
+        finish_fracture(hook, model, picture, result)
     return StrengthRun(model, hist, peak, hook, columns, result, list(caught))
 
 
@@ -238,7 +235,8 @@ def run(args) -> int:
     progress = not args.no_progress and sys.stderr.isatty() or \
         (not args.no_progress and os.environ.get("RVEHOM_PROGRESS") == "1")
     sr = run_strength(rve, materials, path, opts, t_end, args.csv, n_output=args.n_output,
-                      stop_drop=args.stop_drop, fracture_args=args, progress=progress, setup=setup)
+                      stop_drop=args.stop_drop, fracture=fracture_params_from_args(args) if args.fracture else None,
+                      picture=args.picture, crack_dir=args.crack_dir, progress=progress, setup=setup)
     model, peak = sr.model, sr.peak
     mesh_inputs = {"mesh": getattr(rve, "path", None), "mesh_sha256": getattr(rve, "sha256", None),
                    "config": args.config, "vf": args.vf, "mesh_report": getattr(rve, "report", {})}

@@ -1,7 +1,7 @@
 """Penalty contact between the two faces of every opened facet (vectorised numpy, SI units).
 
 Written by hand for rvehom: the contact pairs come from our own node duplication
-(`rvehom.fracture`), which no library knows about. Per-pair arithmetic is vectorised over
+(`rvehom.crack.topology`), which no library knows about. Per-pair arithmetic is vectorised over
 all pairs; nothing loops over nodes or pairs in Python inside a time step.
 
 Model (node-to-node on the duplicated copies, lumped over each facet):
@@ -19,10 +19,11 @@ Model (node-to-node on the duplicated copies, lumped over each facet):
 * tangential penalty k_t = ratio_t k_n with Coulomb friction: an elastic tangential spring
   s_t (history per pair) is returned to |k_t s_t| <= mu f_n (stick/slip);
 * energies: stored = sum 1/2 k_n <-g_n>^2 + 1/2 k_t s_t^2 (J/m); dissipated = friction
-  (mu f_n |slip|) + damping (work of the damping force), accumulated; `work` = work of
-  the contact forces, counted as energy taken FROM the nodes, both on the leapfrog-centred
-  increment (u_{n+1} - u_{n-1}) / 2 (so
-  work - stored - dissipated measures the energy the discrete penalty scheme gains (NUMERICS: penalty contact can gain energy);
+  (mu f_n |slip|) + damping (work of the damping force on the leapfrog-centred increment
+  (u_{n+1} - u_{n-1}) / 2), accumulated. The work of the contact forces is NOT counted
+  here: it is the integrator's ledger (the explicit model's `energies["contact"]`, or the
+  test integrator's), and `penalty_energy_gain(work, report)` = work - stored - dissipated
+  is the energy the discrete penalty scheme creates (penalty contact can gain energy);
 * stable step: the contact springs add at most max_i 2 sum_p k_p / m_i to omega^2
   (Gershgorin on M^-1 K_c), `omega2_bound`; the integrator adds it to its own omega_max^2
   and recomputes dt when contact pairs appear.
@@ -35,12 +36,14 @@ Penetration: under a closing traction sigma the penetration is sigma / p = sigma
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .errors import check_range
+from ..errors import InputError, check_range
+from .topology import FacePairs, Split, Topology
 
 
 @dataclass(frozen=True)
@@ -75,24 +78,18 @@ class _EnergyAccounts:
 
     stored: float
     dissipated: float
-    work: float
 
     @property
     def energy(self) -> float:
         """Contact energy, J/m: stored penalty energy + friction/damping dissipation."""
         return self.stored + self.dissipated
 
-    @property
-    def energy_gain(self) -> float:
-        """Energy the penalty scheme created, J/m: work - stored - dissipated (0 if exact)."""
-        return self.work - self.stored - self.dissipated
-
 
 class PenaltyContact(_EnergyAccounts):
     """Penalty contact on node pairs of opened facets; state = tangential springs + energies."""
 
-    def __init__(self, pairs, coords, mass, E_cell, h_cell, params: ContactParams | None = None):
-        """pairs: fracture.FacePairs (node ids in the current numbering); coords (nn, 2) m;
+    def __init__(self, pairs: FacePairs, coords, mass, E_cell, h_cell, params: ContactParams | None = None):
+        """pairs: topology.FacePairs (node ids in the current numbering); coords (nn, 2) m;
         mass (nn,) lumped nodal mass, kg/m; E_cell, h_cell: per-cell modulus (Pa), size (m)."""
         self.params = params or ContactParams()
         P = self.params
@@ -132,7 +129,6 @@ class PenaltyContact(_EnergyAccounts):
         self.d_prev2 = None                      # ... and at t_{n-1}, m
         self.stored = 0.0
         self.dissipated = 0.0
-        self.work = 0.0
         self.n_closed = 0
         self.max_penetration = 0.0               # largest <-g_n> seen, m
         self.h = h
@@ -175,7 +171,7 @@ class PenaltyContact(_EnergyAccounts):
         gn, gt, n, t = self.gaps(u, H)
         if self._idle and not np.any((gn < 0) & self.live):
             # fast path: nothing closed now nor at the last call (no force, no spring, no
-            # pending work): only the kinematic history advances
+            # pending damping account): only the kinematic history advances
             self.gn_last, self.gt_prev = gn, gt
             self.d_prev2, self.d_prev = self.d_prev, u[self.j] - u[self.i]
             self.stored, self.n_closed = 0.0, 0
@@ -206,12 +202,11 @@ class PenaltyContact(_EnergyAccounts):
         F = fn[:, None] * n - ft[:, None] * t
         np.add.at(f, self.j, F)
         np.add.at(f, self.i, -F)
-        # energies (J per m thickness), leapfrog-consistent: the force taken at t_n works on
-        # the centred increment (d_{n+1} - d_{n-1}) / 2, accounted one step late
+        # damping dissipation (J per m thickness), leapfrog-consistent: the damping force taken
+        # at t_n works on the centred increment (d_{n+1} - d_{n-1}) / 2, accounted one step late
         d = u[self.j] - u[self.i]
         if self.d_prev is not None and self.d_prev2 is not None:
             dd = 0.5 * (d - self.d_prev2)
-            self.work -= float(np.sum(self.F * dd))
             self.dissipated -= float(np.sum(self.Fd * dd))
         self.d_prev2, self.d_prev = self.d_prev, d
         self.F, self.Fd = F, Fd
@@ -222,7 +217,6 @@ class PenaltyContact(_EnergyAccounts):
             self.max_penetration = max(self.max_penetration, float(pen.max()))
         self._idle = self.n_closed == 0            # then F = Fd = 0 and st = 0
         return f
-
 
     def macro_stress(self, area: float) -> np.ndarray:
         """Contribution of the last contact forces across the periodic boundary to the
@@ -258,7 +252,7 @@ class PenaltyContact(_EnergyAccounts):
 
 def transfer_contact(old: PenaltyContact | None, new: PenaltyContact, old_facets, new_facets,
                      u=None, H=None) -> None:
-    """Carry springs, last forces, relative displacements and energy counters to new pairs.
+    """Carry springs, last forces, relative displacements and energy accounts to new pairs.
 
     old_facets/new_facets: facet ids (of the original mesh) of the FacePairs each was built
     from; ends are matched by (facet, end). The nodal state must have been transferred
@@ -273,7 +267,7 @@ def transfer_contact(old: PenaltyContact | None, new: PenaltyContact, old_facets
         new.gt_prev = new.gaps(u, H)[1]
     if old is None:
         return
-    new.dissipated, new.work, new.stored = old.dissipated, old.work, old.stored
+    new.dissipated, new.stored = old.dissipated, old.stored
     new.max_penetration = old.max_penetration
     ko, kn = old.pair_keys(old_facets), new.pair_keys(new_facets)
     pos = {int(k): p for p, k in enumerate(ko)}
@@ -351,9 +345,9 @@ class SearchContact(_EnergyAccounts):
     Two-pass symmetric: every crack-face node is a slave against every other face, with half
     the penalty of a node-to-node pair (so a flat face pressed onto another one carries the
     same stiffness p per unit length). Normal penalty p = factor * E / h, contact damping,
-    tangential penalty with Coulomb friction and the energy accounts (stored, dissipated,
-    work on the centred increment) are those of PenaltyContact. The reaction on the segment
-    is distributed linearly to its two nodes at the projection xi.
+    tangential penalty with Coulomb friction and the energy accounts (stored, dissipated
+    with the damping work on the centred increment) are those of PenaltyContact. The
+    reaction on the segment is distributed linearly to its two nodes at the projection xi.
     """
 
     def __init__(self, segs: Segments, coords, mass, node_class, ring, lengths=None,
@@ -405,14 +399,14 @@ class SearchContact(_EnergyAccounts):
             fn[segs.group[s_], 2 * off + 1] = segs.b[s_]
         self.group_nodes = fn
         self._empty_candidates()
-        self.stored = self.dissipated = self.work = 0.0
+        self.stored = self.dissipated = 0.0
         self.n_closed = 0
         self.max_penetration = 0.0
         self.n_searches = 0
         self.omega2_seen = 0.0                    # largest Gershgorin bound of the active pairs, 1/s^2
         self._x_search = None
         self._since = 0
-        self._hist = []                           # (x, lat) of the last two calls, for the work account
+        self._hist = []                           # (x, lat) of the last two calls, for the damping account
 
     # ------------------------------------------------------------------ candidates
     def _empty_candidates(self):
@@ -466,7 +460,7 @@ class SearchContact(_EnergyAccounts):
         key = (node * ns + seg) * len(self.lattice) + lid
         o = np.argsort(key)
         node, seg, lid, key = node[o], seg[o], lid[o], key[o]
-        # carry the state of candidates present before (springs, pending work account)
+        # carry the state of candidates present before (springs, pending damping account)
         st = np.zeros(len(key))
         F = np.zeros((len(key), 2))
         Fd = np.zeros((len(key), 2))
@@ -590,13 +584,12 @@ class SearchContact(_EnergyAccounts):
         np.add.at(f, i, F)
         np.add.at(f, a, -(1 - xc)[:, None] * F)
         np.add.at(f, b, -xc[:, None] * F)
-        # energies: the force of the last call (F_n, projection xi_n) works on the centred
+        # damping: the damping force of the last call (projection xi_n) works on the centred
         # increment (d_{n+1} - d_{n-1}) / 2 of its contact point, d = x_i - x(xi_n) (leapfrog)
         if len(self._hist) == 2 and len(self.F):
             (x1, lat1), _ = self._hist
             xo = lat1[li]
             dd = 0.5 * (self._rel(x, off, i, a, b, self.xi_F) - self._rel(x1, xo, i, a, b, self.xi_F))
-            self.work -= float(np.sum(self.F * dd))
             self.dissipated -= float(np.sum(self.Fd * dd))
         self._hist = (self._hist + [(x, lat)])[-2:]
         self.F, self.Fd, self.xi_F = F, Fd, xc
@@ -618,48 +611,123 @@ class SearchContact(_EnergyAccounts):
         return x[i] - ((1 - xi)[:, None] * (x[a] + off) + xi[:, None] * (x[b] + off))
 
 
+# =========================================================================== explicit-model contributor
 
-# =========================================================================== explicit hook
+
+@runtime_checkable
+class ContactModel(Protocol):
+    """What the contact contributor reads of the explicit model (rvehom.explicit.ExplicitRVE)."""
+
+    V: object                  # P1 vector space (dolfinx): dofmap.index_map numbers the nodes
+    mesh: object               # its mesh (mesh.comm: the run's communicator)
+    path: object               # loading.StrainPath: strain(t) and strain_rate (Voigt)
+    t: float                   # time, s
+    dt: float                  # time step, s
+
+    def full_displacement(self) -> np.ndarray:
+        """Total displacement at the local nodes (owned + ghost), (n, 2) m."""
+
+    def full_velocity(self) -> np.ndarray:
+        """Total velocity at the local nodes (owned + ghost), (n, 2) m/s."""
+
+    def nodal_mass(self) -> np.ndarray:
+        """Lumped mass at the local nodes (owned + ghost), (n,) kg/m."""
+
+
+@runtime_checkable
+class ForceContributor(Protocol):
+    """The explicit model's force-contributor contract (nodal access, forces in N/m)."""
+
+    def nodes(self, model) -> np.ndarray:
+        """Global V node indices whose total u, v this rank needs (collective; after every rebuild)."""
+
+    def force_at(self, model, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(k, 2) forces on the body at those nodes, N/m, for their total u (m) and v (m/s)."""
+
+    def omega2_bound(self, model) -> float:
+        """Stiffness bound added to the model's omega_max^2, 1/s^2."""
+
+    def needs_dt_update(self, model) -> bool:
+        """Collective: True when the model must recompute its dt now."""
+
+
+@dataclass(frozen=True)
+class CrackState:
+    """The cracked mesh as the contact sees it; the hook hands a new one over at each insertion."""
+
+    split: Split               # duplication of the original mesh: cells, coords, classes, parent, pairs
+    topo: Topology             # the original (uncracked) topology: its node classes are the points
+    E_cell: np.ndarray         # (nc,) Young's modulus per original cell, Pa
+    h_cell: np.ndarray         # (nc,) cell size sqrt(2 area) per original cell, m
+    lengths: tuple | None      # periodic lengths (a, b), m; None: not periodic
+    node_ids: np.ndarray       # crack node id of each local node (owned + ghost) of the model's V
+                               # on the new mesh (the V the model builds at the rebuild)
+
+    @property
+    def n_opened(self) -> int:
+        """Number of opened facets (a periodic pair counts once)."""
+        return int(len(self.split.opened))
+
+
+def penalty_energy_gain(contact_work: float, report: dict) -> float:
+    """Energy the penalty schemes created, J/m: the integrator's contact work - stored - dissipated."""
+    return float(contact_work) - float(report["contact_stored"]) - float(report["contact_dissipated"])
 
 
 class CrackContact:
-    """`model.add_force` contributor: penalty contact on the opened facets of a FractureHook.
+    """The explicit model's `ForceContributor`: penalty contact on the opened facets of a crack.
 
-    The pairs are few, so one rank (rank 0, the worker) computes all of them: it asks the
-    explicit model for nodal access to the pair nodes (`nodes(model)`: their global node
-    indices; the model ghosts their reduced dofs on that rank), receives the total u and v at
-    just those nodes every step (`force_at`) and returns the forces there; the model adds
-    them through its usual reverse ghost scatter. No per-step communication and no
-    whole-mesh field is built. Every rank keeps the same PenaltyContact (for the dt bound);
-    the counters (stored, dissipated, work) live on the worker and `energy(model)`
-    broadcasts them. The maps are rebuilt lazily when the model's function space changes
-    (after a Remesh). The whole-mesh `force(model, u, v)` of the first version is kept.
+    It knows the crack only through the `CrackState` the hook hands it (`set_state`) at each
+    insertion event. The pairs are few, so one rank (rank 0, the worker) computes all of
+    them: it asks the explicit model for nodal access to the pair nodes (`nodes(model)`:
+    their global node indices; the model ghosts their reduced dofs on that rank), receives
+    the total u and v at just those nodes every step (`force_at`) and returns the forces
+    there; the model adds them through its usual reverse ghost scatter. No per-step
+    communication and no whole-mesh field is built. Every rank keeps the same PenaltyContact
+    (for the dt bound); the accounts (stored, dissipated) live on the worker and
+    `energy(model)` broadcasts them. The work of the contact forces is the model's ledger
+    (`energies["contact"]`). The maps are rebuilt lazily when the model's function space
+    changes (after a Remesh).
     """
 
-    def __init__(self, hook, params: ContactParams | None = None):
-        self.hook = hook                  # rvehom.fracture.FractureHook (pairs, node ids, E, h)
-        self.params = params or hook.params.contact
+    def __init__(self, params: ContactParams | None = None):
+        self.params = params or ContactParams()
+        self.state: CrackState | None = None
         self._V = None
         self.pc: PenaltyContact | None = None
         self.search: SearchContact | None = None     # only with params.search (off: no cost)
         self._facets = np.zeros(0, np.int64)
         self._omega2_reported = 0.0
+        self._worker = False
+
+    def set_state(self, state: CrackState) -> None:
+        """The crack after an insertion event; the pairs follow at the model's rebuild."""
+        self.state = state
+
+    @property
+    def n_opened(self) -> int:
+        """Opened facets of the current crack state."""
+        return 0 if self.state is None else self.state.n_opened
 
     # ------------------------------------------------------------------ maps
-    def _refresh(self, model):
+    def _refresh(self, model: ContactModel):
         """(Re)build the pair-node maps and the PenaltyContact for the model's current V."""
         if self._V is model.V:
             return
-        hook = self.hook
-        split = hook.split
+        st = self.state
         comm = model.mesh.comm
-        ids = hook.local_node_ids(model)             # global node id of each local V node
-        n_owned = model.V.dofmap.index_map.size_local
-        if split is None or len(split.pairs) == 0:
+        if st is None or len(st.split.pairs) == 0:
             self._V, self.pc, self.search = model.V, None, None
             self._nodes = np.zeros(0, np.int64)
             self._gv = np.zeros(0, np.int64)
             return
+        split = st.split
+        imap = model.V.dofmap.index_map
+        n_owned = imap.size_local
+        ids = np.asarray(st.node_ids, dtype=np.int64)  # crack node id of each local V node
+        if len(ids) != n_owned + imap.num_ghosts:
+            raise RuntimeError(f"CrackState.node_ids has {len(ids)} entries, the model's V "
+                               f"{n_owned + imap.num_ghosts} local nodes: not the V of the new mesh")
         pairs = split.pairs
         nodes = np.unique(np.concatenate([pairs.a1, pairs.b1, pairs.a2, pairs.b2]))
         self._nodes = nodes
@@ -673,37 +741,36 @@ class CrackContact:
         mass[self._cmp] = mass_loc[own]
         mass = comm.allreduce(mass) if comm.size > 1 else mass
         gv = np.zeros(len(nodes), np.int64)           # global V node index of each compact node
-        gv[self._cmp] = model.V.dofmap.index_map.local_range[0] + self._loc
+        gv[self._cmp] = imap.local_range[0] + self._loc
         self._gv = comm.allreduce(gv) if comm.size > 1 else gv
         self._worker = comm.rank == 0
-        from .fracture import FacePairs
         cp = FacePairs(pos[pairs.a1], pos[pairs.b1], pos[pairs.a2], pos[pairs.b2], pairs.c1, pairs.c2,
                        pairs.shift, pairs.length, pairs.normal, pairs.facet)
-        new = PenaltyContact(cp, split.coords[nodes], mass, hook.E_cell, hook.h_cell, self.params)
+        new = PenaltyContact(cp, split.coords[nodes], mass, st.E_cell, st.h_cell, self.params)
         u, _ = self._gather(model, model.full_displacement(), model.full_velocity())
         transfer_contact(self.pc, new, self._facets, pairs.facet, u, self._H(model))
         if self.params.search:
-            self.search = self._new_search(hook, split, nodes, cp, mass, self.search)
+            self.search = self._new_search(st, nodes, cp, mass, self.search)
         self.pc, self._facets, self._V = new, pairs.facet.copy(), model.V
 
-    def _new_search(self, hook, split, nodes, cp, mass, old):
-        """SearchContact on the crack faces (compact numbering); counters carried from old.
+    def _new_search(self, st: CrackState, nodes, cp, mass, old):
+        """SearchContact on the crack faces (compact numbering); accounts carried from old.
 
         Candidate springs are not carried over an insertion (the node numbering changes);
         their stored energy moves to the dissipated account, so the balance is kept."""
-        segs = segments_from_pairs(cp, hook.E_cell, hook.h_cell)
+        split = st.split
+        segs = segments_from_pairs(cp, st.E_cell, st.h_cell)
         ring = ring_classes(split.cells, split.node_class)
-        lengths = hook.lengths if hook.periodic else None
-        origin = hook.topo.node_class[split.parent[nodes]]
-        sc = SearchContact(segs, split.coords[nodes], mass, split.node_class[nodes], ring, lengths,
+        origin = st.topo.node_class[split.parent[nodes]]
+        sc = SearchContact(segs, split.coords[nodes], mass, split.node_class[nodes], ring, st.lengths,
                            self.params, origin=origin)
         if old is not None:
-            sc.work, sc.dissipated = old.work, old.dissipated + old.stored
+            sc.dissipated = old.dissipated + old.stored
             sc.max_penetration, sc.n_searches = old.max_penetration, old.n_searches
             sc.omega2_seen = 0.0
         return sc
 
-    def _gather(self, model, u, v):
+    def _gather(self, model: ContactModel, u, v):
         """Displacement and velocity (k, 2) of the pair nodes, on every rank."""
         buf = np.zeros((len(self._nodes), 4))
         buf[self._cmp, :2] = np.asarray(u)[self._loc]
@@ -714,19 +781,24 @@ class CrackContact:
         return buf[:, :2], buf[:, 2:]
 
     @staticmethod
-    def _H(model):
+    def _H(model: ContactModel):
         """Macro displacement gradient E(t) (2x2 symmetric strain), u = E (x - x0) + u~."""
         e = np.asarray(model.path.strain(model.t), float)
         return np.array([[e[0], 0.5 * e[2]], [0.5 * e[2], e[1]]])
 
     @staticmethod
-    def _Hdot(model):
+    def _Hdot(model: ContactModel):
         """Its rate, 1/s."""
         e = np.asarray(model.path.strain_rate, float)
         return np.array([[e[0], 0.5 * e[2]], [0.5 * e[2], e[1]]])
 
-    # ------------------------------------------------------------------ hook API
-    def nodes(self, model) -> np.ndarray:
+    def _bcast(self, model: ContactModel, x):
+        """x from the worker rank (rank 0) on every rank."""
+        comm = model.mesh.comm
+        return comm.bcast(x, root=0) if comm.size > 1 else x
+
+    # ------------------------------------------------------------------ ForceContributor
+    def nodes(self, model: ContactModel) -> np.ndarray:
         """Global node indices (model.V) whose total u, v this rank needs: all pair nodes on
         the worker, none elsewhere (collective: called by the model after each rebuild)."""
         self._refresh(model)
@@ -734,7 +806,7 @@ class CrackContact:
             return np.zeros(0, np.int64)
         return self._gv
 
-    def force_at(self, model, u, v):
+    def force_at(self, model: ContactModel, u, v) -> np.ndarray:
         """Contact forces (k, 2), N/m, on the nodes of `nodes(model)` for their total u, v (k, 2)."""
         if self.pc is None or not self._worker:
             return np.zeros((0, 2))
@@ -744,35 +816,7 @@ class CrackContact:
             fc += self.search.forces(u, v, model.dt, H, Hd)
         return fc
 
-    def _bcast(self, model, x):
-        """x from the worker rank (rank 0) on every rank."""
-        comm = model.mesh.comm
-        return comm.bcast(x, root=0) if comm.size > 1 else x
-
-    def force(self, model, u, v):
-        """Contact forces on the owned nodes of this rank (n_local_nodes, 2), N/m."""
-        self._refresh(model)
-        f = np.zeros_like(np.asarray(u, float))
-        if self.pc is None:
-            return f
-        ug, vg = self._gather(model, u, v)
-        H, Hd = self._H(model), self._Hdot(model)
-        fc = self.pc.forces(ug, vg, model.dt, H, Hd)
-        if self.search is not None:
-            fc += self.search.forces(ug, vg, model.dt, H, Hd)
-        f[self._loc] = fc[self._cmp]
-        return f
-
-    def dt_update_needed(self, model=None) -> bool:
-        """True when the search saw a stiffer contact row than the bound given to the model
-        (collective when model is given and the search is on: the worker's answer)."""
-        need = self.search is not None and self.search.omega2_seen > self._omega2_reported * (1 + 1e-12) \
-            and self._omega2_reported > 0
-        if self.search is not None and model is not None:
-            need = bool(self._bcast(model, need))
-        return need
-
-    def omega2_bound(self, model) -> float:
+    def omega2_bound(self, model: ContactModel) -> float:
         """Upper bound of the largest eigenvalue of M^-1 K_contact, 1/s^2."""
         self._refresh(model)
         if self.pc is None:
@@ -784,32 +828,32 @@ class CrackContact:
             w2 += ws
         return w2 / self.pc.damping_dt_factor() ** 2
 
-    def energy(self, model) -> dict:
-        """Contact energies for the output rows, J/m (the worker's counters, on every rank: collective)."""
-        return self._bcast(model, self._energy(model))
+    def needs_dt_update(self, model: ContactModel) -> bool:
+        """True when the search saw a stiffer contact row than the bound given to the model
+        (collective when the search is on: the worker's answer)."""
+        if self.search is None:
+            return False
+        need = self.search.omega2_seen > self._omega2_reported * (1 + 1e-12) and self._omega2_reported > 0
+        return bool(self._bcast(model, need))
 
-    def _energy(self, model) -> dict:
-        pc = self.pc
-        if pc is None:
-            return {"opened_facets": self.hook.n_opened, "contact_stored": 0.0,
-                    "contact_dissipated": 0.0, "contact_closed_pairs": 0, "contact_max_penetration": 0.0,
-                    "contact_energy_gain": 0.0}
-        sc = self.search
-        out = {"opened_facets": self.hook.n_opened, "contact_stored": pc.stored,
-               "contact_dissipated": pc.dissipated, "contact_closed_pairs": pc.n_closed,
-               "contact_max_penetration": pc.max_penetration, "contact_energy_gain": self.energy_gain}
+    # ------------------------------------------------------------------ report
+    def energy(self, model: ContactModel) -> dict:
+        """Contact accounts for the result files, J/m (the worker's, on every rank: collective):
+        stored, dissipated, closed pairs, largest penetration (m). No work: see penalty_energy_gain."""
+        return self._bcast(model, self._report())
+
+    def _report(self) -> dict:
+        """This rank's contact accounts (valid on the worker)."""
+        pc, sc = self.pc, self.search
+        out = {"opened_facets": self.n_opened, "contact_stored": 0.0, "contact_dissipated": 0.0,
+               "contact_closed_pairs": 0, "contact_max_penetration": 0.0}
+        for acc in (pc, sc):
+            if acc is not None:
+                out["contact_stored"] += acc.stored
+                out["contact_dissipated"] += acc.dissipated
+                out["contact_closed_pairs"] += acc.n_closed
+                out["contact_max_penetration"] = max(out["contact_max_penetration"], acc.max_penetration)
         if sc is not None:
-            out["contact_stored"] += sc.stored
-            out["contact_dissipated"] += sc.dissipated
-            out["contact_closed_pairs"] += sc.n_closed
-            out["contact_max_penetration"] = max(pc.max_penetration, sc.max_penetration)
             out["contact_search_closed"] = sc.n_closed
             out["contact_searches"] = sc.n_searches
         return out
-
-    @property
-    def energy_gain(self) -> float:
-        """Energy created by the penalty schemes (partner + search), J/m (valid on the worker,
-        rank 0; `energy(model)["contact_energy_gain"]` on every rank)."""
-        g = 0.0 if self.pc is None else self.pc.energy_gain
-        return g + (0.0 if self.search is None else self.search.energy_gain)
