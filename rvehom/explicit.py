@@ -36,6 +36,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import scipy.sparse as sp
@@ -91,6 +92,24 @@ class Remesh:
     node_parent: np.ndarray          # new local node (owned+ghost) -> old GLOBAL node index
     cell_parent: np.ndarray          # new local owned cell -> old GLOBAL cell index
     periodic_factory: object = None  # optional fn(V, rve) -> PeriodicMap-like
+
+
+@runtime_checkable
+class ForceContributor(Protocol):
+    """Extra nodal forces with nodal access (e.g. penalty contact between crack faces); the model
+    keeps the one ledger of their work (`energies["contact"]`)."""
+
+    def nodes(self, model) -> np.ndarray:
+        """GLOBAL V node indices whose total u, v this rank needs (collective)."""
+
+    def force_at(self, model, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Forces on the body (k, 2), N/m, at those nodes for their total u (m), v (m/s) (k, 2)."""
+
+    def omega2_bound(self, model) -> float:
+        """Upper bound of the contributor's share of omega_max^2 (1/s^2), added for dt_crit."""
+
+    def needs_dt_update(self, model) -> bool:
+        """True when dt must be recomputed now (collective), e.g. a stiffer contact than reported."""
 
 
 @dataclass
@@ -855,6 +874,8 @@ class ExplicitRVE:
                     res = fn(self)
                     if res is not None and hasattr(res, "node_parent"):
                         self.rebuild(res)
+            if any([c.needs_dt_update(self) for c in self._forces if isinstance(c, ForceContributor)]):
+                self.request_dt_update()           # collective: every contributor is asked
         bar.close()
         hist.peak = find_peak(hist.rows, self.path.direction)
         hist.timings = self.timings()
