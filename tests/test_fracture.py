@@ -199,7 +199,7 @@ def _gather_nodal(hook, model, values):
 def test_state_transfer_exact_through_explicit_rebuild():
     mod = _scene()
     from rvehom.crack.hook import CrackModel, FractureHook
-    from rvehom.crack.contact import ForceContributor
+    from rvehom.explicit import ForceContributor
     L, n = mod.L, 12
     model, rve, mats = mod.weak_row_model(n)
     hook = FractureHook(rve, mats, "periodic")
@@ -358,3 +358,77 @@ def test_row_right_after_rebuild_equals_row_before():
         for k in ("sig11", "sig22", "sig12", "eps22", "elastic", "kinetic", "dissipated", "external"):
             assert after[k] == pytest.approx(before[k], rel=1e-9, abs=1e-12 * abs(before["external"])), k
         assert after["sig22"] != 0.0
+
+
+def test_model_recomputes_dt_when_a_contributor_asks():
+    """The hook never asks for a dt update: the model asks its contributors (needs_dt_update) and
+    recomputes dt with their new bound (here a contact 3x stiffer than the mesh: dt halves)."""
+    mod = _scene()
+
+    class Stiffening:
+        """A contributor without forces whose stiffness bound jumps at step 20."""
+
+        def __init__(self):
+            self.w2, self.asked = 0.0, 0
+
+        def nodes(self, model):
+            return np.zeros(0, np.int64)
+
+        def force_at(self, model, u, v):
+            return np.zeros((0, 2))
+
+        def omega2_bound(self, model):
+            return self.w2
+
+        def needs_dt_update(self, model):
+            self.asked += 1
+            if model.nstep >= 20 and self.w2 == 0.0:
+                self.w2 = 3.0 * (2.0 / model.dt_crit) ** 2
+                return True
+            return False
+
+    model = mod.weak_row_model()[0]
+    dt0 = model.dt
+    c = Stiffening()
+    model.add_force(c)
+    model.run(60 * dt0, n_output=6)
+    assert c.asked > 1 and c.w2 > 0
+    assert model.dt == pytest.approx(0.5 * dt0, rel=1e-6)
+
+
+def test_search_contact_through_the_hook():
+    """The buffer-zone search runs inside the explicit model from the CrackState it is handed."""
+    mod = _scene()
+    from rvehom.crack.hook import finish_fracture
+    model, hook, hist = mod.explicit_run(search=True)
+    c = finish_fracture(hook, model, None)["contact"]
+    assert hook.contact.search is not None and c["contact_searches"] > 0
+    assert c["opened_facets"] == hook.n_opened >= 12
+    assert max(r["energy_error"] for r in hist.rows) < 0.03
+    assert abs(c["contact_energy_gain"]) < 0.03 * model.energy()["external"]
+
+
+def test_cli_options_and_scene_table_give_the_same_params():
+    """`rvehom strength` option defaults are the library defaults; a sweep scene's [fracture] table
+    takes the option names with or without their prefix; an unknown key names itself."""
+    import argparse
+
+    from rvehom.commands.fracture_options import (add_fracture_arguments, fracture_params_from_args,
+                                                  fracture_params_from_table)
+    from rvehom.crack.contact import ContactParams
+    from rvehom.crack.hook import FractureParams
+    from rvehom.errors import InputError
+    p = argparse.ArgumentParser()
+    add_fracture_arguments(p)
+    assert fracture_params_from_args(p.parse_args([])) == FractureParams() == fracture_params_from_table({})
+    args = p.parse_args(["--fracture-every", "5", "--contact-penalty", "4", "--contact-search",
+                         "--contact-search-every", "7", "--crack-output-every", "3"])
+    want = FractureParams(every=5, output_every=3, contact=ContactParams(penalty_factor=4.0, search=True,
+                                                                          search_every=7))
+    assert fracture_params_from_args(args) == want
+    table = {"every": 5, "contact_penalty": 4.0, "search": True, "search-every": 7, "crack_output_every": 3}
+    assert fracture_params_from_table(table) == want
+    with pytest.raises(InputError, match="scene fracture key"):
+        fracture_params_from_table({"picture": "x.png"})
+    with pytest.raises(InputError, match="fracture every"):
+        fracture_params_from_table({"every": 0})

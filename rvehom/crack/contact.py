@@ -634,23 +634,6 @@ class ContactModel(Protocol):
         """Lumped mass at the local nodes (owned + ghost), (n,) kg/m."""
 
 
-@runtime_checkable
-class ForceContributor(Protocol):
-    """The explicit model's force-contributor contract (nodal access, forces in N/m)."""
-
-    def nodes(self, model) -> np.ndarray:
-        """Global V node indices whose total u, v this rank needs (collective; after every rebuild)."""
-
-    def force_at(self, model, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """(k, 2) forces on the body at those nodes, N/m, for their total u (m) and v (m/s)."""
-
-    def omega2_bound(self, model) -> float:
-        """Stiffness bound added to the model's omega_max^2, 1/s^2."""
-
-    def needs_dt_update(self, model) -> bool:
-        """Collective: True when the model must recompute its dt now."""
-
-
 @dataclass(frozen=True)
 class CrackState:
     """The cracked mesh as the contact sees it; the hook hands a new one over at each insertion."""
@@ -675,7 +658,8 @@ def penalty_energy_gain(contact_work: float, report: dict) -> float:
 
 
 class CrackContact:
-    """The explicit model's `ForceContributor`: penalty contact on the opened facets of a crack.
+    """The explicit model's force contributor (`rvehom.explicit.ForceContributor`: nodes,
+    force_at, omega2_bound, needs_dt_update): penalty contact on the opened facets of a crack.
 
     It knows the crack only through the `CrackState` the hook hands it (`set_state`) at each
     insertion event. The pairs are few, so one rank (rank 0, the worker) computes all of
@@ -797,7 +781,7 @@ class CrackContact:
         comm = model.mesh.comm
         return comm.bcast(x, root=0) if comm.size > 1 else x
 
-    # ------------------------------------------------------------------ ForceContributor
+    # ------------------------------------------------------------------ force contributor
     def nodes(self, model: ContactModel) -> np.ndarray:
         """Global node indices (model.V) whose total u, v this rank needs: all pair nodes on
         the worker, none elsewhere (collective: called by the model after each rebuild)."""
