@@ -2,6 +2,7 @@
 fractured run over a smeared-only run on the same mesh.
 
     python bench/fracture_cost.py [--sizes 12 24 48] [--json out.json]
+    python bench/fracture_cost.py --sizes --contact-table      # pure contact: energy vs penalty, damping
 
 Scene: ceramic cell (G_f raised to 500 N/m so coarse cells need no snap-back reduction),
 y tension at 5 /s, a 20 % weaker row of squares at mid height (tests/mpi_fracture.py).
@@ -54,6 +55,29 @@ def dt_sweep(factors, n, t_end, search=False):
         rows.append(rec)
         if MPI.COMM_WORLD.rank == 0:
             print(json.dumps(rec), flush=True)
+    return rows
+
+
+def contact_table(factors=(0.5, 1.0, 2.0, 4.0), zetas=(0.0, 0.1, 0.3, 0.7)):
+    """Pure partner contact (tests/test_contact.py numpy integrator, 8x8 block cracked at y = L/2,
+    halves separating at 1 m/s, reversed at step 200, 1600 steps, dt factor 0.9): change of
+    kinetic + elastic + contact stored + dissipated from the reversal to the end, and over the
+    impact at most, in % of the total; dt / dt0 (contact damping 0.1) per penalty factor."""
+    from helpers import cracked_block
+    from test_contact import run
+    from rvehom.crack.contact import ContactParams
+    s = cracked_block()[1]
+    rows = []
+    for f in factors:
+        rec = {"penalty_factor": f}
+        for z in zetas:
+            tot = run(s, +0.5, 1600, ContactParams(penalty_factor=f, damping=z), reverse_at=200)["hist"][200:, 4]
+            rec[f"end_pct_zeta_{z:g}"] = 100 * (tot[-1] - tot[0]) / tot[0]
+            rec[f"max_pct_zeta_{z:g}"] = 100 * float(np.abs(tot - tot[0]).max()) / tot[0]
+        r = run(s, +0.5, 1, ContactParams(penalty_factor=f, damping=0.1))
+        rec["dt_over_dt0_zeta_0.1"] = r["dt"] / r["dt0"]
+        rows.append(rec)
+        print(json.dumps(rec), flush=True)
     return rows
 
 
@@ -179,6 +203,7 @@ def main():
     ap.add_argument("--search", action="store_true", help="also time the run with --contact-search")
     ap.add_argument("--akantu", action="store_true", help="Akantu cohesive peer at the --dt-factors")
     ap.add_argument("--repeat", type=int, default=1, help="runs per size; the fastest wall time is kept")
+    ap.add_argument("--contact-table", action="store_true", help="pure contact energy vs penalty factor and damping")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     comm = MPI.COMM_WORLD
@@ -186,6 +211,7 @@ def main():
     if comm.rank == 0:
         print(json.dumps({"machine": machine_info(), "ranks": comm.size}), flush=True)
     out = []
+    table = contact_table() if a.contact_table and comm.rank == 0 else []
     sweep = dt_sweep(a.dt_factors, a.sweep_size, a.t_end) if a.dt_factors else []
     peer = []
     if a.akantu and comm.rank == 0:
@@ -236,7 +262,8 @@ def main():
             print(json.dumps(rec))
     if a.json and comm.rank == 0:
         from rvehom.provenance import machine_info, write_json
-        write_json(a.json, {"sizes": out, "dt_sweep": sweep, "akantu": peer, "ranks": comm.size, "machine": machine_info(),
+        write_json(a.json, {"sizes": out, "dt_sweep": sweep, "akantu": peer, "contact_table": table,
+                            "ranks": comm.size, "machine": machine_info(),
                             "inputs": {"t_end": a.t_end, "scene": "tests/mpi_fracture.py explicit_run"}})
 
 

@@ -145,7 +145,8 @@ def explicit(out):
            "events": [(e["step"], e["new_facets"], e["new_nodes"]) for e in hook.events],
            "sig22": [r["sig22"] for r in rows], "peak": hist.peak,
            "energy_error": max(r["energy_error"] for r in rows),
-           "contact": hook.contact.energy(model)}
+           "external": model.energy()["external"],
+           "contact": hk.finish_fracture(hook, model, None)["contact"]}
     if comm.rank == 0:
         json.dump(res, open(out, "w"), default=float)
 
