@@ -253,8 +253,8 @@ def test_fractured_run_energy_contact_and_softening(tmp_path):
     assert max(r["energy_error"] for r in rows) < 0.03
     pc = hook.contact.pc
     # penalty energy gain = the model's contact work (the one ledger) - stored - dissipated:
-    # 2.1 % of the external work at the end (4 pairs closed; 1.85 % at the last row with all
-    # pairs open: while pairs are closed the ledger already holds the last step's contact work)
+    # 2.1 % of the external work at the end (4 pairs closed; at most 1.85 % on rows with every
+    # pair open: while pairs are closed the ledger already holds the last step's contact work)
     gain = penalty_energy_gain(e["contact"], c)
     assert abs(gain) < 0.03 * e["external"]
     assert finish_fracture(hook, model, None)["contact"]["contact_energy_gain"] == pytest.approx(gain, rel=1e-12)
