@@ -145,7 +145,6 @@ def akantu_cohesive(n=12, rate=5.0, t_end=1.5e-4, dt_factor=0.9, G_f=500.0):
         steps = int(t_end / dt)
         Wext = 0.0
         t_before, t_after, n_before, n_after = 0.0, 0.0, 0, 0
-        ncoh0 = mesh.getNbElement(type=aka._cohesive_2d_4) if hasattr(aka, "_cohesive_2d_4") else 0
         rows = []
         f_prev = None
         for k in range(steps):

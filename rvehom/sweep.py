@@ -320,8 +320,7 @@ def run_case(case: Case, scene: Scene, out_dir, comm) -> dict:
     rve = load_case_mesh(case.mesh, comm)
     frac = None
     if scene.fracture.get("enabled", False):
-        frac = _fracture_params(scene)
-        frac.picture = None
+        frac = _fracture_params(scene)            # no picture, no crack line series per case
     csv_final = result_path(out_dir, case).with_suffix(".csv")
     csv_part = csv_final.with_name(csv_final.name + ".part")
     sr = run_strength(rve, materials, path, opts, case.t_end, csv_part, n_output=scene.n_output,

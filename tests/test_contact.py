@@ -42,7 +42,6 @@ def run(s, v0_upper, steps, params=ContactParams(), dt_factor=0.9, reverse_at=No
     w2 = 1.02 * omega2_max(K, m)
     dt0 = dt_factor * 2 / np.sqrt(w2)
     dt = dt_factor * 2 / np.sqrt(w2 + con.omega2_bound(m)) * con.damping_dt_factor()
-    up = s.coords[:, 1] > L / 2 - 1e-12
     upper = np.zeros(len(s.coords), bool)
     upper[np.unique(s.cells[s.coords[s.cells][:, :, 1].mean(axis=1) > L / 2])] = True
     u = np.zeros((len(s.coords), 2))

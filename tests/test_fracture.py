@@ -432,3 +432,35 @@ def test_cli_options_and_scene_table_give_the_same_params():
         fracture_params_from_table({"picture": "x.png"})
     with pytest.raises(InputError, match="fracture every"):
         fracture_params_from_table({"every": 0})
+
+
+def test_sweep_case_with_a_fracture_table(tmp_path):
+    """A sweep scene's [fracture] table reaches the hook (short keys and prefixed keys) and the
+    case result carries the fracture block with the model-ledger penalty gain."""
+    import json
+
+    from conftest import MESHES
+    from rvehom.cli import main
+    scene = tmp_path / "s.toml"
+    scene.write_text(f'''name = "f"
+[mesh]
+file = "{MESHES / 'rectangular_95.msh'}"
+[load]
+thetas = [0]
+rates = [3000]
+strain_end = 1.2e-3
+[fracture]
+enabled = true
+every = 7
+contact_friction = 0.2
+[output]
+n_output = 40
+''')
+    assert main(["sweep", str(scene), "-o", str(tmp_path / "out"), "--quiet"]) == 0
+    (case,) = (tmp_path / "out" / "cases").glob("*.json")
+    d = json.loads(case.read_text())
+    assert d["status"] == "ok"
+    fr = d["fracture"]
+    assert fr["params"]["every"] == 7 and fr["params"]["contact"]["friction"] == 0.2
+    assert fr["opened_facets"] > 0 and fr["contact"]["opened_facets"] == fr["opened_facets"]
+    assert "contact_energy_gain" in fr["contact"]

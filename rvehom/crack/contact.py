@@ -42,7 +42,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from ..errors import InputError, check_range
+from ..errors import check_range
 from .topology import FacePairs, Split, Topology
 
 
