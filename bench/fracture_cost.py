@@ -2,6 +2,7 @@
 fractured run over a smeared-only run on the same mesh.
 
     python bench/fracture_cost.py [--sizes 12 24 48] [--json out.json]
+    python bench/fracture_cost.py --sizes --contact-table      # pure contact: energy vs penalty, damping
 
 Scene: ceramic cell (G_f raised to 500 N/m so coarse cells need no snap-back reduction),
 y tension at 5 /s, a 20 % weaker row of squares at mid height (tests/mpi_fracture.py).
@@ -24,17 +25,7 @@ import mpi_fracture as scene  # noqa: E402
 
 def smeared_run(n, t_end):
     """Same scene, fracture off."""
-    import dolfinx
-    from rvehom.explicit import ExplicitOptions, ExplicitRVE
-    from rvehom.loading import StrainPath
-    from rvehom.materials import MaterialSet, ceramic
-    L = scene.L
-    mats = MaterialSet(ceramic=ceramic(G_f_given=500.0))
-    rve = scene.box_rve((n, n), (L, L))
-    model = ExplicitRVE(rve, mats, StrainPath(theta_deg=90, rate=5.0), ExplicitOptions(bc="periodic"))
-    mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
-    band = np.abs(mid[:, 1] - (L / 2 + 0.25 * L / n)) < 0.5 * L / n
-    model.set_cell_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
+    model = scene.weak_row_model(n)[0]
     t0 = time.perf_counter()
     hist = model.run(t_end, n_output=150)
     return model, hist, time.perf_counter() - t0
@@ -42,12 +33,13 @@ def smeared_run(n, t_end):
 
 def balance(model, hook, hist):
     """Energy-balance measures of a fractured run (fractions of the external work)."""
+    from rvehom.crack.contact import penalty_energy_gain
     e = model.energy()
     c = hook.contact.energy(model)
     tot = e["kinetic"] + e["elastic"] + e["dissipated"] + e["damping"] + c["contact_stored"] + c["contact_dissipated"]
     return {"energy_error_max": max(r["energy_error"] for r in hist.rows),
             "balance_independent": (tot - e["external"]) / e["external"],
-            "penalty_gain": c["contact_energy_gain"] / e["external"],
+            "penalty_gain": penalty_energy_gain(e["contact"], c) / e["external"],
             "max_penetration_over_h": c["contact_max_penetration"] / (scene.L / 12)}
 
 
@@ -63,6 +55,29 @@ def dt_sweep(factors, n, t_end, search=False):
         rows.append(rec)
         if MPI.COMM_WORLD.rank == 0:
             print(json.dumps(rec), flush=True)
+    return rows
+
+
+def contact_table(factors=(0.5, 1.0, 2.0, 4.0), zetas=(0.0, 0.1, 0.3, 0.7)):
+    """Pure partner contact (tests/test_contact.py numpy integrator, 8x8 block cracked at y = L/2,
+    halves separating at 1 m/s, reversed at step 200, 1600 steps, dt factor 0.9): change of
+    kinetic + elastic + contact stored + dissipated from the reversal to the end, and over the
+    impact at most, in % of the total; dt / dt0 (contact damping 0.1) per penalty factor."""
+    from helpers import cracked_block
+    from test_contact import run
+    from rvehom.crack.contact import ContactParams
+    s = cracked_block()[1]
+    rows = []
+    for f in factors:
+        rec = {"penalty_factor": f}
+        for z in zetas:
+            tot = run(s, +0.5, 1600, ContactParams(penalty_factor=f, damping=z), reverse_at=200)["hist"][200:, 4]
+            rec[f"end_pct_zeta_{z:g}"] = 100 * (tot[-1] - tot[0]) / tot[0]
+            rec[f"max_pct_zeta_{z:g}"] = 100 * float(np.abs(tot - tot[0]).max()) / tot[0]
+        r = run(s, +0.5, 1, ContactParams(penalty_factor=f, damping=0.1))
+        rec["dt_over_dt0_zeta_0.1"] = r["dt"] / r["dt0"]
+        rows.append(rec)
+        print(json.dumps(rec), flush=True)
     return rows
 
 
@@ -130,7 +145,6 @@ def akantu_cohesive(n=12, rate=5.0, t_end=1.5e-4, dt_factor=0.9, G_f=500.0):
         steps = int(t_end / dt)
         Wext = 0.0
         t_before, t_after, n_before, n_after = 0.0, 0.0, 0, 0
-        ncoh0 = mesh.getNbElement(type=aka._cohesive_2d_4) if hasattr(aka, "_cohesive_2d_4") else 0
         rows = []
         f_prev = None
         for k in range(steps):
@@ -188,6 +202,7 @@ def main():
     ap.add_argument("--search", action="store_true", help="also time the run with --contact-search")
     ap.add_argument("--akantu", action="store_true", help="Akantu cohesive peer at the --dt-factors")
     ap.add_argument("--repeat", type=int, default=1, help="runs per size; the fastest wall time is kept")
+    ap.add_argument("--contact-table", action="store_true", help="pure contact energy vs penalty factor and damping")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     comm = MPI.COMM_WORLD
@@ -195,6 +210,7 @@ def main():
     if comm.rank == 0:
         print(json.dumps({"machine": machine_info(), "ranks": comm.size}), flush=True)
     out = []
+    table = contact_table() if a.contact_table and comm.rank == 0 else []
     sweep = dt_sweep(a.dt_factors, a.sweep_size, a.t_end) if a.dt_factors else []
     peer = []
     if a.akantu and comm.rank == 0:
@@ -245,7 +261,8 @@ def main():
             print(json.dumps(rec))
     if a.json and comm.rank == 0:
         from rvehom.provenance import machine_info, write_json
-        write_json(a.json, {"sizes": out, "dt_sweep": sweep, "akantu": peer, "ranks": comm.size, "machine": machine_info(),
+        write_json(a.json, {"sizes": out, "dt_sweep": sweep, "akantu": peer, "contact_table": table,
+                            "ranks": comm.size, "machine": machine_info(),
                             "inputs": {"t_end": a.t_end, "scene": "tests/mpi_fracture.py explicit_run"}})
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .averaging import CSV_COLUMNS, CurveWriter, find_peak, loading_measure, max_energy_error
-from .fracture import FractureParams, finish_fracture, make_fracture_hook
+from .crack.hook import FractureParams, finish_fracture, make_fracture_hook
 from .errors import InputError, check_range
 from .explicit import ExplicitOptions, ExplicitRVE
 from .loading import StrainPath

@@ -35,10 +35,10 @@ from pathlib import Path
 
 from . import mesh as meshmod
 from . import provenance
-from .contact import ContactParams
+from .crack.contact import ContactParams
 from .errors import InputError, MeshCheckError, check_range
 from .explicit import ExplicitOptions
-from .fracture import FractureParams
+from .crack.hook import FractureParams
 from .loading import BC_KINDS, PAPER_ANGLES_DEG
 from .materials import load_materials
 from .provenance import file_sha256
@@ -53,7 +53,8 @@ SCENE_KEYS = {
     "output": {"n_output"},
 }
 #: [fracture] keys -> FractureParams / ContactParams fields (the CLI names without prefixes)
-FRACTURE_KEYS = {"every": "every", "residual": "residual", "output_every": "output_every"}
+FRACTURE_KEYS = {"every": "every", "residual": "residual", "output_every": "output_every",
+                 "crack_output_every": "output_every"}
 CONTACT_KEYS = {"penalty": "penalty_factor", "friction": "friction", "tangential": "tangential_ratio",
                 "damping": "damping", "search": "search", "buffer": "buffer", "search_every": "search_every"}
 
@@ -93,7 +94,7 @@ def _check_keys(table: dict, where: str, allowed: set) -> None:
         raise InputError(f"scene {where or 'top-level'} keys", sorted(bad), f"a subset of {sorted(allowed)}")
 
 
-def _fracture_params(fr: dict) -> FractureParams | None:
+def fracture_params_from_table(fr: dict) -> FractureParams | None:
     """FractureParams from a scene's [fracture] table (None unless enabled = true)."""
     if not fr:
         return None
@@ -172,7 +173,7 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
     except InputError as e:
         raise InputError(f"scene explicit.{e.name}", e.value, e.allowed, e.hint) from None
     fr = dict(data.get("fracture", {}))
-    fparams = _fracture_params(fr)
+    fparams = fracture_params_from_table(fr)
     out = data.get("output", {})
     _check_keys(out, "output", SCENE_KEYS["output"])
     n_output = int(check_range("scene output.n_output", out.get("n_output", 200), 1, 1e6))

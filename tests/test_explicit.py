@@ -164,7 +164,8 @@ def test_identity_remesh_and_extra_force_hooks():
     np.testing.assert_array_equal(b.state.omega, a.state.omega)
 
     class Spring:
-        """A stiff spring between two interior nodes (a stand-in for a contact pair)."""
+        """A stiff spring between two interior nodes (a stand-in for a contact pair), through the
+        force-contributor contract: nodes / force_at / omega2_bound / needs_dt_update."""
 
         def __init__(self, model, k):
             X = model.ops.X
@@ -173,7 +174,8 @@ def test_identity_remesh_and_extra_force_hooks():
             self.k = k
 
         def nodes(self, model):
-            return np.array([self.i, self.j])               # serial: local = global node index
+            glob = model.V.dofmap.index_map.local_to_global(np.array([self.i, self.j], dtype=np.int32))
+            return glob.astype(np.int64)
 
         def force_at(self, model, u, v):
             d = u[0] - u[1]

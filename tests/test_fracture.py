@@ -3,28 +3,9 @@
 import numpy as np
 import pytest
 
-from rvehom.fracture import (build_topology, cell_areas, choose_facets, duplicate_nodes,
-                             lumped_mass)
+from rvehom.crack.topology import build_topology, cell_areas, choose_facets, duplicate_nodes, lumped_mass
 
-
-def grid(n, L=1.0):
-    """Structured n x n square grid, each square split by its (0,0)-(1,1) diagonal."""
-    x = np.linspace(0.0, L, n + 1)
-    X, Y = np.meshgrid(x, x, indexing="xy")
-    coords = np.c_[X.ravel(), Y.ravel()]
-    j, i = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-    a = (j * (n + 1) + i).ravel()
-    b, c, d = a + 1, a + n + 2, a + n + 1
-    cells = np.stack([np.c_[a, b, c], np.c_[a, c, d]], axis=1).reshape(-1, 3)
-    return cells, coords
-
-
-def facets_on_line(topo, axis, value, lo=-np.inf, hi=np.inf):
-    """Facets lying on the line x[axis] = value, with the other coordinate in (lo, hi)."""
-    X = topo.coords[topo.facets]
-    on = (np.abs(X[:, :, axis] - value) < 1e-12).all(axis=1)
-    mid = X.mean(axis=1)[:, 1 - axis]
-    return np.flatnonzero(on & (mid > lo) & (mid < hi))
+from helpers import facets_on_line, grid
 
 
 @pytest.mark.parametrize("periodic", [False, True])
@@ -202,45 +183,36 @@ def test_same_facets_and_maps_on_1_and_2_ranks(mpi, tmp_path):
 
 # --------------------------------------------------------------------------- with explicit.py
 
-def _explicit_run(**kw):
-    pytest.importorskip("rvehom.explicit")
-    import importlib.util
-    import sys
-    from pathlib import Path
-    here = Path(__file__).parent
-    spec = importlib.util.spec_from_file_location("mpi_fracture", here / "mpi_fracture.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("mpi_fracture", mod)
-    spec.loader.exec_module(mod)
-    return mod
+def _scene():
+    """The weak-row explicit scene of tests/mpi_fracture.py (imported here: it loads DOLFINx)."""
+    import mpi_fracture
+    return mpi_fracture
+
+
+def _gather_nodal(hook, model, values):
+    """A local nodal array of the model as a global array in the crack numbering."""
+    from rvehom.crack.distributed import gather_nodal
+    return gather_nodal(model.comm, values, hook.local_node_ids(model),
+                        model.V.dofmap.index_map.size_local, len(hook.coords_cur))
 
 
 def test_state_transfer_exact_through_explicit_rebuild():
-    mod = _explicit_run()
-    import dolfinx
-    from rvehom.explicit import ExplicitOptions, ExplicitRVE
-    from rvehom.loading import StrainPath
-    from rvehom.materials import MaterialSet, ceramic
-    from rvehom import fracture as fr
+    mod = _scene()
+    from rvehom.crack.hook import CrackModel, FractureHook
+    from rvehom.explicit import ForceContributor
     L, n = mod.L, 12
-    mats = MaterialSet(ceramic=ceramic(G_f_given=500.0))
-    rve = mod.box_rve((n, n), (L, L))
-    model = ExplicitRVE(rve, mats, StrainPath(theta_deg=90, rate=5.0), ExplicitOptions())
-    mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
-    band = np.abs(mid[:, 1] - (L / 2 + 0.25 * L / n)) < 0.5 * L / n
-    model.set_cell_strength(np.where(band, 0.8, 1.0) * mats.ceramic.f_t, warn=False)
-    hook = fr.FractureHook(rve, mats, "periodic")
+    model, rve, mats = mod.weak_row_model(n)
+    hook = FractureHook(rve, mats, "periodic")
+    assert isinstance(model, CrackModel) and isinstance(hook.contact, ForceContributor)
     model.add_force(hook.contact)
     r = None
     for _ in range(400):
         model.step(5)
         u_old = hook.global_displacement(model)
-        v_old = fr.gather_nodal(model.comm, model.full_velocity(), hook.local_node_ids(model),
-                                model.V.dofmap.index_map.size_local, len(hook.coords_cur))
-        om_old = hook.global_cell_values(model, model.state.omega)
+        v_old = _gather_nodal(hook, model, model.full_velocity())
+        om_old = hook.global_cell_values(model, model.damage_field())
         ka_old = hook.global_cell_values(model, model.state.kappa)
-        m_old = fr.gather_nodal(model.comm, model.nodal_mass(), hook.local_node_ids(model),
-                                model.V.dofmap.index_map.size_local, len(hook.coords_cur))
+        m_old = _gather_nodal(hook, model, model.nodal_mass())
         r = hook(model)
         if r is not None:
             break
@@ -249,21 +221,21 @@ def test_state_transfer_exact_through_explicit_rebuild():
     s = hook.split
     assert s.n_new_nodes == n + 1                       # a straight crack across the periodic cell
     u_new = hook.global_displacement(model)
-    v_new = fr.gather_nodal(model.comm, model.full_velocity(), hook.local_node_ids(model),
-                            model.V.dofmap.index_map.size_local, len(hook.coords_cur))
+    v_new = _gather_nodal(hook, model, model.full_velocity())
     # the model keeps the fluctuation: total = affine + fluctuation is rebuilt, so round-off
     assert np.abs(u_new - u_old[s.parent]).max() <= 1e-14 * np.abs(u_old).max()
     assert np.abs(v_new - v_old[s.parent]).max() <= 1e-14 * np.abs(v_old).max()
-    assert np.array_equal(hook.global_cell_values(model, model.state.omega), om_old)
+    assert np.array_equal(hook.global_cell_values(model, model.damage_field()), om_old)
     assert np.array_equal(hook.global_cell_values(model, model.state.kappa), ka_old)
-    m_new = fr.gather_nodal(model.comm, model.nodal_mass(), hook.local_node_ids(model),
-                            model.V.dofmap.index_map.size_local, len(hook.coords_cur))
+    m_new = _gather_nodal(hook, model, model.nodal_mass())
     assert np.allclose(np.bincount(s.parent, m_new), m_old, rtol=1e-13, atol=0)
     assert np.isclose(model.volume, L * L, rtol=1e-13)
 
 
 def test_fractured_run_energy_contact_and_softening(tmp_path):
-    mod = _explicit_run()
+    from rvehom.crack.contact import penalty_energy_gain
+    from rvehom.crack.hook import finish_fracture
+    mod = _scene()
     import meshio
     png = tmp_path / "crack.png"
     model, hook, hist = mod.explicit_run(picture=str(png))
@@ -280,8 +252,12 @@ def test_fractured_run_energy_contact_and_softening(tmp_path):
     assert abs(tot - e["external"]) < 0.03 * e["external"]
     assert max(r["energy_error"] for r in rows) < 0.03
     pc = hook.contact.pc
-    # penalty energy gain: 1.1 % of the external work with explicit.py of c1ddf02 (dt factor 0.9)
-    assert abs(pc.energy_gain) < 0.02 * e["external"]
+    # penalty energy gain = the model's contact work (the one ledger) - stored - dissipated:
+    # 2.1 % of the external work at the end (4 pairs closed; at most 1.85 % on rows with every
+    # pair open: while pairs are closed the ledger already holds the last step's contact work)
+    gain = penalty_energy_gain(e["contact"], c)
+    assert abs(gain) < 0.03 * e["external"]
+    assert finish_fracture(hook, model, None)["contact"]["contact_energy_gain"] == pytest.approx(gain, rel=1e-12)
     assert hook.contact.search is None            # the buffer-zone search is off by default
     # the faces closed during the post-fracture oscillation, penetration below 1e-3 h
     assert c["contact_max_penetration"] > 0
@@ -317,7 +293,6 @@ def test_fractured_run_energy_contact_and_softening(tmp_path):
 
 
 def test_same_facets_in_a_fractured_run_on_1_and_2_ranks(mpi, tmp_path):
-    pytest.importorskip("rvehom.explicit")
     import json
     res = []
     for n in (1, 2):
@@ -333,8 +308,9 @@ def test_same_facets_in_a_fractured_run_on_1_and_2_ranks(mpi, tmp_path):
 def test_two_insertion_events_independent_energy_balance():
     """Several insertion events (dt factor 0.7: the crack grows in 4 events): the balance with the
     contact energy counted independently (stored + dissipated, carried across every re-split)
-    closes within 3 % at every output row, and the model's contact work matches the contact's own."""
-    mod = _explicit_run()
+    closes within 3 % at every output row, and the model's contact work (the one ledger of the
+    contact work) exceeds stored + dissipated by less than 1 % of the external work."""
+    mod = _scene()
 
     def setup(model, hook):
         def contact_sd(m):
@@ -342,7 +318,6 @@ def test_two_insertion_events_independent_energy_balance():
             return c["contact_stored"] + c["contact_dissipated"]
         model.add_row_field("contact_sd", contact_sd)
         model.add_row_field("contact_diss", lambda m: hook.contact.energy(m)["contact_dissipated"])
-        model.add_row_field("contact_work", lambda m: hook.contact.pc.work if hook.contact.pc is not None else 0.0)
 
     model, hook, hist = mod.explicit_run(dt_factor=0.7, setup=setup)
     assert len(hook.events) >= 2
@@ -350,10 +325,10 @@ def test_two_insertion_events_independent_energy_balance():
     tot = np.array([r["kinetic"] + r["elastic"] + r["dissipated"] + r["damping"] + r["contact_sd"]
                     for r in hist.rows])
     assert np.all(np.abs(tot - ext) < 0.03 * ext)
-    # the contact's own work account follows the model's (one step late at most)
+    # penalty energy gain at every row: the model's contact work - stored - dissipated
     wc = np.array([r["contact"] for r in hist.rows])
-    wp = np.array([r["contact_work"] for r in hist.rows])
-    assert np.all(np.abs(wc - wp) < 0.01 * ext)
+    sd = np.array([r["contact_sd"] for r in hist.rows])
+    assert np.all(np.abs(wc - sd) < 0.01 * ext)
     # the dissipated contact energy never drops across an event (counters carried over)
     diss = np.array([r["contact_diss"] for r in hist.rows])
     assert diss[-1] > 0 and np.all(np.diff(diss) >= -1e-12 * diss[-1])
@@ -362,7 +337,7 @@ def test_two_insertion_events_independent_energy_balance():
 def test_row_right_after_rebuild_equals_row_before():
     """A row taken right after an insertion event (before the next step) shows the same stress,
     strain and energies as just before it: the cell strain/stress travel with the cells."""
-    mod = _explicit_run()
+    mod = _scene()
     seen = []
 
     def setup(model, hook):
@@ -383,3 +358,113 @@ def test_row_right_after_rebuild_equals_row_before():
         for k in ("sig11", "sig22", "sig12", "eps22", "elastic", "kinetic", "dissipated", "external"):
             assert after[k] == pytest.approx(before[k], rel=1e-9, abs=1e-12 * abs(before["external"])), k
         assert after["sig22"] != 0.0
+
+
+def test_model_recomputes_dt_when_a_contributor_asks():
+    """The hook never asks for a dt update: the model asks its contributors (needs_dt_update) and
+    recomputes dt with their new bound (here a contact 3x stiffer than the mesh: dt halves)."""
+    mod = _scene()
+
+    class Stiffening:
+        """A contributor without forces whose stiffness bound jumps at step 20."""
+
+        def __init__(self):
+            self.w2, self.asked = 0.0, 0
+
+        def nodes(self, model):
+            return np.zeros(0, np.int64)
+
+        def force_at(self, model, u, v):
+            return np.zeros((0, 2))
+
+        def omega2_bound(self, model):
+            return self.w2
+
+        def needs_dt_update(self, model):
+            self.asked += 1
+            if model.nstep >= 20 and self.w2 == 0.0:
+                self.w2 = 3.0 * (2.0 / model.dt_crit) ** 2
+                return True
+            return False
+
+    model = mod.weak_row_model()[0]
+    dt0 = model.dt
+    c = Stiffening()
+    model.add_force(c)
+    model.run(60 * dt0, n_output=6)
+    assert c.asked > 1 and c.w2 > 0
+    assert model.dt == pytest.approx(0.5 * dt0, rel=1e-6)
+
+
+def test_search_contact_through_the_hook():
+    """The buffer-zone search runs inside the explicit model from the CrackState it is handed."""
+    mod = _scene()
+    from rvehom.crack.hook import finish_fracture
+    model, hook, hist = mod.explicit_run(search=True)
+    c = finish_fracture(hook, model, None)["contact"]
+    assert hook.contact.search is not None and c["contact_searches"] > 0
+    assert c["opened_facets"] == hook.n_opened >= 12
+    assert max(r["energy_error"] for r in hist.rows) < 0.03
+    assert abs(c["contact_energy_gain"]) < 0.03 * model.energy()["external"]
+
+
+def test_cli_options_and_scene_table_give_the_same_params():
+    """`rvehom strength` option defaults are the library defaults; a sweep scene's [fracture] table
+    takes the option names with or without their prefix; an unknown key names itself."""
+    import argparse
+
+    from rvehom.commands.options import add_fracture_arguments, fracture_params_from_args
+    from rvehom.sweep import fracture_params_from_table as table_params
+    from rvehom.crack.contact import ContactParams
+    from rvehom.crack.hook import FractureParams
+    from rvehom.errors import InputError
+    p = argparse.ArgumentParser()
+    add_fracture_arguments(p)
+    assert fracture_params_from_args(p.parse_args([])) is None and table_params({}) is None
+    assert fracture_params_from_args(p.parse_args(["--fracture"])) == FractureParams() == table_params({"enabled": True})
+    args = p.parse_args(["--fracture", "--fracture-every", "5", "--contact-penalty", "4", "--contact-search",
+                         "--contact-search-every", "7", "--crack-output-every", "3"])
+    want = FractureParams(every=5, output_every=3, contact=ContactParams(penalty_factor=4.0, search=True,
+                                                                          search_every=7))
+    assert fracture_params_from_args(args) == want
+    table = {"enabled": True, "every": 5, "contact_penalty": 4.0, "search": True, "search-every": 7,
+             "crack_output_every": 3}
+    assert table_params(table) == want
+    with pytest.raises(InputError, match="scene fracture key"):
+        table_params({"enabled": True, "picture": "x.png"})
+    with pytest.raises(InputError, match="fracture every"):
+        table_params({"enabled": True, "every": 0})
+    with pytest.raises(InputError, match="fracture.enabled"):
+        table_params({"every": 5})                         # keys without enabled = true
+
+
+def test_sweep_case_with_a_fracture_table(tmp_path):
+    """A sweep scene's [fracture] table reaches the hook (short keys and prefixed keys) and the
+    case result carries the fracture block with the model-ledger penalty gain."""
+    import json
+
+    from conftest import MESHES
+    from rvehom.cli import main
+    scene = tmp_path / "s.toml"
+    scene.write_text(f'''name = "f"
+[mesh]
+file = "{MESHES / 'rectangular_95.msh'}"
+[load]
+thetas = [0]
+rates = [3000]
+strain_end = 1.2e-3
+[fracture]
+enabled = true
+every = 7
+contact_friction = 0.2
+[output]
+n_output = 40
+''')
+    assert main(["sweep", str(scene), "-o", str(tmp_path / "out"), "--quiet"]) == 0
+    (case,) = (tmp_path / "out" / "cases").glob("*.json")
+    d = json.loads(case.read_text())
+    assert d["status"] == "ok"
+    fr = d["fracture"]
+    assert fr["params"]["every"] == 7 and fr["params"]["contact"]["friction"] == 0.2
+    assert fr["opened_facets"] > 0 and fr["contact"]["opened_facets"] == fr["opened_facets"]
+    assert "contact_energy_gain" in fr["contact"]

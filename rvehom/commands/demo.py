@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from ..fracture import FractureParams
+from ..crack.hook import FractureParams
 from ..materials import MaterialSet
 from ..source import MeshSource
 from ..strength import StrengthParams

@@ -12,9 +12,9 @@ import argparse
 import os
 from pathlib import Path
 
-from ..contact import ContactParams
+from ..crack.contact import ContactParams
 from ..errors import InputError
-from ..fracture import FractureParams
+from ..crack.hook import FractureParams
 from ..geometry import CONFIGS
 from ..loading import BC_KINDS
 from ..materials import MaterialSet, load_materials
