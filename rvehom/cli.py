@@ -11,6 +11,7 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
 
 import argparse
 import importlib
+import re
 import sys
 
 from .errors import InputError, MeshCheckError, SimulationError
@@ -26,10 +27,18 @@ COMMANDS = {
 }
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse that also reads negative numbers in e-notation (-1e-9) as values, not options."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every available sub-command."""
     from . import __version__
-    p = argparse.ArgumentParser(prog="rvehom", description=__doc__)
+    p = Parser(prog="rvehom", description=__doc__)
     p.add_argument("--version", action="version", version=f"rvehom {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     for name, help_ in COMMANDS.items():

@@ -10,7 +10,7 @@ from rvehom.materials import E_nu_from_C, ceramic, load_materials, plane_strain_
 def test_fracture_energy_eq25():
     c = ceramic()
     assert c.G_f == pytest.approx((1 - 0.21 ** 2) * 3.5e6 ** 2 / 304e9, rel=1e-14)
-    assert 38 < c.G_f < 39  # NUMERICS.md: about 38.5 N/m
+    assert 38 < c.G_f < 39  # (1 - nu^2) K_IC^2 / E: about 38.5 N/m
     assert polymer().f_t is None
 
 

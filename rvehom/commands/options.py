@@ -154,3 +154,14 @@ def check_outputs(outputs: dict, inputs: dict) -> None:
             d = d.parent
         if not os.access(d, os.W_OK):
             raise InputError(name, str(p), "a path in a writable folder", f"{d} is not writable")
+
+
+def with_option_names(build):
+    """build() with an InputError about a library field (e.g. dt_factor) renamed to its option
+    (--dt-factor), so the message names what the user typed."""
+    try:
+        return build()
+    except InputError as e:
+        if e.name.startswith("-") or " " in e.name:
+            raise
+        raise InputError("--" + e.name.replace("_", "-"), e.value, e.allowed, e.hint) from None

@@ -25,7 +25,7 @@ from ..laws import LAWS
 from ..strength import DEFAULT_STRAIN_END, Checkpoint, StrengthParams, run_strength
 from .options import (add_bc, add_common_outputs, add_fracture_arguments, add_material_arguments,
                       add_mesh_source, check_outputs, fracture_params_from_args, materials_from_args,
-                      mesh_source_from_args, number)
+                      mesh_source_from_args, number, with_option_names)
 
 
 def add_arguments(p) -> None:
@@ -82,12 +82,13 @@ def run(args) -> int:
         raise InputError("--checkpoint", None, "a file name with --resume/--checkpoint-every")
     paths = output_paths(args)
     materials = materials_from_args(args)
-    opts = ExplicitOptions(bc=args.bc, dt=args.dt, dt_factor=args.dt_factor, damping=args.damping,
-                           law=args.law, snap_margin=args.snap_margin)
-    params = StrengthParams(theta_deg=args.theta, rate=args.rate, t_end=args.t_end, strain_end=args.strain_end,
-                            stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts,
-                            fracture=fracture_params_from_args(args), picture=args.picture,
-                            crack_dir=args.crack_dir)
+    opts = with_option_names(lambda: ExplicitOptions(bc=args.bc, dt=args.dt, dt_factor=args.dt_factor,
+                                                     damping=args.damping, law=args.law,
+                                                     snap_margin=args.snap_margin))
+    params = with_option_names(lambda: StrengthParams(
+        theta_deg=args.theta, rate=args.rate, t_end=args.t_end, strain_end=args.strain_end,
+        stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts, fracture=fracture_params_from_args(args),
+        picture=args.picture, crack_dir=args.crack_dir))
     ck = Checkpoint(args.checkpoint, args.checkpoint_every, args.resume) if args.checkpoint else None
     execute(mesh_source_from_args(args), materials, params, paths, checkpoint=ck, quiet=args.quiet)
     return 0

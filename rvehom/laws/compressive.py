@@ -22,7 +22,6 @@ Off unless f_c is given per cell:
 
 from __future__ import annotations
 
-import dataclasses
 import warnings
 from dataclasses import dataclass
 
@@ -30,11 +29,11 @@ import numpy as np
 
 from ..errors import InputError
 from .state import BOUND_MARGIN
-from .tensile import TensileParams, secant_damage, soften
+from .tensile import BandParams, TensileParams
 
 
 @dataclass(frozen=True)
-class CompressiveParams:
+class CompressiveParams(BandParams):
     """Frozen per-cell parameters of the compressive law (SI); inf/NaN where it is off."""
 
     law: str
@@ -57,6 +56,8 @@ class CompressiveParams:
     Gch: np.ndarray         # G_c / h, J/m^3
     h_max_c: np.ndarray     # m
 
+    BAND = ("q0", "ec0", "ecf", "ecs", "Q")   # softening f_c(e) of the conjugate stress; d(kappa_c)
+
     @property
     def n_snapback_c(self) -> int:
         """Cells whose compressive strength is reduced by the snap-back rule."""
@@ -67,19 +68,6 @@ class CompressiveParams:
         """True when the law applies to any of these cells."""
         return bool(np.any(self.comp))
 
-    def take(self, idx) -> "CompressiveParams":
-        """The parameters of cells idx."""
-        return dataclasses.replace(self, **{f.name: np.asarray(getattr(self, f.name))[idx].copy()
-                                            for f in dataclasses.fields(self)
-                                            if isinstance(getattr(self, f.name), np.ndarray)})
-
-    def softening(self, e, idx):
-        """Reference-path conjugate stress f_c(e) (Pa) at e >= e_c0 (cells idx)."""
-        return soften(self.law, self.q0[idx], self.ec0[idx], e, self.ecf[idx], self.ecs[idx])
-
-    def omega_of(self, kappa_c, idx):
-        """Shear damage d(kappa_c) of cells idx (index array): 0 below e_c0, 1 when crushed."""
-        return secant_damage(kappa_c, np.asarray(idx), self.ec0, self.Q, self.softening)
 
     def measure(self, s, idx):
         """tau = k sigma_1 - sigma_3 (Pa) of effective stresses s (m,3) on cells idx."""

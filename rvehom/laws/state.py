@@ -14,6 +14,13 @@ import numpy as np
 BOUND_MARGIN = 1e-8
 
 
+def take_arrays(obj, idx):
+    """A copy of the dataclass obj with every per-cell array field taken at the cells idx."""
+    return dataclasses.replace(obj, **{f.name: np.asarray(getattr(obj, f.name))[idx].copy()
+                                       for f in dataclasses.fields(obj)
+                                       if isinstance(getattr(obj, f.name), np.ndarray)})
+
+
 @dataclass
 class LawState:
     """History per cell. kappa, kappa_c: largest equivalent strains reached (tension <s1>/M,

@@ -33,14 +33,13 @@ that the stress, the rotation of the crack and the dissipated energy are consist
 
 from __future__ import annotations
 
-import dataclasses
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import InputError, check_range
-from .state import BOUND_MARGIN
+from .state import BOUND_MARGIN, take_arrays
 
 LAWS = ("linear", "exponential")
 
@@ -63,8 +62,29 @@ def secant_damage(kappa, idx, e0_all, modulus_all, softening):
     return np.clip(out, 0.0, 1.0)
 
 
+class BandParams:
+    """Per-cell crack-band softening shared by the tensile and compressive parameters: the class
+    names its fields of strength q0, onset e0, linear end ef, exponential scale es and modulus."""
+
+    BAND: tuple = ()
+
+    def take(self, idx):
+        """The parameters of cells idx."""
+        return take_arrays(self, idx)
+
+    def softening(self, e, idx):
+        """The band's conjugate stress q(e) (Pa) at equivalent strain e >= e0 (cells idx)."""
+        q0, e0, ef, es, _ = (getattr(self, n) for n in self.BAND)
+        return soften(self.law, q0[idx], e0[idx], e, ef[idx], es[idx])
+
+    def omega_of(self, kappa, idx):
+        """Damage of cells idx (index array) at history kappa: 0 below e0, 1 when fully softened."""
+        _, e0, _, _, modulus = (getattr(self, n) for n in self.BAND)
+        return secant_damage(kappa, np.asarray(idx), e0, modulus, self.softening)
+
+
 @dataclass(frozen=True)
-class TensileParams:
+class TensileParams(BandParams):
     """Frozen per-cell parameters of the tensile law (SI). Arrays of one value per cell."""
 
     law: str
@@ -85,24 +105,13 @@ class TensileParams:
     es: np.ndarray          # exponential softening scale
     Gh: np.ndarray          # G_f / h, J/m^3
 
+    BAND = ("f_t", "e0", "ef", "es", "M")   # softening f(e) of the normal stress; omega(kappa)
+
     @property
     def n_snapback(self) -> int:
         """Cells whose strength is reduced by the snap-back rule."""
         return int(np.count_nonzero(self.snapback))
 
-    def take(self, idx) -> "TensileParams":
-        """The parameters of cells idx."""
-        return dataclasses.replace(self, **{f.name: np.asarray(getattr(self, f.name))[idx].copy()
-                                            for f in dataclasses.fields(self)
-                                            if isinstance(getattr(self, f.name), np.ndarray)})
-
-    def softening(self, e, idx):
-        """Normal stress f(e) (Pa) of the reference path at equivalent strain e >= e0 (cells idx)."""
-        return soften(self.law, self.f_t[idx], self.e0[idx], e, self.ef[idx], self.es[idx])
-
-    def omega_of(self, kappa, idx):
-        """Damage omega(kappa) of cells idx (index array): 0 below e0, 1 when broken."""
-        return secant_damage(kappa, np.asarray(idx), self.e0, self.M, self.softening)
 
     def reference_dissipation(self, k):
         """D1(kappa), J/m^3: dissipation on the reference path up to history kappa (closed form)."""
