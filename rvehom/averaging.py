@@ -10,7 +10,6 @@ specimen's strength, section 5.2) and `plot_curve(csv_path, png_path)`.
 from __future__ import annotations
 
 import csv
-import math
 from pathlib import Path
 
 import numpy as np
@@ -20,14 +19,6 @@ CSV_COLUMNS = ("t", "eps11", "eps22", "eps12", "sig11", "sig22", "sig12", "kinet
                "dissipated", "damping", "external", "damaged_cells")
 
 INT_COLUMNS = ("damaged_cells", "opened_facets")
-
-
-def volume_average(values: np.ndarray, area: np.ndarray, comm=None) -> np.ndarray:
-    """Area-weighted average of per-cell values (3, n) or (n,) over all ranks."""
-    v = np.asarray(values, float)
-    loc = np.append(v @ area if v.ndim == 2 else np.dot(v, area), float(np.sum(area)))
-    g = comm.allreduce(loc) if comm is not None and comm.size > 1 else loc
-    return g[:-1] / g[-1]
 
 
 def energy_balance_error(row: dict) -> float:
@@ -142,7 +133,3 @@ def plot_curve(csv_path, png_path, title: str | None = None) -> Path:
     tmp.replace(png_path)
     return png_path
 
-
-def isfinite_rows(rows) -> bool:
-    """True if every value of every row is finite."""
-    return all(math.isfinite(float(v)) for r in rows for v in r.values())

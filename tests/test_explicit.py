@@ -203,6 +203,7 @@ def test_identity_remesh_and_extra_force_hooks():
     assert h.rows[-1]["contact"] == pytest.approx(stored, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_one_vs_two_ranks_same_peak(mpi, tmp_path):
     out1, out2 = tmp_path / "r1.json", tmp_path / "r2.json"
     mpi(1, ["tests/mpi_explicit.py", str(out1)])

@@ -167,6 +167,7 @@ def _synthetic(mpi, n, tmp_path):
     return json.loads(out.read_text())
 
 
+@pytest.mark.slow
 def test_same_facets_and_maps_on_1_and_2_ranks(mpi, tmp_path):
     """Gather -> choose -> split -> create_mesh -> Remesh maps: rank independent and exact."""
     r1, r2 = _synthetic(mpi, 1, tmp_path), _synthetic(mpi, 2, tmp_path)
@@ -292,6 +293,7 @@ def test_fractured_run_energy_contact_and_softening(tmp_path):
     assert (tmp_path / "cracks.pvd").exists()
 
 
+@pytest.mark.slow
 def test_same_facets_in_a_fractured_run_on_1_and_2_ranks(mpi, tmp_path):
     import json
     res = []

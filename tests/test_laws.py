@@ -277,6 +277,7 @@ def test_compressive_off_by_default_identical():
     np.testing.assert_allclose(m.stress(eps.copy()), m.effective(eps))                    # elastic
 
 
+@pytest.mark.slow
 def test_uniaxial_compression_peaks_at_fc():
     """Uniaxial in-plane compression (sigma22 = 0): peak |sigma11| = f_c; then crushed to zero stress."""
     for lawname in ("linear", "exponential"):
@@ -291,6 +292,7 @@ def test_uniaxial_compression_peaks_at_fc():
             assert m.state.omega_c[0] == 1.0
 
 
+@pytest.mark.slow
 def test_confinement_raises_strength_as_mohr_coulomb():
     """Proportional lateral stress sigma22 = r sigma11: peak sigma11 = -f_c / (1 - k min(r, nu (1 + r)))."""
     phi = 20.0
@@ -305,6 +307,7 @@ def test_confinement_raises_strength_as_mohr_coulomb():
     assert np.all(m.state.omega_c > 0.99)
 
 
+@pytest.mark.slow
 def test_compressive_energy_consistent():
     """work = psi + D on strain paths through crushing, with rotation, unloading and tension."""
     h = 2e-4
@@ -324,6 +327,7 @@ def test_compressive_energy_consistent():
     assert psi.min() >= 0
 
 
+@pytest.mark.slow
 def test_compressive_crack_band_objective():
     """Reference path (eps = e [1, -lambda/M, 0], e < 0): D_c h = G_c on three band widths; snap-back keeps G_c."""
     hs = np.array([5e-5, 1.5e-4, 4e-4])

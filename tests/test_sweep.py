@@ -51,6 +51,7 @@ def test_scene_validation(tmp_path):
     assert len(s.thetas) == 19 and s.meshes[0].file
 
 
+@pytest.mark.slow
 def test_sweep_serial_mpi_resume_fit(tmp_path):
     scene = write_scene(tmp_path / "s.toml")
     ser, par = tmp_path / "serial", tmp_path / "par"

@@ -218,15 +218,6 @@ class PenaltyContact(_EnergyAccounts):
         self._idle = self.n_closed == 0            # then F = Fd = 0 and st = 0
         return f
 
-    def macro_stress(self, area: float) -> np.ndarray:
-        """Contribution of the last contact forces across the periodic boundary to the
-        average stress, Voigt [11, 22, 12] in Pa: (1/A) sum sym(F (x) s) over the pairs."""
-        if len(self.i) == 0:
-            return np.zeros(3)
-        S = np.einsum("ka,kb->ab", self.F, self.shift) / area
-        S = 0.5 * (S + S.T)
-        return np.array([S[0, 0], S[1, 1], S[0, 1]])
-
     # ------------------------------------------------------------------ time step
     def omega2_bound(self, mass) -> float:
         """Upper bound of the largest eigenvalue of M^-1 K_contact, 1/s^2 (Gershgorin)."""

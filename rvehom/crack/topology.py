@@ -73,19 +73,6 @@ class Topology:
         fc[bnd, 1] = self.facet_cells[p[bnd], 0]
         return fc
 
-    def facet_shift(self, f: np.ndarray) -> np.ndarray:
-        """(k, 2) lattice vector from facet f to its partner (0 if none), m."""
-        f = np.asarray(f)
-        out = np.zeros((len(f), 2))
-        p = self.partner[f]
-        ok = p >= 0
-        if ok.any():
-            c1 = self.coords[self.facets[f[ok]]].mean(axis=1)
-            c2 = self.coords[self.facets[p[ok]]].mean(axis=1)
-            out[ok] = _round_to_lattice(c2 - c1, self.lengths)
-        return out
-
-
 def _round_to_lattice(d: np.ndarray, lengths) -> np.ndarray:
     """Round displacement vectors d (k, 2) to the nearest periodic lattice vector, m."""
     if lengths is None:
