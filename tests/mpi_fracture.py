@@ -110,7 +110,8 @@ def weak_row_model(n=12, rate=5.0, G_f=500.0, comm=None, dt_factor=None):
     comm = comm or MPI.COMM_WORLD
     mats = MaterialSet(ceramic=ceramic(G_f_given=G_f))
     rve = box_rve((n, n), (L, L), comm=comm)
-    opt = ExplicitOptions(bc="periodic") if dt_factor is None else ExplicitOptions(bc="periodic", dt_factor=dt_factor)
+    opt = ExplicitOptions(bc="periodic") if dt_factor is None else \
+        ExplicitOptions(bc="periodic", dt_factor=dt_factor, dt_factor_damaged=None)   # one factor throughout
     model = ExplicitRVE(rve, mats, StrainPath(theta_deg=90, rate=rate), opt)
     mid = dolfinx.mesh.compute_midpoints(model.mesh, 2, model.cells)
     band = np.abs(mid[:, 1] - (L / 2 + 0.25 * L / n)) < 0.5 * L / n

@@ -16,6 +16,8 @@ from rvehom.loading import StrainPath
 from rvehom.materials import MaterialSet, ceramic, plane_strain_C, polymer
 from rvehom.periodic import box_rve
 
+from conftest import MESHES
+
 L = 0.0204
 GF_DUCTILE = 4000.0      # N/m: a cell whose released elastic energy the band can absorb
 
@@ -188,7 +190,7 @@ def test_identity_remesh_and_extra_force_hooks():
         def needs_dt_update(self, model):
             return False
 
-    c = ExplicitRVE(rve, mats, StrainPath(30, 100.0))
+    c = ExplicitRVE(rve, mats, StrainPath(30, 100.0), ExplicitOptions(dt_factor_damaged=None))   # one dt
     dt0 = c.dt
     sp_ = Spring(c, 50 * ceramic().E)
     c.add_force(sp_)
@@ -281,3 +283,21 @@ def test_compressive_history_survives_remesh_and_checkpoint():
     np.testing.assert_array_equal(c.state.dc, a.state.dc)
     info = a.info()
     assert "compressive" in json.dumps(info, default=str)
+
+
+@pytest.mark.slow
+def test_whole_run_energy_balance_with_the_damaged_dt_factor(tmp_path):
+    """Post-peak crack closures gain energy near dt_crit: the default dt_factor_damaged keeps the
+    whole-run balance error small (< 1e-3 here) and far below the one-factor run's."""
+    from rvehom.materials import MaterialSet
+    from rvehom.source import MeshSource
+    from rvehom.strength import StrengthParams, run_strength
+    rve = MeshSource(file=str(MESHES / "rectangular_95.msh")).load()
+    err = {}
+    for name, f in (("default", 0.35), ("one factor", None)):
+        p = StrengthParams(theta_deg=0.0, rate=100.0, explicit=ExplicitOptions(dt_factor_damaged=f))
+        r = run_strength(rve, MaterialSet(), p, tmp_path / f"{f}.csv").result
+        assert r["peak_index"] < r["rows"] - 20                         # well past the peak
+        err[name] = r["energy_balance_error_max"]
+    assert err["default"] < 1e-3
+    assert err["one factor"] > 5 * err["default"]

@@ -36,6 +36,10 @@ def add_arguments(p) -> None:
     add_bc(p)
     p.add_argument("--dt", type=number, default=None, metavar="s", help="time step (default dt-factor * dt_crit)")
     p.add_argument("--dt-factor", type=number, default=0.9, help="safety factor on dt_crit (default 0.9)")
+    p.add_argument("--dt-factor-damaged", type=number, default=0.35,
+                   help="safety factor once cells are damaged (default 0.35; 0 keeps --dt-factor): the crack "
+                        "closures of the post-peak ringing are resolved by few steps near dt_crit and gain "
+                        "energy there (docs/explicit.md)")
     p.add_argument("--damping", type=number, default=0.0, metavar="1/s",
                    help="mass-proportional damping of the fluctuation, alpha (default 0: dynamic run)")
     p.add_argument("--law", choices=LAWS, default="linear", help="softening law (default linear)")
@@ -82,9 +86,9 @@ def run(args) -> int:
         raise InputError("--checkpoint", None, "a file name with --resume/--checkpoint-every")
     paths = output_paths(args)
     materials = materials_from_args(args)
-    opts = with_option_names(lambda: ExplicitOptions(bc=args.bc, dt=args.dt, dt_factor=args.dt_factor,
-                                                     damping=args.damping, law=args.law,
-                                                     snap_margin=args.snap_margin))
+    opts = with_option_names(lambda: ExplicitOptions(
+        bc=args.bc, dt=args.dt, dt_factor=args.dt_factor, dt_factor_damaged=args.dt_factor_damaged or None,
+        damping=args.damping, law=args.law, snap_margin=args.snap_margin))
     params = with_option_names(lambda: StrengthParams(
         theta_deg=args.theta, rate=args.rate, t_end=args.t_end, strain_end=args.strain_end,
         stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts, fracture=fracture_params_from_args(args),

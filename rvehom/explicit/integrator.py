@@ -42,6 +42,8 @@ class ExplicitOptions:
     bc: str = "periodic"            # "periodic" or "simplified"
     dt: float | None = None         # requested step (s); None: dt_factor * dt_crit
     dt_factor: float = 0.9          # safety factor on dt_crit
+    dt_factor_damaged: float | None = 0.35  # factor once cells are damaged (None: keep dt_factor), see
+                                            # docs/explicit.md "Energy over the whole run"
     damping: float = 0.0            # mass-proportional damping alpha (1/s) on the fluctuation
     law: str = "linear"             # softening law: linear | exponential
     snap_margin: float = 0.05       # snap-back strength reduction margin (rvehom.laws)
@@ -55,6 +57,8 @@ class ExplicitOptions:
             raise InputError("bc", self.bc, "'periodic' or 'simplified' for the explicit pass",
                              "kinematic and traction bounds are elastic-only")
         check_range("dt_factor", self.dt_factor, 0.0, 1.0, lo_open=True)
+        if self.dt_factor_damaged is not None:
+            check_range("dt_factor_damaged", self.dt_factor_damaged, 0.0, 1.0, lo_open=True)
         check_range("damping", self.damping, 0.0, None)
         if self.dt is not None:
             check_range("dt", self.dt, 0.0, None, lo_open=True)
@@ -93,6 +97,7 @@ class ExplicitRVE:
         self.nstep = 0
         self.energies = {k: 0.0 for k in ENERGY_KEYS}
         self.ledger = EnergyLedger()
+        self._damaged_seen = False   # cells damaged at an output row: dt_factor_damaged applies
         self._timings = {"setup_s": 0.0, "steps_s": 0.0, "output_s": 0.0, "rebuilds": 0}
         t0 = time.perf_counter()
         self._build(rve)
@@ -160,10 +165,18 @@ class ExplicitRVE:
         self.lambda_K, self.lambda_elem = s.lambda_K, s.lambda_elem
         self.dt_crit, self.dt_crit_element = s.dt_crit, s.dt_crit_element
 
+    @property
+    def dt_factor(self) -> float:
+        """The safety factor in force: dt_factor, or dt_factor_damaged once cells are damaged."""
+        o = self.options
+        if self._damaged_seen and o.dt_factor_damaged is not None:
+            return min(o.dt_factor, o.dt_factor_damaged)
+        return o.dt_factor
+
     def update_dt(self) -> None:
         """Recompute dt_crit (new mesh or contact stiffness); lower dt if it is now too large."""
         self._set_stable(self._stable())
-        self.dt = min(self.dt, self.options.dt_factor * self.dt_crit)
+        self.dt = min(self.dt, self.dt_factor * self.dt_crit)
 
     # ------------------------------------------------------------------ fields
     def macro_strain(self, t=None) -> np.ndarray:
@@ -377,26 +390,31 @@ class ExplicitRVE:
         """Step to t_end, recording n_output rows; stop(model, row) -> True ends early."""
         check_range("t_end", t_end, 0.0, None, lo_open=True)
         hist = History(rows=self.rows)
-        # output spacing from the whole run (t = 0 to t_end), so a resumed run writes the same rows;
-        # the loop is on time: dt may be lowered on the way (contact stiffness)
-        every = max(1, int(math.ceil(t_end / self.dt - 1e-9)) // max(1, int(n_output)))
+        # rows at the first step past each multiple of t_end / n_output (from t = 0, so a resumed
+        # run writes the same rows); the loop is on time: dt may change on the way (contact
+        # stiffness, dt_factor_damaged)
+        dt_out = t_end / max(1, int(n_output))
         t_stop = t_end * (1.0 - 1e-12)
-        total = max(1, int(math.ceil((t_end - self.t) / self.dt - 1e-9)))
-        bar = Progress(total, enabled=progress and self.comm.rank == 0)
+        bar = Progress(enabled=progress and self.comm.rank == 0)
         t_first = self.t
         if self.nstep == 0:
             self.step(1)
             self._emit(hist, writer)
+
+        def next_output(t):
+            return min((math.floor(t / dt_out * (1 + 1e-12)) + 1) * dt_out, t_end)
+
+        t_out = next_output(self.t)
         stop_now = False
         while self.t < t_stop and not stop_now:
-            remaining = max(1, int(math.ceil((t_end - self.t) / self.dt - 1e-9)))
-            k = min(every - (self.nstep % every) or every, remaining)
+            k = max(1, int(math.ceil((t_out - self.t) / self.dt * (1 - 1e-12))))
             for _, ev in self._callbacks:
                 k = min(k, ev - (self.nstep % ev) or ev)
             self.step(k)
-            if self.nstep % every == 0 or self.t >= t_stop:
+            if self.t >= t_out * (1 - 1e-12) or self.t >= t_stop:
                 row = self._emit(hist, writer)
-                bar.update(int(total * (self.t - t_first) / max(t_end - t_first, 1e-300)), row)
+                t_out = next_output(self.t)
+                bar.update((self.t - t_first) / max(t_end - t_first, 1e-300), self.nstep, row)
                 if stop is not None and stop(self, row):
                     stop_now = True
             for fn, ev in self._callbacks:       # after the row: a remesh does not change it
@@ -420,6 +438,10 @@ class ExplicitRVE:
             writer.write(row)
         self._timings["output_s"] += time.perf_counter() - t0
         check_row(row, self.nstep, self.options.blowup_tol, self.dt, self.dt_crit)
+        if row["damaged_cells"] and not self._damaged_seen:      # the same on every rank (a sum)
+            self._damaged_seen = True
+            if self.options.dt is None:
+                self.dt = min(self.dt, self.dt_factor * self.dt_crit)
         return row
 
     def timings(self) -> dict:
@@ -471,7 +493,7 @@ class ExplicitRVE:
     def state_dict(self) -> dict:
         """Everything needed to resume on the same mesh and rank count (numpy arrays)."""
         return {"u_r": self.u_r[: self.n_own].copy(), "v_r": self.v_r.copy(), "v_prev": self._v_prev.copy(),
-                "t": self.t, "nstep": self.nstep, "dt": self.dt,
+                "t": self.t, "nstep": self.nstep, "dt": self.dt, "damaged_seen": float(self._damaged_seen),
                 "dt_prev": -1.0 if self._dt_prev is None else self._dt_prev,
                 **{f"ledger_{k}": v for k, v in self.ledger.as_dict().items()},
                 **{f"law_{k}": v for k, v in self.state.per_cell().items()}}
@@ -486,6 +508,7 @@ class ExplicitRVE:
         self._v_prev[:] = d["v_prev"]
         self.t, self.nstep, self.dt = float(d["t"]), int(d["nstep"]), float(d["dt"])
         self._dt_prev = None if float(d["dt_prev"]) < 0 else float(d["dt_prev"])
+        self._damaged_seen = bool(float(d["damaged_seen"]))
         self.ledger = EnergyLedger.from_dict({k[len("ledger_"):]: v for k, v in d.items() if k.startswith("ledger_")})
         self.state = laws.LawState.from_per_cell({k[len("law_"):]: v for k, v in d.items() if k.startswith("law_")})
 
@@ -544,23 +567,22 @@ def _matvec_add(A, x, y) -> None:
 
 
 class Progress:
-    """A one-line progress bar on stderr (rank 0)."""
+    """A one-line progress bar on stderr (rank 0), driven by the simulated-time fraction."""
 
-    def __init__(self, total: int, enabled: bool = True):
-        self.total, self.enabled, self.t0, self.last = total, enabled, time.perf_counter(), 0.0
+    def __init__(self, enabled: bool = True):
+        self.enabled, self.t0, self.last = enabled, time.perf_counter(), 0.0
 
-    def update(self, done: int, row: dict) -> None:
-        """Redraw (at most twice a second)."""
+    def update(self, frac: float, step: int, row: dict) -> None:
+        """Redraw (at most twice a second) at run fraction frac in [0, 1]."""
         if not self.enabled:
             return
         now = time.perf_counter()
-        if now - self.last < 0.5 and done < self.total:
+        if now - self.last < 0.5 and frac < 1.0:
             return
         self.last = now
-        f = done / max(1, self.total)
-        n = int(30 * f)
-        eta = (now - self.t0) * (1 - f) / max(f, 1e-9)
-        sys.stderr.write(f"\r[{'#' * n}{'.' * (30 - n)}] {100 * f:5.1f}% step {done}/{self.total} "
+        n = int(30 * frac)
+        eta = (now - self.t0) * (1 - frac) / max(frac, 1e-9)
+        sys.stderr.write(f"\r[{'#' * n}{'.' * (30 - n)}] {100 * frac:5.1f}% step {step} "
                          f"sig11 {row['sig11'] / 1e6:8.2f} MPa sig22 {row['sig22'] / 1e6:8.2f} MPa "
                          f"damaged {row['damaged_cells']} eta {eta:5.0f} s")
         sys.stderr.flush()
