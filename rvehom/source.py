@@ -6,6 +6,8 @@ RVEMesh (a built configuration comes from the mesh cache, rvehom.mesh.from_confi
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -24,8 +26,16 @@ class MeshSource:
     h_ceramic: float | None = None
     side: float | None = None
     label: str | None = None
+    units: str = "m"
+
+    #: length units of a mesh file and their factor to metres
+    UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6}
+    #: plausible cell sizes (m): outside, the file is probably in other units
+    SIZE_RANGE = (1e-6, 1.0)
 
     def __post_init__(self):
+        if self.units not in self.UNITS:
+            raise InputError("--units", self.units, f"one of {sorted(self.UNITS)}")
         if bool(self.file) == bool(self.config):
             raise InputError("mesh source", self.file or self.config,
                              "exactly one of a mesh file (--mesh FILE) or a configuration (--config NAME --vf VF)")
@@ -60,11 +70,35 @@ class MeshSource:
         return {k: getattr(self, k) for k in ("h", "h_ceramic", "side") if getattr(self, k) is not None}
 
     def load(self, comm=None):
-        """The RVEMesh on comm (COMM_WORLD by default); checked on load."""
+        """The RVEMesh on comm (COMM_WORLD by default); checked on load, scaled to metres from
+        `units`, refused when the cell size is implausible (a file in other units)."""
         from . import mesh as meshmod
-        if self.file:
-            return meshmod.load(self.file, comm=comm)
-        return meshmod.from_config(self.config, self.vf, comm=comm, **self.geometry_kw())
+        if not self.file:
+            return meshmod.from_config(self.config, self.vf, comm=comm, **self.geometry_kw())
+        rve = meshmod.load(self.file, comm=comm)
+        f = self.UNITS[self.units]
+        if f != 1.0:
+            rve.mesh.geometry.x[:] *= f
+            rve = dataclasses.replace(rve, x0=tuple(f * v for v in rve.x0), lengths=tuple(f * v for v in rve.lengths),
+                                      report={**rve.report, "units": self.units, "scale_to_m": f})
+        lo, hi = self.SIZE_RANGE
+        size = max(rve.lengths)
+        if not lo <= size <= hi:
+            raise InputError("--mesh", self.file, f"a cell between {lo:g} m and {hi:g} m (this one: {size:.4g} m)",
+                             "a file in other units: give --units mm or --units um")
+        return rve
+
+    @staticmethod
+    def check_phases(rve, materials) -> list[str]:
+        """Warnings about a cell whose tag 1 (ceramic) covers less than half the cell while
+        being the stiffer phase: the phase tags may be swapped."""
+        vf = rve.report.get("vf")
+        if vf is not None and vf < 0.5 and materials.ceramic.E > materials.polymer.E:
+            msg = (f"tag 1 (ceramic, E {materials.ceramic.E / 1e9:g} GPa) covers only {100 * vf:.1f} % of the "
+                   f"cell, the softer tag 2 the rest: are the phase tags of {rve.path} swapped?")
+            warnings.warn(msg, stacklevel=2)
+            return [msg]
+        return []
 
     def to_dict(self) -> dict:
         """Plain dict for result files and hashes."""

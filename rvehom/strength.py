@@ -21,13 +21,19 @@ from pathlib import Path
 
 import numpy as np
 
+from . import assess
 from .averaging import CSV_COLUMNS, CurveWriter, find_peak, loading_measure, max_energy_error
+from .elastic import homogenise
 from .crack.hook import FractureParams, finish_fracture, make_fracture_hook
 from .errors import InputError, check_range
 from .explicit import ExplicitOptions, ExplicitRVE
 from .loading import StrainPath
+from .source import MeshSource
 
 DEFAULT_STRAIN_END = 2.0e-3
+MIN_STEPS = 20             # a run shorter than this cannot resolve a peak: refused (peak_found flags the rest)
+MAX_STEPS = 2e7            # a longer run needs force=True (--force)
+CELL_UPDATES_PER_S = 3e7   # for the time estimate of a run (bench/RESULTS.md "Explicit")
 
 
 @dataclass(frozen=True)
@@ -109,6 +115,16 @@ class Checkpoint:
         b = Path(self.path)
         return b if comm.size == 1 else b.with_name(f"{b.stem}.rank{comm.rank}of{comm.size}{b.suffix}")
 
+    def other_rank_counts(self, comm) -> list[int]:
+        """Rank counts of checkpoint files of this name written by runs on other rank counts."""
+        b = Path(self.path)
+        found = {int(p.name[len(b.stem) + 1:].split("of")[1].split(".")[0])
+                 for p in b.parent.glob(f"{b.stem}.rank*of*{b.suffix}")}
+        if b.exists():
+            found.add(1)
+        found.discard(comm.size)
+        return sorted(found)
+
 
 def checkpoint_key(rve, materials, params: StrengthParams, ranks: int) -> dict:
     """Everything that changes the state of a run (a resumed run must match it field by field);
@@ -179,12 +195,46 @@ def load_checkpoint(path: Path, model: ExplicitRVE, key: dict) -> bool:
 # ---------------------------------------------------------------------------------------
 # the run
 
+def assess_result(result: dict, rows: list, path: StrainPath, model: ExplicitRVE, rve, materials) -> None:
+    """Add peak_found, the implicit C* of the same mesh, the initial-slope check and the RVE
+    validity in time (rvehom.assess) to an explicit result (collective: one elastic solve)."""
+    peak = find_peak(rows, path.direction)
+    result.update(assess.peak_status(rows, path.direction, peak))
+    bc = model.options.bc
+    el = homogenise(rve, materials if hasattr(materials, "by_tag") else None, bc=bc)
+    C = np.asarray(el.C, float)
+    result["elastic"] = {"C_Pa": C.tolist(), "E_star_Pa": el.E_star, "nu_star": el.nu_star, "bc": bc,
+                         "source": "implicit homogenisation of the same mesh (rvehom.elastic)"}
+    result["initial_slope"] = assess.initial_slope(rows, path.direction, C)
+    rho = assess.mean_density(model.materials, model.cell_tag, model.cell_area, model.comm)
+    result["rve_validity"] = assess.rve_validity(rows, peak, C, rho, rve.lengths, model.KE_aff)
+
+
+
+def check_run_size(model: ExplicitRVE, t_end: float, force: bool = False) -> dict:
+    """The run's estimated steps and time; refused (InputError) when too short to resolve a
+    peak, or above MAX_STEPS without force."""
+    steps = t_end / model.dt
+    cells = model.comm.allreduce(model.nc)
+    est = {"steps": steps, "cells": cells, "time_s": steps * cells / CELL_UPDATES_PER_S}
+    if steps < MIN_STEPS:
+        raise InputError("--strain-end/--t-end with --rate", f"{t_end:.3g} s of simulated time",
+                         f"a run of at least {MIN_STEPS} steps (this one: {steps:.3g} steps of dt = {model.dt:.3g} s)",
+                         "raise the strain end or lower the rate")
+    if steps > MAX_STEPS and not force:
+        raise InputError("--rate", model.path.rate, f"a run of at most {MAX_STEPS:.0e} steps without --force",
+                         f"this one needs ~{steps:.3g} steps on {cells} cells, ~{est['time_s'] / 3600:.3g} h; "
+                         f"a quasi-static strength needs no inertia: --static")
+    return est
+
+
 def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool = False,
-                 checkpoint: Checkpoint | None = None, on_setup=None) -> StrengthRun:
+                 checkpoint: Checkpoint | None = None, on_setup=None, force: bool = False) -> StrengthRun:
     """One strength pass on rve's communicator (any, e.g. a sweep's sub-communicator).
 
     rve: RVEMesh on that communicator; materials: MaterialSet or {tag: Material}; csv: curve file
     (written row by row); checkpoint: save every k steps / resume from it (not with fracture);
+    force: run beyond MAX_STEPS;
     on_setup(warnings) is called once the model is set up (e.g. to print its warnings). Warnings
     of the model set-up are captured and returned. Collective over rve.mesh.comm."""
     comm = rve.mesh.comm
@@ -196,12 +246,15 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         model = ExplicitRVE(rve, materials, path, params.explicit)
+    estimate = check_run_size(model, params.end_time, force)
     hook = None
     if params.fracture is not None:
         hook = make_fracture_hook(params.fracture, model, rve, materials, params.explicit.bc, params.crack_dir)
         model.add_row_field("opened_facets", lambda m: hook.n_opened)
     columns = CSV_COLUMNS + (("contact", "opened_facets") if hook is not None else ())
     warns = [str(w.message) for w in caught]
+    if hasattr(materials, "ceramic"):
+        warns += MeshSource.check_phases(rve, materials)
     if on_setup is not None:
         on_setup(warns)
     resumed = False
@@ -209,6 +262,10 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
         key = checkpoint_key(rve, materials, params, comm.size)
         ck = checkpoint.rank_path(comm)
         if checkpoint.resume:
+            if not ck.exists() and checkpoint.other_rank_counts(comm):
+                raise InputError("--resume", checkpoint.path, f"a checkpoint written on {comm.size} rank(s)",
+                                 f"found only checkpoints of {checkpoint.other_rank_counts(comm)} rank(s): resume "
+                                 "on that rank count (the state is partitioned), or drop --resume")
             resumed = load_checkpoint(ck, model, key)
         if checkpoint.every > 0:
             model.add_callback(lambda m: save_checkpoint(ck, m, key), every=checkpoint.every)
@@ -237,10 +294,11 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
         "energy_residual_over_work_at_peak": hist.rows[peak["index"]].get("energy_error_work"),
         "post_peak_drop": peak["post_peak_drop"], "peak_at_end": peak["at_end"],
         "damaged_cells": hist.rows[-1]["damaged_cells"], "dissipated_end": hist.rows[-1]["dissipated"],
-        "model": model.info(), "warnings": warns, "resumed": resumed,
+        "model": model.info(), "warnings": warns, "resumed": resumed, "estimate": estimate,
         "timings": {**hist.timings, "run_s": time.perf_counter() - t0},
         "columns": list(columns),
     }
     finish_fracture(hook, model, params.picture, result)
+    assess_result(result, hist.rows, path, model, rve, materials)
     return StrengthRun(model, hist, peak, hook, columns, result, list(caught))
 

@@ -301,3 +301,21 @@ def test_whole_run_energy_balance_with_the_damaged_dt_factor(tmp_path):
         err[name] = r["energy_balance_error_max"]
     assert err["default"] < 1e-3
     assert err["one factor"] > 5 * err["default"]
+
+
+def test_rve_validity_in_time_and_peak_found(tmp_path):
+    """A 10 1/s run of a 20 mm cell is an RVE in time, a 1000 1/s run is not (numbers in the JSON);
+    a run ended before any failure says it found no peak."""
+    from rvehom.strength import StrengthParams, run_strength
+    rve, mats, _ = single(8, G_f=ceramic().G_f)
+    slow = run_strength(rve, mats, StrengthParams(rate=10.0, strain_end=2e-3), tmp_path / "a.csv").result
+    fast = run_strength(rve, mats, StrengthParams(rate=1000.0, strain_end=2e-3), tmp_path / "b.csv").result
+    v_slow, v_fast = slow["rve_validity"], fast["rve_validity"]
+    assert v_slow["verdict"] == "valid" and v_slow["ratio"] > 8
+    assert v_fast["verdict"] == "not valid" and v_fast["ratio"] < 8
+    t_tr = L / np.sqrt(slow["elastic"]["C_Pa"][0][0] / ceramic().rho)
+    assert v_slow["transit_time_s"] == pytest.approx(t_tr, rel=1e-12)
+    assert slow["peak_found"] and fast["peak_found"]
+    assert abs(slow["initial_slope"]["ratio"] - 1) < 1e-3 and slow["initial_slope"]["flag"] is None
+    short = run_strength(rve, mats, StrengthParams(rate=10.0, strain_end=1e-4), tmp_path / "c.csv").result
+    assert not short["peak_found"] and "no cell damaged" in short["peak_note"]

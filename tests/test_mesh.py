@@ -9,7 +9,7 @@ from mpi4py import MPI
 
 from rvehom import mesh
 from rvehom.cli import main as cli_main
-from rvehom.errors import MeshCheckError
+from rvehom.errors import InputError, MeshCheckError
 
 from conftest import MESHES
 
@@ -185,3 +185,55 @@ def test_expected_vf_checked(tmp_path):
     assert mesh.inspect_msh(path, expected_vf=vf)["vf_rel_error"] < 1e-12
     with pytest.raises(MeshCheckError, match=r"differs from the expected 0\.2"):
         mesh.load(path, MPI.COMM_SELF, expected_vf=0.2)
+
+
+def test_units_and_implausible_cell_size(tmp_path):
+    """A mesh file in millimetres is refused in metres (naming --units) and equals the metre mesh
+    once read with --units mm: same C* to round-off."""
+    from rvehom.elastic import homogenise
+    from rvehom.source import MeshSource
+    src = MESHES / "rectangular_95.msh"
+    mm = tmp_path / "cell_mm.msh"
+    mm.write_text(scaled_msh(src.read_text(), 1e3))
+    assert cli_main(["elastic", "--mesh", str(mm)]) == 2
+    with pytest.raises(InputError, match="--units mm"):
+        MeshSource(file=str(mm)).load()
+    a = homogenise(MeshSource(file=str(src)).load()).C
+    b = homogenise(MeshSource(file=str(mm), units="mm").load()).C
+    np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9 * np.abs(a).max())
+
+
+def scaled_msh(text: str, f: float) -> str:
+    """An ASCII .msh 4.1 with every node coordinate (and entity bounding box) times f."""
+    lines = text.splitlines()
+    out, i = [], 0
+    while i < len(lines):
+        line = lines[i]
+        out.append(line)
+        i += 1
+        if line == "$Nodes":
+            n_blocks = int(lines[i].split()[0])
+            out.append(lines[i])
+            i += 1
+            for _ in range(n_blocks):
+                dim, tag, param, n = map(int, lines[i].split())
+                out.append(lines[i])
+                out.extend(lines[i + 1: i + 1 + n])
+                for c in lines[i + 1 + n: i + 1 + 2 * n]:
+                    v = c.split()
+                    out.append(" ".join(repr(float(x) * f) for x in v[:3]) + (" " + " ".join(v[3:]) if v[3:] else ""))
+                i += 1 + 2 * n
+        elif line.startswith("16 ") and out[-2:-1] and len(line.split()) == 17:   # $Periodic affine
+            v = line.split()
+            out[-1] = " ".join(v[:1] + [repr(float(x) * f) if k in (3, 7, 11) else x for k, x in enumerate(v[1:])])
+        elif line == "$Entities":
+            counts = list(map(int, lines[i].split()))
+            out.append(lines[i])
+            i += 1
+            for d, cnt in enumerate(counts):
+                for _ in range(cnt):
+                    v = lines[i].split()
+                    k = 4 if d == 0 else 7
+                    out.append(" ".join([v[0]] + [repr(float(x) * f) for x in v[1:k]] + v[k:]))
+                    i += 1
+    return "\n".join(out) + "\n"

@@ -121,3 +121,28 @@ def test_failing_case_does_not_stop_the_sweep(tmp_path, monkeypatch):
     # --keep-failed: the failed case is not retried
     r = sw.run_sweep(sw.load_scene(scene), out, keep_failed=True, progress=False)
     assert r["ran"] == 0
+
+
+def test_fit_reads_only_the_manifest_cases(tmp_path, capsys):
+    """Two scenes swept into one folder: `rvehom fit` fits the manifest's cases (the last scene's)
+    and lists the other files as ignored."""
+    import shutil
+    out = tmp_path / "o"
+    a = write_scene(tmp_path / "a.toml", thetas="[0, 90, 135, 180]", rates="[3000]")
+    assert cli("sweep", a, "-o", out, "--quiet") == 0
+    first = {p.name for p in (out / "cases").glob("*.json")}
+    b = tmp_path / "b.toml"
+    b.write_text(a.read_text() + '\n[materials.ceramic]\nf_t = 4.0e8\n')
+    assert cli("sweep", b, "-o", out, "--quiet") == 0
+    # the first scene's results of the same case ids were re-run (new hashes); plant a stale extra
+    src = out / "cases" / sorted(first)[0]
+    shutil.copy(src, out / "cases" / "stale_case.json")
+    shutil.copy(src.with_suffix(".csv"), out / "cases" / "stale_case.csv")
+    capsys.readouterr()
+    assert cli("fit", out, "-o", tmp_path / "fit") == 0
+    err = capsys.readouterr().err
+    assert "stale_case.json" in err and "ignored" in err
+    fit = json.loads((tmp_path / "fit" / "fit.json").read_text())
+    man = json.loads((out / "manifest.json").read_text())
+    assert {c["hash"] for c in man["cases"]} == {v["case_hash"] for g in fit["groups"].values()
+                                               for v in g["inputs_cases"].values()}

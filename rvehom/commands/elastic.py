@@ -9,6 +9,8 @@
 from __future__ import annotations
 
 import argparse
+import sys
+import warnings
 
 from .options import (add_bc, add_common_outputs, add_material_arguments, add_mesh_source, check_outputs,
                       materials_from_args, mesh_source_from_args, number)
@@ -59,8 +61,13 @@ def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "
     from ..elastic import homogenise
     from ..provenance import provenance, write_json
     rve = source.load()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        notes = source.check_phases(rve, mats)
     r = homogenise(rve, mats, bc=bc, degree=degree, solver=solver, rtol=rtol)
     if MPI.COMM_WORLD.rank == 0:
+        for n in notes:
+            print(f"rvehom elastic: warning: {n}", file=sys.stderr)
         if not quiet:
             print(format_result(r))
         if json_path:

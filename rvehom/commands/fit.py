@@ -9,6 +9,7 @@ card_<label>.json.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -46,24 +47,44 @@ def _out_of_plane(v: str):
 
 
 def load_sweep(folder) -> list[tuple[dict, dict]]:
-    """(result, curve) of every successful case in a sweep folder."""
+    """(result, curve) of every successful case the sweep's manifest lists, with the manifest's
+    case hash; other files in cases/ (another scene, an older run) are listed and ignored."""
     from ..averaging import read_curve
     d = Path(folder) / "cases"
-    if not d.is_dir():
-        raise InputError("SWEEP_DIR", str(folder), "a folder written by `rvehom sweep` (with cases/)")
-    out = []
+    man = Path(folder) / "manifest.json"
+    if not d.is_dir() or not man.is_file():
+        raise InputError("SWEEP_DIR", str(folder), "a folder written by `rvehom sweep` (manifest.json and cases/)")
+    try:
+        cases = {c["id"]: c["hash"] for c in json.loads(man.read_text())["cases"]}
+    except (ValueError, KeyError, TypeError) as e:
+        raise InputError("SWEEP_DIR", str(folder), "a readable manifest.json", f"{type(e).__name__}: {e}") from None
+    out, stale, missing = [], [], []
     for p in sorted(d.glob("*.json")):
+        if p.stem not in cases:
+            stale.append(p.name)
+    for cid, h in cases.items():
+        p = d / f"{cid}.json"
         try:
             res = json.loads(p.read_text())
-        except ValueError:
+        except (OSError, ValueError):
+            missing.append(cid)
+            continue
+        if res.get("case_hash") != h:
+            stale.append(p.name)
             continue
         if res.get("status") != "ok":
             continue
         csv = p.with_name(res.get("csv", p.with_suffix(".csv").name))
         if csv.is_file():
             out.append((res, read_curve(csv)))
+    if stale:
+        print(f"rvehom fit: note: {len(stale)} file(s) in {d} are not cases of the manifest's scene and are "
+              f"ignored: {', '.join(stale[:8])}{' ...' if len(stale) > 8 else ''}", file=sys.stderr)
+    if missing:
+        print(f"rvehom fit: note: {len(missing)} case(s) of the manifest have no result yet: "
+              f"{', '.join(missing[:8])}{' ...' if len(missing) > 8 else ''}", file=sys.stderr)
     if not out:
-        raise InputError("SWEEP_DIR", str(folder), "at least one successful case (status ok)")
+        raise InputError("SWEEP_DIR", str(folder), "at least one successful case of its manifest (status ok)")
     return out
 
 

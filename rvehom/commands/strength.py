@@ -60,6 +60,7 @@ def add_arguments(p) -> None:
     p.add_argument("--checkpoint", default=None, metavar="NPZ", help="checkpoint file (per rank suffix in parallel)")
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="STEPS", help="steps between checkpoints")
     p.add_argument("--resume", action="store_true", help="continue from --checkpoint if it exists")
+    p.add_argument("--force", action="store_true", help="run even when the estimate exceeds 2e7 steps")
     add_material_arguments(p)
     add_fracture_arguments(p)
 
@@ -94,12 +95,12 @@ def run(args) -> int:
         stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts, fracture=fracture_params_from_args(args),
         picture=args.picture, crack_dir=args.crack_dir))
     ck = Checkpoint(args.checkpoint, args.checkpoint_every, args.resume) if args.checkpoint else None
-    execute(mesh_source_from_args(args), materials, params, paths, checkpoint=ck, quiet=args.quiet)
+    execute(mesh_source_from_args(args), materials, params, paths, checkpoint=ck, quiet=args.quiet, force=args.force)
     return 0
 
 
 def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: Checkpoint | None = None,
-            quiet: bool = False):
+            quiet: bool = False, force: bool = False):
     """One strength run of a MeshSource: the curve CSV (row by row), the JSON with its inputs, the
     PNG if paths["png"], the summary line on rank 0; returns the StrengthRun."""
     from mpi4py import MPI
@@ -116,7 +117,7 @@ def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: 
 
     progress = not quiet and (sys.stderr.isatty() or os.environ.get("RVEHOM_PROGRESS") == "1")
     sr = run_strength(rve, materials, params, paths["csv"], progress=progress, checkpoint=checkpoint,
-                      on_setup=on_setup)
+                      on_setup=on_setup, force=force)
     result = dict(sr.result)
     result.update({
         "timings": {**sr.result["timings"], "mesh_s": t_mesh, "total_s": time.perf_counter() - t_start},
@@ -139,7 +140,23 @@ def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: 
               f"({m.nstep} steps, dt {m.dt:.3g} s = {m.dt / m.dt_crit:.2f} dt_crit, energy error "
               f"{result['energy_balance_error']:.2e} to the peak, {result['energy_balance_error_max']:.2e} "
               f"over the run) -> {paths['json']}, {paths['csv']}")
-        if sr.peak["at_end"]:
-            print("rvehom strength: note: the stress still grows at the end of the run (no failure yet): "
-                  "the 'peak' is the last row; raise --strain-end / --t-end", file=sys.stderr)
+        for line in result_warnings(result):
+            print(f"rvehom strength: warning: {line}", file=sys.stderr)
     return sr
+
+
+def result_warnings(result: dict) -> list[str]:
+    """The lines a user must see about a result: no peak, not an RVE in time, initial slope."""
+    out = []
+    if not result.get("peak_found", True):
+        out.append(f"no peak found: {result['peak_note']}; the 'peak' is the largest row, not a strength")
+    v = result.get("rve_validity")
+    if v and v["verdict"] != "valid":
+        out.append(f"not an RVE in time: time to peak / wave transit = {v['ratio']:.2f} (needs >= "
+                   f"{v['thresholds']['ratio_min']:g}), kinetic / internal energy at the peak = "
+                   f"{v['kinetic_over_internal_at_peak']:.3f} (needs <= {v['thresholds']['kinetic_over_internal_max']:g}): "
+                   f"the curve is the structural response of one cell, not a material property")
+    s = result.get("initial_slope", {})
+    if s.get("flag"):
+        out.append(s["flag"])
+    return out
