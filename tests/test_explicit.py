@@ -307,7 +307,7 @@ def test_rve_validity_in_time_and_peak_found(tmp_path):
     """A 10 1/s run of a 20 mm cell is an RVE in time, a 1000 1/s run is not (numbers in the JSON);
     a run ended before any failure says it found no peak."""
     from rvehom.strength import StrengthParams, run_strength
-    rve, mats, _ = single(8, G_f=ceramic().G_f)
+    rve, mats, _ = single(16, G_f=ceramic().G_f)
     slow = run_strength(rve, mats, StrengthParams(rate=10.0, strain_end=2e-3), tmp_path / "a.csv").result
     fast = run_strength(rve, mats, StrengthParams(rate=1000.0, strain_end=2e-3), tmp_path / "b.csv").result
     v_slow, v_fast = slow["rve_validity"], fast["rve_validity"]
