@@ -10,6 +10,7 @@ specimen's strength, section 5.2) and `plot_curve(csv_path, png_path)`.
 from __future__ import annotations
 
 import csv
+import os
 from pathlib import Path
 
 import numpy as np
@@ -71,17 +72,28 @@ class CurveWriter:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             new = not (append and self.path.exists())
             self._f = open(self.path, "w" if new else "a", newline="")
-            self._w = csv.writer(self._f)
             if new:
-                self._w.writerow(self.columns)
+                self._f.write(",".join(self.columns) + "\r\n")
                 self._f.flush()
 
     def write(self, row: dict) -> None:
-        """Append one row (the CSV columns) and flush."""
+        """Append one whole row (the CSV columns) and flush; a failed write (disk full) is cut
+        back to the last whole row and raised as an OSError naming the file."""
         if self._f is None:
             return
-        self._w.writerow([int(row[k]) if k in INT_COLUMNS else repr(float(row[k])) for k in self.columns])
-        self._f.flush()
+        line = ",".join(str(int(row[k])) if k in INT_COLUMNS else repr(float(row[k])) for k in self.columns)
+        pos = self._f.tell()
+        try:
+            self._f.write(line + "\r\n")
+            self._f.flush()
+        except OSError as e:
+            f, self._f = self._f, None
+            for undo in (lambda: os.ftruncate(f.fileno(), pos), f.close):   # drop the cut row (unbuffered)
+                try:
+                    undo()
+                except OSError:
+                    pass
+            raise OSError(e.errno, f"cannot write {self.path}: {e.strerror} (rows so far kept)") from None
 
     def close(self) -> None:
         """Close the file."""

@@ -34,6 +34,10 @@ class Parser(argparse.ArgumentParser):
         super().__init__(*a, **kw)
         self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
+    def error(self, message):
+        """One line (no usage block): what is wrong and where the options are listed."""
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every available sub-command."""
@@ -50,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """Entry point: parse, run, and turn input errors into one clear line and exit 2."""
+    """Entry point: parse, run, and turn errors into one clear line: exit 2 bad input, 3 numerical
+    stop (what was written is kept), 4 a file could not be written (disk full, permissions)."""
     args = build_parser().parse_args(argv)
     try:
         rc = args._run(args)
@@ -60,6 +65,9 @@ def main(argv=None) -> int:
     except SimulationError as e:
         print(f"rvehom {args.command}: stopped: {e}", file=sys.stderr)
         return 3
+    except OSError as e:             # disk full, permissions: whole rows / no temp files are left
+        print(f"rvehom {args.command}: error: {e}", file=sys.stderr)
+        return 4
     return int(rc or 0)
 
 

@@ -86,21 +86,22 @@ def _default(o):
 
 def write_json(path, data: dict) -> Path:
     """Write JSON atomically (temporary name, then rename): never a half-written result."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2, default=_default)
-        f.write("\n")
-    os.replace(tmp, path)
-    return path
+    return atomic_write_text(path, json.dumps(data, indent=2, default=_default) + "\n")
 
 
 def atomic_write_text(path, text: str) -> Path:
-    """Write a text file atomically (temporary name, then rename)."""
+    """Write a text file atomically (temporary name, then rename); on a write error (disk full,
+    no permission) the temporary file is removed and an OSError naming the path is raised."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise OSError(e.errno, f"cannot write {path}: {e.strerror}") from None
     return path

@@ -149,6 +149,8 @@ def save_checkpoint(path: Path, model: ExplicitRVE, key: dict) -> None:
     try:
         np.savez(tmp, key=_key_text(key), row_cols=np.array(cols), rows=rows, **d)
         os.replace(tmp, path)
+    except OSError as e:
+        raise OSError(e.errno, f"cannot write the checkpoint {path}: {e.strerror}") from None
     finally:
         if tmp.exists():
             tmp.unlink()

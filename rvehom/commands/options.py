@@ -9,7 +9,6 @@ main output, `--quiet` for no progress output.
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 from ..crack.contact import ContactParams
@@ -151,11 +150,8 @@ def check_outputs(outputs: dict, inputs: dict) -> None:
         seen[r] = name
         if r.is_dir():
             raise InputError(name, str(p), "a file path, not a folder")
-        d = r.parent
-        while not d.exists() and d != d.parent:
-            d = d.parent
-        if not os.access(d, os.W_OK):
-            raise InputError(name, str(p), "a path in a writable folder", f"{d} is not writable")
+        if not _writable_folder(r.parent):
+            raise InputError(name, str(p), "a path in a writable folder", f"{r.parent} cannot be created or written")
 
 
 def with_option_names(build):
@@ -167,3 +163,16 @@ def with_option_names(build):
         if e.name.startswith("-") or " " in e.name:
             raise
         raise InputError("--" + e.name.replace("_", "-"), e.value, e.allowed, e.hint) from None
+
+
+def _writable_folder(d: Path) -> bool:
+    """True when the folder exists or can be created and a file can be created in it (a real
+    probe: permission bits say nothing for root or on read-only file systems)."""
+    import tempfile
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=d, prefix=".rvehom-probe-"):
+            pass
+        return True
+    except OSError:
+        return False

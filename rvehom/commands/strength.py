@@ -85,7 +85,6 @@ def run(args) -> int:
     """Run the strength pass; write CSV (progressively), JSON and optionally PNG."""
     if (args.resume or args.checkpoint_every) and not args.checkpoint:
         raise InputError("--checkpoint", None, "a file name with --resume/--checkpoint-every")
-    paths = output_paths(args)
     materials = materials_from_args(args)
     opts = with_option_names(lambda: ExplicitOptions(
         bc=args.bc, dt=args.dt, dt_factor=args.dt_factor, dt_factor_damaged=args.dt_factor_damaged or None,
@@ -95,6 +94,7 @@ def run(args) -> int:
         stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts, fracture=fracture_params_from_args(args),
         picture=args.picture, crack_dir=args.crack_dir))
     ck = Checkpoint(args.checkpoint, args.checkpoint_every, args.resume) if args.checkpoint else None
+    paths = output_paths(args)                 # checked (and folders made) once the inputs are valid
     execute(mesh_source_from_args(args), materials, params, paths, checkpoint=ck, quiet=args.quiet, force=args.force)
     return 0
 
