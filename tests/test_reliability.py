@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import MESHES, ROOT, run_mpi
+from conftest import MESHES, ROOT
 
 MESH = str(MESHES / "rectangular_95.msh")
 
