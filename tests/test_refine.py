@@ -1,0 +1,310 @@
+"""Crack-band-safe refinement (rvehom.refine): no snap-back cell, tags, periodicity, C*, MPI, peak."""
+
+import json
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+import dolfinx_solver  # noqa: F401
+import dolfinx
+
+from rvehom import elastic, mesh, refine
+from rvehom.errors import InputError
+from rvehom.materials import MaterialSet, ceramic, polymer
+from rvehom.periodic import PeriodicMap
+
+from conftest import MESHES
+from mpi_refine import half_ceramic_box, law_snapbacks
+from test_mesh import foreign_mesh
+
+COARSE = MESHES / "rectangular_95.msh"
+MATS = MaterialSet()
+
+
+@pytest.fixture(scope="module")
+def coarse():
+    """The committed coarse 95 % rectangular cell (ceramic cells up to ~2 mm), one rank."""
+    return mesh.load(COARSE, MPI.COMM_SELF)
+
+
+@pytest.fixture(scope="module")
+def refined(coarse):
+    """The coarse cell refined for the default materials."""
+    return refine.refine_for_crack_band(coarse, MATS)
+
+
+def side_coordinates(rve):
+    """Geometry nodes on each side line, found from coordinates (not tags): {side: (n, 2)} m."""
+    x = rve.mesh.geometry.x[:, :2]
+    x0, L = np.asarray(rve.x0), np.asarray(rve.lengths)
+    tol = 1e-12 * L.max()
+    on = {11: np.abs(x[:, 0] - x0[0]) < tol, 12: np.abs(x[:, 0] - x0[0] - L[0]) < tol,
+          13: np.abs(x[:, 1] - x0[1]) < tol, 14: np.abs(x[:, 1] - x0[1] - L[1]) < tol}
+    return {t: x[m] for t, m in on.items()}
+
+
+def assert_exactly_periodic(rve):
+    """Right/left and top/bottom node sets are equal under translation, to the last bit."""
+    s = side_coordinates(rve)
+    for slave, master, other in ((12, 11, 1), (14, 13, 0)):
+        assert np.array_equal(np.sort(s[slave][:, other]), np.sort(s[master][:, other]))
+
+
+def assert_side_tags(rve):
+    """Every boundary facet carries the tag of the side it lies on; no other facet is tagged."""
+    msh, ft = rve.mesh, rve.facet_tags
+    msh.topology.create_connectivity(1, 2)
+    ext = np.sort(dolfinx.mesh.exterior_facet_indices(msh.topology))
+    assert np.array_equal(np.sort(ft.indices), ext)
+    mid = dolfinx.mesh.compute_midpoints(msh, 1, ft.indices.astype(np.int32))
+    x0, L = np.asarray(rve.x0), np.asarray(rve.lengths)
+    want = {11: (0, x0[0]), 12: (0, x0[0] + L[0]), 13: (1, x0[1]), 14: (1, x0[1] + L[1])}
+    for t, (ax, v) in want.items():
+        sel = ft.values == t
+        assert sel.any() and np.abs(mid[sel, ax] - v).max() < 1e-12 * L.max()
+
+
+def tag_areas(rve) -> dict:
+    """Area per phase tag (m^2) from the geometry."""
+    d = mesh.distributed_summary(rve.mesh, rve.cell_tags, None, rve.mesh.comm)
+    return d["area_per_tag"]
+
+
+# ----------------------------------------------------------------------------------------
+# the committed coarse mesh
+# ----------------------------------------------------------------------------------------
+
+def test_coarse_mesh_needs_refinement(coarse):
+    """The committed coarse cell has snap-back ceramic cells (the issue this module solves)."""
+    assert law_snapbacks(coarse, MATS) > 100
+
+
+def test_refined_has_no_snapback_cell(refined):
+    """After refinement the damage law (its own areas) lowers no cell's strength."""
+    rve, rep = refined
+    assert rep.rounds >= 2 and rep.refined
+    assert law_snapbacks(rve, MATS) == 0 and rep.n_snapback_after == 0
+    assert rep.band_width_max_after["ceramic"] < rep.h_limit["ceramic"] < rep.band_width_max_before["ceramic"]
+    assert rep.h_limit["ceramic"] == pytest.approx(rep.h_max["ceramic"] / 1.05, rel=1e-14)
+    assert rep.h_max["ceramic"] == pytest.approx(4.218e-4, rel=1e-3)       # 2 M G_f / f_t^2
+
+
+def test_refined_keeps_phases_and_vf(coarse, refined):
+    """Tags 1/2 on every cell, the area of each phase and the vf unchanged to 1e-12."""
+    rve, rep = refined
+    n = rve.mesh.topology.index_map(2).size_local
+    assert np.array_equal(np.sort(rve.cell_tags.indices), np.arange(n))
+    assert set(np.unique(rve.cell_tags.values)) == {1, 2}
+    a0, a1 = tag_areas(coarse), tag_areas(rve)
+    for t in (1, 2):
+        assert a1[t] == pytest.approx(a0[t], rel=1e-12)
+    assert abs(rve.report["vf"] - coarse.report["vf"]) < 1e-12
+    assert abs(rep.vf_after - rep.vf_before) < 1e-12
+    assert rep.cells_after["total"] == rve.mesh.topology.index_map(2).size_global > 4 * rep.cells_before["total"]
+    assert rep.cells_after["ceramic"] + rep.cells_after["polymer"] == rep.cells_after["total"]
+
+
+def test_refined_is_periodic_and_tagged(refined):
+    """Side tags 11-14 intact, node sets exactly periodic, PeriodicMap pairs every image node."""
+    rve, rep = refined
+    assert_side_tags(rve)
+    assert_exactly_periodic(rve)
+    assert rep.mismatch_after == 0.0 and rve.report["periodic_mismatch"] == 0.0
+    V = dolfinx.fem.functionspace(rve.mesh, ("Lagrange", 1, (2,)))
+    pm = PeriodicMap(V, rve)
+    s = side_coordinates(rve)
+    assert pm.n_slaves_global == len(s[12]) + len(s[14]) - 1      # the top-right corner counted once
+    assert pm.max_mismatch < 1e-15 * max(rve.lengths)
+
+
+def test_refined_quality_and_report(coarse, refined):
+    """Plaza keeps the angles bounded; the report is complete and JSON-ready."""
+    rve, rep = refined
+    assert rep.min_angle_after_deg >= 0.5 * rep.min_angle_before_deg
+    assert rep.min_angle_before_deg == pytest.approx(coarse.report["min_angle_deg"], rel=1e-12)
+    assert rve.report["min_angle_deg"] == pytest.approx(rep.min_angle_after_deg, rel=1e-12)
+    d = json.loads(json.dumps(rep.to_dict()))
+    assert d["refined"] and d["rounds"] == len(d["marked_per_round"]) == rep.rounds
+    assert d["cells_before"]["total"] == coarse.report["cells"]
+    assert rve.report["refine"]["digest"] == rep.digest
+    assert rve.path == coarse.path and rve.sha256 == coarse.sha256   # the source file
+
+
+def test_refining_again_changes_nothing(refined):
+    """A crack-band-safe mesh comes back as it is."""
+    rve, _ = refined
+    again, rep = refine.refine_for_crack_band(rve, MATS)
+    assert again is rve and rep.rounds == 0 and not rep.refined
+    assert rep.cells_after == rep.cells_before and rep.digest == refine.mesh_digest(rve.mesh, rve.cell_tags)
+
+
+def test_elastic_C_moves_toward_the_fine_mesh(coarse, refined, tmp_path):
+    """Refining changes C* by less than the coarse mesh's discretisation error, toward the fine value."""
+    fine = mesh.from_config("rectangular", 0.95, MPI.COMM_SELF, cache=tmp_path, h_ceramic=2.8e-4)
+    C = {k: elastic.homogenise(r, MATS).C for k, r in (("coarse", coarse), ("refined", refined[0]),
+                                                         ("fine", fine))}
+    for i, j in ((0, 0), (0, 1), (1, 1), (2, 2)):
+        err_coarse = abs(C["coarse"][i, j] - C["fine"][i, j])
+        assert abs(C["refined"][i, j] - C["fine"][i, j]) < err_coarse
+        assert abs(C["refined"][i, j] - C["coarse"][i, j]) <= err_coarse
+    assert abs(C["refined"][0, 0] - C["coarse"][0, 0]) < 1e-4 * C["coarse"][0, 0]
+
+
+# ----------------------------------------------------------------------------------------
+# periodic closure, other phases, other meshes
+# ----------------------------------------------------------------------------------------
+
+def test_closure_refines_the_image_side():
+    """Refinement that reaches one side only is mirrored on the opposite side (images marked)."""
+    box = half_ceramic_box(MPI.COMM_SELF)
+    rve, rep = refine.refine_for_crack_band(box, MATS)
+    assert all(n > 0 for n in rep.image_edges_per_round)       # the polymer side needed marks
+    assert all(c >= 2 for c in rep.refines_per_round)
+    assert rep.cells_after["polymer"] > rep.cells_before["polymer"]
+    assert_exactly_periodic(rve)
+    assert_side_tags(rve)
+    s = side_coordinates(rve)
+    assert len(s[11]) == len(s[12]) > 10 and rep.mismatch_after == 0.0
+    assert law_snapbacks(rve, MATS) == 0
+
+
+def test_foreign_mesh_any_brittle_phase(tmp_path):
+    """An independent gmsh mesh with the brittle phase on tag 2 (touching every side)."""
+    a, b = 0.0204, 0.0163
+    path = tmp_path / "foreign.msh"
+    foreign_mesh(path, a=a, b=b, inner=(0.3 * a, 0.2 * b, 0.4 * a, 0.3 * b), h=0.0025)
+    src = mesh.load(path, MPI.COMM_SELF)
+    mats = {1: polymer(), 2: ceramic()}
+    rve, rep = refine.refine_for_crack_band(src, mats)
+    assert rep.rounds >= 2 and law_snapbacks(rve, mats) == 0
+    assert set(rep.h_max) == {"polymer"}            # keys name the tags: tag 2 is brittle here
+    assert rep.cells_after["polymer"] > 4 * rep.cells_before["polymer"]
+    for t in (1, 2):
+        assert tag_areas(rve)[t] == pytest.approx(tag_areas(src)[t], rel=1e-12)
+    assert_exactly_periodic(rve)
+    assert_side_tags(rve)
+
+
+def test_brittle_polymer_is_refined_too(coarse):
+    """A polymer given an f_t with a small snap-back size is refined as well."""
+    mats = MaterialSet(polymer=polymer(f_t=3.5e8))
+    rve, rep = refine.refine_for_crack_band(coarse, mats)
+    assert set(rep.h_max) == {"ceramic", "polymer"}
+    assert rep.band_width_max_before["polymer"] > rep.h_limit["polymer"] > rep.band_width_max_after["polymer"]
+    assert rep.cells_after["polymer"] > rep.cells_before["polymer"]
+    assert law_snapbacks(rve, mats) == 0
+
+
+def test_compressive_snapback_size_governs(coarse):
+    """With a Mohr-Coulomb f_c whose crushing band limit is the smaller one, that limit is used."""
+    mats = MaterialSet(ceramic=ceramic(f_c=2.5e9, G_c_given=2500.0))
+    rve, rep = refine.refine_for_crack_band(coarse, mats)
+    tension = MaterialSet().ceramic
+    lam, mu = tension.lame
+    h_t = 2 * (lam + 2 * mu) * tension.G_f / tension.f_t ** 2
+    assert rep.h_max["ceramic"] < h_t
+    assert law_snapbacks(rve, mats) == 0
+
+
+# ----------------------------------------------------------------------------------------
+# inputs and limits
+# ----------------------------------------------------------------------------------------
+
+def test_too_few_rounds_is_an_input_error(coarse):
+    """A refinement that needs more rounds than allowed stops with the count and the widths."""
+    with pytest.raises(InputError, match=r"max_rounds = 1 .*still at or above the snap-back limit"):
+        refine.refine_for_crack_band(coarse, MATS, max_rounds=1)
+
+
+@pytest.mark.parametrize("kw, name", [({"snap_margin": 0.0}, "snap_margin"),
+                                      ({"max_rounds": -1}, "max_rounds"),
+                                      ({"max_rounds": 2.5}, "max_rounds"),
+                                      ({"law_h": 3.0}, "law_h"),
+                                      ({"materials": [ceramic()]}, "materials")])
+def test_bad_inputs(coarse, kw, name):
+    """Bad inputs stop with an InputError naming them."""
+    args = {"materials": MATS, **kw}
+    with pytest.raises(InputError, match=rf"^{name} = "):
+        refine.refine_for_crack_band(coarse, **args)
+
+
+def test_law_h_is_used(coarse):
+    """A wider band-width function needs more cells."""
+    _, rep1 = refine.refine_for_crack_band(coarse, MATS)
+    _, rep2 = refine.refine_for_crack_band(coarse, MATS, law_h=lambda area: 2.0 * np.sqrt(2.0 * area))
+    assert rep2.cells_after["ceramic"] > rep1.cells_after["ceramic"]
+    assert rep2.rounds == rep1.rounds + 1
+
+
+def test_digest_sees_tags_and_coordinates(refined):
+    """The digest changes with one tag or one coordinate bit."""
+    rve, rep = refined
+    ct = rve.cell_tags
+    vals = ct.values.copy()
+    vals[0] = 3 - vals[0]
+    other = dolfinx.mesh.meshtags(rve.mesh, 2, ct.indices, vals)
+    assert refine.mesh_digest(rve.mesh, other) != rep.digest
+    x = rve.mesh.geometry.x
+    keep = x[5, 0]
+    x[5, 0] = np.nextafter(keep, 1.0)
+    try:
+        assert refine.mesh_digest(rve.mesh, ct) != rep.digest
+    finally:
+        x[5, 0] = keep
+    assert refine.mesh_digest(rve.mesh, ct) == rep.digest
+
+
+# ----------------------------------------------------------------------------------------
+# MPI
+# ----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("source", [[str(COARSE)], ["--box"]], ids=["rectangular_95", "half_box"])
+def test_one_and_two_ranks_equal(tmp_path, mpi, source):
+    """The same refined cells (digest), counts, vf and C* on 1 and 2 ranks; no ghost cells."""
+    out = {}
+    for n in (1, 2):
+        f = tmp_path / f"r{n}.json"
+        mpi(n, ["tests/mpi_refine.py", *source, str(f)])
+        out[n] = json.loads(f.read_text())
+    one, two = out[1], out[2]
+    assert two["ranks"] == 2 and min(two["report"]["cells_per_rank_after"]) > 0
+    assert one["report"]["digest"] == two["report"]["digest"]
+    for key in ("cells_after", "cells_before", "rounds", "marked_per_round", "image_edges_per_round"):
+        assert one["report"][key] == two["report"][key]
+    assert one["cells_per_tag"] == two["cells_per_tag"] and one["facets_per_tag"] == two["facets_per_tag"]
+    assert two["report"]["vf_after"] == pytest.approx(one["report"]["vf_after"], abs=1e-12)
+    assert one["n_snapback"] == two["n_snapback"] == 0
+    assert one["report"]["mismatch_after"] == two["report"]["mismatch_after"] == 0.0
+    assert two["ghost_cells"] == 0
+    np.testing.assert_allclose(two["C"], one["C"], rtol=1e-10, atol=1e-10 * np.abs(one["C"]).max())
+
+
+# ----------------------------------------------------------------------------------------
+# the strength: refined coarse mesh vs a mesh generated fine
+# ----------------------------------------------------------------------------------------
+
+def peak_sig11(rve, tmp_path, name) -> tuple[float, dict]:
+    """Peak sig11 (Pa) of an explicit pass at theta 0, 100 1/s (stopped at half the peak)."""
+    from rvehom.commands.strength import run_strength
+    from rvehom.explicit import ExplicitOptions
+    from rvehom.loading import StrainPath
+    path = StrainPath(0.0, 100.0)
+    sr = run_strength(rve, MATS, path, ExplicitOptions(), path.time_for_strain(2e-3),
+                      tmp_path / f"{name}.csv", stop_drop=0.5)
+    return sr.result["peak"]["sig11"], sr.result
+
+
+@pytest.mark.slow
+def test_refined_peak_equals_fine_mesh_peak(coarse, refined, tmp_path):
+    """100 1/s, theta 0: the refined coarse cell peaks within 3 % of a cell generated fine;
+    the coarse cell as it is peaks far lower (its strength follows the mesh)."""
+    fine = mesh.from_config("rectangular", 0.95, MPI.COMM_SELF, cache=tmp_path, h_ceramic=2.8e-4)
+    p_fine, r_fine = peak_sig11(fine, tmp_path, "fine")
+    p_ref, r_ref = peak_sig11(refined[0], tmp_path, "refined")
+    p_coarse, r_coarse = peak_sig11(coarse, tmp_path, "coarse")
+    assert r_fine["model"]["damage"]["n_snapback"] == r_ref["model"]["damage"]["n_snapback"] == 0
+    assert r_coarse["model"]["damage"]["n_snapback"] > 0
+    assert not r_ref["peak_at_end"] and not r_fine["peak_at_end"]
+    assert abs(p_ref - p_fine) < 0.03 * p_fine
+    assert p_coarse < 0.8 * p_fine
