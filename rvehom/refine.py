@@ -503,7 +503,7 @@ def _geometry_report(msh, tag: np.ndarray) -> dict:
             "min_cell_area": red(np.abs(signed), np.min, np.inf)}
 
 
-def _refined_mesh_report(old: dict, msh, ct, ft, check: dict, rep: RefineReport) -> dict:
+def _refined_mesh_report(old: dict, msh, ct, ft, lengths, check: dict, rep: RefineReport) -> dict:
     """The source mesh's report with every mesh-dependent entry measured again on the refined mesh."""
     dist = distributed_summary(msh, ct, ft, msh.comm)
     area = float(sum(dist["area_per_tag"].values()))
@@ -513,7 +513,7 @@ def _refined_mesh_report(old: dict, msh, ct, ft, check: dict, rep: RefineReport)
         "cells_per_tag": dist["cells_per_tag"], "area_per_tag": dist["area_per_tag"], "area": area,
         "vf": dist["area_per_tag"].get(1, 0.0) / area,
         "periodic_mismatch": check["mismatch"],
-        "periodic_mismatch_rel": check["mismatch"] / float(max(r.get("lengths", [1.0]))),
+        "periodic_mismatch_rel": check["mismatch"] / float(np.max(lengths)),
         "periodic_mismatch_sides": check["mismatch_sides"], "side_nodes": check["side_nodes"],
         **_geometry_report(msh, _owned_cell_tags(msh, ct)), "distributed": dist,
         "refine": rep.to_dict(),
@@ -596,5 +596,5 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
         digest=mesh_digest(msh, ct), time_s=comm.allreduce(time.perf_counter() - t0, op=MPI.MAX),
         ranks=comm.size)
     if rep.refined:
-        out.report = _refined_mesh_report(getattr(rve, "report", {}) or {}, msh, ct, ft, check, rep)
+        out.report = _refined_mesh_report(getattr(rve, "report", {}) or {}, msh, ct, ft, L, check, rep)
     return out, rep
