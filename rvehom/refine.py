@@ -2,11 +2,11 @@
 
 A brittle cell (a phase with f_t, or with f_c for the compressive law) whose crack-band
 width h = law_h(area) is at or above the snap-back size h_max / (1 + snap_margin)
-(h_max = 2 M G_f / f_t^2, M = lambda + 2 mu) gets its strength lowered by the damage law,
+(h_max = 2 M G_f / f_t^2, M = lambda + 2 mu) gets its strength lowered by the cell law,
 so that the peak stress follows the mesh instead of f_t. `refine_for_crack_band` splits
 those cells until none is left (docs/refine.md):
 
-* marking: the damage law itself (`rvehom.damage.from_materials` on the cells, h enlarged
+* marking: the cell law itself (`rvehom.laws.from_materials` on the cells, h enlarged
   by H_GUARD) says which cells snap back; all three edges of each are marked, so a marked
   triangle becomes four of a quarter of its area (h halves per round);
 * refinement: `dolfinx.mesh.refine` (Plaza: the longest-edge closure keeps the mesh
@@ -39,8 +39,8 @@ import dolfinx
 from mpi4py import MPI
 from scipy.spatial import cKDTree
 
-from .damage import band_width, from_materials
 from .errors import InputError, MeshCheckError, check_range
+from .laws import band_width, from_materials
 from .materials import MaterialSet
 from .mesh import (BOTTOM, LEFT, PHASE_TAGS, RIGHT, SIDE_TAGS, TOP, RVEMesh, _periodic_mismatch,
                    _portable_error, _rebuild_error, _triangle_geometry, distributed_summary)
@@ -144,14 +144,14 @@ class _Cells:
 
 
 def _cells(msh, ct, by_tag, snap_margin, law_h) -> _Cells:
-    """Tags, areas, band widths and the snap-back verdict of the damage law on the owned cells."""
+    """Tags, areas, band widths and the snap-back verdict of the cell law on the owned cells."""
     signed, ang, _ = _owned_geometry(msh)
     area = np.abs(signed)
     tag = _owned_cell_tags(msh, ct)
     h = np.asarray(law_h(area), dtype=float)
     law = from_materials(by_tag, tag, area, snap_margin=snap_margin, h=h * (1.0 + H_GUARD), warn=False)
-    wide = np.asarray(law.snapback, bool) | np.asarray(law.snapback_c, bool)
-    h_max = np.minimum(law.h_max, law.h_max_c)
+    wide = np.asarray(law.tensile.snapback, bool) | np.asarray(law.compressive.snapback_c, bool)
+    h_max = np.minimum(law.tensile.h_max, law.compressive.h_max_c)
     amin = msh.comm.allreduce(float(ang.min()) if ang.size else np.inf, op=MPI.MIN)
     return _Cells(tag, area, h, wide, h_max, amin)
 
@@ -552,8 +552,8 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
     """Refine the brittle cells of a periodic cell until none snaps back; (RVEMesh, RefineReport).
 
     rve: an RVEMesh (or a look-alike with mesh, cell_tags, facet_tags, x0, lengths);
-    materials: MaterialSet or {tag: Material}; snap_margin: the damage law's margin (-);
-    law_h: band width (m) from cell area (m^2), the law's (rvehom.damage.band_width) by default.
+    materials: MaterialSet or {tag: Material}; snap_margin: the cell law's margin (-);
+    law_h: band width (m) from cell area (m^2), the law's (rvehom.laws.band_width) by default.
     A mesh with no cell to refine comes back as it is (rounds 0). Raises InputError when cells
     are still too wide after max_rounds rounds, MeshCheckError when the result fails `verify`.
     Collective over rve.mesh.comm; the refined cells do not depend on the partition.

@@ -7,7 +7,7 @@ Writes (rank 0): the RefineReport, global cell counts and areas per tag, the law
 count on the refined cells, the periodic C* (Pa) and the cells per rank.
 
 Also holds two helpers imported by tests/test_refine.py: `half_ceramic_box` and
-`law_snapbacks` (the damage law's own verdict on a mesh, from areas assembled by DOLFINx).
+`law_snapbacks` (the cell law's own verdict on a mesh, from areas assembled by DOLFINx).
 """
 
 import argparse
@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 import ufl  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 
-from rvehom import damage, elastic, mesh, refine  # noqa: E402
+from rvehom import elastic, laws, mesh, refine  # noqa: E402
 from rvehom.materials import MaterialSet  # noqa: E402
 from rvehom.periodic import box_rve  # noqa: E402
 
@@ -37,7 +37,7 @@ def half_ceramic_box(comm):
 
 
 def law_snapbacks(rve, materials) -> int:
-    """Cells (all ranks) whose strength the damage law lowers, from DG0-assembled areas (m^2)."""
+    """Cells (all ranks) whose strength the cell law lowers, from DG0-assembled areas (m^2)."""
     msh = rve.mesh
     Q = dolfinx.fem.functionspace(msh, ("DG", 0))
     area = dolfinx.fem.assemble_vector(dolfinx.fem.form(ufl.TestFunction(Q) * ufl.dx)).array
@@ -45,9 +45,9 @@ def law_snapbacks(rve, materials) -> int:
     tag = np.zeros(n + msh.topology.index_map(2).num_ghosts, np.int32)
     tag[rve.cell_tags.indices] = rve.cell_tags.values
     cells = np.arange(n)
-    law = damage.from_materials(materials.by_tag() if isinstance(materials, MaterialSet) else materials,
+    law = laws.from_materials(materials.by_tag() if isinstance(materials, MaterialSet) else materials,
                                 tag[cells], area[Q.dofmap.list[cells, 0]], warn=False)
-    return msh.comm.allreduce(int(law.n_snapback + law.n_snapback_c))
+    return msh.comm.allreduce(int(law.tensile.n_snapback + law.compressive.n_snapback_c))
 
 
 def main():

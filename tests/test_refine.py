@@ -81,7 +81,7 @@ def test_coarse_mesh_needs_refinement(coarse):
 
 
 def test_refined_has_no_snapback_cell(refined):
-    """After refinement the damage law (its own areas) lowers no cell's strength."""
+    """After refinement the cell law (its own areas) lowers no cell's strength."""
     rve, rep = refined
     assert rep.rounds >= 2 and rep.refined
     assert law_snapbacks(rve, MATS) == 0 and rep.n_snapback_after == 0
@@ -286,12 +286,9 @@ def test_one_and_two_ranks_equal(tmp_path, mpi, source):
 
 def peak_sig11(rve, tmp_path, name) -> tuple[float, dict]:
     """Peak sig11 (Pa) of an explicit pass at theta 0, 100 1/s (stopped at half the peak)."""
-    from rvehom.commands.strength import run_strength
-    from rvehom.explicit import ExplicitOptions
-    from rvehom.loading import StrainPath
-    path = StrainPath(0.0, 100.0)
-    sr = run_strength(rve, MATS, path, ExplicitOptions(), path.time_for_strain(2e-3),
-                      tmp_path / f"{name}.csv", stop_drop=0.5)
+    from rvehom.strength import StrengthParams, run_strength
+    params = StrengthParams(theta_deg=0.0, rate=100.0, strain_end=2e-3, stop_drop=0.5)
+    sr = run_strength(rve, MATS, params, tmp_path / f"{name}.csv")
     return sr.result["peak"]["sig11"], sr.result
 
 
