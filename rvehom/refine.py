@@ -16,12 +16,13 @@ those cells until none is left (docs/refine.md):
   boundary edge is compared with its periodic image; an image that was not split is marked
   and the round is refined again from the same parent, until the split boundary edges are
   the same on opposite sides; new nodes are edge midpoints, so image pairs stay exact;
-* MPI: DOLFINx's parallel Plaza refinement gave partition-dependent cells (a structured
-  cell refined on 1 and 2 ranks: same count, different triangles; docs/refine.md), so the
-  owned cells are gathered on rank 0 in their input order, refined there (serial) and the
-  result is distributed again (GhostMode.none, as `rvehom.mesh.load` makes it); the refined
-  cells do not depend on the partition, which `mesh_digest` (an order-free hash of every
-  cell's coordinates and tag) shows: it is the same on 1 and 2 ranks;
+* MPI: the owned cells are gathered on rank 0 in their input order, refined there (serial)
+  and the result is distributed again by DOLFINx's partitioner (GhostMode.none, as
+  `rvehom.mesh.load` makes it). The result does not depend on the partition by construction,
+  inputs with ghost cells are accepted (DOLFINx's tag transfer refuses them) and the refined
+  mesh is balanced again (parallel refinement keeps children on their parent's rank);
+  `mesh_digest`, an order-free hash of every cell's coordinates and tag, shows it: the same
+  on 1 and 2 ranks;
 * verification (`verify`): PeriodicMap pairs every right/top node with an image, the side
   nodes match both ways (worst mismatch reported), every boundary facet carries its side's tag.
 """
