@@ -15,7 +15,6 @@ Timings: wall clock on this machine, with the load average (`uptime`) printed be
 """
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -174,7 +173,8 @@ def study_plaza():
         if comm.allreduce(rve.mesh.topology.index_map(2).num_ghosts):
             per = "not run (dolfinx.mesh.transfer_meshtag refuses meshes with ghost cells)"
         else:
-            per = "tagged %s, cells %s" % parallel_periodic_rounds(make())
+            tagged_d, cells_d = parallel_periodic_rounds(make())
+            per = f"tagged {tagged_d}, cells {cells_d}"
         d_cells = untagged_digest(ours.mesh)          # collective: on every rank
         if comm.rank == 0:
             print(f"{name}, ranks {comm.size}:\n  DOLFINx parallel Plaza (cells) {d_par}\n"
