@@ -169,6 +169,19 @@ def test_closure_refines_the_image_side():
     assert law_snapbacks(rve, MATS) == 0
 
 
+def test_offset_cell_mismatch_no_worse_than_source():
+    """A cell away from the origin (x0 + a rounds): the mismatch stays the source's, no worse."""
+    from rvehom.periodic import box_rve
+    a, x0 = 0.0204, (0.013, -0.0071)
+    box = box_rve(n=(12, 9), lengths=(a, 0.8 * a), x0=x0, comm=MPI.COMM_SELF,
+                  ceramic=lambda m: m[0] > x0[0] + 0.5 * a)
+    before = refine.verify(box)["mismatch"]
+    rve, rep = refine.refine_for_crack_band(box, MATS)
+    assert 0.0 < before < 1e-16 and rep.mismatch_after <= before
+    assert sum(rep.image_edges_per_round) > 0 and law_snapbacks(rve, MATS) == 0
+    assert_side_tags(rve)
+
+
 def test_foreign_mesh_any_brittle_phase(tmp_path):
     """An independent gmsh mesh with the brittle phase on tag 2 (touching every side)."""
     a, b = 0.0204, 0.0163
