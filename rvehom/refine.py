@@ -159,7 +159,7 @@ def _cells(msh, ct, by_tag, snap_margin, law_h) -> _Cells:
 
 def _brittle_tags(by_tag) -> list[int]:
     """Tags of the phases that can crack (f_t) or crush (f_c)."""
-    return sorted(t for t, m in by_tag.items() if m.f_t is not None or getattr(m, "f_c", None) is not None)
+    return sorted(t for t, m in by_tag.items() if m.f_t is not None or m.f_c is not None)
 
 
 def _phase_widths(comm, cells: _Cells, by_tag, snap_margin) -> tuple[dict, dict, dict]:
