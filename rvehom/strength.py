@@ -28,6 +28,7 @@ from .crack.hook import FractureParams, finish_fracture, make_fracture_hook
 from .errors import InputError, check_range
 from .explicit import ExplicitOptions, ExplicitRVE
 from .loading import StrainPath
+from .refine import refine_for_crack_band
 from .source import MeshSource
 
 DEFAULT_STRAIN_END = 2.0e-3
@@ -43,7 +44,9 @@ class StrengthParams:
     theta_deg: macro-strain angle (eq 27); rate: strain rate (1/s); the run ends at t_end (s) or
     when the strain magnitude reaches strain_end (default 2e-3), or once the loading stress fell
     by stop_drop of its peak; n_output rows; explicit options; fracture: FractureParams (None: smeared
-    damage only); picture: PNG of the deformed cell over its damage; crack_dir: VTU crack lines."""
+    damage only); picture: PNG of the deformed cell over its damage; crack_dir: VTU crack lines;
+    refine: split brittle cells wider than the crack-band snap-back size first (rvehom.refine),
+    False keeps the mesh and the law's strength reduction of those cells (with its warning)."""
 
     theta_deg: float = 0.0
     rate: float = 100.0
@@ -55,6 +58,7 @@ class StrengthParams:
     fracture: FractureParams | None = None
     picture: str | None = None
     crack_dir: str | None = None
+    refine: bool = True
 
     def __post_init__(self):
         check_range("--rate", self.rate, 0.0, 1e6, lo_open=True)
@@ -132,6 +136,7 @@ def checkpoint_key(rve, materials, params: StrengthParams, ranks: int) -> dict:
     mats = materials.to_dict() if hasattr(materials, "to_dict") else {str(k): m.to_dict() for k, m in materials.items()}
     return json.loads(json.dumps({
         "mesh_sha256": getattr(rve, "sha256", None), "cells": int(rve.mesh.topology.index_map(2).size_global),
+        "refine": params.refine, "refined_digest": rve.report.get("refine", {}).get("digest"),
         "materials": mats, "theta_deg": params.theta_deg, "rate": params.rate,
         "explicit": params.explicit.to_dict(), "ranks": int(ranks)}, default=str))
 
@@ -213,6 +218,15 @@ def assess_result(result: dict, rows: list, path: StrainPath, model: ExplicitRVE
 
 
 
+def refine_if_needed(rve, materials, params: StrengthParams):
+    """(the cell to run on, the refinement block of the result): brittle cells wider than the
+    crack-band snap-back size are split first unless params.refine is False."""
+    if not params.refine:
+        return rve, {"enabled": False, "note": "--no-refine: cells above the snap-back size keep a reduced strength"}
+    out, rep = refine_for_crack_band(rve, materials, snap_margin=params.explicit.snap_margin)
+    return out, {"enabled": True, **rep.to_dict()}
+
+
 def check_run_size(model: ExplicitRVE, t_end: float, force: bool = False) -> dict:
     """The run's estimated steps and time; refused (InputError) when too short to resolve a
     peak, or above MAX_STEPS without force."""
@@ -245,6 +259,7 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
         raise InputError("--checkpoint", checkpoint.path, "a run without --fracture",
                          "the cracked topology is not checkpointed")
     t0 = time.perf_counter()
+    rve, refinement = refine_if_needed(rve, materials, params)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         model = ExplicitRVE(rve, materials, path, params.explicit)
@@ -297,6 +312,7 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
         "post_peak_drop": peak["post_peak_drop"], "peak_at_end": peak["at_end"],
         "damaged_cells": hist.rows[-1]["damaged_cells"], "dissipated_end": hist.rows[-1]["dissipated"],
         "model": model.info(), "warnings": warns, "resumed": resumed, "estimate": estimate,
+        "refinement": refinement,
         "timings": {**hist.timings, "run_s": time.perf_counter() - t0},
         "columns": list(columns),
     }

@@ -48,7 +48,7 @@ from .strength import DEFAULT_STRAIN_END, StrengthParams, run_strength
 #: keys allowed in each scene table
 SCENE_KEYS = {
     "": {"name", "description", "mesh", "meshes", "materials", "load", "explicit", "fracture", "output"},
-    "load": {"thetas", "rates", "bc", "strain_end", "t_end", "stop_drop"},
+    "load": {"thetas", "rates", "bc", "strain_end", "t_end", "stop_drop", "refine"},
     "explicit": {"dt", "dt_factor", "dt_factor_damaged", "damping", "law", "snap_margin"},
     "output": {"n_output"},
 }
@@ -74,6 +74,7 @@ class Scene:
     strain_end: float | None = DEFAULT_STRAIN_END
     t_end: float | None = None
     stop_drop: float | None = None
+    refine: bool = True
     materials: dict = field(default_factory=dict)
     explicit: dict = field(default_factory=dict)
     fracture: dict = field(default_factory=dict)
@@ -159,6 +160,9 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
         check_range("scene load.t_end", t_end, 0.0, None, lo_open=True)
     else:
         check_range("scene load.strain_end", strain_end, 0.0, 1.0, lo_open=True)
+    refine = load.get("refine", True)
+    if not isinstance(refine, bool):
+        raise InputError("scene load.refine", refine, "true or false")
     sd = load.get("stop_drop")
     if sd is not None:
         check_range("scene load.stop_drop", sd, 0.0, 1.0, lo_open=True, hi_open=True)
@@ -180,7 +184,7 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
     return Scene(name=str(data.get("name", Path(path).stem if path else "scene")), meshes=meshes,
                  thetas=[float(t) for t in thetas], rates=[float(r) for r in rates], bc=bc,
                  strain_end=None if strain_end is None else float(strain_end),
-                 t_end=None if t_end is None else float(t_end), stop_drop=sd, materials=mats,
+                 t_end=None if t_end is None else float(t_end), stop_drop=sd, refine=refine, materials=mats,
                  explicit=dict(ex), fracture=fr, n_output=n_output, path=path, sha256=sha256,
                  fracture_params=fparams)
 
@@ -244,7 +248,8 @@ def case_hash(case: Case, scene: Scene) -> str:
     """Hash of everything that defines a case's result (mesh bytes, materials, options, load)."""
     blob = {"mesh_sha256": case.mesh_sha256, "mesh": case.mesh.to_dict() | {"file": None, "label": None},
             "theta": case.theta_deg, "rate": case.rate, "t_end": case.t_end, "bc": scene.bc,
-            "stop_drop": scene.stop_drop, "materials": scene.materials, "explicit": scene.explicit,
+            "stop_drop": scene.stop_drop, "refine": scene.refine, "materials": scene.materials,
+            "explicit": scene.explicit,
             "fracture": scene.fracture, "n_output": scene.n_output}
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
@@ -285,7 +290,7 @@ def case_params(case: Case, scene: Scene) -> StrengthParams:
     """The typed strength parameters of one case."""
     return StrengthParams(theta_deg=case.theta_deg, rate=case.rate, t_end=case.t_end, stop_drop=scene.stop_drop,
                           n_output=scene.n_output, explicit=ExplicitOptions(bc=scene.bc, **scene.explicit),
-                          fracture=scene.fracture_params)
+                          fracture=scene.fracture_params, refine=scene.refine)
 
 
 def run_case(case: Case, scene: Scene, out_dir, comm) -> dict:

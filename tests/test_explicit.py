@@ -230,7 +230,7 @@ def test_strength_command_csv_json_png_and_resume(tmp_path):
     from rvehom.averaging import CSV_COLUMNS, read_curve
     from rvehom.cli import main
     msh = "meshes/rectangular_95.msh"
-    base = ["strength", "--mesh", msh, "--theta", "45", "--rate", "1000", "--n-output", "20", "--quiet"]
+    base = ["strength", "--mesh", msh, "--theta", "45", "--rate", "1000", "--n-output", "20", "--quiet", "--no-refine"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")                    # snap-back warning on this coarse mesh
         assert main(base + ["--t-end", "6e-7", "--json", str(tmp_path / "a.json"), "--csv", str(tmp_path / "a.csv"),
@@ -295,7 +295,7 @@ def test_whole_run_energy_balance_with_the_damaged_dt_factor(tmp_path):
     rve = MeshSource(file=str(MESHES / "rectangular_95.msh")).load()
     err = {}
     for name, f in (("default", 0.35), ("one factor", None)):
-        p = StrengthParams(theta_deg=0.0, rate=100.0, explicit=ExplicitOptions(dt_factor_damaged=f))
+        p = StrengthParams(theta_deg=0.0, rate=100.0, explicit=ExplicitOptions(dt_factor_damaged=f), refine=False)
         r = run_strength(rve, MaterialSet(), p, tmp_path / f"{f}.csv").result
         assert r["peak_index"] < r["rows"] - 20                         # well past the peak
         err[name] = r["energy_balance_error_max"]
@@ -308,8 +308,8 @@ def test_rve_validity_in_time_and_peak_found(tmp_path):
     a run ended before any failure says it found no peak."""
     from rvehom.strength import StrengthParams, run_strength
     rve, mats, _ = single(16, G_f=ceramic().G_f)
-    slow = run_strength(rve, mats, StrengthParams(rate=10.0, strain_end=2e-3), tmp_path / "a.csv").result
-    fast = run_strength(rve, mats, StrengthParams(rate=1000.0, strain_end=2e-3), tmp_path / "b.csv").result
+    slow = run_strength(rve, mats, StrengthParams(rate=10.0, strain_end=2e-3, refine=False), tmp_path / "a.csv").result
+    fast = run_strength(rve, mats, StrengthParams(rate=1000.0, strain_end=2e-3, refine=False), tmp_path / "b.csv").result
     v_slow, v_fast = slow["rve_validity"], fast["rve_validity"]
     assert v_slow["verdict"] == "valid" and v_slow["ratio"] > 8
     assert v_fast["verdict"] == "not valid" and v_fast["ratio"] < 8
@@ -317,5 +317,5 @@ def test_rve_validity_in_time_and_peak_found(tmp_path):
     assert v_slow["transit_time_s"] == pytest.approx(t_tr, rel=1e-12)
     assert slow["peak_found"] and fast["peak_found"]
     assert abs(slow["initial_slope"]["ratio"] - 1) < 1e-3 and slow["initial_slope"]["flag"] is None
-    short = run_strength(rve, mats, StrengthParams(rate=10.0, strain_end=1e-4), tmp_path / "c.csv").result
+    short = run_strength(rve, mats, StrengthParams(rate=10.0, strain_end=1e-4, refine=False), tmp_path / "c.csv").result
     assert not short["peak_found"] and "no cell damaged" in short["peak_note"]

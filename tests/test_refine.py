@@ -300,7 +300,7 @@ def test_one_and_two_ranks_equal(tmp_path, mpi, source):
 def peak_sig11(rve, tmp_path, name) -> tuple[float, dict]:
     """Peak sig11 (Pa) of an explicit pass at theta 0, 100 1/s (stopped at half the peak)."""
     from rvehom.strength import StrengthParams, run_strength
-    params = StrengthParams(theta_deg=0.0, rate=100.0, strain_end=2e-3, stop_drop=0.5)
+    params = StrengthParams(theta_deg=0.0, rate=100.0, strain_end=2e-3, stop_drop=0.5, refine=False)
     sr = run_strength(rve, MATS, params, tmp_path / f"{name}.csv")
     return sr.result["peak"]["sig11"], sr.result
 
@@ -318,3 +318,9 @@ def test_refined_peak_equals_fine_mesh_peak(coarse, refined, tmp_path):
     assert not r_ref["peak_at_end"] and not r_fine["peak_at_end"]
     assert abs(p_ref - p_fine) < 0.03 * p_fine
     assert p_coarse < 0.8 * p_fine
+    # rvehom.strength refines by default: the coarse cell given as it is peaks like the fine one
+    from rvehom.strength import StrengthParams, run_strength
+    auto = run_strength(coarse, MATS, StrengthParams(theta_deg=0.0, rate=100.0, strain_end=2e-3, stop_drop=0.5),
+                        tmp_path / "auto.csv").result
+    assert auto["refinement"]["rounds"] > 0 and auto["model"]["damage"]["n_snapback"] == 0
+    assert abs(auto["peak"]["sig11"] - p_fine) < 0.03 * p_fine

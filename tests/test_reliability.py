@@ -56,16 +56,6 @@ def test_outputs_never_overwrite_inputs(tmp_path, capsys):
     rc, err = cli("strength", "--mesh", MESH, "--json", tmp_path / "x", "--csv", tmp_path / "x", capsys=capsys)
     assert rc == 2 and "two outputs on one file" in one_error_line(err, "strength")
     assert not (tmp_path / "x").exists()
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    try:
-        if os.access(ro, os.W_OK):
-            pytest.skip("running as a user who can write read-only folders")   # root ignores modes
-        rc, err = cli("strength", "--mesh", MESH, "-o", ro / "out", capsys=capsys)
-        assert rc == 2 and "writable" in one_error_line(err, "strength")
-    finally:
-        ro.chmod(0o700)
 
 
 def test_unwritable_output_checked_before_computing(tmp_path, capsys):
@@ -83,7 +73,7 @@ def test_unwritable_output_checked_before_computing(tmp_path, capsys):
     (["--polymer-nu", "0.5"], "--polymer-nu"), (["--ceramic-E", "-3e11"], "--ceramic-E"),
 ])
 def test_meaningless_runs_refused(tmp_path, capsys, args, name):
-    rc, err = cli("strength", "--mesh", MESH, "-o", tmp_path / "o", "--quiet", *args, capsys=capsys)
+    rc, err = cli("strength", "--mesh", MESH, "-o", tmp_path / "o", "--quiet", "--no-refine", *args, capsys=capsys)
     assert rc == 2 and one_error_line(err, "strength").startswith(f"rvehom strength: error: {name}")
     assert not (tmp_path / "o" / "peak.json").exists()
 
@@ -111,7 +101,7 @@ def test_phase_tags_swapped_warning():
 # ------------------------------------------------------------------ checkpoints
 
 def _strength(out, *extra, end=("--strain-end", "1.5e-3")):
-    return ["strength", "--mesh", MESH, "--theta", "30", "--rate", "100", *end,
+    return ["strength", "--mesh", MESH, "--theta", "30", "--rate", "100", *end, "--no-refine",
             "--json", out / "p.json", "--csv", out / "c.csv", "--quiet", *extra]
 
 
@@ -191,7 +181,7 @@ def test_bad_scene_refused_before_anything_runs(tmp_path, capsys, body, name):
 
 def test_sweep_only_typo_refused(tmp_path, capsys):
     scene = tmp_path / "s.toml"
-    scene.write_text(f'[mesh]\nfile = "{MESH}"\n[load]\nthetas = [0]\nrates = [3000]\nstrain_end = 1.2e-3\n')
+    scene.write_text(f'[mesh]\nfile = "{MESH}"\n[load]\nthetas = [0]\nrates = [3000]\nstrain_end = 1.2e-3\nrefine = false\n')
     assert cli("sweep", scene, "-o", tmp_path / "o", "--quiet", capsys=capsys)[0] == 0
     man = digest(tmp_path / "o" / "manifest.json")
     rc, err = cli("sweep", scene, "-o", tmp_path / "o", "--only", "typo", capsys=capsys)
@@ -293,7 +283,7 @@ def test_kill_and_resume_strength_byte_identical(tmp_path):
 def test_kill_and_resume_sweep_identical(tmp_path):
     scene = tmp_path / "s.toml"
     scene.write_text(f'[mesh]\nfile = "{MESH}"\n[load]\nthetas = [0, 45, 90, 135]\nrates = [1000]\n'
-                     f'strain_end = 1.5e-3\n[output]\nn_output = 40\n')
+                     f'strain_end = 1.5e-3\nrefine = false\n[output]\nn_output = 40\n')
     base = [sys.executable, "-m", "rvehom.cli", "sweep", str(scene), "--quiet", "-o"]
     t0 = time.perf_counter()
     subprocess.run(base + [str(tmp_path / "ref")], check=True, cwd=ROOT, capture_output=True)

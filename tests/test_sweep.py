@@ -16,6 +16,7 @@ file = "{mesh}"
 thetas = {thetas}
 rates = {rates}
 strain_end = {strain_end}
+refine = false
 [output]
 n_output = 40
 """

@@ -61,6 +61,9 @@ def add_arguments(p) -> None:
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="STEPS", help="steps between checkpoints")
     p.add_argument("--resume", action="store_true", help="continue from --checkpoint if it exists")
     p.add_argument("--force", action="store_true", help="run even when the estimate exceeds 2e7 steps")
+    p.add_argument("--no-refine", action="store_true",
+                   help="keep the mesh: brittle cells wider than the crack-band snap-back size get a reduced "
+                        "strength (with a warning) instead of being split (docs/refine.md)")
     add_material_arguments(p)
     add_fracture_arguments(p)
 
@@ -92,7 +95,7 @@ def run(args) -> int:
     params = with_option_names(lambda: StrengthParams(
         theta_deg=args.theta, rate=args.rate, t_end=args.t_end, strain_end=args.strain_end,
         stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts, fracture=fracture_params_from_args(args),
-        picture=args.picture, crack_dir=args.crack_dir))
+        picture=args.picture, crack_dir=args.crack_dir, refine=not args.no_refine))
     ck = Checkpoint(args.checkpoint, args.checkpoint_every, args.resume) if args.checkpoint else None
     paths = output_paths(args)                 # checked (and folders made) once the inputs are valid
     execute(mesh_source_from_args(args), materials, params, paths, checkpoint=ck, quiet=args.quiet, force=args.force)
