@@ -21,6 +21,49 @@ CSV_COLUMNS = ("t", "eps11", "eps22", "eps12", "sig11", "sig22", "sig12", "kinet
 
 INT_COLUMNS = ("damaged_cells", "opened_facets")
 
+#: unit and meaning of every curve column (energies per unit thickness; eps12 the tensor shear)
+COLUMN_UNITS = {
+    "t": ("s", "time"),
+    "eps11": ("-", "macro strain xx"),
+    "eps22": ("-", "macro strain yy"),
+    "eps12": ("-", "macro strain xy, tensor shear gamma12/2"),
+    "sig11": ("Pa", "average stress xx (simplified bc: reaction R_right,x / b)"),
+    "sig22": ("Pa", "average stress yy (simplified bc: reaction R_top,y / a)"),
+    "sig12": ("Pa", "average stress xy"),
+    "kinetic": ("J/m", "kinetic energy per unit thickness"),
+    "elastic": ("J/m", "elastic (stored) energy per unit thickness"),
+    "dissipated": ("J/m", "energy dissipated by damage per unit thickness"),
+    "damping": ("J/m", "energy taken by mass-proportional damping per unit thickness"),
+    "external": ("J/m", "external work of the macro strain per unit thickness"),
+    "damaged_cells": ("count", "cells with damage > 0"),
+    "contact": ("J/m", "work of the crack-face contact forces per unit thickness"),
+    "opened_facets": ("count", "facets opened by discrete fracture so far"),
+}
+
+
+def columns_block(columns) -> list[dict]:
+    """The `columns` block of a result JSON: each CSV column in order with its unit and meaning."""
+    unknown = [c for c in columns if c not in COLUMN_UNITS]
+    if unknown:
+        raise KeyError(f"curve columns without a unit in COLUMN_UNITS: {unknown}")
+    return [{"name": c, "unit": COLUMN_UNITS[c][0], "description": COLUMN_UNITS[c][1]} for c in columns]
+
+
+#: pressure units for printing moduli and stresses, largest first
+PRESSURE_UNITS = (("GPa", 1e9), ("MPa", 1e6), ("kPa", 1e3), ("Pa", 1.0))
+
+
+def pressure_unit(values) -> tuple[str, float]:
+    """The unit (name, Pa per unit) in which the largest finite |value| (Pa) reads between 1 and
+    1000: GPa for a ceramic C*, MPa for a soft polymer cell; Pa when all are zero or non-finite."""
+    a = np.abs(np.asarray(values, float))
+    a = a[np.isfinite(a)]
+    top = float(a.max()) if a.size else 0.0
+    for name, f in PRESSURE_UNITS:
+        if top >= f:
+            return name, f
+    return "Pa", 1.0
+
 
 def energy_balance_error(row: dict) -> float:
     """The row's energy balance error (the model's `energy_error` when present), else

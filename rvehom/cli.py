@@ -1,4 +1,7 @@
-"""The `rvehom` command: one sub-command per stage (mesh, elastic, strength, demo)."""
+"""The `rvehom` command: one sub-command per stage; `rvehom run` for a study.
+
+`rvehom COMMAND --help` lists every option with its unit and default.
+"""
 
 from __future__ import annotations
 
@@ -16,14 +19,24 @@ import sys
 
 from .errors import InputError, MeshCheckError, SimulationError
 
-#: sub-command name -> module in rvehom.commands exposing add_arguments(p) and run(args)
+#: sub-command name -> (one line for `rvehom --help`, its longer description); the module
+#: rvehom.commands.<name> exposes add_arguments(p) and run(args)
 COMMANDS = {
-    "mesh": "Build a periodic unit-cell mesh, or check any .msh against the tag contract",
-    "elastic": "Implicit periodic homogenisation: C*, E*, nu*",
-    "strength": "Explicit dynamic pass with Rankine/rotating-crack softening: curve and peak",
-    "sweep": "Many strength runs (angles x rates) over MPI sub-communicators, resumable",
-    "fit": "Yield surface, Modified Mohr-Coulomb + Rankine fit, DIF table, material cards",
-    "demo": "The main job on the embedded default scene",
+    "mesh": ("build a periodic cell (gmsh) or check any .msh",
+             "Build a periodic unit-cell mesh, or check any .msh against the tag contract"),
+    "elastic": ("implicit homogenisation: C*, E*, nu*, bounds",
+                "Implicit periodic homogenisation: C*, E*, nu* beside the bounds"),
+    "strength": ("one explicit strength run: curve.csv, peak.json",
+                 "Explicit dynamic pass with Rankine/rotating-crack softening: curve and peak"),
+    "sweep": ("many strength runs (angles x rates), resumable",
+              "Many strength runs (angles x rates) over MPI sub-communicators, resumable"),
+    "fit": ("yield surface, Mohr-Coulomb fit, DIF, cards",
+            "Yield surface, Modified Mohr-Coulomb + Rankine fit, DIF table, material cards"),
+    "run": ("a whole study.toml, stages cached by input hash",
+            "A whole study (mesh -> elastic -> sweep -> fit -> report) from one TOML file; each stage "
+            "is cached by the hash of its inputs, so a re-run does only what changed"),
+    "demo": ("the main job on the embedded default scene",
+             "The main job on the embedded default scene: mesh, elastic, one strength run with fracture"),
 }
 
 
@@ -42,12 +55,12 @@ class Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every available sub-command."""
     from . import __version__
-    p = Parser(prog="rvehom", description=__doc__)
+    p = Parser(prog="rvehom", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"rvehom {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
-    for name, help_ in COMMANDS.items():
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", title="sub-commands")
+    for name, (line, help_) in COMMANDS.items():
         mod = importlib.import_module(f"rvehom.commands.{name}")
-        sp = sub.add_parser(name, help=help_, description=help_)
+        sp = sub.add_parser(name, help=line, description=help_)
         mod.add_arguments(sp)
         sp.set_defaults(_run=mod.run)
     return p

@@ -11,6 +11,10 @@ class InputError(ValueError):
             msg += f" ({hint})"
         super().__init__(msg)
 
+    def __reduce__(self):
+        # picklable from its parts, so one rank's error can be raised on every rank (comm.bcast)
+        return type(self), (self.name, self.value, self.allowed, self.hint)
+
 
 class MeshCheckError(ValueError):
     """A mesh file failed a load check (tags, periodicity, quality)."""
@@ -18,6 +22,9 @@ class MeshCheckError(ValueError):
     def __init__(self, path, problem: str):
         self.path, self.problem = str(path), problem
         super().__init__(f"mesh {path}: {problem}")
+
+    def __reduce__(self):
+        return type(self), (self.path, self.problem)
 
 
 class SimulationError(RuntimeError):

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from . import assess
-from .averaging import CSV_COLUMNS, CurveWriter, find_peak, loading_measure, max_energy_error
+from .averaging import CSV_COLUMNS, CurveWriter, columns_block, find_peak, loading_measure, max_energy_error
 from .elastic import homogenise
 from .crack.hook import FractureParams, finish_fracture, make_fracture_hook
 from .errors import InputError, check_range
@@ -314,7 +314,7 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
         "model": model.info(), "warnings": warns, "resumed": resumed, "estimate": estimate,
         "refinement": refinement,
         "timings": {**hist.timings, "run_s": time.perf_counter() - t0},
-        "columns": list(columns),
+        "columns": columns_block(columns),
     }
     finish_fracture(hook, model, params.picture, result)
     assess_result(result, hist.rows, path, model, rve, materials)

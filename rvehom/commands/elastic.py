@@ -30,20 +30,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def format_result(r) -> str:
-    """Short text table: C*, E*, nu*, anisotropy, bounds, timings (GPa for moduli)."""
+    """Short text table: C*, E*, nu*, anisotropy, bounds, timings (moduli in the unit that fits
+    the largest C* entry: GPa for ceramic cells, MPa for soft ones)."""
     import numpy as np
-    G = 1e9
+
+    from ..averaging import pressure_unit
+    U, G = pressure_unit(r.C)
     lines = [f"bc {r.bc}, P{r.degree}, {r.solver}, {r.ndofs} dofs ({r.ndofs_solved} solved), "
              f"{r.ranks} rank(s), measured vf {r.vf:.6f}",
-             "C* (GPa, Voigt [11, 22, 12], engineering shear):"]
+             f"C* ({U}, Voigt [11, 22, 12], engineering shear):"]
     for row in np.asarray(r.C):
         lines.append("  " + "  ".join("      n/a" if not np.isfinite(v) else f"{v / G:9.3f}" for v in row))
     a = r.anisotropy
-    lines.append(f"E* = {r.E_star / G:.3f} GPa, nu* = {r.nu_star:.4f}   (eqs 14-15 from C11, C12)")
-    lines.append(f"from C22: E* = {a['E_star_22'] / G:.3f} GPa, nu* = {a['nu_star_22']:.4f}; "
+    lines.append(f"E* = {r.E_star / G:.3f} {U}, nu* = {r.nu_star:.4f}   (eqs 14-15 from C11, C12)")
+    lines.append(f"from C22: E* = {a['E_star_22'] / G:.3f} {U}, nu* = {a['nu_star_22']:.4f}; "
                  f"C22/C11 = {a['C22_over_C11']:.4f}, C66/((C11-C12)/2) = "
                  + ("n/a" if not np.isfinite(a["shear_ratio"]) else f"{a['shear_ratio']:.4f}"))
-    lines.append("reference            E (GPa)    nu")
+    lines.append(f"reference            E ({U}){' ' * (7 - len(U))}nu")
     for k, v in r.bounds.items():
         lines.append(f"  {k:<18} {v['E'] / G:8.3f}   {v['nu']:.4f}")
     t = r.timings
