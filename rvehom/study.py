@@ -55,9 +55,15 @@ ELASTIC_DEFAULTS = {"bc": "periodic", "degree": 1, "solver": "direct", "rtol": 1
 FIT_DEFAULTS = {"out_of_plane": "ignore", "min_drop": 0.05, "reference_rate": None, "reference_sigma_t": None,
                 "rate0": 1.0, "dilation_window": 1.0, "name": "ceramic_composite_hom"}
 
-# rates of the time estimates of --dry-run (this 2-core machine; bench/RESULTS.md)
-MESH_CELLS_PER_S = 5e3          # gmsh build of a cell, including its checks
-ELASTIC_DOFS_PER_S = 6e4        # P1 periodic MUMPS, forms compiled (sfepy peer table: 266802 dofs in 4.1 s)
+# the time model of --dry-run, measured with `rvehom run` on this 2-core machine at load 5-8 (whole
+# strength runs with damage and outputs; the bare step of bench/RESULTS.md is up to 20x faster idle)
+MESH_CELLS_PER_S = 5e3          # gmsh build of a cell with its checks (0.2-9 s for 1.1k-19k cells)
+MESH_CHECK_CELLS_PER_S = 2e4    # the checks of a given .msh (0.3 s for 2.5k cells)
+ELASTIC_FIXED_S = 0.5           # mesh load and compiled forms of one elastic solve
+ELASTIC_DOFS_PER_S = 6e4        # P1 periodic MUMPS (bench/RESULTS.md peer table: 266802 dofs in 4.1 s)
+CASE_S_PER_CELL = 3e-4          # a case's mesh load, model set-up, dt_crit and elastic check (0.5-2.6 s)
+STEP_FIXED_S = 2e-3             # per explicit step: 2.3-4.1 ms at 2.5k cells, 7.6 ms at 13k cells
+STEP_CELL_UPDATES_PER_S = 2.4e6
 CELL_GROWTH = 1.35              # gmsh cells / the size-field estimate (measured 1.26-1.44 on 8 default cells)
 DT_OVER_H = 0.4                 # element-bound dt x P-wave speed / polymer h (measured 0.37-0.53)
 
@@ -532,9 +538,10 @@ def plan_study(study: Study, out_dir, ranks: int = 1, report_available: bool = F
         if st.kind == "mesh":
             m = next(s for s in study.meshes if s.name == st.label)
             cells[m.name], dts[m.name], how = mesh_estimate(m, out, mats)
-            e.cells, e.time_s, e.note = cells[m.name], 0.0 if m.file else cells[m.name] / MESH_CELLS_PER_S, how
-        elif st.kind == "elastic":
-            e.cells, e.time_s = cells[st.label], cells[st.label] / ELASTIC_DOFS_PER_S
+            e.cells, e.time_s, e.note = cells[m.name], cells[m.name] / (
+                MESH_CHECK_CELLS_PER_S if m.file else MESH_CELLS_PER_S), how
+        elif st.kind == "elastic":   # P1: dofs = 2 nodes ~ cells
+            e.cells, e.time_s = cells[st.label], ELASTIC_FIXED_S + cells[st.label] / ELASTIC_DOFS_PER_S
         elif st.kind == "sweep":
             e.cells, e.steps, e.time_s, e.note = sweep_estimate(study, cells, dts, ranks)
         plan.append(e)
@@ -543,10 +550,9 @@ def plan_study(study: Study, out_dir, ranks: int = 1, report_available: bool = F
 
 def sweep_estimate(study: Study, cells: dict, dts: dict, ranks: int) -> tuple:
     """(largest cell count, (fewest, most) steps of a case, time s, note) of the study's sweep: steps
-    from t_end / (dt_factor dt) before damage and with dt_factor_damaged after, the time from the
-    explicit cell-update rate plus one elastic solve per case, spread over ranks / ranks_per_case groups."""
+    from t_end / (dt_factor dt) (no damage) to t_end / (dt_factor_damaged dt) (damaged from the start),
+    the time of the most steps by the time model above, spread over ranks / ranks_per_case groups."""
     from .explicit import ExplicitOptions
-    from .strength import CELL_UPDATES_PER_S
     from .sweep import make_cases
     sc = scene(study, {m.name: None for m in study.meshes})
     opts = ExplicitOptions(bc=sc.bc, **sc.explicit)
@@ -558,7 +564,8 @@ def sweep_estimate(study: Study, cells: dict, dts: dict, ranks: int) -> tuple:
         n_lo = c.t_end / dt
         n_hi = c.t_end / (opts.dt or f_hi * dts[c.mesh.name])
         lo, hi = min(lo, n_lo), max(hi, n_hi)
-        total += n_hi * cells[c.mesh.name] / CELL_UPDATES_PER_S + cells[c.mesh.name] / ELASTIC_DOFS_PER_S
+        n = cells[c.mesh.name]
+        total += n * CASE_S_PER_CELL + n_hi * (STEP_FIXED_S + n / STEP_CELL_UPDATES_PER_S)
     groups = max(1, ranks // int(study.sweep.get("ranks_per_case", 1)))
     n = len(make_cases(sc))
     return max(cells.values()), (int(lo), int(math.ceil(hi))), total / groups, f"{n} case(s) on {groups} group(s)"
@@ -577,9 +584,13 @@ def mesh_estimate(m: MeshSource, out_dir, materials: MaterialSet) -> tuple[int, 
 def element_bound_dt(path, materials: MaterialSet) -> tuple[int, float]:
     """(cells, 2 / sqrt(max_e lambda(K_e, M_e)) s) of a .msh: the lumped-mass element bound, which
     the explicit pass's dt_crit is at least (rvehom.explicit.stable)."""
+    import contextlib
+    import io
+
     import meshio
     import numpy as np
-    msh = meshio.read(path)
+    with contextlib.redirect_stdout(io.StringIO()):     # meshio's gmsh reader prints an empty line
+        msh = meshio.read(path)
     idx = [i for i, c in enumerate(msh.cells) if c.type == "triangle"]
     tri = np.concatenate([msh.cells[i].data for i in idx])
     tag = np.concatenate([msh.cell_data["gmsh:physical"][i] for i in idx]).astype(int)
