@@ -265,7 +265,7 @@ class FractureHook:
         if self.comm.rank != 0:
             return None
         return render_crack_picture(path, self.cells_cur, self.coords_cur, u, omega,
-                                    self.crack_nodes(), scale=scale, title=title)
+                                    self.crack_nodes(), scale=scale, title=title, tags=self.g.tags)
 
     def summary(self) -> dict:
         """Counts and timings for the result JSON."""
