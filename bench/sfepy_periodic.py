@@ -1,13 +1,19 @@
 """Peer comparison: sfepy's periodic linear homogenisation (HomogenizationApp) on our meshes.
 
     python bench/sfepy_periodic.py MESH.msh [MESH2.msh ...] [--note out.md] [--json out.json]
+    python bench/sfepy_periodic.py --reference tests/data/sfepy_C.json meshes/*.msh
 
-sfepy is an optional benchmark-only extra (`pip install sfepy`, pyproject extra `bench`).
-For each mesh: convert the .msh (tags 1 ceramic, 2 polymer) to a medit .mesh with the
-cell groups, solve the three periodic corrector problems in sfepy (P1, direct solver,
-corners fixed, Left/Right and Bottom/Top periodic), time it, and run rvehom.elastic on
-the same mesh (P1 direct, one process each). Reports C* of both, their largest relative
-difference and the ratio of solve times. Prints/writes a Markdown note for RESULTS.md.
+sfepy is an optional benchmark-only extra (`make bench-extras`, pyproject extra `bench`; it
+builds from source with the pins of bench/constraints-extras.txt). For each mesh: convert the
+.msh (tags 1 ceramic, 2 polymer) to a medit .mesh with the cell groups, solve the three
+periodic corrector problems in sfepy (P1, direct solver, corners fixed, Left/Right and
+Bottom/Top periodic), time it, and run rvehom.elastic on the same mesh (P1 direct, one process
+each). Reports C* of both, their largest relative difference and the ratio of solve times.
+Prints/writes a Markdown note for RESULTS.md.
+
+--reference FILE writes sfepy's C* alone (no rvehom solve, no DOLFINx needed: it runs in a venv
+with sfepy, meshio and numpy) with each mesh's SHA-256 and the materials: the committed peer
+reference that tests/test_peer_reference.py compares rvehom's C* against in every test run.
 """
 
 from __future__ import annotations
@@ -50,7 +56,7 @@ epbcs = {{'periodic_x': (['Left', 'Right'], {{'u.all': 'u.all'}}, 'match_y_line'
 integrals = {{'i': 2}}
 options = {{'coefs': 'coefs', 'requirements': 'requirements', 'ls': 'ls',
             'volume': {{'expression': 'ev_volume.i.Y(u)'}}, 'output_dir': {outdir!r},
-            'coefs_filename': 'coefs_le'}}
+            'coefs_filename': 'coefs_le', 'multiprocessing': False}}
 equation_corrs = {{'balance_of_forces': """dw_lin_elastic.i.Y(mat.D, v, u) = - dw_lin_elastic.i.Y(mat.D, v, Pi)"""}}
 coefs = {{'D': {{'requires': ['pis', 'corrs_rs'], 'expression': 'dw_lin_elastic.i.Y(mat.D, Pi1, Pi2)',
                 'set_variables': [('Pi1', ('pis', 'corrs_rs'), 'u'), ('Pi2', ('pis', 'corrs_rs'), 'u')],
@@ -81,9 +87,15 @@ def to_medit(msh: Path, out: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def sfepy_C(msh: Path, materials, workdir: Path) -> tuple[np.ndarray, float]:
     """sfepy's periodic C* (3x3 Voigt [11,22,12], Pa) and its wall time (s, conf to coefficients)."""
+    import sfepy.discrete.fem.periodic as sfepy_periodic
     from sfepy.base.base import Struct
     from sfepy.base.conf import ProblemConf, get_standard_keywords
     from sfepy.homogenization.homogen_app import HomogenizationApp
+    # sfepy caches the periodic node matching keyed by the array shape alone (in its worker
+    # processes too): a later mesh with as many nodes on a side reuses an earlier mesh's pairs
+    # (pellets_70 after hexagonal_90, 42 nodes on the left side each, came out 4 % stiffer in
+    # C22). One process (multiprocessing off in PROBLEM) and the cache cleared for every mesh.
+    sfepy_periodic.periodic_cache.clear()
     mesh = workdir / (msh.stem + ".mesh")
     lo, hi = to_medit(msh, mesh)
     hmin = 1e-6 * float((hi - lo).max())
@@ -159,7 +171,7 @@ def compare(paths, note: Path | None, js: Path | None) -> str:
             r = homogenise(rve, mats)
             t_ours = time.perf_counter() - t0
             diff = float(np.abs(r.C - Cs).max() / np.abs(Cs).max())
-            rows.append({"mesh": str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p), "ndofs": r.ndofs,
+            rows.append({"mesh": relative(p), "ndofs": r.ndofs,
                          "C_sfepy": Cs.tolist(), "C_rvehom": r.C.tolist(), "max_rel_diff": diff,
                          "sfepy_s": ts, "sfepy_solve_s": sfepy_C.last_solve_s, "rvehom_total_s": r.timings["total_s"], "rvehom_solve_s": r.timings["solve_s"],
                          "rvehom_wall_s": t_ours})
@@ -198,13 +210,75 @@ def compare(paths, note: Path | None, js: Path | None) -> str:
     return text
 
 
+def relative(p: Path) -> str:
+    """A path relative to the repository when inside it."""
+    p = p.resolve()
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
+
+
+def reference(paths, out: Path) -> dict:
+    """sfepy's periodic C* (Pa, Voigt [11, 22, 12]) of each mesh with the paper's Table 1
+    phases, with the mesh SHA-256, written as JSON with its inputs."""
+    import sfepy
+    from rvehom.materials import MaterialSet
+    from rvehom.provenance import file_sha256, machine_info, provenance, write_json
+    mats = MaterialSet()
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        for p in map(Path, paths):
+            C, t = sfepy_C(p, mats, Path(d))
+            rows.append({"mesh": relative(p), "mesh_sha256": file_sha256(p), "C_Pa": C.tolist(), "sfepy_s": t})
+            print(f"{p.name}: C11 {C[0, 0] / 1e9:.6f} GPa, C66 {C[2, 2] / 1e9:.6f} GPa ({t:.2f} s)", flush=True)
+    doc = {"peer": f"sfepy {sfepy.__version__}", "method": "HomogenizationApp, three periodic corrector problems, "
+           "P1, ls.auto_direct with presolve, corners fixed; Voigt [11, 22, 12] with engineering shear, Pa",
+           "solver": sfepy_direct_solver(), "materials": mats.to_dict(), "meshes": rows, "machine": machine_info(),
+           "inputs": provenance({"materials": mats.to_dict(), "meshes": [r["mesh"] for r in rows]})}
+    write_json(out, doc)
+    return doc
+
+
+def against(ref: Path) -> str:
+    """rvehom's periodic C* of each mesh of a --reference file against it: Markdown table of the
+    largest difference relative to max |C*| (needs DOLFINx, not sfepy)."""
+    import json
+
+    import dolfinx_solver  # noqa: F401
+    from rvehom.elastic import homogenise
+    from rvehom.materials import Material, MaterialSet
+    from rvehom.mesh import load
+    from rvehom.provenance import file_sha256
+    doc = json.loads(Path(ref).read_text())
+    m = doc["materials"]
+    mats = MaterialSet(*(Material(name=ph, E=m[ph]["E"], nu=m[ph]["nu"], rho=m[ph]["rho"]) for ph in ("ceramic", "polymer")))
+    lines = [f"rvehom (P1 periodic, MUMPS) against {doc['peer']} ({ref}):", "",
+             "| mesh | dofs | C11 (GPa) | max rel. diff of C* |", "|---|---|---|---|"]
+    for row in doc["meshes"]:
+        path = ROOT / row["mesh"]
+        same = file_sha256(path) == row["mesh_sha256"]
+        r = homogenise(load(path), mats)
+        C_ref = np.asarray(row["C_Pa"])
+        diff = float(np.abs(np.asarray(r.C) - C_ref).max() / np.abs(C_ref).max())
+        lines.append(f"| {row['mesh']} | {r.ndofs} | {r.C[0][0] / 1e9:.4f} | {diff:.1e}"
+                     + ("" if same else " (mesh changed since the reference)") + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     """CLI."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("meshes", nargs="+")
+    p.add_argument("meshes", nargs="*")
     p.add_argument("--note", default=None)
     p.add_argument("--json", default=None)
+    p.add_argument("--reference", default=None, metavar="JSON",
+                   help="write sfepy's C* of each mesh alone (the committed test reference), no comparison")
+    p.add_argument("--against", default=None, metavar="JSON",
+                   help="compare rvehom's C* with a --reference file (no sfepy needed; meshes: the file's)")
     a = p.parse_args(argv)
+    if a.against:
+        print(against(Path(a.against)))
+        return 0
+    if not a.meshes:
+        p.error("give the meshes (or --against REFERENCE.json)")
     try:
         import sfepy  # noqa: F401
     except ImportError:
@@ -213,6 +287,9 @@ def main(argv=None) -> int:
         if a.note:
             Path(a.note).write_text(msg)
         return 1
+    if a.reference:
+        reference(a.meshes, Path(a.reference))
+        return 0
     print(compare(a.meshes, Path(a.note) if a.note else None, Path(a.json) if a.json else None))
     return 0
 
