@@ -32,7 +32,7 @@ bench: $(STAMP)
 	PATH=$(CURDIR)/$(VENV)/bin:$$PATH $(PY) bench/fracture_cost.py
 
 bench-extras: $(STAMP)
-	$(PY) -m pip install -q -e '.[bench]'
+	$(PY) -m pip install -q --build-constraint bench/constraints-extras.txt -c bench/constraints-extras.txt -e '.[bench]'
 
 table2: $(STAMP)
 	PATH=$(CURDIR)/$(VENV)/bin:$$PATH $(PY) workflows/table2.py
