@@ -116,6 +116,7 @@ class PlanEntry:
     steps: tuple | None = None
     time_s: float | None = None
     note: str = ""
+    counted: bool = False          # cells counted on the mesh file (else estimated)
 
 
 # ---------------------------------------------------------------------------------------
@@ -526,7 +527,7 @@ def plan_study(study: Study, out_dir, ranks: int = 1, report_available: bool = F
     runs is listed as run) and its estimated cells, explicit steps per case and time on `ranks`."""
     out = Path(out_dir)
     mats = study.material_set()
-    digests, plan, cells, dts = {}, [], {}, {}
+    digests, plan, cells, dts, counted = {}, [], {}, {}, {}
     for st in stages(study):
         if st.kind == "report" and not report_available:
             plan.append(PlanEntry(st.key, st.kind, "not available", note="no report builder yet"))
@@ -540,10 +541,13 @@ def plan_study(study: Study, out_dir, ranks: int = 1, report_available: bool = F
             cells[m.name], dts[m.name], how = mesh_estimate(m, out, mats)
             e.cells, e.time_s, e.note = cells[m.name], cells[m.name] / (
                 MESH_CHECK_CELLS_PER_S if m.file else MESH_CELLS_PER_S), how
+            e.counted = counted[m.name] = how.startswith("counted")
         elif st.kind == "elastic":   # P1: dofs = 2 nodes ~ cells
             e.cells, e.time_s = cells[st.label], ELASTIC_FIXED_S + cells[st.label] / ELASTIC_DOFS_PER_S
+            e.counted = counted[st.label]
         elif st.kind == "sweep":
             e.cells, e.steps, e.time_s, e.note = sweep_estimate(study, cells, dts, ranks)
+            e.counted = all(counted.values())
         plan.append(e)
     return plan
 
@@ -568,7 +572,8 @@ def sweep_estimate(study: Study, cells: dict, dts: dict, ranks: int) -> tuple:
         total += n * CASE_S_PER_CELL + n_hi * (STEP_FIXED_S + n / STEP_CELL_UPDATES_PER_S)
     groups = max(1, ranks // int(study.sweep.get("ranks_per_case", 1)))
     n = len(make_cases(sc))
-    return max(cells.values()), (int(lo), int(math.ceil(hi))), total / groups, f"{n} case(s) on {groups} group(s)"
+    note = f"{n} case(s) on {groups} group(s)" + ("; stop_drop may end them earlier" if sc.stop_drop else "")
+    return max(cells.values()), (int(lo), int(math.ceil(hi))), total / groups, note
 
 
 def mesh_estimate(m: MeshSource, out_dir, materials: MaterialSet) -> tuple[int, float, str]:
@@ -647,8 +652,8 @@ def format_plan(plan: list[PlanEntry]) -> str:
         t = "" if p.time_s is None else _duration(p.time_s)
         if p.status == "run" and p.time_s:
             total += p.time_s
-        cells = "" if p.cells is None else f"~{p.cells:.3g}"
-        lines.append(f"{p.key:<28} {p.status:<14} {cells:>9} {steps:>17} {t:>10}  {p.note}")
+        cells = "" if p.cells is None else (f"{p.cells}" if p.counted else f"~{p.cells:.2g}")
+        lines.append(f"{p.key:<28} {p.status:<14} {cells:>9} {steps:>17} {t:>10}  {p.note}".rstrip())
     lines.append(f"would run {sum(p.status == 'run' for p in plan)} of {len(plan)} stage(s), ~{_duration(total)} "
                  "(estimates: steps and time are upper bounds, form compilation on first use not counted)")
     return "\n".join(lines)

@@ -170,3 +170,16 @@ def test_two_ranks_then_one_rank_reuses_every_stage(tmp_path):
     assert set(statuses(out).values()) == {"ran", "not available"}
     assert cli("run", study, "-o", out, "--quiet") == 0
     assert set(statuses(out).values()) == {"cached", "not available"}
+
+
+def test_the_study_of_docs_study_md_parses_and_dry_runs_as_shown(tmp_path, monkeypatch):
+    """The schema example of docs/study.md is a valid study, and its --dry-run table is the one shown."""
+    from rvehom.study import format_plan, parse_study, plan_study
+    import tomllib
+    text = (Path(__file__).resolve().parent.parent / "docs" / "study.md").read_text()
+    toml = re.search(r"```toml\n(.*?)```", text, re.S).group(1)
+    table = re.search(r"```\n(stage +status.*?)```", text, re.S).group(1)
+    monkeypatch.chdir(tmp_path)
+    study = parse_study(tomllib.loads(toml))
+    assert [s for s in ("elastic", "sweep", "fit", "report") if getattr(study, s) is None] == []
+    assert format_plan(plan_study(study, "out/rect95")).strip() == table.strip()
