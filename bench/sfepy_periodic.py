@@ -249,7 +249,8 @@ def against(ref: Path) -> str:
     from rvehom.provenance import file_sha256
     doc = json.loads(Path(ref).read_text())
     m = doc["materials"]
-    mats = MaterialSet(*(Material(name=ph, E=m[ph]["E"], nu=m[ph]["nu"], rho=m[ph]["rho"]) for ph in ("ceramic", "polymer")))
+    mats = MaterialSet(*(Material(name=ph, E=m[ph]["E"], nu=m[ph]["nu"], rho=m[ph]["rho"])
+                         for ph in ("ceramic", "polymer")))
     lines = [f"rvehom (P1 periodic, MUMPS) against {doc['peer']} ({ref}):", "",
              "| mesh | dofs | C11 (GPa) | max rel. diff of C* |", "|---|---|---|---|"]
     for row in doc["meshes"]:

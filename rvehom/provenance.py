@@ -23,6 +23,22 @@ def file_sha256(path) -> str:
     return h.hexdigest()
 
 
+def read_toml(path, name: str) -> tuple[dict, str]:
+    """(content, SHA-256 of the bytes) of a TOML input file; InputError naming it (`name`) when it
+    is missing or not valid TOML."""
+    import tomllib
+
+    from .errors import InputError
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(name, str(path), "an existing TOML file")
+    raw = p.read_bytes()
+    try:
+        return tomllib.loads(raw.decode()), hashlib.sha256(raw).hexdigest()
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise InputError(name, str(path), "valid TOML", str(e)) from None
+
+
 def machine_info() -> dict:
     """Host, CPU, core count, Python and key library versions (for benchmarks and results)."""
     info = {

@@ -29,7 +29,6 @@ import hashlib
 import json
 import math
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -196,15 +195,8 @@ def parse_study(data: dict, base: Path | str = ".", path: str | None = None, sha
 
 def load_study(path) -> Study:
     """Read and validate a study TOML file."""
-    p = Path(path)
-    if not p.is_file():
-        raise InputError("study", str(path), "an existing TOML file")
-    raw = p.read_bytes()
-    try:
-        data = tomllib.loads(raw.decode())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise InputError("study", str(path), "valid TOML", str(e)) from None
-    return parse_study(data, base=p.parent, path=str(p), sha256=hashlib.sha256(raw).hexdigest())
+    data, sha256 = provenance.read_toml(path, "study")
+    return parse_study(data, base=Path(path).parent, path=str(path), sha256=sha256)
 
 
 def scene(study: Study, mesh_files: dict):

@@ -28,7 +28,6 @@ import json
 import os
 import re
 import time
-import tomllib
 import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -191,15 +190,8 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
 
 def load_scene(path) -> Scene:
     """Read and validate a scene TOML file."""
-    p = Path(path)
-    if not p.is_file():
-        raise InputError("scene", str(path), "an existing TOML file")
-    raw = p.read_bytes()
-    try:
-        data = tomllib.loads(raw.decode())
-    except tomllib.TOMLDecodeError as e:
-        raise InputError("scene", str(path), "valid TOML", str(e)) from None
-    return parse_scene(data, base=p.parent, path=str(p), sha256=hashlib.sha256(raw).hexdigest())
+    data, sha256 = provenance.read_toml(path, "scene")
+    return parse_scene(data, base=Path(path).parent, path=str(path), sha256=sha256)
 
 
 # ---------------------------------------------------------------------------------------

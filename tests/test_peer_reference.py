@@ -21,7 +21,8 @@ ROWS = {Path(r["mesh"]).name: r for r in REFERENCE["meshes"]}
 def reference_materials() -> MaterialSet:
     """The phases the reference was computed with (only E and nu enter C*)."""
     m = REFERENCE["materials"]
-    return MaterialSet(*(Material(name=ph, E=m[ph]["E"], nu=m[ph]["nu"], rho=m[ph]["rho"]) for ph in ("ceramic", "polymer")))
+    return MaterialSet(*(Material(name=ph, E=m[ph]["E"], nu=m[ph]["nu"], rho=m[ph]["rho"])
+                         for ph in ("ceramic", "polymer")))
 
 
 def test_the_reference_covers_every_committed_mesh():

@@ -122,7 +122,8 @@ def test_report_hook_runs_when_given_and_is_cached(tmp_path):
     def report(study, records, out_dir):
         calls.append(sorted(records))
         out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "r.md").write_text(f"E* {json.loads((out_dir.parent / 'elastic/laminate_90.json').read_text())['E_star']}")
+        el = json.loads((out_dir.parent / "elastic" / "laminate_90.json").read_text())
+        (out_dir / "r.md").write_text(f"E* {el['E_star']}")
         return [out_dir / "r.md"]
     doc = run_study(s, tmp_path, progress=False, report=report)
     assert [e["status"] for e in doc["stages"]] == ["ran", "ran", "ran"]
