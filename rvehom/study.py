@@ -63,8 +63,8 @@ ELASTIC_DOFS_PER_S = 6e4        # P1 periodic MUMPS (bench/RESULTS.md peer table
 CASE_S_PER_CELL = 3e-4          # a case's mesh load, model set-up, dt_crit and elastic check (0.5-2.6 s)
 STEP_FIXED_S = 2e-3             # per explicit step: 2.3-4.1 ms at 2.5k cells, 7.6 ms at 13k cells
 STEP_CELL_UPDATES_PER_S = 2.4e6
-CELL_GROWTH = 1.35              # gmsh cells / the size-field estimate (measured 1.26-1.44 on 8 default cells)
-DT_OVER_H = 0.4                 # element-bound dt x P-wave speed / polymer h (measured 0.37-0.53)
+CELL_GROWTH = 1.35              # gmsh cells / the size-field count: 1.26-1.44 on 7 default cells (bench/study_estimates.py)
+DT_OVER_H = 0.4                 # element-bound dt x P-wave speed / polymer h: 0.37-0.56 (same script)
 
 
 class ReportStage(Protocol):
@@ -621,11 +621,10 @@ def size_field_estimate(m: MeshSource, materials: MaterialSet) -> tuple[int, flo
     hc = max(m.h_ceramic or hc0, h)
     area = lay.lengths[0] * lay.lengths[1]
     a_p, a_c, g, tri = (1 - lay.vf) * area, lay.vf * area, 0.6, math.sqrt(3) / 4
-    if lay.pellets:             # pellets: both sides graded from the curve size 2 pi r / 64
-        perim = sum(2 * math.pi * r for _, _, r in lay.pellets)
-        s = min(2 * math.pi * r / 64 for _, _, r in lay.pellets)
-        n = 2 * perim / (tri * g) * (1 / s - 1 / hc) + area / (tri * hc * hc)
-        h = min(h, s)
+    if lay.pellets:             # pellets: both sides graded from each curve's size 2 pi r / 64
+        n = sum(2 * 2 * math.pi * r / (tri * g) * (64 / (2 * math.pi * r) - 1 / hc) for _, _, r in lay.pellets)
+        n += area / (tri * hc * hc)
+        h = min(h, min(2 * math.pi * r / 64 for _, _, r in lay.pellets))
     else:                       # strips of width `strip` have 2 area / strip of interface
         perim = 2 * a_p / lay.strip
         d = min((hc - h) / g, a_c / perim)
