@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as d:
         for i, (cfg, vf, kw) in enumerate(CELLS):
             src = MeshSource(config=cfg, vf=vf, **kw)
-            est_cells, est_dt = study.size_field_estimate(src, mats)
+            est_cells, est_dt, _ = study.size_field_estimate(src, mats)
             path = Path(d) / f"c{i}.msh"
             geometry.build(cfg, vf, path, **kw)
             cells, dt = study.element_bound_dt(path, mats)

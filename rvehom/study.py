@@ -63,7 +63,7 @@ ELASTIC_DOFS_PER_S = 6e4        # P1 periodic MUMPS (bench/RESULTS.md peer table
 CASE_S_PER_CELL = 3e-4          # a case's mesh load, model set-up, dt_crit and elastic check (0.5-2.6 s)
 STEP_FIXED_S = 2e-3             # per explicit step: 2.3-4.1 ms at 2.5k cells, 7.6 ms at 13k cells
 STEP_CELL_UPDATES_PER_S = 2.4e6
-CELL_GROWTH = 1.35              # gmsh cells / the size-field count: 1.26-1.44 on 7 default cells (bench/study_estimates.py)
+CELL_GROWTH = 1.35              # gmsh cells / size-field count: 1.26-1.44, 7 default cells (bench/study_estimates.py)
 DT_OVER_H = 0.4                 # element-bound dt x P-wave speed / polymer h: 0.37-0.56 (same script)
 
 
@@ -244,8 +244,8 @@ def stages(study: Study) -> list[Stage]:
         sc = scene(study, {m.name: None for m in study.meshes})
         out.append(Stage("sweep", "sweep", None, {
             "materials": mats.to_dict(), "thetas": sc.thetas, "rates": sc.rates, "bc": sc.bc,
-            "strain_end": sc.strain_end, "t_end": sc.t_end, "stop_drop": sc.stop_drop, "explicit": sc.explicit,
-            "fracture": sc.fracture, "n_output": sc.n_output}, meshes))
+            "strain_end": sc.strain_end, "t_end": sc.t_end, "stop_drop": sc.stop_drop, "refine": sc.refine,
+            "explicit": sc.explicit, "fracture": sc.fracture, "n_output": sc.n_output}, meshes))
     if study.fit is not None:
         out.append(Stage("fit", "fit", None, dict(study.fit), ("sweep",)))
     if study.report is not None:
@@ -519,7 +519,9 @@ def plan_study(study: Study, out_dir, ranks: int = 1, report_available: bool = F
     runs is listed as run) and its estimated cells, explicit steps per case and time on `ranks`."""
     out = Path(out_dir)
     mats = study.material_set()
-    digests, plan, cells, dts, counted = {}, [], {}, {}, {}
+    sc = scene(study, {m.name: None for m in study.meshes}) if study.sweep is not None else None
+    margin = sc.explicit.get("snap_margin", 0.05) if sc else 0.05
+    digests, plan, est = {}, [], {}
     for st in stages(study):
         if st.kind == "report" and not report_available:
             plan.append(PlanEntry(st.key, st.kind, "not available", note="no report builder yet"))
@@ -529,58 +531,96 @@ def plan_study(study: Study, out_dir, ranks: int = 1, report_available: bool = F
             digests[st.key] = rec["digest"]
         e = PlanEntry(st.key, st.kind, "cached" if rec else "run")
         if st.kind == "mesh":
-            m = next(s for s in study.meshes if s.name == st.label)
-            cells[m.name], dts[m.name], how = mesh_estimate(m, out, mats)
-            e.cells, e.time_s, e.note = cells[m.name], cells[m.name] / (
-                MESH_CHECK_CELLS_PER_S if m.file else MESH_CELLS_PER_S), how
-            e.counted = counted[m.name] = how.startswith("counted")
+            m = _source(study, st.label)
+            est[m.name] = x = mesh_estimate(m, out, mats, margin)
+            e.cells, e.counted, e.note = x.cells, x.counted, x.how
+            e.time_s = x.cells / (MESH_CHECK_CELLS_PER_S if m.file else MESH_CELLS_PER_S)
         elif st.kind == "elastic":   # P1: dofs = 2 nodes ~ cells
-            e.cells, e.time_s = cells[st.label], ELASTIC_FIXED_S + cells[st.label] / ELASTIC_DOFS_PER_S
-            e.counted = counted[st.label]
+            x = est[st.label]
+            e.cells, e.counted, e.time_s = x.cells, x.counted, ELASTIC_FIXED_S + x.cells / ELASTIC_DOFS_PER_S
         elif st.kind == "sweep":
-            e.cells, e.steps, e.time_s, e.note = sweep_estimate(study, cells, dts, ranks)
-            e.counted = all(counted.values())
+            e.cells, e.steps, e.time_s, e.note = sweep_estimate(study, sc, est, ranks)
+            e.counted = all(x.counted for x in est.values()) and not sc.refine
         plan.append(e)
     return plan
 
 
-def sweep_estimate(study: Study, cells: dict, dts: dict, ranks: int) -> tuple:
+@dataclass(frozen=True)
+class CellEstimate:
+    """A cell's count and element-bound step (s), as meshed and after the crack-band refinement of
+    the strength runs (rvehom.refine: a brittle cell at or above the snap-back width is split in
+    four per round until it is below it; the closure that keeps the mesh conforming is not counted)."""
+
+    cells: int
+    dt: float
+    cells_refined: int
+    dt_refined: float
+    counted: bool
+    how: str
+
+
+def sweep_estimate(study: Study, sc, est: dict, ranks: int) -> tuple:
     """(largest cell count, (fewest, most) steps of a case, time s, note) of the study's sweep: steps
-    from t_end / (dt_factor dt) (no damage) to t_end / (dt_factor_damaged dt) (damaged from the start),
-    the time of the most steps by the time model above, spread over ranks / ranks_per_case groups."""
+    from t_end / (dt_factor dt) (no damage) to t_end / (dt_factor_damaged dt) (damaged from the start)
+    on the refined cells unless refine = false, the time of the most steps by the time model above,
+    spread over ranks / ranks_per_case groups."""
     from .explicit import ExplicitOptions
     from .sweep import make_cases
-    sc = scene(study, {m.name: None for m in study.meshes})
     opts = ExplicitOptions(bc=sc.bc, **sc.explicit)
     f_lo = opts.dt_factor
     f_hi = min(f_lo, opts.dt_factor_damaged or f_lo)
-    lo, hi, total = math.inf, 0.0, 0.0
-    for c in make_cases(sc):
-        dt = opts.dt or f_lo * dts[c.mesh.name]
-        n_lo = c.t_end / dt
-        n_hi = c.t_end / (opts.dt or f_hi * dts[c.mesh.name])
-        lo, hi = min(lo, n_lo), max(hi, n_hi)
-        n = cells[c.mesh.name]
+    lo, hi, total, top = math.inf, 0.0, 0.0, 0
+    cases = make_cases(sc)
+    for c in cases:
+        x = est[c.mesh.name]
+        n, dt = (x.cells_refined, x.dt_refined) if sc.refine else (x.cells, x.dt)
+        n_lo, n_hi = c.t_end / (opts.dt or f_lo * dt), c.t_end / (opts.dt or f_hi * dt)
+        lo, hi, top = min(lo, n_lo), max(hi, n_hi), max(top, n)
         total += n * CASE_S_PER_CELL + n_hi * (STEP_FIXED_S + n / STEP_CELL_UPDATES_PER_S)
     groups = max(1, ranks // int(study.sweep.get("ranks_per_case", 1)))
-    n = len(make_cases(sc))
-    note = f"{n} case(s) on {groups} group(s)" + ("; stop_drop may end them earlier" if sc.stop_drop else "")
-    return max(cells.values()), (int(lo), int(math.ceil(hi))), total / groups, note
+    note = f"{len(cases)} case(s) on {groups} group(s)" + ("; cells after the crack-band refinement (at least)"
+                                                          if sc.refine else "")
+    note += "; stop_drop may end them earlier" if sc.stop_drop else ""
+    return top, (int(lo), int(math.ceil(hi))), total / groups, note
 
 
-def mesh_estimate(m: MeshSource, out_dir, materials: MaterialSet) -> tuple[int, float, str]:
-    """(cells, critical explicit step s, how) of a cell: counted on its .msh when it exists (element
-    bound of the lumped-mass step), else from the geometry's size field (gmsh not run)."""
+def mesh_estimate(m: MeshSource, out_dir, materials: MaterialSet, snap_margin: float = 0.05) -> CellEstimate:
+    """The CellEstimate of a cell: counted on its .msh when it exists (element bound of the
+    lumped-mass step per triangle), else from the geometry's size field (gmsh not run)."""
     path = mesh_file(m, out_dir)
-    if path.is_file():
-        n, dt = element_bound_dt(path, materials)
-        return n, dt, "counted on the mesh file"
-    return (*size_field_estimate(m, materials), "estimated from the size field (mesh not built yet)")
+    if not path.is_file():
+        n, dt, n_ref = size_field_estimate(m, materials, snap_margin)
+        return CellEstimate(n, dt, n_ref, dt, False, "estimated from the size field (mesh not built yet)")
+    dt_e, h, tag = triangle_steps(path, materials)
+    k = refine_rounds(h, tag, materials, snap_margin)
+    return CellEstimate(len(dt_e), float(dt_e.min()), int((4 ** k).sum()), float((dt_e / 2.0 ** k).min()), True,
+                        "counted on the mesh file")
 
 
-def element_bound_dt(path, materials: MaterialSet) -> tuple[int, float]:
-    """(cells, 2 / sqrt(max_e lambda(K_e, M_e)) s) of a .msh: the lumped-mass element bound, which
-    the explicit pass's dt_crit is at least (rvehom.explicit.stable)."""
+def refine_rounds(h, tag, materials: MaterialSet, snap_margin: float):
+    """Halvings of the band width h (m) per cell until it is below its phase's snap-back width
+    h_max / (1 + snap_margin) (rvehom.laws: h_max = 2 M G_f / f_t^2, plane-strain M = lambda + 2 mu)."""
+    import numpy as np
+    k = np.zeros(len(h), dtype=np.int64)
+    for t, p in materials.by_tag().items():
+        lim = snapback_width(p, snap_margin)
+        if lim is not None:
+            sel = (tag == t) & (h >= lim)
+            k[sel] = np.floor(np.log2(h[sel] / lim)).astype(np.int64) + 1
+    return k
+
+
+def snapback_width(p, snap_margin: float) -> float | None:
+    """The band width (m) from which a phase's tensile strength is reduced (None: never cracks)."""
+    if p.f_t is None or p.G_f is None:
+        return None
+    lam, mu = p.lame
+    return 2.0 * (lam + 2 * mu) * p.G_f / p.f_t ** 2 / (1.0 + snap_margin)
+
+
+def triangle_steps(path, materials: MaterialSet):
+    """Per triangle of a .msh: (2 / sqrt(lambda_max(K_e, M_e)) s, band width sqrt(2 area) m, phase
+    tag): the lumped-mass element bound, which the explicit pass's dt_crit is at least."""
     import contextlib
     import io
 
@@ -608,30 +648,44 @@ def element_bound_dt(path, materials: MaterialSet) -> tuple[int, float]:
     area = np.abs(two_a) / 2
     K = np.einsum("cki,ckl,clj->cij", B, C, B) * area[:, None, None]
     lmax = np.linalg.eigvalsh(K)[:, -1] / (rho * area / 3)
-    return len(tri), 2.0 / math.sqrt(float(lmax.max()))
+    return 2.0 / np.sqrt(lmax), np.sqrt(2.0 * area), tag
 
 
-def size_field_estimate(m: MeshSource, materials: MaterialSet) -> tuple[int, float]:
-    """(cells, step s) of a configuration before gmsh runs: polymer at size h, ceramic graded from the
-    interface size to h_ceramic (rvehom.geometry defaults, grading 0.6); step DT_OVER_H h / c_p."""
+def element_bound_dt(path, materials: MaterialSet) -> tuple[int, float]:
+    """(cells, smallest element-bound step s) of a .msh."""
+    dt_e, _, _ = triangle_steps(path, materials)
+    return len(dt_e), float(dt_e.min())
+
+
+def size_field_estimate(m: MeshSource, materials: MaterialSet, snap_margin: float = 0.05) -> tuple[int, float, int]:
+    """(cells, step s, cells after the crack-band refinement) of a configuration before gmsh runs:
+    polymer at size h, ceramic graded from the interface size to h_ceramic (rvehom.geometry
+    defaults, grading 0.6); the refinement caps the ceramic size at its snap-back width
+    (equilateral: band width 0.93 x side; about 3/4 of the cap after halving); step DT_OVER_H h / c_p."""
     from . import geometry
-    lay = geometry.layout(m.config, m.vf, side=m.side or geometry.SIDE)
-    h0, hc0 = geometry.default_sizes(lay, m.side or geometry.SIDE)
+    side = m.side or geometry.SIDE
+    lay = geometry.layout(m.config, m.vf, side=side)
+    h0, hc0 = geometry.default_sizes(lay, side)
     h = m.h or h0
     hc = max(m.h_ceramic or hc0, h)
+    cap = snapback_width(materials.ceramic, snap_margin)
+    n, h_min = _size_field_count(lay, h, hc)
+    n_ref = n if cap is None or hc < cap / 0.93 else _size_field_count(lay, h, max(h, 0.75 * cap / 0.93))[0]
+    c_p = max(math.sqrt((p.lame[0] + 2 * p.lame[1]) / p.rho) for p in (materials.ceramic, materials.polymer))
+    return int(round(CELL_GROWTH * n)), DT_OVER_H * h_min / c_p, int(round(CELL_GROWTH * max(n, n_ref)))
+
+
+def _size_field_count(lay, h: float, hc: float) -> tuple[float, float]:
+    """(triangles of the size field, smallest size m) of a layout: polymer at h, ceramic graded."""
     area = lay.lengths[0] * lay.lengths[1]
     a_p, a_c, g, tri = (1 - lay.vf) * area, lay.vf * area, 0.6, math.sqrt(3) / 4
     if lay.pellets:             # pellets: both sides graded from each curve's size 2 pi r / 64
         n = sum(2 * 2 * math.pi * r / (tri * g) * (64 / (2 * math.pi * r) - 1 / hc) for _, _, r in lay.pellets)
-        n += area / (tri * hc * hc)
-        h = min(h, min(2 * math.pi * r / 64 for _, _, r in lay.pellets))
-    else:                       # strips of width `strip` have 2 area / strip of interface
-        perim = 2 * a_p / lay.strip
-        d = min((hc - h) / g, a_c / perim)
-        n = a_p / (tri * h * h) + perim / (tri * g) * (1 / h - 1 / (h + g * d)) + \
-            max(a_c - perim * d, 0.0) / (tri * hc * hc)
-    c_p = max(math.sqrt((p.lame[0] + 2 * p.lame[1]) / p.rho) for p in (materials.ceramic, materials.polymer))
-    return int(round(CELL_GROWTH * n)), DT_OVER_H * h / c_p
+        return n + area / (tri * hc * hc), min(h, min(2 * math.pi * r / 64 for _, _, r in lay.pellets))
+    perim = 2 * a_p / lay.strip     # strips of width `strip` have 2 area / strip of interface
+    d = min((hc - h) / g, a_c / perim)
+    n = a_p / (tri * h * h) + perim / (tri * g) * (1 / h - 1 / (h + g * d))
+    return n + max(a_c - perim * d, 0.0) / (tri * hc * hc), h
 
 
 def format_plan(plan: list[PlanEntry]) -> str:
