@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, MeshCheckError, check_range
+from .mshcheck import inspect_msh
+from .provenance import file_sha256
 
 CONFIGS = ("laminate", "rectangular", "diamond", "hexagonal", "pellets")
 SIDE = 0.0204                       # default pattern pitch / cell side (m)
@@ -641,8 +643,6 @@ def build(config: str, vf: float, path, side: float = SIDE, h: float | None = No
     The written file is re-read and checked: measured VF within 0.5 % of the geometry's,
     periodic mismatch < 1e-12 x cell length (MeshCheckError otherwise).
     """
-    from .mesh import inspect_msh
-    from .provenance import file_sha256
 
     path = Path(path)
     lay = layout(config, vf, side, tiles, seed, n_pellets, gap)
