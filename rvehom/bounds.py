@@ -1,12 +1,16 @@
-"""Reference values for a two-phase plane-strain cell: rule of mixtures, Voigt, Reuss,
-Hashin-Shtrikman (2D, plane strain) and the exact laminate. SI units (Pa).
+"""Reference values for a two-phase cell: rule of mixtures, Voigt, Reuss, Hashin-Shtrikman
+and the exact laminate, in 2D (plane strain) and 3D. SI units (Pa).
 
-Every function returns an ``Estimate`` with E, nu (the paper's eqs 14-15 applied to the
+2D: every function returns an ``Estimate`` with E, nu (the paper's eqs 14-15 applied to the
 estimate's C11, C12, i.e. the same definition as the homogenised E*, nu*) and C (3x3 Voigt
 [11, 22, 12], engineering shear) where a stiffness matrix is meaningful.
-
 The plane-strain 2D bulk modulus is kappa = lambda + mu (sigma_11 + sigma_22 = 2 kappa
 (eps_11 + eps_22)); an isotropic 2D stiffness has C11 = kappa + mu, C12 = kappa - mu, C66 = mu.
+
+3D (``*_3d``, ``laminate_C3``): C is 6x6 Voigt [11, 22, 33, 23, 13, 12] with engineering
+shear; E, nu are the 3D Young's modulus E1 and Poisson's ratio nu12 of the estimate (for an
+isotropic C the isotropic E, nu). The 3D HS bounds are those on the bulk modulus K and the
+shear modulus G of an isotropic two-phase composite (Hashin & Shtrikman 1963).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .anisotropy3d import E_nu_from_KG, engineering_constants, isotropic_C3, isotropic_C3_from_KG
 from .errors import InputError, check_range
 from .materials import E_nu_from_C, Material, plane_strain_C
 
@@ -90,16 +95,38 @@ def hashin_shtrikman(ceramic: Material, polymer: Material, vf: float) -> tuple[E
     Valid bounds when the phases are well ordered (one has both the larger kappa and mu);
     otherwise InputError.
     """
+    (kl, ml), (ku, mu_) = _hs_lower_upper(ceramic, polymer, vf, kappa_mu, _hs, "kappa", "mu")
+    return _from_C("hs_lower", isotropic_C(kl, ml)), _from_C("hs_upper", isotropic_C(ku, mu_))
+
+
+def _hs_lower_upper(ceramic: Material, polymer: Material, vf: float, moduli, hs, kname: str, mname: str):
+    """((bulk, shear) lower, (bulk, shear) upper) HS moduli, Pa: the soft / stiff phase as the
+    reference medium of hs(k1, m1, f1, k2, m2, f2); moduli(material) -> (bulk, shear)."""
     f = _vf(vf)
-    kc, mc = kappa_mu(ceramic)
-    kp, mp = kappa_mu(polymer)
+    kc, mc = moduli(ceramic)
+    kp, mp = moduli(polymer)
     if (kc - kp) * (mc - mp) < 0:
-        raise InputError("phases", f"kappa {kc:.3g}/{kp:.3g}, mu {mc:.3g}/{mp:.3g}",
+        raise InputError("phases", f"{kname} {kc:.3g}/{kp:.3g}, {mname} {mc:.3g}/{mp:.3g}",
                          "well-ordered phases (one stiffer in both bulk and shear)")
     stiff, soft = ((kc, mc, f), (kp, mp, 1 - f)) if kc >= kp else ((kp, mp, 1 - f), (kc, mc, f))
-    ku, mu_ = _hs(*stiff, *soft)
-    kl, ml = _hs(*soft, *stiff)
-    return _from_C("hs_lower", isotropic_C(kl, ml)), _from_C("hs_upper", isotropic_C(ku, mu_))
+    return hs(*soft, *stiff), hs(*stiff, *soft)
+
+
+def _laminate(phases: list, a: list[int], b: list[int], n: int) -> np.ndarray:
+    """Exact Voigt C* (n x n, Pa) of layers [(fraction, C)] whose along-layer strains a and
+    on-plane tractions b are uniform (see laminate_C)."""
+    inv_bb = sum(w * np.linalg.inv(C[np.ix_(b, b)]) for w, C in phases)
+    Cbb = np.linalg.inv(inv_bb)
+    AB = sum(w * C[np.ix_(a, b)] @ np.linalg.inv(C[np.ix_(b, b)]) for w, C in phases)
+    BA = sum(w * np.linalg.inv(C[np.ix_(b, b)]) @ C[np.ix_(b, a)] for w, C in phases)
+    Caa = sum(w * (C[np.ix_(a, a)] - C[np.ix_(a, b)] @ np.linalg.inv(C[np.ix_(b, b)]) @ C[np.ix_(b, a)])
+              for w, C in phases) + AB @ Cbb @ BA
+    out = np.zeros((n, n))
+    out[np.ix_(a, a)] = Caa
+    out[np.ix_(a, b)] = AB @ Cbb
+    out[np.ix_(b, a)] = (AB @ Cbb).T
+    out[np.ix_(b, b)] = Cbb
+    return out
 
 
 def laminate_C(ceramic: Material, polymer: Material, vf: float, normal: int = 1) -> np.ndarray:
@@ -112,21 +139,24 @@ def laminate_C(ceramic: Material, polymer: Material, vf: float, normal: int = 1)
     f = _vf(vf)
     if normal not in (0, 1):
         raise InputError("laminate normal axis", normal, "0 (x) or 1 (y)")
-    a = [1 - normal]          # in-plane normal strain along the layers
-    b = [normal, 2]           # normal and shear traction on the layer planes
     phases = [(f, ceramic.C_plane_strain()), (1 - f, polymer.C_plane_strain())]
-    inv_bb = sum(w * np.linalg.inv(C[np.ix_(b, b)]) for w, C in phases)
-    Cbb = np.linalg.inv(inv_bb)
-    AB = sum(w * C[np.ix_(a, b)] @ np.linalg.inv(C[np.ix_(b, b)]) for w, C in phases)
-    BA = sum(w * np.linalg.inv(C[np.ix_(b, b)]) @ C[np.ix_(b, a)] for w, C in phases)
-    Caa = sum(w * (C[np.ix_(a, a)] - C[np.ix_(a, b)] @ np.linalg.inv(C[np.ix_(b, b)]) @ C[np.ix_(b, a)])
-              for w, C in phases) + AB @ Cbb @ BA
-    out = np.zeros((3, 3))
-    out[np.ix_(a, a)] = Caa
-    out[np.ix_(a, b)] = AB @ Cbb
-    out[np.ix_(b, a)] = (AB @ Cbb).T
-    out[np.ix_(b, b)] = Cbb
-    return out
+    # a: in-plane normal strain along the layers; b: normal and shear traction on the planes
+    return _laminate(phases, [1 - normal], [normal, 2], 3)
+
+
+def laminate_C3(ceramic: Material, polymer: Material, vf: float, normal: int = 2) -> np.ndarray:
+    """Exact 3D C* (6x6 Voigt [11,22,33,23,13,12], Pa) of a laminate with layer normal `normal`.
+
+    The same formula as laminate_C: the two normal strains and the shear strain in the layer
+    plane are uniform (a), the three tractions on it are uniform (b).
+    """
+    f = _vf(vf)
+    if normal not in (0, 1, 2):
+        raise InputError("laminate normal axis", normal, "0 (x), 1 (y) or 2 (z)")
+    m1, m2 = [k for k in range(3) if k != normal]
+    phases = [(f, isotropic_C3(ceramic.E, ceramic.nu)), (1 - f, isotropic_C3(polymer.E, polymer.nu))]
+    # Voigt shear index of the plane (i, j) is 3 + the third axis
+    return _laminate(phases, [m1, m2, 3 + normal], [normal, 3 + m2, 3 + m1], 6)
 
 
 def laminate(ceramic: Material, polymer: Material, vf: float, normal: int = 1) -> Estimate:
@@ -145,3 +175,55 @@ def all_bounds(ceramic: Material, polymer: Material, vf: float) -> dict[str, Est
 def single_phase_check(m: Material) -> Estimate:
     """A one-phase 'cell': E, nu of m itself via its plane-strain C (checks eqs 14-15)."""
     return _from_C("single", plane_strain_C(m.E, m.nu))
+
+
+# ----------------------------------------------------------------------------------------
+# 3D
+
+def _from_C3(name: str, C) -> Estimate:
+    """3D Estimate whose E, nu are E1, nu12 of the 6x6 C."""
+    C = np.asarray(C, float)
+    eng = engineering_constants(C)
+    return Estimate(name, eng["E1"], eng["nu12"], C)
+
+
+def kappa_mu_3d(m: Material) -> tuple[float, float]:
+    """3D bulk modulus K = lambda + 2 mu / 3 and shear modulus mu, Pa."""
+    lam, mu = m.lame
+    return lam + 2 * mu / 3, mu
+
+
+def voigt_3d(ceramic: Material, polymer: Material, vf: float) -> Estimate:
+    """3D Voigt (uniform strain) bound: C = f C_c + (1-f) C_p."""
+    f = _vf(vf)
+    return _from_C3("voigt", f * isotropic_C3(ceramic.E, ceramic.nu) + (1 - f) * isotropic_C3(polymer.E, polymer.nu))
+
+
+def reuss_3d(ceramic: Material, polymer: Material, vf: float) -> Estimate:
+    """3D Reuss (uniform stress) bound: C = (f S_c + (1-f) S_p)^-1."""
+    f = _vf(vf)
+    S = f * np.linalg.inv(isotropic_C3(ceramic.E, ceramic.nu)) + \
+        (1 - f) * np.linalg.inv(isotropic_C3(polymer.E, polymer.nu))
+    return _from_C3("reuss", np.linalg.inv(S))
+
+
+def _hs3(k1, m1, f1, k2, m2, f2) -> tuple[float, float]:
+    """3D HS estimate with phase 1 as the reference medium: (K, G), Pa."""
+    k = k1 + f2 / (1.0 / (k2 - k1) + 3 * f1 / (3 * k1 + 4 * m1)) if k2 != k1 else k1
+    m = m1 + f2 / (1.0 / (m2 - m1) + 6 * f1 * (k1 + 2 * m1) / (5 * m1 * (3 * k1 + 4 * m1))) if m2 != m1 else m1
+    return k, m
+
+
+def hashin_shtrikman_3d(ceramic: Material, polymer: Material, vf: float) -> tuple[Estimate, Estimate]:
+    """3D Hashin-Shtrikman lower and upper bounds on K and G (well-ordered phases, else InputError)."""
+    (kl, gl), (ku, gu) = _hs_lower_upper(ceramic, polymer, vf, kappa_mu_3d, _hs3, "K", "G")
+    lo, hi = isotropic_C3_from_KG(kl, gl), isotropic_C3_from_KG(ku, gu)
+    return (Estimate("hs_lower", *E_nu_from_KG(kl, gl), lo), Estimate("hs_upper", *E_nu_from_KG(ku, gu), hi))
+
+
+def all_bounds_3d(ceramic: Material, polymer: Material, vf: float) -> dict[str, Estimate]:
+    """3D rule_of_mixtures, voigt, reuss, hs_lower, hs_upper for a ceramic fraction vf."""
+    lo, hi = hashin_shtrikman_3d(ceramic, polymer, vf)
+    return {"rule_of_mixtures": rule_of_mixtures(ceramic, polymer, vf),
+            "voigt": voigt_3d(ceramic, polymer, vf), "reuss": reuss_3d(ceramic, polymer, vf),
+            "hs_lower": lo, "hs_upper": hi}

@@ -1,24 +1,29 @@
-"""Implicit linear elastic homogenisation of a 2D RVE: C*, E*, nu* (plane strain, SI units).
+"""Implicit linear elastic homogenisation of a 2D or 3D RVE: C*, E*, nu* (SI units).
 
-Load cases impose a macroscopic strain E (or stress, for `traction`); three unit cases give
-the full 3x3 C* in Voigt [11, 22, 12] with engineering shear (column j = volume-averaged
-stress for unit strain j). Boundary-condition kinds:
+2D cells are plane strain: three unit cases give the 3x3 C* in Voigt [11, 22, 12]. 3D cells
+(tetrahedra, gdim 3) give the 6x6 C* in Voigt [11, 22, 33, 23, 13, 12] from six unit cases,
+with the engineering constants and the symmetry class (rvehom.anisotropy3d). Shear is
+engineering shear; column j of C* is the volume-averaged stress for unit strain j. Load
+cases impose a macroscopic strain E (or stress, for `traction`). Boundary-condition kinds:
 
 - ``periodic``  u = E x + w, w periodic (PeriodicMap): solve P^T K P w_r = -P^T K u_E with
   one reduced node pinned (removes the rigid translation), w = P w_r.
 - ``kinematic`` u = E x on the whole boundary (upper estimate).
-- ``traction``  uniform traction t = Sigma n on the boundary, three unit stresses; rigid
-  motions removed by the minimal kinematic constraints (corner pinned, one more y dof);
+- ``traction``  uniform traction t = Sigma n on the boundary, unit stresses; rigid motions
+  removed by the minimal kinematic constraints (2D: a corner pinned and one more y dof; 3D:
+  a corner pinned, y and z at the next corner along x, z at the next corner along y);
   C* = S*^-1 from the volume-averaged strains (lower estimate).
-- ``simplified`` the paper's section 2.4: left side restrained in x, bottom and top in y,
-  the released right side moved by u_x = a eps; E*, nu* from the reaction forces
-  (eqs 14-17 with sigma_11 = R1/b, sigma_22 = R2/a). The y-direction case gives C22, C21.
-  No shear case: C66 (and the normal-shear coupling) are NaN (null in JSON).
+- ``simplified`` the paper's section 2.4: every side restrained in its normal direction,
+  the released high side of axis j moved by u_j = L_j eps (one case per axis); C_ij from the
+  reaction forces (sigma_ii = R_i / area of side i; 2D: eqs 14-17 with sigma_11 = R1/b,
+  sigma_22 = R2/a). No shear case: the shear rows and columns are NaN (null in JSON).
   Note: the paper's eq 17 prints nu* = R1/(R1+R2); with its eq 15 it must be R2/(R1+R2),
   which is what we use.
 
+E*, nu*: 2D the paper's eqs 14-15 from C11, C12; 3D the engineering E1 and nu12.
+
 Solvers: ``direct`` (MUMPS LU) and ``iterative`` (CG + GAMG with the rigid-body
-near-null space). Every solve's true residual is checked.
+near-null space: translations and rotations). Every solve's true residual is checked.
 """
 
 from __future__ import annotations
@@ -38,7 +43,8 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import __version__
-from .bounds import all_bounds
+from .anisotropy3d import SYMMETRY_TOL, engineering_constants, symmetry_class
+from .bounds import all_bounds, all_bounds_3d
 from .errors import InputError, MeshCheckError, SimulationError
 from .materials import E_nu_from_C, MaterialSet
 from .periodic import TOL_FRACTION_OF_H, PeriodicMap, min_cell_size, rigid_body_nullspace, rve_box
@@ -47,21 +53,34 @@ BC_KINDS = ("periodic", "simplified", "kinematic", "traction")
 SOLVERS = ("direct", "iterative")
 DEGREES = (1, 2)
 
+#: Voigt index -> tensor index pair: 2D [11, 22, 12], 3D [11, 22, 33, 23, 13, 12]
+VOIGT = {2: ((0, 0), (1, 1), (0, 1)), 3: ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))}
+
+
+def unit_tensors(dim: int, shear: float) -> list[np.ndarray]:
+    """One symmetric dim x dim tensor per Voigt index: 1 on the diagonal entry, `shear` on
+    both off-diagonal entries (0.5: unit engineering strain; 1: unit stress)."""
+    out = []
+    for i, j in VOIGT[dim]:
+        T = np.zeros((dim, dim))
+        T[i, j] = T[j, i] = 1.0 if i == j else shear
+        out.append(T)
+    return out
+
+
 #: unit macro strains (tensor components) for Voigt columns [11, 22, 12 (gamma = 1)]
-UNIT_STRAINS = [np.array([[1.0, 0.0], [0.0, 0.0]]), np.array([[0.0, 0.0], [0.0, 1.0]]),
-                np.array([[0.0, 0.5], [0.5, 0.0]])]
+UNIT_STRAINS = unit_tensors(2, 0.5)
 #: unit macro stresses (tensor components) for Voigt [11, 22, 12]
-UNIT_STRESSES = [np.array([[1.0, 0.0], [0.0, 0.0]]), np.array([[0.0, 0.0], [0.0, 1.0]]),
-                 np.array([[0.0, 1.0], [1.0, 0.0]])]
+UNIT_STRESSES = unit_tensors(2, 1.0)
 
 
 @dataclass
 class ElasticResult:
-    """Effective plane-strain stiffness of one RVE and how it was obtained."""
+    """Effective stiffness of one RVE (2D plane strain or 3D) and how it was obtained."""
 
-    C: np.ndarray                 # 3x3 Voigt [11,22,12], Pa (NaN where a bc kind gives nothing)
-    E_star: float                 # Pa, eqs 14-15 from C11, C12
-    nu_star: float
+    C: np.ndarray                 # Pa, 3x3 Voigt [11,22,12] or 6x6 [11,22,33,23,13,12] (NaN: not given)
+    E_star: float                 # Pa, 2D: eqs 14-15 from C11, C12; 3D: E1
+    nu_star: float                # 2D: eqs 14-15; 3D: nu12
     bc: str
     degree: int
     solver: str
@@ -71,12 +90,15 @@ class ElasticResult:
     timings: dict                 # assemble_s, solve_s, total_s (s)
     bounds: dict                  # name -> {E, nu, C}
     anisotropy: dict
-    vf: float                     # ceramic area fraction of the mesh
-    volume: float                 # cell area, m^2
+    vf: float                     # ceramic area (2D) / volume (3D) fraction of the mesh
+    volume: float                 # cell area, m^2 (2D) or volume, m^3 (3D)
     residuals: list               # relative true residual per load case
     checks: dict                  # self-checks (average strain vs imposed, ...)
     inputs: dict
     fields: list = field(default_factory=list, repr=False)   # displacement Functions (optional)
+    dim: int = 2                  # geometric dimension of the cell
+    engineering: dict | None = None   # 3D: E1..E3 (Pa), nu12, nu13, nu23, G23, G13, G12 (Pa)
+    symmetry: dict | None = None      # 3D: class, axis, tolerance, distances (anisotropy3d)
 
     def to_dict(self) -> dict:
         """JSON-ready dict (NaN -> None), without the field Functions."""
@@ -107,8 +129,13 @@ def E_nu_22(C) -> tuple[float, float]:
 
 
 def anisotropy(C) -> dict:
-    """C11 vs C22 and C66 vs (C11-C12)/2 (= 1 for isotropy); E*, nu* from C22 too."""
+    """2D: C11 vs C22 and C66 vs (C11-C12)/2 (= 1 for isotropy); E*, nu* from C22 too.
+    3D: C22/C11, C33/C11 and the shear ratios C44, C55, C66 over (C11-C12)/2."""
     C = np.asarray(C, float)
+    if C.shape == (6, 6):
+        c_iso = 0.5 * (C[0, 0] - C[0, 1])
+        return {"C22_over_C11": C[1, 1] / C[0, 0], "C33_over_C11": C[2, 2] / C[0, 0],
+                "C66_isotropic": c_iso, "shear_ratios": [C[k, k] / c_iso for k in (3, 4, 5)]}
     E22, nu22 = E_nu_22(C)
     c_iso = 0.5 * (C[0, 0] - C[0, 1])
     return {"C22_over_C11": C[1, 1] / C[0, 0], "E_star_22": E22, "nu_star_22": nu22,
@@ -123,8 +150,8 @@ def _eps(u):
 
 
 def _sigma(e, lam, mu):
-    """Plane-strain Hooke's law on a strain tensor e, Pa."""
-    return lam * ufl.tr(e) * ufl.Identity(2) + 2 * mu * e
+    """Isotropic Hooke's law on a strain tensor e (2D: plane strain), Pa."""
+    return lam * ufl.tr(e) * ufl.Identity(e.ufl_shape[0]) + 2 * mu * e
 
 
 def material_fields(rve, materials: MaterialSet):
@@ -230,23 +257,30 @@ class _Solver:
 
 
 def _rigid_modes_full(V, x0) -> PETSc.NullSpace:
-    """Translations and rotation on the full space V (owned dofs), orthonormalised."""
+    """Translations and rotations on the full space V (owned dofs), orthonormalised."""
     n = V.dofmap.index_map.size_local
-    X = V.tabulate_dof_coordinates()[:n, :2] - np.asarray(x0)[:2]
+    d = V.dofmap.index_map_bs
+    X = V.tabulate_dof_coordinates()[:n, :d] - np.asarray(x0)[:d]
     return rigid_body_nullspace(
-        X, lambda: PETSc.Vec().createMPI((2 * n, PETSc.DECIDE), bsize=2, comm=V.mesh.comm))
+        X, lambda: PETSc.Vec().createMPI((d * n, PETSc.DECIDE), bsize=d, comm=V.mesh.comm))
 
 
 # --- the homogenisation -----------------------------------------------------------------
 
 class _Cell:
-    """Forms, fields and boundary-dof sets of one RVE, shared by all bc kinds."""
+    """Forms, fields and boundary-dof sets of one RVE (2D or 3D), shared by all bc kinds."""
 
     def __init__(self, rve, materials: MaterialSet, degree: int):
         self.rve, self.mesh = rve, rve.mesh
         mesh = self.mesh
         self.comm = mesh.comm
-        self.V = V = dolfinx.fem.functionspace(mesh, ("Lagrange", degree, (2,)))
+        self.dim = d = mesh.geometry.dim
+        if d not in VOIGT or mesh.topology.dim != d:
+            raise MeshCheckError(getattr(rve, "path", None) or "<mesh>",
+                                 f"topological/geometric dimension {mesh.topology.dim}/{d}: "
+                                 "expected a 2D triangle or 3D tetrahedron cell")
+        self.voigt = VOIGT[d]
+        self.V = V = dolfinx.fem.functionspace(mesh, ("Lagrange", degree, (d,)))
         self.lam, self.mu, self.tag = material_fields(rve, materials)
         u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
         dx = ufl.Measure("dx", domain=mesh)
@@ -254,52 +288,59 @@ class _Cell:
         self.u = dolfinx.fem.Function(V, name="u")
         s = _sigma(_eps(self.u), self.lam, self.mu)
         e = _eps(self.u)
-        idx = [(0, 0), (1, 1), (0, 1)]
-        self.avg_sigma = [dolfinx.fem.form(s[i, j] * dx) for i, j in idx]
-        self.avg_eps = [dolfinx.fem.form(e[i, j] * dx) for i, j in idx]
+        self.avg_sigma = [dolfinx.fem.form(s[i, j] * dx) for i, j in self.voigt]
+        self.avg_eps = [dolfinx.fem.form(e[i, j] * dx) for i, j in self.voigt]
         self.volume = _assemble_scalar(dolfinx.fem.form(1.0 * dx))
         self.vf = _assemble_scalar(dolfinx.fem.form(self.tag * dx)) / self.volume
         imap = V.dofmap.index_map
         self.n_owned = imap.size_local
-        self.ndofs = 2 * imap.size_global
+        self.ndofs = d * imap.size_global
         self.start = imap.local_range[0]
-        X = V.tabulate_dof_coordinates()[: self.n_owned, :2]
+        X = V.tabulate_dof_coordinates()[: self.n_owned, :d]
         self.X = X
-        x0, L = rve_box(rve, V.tabulate_dof_coordinates(), self.comm)
+        x0, L = rve_box(rve, V.tabulate_dof_coordinates(), self.comm, d)
         self.x0, self.L = x0, L
         tol = TOL_FRACTION_OF_H * min_cell_size(mesh)
         self.tol = tol
-        self.left = np.abs(X[:, 0] - x0[0]) < tol
-        self.right = np.abs(X[:, 0] - x0[0] - L[0]) < tol
-        self.bottom = np.abs(X[:, 1] - x0[1]) < tol
-        self.top = np.abs(X[:, 1] - x0[1] - L[1]) < tol
-        area_box = L[0] * L[1]
-        if abs(self.volume - area_box) > 1e-8 * area_box:
+        self.low = [np.abs(X[:, k] - x0[k]) < tol for k in range(d)]
+        self.high = [np.abs(X[:, k] - x0[k] - L[k]) < tol for k in range(d)]
+        box = float(np.prod(L))
+        if abs(self.volume - box) > 1e-8 * box:
+            what = "area" if d == 2 else "volume"
             raise MeshCheckError(getattr(rve, "path", None) or "<mesh>",
-                                 f"cell area {self.volume:.9g} m^2 differs from a*b = {area_box:.9g} m^2")
+                                 f"cell {what} {self.volume:.9g} differs from the box {box:.9g} (m^{d})")
+
+    @property
+    def boundary(self) -> np.ndarray:
+        """Owned nodes on any side of the cell."""
+        return np.any(self.low + self.high, axis=0)
 
     def rows(self, mask: np.ndarray, comp: int) -> np.ndarray:
         """Global row indices of component comp of the owned nodes in mask."""
-        return 2 * (self.start + np.flatnonzero(mask)) + comp
+        return self.dim * (self.start + np.flatnonzero(mask)) + comp
 
     def affine(self, E: np.ndarray, f: dolfinx.fem.Function | None = None) -> dolfinx.fem.Function:
         """Interpolated u = E (x - x0), m (exact for P1/P2)."""
         f = f or dolfinx.fem.Function(self.V)
-        x0 = self.x0
-        f.interpolate(lambda x: np.vstack([E[0, 0] * (x[0] - x0[0]) + E[0, 1] * (x[1] - x0[1]),
-                                           E[1, 0] * (x[0] - x0[0]) + E[1, 1] * (x[1] - x0[1])]))
+        x0, d = self.x0, self.dim
+        f.interpolate(lambda x: np.vstack([sum(E[i, k] * (x[k] - x0[k]) for k in range(d))
+                                           for i in range(d)]))
         return f
 
     def averages(self) -> tuple[np.ndarray, np.ndarray]:
         """Volume averages of stress (Pa) and strain (Voigt, engineering shear) of self.u."""
         s = np.array([_assemble_scalar(f) for f in self.avg_sigma]) / self.volume
         e = np.array([_assemble_scalar(f) for f in self.avg_eps]) / self.volume
-        e[2] *= 2.0
+        e[self.dim:] *= 2.0
         return s, e
 
+    def voigt_of(self, T: np.ndarray, shear: float) -> np.ndarray:
+        """Voigt vector of a symmetric tensor T; shear entries times `shear` (2: engineering)."""
+        return np.array([T[i, j] * (1.0 if i == j else shear) for i, j in self.voigt])
+
     def owned_vec_array(self, vec: PETSc.Vec) -> np.ndarray:
-        """Owned part of a full-space PETSc vector as (n_owned, 2)."""
-        return vec.getArray()[: 2 * self.n_owned].reshape(-1, 2)
+        """Owned part of a full-space PETSc vector as (n_owned, dim)."""
+        return vec.getArray()[: self.dim * self.n_owned].reshape(-1, self.dim)
 
 
 def _check_options(bc, degree, solver):
@@ -312,7 +353,7 @@ def _check_options(bc, degree, solver):
         raise InputError("solver", solver, f"one of {SOLVERS}")
 
 
-def _find_node(cell: _Cell, point) -> int:
+def _find_node(cell: "_Cell", point) -> int:
     """Global node index of the owned node at `point` (m) on some rank, else -1 everywhere."""
     d = np.linalg.norm(cell.X - np.asarray(point)[None, :], axis=1) if len(cell.X) else np.array([np.inf])
     k = int(np.argmin(d))
@@ -321,8 +362,12 @@ def _find_node(cell: _Cell, point) -> int:
 
 
 def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", degree: int = 1,
-               solver: str = "direct", rtol: float = 1e-12, keep_fields: bool = False) -> ElasticResult:
-    """Effective plane-strain C*, E*, nu* of the RVE for one boundary-condition kind."""
+               solver: str = "direct", rtol: float = 1e-12, keep_fields: bool = False,
+               symmetry_tol: float = SYMMETRY_TOL) -> ElasticResult:
+    """Effective C* of the RVE for one boundary-condition kind: 3x3 plane strain (2D) or 6x6 (3D).
+
+    symmetry_tol: relative distance within which a 3D C* is given a symmetry class.
+    """
     _check_options(bc, degree, solver)
     materials = materials or MaterialSet()
     t0 = time.perf_counter()
@@ -338,18 +383,27 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
     total = time.perf_counter() - t0
     timings = {"assemble_s": t_asm + t_asm2, "solve_s": t_solve, "total_s": total}
     timings = {k: comm.allreduce(v, op=MPI.MAX) for k, v in timings.items()}
-    E_star, nu_star = E_nu_from_C(C)
-    bounds = {k: {"E": e.E, "nu": e.nu} for k, e in all_bounds(materials.ceramic, materials.polymer,
-                                                                min(max(cell.vf, 0.0), 1.0)).items()}
+    vf = min(max(cell.vf, 0.0), 1.0)
+    eng = sym = None
+    if cell.dim == 3:
+        eng, sym = engineering_constants(C), symmetry_class(C, symmetry_tol)
+        E_star, nu_star = eng["E1"], eng["nu12"]
+        est = all_bounds_3d(materials.ceramic, materials.polymer, vf)
+    else:
+        E_star, nu_star = E_nu_from_C(C)
+        est = all_bounds(materials.ceramic, materials.polymer, vf)
+    bounds = {k: {"E": e.E, "nu": e.nu} for k, e in est.items()}
     inputs = {"materials": materials.to_dict(),
               "mesh": {"file": getattr(rve, "path", None), "sha256": getattr(rve, "sha256", None),
                        "x0": list(cell.x0), "lengths": list(cell.L)},
-              "options": {"bc": bc, "degree": degree, "solver": solver, "rtol": rtol},
+              "options": {"bc": bc, "degree": degree, "solver": solver, "rtol": rtol,
+                          **({"symmetry_tol": symmetry_tol} if cell.dim == 3 else {})},
               "version": __version__, "ranks": comm.size}
     return ElasticResult(C=C, E_star=E_star, nu_star=nu_star, bc=bc, degree=degree, solver=solver,
                          ndofs=cell.ndofs, ndofs_solved=nsolved, ranks=comm.size, timings=timings,
                          bounds=bounds, anisotropy=anisotropy(C), vf=cell.vf, volume=cell.volume,
-                         residuals=residuals, checks=checks, inputs=inputs, fields=fields)
+                         residuals=residuals, checks=checks, inputs=inputs, fields=fields,
+                         dim=cell.dim, engineering=eng, symmetry=sym)
 
 
 def _keep(cell, keep_fields, fields):
@@ -362,16 +416,16 @@ def _keep(cell, keep_fields, fields):
 
 def periodic_fields(rve, strains, materials: MaterialSet | None = None, degree: int = 1,
                     solver: str = "direct") -> list[dict]:
-    """Periodic solutions for given macro strains (2x2 tensors): [{'u', 'sigma', 'eps'}].
+    """Periodic solutions for given macro strains (d x d tensors): [{'u', 'sigma', 'eps'}].
 
     u: total displacement Function (m, per unit strain), sigma/eps: volume averages in
-    Voigt [11, 22, 12] (Pa; engineering shear).
+    Voigt order (2D [11, 22, 12], 3D [11, 22, 33, 23, 13, 12]; Pa; engineering shear).
     """
     _check_options("periodic", degree, solver)
     cell = _Cell(rve, materials or MaterialSet(), degree)
     K = dolfinx.fem.petsc.assemble_matrix(cell.a)
     K.assemble()
-    strains = [np.asarray(E, float).reshape(2, 2) for E in strains]
+    strains = [np.asarray(E, float).reshape(cell.dim, cell.dim) for E in strains]
     C, res, checks, *_, fields = _run_periodic(cell, K, solver, 1e-12, True, strains)
     K.destroy()
     return [{"u": f, "sigma": C[:, j], "eps": checks["avg_strain"][j], "residual": res[j]}
@@ -380,7 +434,7 @@ def periodic_fields(rve, strains, materials: MaterialSet | None = None, degree: 
 
 def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None):
     """Periodic fluctuation on the reduced system; each macro strain -> a column of averaged stress."""
-    strains = UNIT_STRAINS if strains is None else strains
+    strains = unit_tensors(cell.dim, 0.5) if strains is None else strains
     t0 = time.perf_counter()
     pm = PeriodicMap(cell.V, cell.rve, tol=cell.tol)
     A = K.ptap(pm.P)
@@ -395,7 +449,8 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None):
         r = int(pm.reduced_of[own[0]])
     r = cell.comm.allreduce(r, op=MPI.MAX)
     lo, hi = pm.reduced_range
-    pin = np.array([2 * r, 2 * r + 1]) if lo <= r < hi else np.zeros(0, int)
+    d = cell.dim
+    pin = d * r + np.arange(d) if lo <= r < hi else np.zeros(0, int)
     near = pm.rigid_modes() if solver == "iterative" else None
     S = _Solver(A, pin, solver, near, rtol, "rvehom_per_")
     u_aff = dolfinx.fem.Function(cell.V)
@@ -404,7 +459,7 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None):
     t1 = time.perf_counter()
     S.setup()
     t_solve = time.perf_counter() - t1
-    C = np.zeros((3, len(strains)))
+    C = np.zeros((len(cell.voigt), len(strains)))
     res, eps_err, fields, eps_avg = [], 0.0, [], []
     for j, E in enumerate(strains):
         ta = time.perf_counter()
@@ -420,7 +475,7 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None):
         cell.u.x.array[:] += u_aff.x.array
         s, e = cell.averages()
         C[:, j] = s
-        e_imp = np.array([E[0, 0], E[1, 1], 2 * E[0, 1]])
+        e_imp = cell.voigt_of(E, 2.0)
         eps_err = max(eps_err, float(np.abs(e - e_imp).max()))
         eps_avg.append(e)
         res.append(rr)
@@ -430,7 +485,7 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None):
               "iterations": S.its, "n_reduced_nodes": pm.n_reduced_global,
               "n_offrank_pairs": pm.n_offrank_pairs_global,
               "avg_strain": [e.tolist() for e in eps_avg]}
-    return C, res, checks, t_asm, t_solve, 2 * pm.n_reduced_global, fields
+    return C, res, checks, t_asm, t_solve, d * pm.n_reduced_global, fields
 
 
 def _solve_full(cell, K, rows, solver, rtol, prefix):
@@ -443,15 +498,16 @@ def _solve_full(cell, K, rows, solver, rtol, prefix):
 
 
 def _run_kinematic(cell: _Cell, K, solver, rtol, keep_fields):
-    """Affine displacement on the whole boundary; three unit strains -> C columns."""
-    bnd = cell.left | cell.right | cell.bottom | cell.top
-    rows = np.sort(np.concatenate([cell.rows(bnd, 0), cell.rows(bnd, 1)]))
+    """Affine displacement on the whole boundary; unit strains -> C columns."""
+    bnd = cell.boundary
+    rows = np.sort(np.concatenate([cell.rows(bnd, k) for k in range(cell.dim)]))
     S, t_solve = _solve_full(cell, K, rows, solver, rtol, "rvehom_kin_")
     u_aff = dolfinx.fem.Function(cell.V)
     zero = K.createVecLeft()
     zero.set(0.0)
-    C, res, fields, t_asm = np.zeros((3, 3)), [], [], 0.0
-    for j, E in enumerate(UNIT_STRAINS):
+    n = len(cell.voigt)
+    C, res, fields, t_asm = np.zeros((n, n)), [], [], 0.0
+    for j, E in enumerate(unit_tensors(cell.dim, 0.5)):
         cell.affine(E, u_aff)
         ts = time.perf_counter()
         u, rr = S.solve(zero, u_aff.x.petsc_vec)
@@ -465,24 +521,37 @@ def _run_kinematic(cell: _Cell, K, solver, rtol, keep_fields):
     return C, res, {"iterations": S.its}, t_asm, t_solve, cell.ndofs, fields
 
 
-def _run_traction(cell: _Cell, K, solver, rtol, keep_fields):
-    """Uniform traction Sigma n for three unit stresses; C = inverse of the averaged-strain compliance."""
-    t0 = time.perf_counter()
-    a_node = _find_node(cell, cell.x0)
-    b_node = _find_node(cell, cell.x0 + np.array([cell.L[0], 0.0]))
-    if a_node < 0 or b_node < 0:
-        raise MeshCheckError(getattr(cell.rve, "path", None) or "<mesh>", "no nodes at the bottom corners")
+def _traction_supports(cell: _Cell) -> list[int]:
+    """Owned global rows of the minimal supports: corner x0 fixed; 2D the next corner along x
+    in y; 3D that corner in y and z, and the next corner along y in z (six rigid motions)."""
+    d, x0, L = cell.dim, cell.x0, cell.L
+    e = np.eye(d)
+    spec = [(x0, range(d)), (x0 + L[0] * e[0], range(1, d))] + ([(x0 + L[1] * e[1], [2])] if d == 3 else [])
     lo, hi = cell.start, cell.start + cell.n_owned
-    rows = [2 * a_node, 2 * a_node + 1] if lo <= a_node < hi else []
-    rows += [2 * b_node + 1] if lo <= b_node < hi else []
-    Sig = dolfinx.fem.Constant(cell.mesh, np.zeros((2, 2)))
+    rows = []
+    for point, comps in spec:
+        g = _find_node(cell, point)
+        if g < 0:
+            raise MeshCheckError(getattr(cell.rve, "path", None) or "<mesh>",
+                                 f"no node at the cell corner {np.round(point, 12).tolist()} m")
+        rows += [d * g + c for c in comps] if lo <= g < hi else []
+    return rows
+
+
+def _run_traction(cell: _Cell, K, solver, rtol, keep_fields):
+    """Uniform traction Sigma n for unit stresses; C = inverse of the averaged-strain compliance."""
+    t0 = time.perf_counter()
+    rows = _traction_supports(cell)
+    d = cell.dim
+    Sig = dolfinx.fem.Constant(cell.mesh, np.zeros((d, d)))
     v = ufl.TestFunction(cell.V)
     n = ufl.FacetNormal(cell.mesh)
     L = dolfinx.fem.form(ufl.inner(ufl.dot(Sig, n), v) * ufl.ds)
     t_asm = time.perf_counter() - t0
     S, t_solve = _solve_full(cell, K, np.array(sorted(rows), dtype=np.int64), solver, rtol, "rvehom_tra_")
-    Scomp, res, fields, sig_err = np.zeros((3, 3)), [], [], 0.0
-    for j, T in enumerate(UNIT_STRESSES):
+    nv = len(cell.voigt)
+    Scomp, res, fields, sig_err = np.zeros((nv, nv)), [], [], 0.0
+    for j, T in enumerate(unit_tensors(d, 1.0)):
         ta = time.perf_counter()
         Sig.value[:] = T
         f = dolfinx.fem.petsc.assemble_vector(L)
@@ -495,7 +564,7 @@ def _run_traction(cell: _Cell, K, solver, rtol, keep_fields):
         cell.u.x.scatter_forward()
         s, e = cell.averages()
         Scomp[:, j] = e
-        sig_err = max(sig_err, float(np.abs(s - np.array([T[0, 0], T[1, 1], T[0, 1]])).max()))
+        sig_err = max(sig_err, float(np.abs(s - cell.voigt_of(T, 1.0)).max()))
         res.append(rr)
         f.destroy()
         _keep(cell, keep_fields, fields)
@@ -507,31 +576,33 @@ def _run_traction(cell: _Cell, K, solver, rtol, keep_fields):
 
 def _run_simplified(cell: _Cell, K, solver, rtol, keep_fields):
     """Paper sec 2.4: restrained sides, prescribed u on the released side; C from reactions."""
-    a, b = cell.L
-    rows = np.sort(np.concatenate([cell.rows(cell.left | cell.right, 0),
-                                   cell.rows(cell.bottom | cell.top, 1)]))
+    d, L = cell.dim, cell.L
+    rows = np.sort(np.concatenate([cell.rows(cell.low[k] | cell.high[k], k) for k in range(d)]))
     S, t_solve = _solve_full(cell, K, rows, solver, rtol, "rvehom_sim_")
     zero = K.createVecLeft()
     zero.set(0.0)
     react = K.createVecLeft()
-    C, res, fields, t_asm = np.full((3, 3), np.nan), [], [], 0.0
+    n = len(cell.voigt)
+    C, res, fields, t_asm = np.full((n, n), np.nan), [], [], 0.0
+    face = [float(np.prod(np.delete(L, k))) for k in range(d)]   # side areas (2D: lengths), m^(d-1)
     reactions = []
-    for j, (side, comp, length) in enumerate([(cell.right, 0, a), (cell.top, 1, b)]):
+    for j in range(d):
         g = K.createVecLeft()
         g.set(0.0)
         ga = g.getArray()
         # unit strain: the released side moves by length * 1 in its normal direction
-        ga[cell.rows(side, comp) - 2 * cell.start] = length * 1.0
+        ga[cell.rows(cell.high[j], j) - d * cell.start] = L[j] * 1.0
         g.setArray(ga)
         ts = time.perf_counter()
         u, rr = S.solve(zero, g)
         t_solve += time.perf_counter() - ts
         K.mult(u, react)
         r = cell.owned_vec_array(react)
-        R1 = cell.comm.allreduce(float(r[cell.right, 0].sum()))   # x-force on the right side, N/m
-        R2 = cell.comm.allreduce(float(r[cell.top, 1].sum()))     # y-force on the top side, N/m
-        C[0, j], C[1, j] = R1 / b, R2 / a                         # sigma_11, sigma_22 for eps = 1
-        reactions.append({"R1_N_per_m": R1, "R2_N_per_m": R2})
+        # normal force on each high side: N/m (2D) or N (3D)
+        R = [cell.comm.allreduce(float(r[cell.high[k], k].sum())) for k in range(d)]
+        for k in range(d):
+            C[k, j] = R[k] / face[k]                                  # sigma_kk for eps_jj = 1
+        reactions.append({f"R{k + 1}_{'N_per_m' if d == 2 else 'N'}": R[k] for k in range(d)})
         cell.u.x.petsc_vec.array[:] = u.getArray()
         cell.u.x.scatter_forward()
         res.append(rr)

@@ -1,7 +1,8 @@
-"""Periodic unit-cell meshes in DOLFINx: read any contract-following .msh and check it.
+"""Periodic unit-cell meshes in DOLFINx: read any contract-following .msh (2D or 3D) and check it.
 
-The tag contract: physical surfaces 1 ``ceramic``, 2 ``polymer``;
-physical curves 11 left, 12 right, 13 bottom, 14 top; linear triangles; opposite edges
+The tag contract, 2D: physical surfaces 1 ``ceramic``, 2 ``polymer``; physical curves 11
+left, 12 right, 13 bottom, 14 top; linear triangles. 3D: physical volumes 1, 2; physical
+surfaces 11 x-, 12 x+, 13 y-, 14 y+, 15 z-, 16 z+; linear tetrahedra. Opposite sides
 periodic (node sets equal under translation by the cell lengths). Units are metres.
 
 ``inspect_msh`` (rvehom.mshcheck, re-exported here) checks a file with gmsh + numpy alone
@@ -24,8 +25,9 @@ from . import geometry
 from .errors import InputError, MeshCheckError
 # tags, thresholds and inspect_msh are re-exported: callers use rvehom.mesh for all of them
 from .mshcheck import (AREA_TOL_REL, BOTTOM, CERAMIC, LEFT, MIN_ANGLE_DEG,  # noqa: F401
-                       PERIODIC_TOL_REL, PHASE_TAGS, POLYMER, RIGHT, SIDE_TAGS, TOP, gmsh_close,
-                       gmsh_session, inspect_model, inspect_msh, open_model, triangle_geometry,
+                       PERIODIC_TOL_REL, PHASE_TAGS, POLYMER, RIGHT, SIDE_TAGS, SIDE_TAGS_3D, TOP,
+                       ZHIGH, ZLOW, cell_measure, gmsh_close, gmsh_session, inspect_model,
+                       inspect_msh, measure_per_tag, open_model, tet_geometry, triangle_geometry,
                        vf_problem)
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -38,21 +40,31 @@ class RVEMesh:
 
     mesh: "dolfinx.mesh.Mesh"
     cell_tags: "dolfinx.mesh.MeshTags"     # 1 ceramic, 2 polymer
-    facet_tags: "dolfinx.mesh.MeshTags"    # 11 left, 12 right, 13 bottom, 14 top
+    facet_tags: "dolfinx.mesh.MeshTags"    # 11 left, 12 right, 13 bottom, 14 top (, 15 z-, 16 z+)
     path: str | None
     sha256: str | None
-    x0: tuple[float, float]                # lower-left corner of the cell (m)
-    lengths: tuple[float, float]           # (a, b) cell sizes (m)
+    x0: tuple                              # low corner of the cell (m), 2 or 3 entries
+    lengths: tuple                         # cell sizes (a, b[, c]) (m)
     report: dict = field(default_factory=dict)  # nodes, cells, vf, periodic_mismatch, ...
 
     @property
+    def dim(self) -> int:
+        """Geometric dimension of the cell (2 or 3)."""
+        return len(self.lengths)
+
+    @property
     def area(self) -> float:
-        """Cell area a*b (m^2)."""
+        """Cell area a*b (m^2; the base area of a 3D cell)."""
         return self.lengths[0] * self.lengths[1]
 
     @property
+    def volume(self) -> float:
+        """Cell measure: area a*b (2D, m^2) or volume a*b*c (3D, m^3)."""
+        return float(np.prod(self.lengths))
+
+    @property
     def vf(self) -> float:
-        """Measured ceramic area fraction (-)."""
+        """Measured ceramic area (2D) or volume (3D) fraction (-)."""
         return float(self.report["vf"])
 
 
@@ -60,28 +72,30 @@ class RVEMesh:
 # DOLFINx loading
 # ----------------------------------------------------------------------------------------
 
-def _local_areas(mesh) -> np.ndarray:
-    """Areas (m^2) of the locally owned cells of a P1 triangle mesh."""
-    n = mesh.topology.index_map(mesh.topology.dim).size_local
+def _local_measures(mesh) -> np.ndarray:
+    """Areas (m^2, triangles) or volumes (m^3, tetrahedra) of the locally owned P1 cells."""
+    tdim = mesh.topology.dim
+    n = mesh.topology.index_map(tdim).size_local
     dm = mesh.geometry.dofmaps[0][:n]
-    x = mesh.geometry.x[:, :2]
-    s, _, _ = triangle_geometry(x, dm)
+    x = mesh.geometry.x[:, :tdim]
+    s = triangle_geometry(x, dm)[0] if tdim == 2 else tet_geometry(x, dm)[0]
     return np.abs(s)
 
 
 def distributed_summary(rve_mesh, cell_tags, facet_tags, comm) -> dict:
-    """Global cell count, area per tag and facet count per tag of a distributed mesh."""
+    """Global cell count, measure (area/volume) per tag and facet count per tag of a distributed mesh."""
     from mpi4py import MPI
     tdim = rve_mesh.topology.dim
     n_own = rve_mesh.topology.index_map(tdim).size_local
-    area = _local_areas(rve_mesh)
+    meas = _local_measures(rve_mesh)
     idx, val = cell_tags.indices, cell_tags.values
     own = idx < n_own
     out = {"ranks": comm.size,
            "cells_global": rve_mesh.topology.index_map(tdim).size_global,
            "vertices_global": rve_mesh.topology.index_map(0).size_global}
-    out["area_per_tag"] = {int(t): comm.allreduce(float(area[idx[own & (val == t)]].sum()),
-                                                  op=MPI.SUM) for t in PHASE_TAGS}
+    key = "area_per_tag" if tdim == 2 else "volume_per_tag"
+    out[key] = {int(t): comm.allreduce(float(meas[idx[own & (val == t)]].sum()), op=MPI.SUM)
+                for t in PHASE_TAGS}
     out["cells_per_tag"] = {int(t): comm.allreduce(int((own & (val == t)).sum()), op=MPI.SUM)
                             for t in PHASE_TAGS}
     if facet_tags is not None:
@@ -89,7 +103,7 @@ def distributed_summary(rve_mesh, cell_tags, facet_tags, comm) -> dict:
         fi, fv = facet_tags.indices, facet_tags.values
         fo = fi < n_fown
         out["facets_per_tag"] = {int(t): comm.allreduce(int((fo & (fv == t)).sum()), op=MPI.SUM)
-                                 for t in SIDE_TAGS}
+                                 for t in (SIDE_TAGS if tdim == 2 else SIDE_TAGS_3D)}
     return out
 
 
@@ -98,11 +112,12 @@ def load(path, comm=None, check: bool = True, periodic_tol_rel: float = PERIODIC
          expected_vf: float | None = None, vf_tol_rel: float = 0.005) -> RVEMesh:
     """Read a contract-following .msh on rank 0, check it, and distribute it over comm.
 
-    Checks: tags 1, 2, 11-14 present (and nothing else), linear triangles, every boundary
-    edge tagged and on its side, opposite side nodes equal under translation (worst
-    mismatch <= periodic_tol_rel x cell length), no inverted/zero-area cells, cells tile
-    the bounding rectangle, min angle >= min_angle_deg, measured VF (vs expected_vf if
-    given). Every rank raises the same MeshCheckError when a check fails (and ``check``).
+    Checks (2D / 3D): tags 1, 2 and 11-14 / 11-16 present (and nothing else), linear
+    triangles / tetrahedra, every boundary edge / face tagged and on its side, opposite side
+    nodes equal under translation (worst mismatch <= periodic_tol_rel x cell length), no
+    inverted or zero-measure cells, cells tile the bounding rectangle / box, min angle
+    (3D: dihedral) >= min_angle_deg, measured VF (vs expected_vf if given). Every rank
+    raises the same MeshCheckError when a check fails (and ``check``).
     """
     import dolfinx_solver  # noqa: F401  (must precede dolfinx)
     from dolfinx.io import gmsh as dgmsh
@@ -123,9 +138,7 @@ def load(path, comm=None, check: bool = True, periodic_tol_rel: float = PERIODIC
             problems += vf_problem(report, expected_vf, vf_tol_rel)
             report["problems"] = problems
             report["sha256"] = file_sha256(path)
-            fatal = [p for p in problems if "not contiguous" in p or "physical curve tag" in p
-                     or "only linear" in p or "no physical surface" in p]
-            if (check and problems) or fatal:
+            if (check and problems) or report["fatal"]:
                 err = "; ".join(problems)
         except MeshCheckError as e:
             err = e.problem
@@ -139,7 +152,8 @@ def load(path, comm=None, check: bool = True, periodic_tol_rel: float = PERIODIC
 
     try:
         import gmsh
-        data = dgmsh.model_to_mesh(gmsh.model if comm.rank == root else None, comm, root, gdim=2)
+        data = dgmsh.model_to_mesh(gmsh.model if comm.rank == root else None, comm, root,
+                                   gdim=report["dim"])
     finally:
         if comm.rank == root:
             gmsh_close(mine, prev)
@@ -150,10 +164,12 @@ def load(path, comm=None, check: bool = True, periodic_tol_rel: float = PERIODIC
     bad = []
     if dist["cells_global"] != report["cells"]:
         bad.append(f"distributed mesh has {dist['cells_global']} cells, file {report['cells']}")
-    for t, a in report["area_per_tag"].items():
-        if abs(dist["area_per_tag"][int(t)] - a) > 1e-10 * report["area"]:
-            bad.append(f"tag {t}: distributed area {dist['area_per_tag'][int(t)]:.12g} m^2 vs "
-                       f"file {a:.12g} m^2")
+    dist_meas = measure_per_tag(dict(dist, dim=report["dim"]))
+    unit = f"m^{report['dim']}"
+    for t, a in measure_per_tag(report).items():
+        if abs(dist_meas[int(t)] - a) > 1e-10 * cell_measure(report):
+            bad.append(f"tag {t}: distributed measure {dist_meas[int(t)]:.12g} {unit} vs "
+                       f"file {a:.12g} {unit}")
     if bad:
         raise MeshCheckError(path, "; ".join(bad))
     return RVEMesh(mesh=msh, cell_tags=ct, facet_tags=ft, path=str(path),

@@ -1,23 +1,31 @@
-"""Periodic reduction of a blocked vector Lagrange space (P1/P2, bs=2) on a rectangular RVE.
+"""Periodic reduction of a blocked vector Lagrange space (P1/P2; bs = 2 in 2D, 3 in 3D) on a box RVE.
 
 Written by hand with petsc4py: dolfinx_mpc/scifem cannot be built against the DOLFINx
-wheel (no C++ headers), so the prolongation is ours. SI units (m).
+wheel (no C++ headers), so the prolongation is ours. SI units (m). Any dimension: the cell
+is an axis-aligned rectangle (2D) or box (3D) ``x0 + [0, L]``.
 
 API
 ---
 ``pm = PeriodicMap(V, rve, tol=None)``
-    Pairs every node (dof coordinate, so P2 edge midpoints too) on the right edge with
-    its image on the left edge, top with bottom, and maps all four corners *directly* to
-    the lower-left corner. Works under MPI when a node and its image live on different
-    ranks (boundary coordinates are gathered; matched with a KD-tree).
+    Pairs every node (dof coordinate, so P2 edge midpoints too) on a high side (x+, y+,
+    z+) with its image on the low sides. A node on several high sides (an edge or corner
+    node) is shifted along all of them at once, so every orbit (the 2 edge copies in 2D;
+    the 4 copies of an edge node, the 8 corners in 3D) maps *directly* to one master, the
+    copy on no high side: face interiors to the low face, edges to their root edge, every
+    corner to the x0 corner; no node is constrained twice and nothing chains. Works under
+    MPI when a node and its image live on different ranks (low-side coordinates are
+    gathered; matched with a KD-tree).
+``pm = PeriodicMap.from_masters(V, rve, master_of)``
+    The same map with the masters given (the crack module's node classes).
 
-``pm.P`` : PETSc.Mat (MPI AIJ, bs=2)
-    Prolongation full -> reduced: rows are V's global dofs (2*node + comp, the ordering of
+``pm.P`` : PETSc.Mat (MPI AIJ, bs = gdim)
+    Prolongation full -> reduced: rows are V's global dofs (bs*node + comp, the ordering of
     ``dolfinx.fem.petsc.assemble_matrix``), columns the reduced dofs. A slave row holds a
     single 1 in its master's column, every independent node maps to itself.
     Reduced system: ``A_r = K.ptap(P)`` (= P^T K P), ``b_r = P^T b``, ``u = P u_r``.
 
-Sizes and maps (blocked: multiply by ``bs = 2`` for scalar dofs)
+Sizes and maps (blocked: multiply by ``bs`` for scalar dofs)
+    ``bs``                 block size = geometric dimension (2 or 3)
     ``n_reduced_global``   number of reduced *nodes* over all ranks
     ``n_reduced_local``    reduced nodes owned by this rank (contiguous range
                            ``reduced_range = (start, stop)`` in node numbering)
@@ -25,20 +33,20 @@ Sizes and maps (blocked: multiply by ``bs = 2`` for scalar dofs)
                            of its master (itself if independent)
     ``master_of``          for each LOCAL node (owned+ghost): GLOBAL full node index of its
                            master (itself if independent)
-    ``is_slave``           bool per LOCAL node: the node is an image (right/top edge)
-    ``reduced_coordinates`` (n_reduced_local, 2) coordinates of the owned reduced nodes, m
+    ``is_slave``           bool per LOCAL node: the node is an image (on a high side)
+    ``reduced_coordinates`` (n_reduced_local, bs) coordinates of the owned reduced nodes, m
 
 Helpers
-    ``create_reduced_vec()``     PETSc.Vec of reduced size (2*n_reduced_local local)
+    ``create_reduced_vec()``     PETSc.Vec of reduced size (bs*n_reduced_local local)
     ``reduce(b_full)``           P^T b (b_full: assembled, ghost contributions already added)
     ``expand(u_red, u_full)``    u_full = P u_red, then ghost values updated (Vec or Function)
     ``lump(m_full)``             diag(P^T M P) for a diagonal M given as its diagonal Vec:
                                  P^T M P stays diagonal (each full row has one entry), and its
                                  diagonal is P^T m; this is the reduced lumped mass.
-    ``rigid_modes()``            near-null space vectors (2 translations + rotation) on the
-                                 reduced space, for GAMG.
-``box_rve(...)`` builds a tagged structured rectangle wrapped as an RVEMesh-like object (for
-tests and development when no .msh is at hand).
+    ``rigid_modes()``            near-null space vectors on the reduced space (2D: 2
+                                 translations + rotation; 3D: 3 + 3), for GAMG.
+``box_rve(...)`` builds a tagged structured rectangle (n = (nx, ny)) or box (n = (nx, ny,
+nz), tetrahedra) wrapped as an RVEMesh-like object (tests, development without a .msh).
 """
 
 from __future__ import annotations
@@ -59,16 +67,16 @@ from .errors import InputError, MeshCheckError
 TOL_FRACTION_OF_H = 1e-4
 
 
-def rve_box(rve, coords_local: np.ndarray, comm) -> tuple[np.ndarray, np.ndarray]:
-    """Lower-left corner x0 and side lengths (a, b) of the cell, m; from rve or the mesh bbox."""
+def rve_box(rve, coords_local: np.ndarray, comm, dim: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Low corner x0 and side lengths of the cell (dim entries each), m; from rve or the mesh bbox."""
     x0 = getattr(rve, "x0", None)
     lengths = getattr(rve, "lengths", None)
-    if x0 is not None and lengths is not None:
-        return np.asarray(x0, float)[:2], np.asarray(lengths, float)[:2]
-    c = coords_local[:, :2]
-    lo, hi = np.empty(2), np.empty(2)
-    comm.Allreduce(c.min(axis=0) if len(c) else np.full(2, np.inf), lo, op=MPI.MIN)
-    comm.Allreduce(c.max(axis=0) if len(c) else np.full(2, -np.inf), hi, op=MPI.MAX)
+    if x0 is not None and lengths is not None and len(x0) >= dim and len(lengths) >= dim:
+        return np.asarray(x0, float)[:dim], np.asarray(lengths, float)[:dim]
+    c = coords_local[:, :dim]
+    lo, hi = np.empty(dim), np.empty(dim)
+    comm.Allreduce(c.min(axis=0) if len(c) else np.full(dim, np.inf), lo, op=MPI.MIN)
+    comm.Allreduce(c.max(axis=0) if len(c) else np.full(dim, -np.inf), hi, op=MPI.MAX)
     return lo, hi - lo
 
 
@@ -80,8 +88,18 @@ def min_cell_size(mesh) -> float:
     return mesh.comm.allreduce(float(h.min()) if n else np.inf, op=MPI.MIN)
 
 
+def space_dim(V) -> int:
+    """Block size of a vector space V, which must equal its mesh's geometric dimension (2 or 3)."""
+    bs = V.dofmap.index_map_bs
+    gdim = V.mesh.geometry.dim
+    if bs not in (2, 3) or bs != gdim:
+        raise InputError("function space block size", bs,
+                         f"the geometric dimension {gdim} (a 2D or 3D vector space)")
+    return bs
+
+
 class PeriodicMap:
-    """Periodic reduction of a blocked vector P1/P2 space V (bs=2) on an RVEMesh.
+    """Periodic reduction of a blocked vector P1/P2 space V (bs = gdim, 2 or 3) on an RVEMesh.
 
     Two constructors feed one build path (`_build`, from a master per local node):
     ``PeriodicMap(V, rve)`` pairs the nodes by coordinates; ``PeriodicMap.from_masters(V,
@@ -93,11 +111,10 @@ class PeriodicMap:
         mesh = V.mesh
         comm = mesh.comm
         imap = V.dofmap.index_map
-        if V.dofmap.index_map_bs != 2:
-            raise InputError("function space block size", V.dofmap.index_map_bs, "2 (a 2D vector space)")
+        dim = space_dim(V)
         n_loc = imap.size_local + imap.num_ghosts
-        X = V.tabulate_dof_coordinates()[:n_loc, :2]
-        x0, L = rve_box(rve, X, comm)
+        X = V.tabulate_dof_coordinates()[:n_loc, :dim]
+        x0, L = rve_box(rve, X, comm, dim)
         if master_of is not None:
             self._build(V, x0, L, np.asarray(master_of, dtype=np.int64)[:n_loc], 1e-8 * float(np.max(L)), 0.0)
             return
@@ -114,22 +131,19 @@ class PeriodicMap:
 
     @staticmethod
     def _pair_by_coordinates(V, rve, X, x0, L, tol) -> tuple[np.ndarray, float]:
-        """Global master node of every local node: right/top images to the left/bottom edges, every
-        corner straight to the lower-left one; and the largest image distance (m)."""
+        """Global master node of every local node: a node on high sides is shifted back along all
+        of them at once onto its orbit's master (on no high side); and the largest image distance (m)."""
         comm = V.mesh.comm
         imap = V.dofmap.index_map
         n_owned, n_loc = imap.size_local, len(X)
         glob = imap.local_to_global(np.arange(n_loc, dtype=np.int32)).astype(np.int64)
         path = getattr(rve, "path", None) or "<in-memory mesh>"
-        on_left = np.abs(X[:, 0] - x0[0]) < tol
-        on_right = np.abs(X[:, 0] - (x0[0] + L[0])) < tol
-        on_bot = np.abs(X[:, 1] - x0[1]) < tol
-        on_top = np.abs(X[:, 1] - (x0[1] + L[1])) < tol
-        slave = on_right | on_top
-        # both shifts at once: every corner goes straight to the lower-left corner
-        image = X - np.column_stack([on_right * L[0], on_top * L[1]])
-        # masters live on the left/bottom edges: gather those (owned) from all ranks
-        cand = (np.arange(n_loc) < n_owned) & ~slave & (on_left | on_bot)
+        on_low = np.abs(X - x0[None, :]) < tol
+        on_high = np.abs(X - (x0 + L)[None, :]) < tol
+        slave = on_high.any(axis=1)
+        image = X - on_high * L[None, :]
+        # masters lie on low sides only: gather those (owned) from all ranks
+        cand = (np.arange(n_loc) < n_owned) & ~slave & on_low.any(axis=1)
         cx = np.concatenate(comm.allgather(X[cand]))
         cg = np.concatenate(comm.allgather(glob[cand]))
         master = glob.copy()
@@ -137,13 +151,14 @@ class PeriodicMap:
         mism = 0.0
         if len(si):
             if len(cx) == 0:
-                raise MeshCheckError(path, "no nodes on the left/bottom edges to pair with")
+                raise MeshCheckError(path, "no nodes on the low sides (x-, y-, z-) to pair with")
             dist, j = cKDTree(cx).query(image[si])
             bad = dist > tol
             if bad.any():
                 k = si[np.argmax(bad)]
+                where = ", ".join(f"{v:.9g}" for v in X[k])
                 raise MeshCheckError(
-                    path, f"boundary node at ({X[k, 0]:.9g}, {X[k, 1]:.9g}) m has no periodic image "
+                    path, f"boundary node at ({where}) m has no periodic image "
                           f"within {tol:.3g} m (nearest {dist.max():.3g} m): the mesh is not periodic")
             mism = float(dist.max())
             master[si] = cg[j]
@@ -154,11 +169,11 @@ class PeriodicMap:
         comm = V.mesh.comm
         self.V, self.comm = V, comm
         imap = V.dofmap.index_map
-        self.bs = 2
+        self.bs = space_dim(V)
         n_owned = imap.size_local
         n_loc = n_owned + imap.num_ghosts
         glob = imap.local_to_global(np.arange(n_loc, dtype=np.int32)).astype(np.int64)
-        X = V.tabulate_dof_coordinates()[:n_loc, :2]
+        X = V.tabulate_dof_coordinates()[:n_loc, :self.bs]
         self.x0, self.lengths, self.tol = np.asarray(x0, float), np.asarray(L, float), tol
         slave = master_of != glob
         # reduced numbering: owned independent nodes, in local order, rank by rank
@@ -249,12 +264,12 @@ class PeriodicMap:
         return self.reduce(m_full)
 
     def rigid_modes(self) -> PETSc.NullSpace:
-        """Near-null space on the reduced dofs: x/y translations and the in-plane rotation."""
+        """Near-null space on the reduced dofs: translations and rotations (2D: 3 modes, 3D: 6)."""
         return rigid_body_nullspace(self.reduced_coordinates - self.x0, self.create_reduced_vec)
 
 
 # ----------------------------------------------------------------------------------------
-# A tagged structured rectangle, for tests and development without a .msh file.
+# A tagged structured rectangle or box, for tests and development without a .msh file.
 
 @dataclass
 class BoxRVE:
@@ -265,22 +280,40 @@ class BoxRVE:
     facet_tags: object
     path: str | None = None
     sha256: str | None = None
-    x0: tuple = (0.0, 0.0)
-    lengths: tuple = (1.0, 1.0)
+    x0: tuple = (0.0, 0.0)             # low corner (m), 2 or 3 entries
+    lengths: tuple = (1.0, 1.0)        # cell side lengths (m), 2 or 3 entries
     report: dict = field(default_factory=dict)
 
 
-def box_rve(n=(8, 8), lengths=(0.0204, 0.0204), x0=(0.0, 0.0), ceramic=None,
-            comm=MPI.COMM_WORLD, diagonal="right") -> BoxRVE:
-    """Structured triangle mesh of the cell with tags (1 ceramic, 2 polymer; 11-14 edges).
+#: side tag -> (axis, low (0) or high (1) side) for the box cells
+SIDE_AXES = {11: (0, 0), 12: (0, 1), 13: (1, 0), 14: (1, 1), 15: (2, 0), 16: (2, 1)}
 
-    ceramic(midpoints (3, N) in m) -> bool mask of ceramic cells; None: all ceramic.
-    """
+
+def _box_mesh(comm, p0: np.ndarray, p1: np.ndarray, n, diagonal: str):
+    """Structured triangle (2 entries in n) or tetrahedron (3 entries) mesh of [p0, p1], m."""
+    if len(n) == 3:
+        return dolfinx.mesh.create_box(comm, [p0, p1], list(n), dolfinx.mesh.CellType.tetrahedron)
     diag = {"right": dolfinx.mesh.DiagonalType.right, "left": dolfinx.mesh.DiagonalType.left,
             "crossed": dolfinx.mesh.DiagonalType.crossed}[diagonal]
+    return dolfinx.mesh.create_rectangle(comm, [p0, p1], list(n), diagonal=diag)
+
+
+def box_rve(n=(8, 8), lengths=(0.0204, 0.0204), x0=None, ceramic=None,
+            comm=MPI.COMM_WORLD, diagonal="right") -> BoxRVE:
+    """Structured mesh of the cell with tags (1 ceramic, 2 polymer; sides 11-14, and 15-16 in 3D).
+
+    n = (nx, ny): triangles (diagonal right/left/crossed); n = (nx, ny, nz): tetrahedra (six
+    per hexahedron around its main diagonal, invariant under axis permutations). lengths
+    and x0 (default the origin) have len(n) entries, m. ceramic(midpoints (3, N) in m) ->
+    bool mask of ceramic cells; None: all ceramic.
+    """
+    dim = len(n)
+    if dim not in (2, 3) or len(lengths) != dim or (x0 is not None and len(x0) != dim):
+        raise InputError("box_rve n/lengths/x0", (n, lengths, x0), "2 or 3 entries each, the same number")
+    x0 = (0.0,) * dim if x0 is None else tuple(x0)
     p0 = np.array(x0, float)
     p1 = p0 + np.array(lengths, float)
-    mesh = dolfinx.mesh.create_rectangle(comm, [p0, p1], list(n), diagonal=diag)
+    mesh = _box_mesh(comm, p0, p1, n, diagonal)
     tdim = mesh.topology.dim
     nc = mesh.topology.index_map(tdim).size_local + mesh.topology.index_map(tdim).num_ghosts
     cells = np.arange(nc, dtype=np.int32)
@@ -290,31 +323,38 @@ def box_rve(n=(8, 8), lengths=(0.0204, 0.0204), x0=(0.0, 0.0), ceramic=None,
     mesh.topology.create_connectivity(tdim - 1, tdim)
     tol = 1e-9 * max(lengths)
     fac, val = [], []
-    for tag, (ax, v) in {11: (0, p0[0]), 12: (0, p1[0]), 13: (1, p0[1]), 14: (1, p1[1])}.items():
+    for tag, (ax, high) in SIDE_AXES.items():
+        if ax >= dim:
+            continue
+        v = p1[ax] if high else p0[ax]
         f = dolfinx.mesh.locate_entities_boundary(mesh, tdim - 1, lambda x, ax=ax, v=v: np.abs(x[ax] - v) < tol)
         fac.append(f)
         val.append(np.full(len(f), tag, np.int32))
     fac, val = np.concatenate(fac), np.concatenate(val)
-    order = np.argsort(fac)
+    order = np.argsort(fac, kind="stable")
     ft = dolfinx.mesh.meshtags(mesh, tdim - 1, fac[order], val[order])
     return BoxRVE(mesh, ct, ft, None, None, tuple(x0), tuple(lengths),
                   {"cells": mesh.topology.index_map(tdim).size_global, "structured": True})
 
 
 def rigid_body_nullspace(coords, new_vec) -> PETSc.NullSpace:
-    """Orthonormal x/y translations and in-plane rotation about the origin of coords (n, 2) m.
+    """Orthonormal rigid-body modes about the origin of coords (n, d) m: 2D x/y translations and
+    the in-plane rotation; 3D three translations and three rotations.
 
-    new_vec() returns an empty blocked (bs 2) PETSc Vec whose owned part matches coords.
+    new_vec() returns an empty blocked (bs d) PETSc Vec whose owned part matches coords.
     """
-    c = np.asarray(coords)[:, :2]
+    c = np.asarray(coords)
+    d = c.shape[1]
     vecs = []
-    for k in range(3):
+    rotations = [(0, 1)] if d == 2 else [(0, 1), (1, 2), (2, 0)]
+    for k in range(d + len(rotations)):
         v = new_vec()
-        a = np.zeros((c.shape[0], 2))
-        if k < 2:
+        a = np.zeros((c.shape[0], d))
+        if k < d:
             a[:, k] = 1.0
         else:
-            a[:, 0], a[:, 1] = -c[:, 1], c[:, 0]
+            i, j = rotations[k - d]
+            a[:, i], a[:, j] = -c[:, j], c[:, i]
         v.setArray(a.ravel())
         vecs.append(v)
     # orthonormalise (Gram-Schmidt) as PETSc.NullSpace requires
