@@ -91,12 +91,12 @@ def check_vf(config: str, vf) -> float:
     return v
 
 
-def _positive(name: str, value, hi: float | None = None) -> float:
+def check_positive(name: str, value, hi: float | None = None) -> float:
     """A positive finite number (m or -), optionally <= hi."""
     return check_range(name, value, 0.0, hi, lo_open=True)
 
 
-def _tiles(value) -> int:
+def check_tiles(value) -> int:
     """Number of pattern repetitions per direction (integer 1..16)."""
     try:
         n = int(value)
@@ -292,10 +292,10 @@ def layout(config: str, vf: float, side: float = SIDE, tiles: int = 1, seed: int
     """The analytic geometry of a configuration at ceramic volume fraction vf (SI units)."""
     check_config(config)
     vf = check_vf(config, vf)
-    side = _positive("side", side, 10.0)
-    n = _tiles(tiles)
+    side = check_positive("side", side, 10.0)
+    n = check_tiles(tiles)
     if config == "pellets":
-        g = default_gap(side) if gap is None else _positive("gap", gap, side / 5)
+        g = default_gap(side) if gap is None else check_positive("gap", gap, side / 5)
         if n_pellets is not None and (int(n_pellets) != n_pellets or not 1 <= n_pellets <= 400):
             raise InputError("n_pellets", n_pellets, "an integer in [1, 400]")
         if int(seed) != seed or seed < 0:
@@ -387,15 +387,19 @@ def _pair_and_set_periodic(sides: dict, A: float, B: float, tol: float) -> int:
     return n
 
 
-def _size_field(interfaces: list[int], polymer: list[int] | None, h: float, hc: float,
-                grading: float, near: float, longest: float) -> int:
-    """Background size (model units): h in the polymer surfaces (if given) and within `near`
-    of the interfaces, growing linearly by `grading` per unit distance up to hc."""
+def size_field(interfaces: list[int], polymer: list[int] | None, h: float, hc: float,
+                grading: float, near: float, longest: float, dim: int = 2) -> int:
+    """Background size (model units): h in the polymer surfaces/volumes (if given) and within
+    `near` of the interfaces (curves in 2D, surfaces in 3D), growing linearly by `grading`
+    per unit distance up to hc."""
     import gmsh
     f = gmsh.model.mesh.field
     dist = f.add("Distance")
-    f.setNumbers(dist, "CurvesList", interfaces)
-    f.setNumber(dist, "Sampling", int(min(20000, max(50, math.ceil(4 * longest / h)))))
+    f.setNumbers(dist, "CurvesList" if dim == 2 else "SurfacesList", interfaces)
+    # 3D: Sampling is per parametric direction of each surface (its square is the point count)
+    sampling = min(20000, max(50, math.ceil(4 * longest / h))) if dim == 2 else \
+        min(400, max(20, math.ceil(1.5 * longest / h)))
+    f.setNumber(dist, "Sampling", int(sampling))
     th = f.add("Threshold")
     f.setNumber(th, "InField", dist)
     f.setNumber(th, "SizeMin", h)
@@ -407,7 +411,7 @@ def _size_field(interfaces: list[int], polymer: list[int] | None, h: float, hc: 
         const = f.add("Constant")
         f.setNumber(const, "VIn", h)
         f.setNumber(const, "VOut", hc)
-        f.setNumbers(const, "SurfacesList", polymer)
+        f.setNumbers(const, "SurfacesList" if dim == 2 else "VolumesList", polymer)
         f.setNumber(const, "IncludeBoundary", 1)
         fields.append(const)
     fmin = f.add("Min")
@@ -462,13 +466,14 @@ def _grid_background(xs: np.ndarray, ys: np.ndarray, table: np.ndarray) -> int:
     return view
 
 
-def _snap_boundary_nodes(A: float, B: float, tol: float) -> int:
-    """Put nodes within tol of a cell edge exactly on it (removes OCC round-off); count."""
+def snap_boundary_nodes(lengths, tol: float) -> int:
+    """Put nodes within tol of a cell side (x, y[, z] = 0 or L) exactly on it (removes OCC
+    round-off); count."""
     import gmsh
     tags, xyz, _ = gmsh.model.mesh.getNodes()
     p = xyz.reshape(-1, 3).copy()
     n = 0
-    for k, L in ((0, A), (1, B)):
+    for k, L in enumerate(lengths):
         for v in (0.0, L):
             m = (np.abs(p[:, k] - v) < tol) & (p[:, k] != v)
             p[m, k] = v
@@ -513,6 +518,18 @@ def _mesh_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             tris.append(tri)
             phase.append(np.full(len(tri), t))
     return xy, np.concatenate(tris), np.concatenate(phase)
+
+
+def write_msh(path: Path) -> None:
+    """Write the current gmsh mesh as ASCII .msh 4.1 (tagged entities only), atomically."""
+    import gmsh
+    gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
+    gmsh.option.setNumber("Mesh.Binary", 0)
+    gmsh.option.setNumber("Mesh.SaveAll", 0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.msh")
+    gmsh.write(str(tmp))
+    os.replace(tmp, path)
 
 
 def strip_resolution(xy: np.ndarray, tri: np.ndarray, phase: np.ndarray, width: float,
@@ -598,7 +615,7 @@ def _mesh_layout(lay: Layout, path: Path, h: float, hc: float, grading: float,
             xs, ys, table = pellet_size_grid(lay, h, hc, grading, curve_elements)
             view = _grid_background(xs * U, ys * U, table * U)
         else:
-            _size_field(interfaces, polymer, h * U, hc * U, grading, 0.0, longest)
+            size_field(interfaces, polymer, h * U, hc * U, grading, 0.0, longest)
         gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
         gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
         gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
@@ -611,16 +628,10 @@ def _mesh_layout(lay: Layout, path: Path, h: float, hc: float, grading: float,
         _orient_ccw(ceramic + polymer)
         gmsh.model.mesh.renumberNodes()
         gmsh.model.mesh.renumberElements()
-        _snap_boundary_nodes(A, B, 1e-13 * max(A, B))
+        snap_boundary_nodes((A, B), 1e-13 * max(A, B))
         xy, tri, phase = _mesh_arrays()
         strips = strip_resolution(xy, tri, phase, lay.strip, lay.circles)
-        gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
-        gmsh.option.setNumber("Mesh.Binary", 0)
-        gmsh.option.setNumber("Mesh.SaveAll", 0)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.msh")
-        gmsh.write(str(tmp))
-        os.replace(tmp, path)
+        write_msh(path)
         return {"periodic_curve_pairs": n_pairs, "interface_curves": len(interfaces),
                 "strip_spanning_edges": strips["spanning_edges"],
                 "strip_elements_bound": strips["bound"],
@@ -647,11 +658,11 @@ def build(config: str, vf: float, path, side: float = SIDE, h: float | None = No
     path = Path(path)
     lay = layout(config, vf, side, tiles, seed, n_pellets, gap)
     h0, hc0 = default_sizes(lay, side)
-    h = h0 if h is None else _positive("h", h, side)
-    hc = max(hc0, h) if h_ceramic is None else _positive("h_ceramic", h_ceramic, side)
+    h = h0 if h is None else check_positive("h", h, side)
+    hc = max(hc0, h) if h_ceramic is None else check_positive("h_ceramic", h_ceramic, side)
     if hc < h:
         raise InputError("h_ceramic", h_ceramic, f"a size >= h = {h:.4g} m")
-    grading = _positive("grading", grading, 10.0)
+    grading = check_positive("grading", grading, 10.0)
     ce = int(check_range("curve_elements", curve_elements, 8, 1000))
     if algorithm not in (1, 2, 5, 6, 7, 8, 9, 11):
         raise InputError("algorithm", algorithm, "a gmsh 2D algorithm number (1,2,5,6,7,8,9,11)")

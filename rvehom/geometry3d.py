@@ -1,0 +1,443 @@
+"""3D periodic unit cells of ceramic tiles in a polymer network, meshed with gmsh (SI units).
+
+Configurations, all with a pattern pitch ``side`` in x and y (default 0.0204 m) and a
+pitch ``height`` in z (default = side), repeated ``tiles`` times per direction:
+
+- ``laminate``: ceramic plates normal to z (a stack through the thickness), one polymer
+  layer of thickness (1 - vf) height per pitch; the plates cross the x and y faces;
+- ``rectangular``: brick tiles centred in each side x side x height pitch, polymer joints
+  of one width t in x, y and z: (side - t)^2 (height - t) = vf side^2 height;
+- ``hexagonal``: hexagonal prisms (the 2D honeycomb, cell side x side sqrt 3, joint width
+  t) with a polymer layer of the same thickness t through the thickness:
+  ((side - t)/side)^2 (height - t)/height = vf;
+- ``pellets``: seeded random spheres of three diameters (random sequential addition,
+  largest first), wrapped across the faces, edges and corners.
+
+Meshing follows the 2D cells: the solids and their periodic images are fragmented with the
+box (OpenCASCADE) and what lies outside is removed; the faces on each side are found by
+their centre of mass and flat bounding box (gmsh pads boxes by ~1e-7 model units, so no
+bounding-box search), each face on x+, y+, z+ is paired with the face on x-, y-, z- at the
+translated centre of mass with the same area and made periodic with ``setPeriodic`` (gmsh
+then matches the bounding edges and corners); after meshing nodes within 1e-13 L of a side
+are snapped onto it and the written file is re-read and checked (rvehom.mshcheck): worst
+opposite-node mismatch < 1e-12 L, measured VF within the tolerance of the request.
+
+Spheres keep a clearance from every face plane, cell edge line and cell corner: with c the
+centre's offset from the nearest lattice point, for every set S of axes (faces: one axis,
+edges: two, corners: three) | |c_S| - r | >= max(gap/2, 0.12 r), so no sphere is nearly
+tangent to a face, an edge or a corner (no slivers); pellets keep gap >= ``gap`` between
+each other (nearest periodic images).
+
+``extruded``: a 2D cell (rvehom.geometry) extruded in z over ``layers`` element layers and
+periodic in z, each prism split into three tetrahedra in an order that is the same on
+opposite faces (the 2D plane-strain comparison of docs/3d.md).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import geometry
+from .errors import InputError, MeshCheckError, check_range
+from .geometry import (PELLET_MIX, PELLET_SIZES, PERIODIC_TOL_REL, SIDE, check_positive, check_tiles,
+                       pellet_clearance, size_field, snap_boundary_nodes, write_msh)
+from .mshcheck import ZHIGH, ZLOW, inspect_msh
+from .provenance import file_sha256
+
+CONFIGS_3D = ("laminate", "rectangular", "hexagonal", "pellets")
+GEOMETRY3D_VERSION = 1              # bump when generated 3D meshes change (cache key)
+VF_RANGE_3D = {                     # buildable ceramic volume fractions (closed interval)
+    "laminate": (0.30, 0.995),
+    "rectangular": (0.30, 0.995),
+    "hexagonal": (0.30, 0.995),
+    "pellets": (0.05, 0.35),
+}
+#: measured vs requested VF (relative): exact solids; spheres lose the facet volume
+VF_TOL_REL_3D = {"laminate": 0.005, "rectangular": 0.005, "hexagonal": 0.005, "pellets": 0.02}
+SIDES_3D = {"x-": 11, "x+": 12, "y-": 13, "y+": 14, "z-": ZLOW, "z+": ZHIGH}
+
+
+@dataclass
+class Layout3D:
+    """Analytic geometry of a 3D cell: ceramic solids before the cut, exact VF, joint width (m)."""
+
+    config: str
+    vf: float                                   # exact ceramic volume fraction of the geometry
+    lengths: tuple[float, float, float]         # cell (a, b, c), m
+    joint: float                                # narrowest polymer width (pellets: the gap), m
+    boxes: list[tuple] = field(default_factory=list)      # (x0, y0, z0, dx, dy, dz), m
+    prisms: list[tuple] = field(default_factory=list)     # ((n, 2) outline, z0, z1), m
+    spheres: list[tuple] = field(default_factory=list)    # (cx, cy, cz, r) with images, m
+    pellets: list[tuple] = field(default_factory=list)    # (cx, cy, cz, r) unwrapped, m
+
+
+# ----------------------------------------------------------------------------------------
+# input checks and analytic layouts
+
+def check_config_3d(config: str) -> str:
+    """Return config if it has a 3D cell, else InputError listing them."""
+    if config not in CONFIGS_3D:
+        raise InputError("config", config, "one of " + ", ".join(CONFIGS_3D) + " (3D cells)")
+    return config
+
+
+def check_vf_3d(config: str, vf) -> float:
+    """Ceramic volume fraction within the 3D configuration's buildable range."""
+    lo, hi = VF_RANGE_3D[check_config_3d(config)]
+    v = check_range("vf", vf, lo, hi)
+    return v
+
+
+def _joint_for_vf(vf: float, fraction, pitch: float) -> float:
+    """Joint width t (m) in (0, pitch) with fraction(t) = vf (fraction decreases with t)."""
+    from scipy.optimize import brentq
+    return float(brentq(lambda t: fraction(t) - vf, 0.0, pitch, xtol=1e-15 * pitch, rtol=1e-15))
+
+
+def _layout_laminate(vf, p, c, n):
+    """Ceramic plates of thickness vf*c normal to z, crossing the x and y faces."""
+    A, B, C = n * p, n * p, n * c
+    t = (1 - vf) * c
+    boxes = [(-0.1 * A, -0.1 * B, k * c + t / 2, 1.2 * A, 1.2 * B, c - t) for k in range(n)]
+    return Layout3D("laminate", (c - t) / c, (A, B, C), t, boxes=boxes)
+
+
+def _layout_rectangular(vf, p, c, n):
+    """Bricks (p - t) x (p - t) x (c - t) centred in each pitch, one joint width t."""
+    t = _joint_for_vf(vf, lambda t: (p - t) ** 2 * (c - t) / (p * p * c), min(p, c))
+    boxes = [(i * p + t / 2, j * p + t / 2, k * c + t / 2, p - t, p - t, c - t)
+             for i in range(n) for j in range(n) for k in range(n)]
+    return Layout3D("rectangular", (p - t) ** 2 * (c - t) / (p * p * c), (n * p, n * p, n * c), t,
+                    boxes=boxes)
+
+
+def _layout_hexagonal(vf, p, c, n):
+    """The 2D honeycomb (joint t) as prisms between polymer layers of thickness t in z."""
+    t = _joint_for_vf(vf, lambda t: ((p - t) / p) ** 2 * (c - t) / c, min(p, c))
+    lay2 = geometry.layout("hexagonal", ((p - t) / p) ** 2, p, n)
+    prisms = [(poly, k * c + t / 2, (k + 1) * c - t / 2) for poly in lay2.polygons for k in range(n)]
+    A, B = lay2.lengths
+    return Layout3D("hexagonal", lay2.vf * (c - t) / c, (A, B, n * c), t, prisms=prisms)
+
+
+def sphere_radii(vf: float, volume: float, n: int) -> np.ndarray:
+    """Radii (m) of n spheres of the mixed diameters whose total volume is vf * volume exactly."""
+    counts = np.floor(np.array(PELLET_MIX) * n).astype(int)
+    counts[np.argsort(-(np.array(PELLET_MIX) * n - counts))[: n - counts.sum()]] += 1
+    rel = np.repeat(PELLET_SIZES, counts)
+    return rel * (vf * volume / (4 / 3 * math.pi * float((rel ** 3).sum()))) ** (1 / 3)
+
+
+#: every non-empty set of axes: faces (1 axis), edges (2), corners (3)
+AXIS_SETS = [list(s) for k in (1, 2, 3) for s in itertools.combinations(range(3), k)]
+
+
+def boundary_clear(c: np.ndarray, r: float, clear: float, L: np.ndarray) -> np.ndarray:
+    """Whether each centre c (n, 3) keeps | |c_S| - r | >= clear from every face plane, edge
+    line and corner (c_S: offset from the nearest lattice point in the axes S), m."""
+    d = c - L * np.round(c / L)
+    ok = np.ones(len(c), dtype=bool)
+    for S in AXIS_SETS:
+        ok &= np.abs(np.linalg.norm(d[:, S], axis=1) - r) >= clear
+    return ok
+
+
+def gap_clear(c: np.ndarray, r: float, placed: np.ndarray, radii: np.ndarray, gap: float,
+              L: np.ndarray) -> np.ndarray:
+    """Whether each centre c (n, 3) keeps gap (m) from every placed sphere (nearest images)."""
+    if len(placed) == 0:
+        return np.ones(len(c), dtype=bool)
+    d = c[:, None, :] - placed[None, :, :]
+    d -= L * np.round(d / L)
+    return (np.linalg.norm(d, axis=2) >= radii[None, :] + r + gap).all(axis=1)
+
+
+def _rsa_once(r: np.ndarray, L: np.ndarray, gap: float, clear: np.ndarray, rng, batches: int,
+              batch: int) -> tuple[np.ndarray, int]:
+    """One random sequential addition, largest first: (centres (m), number placed)."""
+    centres = np.zeros((len(r), 3))
+    done: list[int] = []
+    for i in np.argsort(-r, kind="stable"):
+        for _ in range(batches):
+            cand = rng.random((batch, 3)) * L
+            ok = boundary_clear(cand, r[i], clear[i], L)
+            ok[ok] = gap_clear(cand[ok], r[i], centres[done], r[done], gap, L)
+            if ok.any():
+                centres[i] = cand[np.argmax(ok)]
+                done.append(int(i))
+                break
+        else:
+            return centres, len(done)
+    return centres, len(done)
+
+
+def place_spheres(r: np.ndarray, L: np.ndarray, gap: float, seed: int, max_tries: int = 8,
+                  batches: int = 100, batch: int = 512) -> np.ndarray:
+    """Seeded random sequential addition, largest first, restarted up to max_tries times:
+    centres (m) in [0, L) obeying the gap and clearance rules, else InputError."""
+    rng = np.random.default_rng(seed)
+    clear = pellet_clearance(r, gap)
+    best = 0
+    for _ in range(max_tries):
+        centres, placed = _rsa_once(r, L, gap, clear, rng, batches, batch)
+        if placed == len(r):
+            return centres
+        best = max(best, placed)
+    raise InputError("vf", None, "a lower pellet volume fraction (or other n_pellets/gap)",
+                     f"random sequential addition placed at most {best} of {len(r)} spheres "
+                     f"(gap {gap:.3g} m) in {max_tries} seeded tries")
+
+
+def _layout_pellets(vf, p, c, n, seed, n_pellets, gap):
+    """Spheres of three diameters, seeded, with their images across faces, edges, corners."""
+    L = np.array([n * p, n * p, n * c])
+    npel = int(n_pellets if n_pellets is not None else 16 * n ** 3)
+    r = sphere_radii(vf, float(np.prod(L)), npel)
+    if 2 * r.max() + gap >= L.min():
+        raise InputError("n_pellets", npel, "more pellets: the largest sphere must fit in the cell")
+    cen = place_spheres(r, L, gap, seed)
+    spheres = []
+    for (x, y, z), ri in zip(cen, r):
+        for off in itertools.product((-1, 0, 1), repeat=3):
+            q = np.array([x, y, z]) + np.array(off) * L
+            if np.all(q - ri < L) and np.all(q + ri > 0):
+                spheres.append((*map(float, q), float(ri)))
+    vf_exact = float(4 / 3 * math.pi * (r ** 3).sum() / np.prod(L))
+    return Layout3D("pellets", vf_exact, tuple(map(float, L)), gap, spheres=spheres,
+                    pellets=[(*map(float, q), float(ri)) for q, ri in zip(cen, r)])
+
+
+def default_gap_3d(side: float = SIDE) -> float:
+    """Default smallest polymer gap between spheres (m): side/25 (coarser than 2D's side/100,
+    so that a 3D mesh resolving it stays small)."""
+    return side / 25
+
+
+def layout3d(config: str, vf: float, side: float = SIDE, height: float | None = None, tiles: int = 1,
+             seed: int = 0, n_pellets: int | None = None, gap: float | None = None) -> Layout3D:
+    """The analytic 3D geometry of a configuration at ceramic volume fraction vf (SI units)."""
+    vf = check_vf_3d(config, vf)
+    side = check_positive("side", side, 10.0)
+    c = side if height is None else check_positive("height", height, 10.0)
+    n = check_tiles(tiles)
+    if config == "pellets":
+        g = default_gap_3d(side) if gap is None else check_positive("gap", gap, side / 5)
+        if n_pellets is not None and (int(n_pellets) != n_pellets or not 1 <= n_pellets <= 400):
+            raise InputError("n_pellets", n_pellets, "an integer in [1, 400]")
+        if int(seed) != seed or seed < 0:
+            raise InputError("seed", seed, "a non-negative integer")
+        return _layout_pellets(vf, side, c, n, int(seed), n_pellets, g)
+    return {"laminate": _layout_laminate, "rectangular": _layout_rectangular,
+            "hexagonal": _layout_hexagonal}[config](vf, side, c, n)
+
+
+#: default elements per sphere circumference (pellets' h = min(gap/2, 2 pi r_min / this))
+SPHERE_ELEMENTS = 32
+
+
+def default_sizes_3d(lay: Layout3D, side: float = SIDE) -> tuple[float, float]:
+    """Default (h, h_ceramic) in m: h = joint/2 (two elements across; pellets also at most
+    2 pi r_min / SPHERE_ELEMENTS), ceramic up to side/8."""
+    h = min(lay.joint / 2, side / 12)
+    if lay.pellets:
+        h = min(h, 2 * math.pi * min(p[3] for p in lay.pellets) / SPHERE_ELEMENTS)
+    return h, max(side / 8, h)
+
+
+# ----------------------------------------------------------------------------------------
+# gmsh (OpenCASCADE)
+
+def _add_solids(lay: Layout3D) -> list[int]:
+    """Add the layout's ceramic solids to the OCC model; their volume tags."""
+    import gmsh
+    occ = gmsh.model.occ
+    tags = [occ.addBox(*b) for b in lay.boxes]
+    for poly, z0, z1 in lay.prisms:
+        pts = [occ.addPoint(x, y, z0) for x, y in poly]
+        lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
+        face = occ.addPlaneSurface([occ.addCurveLoop(lines)])
+        tags += [t for d, t in occ.extrude([(2, face)], 0, 0, z1 - z0) if d == 3]
+    tags += [occ.addSphere(*s) for s in lay.spheres]
+    return tags
+
+
+def side_faces(L, tol: float) -> dict[str, list[int]]:
+    """Surfaces on each cell side ("x-" ... "z+"): flat along the axis, centre of mass on it."""
+    import gmsh
+    out = {k: [] for k in SIDES_3D}
+    for _, s in gmsh.model.getEntities(2):
+        com = np.array(gmsh.model.occ.getCenterOfMass(2, s))
+        bb = np.array(gmsh.model.getBoundingBox(2, s))
+        ext = bb[3:] - bb[:3]
+        for ax, name in enumerate("xyz"):
+            if ext[ax] > 1e-3 * max(L):
+                continue
+            for high, val in ((0, 0.0), (1, L[ax])):
+                if abs(com[ax] - val) < tol:
+                    out[f"{name}{'+' if high else '-'}"].append(s)
+    return out
+
+
+def pair_faces_periodic(sides: dict, L, tol: float) -> int:
+    """setPeriodic x+ <- x-, y+ <- y-, z+ <- z- for faces paired by translated centre of mass
+    and equal area; MeshCheckError when a side is not covered or a face has no partner."""
+    import gmsh
+    occ = gmsh.model.occ
+    n = 0
+    for ax, name in enumerate("xyz"):
+        lo, hi = sides[f"{name}-"], sides[f"{name}+"]
+        face_area = float(np.prod(np.delete(np.asarray(L, float), ax)))
+        for nm, faces in ((f"{name}-", lo), (f"{name}+", hi)):
+            cover = sum(occ.getMass(2, s) for s in faces)
+            if abs(cover - face_area) > 1e-9 * face_area:
+                raise MeshCheckError("<gmsh model>", f"faces on side {nm} cover {cover:.9g} of "
+                                     f"{face_area:.9g} m^2: geometry not a full box")
+        if len(lo) != len(hi):
+            raise MeshCheckError("<gmsh model>", f"side {name}+ has {len(hi)} faces, {name}- "
+                                 f"{len(lo)}: geometry not periodic")
+        shift = np.zeros(3)
+        shift[ax] = L[ax]
+        masters = {m: (np.array(occ.getCenterOfMass(2, m)), occ.getMass(2, m)) for m in lo}
+        used = set()
+        for s in hi:
+            com, area = np.array(occ.getCenterOfMass(2, s)) - shift, occ.getMass(2, s)
+            match = [m for m, (c, a) in masters.items()
+                     if np.abs(c - com).max() < tol and abs(a - area) < 1e-6 * face_area]
+            if len(match) != 1 or match[0] in used:
+                raise MeshCheckError("<gmsh model>", f"face {s} on side {name}+ has {len(match)} "
+                                     f"partner(s) on side {name}-")
+            used.add(match[0])
+            T = [1, 0, 0, shift[0], 0, 1, 0, shift[1], 0, 0, 1, shift[2], 0, 0, 0, 1]
+            gmsh.model.mesh.setPeriodic(2, [s], [match[0]], T)
+            n += 1
+    return n
+
+
+def _interface_faces(ceramic: list[int], on_side: set) -> list[int]:
+    """Surfaces between the ceramic volumes and the polymer (boundary of the ceramic off the sides)."""
+    import gmsh
+    bnd = gmsh.model.getBoundary([(3, v) for v in ceramic], combined=False, oriented=False)
+    return sorted({s for _, s in bnd} - on_side)
+
+
+def _sphere_size_field(lay: Layout3D, interfaces: list[int], h: float, hc: float, grading: float) -> None:
+    """Background size: h on and near the sphere surfaces, growing by `grading` up to hc."""
+    longest = max(2 * math.pi * s[3] for s in lay.spheres)
+    size_field(interfaces, None, h, hc, grading, 0.0, longest, dim=3)
+
+
+def _mesh_layout3d(lay: Layout3D, path: Path, h: float, hc: float, grading: float,
+                   algorithm: int, optimize_netgen: bool) -> dict:
+    """Mesh a 3D layout with gmsh (OCC, m) and write a periodic .msh 4.1 of tetrahedra."""
+    import gmsh
+    L = lay.lengths
+    mine = not gmsh.isInitialized()
+    if mine:
+        gmsh.initialize(interruptible=False)
+    gmsh.option.setNumber("General.Terminal", 0)
+    gmsh.model.add(f"rvehom3d_{lay.config}")
+    try:
+        occ = gmsh.model.occ
+        box = occ.addBox(0, 0, 0, *L)
+        tools = _add_solids(lay)
+        _, omap = occ.fragment([(3, box)], [(3, t) for t in tools])
+        occ.synchronize()
+        in_box = {t for _, t in omap[0]}
+        in_tiles = {t for m in omap[1:] for _, t in m}
+        ceramic = sorted(in_box & in_tiles)
+        polymer = sorted(in_box - in_tiles)
+        outside = sorted(in_tiles - in_box)
+        if outside:
+            occ.remove([(3, t) for t in outside], recursive=True)
+            occ.synchronize()
+        if not ceramic or not polymer:
+            raise MeshCheckError(path, f"geometry has {len(ceramic)} ceramic and {len(polymer)} "
+                                 "polymer volumes")
+        tol = 1e-6 * max(L)
+        sides = side_faces(L, tol)
+        n_pairs = pair_faces_periodic(sides, L, tol)
+        on_side = {s for v in sides.values() for s in v}
+        interfaces = _interface_faces(ceramic, on_side)
+        gmsh.model.addPhysicalGroup(3, ceramic, 1, "ceramic")
+        gmsh.model.addPhysicalGroup(3, polymer, 2, "polymer")
+        for name, tag in SIDES_3D.items():
+            gmsh.model.addPhysicalGroup(2, sides[name], tag, name)
+        if lay.spheres:
+            _sphere_size_field(lay, interfaces, h, hc, grading)
+        else:
+            longest = max(L)
+            size_field(interfaces, polymer, h, hc, grading, 0.0, longest, dim=3)
+        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
+        gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
+        gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", hc)
+        gmsh.option.setNumber("Mesh.Algorithm", 6)
+        gmsh.option.setNumber("Mesh.Algorithm3D", algorithm)
+        gmsh.option.setNumber("Mesh.OptimizeNetgen", int(optimize_netgen))
+        gmsh.option.setNumber("Mesh.ElementOrder", 1)
+        gmsh.model.mesh.generate(3)
+        gmsh.model.mesh.renumberNodes()
+        gmsh.model.mesh.renumberElements()
+        snap_boundary_nodes(L, 1e-13 * max(L))
+        write_msh(path)
+        return {"periodic_face_pairs": n_pairs, "interface_faces": len(interfaces),
+                "volumes": {"ceramic": len(ceramic), "polymer": len(polymer)}}
+    finally:
+        gmsh.model.remove()
+        if mine:
+            gmsh.finalize()
+
+
+def _checked_summary(path: Path, vf: float, vf_tol: float, base: dict) -> dict:
+    """Re-read a written 3D .msh, check VF (relative vf_tol) and periodicity; the summary dict."""
+    rep = inspect_msh(path, periodic_tol_rel=PERIODIC_TOL_REL)
+    if rep.get("dim") != 3:
+        raise MeshCheckError(path, "the written file is not a 3D cell")
+    err = abs(rep["vf"] - float(vf)) / float(vf)
+    if err > vf_tol:
+        raise MeshCheckError(path, f"measured vf {rep['vf']:.6f} differs from requested {vf} by "
+                             f"{100 * err:.3f} % (> {100 * vf_tol:g} %); refine h")
+    return {**base, "dim": 3, "vf_requested": float(vf), "vf": rep["vf"], "vf_rel_error": err,
+            "lengths": rep["lengths"], "x0": rep["x0"],
+            "nodes": rep["nodes"], "cells": rep["cells"], "cells_per_tag": rep["cells_per_tag"],
+            "periodic_mismatch": rep["periodic_mismatch"],
+            "periodic_mismatch_rel": rep["periodic_mismatch_rel"],
+            "min_angle_deg": rep["min_angle_deg"], "angle": "dihedral",
+            "edge_min": rep["edge_min"], "edge_max": rep["edge_max"],
+            "path": str(path), "sha256": file_sha256(path), "bytes": path.stat().st_size}
+
+
+def build3d(config: str, vf: float, path, side: float = SIDE, height: float | None = None,
+            h: float | None = None, h_ceramic: float | None = None, grading: float = 0.5,
+            tiles: int = 1, seed: int = 0, n_pellets: int | None = None, gap: float | None = None,
+            algorithm: int = 10, optimize_netgen: bool = False) -> dict:
+    """Mesh a 3D configuration at ceramic volume fraction vf into a .msh of tetrahedra (m).
+
+    h: element size in the polymer joints and on sphere surfaces (m; default joint/2),
+    h_ceramic: largest size (m; default side/8), grading: size growth per unit distance from
+    the interfaces, algorithm: gmsh 3D algorithm (10 HXT, default: the fastest and, on the
+    hexagonal cells, free of the < 1 deg slivers Delaunay (1) left; 4 Frontal, 7 MMG3D).
+    The written file is re-read and checked (VF, periodic mismatch < 1e-12 L); the summary
+    dict holds requested/geometric/measured VF, sizes, counts, mismatch, min dihedral angle.
+    """
+    path = Path(path)
+    lay = layout3d(config, vf, side, height, tiles, seed, n_pellets, gap)
+    h0, hc0 = default_sizes_3d(lay, side)
+    h = h0 if h is None else check_positive("h", h, side)
+    hc = max(hc0, h) if h_ceramic is None else check_positive("h_ceramic", h_ceramic, side)
+    if hc < h:
+        raise InputError("h_ceramic", h_ceramic, f"a size >= h = {h:.4g} m")
+    grading = check_positive("grading", grading, 10.0)
+    if algorithm not in (1, 4, 7, 10):
+        raise InputError("algorithm", algorithm, "a gmsh 3D algorithm number (1, 4, 7, 10)")
+    info = _mesh_layout3d(lay, path, h, hc, grading, int(algorithm), bool(optimize_netgen))
+    base = {"config": config, "vf_geometry": lay.vf, "side": side, "height": lay.lengths[2] / check_tiles(tiles),
+            "tiles": int(tiles), "joint": lay.joint, "h": h, "h_ceramic": hc, "grading": grading,
+            "seed": int(seed) if config == "pellets" else None,
+            "n_pellets": len(lay.pellets) if config == "pellets" else None, **info}
+    return _checked_summary(path, vf, VF_TOL_REL_3D[config], base)
