@@ -165,7 +165,7 @@ def symmetry_class(C, tol: float = SYMMETRY_TOL) -> dict:
         raise InputError("symmetry tolerance", tol, "a relative distance in (0, 1)")
     if not np.isfinite(C).all():
         return {"class": None, "axis": None, "tolerance": tol, "distances": {},
-                "note": "C has unknown entries (no shear cases): class not determined"}
+                "note": "C has unknown entries: no shear cases"}
     M = to_mandel(0.5 * (C + C.T))
     dist = {name: class_distance(M, b) for name, b in _class_bases().items()}
     ti = min(("x", "y", "z"), key=lambda a: dist[f"transversely_isotropic_{a}"])

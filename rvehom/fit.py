@@ -11,7 +11,7 @@ Pure numpy/scipy (no DOLFINx), SI units (Pa, s^-1, N/m, m). The stages:
 * homogenised fracture energy from the area of the curve times the cell size;
 * dynamic increase factor DIF(rate) = strength(rate)/strength(reference), JH-2 style
   1 + C ln(rate/1 s^-1) and a Malvar-Ross-like bilinear law in log-log;
-* material cards: Abaqus keywords and a JSON card.
+* material cards: Abaqus keywords and a JSON card (written by rvehom.cards, re-exported here).
 
 Principal ordering (stated choice): the RVE is 2D plane strain and its out-of-plane stress
 sigma_33 is not an output of the explicit pass, so by default (`out_of_plane="ignore"`) the
@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from .cards import abaqus_card, json_card  # noqa: F401  (fit.abaqus_card / fit.json_card)
 from .errors import InputError, check_range
 
 #: default strain-rate normalisation of the JH-2 style law (1/s)
@@ -602,56 +603,6 @@ def dif_csv(table: dict) -> str:
     for r in table["rows"]:
         out.append(",".join(repr(float(r[c])) if c in r else "" for c in cols))
     return "\n".join(out) + "\n"
-
-
-# ---------------------------------------------------------------------------------------
-# material cards
-
-def abaqus_card(name: str, props: dict, dif: dict | None = None) -> str:
-    """Abaqus keywords: *DENSITY, *ELASTIC, *MOHR COULOMB (phi, psi), *MOHR COULOMB HARDENING (c), *TENSION CUTOFF.
-
-    Abaqus Mohr-Coulomb plasticity has no rate term: the DIF table goes in as comments.
-    Missing values (None) are refused for c, phi, sigma_t; a missing dilation angle is
-    written as 0 with a warning comment.
-    """
-    for key in ("c", "phi_deg", "sigma_t"):
-        if props.get(key) is None:
-            raise InputError(f"card {key}", None, "a fitted value (the fit did not determine it)")
-    lines = [f"** rvehom homogenised Modified Mohr-Coulomb card (SI: Pa, kg/m^3, N/m)",
-             f"*MATERIAL, NAME={name.upper()}"]
-    if props.get("rho") is not None:
-        lines += ["*DENSITY", f" {props['rho']:.6g},"]
-    if props.get("E") is not None and props.get("nu") is not None:
-        lines += ["*ELASTIC", f" {props['E']:.6g}, {props['nu']:.6g}"]
-    psi = props.get("psi_deg")
-    if psi is None:
-        lines.append("** WARNING: dilation angle not determinable from these runs; 0 (non-dilatant) written")
-        psi = 0.0
-    if psi > props["phi_deg"]:
-        lines.append(f"** WARNING: dilation angle {psi:.4g} deg exceeds the friction angle {props['phi_deg']:.4g} deg "
-                     f"(measured from crack opening; check before use)")
-    lines += ["*MOHR COULOMB", f" {props['phi_deg']:.6g}, {max(psi, 0.0):.6g}",
-              "*MOHR COULOMB HARDENING", f" {props['c']:.6g}, 0.",
-              "*TENSION CUTOFF", f" {props['sigma_t']:.6g}, 0."]
-    if props.get("G_f") is not None:
-        lines.append(f"** homogenised fracture energy G_f = {props['G_f']:.6g} N/m (for a tension-softening model)")
-    if dif:
-        lines.append("** dynamic increase factor of sigma_t (no rate term in Abaqus Mohr-Coulomb):")
-        for r in dif.get("rows", []):
-            lines.append(f"**   rate {r['rate']:g} 1/s: DIF {r['dif']:.4f}, sigma_t {r['strength']:.6g} Pa")
-        jh = dif.get("jh2", {})
-        if jh.get("C") is not None:
-            lines.append(f"**   JH-2 style: DIF = 1 + {jh['C']:.5g} ln(rate / {jh['rate0']:g} 1/s)")
-    return "\n".join(lines) + "\n"
-
-
-def json_card(name: str, props: dict, dif: dict | None = None, inputs: dict | None = None) -> dict:
-    """The material card as a plain dict (JSON): law, parameters in SI, DIF law, inputs."""
-    return {"name": name, "law": "modified_mohr_coulomb_rankine",
-            "units": {"stress": "Pa", "angle": "deg", "G_f": "N/m", "rho": "kg/m^3", "rate": "1/s"},
-            "parameters": {k: props.get(k) for k in ("E", "nu", "rho", "c", "phi_deg", "psi_deg", "sigma_t",
-                                                      "sigma_c", "k", "G_f")},
-            "dif": dif, "inputs": inputs or {}}
 
 
 # ---------------------------------------------------------------------------------------

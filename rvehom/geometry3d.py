@@ -46,7 +46,7 @@ from . import geometry
 from .errors import InputError, MeshCheckError, check_range
 from .geometry import (PELLET_MIX, PELLET_SIZES, PERIODIC_TOL_REL, SIDE, check_positive, check_tiles,
                        pellet_clearance, size_field, snap_boundary_nodes, write_msh)
-from .mshcheck import ZHIGH, ZLOW, inspect_msh
+from .mshcheck import PHASE_TAGS, ZHIGH, ZLOW, inspect_msh
 from .provenance import file_sha256
 
 CONFIGS_3D = ("laminate", "rectangular", "hexagonal", "pellets")
@@ -413,7 +413,7 @@ def _checked_summary(path: Path, vf: float, vf_tol: float, base: dict) -> dict:
 
 
 def build3d(config: str, vf: float, path, side: float = SIDE, height: float | None = None,
-            h: float | None = None, h_ceramic: float | None = None, grading: float = 0.5,
+            h: float | None = None, h_ceramic: float | None = None, grading: float = 0.6,
             tiles: int = 1, seed: int = 0, n_pellets: int | None = None, gap: float | None = None,
             algorithm: int = 10, optimize_netgen: bool = False) -> dict:
     """Mesh a 3D configuration at ceramic volume fraction vf into a .msh of tetrahedra (m).
@@ -441,3 +441,142 @@ def build3d(config: str, vf: float, path, side: float = SIDE, height: float | No
             "seed": int(seed) if config == "pellets" else None,
             "n_pellets": len(lay.pellets) if config == "pellets" else None, **info}
     return _checked_summary(path, vf, VF_TOL_REL_3D[config], base)
+
+
+# ----------------------------------------------------------------------------------------
+# a 2D cell extruded in z (periodic in z), written as a contract-following 3D .msh
+
+def _read_2d(src: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nodes (m), triangles and phase tags of a contract-following 2D .msh (checked first)."""
+    import gmsh
+    rep = inspect_msh(src)
+    if rep.get("dim") != 2:
+        raise InputError("extrude source", str(src), "a 2D cell .msh")
+    mine = not gmsh.isInitialized()
+    if mine:
+        gmsh.initialize(interruptible=False)
+    gmsh.option.setNumber("General.Terminal", 0)
+    gmsh.model.add("rvehom_extrude_src")
+    try:
+        gmsh.merge(str(src))
+        tags, xyz, _ = gmsh.model.mesh.getNodes()
+        pos = np.zeros(int(tags.max()) + 1, dtype=np.int64)
+        pos[tags] = np.arange(len(tags))
+        tris, phase = [], []
+        for t in (1, 2):
+            for s in gmsh.model.getEntitiesForPhysicalGroup(2, t):
+                _, _, nodes = gmsh.model.mesh.getElements(2, s)
+                tri = pos[np.asarray(nodes[0], dtype=np.int64).reshape(-1, 3)]
+                tris.append(tri)
+                phase.append(np.full(len(tri), t))
+        return xyz.reshape(-1, 3)[:, :2].copy(), np.concatenate(tris), np.concatenate(phase)
+    finally:
+        gmsh.model.remove()
+        if mine:
+            gmsh.finalize()
+
+
+def periodic_keys(x: np.ndarray, x0: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """An integer per node, equal for periodic images and ordered the same way on every copy
+    (rank of the wrapped, rounded coordinates), so that split orders agree across faces."""
+    w = np.mod(x - x0, L)
+    w[np.abs(w - L) < 1e-9 * L.max()] = 0.0
+    q = np.round(w / (1e-9 * L.max())).astype(np.int64)
+    _, inv = np.unique(q, axis=0, return_inverse=True)
+    return inv.ravel()
+
+
+def extrude_cells(xy: np.ndarray, tri: np.ndarray, phase: np.ndarray, height: float, layers: int):
+    """Tetrahedra of a triangle mesh extruded over `layers` equal layers of total `height` (m).
+
+    Each prism (a, b, c) -> (a, b, c, c'), (a, b, b', c'), (a, a', b', c') with a < b < c by
+    periodic key: every quad face is split along the diagonal from its lower-key bottom node
+    to its higher-key top node, the same on a face and on its periodic image.
+    Returns (xyz (m), tets, phase per tet), positive volumes.
+    """
+    N = len(xy)
+    lo = xy.min(axis=0)
+    key = periodic_keys(xy, lo, xy.max(axis=0) - lo)
+    order = np.argsort(key[tri] * N + tri, axis=1)
+    a, b, c = (np.take_along_axis(tri, order, axis=1)[:, k] for k in range(3))
+    z = np.linspace(0.0, height, layers + 1)
+    xyz = np.concatenate([np.column_stack([xy, np.full(N, zk)]) for zk in z])
+    tets, ph = [], []
+    for k in range(layers):
+        b0, t0 = k * N, (k + 1) * N
+        tets += [np.column_stack([a + b0, b + b0, c + b0, c + t0]),
+                 np.column_stack([a + b0, b + b0, b + t0, c + t0]),
+                 np.column_stack([a + b0, a + t0, b + t0, c + t0])]
+        ph += [phase] * 3
+    tets, ph = np.concatenate(tets), np.concatenate(ph)
+    p = xyz[tets]
+    neg = np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) < 0
+    tets[neg] = tets[neg][:, [1, 0, 2, 3]]
+    return xyz, tets, ph
+
+
+def write_tet_msh(path: Path, xyz: np.ndarray, tets: np.ndarray, phase: np.ndarray) -> dict:
+    """Write tetrahedra (m) with phase tags 1/2 as a contract-following .msh: the boundary
+    triangles on each side of the bounding box are tagged 11-16. Returns the side counts."""
+    import gmsh
+    lo, hi = xyz.min(axis=0), xyz.max(axis=0)
+    tol = 1e-9 * float((hi - lo).max())
+    faces = np.sort(np.concatenate([tets[:, [1, 2, 3]], tets[:, [0, 2, 3]], tets[:, [0, 1, 3]],
+                                    tets[:, [0, 1, 2]]]), axis=1)
+    uniq, count = np.unique(faces, axis=0, return_counts=True)
+    bnd = uniq[count == 1]
+    mine = not gmsh.isInitialized()
+    if mine:
+        gmsh.initialize(interruptible=False)
+    gmsh.option.setNumber("General.Terminal", 0)
+    gmsh.model.add("rvehom_tet_msh")
+    try:
+        ntags = np.arange(1, len(xyz) + 1)
+        for t in (1, 2):
+            gmsh.model.addDiscreteEntity(3, t)
+        gmsh.model.mesh.addNodes(3, 1, ntags, xyz.ravel())
+        etag = 1
+        for t in (1, 2):
+            sel = tets[phase == t]
+            gmsh.model.mesh.addElementsByType(t, 4, np.arange(etag, etag + len(sel)), (sel + 1).ravel())
+            etag += len(sel)
+            gmsh.model.addPhysicalGroup(3, [t], t, PHASE_TAGS[t])
+        counts = {}
+        for name, tag in SIDES_3D.items():
+            ax, val = "xyz".index(name[0]), (lo if name[1] == "-" else hi)["xyz".index(name[0])]
+            sel = bnd[np.all(np.abs(xyz[bnd][:, :, ax] - val) < tol, axis=1)]
+            gmsh.model.addDiscreteEntity(2, tag)
+            gmsh.model.mesh.addElementsByType(tag, 2, np.arange(etag, etag + len(sel)), (sel + 1).ravel())
+            etag += len(sel)
+            gmsh.model.addPhysicalGroup(2, [tag], tag, name)
+            counts[name] = int(len(sel))
+        write_msh(path)
+        return counts
+    finally:
+        gmsh.model.remove()
+        if mine:
+            gmsh.finalize()
+
+
+def extrude_msh(src, path, height: float | None = None, layers: int = 2) -> dict:
+    """Extrude a contract-following 2D cell .msh in z into a periodic 3D cell .msh (m).
+
+    height: cell length in z (default: the mean in-plane edge length times layers), layers:
+    element layers (>= 2, so that a node and its z-image are never in one tetrahedron).
+    Returns the checked summary (rvehom.mshcheck on the written file).
+    """
+    src, path = Path(src), Path(path)
+    n = int(check_range("layers", layers, 2, 1000))
+    if n != layers:
+        raise InputError("layers", layers, "an integer in [2, 1000]")
+    xy, tri, phase = _read_2d(src)
+    if height is None:
+        e = np.linalg.norm(xy[tri[:, 1]] - xy[tri[:, 0]], axis=1)
+        height = float(e.mean()) * n
+    height = check_positive("height", height, 10.0)
+    xyz, tets, ph = extrude_cells(xy, tri, phase, height, n)
+    write_tet_msh(path, xyz, tets, ph)
+    vf2 = inspect_msh(src)["vf"]
+    base = {"config": "extruded", "source": str(src), "source_sha256": file_sha256(src),
+            "height": height, "layers": n, "vf_geometry": vf2}
+    return _checked_summary(path, vf2, 1e-12, base)

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import geometry
+from . import geometry, geometry3d
 from .errors import InputError, MeshCheckError
 # tags, thresholds and inspect_msh are re-exported: callers use rvehom.mesh for all of them
 from .mshcheck import (AREA_TOL_REL, BOTTOM, CERAMIC, LEFT, MIN_ANGLE_DEG,  # noqa: F401
@@ -186,12 +186,14 @@ def cache_dir() -> Path:
     return Path(os.environ.get("RVEHOM_MESH_CACHE", "out/mesh_cache"))
 
 
-def cache_key(config: str, vf: float, **geometry_kw) -> str:
-    """A short hash of everything that defines a generated mesh (config, vf, options)."""
+def cache_key(config: str, vf: float, dim: int = 2, **geometry_kw) -> str:
+    """A short hash of everything that defines a generated mesh (config, vf, dim, options)."""
     from . import __version__
-    blob = json.dumps({"config": config, "vf": float(vf), "kw": geometry_kw,
-                       "geometry_version": geometry.GEOMETRY_VERSION, "rvehom": __version__},
-                      sort_keys=True, default=str)
+    spec = {"config": config, "vf": float(vf), "kw": geometry_kw,
+            "geometry_version": geometry.GEOMETRY_VERSION, "rvehom": __version__}
+    if dim == 3:  # 2D keys stay as they were (existing caches remain valid)
+        spec.update(dim=3, geometry3d_version=geometry3d.GEOMETRY3D_VERSION)
+    blob = json.dumps(spec, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -216,27 +218,35 @@ def _rebuild_error(t: tuple) -> Exception:
 
 
 def from_config(config: str, vf: float, comm=None, cache: str | os.PathLike | None = None,
-                check: bool = True, **geometry_kw) -> RVEMesh:
-    """Build a configuration's mesh on rank 0 into the cache (unless present), then load it."""
+                check: bool = True, dim: int = 2, **geometry_kw) -> RVEMesh:
+    """Build a configuration's 2D (geometry.build) or 3D (geometry3d.build3d) mesh on rank 0
+    into the cache (unless present), then load it."""
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD if comm is None else comm
-    if config not in geometry.CONFIGS:
+    if dim not in (2, 3):
+        raise InputError("dim", dim, "2 or 3")
+    if dim == 3:
+        geometry3d.check_config_3d(config)
+    elif config not in geometry.CONFIGS:
         raise InputError("config", config, "one of " + ", ".join(geometry.CONFIGS))
     folder = Path(cache) if cache is not None else cache_dir()
-    name = f"{config}_{round(100 * float(vf), 3):g}_{cache_key(config, vf, **geometry_kw)}.msh"
+    tag = "" if dim == 2 else "3d_"
+    name = f"{config}_{tag}{round(100 * float(vf), 3):g}_{cache_key(config, vf, dim, **geometry_kw)}.msh"
     path = folder / name
     err = None
+    build = geometry.build if dim == 2 else geometry3d.build3d
+    vf_tol = 0.005 if dim == 2 else geometry3d.VF_TOL_REL_3D[config]
     if comm.rank == 0 and not path.exists():
         try:
-            geometry.build(config, vf, path, **geometry_kw)
+            build(config, vf, path, **geometry_kw)
         except Exception as e:  # noqa: BLE001 - hand the failure to every rank
             err = _portable_error(e)
     err = comm.bcast(err, root=0)
     if err is not None:
         raise _rebuild_error(err)
     comm.barrier()
-    rve = load(path, comm, check=check, expected_vf=float(vf))
+    rve = load(path, comm, check=check, expected_vf=float(vf), vf_tol_rel=vf_tol)
     rve.report["config"] = config
     rve.report["vf_requested"] = float(vf)
     rve.report["geometry_kw"] = dict(geometry_kw)

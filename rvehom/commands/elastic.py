@@ -1,9 +1,12 @@
 """`rvehom elastic`: implicit homogenisation of one cell -> C*, E*, nu* beside the bounds.
 
-    rvehom elastic (--mesh FILE.msh | --config rectangular --vf 0.95 [--h H] [--side S])
+    rvehom elastic (--mesh FILE.msh | --config rectangular --vf 0.95 [--h H] [--side S] [--dim 3])
                    [--bc periodic|simplified|kinematic|traction] [--degree 1|2]
                    [--solver direct|iterative] [--ceramic-E ... | --materials M.toml]
-                   [--json out.json]                      (also under mpirun -n N)
+                   [--json out.json] [--card CARD.inp|CARD.json]   (also under mpirun -n N)
+
+A 3D mesh (tetrahedra) gives the 6x6 C*, the engineering constants and the symmetry class;
+--card writes its anisotropic material card (Abaqus .inp or JSON).
 """
 
 from __future__ import annotations
@@ -31,6 +34,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="direct: MUMPS LU; iterative: CG + GAMG with rigid-body near-null space")
     p.add_argument("--rtol", type=float, default=1e-12, help="iterative: relative tolerance")
     p.add_argument("--json", default=None, help="write the result with its inputs as JSON")
+    p.add_argument("--dim", type=int, choices=(2, 3), default=2,
+                   help="--config: build the 2D cell or the 3D cell (rvehom mesh --dim 3)")
+    p.add_argument("--card", metavar="FILE", default=None,
+                   help="3D: write the anisotropic elastic material card (.inp Abaqus or .json)")
     add_material_arguments(p)
 
 
@@ -43,12 +50,47 @@ def load_rve(args):
         raise InputError("--vf", None, "a ceramic volume fraction with --config")
     kw = {k: v for k, v in (("h", args.h), ("h_ceramic", args.h_ceramic), ("side", args.side))
           if v is not None}
-    return rmesh.from_config(args.config, args.vf, **kw)
+    return rmesh.from_config(args.config, args.vf, dim=args.dim, **kw)
+
+
+def format_result_3d(r) -> str:
+    """3D text table: 6x6 C*, engineering constants, symmetry class, bounds, timings (GPa)."""
+    import numpy as np
+    G = 1e9
+    lines = [f"bc {r.bc}, P{r.degree}, {r.solver}, {r.ndofs} dofs ({r.ndofs_solved} solved), "
+             f"{r.ranks} rank(s), measured vf {r.vf:.6f}",
+             "C* (GPa, Voigt [11, 22, 33, 23, 13, 12], engineering shear):"]
+    for row in np.asarray(r.C):
+        lines.append("  " + "  ".join("      n/a" if not np.isfinite(v) else f"{v / G:9.3f}" for v in row))
+    e = r.engineering
+    fmt = {k: ("n/a" if e[k] is None else (f"{e[k] / G:.3f}" if k[0] in "EG" else f"{e[k]:.4f}")) for k in e}
+    lines.append(f"engineering constants: E1 {fmt['E1']}, E2 {fmt['E2']}, E3 {fmt['E3']} GPa; "
+                 f"nu12 {fmt['nu12']}, nu13 {fmt['nu13']}, nu23 {fmt['nu23']}; "
+                 f"G23 {fmt['G23']}, G13 {fmt['G13']}, G12 {fmt['G12']} GPa")
+    sym = r.symmetry
+    if sym["class"] is None:
+        lines.append(f"symmetry class: not determined ({sym.get('note', 'C incomplete')})")
+    else:
+        axis = f" about {sym['axis']}" if sym["axis"] else ""
+        d = sym["distances"]
+        lines.append(f"symmetry class: {sym['class']}{axis} (tolerance {sym['tolerance']:g}; distance to "
+                     f"isotropic {d['isotropic']:.2e}, cubic {d['cubic']:.2e}, transversely isotropic "
+                     f"{min(v for k, v in d.items() if k.startswith('trans')):.2e}, orthotropic "
+                     f"{d['orthotropic']:.2e})")
+    lines.append("reference (3D)       E (GPa)    nu")
+    for k, v in r.bounds.items():
+        lines.append(f"  {k:<18} {v['E'] / G:8.3f}   {v['nu']:.4f}")
+    t = r.timings
+    lines.append(f"time: assemble {t['assemble_s']:.3f} s, solve {t['solve_s']:.3f} s, "
+                 f"total {t['total_s']:.3f} s")
+    return "\n".join(lines)
 
 
 def format_result(r) -> str:
     """Short text table: C*, E*, nu*, anisotropy, bounds, timings (GPa for moduli)."""
     import numpy as np
+    if getattr(r, "dim", 2) == 3:
+        return format_result_3d(r)
     G = 1e9
     lines = [f"bc {r.bc}, P{r.degree}, {r.solver}, {r.ndofs} dofs ({r.ndofs_solved} solved), "
              f"{r.ranks} rank(s), measured vf {r.vf:.6f}",
@@ -77,14 +119,38 @@ def run(args) -> int:
     from ..materials import materials_from_args
     from ..provenance import provenance, write_json
     mats = materials_from_args(args)
+    if args.card is not None and not str(args.card).endswith((".inp", ".json")):
+        raise InputError("--card", args.card, "a file name ending in .inp (Abaqus) or .json")
+    if args.card is not None and args.bc == "simplified":
+        raise InputError("--card", args.card, "a bc kind with shear cases (periodic, kinematic, traction)")
     rve = load_rve(args)
+    if args.card is not None and rve.mesh.geometry.dim != 3:
+        raise InputError("--card", args.card, "a 3D cell (the anisotropic card needs the 6x6 C*)")
     r = homogenise(rve, mats, bc=args.bc, degree=args.degree, solver=args.solver, rtol=args.rtol)
     if MPI.COMM_WORLD.rank == 0:
         print(format_result(r))
+        inputs = provenance({**r.to_dict()["inputs"], "config": args.config, "vf_requested": args.vf},
+                            ranks=r.ranks)
         if args.json:
             d = r.to_dict()
-            d["inputs"] = provenance({**d["inputs"], "config": args.config, "vf_requested": args.vf},
-                                     ranks=r.ranks)
+            d["inputs"] = inputs
             write_json(args.json, d)
             print(f"wrote {args.json}")
+        if args.card is not None:
+            write_card(args.card, r, inputs)
+            print(f"wrote {args.card}")
     return 0
+
+
+def write_card(path: str, r, inputs: dict) -> None:
+    """The anisotropic elastic card of a 3D result: Abaqus (.inp) or JSON, atomically."""
+    from ..cards import abaqus_elastic_card, json_elastic_card
+    from ..provenance import atomic_write_text, write_json
+    tol = r.symmetry["tolerance"]
+    if path.endswith(".inp"):
+        keep = ("mesh", "options", "config", "vf_requested", "rvehom_version", "ranks", "command",
+                "created_utc")
+        atomic_write_text(path, abaqus_elastic_card("rvehom_cell", r.C, tol=tol)
+                          + "".join(f"** {k}: {inputs[k]}\n" for k in keep if inputs.get(k) is not None))
+    else:
+        write_json(path, json_elastic_card("rvehom_cell", r.C, inputs=inputs, tol=tol))
