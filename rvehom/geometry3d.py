@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -393,15 +394,21 @@ def _mesh_layout3d(lay: Layout3D, path: Path, h: float, hc: float, grading: floa
             gmsh.finalize()
 
 
-def _checked_summary(path: Path, vf: float, vf_tol: float, base: dict) -> dict:
-    """Re-read a written 3D .msh, check VF (relative vf_tol) and periodicity; the summary dict."""
-    rep = inspect_msh(path, periodic_tol_rel=PERIODIC_TOL_REL)
-    if rep.get("dim") != 3:
-        raise MeshCheckError(path, "the written file is not a 3D cell")
-    err = abs(rep["vf"] - float(vf)) / float(vf)
-    if err > vf_tol:
-        raise MeshCheckError(path, f"measured vf {rep['vf']:.6f} differs from requested {vf} by "
-                             f"{100 * err:.3f} % (> {100 * vf_tol:g} %); refine h")
+def _checked_summary(tmp: Path, path: Path, vf: float, vf_tol: float, base: dict) -> dict:
+    """Check a freshly written 3D .msh (VF within relative vf_tol, periodicity) and only then
+    move it from tmp to path (a rejected file is deleted); the summary dict."""
+    try:
+        rep = inspect_msh(tmp, periodic_tol_rel=PERIODIC_TOL_REL)
+        if rep.get("dim") != 3:
+            raise MeshCheckError(path, "the written file is not a 3D cell")
+        err = abs(rep["vf"] - float(vf)) / float(vf)
+        if err > vf_tol:
+            raise MeshCheckError(path, f"measured vf {rep['vf']:.6f} differs from requested {vf} by "
+                                 f"{100 * err:.3f} % (> {100 * vf_tol:g} %); refine h")
+    except MeshCheckError:
+        tmp.unlink(missing_ok=True)
+        raise
+    os.replace(tmp, path)
     return {**base, "dim": 3, "vf_requested": float(vf), "vf": rep["vf"], "vf_rel_error": err,
             "lengths": rep["lengths"], "x0": rep["x0"],
             "nodes": rep["nodes"], "cells": rep["cells"], "cells_per_tag": rep["cells_per_tag"],
@@ -410,6 +417,11 @@ def _checked_summary(path: Path, vf: float, vf_tol: float, base: dict) -> dict:
             "min_angle_deg": rep["min_angle_deg"], "angle": "dihedral",
             "edge_min": rep["edge_min"], "edge_max": rep["edge_max"],
             "path": str(path), "sha256": file_sha256(path), "bytes": path.stat().st_size}
+
+
+def _unchecked(path: Path) -> Path:
+    """Temporary name beside path for a mesh that is not checked yet."""
+    return path.with_name(f".{path.stem}.unchecked{os.getpid()}.msh")
 
 
 def build3d(config: str, vf: float, path, side: float = SIDE, height: float | None = None,
@@ -425,8 +437,18 @@ def build3d(config: str, vf: float, path, side: float = SIDE, height: float | No
     The written file is re-read and checked (VF, periodic mismatch < 1e-12 L); the summary
     dict holds requested/geometric/measured VF, sizes, counts, mismatch, min dihedral angle.
     """
-    path = Path(path)
     lay = layout3d(config, vf, side, height, tiles, seed, n_pellets, gap)
+    base = {"config": config, "side": side, "height": lay.lengths[2] / check_tiles(tiles),
+            "tiles": int(tiles), "seed": int(seed) if config == "pellets" else None,
+            "n_pellets": len(lay.pellets) if config == "pellets" else None}
+    return build_layout3d(lay, vf, path, side, h, h_ceramic, grading, algorithm, optimize_netgen,
+                          VF_TOL_REL_3D[config], base)
+
+
+def build_layout3d(lay: Layout3D, vf: float, path, side: float, h, h_ceramic, grading: float,
+                   algorithm: int, optimize_netgen: bool, vf_tol: float, base: dict) -> dict:
+    """Mesh any Layout3D (sizes as in build3d, m), check the file against vf (relative vf_tol)."""
+    path = Path(path)
     h0, hc0 = default_sizes_3d(lay, side)
     h = h0 if h is None else check_positive("h", h, side)
     hc = max(hc0, h) if h_ceramic is None else check_positive("h_ceramic", h_ceramic, side)
@@ -435,12 +457,32 @@ def build3d(config: str, vf: float, path, side: float = SIDE, height: float | No
     grading = check_positive("grading", grading, 10.0)
     if algorithm not in (1, 4, 7, 10):
         raise InputError("algorithm", algorithm, "a gmsh 3D algorithm number (1, 4, 7, 10)")
-    info = _mesh_layout3d(lay, path, h, hc, grading, int(algorithm), bool(optimize_netgen))
-    base = {"config": config, "vf_geometry": lay.vf, "side": side, "height": lay.lengths[2] / check_tiles(tiles),
-            "tiles": int(tiles), "joint": lay.joint, "h": h, "h_ceramic": hc, "grading": grading,
-            "seed": int(seed) if config == "pellets" else None,
-            "n_pellets": len(lay.pellets) if config == "pellets" else None, **info}
-    return _checked_summary(path, vf, VF_TOL_REL_3D[config], base)
+    tmp = _unchecked(path)
+    info = _mesh_layout3d(lay, tmp, h, hc, grading, int(algorithm), bool(optimize_netgen))
+    base = {**base, "vf_geometry": lay.vf, "joint": lay.joint, "h": h, "h_ceramic": hc,
+            "grading": grading, **info}
+    return _checked_summary(tmp, path, vf, vf_tol, base)
+
+
+def columns_layout(config: str, vf: float, side: float = SIDE, height: float | None = None,
+                   tiles: int = 1) -> Layout3D:
+    """A 2D cell (rvehom.geometry: laminate, rectangular, diamond, hexagonal) as prisms through
+    the whole height (z-invariant, periodic in z), for the comparison with plane strain."""
+    if config == "pellets" or config not in geometry.CONFIGS:
+        raise InputError("config", config, "a 2D tiled configuration (laminate, rectangular, diamond, hexagonal)")
+    lay2 = geometry.layout(config, vf, side, tiles)
+    c = side if height is None else check_positive("height", height, 10.0)
+    prisms = [(poly, -0.1 * c, 1.1 * c) for poly in lay2.polygons]
+    return Layout3D(f"columns_{config}", lay2.vf, (*lay2.lengths, c), lay2.strip, prisms=prisms)
+
+
+def build_columns(config: str, vf: float, path, side: float = SIDE, height: float | None = None,
+                  h: float | None = None, h_ceramic: float | None = None, grading: float = 0.6,
+                  tiles: int = 1, algorithm: int = 10) -> dict:
+    """Mesh columns_layout unstructured (tetrahedra, periodic in x, y and z) into a .msh (m)."""
+    lay = columns_layout(config, vf, side, height, tiles)
+    base = {"config": lay.config, "side": side, "height": lay.lengths[2], "tiles": int(tiles)}
+    return build_layout3d(lay, vf, path, side, h, h_ceramic, grading, algorithm, False, 0.005, base)
 
 
 # ----------------------------------------------------------------------------------------
@@ -575,8 +617,9 @@ def extrude_msh(src, path, height: float | None = None, layers: int = 2) -> dict
         height = float(e.mean()) * n
     height = check_positive("height", height, 10.0)
     xyz, tets, ph = extrude_cells(xy, tri, phase, height, n)
-    write_tet_msh(path, xyz, tets, ph)
+    tmp = _unchecked(path)
+    write_tet_msh(tmp, xyz, tets, ph)
     vf2 = inspect_msh(src)["vf"]
     base = {"config": "extruded", "source": str(src), "source_sha256": file_sha256(src),
             "height": height, "layers": n, "vf_geometry": vf2}
-    return _checked_summary(path, vf2, 1e-12, base)
+    return _checked_summary(tmp, path, vf2, 1e-12, base)
