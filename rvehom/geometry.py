@@ -20,6 +20,7 @@ by their end points; it is verified on the written file.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from dataclasses import dataclass, field
@@ -94,6 +95,16 @@ def check_vf(config: str, vf) -> float:
 def check_positive(name: str, value, hi: float | None = None) -> float:
     """A positive finite number (m or -), optionally <= hi."""
     return check_range(name, value, 0.0, hi, lo_open=True)
+
+
+def check_pellet_options(seed, n_pellets, gap, side: float, default: float) -> float:
+    """Validate the pellet seed and count; the gap (m; `default` when None, at most side/5)."""
+    g = default if gap is None else check_positive("gap", gap, side / 5)
+    if n_pellets is not None and (int(n_pellets) != n_pellets or not 1 <= n_pellets <= 400):
+        raise InputError("n_pellets", n_pellets, "an integer in [1, 400]")
+    if int(seed) != seed or seed < 0:
+        raise InputError("seed", seed, "a non-negative integer")
+    return g
 
 
 def check_tiles(value) -> int:
@@ -295,11 +306,7 @@ def layout(config: str, vf: float, side: float = SIDE, tiles: int = 1, seed: int
     side = check_positive("side", side, 10.0)
     n = check_tiles(tiles)
     if config == "pellets":
-        g = default_gap(side) if gap is None else check_positive("gap", gap, side / 5)
-        if n_pellets is not None and (int(n_pellets) != n_pellets or not 1 <= n_pellets <= 400):
-            raise InputError("n_pellets", n_pellets, "an integer in [1, 400]")
-        if int(seed) != seed or seed < 0:
-            raise InputError("seed", seed, "a non-negative integer")
+        g = check_pellet_options(seed, n_pellets, gap, side, default_gap(side))
         return _layout_pellets(vf, side, n, int(seed), n_pellets, g)
     return {"laminate": _layout_laminate, "rectangular": _layout_rectangular,
             "diamond": _layout_diamond, "hexagonal": _layout_hexagonal}[config](vf, side, n)
@@ -503,7 +510,7 @@ def _orient_ccw(surfaces: list[int]) -> None:
         gmsh.model.mesh.reverse(flip)
 
 
-def _mesh_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def mesh_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Current gmsh mesh as (xy in m, triangles as node rows, phase tag per triangle)."""
     import gmsh
     tags, xyz, _ = gmsh.model.mesh.getNodes()
@@ -518,6 +525,45 @@ def _mesh_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             tris.append(tri)
             phase.append(np.full(len(tri), t))
     return xy, np.concatenate(tris), np.concatenate(phase)
+
+
+@contextlib.contextmanager
+def gmsh_model(name: str):
+    """A fresh, quiet gmsh model (gmsh initialised here if it was not); removed afterwards,
+    and gmsh finalized when it was initialised here."""
+    import gmsh
+    mine = not gmsh.isInitialized()
+    if mine:
+        gmsh.initialize(interruptible=False)
+    gmsh.option.setNumber("General.Terminal", 0)
+    gmsh.model.add(name)
+    try:
+        yield gmsh.model
+    finally:
+        gmsh.model.remove()
+        if mine:
+            gmsh.finalize()
+
+
+def fragment_phases(dim: int, box: int, tools: list[int], path) -> tuple[list[int], list[int]]:
+    """Fragment the cell `box` with the ceramic `tools` (OCC entities of dimension dim), remove
+    the tool parts outside the cell; (ceramic, polymer) entity tags inside it."""
+    import gmsh
+    occ = gmsh.model.occ
+    _, omap = occ.fragment([(dim, box)], [(dim, t) for t in tools])
+    occ.synchronize()
+    in_box = {t for _, t in omap[0]}
+    in_tiles = {t for m in omap[1:] for _, t in m}
+    ceramic = sorted(in_box & in_tiles)
+    polymer = sorted(in_box - in_tiles)
+    outside = sorted(in_tiles - in_box)
+    if outside:
+        occ.remove([(dim, t) for t in outside], recursive=True)
+        occ.synchronize()
+    if not ceramic or not polymer:
+        raise MeshCheckError(path, f"geometry has {len(ceramic)} ceramic and {len(polymer)} "
+                             f"polymer {'surfaces' if dim == 2 else 'volumes'}")
+    return ceramic, polymer
 
 
 def write_msh(path: Path) -> None:
@@ -568,12 +614,7 @@ def _mesh_layout(lay: Layout, path: Path, h: float, hc: float, grading: float,
     import gmsh
     U = UNIT
     A, B = lay.lengths[0] * U, lay.lengths[1] * U
-    mine = not gmsh.isInitialized()
-    if mine:
-        gmsh.initialize(interruptible=False)
-    gmsh.option.setNumber("General.Terminal", 0)
-    gmsh.model.add(f"rvehom_{lay.config}")
-    try:
+    with gmsh_model(f"rvehom_{lay.config}"):
         occ = gmsh.model.occ
         box = occ.addRectangle(0, 0, 0, A, B)
         tools = []
@@ -583,19 +624,7 @@ def _mesh_layout(lay: Layout, path: Path, h: float, hc: float, grading: float,
             tools.append(occ.addPlaneSurface([occ.addCurveLoop(lines)]))
         for cx, cy, r in lay.circles:
             tools.append(occ.addDisk(cx * U, cy * U, 0, r * U, r * U))
-        _, omap = occ.fragment([(2, box)], [(2, t) for t in tools])
-        occ.synchronize()
-        in_box = {t for _, t in omap[0]}
-        in_tiles = {t for m in omap[1:] for _, t in m}
-        ceramic = sorted(in_box & in_tiles)
-        polymer = sorted(in_box - in_tiles)
-        outside = sorted(in_tiles - in_box)
-        if outside:
-            occ.remove([(2, t) for t in outside], recursive=True)
-            occ.synchronize()
-        if not ceramic or not polymer:
-            raise MeshCheckError(path, f"geometry has {len(ceramic)} ceramic and {len(polymer)} "
-                                 "polymer surfaces")
+        ceramic, polymer = fragment_phases(2, box, tools, path)
         tol = 1e-6 * max(A, B)
         sides = _side_curves(A, B, tol)
         n_pairs = _pair_and_set_periodic(sides, A, B, tol)
@@ -629,17 +658,13 @@ def _mesh_layout(lay: Layout, path: Path, h: float, hc: float, grading: float,
         gmsh.model.mesh.renumberNodes()
         gmsh.model.mesh.renumberElements()
         snap_boundary_nodes((A, B), 1e-13 * max(A, B))
-        xy, tri, phase = _mesh_arrays()
+        xy, tri, phase = mesh_arrays()
         strips = strip_resolution(xy, tri, phase, lay.strip, lay.circles)
         write_msh(path)
         return {"periodic_curve_pairs": n_pairs, "interface_curves": len(interfaces),
                 "strip_spanning_edges": strips["spanning_edges"],
                 "strip_elements_bound": strips["bound"],
                 "surfaces": {"ceramic": len(ceramic), "polymer": len(polymer)}}
-    finally:
-        gmsh.model.remove()
-        if mine:
-            gmsh.finalize()
 
 
 def build(config: str, vf: float, path, side: float = SIDE, h: float | None = None,
@@ -654,7 +679,6 @@ def build(config: str, vf: float, path, side: float = SIDE, h: float | None = No
     The written file is re-read and checked: measured VF within 0.5 % of the geometry's,
     periodic mismatch < 1e-12 x cell length (MeshCheckError otherwise).
     """
-
     path = Path(path)
     lay = layout(config, vf, side, tiles, seed, n_pellets, gap)
     h0, hc0 = default_sizes(lay, side)

@@ -45,9 +45,11 @@ import numpy as np
 
 from . import geometry
 from .errors import InputError, MeshCheckError, check_range
-from .geometry import (PELLET_MIX, PELLET_SIZES, PERIODIC_TOL_REL, SIDE, check_positive, check_tiles,
-                       pellet_clearance, size_field, snap_boundary_nodes, write_msh)
-from .mshcheck import PHASE_TAGS, ZHIGH, ZLOW, inspect_msh
+from .geometry import (PELLET_MIX, PELLET_SIZES, PERIODIC_TOL_REL, SIDE, check_pellet_options,
+                       check_positive, check_tiles,
+                       fragment_phases, gmsh_model, mesh_arrays, pellet_clearance, size_field,
+                       snap_boundary_nodes, write_msh)
+from .mshcheck import KINDS, PHASE_TAGS, ZHIGH, ZLOW, cell_facets, inspect_msh
 from .provenance import file_sha256
 
 CONFIGS_3D = ("laminate", "rectangular", "hexagonal", "pellets")
@@ -227,11 +229,7 @@ def layout3d(config: str, vf: float, side: float = SIDE, height: float | None = 
     c = side if height is None else check_positive("height", height, 10.0)
     n = check_tiles(tiles)
     if config == "pellets":
-        g = default_gap_3d(side) if gap is None else check_positive("gap", gap, side / 5)
-        if n_pellets is not None and (int(n_pellets) != n_pellets or not 1 <= n_pellets <= 400):
-            raise InputError("n_pellets", n_pellets, "an integer in [1, 400]")
-        if int(seed) != seed or seed < 0:
-            raise InputError("seed", seed, "a non-negative integer")
+        g = check_pellet_options(seed, n_pellets, gap, side, default_gap_3d(side))
         return _layout_pellets(vf, side, c, n, int(seed), n_pellets, g)
     return {"laminate": _layout_laminate, "rectangular": _layout_rectangular,
             "hexagonal": _layout_hexagonal}[config](vf, side, c, n)
@@ -337,28 +335,9 @@ def _mesh_layout3d(lay: Layout3D, path: Path, h: float, hc: float, grading: floa
     """Mesh a 3D layout with gmsh (OCC, m) and write a periodic .msh 4.1 of tetrahedra."""
     import gmsh
     L = lay.lengths
-    mine = not gmsh.isInitialized()
-    if mine:
-        gmsh.initialize(interruptible=False)
-    gmsh.option.setNumber("General.Terminal", 0)
-    gmsh.model.add(f"rvehom3d_{lay.config}")
-    try:
-        occ = gmsh.model.occ
-        box = occ.addBox(0, 0, 0, *L)
-        tools = _add_solids(lay)
-        _, omap = occ.fragment([(3, box)], [(3, t) for t in tools])
-        occ.synchronize()
-        in_box = {t for _, t in omap[0]}
-        in_tiles = {t for m in omap[1:] for _, t in m}
-        ceramic = sorted(in_box & in_tiles)
-        polymer = sorted(in_box - in_tiles)
-        outside = sorted(in_tiles - in_box)
-        if outside:
-            occ.remove([(3, t) for t in outside], recursive=True)
-            occ.synchronize()
-        if not ceramic or not polymer:
-            raise MeshCheckError(path, f"geometry has {len(ceramic)} ceramic and {len(polymer)} "
-                                 "polymer volumes")
+    with gmsh_model(f"rvehom3d_{lay.config}"):
+        box = gmsh.model.occ.addBox(0, 0, 0, *L)
+        ceramic, polymer = fragment_phases(3, box, _add_solids(lay), path)
         tol = 1e-6 * max(L)
         sides = side_faces(L, tol)
         n_pairs = pair_faces_periodic(sides, L, tol)
@@ -388,10 +367,6 @@ def _mesh_layout3d(lay: Layout3D, path: Path, h: float, hc: float, grading: floa
         write_msh(path)
         return {"periodic_face_pairs": n_pairs, "interface_faces": len(interfaces),
                 "volumes": {"ceramic": len(ceramic), "polymer": len(polymer)}}
-    finally:
-        gmsh.model.remove()
-        if mine:
-            gmsh.finalize()
 
 
 def _checked_summary(tmp: Path, path: Path, vf: float, vf_tol: float, base: dict) -> dict:
@@ -494,28 +469,10 @@ def _read_2d(src: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rep = inspect_msh(src)
     if rep.get("dim") != 2:
         raise InputError("extrude source", str(src), "a 2D cell .msh")
-    mine = not gmsh.isInitialized()
-    if mine:
-        gmsh.initialize(interruptible=False)
-    gmsh.option.setNumber("General.Terminal", 0)
-    gmsh.model.add("rvehom_extrude_src")
-    try:
+    with gmsh_model("rvehom_extrude_src"):
         gmsh.merge(str(src))
-        tags, xyz, _ = gmsh.model.mesh.getNodes()
-        pos = np.zeros(int(tags.max()) + 1, dtype=np.int64)
-        pos[tags] = np.arange(len(tags))
-        tris, phase = [], []
-        for t in (1, 2):
-            for s in gmsh.model.getEntitiesForPhysicalGroup(2, t):
-                _, _, nodes = gmsh.model.mesh.getElements(2, s)
-                tri = pos[np.asarray(nodes[0], dtype=np.int64).reshape(-1, 3)]
-                tris.append(tri)
-                phase.append(np.full(len(tri), t))
-        return xyz.reshape(-1, 3)[:, :2].copy(), np.concatenate(tris), np.concatenate(phase)
-    finally:
-        gmsh.model.remove()
-        if mine:
-            gmsh.finalize()
+        xy, tri, phase = mesh_arrays()
+        return xy.copy(), tri, phase
 
 
 def periodic_keys(x: np.ndarray, x0: np.ndarray, L: np.ndarray) -> np.ndarray:
@@ -563,16 +520,9 @@ def write_tet_msh(path: Path, xyz: np.ndarray, tets: np.ndarray, phase: np.ndarr
     import gmsh
     lo, hi = xyz.min(axis=0), xyz.max(axis=0)
     tol = 1e-9 * float((hi - lo).max())
-    faces = np.sort(np.concatenate([tets[:, [1, 2, 3]], tets[:, [0, 2, 3]], tets[:, [0, 1, 3]],
-                                    tets[:, [0, 1, 2]]]), axis=1)
-    uniq, count = np.unique(faces, axis=0, return_counts=True)
+    uniq, count = np.unique(cell_facets(KINDS[3], tets), axis=0, return_counts=True)
     bnd = uniq[count == 1]
-    mine = not gmsh.isInitialized()
-    if mine:
-        gmsh.initialize(interruptible=False)
-    gmsh.option.setNumber("General.Terminal", 0)
-    gmsh.model.add("rvehom_tet_msh")
-    try:
+    with gmsh_model("rvehom_tet_msh"):
         ntags = np.arange(1, len(xyz) + 1)
         for t in (1, 2):
             gmsh.model.addDiscreteEntity(3, t)
@@ -594,10 +544,6 @@ def write_tet_msh(path: Path, xyz: np.ndarray, tets: np.ndarray, phase: np.ndarr
             counts[name] = int(len(sel))
         write_msh(path)
         return counts
-    finally:
-        gmsh.model.remove()
-        if mine:
-            gmsh.finalize()
 
 
 def extrude_msh(src, path, height: float | None = None, layers: int = 2) -> dict:

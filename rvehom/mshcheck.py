@@ -153,7 +153,7 @@ def cell_geometry(kind: Kind, x: np.ndarray, cells: np.ndarray):
     return triangle_geometry(x, cells) if kind.dim == 2 else tet_geometry(x, cells)
 
 
-def _facets(kind: Kind, cells: np.ndarray) -> np.ndarray:
+def cell_facets(kind: Kind, cells: np.ndarray) -> np.ndarray:
     """Every cell's facets as sorted node rows (edges of triangles, faces of tetrahedra)."""
     n = kind.dim + 1
     local = [[k for k in range(n) if k != skip] for skip in range(n)]
@@ -295,7 +295,7 @@ def inspect_model(path: Path, periodic_tol_rel: float, min_angle_deg: float,
 
     # boundary facets and side tags
     n_nodes = len(ntags)
-    facets = _facets(kind, cells)
+    facets = cell_facets(kind, cells)
     uniq, first, count = np.unique(_row_keys(facets, n_nodes), return_index=True, return_counts=True)
     if (count > 2).any():
         problems.append(f"{int((count > 2).sum())} {kind.facet}(s) shared by more than two cells "

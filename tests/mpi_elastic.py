@@ -6,7 +6,9 @@ mesh contract) and `load_msh` (a .msh -> RVEMesh-like object; rvehom.mesh.load w
 available, else a local reader).
 
 Usage: python tests/mpi_elastic.py MESH.msh OUT.json [--degree 1] [--bc periodic] [--solver direct]
-Writes C, E*, nu* and a geometric periodicity check of the fluctuation on rank 0.
+Writes C, E*, nu* and (2D) a geometric periodicity check of the fluctuation on rank 0; a 3D
+mesh (tetrahedra, read with --project-loader) gives the 6x6 C*, engineering constants and
+symmetry class.
 """
 
 from __future__ import annotations
@@ -145,7 +147,8 @@ def main(argv=None) -> int:
     from rvehom.elastic import homogenise
     rve = load_msh(a.mesh, project_loader=a.project_loader)
     r = homogenise(rve, bc=a.bc, degree=a.degree, solver=a.solver, keep_fields=True)
-    per_err = max(edge_periodicity_error(f, rve) for f in r.fields) if a.bc == "periodic" else None
+    per_err = max(edge_periodicity_error(f, rve) for f in r.fields) \
+        if a.bc == "periodic" and r.dim == 2 else None
     if MPI.COMM_WORLD.rank == 0:
         d = r.to_dict()
         d["edge_periodicity_error_m"] = per_err

@@ -18,6 +18,7 @@ from ..errors import InputError
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of `rvehom elastic` (SI units)."""
+    from ..anisotropy3d import SYMMETRY_TOL
     from ..elastic import BC_KINDS, DEGREES, SOLVERS
     from ..materials import add_material_arguments
     src = p.add_mutually_exclusive_group(required=True)
@@ -38,6 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="--config: build the 2D cell or the 3D cell (rvehom mesh --dim 3)")
     p.add_argument("--card", metavar="FILE", default=None,
                    help="3D: write the anisotropic elastic material card (.inp Abaqus or .json)")
+    p.add_argument("--symmetry-tol", type=float, default=SYMMETRY_TOL,
+                   help="3D: relative distance within which C* gets a symmetry class")
     add_material_arguments(p)
 
 
@@ -53,61 +56,63 @@ def load_rve(args):
     return rmesh.from_config(args.config, args.vf, dim=args.dim, **kw)
 
 
-def format_result_3d(r) -> str:
-    """3D text table: 6x6 C*, engineering constants, symmetry class, bounds, timings (GPa)."""
+def _head(r, order: str) -> list[str]:
+    """Run line and the C* table (GPa, n/a where not given)."""
     import numpy as np
-    G = 1e9
     lines = [f"bc {r.bc}, P{r.degree}, {r.solver}, {r.ndofs} dofs ({r.ndofs_solved} solved), "
              f"{r.ranks} rank(s), measured vf {r.vf:.6f}",
-             "C* (GPa, Voigt [11, 22, 33, 23, 13, 12], engineering shear):"]
+             f"C* (GPa, Voigt {order}, engineering shear):"]
     for row in np.asarray(r.C):
-        lines.append("  " + "  ".join("      n/a" if not np.isfinite(v) else f"{v / G:9.3f}" for v in row))
-    e = r.engineering
-    fmt = {k: ("n/a" if e[k] is None else (f"{e[k] / G:.3f}" if k[0] in "EG" else f"{e[k]:.4f}")) for k in e}
-    lines.append(f"engineering constants: E1 {fmt['E1']}, E2 {fmt['E2']}, E3 {fmt['E3']} GPa; "
-                 f"nu12 {fmt['nu12']}, nu13 {fmt['nu13']}, nu23 {fmt['nu23']}; "
-                 f"G23 {fmt['G23']}, G13 {fmt['G13']}, G12 {fmt['G12']} GPa")
-    sym = r.symmetry
-    if sym["class"] is None:
-        lines.append(f"symmetry class: not determined ({sym.get('note', 'C incomplete')})")
-    else:
-        axis = f" about {sym['axis']}" if sym["axis"] else ""
-        d = sym["distances"]
-        lines.append(f"symmetry class: {sym['class']}{axis} (tolerance {sym['tolerance']:g}; distance to "
-                     f"isotropic {d['isotropic']:.2e}, cubic {d['cubic']:.2e}, transversely isotropic "
-                     f"{min(v for k, v in d.items() if k.startswith('trans')):.2e}, orthotropic "
-                     f"{d['orthotropic']:.2e})")
-    lines.append("reference (3D)       E (GPa)    nu")
+        lines.append("  " + "  ".join("      n/a" if not np.isfinite(v) else f"{v / 1e9:9.3f}" for v in row))
+    return lines
+
+
+def _tail(r, title: str) -> list[str]:
+    """Reference values (E GPa, nu) and timings."""
+    lines = [f"{title:<21}E (GPa)    nu"]
     for k, v in r.bounds.items():
-        lines.append(f"  {k:<18} {v['E'] / G:8.3f}   {v['nu']:.4f}")
+        lines.append(f"  {k:<18} {v['E'] / 1e9:8.3f}   {v['nu']:.4f}")
     t = r.timings
     lines.append(f"time: assemble {t['assemble_s']:.3f} s, solve {t['solve_s']:.3f} s, "
                  f"total {t['total_s']:.3f} s")
-    return "\n".join(lines)
+    return lines
+
+
+def _middle_3d(r) -> list[str]:
+    """Engineering constants and the symmetry class with its tolerance and distances."""
+    e = r.engineering
+    fmt = {k: ("n/a" if e[k] is None else (f"{e[k] / 1e9:.3f}" if k[0] in "EG" else f"{e[k]:.4f}")) for k in e}
+    lines = [f"engineering constants: E1 {fmt['E1']}, E2 {fmt['E2']}, E3 {fmt['E3']} GPa; "
+             f"nu12 {fmt['nu12']}, nu13 {fmt['nu13']}, nu23 {fmt['nu23']}; "
+             f"G23 {fmt['G23']}, G13 {fmt['G13']}, G12 {fmt['G12']} GPa"]
+    sym = r.symmetry
+    if sym["class"] is None:
+        return lines + [f"symmetry class: not determined ({sym.get('note', 'C incomplete')})"]
+    axis = f" about {sym['axis']}" if sym["axis"] else ""
+    d = sym["distances"]
+    ti = min(v for k, v in d.items() if k.startswith("trans"))
+    return lines + [f"symmetry class: {sym['class']}{axis} (tolerance {sym['tolerance']:g}; distance to "
+                    f"isotropic {d['isotropic']:.2e}, cubic {d['cubic']:.2e}, transversely isotropic "
+                    f"{ti:.2e}, orthotropic {d['orthotropic']:.2e})"]
+
+
+def _middle_2d(r) -> list[str]:
+    """E*, nu* (eqs 14-15) and the 2D anisotropy measures."""
+    import numpy as np
+    a = r.anisotropy
+    return [f"E* = {r.E_star / 1e9:.3f} GPa, nu* = {r.nu_star:.4f}   (eqs 14-15 from C11, C12)",
+            f"from C22: E* = {a['E_star_22'] / 1e9:.3f} GPa, nu* = {a['nu_star_22']:.4f}; "
+            f"C22/C11 = {a['C22_over_C11']:.4f}, C66/((C11-C12)/2) = "
+            + ("n/a" if not np.isfinite(a["shear_ratio"]) else f"{a['shear_ratio']:.4f}")]
 
 
 def format_result(r) -> str:
-    """Short text table: C*, E*, nu*, anisotropy, bounds, timings (GPa for moduli)."""
-    import numpy as np
+    """Short text table: C*, (2D) E*, nu*, anisotropy or (3D) engineering constants and
+    symmetry class, bounds, timings (GPa for moduli)."""
     if getattr(r, "dim", 2) == 3:
-        return format_result_3d(r)
-    G = 1e9
-    lines = [f"bc {r.bc}, P{r.degree}, {r.solver}, {r.ndofs} dofs ({r.ndofs_solved} solved), "
-             f"{r.ranks} rank(s), measured vf {r.vf:.6f}",
-             "C* (GPa, Voigt [11, 22, 12], engineering shear):"]
-    for row in np.asarray(r.C):
-        lines.append("  " + "  ".join("      n/a" if not np.isfinite(v) else f"{v / G:9.3f}" for v in row))
-    a = r.anisotropy
-    lines.append(f"E* = {r.E_star / G:.3f} GPa, nu* = {r.nu_star:.4f}   (eqs 14-15 from C11, C12)")
-    lines.append(f"from C22: E* = {a['E_star_22'] / G:.3f} GPa, nu* = {a['nu_star_22']:.4f}; "
-                 f"C22/C11 = {a['C22_over_C11']:.4f}, C66/((C11-C12)/2) = "
-                 + ("n/a" if not np.isfinite(a["shear_ratio"]) else f"{a['shear_ratio']:.4f}"))
-    lines.append("reference            E (GPa)    nu")
-    for k, v in r.bounds.items():
-        lines.append(f"  {k:<18} {v['E'] / G:8.3f}   {v['nu']:.4f}")
-    t = r.timings
-    lines.append(f"time: assemble {t['assemble_s']:.3f} s, solve {t['solve_s']:.3f} s, "
-                 f"total {t['total_s']:.3f} s")
+        lines = _head(r, "[11, 22, 33, 23, 13, 12]") + _middle_3d(r) + _tail(r, "reference (3D)")
+    else:
+        lines = _head(r, "[11, 22, 12]") + _middle_2d(r) + _tail(r, "reference")
     return "\n".join(lines)
 
 
@@ -126,7 +131,8 @@ def run(args) -> int:
     rve = load_rve(args)
     if args.card is not None and rve.mesh.geometry.dim != 3:
         raise InputError("--card", args.card, "a 3D cell (the anisotropic card needs the 6x6 C*)")
-    r = homogenise(rve, mats, bc=args.bc, degree=args.degree, solver=args.solver, rtol=args.rtol)
+    r = homogenise(rve, mats, bc=args.bc, degree=args.degree, solver=args.solver, rtol=args.rtol,
+                   symmetry_tol=args.symmetry_tol)
     if MPI.COMM_WORLD.rank == 0:
         print(format_result(r))
         inputs = provenance({**r.to_dict()["inputs"], "config": args.config, "vf_requested": args.vf},
