@@ -185,10 +185,18 @@ def _assemble_scalar(form) -> float:
 
 # --- linear algebra ---------------------------------------------------------------------
 
+#: GAMG prolongation smoothing steps for 3D cells: unsmoothed aggregation, whose sparser
+#: coarse operators cost less set-up and less per iteration than the extra iterations
+#: (`python bench/elastic3d.py --gamg-ab 2`, bench/RESULTS.md "3D elastic"); 2D keeps
+#: PETSc's default (1). -rvehom_per_pc_gamg_agg_nsmooths overrides it.
+GAMG_SMOOTHS_3D = 0
+
+
 class _Solver:
     """A constrained SPD solve A u = b with rows R fixed (A copied, rows/cols zeroed)."""
 
-    def __init__(self, A: PETSc.Mat, rows: np.ndarray, kind: str, near_null, rtol: float, prefix: str):
+    def __init__(self, A: PETSc.Mat, rows: np.ndarray, kind: str, near_null, rtol: float, prefix: str,
+                 gamg_smooths: int | None = None):
         self.A0 = A
         self.rows = np.asarray(rows, dtype=PETSc.IntType)
         diag = A.getDiagonal()
@@ -209,9 +217,13 @@ class _Solver:
             ksp.setType("cg")
             ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
             ksp.getPC().setType("gamg")
+            if gamg_smooths is not None:
+                ksp.getPC().setGAMGSmooths(gamg_smooths)
             ksp.setTolerances(rtol=rtol, atol=0.0, max_it=5000)
         ksp.setFromOptions()
         self.ksp, self.kind = ksp, kind
+        # accepted true residual: 1e-8, or 10 x a looser iterative tolerance the caller chose
+        self.res_max = max(1e-8, 10 * rtol) if kind == "iterative" else 1e-8
         self.its = []
 
     def setup(self):
@@ -246,7 +258,7 @@ class _Solver:
         res = r.norm() / bn if bn > 0 else r.norm()
         self.its.append(self.ksp.getIterationNumber())
         reason = self.ksp.getConvergedReason()
-        if reason < 0 or not np.isfinite(res) or res > 1e-8:
+        if reason < 0 or not np.isfinite(res) or res > self.res_max:
             raise SimulationError(f"linear solve failed: KSP reason {reason}, relative residual {res:.3g}")
         return u, res
 
@@ -452,13 +464,13 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None):
     d = cell.dim
     pin = d * r + np.arange(d) if lo <= r < hi else np.zeros(0, int)
     near = pm.rigid_modes() if solver == "iterative" else None
-    S = _Solver(A, pin, solver, near, rtol, "rvehom_per_")
+    S = _Solver(A, pin, solver, near, rtol, "rvehom_per_", _smooths(cell))
     u_aff = dolfinx.fem.Function(cell.V)
     Ku = K.createVecLeft()
     t_asm = time.perf_counter() - t0
     t1 = time.perf_counter()
     S.setup()
-    t_solve = time.perf_counter() - t1
+    t_solve = t_setup = time.perf_counter() - t1
     C = np.zeros((len(cell.voigt), len(strains)))
     res, eps_err, fields, eps_avg = [], 0.0, [], []
     for j, E in enumerate(strains):
@@ -482,16 +494,21 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None):
         _keep(cell, keep_fields, fields)
     S.destroy()
     checks = {"max_avg_strain_error": eps_err, "periodic_max_mismatch_m": pm.max_mismatch,
-              "iterations": S.its, "n_reduced_nodes": pm.n_reduced_global,
+              "iterations": S.its, "setup_s": cell.comm.allreduce(t_setup, op=MPI.MAX), "n_reduced_nodes": pm.n_reduced_global,
               "n_offrank_pairs": pm.n_offrank_pairs_global,
               "avg_strain": [e.tolist() for e in eps_avg]}
     return C, res, checks, t_asm, t_solve, d * pm.n_reduced_global, fields
 
 
+def _smooths(cell) -> int | None:
+    """GAMG smoothing steps for the cell's dimension (None: PETSc's default)."""
+    return GAMG_SMOOTHS_3D if cell.dim == 3 else None
+
+
 def _solve_full(cell, K, rows, solver, rtol, prefix):
     """Set up a constrained full-space solver and time its setup."""
     near = _rigid_modes_full(cell.V, cell.x0) if solver == "iterative" else None
-    S = _Solver(K, rows, solver, near, rtol, prefix)
+    S = _Solver(K, rows, solver, near, rtol, prefix, _smooths(cell))
     t1 = time.perf_counter()
     S.setup()
     return S, time.perf_counter() - t1

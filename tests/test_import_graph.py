@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent / "rvehom"
-OWNED = ("mshcheck", "geometry", "mesh", "periodic", "elastic", "bounds")
+OWNED = ("mshcheck", "geometry", "geometry3d", "mesh", "periodic", "elastic", "bounds", "cards", "anisotropy3d")
 
 
 def _modules() -> dict:

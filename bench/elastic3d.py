@@ -1,0 +1,330 @@
+"""Speed against error of the 3D periodic elastic homogenisation (rvehom.elastic, six load cases).
+
+    python bench/elastic3d.py [--levels 0.7,1,2,3,5.5] [--p2-levels 0.7,1,2] [--budget 900]
+                              [--peer-python out/peer-venv/bin/python] [--write-results] [--quick]
+
+Cell: rectangular bricks at vf 0.90 (joint t = 0.70 mm in a 20.4 mm cube), level f: polymer
+element size h = t / f and ceramic size 6 h (HXT). Cases per level: P1 and P2 x {direct MUMPS,
+iterative CG + GAMG (rtol 1e-8)} x {1, 2} ranks, each in its own process (`mpirun -n R
+python bench/elastic3d.py --worker ...`), as far as the time budget per case allows (a case
+whose predicted time, from the previous level's growth, exceeds --budget is not run and is
+listed as such). Timings are rvehom.elastic's (assembly incl. forms and P^T K P, solver
+set-up, six solves, averages; mesh loading apart); memory is the sum over ranks of the peak
+resident set size. Error: max |C - C_ref| / max |C_ref| against the P2 result on the finest
+level solved with P2. The machine load (uptime) is recorded before and after every case.
+--gamg-ab F compares rvehom's 3D GAMG setting (unsmoothed aggregation) with PETSc's default
+smoothing in alternating runs on level F. With --peer-python, sfepy's periodic homogenisation (bench/sfepy_periodic3d.py, run by that
+interpreter) is timed on the same meshes. Writes bench/elastic3d.json and, with
+--write-results, the "## 3D elastic" section of bench/RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+CONFIG, VF = "rectangular", 0.90
+RTOL = 1e-8
+SECTION = "## 3D elastic"
+
+
+def load_avg() -> str:
+    """The 1/5/15-minute load averages of the machine."""
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def mesh_path(f: float, folder: Path) -> Path:
+    """Build (once) the level-f mesh: h = joint / f, ceramic 6 h; returns its path."""
+    from rvehom import geometry3d as g3
+    p = folder / f"{CONFIG}_3d_{round(100 * VF)}_f{f:g}.msh"
+    if not p.exists():
+        h = g3.layout3d(CONFIG, VF).joint / f
+        g3.build3d(CONFIG, VF, p, h=h, h_ceramic=min(6 * h, g3.SIDE / 4))
+    return p
+
+
+def worker(a) -> int:
+    """One homogenisation in this (MPI) process; prints a JSON line on rank 0."""
+    import resource
+
+    import dolfinx_solver  # noqa: F401
+    from mpi4py import MPI
+
+    from rvehom import mesh as rmesh
+    from rvehom.elastic import homogenise
+    from rvehom.periodic import box_rve
+    homogenise(box_rve((2, 2, 2), (0.01,) * 3), degree=a.degree, solver=a.solver, rtol=a.rtol)  # JIT warm-up
+    t0 = time.perf_counter()
+    rve = rmesh.load(a.worker)
+    t_load = time.perf_counter() - t0
+    r = homogenise(rve, degree=a.degree, solver=a.solver, rtol=a.rtol)
+    comm = MPI.COMM_WORLD
+    rss = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0)  # bytes (Linux: kB)
+    if comm.rank == 0:
+        print("RESULT " + json.dumps({"C": r.C.tolist(), "ndofs": r.ndofs, "ndofs_solved": r.ndofs_solved,
+                                      "timings": r.timings, "load_s": t_load, "setup_s": r.checks.get("setup_s"),
+                                      "iterations": r.checks.get("iterations"), "ranks": r.ranks,
+                                      "rss_bytes": rss, "cells": rve.report["cells"],
+                                      "offrank_pairs": r.checks.get("n_offrank_pairs")}), flush=True)
+    return 0
+
+
+def run_case(path: Path, degree: int, solver: str, ranks: int, timeout: float, petsc_options: str = "") -> dict:
+    """Run one case in a fresh `mpirun -n ranks` process; the worker's result dict (or an error)."""
+    exe = Path(sys.executable).parent / "mpirun"
+    cmd = [str(exe), "-n", str(ranks), sys.executable, __file__, "--worker", str(path),
+           "--degree", str(degree), "--solver", solver, "--rtol", str(RTOL)]
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", PETSC_OPTIONS=petsc_options)
+    before = load_avg()
+    t0 = time.perf_counter()
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    except subprocess.TimeoutExpired:
+        return {"error": f"timeout after {timeout:.0f} s", "load_before": before, "load_after": load_avg()}
+    wall = time.perf_counter() - t0
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")]
+    if p.returncode != 0 or not lines:
+        return {"error": (p.stderr or p.stdout)[-600:], "load_before": before, "load_after": load_avg()}
+    return dict(json.loads(lines[-1][7:]), wall_s=wall, load_before=before, load_after=load_avg())
+
+
+def run_peer(peer: str, path: Path, warm: Path, timeout: float) -> dict:
+    """sfepy on the same mesh (bench/sfepy_periodic3d.py under the peer interpreter)."""
+    out = path.with_suffix(".sfepy.json")
+    from rvehom.materials import MaterialSet
+    m = MaterialSet()
+    cmd = [peer, str(ROOT / "bench" / "sfepy_periodic3d.py"), str(path), str(out), "--warmup", str(warm),
+           "--ceramic", f"{m.ceramic.E},{m.ceramic.nu}", "--polymer", f"{m.polymer.E},{m.polymer.nu}"]
+    before = load_avg()
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                           env=dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1"))
+    except subprocess.TimeoutExpired:
+        return {"error": f"timeout after {timeout:.0f} s", "load_before": before}
+    if p.returncode != 0 or not out.exists():
+        return {"error": p.stderr[-600:], "load_before": before}
+    return dict(json.loads(out.read_text()), load_before=before, load_after=load_avg())
+
+
+def gamg_ab(path: Path, f: float, repeats: int, timeout: float) -> list[dict]:
+    """P1 iterative, 1 rank, alternating rvehom's 3D GAMG (unsmoothed aggregation) and PETSc's
+    default (one smoothing step), so that both see the same machine load."""
+    rows = []
+    for _ in range(repeats):
+        for name, opt in (("unsmoothed (rvehom 3D default)", ""),
+                          ("smoothed (PETSc default)", "-rvehom_per_pc_gamg_agg_nsmooths 1")):
+            r = run_case(path, 1, "iterative", 1, timeout, opt)
+            rows.append(dict(r, variant=name, f=f))
+            print(f"  GAMG {name}: {r.get('timings')}, set-up {r.get('setup_s')}, its {r.get('iterations')}", flush=True)
+    return rows
+
+
+def rel_err(C, ref) -> float:
+    """max |C - ref| / max |ref| over the 6x6 entries."""
+    import numpy as np
+    C, ref = np.asarray(C, float), np.asarray(ref, float)
+    return float(np.abs(C - ref).max() / np.abs(ref).max())
+
+
+def predicted(prev: list[dict], ndofs: int) -> float | None:
+    """Time (s) predicted for ndofs from the last two runs of a case kind (power law), else None."""
+    ok = [r for r in prev if "timings" in r]
+    if len(ok) < 2:
+        return None if not ok else ok[-1]["timings"]["total_s"] * (ndofs / ok[-1]["ndofs"]) ** 1.5
+    a, b = ok[-2], ok[-1]
+    e = math.log(b["timings"]["total_s"] / a["timings"]["total_s"]) / math.log(b["ndofs"] / a["ndofs"])
+    return b["timings"]["total_s"] * (ndofs / b["ndofs"]) ** max(e, 1.0)
+
+
+def exponents(rows: list[dict]) -> dict:
+    """Solve-time growth exponent d log(solve) / d log(N) between consecutive levels, per kind."""
+    out = {}
+    for kind in {(r["degree"], r["solver"], r["ranks"]) for r in rows}:
+        ok = sorted((r for r in rows if (r["degree"], r["solver"], r["ranks"]) == kind and "timings" in r),
+                    key=lambda r: r["ndofs"])
+        out["P%d %s %d" % kind] = [
+            (b["ndofs"], math.log(b["timings"]["solve_s"] / a["timings"]["solve_s"]) / math.log(b["ndofs"] / a["ndofs"]))
+            for a, b in zip(ok, ok[1:])]
+    return out
+
+
+def table(rows: list[dict]) -> list[str]:
+    """Markdown rows of every case."""
+    lines = ["| level f | P | solver | ranks | dofs | error of C* | total s | assembly s | solver set-up s | "
+             "solve s (set-up + 6 solves) | iterations | memory GB | load before / after |",
+             "|" + "---|" * 13]
+    for r in sorted(rows, key=lambda r: (r["degree"], r["solver"], r["ranks"], r["f"])):
+        head = f"| {r['f']:g} | {r['degree']} | {r['solver']} | {r['ranks']} |"
+        if "timings" not in r:
+            lines.append(f"{head} {r.get('ndofs', '-')} | not run: {r.get('error', r.get('skipped', '?'))[:90]} "
+                         f"| | | | | | | {r.get('load_before', '')} |")
+            continue
+        t = r["timings"]
+        its = r["iterations"][0] if r["solver"] == "iterative" else "-"
+        err = "ref" if r.get("is_ref") else f"{r['error_C']:.1e}"
+        lines.append(f"{head} {r['ndofs']} | {err} | {t['total_s']:.1f} | {t['assemble_s']:.1f} | "
+                     f"{r['setup_s']:.1f} | {t['solve_s']:.1f} | {its} | {r['rss_bytes'] / 1e9:.2f} | "
+                     f"{r['load_before']} / {r['load_after']} |")
+    return lines
+
+
+def goal_lines(rows: list[dict]) -> list[str]:
+    """The 1M-dof goal (<= 60 s, <= 8 GB, 2 cores) and the N^1.2 solve-time growth."""
+    big = [r for r in rows if "timings" in r and r["ndofs"] >= 1e6]
+    lines = []
+    if not big:
+        lines.append("- 1M-dof goal: no case with >= 1M dofs finished in this run.")
+    for r in sorted(big, key=lambda r: r["timings"]["total_s"]):
+        ok = r["timings"]["total_s"] <= 60 and r["rss_bytes"] <= 8e9
+        lines.append(f"- {r['ndofs']} dofs, P{r['degree']} {r['solver']}, {r['ranks']} rank(s): total "
+                     f"{r['timings']['total_s']:.1f} s, {r['rss_bytes'] / 1e9:.2f} GB (load {r['load_before']}) "
+                     f"-> goal (<= 60 s, <= 8 GB) {'met' if ok else 'not met'}")
+    for kind, ex in sorted(exponents(rows).items()):
+        if ex:
+            lines.append(f"- solve-time exponent {kind}: " + ", ".join(f"{e:.2f} (to {n} dofs)" for n, e in ex))
+    return lines
+
+
+def section(data: dict) -> str:
+    """The '## 3D elastic' section of bench/RESULTS.md."""
+    m = data["machine"]
+    lines = [SECTION, "",
+             f"`{data['command']}` on {m.get('cpu', '?')} ({m.get('cpus')} cores), DOLFINx {m.get('dolfinx')}, "
+             f"PETSc {m.get('petsc')}, {data['created']}. Cell: {CONFIG} bricks, vf {VF}, level f: h = joint/f, "
+             f"ceramic 6 h. CG rtol {RTOL}. Reference C*: {data['reference']}. The machine is shared by all "
+             "engineers: the load averages before/after each case are in the table; compare cases of similar "
+             "load, and ratios rather than absolute times.", ""]
+    lines += table(data["rows"])
+    lines += ["", "Goals:"] + goal_lines(data["rows"])
+    if data.get("gamg_ab"):
+        lines += ["", "### GAMG smoothing A/B (P1 iterative, 1 rank, alternating runs)", "",
+                  "| variant | dofs | set-up s | solve s (set-up + 6 solves) | iterations | load |", "|---|---|---|---|---|---|"]
+        for r in data["gamg_ab"]:
+            if "timings" in r:
+                lines.append(f"| {r['variant']} | {r['ndofs']} | {r['setup_s']:.2f} | {r['timings']['solve_s']:.1f} | "
+                             f"{r['iterations'][0]} | {r['load_before']} |")
+    if data.get("peer"):
+        lines += ["", "### Peer (sfepy, same meshes, P1, one process, direct solver as sfepy chose)", "",
+                  "| level f | dofs | max rel. diff of C* vs rvehom P1 | sfepy wall s | sfepy solver s | "
+                  "rvehom P1 direct total s (1 rank) | load |", "|---|---|---|---|---|---|---|"]
+        for p in data["peer"]:
+            if "C" not in p:
+                lines.append(f"| {p['f']:g} | - | not run: {p.get('error', '')[:80]} | | | | {p.get('load_before', '')} |")
+                continue
+            lines.append(f"| {p['f']:g} | {p['ndofs']} | {p['diff']:.1e} | {p['wall_s']:.1f} | {p['solve_s']:.1f} | "
+                         f"{p['ours_s']:.1f} | {p['load_before']} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_results_md(text: str, path: Path) -> None:
+    """Replace (or append) the '## 3D elastic' section of RESULTS.md, keeping the others."""
+    from rvehom.provenance import atomic_write_text
+    old = path.read_text() if path.exists() else "# Benchmark results\n"
+    start = old.find(SECTION + "\n")
+    if start < 0:
+        new = old.rstrip("\n") + "\n\n" + text
+    else:
+        nxt = old.find("\n## ", start + len(SECTION))
+        new = old[:start] + text + ("" if nxt < 0 else old[nxt + 1:])
+    atomic_write_text(path, new)
+
+
+def main(argv=None) -> int:
+    """Drive the cases, pick the reference, write JSON (and RESULTS.md)."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--degree", type=int, default=1, help=argparse.SUPPRESS)
+    p.add_argument("--solver", default="direct", help=argparse.SUPPRESS)
+    p.add_argument("--rtol", type=float, default=RTOL, help=argparse.SUPPRESS)
+    p.add_argument("--levels", default="0.7,1,2,3,5.5", help="P1 levels f (h = joint/f)")
+    p.add_argument("--p2-levels", default="0.7,1,2", help="P2 levels f")
+    p.add_argument("--budget", type=float, default=900.0, help="largest predicted seconds per case")
+    p.add_argument("--peer-python", default=None, help="a Python with sfepy: run the peer on the P1 levels")
+    p.add_argument("--peer-levels", default="0.7,1,2", help="levels for the peer")
+    p.add_argument("--out", default=str(ROOT / "bench" / "_work" / "elastic3d"))
+    p.add_argument("--json", default=str(ROOT / "bench" / "elastic3d.json"))
+    p.add_argument("--write-results", action="store_true")
+    p.add_argument("--quick", action="store_true", help="levels 0.7,1 only (a smoke run)")
+    p.add_argument("--gamg-ab", type=float, default=None, metavar="F",
+                   help="also compare the GAMG smoothing variants on level F (2 alternating repeats)")
+    a = p.parse_args(argv)
+    if a.worker:
+        return worker(a)
+    from rvehom.provenance import machine_info, write_json
+    folder = Path(a.out)
+    folder.mkdir(parents=True, exist_ok=True)
+    p1 = [float(v) for v in ("0.7,1" if a.quick else a.levels).split(",")]
+    p2 = [float(v) for v in ("0.7" if a.quick else a.p2_levels).split(",")]
+    kinds = [(1, "direct", 1), (1, "direct", 2), (1, "iterative", 1), (1, "iterative", 2),
+             (2, "direct", 1), (2, "direct", 2), (2, "iterative", 2)]
+    rows, done = [], {k: [] for k in kinds}
+    for f in sorted(set(p1) | set(p2)):
+        t0 = time.perf_counter()
+        path = mesh_path(f, folder)
+        print(f"mesh f={f:g}: {path.name} ({time.perf_counter() - t0:.0f} s)", flush=True)
+        for kind in kinds:
+            degree, solver, ranks = kind
+            if f not in (p1 if degree == 1 else p2):
+                continue
+            size = next((r["ndofs"] for r in rows if r["f"] == f and r["degree"] == degree and "ndofs" in r), None)
+            guess = predicted(done[kind], size) if size else None
+            if done[kind] and "timings" not in done[kind][-1]:
+                row = {"skipped": "the previous level of this kind did not finish"}
+            elif guess is not None and guess > a.budget:
+                row = {"skipped": f"predicted {guess:.0f} s > budget {a.budget:.0f} s", "ndofs": size}
+            else:
+                row = run_case(path, degree, solver, ranks, timeout=3 * a.budget)
+            row.update(f=f, degree=degree, solver=solver, ranks=ranks, mesh=str(path))
+            rows.append(row)
+            done[kind].append(row)
+            t = row.get("timings", {})
+            print(f"  P{degree} {solver} {ranks} rank(s): {row.get('ndofs')} dofs, total {t.get('total_s', float('nan')):.1f} s"
+                  f", its {row.get('iterations')}, {row.get('rss_bytes', 0) / 1e9:.2f} GB, load {row.get('load_before')}"
+                  + ("" if t else f" [{str(row.get('error', row.get('skipped')))[:120]}]"), flush=True)
+    p2_ok = [r for r in rows if r["degree"] == 2 and "C" in r]
+    fmax = max(r["f"] for r in p2_ok) if p2_ok else None
+    ref_rows = sorted((r for r in p2_ok if r["f"] == fmax),
+                      key=lambda r: (r["solver"] != "direct", r["ranks"]))[:1]
+    ref = ref_rows[0]["C"] if ref_rows else None
+    for r in rows:
+        if "C" in r and ref is not None:
+            r["error_C"] = rel_err(r["C"], ref)
+            r["is_ref"] = r in ref_rows
+    peer = []
+    if a.peer_python:
+        warm = mesh_path(min(p1), folder)
+        for f in [float(v) for v in a.peer_levels.split(",")]:
+            ours = next((r for r in rows if r["f"] == f and r["degree"] == 1 and r["solver"] == "direct"
+                         and r["ranks"] == 1 and "C" in r), None)
+            q = run_peer(a.peer_python, mesh_path(f, folder), warm, timeout=3 * a.budget)
+            q["f"] = f
+            if "C" in q and ours:
+                q.update(diff=rel_err(q["C"], ours["C"]), ndofs=ours["ndofs"], ours_s=ours["timings"]["total_s"])
+            peer.append(q)
+            print(f"  peer f={f:g}: {q.get('wall_s')} s, diff {q.get('diff')}", flush=True)
+    ab = gamg_ab(mesh_path(a.gamg_ab, folder), a.gamg_ab, 2, 3 * a.budget) if a.gamg_ab else []
+    data = {"rows": rows, "peer": peer, "gamg_ab": ab, "machine": machine_info(), "command": " ".join(["python"] + sys.argv),
+            "created": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "reference": f"P2 at level f = {fmax:g} ({ref_rows[0]['solver']}, {ref_rows[0]['ndofs']} dofs)"
+            if ref_rows else "none (no P2 case finished)",
+            "inputs": {"config": CONFIG, "vf": VF, "rtol": RTOL, "levels": p1, "p2_levels": p2,
+                       "budget_s": a.budget}}
+    write_json(a.json, data)
+    text = section(data)
+    print(text)
+    if a.write_results:
+        write_results_md(text, ROOT / "bench" / "RESULTS.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
