@@ -128,6 +128,30 @@ def gamg_ab(path: Path, f: float, repeats: int, timeout: float) -> list[dict]:
     return rows
 
 
+def plane_strain_study(folder: Path, levels=(1, 2, 4, 8)) -> list[dict]:
+    """The in-plane block of the 3D C* of z-prisms (rectangular 0.8, unstructured, periodic in z)
+    against the 2D plane-strain C* on meshes of the same h (P1 and P2)."""
+    import numpy as np
+
+    import dolfinx_solver  # noqa: F401
+    from rvehom import geometry, geometry3d as g3, mesh as rmesh
+    from rvehom.elastic import homogenise
+    lay = geometry.layout("rectangular", 0.8)
+    rows = []
+    for f in levels:
+        h, hc = lay.strip / f, geometry.SIDE / (4 * f)
+        s3 = g3.build_columns("rectangular", 0.8, folder / f"columns_f{f}.msh", height=0.002, h=h, h_ceramic=hc)
+        s2 = geometry.build("rectangular", 0.8, folder / f"square_f{f}.msh", h=h, h_ceramic=hc)
+        for deg in (1, 2):
+            C3 = homogenise(rmesh.load(s3["path"]), degree=deg).C[np.ix_([0, 1, 5], [0, 1, 5])]
+            C2 = homogenise(rmesh.load(s2["path"]), degree=deg).C
+            rows.append({"f": f, "h": h, "degree": deg, "cells_3d": s3["cells"], "cells_2d": s2["cells"],
+                         "C3": C3.tolist(), "C2": C2.tolist(), "diff": rel_err(C3, C2)})
+            print(f"  plane strain f={f} P{deg}: 3D {s3['cells']} tets, 2D {s2['cells']} triangles, "
+                  f"max rel diff {rows[-1]['diff']:.2e}", flush=True)
+    return rows
+
+
 def rel_err(C, ref) -> float:
     """max |C - ref| / max |ref| over the 6x6 entries."""
     import numpy as np
@@ -205,6 +229,11 @@ def section(data: dict) -> str:
              "load, and ratios rather than absolute times.", ""]
     lines += table(data["rows"])
     lines += ["", "Goals:"] + goal_lines(data["rows"])
+    if data.get("plane_strain"):
+        lines += ["", "### 3D z-prisms against 2D plane strain (rectangular 0.8, h = strip/f, same h in both)", "",
+                  "| f | P | tetrahedra | triangles | max rel. diff of the [11, 22, 12] block |", "|---|---|---|---|---|"]
+        for r in data["plane_strain"]:
+            lines.append(f"| {r['f']} | {r['degree']} | {r['cells_3d']} | {r['cells_2d']} | {r['diff']:.2e} |")
     if data.get("gamg_ab"):
         lines += ["", "### GAMG smoothing A/B (P1 iterative, 1 rank, alternating runs)", "",
                   "| variant | dofs | set-up s | solve s (set-up + 6 solves) | iterations | load |", "|---|---|---|---|---|---|"]
@@ -254,6 +283,8 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=str(ROOT / "bench" / "elastic3d.json"))
     p.add_argument("--write-results", action="store_true")
     p.add_argument("--quick", action="store_true", help="levels 0.7,1 only (a smoke run)")
+    p.add_argument("--plane-strain", action="store_true",
+                   help="only the z-prism vs plane-strain study (prints its table, merges it into the JSON)")
     p.add_argument("--gamg-ab", type=float, default=None, metavar="F",
                    help="also compare the GAMG smoothing variants on level F (2 alternating repeats)")
     a = p.parse_args(argv)
@@ -262,6 +293,15 @@ def main(argv=None) -> int:
     from rvehom.provenance import machine_info, write_json
     folder = Path(a.out)
     folder.mkdir(parents=True, exist_ok=True)
+    if a.plane_strain:
+        data = json.loads(Path(a.json).read_text()) if Path(a.json).exists() else \
+            {"rows": [], "machine": machine_info(), "command": "", "created": "", "reference": "none"}
+        data["plane_strain"] = plane_strain_study(folder)
+        data["plane_strain_command"] = " ".join(["python"] + sys.argv)
+        write_json(a.json, data)
+        if a.write_results and data["rows"]:
+            write_results_md(section(data), ROOT / "bench" / "RESULTS.md")
+        return 0
     p1 = [float(v) for v in ("0.7,1" if a.quick else a.levels).split(",")]
     p2 = [float(v) for v in ("0.7" if a.quick else a.p2_levels).split(",")]
     kinds = [(1, "direct", 1), (1, "direct", 2), (1, "iterative", 1), (1, "iterative", 2),

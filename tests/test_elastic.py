@@ -108,7 +108,7 @@ def test_kinematic_periodic_traction_ordering(name):
     assert kin.C[0, 0] > per.C[0, 0] > tra.C[0, 0]
     if not name.startswith("laminate"):
         # E* (C11, C12 only) inherits the order for these nearly isotropic cells; for the
-        # strongly anisotropic laminate it need not (NUMERICS.md), so it is not asserted there
+        # strongly anisotropic laminate it need not (docs/elastic.md, Table 2 notes), so it is not asserted there
         assert kin.E_star > per.E_star > tra.E_star
 
 
