@@ -279,10 +279,14 @@ def main(argv=None) -> int:
     p.add_argument("--budget", type=float, default=900.0, help="largest predicted seconds per case")
     p.add_argument("--peer-python", default=None, help="a Python with sfepy: run the peer on the P1 levels")
     p.add_argument("--peer-levels", default="0.7,1,2", help="levels for the peer")
+    p.add_argument("--kinds", default=None,
+                   help="only these cases, e.g. 1:iterative:2,1:direct:1 (degree:solver:ranks)")
     p.add_argument("--out", default=str(ROOT / "bench" / "_work" / "elastic3d"))
     p.add_argument("--json", default=str(ROOT / "bench" / "elastic3d.json"))
     p.add_argument("--write-results", action="store_true")
     p.add_argument("--quick", action="store_true", help="levels 0.7,1 only (a smoke run)")
+    p.add_argument("--add", action="store_true",
+                   help="add this run's cases to the existing --json (e.g. one more level or case) instead of replacing it")
     p.add_argument("--plane-strain", action="store_true",
                    help="only the z-prism vs plane-strain study (prints its table, merges it into the JSON)")
     p.add_argument("--gamg-ab", type=float, default=None, metavar="F",
@@ -302,10 +306,13 @@ def main(argv=None) -> int:
         if a.write_results and data["rows"]:
             write_results_md(section(data), ROOT / "bench" / "RESULTS.md")
         return 0
-    p1 = [float(v) for v in ("0.7,1" if a.quick else a.levels).split(",")]
-    p2 = [float(v) for v in ("0.7" if a.quick else a.p2_levels).split(",")]
+    p1 = [float(v) for v in ("0.7,1" if a.quick else a.levels).split(",") if v]
+    p2 = [float(v) for v in ("0.7" if a.quick else a.p2_levels).split(",") if v]
     kinds = [(1, "direct", 1), (1, "direct", 2), (1, "iterative", 1), (1, "iterative", 2),
              (2, "direct", 1), (2, "direct", 2), (2, "iterative", 2)]
+    if a.kinds:
+        want = {(int(d), s, int(r)) for d, s, r in (k.split(":") for k in a.kinds.split(","))}
+        kinds = [k for k in kinds if k in want]
     rows, done = [], {k: [] for k in kinds}
     for f in sorted(set(p1) | set(p2)):
         t0 = time.perf_counter()
@@ -352,10 +359,23 @@ def main(argv=None) -> int:
             peer.append(q)
             print(f"  peer f={f:g}: {q.get('wall_s')} s, diff {q.get('diff')}", flush=True)
     ab = gamg_ab(mesh_path(a.gamg_ab, folder), a.gamg_ab, 2, 3 * a.budget) if a.gamg_ab else []
+    if a.add and Path(a.json).exists():
+        old = json.loads(Path(a.json).read_text())
+        was_ref = [r for r in old["rows"] if r.get("is_ref")]
+        old.setdefault("reference_C", was_ref[0]["C"] if was_ref else None)
+        old.setdefault("reference_f", was_ref[0]["f"] if was_ref else None)
+        rows = old["rows"] + rows
+        peer, ab = old.get("peer", []) + peer, old.get("gamg_ab", []) + ab
+        if ref is None or (old.get("reference_C") is not None and fmax is not None and fmax <= old.get("reference_f", -1)):
+            ref, fmax, ref_rows = old.get("reference_C"), old.get("reference_f"), []
+        for r in rows:
+            if "C" in r and ref is not None:
+                r["error_C"] = rel_err(r["C"], ref)
     data = {"rows": rows, "peer": peer, "gamg_ab": ab, "machine": machine_info(), "command": " ".join(["python"] + sys.argv),
             "created": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "reference": f"P2 at level f = {fmax:g} ({ref_rows[0]['solver']}, {ref_rows[0]['ndofs']} dofs)"
-            if ref_rows else "none (no P2 case finished)",
+            if ref_rows else (old.get("reference", "none") if a.add and Path(a.json).exists() else "none (no P2 case finished)"),
+            "reference_C": ref, "reference_f": fmax,
             "inputs": {"config": CONFIG, "vf": VF, "rtol": RTOL, "levels": p1, "p2_levels": p2,
                        "budget_s": a.budget}}
     write_json(a.json, data)

@@ -14,16 +14,16 @@ time and the direct solver it used.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import os
-import re
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from sfepy_periodic import captured_stdout_fd, solve_time  # noqa: E402  (the 2D peer's helpers)
 
 PROBLEM = '''
 import sfepy.discrete.fem.periodic as per
@@ -84,21 +84,6 @@ def to_medit(msh: Path, out: Path) -> tuple[np.ndarray, np.ndarray]:
     return pts.min(axis=0), pts.max(axis=0)
 
 
-@contextlib.contextmanager
-def captured_stdout_fd(path: Path):
-    """Send file descriptor 1 (sfepy prints through the original stream) to a file."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    with open(path, "w") as f:
-        os.dup2(f.fileno(), 1)
-        try:
-            yield
-        finally:
-            sys.stdout.flush()
-            os.dup2(saved, 1)
-            os.close(saved)
-
-
 def run(msh: Path, cer, pol, workdir: Path) -> dict:
     """sfepy's C* (ours Voigt order), wall time and its own reported solver times."""
     from sfepy.base.base import Struct
@@ -122,7 +107,7 @@ def run(msh: Path, cer, pol, workdir: Path) -> dict:
         coefs = HomogenizationApp(conf, opts, "homogen:")()
     wall = time.perf_counter() - t0
     text = log.read_text()
-    solve = sum(float(m.group(1)) for m in re.finditer(r"\b(?:presolve|solve):\s+([0-9.eE+-]+) \[s\]", text))
+    solve = solve_time(text)
     used = [line.strip() for line in text.splitlines() if "auto_direct" in line or "using" in line.lower()][:5]
     D = np.asarray(coefs.D, float)
     return {"C": D[np.ix_(TO_OURS, TO_OURS)].tolist(), "wall_s": wall, "solve_s": solve,
