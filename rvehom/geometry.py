@@ -107,6 +107,17 @@ def check_pellet_options(seed, n_pellets, gap, side: float, default: float) -> f
     return g
 
 
+def check_sizes(h, h_ceramic, grading, defaults: tuple[float, float], side: float):
+    """(h, h_ceramic, grading): the given sizes (m, each <= side) or the defaults (h_ceramic at
+    least h), h_ceramic >= h, grading in (0, 10]."""
+    h0, hc0 = defaults
+    h = h0 if h is None else check_positive("h", h, side)
+    hc = max(hc0, h) if h_ceramic is None else check_positive("h_ceramic", h_ceramic, side)
+    if hc < h:
+        raise InputError("h_ceramic", h_ceramic, f"a size >= h = {h:.4g} m")
+    return h, hc, check_positive("grading", grading, 10.0)
+
+
 def check_tiles(value) -> int:
     """Number of pattern repetitions per direction (integer 1..16)."""
     try:
@@ -681,12 +692,7 @@ def build(config: str, vf: float, path, side: float = SIDE, h: float | None = No
     """
     path = Path(path)
     lay = layout(config, vf, side, tiles, seed, n_pellets, gap)
-    h0, hc0 = default_sizes(lay, side)
-    h = h0 if h is None else check_positive("h", h, side)
-    hc = max(hc0, h) if h_ceramic is None else check_positive("h_ceramic", h_ceramic, side)
-    if hc < h:
-        raise InputError("h_ceramic", h_ceramic, f"a size >= h = {h:.4g} m")
-    grading = check_positive("grading", grading, 10.0)
+    h, hc, grading = check_sizes(h, h_ceramic, grading, default_sizes(lay, side), side)
     ce = int(check_range("curve_elements", curve_elements, 8, 1000))
     if algorithm not in (1, 2, 5, 6, 7, 8, 9, 11):
         raise InputError("algorithm", algorithm, "a gmsh 2D algorithm number (1,2,5,6,7,8,9,11)")

@@ -46,7 +46,7 @@ import numpy as np
 from . import geometry
 from .errors import InputError, MeshCheckError, check_range
 from .geometry import (PELLET_MIX, PELLET_SIZES, PERIODIC_TOL_REL, SIDE, check_pellet_options,
-                       check_positive, check_tiles,
+                       check_positive, check_sizes, check_tiles,
                        fragment_phases, gmsh_model, mesh_arrays, pellet_clearance, size_field,
                        snap_boundary_nodes, write_msh)
 from .mshcheck import KINDS, PHASE_TAGS, ZHIGH, ZLOW, cell_facets, inspect_msh
@@ -424,12 +424,7 @@ def build_layout3d(lay: Layout3D, vf: float, path, side: float, h, h_ceramic, gr
                    algorithm: int, optimize_netgen: bool, vf_tol: float, base: dict) -> dict:
     """Mesh any Layout3D (sizes as in build3d, m), check the file against vf (relative vf_tol)."""
     path = Path(path)
-    h0, hc0 = default_sizes_3d(lay, side)
-    h = h0 if h is None else check_positive("h", h, side)
-    hc = max(hc0, h) if h_ceramic is None else check_positive("h_ceramic", h_ceramic, side)
-    if hc < h:
-        raise InputError("h_ceramic", h_ceramic, f"a size >= h = {h:.4g} m")
-    grading = check_positive("grading", grading, 10.0)
+    h, hc, grading = check_sizes(h, h_ceramic, grading, default_sizes_3d(lay, side), side)
     if algorithm not in (1, 4, 7, 10):
         raise InputError("algorithm", algorithm, "a gmsh 3D algorithm number (1, 4, 7, 10)")
     tmp = _unchecked(path)
