@@ -11,6 +11,7 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
 
 import argparse
 import importlib
+import re
 import sys
 
 from .errors import InputError, MeshCheckError, SimulationError
@@ -26,19 +27,26 @@ COMMANDS = {
 }
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse that also reads negative numbers in e-notation (-1e-9) as values, not options."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+    def error(self, message):
+        """One line (no usage block): what is wrong and where the options are listed."""
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every available sub-command."""
     from . import __version__
-    p = argparse.ArgumentParser(prog="rvehom", description=__doc__)
+    p = Parser(prog="rvehom", description=__doc__)
     p.add_argument("--version", action="version", version=f"rvehom {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     for name, help_ in COMMANDS.items():
-        try:
-            mod = importlib.import_module(f"rvehom.commands.{name}")
-        except ModuleNotFoundError as e:
-            if e.name == f"rvehom.commands.{name}":
-                continue  # not built yet
-            raise
+        mod = importlib.import_module(f"rvehom.commands.{name}")
         sp = sub.add_parser(name, help=help_, description=help_)
         mod.add_arguments(sp)
         sp.set_defaults(_run=mod.run)
@@ -46,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """Entry point: parse, run, and turn input errors into one clear line and exit 2."""
+    """Entry point: parse, run, and turn errors into one clear line: exit 2 bad input, 3 numerical
+    stop (what was written is kept), 4 a file could not be written (disk full, permissions)."""
     args = build_parser().parse_args(argv)
     try:
         rc = args._run(args)
@@ -56,6 +65,9 @@ def main(argv=None) -> int:
     except SimulationError as e:
         print(f"rvehom {args.command}: stopped: {e}", file=sys.stderr)
         return 3
+    except OSError as e:             # disk full, permissions: whole rows / no temp files are left
+        print(f"rvehom {args.command}: error: {e}", file=sys.stderr)
+        return 4
     return int(rc or 0)
 
 

@@ -27,8 +27,11 @@ from .errors import InputError, MeshCheckError
 from .mshcheck import (AREA_TOL_REL, BOTTOM, CERAMIC, LEFT, MIN_ANGLE_DEG,  # noqa: F401
                        PERIODIC_TOL_REL, PHASE_TAGS, POLYMER, RIGHT, SIDE_TAGS, SIDE_TAGS_3D, TOP,
                        ZHIGH, ZLOW, cell_measure, gmsh_close, gmsh_session, inspect_model,
-                       inspect_msh, measure_per_tag, open_model, tet_geometry, triangle_geometry,
-                       vf_problem)
+                       inspect_msh, measure_per_tag, open_model, periodic_mismatch, tet_geometry,
+                       triangle_geometry, vf_problem)
+
+# the names these helpers had here before rvehom.mshcheck (rvehom.refine imports them)
+_periodic_mismatch, _triangle_geometry = periodic_mismatch, triangle_geometry
 
 if TYPE_CHECKING:  # pragma: no cover
     import dolfinx

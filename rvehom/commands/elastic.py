@@ -1,59 +1,40 @@
 """`rvehom elastic`: implicit homogenisation of one cell -> C*, E*, nu* beside the bounds.
 
-    rvehom elastic (--mesh FILE.msh | --config rectangular --vf 0.95 [--h H] [--side S] [--dim 3])
+    rvehom elastic (--mesh FILE.msh | --config rectangular --vf 0.95 [--h H] [--side S])
                    [--bc periodic|simplified|kinematic|traction] [--degree 1|2]
                    [--solver direct|iterative] [--ceramic-E ... | --materials M.toml]
                    [--json out.json] [--card CARD.inp|CARD.json]   (also under mpirun -n N)
 
-A 3D mesh (tetrahedra) gives the 6x6 C*, the engineering constants and the symmetry class;
---card writes its anisotropic material card (Abaqus .inp or JSON).
+A 3D mesh (tetrahedra, `rvehom mesh CONFIG --dim 3`) gives the 6x6 C*, the engineering
+constants and the symmetry class; --card writes its anisotropic material card.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+import warnings
 
-from ..errors import InputError
+from .options import (add_bc, add_common_outputs, add_material_arguments, add_mesh_source, check_outputs,
+                      materials_from_args, mesh_source_from_args, number)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of `rvehom elastic` (SI units)."""
     from ..anisotropy3d import SYMMETRY_TOL
-    from ..elastic import BC_KINDS, DEGREES, SOLVERS
-    from ..materials import add_material_arguments
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--mesh", metavar="FILE", help="a .msh following the tag contract")
-    src.add_argument("--config", help="build a configuration: laminate, rectangular, diamond, "
-                                      "hexagonal, pellets (with --vf)")
-    p.add_argument("--vf", type=float, default=None, help="ceramic volume fraction for --config")
-    p.add_argument("--h", type=float, default=None, help="--config: polymer element size (m)")
-    p.add_argument("--h-ceramic", type=float, default=None, help="--config: largest element size (m)")
-    p.add_argument("--side", type=float, default=None, help="--config: cell side (m; default 0.0204)")
-    p.add_argument("--bc", choices=BC_KINDS, default="periodic", help="boundary-condition kind")
-    p.add_argument("--degree", type=int, choices=DEGREES, default=1, help="Lagrange degree")
+    from ..elastic import DEGREES, SOLVERS
+    add_mesh_source(p)
+    add_bc(p)
+    p.add_argument("--degree", type=int, choices=DEGREES, default=1, help="Lagrange degree (default 1)")
     p.add_argument("--solver", choices=SOLVERS, default="direct",
                    help="direct: MUMPS LU; iterative: CG + GAMG with rigid-body near-null space")
-    p.add_argument("--rtol", type=float, default=1e-12, help="iterative: relative tolerance")
-    p.add_argument("--json", default=None, help="write the result with its inputs as JSON")
-    p.add_argument("--dim", type=int, choices=(2, 3), default=2,
-                   help="--config: build the 2D cell or the 3D cell (rvehom mesh --dim 3)")
+    p.add_argument("--rtol", type=number, default=1e-12, help="iterative: relative tolerance (default 1e-12)")
+    add_common_outputs(p, "write the result with its inputs as JSON")
     p.add_argument("--card", metavar="FILE", default=None,
                    help="3D: write the anisotropic elastic material card (.inp Abaqus or .json)")
-    p.add_argument("--symmetry-tol", type=float, default=SYMMETRY_TOL,
-                   help="3D: relative distance within which C* gets a symmetry class")
+    p.add_argument("--symmetry-tol", type=number, default=SYMMETRY_TOL,
+                   help=f"3D: relative distance within which C* gets a symmetry class (default {SYMMETRY_TOL:g})")
     add_material_arguments(p)
-
-
-def load_rve(args):
-    """The RVEMesh from --mesh or --config/--vf (built on rank 0, cached)."""
-    from .. import mesh as rmesh
-    if args.mesh:
-        return rmesh.load(args.mesh)
-    if args.vf is None:
-        raise InputError("--vf", None, "a ceramic volume fraction with --config")
-    kw = {k: v for k, v in (("h", args.h), ("h_ceramic", args.h_ceramic), ("side", args.side))
-          if v is not None}
-    return rmesh.from_config(args.config, args.vf, dim=args.dim, **kw)
 
 
 def _head(r, order: str) -> list[str]:
@@ -116,35 +97,51 @@ def format_result(r) -> str:
     return "\n".join(lines)
 
 
-def run(args) -> int:
-    """Homogenise, print the table on rank 0, write JSON if asked."""
+def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "direct", rtol: float = 1e-12,
+            json_path=None, quiet: bool = False, card_path=None, symmetry_tol: float | None = None):
+    """Homogenise the cell of a MeshSource, print the table on rank 0, write the JSON (and, for a
+    3D cell, the anisotropic card) if asked; returns the ElasticResult."""
     from mpi4py import MPI
 
     from ..elastic import homogenise
-    from ..materials import materials_from_args
     from ..provenance import provenance, write_json
-    mats = materials_from_args(args)
-    if args.card is not None and not str(args.card).endswith((".inp", ".json")):
-        raise InputError("--card", args.card, "a file name ending in .inp (Abaqus) or .json")
-    if args.card is not None and args.bc == "simplified":
-        raise InputError("--card", args.card, "a bc kind with shear cases (periodic, kinematic, traction)")
-    rve = load_rve(args)
-    if args.card is not None and rve.mesh.geometry.dim != 3:
-        raise InputError("--card", args.card, "a 3D cell (the anisotropic card needs the 6x6 C*)")
-    r = homogenise(rve, mats, bc=args.bc, degree=args.degree, solver=args.solver, rtol=args.rtol,
-                   symmetry_tol=args.symmetry_tol)
+    from ..anisotropy3d import SYMMETRY_TOL
+    from ..errors import InputError
+    if card_path is not None and not str(card_path).endswith((".inp", ".json")):
+        raise InputError("--card", card_path, "a file name ending in .inp (Abaqus) or .json")
+    if card_path is not None and bc == "simplified":
+        raise InputError("--card", card_path, "a bc kind with shear cases (periodic, kinematic, traction)")
+    rve = source.load()
+    if card_path is not None and rve.mesh.geometry.dim != 3:
+        raise InputError("--card", card_path, "a 3D cell (the anisotropic card needs the 6x6 C*)")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        notes = source.check_phases(rve, mats)
+    r = homogenise(rve, mats, bc=bc, degree=degree, solver=solver, rtol=rtol,
+                   symmetry_tol=SYMMETRY_TOL if symmetry_tol is None else symmetry_tol)
     if MPI.COMM_WORLD.rank == 0:
-        print(format_result(r))
-        inputs = provenance({**r.to_dict()["inputs"], "config": args.config, "vf_requested": args.vf},
-                            ranks=r.ranks)
-        if args.json:
+        for n in notes:
+            print(f"rvehom elastic: warning: {n}", file=sys.stderr)
+        if not quiet:
+            print(format_result(r))
+        inputs = provenance({**r.to_dict()["inputs"], "mesh_source": source.to_dict()}, ranks=r.ranks)
+        if json_path:
             d = r.to_dict()
             d["inputs"] = inputs
-            write_json(args.json, d)
-            print(f"wrote {args.json}")
-        if args.card is not None:
-            write_card(args.card, r, inputs)
-            print(f"wrote {args.card}")
+            write_json(json_path, d)
+            print(f"wrote {json_path}")
+        if card_path:
+            write_card(str(card_path), r, inputs)
+            print(f"wrote {card_path}")
+    return r
+
+
+def run(args) -> int:
+    """Homogenise, print the table on rank 0, write JSON if asked."""
+    check_outputs({"--json": args.json, "--card": args.card}, {"--mesh": args.mesh, "--materials": args.materials})
+    execute(mesh_source_from_args(args), materials_from_args(args), bc=args.bc, degree=args.degree,
+            solver=args.solver, rtol=args.rtol, json_path=args.json, quiet=args.quiet,
+            card_path=args.card, symmetry_tol=args.symmetry_tol)
     return 0
 
 
@@ -154,8 +151,7 @@ def write_card(path: str, r, inputs: dict) -> None:
     from ..provenance import atomic_write_text, write_json
     tol = r.symmetry["tolerance"]
     if path.endswith(".inp"):
-        keep = ("mesh", "options", "config", "vf_requested", "rvehom_version", "ranks", "command",
-                "created_utc")
+        keep = ("mesh", "options", "mesh_source", "rvehom_version", "ranks", "command", "created_utc")
         atomic_write_text(path, abaqus_elastic_card("rvehom_cell", r.C, tol=tol)
                           + "".join(f"** {k}: {inputs[k]}\n" for k in keep if inputs.get(k) is not None))
     else:

@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import InputError
+from .options import add_common_outputs
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -33,9 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="pellets: number (default 16 per tile; 3D: 16 per tile^3)")
     p.add_argument("--gap", type=float, default=None,
                    help="pellets: smallest polymer gap (m; default side/100, 3D side/25)")
-    p.add_argument("-o", "--output", default=None,
+    p.add_argument("-o", "--out", default=None, metavar="FILE",
                    help="output .msh (default out/meshes/<config>_<VF%%>.msh)")
-    p.add_argument("--json", default=None, help="write the summary with its inputs as JSON")
+    add_common_outputs(p, "write the summary with its inputs as JSON")
     p.add_argument("--check", metavar="FILE", default=None,
                    help="run the load checks on any .msh (tags, periodicity, VF, quality)")
     p.add_argument("--dim", type=int, choices=(2, 3), default=2,
@@ -123,7 +124,7 @@ def _build_3d(args) -> tuple[dict, dict]:
 def _output(args) -> Path:
     """The -o path (default out/meshes/<config>[_3d]_<VF%>.msh); must end in .msh."""
     tag = "_3d" if args.dim == 3 else ""
-    out = Path(args.output) if args.output else \
+    out = Path(args.out) if args.out else \
         Path("out/meshes") / f"{args.config}{tag}_{round(100 * args.vf, 3):g}.msh"
     if out.suffix != ".msh":
         raise InputError("-o", str(out), "a file name ending in .msh")
