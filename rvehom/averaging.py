@@ -10,7 +10,7 @@ specimen's strength, section 5.2) and `plot_curve(csv_path, png_path)`.
 from __future__ import annotations
 
 import csv
-import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -20,14 +20,6 @@ CSV_COLUMNS = ("t", "eps11", "eps22", "eps12", "sig11", "sig22", "sig12", "kinet
                "dissipated", "damping", "external", "damaged_cells")
 
 INT_COLUMNS = ("damaged_cells", "opened_facets")
-
-
-def volume_average(values: np.ndarray, area: np.ndarray, comm=None) -> np.ndarray:
-    """Area-weighted average of per-cell values (3, n) or (n,) over all ranks."""
-    v = np.asarray(values, float)
-    loc = np.append(v @ area if v.ndim == 2 else np.dot(v, area), float(np.sum(area)))
-    g = comm.allreduce(loc) if comm is not None and comm.size > 1 else loc
-    return g[:-1] / g[-1]
 
 
 def energy_balance_error(row: dict) -> float:
@@ -80,17 +72,28 @@ class CurveWriter:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             new = not (append and self.path.exists())
             self._f = open(self.path, "w" if new else "a", newline="")
-            self._w = csv.writer(self._f)
             if new:
-                self._w.writerow(self.columns)
+                self._f.write(",".join(self.columns) + "\r\n")
                 self._f.flush()
 
     def write(self, row: dict) -> None:
-        """Append one row (the CSV columns) and flush."""
+        """Append one whole row (the CSV columns) and flush; a failed write (disk full) is cut
+        back to the last whole row and raised as an OSError naming the file."""
         if self._f is None:
             return
-        self._w.writerow([int(row[k]) if k in INT_COLUMNS else repr(float(row[k])) for k in self.columns])
-        self._f.flush()
+        line = ",".join(str(int(row[k])) if k in INT_COLUMNS else repr(float(row[k])) for k in self.columns)
+        pos = self._f.tell()
+        try:
+            self._f.write(line + "\r\n")
+            self._f.flush()
+        except OSError as e:
+            f, self._f = self._f, None
+            for undo in (lambda: os.ftruncate(f.fileno(), pos), f.close):   # drop the cut row (unbuffered)
+                try:
+                    undo()
+                except OSError:
+                    pass
+            raise OSError(e.errno, f"cannot write {self.path}: {e.strerror} (rows so far kept)") from None
 
     def close(self) -> None:
         """Close the file."""
@@ -142,7 +145,3 @@ def plot_curve(csv_path, png_path, title: str | None = None) -> Path:
     tmp.replace(png_path)
     return png_path
 
-
-def isfinite_rows(rows) -> bool:
-    """True if every value of every row is finite."""
-    return all(math.isfinite(float(v)) for r in rows for v in r.values())

@@ -1,8 +1,6 @@
 """rvehom.sweep + `rvehom fit` on a tiny sweep: serial vs 2 ranks, resume, scene changes, failures."""
 
 import json
-import os
-import sys
 from pathlib import Path
 
 import pytest
@@ -53,6 +51,7 @@ def test_scene_validation(tmp_path):
     assert len(s.thetas) == 19 and s.meshes[0].file
 
 
+@pytest.mark.slow
 def test_sweep_serial_mpi_resume_fit(tmp_path):
     scene = write_scene(tmp_path / "s.toml")
     ser, par = tmp_path / "serial", tmp_path / "par"
@@ -97,16 +96,53 @@ def test_sweep_serial_mpi_resume_fit(tmp_path):
     assert rows[1]["dif"] == pytest.approx(st["3000"] / st["1000"])
 
 
-def test_failing_case_does_not_stop_the_sweep(tmp_path):
-    scene = write_scene(tmp_path / "s.toml", thetas="[0, 400]", rates="[3000]")
+def test_failing_case_does_not_stop_the_sweep(tmp_path, monkeypatch):
+    """A case that raises while running is recorded as an error and the sweep goes on; a bad angle
+    is refused when the scene is read (exit 2), before anything runs."""
+    import rvehom.sweep as sw
+    bad_scene = write_scene(tmp_path / "b.toml", thetas="[0, 400]", rates="[3000]")
+    assert cli("sweep", bad_scene, "-o", tmp_path / "nothing", "--quiet") == 2
+    assert not (tmp_path / "nothing").exists()
+    scene = write_scene(tmp_path / "s.toml", thetas="[0, 45]", rates="[3000]")
     out = tmp_path / "o"
-    assert cli("sweep", scene, "-o", out, "--quiet") == 3          # some case failed
-    s = json.loads((out / "summary.json").read_text())
-    assert s["ok"] == 1 and s["failed"] == ["rectangular_95_r3000_t400"]
-    bad = json.loads((out / "cases" / "rectangular_95_r3000_t400.json").read_text())
-    assert bad["status"] == "error" and "theta" in bad["error"]
+    real = sw.run_case
+
+    def flaky(case, scene_, out_dir, comm):
+        if case.theta_deg == 45:
+            raise FloatingPointError("a numerical failure of this case")
+        return real(case, scene_, out_dir, comm)
+
+    monkeypatch.setattr(sw, "run_case", flaky)
+    r = sw.run_sweep(sw.load_scene(scene), out, progress=False)
+    assert r["ok"] == 1 and r["failed"] == ["rectangular_95_r3000_t45"]
+    bad = json.loads((out / "cases" / "rectangular_95_r3000_t45.json").read_text())
+    assert bad["status"] == "error" and "numerical failure" in bad["error"]
     assert not list((out / "cases").glob("*.part"))
     # --keep-failed: the failed case is not retried
-    from rvehom.sweep import load_scene, run_sweep
-    r = run_sweep(load_scene(scene), out, keep_failed=True, progress=False)
+    r = sw.run_sweep(sw.load_scene(scene), out, keep_failed=True, progress=False)
     assert r["ran"] == 0
+
+
+def test_fit_reads_only_the_manifest_cases(tmp_path, capsys):
+    """Two scenes swept into one folder: `rvehom fit` fits the manifest's cases (the last scene's)
+    and lists the other files as ignored."""
+    import shutil
+    out = tmp_path / "o"
+    a = write_scene(tmp_path / "a.toml", thetas="[0, 90, 135, 180]", rates="[3000]")
+    assert cli("sweep", a, "-o", out, "--quiet") == 0
+    first = {p.name for p in (out / "cases").glob("*.json")}
+    b = tmp_path / "b.toml"
+    b.write_text(a.read_text() + '\n[materials.ceramic]\nf_t = 4.0e8\n')
+    assert cli("sweep", b, "-o", out, "--quiet") == 0
+    # the first scene's results of the same case ids were re-run (new hashes); plant a stale extra
+    src = out / "cases" / sorted(first)[0]
+    shutil.copy(src, out / "cases" / "stale_case.json")
+    shutil.copy(src.with_suffix(".csv"), out / "cases" / "stale_case.csv")
+    capsys.readouterr()
+    assert cli("fit", out, "-o", tmp_path / "fit") == 0
+    err = capsys.readouterr().err
+    assert "stale_case.json" in err and "ignored" in err
+    fit = json.loads((tmp_path / "fit" / "fit.json").read_text())
+    man = json.loads((out / "manifest.json").read_text())
+    assert {c["hash"] for c in man["cases"]} == {v["case_hash"] for g in fit["groups"].values()
+                                               for v in g["inputs_cases"].values()}
