@@ -35,6 +35,10 @@ sys.path.insert(0, str(ROOT))
 CONFIG, VF = "rectangular", 0.90
 RTOL = 1e-8
 SECTION = "## 3D elastic"
+#: direct (MUMPS) cases above this many dofs are refused: 329k P1 dofs took 5.0 GB (1 rank) and
+#: 6.6 GB (2 ranks), 250k P2 dofs 7.0 / 9.8 GB; beyond it the fill-in passes the 8 GB goal and
+#: would endanger the other jobs on the shared 23 GB machine (no swap)
+MAX_DIRECT_DOFS = 600_000
 
 
 def load_avg() -> str:
@@ -66,8 +70,17 @@ def worker(a) -> int:
     t0 = time.perf_counter()
     rve = rmesh.load(a.worker)
     t_load = time.perf_counter() - t0
-    r = homogenise(rve, degree=a.degree, solver=a.solver, rtol=a.rtol)
     comm = MPI.COMM_WORLD
+    if a.solver == "direct":
+        import dolfinx
+        V = dolfinx.fem.functionspace(rve.mesh, ("Lagrange", a.degree, (3,)))
+        n = 3 * V.dofmap.index_map.size_global
+        if n > MAX_DIRECT_DOFS:
+            if comm.rank == 0:
+                print(f"refused: {n} dofs > {MAX_DIRECT_DOFS} for MUMPS (memory; see MAX_DIRECT_DOFS)",
+                      file=sys.stderr, flush=True)
+            return 1
+    r = homogenise(rve, degree=a.degree, solver=a.solver, rtol=a.rtol)
     rss = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0)  # bytes (Linux: kB)
     if comm.rank == 0:
         print("RESULT " + json.dumps({"C": r.C.tolist(), "ndofs": r.ndofs, "ndofs_solved": r.ndofs_solved,
@@ -189,7 +202,9 @@ def table(rows: list[dict]) -> list[str]:
     for r in sorted(rows, key=lambda r: (r["degree"], r["solver"], r["ranks"], r["f"])):
         head = f"| {r['f']:g} | {r['degree']} | {r['solver']} | {r['ranks']} |"
         if "timings" not in r:
-            lines.append(f"{head} {r.get('ndofs', '-')} | not run: {r.get('error', r.get('skipped', '?'))[:90]} "
+            msg = str(r.get("error", r.get("skipped", "?")))
+            msg = msg[msg.find("refused"):] if "refused" in msg else msg
+            lines.append(f"{head} {r.get('ndofs', '-')} | not run: {msg.splitlines()[0][:110]} "
                          f"| | | | | | | {r.get('load_before', '')} |")
             continue
         t = r["timings"]
@@ -231,6 +246,7 @@ def section(data: dict) -> str:
     lines += ["", "Goals:"] + goal_lines(data["rows"])
     if data.get("plane_strain"):
         lines += ["", "### 3D z-prisms against 2D plane strain (rectangular 0.8, h = strip/f, same h in both)", "",
+                  f"`{data.get('plane_strain_command', '')}`", "",
                   "| f | P | tetrahedra | triangles | max rel. diff of the [11, 22, 12] block |", "|---|---|---|---|---|"]
         for r in data["plane_strain"]:
             lines.append(f"| {r['f']} | {r['degree']} | {r['cells_3d']} | {r['cells_2d']} | {r['diff']:.2e} |")
@@ -287,6 +303,10 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="levels 0.7,1 only (a smoke run)")
     p.add_argument("--add", action="store_true",
                    help="add this run's cases to the existing --json (e.g. one more level or case) instead of replacing it")
+    p.add_argument("--render", action="store_true",
+                   help="only (re)write the RESULTS.md section from --json (with --write-results)")
+    p.add_argument("--plane-strain-json", default=None, metavar="FILE",
+                   help="--render: take the plane-strain study from this JSON (a separate --plane-strain run)")
     p.add_argument("--plane-strain", action="store_true",
                    help="only the z-prism vs plane-strain study (prints its table, merges it into the JSON)")
     p.add_argument("--gamg-ab", type=float, default=None, metavar="F",
@@ -297,6 +317,17 @@ def main(argv=None) -> int:
     from rvehom.provenance import machine_info, write_json
     folder = Path(a.out)
     folder.mkdir(parents=True, exist_ok=True)
+    if a.render:
+        data = json.loads(Path(a.json).read_text())
+        if a.plane_strain_json:
+            ps = json.loads(Path(a.plane_strain_json).read_text())
+            data["plane_strain"], data["plane_strain_command"] = ps["plane_strain"], ps.get("plane_strain_command")
+            write_json(a.json, data)
+        text = section(data)
+        print(text)
+        if a.write_results:
+            write_results_md(text, ROOT / "bench" / "RESULTS.md")
+        return 0
     if a.plane_strain:
         data = json.loads(Path(a.json).read_text()) if Path(a.json).exists() else \
             {"rows": [], "machine": machine_info(), "command": "", "created": "", "reference": "none"}
