@@ -185,10 +185,10 @@ def _assemble_scalar(form) -> float:
 
 # --- linear algebra ---------------------------------------------------------------------
 
-#: GAMG prolongation smoothing steps for 3D cells: unsmoothed aggregation, whose sparser
-#: coarse operators cost less set-up and less per iteration than the extra iterations
-#: (`python bench/elastic3d.py --gamg-ab 2`, bench/RESULTS.md "3D elastic"); 2D keeps
-#: PETSc's default (1). -rvehom_per_pc_gamg_agg_nsmooths overrides it.
+#: GAMG prolongation smoothing steps for 3D cells: unsmoothed aggregation, whose set-up is
+#: 5-7x cheaper while set-up + six solves take about as long as with smoothing (more but
+#: cheaper iterations; `python bench/elastic3d.py --gamg-ab 2`, bench/RESULTS.md "3D
+#: elastic"); 2D keeps PETSc's default (1). -rvehom_per_pc_gamg_agg_nsmooths overrides it.
 GAMG_SMOOTHS_3D = 0
 
 
