@@ -1,0 +1,683 @@
+"""Fused compiled explicit step: one pass per cell (strain, rotating-crack law, force, power). SI units.
+
+The numpy path of the explicit step (rvehom.explicit) makes two scipy CSR mat-vecs and ~11
+vectorised law passes, each a separate sweep through memory. Here one compiled loop over
+the cells gathers the cell's 3 nodes (6 reduced dofs), forms its strain from the assembled
+element gradients, applies the law (elastic fast path, tensile growth and correction, the
+Mohr-Coulomb compressive part) and scatters the cell force, summing the power
+area x sigma . dE/dt on the way; a second compiled loop does the central-difference nodal
+update. The arithmetic of the law is that of the numpy law, operation by operation, so a
+cell's stress is bit-identical for the same strain and state (tests/test_fused.py).
+
+Two force assemblies (`variant`):
+* "scatter": the cells of this rank in their row order, forces added into the nodal
+  vector, ghost contributions added by PETSc's reverse scatter (as the numpy path);
+* "deterministic": every rank also computes the cells of other ranks that touch its owned
+  reduced dofs (redundantly; their law state evolves identically on every rank that holds
+  them) and visits all its cells in one partition-independent order (a Morton key of the
+  cell centroid, ties broken by coordinates), so each owned dof sums its contributions in
+  the same order on any number of ranks; the lumped mass is summed the same way. u,
+  strain, stress and force are then bit-identical for any rank count (given the same dt:
+  see `round_dt`); there is no reverse scatter, only the forward scatter of u.
+
+Compilation: numba `njit(cache=True)`, compiled on first use and cached on disk (numba's
+locator: `__pycache__` next to this file when writable, else numba's user-wide cache
+directory, ~/.cache/numba; NUMBA_CACHE_DIR overrides), so a second process loads the
+machine code instead of compiling. `available()` compiles (or loads) the kernels on tiny
+inputs once; when numba is missing or compilation fails, `select_kernel` returns "numpy"
+and prints one line saying why.
+
+Per-cell arrays (built by `cells_from_model` from an ExplicitRVE through its public
+attributes; the kernel only sees plain arrays):
+    dofs  (n, 6) int32   local reduced dof of (vertex 0 x, vertex 0 y, ...); fixed dofs point
+                         at a dummy slot (index n_ext) that stays 0 in u
+    coef  (n, 6) float64 assembled B entries area x dN_v/dx, area x dN_v/dy per vertex (m)
+    area  (n,)           cell area (m^2); the strain coefficients are coef x (1/area)
+    phase (n,) uint8     row of ptab (n_phase, 3) = M, lambda, mu (Pa)
+    thr, thr_c (n,)      tensile threshold M max(kappa, e0) and compressive Eb max(kappa_c, e_c0)
+                         (Pa; inf where the cell never fails that way)
+    flags (n,) uint8     DAMAGED | CRUSHED | COMPRESSIVE | OWNED bits
+    lawp  (n, 17)        per-cell law parameters (columns P_*), read on growing/damaged cells only
+    state (n, 7)         kappa, omega, angle0, d2, kappa_c, omega_c, dc (columns S_*)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+
+KERNELS = ("numpy", "compiled")
+VARIANTS = ("scatter", "deterministic")
+BOUND_MARGIN = 1e-8          # the numpy law's fast-path margin (rvehom.damage.BOUND_MARGIN)
+
+# flags bits
+F_DAM, F_CRUSH, F_COMP, F_OWNED = 1, 2, 4, 8
+# lawp columns
+(P_M, P_LAM, P_MU, P_MT, P_E0, P_EF, P_ES, P_FT, P_K, P_NU, P_KMC, P_EB, P_EC0, P_Q0, P_ECF, P_ECS,
+ P_Q) = range(17)
+LAW_PARAMS = ("M", "lam", "mu", "Mt", "e0", "ef", "es", "f_t", "K", "nu_p", "k_mc", "Eb", "ec0", "q0",
+              "ecf", "ecs", "Q")
+# state columns (the DamageState fields the step changes; `angle` is set at output time only)
+(S_KAPPA, S_OMEGA, S_ANGLE0, S_D2, S_KAPPAC, S_OMEGAC, S_DC) = range(7)
+STATE_FIELDS = ("kappa", "omega", "angle0", "d2", "kappa_c", "omega_c", "dc")
+
+try:
+    import numba
+    _NUMBA_ERROR = None
+except Exception as _e:  # noqa: BLE001 - any import failure means: no compiled kernel
+    numba = None
+    _NUMBA_ERROR = f"numba not importable ({type(_e).__name__}: {_e})"
+
+
+def _jit(fn):
+    """numba.njit(cache=True, numpy error model) when numba imports, else fn unchanged (unused)."""
+    if numba is None:
+        return fn
+    return numba.njit(cache=True, error_model="numpy", nogil=True)(fn)
+
+
+# ---------------------------------------------------------------------------------------
+# the law, one cell at a time (same operations, same order as rvehom.damage.RotatingCrack)
+
+@_jit
+def _soften(law_exp, q0, e0, e, ef, es):
+    """Softening curve q(e) (Pa): linear to zero at ef, or exponential with scale es."""
+    if law_exp:
+        return q0 * math.exp(-max(e - e0, 0.0) / es)
+    return q0 * min(max((ef - e) / (ef - e0), 0.0), 1.0)
+
+
+@_jit
+def _damage_of(law_exp, kappa, e0, modulus, q0, ef, es):
+    """Secant damage 1 - q(kappa)/(modulus kappa), 0 below e0, clipped to [0, 1]."""
+    out = 0.0
+    if kappa > e0:
+        out = 1.0 - _soften(law_exp, q0, e0, kappa, ef, es) / (modulus * kappa)
+    return min(max(out, 0.0), 1.0)
+
+
+@_jit
+def _principal_sub(t11, t22, t12, M, lam):
+    """cos 2phi, sin 2phi, <s1>, <e2> of an effective stress (Pa), as damage._sub_cells."""
+    d = 0.5 * (t11 - t22)
+    r = math.sqrt(d * d + t12 * t12)
+    if r > 1e-14 * (abs(t11) + abs(t22) + abs(t12)) + 1e-300:
+        inv = 1.0 / r
+        c2 = d * inv
+    else:
+        inv = 0.0
+        c2 = 1.0
+    s2 = t12 * inv
+    s1 = 0.5 * (t11 + t22) + r
+    s1p = max(s1, 0.0)
+    smin = t11 + t22 - s1
+    e2p = max((M * smin - lam * s1) / (M * M - lam * lam), 0.0)
+    return c2, s2, s1p, e2p
+
+
+@_jit
+def _grow_tensile(c, s11, s22, s12, lawp, state, thr, flags, law_exp):
+    """Advance kappa, omega, D2 (and D_c) of cell c whose s1 exceeds its threshold."""
+    M, lam, Mt = lawp[c, P_M], lawp[c, P_LAM], lawp[c, P_MT]
+    c2, sn2, s1p, e2p = _principal_sub(s11, s22, s12, M, lam)
+    e = s1p / M
+    state[c, S_KAPPA] = e
+    thr[c] = s1p
+    old = state[c, S_OMEGA]
+    new = max(old, _damage_of(law_exp, e, lawp[c, P_E0], M, lawp[c, P_FT], lawp[c, P_EF], lawp[c, P_ES]))
+    state[c, S_D2] += 0.5 * Mt * (e2p * e2p) * (new - old)
+    oc = state[c, S_OMEGAC]
+    if oc != 0.0:             # tensile terms are scaled by (1 - d) in a partly crushed cell
+        Y = s1p * s1p / (2.0 * M) + 0.5 * Mt * (e2p * e2p)
+        state[c, S_DC] -= oc * Y * (new - old)
+    state[c, S_OMEGA] = new
+    if old == 0.0:
+        state[c, S_ANGLE0] = 0.5 * math.atan2(sn2, c2)
+        flags[c] |= F_DAM
+
+
+@_jit
+def _grow_compressive(c, e11, e22, g, s11, s22, s12, lawp, state, thr_c, flags, law_exp):
+    """Advance kappa_c, omega_c, D_c of cell c when its Mohr-Coulomb measure exceeds the threshold."""
+    nu, kmc = lawp[c, P_NU], lawp[c, P_KMC]
+    mean = 0.5 * (s11 + s22)
+    d = 0.5 * (s11 - s22)
+    r = math.sqrt(d * d + s12 * s12)
+    s33 = nu * (s11 + s22)
+    tau = kmc * max(mean + r, s33) - min(mean - r, s33)
+    if not tau > thr_c[c]:
+        return
+    Eb = lawp[c, P_EB]
+    e = tau / Eb
+    state[c, S_KAPPAC] = e
+    thr_c[c] = tau
+    old = state[c, S_OMEGAC]
+    new = max(old, _damage_of(law_exp, e, lawp[c, P_EC0], lawp[c, P_Q], lawp[c, P_Q0], lawp[c, P_ECF],
+                              lawp[c, P_ECS]))
+    dd = new - old
+    if dd > 0.0:
+        M, lam, Mt = lawp[c, P_M], lawp[c, P_LAM], lawp[c, P_MT]
+        _, _, s1p, e2p = _principal_sub(s11, s22, s12, M, lam)
+        Y = s1p * s1p / (2.0 * M) + 0.5 * Mt * e2p * e2p
+        psi_t = 0.5 * (s11 * e11 + s22 * e22 + s12 * g) - state[c, S_OMEGA] * Y
+        tr = min(e11 + e22, 0.0)
+        Yd = max(psi_t - 0.5 * lawp[c, P_K] * tr * tr, 0.0)
+        state[c, S_DC] += Yd * dd
+    state[c, S_OMEGAC] = new
+    if old == 0.0 and new > 0.0:
+        flags[c] |= F_CRUSH
+
+
+@_jit
+def _law_cell(c, e11, e22, g, M, lam, mu, lawp, state, thr, thr_c, flags, law_exp, update):
+    """Stress (Pa) of cell c at strain (e11, e22, gamma12); update advances its history."""
+    s11 = M * e11 + lam * e22
+    s22 = lam * e11 + M * e22
+    s12 = mu * g
+    if update:
+        t = thr[c]
+        if max(s11, s22) + abs(s12) >= t * (1.0 - BOUND_MARGIN):     # bound of s1: fast path
+            r = (s11 - s22) * 0.5
+            r = math.sqrt(r * r + s12 * s12)
+            if (s11 + s22) * 0.5 + r > t:
+                _grow_tensile(c, s11, s22, s12, lawp, state, thr, flags, law_exp)
+        fl = flags[c]
+        if fl & F_COMP:
+            a = abs(s12)
+            s33 = (s11 + s22) * lawp[c, P_NU]
+            hi = max(max(s11, s22) + a, s33) * lawp[c, P_KMC]
+            lo = min(min(s11, s22) - a, s33)
+            if hi - lo >= thr_c[c] * (1.0 - BOUND_MARGIN):
+                _grow_compressive(c, e11, e22, g, s11, s22, s12, lawp, state, thr_c, flags, law_exp)
+    fl = flags[c]
+    if fl & F_DAM:
+        Mc, lc, mc = lawp[c, P_M], lawp[c, P_LAM], lawp[c, P_MU]
+        cc, sn, s1p, e2p = _principal_sub(s11, s22, s12, Mc, lc)
+        om = state[c, S_OMEGA]
+        a = om * s1p / Mc
+        b = 0.5 * om * lawp[c, P_MT] * e2p
+        t11 = s11 - (a * (lc + mc * (1.0 + cc)) + b * (1.0 - cc))
+        t22 = s22 - (a * (lc + mc * (1.0 - cc)) + b * (1.0 + cc))
+        s12 = s12 - (a * mc - b) * sn
+        s11, s22 = t11, t22
+    if fl & F_CRUSH:          # sigma = (1 - d) sigma_t + d K <tr eps>_- [1, 1, 0]
+        d = state[c, S_OMEGAC]
+        p = d * lawp[c, P_K] * min(e11 + e22, 0.0)
+        keep = 1.0 - d
+        s11 = keep * s11 + p
+        s22 = keep * s22 + p
+        s12 = s12 * keep
+    return s11, s22, s12
+
+
+@_jit
+def law_stress(eps, sig, phase, ptab, lawp, state, thr, thr_c, flags, law_exp, update):
+    """Stress (3, n) Pa of strains eps (3, n) (gamma12) for all cells; the law alone (tests)."""
+    nph = ptab.shape[0]
+    for c in range(eps.shape[1]):
+        p = 0 if nph == 1 else phase[c]
+        s = _law_cell(c, eps[0, c], eps[1, c], eps[2, c], ptab[p, 0], ptab[p, 1], ptab[p, 2],
+                      lawp, state, thr, thr_c, flags, law_exp, update)
+        sig[0, c], sig[1, c], sig[2, c] = s
+
+
+# ---------------------------------------------------------------------------------------
+# the fused cell pass and the nodal update
+
+@_jit
+def cell_forces(E, Edot, u, f, dofs, coef, area, phase, ptab, lawp, state, thr, thr_c, flags,
+                law_exp, eps_out, sig_out, store):
+    """One pass over the cells: strain E + B u / area, law (history advanced), f += B^T sigma
+    (N/m), eps/sig written when store; returns this pass's power sum area sigma . dE/dt (W/m)
+    over the OWNED-flagged cells."""
+    nph = ptab.shape[0]
+    power = 0.0
+    for c in range(dofs.shape[0]):
+        ia = 1.0 / area[c]
+        e11, e22, g = E[0], E[1], E[2]
+        for v in range(3):
+            ux, uy = u[dofs[c, 2 * v]], u[dofs[c, 2 * v + 1]]
+            sx, sy = coef[c, 2 * v], coef[c, 2 * v + 1]
+            e11 += (sx * ia) * ux
+            e22 += (sy * ia) * uy
+            g += (sx * ia) * uy
+            g += (sy * ia) * ux
+        p = 0 if nph == 1 else phase[c]
+        s11, s22, s12 = _law_cell(c, e11, e22, g, ptab[p, 0], ptab[p, 1], ptab[p, 2], lawp, state, thr,
+                                  thr_c, flags, law_exp, True)
+        for v in range(3):
+            sx, sy = coef[c, 2 * v], coef[c, 2 * v + 1]
+            f[dofs[c, 2 * v]] += sx * s11 + sy * s12
+            f[dofs[c, 2 * v + 1]] += sy * s22 + sx * s12
+        if flags[c] & F_OWNED:
+            power += area[c] * (Edot[0] * s11 + Edot[1] * s22 + Edot[2] * s12)
+        if store:
+            eps_out[0, c], eps_out[1, c], eps_out[2, c] = e11, e22, g
+            sig_out[0, c], sig_out[1, c], sig_out[2, c] = s11, s22, s12
+    return power
+
+
+@_jit
+def nodal_update(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha):
+    """Central difference on the owned reduced dofs: v_new = v_old - dtm f/m (mass-proportional
+    damping alpha, 1/s), u += dt v_new; returns the damping work increment (J/m) on this rank."""
+    work = 0.0
+    if alpha == 0.0:
+        for i in range(v_old.shape[0]):
+            a = f[i] * inv_m[i]
+            a = a * dtm
+            v_new[i] = v_old[i] - a
+            u[i] += v_new[i] * dt
+        return work
+    cdt = 0.5 * alpha * dtm
+    k1 = (1.0 - cdt) / (1.0 + cdt)
+    k2 = dtm / (1.0 + cdt)
+    for i in range(v_old.shape[0]):
+        a = f[i] * inv_m[i]
+        v_new[i] = v_old[i] * k1 - a * k2
+        vavg = 0.5 * (v_old[i] + v_new[i])
+        work += vavg * m[i] * vavg
+        u[i] += v_new[i] * dt
+    return alpha * dtm * work
+
+
+# ---------------------------------------------------------------------------------------
+# availability, compilation, cache
+
+_STATUS: dict = {}
+
+
+def _tiny_inputs():
+    """Arguments of one two-cell cell_forces call (all branches typed), for compilation."""
+    n = 2
+    dofs = np.array([[0, 1, 2, 3, 4, 5], [6, 6, 2, 3, 4, 5]], np.int32)
+    coef = np.ones((n, 6))
+    lawp = np.ones((n, len(LAW_PARAMS)))
+    return (np.zeros(3), np.ones(3), np.zeros(7), np.zeros(7), dofs, coef, np.ones(n), np.zeros(n, np.uint8),
+            np.ones((1, 3)), lawp, np.zeros((n, len(STATE_FIELDS))), np.full(n, np.inf), np.full(n, np.inf),
+            np.full(n, F_OWNED | F_COMP, np.uint8), False, np.zeros((3, n)), np.zeros((3, n)), True)
+
+
+def _warm_up() -> None:
+    """Call every kernel once on tiny inputs (compiles them, or loads them from the cache)."""
+    a = _tiny_inputs()
+    cell_forces(*a)
+    nodal_update(np.zeros(2), np.ones(2), np.ones(2), np.zeros(2), np.zeros(2), np.zeros(2), 1.0, 1.0, 0.0)
+    nodal_update(np.zeros(2), np.ones(2), np.ones(2), np.zeros(2), np.zeros(2), np.zeros(2), 1.0, 1.0, 1.0)
+    law_stress(np.zeros((3, 2)), np.zeros((3, 2)), a[7], a[8], a[9], a[10], a[11], a[12], a[13], False, True)
+
+
+def _dispatchers():
+    return [cell_forces, nodal_update, law_stress]
+
+
+def available() -> bool:
+    """True when the compiled kernels run here (compiles or loads them once per process)."""
+    if "ok" not in _STATUS:
+        t0 = time.perf_counter()
+        if numba is None:
+            _STATUS.update(ok=False, reason=_NUMBA_ERROR)
+        else:
+            try:
+                _warm_up()
+                _STATUS.update(ok=True, reason="")
+            except Exception as e:  # noqa: BLE001 - any compile/load failure: numpy path
+                _STATUS.update(ok=False, reason=f"numba compilation failed ({type(e).__name__}: "
+                                                f"{str(e).splitlines()[0] if str(e) else ''})")
+        _STATUS["first_call_s"] = time.perf_counter() - t0
+    return _STATUS["ok"]
+
+
+def kernel_report() -> dict:
+    """Availability, reason, first-call time (compile or cache load, s) and numba cache hits/misses."""
+    available()
+    out = {"available": _STATUS["ok"], "reason": _STATUS["reason"], "first_call_s": _STATUS["first_call_s"],
+           "numba": None if numba is None else numba.__version__}
+    if _STATUS["ok"]:
+        hits = misses = 0
+        for d in _dispatchers():
+            st = d.stats
+            hits += sum(st.cache_hits.values())
+            misses += sum(st.cache_misses.values())
+        out.update(cache_hits=hits, cache_misses=misses, cache_dir=cache_dir())
+    return out
+
+
+def cache_dir() -> str:
+    """Directory numba caches these kernels in (NUMBA_CACHE_DIR, __pycache__ here, or user-wide)."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return os.environ["NUMBA_CACHE_DIR"]
+    here = os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")
+    if os.access(here if os.path.isdir(here) else os.path.dirname(here), os.W_OK):
+        return here
+    from numba.misc.appdirs import AppDirs
+    return AppDirs(appname="numba", appauthor=False).user_cache_dir
+
+
+def select_kernel(requested: str | None = None, stream=None) -> str:
+    """'compiled' or 'numpy' for a request (None/'auto': the faster available one, i.e.
+    compiled); a compiled request that cannot run falls back to numpy with one line on stream."""
+    req = "auto" if requested is None else str(requested)
+    if req not in ("auto", *KERNELS):
+        raise InputError("kernel", requested, f"one of {('auto', *KERNELS)}")
+    if req == "numpy":
+        return "numpy"
+    if available():
+        return "compiled"
+    if not _STATUS.get("told"):
+        print(f"rvehom: compiled kernel unavailable, {_STATUS['reason']}; using the numpy path",
+              file=stream or sys.stderr, flush=True)
+        _STATUS["told"] = True
+    return "numpy"
+
+
+def round_dt(dt: float, bits: int = 36) -> float:
+    """dt (s) rounded down to `bits` mantissa bits: the power-iteration dt_crit agrees between
+    rank counts to ~1e-15 only, so a bit-identical run needs a dt both round to the same value."""
+    m, e = math.frexp(float(dt))
+    return math.ldexp(math.floor(m * 2.0 ** bits) / 2.0 ** bits, e)
+
+
+# ---------------------------------------------------------------------------------------
+# per-cell arrays from an ExplicitRVE
+
+@dataclass
+class FusedCells:
+    """The kernel's per-cell arrays (kernel order) and where the model's rows sit in them."""
+
+    dofs: np.ndarray        # (n, 6) int32 local extended reduced dofs; fixed -> dummy slot n_ext
+    coef: np.ndarray        # (n, 6) assembled B entries area dN/dx, area dN/dy per vertex, m
+    area: np.ndarray        # (n,) m^2
+    phase: np.ndarray       # (n,) uint8 row of ptab
+    ptab: np.ndarray        # (n_phase, 3) M, lambda, mu, Pa
+    lawp: np.ndarray        # (n, 17) law parameters (LAW_PARAMS)
+    state: np.ndarray       # (n, 7) law history (STATE_FIELDS)
+    thr: np.ndarray         # (n,) tensile threshold, Pa
+    thr_c: np.ndarray       # (n,) compressive threshold, Pa (inf: never)
+    flags: np.ndarray       # (n,) uint8 F_* bits
+    rho: np.ndarray         # (n,) density, kg/m^3
+    rows: np.ndarray        # model row r -> kernel index
+    angle: np.ndarray       # model rows' current crack angle (rad; output-time field, carried)
+    ghosts: np.ndarray      # global reduced dof of local index n_own + k
+    law_exp: bool           # exponential softening (else linear)
+
+    @property
+    def n(self) -> int:
+        """Number of cells the kernel visits (this rank's, plus ghost cells if deterministic)."""
+        return int(self.dofs.shape[0])
+
+
+def _vertex_coefficients(model):
+    """Per model row: local node of each vertex (nc, 3) and the assembled B entries (nc, 6)
+    area dN_v/dx, area dN_v/dy, checked to be the only entries of the three strain rows."""
+    V, nc = model.V, model.nc
+    nodes = np.asarray(V.dofmap.list)[model.cells]
+    ip, ix, dat = model.B.getValuesCSR()
+    if nc and not np.all(np.diff(ip) == 6):
+        raise InputError("strain operator B", "rows with other than 6 entries", "P1 triangles (6 per row)")
+    ix = np.asarray(ix, np.int64).reshape(nc, 3, 6)
+    dat = np.asarray(dat, float).reshape(nc, 3, 6)
+    lnode = V.dofmap.index_map.global_to_local((ix // 2).ravel()).reshape(nc, 3, 6)
+    comp = ix % 2
+    coef = np.zeros((nc, 6))
+    for v in range(3):
+        at = lnode == nodes[:, v][:, None, None]
+        vx = np.where(at & (comp == 0), dat, 0.0).sum(axis=2)       # (nc, 3 rows): one entry each
+        vy = np.where(at & (comp == 1), dat, 0.0).sum(axis=2)
+        if not (np.array_equal(vx[:, 2], vy[:, 1]) and np.array_equal(vy[:, 2], vx[:, 0])
+                and not np.any(vx[:, 1]) and not np.any(vy[:, 0])):
+            raise InputError("strain operator B", "not [d/dx, d/dy, shear] rows of one gradient",
+                             "the P1 strain form of rvehom.explicit")
+        coef[:, 2 * v], coef[:, 2 * v + 1] = vx[:, 0], vy[:, 1]
+    return nodes, coef
+
+
+def _global_of_local(model) -> np.ndarray:
+    """Global reduced dof of each local extended index (owned, then the model's ghosts)."""
+    r0 = model.comm.exscan(model.n_own) or 0
+    return np.concatenate([r0 + np.arange(model.n_own, dtype=np.int64), np.asarray(model.ghosts, np.int64)])
+
+
+def _row_records(model, canonical: bool):
+    """This rank's cells (model rows) as kernel records: vertex-ordered global reduced dofs
+    (-1 fixed), coefficients, vertex coordinates (m, from x0) and the per-cell law arrays."""
+    nodes, coef = _vertex_coefficients(model)
+    nc = model.nc
+    gl = _global_of_local(model)
+    dl = np.asarray(model.dof_local)
+    loc = np.stack([dl[2 * nodes + k] for k in range(2)], axis=2).reshape(nc, 6)     # local ext, -1
+    gdof = np.where(loc >= 0, gl[np.maximum(loc, 0)], -1)
+    X = np.asarray(model.X)[nodes]                                                   # (nc, 3, 2)
+    if canonical:          # partition-independent vertex order: by position
+        order = np.lexsort((X[:, :, 1], X[:, :, 0]), axis=1)
+    else:                  # the numpy strain operator's summation order: descending global dof
+        order = np.argsort(-gdof.reshape(nc, 3, 2).max(axis=2), axis=1, kind="stable")
+    pick = lambda a: np.take_along_axis(a.reshape(nc, 3, -1), order[:, :, None], axis=1).reshape(nc, -1)  # noqa: E731
+    law = model.damage
+    st = law.state
+    lawp = np.column_stack([np.broadcast_to(np.asarray(getattr(law, k), float), (nc,)) for k in LAW_PARAMS])
+    state = np.column_stack([np.asarray(getattr(st, k), float) for k in STATE_FIELDS])
+    comp = np.asarray(law.comp, bool)
+    thr = law.M * np.maximum(st.kappa, law.e0)
+    thr_c = np.full(nc, np.inf)
+    thr_c[comp] = law.Eb[comp] * np.maximum(st.kappa_c[comp], law.ec0[comp])
+    flags = (np.where(st.omega > 0, F_DAM, 0) | np.where(st.omega_c > 0, F_CRUSH, 0)
+             | np.where(comp, F_COMP, 0)).astype(np.uint8)
+    rho = np.zeros(nc)
+    for tag, m in model.materials.items():
+        rho[np.asarray(model.cell_tag) == tag] = m.rho
+    return {"gdof": pick(gdof), "coef": pick(coef), "X": pick(X), "area": np.asarray(model.cell_area, float),
+            "rho": rho, "lawp": lawp, "state": state, "thr": thr, "thr_c": thr_c, "flags": flags}
+
+
+def _exchange_ghost_cells(model, rec: dict) -> dict:
+    """Add the other ranks' cells that touch this rank's owned reduced dofs (deterministic variant)."""
+    comm = model.comm
+    if comm.size == 1:
+        return rec
+    starts = np.array(comm.allgather(comm.exscan(model.n_own) or 0), np.int64)
+    g = rec["gdof"]
+    owner = np.where(g >= 0, np.searchsorted(starts, g, side="right") - 1, -1)
+    send = []
+    for q in range(comm.size):
+        sel = np.any(owner == q, axis=1) if q != comm.rank else np.zeros(len(g), bool)
+        send.append({k: v[sel] for k, v in rec.items()})
+    got = comm.alltoall(send)
+    out = {}
+    for k, v in rec.items():
+        parts = [v] + [got[q][k] for q in range(comm.size) if q != comm.rank]
+        out[k] = np.concatenate(parts)
+    return out
+
+
+def _morton_order(X: np.ndarray, lengths) -> np.ndarray:
+    """A partition-independent order of cells (X (n, 6) vertex positions in canonical vertex
+    order, m): Morton key of the centroid on a 2^20 grid, ties by centroid and vertex coordinates."""
+    X = X.reshape(-1, 3, 2)
+    cen = (X[:, 0] + X[:, 1] + X[:, 2]) / 3.0
+    q = np.clip((cen / np.asarray(lengths, float) * 2 ** 20).astype(np.int64), 0, 2 ** 20 - 1)
+    key = np.zeros(len(X), np.int64)
+    for b in range(20):
+        key |= ((q[:, 0] >> b) & 1) << (2 * b) | ((q[:, 1] >> b) & 1) << (2 * b + 1)
+    ties = [X[:, v, k] for v in (2, 1, 0) for k in (1, 0)]
+    return np.lexsort((*ties, cen[:, 1], cen[:, 0], key))
+
+
+def cells_from_model(model, variant: str = "scatter") -> FusedCells:
+    """The kernel's per-cell arrays for an ExplicitRVE (public attributes only): the rank's
+    cells in row order ("scatter") or, with the ghost cells, in a partition-independent
+    order ("deterministic")."""
+    if variant not in VARIANTS:
+        raise InputError("fused variant", variant, f"one of {VARIANTS}")
+    det = variant == "deterministic"
+    rec = _row_records(model, canonical=det)
+    nc = model.nc
+    if det:
+        rec = _exchange_ghost_cells(model, rec)
+        rec["flags"][:nc] |= F_OWNED                       # this rank's cells come first
+        order = _morton_order(rec["X"], model.lengths)
+        rec = {k: v[order] for k, v in rec.items()}
+        rows = np.empty(nc, np.int64)
+        rows[order[order < nc]] = np.flatnonzero(order < nc)
+    else:
+        rec["flags"] |= F_OWNED
+        rows = np.arange(nc, dtype=np.int64)
+    # global reduced -> local extended index: owned, the model's ghosts, then new ghosts
+    n_own = model.n_own
+    r0 = model.comm.exscan(n_own) or 0
+    old = np.asarray(model.ghosts, np.int64)
+    g = rec["gdof"]
+    off = (g >= 0) & ((g < r0) | (g >= r0 + n_own))
+    new = np.setdiff1d(g[off], old)
+    ghosts = np.concatenate([old, new])
+    n_ext = n_own + ghosts.size
+    srt = np.argsort(ghosts, kind="stable")
+    dofs = np.full(g.shape, n_ext, np.int64)                # fixed dofs -> the dummy slot
+    own = (g >= r0) & (g < r0 + n_own)
+    dofs[own] = g[own] - r0
+    dofs[off] = n_own + srt[np.searchsorted(ghosts[srt], g[off])]
+    lawp = rec["lawp"]
+    mods = lawp[:, [P_M, P_LAM, P_MU]]
+    ptab, phase = np.unique(mods, axis=0, return_inverse=True) if len(mods) else (np.ones((1, 3)), np.zeros(0, int))
+    if len(ptab) > 255:
+        raise InputError("phases", len(ptab), "at most 255 distinct (lambda, mu) pairs per rank")
+    return FusedCells(dofs=np.ascontiguousarray(dofs, np.int32), coef=np.ascontiguousarray(rec["coef"]),
+                      area=np.ascontiguousarray(rec["area"]), phase=np.asarray(phase, np.uint8).ravel(),
+                      ptab=np.ascontiguousarray(ptab, float), lawp=np.ascontiguousarray(lawp),
+                      state=np.ascontiguousarray(rec["state"]), thr=np.ascontiguousarray(rec["thr"]),
+                      thr_c=np.ascontiguousarray(rec["thr_c"]), flags=np.ascontiguousarray(rec["flags"]),
+                      rho=rec["rho"], rows=rows, angle=np.asarray(model.damage.state.angle, float).copy(),
+                      ghosts=ghosts, law_exp=model.damage.law == "exponential")
+
+
+def deterministic_mass(cells: FusedCells, n_own: int) -> np.ndarray:
+    """Lumped reduced mass (kg/m) of the owned dofs, rho area / 3 per vertex summed in kernel
+    order (the same order on any rank count)."""
+    m = np.zeros(int(cells.dofs.max(initial=n_own)) + 1)
+    w = np.repeat(cells.rho * cells.area / 3.0, 6)
+    np.add.at(m, cells.dofs.ravel().astype(np.int64), w)    # unbuffered: in the given order
+    return m[:n_own].copy()
+
+
+# ---------------------------------------------------------------------------------------
+# a stepper: the central-difference loop of ExplicitRVE.step on the kernel's arrays
+
+class FusedExplicit:
+    """Smeared-damage explicit steps of an ExplicitRVE with the compiled kernel.
+
+    Takes the model's state (state_dict) at construction and advances its own copy;
+    state_dict() returns it in the model's format (model.load_state accepts it) and
+    cell_fields() the cell strain/stress of the last step in model row order. The model
+    itself is not changed. Extra-force contributors (contact) are not handled here.
+    """
+
+    def __init__(self, model, variant: str = "scatter"):
+        if not available():
+            raise InputError("kernel", "compiled", "numpy", _STATUS["reason"])
+        import dolfinx_solver  # noqa: F401  (must precede petsc4py)
+        from petsc4py import PETSc
+        self._PETSc = PETSc
+        self.variant = variant
+        self.cells = c = cells_from_model(model, variant)
+        self.comm, self.n_own = model.comm, model.n_own
+        self._par = self.comm.size > 1
+        n_ext = self.n_own + c.ghosts.size
+        self._u = np.zeros(n_ext + 1)                        # + the dummy slot of fixed dofs (stays 0)
+        self._f = np.zeros(n_ext + 1)
+        gi = c.ghosts.astype(PETSc.IntType)
+        size = (self.n_own, model.n_red_global)
+        self._u_vec = PETSc.Vec().createGhostWithArray(gi, self._u[:n_ext], size=size, comm=self.comm)
+        self._f_vec = PETSc.Vec().createGhostWithArray(gi, self._f[:n_ext], size=size, comm=self.comm)
+        if variant == "deterministic":
+            self.m_r = deterministic_mass(c, self.n_own)
+            self.inv_m = 1.0 / self.m_r
+        else:
+            self.m_r, self.inv_m = np.asarray(model.m_r, float), np.asarray(model.inv_m, float)
+        self.Edot = np.asarray(model.Edot, float)
+        self.alpha = float(model.options.damping)
+        self.check_every = int(model.options.check_every)
+        self.eps, self.sig = np.zeros((3, c.n)), np.zeros((3, c.n))
+        self.load_state(model.state_dict())
+        self.timings = {"steps_s": 0.0, "steps": 0}
+
+    def load_state(self, d: dict) -> None:
+        """Install a model state_dict (same mesh and ranks): u, v, time, ledger, law history."""
+        self._u[: self.n_own] = d["u_r"]
+        self._scatter_u()
+        self.v_r = np.array(d["v_r"], float)
+        self._v_prev = np.array(d["v_prev"], float)
+        self.t, self.nstep, self.dt = float(d["t"]), int(d["nstep"]), float(d["dt"])
+        self._dt_prev = None if float(d["dt_prev"]) < 0 else float(d["dt_prev"])
+        self._W_int, self._P_prev, self._Dd, self._Wc = (float(d[k]) for k in ("W_int", "P_prev", "Dd", "Wc"))
+        rows = self.cells.rows
+        have = {k: np.asarray(d[f"damage_{k}"], float) for k in STATE_FIELDS if f"damage_{k}" in d}
+        if have:
+            c = self.cells
+            for j, k in enumerate(STATE_FIELDS):
+                if k in have:
+                    c.state[rows, j] = have[k]
+            self.cells.angle = np.asarray(d.get("damage_angle", c.angle), float).copy()
+
+    def _scatter_u(self):
+        if self._par:
+            self._u_vec.ghostUpdate(addv=self._PETSc.InsertMode.INSERT, mode=self._PETSc.ScatterMode.FORWARD)
+
+    def step(self, n: int = 1) -> None:
+        """Advance n central-difference steps (cell strain/stress stored on the last one)."""
+        from .errors import SimulationError
+        c, u, f = self.cells, self._u, self._f
+        PETSc = self._PETSc
+        reverse = self._par and self.variant == "scatter"
+        t0 = time.perf_counter()
+        for k in range(int(n)):
+            dt = self.dt
+            dtm = dt if self._dt_prev is None else 0.5 * (dt + self._dt_prev)
+            f.fill(0.0)
+            Pn = cell_forces(self.Edot * self.t, self.Edot, u, f, c.dofs, c.coef, c.area, c.phase, c.ptab,
+                             c.lawp, c.state, c.thr, c.thr_c, c.flags, c.law_exp, self.eps, self.sig,
+                             k == n - 1)
+            if reverse:
+                self._f_vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+            if self.nstep > 0:
+                self._W_int += 0.5 * self._dt_prev * (self._P_prev + Pn)
+            self._P_prev = Pn
+            vm, vp = self.v_r, self._v_prev
+            self._Dd += nodal_update(f, self.inv_m, self.m_r, vm, vp, u, dt, dtm, self.alpha)
+            self._v_prev, self.v_r = vm, vp
+            self._scatter_u()
+            self._dt_prev = dt
+            self.t += dt
+            self.nstep += 1
+            if self.nstep % self.check_every == 0:
+                s = float(np.einsum("i,i->", u[: self.n_own], u[: self.n_own]))
+                if not math.isfinite(self.comm.allreduce(s) if self._par else s):
+                    raise SimulationError(f"blow-up at step {self.nstep}, t = {self.t:.6g} s: the displacement "
+                                          f"is not finite (dt = {self.dt:.4g} s)")
+        self.timings["steps_s"] += time.perf_counter() - t0
+        self.timings["steps"] += int(n)
+
+    @property
+    def u_r(self) -> np.ndarray:
+        """Owned reduced fluctuation displacement, m."""
+        return self._u[: self.n_own]
+
+    def cell_fields(self):
+        """Cell strain (gamma12) and stress (Pa) of the last step, (3, nc) each, model row order."""
+        r = self.cells.rows
+        return self.eps[:, r], self.sig[:, r]
+
+    def state_dict(self) -> dict:
+        """The state in ExplicitRVE.state_dict's format (model.load_state accepts it)."""
+        r = self.cells.rows
+        st = {f"damage_{k}": self.cells.state[r, j].copy() for j, k in enumerate(STATE_FIELDS)}
+        st["damage_angle"] = self.cells.angle.copy()
+        return {"u_r": self.u_r.copy(), "v_r": self.v_r.copy(), "v_prev": self._v_prev.copy(), "t": self.t,
+                "nstep": self.nstep, "dt": self.dt, "dt_prev": -1.0 if self._dt_prev is None else self._dt_prev,
+                "W_int": self._W_int, "P_prev": self._P_prev, "Dd": self._Dd, "Wc": self._Wc, **st}
