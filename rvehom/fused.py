@@ -58,7 +58,7 @@ VARIANTS = ("scatter", "deterministic")
 BOUND_MARGIN = 1e-8          # the numpy law's fast-path margin (rvehom.damage.BOUND_MARGIN)
 
 # flags bits
-F_DAM, F_CRUSH, F_COMP, F_OWNED = 1, 2, 4, 8
+F_DAM, F_CRUSH, F_COMP, F_OWNED, F_LAST0, F_LAST1, F_LAST2 = 1, 2, 4, 8, 16, 32, 64
 # lawp columns
 (P_M, P_LAM, P_MU, P_MT, P_E0, P_EF, P_ES, P_FT, P_K, P_NU, P_KMC, P_EB, P_EC0, P_Q0, P_ECF, P_ECS,
  P_Q) = range(17)
@@ -76,11 +76,15 @@ except Exception as _e:  # noqa: BLE001 - any import failure means: no compiled 
     _NUMBA_ERROR = f"numba not importable ({type(_e).__name__}: {_e})"
 
 
-def _jit(fn):
-    """numba.njit(cache=True, numpy error model) when numba imports, else fn unchanged (unused)."""
+def _jit(fn=None, inline: bool = False):
+    """numba.njit(cache=True, numpy error model) when numba imports, else fn unchanged (unused);
+    inline: inlined at numba IR level (a call with array arguments costs reference counting)."""
+    if fn is None:
+        return lambda f: _jit(f, inline)
     if numba is None:
         return fn
-    return numba.njit(cache=True, error_model="numpy", nogil=True)(fn)
+    return numba.njit(cache=True, error_model="numpy", nogil=True, _nrt=False,
+                      inline="always" if inline else "never")(fn)
 
 
 # ---------------------------------------------------------------------------------------
@@ -175,7 +179,7 @@ def _grow_compressive(c, e11, e22, g, s11, s22, s12, lawp, state, thr_c, flags, 
         flags[c] |= F_CRUSH
 
 
-@_jit
+@_jit(inline=True)
 def _law_cell(c, e11, e22, g, M, lam, mu, lawp, state, thr, thr_c, flags, law_exp, update):
     """Stress (Pa) of cell c at strain (e11, e22, gamma12); update advances its history."""
     s11 = M * e11 + lam * e22
@@ -231,61 +235,120 @@ def law_stress(eps, sig, phase, ptab, lawp, state, thr, thr_c, flags, law_exp, u
 # ---------------------------------------------------------------------------------------
 # the fused cell pass and the nodal update
 
-@_jit
-def cell_forces(E, Edot, u, f, dofs, coef, area, phase, ptab, lawp, state, thr, thr_c, flags,
-                law_exp, eps_out, sig_out, store):
-    """One pass over the cells: strain E + B u / area, law (history advanced), f += B^T sigma
-    (N/m), eps/sig written when store; returns this pass's power sum area sigma . dE/dt (W/m)
-    over the OWNED-flagged cells."""
-    nph = ptab.shape[0]
-    power = 0.0
-    for c in range(dofs.shape[0]):
-        ia = 1.0 / area[c]
-        e11, e22, g = E[0], E[1], E[2]
-        for v in range(3):
-            ux, uy = u[dofs[c, 2 * v]], u[dofs[c, 2 * v + 1]]
-            sx, sy = coef[c, 2 * v], coef[c, 2 * v + 1]
-            e11 += (sx * ia) * ux
-            e22 += (sy * ia) * uy
-            g += (sx * ia) * uy
-            g += (sy * ia) * ux
-        p = 0 if nph == 1 else phase[c]
-        s11, s22, s12 = _law_cell(c, e11, e22, g, ptab[p, 0], ptab[p, 1], ptab[p, 2], lawp, state, thr,
-                                  thr_c, flags, law_exp, True)
-        for v in range(3):
-            sx, sy = coef[c, 2 * v], coef[c, 2 * v + 1]
-            f[dofs[c, 2 * v]] += sx * s11 + sy * s12
-            f[dofs[c, 2 * v + 1]] += sy * s22 + sx * s12
-        if flags[c] & F_OWNED:
-            power += area[c] * (Edot[0] * s11 + Edot[1] * s22 + Edot[2] * s12)
-        if store:
-            eps_out[0, c], eps_out[1, c], eps_out[2, c] = e11, e22, g
-            sig_out[0, c], sig_out[1, c], sig_out[2, c] = s11, s22, s12
-    return power
-
-
-@_jit
-def nodal_update(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha):
-    """Central difference on the owned reduced dofs: v_new = v_old - dtm f/m (mass-proportional
-    damping alpha, 1/s), u += dt v_new; returns the damping work increment (J/m) on this rank."""
-    work = 0.0
-    if alpha == 0.0:
-        for i in range(v_old.shape[0]):
-            a = f[i] * inv_m[i]
+@_jit(inline=True)
+def _move(k, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2):
+    """Central difference of node k (flat dofs 2k, 2k+1; f zeroed for the next step);
+    returns its sum v_avg m v_avg (damping only)."""
+    w = 0.0
+    im = inv_m[k]
+    for i in range(2 * k, 2 * k + 2):
+        a = f[i] * im
+        if alpha == 0.0:
             a = a * dtm
-            v_new[i] = v_old[i] - a
-            u[i] += v_new[i] * dt
-        return work
+            vn = v_old[i] - a
+        else:
+            vn = v_old[i] * k1 - a * k2
+            va = 0.5 * (v_old[i] + vn)
+            w += va * m[k] * va
+        v_new[i] = vn
+        u[i] += vn * dt
+        f[i] = 0.0
+    return w
+
+
+@_jit
+def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, state, thr, thr_c, flags, law_exp,
+               eps_out, sig_out, store, move, v_old, v_new, inv_m, m, dt, dtm, alpha):
+    """One pass over the cells: strain E + grad . (u_v - u_0), law (history advanced),
+    f += area B^T sigma (N/m), eps/sig written when store, and, when move, the central
+    difference of every node right after its last cell (flags F_LAST*). Flat arrays: u, f
+    (2 n_nodes,) x/y per node, nodes (3 n,) uint32, grad (4 n,). Returns the power sum
+    area sigma . dE/dt over OWNED cells (W/m) and the damping work of the moved nodes (J/m)."""
+    one = ptab.shape[0] == 1
+    M0, l0, m0 = ptab[0, 0], ptab[0, 1], ptab[0, 2]
+    E0, E1, E2 = E[0], E[1], E[2]
     cdt = 0.5 * alpha * dtm
     k1 = (1.0 - cdt) / (1.0 + cdt)
     k2 = dtm / (1.0 + cdt)
-    for i in range(v_old.shape[0]):
-        a = f[i] * inv_m[i]
-        v_new[i] = v_old[i] * k1 - a * k2
-        vavg = 0.5 * (v_old[i] + v_new[i])
-        work += vavg * m[i] * vavg
-        u[i] += v_new[i] * dt
+    p11 = p22 = p12 = 0.0
+    work = 0.0
+    for c in range(area.shape[0]):
+        i0, i1, i2 = 2 * nodes[3 * c], 2 * nodes[3 * c + 1], 2 * nodes[3 * c + 2]
+        g1x, g1y, g2x, g2y = grad[4 * c], grad[4 * c + 1], grad[4 * c + 2], grad[4 * c + 3]
+        d1x, d1y = u[i1] - u[i0], u[i1 + 1] - u[i0 + 1]
+        d2x, d2y = u[i2] - u[i0], u[i2 + 1] - u[i0 + 1]
+        e11 = E0 + (g1x * d1x + g2x * d2x)
+        e22 = E1 + (g1y * d1y + g2y * d2y)
+        g = E2 + ((g1y * d1x + g2y * d2x) + (g1x * d1y + g2x * d2y))
+        if one:
+            M, lam, mu = M0, l0, m0
+        else:
+            p = phase[c]
+            M, lam, mu = ptab[p, 0], ptab[p, 1], ptab[p, 2]
+        s11, s22, s12 = _law_cell(c, e11, e22, g, M, lam, mu, lawp, state, thr, thr_c, flags, law_exp, True)
+        a = area[c]
+        t11, t22, t12 = a * s11, a * s22, a * s12
+        f1x, f1y = g1x * t11 + g1y * t12, g1y * t22 + g1x * t12
+        f2x, f2y = g2x * t11 + g2y * t12, g2y * t22 + g2x * t12
+        f[i1] += f1x
+        f[i1 + 1] += f1y
+        f[i2] += f2x
+        f[i2 + 1] += f2y
+        f[i0] -= f1x + f2x
+        f[i0 + 1] -= f1y + f2y
+        fl = flags[c]
+        if fl & F_OWNED:
+            p11 += t11
+            p22 += t22
+            p12 += t12
+        if store:
+            eps_out[0, c], eps_out[1, c], eps_out[2, c] = e11, e22, g
+            sig_out[0, c], sig_out[1, c], sig_out[2, c] = s11, s22, s12
+        if move and fl >= F_LAST0:
+            if fl & F_LAST0:
+                work += _move(i0 // 2, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2)
+            if fl & F_LAST1:
+                work += _move(i1 // 2, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2)
+            if fl & F_LAST2:
+                work += _move(i2 // 2, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2)
+    return Edot[0] * p11 + Edot[1] * p22 + Edot[2] * p12, alpha * dtm * work
+
+
+@_jit
+def move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha):
+    """Central difference of all owned nodes (flat x/y dofs); damping work (J/m)."""
+    cdt = 0.5 * alpha * dtm
+    k1 = (1.0 - cdt) / (1.0 + cdt)
+    k2 = dtm / (1.0 + cdt)
+    work = 0.0
+    for k in range(inv_m.shape[0]):
+        work += _move(k, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2)
     return alpha * dtm * work
+
+
+@_jit
+def run_steps(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, E, Edot, u, f, nodes, grad, area, phase, ptab,
+              lawp, state, thr, thr_c, flags, law_exp, eps_out, sig_out, va, vb, inv_m, m, alpha, fuse):
+    """nsteps steps on one rank (no ghosts), v alternating between va (current) and vb; eps/sig
+    stored on the last; fuse: nodal update inside the cell pass, else a pass of its own.
+    Returns t, W_int, P_prev, damping work, nstep (dt_prev < 0: no previous step)."""
+    Dd = 0.0
+    for k in range(nsteps):
+        dtm = dt if dt_prev < 0.0 else 0.5 * (dt + dt_prev)
+        E[0], E[1], E[2] = Edot[0] * t, Edot[1] * t, Edot[2] * t
+        v_old, v_new = (va, vb) if k % 2 == 0 else (vb, va)
+        P, w = fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, state, thr, thr_c, flags,
+                          law_exp, eps_out, sig_out, k == nsteps - 1, fuse, v_old, v_new, inv_m, m, dt, dtm, alpha)
+        if not fuse:
+            w = move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha)
+        if nstep > 0:
+            W_int += 0.5 * dt_prev * (P_prev + P)
+        P_prev = P
+        Dd += w
+        dt_prev = dt
+        t += dt
+        nstep += 1
+    return t, W_int, P_prev, Dd, nstep
 
 
 # ---------------------------------------------------------------------------------------
@@ -294,28 +357,33 @@ def nodal_update(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha):
 _STATUS: dict = {}
 
 
-def _tiny_inputs():
-    """Arguments of one two-cell cell_forces call (all branches typed), for compilation."""
-    n = 2
-    dofs = np.array([[0, 1, 2, 3, 4, 5], [6, 6, 2, 3, 4, 5]], np.int32)
-    coef = np.ones((n, 6))
-    lawp = np.ones((n, len(LAW_PARAMS)))
-    return (np.zeros(3), np.ones(3), np.zeros(7), np.zeros(7), dofs, coef, np.ones(n), np.zeros(n, np.uint8),
-            np.ones((1, 3)), lawp, np.zeros((n, len(STATE_FIELDS))), np.full(n, np.inf), np.full(n, np.inf),
-            np.full(n, F_OWNED | F_COMP, np.uint8), False, np.zeros((3, n)), np.zeros((3, n)), True)
+def _tiny_inputs(n=2):
+    """Kernel arguments for n cells on 3 nodes, every array of its real type (for compilation)."""
+    nodes = np.tile(np.array([0, 1, 2], np.uint32), n)
+    cells = (nodes, np.ones(4 * n), np.ones(n), np.zeros(n, np.uint8), np.ones((1, 3)),
+             np.ones((n, len(LAW_PARAMS))), np.zeros((n, len(STATE_FIELDS))), np.full(n, np.inf),
+             np.full(n, np.inf), np.full(n, F_OWNED | F_COMP, np.uint8), False, np.zeros((3, n)), np.zeros((3, n)))
+    nodal = (np.zeros(6), np.zeros(6), np.ones(3), np.ones(3))
+    return cells, nodal
 
 
 def _warm_up() -> None:
     """Call every kernel once on tiny inputs (compiles them, or loads them from the cache)."""
-    a = _tiny_inputs()
-    cell_forces(*a)
-    nodal_update(np.zeros(2), np.ones(2), np.ones(2), np.zeros(2), np.zeros(2), np.zeros(2), 1.0, 1.0, 0.0)
-    nodal_update(np.zeros(2), np.ones(2), np.ones(2), np.zeros(2), np.zeros(2), np.zeros(2), 1.0, 1.0, 1.0)
-    law_stress(np.zeros((3, 2)), np.zeros((3, 2)), a[7], a[8], a[9], a[10], a[11], a[12], a[13], False, True)
+    cells, (va, vb, inv_m, m) = _tiny_inputs()
+    u, f = np.zeros(6), np.zeros(6)
+    for alpha in (0.0, 1.0):
+        fused_step(np.zeros(3), np.ones(3), u, f, *cells, True, True, va, vb, inv_m, m, 1.0, 1.0, alpha)
+        move_nodes(f, inv_m, m, va, vb, u, 1.0, 1.0, alpha)
+        for fuse in (True, False):
+            run_steps(2, 0.0, 1.0, -1.0, 0.0, 0.0, 0, np.zeros(3), np.ones(3), u, f, *cells, va, vb, inv_m, m,
+                      alpha, fuse)
+    nodes, grad, area, phase, ptab, lawp, state, thr, thr_c, flags, law_exp, eps, sig = cells
+    law_stress(eps, sig, phase, ptab, lawp, state, thr, thr_c, flags, law_exp, True)
 
 
 def _dispatchers():
-    return [cell_forces, nodal_update, law_stress]
+    """The compiled entry points (numba dispatchers)."""
+    return [fused_step, move_nodes, run_steps, law_stress]
 
 
 def available() -> bool:
@@ -392,8 +460,8 @@ def round_dt(dt: float, bits: int = 36) -> float:
 class FusedCells:
     """The kernel's per-cell arrays (kernel order) and where the model's rows sit in them."""
 
-    dofs: np.ndarray        # (n, 6) int32 local extended reduced dofs; fixed -> dummy slot n_ext
-    coef: np.ndarray        # (n, 6) assembled B entries area dN/dx, area dN/dy per vertex, m
+    nodes: np.ndarray       # (3 n,) uint32 local node slot of each vertex (reduced dof = 2 slot + x/y)
+    grad: np.ndarray        # (4 n,) dN/dx, dN/dy of vertices 1 and 2 (1/m); vertex 0: minus their sum
     area: np.ndarray        # (n,) m^2
     phase: np.ndarray       # (n,) uint8 row of ptab
     ptab: np.ndarray        # (n_phase, 3) M, lambda, mu, Pa
@@ -405,13 +473,21 @@ class FusedCells:
     rho: np.ndarray         # (n,) density, kg/m^3
     rows: np.ndarray        # model row r -> kernel index
     angle: np.ndarray       # model rows' current crack angle (rad; output-time field, carried)
-    ghosts: np.ndarray      # global reduced dof of local index n_own + k
+    ghost_nodes: np.ndarray  # global reduced node of local slot n_own_nodes + k
+    n_own_nodes: int        # owned reduced nodes (= owned reduced dofs / 2)
     law_exp: bool           # exponential softening (else linear)
 
     @property
     def n(self) -> int:
         """Number of cells the kernel visits (this rank's, plus ghost cells if deterministic)."""
-        return int(self.dofs.shape[0])
+        return int(self.area.shape[0])
+
+    def nbytes_per_cell(self) -> dict:
+        """Bytes the kernel reads per cell from each per-cell array on the elastic fast path."""
+        one_phase = self.ptab.shape[0] == 1
+        comp = bool(np.any(self.flags & F_COMP))
+        return {"nodes": 12, "grad": 32, "area": 8, "thr": 8, "flags": 1, "phase": 0 if one_phase else 1,
+                "thr_c": 8 if comp else 0}
 
 
 def _vertex_coefficients(model):
@@ -445,21 +521,26 @@ def _global_of_local(model) -> np.ndarray:
     return np.concatenate([r0 + np.arange(model.n_own, dtype=np.int64), np.asarray(model.ghosts, np.int64)])
 
 
-def _row_records(model, canonical: bool):
-    """This rank's cells (model rows) as kernel records: vertex-ordered global reduced dofs
-    (-1 fixed), coefficients, vertex coordinates (m, from x0) and the per-cell law arrays."""
+def _row_records(model) -> dict:
+    """This rank's cells (model rows) as kernel records, vertices in a partition-independent
+    order (by position): global reduced node, strain coefficients, vertex positions (m, from
+    x0), area and the per-cell law arrays."""
     nodes, coef = _vertex_coefficients(model)
     nc = model.nc
     gl = _global_of_local(model)
     dl = np.asarray(model.dof_local)
-    loc = np.stack([dl[2 * nodes + k] for k in range(2)], axis=2).reshape(nc, 6)     # local ext, -1
-    gdof = np.where(loc >= 0, gl[np.maximum(loc, 0)], -1)
+    loc = np.stack([dl[2 * nodes + k] for k in range(2)], axis=2)                    # (nc, 3, 2)
+    gd = gl[np.maximum(loc, 0)]
+    if np.any(loc < 0) or np.any(gd[..., 0] % 2) or np.any(gd[..., 1] != gd[..., 0] + 1):
+        raise InputError("bc", model.options.bc, "periodic",
+                         "the compiled kernel needs both dofs of every node in the reduced space, paired")
     X = np.asarray(model.X)[nodes]                                                   # (nc, 3, 2)
-    if canonical:          # partition-independent vertex order: by position
-        order = np.lexsort((X[:, :, 1], X[:, :, 0]), axis=1)
-    else:                  # the numpy strain operator's summation order: descending global dof
-        order = np.argsort(-gdof.reshape(nc, 3, 2).max(axis=2), axis=1, kind="stable")
-    pick = lambda a: np.take_along_axis(a.reshape(nc, 3, -1), order[:, :, None], axis=1).reshape(nc, -1)  # noqa: E731
+    order = np.lexsort((X[:, :, 1], X[:, :, 0]), axis=1)
+    pick = lambda a: np.take_along_axis(a, order.reshape(nc, 3, *([1] * (a.ndim - 2))), axis=1)  # noqa: E731
+    gnode = pick(gd[..., 0] // 2)
+    X, coef = pick(X), pick(coef.reshape(nc, 3, 2))
+    area = np.asarray(model.cell_area, float)
+    grad = coef[:, 1:, :].reshape(nc, 4) * (1.0 / area)[:, None]     # the numpy strain operator's values
     law = model.damage
     st = law.state
     lawp = np.column_stack([np.broadcast_to(np.asarray(getattr(law, k), float), (nc,)) for k in LAW_PARAMS])
@@ -471,30 +552,24 @@ def _row_records(model, canonical: bool):
     flags = (np.where(st.omega > 0, F_DAM, 0) | np.where(st.omega_c > 0, F_CRUSH, 0)
              | np.where(comp, F_COMP, 0)).astype(np.uint8)
     rho = np.zeros(nc)
-    for tag, m in model.materials.items():
-        rho[np.asarray(model.cell_tag) == tag] = m.rho
-    return {"gdof": pick(gdof), "coef": pick(coef), "X": pick(X), "area": np.asarray(model.cell_area, float),
-            "rho": rho, "lawp": lawp, "state": state, "thr": thr, "thr_c": thr_c, "flags": flags}
+    for tag, mat in model.materials.items():
+        rho[np.asarray(model.cell_tag) == tag] = mat.rho
+    return {"gnode": gnode, "grad": grad, "X": X.reshape(nc, 6), "area": area, "rho": rho, "lawp": lawp,
+            "state": state, "thr": thr, "thr_c": thr_c, "flags": flags}
 
 
 def _exchange_ghost_cells(model, rec: dict) -> dict:
-    """Add the other ranks' cells that touch this rank's owned reduced dofs (deterministic variant)."""
+    """Append the other ranks' cells that touch this rank's owned reduced nodes (deterministic variant)."""
     comm = model.comm
     if comm.size == 1:
         return rec
-    starts = np.array(comm.allgather(comm.exscan(model.n_own) or 0), np.int64)
-    g = rec["gdof"]
-    owner = np.where(g >= 0, np.searchsorted(starts, g, side="right") - 1, -1)
-    send = []
-    for q in range(comm.size):
-        sel = np.any(owner == q, axis=1) if q != comm.rank else np.zeros(len(g), bool)
-        send.append({k: v[sel] for k, v in rec.items()})
+    starts = np.array(comm.allgather((comm.exscan(model.n_own) or 0) // 2), np.int64)
+    owner = np.searchsorted(starts, rec["gnode"], side="right") - 1
+    send = [{k: v[np.any(owner == q, axis=1)] for k, v in rec.items()} if q != comm.rank else {}
+            for q in range(comm.size)]
     got = comm.alltoall(send)
-    out = {}
-    for k, v in rec.items():
-        parts = [v] + [got[q][k] for q in range(comm.size) if q != comm.rank]
-        out[k] = np.concatenate(parts)
-    return out
+    return {k: np.concatenate([v] + [got[q][k] for q in range(comm.size) if q != comm.rank])
+            for k, v in rec.items()}
 
 
 def _morton_order(X: np.ndarray, lengths) -> np.ndarray:
@@ -510,67 +585,81 @@ def _morton_order(X: np.ndarray, lengths) -> np.ndarray:
     return np.lexsort((*ties, cen[:, 1], cen[:, 0], key))
 
 
+def _local_slots(model, gnode: np.ndarray):
+    """Global reduced nodes -> local slots: owned, the model's ghost nodes, then new ones."""
+    n_own_n = model.n_own // 2
+    r0n = (model.comm.exscan(model.n_own) or 0) // 2
+    gh = np.asarray(model.ghosts, np.int64)
+    if np.any(gh[0::2] % 2) or np.any(gh[1::2] != gh[0::2] + 1):
+        raise InputError("reduced ghosts", "unpaired x/y dofs", "both dofs of every ghost node")
+    old = gh[0::2] // 2
+    off = (gnode < r0n) | (gnode >= r0n + n_own_n)
+    ghost_nodes = np.concatenate([old, np.setdiff1d(gnode[off], old)])
+    srt = np.argsort(ghost_nodes, kind="stable")
+    slots = gnode - r0n
+    slots[off] = n_own_n + srt[np.searchsorted(ghost_nodes[srt], gnode[off])]
+    return slots, ghost_nodes, n_own_n
+
+
+def _mark_last(slots: np.ndarray, flags: np.ndarray, n_own_n: int) -> None:
+    """Set F_LAST<v> on the cell (in kernel order) that contributes last to each owned node."""
+    flat = slots.ravel()
+    uniq, first_rev = np.unique(flat[::-1], return_index=True)
+    last = flat.size - 1 - first_rev
+    keep = uniq < n_own_n
+    if int(keep.sum()) != n_own_n:
+        raise InputError("mesh", "reduced nodes without a cell", "every owned node in some cell")
+    cell, v = np.divmod(last[keep], 3)
+    np.bitwise_or.at(flags, cell, (F_LAST0 << v).astype(np.uint8))
+
+
 def cells_from_model(model, variant: str = "scatter") -> FusedCells:
     """The kernel's per-cell arrays for an ExplicitRVE (public attributes only): the rank's
     cells in row order ("scatter") or, with the ghost cells, in a partition-independent
     order ("deterministic")."""
     if variant not in VARIANTS:
         raise InputError("fused variant", variant, f"one of {VARIANTS}")
-    det = variant == "deterministic"
-    rec = _row_records(model, canonical=det)
+    if model.options.bc != "periodic":
+        raise InputError("bc", model.options.bc, "periodic", "the compiled kernel works on the periodic reduced space")
+    rec = _row_records(model)
     nc = model.nc
-    if det:
+    rows = np.arange(nc, dtype=np.int64)
+    if variant == "deterministic":
         rec = _exchange_ghost_cells(model, rec)
-        rec["flags"][:nc] |= F_OWNED                       # this rank's cells come first
+        rec["flags"][:nc] |= F_OWNED                         # this rank's cells come first
         order = _morton_order(rec["X"], model.lengths)
         rec = {k: v[order] for k, v in rec.items()}
-        rows = np.empty(nc, np.int64)
         rows[order[order < nc]] = np.flatnonzero(order < nc)
     else:
         rec["flags"] |= F_OWNED
-        rows = np.arange(nc, dtype=np.int64)
-    # global reduced -> local extended index: owned, the model's ghosts, then new ghosts
-    n_own = model.n_own
-    r0 = model.comm.exscan(n_own) or 0
-    old = np.asarray(model.ghosts, np.int64)
-    g = rec["gdof"]
-    off = (g >= 0) & ((g < r0) | (g >= r0 + n_own))
-    new = np.setdiff1d(g[off], old)
-    ghosts = np.concatenate([old, new])
-    n_ext = n_own + ghosts.size
-    srt = np.argsort(ghosts, kind="stable")
-    dofs = np.full(g.shape, n_ext, np.int64)                # fixed dofs -> the dummy slot
-    own = (g >= r0) & (g < r0 + n_own)
-    dofs[own] = g[own] - r0
-    dofs[off] = n_own + srt[np.searchsorted(ghosts[srt], g[off])]
-    lawp = rec["lawp"]
-    mods = lawp[:, [P_M, P_LAM, P_MU]]
-    ptab, phase = np.unique(mods, axis=0, return_inverse=True) if len(mods) else (np.ones((1, 3)), np.zeros(0, int))
+    slots, ghost_nodes, n_own_n = _local_slots(model, rec["gnode"])
+    flags = np.ascontiguousarray(rec["flags"])
+    _mark_last(slots, flags, n_own_n)
+    lawp = np.ascontiguousarray(rec["lawp"])
+    ptab, phase = np.unique(lawp[:, [P_M, P_LAM, P_MU]], axis=0, return_inverse=True)
     if len(ptab) > 255:
         raise InputError("phases", len(ptab), "at most 255 distinct (lambda, mu) pairs per rank")
-    return FusedCells(dofs=np.ascontiguousarray(dofs, np.int32), coef=np.ascontiguousarray(rec["coef"]),
+    return FusedCells(nodes=np.ascontiguousarray(slots, np.uint32).ravel(), grad=np.ascontiguousarray(rec["grad"]).ravel(),
                       area=np.ascontiguousarray(rec["area"]), phase=np.asarray(phase, np.uint8).ravel(),
-                      ptab=np.ascontiguousarray(ptab, float), lawp=np.ascontiguousarray(lawp),
-                      state=np.ascontiguousarray(rec["state"]), thr=np.ascontiguousarray(rec["thr"]),
-                      thr_c=np.ascontiguousarray(rec["thr_c"]), flags=np.ascontiguousarray(rec["flags"]),
+                      ptab=np.ascontiguousarray(ptab, float), lawp=lawp, state=np.ascontiguousarray(rec["state"]),
+                      thr=np.ascontiguousarray(rec["thr"]), thr_c=np.ascontiguousarray(rec["thr_c"]), flags=flags,
                       rho=rec["rho"], rows=rows, angle=np.asarray(model.damage.state.angle, float).copy(),
-                      ghosts=ghosts, law_exp=model.damage.law == "exponential")
+                      ghost_nodes=ghost_nodes, n_own_nodes=n_own_n, law_exp=model.damage.law == "exponential")
 
 
-def deterministic_mass(cells: FusedCells, n_own: int) -> np.ndarray:
-    """Lumped reduced mass (kg/m) of the owned dofs, rho area / 3 per vertex summed in kernel
-    order (the same order on any rank count)."""
-    m = np.zeros(int(cells.dofs.max(initial=n_own)) + 1)
-    w = np.repeat(cells.rho * cells.area / 3.0, 6)
-    np.add.at(m, cells.dofs.ravel().astype(np.int64), w)    # unbuffered: in the given order
-    return m[:n_own].copy()
+def deterministic_mass(cells: FusedCells) -> np.ndarray:
+    """Lumped mass (kg/m) of the owned nodes, rho area / 3 per vertex summed in kernel order
+    (the same order on any rank count)."""
+    m = np.zeros(max(int(cells.nodes.max(initial=0)) + 1, cells.n_own_nodes))
+    np.add.at(m, cells.nodes.astype(np.int64), np.repeat(cells.rho * cells.area / 3.0, 3))
+    return m[: cells.n_own_nodes].copy()
 
 
 # ---------------------------------------------------------------------------------------
 # a stepper: the central-difference loop of ExplicitRVE.step on the kernel's arrays
 
 class FusedExplicit:
-    """Smeared-damage explicit steps of an ExplicitRVE with the compiled kernel.
+    """Smeared-damage explicit steps of an ExplicitRVE (periodic) with the compiled kernel.
 
     Takes the model's state (state_dict) at construction and advances its own copy;
     state_dict() returns it in the model's format (model.load_state accepts it) and
@@ -588,22 +677,25 @@ class FusedExplicit:
         self.cells = c = cells_from_model(model, variant)
         self.comm, self.n_own = model.comm, model.n_own
         self._par = self.comm.size > 1
-        n_ext = self.n_own + c.ghosts.size
-        self._u = np.zeros(n_ext + 1)                        # + the dummy slot of fixed dofs (stays 0)
-        self._f = np.zeros(n_ext + 1)
-        gi = c.ghosts.astype(PETSc.IntType)
+        self._u = np.zeros(2 * (c.n_own_nodes + c.ghost_nodes.size))     # x, y per node slot
+        self._f = np.zeros_like(self._u)
+        gi = (2 * c.ghost_nodes[:, None] + np.arange(2)).ravel().astype(PETSc.IntType)
         size = (self.n_own, model.n_red_global)
-        self._u_vec = PETSc.Vec().createGhostWithArray(gi, self._u[:n_ext], size=size, comm=self.comm)
-        self._f_vec = PETSc.Vec().createGhostWithArray(gi, self._f[:n_ext], size=size, comm=self.comm)
+        self._u_vec = PETSc.Vec().createGhostWithArray(gi, self._u, size=size, comm=self.comm)
+        self._f_vec = PETSc.Vec().createGhostWithArray(gi, self._f, size=size, comm=self.comm)
         if variant == "deterministic":
-            self.m_r = deterministic_mass(c, self.n_own)
-            self.inv_m = 1.0 / self.m_r
+            self.m_n = deterministic_mass(c)
         else:
-            self.m_r, self.inv_m = np.asarray(model.m_r, float), np.asarray(model.inv_m, float)
+            m_r = np.asarray(model.m_r, float)
+            if not np.array_equal(m_r[0::2], m_r[1::2]):
+                raise InputError("reduced mass", "x and y differ", "one lumped mass per node")
+            self.m_n = m_r[0::2].copy()
+        self.inv_m = 1.0 / self.m_n
         self.Edot = np.asarray(model.Edot, float)
         self.alpha = float(model.options.damping)
         self.check_every = int(model.options.check_every)
         self.eps, self.sig = np.zeros((3, c.n)), np.zeros((3, c.n))
+        self._E = np.zeros(3)
         self.load_state(model.state_dict())
         self.timings = {"steps_s": 0.0, "steps": 0}
 
@@ -616,14 +708,12 @@ class FusedExplicit:
         self.t, self.nstep, self.dt = float(d["t"]), int(d["nstep"]), float(d["dt"])
         self._dt_prev = None if float(d["dt_prev"]) < 0 else float(d["dt_prev"])
         self._W_int, self._P_prev, self._Dd, self._Wc = (float(d[k]) for k in ("W_int", "P_prev", "Dd", "Wc"))
-        rows = self.cells.rows
-        have = {k: np.asarray(d[f"damage_{k}"], float) for k in STATE_FIELDS if f"damage_{k}" in d}
-        if have:
-            c = self.cells
-            for j, k in enumerate(STATE_FIELDS):
-                if k in have:
-                    c.state[rows, j] = have[k]
-            self.cells.angle = np.asarray(d.get("damage_angle", c.angle), float).copy()
+        c = self.cells
+        for j, k in enumerate(STATE_FIELDS):
+            if f"damage_{k}" in d:
+                c.state[c.rows, j] = np.asarray(d[f"damage_{k}"], float)
+        if "damage_angle" in d:
+            c.angle = np.asarray(d["damage_angle"], float).copy()
 
     def _scatter_u(self):
         if self._par:
@@ -631,41 +721,67 @@ class FusedExplicit:
 
     def step(self, n: int = 1) -> None:
         """Advance n central-difference steps (cell strain/stress stored on the last one)."""
-        from .errors import SimulationError
-        c, u, f = self.cells, self._u, self._f
-        PETSc = self._PETSc
-        reverse = self._par and self.variant == "scatter"
         t0 = time.perf_counter()
-        for k in range(int(n)):
+        left = int(n)
+        while left > 0:
+            k = min(left, self.check_every - self.nstep % self.check_every)
+            (self._steps_serial if not self._par else self._steps_parallel)(k)
+            left -= k
+            if self.nstep % self.check_every == 0:
+                self._check_finite()
+        self.timings["steps_s"] += time.perf_counter() - t0
+        self.timings["steps"] += int(n)
+
+    def _steps_serial(self, k: int) -> None:
+        """k steps in one compiled call (one rank: no ghost exchange)."""
+        c = self.cells
+        res = run_steps(k, self.t, self.dt, -1.0 if self._dt_prev is None else self._dt_prev, self._W_int,
+                        self._P_prev, self.nstep, self._E, self.Edot, self._u, self._f, c.nodes, c.grad, c.area,
+                        c.phase, c.ptab, c.lawp, c.state, c.thr, c.thr_c, c.flags, c.law_exp, self.eps, self.sig,
+                        self.v_r, self._v_prev, self.inv_m, self.m_n, self.alpha, self.variant == "scatter")
+        self.t, self._W_int, self._P_prev, dd, self.nstep = res
+        self._Dd += dd
+        self._dt_prev = self.dt
+        if k % 2:
+            self.v_r, self._v_prev = self._v_prev, self.v_r
+
+    def _steps_parallel(self, k: int) -> None:
+        """k steps, each followed by the forward ghost scatter of u; the scatter variant adds
+        the ghost contributions of f (reverse scatter) before the nodal update."""
+        c, f, PETSc = self.cells, self._f, self._PETSc
+        reverse = self.variant == "scatter"
+        n_own = self.n_own
+        for i in range(k):
             dt = self.dt
             dtm = dt if self._dt_prev is None else 0.5 * (dt + self._dt_prev)
-            f.fill(0.0)
-            Pn = cell_forces(self.Edot * self.t, self.Edot, u, f, c.dofs, c.coef, c.area, c.phase, c.ptab,
-                             c.lawp, c.state, c.thr, c.thr_c, c.flags, c.law_exp, self.eps, self.sig,
-                             k == n - 1)
+            f[n_own:] = 0.0                               # ghost rows (owned rows: zeroed by the nodal update)
+            P, _ = fused_step(self.Edot * self.t, self.Edot, self._u, f, c.nodes, c.grad, c.area, c.phase, c.ptab,
+                              c.lawp, c.state, c.thr, c.thr_c, c.flags, c.law_exp, self.eps, self.sig, i == k - 1,
+                              False, self.v_r, self._v_prev, self.inv_m, self.m_n, dt, dtm, self.alpha)
             if reverse:
                 self._f_vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+            w = move_nodes(f, self.inv_m, self.m_n, self.v_r, self._v_prev, self._u, dt, dtm, self.alpha)
             if self.nstep > 0:
-                self._W_int += 0.5 * self._dt_prev * (self._P_prev + Pn)
-            self._P_prev = Pn
-            vm, vp = self.v_r, self._v_prev
-            self._Dd += nodal_update(f, self.inv_m, self.m_r, vm, vp, u, dt, dtm, self.alpha)
-            self._v_prev, self.v_r = vm, vp
+                self._W_int += 0.5 * self._dt_prev * (self._P_prev + P)
+            self._P_prev = P
+            self._Dd += w
+            self.v_r, self._v_prev = self._v_prev, self.v_r
             self._scatter_u()
             self._dt_prev = dt
             self.t += dt
             self.nstep += 1
-            if self.nstep % self.check_every == 0:
-                s = float(np.einsum("i,i->", u[: self.n_own], u[: self.n_own]))
-                if not math.isfinite(self.comm.allreduce(s) if self._par else s):
-                    raise SimulationError(f"blow-up at step {self.nstep}, t = {self.t:.6g} s: the displacement "
-                                          f"is not finite (dt = {self.dt:.4g} s)")
-        self.timings["steps_s"] += time.perf_counter() - t0
-        self.timings["steps"] += int(n)
+
+    def _check_finite(self) -> None:
+        from .errors import SimulationError
+        u = self._u[: self.n_own]
+        s = float(np.einsum("i,i->", u, u))
+        if not math.isfinite(self.comm.allreduce(s) if self._par else s):
+            raise SimulationError(f"blow-up at step {self.nstep}, t = {self.t:.6g} s: the displacement is not "
+                                  f"finite (dt = {self.dt:.4g} s)")
 
     @property
     def u_r(self) -> np.ndarray:
-        """Owned reduced fluctuation displacement, m."""
+        """Owned reduced fluctuation displacement (m), in the model's reduced dof order."""
         return self._u[: self.n_own]
 
     def cell_fields(self):
@@ -675,9 +791,10 @@ class FusedExplicit:
 
     def state_dict(self) -> dict:
         """The state in ExplicitRVE.state_dict's format (model.load_state accepts it)."""
-        r = self.cells.rows
-        st = {f"damage_{k}": self.cells.state[r, j].copy() for j, k in enumerate(STATE_FIELDS)}
-        st["damage_angle"] = self.cells.angle.copy()
-        return {"u_r": self.u_r.copy(), "v_r": self.v_r.copy(), "v_prev": self._v_prev.copy(), "t": self.t,
-                "nstep": self.nstep, "dt": self.dt, "dt_prev": -1.0 if self._dt_prev is None else self._dt_prev,
+        c = self.cells
+        st = {f"damage_{k}": c.state[c.rows, j].copy() for j, k in enumerate(STATE_FIELDS)}
+        st["damage_angle"] = c.angle.copy()
+        return {"u_r": self.u_r.copy(), "v_r": self.v_r.copy(), "v_prev": self._v_prev.copy(),
+                "t": self.t, "nstep": self.nstep, "dt": self.dt,
+                "dt_prev": -1.0 if self._dt_prev is None else self._dt_prev,
                 "W_int": self._W_int, "P_prev": self._P_prev, "Dd": self._Dd, "Wc": self._Wc, **st}
