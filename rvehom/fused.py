@@ -170,7 +170,8 @@ def _grow_compressive(c, e11, e22, g, s11, s22, s12, lawp, state, thr_c, flags, 
         M, lam, Mt = lawp[c, P_M], lawp[c, P_LAM], lawp[c, P_MT]
         _, _, s1p, e2p = _principal_sub(s11, s22, s12, M, lam)
         Y = s1p * s1p / (2.0 * M) + 0.5 * Mt * e2p * e2p
-        psi_t = 0.5 * (s11 * e11 + s22 * e22 + s12 * g) - state[c, S_OMEGA] * Y
+        # numpy's einsum over 3 components sums (0 + 2) + 1: the same order here, bit for bit
+        psi_t = 0.5 * ((s11 * e11 + s12 * g) + s22 * e22) - state[c, S_OMEGA] * Y
         tr = min(e11 + e22, 0.0)
         Yd = max(psi_t - 0.5 * lawp[c, P_K] * tr * tr, 0.0)
         state[c, S_DC] += Yd * dd
@@ -521,6 +522,32 @@ def _global_of_local(model) -> np.ndarray:
     return np.concatenate([r0 + np.arange(model.n_own, dtype=np.int64), np.asarray(model.ghosts, np.int64)])
 
 
+def law_arrays(law):
+    """Per-cell law arrays of a rotating-crack law object (its public per-cell attributes and
+    state): lawp (n, 17), state (n, 7), thr, thr_c (Pa) and flags (uint8, no OWNED bit)."""
+    st = law.state
+    n = np.shape(st.kappa)[0]
+    lawp = np.column_stack([np.broadcast_to(np.asarray(getattr(law, k), float), (n,)) for k in LAW_PARAMS])
+    state = np.column_stack([np.asarray(getattr(st, k), float) for k in STATE_FIELDS])
+    comp = np.asarray(law.comp, bool)
+    thr = law.M * np.maximum(st.kappa, law.e0)                      # as the numpy law's threshold cache
+    thr_c = np.full(n, np.inf)
+    thr_c[comp] = law.Eb[comp] * np.maximum(st.kappa_c[comp], law.ec0[comp])
+    flags = (np.where(st.omega > 0, F_DAM, 0) | np.where(st.omega_c > 0, F_CRUSH, 0)
+             | np.where(comp, F_COMP, 0)).astype(np.uint8)
+    return np.ascontiguousarray(lawp), np.ascontiguousarray(state), thr, thr_c, flags
+
+
+def phase_table(lawp: np.ndarray):
+    """Distinct (M, lambda, mu) rows (Pa) of the cells and each cell's row (uint8)."""
+    ptab, phase = np.unique(lawp[:, [P_M, P_LAM, P_MU]], axis=0, return_inverse=True)
+    if len(ptab) > 255:
+        raise InputError("phases", len(ptab), "at most 255 distinct (lambda, mu) pairs per rank")
+    if not len(ptab):
+        ptab = np.ones((1, 3))
+    return np.ascontiguousarray(ptab, float), np.asarray(phase, np.uint8).ravel()
+
+
 def _row_records(model) -> dict:
     """This rank's cells (model rows) as kernel records, vertices in a partition-independent
     order (by position): global reduced node, strain coefficients, vertex positions (m, from
@@ -541,16 +568,7 @@ def _row_records(model) -> dict:
     X, coef = pick(X), pick(coef.reshape(nc, 3, 2))
     area = np.asarray(model.cell_area, float)
     grad = coef[:, 1:, :].reshape(nc, 4) * (1.0 / area)[:, None]     # the numpy strain operator's values
-    law = model.damage
-    st = law.state
-    lawp = np.column_stack([np.broadcast_to(np.asarray(getattr(law, k), float), (nc,)) for k in LAW_PARAMS])
-    state = np.column_stack([np.asarray(getattr(st, k), float) for k in STATE_FIELDS])
-    comp = np.asarray(law.comp, bool)
-    thr = law.M * np.maximum(st.kappa, law.e0)
-    thr_c = np.full(nc, np.inf)
-    thr_c[comp] = law.Eb[comp] * np.maximum(st.kappa_c[comp], law.ec0[comp])
-    flags = (np.where(st.omega > 0, F_DAM, 0) | np.where(st.omega_c > 0, F_CRUSH, 0)
-             | np.where(comp, F_COMP, 0)).astype(np.uint8)
+    lawp, state, thr, thr_c, flags = law_arrays(model.damage)
     rho = np.zeros(nc)
     for tag, mat in model.materials.items():
         rho[np.asarray(model.cell_tag) == tag] = mat.rho
@@ -636,12 +654,9 @@ def cells_from_model(model, variant: str = "scatter") -> FusedCells:
     flags = np.ascontiguousarray(rec["flags"])
     _mark_last(slots, flags, n_own_n)
     lawp = np.ascontiguousarray(rec["lawp"])
-    ptab, phase = np.unique(lawp[:, [P_M, P_LAM, P_MU]], axis=0, return_inverse=True)
-    if len(ptab) > 255:
-        raise InputError("phases", len(ptab), "at most 255 distinct (lambda, mu) pairs per rank")
+    ptab, phase = phase_table(lawp)
     return FusedCells(nodes=np.ascontiguousarray(slots, np.uint32).ravel(), grad=np.ascontiguousarray(rec["grad"]).ravel(),
-                      area=np.ascontiguousarray(rec["area"]), phase=np.asarray(phase, np.uint8).ravel(),
-                      ptab=np.ascontiguousarray(ptab, float), lawp=lawp, state=np.ascontiguousarray(rec["state"]),
+                      area=np.ascontiguousarray(rec["area"]), phase=phase, ptab=ptab, lawp=lawp, state=np.ascontiguousarray(rec["state"]),
                       thr=np.ascontiguousarray(rec["thr"]), thr_c=np.ascontiguousarray(rec["thr_c"]), flags=flags,
                       rho=rec["rho"], rows=rows, angle=np.asarray(model.damage.state.angle, float).copy(),
                       ghost_nodes=ghost_nodes, n_own_nodes=n_own_n, law_exp=model.damage.law == "exponential")

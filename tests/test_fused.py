@@ -1,0 +1,264 @@
+"""The compiled fused explicit kernel (rvehom.fused) against the numpy path (rvehom.damage /
+rvehom.explicit): the law cell by cell, 500-step runs with damage on a two-phase mesh with the
+compressive law (1 and 2 ranks), the deterministic assembly (bit-identical on 1 and 2 ranks),
+the on-disk cache across processes and the fallback to numpy."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import dolfinx_solver  # noqa: F401
+from mpi4py import MPI
+
+from rvehom import fused
+from rvehom.damage import RotatingCrack
+from rvehom.errors import InputError
+from rvehom.explicit import ExplicitOptions, ExplicitRVE
+from rvehom.loading import StrainPath
+from rvehom.materials import ceramic, lame, polymer
+from rvehom.periodic import box_rve
+
+from conftest import ROOT
+
+L = 0.0204
+E_C, NU_C, FT, GF = 304e9, 0.21, 250e6, 38.5
+STATE = ("kappa", "omega", "angle0", "d2", "kappa_c", "omega_c", "dc")
+
+needs_numba = pytest.mark.skipif(not fused.available(), reason="compiled kernel unavailable here")
+
+
+def _history(rng, n, nstep, e0):
+    """Strain paths (nstep, 3, n): loading past e0 (some cells in one step), unloading,
+    rotating principal axes, compression; random per-cell amplitudes and axes."""
+    t = np.linspace(0.0, 1.0, nstep)[:, None]
+    e1 = rng.uniform(0.3, 5.0, n) * e0 * (np.sin(2.2 * np.pi * t) + 0.4 * np.sin(6.1 * np.pi * t))
+    jump = rng.random(n) < 0.15
+    e1[:, jump] = np.where(t > 0.4, 2.5 * e0, 0.4 * e0)
+    e2 = rng.uniform(-1.2, 1.0, n) * e1
+    phi = rng.uniform(0, np.pi, n) + rng.uniform(-1.5, 1.5, n) * t
+    c, s = np.cos(phi), np.sin(phi)
+    eps = np.stack([e1 * c * c + e2 * s * s, e1 * s * s + e2 * c * c, 2 * (e1 - e2) * c * s], axis=1)
+    return eps + rng.normal(0.0, 0.03 * e0, eps.shape)
+
+
+def _two_phase_law(n, rng, law="linear", compressive=True, snapback=False):
+    """A per-cell rotating-crack law: every 4th cell polymer-like (elastic), the others ceramic."""
+    lam_c, mu_c = lame(E_C, NU_C)
+    soft = np.arange(n) % 4 == 0
+    lam, mu = np.where(soft, 2.0e9, lam_c), np.where(soft, 0.8e9, mu_c)
+    h = rng.uniform(2e-5, 1.5e-3 if snapback else 1.5e-4, n)
+    kw = dict(law=law, warn=False)
+    if compressive:
+        kw.update(f_c=np.where(soft, np.inf, 0.9 * FT), phi_deg=30.0, G_c=5 * GF)
+    return RotatingCrack(lam, mu, np.where(soft, np.inf, FT), np.full(n, GF), h, **kw)
+
+
+@needs_numba
+@pytest.mark.parametrize("variant", ["linear", "exponential", "tensile-only", "snapback"])
+def test_law_cell_by_cell_equals_numpy_law(variant):
+    """fused.law_stress on strain histories gives the numpy law's stresses and history:
+    bit-identical (exponential: numpy's exp may round differently from libm's, so to 1e-13 of
+    each field's largest value; the initiation angle angle0, an output field, to 1 ulp: numpy's
+    arctan2 vs libm's atan2)."""
+    rng = np.random.default_rng(3)
+    n, nstep = 800, 90
+    kw = dict(law="exponential" if variant == "exponential" else "linear",
+              compressive=variant != "tensile-only", snapback=variant == "snapback")
+    ref = _two_phase_law(n, rng, **kw)
+    lawp, state, thr, thr_c, flags = fused.law_arrays(ref)
+    ptab, phase = fused.phase_table(lawp)
+    assert ptab.shape[0] == 2
+    sig_f, sig_n = np.empty((3, n)), np.empty((3, n))
+    tol = 0.0 if variant != "exponential" else 1e-13
+    for eps in _history(rng, n, nstep, FT / (ref.M.max())):
+        eps = np.ascontiguousarray(eps)
+        ref.stress(eps.T, out=sig_n.T)
+        fused.law_stress(eps, sig_f, phase, ptab, lawp, state, thr, thr_c, flags, ref.law == "exponential", True)
+        np.testing.assert_allclose(sig_f, sig_n, rtol=tol, atol=tol * np.abs(sig_n).max())
+    for j, name in enumerate(STATE):
+        a, b = state[:, j], getattr(ref.state, name)
+        rt = max(tol, 2 * np.finfo(float).eps) if name == "angle0" else tol
+        big = np.max(np.abs(b[np.isfinite(b)]), initial=0.0)
+        np.testing.assert_allclose(a, b, rtol=rt, atol=tol * big, err_msg=name, equal_nan=True)
+    # the histories are not trivial: damaged, broken, elastic, crushed cells
+    om = ref.state.omega[ref.brittle]
+    assert np.count_nonzero(om > 0) > 100 and np.count_nonzero(om == 0) > 20 and np.count_nonzero(om > 0.99) > 5
+    if variant != "tensile-only":
+        assert np.count_nonzero(ref.state.omega_c > 0) > 10
+    if variant == "snapback":
+        assert ref.n_snapback > 50
+
+
+def _two_phase_model(comm, rate=6000.0, damping=0.0, n=12):
+    """Ceramic tile (compressive law on) in a polymer frame, loaded at -60 deg (tension in x,
+    compression in y) so that both laws act within 500 steps; dt fixed (rank independent)."""
+    tile = lambda m: (np.abs(m[0] - L / 2) < 0.3 * L) & (np.abs(m[1] - L / 2) < 0.3 * L)  # noqa: E731
+    rve = box_rve((n, n), lengths=(L, L), comm=comm, ceramic=tile, diagonal="crossed")
+    mats = {1: ceramic(G_f_given=400.0, f_c=1.2e9), 2: polymer()}
+    return ExplicitRVE(rve, mats, StrainPath(-60.0, rate), ExplicitOptions(dt=2e-9, damping=damping))
+
+
+def _rel(a, b) -> float:
+    """max |a - b| / max |b| (0 when both vanish)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ok = np.isfinite(b)
+    assert np.array_equal(ok, np.isfinite(a))
+    s = np.max(np.abs(b[ok]), initial=0.0)
+    return 0.0 if s == 0 else float(np.max(np.abs(a[ok] - b[ok]), initial=0.0) / s)
+
+
+def _compare(model, fs) -> dict:
+    """Relative differences of the fused stepper's state and cell fields from the model's."""
+    a, b = model.state_dict(), fs.state_dict()
+    e, s = fs.cell_fields()
+    out = {k: _rel(b[k], a[k]) for k in ("u_r", "v_r", "v_prev", "W_int", "Dd")}
+    out.update({k: _rel(b[f"damage_{k}"], a[f"damage_{k}"]) for k in STATE})
+    out.update(eps=_rel(e, model.eps), sig=_rel(s, model.sig), t=abs(b["t"] - a["t"]), nstep=b["nstep"] - a["nstep"])
+    return out
+
+
+@needs_numba
+@pytest.mark.parametrize("variant", fused.VARIANTS)
+def test_500_steps_equal_numpy_path(variant):
+    """500 steps with tensile and compressive damage on a two-phase mesh: the fused stepper
+    equals ExplicitRVE.step to 1e-12 relative (u, v, cell strain/stress, every history field,
+    the work and damping ledgers)."""
+    for damping in (0.0, 2e5):
+        model = _two_phase_model(MPI.COMM_SELF, damping=damping)
+        fs = fused.FusedExplicit(model, variant)
+        for chunk in (1, 99, 150, 250):          # uneven chunks: the compiled loop's restarts
+            model.step(chunk)
+            fs.step(chunk)
+        d = _compare(model, fs)
+        assert d.pop("t") == 0.0 and d.pop("nstep") == 0
+        bad = {k: v for k, v in d.items() if not v <= 1e-12}
+        assert not bad, bad
+        st = model.damage.state
+        assert np.count_nonzero(st.omega > 0.5) > 20 and np.count_nonzero(st.omega_c > 0.1) > 20
+        assert np.count_nonzero(st.omega == 0) > 100               # polymer and intact cells too
+        if damping:
+            assert model.state_dict()["Dd"] > 0
+
+
+@needs_numba
+def test_state_dict_round_trip_with_the_model():
+    """model.load_state(fused.state_dict()) continues the run: 100 fused + 100 numpy steps equal
+    200 numpy steps (to 1e-12)."""
+    a, b = _two_phase_model(MPI.COMM_SELF), _two_phase_model(MPI.COMM_SELF)
+    fs = fused.FusedExplicit(b)
+    a.step(300)
+    fs.step(150)
+    b.load_state(fs.state_dict())
+    b.step(150)
+    for k, v in a.state_dict().items():
+        assert _rel(b.state_dict()[k], v) <= 1e-12, k
+
+
+def test_mpi_equal_and_rank_count_independent(mpi, tmp_path):
+    """tests/mpi_fused.py on 1 and 2 ranks: both variants equal the numpy path to 1e-12 on
+    each; the deterministic variant is bit-identical between 1 and 2 ranks (u at every cell
+    vertex, strain, stress, all history fields, per cell by position)."""
+    if not fused.available():
+        pytest.skip("compiled kernel unavailable here")
+    out = {}
+    for n in (1, 2):
+        p = tmp_path / f"r{n}.npz"
+        mpi(n, ["tests/mpi_fused.py", str(p)])
+        out[n] = dict(np.load(p))
+    for n, d in out.items():
+        worst = {k: float(v) for k, v in d.items() if k.startswith("rel_") and not float(v) <= 1e-12}
+        assert not worst, (n, worst)
+        assert int(d["damaged"]) > 20 and int(d["crushed"]) > 20
+    one, two = out[1], out[2]
+    fields = [k for k in one if k.startswith("det_")]
+    assert len(fields) >= 12
+    for k in fields:
+        np.testing.assert_array_equal(one[k], two[k], err_msg=k)
+    assert np.array_equal(one["key"], two["key"])
+    # the numpy path sums ghost contributions in a partition-dependent order: not bit-identical
+    d = np.max(np.abs(one["numpy_sig"] - two["numpy_sig"])) / np.max(np.abs(one["numpy_sig"]))
+    print(f"numpy path, 1 vs 2 ranks after 500 steps: max stress difference {d:.2e} of the largest")
+    assert d > 0
+
+
+def _run_py(code: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    """Run a Python snippet with the repo on the path; its stdout/stderr."""
+    e = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1", **(env or {}))
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=e, cwd=ROOT,
+                          timeout=600)
+
+
+def test_compiled_kernels_cached_across_processes(tmp_path):
+    """A fresh cache directory: the first process compiles (first-call time reported), the
+    second loads every kernel from the cache (hits, no misses) and starts faster."""
+    if fused.numba is None:
+        pytest.skip("numba not installed")
+    code = "import json; from rvehom import fused; print(json.dumps(fused.kernel_report()))"
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    runs = []
+    for _ in range(2):
+        r = _run_py(code, env)
+        assert r.returncode == 0, r.stderr
+        runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    first, second = runs
+    assert first["available"] and first["cache_misses"] > 0 and first["cache_dir"] == env["NUMBA_CACHE_DIR"]
+    assert second["cache_misses"] == 0 and second["cache_hits"] >= len(fused._dispatchers())
+    assert second["first_call_s"] < first["first_call_s"]
+    assert any((tmp_path / "cache").rglob("*.nbi"))
+    print(f"first call: compile {first['first_call_s']:.2f} s, from cache {second['first_call_s']:.2f} s")
+
+
+def test_fallback_without_numba_one_line():
+    """numba missing: select_kernel gives 'numpy' and says why in exactly one line (once)."""
+    code = ("import sys; sys.modules['numba'] = None\n"
+            "from rvehom import fused\n"
+            "print(fused.select_kernel(None), fused.select_kernel('compiled'), fused.select_kernel('numpy'),"
+            " fused.available())")
+    r = _run_py(code)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["numpy", "numpy", "numpy", "False"]
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and "compiled kernel unavailable" in lines[0] and "numba" in lines[0], r.stderr
+
+
+def test_fallback_when_compilation_fails(monkeypatch, capsys):
+    """A compilation error: numpy path, one line naming the error; the compiled stepper refuses."""
+    def broken():
+        raise RuntimeError("no LLVM target here")
+    monkeypatch.setattr(fused, "_STATUS", {})
+    monkeypatch.setattr(fused, "_warm_up", broken)
+    assert fused.select_kernel("compiled") == "numpy"
+    assert fused.select_kernel(None) == "numpy"
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "compilation failed" in err[0] and "no LLVM target here" in err[0]
+    with pytest.raises(InputError, match="kernel"):
+        fused.FusedExplicit(None)
+
+
+def test_select_kernel_and_inputs_checked():
+    """Unknown kernel/variant names and non-periodic cells stop with InputError."""
+    with pytest.raises(InputError, match="kernel"):
+        fused.select_kernel("fortran")
+    if fused.available():
+        assert fused.select_kernel(None) == "compiled"
+    rve = box_rve((4, 4), lengths=(L, L), comm=MPI.COMM_SELF)
+    mat = ceramic(G_f_given=4000.0)
+    m = ExplicitRVE(rve, {1: mat, 2: mat}, StrainPath(0, 100.0), ExplicitOptions(bc="simplified"))
+    with pytest.raises(InputError, match="bc"):
+        fused.cells_from_model(m)
+    with pytest.raises(InputError, match="variant"):
+        fused.cells_from_model(m, "sorted")
+
+
+def test_round_dt():
+    """round_dt: below dt by < 2^-35 relative; values 1e-15 apart (power-iteration noise) agree."""
+    rng = np.random.default_rng(0)
+    dt = rng.uniform(1e-10, 1e-7, 2000)
+    r = np.array([fused.round_dt(x) for x in dt])
+    assert np.all(r <= dt) and np.all((dt - r) / dt < 2.0 ** -35)
+    same = np.array([fused.round_dt(x * (1 + 1e-15)) == fused.round_dt(x) for x in dt])
+    assert same.mean() > 0.99
