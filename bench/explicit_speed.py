@@ -6,10 +6,14 @@ SolidMechanicsModel on the same mesh (optional peer, if `import akantu` works).
     python bench/explicit_speed.py --sizes 5000,20000 --ranks 1 --no-akantu
     python bench/explicit_speed.py --write-results       # also append/replace the "## Explicit"
                                                           # section of bench/RESULTS.md
+    python bench/explicit_speed.py --kernels numpy       # only the numpy path (as before the kernel)
 
 Each measurement runs in a fresh `mpirun -n R python bench/explicit_speed.py --worker ...`
 process on a structured box RVE (ceramic, rotating-crack law active but below f_t, so
-every step evaluates the full law). Keep it short: the machine is shared.
+every step evaluates the full law), for each kernel: the numpy path (ExplicitRVE.step) and
+the compiled fused kernel (rvehom.fused) with its two force assemblies, "scatter" and
+"deterministic". The first-call (compile) and cached start-up times of the kernel are
+measured in two fresh processes on an empty numba cache. Keep it short: the machine is shared.
 """
 
 from __future__ import annotations
@@ -54,10 +58,35 @@ def bytes_per_step(model) -> int:
     return int(mats + cells + nodal)
 
 
-def worker(ncells: int, steps: int, out: str, two_phase: bool = False, compressive: bool = False) -> None:
+def chunked_time(stepper, steps: int, comm, chunks: int = 10):
+    """(fastest chunk, mean) seconds per step over `steps` steps in `chunks` chunks: on the shared
+    machine the fastest chunk is the least disturbed by other jobs."""
+    k = max(1, steps // chunks)
+    best, total = math.inf, 0.0
+    for _ in range(chunks):
+        comm.Barrier()
+        t = time.perf_counter()
+        stepper.step(k)
+        comm.Barrier()
+        dt = time.perf_counter() - t
+        best, total = min(best, dt / k), total + dt
+    return best, total / (k * chunks)
+
+
+def fused_bytes_per_step(fs) -> int:
+    """Bytes one fused step must move at least: the per-cell arrays the kernel reads on the elastic
+    path (FusedCells.nbytes_per_cell) and, per owned node, u read + written, both half-step
+    velocities, the force accumulated and read back and the inverse mass (104 B)."""
+    c = fs.cells
+    return int(c.n * sum(c.nbytes_per_cell().values()) + c.n_own_nodes * (32 + 32 + 32 + 8))
+
+
+def worker(ncells: int, steps: int, out: str, two_phase: bool = False, compressive: bool = False,
+           kernel: str = "numpy") -> None:
     """Time `steps` explicit steps on an n x n box (2 n^2 ~ ncells) under the current MPI world;
     two_phase: a central ceramic tile in a polymer frame (~19 % of the cells), per-cell moduli;
-    compressive: the Mohr-Coulomb compressive law on too (f_c = 2.5 GPa, 10 f_t)."""
+    compressive: the Mohr-Coulomb compressive law on too (f_c = 2.5 GPa, 10 f_t); kernel:
+    numpy, or the fused compiled kernel's force assembly (scatter | deterministic)."""
     import dolfinx_solver  # noqa: F401
     from mpi4py import MPI
 
@@ -74,24 +103,35 @@ def worker(ncells: int, steps: int, out: str, two_phase: bool = False, compressi
     mat = ceramic(G_f_given=4000.0, **({"f_c": 2.5e9} if compressive else {}))
     from rvehom.materials import polymer
     model = ExplicitRVE(rve, {1: mat, 2: polymer() if two_phase else mat}, StrainPath(30, 1.0))
+    stepper = model
+    if kernel != "numpy":
+        from rvehom import fused
+        if not fused.available():
+            raise SystemExit(f"compiled kernel unavailable: {fused.kernel_report()['reason']}")
+        stepper = fused.FusedExplicit(model, kernel)
     setup = time.perf_counter() - t0
-    model.step(5)
-    comm.Barrier()
-    t = time.perf_counter()
-    model.step(steps)
-    comm.Barrier()
-    per = (time.perf_counter() - t) / steps
+    stepper.step(5)
+    per, mean = chunked_time(stepper, steps, comm)
     res = {"ranks": comm.size, "n": n, "two_phase": bool(two_phase), "compressive": bool(compressive), "cells": comm.allreduce(model.nc), "steps": steps,
            "per_step_s": per, "setup_s": setup, "dt": model.dt, "dt_crit": model.dt_crit,
-           "dofs_reduced": model.n_red_global}
+           "dofs_reduced": model.n_red_global, "kernel": kernel, "per_step_mean_s": mean}
     res["cell_updates_per_s"] = res["cells"] / per
     res["cell_updates_per_s_per_core"] = res["cell_updates_per_s"] / comm.size
     res["bytes_per_step"] = comm.allreduce(bytes_per_step(model))
+    if kernel != "numpy":
+        res["fused_bytes_per_step"] = comm.allreduce(fused_bytes_per_step(stepper))
+        res["fused_bytes_per_cell"] = res["fused_bytes_per_step"] / res["cells"]
+        res["kernel_cells"] = comm.allreduce(stepper.cells.n)       # with the deterministic variant's ghost cells
     if comm.size == 1:
-        res["breakdown_ms"] = breakdown(model)
-        res["layouts_ms"] = layouts(model)
+        if kernel == "numpy":
+            res["breakdown_ms"] = breakdown(model)
+            res["layouts_ms"] = layouts(model)
+        else:
+            res["fused_breakdown_ms"] = fused_breakdown(stepper)
         res["copy_bandwidth_GBs"] = copy_bandwidth() / 1e9
         res["bandwidth_bound_s"] = res["bytes_per_step"] / (res["copy_bandwidth_GBs"] * 1e9)
+        if kernel != "numpy":
+            res["fused_bound_s"] = res["fused_bytes_per_step"] / (res["copy_bandwidth_GBs"] * 1e9)
     if comm.rank == 0:
         Path(out).write_text(json.dumps(res, indent=1))
 
@@ -140,6 +180,33 @@ def breakdown(model) -> dict:
         u[:n] += a
     out["nodal_update"] = _tm(nodal)
     return out
+
+
+def fused_breakdown(fs) -> dict:
+    """The fused step's parts on one rank (ms): the cell pass alone (strain, law, force, power),
+    the separate nodal pass, and the cell pass with the nodal update fused in (the scatter step)."""
+    from rvehom import fused
+    c = fs.cells
+    E = fs.Edot * fs.t
+    u, f = fs._u.copy(), np.zeros_like(fs._u)
+    va, vb = fs.v_r.copy(), fs._v_prev.copy()
+
+    def cells(move):
+        return fused.fused_step(E, fs.Edot, u, f, c.nodes, c.grad, c.area, c.phase, c.ptab, c.lawp, c.state.copy(),
+                                c.thr, c.thr_c, c.flags.copy(), c.law_exp, fs.eps, fs.sig, False, move, va, vb,
+                                fs.inv_m, fs.m_n, 1e-30, 1e-30, 0.0)
+    return {"cell_pass": _tm(lambda: cells(False)),
+            "nodal_pass": _tm(lambda: fused.move_nodes(f, fs.inv_m, fs.m_n, va, vb, u, 1e-30, 1e-30, 0.0)),
+            "cell_pass_with_nodal": _tm(lambda: cells(True))}
+
+
+def compile_worker(out: str) -> None:
+    """kernel_report() of this process (run twice on an empty NUMBA_CACHE_DIR: compile, then cache)."""
+    t0 = time.perf_counter()
+    from rvehom import fused
+    rep = fused.kernel_report()
+    rep["import_and_first_call_s"] = time.perf_counter() - t0
+    Path(out).write_text(json.dumps(rep))
 
 
 def layouts(model) -> dict:
@@ -281,7 +348,7 @@ def spawn(args, ranks, timeout=900):
 
 def steps_for(ncells: int) -> int:
     """Enough steps for a stable timing, few enough to stay short."""
-    return int(max(20, min(400, 4e6 / ncells)))
+    return int(max(40, min(400, 8e6 / ncells)))
 
 
 # Measured before/after notes kept in the section (earlier runs of this script and A/B runs).
@@ -311,52 +378,112 @@ HISTORY = [
 ]
 
 
-def markdown(results, akantu, machine) -> str:
+def _tag(r) -> str:
+    """Row label suffix: two-phase / compressive law."""
+    return " two-phase" if r.get("two_phase") else " compressive law" if r.get("compressive") else ""
+
+
+def _kernel_rows(results, akantu, bounds) -> list:
+    """Main table rows: one per (cells, ranks, kernel)."""
+    lines = []
+    for r in results:
+        if "error" in r:
+            lines.append(f"| {r.get('req_cells')} | {r.get('ranks')} | {r.get('kernel', 'numpy')} | error: "
+                         f"{r['error'][-60:]!r} | | | | | | |")
+            continue
+        tp, k = _tag(r), r.get("kernel", "numpy")
+        b = bounds.get((r["cells"], tp, k))
+        ak = akantu.get(r["cells"]) if r["ranks"] == 1 and not tp else None
+        ok = ak and "per_step_s" in ak
+        lines.append(f"| {r['cells']}{tp} | {r['ranks']} | {k} | {r['per_step_s'] * 1e3:.3f} | "
+                     f"{r['cell_updates_per_s']:.3g} | {r['cell_updates_per_s_per_core']:.3g} | "
+                     f"{'' if b is None else f'{b * 1e3:.3f}'} | {'' if b is None else f'{r['per_step_s'] / b:.2f}'} | "
+                     f"{f'{ak['per_step_s'] * 1e3:.2f}' if ok else ''} | "
+                     f"{f'{ak['per_step_s'] / r['per_step_s']:.1f}x' if ok else ''} |")
+    return lines
+
+
+def _comparison_rows(results) -> list:
+    """numpy vs compiled per (cells, ranks): speed-up and the deterministic assembly's cost."""
+    by = {}
+    for r in results:
+        if "per_step_s" in r:
+            by.setdefault((r["cells"], _tag(r), r["ranks"]), {})[r.get("kernel", "numpy")] = r["per_step_s"]
+    lines = []
+    for (cells, tp, ranks), d in by.items():
+        npy, sc, de = d.get("numpy"), d.get("scatter"), d.get("deterministic")
+        f = lambda x: "" if x is None else f"{x * 1e3:.3f}"  # noqa: E731
+        lines.append(f"| {cells}{tp} | {ranks} | {f(npy)} | {f(sc)} | {f(de)} | "
+                     f"{f'{npy / sc:.2f}x' if npy and sc else ''} | {f'{100 * (de / sc - 1):+.1f} %' if sc and de else ''} |")
+    return lines
+
+
+def markdown(results, akantu, machine, compile_info=None) -> str:
     """The '## Explicit' section of bench/RESULTS.md."""
     lines = ["## Explicit", "",
              "`python bench/explicit_speed.py --write-results` (structured box RVE, ceramic, rotating-crack "
-             "law active below f_t; each row the fastest of 2 fresh `mpirun -n R` processes; the machine is "
-             "shared with other jobs, so the numbers are indicative).", "",
+             "law active below f_t; each row the fastest of 2 fresh `mpirun -n R` processes, each timed as "
+             "the fastest of 10 chunks of steps (`per_step_mean_s` in the JSON: the mean); the machine is "
+             "shared with other jobs, so the numbers are indicative). Kernels: `numpy` = ExplicitRVE.step "
+             "(two scipy CSR mat-vecs + the vectorised law); `scatter` / `deterministic` = the compiled fused "
+             "kernel rvehom.fused (numba) with the rank-local scatter-add or the rank-count independent force "
+             "assembly.", "",
              f"Machine: {machine.get('cpu', '?')}, {machine.get('cpus')} cores, Python {machine.get('python')}, "
-             f"numpy {machine.get('numpy')}, scipy {machine.get('scipy')}, dolfinx {machine.get('dolfinx')}; "
-             f"load average before/after the run {machine.get('loadavg_before', '?')} / "
+             f"numpy {machine.get('numpy')}, scipy {machine.get('scipy')}, numba {machine.get('numba', '?')}, "
+             f"dolfinx {machine.get('dolfinx')}; load average before/after the run {machine.get('loadavg_before', '?')} / "
              f"{machine.get('loadavg_after', '?')} (other jobs on the 2 cores slow the 2-rank rows "
              "most: the second rank then shares a core).", "",
-             "| cells | ranks | ms/step | cell-updates/s | per core | bandwidth bound ms | step / bound | akantu ms/step | speed-up vs akantu |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "| cells | ranks | kernel | ms/step | cell-updates/s | per core | bandwidth bound ms | step / bound | akantu ms/step | speed-up vs akantu |",
+             "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
     bounds = {}
     for r in results:
-        if "error" in r:
-            lines.append(f"| {r.get('req_cells')} | {r.get('ranks')} | error: {r['error'][:60]!r} | | | | | | |")
-            continue
-        tp = " two-phase" if r.get("two_phase") else " compressive law" if r.get("compressive") else ""
-        if r["ranks"] == 1 and "bandwidth_bound_s" in r:
-            bounds[(r["cells"], tp)] = r["bandwidth_bound_s"]
-        b = bounds.get((r["cells"], tp))
-        ak = akantu.get(r["cells"]) if r["ranks"] == 1 and not tp else None
-        ak_ms = f"{ak['per_step_s'] * 1e3:.2f}" if ak and "per_step_s" in ak else ""
-        sp = f"{ak['per_step_s'] / r['per_step_s']:.1f}x" if ak and "per_step_s" in ak else ""
-        lines.append(f"| {r['cells']}{tp} | {r['ranks']} | {r['per_step_s'] * 1e3:.3f} | {r['cell_updates_per_s']:.3g} | "
-                     f"{r['cell_updates_per_s_per_core']:.3g} | {'' if b is None else f'{b * 1e3:.3f}'} | "
-                     f"{'' if b is None else f'{r['per_step_s'] / b:.1f}'} | {ak_ms} | {sp} |")
+        if r.get("ranks") == 1 and "bandwidth_bound_s" in r:
+            k = r.get("kernel", "numpy")
+            bounds[(r["cells"], _tag(r), k)] = r["fused_bound_s"] if k != "numpy" else r["bandwidth_bound_s"]
+    lines += _kernel_rows(results, akantu, bounds)
+    cmp_rows = _comparison_rows(results)
+    if any(r.get("kernel", "numpy") != "numpy" for r in results):
+        lines += ["", "numpy path vs compiled kernel (ms/step) and the cost of the deterministic force assembly "
+                  "(deterministic / scatter - 1):", "",
+                  "| cells | ranks | numpy | compiled scatter | compiled deterministic | compiled vs numpy | deterministic cost |",
+                  "|---:|---:|---:|---:|---:|---:|---:|", *cmp_rows]
+        fb = [r for r in results if "fused_breakdown_ms" in r]
+        if fb:
+            lines += ["", "Fused kernel on 1 rank (ms): the cell pass alone (strain, law, force scatter, power), "
+                      "the separate nodal pass, the cell pass with the nodal update fused in; bytes per cell of "
+                      "the fused layout's bound and the measured copy bandwidth:", "",
+                      "| cells | kernel | cell pass | nodal pass | cell pass + nodal | fused bytes/cell | copy GB/s |",
+                      "|---:|---|---:|---:|---:|---:|---:|"]
+            for r in fb:
+                b = r["fused_breakdown_ms"]
+                lines.append(f"| {r['cells']}{_tag(r)} | {r['kernel']} | {b['cell_pass']:.3f} | {b['nodal_pass']:.3f} | "
+                             f"{b['cell_pass_with_nodal']:.3f} | {r['fused_bytes_per_cell']:.0f} | "
+                             f"{r['copy_bandwidth_GBs']:.1f} |")
+    if compile_info:
+        c0, c1 = compile_info.get("first", {}), compile_info.get("second", {})
+        lines += ["", f"Compile cost (fresh processes, empty numba cache): first call "
+                  f"{c0.get('first_call_s', float('nan')):.2f} s (compile; import + first call "
+                  f"{c0.get('import_and_first_call_s', float('nan')):.2f} s, {c0.get('cache_misses')} kernels "
+                  f"compiled); second process {c1.get('first_call_s', float('nan')):.2f} s (import + first call "
+                  f"{c1.get('import_and_first_call_s', float('nan')):.2f} s, {c1.get('cache_hits')} loaded from "
+                  f"the cache, {c1.get('cache_misses')} compiled)."]
     one = [r for r in results if r.get("ranks") == 1 and "breakdown_ms" in r]
     if one:
-        lines += ["", "Step breakdown on 1 rank (ms) and the storage layouts measured for the two mat-vecs "
+        lines += ["", "numpy path: step breakdown on 1 rank (ms) and the storage layouts measured for the two mat-vecs "
                   "(strain B_r u and force B_r^T sigma, ms per pair):", "",
                   "| cells | strain mat-vec | law | force mat-vec | power | nodal update | scipy CSR (chosen) | CSR with stored zeros (before) | node-paired csr_matvecs | PETSc AIJ mult+multT | PETSc explicit transpose | dense gather/einsum/bincount | copy GB/s |",
                   "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
         nan = float("nan")
         for r in one:
             b, lay = r["breakdown_ms"], r["layouts_ms"]
-            tp = " two-phase" if r.get("two_phase") else " compressive law" if r.get("compressive") else ""
-            lines.append(f"| {r['cells']}{tp} | {b['strain_matvec']:.3f} | "
+            lines.append(f"| {r['cells']}{_tag(r)} | {b['strain_matvec']:.3f} | "
                          f"{b['law']:.3f} | {b['force_matvec']:.3f} | {b.get('power', nan):.3f} | "
                          f"{b['nodal_update']:.3f} | {lay.get('scipy_csr_component_major', nan):.3f} | "
                          f"{lay.get('scipy_csr_with_stored_zeros', nan):.3f} | "
                          f"{lay.get('scipy_csr_paired_nodes_matvecs', nan):.3f} | "
-                         f"{lay.get('petsc_aij_mult_multTranspose', float('nan')):.3f} | "
-                         f"{lay.get('petsc_aij_explicit_transpose', float('nan')):.3f} | "
-                         f"{lay.get('dense_gather_einsum_bincount', float('nan')):.3f} | {r['copy_bandwidth_GBs']:.1f} |")
+                         f"{lay.get('petsc_aij_mult_multTranspose', nan):.3f} | "
+                         f"{lay.get('petsc_aij_explicit_transpose', nan):.3f} | "
+                         f"{lay.get('dense_gather_einsum_bincount', nan):.3f} | {r['copy_bandwidth_GBs']:.1f} |")
     if not akantu:
         lines += ["", "Akantu: not measured (not importable or --no-akantu)."]
     elif any("error" in a for a in akantu.values()):
@@ -366,13 +493,18 @@ def markdown(results, akantu, machine) -> str:
         lines += ["", f"Akantu {v} (PyPI wheel), `SolidMechanicsModel` with `_explicit_lumped_mass`, linear elastic "
                   "plane strain on the same mesh, serial, `solveStep()` from Python; its step computes "
                   "quadrature-point strains/stresses and assembles the residual in C++."]
-    lines += ["", "The bandwidth bound is (bytes a step must move with this layout: both CSR operators, "
-              "cell strain and stress written and read, the law's per-cell parameters, the nodal vectors) / "
-              "(measured numpy copy bandwidth, read+write). The law is 11 numpy passes over the cells "
+    lines += ["", "Bandwidth bounds: (bytes a step must move with that kernel's layout) / (measured numpy copy "
+              "bandwidth, read+write). numpy path: both CSR operators, cell strain and stress written and read, "
+              "the law's per-cell parameters, the nodal vectors. Fused kernel: per cell the 3 node indices "
+              "(uint32), the 4 strain coefficients and the area (float64), the tensile threshold, a flags byte "
+              "(+ a phase byte with two phases, + the compressive threshold with the compressive law), and per "
+              "owned node u read and written, both half-step velocities, the force accumulated and read back "
+              "and the inverse mass (104 B). The numpy law is 11 numpy passes over the cells "
               "(7 for s = C eps, 4 for the bound max(s11, s22) + |s12| >= threshold; the exact principal "
               "stress and the damage update only on the candidate and damaged cells), each a separate "
-              "memory sweep. The box mesh's right-angled cells have zero gradient entries, so its operators "
-              "hold 8 non-zeros per cell (an unstructured mesh: 12). Workers run with OMP_NUM_THREADS=1.", "",
+              "memory sweep; the fused kernel does all of it per cell in one pass. The box mesh's right-angled "
+              "cells have zero gradient entries, so its CSR operators hold 8 non-zeros per cell (an unstructured "
+              "mesh: 12; the fused layout is the same for both). Workers run with OMP_NUM_THREADS=1.", "",
               *HISTORY, ""]
     return "\n".join(lines)
 
@@ -390,11 +522,32 @@ def write_section(text: str, path=ROOT / "bench" / "RESULTS.md") -> None:
     path.write_text(new if new.endswith("\n") else new + "\n")
 
 
+def _best(args, ranks, repeat) -> dict:
+    """Fastest of `repeat` fresh worker processes (the machine is shared: the least disturbed)."""
+    tries = [spawn(args, ranks) for _ in range(repeat)]
+    ok = [t for t in tries if "per_step_s" in t]
+    return min(ok, key=lambda t: t["per_step_s"]) if ok else tries[0]
+
+
+def measure_compile() -> dict:
+    """First-call time of the kernels in two fresh processes sharing an empty numba cache."""
+    with tempfile.TemporaryDirectory() as d:
+        out, env = Path(d) / "c.json", dict(os.environ, NUMBA_CACHE_DIR=str(Path(d) / "cache"))
+        res = {}
+        for key in ("first", "second"):
+            r = subprocess.run([sys.executable, __file__, "--compile-worker", "--out", str(out)], capture_output=True,
+                               text=True, cwd=ROOT, env=env, timeout=900)
+            res[key] = json.loads(out.read_text()) if r.returncode == 0 else {"error": r.stderr[-400:]}
+        return res
+
+
 def main(argv=None) -> int:
     """Driver: spawn the workers, print the table, optionally write RESULTS.md."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="5000,20000,80000,320000")
     p.add_argument("--ranks", default="1,2")
+    p.add_argument("--kernels", default="numpy,scatter,deterministic",
+                   help="numpy (ExplicitRVE.step) and/or the compiled kernel's force assemblies")
     p.add_argument("--no-akantu", action="store_true")
     p.add_argument("--akantu-max", type=int, default=320000, help="largest mesh given to Akantu")
     p.add_argument("--write-results", action="store_true")
@@ -406,23 +559,28 @@ def main(argv=None) -> int:
                         "with the compressive law on; '' = none")
     p.add_argument("--two-phase", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--compressive", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--kernel", default="numpy", help=argparse.SUPPRESS)
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--akantu-worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--compile-worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--cells", type=int, help=argparse.SUPPRESS)
     p.add_argument("--steps", type=int, help=argparse.SUPPRESS)
     p.add_argument("--out", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.worker:
-        worker(a.cells, a.steps, a.out, two_phase=a.two_phase, compressive=a.compressive)
+        worker(a.cells, a.steps, a.out, two_phase=a.two_phase, compressive=a.compressive, kernel=a.kernel)
         return 0
     if a.akantu_worker:
         akantu_worker(a.cells, a.steps, a.out)
+        return 0
+    if a.compile_worker:
+        compile_worker(a.out)
         return 0
     sys.path.insert(0, str(ROOT))
     from rvehom.provenance import machine_info, write_json
     if a.from_json:
         d = json.loads(Path(a.from_json).read_text())
-        text = markdown(d["results"], {int(k): v for k, v in d["akantu"].items()}, d["machine"])
+        text = markdown(d["results"], {int(k): v for k, v in d["akantu"].items()}, d["machine"], d.get("compile"))
         print(text)
         if a.write_results:
             write_section(text)
@@ -430,7 +588,11 @@ def main(argv=None) -> int:
     load0 = os.getloadavg()[0]
     sizes = [int(s) for s in a.sizes.split(",")]
     ranks = [int(r) for r in a.ranks.split(",")]
+    kernels = [k for k in a.kernels.split(",") if k]
     results, akantu = [], {}
+    compile_info = measure_compile() if set(kernels) - {"numpy"} else None
+    if compile_info:
+        print("compile", json.dumps(compile_info), flush=True)
     try:
         import akantu as _aka  # noqa: F401
         have_akantu = not a.no_akantu
@@ -438,41 +600,39 @@ def main(argv=None) -> int:
         have_akantu = False
     for nc in sizes:
         for r in ranks:
-            # best of a.repeat fresh processes: the machine is shared, the minimum is the least disturbed
-            tries = [spawn(["--worker", "--cells", str(nc), "--steps", str(steps_for(nc))], r) for _ in range(a.repeat)]
-            ok = [t for t in tries if "per_step_s" in t]
-            res = min(ok, key=lambda t: t["per_step_s"]) if ok else tries[0]
-            res["repeats"] = a.repeat
-            res.setdefault("ranks", r)
-            res["req_cells"] = nc
-            results.append(res)
-            print(json.dumps({k: v for k, v in res.items() if not isinstance(v, dict)}), flush=True)
+            for k in kernels:
+                res = _best(["--worker", "--kernel", k, "--cells", str(nc), "--steps", str(steps_for(nc))], r, a.repeat)
+                res.update(repeats=a.repeat, req_cells=nc)
+                res.setdefault("ranks", r)
+                res.setdefault("kernel", k)
+                results.append(res)
+                print(json.dumps({x: v for x, v in res.items() if not isinstance(v, dict)}), flush=True)
         if have_akantu and nc <= a.akantu_max:
-            aks = [spawn(["--akantu-worker", "--cells", str(nc), "--steps", str(max(10, steps_for(nc) // 4))], 1)
-                   for _ in range(a.repeat)]
-            okk = [t for t in aks if "per_step_s" in t]
-            ak = min(okk, key=lambda t: t["per_step_s"]) if okk else aks[0]
-            key = results[-1].get("cells", nc)
-            akantu[key] = ak
+            ak = _best(["--akantu-worker", "--cells", str(nc), "--steps", str(max(10, steps_for(nc) // 4))], 1, a.repeat)
+            akantu[results[-1].get("cells", nc)] = ak
             print("akantu", json.dumps(ak)[:300], flush=True)
-    for nc, flag in [(int(x), f) for x in a.two_phase_sizes.split(",") if x.strip()
-                     for f in ("--two-phase", "--compressive")]:
-        tries = [spawn(["--worker", flag, "--cells", str(nc), "--steps", str(steps_for(nc))], 1)
-                 for _ in range(a.repeat)]
-        ok = [t for t in tries if "per_step_s" in t]
-        res = min(ok, key=lambda t: t["per_step_s"]) if ok else tries[0]
+    for nc, flag, k in [(int(x), f, k) for x in a.two_phase_sizes.split(",") if x.strip()
+                        for f in ("--two-phase", "--compressive") for k in kernels]:
+        res = _best(["--worker", flag, "--kernel", k, "--cells", str(nc), "--steps", str(steps_for(nc))], 1, a.repeat)
         res.update(repeats=a.repeat, req_cells=nc)
         res.setdefault("ranks", 1)
+        res.setdefault("kernel", k)
         res.setdefault(flag.strip("-").replace("-", "_"), True)
         results.append(res)
-        print(json.dumps({k: v for k, v in res.items() if not isinstance(v, dict)}), flush=True)
+        print(json.dumps({x: v for x, v in res.items() if not isinstance(v, dict)}), flush=True)
     machine = machine_info()
     import dolfinx_solver  # noqa: F401
     import dolfinx
     machine["dolfinx"] = dolfinx.__version__
+    try:
+        import numba
+        machine["numba"] = numba.__version__
+    except ImportError:
+        machine["numba"] = None
     machine["loadavg_before"], machine["loadavg_after"] = round(load0, 2), round(os.getloadavg()[0], 2)
-    write_json(a.json, {"results": results, "akantu": {str(k): v for k, v in akantu.items()}, "machine": machine})
-    text = markdown(results, akantu, machine)
+    write_json(a.json, {"results": results, "akantu": {str(k): v for k, v in akantu.items()}, "machine": machine,
+                        "compile": compile_info})
+    text = markdown(results, akantu, machine, compile_info)
     print(text)
     if a.write_results:
         write_section(text)
