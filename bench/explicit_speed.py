@@ -128,6 +128,8 @@ def worker(ncells: int, steps: int, out: str, two_phase: bool = False, compressi
             res["layouts_ms"] = layouts(model)
         else:
             res["fused_breakdown_ms"] = fused_breakdown(stepper)
+            if not two_phase and not compressive:
+                res["compiler_choice_ms"] = c_vs_numba(stepper)
         res["copy_bandwidth_GBs"] = copy_bandwidth() / 1e9
         res["bandwidth_bound_s"] = res["bytes_per_step"] / (res["copy_bandwidth_GBs"] * 1e9)
         if kernel != "numpy":
@@ -136,13 +138,17 @@ def worker(ncells: int, steps: int, out: str, two_phase: bool = False, compressi
         Path(out).write_text(json.dumps(res, indent=1))
 
 
-def _tm(fn, k=20) -> float:
-    """Mean wall time of fn() over k calls after one warm-up, ms."""
+def _tm(fn, k=20, chunks=5) -> float:
+    """Wall time of fn() (ms): fastest of `chunks` chunks of k calls each, after one warm-up
+    (the least disturbed by other jobs on the shared machine)."""
     fn()
-    t = time.perf_counter()
-    for _ in range(k):
-        fn()
-    return (time.perf_counter() - t) / k * 1e3
+    best = math.inf
+    for _ in range(chunks):
+        t = time.perf_counter()
+        for _ in range(k):
+            fn()
+        best = min(best, (time.perf_counter() - t) / k)
+    return best * 1e3
 
 
 def _inplace(A, x, y):
@@ -198,6 +204,103 @@ def fused_breakdown(fs) -> dict:
     return {"cell_pass": _tm(lambda: cells(False)),
             "nodal_pass": _tm(lambda: fused.move_nodes(f, fs.inv_m, fs.m_n, va, vb, u, 1e-30, 1e-30, 0.0)),
             "cell_pass_with_nodal": _tm(lambda: cells(True))}
+
+
+C_CORE = r"""
+#include <math.h>
+#include <stdint.h>
+/* the fused kernel's elastic core (strain, C eps, fast-path bound, force scatter, power) in C */
+double core(int64_t n, const double *E, const double *Ed, const double *u, double *f, const uint32_t *nodes,
+            const double *grad, const double *area, const double *ptab, const double *thr, uint8_t *flags) {
+    const double M = ptab[0], lam = ptab[1], mu = ptab[2];
+    double p11 = 0, p22 = 0, p12 = 0;
+    for (int64_t c = 0; c < n; c++) {
+        int64_t i0 = 2 * (int64_t)nodes[3 * c], i1 = 2 * (int64_t)nodes[3 * c + 1], i2 = 2 * (int64_t)nodes[3 * c + 2];
+        double g1x = grad[4 * c], g1y = grad[4 * c + 1], g2x = grad[4 * c + 2], g2y = grad[4 * c + 3];
+        double d1x = u[i1] - u[i0], d1y = u[i1 + 1] - u[i0 + 1], d2x = u[i2] - u[i0], d2y = u[i2 + 1] - u[i0 + 1];
+        double e11 = E[0] + (g1x * d1x + g2x * d2x), e22 = E[1] + (g1y * d1y + g2y * d2y);
+        double g = E[2] + ((g1y * d1x + g2y * d2x) + (g1x * d1y + g2x * d2y));
+        double s11 = M * e11 + lam * e22, s22 = lam * e11 + M * e22, s12 = mu * g;
+        if (fmax(s11, s22) + fabs(s12) >= thr[c] * (1.0 - 1e-8)) flags[c] |= 1;
+        double a = area[c], t11 = a * s11, t22 = a * s22, t12 = a * s12;
+        double f1x = g1x * t11 + g1y * t12, f1y = g1y * t22 + g1x * t12;
+        double f2x = g2x * t11 + g2y * t12, f2y = g2y * t22 + g2x * t12;
+        f[i1] += f1x; f[i1 + 1] += f1y; f[i2] += f2x; f[i2 + 1] += f2y;
+        f[i0] -= f1x + f2x; f[i0 + 1] -= f1y + f2y;
+        p11 += t11; p22 += t22; p12 += t12;
+    }
+    return Ed[0] * p11 + Ed[1] * p22 + Ed[2] * p12;
+}
+"""
+
+
+def _numba_core():
+    """The same elastic core as C_CORE, compiled by numba like rvehom.fused (no NRT, numpy errors)."""
+    import numba
+
+    @numba.njit(error_model="numpy", _nrt=False)
+    def core(n, E, Ed, u, f, nodes, grad, area, ptab, thr, flags):
+        M, lam, mu = ptab[0], ptab[1], ptab[2]
+        p11 = p22 = p12 = 0.0
+        for c in range(n):
+            i0, i1, i2 = 2 * nodes[3 * c], 2 * nodes[3 * c + 1], 2 * nodes[3 * c + 2]
+            g1x, g1y, g2x, g2y = grad[4 * c], grad[4 * c + 1], grad[4 * c + 2], grad[4 * c + 3]
+            d1x, d1y, d2x, d2y = u[i1] - u[i0], u[i1 + 1] - u[i0 + 1], u[i2] - u[i0], u[i2 + 1] - u[i0 + 1]
+            e11, e22 = E[0] + (g1x * d1x + g2x * d2x), E[1] + (g1y * d1y + g2y * d2y)
+            g = E[2] + ((g1y * d1x + g2y * d2x) + (g1x * d1y + g2x * d2y))
+            s11, s22, s12 = M * e11 + lam * e22, lam * e11 + M * e22, mu * g
+            if max(s11, s22) + abs(s12) >= thr[c] * (1.0 - 1e-8):
+                flags[c] |= 1
+            a = area[c]
+            t11, t22, t12 = a * s11, a * s22, a * s12
+            f1x, f1y, f2x, f2y = g1x * t11 + g1y * t12, g1y * t22 + g1x * t12, g2x * t11 + g2y * t12, g2y * t22 + g2x * t12
+            f[i1] += f1x
+            f[i1 + 1] += f1y
+            f[i2] += f2x
+            f[i2 + 1] += f2y
+            f[i0] -= f1x + f2x
+            f[i0 + 1] -= f1y + f2y
+            p11 += t11
+            p22 += t22
+            p12 += t12
+        return Ed[0] * p11 + Ed[1] * p22 + Ed[2] * p12
+    return core
+
+
+def c_vs_numba(fs) -> dict:
+    """ms per call of the same elastic core loop compiled by numba and by the system C compiler
+    through cffi (-O3, and -O3 -march=native), on the stepper's arrays (choice of the compiler)."""
+    c = fs.cells
+    u, f, flags = fs._u.copy(), np.zeros_like(fs._u), c.flags.copy()
+    E, Ed, ptab = fs.Edot * 1e-6, fs.Edot, np.ascontiguousarray(c.ptab[0])
+    nb = _numba_core()
+    res = {"numba": _tm(lambda: nb(c.n, E, Ed, u, f, c.nodes, c.grad, c.area, ptab, c.thr, flags))}
+    try:
+        import cffi
+    except ImportError:
+        return res
+    for name, flags_c in (("c_O3", ["-O3"]), ("c_O3_native", ["-O3", "-march=native"])):
+        with tempfile.TemporaryDirectory() as d:
+            ffi = cffi.FFI()
+            ffi.cdef("double core(int64_t, const double *, const double *, const double *, double *, const uint32_t *,"
+                     " const double *, const double *, const double *, const double *, uint8_t *);")
+            mod = f"_rvehom_core_{name}"
+            ffi.set_source(mod, C_CORE, extra_compile_args=flags_c)
+            try:
+                lib_path = ffi.compile(tmpdir=d, verbose=False)
+            except Exception as e:  # noqa: BLE001 - no compiler: report it
+                res[name] = f"compile failed: {type(e).__name__}"
+                continue
+            import importlib.util
+            spec = importlib.util.spec_from_file_location(mod, lib_path)
+            lib = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(lib)
+            ptr = lambda a, t: lib.ffi.cast(t, a.ctypes.data)  # noqa: E731
+            args = (c.n, ptr(E, "double *"), ptr(Ed, "double *"), ptr(u, "double *"), ptr(f, "double *"),
+                    ptr(c.nodes, "uint32_t *"), ptr(c.grad, "double *"), ptr(c.area, "double *"),
+                    ptr(ptab, "double *"), ptr(c.thr, "double *"), ptr(flags, "uint8_t *"))
+            res[name] = _tm(lambda: lib.lib.core(*args))
+    return res
 
 
 def compile_worker(out: str) -> None:
