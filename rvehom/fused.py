@@ -1,44 +1,42 @@
 """Fused compiled explicit step: one pass per cell (strain, rotating-crack law, force, power). SI units.
 
 The numpy path of the explicit step (rvehom.explicit) makes two scipy CSR mat-vecs and ~11
-vectorised law passes, each a separate sweep through memory. Here one compiled loop over
-the cells gathers the cell's 3 nodes (6 reduced dofs), forms its strain from the assembled
-element gradients, applies the law (elastic fast path, tensile growth and correction, the
+vectorised law passes, each a separate sweep through memory. Here one compiled loop over the
+cells gathers the cell's 3 nodes, forms its strain from the assembled element gradients,
+applies the law of rvehom.laws (elastic fast path, tensile growth and degradation, the
 Mohr-Coulomb compressive part) and scatters the cell force, summing the power
-area x sigma . dE/dt on the way; a second compiled loop does the central-difference nodal
-update. The arithmetic of the law is that of the numpy law, operation by operation, so a
-cell's stress is bit-identical for the same strain and state (tests/test_fused.py).
+area x sigma . dE/dt on the way; the central-difference update of a node follows right after
+its last cell (one rank), or in a pass of its own (after the ghost exchange). The law's
+arithmetic is that of the numpy law, operation by operation: for the same strain and state a
+cell's stress and history are bit-identical (tests/test_fused.py).
 
-Two force assemblies (`variant`):
-* "scatter": the cells of this rank in their row order, forces added into the nodal
-  vector, ghost contributions added by PETSc's reverse scatter (as the numpy path);
+Two force assemblies (`assembly`):
+* "scatter": the cells of this rank in their row order, forces added into the nodal vector,
+  ghost contributions added by PETSc's reverse scatter (as the numpy path);
 * "deterministic": every rank also computes the cells of other ranks that touch its owned
-  reduced dofs (redundantly; their law state evolves identically on every rank that holds
-  them) and visits all its cells in one partition-independent order (a Morton key of the
-  cell centroid, ties broken by coordinates), so each owned dof sums its contributions in
-  the same order on any number of ranks; the lumped mass is summed the same way. u,
-  strain, stress and force are then bit-identical for any rank count (given the same dt:
-  see `round_dt`); there is no reverse scatter, only the forward scatter of u.
+  reduced nodes (redundantly: their law state evolves identically wherever they are held) and
+  visits all its cells in one partition-independent order (Morton key of the cell centroid,
+  ties broken by coordinates; vertices by position), so every owned dof sums its contributions
+  in the same order on any number of ranks; the lumped mass is summed the same way. Given the
+  same dt (`round_dt`), u, strain, stress and force are then bit-identical for any rank count;
+  only the forward scatter of u remains.
 
-Compilation: numba `njit(cache=True)`, compiled on first use and cached on disk (numba's
-locator: `__pycache__` next to this file when writable, else numba's user-wide cache
-directory, ~/.cache/numba; NUMBA_CACHE_DIR overrides), so a second process loads the
-machine code instead of compiling. `available()` compiles (or loads) the kernels on tiny
-inputs once; when numba is missing or compilation fails, `select_kernel` returns "numpy"
-and prints one line saying why.
+Compilation: numba `njit(cache=True)`, on first use, cached on disk (numba's locator:
+`__pycache__` next to this file when writable, else numba's user-wide cache directory,
+~/.cache/numba; NUMBA_CACHE_DIR overrides), so a second process loads the machine code.
+`available()` compiles (or loads) the kernels on tiny inputs once per process; when numba is
+missing or compilation fails, `select_kernel` returns "numpy" and prints one line saying why.
+The kernels never allocate: they are compiled without numba's reference counting (NRT), whose
+atomic increments on every call with array arguments made the per-cell law call ~6x slower.
 
-Per-cell arrays (built by `cells_from_model` from an ExplicitRVE through its public
-attributes; the kernel only sees plain arrays):
-    dofs  (n, 6) int32   local reduced dof of (vertex 0 x, vertex 0 y, ...); fixed dofs point
-                         at a dummy slot (index n_ext) that stays 0 in u
-    coef  (n, 6) float64 assembled B entries area x dN_v/dx, area x dN_v/dy per vertex (m)
-    area  (n,)           cell area (m^2); the strain coefficients are coef x (1/area)
+Per-cell arrays (built by `cells_from_model` from an ExplicitRVE; the kernel sees plain arrays):
+    nodes (3 n,) uint32  local node slot per vertex (reduced dofs 2 slot, 2 slot + 1)
+    grad  (4 n,)         dN/dx, dN/dy of vertices 1 and 2 (1/m; vertex 0 is minus their sum)
+    area  (n,)           cell area (m^2)
     phase (n,) uint8     row of ptab (n_phase, 3) = M, lambda, mu (Pa)
-    thr, thr_c (n,)      tensile threshold M max(kappa, e0) and compressive Eb max(kappa_c, e_c0)
-                         (Pa; inf where the cell never fails that way)
-    flags (n,) uint8     DAMAGED | CRUSHED | COMPRESSIVE | OWNED bits
-    lawp  (n, 17)        per-cell law parameters (columns P_*), read on growing/damaged cells only
-    state (n, 7)         kappa, omega, angle0, d2, kappa_c, omega_c, dc (columns S_*)
+    flags (n,) uint8     DAMAGED | CRUSHED | COMPRESSIVE | OWNED | LAST0..2 (node moves after this cell)
+    lawp  (n, 17)        per-cell law parameters (LAW_PARAMS), read on growing/damaged cells only
+    state                tuple of the 11 LawState arrays (STATE_FIELDS), the model's own in "scatter"
 """
 
 from __future__ import annotations
@@ -51,22 +49,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, SimulationError
 
 KERNELS = ("numpy", "compiled")
-VARIANTS = ("scatter", "deterministic")
-BOUND_MARGIN = 1e-8          # the numpy law's fast-path margin (rvehom.damage.BOUND_MARGIN)
+ASSEMBLIES = ("scatter", "deterministic")
+BOUND_MARGIN = 1e-8          # the numpy law's fast-path margin (rvehom.laws.state.BOUND_MARGIN)
 
-# flags bits
 F_DAM, F_CRUSH, F_COMP, F_OWNED, F_LAST0, F_LAST1, F_LAST2 = 1, 2, 4, 8, 16, 32, 64
-# lawp columns
 (P_M, P_LAM, P_MU, P_MT, P_E0, P_EF, P_ES, P_FT, P_K, P_NU, P_KMC, P_EB, P_EC0, P_Q0, P_ECF, P_ECS,
  P_Q) = range(17)
-LAW_PARAMS = ("M", "lam", "mu", "Mt", "e0", "ef", "es", "f_t", "K", "nu_p", "k_mc", "Eb", "ec0", "q0",
-              "ecf", "ecs", "Q")
-# state columns (the DamageState fields the step changes; `angle` is set at output time only)
-(S_KAPPA, S_OMEGA, S_ANGLE0, S_D2, S_KAPPAC, S_OMEGAC, S_DC) = range(7)
-STATE_FIELDS = ("kappa", "omega", "angle0", "d2", "kappa_c", "omega_c", "dc")
+#: lawp columns: (part of the CellLaw, field)
+LAW_PARAMS = tuple(("tensile", k) for k in ("M", "lam", "mu", "Mt", "e0", "ef", "es", "f_t")) + tuple(
+    ("compressive", k) for k in ("K", "nu_p", "k_mc", "Eb", "ec0", "q0", "ecf", "ecs", "Q"))
+(S_KAPPA, S_OMEGA, S_ANGLE0, S_D2, S_KAPPAC, S_OMEGAC, S_DC, S_THR, S_THR_LO, S_THRC, S_THRC_LO) = range(11)
+#: the LawState arrays the kernel reads and advances, in the order of the state tuple
+STATE_FIELDS = ("kappa", "omega", "angle0", "d2", "kappa_c", "omega_c", "dc", "thr", "thr_lo", "thr_c", "thr_c_lo")
 
 try:
     import numba
@@ -77,8 +74,8 @@ except Exception as _e:  # noqa: BLE001 - any import failure means: no compiled 
 
 
 def _jit(fn=None, inline: bool = False):
-    """numba.njit(cache=True, numpy error model) when numba imports, else fn unchanged (unused);
-    inline: inlined at numba IR level (a call with array arguments costs reference counting)."""
+    """numba.njit(cache=True, numpy error model, no NRT) when numba imports, else fn unchanged
+    (then never called in a step); inline: inlined at numba IR level."""
     if fn is None:
         return lambda f: _jit(f, inline)
     if numba is None:
@@ -88,7 +85,7 @@ def _jit(fn=None, inline: bool = False):
 
 
 # ---------------------------------------------------------------------------------------
-# the law, one cell at a time (same operations, same order as rvehom.damage.RotatingCrack)
+# the law, one cell at a time (same operations, same order as rvehom.laws)
 
 @_jit
 def _soften(law_exp, q0, e0, e, ef, es):
@@ -108,8 +105,8 @@ def _damage_of(law_exp, kappa, e0, modulus, q0, ef, es):
 
 
 @_jit
-def _principal_sub(t11, t22, t12, M, lam):
-    """cos 2phi, sin 2phi, <s1>, <e2> of an effective stress (Pa), as damage._sub_cells."""
+def _split(t11, t22, t12, M, lam):
+    """cos 2phi, sin 2phi, <s1>, <e2> of an effective stress (Pa), as laws.tensile.split."""
     d = 0.5 * (t11 - t22)
     r = math.sqrt(d * d + t12 * t12)
     if r > 1e-14 * (abs(t11) + abs(t22) + abs(t12)) + 1e-300:
@@ -127,85 +124,83 @@ def _principal_sub(t11, t22, t12, M, lam):
 
 
 @_jit
-def _grow_tensile(c, s11, s22, s12, lawp, state, thr, flags, law_exp):
-    """Advance kappa, omega, D2 (and D_c) of cell c whose s1 exceeds its threshold."""
+def _grow_tensile(c, s11, s22, s12, lawp, st, flags, law_exp, comp):
+    """Advance kappa, omega, D2 (and D_c when comp) of cell c whose s1 exceeds its threshold."""
     M, lam, Mt = lawp[c, P_M], lawp[c, P_LAM], lawp[c, P_MT]
-    c2, sn2, s1p, e2p = _principal_sub(s11, s22, s12, M, lam)
+    c2, sn2, s1p, e2p = _split(s11, s22, s12, M, lam)
     e = s1p / M
-    state[c, S_KAPPA] = e
-    thr[c] = s1p
-    old = state[c, S_OMEGA]
+    st[S_KAPPA][c] = e
+    st[S_THR][c] = s1p
+    st[S_THR_LO][c] = s1p * (1.0 - BOUND_MARGIN)
+    old = st[S_OMEGA][c]
     new = max(old, _damage_of(law_exp, e, lawp[c, P_E0], M, lawp[c, P_FT], lawp[c, P_EF], lawp[c, P_ES]))
-    state[c, S_D2] += 0.5 * Mt * (e2p * e2p) * (new - old)
-    oc = state[c, S_OMEGAC]
-    if oc != 0.0:             # tensile terms are scaled by (1 - d) in a partly crushed cell
-        Y = s1p * s1p / (2.0 * M) + 0.5 * Mt * (e2p * e2p)
-        state[c, S_DC] -= oc * Y * (new - old)
-    state[c, S_OMEGA] = new
+    st[S_D2][c] += 0.5 * Mt * (e2p * e2p) * (new - old)
+    if comp:                  # tensile terms are scaled by (1 - d) in a partly crushed cell
+        Y = s1p * s1p / (2.0 * M) + 0.5 * Mt * e2p * e2p
+        st[S_DC][c] -= st[S_OMEGAC][c] * Y * (new - old)
+    st[S_OMEGA][c] = new
     if old == 0.0:
-        state[c, S_ANGLE0] = 0.5 * math.atan2(sn2, c2)
+        st[S_ANGLE0][c] = 0.5 * math.atan2(sn2, c2)
         flags[c] |= F_DAM
 
 
 @_jit
-def _grow_compressive(c, e11, e22, g, s11, s22, s12, lawp, state, thr_c, flags, law_exp):
+def _grow_compressive(c, e11, e22, g, s11, s22, s12, lawp, st, flags, law_exp):
     """Advance kappa_c, omega_c, D_c of cell c when its Mohr-Coulomb measure exceeds the threshold."""
-    nu, kmc = lawp[c, P_NU], lawp[c, P_KMC]
     mean = 0.5 * (s11 + s22)
     d = 0.5 * (s11 - s22)
     r = math.sqrt(d * d + s12 * s12)
-    s33 = nu * (s11 + s22)
-    tau = kmc * max(mean + r, s33) - min(mean - r, s33)
-    if not tau > thr_c[c]:
+    s33 = lawp[c, P_NU] * (s11 + s22)
+    tau = lawp[c, P_KMC] * max(mean + r, s33) - min(mean - r, s33)
+    if not tau > st[S_THRC][c]:
         return
-    Eb = lawp[c, P_EB]
-    e = tau / Eb
-    state[c, S_KAPPAC] = e
-    thr_c[c] = tau
-    old = state[c, S_OMEGAC]
+    e = tau / lawp[c, P_EB]
+    st[S_KAPPAC][c] = e
+    st[S_THRC][c] = tau
+    st[S_THRC_LO][c] = tau * (1.0 - BOUND_MARGIN)
+    old = st[S_OMEGAC][c]
     new = max(old, _damage_of(law_exp, e, lawp[c, P_EC0], lawp[c, P_Q], lawp[c, P_Q0], lawp[c, P_ECF],
                               lawp[c, P_ECS]))
     dd = new - old
     if dd > 0.0:
         M, lam, Mt = lawp[c, P_M], lawp[c, P_LAM], lawp[c, P_MT]
-        _, _, s1p, e2p = _principal_sub(s11, s22, s12, M, lam)
+        _, _, s1p, e2p = _split(s11, s22, s12, M, lam)
         Y = s1p * s1p / (2.0 * M) + 0.5 * Mt * e2p * e2p
         # numpy's einsum over 3 components sums (0 + 2) + 1: the same order here, bit for bit
-        psi_t = 0.5 * ((s11 * e11 + s12 * g) + s22 * e22) - state[c, S_OMEGA] * Y
+        psi_t = 0.5 * ((s11 * e11 + s12 * g) + s22 * e22) - st[S_OMEGA][c] * Y
         tr = min(e11 + e22, 0.0)
         Yd = max(psi_t - 0.5 * lawp[c, P_K] * tr * tr, 0.0)
-        state[c, S_DC] += Yd * dd
-    state[c, S_OMEGAC] = new
+        st[S_DC][c] += Yd * dd
+    st[S_OMEGAC][c] = new
     if old == 0.0 and new > 0.0:
         flags[c] |= F_CRUSH
 
 
 @_jit(inline=True)
-def _law_cell(c, e11, e22, g, M, lam, mu, lawp, state, thr, thr_c, flags, law_exp, update):
-    """Stress (Pa) of cell c at strain (e11, e22, gamma12); update advances its history."""
+def _law_cell(c, e11, e22, g, M, lam, mu, lawp, st, flags, law_exp, comp, update):
+    """Stress (Pa) of cell c at strain (e11, e22, gamma12); update advances its history;
+    comp: the compressive law is on for this rank's law (its D_c terms apply)."""
     s11 = M * e11 + lam * e22
     s22 = lam * e11 + M * e22
     s12 = mu * g
     if update:
-        t = thr[c]
-        if max(s11, s22) + abs(s12) >= t * (1.0 - BOUND_MARGIN):     # bound of s1: fast path
+        if max(s11, s22) + abs(s12) >= st[S_THR_LO][c]:                # bound of s1: fast path
             r = (s11 - s22) * 0.5
             r = math.sqrt(r * r + s12 * s12)
-            if (s11 + s22) * 0.5 + r > t:
-                _grow_tensile(c, s11, s22, s12, lawp, state, thr, flags, law_exp)
-        fl = flags[c]
-        if fl & F_COMP:
+            if (s11 + s22) * 0.5 + r > st[S_THR][c]:
+                _grow_tensile(c, s11, s22, s12, lawp, st, flags, law_exp, comp)
+        if flags[c] & F_COMP:
             a = abs(s12)
             s33 = (s11 + s22) * lawp[c, P_NU]
             hi = max(max(s11, s22) + a, s33) * lawp[c, P_KMC]
             lo = min(min(s11, s22) - a, s33)
-            if hi - lo >= thr_c[c] * (1.0 - BOUND_MARGIN):
-                _grow_compressive(c, e11, e22, g, s11, s22, s12, lawp, state, thr_c, flags, law_exp)
+            if hi - lo >= st[S_THRC_LO][c]:
+                _grow_compressive(c, e11, e22, g, s11, s22, s12, lawp, st, flags, law_exp)
     fl = flags[c]
     if fl & F_DAM:
         Mc, lc, mc = lawp[c, P_M], lawp[c, P_LAM], lawp[c, P_MU]
-        cc, sn, s1p, e2p = _principal_sub(s11, s22, s12, Mc, lc)
-        om = state[c, S_OMEGA]
+        cc, sn, s1p, e2p = _split(s11, s22, s12, Mc, lc)
+        om = st[S_OMEGA][c]
         a = om * s1p / Mc
         b = 0.5 * om * lawp[c, P_MT] * e2p
         t11 = s11 - (a * (lc + mc * (1.0 + cc)) + b * (1.0 - cc))
@@ -213,7 +208,7 @@ def _law_cell(c, e11, e22, g, M, lam, mu, lawp, state, thr, thr_c, flags, law_ex
         s12 = s12 - (a * mc - b) * sn
         s11, s22 = t11, t22
     if fl & F_CRUSH:          # sigma = (1 - d) sigma_t + d K <tr eps>_- [1, 1, 0]
-        d = state[c, S_OMEGAC]
+        d = st[S_OMEGAC][c]
         p = d * lawp[c, P_K] * min(e11 + e22, 0.0)
         keep = 1.0 - d
         s11 = keep * s11 + p
@@ -223,13 +218,13 @@ def _law_cell(c, e11, e22, g, M, lam, mu, lawp, state, thr, thr_c, flags, law_ex
 
 
 @_jit
-def law_stress(eps, sig, phase, ptab, lawp, state, thr, thr_c, flags, law_exp, update):
-    """Stress (3, n) Pa of strains eps (3, n) (gamma12) for all cells; the law alone (tests)."""
+def law_stress(eps, sig, phase, ptab, lawp, st, flags, law_exp, comp, update):
+    """Stress (3, n) Pa of strains eps (3, n) (gamma12) for all cells: the law alone."""
     nph = ptab.shape[0]
     for c in range(eps.shape[1]):
         p = 0 if nph == 1 else phase[c]
         s = _law_cell(c, eps[0, c], eps[1, c], eps[2, c], ptab[p, 0], ptab[p, 1], ptab[p, 2],
-                      lawp, state, thr, thr_c, flags, law_exp, update)
+                      lawp, st, flags, law_exp, comp, update)
         sig[0, c], sig[1, c], sig[2, c] = s
 
 
@@ -258,13 +253,13 @@ def _move(k, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2):
 
 
 @_jit
-def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, state, thr, thr_c, flags, law_exp,
+def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
                eps_out, sig_out, store, move, v_old, v_new, inv_m, m, dt, dtm, alpha):
     """One pass over the cells: strain E + grad . (u_v - u_0), law (history advanced),
-    f += area B^T sigma (N/m), eps/sig written when store, and, when move, the central
-    difference of every node right after its last cell (flags F_LAST*). Flat arrays: u, f
-    (2 n_nodes,) x/y per node, nodes (3 n,) uint32, grad (4 n,). Returns the power sum
-    area sigma . dE/dt over OWNED cells (W/m) and the damping work of the moved nodes (J/m)."""
+    f += area B^T sigma (N/m), eps/sig (3, n) written when store, and, when move, the central
+    difference of every node right after its last cell (flags F_LAST*). Flat u, f (x, y per node
+    slot). Returns the power sum area sigma . dE/dt over OWNED cells (W/m) and the damping work
+    of the moved nodes (J/m)."""
     one = ptab.shape[0] == 1
     M0, l0, m0 = ptab[0, 0], ptab[0, 1], ptab[0, 2]
     E0, E1, E2 = E[0], E[1], E[2]
@@ -286,7 +281,7 @@ def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, state, thr, 
         else:
             p = phase[c]
             M, lam, mu = ptab[p, 0], ptab[p, 1], ptab[p, 2]
-        s11, s22, s12 = _law_cell(c, e11, e22, g, M, lam, mu, lawp, state, thr, thr_c, flags, law_exp, True)
+        s11, s22, s12 = _law_cell(c, e11, e22, g, M, lam, mu, lawp, st, flags, law_exp, comp, True)
         a = area[c]
         t11, t22, t12 = a * s11, a * s22, a * s12
         f1x, f1y = g1x * t11 + g1y * t12, g1y * t22 + g1x * t12
@@ -329,7 +324,7 @@ def move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha):
 
 @_jit
 def run_steps(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, E, Edot, u, f, nodes, grad, area, phase, ptab,
-              lawp, state, thr, thr_c, flags, law_exp, eps_out, sig_out, va, vb, inv_m, m, alpha, fuse):
+              lawp, st, flags, law_exp, comp, eps_out, sig_out, va, vb, inv_m, m, alpha, fuse):
     """nsteps steps on one rank (no ghosts), v alternating between va (current) and vb; eps/sig
     stored on the last; fuse: nodal update inside the cell pass, else a pass of its own.
     Returns t, W_int, P_prev, damping work, nstep (dt_prev < 0: no previous step)."""
@@ -338,8 +333,8 @@ def run_steps(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, E, Edot, u, f, nodes
         dtm = dt if dt_prev < 0.0 else 0.5 * (dt + dt_prev)
         E[0], E[1], E[2] = Edot[0] * t, Edot[1] * t, Edot[2] * t
         v_old, v_new = (va, vb) if k % 2 == 0 else (vb, va)
-        P, w = fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, state, thr, thr_c, flags,
-                          law_exp, eps_out, sig_out, k == nsteps - 1, fuse, v_old, v_new, inv_m, m, dt, dtm, alpha)
+        P, w = fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
+                          eps_out, sig_out, k == nsteps - 1, fuse, v_old, v_new, inv_m, m, dt, dtm, alpha)
         if not fuse:
             w = move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha)
         if nstep > 0:
@@ -361,9 +356,10 @@ _STATUS: dict = {}
 def _tiny_inputs(n=2):
     """Kernel arguments for n cells on 3 nodes, every array of its real type (for compilation)."""
     nodes = np.tile(np.array([0, 1, 2], np.uint32), n)
+    st = tuple(np.full(n, np.inf) if k.startswith("thr") else np.zeros(n) for k in STATE_FIELDS)
     cells = (nodes, np.ones(4 * n), np.ones(n), np.zeros(n, np.uint8), np.ones((1, 3)),
-             np.ones((n, len(LAW_PARAMS))), np.zeros((n, len(STATE_FIELDS))), np.full(n, np.inf),
-             np.full(n, np.inf), np.full(n, F_OWNED | F_COMP, np.uint8), False, np.zeros((3, n)), np.zeros((3, n)))
+             np.ones((n, len(LAW_PARAMS))), st, np.full(n, F_OWNED | F_COMP, np.uint8), False, True,
+             np.zeros((3, n)), np.zeros((3, n)))
     nodal = (np.zeros(6), np.zeros(6), np.ones(3), np.ones(3))
     return cells, nodal
 
@@ -378,8 +374,8 @@ def _warm_up() -> None:
         for fuse in (True, False):
             run_steps(2, 0.0, 1.0, -1.0, 0.0, 0.0, 0, np.zeros(3), np.ones(3), u, f, *cells, va, vb, inv_m, m,
                       alpha, fuse)
-    nodes, grad, area, phase, ptab, lawp, state, thr, thr_c, flags, law_exp, eps, sig = cells
-    law_stress(eps, sig, phase, ptab, lawp, state, thr, thr_c, flags, law_exp, True)
+    nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp, eps, sig = cells
+    law_stress(eps, sig, phase, ptab, lawp, st, flags, law_exp, comp, True)
 
 
 def _dispatchers():
@@ -398,8 +394,8 @@ def available() -> bool:
                 _warm_up()
                 _STATUS.update(ok=True, reason="")
             except Exception as e:  # noqa: BLE001 - any compile/load failure: numpy path
-                _STATUS.update(ok=False, reason=f"numba compilation failed ({type(e).__name__}: "
-                                                f"{str(e).splitlines()[0] if str(e) else ''})")
+                first = str(e).splitlines()[0] if str(e) else ""
+                _STATUS.update(ok=False, reason=f"numba compilation failed ({type(e).__name__}: {first})")
         _STATUS["first_call_s"] = time.perf_counter() - t0
     return _STATUS["ok"]
 
@@ -412,9 +408,8 @@ def kernel_report() -> dict:
     if _STATUS["ok"]:
         hits = misses = 0
         for d in _dispatchers():
-            st = d.stats
-            hits += sum(st.cache_hits.values())
-            misses += sum(st.cache_misses.values())
+            hits += sum(d.stats.cache_hits.values())
+            misses += sum(d.stats.cache_misses.values())
         out.update(cache_hits=hits, cache_misses=misses, cache_dir=cache_dir())
     return out
 
@@ -431,8 +426,8 @@ def cache_dir() -> str:
 
 
 def select_kernel(requested: str | None = None, stream=None) -> str:
-    """'compiled' or 'numpy' for a request (None/'auto': the faster available one, i.e.
-    compiled); a compiled request that cannot run falls back to numpy with one line on stream."""
+    """'compiled' or 'numpy' for a request (None/'auto': the faster available one, compiled); a
+    compiled request that cannot run falls back to numpy with one line on stream (once)."""
     req = "auto" if requested is None else str(requested)
     if req not in ("auto", *KERNELS):
         raise InputError("kernel", requested, f"one of {('auto', *KERNELS)}")
@@ -461,22 +456,19 @@ def round_dt(dt: float, bits: int = 36) -> float:
 class FusedCells:
     """The kernel's per-cell arrays (kernel order) and where the model's rows sit in them."""
 
-    nodes: np.ndarray       # (3 n,) uint32 local node slot of each vertex (reduced dof = 2 slot + x/y)
+    nodes: np.ndarray       # (3 n,) uint32 local node slot of each vertex (reduced dofs 2 slot + x/y)
     grad: np.ndarray        # (4 n,) dN/dx, dN/dy of vertices 1 and 2 (1/m); vertex 0: minus their sum
     area: np.ndarray        # (n,) m^2
     phase: np.ndarray       # (n,) uint8 row of ptab
     ptab: np.ndarray        # (n_phase, 3) M, lambda, mu, Pa
     lawp: np.ndarray        # (n, 17) law parameters (LAW_PARAMS)
-    state: np.ndarray       # (n, 7) law history (STATE_FIELDS)
-    thr: np.ndarray         # (n,) tensile threshold, Pa
-    thr_c: np.ndarray       # (n,) compressive threshold, Pa (inf: never)
     flags: np.ndarray       # (n,) uint8 F_* bits
     rho: np.ndarray         # (n,) density, kg/m^3
+    state: dict             # the STATE_FIELDS arrays of these cells (kernel order)
     rows: np.ndarray        # model row r -> kernel index
-    angle: np.ndarray       # model rows' current crack angle (rad; output-time field, carried)
-    ghost_nodes: np.ndarray  # global reduced node of local slot n_own_nodes + k
     n_own_nodes: int        # owned reduced nodes (= owned reduced dofs / 2)
     law_exp: bool           # exponential softening (else linear)
+    comp: bool              # the compressive law is on (for any cell of the rank's law)
 
     @property
     def n(self) -> int:
@@ -485,10 +477,39 @@ class FusedCells:
 
     def nbytes_per_cell(self) -> dict:
         """Bytes the kernel reads per cell from each per-cell array on the elastic fast path."""
-        one_phase = self.ptab.shape[0] == 1
         comp = bool(np.any(self.flags & F_COMP))
-        return {"nodes": 12, "grad": 32, "area": 8, "thr": 8, "flags": 1, "phase": 0 if one_phase else 1,
-                "thr_c": 8 if comp else 0}
+        return {"nodes": 12, "grad": 32, "area": 8, "thr_lo": 8, "flags": 1,
+                "phase": 0 if self.ptab.shape[0] == 1 else 1, "thr_c_lo": 8 if comp else 0}
+
+
+def law_arrays(law, state):
+    """Per-cell parameter columns (n, 17) of a CellLaw and the flags (uint8, no OWNED/LAST bits)
+    of its state: damaged (omega > 0), crushed (omega_c > 0), compressive cell."""
+    n = law.n
+    lawp = np.column_stack([np.broadcast_to(np.asarray(getattr(getattr(law, part), k), float), (n,))
+                            for part, k in LAW_PARAMS])
+    flags = (np.where(state.omega > 0, F_DAM, 0) | np.where(state.omega_c > 0, F_CRUSH, 0)
+             | np.where(np.asarray(law.compressive.comp, bool), F_COMP, 0)).astype(np.uint8)
+    return np.ascontiguousarray(lawp), flags
+
+
+def phase_table(lawp: np.ndarray):
+    """Distinct (M, lambda, mu) rows (Pa) of the cells and each cell's row (uint8)."""
+    ptab, phase = np.unique(lawp[:, [P_M, P_LAM, P_MU]], axis=0, return_inverse=True)
+    if len(ptab) > 255:
+        raise InputError("phases", len(ptab), "at most 255 distinct (lambda, mu) pairs per rank")
+    if not len(ptab):
+        ptab = np.ones((1, 3))
+    return np.ascontiguousarray(ptab, float), np.asarray(phase, np.uint8).ravel()
+
+
+def state_tuple(d: dict) -> tuple:
+    """The state arrays in kernel order (STATE_FIELDS), checked to be contiguous float64."""
+    out = tuple(d[k] for k in STATE_FIELDS)
+    for k, a in zip(STATE_FIELDS, out):
+        if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 1 and a.flags.c_contiguous):
+            raise InputError(f"law state {k}", type(a).__name__, "a contiguous float64 array per cell")
+    return out
 
 
 def _vertex_coefficients(model):
@@ -496,7 +517,7 @@ def _vertex_coefficients(model):
     area dN_v/dx, area dN_v/dy, checked to be the only entries of the three strain rows."""
     V, nc = model.V, model.nc
     nodes = np.asarray(V.dofmap.list)[model.cells]
-    ip, ix, dat = model.B.getValuesCSR()
+    ip, ix, dat = model.ops.B.getValuesCSR()
     if nc and not np.all(np.diff(ip) == 6):
         raise InputError("strain operator B", "rows with other than 6 entries", "P1 triangles (6 per row)")
     ix = np.asarray(ix, np.int64).reshape(nc, 3, 6)
@@ -516,68 +537,39 @@ def _vertex_coefficients(model):
     return nodes, coef
 
 
-def _global_of_local(model) -> np.ndarray:
-    """Global reduced dof of each local extended index (owned, then the model's ghosts)."""
-    r0 = model.comm.exscan(model.n_own) or 0
-    return np.concatenate([r0 + np.arange(model.n_own, dtype=np.int64), np.asarray(model.ghosts, np.int64)])
-
-
-def law_arrays(law):
-    """Per-cell law arrays of a rotating-crack law object (its public per-cell attributes and
-    state): lawp (n, 17), state (n, 7), thr, thr_c (Pa) and flags (uint8, no OWNED bit)."""
-    st = law.state
-    n = np.shape(st.kappa)[0]
-    lawp = np.column_stack([np.broadcast_to(np.asarray(getattr(law, k), float), (n,)) for k in LAW_PARAMS])
-    state = np.column_stack([np.asarray(getattr(st, k), float) for k in STATE_FIELDS])
-    comp = np.asarray(law.comp, bool)
-    thr = law.M * np.maximum(st.kappa, law.e0)                      # as the numpy law's threshold cache
-    thr_c = np.full(n, np.inf)
-    thr_c[comp] = law.Eb[comp] * np.maximum(st.kappa_c[comp], law.ec0[comp])
-    flags = (np.where(st.omega > 0, F_DAM, 0) | np.where(st.omega_c > 0, F_CRUSH, 0)
-             | np.where(comp, F_COMP, 0)).astype(np.uint8)
-    return np.ascontiguousarray(lawp), np.ascontiguousarray(state), thr, thr_c, flags
-
-
-def phase_table(lawp: np.ndarray):
-    """Distinct (M, lambda, mu) rows (Pa) of the cells and each cell's row (uint8)."""
-    ptab, phase = np.unique(lawp[:, [P_M, P_LAM, P_MU]], axis=0, return_inverse=True)
-    if len(ptab) > 255:
-        raise InputError("phases", len(ptab), "at most 255 distinct (lambda, mu) pairs per rank")
-    if not len(ptab):
-        ptab = np.ones((1, 3))
-    return np.ascontiguousarray(ptab, float), np.asarray(phase, np.uint8).ravel()
-
-
 def _row_records(model) -> dict:
     """This rank's cells (model rows) as kernel records, vertices in a partition-independent
     order (by position): global reduced node, strain coefficients, vertex positions (m, from
-    x0), area and the per-cell law arrays."""
+    x0), area, density, law parameters, flags and state."""
     nodes, coef = _vertex_coefficients(model)
-    nc = model.nc
-    gl = _global_of_local(model)
-    dl = np.asarray(model.dof_local)
+    nc, ops = model.nc, model.ops
+    r0 = model.comm.exscan(model.n_own) or 0
+    gl = np.concatenate([r0 + np.arange(model.n_own, dtype=np.int64), np.asarray(ops.vec.ghosts, np.int64)])
+    dl = np.asarray(ops.dof_local)
     loc = np.stack([dl[2 * nodes + k] for k in range(2)], axis=2)                    # (nc, 3, 2)
     gd = gl[np.maximum(loc, 0)]
     if np.any(loc < 0) or np.any(gd[..., 0] % 2) or np.any(gd[..., 1] != gd[..., 0] + 1):
         raise InputError("bc", model.options.bc, "periodic",
                          "the compiled kernel needs both dofs of every node in the reduced space, paired")
-    X = np.asarray(model.X)[nodes]                                                   # (nc, 3, 2)
+    X = np.asarray(ops.X)[nodes]                                                     # (nc, 3, 2)
     order = np.lexsort((X[:, :, 1], X[:, :, 0]), axis=1)
     pick = lambda a: np.take_along_axis(a, order.reshape(nc, 3, *([1] * (a.ndim - 2))), axis=1)  # noqa: E731
     gnode = pick(gd[..., 0] // 2)
     X, coef = pick(X), pick(coef.reshape(nc, 3, 2))
     area = np.asarray(model.cell_area, float)
     grad = coef[:, 1:, :].reshape(nc, 4) * (1.0 / area)[:, None]     # the numpy strain operator's values
-    lawp, state, thr, thr_c, flags = law_arrays(model.damage)
+    lawp, flags = law_arrays(model.law, model.state)
     rho = np.zeros(nc)
     for tag, mat in model.materials.items():
         rho[np.asarray(model.cell_tag) == tag] = mat.rho
-    return {"gnode": gnode, "grad": grad, "X": X.reshape(nc, 6), "area": area, "rho": rho, "lawp": lawp,
-            "state": state, "thr": thr, "thr_c": thr_c, "flags": flags}
+    rec = {"gnode": gnode, "grad": grad, "X": X.reshape(nc, 6), "area": area, "rho": rho, "lawp": lawp,
+           "flags": flags}
+    rec.update({f"state.{k}": np.asarray(getattr(model.state, k), float) for k in STATE_FIELDS})
+    return rec
 
 
 def _exchange_ghost_cells(model, rec: dict) -> dict:
-    """Append the other ranks' cells that touch this rank's owned reduced nodes (deterministic variant)."""
+    """Append the other ranks' cells that touch this rank's owned reduced nodes (deterministic)."""
     comm = model.comm
     if comm.size == 1:
         return rec
@@ -603,20 +595,25 @@ def _morton_order(X: np.ndarray, lengths) -> np.ndarray:
     return np.lexsort((*ties, cen[:, 1], cen[:, 0], key))
 
 
-def _local_slots(model, gnode: np.ndarray):
-    """Global reduced nodes -> local slots: owned, the model's ghost nodes, then new ones."""
+def _local_slots(model, gnode: np.ndarray) -> np.ndarray:
+    """Global reduced nodes -> local slots of the model's ghosted vectors; nodes not yet ghosted
+    on this rank are added to them (collective: every rank calls this)."""
     n_own_n = model.n_own // 2
     r0n = (model.comm.exscan(model.n_own) or 0) // 2
-    gh = np.asarray(model.ghosts, np.int64)
+    gh = np.asarray(model.ops.vec.ghosts, np.int64)
     if np.any(gh[0::2] % 2) or np.any(gh[1::2] != gh[0::2] + 1):
         raise InputError("reduced ghosts", "unpaired x/y dofs", "both dofs of every ghost node")
-    old = gh[0::2] // 2
     off = (gnode < r0n) | (gnode >= r0n + n_own_n)
-    ghost_nodes = np.concatenate([old, np.setdiff1d(gnode[off], old)])
+    new = np.setdiff1d(gnode[off], gh[0::2] // 2)
+    model.ops.add_ghosts((2 * new[:, None] + np.arange(2)).ravel())       # collective
+    gh = np.asarray(model.ops.vec.ghosts, np.int64)
+    if np.any(gh[0::2] % 2) or np.any(gh[1::2] != gh[0::2] + 1):
+        raise InputError("reduced ghosts", "unpaired x/y dofs", "both dofs of every ghost node")
+    ghost_nodes = gh[0::2] // 2
     srt = np.argsort(ghost_nodes, kind="stable")
     slots = gnode - r0n
     slots[off] = n_own_n + srt[np.searchsorted(ghost_nodes[srt], gnode[off])]
-    return slots, ghost_nodes, n_own_n
+    return slots
 
 
 def _mark_last(slots: np.ndarray, flags: np.ndarray, n_own_n: int) -> None:
@@ -631,18 +628,18 @@ def _mark_last(slots: np.ndarray, flags: np.ndarray, n_own_n: int) -> None:
     np.bitwise_or.at(flags, cell, (F_LAST0 << v).astype(np.uint8))
 
 
-def cells_from_model(model, variant: str = "scatter") -> FusedCells:
-    """The kernel's per-cell arrays for an ExplicitRVE (public attributes only): the rank's
-    cells in row order ("scatter") or, with the ghost cells, in a partition-independent
-    order ("deterministic")."""
-    if variant not in VARIANTS:
-        raise InputError("fused variant", variant, f"one of {VARIANTS}")
+def cells_from_model(model, assembly: str = "scatter") -> FusedCells:
+    """The kernel's per-cell arrays for an ExplicitRVE with periodic cells: the rank's cells in
+    row order ("scatter") or, with the ghost cells, in a partition-independent order
+    ("deterministic"; collective, may add ghosts to the model's ghosted vectors)."""
+    if assembly not in ASSEMBLIES:
+        raise InputError("assembly", assembly, f"one of {ASSEMBLIES}")
     if model.options.bc != "periodic":
         raise InputError("bc", model.options.bc, "periodic", "the compiled kernel works on the periodic reduced space")
     rec = _row_records(model)
     nc = model.nc
     rows = np.arange(nc, dtype=np.int64)
-    if variant == "deterministic":
+    if assembly == "deterministic":
         rec = _exchange_ghost_cells(model, rec)
         rec["flags"][:nc] |= F_OWNED                         # this rank's cells come first
         order = _morton_order(rec["X"], model.lengths)
@@ -650,16 +647,17 @@ def cells_from_model(model, variant: str = "scatter") -> FusedCells:
         rows[order[order < nc]] = np.flatnonzero(order < nc)
     else:
         rec["flags"] |= F_OWNED
-    slots, ghost_nodes, n_own_n = _local_slots(model, rec["gnode"])
+    slots = _local_slots(model, rec["gnode"])
     flags = np.ascontiguousarray(rec["flags"])
+    n_own_n = model.n_own // 2
     _mark_last(slots, flags, n_own_n)
     lawp = np.ascontiguousarray(rec["lawp"])
     ptab, phase = phase_table(lawp)
     return FusedCells(nodes=np.ascontiguousarray(slots, np.uint32).ravel(), grad=np.ascontiguousarray(rec["grad"]).ravel(),
-                      area=np.ascontiguousarray(rec["area"]), phase=phase, ptab=ptab, lawp=lawp, state=np.ascontiguousarray(rec["state"]),
-                      thr=np.ascontiguousarray(rec["thr"]), thr_c=np.ascontiguousarray(rec["thr_c"]), flags=flags,
-                      rho=rec["rho"], rows=rows, angle=np.asarray(model.damage.state.angle, float).copy(),
-                      ghost_nodes=ghost_nodes, n_own_nodes=n_own_n, law_exp=model.damage.law == "exponential")
+                      area=np.ascontiguousarray(rec["area"]), phase=phase, ptab=ptab, lawp=lawp, flags=flags,
+                      rho=rec["rho"], state={k: np.ascontiguousarray(rec[f"state.{k}"]) for k in STATE_FIELDS},
+                      rows=rows, n_own_nodes=n_own_n, law_exp=model.law.tensile.law == "exponential",
+                      comp=bool(model.law.has_compressive))
 
 
 def deterministic_mass(cells: FusedCells) -> np.ndarray:
@@ -671,145 +669,97 @@ def deterministic_mass(cells: FusedCells) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------
-# a stepper: the central-difference loop of ExplicitRVE.step on the kernel's arrays
+# the compiled step of an ExplicitRVE
 
-class FusedExplicit:
-    """Smeared-damage explicit steps of an ExplicitRVE (periodic) with the compiled kernel.
+class FusedStep:
+    """The compiled explicit step of one ExplicitRVE (periodic cells), built for the model's
+    current operators, law and law state (`valid_for` tells when the integrator must build a
+    new one: remesh, new strength, restored state). "scatter" advances the model's own law
+    state arrays; "deterministic" keeps the state of its extended cell set and writes the
+    model's rows back after every call of `advance`."""
 
-    Takes the model's state (state_dict) at construction and advances its own copy;
-    state_dict() returns it in the model's format (model.load_state accepts it) and
-    cell_fields() the cell strain/stress of the last step in model row order. The model
-    itself is not changed. Extra-force contributors (contact) are not handled here.
-    """
-
-    def __init__(self, model, variant: str = "scatter"):
+    def __init__(self, model, assembly: str = "deterministic"):
         if not available():
             raise InputError("kernel", "compiled", "numpy", _STATUS["reason"])
-        import dolfinx_solver  # noqa: F401  (must precede petsc4py)
-        from petsc4py import PETSc
-        self._PETSc = PETSc
-        self.variant = variant
-        self.cells = c = cells_from_model(model, variant)
-        self.comm, self.n_own = model.comm, model.n_own
-        self._par = self.comm.size > 1
-        self._u = np.zeros(2 * (c.n_own_nodes + c.ghost_nodes.size))     # x, y per node slot
-        self._f = np.zeros_like(self._u)
-        gi = (2 * c.ghost_nodes[:, None] + np.arange(2)).ravel().astype(PETSc.IntType)
-        size = (self.n_own, model.n_red_global)
-        self._u_vec = PETSc.Vec().createGhostWithArray(gi, self._u, size=size, comm=self.comm)
-        self._f_vec = PETSc.Vec().createGhostWithArray(gi, self._f, size=size, comm=self.comm)
-        if variant == "deterministic":
-            self.m_n = deterministic_mass(c)
+        self.assembly = assembly
+        self._ops, self._law, self._state = model.ops, model.law, model.state
+        self.cells = c = cells_from_model(model, assembly)
+        self.parallel = model.comm.size > 1
+        if assembly == "deterministic":
+            self.m = deterministic_mass(c)
+            self.st = state_tuple(c.state)
+            self.eps, self.sig = np.zeros((3, c.n)), np.zeros((3, c.n))
         else:
-            m_r = np.asarray(model.m_r, float)
+            m_r = np.asarray(model.ops.m_r, float)
             if not np.array_equal(m_r[0::2], m_r[1::2]):
                 raise InputError("reduced mass", "x and y differ", "one lumped mass per node")
-            self.m_n = m_r[0::2].copy()
-        self.inv_m = 1.0 / self.m_n
-        self.Edot = np.asarray(model.Edot, float)
-        self.alpha = float(model.options.damping)
-        self.check_every = int(model.options.check_every)
-        self.eps, self.sig = np.zeros((3, c.n)), np.zeros((3, c.n))
+            self.m = m_r[0::2].copy()
+            self.st = state_tuple({k: getattr(model.state, k) for k in STATE_FIELDS})
+            self.eps, self.sig = model.eps, model.sig
+        self.inv_m = 1.0 / self.m
         self._E = np.zeros(3)
-        self.load_state(model.state_dict())
-        self.timings = {"steps_s": 0.0, "steps": 0}
 
-    def load_state(self, d: dict) -> None:
-        """Install a model state_dict (same mesh and ranks): u, v, time, ledger, law history."""
-        self._u[: self.n_own] = d["u_r"]
-        self._scatter_u()
-        self.v_r = np.array(d["v_r"], float)
-        self._v_prev = np.array(d["v_prev"], float)
-        self.t, self.nstep, self.dt = float(d["t"]), int(d["nstep"]), float(d["dt"])
-        self._dt_prev = None if float(d["dt_prev"]) < 0 else float(d["dt_prev"])
-        self._W_int, self._P_prev, self._Dd, self._Wc = (float(d[k]) for k in ("W_int", "P_prev", "Dd", "Wc"))
-        c = self.cells
-        for j, k in enumerate(STATE_FIELDS):
-            if f"damage_{k}" in d:
-                c.state[c.rows, j] = np.asarray(d[f"damage_{k}"], float)
-        if "damage_angle" in d:
-            c.angle = np.asarray(d["damage_angle"], float).copy()
+    def valid_for(self, model) -> bool:
+        """True while the model's operators, law and law state are the ones this was built for."""
+        return (self._ops is model.ops and self._law is model.law and self._state is model.state
+                and (self.assembly == "deterministic" or self.eps is model.eps))
 
-    def _scatter_u(self):
-        if self._par:
-            self._u_vec.ghostUpdate(addv=self._PETSc.InsertMode.INSERT, mode=self._PETSc.ScatterMode.FORWARD)
+    def advance(self, model, n: int, v, v_prev, dt_prev, contributors=None):
+        """n steps of the model (its t, nstep, ledger, u; v, v_prev, dt_prev passed and returned:
+        (v, v_prev, dt_prev)). contributors: (add_forces(E) -> affine power W/m, record_work(dt,
+        dtm)) of the model's nodal-access force contributors, or None."""
+        c, vec = self.cells, model.ops.vec
+        alpha, led = float(model.options.damping), model.ledger
+        if not self.parallel and contributors is None:
+            res = run_steps(int(n), model.t, model.dt, -1.0 if dt_prev is None else dt_prev, led.W_int,
+                            led.P_prev, model.nstep, self._E, model.Edot, vec.u, vec.f, c.nodes, c.grad, c.area,
+                            c.phase, c.ptab, c.lawp, self.st, c.flags, c.law_exp, c.comp, self.eps, self.sig,
+                            v, v_prev, self.inv_m, self.m, alpha, self.assembly == "scatter")
+            model.t, led.W_int, led.P_prev, dd, model.nstep = res
+            led.damping += dd
+            if n % 2:
+                v, v_prev = v_prev, v
+            dt_prev = model.dt if n else dt_prev
+        else:
+            for i in range(int(n)):
+                v, v_prev, dt_prev = self._one_step(model, v, v_prev, dt_prev, contributors, i == n - 1)
+        self._sync(model)
+        return v, v_prev, dt_prev
 
-    def step(self, n: int = 1) -> None:
-        """Advance n central-difference steps (cell strain/stress stored on the last one)."""
-        t0 = time.perf_counter()
-        left = int(n)
-        while left > 0:
-            k = min(left, self.check_every - self.nstep % self.check_every)
-            (self._steps_serial if not self._par else self._steps_parallel)(k)
-            left -= k
-            if self.nstep % self.check_every == 0:
-                self._check_finite()
-        self.timings["steps_s"] += time.perf_counter() - t0
-        self.timings["steps"] += int(n)
+    def _one_step(self, model, v, v_prev, dt_prev, contributors, store):
+        """One step with ghost exchange and/or contributors (nodal update in a pass of its own)."""
+        c, vec = self.cells, model.ops.vec
+        dt = model.dt
+        dtm = dt if dt_prev is None else 0.5 * (dt + dt_prev)
+        E = model.Edot * model.t
+        vec.f.fill(0.0)
+        P, _ = fused_step(E, model.Edot, vec.u, vec.f, c.nodes, c.grad, c.area, c.phase, c.ptab, c.lawp, self.st,
+                          c.flags, c.law_exp, c.comp, self.eps, self.sig, store, False, v, v_prev, self.inv_m,
+                          self.m, dt, dtm, 0.0)
+        if self.assembly == "deterministic":
+            vec.f[model.n_own:] = 0.0        # ghost rows hold partial sums: owned rows are complete
+        if contributors is not None:
+            P += contributors[0](E)
+        if self.assembly == "scatter" or contributors is not None:
+            vec.reverse_add("f")
+        model.ledger.add_power(P, dt_prev if model.nstep > 0 else None)
+        model.ledger.damping += move_nodes(vec.f, self.inv_m, self.m, v, v_prev, vec.u, dt, dtm,
+                                           float(model.options.damping))
+        vec.forward("u")
+        if contributors is not None:
+            contributors[1](dt, dtm)
+        model.t += dt
+        model.nstep += 1
+        return v_prev, v, dt
 
-    def _steps_serial(self, k: int) -> None:
-        """k steps in one compiled call (one rank: no ghost exchange)."""
-        c = self.cells
-        res = run_steps(k, self.t, self.dt, -1.0 if self._dt_prev is None else self._dt_prev, self._W_int,
-                        self._P_prev, self.nstep, self._E, self.Edot, self._u, self._f, c.nodes, c.grad, c.area,
-                        c.phase, c.ptab, c.lawp, c.state, c.thr, c.thr_c, c.flags, c.law_exp, self.eps, self.sig,
-                        self.v_r, self._v_prev, self.inv_m, self.m_n, self.alpha, self.variant == "scatter")
-        self.t, self._W_int, self._P_prev, dd, self.nstep = res
-        self._Dd += dd
-        self._dt_prev = self.dt
-        if k % 2:
-            self.v_r, self._v_prev = self._v_prev, self.v_r
-
-    def _steps_parallel(self, k: int) -> None:
-        """k steps, each followed by the forward ghost scatter of u; the scatter variant adds
-        the ghost contributions of f (reverse scatter) before the nodal update."""
-        c, f, PETSc = self.cells, self._f, self._PETSc
-        reverse = self.variant == "scatter"
-        n_own = self.n_own
-        for i in range(k):
-            dt = self.dt
-            dtm = dt if self._dt_prev is None else 0.5 * (dt + self._dt_prev)
-            f[n_own:] = 0.0                               # ghost rows (owned rows: zeroed by the nodal update)
-            P, _ = fused_step(self.Edot * self.t, self.Edot, self._u, f, c.nodes, c.grad, c.area, c.phase, c.ptab,
-                              c.lawp, c.state, c.thr, c.thr_c, c.flags, c.law_exp, self.eps, self.sig, i == k - 1,
-                              False, self.v_r, self._v_prev, self.inv_m, self.m_n, dt, dtm, self.alpha)
-            if reverse:
-                self._f_vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-            w = move_nodes(f, self.inv_m, self.m_n, self.v_r, self._v_prev, self._u, dt, dtm, self.alpha)
-            if self.nstep > 0:
-                self._W_int += 0.5 * self._dt_prev * (self._P_prev + P)
-            self._P_prev = P
-            self._Dd += w
-            self.v_r, self._v_prev = self._v_prev, self.v_r
-            self._scatter_u()
-            self._dt_prev = dt
-            self.t += dt
-            self.nstep += 1
-
-    def _check_finite(self) -> None:
-        from .errors import SimulationError
-        u = self._u[: self.n_own]
-        s = float(np.einsum("i,i->", u, u))
-        if not math.isfinite(self.comm.allreduce(s) if self._par else s):
-            raise SimulationError(f"blow-up at step {self.nstep}, t = {self.t:.6g} s: the displacement is not "
-                                  f"finite (dt = {self.dt:.4g} s)")
-
-    @property
-    def u_r(self) -> np.ndarray:
-        """Owned reduced fluctuation displacement (m), in the model's reduced dof order."""
-        return self._u[: self.n_own]
-
-    def cell_fields(self):
-        """Cell strain (gamma12) and stress (Pa) of the last step, (3, nc) each, model row order."""
-        r = self.cells.rows
-        return self.eps[:, r], self.sig[:, r]
-
-    def state_dict(self) -> dict:
-        """The state in ExplicitRVE.state_dict's format (model.load_state accepts it)."""
-        c = self.cells
-        st = {f"damage_{k}": c.state[c.rows, j].copy() for j, k in enumerate(STATE_FIELDS)}
-        st["damage_angle"] = c.angle.copy()
-        return {"u_r": self.u_r.copy(), "v_r": self.v_r.copy(), "v_prev": self._v_prev.copy(),
-                "t": self.t, "nstep": self.nstep, "dt": self.dt,
-                "dt_prev": -1.0 if self._dt_prev is None else self._dt_prev,
-                "W_int": self._W_int, "P_prev": self._P_prev, "Dd": self._Dd, "Wc": self._Wc, **st}
+    def _sync(self, model) -> None:
+        """The model's law state (damaged/crushed lists; deterministic: its rows) and cell fields."""
+        st = model.state
+        if self.assembly == "deterministic":
+            r = self.cells.rows
+            for k, a in zip(STATE_FIELDS, self.st):
+                getattr(st, k)[:] = a[r]
+            model.eps[:] = self.eps[:, r]
+            model.sig[:] = self.sig[:, r]
+        st.damaged = np.flatnonzero(st.omega > 0)
+        st.crushed = np.flatnonzero(st.omega_c > 0)

@@ -15,9 +15,9 @@ import dolfinx_solver  # noqa: F401
 from mpi4py import MPI
 
 from rvehom import fused
-from rvehom.damage import RotatingCrack
 from rvehom.errors import InputError
 from rvehom.explicit import ExplicitOptions, ExplicitRVE
+from rvehom.laws import CellLaw
 from rvehom.loading import StrainPath
 from rvehom.materials import ceramic, lame, polymer
 from rvehom.periodic import box_rve
@@ -26,7 +26,7 @@ from conftest import ROOT
 
 L = 0.0204
 E_C, NU_C, FT, GF = 304e9, 0.21, 250e6, 38.5
-STATE = ("kappa", "omega", "angle0", "d2", "kappa_c", "omega_c", "dc")
+HISTORY = ("kappa", "omega", "angle0", "d2", "kappa_c", "omega_c", "dc")
 
 needs_numba = pytest.mark.skipif(not fused.available(), reason="compiled kernel unavailable here")
 
@@ -45,8 +45,8 @@ def _history(rng, n, nstep, e0):
     return eps + rng.normal(0.0, 0.03 * e0, eps.shape)
 
 
-def _two_phase_law(n, rng, law="linear", compressive=True, snapback=False):
-    """A per-cell rotating-crack law: every 4th cell polymer-like (elastic), the others ceramic."""
+def _two_phase_law(n, rng, law="linear", compressive=True, snapback=False) -> CellLaw:
+    """A per-cell composed law: every 4th cell polymer-like (elastic), the others ceramic."""
     lam_c, mu_c = lame(E_C, NU_C)
     soft = np.arange(n) % 4 == 0
     lam, mu = np.where(soft, 2.0e9, lam_c), np.where(soft, 0.8e9, mu_c)
@@ -54,56 +54,62 @@ def _two_phase_law(n, rng, law="linear", compressive=True, snapback=False):
     kw = dict(law=law, warn=False)
     if compressive:
         kw.update(f_c=np.where(soft, np.inf, 0.9 * FT), phi_deg=30.0, G_c=5 * GF)
-    return RotatingCrack(lam, mu, np.where(soft, np.inf, FT), np.full(n, GF), h, **kw)
+    return CellLaw.build(lam, mu, np.where(soft, np.inf, FT), np.full(n, GF), h, **kw)
 
 
 @needs_numba
 @pytest.mark.parametrize("variant", ["linear", "exponential", "tensile-only", "snapback"])
 def test_law_cell_by_cell_equals_numpy_law(variant):
-    """fused.law_stress on strain histories gives the numpy law's stresses and history:
-    bit-identical (exponential: numpy's exp may round differently from libm's, so to 1e-13 of
-    each field's largest value; the initiation angle angle0, an output field, to 1 ulp: numpy's
-    arctan2 vs libm's atan2)."""
+    """fused.law_stress on strain histories gives the numpy law's (CellLaw.update) stresses and
+    history: bit-identical (exponential: numpy's exp may round differently from libm's, so to
+    1e-13 of each field's largest value; the initiation angle angle0, an output field, to 1 ulp:
+    numpy's arctan2 vs libm's atan2)."""
     rng = np.random.default_rng(3)
     n, nstep = 800, 90
-    kw = dict(law="exponential" if variant == "exponential" else "linear",
-              compressive=variant != "tensile-only", snapback=variant == "snapback")
-    ref = _two_phase_law(n, rng, **kw)
-    lawp, state, thr, thr_c, flags = fused.law_arrays(ref)
+    law = _two_phase_law(n, rng, law="exponential" if variant == "exponential" else "linear",
+                         compressive=variant != "tensile-only", snapback=variant == "snapback")
+    ref = law.initial_state()
+    mine = ref.copy()
+    lawp, flags = fused.law_arrays(law, mine)
+    st = fused.state_tuple({k: getattr(mine, k) for k in fused.STATE_FIELDS})
     ptab, phase = fused.phase_table(lawp)
     assert ptab.shape[0] == 2
     sig_f, sig_n = np.empty((3, n)), np.empty((3, n))
-    tol = 0.0 if variant != "exponential" else 1e-13
-    for eps in _history(rng, n, nstep, FT / (ref.M.max())):
+    exp_law = law.tensile.law == "exponential"
+    tol = 0.0 if not exp_law else 1e-13
+    for eps in _history(rng, n, nstep, FT / law.tensile.M.max()):
         eps = np.ascontiguousarray(eps)
-        ref.stress(eps.T, out=sig_n.T)
-        fused.law_stress(eps, sig_f, phase, ptab, lawp, state, thr, thr_c, flags, ref.law == "exponential", True)
+        _, ref = law.update(eps.T, ref, out=sig_n.T, inplace=True)
+        fused.law_stress(eps, sig_f, phase, ptab, lawp, st, flags, exp_law, law.has_compressive, True)
         np.testing.assert_allclose(sig_f, sig_n, rtol=tol, atol=tol * np.abs(sig_n).max())
-    for j, name in enumerate(STATE):
-        a, b = state[:, j], getattr(ref.state, name)
-        rt = max(tol, 2 * np.finfo(float).eps) if name == "angle0" else tol
+    for k in fused.STATE_FIELDS:
+        a, b = getattr(mine, k), getattr(ref, k)
+        rt = max(tol, 2 * np.finfo(float).eps) if k == "angle0" else tol
         big = np.max(np.abs(b[np.isfinite(b)]), initial=0.0)
-        np.testing.assert_allclose(a, b, rtol=rt, atol=tol * big, err_msg=name, equal_nan=True)
+        np.testing.assert_allclose(a, b, rtol=rt, atol=tol * big, err_msg=k, equal_nan=True)
+    np.testing.assert_array_equal(np.flatnonzero(flags & fused.F_DAM), ref.damaged)
+    np.testing.assert_array_equal(np.flatnonzero(flags & fused.F_CRUSH), ref.crushed)
     # the histories are not trivial: damaged, broken, elastic, crushed cells
-    om = ref.state.omega[ref.brittle]
+    om = ref.omega[law.tensile.brittle]
     assert np.count_nonzero(om > 0) > 100 and np.count_nonzero(om == 0) > 20 and np.count_nonzero(om > 0.99) > 5
     if variant != "tensile-only":
-        assert np.count_nonzero(ref.state.omega_c > 0) > 10
+        assert np.count_nonzero(ref.omega_c > 0) > 10
     if variant == "snapback":
-        assert ref.n_snapback > 50
+        assert law.tensile.n_snapback > 50
 
 
-def _two_phase_model(comm, rate=6000.0, damping=0.0, n=12):
+def _two_phase_model(comm, kernel="numpy", assembly="deterministic", damping=0.0, n=12, rate=6000.0):
     """Ceramic tile (compressive law on) in a polymer frame, loaded at -60 deg (tension in x,
     compression in y) so that both laws act within 500 steps; dt fixed (rank independent)."""
     tile = lambda m: (np.abs(m[0] - L / 2) < 0.3 * L) & (np.abs(m[1] - L / 2) < 0.3 * L)  # noqa: E731
     rve = box_rve((n, n), lengths=(L, L), comm=comm, ceramic=tile, diagonal="crossed")
     mats = {1: ceramic(G_f_given=400.0, f_c=1.2e9), 2: polymer()}
-    return ExplicitRVE(rve, mats, StrainPath(-60.0, rate), ExplicitOptions(dt=2e-9, damping=damping))
+    return ExplicitRVE(rve, mats, StrainPath(-60.0, rate),
+                       ExplicitOptions(dt=2e-9, damping=damping, kernel=kernel, assembly=assembly))
 
 
 def _rel(a, b) -> float:
-    """max |a - b| / max |b| (0 when both vanish)."""
+    """max |a - b| / max |b| (0 when both vanish); NaN entries must coincide."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     ok = np.isfinite(b)
     assert np.array_equal(ok, np.isfinite(a))
@@ -111,57 +117,104 @@ def _rel(a, b) -> float:
     return 0.0 if s == 0 else float(np.max(np.abs(a[ok] - b[ok]), initial=0.0) / s)
 
 
-def _compare(model, fs) -> dict:
-    """Relative differences of the fused stepper's state and cell fields from the model's."""
-    a, b = model.state_dict(), fs.state_dict()
-    e, s = fs.cell_fields()
-    out = {k: _rel(b[k], a[k]) for k in ("u_r", "v_r", "v_prev", "W_int", "Dd")}
-    out.update({k: _rel(b[f"damage_{k}"], a[f"damage_{k}"]) for k in STATE})
-    out.update(eps=_rel(e, model.eps), sig=_rel(s, model.sig), t=abs(b["t"] - a["t"]), nstep=b["nstep"] - a["nstep"])
+def _differences(a: ExplicitRVE, b: ExplicitRVE) -> dict:
+    """Relative differences of b's state (state_dict, cell strain/stress) from a's."""
+    da, db = a.state_dict(), b.state_dict()
+    assert set(da) == set(db)
+    out = {k: _rel(db[k], v) for k, v in da.items()}
+    out.update(eps=_rel(b.eps, a.eps), sig=_rel(b.sig, a.sig))
     return out
 
 
 @needs_numba
-@pytest.mark.parametrize("variant", fused.VARIANTS)
-def test_500_steps_equal_numpy_path(variant):
-    """500 steps with tensile and compressive damage on a two-phase mesh: the fused stepper
-    equals ExplicitRVE.step to 1e-12 relative (u, v, cell strain/stress, every history field,
-    the work and damping ledgers)."""
+@pytest.mark.parametrize("assembly", fused.ASSEMBLIES)
+def test_500_steps_equal_numpy_path(assembly):
+    """500 steps with tensile and compressive damage on a two-phase mesh: the compiled kernel
+    equals the numpy path to 1e-12 relative (u, v, cell strain/stress, every law-state field,
+    the work and damping ledgers), with and without damping; the row and energies too."""
     for damping in (0.0, 2e5):
-        model = _two_phase_model(MPI.COMM_SELF, damping=damping)
-        fs = fused.FusedExplicit(model, variant)
+        ref = _two_phase_model(MPI.COMM_SELF, damping=damping)
+        com = _two_phase_model(MPI.COMM_SELF, "compiled", assembly, damping=damping)
+        assert ref.kernel == "numpy" and com.kernel == "compiled" and com.info()["assembly"] == assembly
         for chunk in (1, 99, 150, 250):          # uneven chunks: the compiled loop's restarts
-            model.step(chunk)
-            fs.step(chunk)
-        d = _compare(model, fs)
-        assert d.pop("t") == 0.0 and d.pop("nstep") == 0
+            ref.step(chunk)
+            com.step(chunk)
+        d = _differences(ref, com)
         bad = {k: v for k, v in d.items() if not v <= 1e-12}
         assert not bad, bad
-        st = model.damage.state
+        ra, rb = ref.row(), com.row()
+        scale = {p: max(abs(v) for k, v in ra.items() if k.startswith(p)) for p in ("sig", "eps")}
+        off = {k: (v, rb[k]) for k, v in ra.items() if k not in ("energy_error", "energy_error_work")
+               and not abs(rb[k] - v) <= 1e-12 * scale.get(k[:3], abs(v))}   # sig/eps: of the largest
+        assert not off, off
+        st = ref.state
         assert np.count_nonzero(st.omega > 0.5) > 20 and np.count_nonzero(st.omega_c > 0.1) > 20
         assert np.count_nonzero(st.omega == 0) > 100               # polymer and intact cells too
+        np.testing.assert_array_equal(com.state.damaged, st.damaged)
+        np.testing.assert_array_equal(com.state.crushed, st.crushed)
         if damping:
-            assert model.state_dict()["Dd"] > 0
+            assert ref.ledger.damping > 0
 
 
 @needs_numba
-def test_state_dict_round_trip_with_the_model():
-    """model.load_state(fused.state_dict()) continues the run: 100 fused + 100 numpy steps equal
-    200 numpy steps (to 1e-12)."""
-    a, b = _two_phase_model(MPI.COMM_SELF), _two_phase_model(MPI.COMM_SELF)
-    fs = fused.FusedExplicit(b)
-    a.step(300)
-    fs.step(150)
-    b.load_state(fs.state_dict())
-    b.step(150)
-    for k, v in a.state_dict().items():
-        assert _rel(b.state_dict()[k], v) <= 1e-12, k
+def test_checkpoints_cross_between_kernels():
+    """A compiled run's state_dict continues on the numpy path and back: 150 + 150 steps equal
+    300 steps of either (to 1e-12)."""
+    ref = _two_phase_model(MPI.COMM_SELF)
+    ref.step(300)
+    for first, second in (("compiled", "numpy"), ("numpy", "compiled")):
+        a, b = _two_phase_model(MPI.COMM_SELF, first), _two_phase_model(MPI.COMM_SELF, second)
+        a.step(150)
+        b.load_state(a.state_dict())
+        b.step(150)
+        bad = {k: v for k, v in _differences(ref, b).items() if not v <= 1e-12}
+        assert not bad, (first, second, bad)
+
+
+@needs_numba
+@pytest.mark.parametrize("assembly", fused.ASSEMBLIES)
+def test_force_contributor_on_the_compiled_path(assembly):
+    """A nodal-access force contributor (a stiff spring, the contact contract) on the compiled
+    path: the same forces, work ledger and state as the numpy path (1e-12)."""
+    class Spring:
+        """A stiff spring between two nodes through nodes / force_at / omega2_bound / needs_dt_update."""
+
+        def __init__(self, model, k):
+            X = model.ops.X
+            self.i = int(np.argmin(np.linalg.norm(X - [0.3 * L, 0.3 * L], axis=1)))
+            self.j = int(np.argmin(np.linalg.norm(X - [0.7 * L, 0.6 * L], axis=1)))
+            self.k = k
+
+        def nodes(self, model):
+            return model.V.dofmap.index_map.local_to_global(np.array([self.i, self.j], np.int32)).astype(np.int64)
+
+        def force_at(self, model, u, v):
+            d = u[0] - u[1]
+            return np.array([-self.k * d, self.k * d])
+
+        def omega2_bound(self, model):
+            mass = model.nodal_mass()
+            return self.k * (1 / mass[self.i] + 1 / mass[self.j])
+
+        def needs_dt_update(self, model):
+            return False
+
+    models = []
+    for kernel in ("numpy", "compiled"):
+        m = _two_phase_model(MPI.COMM_SELF, kernel, assembly, rate=3000.0)
+        m.add_force(Spring(m, 20 * ceramic().E))           # lowers dt below the requested 2e-9 s
+        m.step(300)
+        models.append(m)
+    a, b = models
+    assert a.ledger.contact != 0.0
+    bad = {k: v for k, v in _differences(a, b).items() if not v <= 1e-12}
+    assert not bad, bad
 
 
 def test_mpi_equal_and_rank_count_independent(mpi, tmp_path):
-    """tests/mpi_fused.py on 1 and 2 ranks: both variants equal the numpy path to 1e-12 on
-    each; the deterministic variant is bit-identical between 1 and 2 ranks (u at every cell
-    vertex, strain, stress, all history fields, per cell by position)."""
+    """tests/mpi_fused.py on 1 and 2 ranks: both assemblies equal the numpy path to 1e-12 on
+    each; the deterministic one is bit-identical between 1 and 2 ranks (u at every cell vertex,
+    strain, stress, all law-state fields, per cell by position); the numpy path is not."""
     if not fused.available():
         pytest.skip("compiled kernel unavailable here")
     out = {}
@@ -174,12 +227,11 @@ def test_mpi_equal_and_rank_count_independent(mpi, tmp_path):
         assert not worst, (n, worst)
         assert int(d["damaged"]) > 20 and int(d["crushed"]) > 20
     one, two = out[1], out[2]
+    assert np.array_equal(one["key"], two["key"])
     fields = [k for k in one if k.startswith("det_")]
-    assert len(fields) >= 12
+    assert len(fields) >= 10
     for k in fields:
         np.testing.assert_array_equal(one[k], two[k], err_msg=k)
-    assert np.array_equal(one["key"], two["key"])
-    # the numpy path sums ghost contributions in a partition-dependent order: not bit-identical
     d = np.max(np.abs(one["numpy_sig"] - two["numpy_sig"])) / np.max(np.abs(one["numpy_sig"]))
     print(f"numpy path, 1 vs 2 ranks after 500 steps: max stress difference {d:.2e} of the largest")
     assert d > 0
@@ -236,21 +288,26 @@ def test_fallback_when_compilation_fails(monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "compilation failed" in err[0] and "no LLVM target here" in err[0]
     with pytest.raises(InputError, match="kernel"):
-        fused.FusedExplicit(None)
+        fused.FusedStep(None)
 
 
 def test_select_kernel_and_inputs_checked():
-    """Unknown kernel/variant names and non-periodic cells stop with InputError."""
+    """Unknown kernel/assembly names stop with InputError; non-periodic cells take the numpy path."""
     with pytest.raises(InputError, match="kernel"):
         fused.select_kernel("fortran")
+    with pytest.raises(InputError, match="kernel"):
+        ExplicitOptions(kernel="fortran")
+    with pytest.raises(InputError, match="assembly"):
+        ExplicitOptions(assembly="sorted")
     if fused.available():
         assert fused.select_kernel(None) == "compiled"
     rve = box_rve((4, 4), lengths=(L, L), comm=MPI.COMM_SELF)
     mat = ceramic(G_f_given=4000.0)
-    m = ExplicitRVE(rve, {1: mat, 2: mat}, StrainPath(0, 100.0), ExplicitOptions(bc="simplified"))
+    m = ExplicitRVE(rve, {1: mat, 2: mat}, StrainPath(0, 100.0), ExplicitOptions(bc="simplified", kernel="compiled"))
+    assert m.kernel == "numpy"
     with pytest.raises(InputError, match="bc"):
         fused.cells_from_model(m)
-    with pytest.raises(InputError, match="variant"):
+    with pytest.raises(InputError, match="assembly"):
         fused.cells_from_model(m, "sorted")
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from mpi4py import MPI
 from scipy.sparse._sparsetools import csr_matvec as _csr_matvec   # private, stable since scipy 0.7
 
-from .. import laws
+from .. import fused, laws
 from ..averaging import find_peak
 from ..errors import InputError, SimulationError, check_range
 from ..loading import StrainPath, check_bc
@@ -50,6 +50,8 @@ class ExplicitOptions:
     power_iterations: int = 100     # for dt_crit
     check_every: int = 20           # steps between NaN checks
     blowup_tol: float = 0.25        # energy created / external work that stops the run
+    kernel: str = "auto"            # step kernel: auto (compiled if available) | numpy | compiled (rvehom.fused)
+    assembly: str = "deterministic"  # compiled force sums: deterministic (rank-count independent) | scatter
 
     def __post_init__(self):
         check_bc(self.bc)
@@ -64,6 +66,10 @@ class ExplicitOptions:
             check_range("dt", self.dt, 0.0, None, lo_open=True)
         if self.law not in laws.LAWS:
             raise InputError("law", self.law, f"one of {laws.LAWS}")
+        if self.kernel not in ("auto", *fused.KERNELS):
+            raise InputError("kernel", self.kernel, f"one of {('auto', *fused.KERNELS)}")
+        if self.assembly not in fused.ASSEMBLIES:
+            raise InputError("assembly", self.assembly, f"one of {fused.ASSEMBLIES}")
 
     def to_dict(self) -> dict:
         """Plain dict for result files."""
@@ -99,6 +105,9 @@ class ExplicitRVE:
         self.ledger = EnergyLedger()
         self._damaged_seen = False   # cells damaged at an output row: dt_factor_damaged applies
         self._timings = {"setup_s": 0.0, "steps_s": 0.0, "output_s": 0.0, "rebuilds": 0}
+        # the compiled kernel needs the periodic reduced space; the numpy path does every kind
+        self.kernel = fused.select_kernel(opt.kernel) if opt.bc == "periodic" else "numpy"
+        self._fused: fused.FusedStep | None = None
         t0 = time.perf_counter()
         self._build(rve)
         self.law = laws.from_materials(self.materials, self.cell_tag, self.cell_area, law=opt.law,
@@ -268,26 +277,44 @@ class ExplicitRVE:
         for k in range(3):                                   # sum of area x stress . dE/dt (no BLAS)
             if Ed[k] != 0.0:
                 P += float(Ed[k] * np.einsum("i,i->", self.sig[k], self.cell_area))
-        acc = self._acc
-        if acc is not None and acc.n:
-            X = acc.X
-            u = np.empty_like(X)
-            u[:, 0] = E[0] * X[:, 0] + 0.5 * E[2] * X[:, 1]
-            u[:, 1] = 0.5 * E[2] * X[:, 0] + E[1] * X[:, 1]
-            u += acc.uc
-            v = acc.vc + acc.aff_rate
-            fint = np.zeros_like(X)
-            for c, sl in zip(self._forces, acc.parts):
-                fint[sl] -= np.asarray(c.force_at(self, u[sl], v[sl]), float).reshape(-1, 2)
-            fint *= acc.mask
-            np.add.at(vec.f, acc.idx, fint)
-            P += dot(fint, acc.aff_rate)
-            acc.f_int = fint
+        if self._acc is not None and self._acc.n:
+            P += self._contributor_forces(E)
         vec.reverse_add("f")
         return P
 
+    def _contributor_forces(self, E) -> float:
+        """Add the contributors' forces at t_n (macro strain E) into the force vector; returns
+        their affine power (W/m, this rank)."""
+        acc = self._acc
+        X = acc.X
+        u = np.empty_like(X)
+        u[:, 0] = E[0] * X[:, 0] + 0.5 * E[2] * X[:, 1]
+        u[:, 1] = 0.5 * E[2] * X[:, 0] + E[1] * X[:, 1]
+        u += acc.uc
+        v = acc.vc + acc.aff_rate
+        fint = np.zeros_like(X)
+        for c, sl in zip(self._forces, acc.parts):
+            fint[sl] -= np.asarray(c.force_at(self, u[sl], v[sl]), float).reshape(-1, 2)
+        fint *= acc.mask
+        np.add.at(self.ops.vec.f, acc.idx, fint)
+        acc.f_int = fint
+        return dot(fint, acc.aff_rate)
+
+    def _contributor_work(self, dt: float, dtm: float) -> None:
+        """After the displacement update: the contributors' nodes' fluctuation velocity v_{n+1/2}
+        from the (ghost-updated) displacements, and the work of f_n on the midpoint velocity."""
+        acc = self._acc
+        uc = self.ops.vec.u[acc.idx]
+        uc *= acc.mask
+        vplus = (uc - acc.uc) / dt
+        self.ledger.contact += dtm * dot(acc.f_int, 0.5 * (acc.vc + vplus) + acc.aff_rate)
+        acc.uc, acc.vc = uc, vplus
+
     def step(self, n: int = 1) -> None:
-        """Advance n central-difference steps."""
+        """Advance n central-difference steps (compiled kernel or numpy path, see self.kernel)."""
+        if self.kernel == "compiled":
+            self._step_compiled(int(n))
+            return
         alpha = self.options.damping
         t0 = time.perf_counter()
         n_own = self.n_own
@@ -314,19 +341,33 @@ class ExplicitRVE:
             np.multiply(vp, dt, out=a)
             vec.u[:n_own] += a
             vec.forward("u")
-            acc = self._acc
-            if acc is not None and acc.n:
-                # contributors' nodes: fluctuation velocity v_{n+1/2} from the (ghost-updated)
-                # displacements, work of f_n on the midpoint velocity
-                uc = vec.u[acc.idx]
-                uc *= acc.mask
-                vplus = (uc - acc.uc) / dt
-                self.ledger.contact += dtm * dot(acc.f_int, 0.5 * (acc.vc + vplus) + acc.aff_rate)
-                acc.uc, acc.vc = uc, vplus
+            if self._acc is not None and self._acc.n:
+                self._contributor_work(dt, dtm)
             self._dt_prev = dt
             self.t += dt
             self.nstep += 1
             if self.nstep % self.options.check_every == 0:
+                self._check_finite()
+        self._timings["steps_s"] += time.perf_counter() - t0
+
+    def _step_compiled(self, n: int) -> None:
+        """n steps with the compiled fused kernel (rvehom.fused), in chunks up to the NaN checks."""
+        t0 = time.perf_counter()
+        if self._fused is None or not self._fused.valid_for(self):
+            self._fused = fused.FusedStep(self, self.options.assembly)    # collective
+        if self.options.dt is None and self.options.assembly == "deterministic":
+            # the power-iteration dt_crit agrees between rank counts to ~1e-15 only: a dt rounded
+            # to 36 mantissa bits is the same on any rank count (a bit-identical run needs it)
+            self.dt = fused.round_dt(self.dt)
+        hooks = (self._contributor_forces, self._contributor_work) if self._acc is not None and self._acc.n \
+            else None
+        every = self.options.check_every
+        while n > 0:
+            k = min(n, every - self.nstep % every)
+            self.v_r, self._v_prev, self._dt_prev = self._fused.advance(self, k, self.v_r, self._v_prev,
+                                                                        self._dt_prev, hooks)
+            n -= k
+            if self.nstep % every == 0:
                 self._check_finite()
         self._timings["steps_s"] += time.perf_counter() - t0
 
@@ -459,6 +500,7 @@ class ExplicitRVE:
             "cells": self.comm.allreduce(self.nc), "reduced_dofs": self.n_red_global,
             "dt": self.dt, "dt_crit": self.dt_crit, "dt_crit_element_bound": self.dt_crit_element,
             "volume_m2": self.volume, "bc": self.options.bc, "damage": self._law_info(),
+            "kernel": self.kernel, "assembly": self.options.assembly if self.kernel == "compiled" else "scatter",
         }
 
     def _law_info(self) -> dict:

@@ -353,6 +353,13 @@ class ReducedOperators:
         return NodeAccess(idx=idx, mask=mask, X=X, parts=slices, aff_rate=aff,
                           uc=np.zeros_like(X), vc=np.zeros_like(X), f_int=np.zeros_like(X))
 
+    def add_ghosts(self, dofs) -> None:
+        """Ghost the global reduced dofs `dofs` on this rank (collective: every rank calls, maybe
+        with none); existing local indices stay valid."""
+        extra = np.setdiff1d(np.asarray(dofs, np.int64), self.vec.ghosts)
+        if self.comm.allreduce(int(extra.size)):
+            self._add_ghosts(extra)
+
     def _add_ghosts(self, extra) -> None:
         """Extend the ghosted reduced vectors by the global reduced dofs `extra` (collective through
         the PETSc Vec creation); existing local indices stay valid."""
