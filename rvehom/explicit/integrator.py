@@ -359,8 +359,8 @@ class ExplicitRVE:
             # the power-iteration dt_crit agrees between rank counts to ~1e-15 only: a dt rounded
             # to 36 mantissa bits is the same on any rank count (a bit-identical run needs it)
             self.dt = fused.round_dt(self.dt)
-        hooks = (self._contributor_forces, self._contributor_work) if self._acc is not None and self._acc.n \
-            else None
+        # contributors registered (on every rank, even where they hold no node: the ghost scatter is collective)
+        hooks = (self._contributor_forces, self._contributor_work) if self._acc is not None else None
         every = self.options.check_every
         while n > 0:
             k = min(n, every - self.nstep % every)
