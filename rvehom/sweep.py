@@ -49,7 +49,7 @@ from .strength import DEFAULT_STRAIN_END, StrengthParams, run_strength
 SCENE_KEYS = {
     "": {"name", "description", "mesh", "meshes", "materials", "load", "explicit", "fracture", "output"},
     "load": {"thetas", "rates", "bc", "strain_end", "t_end", "stop_drop", "refine"},
-    "explicit": {"dt", "dt_factor", "dt_factor_damaged", "damping", "law", "snap_margin"},
+    "explicit": {"dt", "dt_factor", "dt_factor_damaged", "damping", "law", "snap_margin", "kernel", "assembly"},
     "output": {"n_output"},
 }
 #: [fracture] keys -> FractureParams / ContactParams fields (the CLI names without prefixes)

@@ -45,6 +45,11 @@ def add_arguments(p) -> None:
     p.add_argument("--law", choices=LAWS, default="linear", help="softening law (default linear)")
     p.add_argument("--snap-margin", type=number, default=0.05,
                    help="snap-back strength reduction margin (docs/explicit.md; default 0.05)")
+    p.add_argument("--kernel", choices=("auto", "numpy", "compiled"), default="auto",
+                   help="explicit step: the compiled fused kernel (numba) or the numpy path (default auto: "
+                        "compiled when it can run here, else numpy with a one-line note)")
+    p.add_argument("--assembly", choices=("deterministic", "scatter"), default="deterministic",
+                   help="compiled kernel's force sums: deterministic (the same on any rank count) or scatter")
     end = p.add_mutually_exclusive_group()
     end.add_argument("--t-end", type=number, default=None, metavar="s", help="end time")
     end.add_argument("--strain-end", type=number, default=None, metavar="-",
@@ -91,7 +96,8 @@ def run(args) -> int:
     materials = materials_from_args(args)
     opts = with_option_names(lambda: ExplicitOptions(
         bc=args.bc, dt=args.dt, dt_factor=args.dt_factor, dt_factor_damaged=args.dt_factor_damaged or None,
-        damping=args.damping, law=args.law, snap_margin=args.snap_margin))
+        damping=args.damping, law=args.law, snap_margin=args.snap_margin, kernel=args.kernel,
+        assembly=args.assembly))
     params = with_option_names(lambda: StrengthParams(
         theta_deg=args.theta, rate=args.rate, t_end=args.t_end, strain_end=args.strain_end,
         stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts, fracture=fracture_params_from_args(args),
