@@ -49,12 +49,12 @@ def copy_bandwidth(nbytes=64 * 2 ** 20, repeat=7) -> float:
 def bytes_per_step(model) -> int:
     """Bytes one step must move with this layout: both CSR operators once (strain Se, force ST),
     cell strain/stress written and read, the law's per-cell parameters, and the nodal vectors."""
-    Se, ST = model.Se, model.ST
+    Se, ST = model.ops.Se, model.ops.ST
     mats = sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in (Se, ST))
     nc, nd = model.nc, model.n_own
-    npar = 1 if getattr(model.damage, "_C0", None) is not None else 4    # threshold (+ lam/mu/M per cell)
+    npar = 1 if model.law.uniform is not None else 4         # threshold (+ lam/mu/M per cell)
     cells = 2 * 24 * nc + 2 * 24 * nc + npar * 8 * nc       # eps w+r, sig w+r, law parameters
-    nodal = 8 * (model._u_arr.size * 3 + nd * 6)             # u read, f write+read, a/v/u/m updates
+    nodal = 8 * (model.u_r.size * 3 + nd * 6)                # u read, f write+read, a/v/u/m updates
     return int(mats + cells + nodal)
 
 
@@ -74,9 +74,9 @@ def chunked_time(stepper, steps: int, comm, chunks: int = 10):
 
 
 def fused_bytes_per_step(fs) -> int:
-    """Bytes one fused step must move at least: the per-cell arrays the kernel reads on the elastic
-    path (FusedCells.nbytes_per_cell) and, per owned node, u read + written, both half-step
-    velocities, the force accumulated and read back and the inverse mass (104 B)."""
+    """Bytes one fused step (a FusedStep) must move at least: the per-cell arrays the kernel reads
+    on the elastic path (FusedCells.nbytes_per_cell) and, per owned node, u read + written, both
+    half-step velocities, the force accumulated and read back and the inverse mass (104 B)."""
     c = fs.cells
     return int(c.n * sum(c.nbytes_per_cell().values()) + c.n_own_nodes * (32 + 32 + 32 + 8))
 
@@ -101,14 +101,12 @@ def worker(ncells: int, steps: int, out: str, two_phase: bool = False, compressi
     tile = (lambda m: (np.abs(m[0] - L / 2) < 0.45 * L) & (np.abs(m[1] - L / 2) < 0.45 * L)) if two_phase else None
     rve = box_rve((n, n), lengths=(L, L), comm=comm, ceramic=tile)
     mat = ceramic(G_f_given=4000.0, **({"f_c": 2.5e9} if compressive else {}))
+    from rvehom.explicit import ExplicitOptions
     from rvehom.materials import polymer
-    model = ExplicitRVE(rve, {1: mat, 2: polymer() if two_phase else mat}, StrainPath(30, 1.0))
-    stepper = model
-    if kernel != "numpy":
-        from rvehom import fused
-        if not fused.available():
-            raise SystemExit(f"compiled kernel unavailable: {fused.kernel_report()['reason']}")
-        stepper = fused.FusedExplicit(model, kernel)
+    opts = ExplicitOptions(kernel="numpy") if kernel == "numpy" else ExplicitOptions(kernel="compiled", assembly=kernel)
+    model = stepper = ExplicitRVE(rve, {1: mat, 2: polymer() if two_phase else mat}, StrainPath(30, 1.0), opts)
+    if model.kernel != ("numpy" if kernel == "numpy" else "compiled"):
+        raise SystemExit(f"kernel {kernel} unavailable here")
     setup = time.perf_counter() - t0
     stepper.step(5)
     per, mean = chunked_time(stepper, steps, comm)
@@ -118,22 +116,25 @@ def worker(ncells: int, steps: int, out: str, two_phase: bool = False, compressi
     res["cell_updates_per_s"] = res["cells"] / per
     res["cell_updates_per_s_per_core"] = res["cell_updates_per_s"] / comm.size
     res["bytes_per_step"] = comm.allreduce(bytes_per_step(model))
+    fs = model._fused                                                # the model's compiled step (bench only)
     if kernel != "numpy":
-        res["fused_bytes_per_step"] = comm.allreduce(fused_bytes_per_step(stepper))
+        res["fused_bytes_per_step"] = comm.allreduce(fused_bytes_per_step(fs))
         res["fused_bytes_per_cell"] = res["fused_bytes_per_step"] / res["cells"]
-        res["kernel_cells"] = comm.allreduce(stepper.cells.n)       # with the deterministic variant's ghost cells
+        res["kernel_cells"] = comm.allreduce(fs.cells.n)             # with the deterministic variant's ghost cells
     if comm.size == 1:
         if kernel == "numpy":
             res["breakdown_ms"] = breakdown(model)
             res["layouts_ms"] = layouts(model)
         else:
-            res["fused_breakdown_ms"] = fused_breakdown(stepper)
+            res["fused_breakdown_ms"] = fused_breakdown(model, fs)
             if not two_phase and not compressive:
-                res["compiler_choice_ms"] = c_vs_numba(stepper)
+                res["compiler_choice_ms"] = c_vs_numba(model, fs)
         res["copy_bandwidth_GBs"] = copy_bandwidth() / 1e9
         res["bandwidth_bound_s"] = res["bytes_per_step"] / (res["copy_bandwidth_GBs"] * 1e9)
         if kernel != "numpy":
             res["fused_bound_s"] = res["fused_bytes_per_step"] / (res["copy_bandwidth_GBs"] * 1e9)
+        res["kernel_report"] = {k: v for k, v in __import__("rvehom.fused").fused.kernel_report().items()
+                                if k != "cache_dir"} if kernel != "numpy" else None
     if comm.rank == 0:
         Path(out).write_text(json.dumps(res, indent=1))
 
@@ -153,7 +154,7 @@ def _tm(fn, k=20, chunks=5) -> float:
 
 def _inplace(A, x, y):
     """y += A x with scipy's compiled CSR kernel, as the step does."""
-    from rvehom.explicit import _matvec_add
+    from rvehom.explicit.integrator import _matvec_add
     _matvec_add(A, x, y)
 
 
@@ -161,25 +162,26 @@ def breakdown(model) -> dict:
     """Per-part cost of a step (ms), the operations of ExplicitRVE._internal/step in place:
     strain mat-vec (fill E + Se u), law, force mat-vec (zero + ST sigma), power (sum area sigma
     . dE/dt), nodal update."""
-    u, e, s, f = model._u_arr, model.eps, model.sig, model._f_arr
+    u, e, s, f = model.u_r, model.eps, model.sig, model.ops.vec.f
     E = model.macro_strain()
 
     def strain():
         for k in range(3):
             e[k].fill(E[k])
-        _inplace(model.Se, u, e.reshape(-1))
+        _inplace(model.ops.Se, u, e.reshape(-1))
 
     def force():
         f.fill(0.0)
-        _inplace(model.ST, s.reshape(-1), f)
-    out = {"strain_matvec": _tm(strain), "law": _tm(lambda: model.damage.stress(e.T, out=s.T)),
+        _inplace(model.ops.ST, s.reshape(-1), f)
+    st = model.state.copy()
+    out = {"strain_matvec": _tm(strain), "law": _tm(lambda: model.law.update(e.T, st, out=s.T, inplace=True)),
            "force_matvec": _tm(force),
            "power": _tm(lambda: [np.einsum("i,i->", s[k], model.cell_area) for k in range(3) if model.Edot[k]])}
     n = model.n_own
     v, a, vp = model.v_r.copy(), np.empty(n), np.empty(n)
 
     def nodal():
-        np.multiply(f[:n], model.inv_m, out=a)
+        np.multiply(f[:n], model.ops.inv_m, out=a)
         np.multiply(a, 1e-30, out=a)
         np.subtract(v, a, out=vp)
         np.multiply(vp, 1e-30, out=a)
@@ -188,21 +190,23 @@ def breakdown(model) -> dict:
     return out
 
 
-def fused_breakdown(fs) -> dict:
-    """The fused step's parts on one rank (ms): the cell pass alone (strain, law, force, power),
-    the separate nodal pass, and the cell pass with the nodal update fused in (the scatter step)."""
+def fused_breakdown(model, fs) -> dict:
+    """The fused step's parts on one rank (ms; fs the model's FusedStep): the cell pass alone
+    (strain, law, force, power), the separate nodal pass, and the cell pass with the nodal update
+    fused in (the scatter assembly's step on one rank), on copies of the model's arrays."""
     from rvehom import fused
     c = fs.cells
-    E = fs.Edot * fs.t
-    u, f = fs._u.copy(), np.zeros_like(fs._u)
-    va, vb = fs.v_r.copy(), fs._v_prev.copy()
+    E = model.Edot * model.t
+    u, f = model.u_r.copy(), np.zeros_like(model.u_r)
+    va, vb = model.v_r.copy(), model.v_r.copy()
+    st = tuple(a.copy() for a in fs.st)
+    flags, eps, sig = c.flags.copy(), np.zeros((3, c.n)), np.zeros((3, c.n))
 
     def cells(move):
-        return fused.fused_step(E, fs.Edot, u, f, c.nodes, c.grad, c.area, c.phase, c.ptab, c.lawp, c.state.copy(),
-                                c.thr, c.thr_c, c.flags.copy(), c.law_exp, fs.eps, fs.sig, False, move, va, vb,
-                                fs.inv_m, fs.m_n, 1e-30, 1e-30, 0.0)
+        return fused.fused_step(E, model.Edot, u, f, c.nodes, c.grad, c.area, c.phase, c.ptab, c.lawp, st, flags,
+                                c.law_exp, c.comp, eps, sig, False, move, va, vb, fs.inv_m, fs.m, 1e-30, 1e-30, 0.0)
     return {"cell_pass": _tm(lambda: cells(False)),
-            "nodal_pass": _tm(lambda: fused.move_nodes(f, fs.inv_m, fs.m_n, va, vb, u, 1e-30, 1e-30, 0.0)),
+            "nodal_pass": _tm(lambda: fused.move_nodes(f, fs.inv_m, fs.m, va, vb, u, 1e-30, 1e-30, 0.0)),
             "cell_pass_with_nodal": _tm(lambda: cells(True))}
 
 
@@ -232,6 +236,12 @@ double core(int64_t n, const double *E, const double *Ed, const double *u, doubl
     return Ed[0] * p11 + Ed[1] * p22 + Ed[2] * p12;
 }
 """
+
+
+def fused_index(name: str) -> int:
+    """Position of a law-state array in the compiled step's state tuple."""
+    from rvehom import fused
+    return fused.STATE_FIELDS.index(name)
 
 
 def _numba_core():
@@ -267,14 +277,16 @@ def _numba_core():
     return core
 
 
-def c_vs_numba(fs) -> dict:
+def c_vs_numba(model, fs) -> dict:
     """ms per call of the same elastic core loop compiled by numba and by the system C compiler
-    through cffi (-O3, and -O3 -march=native), on the stepper's arrays (choice of the compiler)."""
+    through cffi (-O3, and -O3 -march=native), on the model's compiled-step arrays (the choice
+    of the compiler)."""
     c = fs.cells
-    u, f, flags = fs._u.copy(), np.zeros_like(fs._u), c.flags.copy()
-    E, Ed, ptab = fs.Edot * 1e-6, fs.Edot, np.ascontiguousarray(c.ptab[0])
+    u, f, flags = model.u_r.copy(), np.zeros_like(model.u_r), c.flags.copy()
+    E, Ed, ptab = model.Edot * 1e-6, model.Edot, np.ascontiguousarray(c.ptab[0])
+    thr = np.ascontiguousarray(fs.st[fused_index("thr")])
     nb = _numba_core()
-    res = {"numba": _tm(lambda: nb(c.n, E, Ed, u, f, c.nodes, c.grad, c.area, ptab, c.thr, flags))}
+    res = {"numba": _tm(lambda: nb(c.n, E, Ed, u, f, c.nodes, c.grad, c.area, ptab, thr, flags))}
     try:
         import cffi
     except ImportError:
@@ -298,7 +310,7 @@ def c_vs_numba(fs) -> dict:
             ptr = lambda a, t: lib.ffi.cast(t, a.ctypes.data)  # noqa: E731
             args = (c.n, ptr(E, "double *"), ptr(Ed, "double *"), ptr(u, "double *"), ptr(f, "double *"),
                     ptr(c.nodes, "uint32_t *"), ptr(c.grad, "double *"), ptr(c.area, "double *"),
-                    ptr(ptab, "double *"), ptr(c.thr, "double *"), ptr(flags, "uint8_t *"))
+                    ptr(ptab, "double *"), ptr(thr, "double *"), ptr(flags, "uint8_t *"))
             res[name] = _tm(lambda: lib.lib.core(*args))
     return res
 
@@ -314,12 +326,12 @@ def compile_worker(out: str) -> None:
 
 def layouts(model) -> dict:
     """The storage layouts measured before choosing (ms per strain + force pair)."""
-    u, e, s, f = model._u_arr, model.eps, model.sig, model._f_arr
-    res = {"scipy_csr_component_major": _tm(lambda: (_inplace(model.Se, u, e.reshape(-1)),
-                                                     _inplace(model.ST, s.reshape(-1), f)))}
+    u, e, s, f = model.u_r, model.eps, model.sig, model.ops.vec.f
+    res = {"scipy_csr_component_major": _tm(lambda: (_inplace(model.ops.Se, u, e.reshape(-1)),
+                                                     _inplace(model.ops.ST, s.reshape(-1), f)))}
     # the same CSR pair with the assembled element blocks' exact zeros kept (the layout before)
     import scipy.sparse as sp
-    Br = model.B.matMult(model.P)
+    Br = model.ops.B.matMult(model.ops.P)
     ip, ix, dat = Br.getValuesCSR()
     if model.comm.size == 1:
         Z = sp.csr_matrix((np.asarray(dat), np.asarray(ix), np.asarray(ip)), shape=(3 * model.nc, u.size))
@@ -347,7 +359,7 @@ def layouts(model) -> dict:
         if np.all(cols[0] == cols[1]) and np.all(cols[0] == cols[2]):
             cd = cols[0].copy()
             Bc = np.ascontiguousarray(S.data.reshape(3, nc, 6))
-            uu = model._u_arr
+            uu = model.u_r
             sg = model.sig
             flat = cd.ravel()
 
@@ -364,7 +376,7 @@ def _paired_ops(model):
     reduced dofs are not (x, y) pairs; ms per pair measured by the caller."""
     import scipy.sparse as sp
     from scipy.sparse._sparsetools import csr_matvecs
-    nc, Se = model.nc, model.Se
+    nc, Se = model.nc, model.ops.Se
     if Se.shape[1] % 2:
         return None
 
@@ -375,8 +387,8 @@ def _paired_ops(model):
     G, H = part(np.arange(nc), 0), part(np.arange(nc, 2 * nc), 1)
     A = sp.vstack([G, H]).tocsr()
     AT = sp.hstack([(sp.diags(model.cell_area) @ G).T, (sp.diags(model.cell_area) @ H).T]).tocsr()
-    U, Y, X = model._u_arr.reshape(-1, 2), np.zeros((2 * nc, 2)), np.zeros((2 * nc, 2))
-    e, s, f = model.eps, model.sig, model._f_arr
+    U, Y, X = model.u_r.reshape(-1, 2), np.zeros((2 * nc, 2)), np.zeros((2 * nc, 2))
+    e, s, f = model.eps, model.sig, model.ops.vec.f
 
     def run():
         Y.fill(0.0)
