@@ -551,7 +551,12 @@ def _row_records(model) -> dict:
     if np.any(loc < 0) or np.any(gd[..., 0] % 2) or np.any(gd[..., 1] != gd[..., 0] + 1):
         raise InputError("bc", model.options.bc, "periodic",
                          "the compiled kernel needs both dofs of every node in the reduced space, paired")
-    X = np.asarray(ops.X)[nodes]                                                     # (nc, 3, 2)
+    # vertex positions from the mesh geometry itself: dof coordinates are interpolated per cell and
+    # differ in their last bits between partitions, which would change the order of ties
+    geo = model.mesh.geometry
+    X = geo.x[np.asarray(geo.dofmaps[0])[model.cells], :2] - np.asarray(model.x0, float)   # (nc, 3, 2)
+    if nc and np.max(np.abs(X - np.asarray(ops.X)[nodes])) > 1e-9 * np.max(model.lengths):
+        raise InputError("mesh geometry", "vertex order differs from the P1 dofmap", "a P1 (affine) mesh")
     order = np.lexsort((X[:, :, 1], X[:, :, 0]), axis=1)
     pick = lambda a: np.take_along_axis(a, order.reshape(nc, 3, *([1] * (a.ndim - 2))), axis=1)  # noqa: E731
     gnode = pick(gd[..., 0] // 2)

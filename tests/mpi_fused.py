@@ -6,6 +6,7 @@ Usage: mpirun -n N python tests/mpi_fused.py out.npz
 """
 
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -13,10 +14,13 @@ import dolfinx_solver  # noqa: F401
 import dolfinx
 from mpi4py import MPI
 
+from rvehom import mesh as meshmod
 from rvehom.explicit import ExplicitOptions, ExplicitRVE
 from rvehom.loading import StrainPath
-from rvehom.materials import ceramic, polymer
+from rvehom.materials import MaterialSet, ceramic, polymer
 from rvehom.periodic import box_rve
+
+ROOT = Path(__file__).resolve().parent.parent
 
 L = 0.0204
 HISTORY = ("kappa", "omega", "angle0", "d2", "kappa_c", "omega_c", "dc")
@@ -42,6 +46,15 @@ def model(comm, kernel, assembly="deterministic"):
                        ExplicitOptions(dt=2e-9, kernel=kernel, assembly=assembly))
 
 
+def by_position(comm, m, cols: dict) -> dict:
+    """Per-cell columns of model m from every rank, sorted by cell midpoint (key: its grid index)."""
+    mid = dolfinx.mesh.compute_midpoints(m.mesh, 2, m.cells)[:, :2]
+    cols = {"key": np.rint(mid / m.lengths * 2 ** 30).astype(np.int64), **cols}
+    g = {k: np.concatenate(comm.allgather(np.asarray(v))) for k, v in cols.items()}
+    srt = np.lexsort((g["key"][:, 1], g["key"][:, 0]))
+    return {k: v[srt] for k, v in g.items()}
+
+
 def main(out):
     comm = MPI.COMM_WORLD
     ref = model(comm, "numpy")
@@ -63,19 +76,24 @@ def main(out):
     res["crushed"] = comm.allreduce(int(np.count_nonzero(ref.state.omega_c > 0.1)))
     # deterministic assembly: per-cell fields by cell position (u at the vertices, by position)
     det = runs["deterministic"]
-    mid = dolfinx.mesh.compute_midpoints(det.mesh, 2, det.cells)[:, :2]
-    key = np.rint(mid / L * 2 ** 30).astype(np.int64)
     nodes = np.asarray(det.V.dofmap.list)[det.cells]
-    X = det.ops.X[nodes]
+    X = det.mesh.geometry.x[np.asarray(det.mesh.geometry.dofmaps[0])[det.cells], :2]   # exact, any partition
     order = np.lexsort((X[:, :, 1], X[:, :, 0]), axis=1)
     u = det.ops.full_from_red(det.u_r)[nodes]
     u = np.take_along_axis(u, order[:, :, None], axis=1).reshape(det.nc, 6)
-    cols = {"key": key, "eps": det.eps.T, "sig": det.sig.T, "u_vertices": u,
+    cols = {"eps": det.eps.T, "sig": det.sig.T, "u_vertices": u,
             **{k: getattr(det.state, k)[:, None] for k in HISTORY}, "numpy_sig": ref.sig.T}
-    gathered = {k: np.concatenate(comm.allgather(np.asarray(v))) for k, v in cols.items()}
-    srt = np.lexsort((gathered["key"][:, 1], gathered["key"][:, 0]))
-    for k, v in gathered.items():
-        res[k if k in ("key", "numpy_sig") else f"det_{k}"] = v[srt]
+    for k, v in by_position(comm, det, cols).items():
+        res[k if k in ("key", "numpy_sig") else f"det_{k}"] = v
+    # a gmsh cell (two phases, unstructured, the rounded power-iteration dt): deterministic again
+    g = ExplicitRVE(meshmod.load(ROOT / "meshes" / "rectangular_95.msh", comm=comm), MaterialSet(),
+                    StrainPath(30.0, 3000.0), ExplicitOptions(kernel="compiled", assembly="deterministic"))
+    g.step(400)
+    res["gmsh_dt"] = g.dt
+    res["gmsh_damaged"] = comm.allreduce(int(np.count_nonzero(g.state.omega > 0)))
+    gcols = {"sig": g.sig.T, "eps": g.eps.T, **{k: getattr(g.state, k)[:, None] for k in HISTORY}}
+    for k, v in by_position(comm, g, gcols).items():
+        res[f"gmsh_{k}"] = v
     if comm.rank == 0:
         np.savez(out, **res)
 

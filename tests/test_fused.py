@@ -214,7 +214,8 @@ def test_force_contributor_on_the_compiled_path(assembly):
 def test_mpi_equal_and_rank_count_independent(mpi, tmp_path):
     """tests/mpi_fused.py on 1 and 2 ranks: both assemblies equal the numpy path to 1e-12 on
     each; the deterministic one is bit-identical between 1 and 2 ranks (u at every cell vertex,
-    strain, stress, all law-state fields, per cell by position); the numpy path is not."""
+    strain, stress, all law-state fields, per cell by position), also on a two-phase gmsh cell
+    with the power-iteration dt (rounded); the numpy path is not."""
     if not fused.available():
         pytest.skip("compiled kernel unavailable here")
     out = {}
@@ -228,8 +229,8 @@ def test_mpi_equal_and_rank_count_independent(mpi, tmp_path):
         assert int(d["damaged"]) > 20 and int(d["crushed"]) > 20
     one, two = out[1], out[2]
     assert np.array_equal(one["key"], two["key"])
-    fields = [k for k in one if k.startswith("det_")]
-    assert len(fields) >= 10
+    fields = [k for k in one if k.startswith(("det_", "gmsh_"))]
+    assert len(fields) >= 20 and int(one["gmsh_damaged"]) > 10
     for k in fields:
         np.testing.assert_array_equal(one[k], two[k], err_msg=k)
     d = np.max(np.abs(one["numpy_sig"] - two["numpy_sig"])) / np.max(np.abs(one["numpy_sig"]))
