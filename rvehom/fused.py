@@ -494,13 +494,14 @@ def law_arrays(law, state):
 
 
 def phase_table(lawp: np.ndarray):
-    """Distinct (M, lambda, mu) rows (Pa) of the cells and each cell's row (uint8)."""
-    ptab, phase = np.unique(lawp[:, [P_M, P_LAM, P_MU]], axis=0, return_inverse=True)
-    if len(ptab) > 255:
-        raise InputError("phases", len(ptab), "at most 255 distinct (lambda, mu) pairs per rank")
-    if not len(ptab):
-        ptab = np.ones((1, 3))
-    return np.ascontiguousarray(ptab, float), np.asarray(phase, np.uint8).ravel()
+    """Distinct (M, lambda, mu) rows (Pa) of the cells and each cell's row (uint8); M is a
+    function of (lambda, mu), so the pairs (lambda, mu) decide (one 1D unique, not a row sort)."""
+    if not len(lawp):
+        return np.ones((1, 3)), np.zeros(0, np.uint8)
+    _, first, phase = np.unique(lawp[:, P_LAM] + 1j * lawp[:, P_MU], return_index=True, return_inverse=True)
+    if len(first) > 255:
+        raise InputError("phases", len(first), "at most 255 distinct (lambda, mu) pairs per rank")
+    return np.ascontiguousarray(lawp[first][:, [P_M, P_LAM, P_MU]]), np.asarray(phase, np.uint8).ravel()
 
 
 def state_tuple(d: dict) -> tuple:
@@ -523,17 +524,19 @@ def _vertex_coefficients(model):
     ix = np.asarray(ix, np.int64).reshape(nc, 3, 6)
     dat = np.asarray(dat, float).reshape(nc, 3, 6)
     lnode = V.dofmap.index_map.global_to_local((ix // 2).ravel()).reshape(nc, 3, 6)
-    comp = ix % 2
-    coef = np.zeros((nc, 6))
-    for v in range(3):
-        at = lnode == nodes[:, v][:, None, None]
-        vx = np.where(at & (comp == 0), dat, 0.0).sum(axis=2)       # (nc, 3 rows): one entry each
-        vy = np.where(at & (comp == 1), dat, 0.0).sum(axis=2)
-        if not (np.array_equal(vx[:, 2], vy[:, 1]) and np.array_equal(vy[:, 2], vx[:, 0])
-                and not np.any(vx[:, 1]) and not np.any(vy[:, 0])):
-            raise InputError("strain operator B", "not [d/dx, d/dy, shear] rows of one gradient",
-                             "the P1 strain form of rvehom.explicit")
-        coef[:, 2 * v], coef[:, 2 * v + 1] = vx[:, 0], vy[:, 1]
+    eq = [lnode == nodes[:, v][:, None, None] for v in range(3)]
+    vert = eq[1] * 1 + eq[2] * 2                                               # (nc, 3, 6) vertex of each entry
+    slot = ((np.arange(3 * nc).reshape(nc, 3, 1) * 3 + vert) * 2 + ix % 2).ravel()
+    C = np.zeros(nc * 18)                                                       # cell, row, vertex, x/y
+    C[slot] = dat.ravel()
+    C = C.reshape(nc, 3, 3, 2)
+    # rows [d/dx on x, d/dy on y, (d/dy on x + d/dx on y)] of one gradient per vertex
+    if not (np.array_equal(C[:, 2, :, 0], C[:, 1, :, 1]) and np.array_equal(C[:, 2, :, 1], C[:, 0, :, 0])
+            and not np.any(C[:, 0, :, 1]) and not np.any(C[:, 1, :, 0]) and np.all(eq[0] | eq[1] | eq[2])
+            and np.bincount(slot, minlength=C.size).max(initial=0) <= 1):
+        raise InputError("strain operator B", "not [d/dx, d/dy, shear] rows of one gradient",
+                         "the P1 strain form of rvehom.explicit")
+    coef = np.stack([C[:, 0, :, 0], C[:, 1, :, 1]], axis=2).reshape(nc, 6)
     return nodes, coef
 
 
@@ -557,7 +560,7 @@ def _row_records(model) -> dict:
     X = geo.x[np.asarray(geo.dofmaps[0])[model.cells], :2] - np.asarray(model.x0, float)   # (nc, 3, 2)
     if nc and np.max(np.abs(X - np.asarray(ops.X)[nodes])) > 1e-9 * np.max(model.lengths):
         raise InputError("mesh geometry", "vertex order differs from the P1 dofmap", "a P1 (affine) mesh")
-    order = np.lexsort((X[:, :, 1], X[:, :, 0]), axis=1)
+    order = _sort3(X)
     pick = lambda a: np.take_along_axis(a, order.reshape(nc, 3, *([1] * (a.ndim - 2))), axis=1)  # noqa: E731
     gnode = pick(gd[..., 0] // 2)
     X, coef = pick(X), pick(coef.reshape(nc, 3, 2))
@@ -571,6 +574,21 @@ def _row_records(model) -> dict:
            "flags": flags}
     rec.update({f"state.{k}": np.asarray(getattr(model.state, k), float) for k in STATE_FIELDS})
     return rec
+
+
+def _sort3(X: np.ndarray) -> np.ndarray:
+    """Per row of X (n, 3, 2): the order of its 3 points by x, then y (a rank count of pairwise
+    comparisons: no per-row sort)."""
+    x, y = X[:, :, 0], X[:, :, 1]
+    rank = np.zeros(x.shape, np.int64)
+    for v in range(3):
+        for w in range(3):
+            if w != v:
+                rank[:, v] += (x[:, w] < x[:, v]) | ((x[:, w] == x[:, v]) & ((y[:, w] < y[:, v]) | (
+                    (y[:, w] == y[:, v]) & (w < v))))
+    order = np.empty_like(rank)
+    np.put_along_axis(order, rank, np.arange(3)[None, :].repeat(len(x), axis=0), axis=1)
+    return order
 
 
 def _exchange_ghost_cells(model, rec: dict) -> dict:
@@ -596,7 +614,10 @@ def _morton_order(X: np.ndarray, lengths) -> np.ndarray:
     key = np.zeros(len(X), np.int64)
     for b in range(20):
         key |= ((q[:, 0] >> b) & 1) << (2 * b) | ((q[:, 1] >> b) & 1) << (2 * b + 1)
-    ties = [X[:, v, k] for v in (2, 1, 0) for k in (1, 0)]
+    order = np.argsort(key, kind="stable")
+    if not np.any(key[order[1:]] == key[order[:-1]]):
+        return order
+    ties = [X[:, v, k] for v in (2, 1, 0) for k in (1, 0)]                    # cells in one grid box
     return np.lexsort((*ties, cen[:, 1], cen[:, 0], key))
 
 
