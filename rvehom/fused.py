@@ -733,7 +733,8 @@ class FusedStep:
     def advance(self, model, n: int, v, v_prev, dt_prev, contributors=None):
         """n steps of the model (its t, nstep, ledger, u; v, v_prev, dt_prev passed and returned:
         (v, v_prev, dt_prev)). contributors: (add_forces(E) -> affine power W/m, record_work(dt,
-        dtm)) of the model's nodal-access force contributors, or None."""
+        dtm)) of the model's nodal-access force contributors, or None. Call sync(model) before
+        the model's law state or cell fields are read."""
         c, vec = self.cells, model.ops.vec
         alpha, led = float(model.options.damping), model.ledger
         if not self.parallel and contributors is None:
@@ -749,7 +750,6 @@ class FusedStep:
         else:
             for i in range(int(n)):
                 v, v_prev, dt_prev = self._one_step(model, v, v_prev, dt_prev, contributors, i == n - 1)
-        self._sync(model)
         return v, v_prev, dt_prev
 
     def _one_step(self, model, v, v_prev, dt_prev, contributors, store):
@@ -778,8 +778,9 @@ class FusedStep:
         model.nstep += 1
         return v_prev, v, dt
 
-    def _sync(self, model) -> None:
-        """The model's law state (damaged/crushed lists; deterministic: its rows) and cell fields."""
+    def sync(self, model) -> None:
+        """The model's law state (damaged/crushed lists; deterministic: its rows) and cell fields
+        after advance (the scatter assembly advances the model's own arrays)."""
         st = model.state
         if self.assembly == "deterministic":
             r = self.cells.rows

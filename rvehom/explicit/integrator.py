@@ -369,6 +369,7 @@ class ExplicitRVE:
             n -= k
             if self.nstep % every == 0:
                 self._check_finite()
+        self._fused.sync(self)                  # the law state and cell fields, for rows and callbacks
         self._timings["steps_s"] += time.perf_counter() - t0
 
     def _check_finite(self) -> None:
