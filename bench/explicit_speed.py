@@ -59,18 +59,19 @@ def bytes_per_step(model) -> int:
 
 
 def chunked_time(stepper, steps: int, comm, chunks: int = 10):
-    """(fastest chunk, mean) seconds per step over `steps` steps in `chunks` chunks: on the shared
-    machine the fastest chunk is the least disturbed by other jobs."""
+    """(fastest chunk, mean, fastest chunk in CPU time of this process) seconds per step over
+    `steps` steps in `chunks` chunks: on the shared machine the fastest chunk is the least
+    disturbed by other jobs; the CPU time leaves out the time the process waited for a core."""
     k = max(1, steps // chunks)
-    best, total = math.inf, 0.0
+    best, total, cpu = math.inf, 0.0, math.inf
     for _ in range(chunks):
         comm.Barrier()
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         stepper.step(k)
         comm.Barrier()
-        dt = time.perf_counter() - t
-        best, total = min(best, dt / k), total + dt
-    return best, total / (k * chunks)
+        dt, dc = time.perf_counter() - t, time.process_time() - c
+        best, total, cpu = min(best, dt / k), total + dt, min(cpu, dc / k)
+    return best, total / (k * chunks), cpu
 
 
 def fused_bytes_per_step(fs) -> int:
@@ -109,10 +110,11 @@ def worker(ncells: int, steps: int, out: str, two_phase: bool = False, compressi
         raise SystemExit(f"kernel {kernel} unavailable here")
     setup = time.perf_counter() - t0
     stepper.step(5)
-    per, mean = chunked_time(stepper, steps, comm)
+    per, mean, cpu = chunked_time(stepper, steps, comm)
     res = {"ranks": comm.size, "n": n, "two_phase": bool(two_phase), "compressive": bool(compressive), "cells": comm.allreduce(model.nc), "steps": steps,
            "per_step_s": per, "setup_s": setup, "dt": model.dt, "dt_crit": model.dt_crit,
-           "dofs_reduced": model.n_red_global, "kernel": kernel, "per_step_mean_s": mean}
+           "dofs_reduced": model.n_red_global, "kernel": kernel, "per_step_mean_s": mean,
+           "cpu_per_step_s": comm.allreduce(cpu, op=__import__("mpi4py").MPI.MAX)}
     res["cell_updates_per_s"] = res["cells"] / per
     res["cell_updates_per_s_per_core"] = res["cell_updates_per_s"] / comm.size
     res["bytes_per_step"] = comm.allreduce(bytes_per_step(model))
@@ -504,13 +506,15 @@ def _kernel_rows(results, akantu, bounds) -> list:
     for r in results:
         if "error" in r:
             lines.append(f"| {r.get('req_cells')} | {r.get('ranks')} | {r.get('kernel', 'numpy')} | error: "
-                         f"{r['error'][-60:]!r} | | | | | | |")
+                         f"{r['error'][-60:]!r} | | | | | | | |")
             continue
         tp, k = _tag(r), r.get("kernel", "numpy")
         b = bounds.get((r["cells"], tp, k))
         ak = akantu.get(r["cells"]) if r["ranks"] == 1 and not tp else None
         ok = ak and "per_step_s" in ak
+        cpu = r.get("cpu_per_step_s")
         lines.append(f"| {r['cells']}{tp} | {r['ranks']} | {k} | {r['per_step_s'] * 1e3:.3f} | "
+                     f"{'' if cpu is None else f'{cpu * 1e3:.3f}'} | "
                      f"{r['cell_updates_per_s']:.3g} | {r['cell_updates_per_s_per_core']:.3g} | "
                      f"{'' if b is None else f'{b * 1e3:.3f}'} | {'' if b is None else f'{r['per_step_s'] / b:.2f}'} | "
                      f"{f'{ak['per_step_s'] * 1e3:.2f}' if ok else ''} | "
@@ -538,8 +542,10 @@ def markdown(results, akantu, machine, compile_info=None) -> str:
     lines = ["## Explicit", "",
              "`python bench/explicit_speed.py --write-results` (structured box RVE, ceramic, rotating-crack "
              "law active below f_t; each row the fastest of 2 fresh `mpirun -n R` processes, each timed as "
-             "the fastest of 10 chunks of steps (`per_step_mean_s` in the JSON: the mean); the machine is "
-             "shared with other jobs, so the numbers are indicative). Kernels: `numpy` = ExplicitRVE.step "
+             "the fastest of 10 chunks of steps (`per_step_mean_s` in the JSON: the mean); CPU ms/step is the "
+             "fastest chunk in CPU time of the process (the slowest rank), which leaves out the time spent "
+             "waiting for a core when other jobs load the machine; the machine is shared with other jobs, so "
+             "the numbers are indicative). Kernels: `numpy` = ExplicitRVE.step "
              "(two scipy CSR mat-vecs + the vectorised law); `scatter` / `deterministic` = the compiled fused "
              "kernel rvehom.fused (numba) with the rank-local scatter-add or the rank-count independent force "
              "assembly.", "",
@@ -548,8 +554,8 @@ def markdown(results, akantu, machine, compile_info=None) -> str:
              f"dolfinx {machine.get('dolfinx')}; load average before/after the run {machine.get('loadavg_before', '?')} / "
              f"{machine.get('loadavg_after', '?')} (other jobs on the 2 cores slow the 2-rank rows "
              "most: the second rank then shares a core).", "",
-             "| cells | ranks | kernel | ms/step | cell-updates/s | per core | bandwidth bound ms | step / bound | akantu ms/step | speed-up vs akantu |",
-             "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "| cells | ranks | kernel | ms/step | CPU ms/step | cell-updates/s | per core | bandwidth bound ms | step / bound | akantu ms/step | speed-up vs akantu |",
+             "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     bounds = {}
     for r in results:
         if r.get("ranks") == 1 and "bandwidth_bound_s" in r:
