@@ -317,6 +317,40 @@ def c_vs_numba(model, fs) -> dict:
     return res
 
 
+def ab_worker(ncells: int, steps: int, out: str) -> None:
+    """One process, one rank: the numpy path and both compiled assemblies on the same box, stepped
+    in turns (chunks of `steps`/10), each timed as its fastest chunk in CPU time of this thread:
+    an A/B comparison that other jobs on the machine disturb the least."""
+    import dolfinx_solver  # noqa: F401
+    from mpi4py import MPI
+
+    from rvehom.explicit import ExplicitOptions, ExplicitRVE
+    from rvehom.loading import StrainPath
+    from rvehom.materials import ceramic
+    from rvehom.periodic import box_rve
+    n = int(round(math.sqrt(ncells / 2)))
+    rve = box_rve((n, n), lengths=(L, L), comm=MPI.COMM_SELF)
+    mat = ceramic(G_f_given=4000.0)
+    models = {"numpy": ExplicitOptions(kernel="numpy"), "scatter": ExplicitOptions(kernel="compiled", assembly="scatter"),
+              "deterministic": ExplicitOptions(kernel="compiled", assembly="deterministic")}
+    models = {k: ExplicitRVE(rve, {1: mat, 2: mat}, StrainPath(30, 1.0), o) for k, o in models.items()}
+    k = max(1, steps // 10)
+    best = {name: math.inf for name in models}
+    for m in models.values():
+        m.step(5)
+    for _ in range(10):
+        for name, m in models.items():
+            t = time.thread_time()
+            m.step(k)
+            best[name] = min(best[name], (time.thread_time() - t) / k)
+    res = {"cells": 2 * n * n, "steps_per_chunk": k, "cpu_per_step_s": best,
+           "fused_bytes_per_cell": {a: sum(models[a]._fused.cells.nbytes_per_cell().values()) + 104 *
+                                    models[a]._fused.cells.n_own_nodes / models[a].nc for a in ("scatter", "deterministic")},
+           "fused_bytes_per_step": {a: fused_bytes_per_step(models[a]._fused) for a in ("scatter", "deterministic")},
+           "copy_bandwidth_GBs": copy_bandwidth() / 1e9}
+    Path(out).write_text(json.dumps(res, indent=1))
+
+
 def compile_worker(out: str) -> None:
     """kernel_report() of this process (run twice on an empty NUMBA_CACHE_DIR: compile, then cache)."""
     t0 = time.perf_counter()
@@ -440,12 +474,12 @@ def akantu_worker(ncells: int, steps: int, out: str) -> None:
         setup = time.perf_counter() - t0
         for _ in range(3):
             model.solveStep()
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         for _ in range(steps):
             model.solveStep()
-        per = (time.perf_counter() - t) / steps
+        per, cpu = (time.perf_counter() - t) / steps, (time.thread_time() - c) / steps
         res = {"cells": int(mesh.getNbElement(type=aka._triangle_3)), "per_step_s": per, "setup_s": setup,
-               "dt": dt, "version": getattr(aka, "__version__", "?")}
+               "dt": dt, "version": getattr(aka, "__version__", "?"), "cpu_per_step_s": cpu}
     res["cell_updates_per_s"] = res["cells"] / per
     Path(out).write_text(json.dumps(res, indent=1))
 
@@ -537,7 +571,26 @@ def _comparison_rows(results) -> list:
     return lines
 
 
-def markdown(results, akantu, machine, compile_info=None) -> str:
+def _ab_rows(ab, akantu) -> list:
+    """A/B table rows: CPU ms/step of the kernels in one process, Akantu's CPU time, the fused bound."""
+    lines = []
+    for r in ab:
+        if "error" in r:
+            lines.append(f"| error: {r['error'][-60:]!r} | | | | | | | | |")
+            continue
+        c = r["cpu_per_step_s"]
+        ak = akantu.get(r["cells"], {})
+        akc = ak.get("cpu_per_step_s")
+        bound = r["fused_bytes_per_step"]["scatter"] / (r["copy_bandwidth_GBs"] * 1e9)
+        lines.append(f"| {r['cells']} | {c['numpy'] * 1e3:.3f} | {c['scatter'] * 1e3:.3f} | {c['deterministic'] * 1e3:.3f} | "
+                     f"{c['numpy'] / c['scatter']:.2f}x | {100 * (c['deterministic'] / c['scatter'] - 1):+.1f} % | "
+                     f"{r['cells'] / c['deterministic']:.3g} | {'' if akc is None else f'{akc / c['deterministic']:.1f}x'} | "
+                     f"{bound * 1e3:.3f} ({r['fused_bytes_per_cell']['scatter']:.0f} B/cell, {r['copy_bandwidth_GBs']:.1f} GB/s), "
+                     f"{c['scatter'] / bound:.2f} |")
+    return lines
+
+
+def markdown(results, akantu, machine, compile_info=None, ab=None) -> str:
     """The '## Explicit' section of bench/RESULTS.md."""
     lines = ["## Explicit", "",
              "`python bench/explicit_speed.py --write-results` (structured box RVE, ceramic, rotating-crack "
@@ -562,6 +615,13 @@ def markdown(results, akantu, machine, compile_info=None) -> str:
             k = r.get("kernel", "numpy")
             bounds[(r["cells"], _tag(r), k)] = r["fused_bound_s"] if k != "numpy" else r["bandwidth_bound_s"]
     lines += _kernel_rows(results, akantu, bounds)
+    if ab:
+        lines += ["", "A/B in one process on 1 rank (the numpy path and both compiled assemblies on the same box, "
+                  "stepped in turns, CPU time of the thread, fastest of 10 chunks; Akantu: its worker's CPU time per "
+                  "step): the comparison other jobs on the machine disturb the least.", "",
+                  "| cells | numpy CPU ms/step | compiled scatter | compiled deterministic | compiled vs numpy | "
+                  "deterministic cost | cell-updates/s (deterministic) | vs Akantu (CPU) | fused bound ms, step / bound (scatter) |",
+                  "|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *_ab_rows(ab, akantu)]
     cmp_rows = _comparison_rows(results)
     if any(r.get("kernel", "numpy") != "numpy" for r in results):
         lines += ["", "numpy path vs compiled kernel (ms/step) and the cost of the deterministic force assembly "
@@ -684,6 +744,9 @@ def main(argv=None) -> int:
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--akantu-worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--compile-worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--ab-worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--ab-sizes", default="5000,20000,80000,320000",
+                   help="sizes of the one-process A/B rows (numpy vs compiled in turns, CPU time); '' = none")
     p.add_argument("--cells", type=int, help=argparse.SUPPRESS)
     p.add_argument("--steps", type=int, help=argparse.SUPPRESS)
     p.add_argument("--out", help=argparse.SUPPRESS)
@@ -697,11 +760,15 @@ def main(argv=None) -> int:
     if a.compile_worker:
         compile_worker(a.out)
         return 0
+    if a.ab_worker:
+        ab_worker(a.cells, a.steps, a.out)
+        return 0
     sys.path.insert(0, str(ROOT))
     from rvehom.provenance import machine_info, write_json
     if a.from_json:
         d = json.loads(Path(a.from_json).read_text())
-        text = markdown(d["results"], {int(k): v for k, v in d["akantu"].items()}, d["machine"], d.get("compile"))
+        text = markdown(d["results"], {int(k): v for k, v in d["akantu"].items()}, d["machine"], d.get("compile"),
+                        d.get("ab"))
         print(text)
         if a.write_results:
             write_section(text)
@@ -732,6 +799,10 @@ def main(argv=None) -> int:
             ak = _best(["--akantu-worker", "--cells", str(nc), "--steps", str(max(10, steps_for(nc) // 4))], 1, a.repeat)
             akantu[results[-1].get("cells", nc)] = ak
             print("akantu", json.dumps(ak)[:300], flush=True)
+    ab = [spawn(["--ab-worker", "--cells", str(int(x)), "--steps", str(steps_for(int(x)))], 1)
+          for x in a.ab_sizes.split(",") if x.strip()] if "numpy" in kernels and len(kernels) > 1 else []
+    for r in ab:
+        print("ab", json.dumps(r)[:300], flush=True)
     for nc, flag, k in [(int(x), f, k) for x in a.two_phase_sizes.split(",") if x.strip()
                         for f in ("--two-phase", "--compressive") for k in kernels]:
         res = _best(["--worker", flag, "--kernel", k, "--cells", str(nc), "--steps", str(steps_for(nc))], 1, a.repeat)
@@ -752,8 +823,8 @@ def main(argv=None) -> int:
         machine["numba"] = None
     machine["loadavg_before"], machine["loadavg_after"] = round(load0, 2), round(os.getloadavg()[0], 2)
     write_json(a.json, {"results": results, "akantu": {str(k): v for k, v in akantu.items()}, "machine": machine,
-                        "compile": compile_info})
-    text = markdown(results, akantu, machine, compile_info)
+                        "compile": compile_info, "ab": ab})
+    text = markdown(results, akantu, machine, compile_info, ab)
     print(text)
     if a.write_results:
         write_section(text)
