@@ -202,11 +202,12 @@ def fused_breakdown(model, fs) -> dict:
     u, f = model.u_r.copy(), np.zeros_like(model.u_r)
     va, vb = model.v_r.copy(), model.v_r.copy()
     st = tuple(a.copy() for a in fs.st)
-    flags, eps, sig = c.flags.copy(), np.zeros((3, c.n)), np.zeros((3, c.n))
+    flags, eps, sig = c.flags.copy(), np.zeros((3, model.nc)), np.zeros((3, model.nc))
 
     def cells(move):
         return fused.fused_step(E, model.Edot, u, f, c.nodes, c.grad, c.area, c.phase, c.ptab, c.lawp, st, flags,
-                                c.law_exp, c.comp, eps, sig, False, move, va, vb, fs.inv_m, fs.m, 1e-30, 1e-30, 0.0)
+                                c.law_exp, c.comp, fs.row_of, st, False, eps, sig, False, move, va, vb, fs.inv_m,
+                                fs.m, 1e-30, 1e-30, 0.0)
     return {"cell_pass": _tm(lambda: cells(False)),
             "nodal_pass": _tm(lambda: fused.move_nodes(f, fs.inv_m, fs.m, va, vb, u, 1e-30, 1e-30, 0.0)),
             "cell_pass_with_nodal": _tm(lambda: cells(True))}

@@ -55,7 +55,7 @@ KERNELS = ("numpy", "compiled")
 ASSEMBLIES = ("scatter", "deterministic")
 BOUND_MARGIN = 1e-8          # the numpy law's fast-path margin (rvehom.laws.state.BOUND_MARGIN)
 
-F_DAM, F_CRUSH, F_COMP, F_OWNED, F_LAST0, F_LAST1, F_LAST2 = 1, 2, 4, 8, 16, 32, 64
+F_DAM, F_CRUSH, F_COMP, F_OWNED, F_LAST0, F_LAST1, F_LAST2, F_GREW = 1, 2, 4, 8, 16, 32, 64, 128
 (P_M, P_LAM, P_MU, P_MT, P_E0, P_EF, P_ES, P_FT, P_K, P_NU, P_KMC, P_EB, P_EC0, P_Q0, P_ECF, P_ECS,
  P_Q) = range(17)
 #: lawp columns: (part of the CellLaw, field)
@@ -129,6 +129,7 @@ def _grow_tensile(c, s11, s22, s12, lawp, st, flags, law_exp, comp):
     M, lam, Mt = lawp[c, P_M], lawp[c, P_LAM], lawp[c, P_MT]
     c2, sn2, s1p, e2p = _split(s11, s22, s12, M, lam)
     e = s1p / M
+    flags[c] |= F_GREW
     st[S_KAPPA][c] = e
     st[S_THR][c] = s1p
     st[S_THR_LO][c] = s1p * (1.0 - BOUND_MARGIN)
@@ -155,6 +156,7 @@ def _grow_compressive(c, e11, e22, g, s11, s22, s12, lawp, st, flags, law_exp):
     if not tau > st[S_THRC][c]:
         return
     e = tau / lawp[c, P_EB]
+    flags[c] |= F_GREW
     st[S_KAPPAC][c] = e
     st[S_THRC][c] = tau
     st[S_THRC_LO][c] = tau * (1.0 - BOUND_MARGIN)
@@ -254,12 +256,14 @@ def _move(k, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2):
 
 @_jit
 def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
-               eps_out, sig_out, store, move, v_old, v_new, inv_m, m, dt, dtm, alpha):
+               rows, st_model, mirror, eps_out, sig_out, store, move, v_old, v_new, inv_m, m, dt, dtm, alpha):
     """One pass over the cells: strain E + grad . (u_v - u_0), law (history advanced),
-    f += area B^T sigma (N/m), eps/sig (3, n) written when store, and, when move, the central
-    difference of every node right after its last cell (flags F_LAST*). Flat u, f (x, y per node
-    slot). Returns the power sum area sigma . dE/dt over OWNED cells (W/m) and the damping work
-    of the moved nodes (J/m)."""
+    f += area B^T sigma (N/m), and, when move, the central difference of every node right after
+    its last cell (flags F_LAST*). Flat u, f (x, y per node slot). rows[c]: the model row of
+    cell c (-1: a ghost cell); when store, eps/sig (3, n_rows) are written at those rows; when
+    mirror, the history of a cell that grew is copied to st_model at its row too. Returns the
+    power sum area sigma . dE/dt over OWNED cells (W/m) and the damping work of the moved
+    nodes (J/m)."""
     one = ptab.shape[0] == 1
     M0, l0, m0 = ptab[0, 0], ptab[0, 1], ptab[0, 2]
     E0, E1, E2 = E[0], E[1], E[2]
@@ -282,6 +286,12 @@ def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, l
             p = phase[c]
             M, lam, mu = ptab[p, 0], ptab[p, 1], ptab[p, 2]
         s11, s22, s12 = _law_cell(c, e11, e22, g, M, lam, mu, lawp, st, flags, law_exp, comp, True)
+        fl = flags[c]
+        if fl & F_GREW:
+            flags[c] = fl ^ F_GREW
+            if mirror and rows[c] >= 0:
+                for j in range(len(st)):
+                    st_model[j][rows[c]] = st[j][c]
         a = area[c]
         t11, t22, t12 = a * s11, a * s22, a * s12
         f1x, f1y = g1x * t11 + g1y * t12, g1y * t22 + g1x * t12
@@ -297,9 +307,10 @@ def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, l
             p11 += t11
             p22 += t22
             p12 += t12
-        if store:
-            eps_out[0, c], eps_out[1, c], eps_out[2, c] = e11, e22, g
-            sig_out[0, c], sig_out[1, c], sig_out[2, c] = s11, s22, s12
+        if store and rows[c] >= 0:
+            r = rows[c]
+            eps_out[0, r], eps_out[1, r], eps_out[2, r] = e11, e22, g
+            sig_out[0, r], sig_out[1, r], sig_out[2, r] = s11, s22, s12
         if move and fl >= F_LAST0:
             if fl & F_LAST0:
                 work += _move(i0 // 2, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2)
@@ -324,7 +335,8 @@ def move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha):
 
 @_jit
 def run_steps(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, E, Edot, u, f, nodes, grad, area, phase, ptab,
-              lawp, st, flags, law_exp, comp, eps_out, sig_out, va, vb, inv_m, m, alpha, fuse):
+              lawp, st, flags, law_exp, comp, rows, st_model, mirror, eps_out, sig_out, va, vb, inv_m, m, alpha,
+              fuse):
     """nsteps steps on one rank (no ghosts), v alternating between va (current) and vb; eps/sig
     stored on the last; fuse: nodal update inside the cell pass, else a pass of its own.
     Returns t, W_int, P_prev, damping work, nstep (dt_prev < 0: no previous step)."""
@@ -334,7 +346,8 @@ def run_steps(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, E, Edot, u, f, nodes
         E[0], E[1], E[2] = Edot[0] * t, Edot[1] * t, Edot[2] * t
         v_old, v_new = (va, vb) if k % 2 == 0 else (vb, va)
         P, w = fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
-                          eps_out, sig_out, k == nsteps - 1, fuse, v_old, v_new, inv_m, m, dt, dtm, alpha)
+                          rows, st_model, mirror, eps_out, sig_out, k == nsteps - 1, fuse, v_old, v_new, inv_m, m,
+                          dt, dtm, alpha)
         if not fuse:
             w = move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha)
         if nstep > 0:
@@ -359,7 +372,7 @@ def _tiny_inputs(n=2):
     st = tuple(np.full(n, np.inf) if k.startswith("thr") else np.zeros(n) for k in STATE_FIELDS)
     cells = (nodes, np.ones(4 * n), np.ones(n), np.zeros(n, np.uint8), np.ones((1, 3)),
              np.ones((n, len(LAW_PARAMS))), st, np.full(n, F_OWNED | F_COMP, np.uint8), False, True,
-             np.zeros((3, n)), np.zeros((3, n)))
+             np.arange(n, dtype=np.int64), tuple(a.copy() for a in st), True, np.zeros((3, n)), np.zeros((3, n)))
     nodal = (np.zeros(6), np.zeros(6), np.ones(3), np.ones(3))
     return cells, nodal
 
@@ -374,7 +387,7 @@ def _warm_up() -> None:
         for fuse in (True, False):
             run_steps(2, 0.0, 1.0, -1.0, 0.0, 0.0, 0, np.zeros(3), np.ones(3), u, f, *cells, va, vb, inv_m, m,
                       alpha, fuse)
-    nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp, eps, sig = cells
+    nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp, _, _, _, eps, sig = cells
     law_stress(eps, sig, phase, ptab, lawp, st, flags, law_exp, comp, True)
 
 
@@ -701,8 +714,9 @@ class FusedStep:
     """The compiled explicit step of one ExplicitRVE (periodic cells), built for the model's
     current operators, law and law state (`valid_for` tells when the integrator must build a
     new one: remesh, new strength, restored state). "scatter" advances the model's own law
-    state arrays; "deterministic" keeps the state of its extended cell set and writes the
-    model's rows back after every call of `advance`."""
+    state arrays; "deterministic" keeps the state of its extended cell set and copies a cell's
+    history to the model's row whenever it grows (so nothing is copied per step). Both write
+    the model's cell strain and stress on the last step of `advance`."""
 
     def __init__(self, model, assembly: str = "deterministic"):
         if not available():
@@ -711,24 +725,27 @@ class FusedStep:
         self._ops, self._law, self._state = model.ops, model.law, model.state
         self.cells = c = cells_from_model(model, assembly)
         self.parallel = model.comm.size > 1
-        if assembly == "deterministic":
+        self.st_model = state_tuple({k: getattr(model.state, k) for k in STATE_FIELDS})
+        self.row_of = np.full(c.n, -1, np.int64)                 # kernel cell -> model row (-1: ghost cell)
+        self.row_of[c.rows] = np.arange(model.nc)
+        self.mirror = assembly == "deterministic"
+        if self.mirror:
             self.m = deterministic_mass(c)
             self.st = state_tuple(c.state)
-            self.eps, self.sig = np.zeros((3, c.n)), np.zeros((3, c.n))
         else:
             m_r = np.asarray(model.ops.m_r, float)
             if not np.array_equal(m_r[0::2], m_r[1::2]):
                 raise InputError("reduced mass", "x and y differ", "one lumped mass per node")
             self.m = m_r[0::2].copy()
-            self.st = state_tuple({k: getattr(model.state, k) for k in STATE_FIELDS})
-            self.eps, self.sig = model.eps, model.sig
+            self.st = self.st_model
+        self.eps, self.sig = model.eps, model.sig
         self.inv_m = 1.0 / self.m
         self._E = np.zeros(3)
 
     def valid_for(self, model) -> bool:
-        """True while the model's operators, law and law state are the ones this was built for."""
+        """True while the model's operators, law, law state and cell arrays are the ones this was built for."""
         return (self._ops is model.ops and self._law is model.law and self._state is model.state
-                and (self.assembly == "deterministic" or self.eps is model.eps))
+                and self.eps is model.eps and self.sig is model.sig)
 
     def advance(self, model, n: int, v, v_prev, dt_prev, contributors=None):
         """n steps of the model (its t, nstep, ledger, u; v, v_prev, dt_prev passed and returned:
@@ -740,8 +757,9 @@ class FusedStep:
         if not self.parallel and contributors is None:
             res = run_steps(int(n), model.t, model.dt, -1.0 if dt_prev is None else dt_prev, led.W_int,
                             led.P_prev, model.nstep, self._E, model.Edot, vec.u, vec.f, c.nodes, c.grad, c.area,
-                            c.phase, c.ptab, c.lawp, self.st, c.flags, c.law_exp, c.comp, self.eps, self.sig,
-                            v, v_prev, self.inv_m, self.m, alpha, self.assembly == "scatter")
+                            c.phase, c.ptab, c.lawp, self.st, c.flags, c.law_exp, c.comp, self.row_of, self.st_model,
+                            self.mirror, self.eps, self.sig, v, v_prev, self.inv_m, self.m, alpha,
+                            self.assembly == "scatter")
             model.t, led.W_int, led.P_prev, dd, model.nstep = res
             led.damping += dd
             if n % 2:
@@ -760,8 +778,8 @@ class FusedStep:
         E = model.Edot * model.t
         vec.f.fill(0.0)
         P, _ = fused_step(E, model.Edot, vec.u, vec.f, c.nodes, c.grad, c.area, c.phase, c.ptab, c.lawp, self.st,
-                          c.flags, c.law_exp, c.comp, self.eps, self.sig, store, False, v, v_prev, self.inv_m,
-                          self.m, dt, dtm, 0.0)
+                          c.flags, c.law_exp, c.comp, self.row_of, self.st_model, self.mirror, self.eps, self.sig,
+                          store, False, v, v_prev, self.inv_m, self.m, dt, dtm, 0.0)
         if self.assembly == "deterministic":
             vec.f[model.n_own:] = 0.0        # ghost rows hold partial sums: owned rows are complete
         if contributors is not None:
@@ -779,14 +797,8 @@ class FusedStep:
         return v_prev, v, dt
 
     def sync(self, model) -> None:
-        """The model's law state (damaged/crushed lists; deterministic: its rows) and cell fields
-        after advance (the scatter assembly advances the model's own arrays)."""
+        """The model's index lists of damaged and crushed cells after advance (its law state
+        arrays and cell fields are written by the kernel itself)."""
         st = model.state
-        if self.assembly == "deterministic":
-            r = self.cells.rows
-            for k, a in zip(STATE_FIELDS, self.st):
-                getattr(st, k)[:] = a[r]
-            model.eps[:] = self.eps[:, r]
-            model.sig[:] = self.sig[:, r]
         st.damaged = np.flatnonzero(st.omega > 0)
         st.crushed = np.flatnonzero(st.omega_c > 0)
