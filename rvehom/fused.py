@@ -741,6 +741,22 @@ class FusedStep:
         self.eps, self.sig = model.eps, model.sig
         self.inv_m = 1.0 / self.m
         self._E = np.zeros(3)
+        self.perm = None
+        if self.mirror and not self.parallel:
+            self._renumber()
+
+    def _renumber(self) -> None:
+        """One rank, deterministic order: the kernel's own node numbering, by first visit in its
+        cell order (the model's numbering follows DOLFINx's cell order, not the Morton one: its
+        node indices jump by ~sqrt(n) between consecutive cells). The sums per node do not change."""
+        c = self.cells
+        uniq, first = np.unique(c.nodes, return_index=True)
+        self.perm = uniq[np.argsort(first, kind="stable")].astype(np.int64)   # new slot -> model slot
+        inv = np.empty(self.perm.size, np.int64)
+        inv[self.perm] = np.arange(self.perm.size)
+        self.k_nodes = np.ascontiguousarray(inv[c.nodes], np.uint32)
+        self.k_m = self.m[self.perm]
+        self.k_inv_m = 1.0 / self.k_m
 
     def valid_for(self, model) -> bool:
         """True while the model's operators, law, law state and cell arrays are the ones this was built for."""
@@ -755,11 +771,19 @@ class FusedStep:
         c, vec = self.cells, model.ops.vec
         alpha, led = float(model.options.damping), model.ledger
         if not self.parallel and contributors is None:
+            if self.perm is not None:              # the kernel's own numbering: permuted copies in and out
+                P = self.perm
+                U, Va, Vb = (a.reshape(-1, 2) for a in (vec.u, v, v_prev))
+                u, va, vb = (a[P].ravel() for a in (U, Va, Vb))
+                f, nodes, inv_m, m = np.zeros_like(u), self.k_nodes, self.k_inv_m, self.k_m
+            else:
+                u, f, va, vb, nodes, inv_m, m = vec.u, vec.f, v, v_prev, c.nodes, self.inv_m, self.m
             res = run_steps(int(n), model.t, model.dt, -1.0 if dt_prev is None else dt_prev, led.W_int,
-                            led.P_prev, model.nstep, self._E, model.Edot, vec.u, vec.f, c.nodes, c.grad, c.area,
+                            led.P_prev, model.nstep, self._E, model.Edot, u, f, nodes, c.grad, c.area,
                             c.phase, c.ptab, c.lawp, self.st, c.flags, c.law_exp, c.comp, self.row_of, self.st_model,
-                            self.mirror, self.eps, self.sig, v, v_prev, self.inv_m, self.m, alpha,
-                            self.assembly == "scatter")
+                            self.mirror, self.eps, self.sig, va, vb, inv_m, m, alpha, self.assembly == "scatter")
+            if self.perm is not None:
+                U[P], Va[P], Vb[P] = u.reshape(-1, 2), va.reshape(-1, 2), vb.reshape(-1, 2)
             model.t, led.W_int, led.P_prev, dd, model.nstep = res
             led.damping += dd
             if n % 2:
