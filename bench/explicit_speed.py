@@ -505,6 +505,15 @@ def steps_for(ncells: int) -> int:
 
 # Measured before/after notes kept in the section (earlier runs of this script and A/B runs).
 HISTORY = [
+    "**Compiled fused kernel** (rvehom/fused.py; this run at load average 8, indicative). Goals at 80k cells, "
+    "1 rank: >= 1.5e8 cell-updates/s per core (0.53 ms): **not met** (0.97 ms CPU, 1.12 ms in the A/B: 7-9e7); "
+    ">= 20x Akantu's step in the same run: met in wall time (26x), narrowly not in CPU time (17-19x); within "
+    "1.5x of the fused layout's bound (113 B/cell over the measured copy bandwidth): met (0.55). The deterministic "
+    "force assembly costs more than 10 % of the step on one rank (+25 to +138 %), so scatter is the default. "
+    "Measured and not kept: the per-cell law called with numba's reference counting on (~6x slower pass), 6 "
+    "stored gradient coefficients + 6 dof indices per cell (80 B: 0.98 vs 0.71 ms for the core pass at 80k), "
+    "gradients recomputed from node coordinates (13 B per cell, but slower than the 4 stored coefficients and "
+    "off by 2e-14), interleaved u/f per node, a blocked vectorised strain/law pass (no gain).",
     "**Before / after the law fast path and operator clean-up** (commits 88e372f, e05e5fd; before = 1c02949). "
     "Previous `--write-results` run (load 2.6): 5k 0.189, 20k 0.625, 80k 2.689, 320k 20.995 ms/step on 1 rank "
     "(2.97e7 cell-updates/s at 80k); Akantu was then 2.5-8.5x slower. A/B of both versions back to back (80k, "
@@ -585,7 +594,7 @@ def _ab_rows(ab, akantu) -> list:
         bound = r["fused_bytes_per_step"]["scatter"] / (r["copy_bandwidth_GBs"] * 1e9)
         lines.append(f"| {r['cells']} | {c['numpy'] * 1e3:.3f} | {c['scatter'] * 1e3:.3f} | {c['deterministic'] * 1e3:.3f} | "
                      f"{c['numpy'] / c['scatter']:.2f}x | {100 * (c['deterministic'] / c['scatter'] - 1):+.1f} % | "
-                     f"{r['cells'] / c['deterministic']:.3g} | {'' if akc is None else f'{akc / c['deterministic']:.1f}x'} | "
+                     f"{r['cells'] / c['scatter']:.3g} | {'' if akc is None else f'{akc / c['scatter']:.1f}x'} | "
                      f"{bound * 1e3:.3f} ({r['fused_bytes_per_cell']['scatter']:.0f} B/cell, {r['copy_bandwidth_GBs']:.1f} GB/s), "
                      f"{c['scatter'] / bound:.2f} |")
     return lines
@@ -621,7 +630,7 @@ def markdown(results, akantu, machine, compile_info=None, ab=None) -> str:
                   "stepped in turns, CPU time of the thread, fastest of 10 chunks; Akantu: its worker's CPU time per "
                   "step): the comparison other jobs on the machine disturb the least.", "",
                   "| cells | numpy CPU ms/step | compiled scatter | compiled deterministic | compiled vs numpy | "
-                  "deterministic cost | cell-updates/s (deterministic) | vs Akantu (CPU) | fused bound ms, step / bound (scatter) |",
+                  "deterministic cost | cell-updates/s (scatter) | scatter vs Akantu (CPU) | fused bound ms, step / bound (scatter) |",
                   "|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *_ab_rows(ab, akantu)]
     cmp_rows = _comparison_rows(results)
     if any(r.get("kernel", "numpy") != "numpy" for r in results):

@@ -718,7 +718,7 @@ class FusedStep:
     history to the model's row whenever it grows (so nothing is copied per step). Both write
     the model's cell strain and stress on the last step of `advance`."""
 
-    def __init__(self, model, assembly: str = "deterministic"):
+    def __init__(self, model, assembly: str = "scatter"):
         if not available():
             raise InputError("kernel", "compiled", "numpy", _STATUS["reason"])
         self.assembly = assembly

@@ -48,8 +48,9 @@ def add_arguments(p) -> None:
     p.add_argument("--kernel", choices=("auto", "numpy", "compiled"), default="auto",
                    help="explicit step: the compiled fused kernel (numba) or the numpy path (default auto: "
                         "compiled when it can run here, else numpy with a one-line note)")
-    p.add_argument("--assembly", choices=("deterministic", "scatter"), default="deterministic",
-                   help="compiled kernel's force sums: deterministic (the same on any rank count) or scatter")
+    p.add_argument("--assembly", choices=("scatter", "deterministic"), default="scatter",
+                   help="compiled kernel's force sums: scatter (default) or deterministic (bit-identical results "
+                        "on any rank count; costs 20-50 %% more per step on one rank, docs/explicit.md)")
     end = p.add_mutually_exclusive_group()
     end.add_argument("--t-end", type=number, default=None, metavar="s", help="end time")
     end.add_argument("--strain-end", type=number, default=None, metavar="-",

@@ -51,7 +51,7 @@ class ExplicitOptions:
     check_every: int = 20           # steps between NaN checks
     blowup_tol: float = 0.25        # energy created / external work that stops the run
     kernel: str = "auto"            # step kernel: auto (compiled if available) | numpy | compiled (rvehom.fused)
-    assembly: str = "deterministic"  # compiled force sums: deterministic (rank-count independent) | scatter
+    assembly: str = "scatter"       # compiled force sums: scatter | deterministic (rank-count independent, slower)
 
     def __post_init__(self):
         check_bc(self.bc)
