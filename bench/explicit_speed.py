@@ -6,10 +6,14 @@ SolidMechanicsModel on the same mesh (optional peer, if `import akantu` works).
     python bench/explicit_speed.py --sizes 5000,20000 --ranks 1 --no-akantu
     python bench/explicit_speed.py --write-results       # also append/replace the "## Explicit"
                                                           # section of bench/RESULTS.md
+    python bench/explicit_speed.py --kernels numpy       # only the numpy path (as before the kernel)
 
 Each measurement runs in a fresh `mpirun -n R python bench/explicit_speed.py --worker ...`
 process on a structured box RVE (ceramic, rotating-crack law active but below f_t, so
-every step evaluates the full law). Keep it short: the machine is shared.
+every step evaluates the full law), for each kernel: the numpy path (ExplicitRVE.step) and
+the compiled fused kernel (rvehom.fused) with its two force assemblies, "scatter" and
+"deterministic". The first-call (compile) and cached start-up times of the kernel are
+measured in two fresh processes on an empty numba cache. Keep it short: the machine is shared.
 """
 
 from __future__ import annotations
@@ -45,19 +49,45 @@ def copy_bandwidth(nbytes=64 * 2 ** 20, repeat=7) -> float:
 def bytes_per_step(model) -> int:
     """Bytes one step must move with this layout: both CSR operators once (strain Se, force ST),
     cell strain/stress written and read, the law's per-cell parameters, and the nodal vectors."""
-    Se, ST = model.Se, model.ST
+    Se, ST = model.ops.Se, model.ops.ST
     mats = sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in (Se, ST))
     nc, nd = model.nc, model.n_own
-    npar = 1 if getattr(model.damage, "_C0", None) is not None else 4    # threshold (+ lam/mu/M per cell)
+    npar = 1 if model.law.uniform is not None else 4         # threshold (+ lam/mu/M per cell)
     cells = 2 * 24 * nc + 2 * 24 * nc + npar * 8 * nc       # eps w+r, sig w+r, law parameters
-    nodal = 8 * (model._u_arr.size * 3 + nd * 6)             # u read, f write+read, a/v/u/m updates
+    nodal = 8 * (model.u_r.size * 3 + nd * 6)                # u read, f write+read, a/v/u/m updates
     return int(mats + cells + nodal)
 
 
-def worker(ncells: int, steps: int, out: str, two_phase: bool = False, compressive: bool = False) -> None:
+def chunked_time(stepper, steps: int, comm, chunks: int = 10):
+    """(fastest chunk, mean, fastest chunk in CPU time of this process) seconds per step over
+    `steps` steps in `chunks` chunks: on the shared machine the fastest chunk is the least
+    disturbed by other jobs; the CPU time leaves out the time the process waited for a core."""
+    k = max(1, steps // chunks)
+    best, total, cpu = math.inf, 0.0, math.inf
+    for _ in range(chunks):
+        comm.Barrier()
+        t, c = time.perf_counter(), time.process_time()
+        stepper.step(k)
+        comm.Barrier()
+        dt, dc = time.perf_counter() - t, time.process_time() - c
+        best, total, cpu = min(best, dt / k), total + dt, min(cpu, dc / k)
+    return best, total / (k * chunks), cpu
+
+
+def fused_bytes_per_step(fs) -> int:
+    """Bytes one fused step (a FusedStep) must move at least: the per-cell arrays the kernel reads
+    on the elastic path (FusedCells.nbytes_per_cell) and, per owned node, u read + written, both
+    half-step velocities, the force accumulated and read back and the inverse mass (104 B)."""
+    c = fs.cells
+    return int(c.n * sum(c.nbytes_per_cell().values()) + c.n_own_nodes * (32 + 32 + 32 + 8))
+
+
+def worker(ncells: int, steps: int, out: str, two_phase: bool = False, compressive: bool = False,
+           kernel: str = "numpy") -> None:
     """Time `steps` explicit steps on an n x n box (2 n^2 ~ ncells) under the current MPI world;
     two_phase: a central ceramic tile in a polymer frame (~19 % of the cells), per-cell moduli;
-    compressive: the Mohr-Coulomb compressive law on too (f_c = 2.5 GPa, 10 f_t)."""
+    compressive: the Mohr-Coulomb compressive law on too (f_c = 2.5 GPa, 10 f_t); kernel:
+    numpy, or the fused compiled kernel's force assembly (scatter | deterministic)."""
     import dolfinx_solver  # noqa: F401
     from mpi4py import MPI
 
@@ -72,42 +102,61 @@ def worker(ncells: int, steps: int, out: str, two_phase: bool = False, compressi
     tile = (lambda m: (np.abs(m[0] - L / 2) < 0.45 * L) & (np.abs(m[1] - L / 2) < 0.45 * L)) if two_phase else None
     rve = box_rve((n, n), lengths=(L, L), comm=comm, ceramic=tile)
     mat = ceramic(G_f_given=4000.0, **({"f_c": 2.5e9} if compressive else {}))
+    from rvehom.explicit import ExplicitOptions
     from rvehom.materials import polymer
-    model = ExplicitRVE(rve, {1: mat, 2: polymer() if two_phase else mat}, StrainPath(30, 1.0))
+    opts = ExplicitOptions(kernel="numpy") if kernel == "numpy" else ExplicitOptions(kernel="compiled", assembly=kernel)
+    model = stepper = ExplicitRVE(rve, {1: mat, 2: polymer() if two_phase else mat}, StrainPath(30, 1.0), opts)
+    if model.kernel != ("numpy" if kernel == "numpy" else "compiled"):
+        raise SystemExit(f"kernel {kernel} unavailable here")
     setup = time.perf_counter() - t0
-    model.step(5)
-    comm.Barrier()
-    t = time.perf_counter()
-    model.step(steps)
-    comm.Barrier()
-    per = (time.perf_counter() - t) / steps
+    stepper.step(5)
+    per, mean, cpu = chunked_time(stepper, steps, comm)
     res = {"ranks": comm.size, "n": n, "two_phase": bool(two_phase), "compressive": bool(compressive), "cells": comm.allreduce(model.nc), "steps": steps,
            "per_step_s": per, "setup_s": setup, "dt": model.dt, "dt_crit": model.dt_crit,
-           "dofs_reduced": model.n_red_global}
+           "dofs_reduced": model.n_red_global, "kernel": kernel, "per_step_mean_s": mean,
+           "cpu_per_step_s": comm.allreduce(cpu, op=__import__("mpi4py").MPI.MAX)}
     res["cell_updates_per_s"] = res["cells"] / per
     res["cell_updates_per_s_per_core"] = res["cell_updates_per_s"] / comm.size
     res["bytes_per_step"] = comm.allreduce(bytes_per_step(model))
+    fs = model._fused                                                # the model's compiled step (bench only)
+    if kernel != "numpy":
+        res["fused_bytes_per_step"] = comm.allreduce(fused_bytes_per_step(fs))
+        res["fused_bytes_per_cell"] = res["fused_bytes_per_step"] / res["cells"]
+        res["kernel_cells"] = comm.allreduce(fs.cells.n)             # with the deterministic variant's ghost cells
     if comm.size == 1:
-        res["breakdown_ms"] = breakdown(model)
-        res["layouts_ms"] = layouts(model)
+        if kernel == "numpy":
+            res["breakdown_ms"] = breakdown(model)
+            res["layouts_ms"] = layouts(model)
+        else:
+            res["fused_breakdown_ms"] = fused_breakdown(model, fs)
+            if not two_phase and not compressive:
+                res["compiler_choice_ms"] = c_vs_numba(model, fs)
         res["copy_bandwidth_GBs"] = copy_bandwidth() / 1e9
         res["bandwidth_bound_s"] = res["bytes_per_step"] / (res["copy_bandwidth_GBs"] * 1e9)
+        if kernel != "numpy":
+            res["fused_bound_s"] = res["fused_bytes_per_step"] / (res["copy_bandwidth_GBs"] * 1e9)
+        res["kernel_report"] = {k: v for k, v in __import__("rvehom.fused").fused.kernel_report().items()
+                                if k != "cache_dir"} if kernel != "numpy" else None
     if comm.rank == 0:
         Path(out).write_text(json.dumps(res, indent=1))
 
 
-def _tm(fn, k=20) -> float:
-    """Mean wall time of fn() over k calls after one warm-up, ms."""
+def _tm(fn, k=20, chunks=5) -> float:
+    """Wall time of fn() (ms): fastest of `chunks` chunks of k calls each, after one warm-up
+    (the least disturbed by other jobs on the shared machine)."""
     fn()
-    t = time.perf_counter()
-    for _ in range(k):
-        fn()
-    return (time.perf_counter() - t) / k * 1e3
+    best = math.inf
+    for _ in range(chunks):
+        t = time.perf_counter()
+        for _ in range(k):
+            fn()
+        best = min(best, (time.perf_counter() - t) / k)
+    return best * 1e3
 
 
 def _inplace(A, x, y):
     """y += A x with scipy's compiled CSR kernel, as the step does."""
-    from rvehom.explicit import _matvec_add
+    from rvehom.explicit.integrator import _matvec_add
     _matvec_add(A, x, y)
 
 
@@ -115,25 +164,26 @@ def breakdown(model) -> dict:
     """Per-part cost of a step (ms), the operations of ExplicitRVE._internal/step in place:
     strain mat-vec (fill E + Se u), law, force mat-vec (zero + ST sigma), power (sum area sigma
     . dE/dt), nodal update."""
-    u, e, s, f = model._u_arr, model.eps, model.sig, model._f_arr
+    u, e, s, f = model.u_r, model.eps, model.sig, model.ops.vec.f
     E = model.macro_strain()
 
     def strain():
         for k in range(3):
             e[k].fill(E[k])
-        _inplace(model.Se, u, e.reshape(-1))
+        _inplace(model.ops.Se, u, e.reshape(-1))
 
     def force():
         f.fill(0.0)
-        _inplace(model.ST, s.reshape(-1), f)
-    out = {"strain_matvec": _tm(strain), "law": _tm(lambda: model.damage.stress(e.T, out=s.T)),
+        _inplace(model.ops.ST, s.reshape(-1), f)
+    st = model.state.copy()
+    out = {"strain_matvec": _tm(strain), "law": _tm(lambda: model.law.update(e.T, st, out=s.T, inplace=True)),
            "force_matvec": _tm(force),
            "power": _tm(lambda: [np.einsum("i,i->", s[k], model.cell_area) for k in range(3) if model.Edot[k]])}
     n = model.n_own
     v, a, vp = model.v_r.copy(), np.empty(n), np.empty(n)
 
     def nodal():
-        np.multiply(f[:n], model.inv_m, out=a)
+        np.multiply(f[:n], model.ops.inv_m, out=a)
         np.multiply(a, 1e-30, out=a)
         np.subtract(v, a, out=vp)
         np.multiply(vp, 1e-30, out=a)
@@ -142,14 +192,183 @@ def breakdown(model) -> dict:
     return out
 
 
+def fused_breakdown(model, fs) -> dict:
+    """The fused step's parts on one rank (ms; fs the model's FusedStep): the cell pass alone
+    (strain, law, force, power), the separate nodal pass, and the cell pass with the nodal update
+    fused in (the scatter assembly's step on one rank), on copies of the model's arrays."""
+    from rvehom import fused
+    c = fs.cells
+    E = model.Edot * model.t
+    u, f = model.u_r.copy(), np.zeros_like(model.u_r)
+    va, vb = model.v_r.copy(), model.v_r.copy()
+    st = tuple(a.copy() for a in fs.st)
+    flags, eps, sig = c.flags.copy(), np.zeros((3, model.nc)), np.zeros((3, model.nc))
+
+    def cells(move):
+        return fused.fused_step(E, model.Edot, u, f, c.nodes, c.grad, c.area, c.phase, c.ptab, c.lawp, st, flags,
+                                c.law_exp, c.comp, fs.row_of, st, False, eps, sig, False, move, va, vb, fs.inv_m,
+                                fs.m, 1e-30, 1e-30, 0.0)
+    return {"cell_pass": _tm(lambda: cells(False)),
+            "nodal_pass": _tm(lambda: fused.move_nodes(f, fs.inv_m, fs.m, va, vb, u, 1e-30, 1e-30, 0.0)),
+            "cell_pass_with_nodal": _tm(lambda: cells(True))}
+
+
+C_CORE = r"""
+#include <math.h>
+#include <stdint.h>
+/* the fused kernel's elastic core (strain, C eps, fast-path bound, force scatter, power) in C */
+double core(int64_t n, const double *E, const double *Ed, const double *u, double *f, const uint32_t *nodes,
+            const double *grad, const double *area, const double *ptab, const double *thr, uint8_t *flags) {
+    const double M = ptab[0], lam = ptab[1], mu = ptab[2];
+    double p11 = 0, p22 = 0, p12 = 0;
+    for (int64_t c = 0; c < n; c++) {
+        int64_t i0 = 2 * (int64_t)nodes[3 * c], i1 = 2 * (int64_t)nodes[3 * c + 1], i2 = 2 * (int64_t)nodes[3 * c + 2];
+        double g1x = grad[4 * c], g1y = grad[4 * c + 1], g2x = grad[4 * c + 2], g2y = grad[4 * c + 3];
+        double d1x = u[i1] - u[i0], d1y = u[i1 + 1] - u[i0 + 1], d2x = u[i2] - u[i0], d2y = u[i2 + 1] - u[i0 + 1];
+        double e11 = E[0] + (g1x * d1x + g2x * d2x), e22 = E[1] + (g1y * d1y + g2y * d2y);
+        double g = E[2] + ((g1y * d1x + g2y * d2x) + (g1x * d1y + g2x * d2y));
+        double s11 = M * e11 + lam * e22, s22 = lam * e11 + M * e22, s12 = mu * g;
+        if (fmax(s11, s22) + fabs(s12) >= thr[c] * (1.0 - 1e-8)) flags[c] |= 1;
+        double a = area[c], t11 = a * s11, t22 = a * s22, t12 = a * s12;
+        double f1x = g1x * t11 + g1y * t12, f1y = g1y * t22 + g1x * t12;
+        double f2x = g2x * t11 + g2y * t12, f2y = g2y * t22 + g2x * t12;
+        f[i1] += f1x; f[i1 + 1] += f1y; f[i2] += f2x; f[i2 + 1] += f2y;
+        f[i0] -= f1x + f2x; f[i0 + 1] -= f1y + f2y;
+        p11 += t11; p22 += t22; p12 += t12;
+    }
+    return Ed[0] * p11 + Ed[1] * p22 + Ed[2] * p12;
+}
+"""
+
+
+def fused_index(name: str) -> int:
+    """Position of a law-state array in the compiled step's state tuple."""
+    from rvehom import fused
+    return fused.STATE_FIELDS.index(name)
+
+
+def _numba_core():
+    """The same elastic core as C_CORE, compiled by numba like rvehom.fused (no NRT, numpy errors)."""
+    import numba
+
+    @numba.njit(error_model="numpy", _nrt=False)
+    def core(n, E, Ed, u, f, nodes, grad, area, ptab, thr, flags):
+        M, lam, mu = ptab[0], ptab[1], ptab[2]
+        p11 = p22 = p12 = 0.0
+        for c in range(n):
+            i0, i1, i2 = 2 * nodes[3 * c], 2 * nodes[3 * c + 1], 2 * nodes[3 * c + 2]
+            g1x, g1y, g2x, g2y = grad[4 * c], grad[4 * c + 1], grad[4 * c + 2], grad[4 * c + 3]
+            d1x, d1y, d2x, d2y = u[i1] - u[i0], u[i1 + 1] - u[i0 + 1], u[i2] - u[i0], u[i2 + 1] - u[i0 + 1]
+            e11, e22 = E[0] + (g1x * d1x + g2x * d2x), E[1] + (g1y * d1y + g2y * d2y)
+            g = E[2] + ((g1y * d1x + g2y * d2x) + (g1x * d1y + g2x * d2y))
+            s11, s22, s12 = M * e11 + lam * e22, lam * e11 + M * e22, mu * g
+            if max(s11, s22) + abs(s12) >= thr[c] * (1.0 - 1e-8):
+                flags[c] |= 1
+            a = area[c]
+            t11, t22, t12 = a * s11, a * s22, a * s12
+            f1x, f1y, f2x, f2y = g1x * t11 + g1y * t12, g1y * t22 + g1x * t12, g2x * t11 + g2y * t12, g2y * t22 + g2x * t12
+            f[i1] += f1x
+            f[i1 + 1] += f1y
+            f[i2] += f2x
+            f[i2 + 1] += f2y
+            f[i0] -= f1x + f2x
+            f[i0 + 1] -= f1y + f2y
+            p11 += t11
+            p22 += t22
+            p12 += t12
+        return Ed[0] * p11 + Ed[1] * p22 + Ed[2] * p12
+    return core
+
+
+def c_vs_numba(model, fs) -> dict:
+    """ms per call of the same elastic core loop compiled by numba and by the system C compiler
+    through cffi (-O3, and -O3 -march=native), on the model's compiled-step arrays (the choice
+    of the compiler)."""
+    c = fs.cells
+    u, f, flags = model.u_r.copy(), np.zeros_like(model.u_r), c.flags.copy()
+    E, Ed, ptab = model.Edot * 1e-6, model.Edot, np.ascontiguousarray(c.ptab[0])
+    thr = np.ascontiguousarray(fs.st[fused_index("thr")])
+    nb = _numba_core()
+    res = {"numba": _tm(lambda: nb(c.n, E, Ed, u, f, c.nodes, c.grad, c.area, ptab, thr, flags))}
+    try:
+        import cffi
+    except ImportError:
+        return res
+    for name, flags_c in (("c_O3", ["-O3"]), ("c_O3_native", ["-O3", "-march=native"])):
+        with tempfile.TemporaryDirectory() as d:
+            ffi = cffi.FFI()
+            ffi.cdef("double core(int64_t, const double *, const double *, const double *, double *, const uint32_t *,"
+                     " const double *, const double *, const double *, const double *, uint8_t *);")
+            mod = f"_rvehom_core_{name}"
+            ffi.set_source(mod, C_CORE, extra_compile_args=flags_c)
+            try:
+                lib_path = ffi.compile(tmpdir=d, verbose=False)
+            except Exception as e:  # noqa: BLE001 - no compiler: report it
+                res[name] = f"compile failed: {type(e).__name__}"
+                continue
+            import importlib.util
+            spec = importlib.util.spec_from_file_location(mod, lib_path)
+            lib = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(lib)
+            ptr = lambda a, t: lib.ffi.cast(t, a.ctypes.data)  # noqa: E731
+            args = (c.n, ptr(E, "double *"), ptr(Ed, "double *"), ptr(u, "double *"), ptr(f, "double *"),
+                    ptr(c.nodes, "uint32_t *"), ptr(c.grad, "double *"), ptr(c.area, "double *"),
+                    ptr(ptab, "double *"), ptr(thr, "double *"), ptr(flags, "uint8_t *"))
+            res[name] = _tm(lambda: lib.lib.core(*args))
+    return res
+
+
+def ab_worker(ncells: int, steps: int, out: str) -> None:
+    """One process, one rank: the numpy path and both compiled assemblies on the same box, stepped
+    in turns (chunks of `steps`/10), each timed as its fastest chunk in CPU time of this thread:
+    an A/B comparison that other jobs on the machine disturb the least."""
+    import dolfinx_solver  # noqa: F401
+    from mpi4py import MPI
+
+    from rvehom.explicit import ExplicitOptions, ExplicitRVE
+    from rvehom.loading import StrainPath
+    from rvehom.materials import ceramic
+    from rvehom.periodic import box_rve
+    n = int(round(math.sqrt(ncells / 2)))
+    rve = box_rve((n, n), lengths=(L, L), comm=MPI.COMM_SELF)
+    mat = ceramic(G_f_given=4000.0)
+    models = {"numpy": ExplicitOptions(kernel="numpy"), "scatter": ExplicitOptions(kernel="compiled", assembly="scatter"),
+              "deterministic": ExplicitOptions(kernel="compiled", assembly="deterministic")}
+    models = {k: ExplicitRVE(rve, {1: mat, 2: mat}, StrainPath(30, 1.0), o) for k, o in models.items()}
+    k = max(1, steps // 10)
+    best = {name: math.inf for name in models}
+    for m in models.values():
+        m.step(5)
+    for _ in range(10):
+        for name, m in models.items():
+            t = time.thread_time()
+            m.step(k)
+            best[name] = min(best[name], (time.thread_time() - t) / k)
+    res = {"cells": 2 * n * n, "steps_per_chunk": k, "cpu_per_step_s": best,
+           "fused_bytes_per_cell": {a: sum(models[a]._fused.cells.nbytes_per_cell().values()) + 104 *
+                                    models[a]._fused.cells.n_own_nodes / models[a].nc for a in ("scatter", "deterministic")},
+           "fused_bytes_per_step": {a: fused_bytes_per_step(models[a]._fused) for a in ("scatter", "deterministic")},
+           "copy_bandwidth_GBs": copy_bandwidth() / 1e9}
+    Path(out).write_text(json.dumps(res, indent=1))
+
+
+def compile_worker(out: str) -> None:
+    """kernel_report() of this process (run twice on an empty NUMBA_CACHE_DIR: compile, then cache)."""
+    t0 = time.perf_counter()
+    from rvehom import fused
+    rep = fused.kernel_report()
+    rep["import_and_first_call_s"] = time.perf_counter() - t0
+    Path(out).write_text(json.dumps(rep))
+
+
 def layouts(model) -> dict:
     """The storage layouts measured before choosing (ms per strain + force pair)."""
-    u, e, s, f = model._u_arr, model.eps, model.sig, model._f_arr
-    res = {"scipy_csr_component_major": _tm(lambda: (_inplace(model.Se, u, e.reshape(-1)),
-                                                     _inplace(model.ST, s.reshape(-1), f)))}
+    u, e, s, f = model.u_r, model.eps, model.sig, model.ops.vec.f
+    res = {"scipy_csr_component_major": _tm(lambda: (_inplace(model.ops.Se, u, e.reshape(-1)),
+                                                     _inplace(model.ops.ST, s.reshape(-1), f)))}
     # the same CSR pair with the assembled element blocks' exact zeros kept (the layout before)
     import scipy.sparse as sp
-    Br = model.B.matMult(model.P)
+    Br = model.ops.B.matMult(model.ops.P)
     ip, ix, dat = Br.getValuesCSR()
     if model.comm.size == 1:
         Z = sp.csr_matrix((np.asarray(dat), np.asarray(ix), np.asarray(ip)), shape=(3 * model.nc, u.size))
@@ -177,7 +396,7 @@ def layouts(model) -> dict:
         if np.all(cols[0] == cols[1]) and np.all(cols[0] == cols[2]):
             cd = cols[0].copy()
             Bc = np.ascontiguousarray(S.data.reshape(3, nc, 6))
-            uu = model._u_arr
+            uu = model.u_r
             sg = model.sig
             flat = cd.ravel()
 
@@ -194,7 +413,7 @@ def _paired_ops(model):
     reduced dofs are not (x, y) pairs; ms per pair measured by the caller."""
     import scipy.sparse as sp
     from scipy.sparse._sparsetools import csr_matvecs
-    nc, Se = model.nc, model.Se
+    nc, Se = model.nc, model.ops.Se
     if Se.shape[1] % 2:
         return None
 
@@ -205,8 +424,8 @@ def _paired_ops(model):
     G, H = part(np.arange(nc), 0), part(np.arange(nc, 2 * nc), 1)
     A = sp.vstack([G, H]).tocsr()
     AT = sp.hstack([(sp.diags(model.cell_area) @ G).T, (sp.diags(model.cell_area) @ H).T]).tocsr()
-    U, Y, X = model._u_arr.reshape(-1, 2), np.zeros((2 * nc, 2)), np.zeros((2 * nc, 2))
-    e, s, f = model.eps, model.sig, model._f_arr
+    U, Y, X = model.u_r.reshape(-1, 2), np.zeros((2 * nc, 2)), np.zeros((2 * nc, 2))
+    e, s, f = model.eps, model.sig, model.ops.vec.f
 
     def run():
         Y.fill(0.0)
@@ -256,12 +475,12 @@ def akantu_worker(ncells: int, steps: int, out: str) -> None:
         setup = time.perf_counter() - t0
         for _ in range(3):
             model.solveStep()
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         for _ in range(steps):
             model.solveStep()
-        per = (time.perf_counter() - t) / steps
+        per, cpu = (time.perf_counter() - t) / steps, (time.thread_time() - c) / steps
         res = {"cells": int(mesh.getNbElement(type=aka._triangle_3)), "per_step_s": per, "setup_s": setup,
-               "dt": dt, "version": getattr(aka, "__version__", "?")}
+               "dt": dt, "version": getattr(aka, "__version__", "?"), "cpu_per_step_s": cpu}
     res["cell_updates_per_s"] = res["cells"] / per
     Path(out).write_text(json.dumps(res, indent=1))
 
@@ -281,11 +500,20 @@ def spawn(args, ranks, timeout=900):
 
 def steps_for(ncells: int) -> int:
     """Enough steps for a stable timing, few enough to stay short."""
-    return int(max(20, min(400, 4e6 / ncells)))
+    return int(max(40, min(400, 8e6 / ncells)))
 
 
 # Measured before/after notes kept in the section (earlier runs of this script and A/B runs).
 HISTORY = [
+    "**Compiled fused kernel** (rvehom/fused.py; this run at load average 8, indicative). Goals at 80k cells, "
+    "1 rank: >= 1.5e8 cell-updates/s per core (0.53 ms): **not met** (0.97 ms CPU, 1.12 ms in the A/B: 7-9e7); "
+    ">= 20x Akantu's step in the same run: met in wall time (26x), narrowly not in CPU time (17-19x); within "
+    "1.5x of the fused layout's bound (113 B/cell over the measured copy bandwidth): met (0.55). The deterministic "
+    "force assembly costs more than 10 % of the step on one rank (+25 to +138 %), so scatter is the default. "
+    "Measured and not kept: the per-cell law called with numba's reference counting on (~6x slower pass), 6 "
+    "stored gradient coefficients + 6 dof indices per cell (80 B: 0.98 vs 0.71 ms for the core pass at 80k), "
+    "gradients recomputed from node coordinates (13 B per cell, but slower than the 4 stored coefficients and "
+    "off by 2e-14), interleaved u/f per node, a blocked vectorised strain/law pass (no gain).",
     "**Before / after the law fast path and operator clean-up** (commits 88e372f, e05e5fd; before = 1c02949). "
     "Previous `--write-results` run (load 2.6): 5k 0.189, 20k 0.625, 80k 2.689, 320k 20.995 ms/step on 1 rank "
     "(2.97e7 cell-updates/s at 80k); Akantu was then 2.5-8.5x slower. A/B of both versions back to back (80k, "
@@ -311,52 +539,142 @@ HISTORY = [
 ]
 
 
-def markdown(results, akantu, machine) -> str:
+def _tag(r) -> str:
+    """Row label suffix: two-phase / compressive law."""
+    return " two-phase" if r.get("two_phase") else " compressive law" if r.get("compressive") else ""
+
+
+def _kernel_rows(results, akantu, bounds) -> list:
+    """Main table rows: one per (cells, ranks, kernel)."""
+    lines = []
+    for r in results:
+        if "error" in r:
+            lines.append(f"| {r.get('req_cells')} | {r.get('ranks')} | {r.get('kernel', 'numpy')} | error: "
+                         f"{r['error'][-60:]!r} | | | | | | | |")
+            continue
+        tp, k = _tag(r), r.get("kernel", "numpy")
+        b = bounds.get((r["cells"], tp, k))
+        ak = akantu.get(r["cells"]) if r["ranks"] == 1 and not tp else None
+        ok = ak and "per_step_s" in ak
+        cpu = r.get("cpu_per_step_s")
+        lines.append(f"| {r['cells']}{tp} | {r['ranks']} | {k} | {r['per_step_s'] * 1e3:.3f} | "
+                     f"{'' if cpu is None else f'{cpu * 1e3:.3f}'} | "
+                     f"{r['cell_updates_per_s']:.3g} | {r['cell_updates_per_s_per_core']:.3g} | "
+                     f"{'' if b is None else f'{b * 1e3:.3f}'} | {'' if b is None else f'{r['per_step_s'] / b:.2f}'} | "
+                     f"{f'{ak['per_step_s'] * 1e3:.2f}' if ok else ''} | "
+                     f"{f'{ak['per_step_s'] / r['per_step_s']:.1f}x' if ok else ''} |")
+    return lines
+
+
+def _comparison_rows(results) -> list:
+    """numpy vs compiled per (cells, ranks): speed-up and the deterministic assembly's cost."""
+    by = {}
+    for r in results:
+        if "per_step_s" in r:
+            by.setdefault((r["cells"], _tag(r), r["ranks"]), {})[r.get("kernel", "numpy")] = r["per_step_s"]
+    lines = []
+    for (cells, tp, ranks), d in by.items():
+        npy, sc, de = d.get("numpy"), d.get("scatter"), d.get("deterministic")
+        f = lambda x: "" if x is None else f"{x * 1e3:.3f}"  # noqa: E731
+        lines.append(f"| {cells}{tp} | {ranks} | {f(npy)} | {f(sc)} | {f(de)} | "
+                     f"{f'{npy / sc:.2f}x' if npy and sc else ''} | {f'{100 * (de / sc - 1):+.1f} %' if sc and de else ''} |")
+    return lines
+
+
+def _ab_rows(ab, akantu) -> list:
+    """A/B table rows: CPU ms/step of the kernels in one process, Akantu's CPU time, the fused bound."""
+    lines = []
+    for r in ab:
+        if "error" in r:
+            lines.append(f"| error: {r['error'][-60:]!r} | | | | | | | | |")
+            continue
+        c = r["cpu_per_step_s"]
+        ak = akantu.get(r["cells"], {})
+        akc = ak.get("cpu_per_step_s")
+        bound = r["fused_bytes_per_step"]["scatter"] / (r["copy_bandwidth_GBs"] * 1e9)
+        lines.append(f"| {r['cells']} | {c['numpy'] * 1e3:.3f} | {c['scatter'] * 1e3:.3f} | {c['deterministic'] * 1e3:.3f} | "
+                     f"{c['numpy'] / c['scatter']:.2f}x | {100 * (c['deterministic'] / c['scatter'] - 1):+.1f} % | "
+                     f"{r['cells'] / c['scatter']:.3g} | {'' if akc is None else f'{akc / c['scatter']:.1f}x'} | "
+                     f"{bound * 1e3:.3f} ({r['fused_bytes_per_cell']['scatter']:.0f} B/cell, {r['copy_bandwidth_GBs']:.1f} GB/s), "
+                     f"{c['scatter'] / bound:.2f} |")
+    return lines
+
+
+def markdown(results, akantu, machine, compile_info=None, ab=None) -> str:
     """The '## Explicit' section of bench/RESULTS.md."""
     lines = ["## Explicit", "",
              "`python bench/explicit_speed.py --write-results` (structured box RVE, ceramic, rotating-crack "
-             "law active below f_t; each row the fastest of 2 fresh `mpirun -n R` processes; the machine is "
-             "shared with other jobs, so the numbers are indicative).", "",
+             "law active below f_t; each row the fastest of 2 fresh `mpirun -n R` processes, each timed as "
+             "the fastest of 10 chunks of steps (`per_step_mean_s` in the JSON: the mean); CPU ms/step is the "
+             "fastest chunk in CPU time of the process (the slowest rank), which leaves out the time spent "
+             "waiting for a core when other jobs load the machine; the machine is shared with other jobs, so "
+             "the numbers are indicative). Kernels: `numpy` = ExplicitRVE.step "
+             "(two scipy CSR mat-vecs + the vectorised law); `scatter` / `deterministic` = the compiled fused "
+             "kernel rvehom.fused (numba) with the rank-local scatter-add or the rank-count independent force "
+             "assembly.", "",
              f"Machine: {machine.get('cpu', '?')}, {machine.get('cpus')} cores, Python {machine.get('python')}, "
-             f"numpy {machine.get('numpy')}, scipy {machine.get('scipy')}, dolfinx {machine.get('dolfinx')}; "
-             f"load average before/after the run {machine.get('loadavg_before', '?')} / "
+             f"numpy {machine.get('numpy')}, scipy {machine.get('scipy')}, numba {machine.get('numba', '?')}, "
+             f"dolfinx {machine.get('dolfinx')}; load average before/after the run {machine.get('loadavg_before', '?')} / "
              f"{machine.get('loadavg_after', '?')} (other jobs on the 2 cores slow the 2-rank rows "
              "most: the second rank then shares a core).", "",
-             "| cells | ranks | ms/step | cell-updates/s | per core | bandwidth bound ms | step / bound | akantu ms/step | speed-up vs akantu |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "| cells | ranks | kernel | ms/step | CPU ms/step | cell-updates/s | per core | bandwidth bound ms | step / bound | akantu ms/step | speed-up vs akantu |",
+             "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     bounds = {}
     for r in results:
-        if "error" in r:
-            lines.append(f"| {r.get('req_cells')} | {r.get('ranks')} | error: {r['error'][:60]!r} | | | | | | |")
-            continue
-        tp = " two-phase" if r.get("two_phase") else " compressive law" if r.get("compressive") else ""
-        if r["ranks"] == 1 and "bandwidth_bound_s" in r:
-            bounds[(r["cells"], tp)] = r["bandwidth_bound_s"]
-        b = bounds.get((r["cells"], tp))
-        ak = akantu.get(r["cells"]) if r["ranks"] == 1 and not tp else None
-        ak_ms = f"{ak['per_step_s'] * 1e3:.2f}" if ak and "per_step_s" in ak else ""
-        sp = f"{ak['per_step_s'] / r['per_step_s']:.1f}x" if ak and "per_step_s" in ak else ""
-        lines.append(f"| {r['cells']}{tp} | {r['ranks']} | {r['per_step_s'] * 1e3:.3f} | {r['cell_updates_per_s']:.3g} | "
-                     f"{r['cell_updates_per_s_per_core']:.3g} | {'' if b is None else f'{b * 1e3:.3f}'} | "
-                     f"{'' if b is None else f'{r['per_step_s'] / b:.1f}'} | {ak_ms} | {sp} |")
+        if r.get("ranks") == 1 and "bandwidth_bound_s" in r:
+            k = r.get("kernel", "numpy")
+            bounds[(r["cells"], _tag(r), k)] = r["fused_bound_s"] if k != "numpy" else r["bandwidth_bound_s"]
+    lines += _kernel_rows(results, akantu, bounds)
+    if ab:
+        lines += ["", "A/B in one process on 1 rank (the numpy path and both compiled assemblies on the same box, "
+                  "stepped in turns, CPU time of the thread, fastest of 10 chunks; Akantu: its worker's CPU time per "
+                  "step): the comparison other jobs on the machine disturb the least.", "",
+                  "| cells | numpy CPU ms/step | compiled scatter | compiled deterministic | compiled vs numpy | "
+                  "deterministic cost | cell-updates/s (scatter) | scatter vs Akantu (CPU) | fused bound ms, step / bound (scatter) |",
+                  "|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *_ab_rows(ab, akantu)]
+    cmp_rows = _comparison_rows(results)
+    if any(r.get("kernel", "numpy") != "numpy" for r in results):
+        lines += ["", "numpy path vs compiled kernel (ms/step) and the cost of the deterministic force assembly "
+                  "(deterministic / scatter - 1):", "",
+                  "| cells | ranks | numpy | compiled scatter | compiled deterministic | compiled vs numpy | deterministic cost |",
+                  "|---:|---:|---:|---:|---:|---:|---:|", *cmp_rows]
+        fb = [r for r in results if "fused_breakdown_ms" in r]
+        if fb:
+            lines += ["", "Fused kernel on 1 rank (ms): the cell pass alone (strain, law, force scatter, power), "
+                      "the separate nodal pass, the cell pass with the nodal update fused in; bytes per cell of "
+                      "the fused layout's bound and the measured copy bandwidth:", "",
+                      "| cells | kernel | cell pass | nodal pass | cell pass + nodal | fused bytes/cell | copy GB/s |",
+                      "|---:|---|---:|---:|---:|---:|---:|"]
+            for r in fb:
+                b = r["fused_breakdown_ms"]
+                lines.append(f"| {r['cells']}{_tag(r)} | {r['kernel']} | {b['cell_pass']:.3f} | {b['nodal_pass']:.3f} | "
+                             f"{b['cell_pass_with_nodal']:.3f} | {r['fused_bytes_per_cell']:.0f} | "
+                             f"{r['copy_bandwidth_GBs']:.1f} |")
+    if compile_info:
+        c0, c1 = compile_info.get("first", {}), compile_info.get("second", {})
+        lines += ["", f"Compile cost (fresh processes, empty numba cache): first call "
+                  f"{c0.get('first_call_s', float('nan')):.2f} s (compile; import + first call "
+                  f"{c0.get('import_and_first_call_s', float('nan')):.2f} s, {c0.get('cache_misses')} kernels "
+                  f"compiled); second process {c1.get('first_call_s', float('nan')):.2f} s (import + first call "
+                  f"{c1.get('import_and_first_call_s', float('nan')):.2f} s, {c1.get('cache_hits')} loaded from "
+                  f"the cache, {c1.get('cache_misses')} compiled)."]
     one = [r for r in results if r.get("ranks") == 1 and "breakdown_ms" in r]
     if one:
-        lines += ["", "Step breakdown on 1 rank (ms) and the storage layouts measured for the two mat-vecs "
+        lines += ["", "numpy path: step breakdown on 1 rank (ms) and the storage layouts measured for the two mat-vecs "
                   "(strain B_r u and force B_r^T sigma, ms per pair):", "",
                   "| cells | strain mat-vec | law | force mat-vec | power | nodal update | scipy CSR (chosen) | CSR with stored zeros (before) | node-paired csr_matvecs | PETSc AIJ mult+multT | PETSc explicit transpose | dense gather/einsum/bincount | copy GB/s |",
                   "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
         nan = float("nan")
         for r in one:
             b, lay = r["breakdown_ms"], r["layouts_ms"]
-            tp = " two-phase" if r.get("two_phase") else " compressive law" if r.get("compressive") else ""
-            lines.append(f"| {r['cells']}{tp} | {b['strain_matvec']:.3f} | "
+            lines.append(f"| {r['cells']}{_tag(r)} | {b['strain_matvec']:.3f} | "
                          f"{b['law']:.3f} | {b['force_matvec']:.3f} | {b.get('power', nan):.3f} | "
                          f"{b['nodal_update']:.3f} | {lay.get('scipy_csr_component_major', nan):.3f} | "
                          f"{lay.get('scipy_csr_with_stored_zeros', nan):.3f} | "
                          f"{lay.get('scipy_csr_paired_nodes_matvecs', nan):.3f} | "
-                         f"{lay.get('petsc_aij_mult_multTranspose', float('nan')):.3f} | "
-                         f"{lay.get('petsc_aij_explicit_transpose', float('nan')):.3f} | "
-                         f"{lay.get('dense_gather_einsum_bincount', float('nan')):.3f} | {r['copy_bandwidth_GBs']:.1f} |")
+                         f"{lay.get('petsc_aij_mult_multTranspose', nan):.3f} | "
+                         f"{lay.get('petsc_aij_explicit_transpose', nan):.3f} | "
+                         f"{lay.get('dense_gather_einsum_bincount', nan):.3f} | {r['copy_bandwidth_GBs']:.1f} |")
     if not akantu:
         lines += ["", "Akantu: not measured (not importable or --no-akantu)."]
     elif any("error" in a for a in akantu.values()):
@@ -366,13 +684,18 @@ def markdown(results, akantu, machine) -> str:
         lines += ["", f"Akantu {v} (PyPI wheel), `SolidMechanicsModel` with `_explicit_lumped_mass`, linear elastic "
                   "plane strain on the same mesh, serial, `solveStep()` from Python; its step computes "
                   "quadrature-point strains/stresses and assembles the residual in C++."]
-    lines += ["", "The bandwidth bound is (bytes a step must move with this layout: both CSR operators, "
-              "cell strain and stress written and read, the law's per-cell parameters, the nodal vectors) / "
-              "(measured numpy copy bandwidth, read+write). The law is 11 numpy passes over the cells "
+    lines += ["", "Bandwidth bounds: (bytes a step must move with that kernel's layout) / (measured numpy copy "
+              "bandwidth, read+write). numpy path: both CSR operators, cell strain and stress written and read, "
+              "the law's per-cell parameters, the nodal vectors. Fused kernel: per cell the 3 node indices "
+              "(uint32), the 4 strain coefficients and the area (float64), the tensile threshold, a flags byte "
+              "(+ a phase byte with two phases, + the compressive threshold with the compressive law), and per "
+              "owned node u read and written, both half-step velocities, the force accumulated and read back "
+              "and the inverse mass (104 B). The numpy law is 11 numpy passes over the cells "
               "(7 for s = C eps, 4 for the bound max(s11, s22) + |s12| >= threshold; the exact principal "
               "stress and the damage update only on the candidate and damaged cells), each a separate "
-              "memory sweep. The box mesh's right-angled cells have zero gradient entries, so its operators "
-              "hold 8 non-zeros per cell (an unstructured mesh: 12). Workers run with OMP_NUM_THREADS=1.", "",
+              "memory sweep; the fused kernel does all of it per cell in one pass. The box mesh's right-angled "
+              "cells have zero gradient entries, so its CSR operators hold 8 non-zeros per cell (an unstructured "
+              "mesh: 12; the fused layout is the same for both). Workers run with OMP_NUM_THREADS=1.", "",
               *HISTORY, ""]
     return "\n".join(lines)
 
@@ -390,11 +713,32 @@ def write_section(text: str, path=ROOT / "bench" / "RESULTS.md") -> None:
     path.write_text(new if new.endswith("\n") else new + "\n")
 
 
+def _best(args, ranks, repeat) -> dict:
+    """Fastest of `repeat` fresh worker processes (the machine is shared: the least disturbed)."""
+    tries = [spawn(args, ranks) for _ in range(repeat)]
+    ok = [t for t in tries if "per_step_s" in t]
+    return min(ok, key=lambda t: t["per_step_s"]) if ok else tries[0]
+
+
+def measure_compile() -> dict:
+    """First-call time of the kernels in two fresh processes sharing an empty numba cache."""
+    with tempfile.TemporaryDirectory() as d:
+        out, env = Path(d) / "c.json", dict(os.environ, NUMBA_CACHE_DIR=str(Path(d) / "cache"))
+        res = {}
+        for key in ("first", "second"):
+            r = subprocess.run([sys.executable, __file__, "--compile-worker", "--out", str(out)], capture_output=True,
+                               text=True, cwd=ROOT, env=env, timeout=900)
+            res[key] = json.loads(out.read_text()) if r.returncode == 0 else {"error": r.stderr[-400:]}
+        return res
+
+
 def main(argv=None) -> int:
     """Driver: spawn the workers, print the table, optionally write RESULTS.md."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="5000,20000,80000,320000")
     p.add_argument("--ranks", default="1,2")
+    p.add_argument("--kernels", default="numpy,scatter,deterministic",
+                   help="numpy (ExplicitRVE.step) and/or the compiled kernel's force assemblies")
     p.add_argument("--no-akantu", action="store_true")
     p.add_argument("--akantu-max", type=int, default=320000, help="largest mesh given to Akantu")
     p.add_argument("--write-results", action="store_true")
@@ -406,23 +750,35 @@ def main(argv=None) -> int:
                         "with the compressive law on; '' = none")
     p.add_argument("--two-phase", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--compressive", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--kernel", default="numpy", help=argparse.SUPPRESS)
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--akantu-worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--compile-worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--ab-worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--ab-sizes", default="5000,20000,80000,320000",
+                   help="sizes of the one-process A/B rows (numpy vs compiled in turns, CPU time); '' = none")
     p.add_argument("--cells", type=int, help=argparse.SUPPRESS)
     p.add_argument("--steps", type=int, help=argparse.SUPPRESS)
     p.add_argument("--out", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.worker:
-        worker(a.cells, a.steps, a.out, two_phase=a.two_phase, compressive=a.compressive)
+        worker(a.cells, a.steps, a.out, two_phase=a.two_phase, compressive=a.compressive, kernel=a.kernel)
         return 0
     if a.akantu_worker:
         akantu_worker(a.cells, a.steps, a.out)
+        return 0
+    if a.compile_worker:
+        compile_worker(a.out)
+        return 0
+    if a.ab_worker:
+        ab_worker(a.cells, a.steps, a.out)
         return 0
     sys.path.insert(0, str(ROOT))
     from rvehom.provenance import machine_info, write_json
     if a.from_json:
         d = json.loads(Path(a.from_json).read_text())
-        text = markdown(d["results"], {int(k): v for k, v in d["akantu"].items()}, d["machine"])
+        text = markdown(d["results"], {int(k): v for k, v in d["akantu"].items()}, d["machine"], d.get("compile"),
+                        d.get("ab"))
         print(text)
         if a.write_results:
             write_section(text)
@@ -430,7 +786,11 @@ def main(argv=None) -> int:
     load0 = os.getloadavg()[0]
     sizes = [int(s) for s in a.sizes.split(",")]
     ranks = [int(r) for r in a.ranks.split(",")]
+    kernels = [k for k in a.kernels.split(",") if k]
     results, akantu = [], {}
+    compile_info = measure_compile() if set(kernels) - {"numpy"} else None
+    if compile_info:
+        print("compile", json.dumps(compile_info), flush=True)
     try:
         import akantu as _aka  # noqa: F401
         have_akantu = not a.no_akantu
@@ -438,41 +798,43 @@ def main(argv=None) -> int:
         have_akantu = False
     for nc in sizes:
         for r in ranks:
-            # best of a.repeat fresh processes: the machine is shared, the minimum is the least disturbed
-            tries = [spawn(["--worker", "--cells", str(nc), "--steps", str(steps_for(nc))], r) for _ in range(a.repeat)]
-            ok = [t for t in tries if "per_step_s" in t]
-            res = min(ok, key=lambda t: t["per_step_s"]) if ok else tries[0]
-            res["repeats"] = a.repeat
-            res.setdefault("ranks", r)
-            res["req_cells"] = nc
-            results.append(res)
-            print(json.dumps({k: v for k, v in res.items() if not isinstance(v, dict)}), flush=True)
+            for k in kernels:
+                res = _best(["--worker", "--kernel", k, "--cells", str(nc), "--steps", str(steps_for(nc))], r, a.repeat)
+                res.update(repeats=a.repeat, req_cells=nc)
+                res.setdefault("ranks", r)
+                res.setdefault("kernel", k)
+                results.append(res)
+                print(json.dumps({x: v for x, v in res.items() if not isinstance(v, dict)}), flush=True)
         if have_akantu and nc <= a.akantu_max:
-            aks = [spawn(["--akantu-worker", "--cells", str(nc), "--steps", str(max(10, steps_for(nc) // 4))], 1)
-                   for _ in range(a.repeat)]
-            okk = [t for t in aks if "per_step_s" in t]
-            ak = min(okk, key=lambda t: t["per_step_s"]) if okk else aks[0]
-            key = results[-1].get("cells", nc)
-            akantu[key] = ak
+            ak = _best(["--akantu-worker", "--cells", str(nc), "--steps", str(max(10, steps_for(nc) // 4))], 1, a.repeat)
+            akantu[results[-1].get("cells", nc)] = ak
             print("akantu", json.dumps(ak)[:300], flush=True)
-    for nc, flag in [(int(x), f) for x in a.two_phase_sizes.split(",") if x.strip()
-                     for f in ("--two-phase", "--compressive")]:
-        tries = [spawn(["--worker", flag, "--cells", str(nc), "--steps", str(steps_for(nc))], 1)
-                 for _ in range(a.repeat)]
-        ok = [t for t in tries if "per_step_s" in t]
-        res = min(ok, key=lambda t: t["per_step_s"]) if ok else tries[0]
+    ab = [spawn(["--ab-worker", "--cells", str(int(x)), "--steps", str(steps_for(int(x)))], 1)
+          for x in a.ab_sizes.split(",") if x.strip()] if "numpy" in kernels and len(kernels) > 1 else []
+    for r in ab:
+        print("ab", json.dumps(r)[:300], flush=True)
+    for nc, flag, k in [(int(x), f, k) for x in a.two_phase_sizes.split(",") if x.strip()
+                        for f in ("--two-phase", "--compressive") for k in kernels]:
+        res = _best(["--worker", flag, "--kernel", k, "--cells", str(nc), "--steps", str(steps_for(nc))], 1, a.repeat)
         res.update(repeats=a.repeat, req_cells=nc)
         res.setdefault("ranks", 1)
+        res.setdefault("kernel", k)
         res.setdefault(flag.strip("-").replace("-", "_"), True)
         results.append(res)
-        print(json.dumps({k: v for k, v in res.items() if not isinstance(v, dict)}), flush=True)
+        print(json.dumps({x: v for x, v in res.items() if not isinstance(v, dict)}), flush=True)
     machine = machine_info()
     import dolfinx_solver  # noqa: F401
     import dolfinx
     machine["dolfinx"] = dolfinx.__version__
+    try:
+        import numba
+        machine["numba"] = numba.__version__
+    except ImportError:
+        machine["numba"] = None
     machine["loadavg_before"], machine["loadavg_after"] = round(load0, 2), round(os.getloadavg()[0], 2)
-    write_json(a.json, {"results": results, "akantu": {str(k): v for k, v in akantu.items()}, "machine": machine})
-    text = markdown(results, akantu, machine)
+    write_json(a.json, {"results": results, "akantu": {str(k): v for k, v in akantu.items()}, "machine": machine,
+                        "compile": compile_info, "ab": ab})
+    text = markdown(results, akantu, machine, compile_info, ab)
     print(text)
     if a.write_results:
         write_section(text)

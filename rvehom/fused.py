@@ -1,0 +1,828 @@
+"""Fused compiled explicit step: one pass per cell (strain, rotating-crack law, force, power). SI units.
+
+The numpy path of the explicit step (rvehom.explicit) makes two scipy CSR mat-vecs and ~11
+vectorised law passes, each a separate sweep through memory. Here one compiled loop over the
+cells gathers the cell's 3 nodes, forms its strain from the assembled element gradients,
+applies the law of rvehom.laws (elastic fast path, tensile growth and degradation, the
+Mohr-Coulomb compressive part) and scatters the cell force, summing the power
+area x sigma . dE/dt on the way; the central-difference update of a node follows right after
+its last cell (one rank), or in a pass of its own (after the ghost exchange). The law's
+arithmetic is that of the numpy law, operation by operation: for the same strain and state a
+cell's stress and history are bit-identical (tests/test_fused.py).
+
+Two force assemblies (`assembly`):
+* "scatter": the cells of this rank in their row order, forces added into the nodal vector,
+  ghost contributions added by PETSc's reverse scatter (as the numpy path);
+* "deterministic": every rank also computes the cells of other ranks that touch its owned
+  reduced nodes (redundantly: their law state evolves identically wherever they are held) and
+  visits all its cells in one partition-independent order (Morton key of the cell centroid,
+  ties broken by coordinates; vertices by position), so every owned dof sums its contributions
+  in the same order on any number of ranks; the lumped mass is summed the same way. Given the
+  same dt (`round_dt`), u, strain, stress and force are then bit-identical for any rank count;
+  only the forward scatter of u remains.
+
+Compilation: numba `njit(cache=True)`, on first use, cached on disk (numba's locator:
+`__pycache__` next to this file when writable, else numba's user-wide cache directory,
+~/.cache/numba; NUMBA_CACHE_DIR overrides), so a second process loads the machine code.
+`available()` compiles (or loads) the kernels on tiny inputs once per process; when numba is
+missing or compilation fails, `select_kernel` returns "numpy" and prints one line saying why.
+The kernels never allocate: they are compiled without numba's reference counting (NRT), whose
+atomic increments on every call with array arguments made the per-cell law call ~6x slower.
+
+Per-cell arrays (built by `cells_from_model` from an ExplicitRVE; the kernel sees plain arrays):
+    nodes (3 n,) uint32  local node slot per vertex (reduced dofs 2 slot, 2 slot + 1)
+    grad  (4 n,)         dN/dx, dN/dy of vertices 1 and 2 (1/m; vertex 0 is minus their sum)
+    area  (n,)           cell area (m^2)
+    phase (n,) uint8     row of ptab (n_phase, 3) = M, lambda, mu (Pa)
+    flags (n,) uint8     DAMAGED | CRUSHED | COMPRESSIVE | OWNED | LAST0..2 (node moves after this cell)
+    lawp  (n, 17)        per-cell law parameters (LAW_PARAMS), read on growing/damaged cells only
+    state                tuple of the 11 LawState arrays (STATE_FIELDS), the model's own in "scatter"
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError, SimulationError
+
+KERNELS = ("numpy", "compiled")
+ASSEMBLIES = ("scatter", "deterministic")
+BOUND_MARGIN = 1e-8          # the numpy law's fast-path margin (rvehom.laws.state.BOUND_MARGIN)
+
+F_DAM, F_CRUSH, F_COMP, F_OWNED, F_LAST0, F_LAST1, F_LAST2, F_GREW = 1, 2, 4, 8, 16, 32, 64, 128
+(P_M, P_LAM, P_MU, P_MT, P_E0, P_EF, P_ES, P_FT, P_K, P_NU, P_KMC, P_EB, P_EC0, P_Q0, P_ECF, P_ECS,
+ P_Q) = range(17)
+#: lawp columns: (part of the CellLaw, field)
+LAW_PARAMS = tuple(("tensile", k) for k in ("M", "lam", "mu", "Mt", "e0", "ef", "es", "f_t")) + tuple(
+    ("compressive", k) for k in ("K", "nu_p", "k_mc", "Eb", "ec0", "q0", "ecf", "ecs", "Q"))
+(S_KAPPA, S_OMEGA, S_ANGLE0, S_D2, S_KAPPAC, S_OMEGAC, S_DC, S_THR, S_THR_LO, S_THRC, S_THRC_LO) = range(11)
+#: the LawState arrays the kernel reads and advances, in the order of the state tuple
+STATE_FIELDS = ("kappa", "omega", "angle0", "d2", "kappa_c", "omega_c", "dc", "thr", "thr_lo", "thr_c", "thr_c_lo")
+
+try:
+    import numba
+    _NUMBA_ERROR = None
+except Exception as _e:  # noqa: BLE001 - any import failure means: no compiled kernel
+    numba = None
+    _NUMBA_ERROR = f"numba not importable ({type(_e).__name__}: {_e})"
+
+
+def _jit(fn=None, inline: bool = False):
+    """numba.njit(cache=True, numpy error model, no NRT) when numba imports, else fn unchanged
+    (then never called in a step); inline: inlined at numba IR level."""
+    if fn is None:
+        return lambda f: _jit(f, inline)
+    if numba is None:
+        return fn
+    return numba.njit(cache=True, error_model="numpy", nogil=True, _nrt=False,
+                      inline="always" if inline else "never")(fn)
+
+
+# ---------------------------------------------------------------------------------------
+# the law, one cell at a time (same operations, same order as rvehom.laws)
+
+@_jit
+def _soften(law_exp, q0, e0, e, ef, es):
+    """Softening curve q(e) (Pa): linear to zero at ef, or exponential with scale es."""
+    if law_exp:
+        return q0 * math.exp(-max(e - e0, 0.0) / es)
+    return q0 * min(max((ef - e) / (ef - e0), 0.0), 1.0)
+
+
+@_jit
+def _damage_of(law_exp, kappa, e0, modulus, q0, ef, es):
+    """Secant damage 1 - q(kappa)/(modulus kappa), 0 below e0, clipped to [0, 1]."""
+    out = 0.0
+    if kappa > e0:
+        out = 1.0 - _soften(law_exp, q0, e0, kappa, ef, es) / (modulus * kappa)
+    return min(max(out, 0.0), 1.0)
+
+
+@_jit
+def _split(t11, t22, t12, M, lam):
+    """cos 2phi, sin 2phi, <s1>, <e2> of an effective stress (Pa), as laws.tensile.split."""
+    d = 0.5 * (t11 - t22)
+    r = math.sqrt(d * d + t12 * t12)
+    if r > 1e-14 * (abs(t11) + abs(t22) + abs(t12)) + 1e-300:
+        inv = 1.0 / r
+        c2 = d * inv
+    else:
+        inv = 0.0
+        c2 = 1.0
+    s2 = t12 * inv
+    s1 = 0.5 * (t11 + t22) + r
+    s1p = max(s1, 0.0)
+    smin = t11 + t22 - s1
+    e2p = max((M * smin - lam * s1) / (M * M - lam * lam), 0.0)
+    return c2, s2, s1p, e2p
+
+
+@_jit
+def _grow_tensile(c, s11, s22, s12, lawp, st, flags, law_exp, comp):
+    """Advance kappa, omega, D2 (and D_c when comp) of cell c whose s1 exceeds its threshold."""
+    M, lam, Mt = lawp[c, P_M], lawp[c, P_LAM], lawp[c, P_MT]
+    c2, sn2, s1p, e2p = _split(s11, s22, s12, M, lam)
+    e = s1p / M
+    flags[c] |= F_GREW
+    st[S_KAPPA][c] = e
+    st[S_THR][c] = s1p
+    st[S_THR_LO][c] = s1p * (1.0 - BOUND_MARGIN)
+    old = st[S_OMEGA][c]
+    new = max(old, _damage_of(law_exp, e, lawp[c, P_E0], M, lawp[c, P_FT], lawp[c, P_EF], lawp[c, P_ES]))
+    st[S_D2][c] += 0.5 * Mt * (e2p * e2p) * (new - old)
+    if comp:                  # tensile terms are scaled by (1 - d) in a partly crushed cell
+        Y = s1p * s1p / (2.0 * M) + 0.5 * Mt * e2p * e2p
+        st[S_DC][c] -= st[S_OMEGAC][c] * Y * (new - old)
+    st[S_OMEGA][c] = new
+    if old == 0.0:
+        st[S_ANGLE0][c] = 0.5 * math.atan2(sn2, c2)
+        flags[c] |= F_DAM
+
+
+@_jit
+def _grow_compressive(c, e11, e22, g, s11, s22, s12, lawp, st, flags, law_exp):
+    """Advance kappa_c, omega_c, D_c of cell c when its Mohr-Coulomb measure exceeds the threshold."""
+    mean = 0.5 * (s11 + s22)
+    d = 0.5 * (s11 - s22)
+    r = math.sqrt(d * d + s12 * s12)
+    s33 = lawp[c, P_NU] * (s11 + s22)
+    tau = lawp[c, P_KMC] * max(mean + r, s33) - min(mean - r, s33)
+    if not tau > st[S_THRC][c]:
+        return
+    e = tau / lawp[c, P_EB]
+    flags[c] |= F_GREW
+    st[S_KAPPAC][c] = e
+    st[S_THRC][c] = tau
+    st[S_THRC_LO][c] = tau * (1.0 - BOUND_MARGIN)
+    old = st[S_OMEGAC][c]
+    new = max(old, _damage_of(law_exp, e, lawp[c, P_EC0], lawp[c, P_Q], lawp[c, P_Q0], lawp[c, P_ECF],
+                              lawp[c, P_ECS]))
+    dd = new - old
+    if dd > 0.0:
+        M, lam, Mt = lawp[c, P_M], lawp[c, P_LAM], lawp[c, P_MT]
+        _, _, s1p, e2p = _split(s11, s22, s12, M, lam)
+        Y = s1p * s1p / (2.0 * M) + 0.5 * Mt * e2p * e2p
+        # numpy's einsum over 3 components sums (0 + 2) + 1: the same order here, bit for bit
+        psi_t = 0.5 * ((s11 * e11 + s12 * g) + s22 * e22) - st[S_OMEGA][c] * Y
+        tr = min(e11 + e22, 0.0)
+        Yd = max(psi_t - 0.5 * lawp[c, P_K] * tr * tr, 0.0)
+        st[S_DC][c] += Yd * dd
+    st[S_OMEGAC][c] = new
+    if old == 0.0 and new > 0.0:
+        flags[c] |= F_CRUSH
+
+
+@_jit(inline=True)
+def _law_cell(c, e11, e22, g, M, lam, mu, lawp, st, flags, law_exp, comp, update):
+    """Stress (Pa) of cell c at strain (e11, e22, gamma12); update advances its history;
+    comp: the compressive law is on for this rank's law (its D_c terms apply)."""
+    s11 = M * e11 + lam * e22
+    s22 = lam * e11 + M * e22
+    s12 = mu * g
+    if update:
+        if max(s11, s22) + abs(s12) >= st[S_THR_LO][c]:                # bound of s1: fast path
+            r = (s11 - s22) * 0.5
+            r = math.sqrt(r * r + s12 * s12)
+            if (s11 + s22) * 0.5 + r > st[S_THR][c]:
+                _grow_tensile(c, s11, s22, s12, lawp, st, flags, law_exp, comp)
+        if flags[c] & F_COMP:
+            a = abs(s12)
+            s33 = (s11 + s22) * lawp[c, P_NU]
+            hi = max(max(s11, s22) + a, s33) * lawp[c, P_KMC]
+            lo = min(min(s11, s22) - a, s33)
+            if hi - lo >= st[S_THRC_LO][c]:
+                _grow_compressive(c, e11, e22, g, s11, s22, s12, lawp, st, flags, law_exp)
+    fl = flags[c]
+    if fl & F_DAM:
+        Mc, lc, mc = lawp[c, P_M], lawp[c, P_LAM], lawp[c, P_MU]
+        cc, sn, s1p, e2p = _split(s11, s22, s12, Mc, lc)
+        om = st[S_OMEGA][c]
+        a = om * s1p / Mc
+        b = 0.5 * om * lawp[c, P_MT] * e2p
+        t11 = s11 - (a * (lc + mc * (1.0 + cc)) + b * (1.0 - cc))
+        t22 = s22 - (a * (lc + mc * (1.0 - cc)) + b * (1.0 + cc))
+        s12 = s12 - (a * mc - b) * sn
+        s11, s22 = t11, t22
+    if fl & F_CRUSH:          # sigma = (1 - d) sigma_t + d K <tr eps>_- [1, 1, 0]
+        d = st[S_OMEGAC][c]
+        p = d * lawp[c, P_K] * min(e11 + e22, 0.0)
+        keep = 1.0 - d
+        s11 = keep * s11 + p
+        s22 = keep * s22 + p
+        s12 = s12 * keep
+    return s11, s22, s12
+
+
+@_jit
+def law_stress(eps, sig, phase, ptab, lawp, st, flags, law_exp, comp, update):
+    """Stress (3, n) Pa of strains eps (3, n) (gamma12) for all cells: the law alone."""
+    nph = ptab.shape[0]
+    for c in range(eps.shape[1]):
+        p = 0 if nph == 1 else phase[c]
+        s = _law_cell(c, eps[0, c], eps[1, c], eps[2, c], ptab[p, 0], ptab[p, 1], ptab[p, 2],
+                      lawp, st, flags, law_exp, comp, update)
+        sig[0, c], sig[1, c], sig[2, c] = s
+
+
+# ---------------------------------------------------------------------------------------
+# the fused cell pass and the nodal update
+
+@_jit(inline=True)
+def _move(k, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2):
+    """Central difference of node k (flat dofs 2k, 2k+1; f zeroed for the next step);
+    returns its sum v_avg m v_avg (damping only)."""
+    w = 0.0
+    im = inv_m[k]
+    for i in range(2 * k, 2 * k + 2):
+        a = f[i] * im
+        if alpha == 0.0:
+            a = a * dtm
+            vn = v_old[i] - a
+        else:
+            vn = v_old[i] * k1 - a * k2
+            va = 0.5 * (v_old[i] + vn)
+            w += va * m[k] * va
+        v_new[i] = vn
+        u[i] += vn * dt
+        f[i] = 0.0
+    return w
+
+
+@_jit
+def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
+               rows, st_model, mirror, eps_out, sig_out, store, move, v_old, v_new, inv_m, m, dt, dtm, alpha):
+    """One pass over the cells: strain E + grad . (u_v - u_0), law (history advanced),
+    f += area B^T sigma (N/m), and, when move, the central difference of every node right after
+    its last cell (flags F_LAST*). Flat u, f (x, y per node slot). rows[c]: the model row of
+    cell c (-1: a ghost cell); when store, eps/sig (3, n_rows) are written at those rows; when
+    mirror, the history of a cell that grew is copied to st_model at its row too. Returns the
+    power sum area sigma . dE/dt over OWNED cells (W/m) and the damping work of the moved
+    nodes (J/m)."""
+    one = ptab.shape[0] == 1
+    M0, l0, m0 = ptab[0, 0], ptab[0, 1], ptab[0, 2]
+    E0, E1, E2 = E[0], E[1], E[2]
+    cdt = 0.5 * alpha * dtm
+    k1 = (1.0 - cdt) / (1.0 + cdt)
+    k2 = dtm / (1.0 + cdt)
+    p11 = p22 = p12 = 0.0
+    work = 0.0
+    for c in range(area.shape[0]):
+        i0, i1, i2 = 2 * nodes[3 * c], 2 * nodes[3 * c + 1], 2 * nodes[3 * c + 2]
+        g1x, g1y, g2x, g2y = grad[4 * c], grad[4 * c + 1], grad[4 * c + 2], grad[4 * c + 3]
+        d1x, d1y = u[i1] - u[i0], u[i1 + 1] - u[i0 + 1]
+        d2x, d2y = u[i2] - u[i0], u[i2 + 1] - u[i0 + 1]
+        e11 = E0 + (g1x * d1x + g2x * d2x)
+        e22 = E1 + (g1y * d1y + g2y * d2y)
+        g = E2 + ((g1y * d1x + g2y * d2x) + (g1x * d1y + g2x * d2y))
+        if one:
+            M, lam, mu = M0, l0, m0
+        else:
+            p = phase[c]
+            M, lam, mu = ptab[p, 0], ptab[p, 1], ptab[p, 2]
+        s11, s22, s12 = _law_cell(c, e11, e22, g, M, lam, mu, lawp, st, flags, law_exp, comp, True)
+        fl = flags[c]
+        if fl & F_GREW:
+            flags[c] = fl ^ F_GREW
+            if mirror and rows[c] >= 0:
+                for j in range(len(st)):
+                    st_model[j][rows[c]] = st[j][c]
+        a = area[c]
+        t11, t22, t12 = a * s11, a * s22, a * s12
+        f1x, f1y = g1x * t11 + g1y * t12, g1y * t22 + g1x * t12
+        f2x, f2y = g2x * t11 + g2y * t12, g2y * t22 + g2x * t12
+        f[i1] += f1x
+        f[i1 + 1] += f1y
+        f[i2] += f2x
+        f[i2 + 1] += f2y
+        f[i0] -= f1x + f2x
+        f[i0 + 1] -= f1y + f2y
+        fl = flags[c]
+        if fl & F_OWNED:
+            p11 += t11
+            p22 += t22
+            p12 += t12
+        if store and rows[c] >= 0:
+            r = rows[c]
+            eps_out[0, r], eps_out[1, r], eps_out[2, r] = e11, e22, g
+            sig_out[0, r], sig_out[1, r], sig_out[2, r] = s11, s22, s12
+        if move and fl >= F_LAST0:
+            if fl & F_LAST0:
+                work += _move(i0 // 2, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2)
+            if fl & F_LAST1:
+                work += _move(i1 // 2, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2)
+            if fl & F_LAST2:
+                work += _move(i2 // 2, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2)
+    return Edot[0] * p11 + Edot[1] * p22 + Edot[2] * p12, alpha * dtm * work
+
+
+@_jit
+def move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha):
+    """Central difference of all owned nodes (flat x/y dofs); damping work (J/m)."""
+    cdt = 0.5 * alpha * dtm
+    k1 = (1.0 - cdt) / (1.0 + cdt)
+    k2 = dtm / (1.0 + cdt)
+    work = 0.0
+    for k in range(inv_m.shape[0]):
+        work += _move(k, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2)
+    return alpha * dtm * work
+
+
+@_jit
+def run_steps(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, E, Edot, u, f, nodes, grad, area, phase, ptab,
+              lawp, st, flags, law_exp, comp, rows, st_model, mirror, eps_out, sig_out, va, vb, inv_m, m, alpha,
+              fuse):
+    """nsteps steps on one rank (no ghosts), v alternating between va (current) and vb; eps/sig
+    stored on the last; fuse: nodal update inside the cell pass, else a pass of its own.
+    Returns t, W_int, P_prev, damping work, nstep (dt_prev < 0: no previous step)."""
+    Dd = 0.0
+    for k in range(nsteps):
+        dtm = dt if dt_prev < 0.0 else 0.5 * (dt + dt_prev)
+        E[0], E[1], E[2] = Edot[0] * t, Edot[1] * t, Edot[2] * t
+        v_old, v_new = (va, vb) if k % 2 == 0 else (vb, va)
+        P, w = fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
+                          rows, st_model, mirror, eps_out, sig_out, k == nsteps - 1, fuse, v_old, v_new, inv_m, m,
+                          dt, dtm, alpha)
+        if not fuse:
+            w = move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha)
+        if nstep > 0:
+            W_int += 0.5 * dt_prev * (P_prev + P)
+        P_prev = P
+        Dd += w
+        dt_prev = dt
+        t += dt
+        nstep += 1
+    return t, W_int, P_prev, Dd, nstep
+
+
+# ---------------------------------------------------------------------------------------
+# availability, compilation, cache
+
+_STATUS: dict = {}
+
+
+def _tiny_inputs(n=2):
+    """Kernel arguments for n cells on 3 nodes, every array of its real type (for compilation)."""
+    nodes = np.tile(np.array([0, 1, 2], np.uint32), n)
+    st = tuple(np.full(n, np.inf) if k.startswith("thr") else np.zeros(n) for k in STATE_FIELDS)
+    cells = (nodes, np.ones(4 * n), np.ones(n), np.zeros(n, np.uint8), np.ones((1, 3)),
+             np.ones((n, len(LAW_PARAMS))), st, np.full(n, F_OWNED | F_COMP, np.uint8), False, True,
+             np.arange(n, dtype=np.int64), tuple(a.copy() for a in st), True, np.zeros((3, n)), np.zeros((3, n)))
+    nodal = (np.zeros(6), np.zeros(6), np.ones(3), np.ones(3))
+    return cells, nodal
+
+
+def _warm_up() -> None:
+    """Call every kernel once on tiny inputs (compiles them, or loads them from the cache)."""
+    cells, (va, vb, inv_m, m) = _tiny_inputs()
+    u, f = np.zeros(6), np.zeros(6)
+    for alpha in (0.0, 1.0):
+        fused_step(np.zeros(3), np.ones(3), u, f, *cells, True, True, va, vb, inv_m, m, 1.0, 1.0, alpha)
+        move_nodes(f, inv_m, m, va, vb, u, 1.0, 1.0, alpha)
+        for fuse in (True, False):
+            run_steps(2, 0.0, 1.0, -1.0, 0.0, 0.0, 0, np.zeros(3), np.ones(3), u, f, *cells, va, vb, inv_m, m,
+                      alpha, fuse)
+    nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp, _, _, _, eps, sig = cells
+    law_stress(eps, sig, phase, ptab, lawp, st, flags, law_exp, comp, True)
+
+
+def _dispatchers():
+    """The compiled entry points (numba dispatchers)."""
+    return [fused_step, move_nodes, run_steps, law_stress]
+
+
+def available() -> bool:
+    """True when the compiled kernels run here (compiles or loads them once per process)."""
+    if "ok" not in _STATUS:
+        t0 = time.perf_counter()
+        if numba is None:
+            _STATUS.update(ok=False, reason=_NUMBA_ERROR)
+        else:
+            try:
+                _warm_up()
+                _STATUS.update(ok=True, reason="")
+            except Exception as e:  # noqa: BLE001 - any compile/load failure: numpy path
+                first = str(e).splitlines()[0] if str(e) else ""
+                _STATUS.update(ok=False, reason=f"numba compilation failed ({type(e).__name__}: {first})")
+        _STATUS["first_call_s"] = time.perf_counter() - t0
+    return _STATUS["ok"]
+
+
+def kernel_report() -> dict:
+    """Availability, reason, first-call time (compile or cache load, s) and numba cache hits/misses."""
+    available()
+    out = {"available": _STATUS["ok"], "reason": _STATUS["reason"], "first_call_s": _STATUS["first_call_s"],
+           "numba": None if numba is None else numba.__version__}
+    if _STATUS["ok"]:
+        hits = misses = 0
+        for d in _dispatchers():
+            hits += sum(d.stats.cache_hits.values())
+            misses += sum(d.stats.cache_misses.values())
+        out.update(cache_hits=hits, cache_misses=misses, cache_dir=cache_dir())
+    return out
+
+
+def cache_dir() -> str:
+    """Directory numba caches these kernels in (NUMBA_CACHE_DIR, __pycache__ here, or user-wide)."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return os.environ["NUMBA_CACHE_DIR"]
+    here = os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")
+    if os.access(here if os.path.isdir(here) else os.path.dirname(here), os.W_OK):
+        return here
+    from numba.misc.appdirs import AppDirs
+    return AppDirs(appname="numba", appauthor=False).user_cache_dir
+
+
+def select_kernel(requested: str | None = None, stream=None) -> str:
+    """'compiled' or 'numpy' for a request (None/'auto': the faster available one, compiled); a
+    compiled request that cannot run falls back to numpy with one line on stream (once)."""
+    req = "auto" if requested is None else str(requested)
+    if req not in ("auto", *KERNELS):
+        raise InputError("kernel", requested, f"one of {('auto', *KERNELS)}")
+    if req == "numpy":
+        return "numpy"
+    if available():
+        return "compiled"
+    if not _STATUS.get("told"):
+        print(f"rvehom: compiled kernel unavailable, {_STATUS['reason']}; using the numpy path",
+              file=stream or sys.stderr, flush=True)
+        _STATUS["told"] = True
+    return "numpy"
+
+
+def round_dt(dt: float, bits: int = 36) -> float:
+    """dt (s) rounded down to `bits` mantissa bits: the power-iteration dt_crit agrees between
+    rank counts to ~1e-15 only, so a bit-identical run needs a dt both round to the same value."""
+    m, e = math.frexp(float(dt))
+    return math.ldexp(math.floor(m * 2.0 ** bits) / 2.0 ** bits, e)
+
+
+# ---------------------------------------------------------------------------------------
+# per-cell arrays from an ExplicitRVE
+
+@dataclass
+class FusedCells:
+    """The kernel's per-cell arrays (kernel order) and where the model's rows sit in them."""
+
+    nodes: np.ndarray       # (3 n,) uint32 local node slot of each vertex (reduced dofs 2 slot + x/y)
+    grad: np.ndarray        # (4 n,) dN/dx, dN/dy of vertices 1 and 2 (1/m); vertex 0: minus their sum
+    area: np.ndarray        # (n,) m^2
+    phase: np.ndarray       # (n,) uint8 row of ptab
+    ptab: np.ndarray        # (n_phase, 3) M, lambda, mu, Pa
+    lawp: np.ndarray        # (n, 17) law parameters (LAW_PARAMS)
+    flags: np.ndarray       # (n,) uint8 F_* bits
+    rho: np.ndarray         # (n,) density, kg/m^3
+    state: dict             # the STATE_FIELDS arrays of these cells (kernel order)
+    rows: np.ndarray        # model row r -> kernel index
+    n_own_nodes: int        # owned reduced nodes (= owned reduced dofs / 2)
+    law_exp: bool           # exponential softening (else linear)
+    comp: bool              # the compressive law is on (for any cell of the rank's law)
+
+    @property
+    def n(self) -> int:
+        """Number of cells the kernel visits (this rank's, plus ghost cells if deterministic)."""
+        return int(self.area.shape[0])
+
+    def nbytes_per_cell(self) -> dict:
+        """Bytes the kernel reads per cell from each per-cell array on the elastic fast path."""
+        comp = bool(np.any(self.flags & F_COMP))
+        return {"nodes": 12, "grad": 32, "area": 8, "thr_lo": 8, "flags": 1,
+                "phase": 0 if self.ptab.shape[0] == 1 else 1, "thr_c_lo": 8 if comp else 0}
+
+
+def law_arrays(law, state):
+    """Per-cell parameter columns (n, 17) of a CellLaw and the flags (uint8, no OWNED/LAST bits)
+    of its state: damaged (omega > 0), crushed (omega_c > 0), compressive cell."""
+    n = law.n
+    lawp = np.column_stack([np.broadcast_to(np.asarray(getattr(getattr(law, part), k), float), (n,))
+                            for part, k in LAW_PARAMS])
+    flags = (np.where(state.omega > 0, F_DAM, 0) | np.where(state.omega_c > 0, F_CRUSH, 0)
+             | np.where(np.asarray(law.compressive.comp, bool), F_COMP, 0)).astype(np.uint8)
+    return np.ascontiguousarray(lawp), flags
+
+
+def phase_table(lawp: np.ndarray):
+    """Distinct (M, lambda, mu) rows (Pa) of the cells and each cell's row (uint8); M is a
+    function of (lambda, mu), so the pairs (lambda, mu) decide (one 1D unique, not a row sort)."""
+    if not len(lawp):
+        return np.ones((1, 3)), np.zeros(0, np.uint8)
+    _, first, phase = np.unique(lawp[:, P_LAM] + 1j * lawp[:, P_MU], return_index=True, return_inverse=True)
+    if len(first) > 255:
+        raise InputError("phases", len(first), "at most 255 distinct (lambda, mu) pairs per rank")
+    return np.ascontiguousarray(lawp[first][:, [P_M, P_LAM, P_MU]]), np.asarray(phase, np.uint8).ravel()
+
+
+def state_tuple(d: dict) -> tuple:
+    """The state arrays in kernel order (STATE_FIELDS), checked to be contiguous float64."""
+    out = tuple(d[k] for k in STATE_FIELDS)
+    for k, a in zip(STATE_FIELDS, out):
+        if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 1 and a.flags.c_contiguous):
+            raise InputError(f"law state {k}", type(a).__name__, "a contiguous float64 array per cell")
+    return out
+
+
+def _vertex_coefficients(model):
+    """Per model row: local node of each vertex (nc, 3) and the assembled B entries (nc, 6)
+    area dN_v/dx, area dN_v/dy, checked to be the only entries of the three strain rows."""
+    V, nc = model.V, model.nc
+    nodes = np.asarray(V.dofmap.list)[model.cells]
+    ip, ix, dat = model.ops.B.getValuesCSR()
+    if nc and not np.all(np.diff(ip) == 6):
+        raise InputError("strain operator B", "rows with other than 6 entries", "P1 triangles (6 per row)")
+    ix = np.asarray(ix, np.int64).reshape(nc, 3, 6)
+    dat = np.asarray(dat, float).reshape(nc, 3, 6)
+    lnode = V.dofmap.index_map.global_to_local((ix // 2).ravel()).reshape(nc, 3, 6)
+    eq = [lnode == nodes[:, v][:, None, None] for v in range(3)]
+    vert = eq[1] * 1 + eq[2] * 2                                               # (nc, 3, 6) vertex of each entry
+    slot = ((np.arange(3 * nc).reshape(nc, 3, 1) * 3 + vert) * 2 + ix % 2).ravel()
+    C = np.zeros(nc * 18)                                                       # cell, row, vertex, x/y
+    C[slot] = dat.ravel()
+    C = C.reshape(nc, 3, 3, 2)
+    # rows [d/dx on x, d/dy on y, (d/dy on x + d/dx on y)] of one gradient per vertex
+    if not (np.array_equal(C[:, 2, :, 0], C[:, 1, :, 1]) and np.array_equal(C[:, 2, :, 1], C[:, 0, :, 0])
+            and not np.any(C[:, 0, :, 1]) and not np.any(C[:, 1, :, 0]) and np.all(eq[0] | eq[1] | eq[2])
+            and np.bincount(slot, minlength=C.size).max(initial=0) <= 1):
+        raise InputError("strain operator B", "not [d/dx, d/dy, shear] rows of one gradient",
+                         "the P1 strain form of rvehom.explicit")
+    coef = np.stack([C[:, 0, :, 0], C[:, 1, :, 1]], axis=2).reshape(nc, 6)
+    return nodes, coef
+
+
+def _row_records(model) -> dict:
+    """This rank's cells (model rows) as kernel records, vertices in a partition-independent
+    order (by position): global reduced node, strain coefficients, vertex positions (m, from
+    x0), area, density, law parameters, flags and state."""
+    nodes, coef = _vertex_coefficients(model)
+    nc, ops = model.nc, model.ops
+    r0 = model.comm.exscan(model.n_own) or 0
+    gl = np.concatenate([r0 + np.arange(model.n_own, dtype=np.int64), np.asarray(ops.vec.ghosts, np.int64)])
+    dl = np.asarray(ops.dof_local)
+    loc = np.stack([dl[2 * nodes + k] for k in range(2)], axis=2)                    # (nc, 3, 2)
+    gd = gl[np.maximum(loc, 0)]
+    if np.any(loc < 0) or np.any(gd[..., 0] % 2) or np.any(gd[..., 1] != gd[..., 0] + 1):
+        raise InputError("bc", model.options.bc, "periodic",
+                         "the compiled kernel needs both dofs of every node in the reduced space, paired")
+    # vertex positions from the mesh geometry itself: dof coordinates are interpolated per cell and
+    # differ in their last bits between partitions, which would change the order of ties
+    geo = model.mesh.geometry
+    X = geo.x[np.asarray(geo.dofmaps[0])[model.cells], :2] - np.asarray(model.x0, float)   # (nc, 3, 2)
+    if nc and np.max(np.abs(X - np.asarray(ops.X)[nodes])) > 1e-9 * np.max(model.lengths):
+        raise InputError("mesh geometry", "vertex order differs from the P1 dofmap", "a P1 (affine) mesh")
+    order = _sort3(X)
+    pick = lambda a: np.take_along_axis(a, order.reshape(nc, 3, *([1] * (a.ndim - 2))), axis=1)  # noqa: E731
+    gnode = pick(gd[..., 0] // 2)
+    X, coef = pick(X), pick(coef.reshape(nc, 3, 2))
+    area = np.asarray(model.cell_area, float)
+    grad = coef[:, 1:, :].reshape(nc, 4) * (1.0 / area)[:, None]     # the numpy strain operator's values
+    lawp, flags = law_arrays(model.law, model.state)
+    rho = np.zeros(nc)
+    for tag, mat in model.materials.items():
+        rho[np.asarray(model.cell_tag) == tag] = mat.rho
+    rec = {"gnode": gnode, "grad": grad, "X": X.reshape(nc, 6), "area": area, "rho": rho, "lawp": lawp,
+           "flags": flags}
+    rec.update({f"state.{k}": np.asarray(getattr(model.state, k), float) for k in STATE_FIELDS})
+    return rec
+
+
+def _sort3(X: np.ndarray) -> np.ndarray:
+    """Per row of X (n, 3, 2): the order of its 3 points by x, then y (a rank count of pairwise
+    comparisons: no per-row sort)."""
+    x, y = X[:, :, 0], X[:, :, 1]
+    rank = np.zeros(x.shape, np.int64)
+    for v in range(3):
+        for w in range(3):
+            if w != v:
+                rank[:, v] += (x[:, w] < x[:, v]) | ((x[:, w] == x[:, v]) & ((y[:, w] < y[:, v]) | (
+                    (y[:, w] == y[:, v]) & (w < v))))
+    order = np.empty_like(rank)
+    np.put_along_axis(order, rank, np.arange(3)[None, :].repeat(len(x), axis=0), axis=1)
+    return order
+
+
+def _exchange_ghost_cells(model, rec: dict) -> dict:
+    """Append the other ranks' cells that touch this rank's owned reduced nodes (deterministic)."""
+    comm = model.comm
+    if comm.size == 1:
+        return rec
+    starts = np.array(comm.allgather((comm.exscan(model.n_own) or 0) // 2), np.int64)
+    owner = np.searchsorted(starts, rec["gnode"], side="right") - 1
+    send = [{k: v[np.any(owner == q, axis=1)] for k, v in rec.items()} if q != comm.rank else {}
+            for q in range(comm.size)]
+    got = comm.alltoall(send)
+    return {k: np.concatenate([v] + [got[q][k] for q in range(comm.size) if q != comm.rank])
+            for k, v in rec.items()}
+
+
+def _morton_order(X: np.ndarray, lengths) -> np.ndarray:
+    """A partition-independent order of cells (X (n, 6) vertex positions in canonical vertex
+    order, m): Morton key of the centroid on a 2^20 grid, ties by centroid and vertex coordinates."""
+    X = X.reshape(-1, 3, 2)
+    cen = (X[:, 0] + X[:, 1] + X[:, 2]) / 3.0
+    q = np.clip((cen / np.asarray(lengths, float) * 2 ** 20).astype(np.int64), 0, 2 ** 20 - 1)
+    key = np.zeros(len(X), np.int64)
+    for b in range(20):
+        key |= ((q[:, 0] >> b) & 1) << (2 * b) | ((q[:, 1] >> b) & 1) << (2 * b + 1)
+    order = np.argsort(key, kind="stable")
+    if not np.any(key[order[1:]] == key[order[:-1]]):
+        return order
+    ties = [X[:, v, k] for v in (2, 1, 0) for k in (1, 0)]                    # cells in one grid box
+    return np.lexsort((*ties, cen[:, 1], cen[:, 0], key))
+
+
+def _local_slots(model, gnode: np.ndarray) -> np.ndarray:
+    """Global reduced nodes -> local slots of the model's ghosted vectors; nodes not yet ghosted
+    on this rank are added to them (collective: every rank calls this)."""
+    n_own_n = model.n_own // 2
+    r0n = (model.comm.exscan(model.n_own) or 0) // 2
+    gh = np.asarray(model.ops.vec.ghosts, np.int64)
+    if np.any(gh[0::2] % 2) or np.any(gh[1::2] != gh[0::2] + 1):
+        raise InputError("reduced ghosts", "unpaired x/y dofs", "both dofs of every ghost node")
+    off = (gnode < r0n) | (gnode >= r0n + n_own_n)
+    new = np.setdiff1d(gnode[off], gh[0::2] // 2)
+    model.ops.add_ghosts((2 * new[:, None] + np.arange(2)).ravel())       # collective
+    gh = np.asarray(model.ops.vec.ghosts, np.int64)
+    if np.any(gh[0::2] % 2) or np.any(gh[1::2] != gh[0::2] + 1):
+        raise InputError("reduced ghosts", "unpaired x/y dofs", "both dofs of every ghost node")
+    ghost_nodes = gh[0::2] // 2
+    srt = np.argsort(ghost_nodes, kind="stable")
+    slots = gnode - r0n
+    slots[off] = n_own_n + srt[np.searchsorted(ghost_nodes[srt], gnode[off])]
+    return slots
+
+
+def _mark_last(slots: np.ndarray, flags: np.ndarray, n_own_n: int) -> None:
+    """Set F_LAST<v> on the cell (in kernel order) that contributes last to each owned node."""
+    flat = slots.ravel()
+    uniq, first_rev = np.unique(flat[::-1], return_index=True)
+    last = flat.size - 1 - first_rev
+    keep = uniq < n_own_n
+    if int(keep.sum()) != n_own_n:
+        raise InputError("mesh", "reduced nodes without a cell", "every owned node in some cell")
+    cell, v = np.divmod(last[keep], 3)
+    np.bitwise_or.at(flags, cell, (F_LAST0 << v).astype(np.uint8))
+
+
+def cells_from_model(model, assembly: str = "scatter") -> FusedCells:
+    """The kernel's per-cell arrays for an ExplicitRVE with periodic cells: the rank's cells in
+    row order ("scatter") or, with the ghost cells, in a partition-independent order
+    ("deterministic"; collective, may add ghosts to the model's ghosted vectors)."""
+    if assembly not in ASSEMBLIES:
+        raise InputError("assembly", assembly, f"one of {ASSEMBLIES}")
+    if model.options.bc != "periodic":
+        raise InputError("bc", model.options.bc, "periodic", "the compiled kernel works on the periodic reduced space")
+    rec = _row_records(model)
+    nc = model.nc
+    rows = np.arange(nc, dtype=np.int64)
+    if assembly == "deterministic":
+        rec = _exchange_ghost_cells(model, rec)
+        rec["flags"][:nc] |= F_OWNED                         # this rank's cells come first
+        order = _morton_order(rec["X"], model.lengths)
+        rec = {k: v[order] for k, v in rec.items()}
+        rows[order[order < nc]] = np.flatnonzero(order < nc)
+    else:
+        rec["flags"] |= F_OWNED
+    slots = _local_slots(model, rec["gnode"])
+    flags = np.ascontiguousarray(rec["flags"])
+    n_own_n = model.n_own // 2
+    _mark_last(slots, flags, n_own_n)
+    lawp = np.ascontiguousarray(rec["lawp"])
+    ptab, phase = phase_table(lawp)
+    return FusedCells(nodes=np.ascontiguousarray(slots, np.uint32).ravel(), grad=np.ascontiguousarray(rec["grad"]).ravel(),
+                      area=np.ascontiguousarray(rec["area"]), phase=phase, ptab=ptab, lawp=lawp, flags=flags,
+                      rho=rec["rho"], state={k: np.ascontiguousarray(rec[f"state.{k}"]) for k in STATE_FIELDS},
+                      rows=rows, n_own_nodes=n_own_n, law_exp=model.law.tensile.law == "exponential",
+                      comp=bool(model.law.has_compressive))
+
+
+def deterministic_mass(cells: FusedCells) -> np.ndarray:
+    """Lumped mass (kg/m) of the owned nodes, rho area / 3 per vertex summed in kernel order
+    (the same order on any rank count)."""
+    m = np.zeros(max(int(cells.nodes.max(initial=0)) + 1, cells.n_own_nodes))
+    np.add.at(m, cells.nodes.astype(np.int64), np.repeat(cells.rho * cells.area / 3.0, 3))
+    return m[: cells.n_own_nodes].copy()
+
+
+# ---------------------------------------------------------------------------------------
+# the compiled step of an ExplicitRVE
+
+class FusedStep:
+    """The compiled explicit step of one ExplicitRVE (periodic cells), built for the model's
+    current operators, law and law state (`valid_for` tells when the integrator must build a
+    new one: remesh, new strength, restored state). "scatter" advances the model's own law
+    state arrays; "deterministic" keeps the state of its extended cell set and copies a cell's
+    history to the model's row whenever it grows (so nothing is copied per step). Both write
+    the model's cell strain and stress on the last step of `advance`."""
+
+    def __init__(self, model, assembly: str = "scatter"):
+        if not available():
+            raise InputError("kernel", "compiled", "numpy", _STATUS["reason"])
+        self.assembly = assembly
+        self._ops, self._law, self._state = model.ops, model.law, model.state
+        self.cells = c = cells_from_model(model, assembly)
+        self.parallel = model.comm.size > 1
+        self.st_model = state_tuple({k: getattr(model.state, k) for k in STATE_FIELDS})
+        self.row_of = np.full(c.n, -1, np.int64)                 # kernel cell -> model row (-1: ghost cell)
+        self.row_of[c.rows] = np.arange(model.nc)
+        self.mirror = assembly == "deterministic"
+        if self.mirror:
+            self.m = deterministic_mass(c)
+            self.st = state_tuple(c.state)
+        else:
+            m_r = np.asarray(model.ops.m_r, float)
+            if not np.array_equal(m_r[0::2], m_r[1::2]):
+                raise InputError("reduced mass", "x and y differ", "one lumped mass per node")
+            self.m = m_r[0::2].copy()
+            self.st = self.st_model
+        self.eps, self.sig = model.eps, model.sig
+        self.inv_m = 1.0 / self.m
+        self._E = np.zeros(3)
+        self.perm = None
+        if self.mirror and not self.parallel:
+            self._renumber()
+
+    def _renumber(self) -> None:
+        """One rank, deterministic order: the kernel's own node numbering, by first visit in its
+        cell order (the model's numbering follows DOLFINx's cell order, not the Morton one: its
+        node indices jump by ~sqrt(n) between consecutive cells). The sums per node do not change."""
+        c = self.cells
+        uniq, first = np.unique(c.nodes, return_index=True)
+        self.perm = uniq[np.argsort(first, kind="stable")].astype(np.int64)   # new slot -> model slot
+        inv = np.empty(self.perm.size, np.int64)
+        inv[self.perm] = np.arange(self.perm.size)
+        self.k_nodes = np.ascontiguousarray(inv[c.nodes], np.uint32)
+        self.k_m = self.m[self.perm]
+        self.k_inv_m = 1.0 / self.k_m
+
+    def valid_for(self, model) -> bool:
+        """True while the model's operators, law, law state and cell arrays are the ones this was built for."""
+        return (self._ops is model.ops and self._law is model.law and self._state is model.state
+                and self.eps is model.eps and self.sig is model.sig)
+
+    def advance(self, model, n: int, v, v_prev, dt_prev, contributors=None):
+        """n steps of the model (its t, nstep, ledger, u; v, v_prev, dt_prev passed and returned:
+        (v, v_prev, dt_prev)). contributors: (add_forces(E) -> affine power W/m, record_work(dt,
+        dtm)) of the model's nodal-access force contributors, or None. Call sync(model) before
+        the model's law state or cell fields are read."""
+        c, vec = self.cells, model.ops.vec
+        alpha, led = float(model.options.damping), model.ledger
+        if not self.parallel and contributors is None:
+            if self.perm is not None:              # the kernel's own numbering: permuted copies in and out
+                P = self.perm
+                U, Va, Vb = (a.reshape(-1, 2) for a in (vec.u, v, v_prev))
+                u, va, vb = (a[P].ravel() for a in (U, Va, Vb))
+                f, nodes, inv_m, m = np.zeros_like(u), self.k_nodes, self.k_inv_m, self.k_m
+            else:
+                u, f, va, vb, nodes, inv_m, m = vec.u, vec.f, v, v_prev, c.nodes, self.inv_m, self.m
+            res = run_steps(int(n), model.t, model.dt, -1.0 if dt_prev is None else dt_prev, led.W_int,
+                            led.P_prev, model.nstep, self._E, model.Edot, u, f, nodes, c.grad, c.area,
+                            c.phase, c.ptab, c.lawp, self.st, c.flags, c.law_exp, c.comp, self.row_of, self.st_model,
+                            self.mirror, self.eps, self.sig, va, vb, inv_m, m, alpha, self.assembly == "scatter")
+            if self.perm is not None:
+                U[P], Va[P], Vb[P] = u.reshape(-1, 2), va.reshape(-1, 2), vb.reshape(-1, 2)
+            model.t, led.W_int, led.P_prev, dd, model.nstep = res
+            led.damping += dd
+            if n % 2:
+                v, v_prev = v_prev, v
+            dt_prev = model.dt if n else dt_prev
+        else:
+            for i in range(int(n)):
+                v, v_prev, dt_prev = self._one_step(model, v, v_prev, dt_prev, contributors, i == n - 1)
+        return v, v_prev, dt_prev
+
+    def _one_step(self, model, v, v_prev, dt_prev, contributors, store):
+        """One step with ghost exchange and/or contributors (nodal update in a pass of its own)."""
+        c, vec = self.cells, model.ops.vec
+        dt = model.dt
+        dtm = dt if dt_prev is None else 0.5 * (dt + dt_prev)
+        E = model.Edot * model.t
+        vec.f.fill(0.0)
+        P, _ = fused_step(E, model.Edot, vec.u, vec.f, c.nodes, c.grad, c.area, c.phase, c.ptab, c.lawp, self.st,
+                          c.flags, c.law_exp, c.comp, self.row_of, self.st_model, self.mirror, self.eps, self.sig,
+                          store, False, v, v_prev, self.inv_m, self.m, dt, dtm, 0.0)
+        if self.assembly == "deterministic":
+            vec.f[model.n_own:] = 0.0        # ghost rows hold partial sums: owned rows are complete
+        if contributors is not None:
+            P += contributors[0](E)
+        if self.assembly == "scatter" or contributors is not None:
+            vec.reverse_add("f")
+        model.ledger.add_power(P, dt_prev if model.nstep > 0 else None)
+        model.ledger.damping += move_nodes(vec.f, self.inv_m, self.m, v, v_prev, vec.u, dt, dtm,
+                                           float(model.options.damping))
+        vec.forward("u")
+        if contributors is not None:
+            contributors[1](dt, dtm)
+        model.t += dt
+        model.nstep += 1
+        return v_prev, v, dt
+
+    def sync(self, model) -> None:
+        """The model's index lists of damaged and crushed cells after advance (its law state
+        arrays and cell fields are written by the kernel itself)."""
+        st = model.state
+        st.damaged = np.flatnonzero(st.omega > 0)
+        st.crushed = np.flatnonzero(st.omega_c > 0)
