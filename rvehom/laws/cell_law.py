@@ -20,7 +20,7 @@ from . import compressive as comp_law
 from . import tensile as ten_law
 from .compressive import CompressiveParams, compressive_params
 from .state import LawState
-from .tensile import TensileParams, principal, tensile_params
+from .tensile import PhaseLaw, TensileParams, principal, tensile_params
 
 __all__ = ["CellLaw", "band_width", "from_materials", "principal"]
 
@@ -34,7 +34,7 @@ class _Scratch:
 
 
 @dataclass(frozen=True)
-class CellLaw:
+class CellLaw(PhaseLaw):
     """The composed law on n cells: tensile and compressive parameters (the compressive law is
     off on cells without f_c, and skipped entirely when no cell has one)."""
 
@@ -48,21 +48,6 @@ class CellLaw:
         object.__setattr__(self, "uniform", (float(t.M[0]), float(t.lam[0]), float(t.mu[0])) if uni else None)
         object.__setattr__(self, "has_compressive", self.compressive.active)
         object.__setattr__(self, "_scratch", _Scratch(self.n))
-
-    @property
-    def n(self) -> int:
-        """Number of cells."""
-        return self.tensile.M.size
-
-    @property
-    def lam(self) -> np.ndarray:
-        """Lame lambda per cell, Pa."""
-        return self.tensile.lam
-
-    @property
-    def mu(self) -> np.ndarray:
-        """Shear modulus per cell, Pa."""
-        return self.tensile.mu
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -198,15 +183,6 @@ class CellLaw:
         out = self.tensile.reference_dissipation(state.kappa) + state.d2
         if self.has_compressive:
             out = out + state.dc
-        return out
-
-    def failed(self, state: LawState, residual: float = 1e-3) -> np.ndarray:
-        """Mask of cells whose tensile strength is exhausted: f(kappa) <= residual * f_t."""
-        out = np.zeros(self.n, bool)
-        act = state.kappa > self.tensile.e0
-        if np.any(act):
-            i = np.flatnonzero(act)
-            out[i] = self.tensile.softening(state.kappa[i], i) <= residual * self.tensile.f_t[i]
         return out
 
     def crushed(self, state: LawState, residual: float = 1e-3) -> np.ndarray:

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..errors import InputError
 from .state import BOUND_MARGIN, LawState
-from .tensile import TensileParams, tensile_params
+from .tensile import PhaseLaw, TensileParams, tensile_params
 
 #: Voigt order of 3D tensors and the index pairs of its components
 VOIGT3 = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
@@ -52,7 +52,7 @@ def principal3(s: np.ndarray):
 
 
 @dataclass(frozen=True)
-class CellLaw3D:
+class CellLaw3D(PhaseLaw):
     """The 3D rotating-crack law on n tetrahedra (tensile parameters as the 2D law's)."""
 
     tensile: TensileParams
@@ -60,21 +60,6 @@ class CellLaw3D:
 
     def __post_init__(self):
         object.__setattr__(self, "_b", np.empty(self.n))
-
-    @property
-    def n(self) -> int:
-        """Number of cells."""
-        return self.tensile.M.size
-
-    @property
-    def lam(self) -> np.ndarray:
-        """Lame lambda per cell, Pa."""
-        return self.tensile.lam
-
-    @property
-    def mu(self) -> np.ndarray:
-        """Shear modulus per cell, Pa."""
-        return self.tensile.mu
 
     @classmethod
     def build(cls, lam, mu, f_t, G_f, h, law: str = "linear", snap_margin: float = 0.05,
@@ -187,15 +172,6 @@ class CellLaw3D:
     def dissipation_density(self, state: LawState) -> np.ndarray:
         """Dissipated energy per unit volume (J/m^3): the closed form D1(kappa)."""
         return self.tensile.reference_dissipation(state.kappa)
-
-    def failed(self, state: LawState, residual: float = 1e-3) -> np.ndarray:
-        """Mask of cells whose tensile strength is exhausted: f(kappa) <= residual * f_t."""
-        out = np.zeros(self.n, bool)
-        act = state.kappa > self.tensile.e0
-        if np.any(act):
-            i = np.flatnonzero(act)
-            out[i] = self.tensile.softening(state.kappa[i], i) <= residual * self.tensile.f_t[i]
-        return out
 
     def damaged_count(self, state: LawState) -> int:
         """Cells with omega > 0."""

@@ -144,6 +144,37 @@ class TensileParams(BandParams):
         }
 
 
+class PhaseLaw:
+    """Per-cell elastic constants of a law built on TensileParams (its `tensile` field)."""
+
+    tensile: TensileParams
+
+    @property
+    def n(self) -> int:
+        """Number of cells."""
+        return self.tensile.M.size
+
+    @property
+    def lam(self) -> np.ndarray:
+        """Lame lambda per cell, Pa."""
+        return self.tensile.lam
+
+    @property
+    def mu(self) -> np.ndarray:
+        """Shear modulus per cell, Pa."""
+        return self.tensile.mu
+
+    def failed(self, state, residual: float = 1e-3) -> np.ndarray:
+        """Mask of cells whose tensile strength is exhausted: f(kappa) <= residual * f_t."""
+        out = np.zeros(self.n, bool)
+        act = state.kappa > self.tensile.e0
+        if np.any(act):
+            i = np.flatnonzero(act)
+            out[i] = self.tensile.softening(state.kappa[i], i) <= residual * self.tensile.f_t[i]
+        return out
+
+
+
 def tensile_params(lam, mu, f_t, G_f, h, law: str = "linear", snap_margin: float = 0.05,
                    warn: bool = True) -> TensileParams:
     """Checked per-cell tensile parameters; warns (once) about snap-back-reduced cells."""
