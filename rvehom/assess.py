@@ -56,9 +56,9 @@ def mean_density(materials: dict, cell_tag: np.ndarray, cell_area: np.ndarray, c
 
 
 def transit_time(C, rho: float, lengths) -> float:
-    """Dilatational wave transit time across the cell, s: max over x, y of L_i / sqrt(C_ii / rho)."""
+    """Dilatational wave transit time across the cell, s: max over the axes of L_i / sqrt(C_ii / rho)."""
     C = np.asarray(C, float)
-    return max(float(lengths[i]) / math.sqrt(C[i, i] / rho) for i in range(2))
+    return max(float(lengths[i]) / math.sqrt(C[i, i] / rho) for i in range(len(lengths)))
 
 
 def rve_validity(rows: list, peak: dict, C, rho: float, lengths, KE_aff: float) -> dict:
@@ -81,12 +81,13 @@ def initial_slope(rows: list, direction, C) -> dict:
     """Slope of the loading stress over the strain magnitude before any damage, against the
     implicit C* along the direction (Pa): d.C.d / |d|^2 with d in Voigt (engineering shear)."""
     d = np.asarray(direction, float)
+    nd = 2 if len(d) == 3 else 3                     # normal components of the direction
     pre = [r for r in rows if r.get("damaged_cells", 0) == 0 and r["t"] > 0]
-    implicit = float(d @ np.asarray(C, float) @ d) / float(np.dot(d[:2], d[:2]) or 1.0)
+    implicit = float(d @ np.asarray(C, float) @ d) / float(np.dot(d[:nd], d[:nd]) or 1.0)
     if not pre:
         return {"explicit_Pa": None, "implicit_Pa": implicit, "ratio": None, "flag": None}
     r = pre[-1]
-    e = math.hypot(r["eps11"], r["eps22"]) or 1e-300
+    e = math.sqrt(sum(r[f"eps{k}{k}"] ** 2 for k in range(1, nd + 1))) or 1e-300
     slope = float(loading_measure([r], d)[0]) / e
     ratio = slope / implicit
     return {"explicit_Pa": slope, "implicit_Pa": implicit, "ratio": ratio,

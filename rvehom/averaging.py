@@ -19,6 +19,10 @@ import numpy as np
 CSV_COLUMNS = ("t", "eps11", "eps22", "eps12", "sig11", "sig22", "sig12", "kinetic", "elastic",
                "dissipated", "damping", "external", "damaged_cells")
 
+#: the curve CSV columns of a 3D cell (energies in J, not J/m)
+CSV_COLUMNS_3D = ("t", "eps11", "eps22", "eps33", "eps23", "eps13", "eps12", "sig11", "sig22", "sig33", "sig23",
+                  "sig13", "sig12", "kinetic", "elastic", "dissipated", "damping", "external", "damaged_cells")
+
 INT_COLUMNS = ("damaged_cells", "opened_facets")
 
 #: unit and meaning of every curve column (energies per unit thickness; eps12 the tensor shear)
@@ -38,15 +42,36 @@ COLUMN_UNITS = {
     "damaged_cells": ("count", "cells with damage > 0"),
     "contact": ("J/m", "work of the crack-face contact forces per unit thickness"),
     "opened_facets": ("count", "facets opened by discrete fracture so far"),
+    "eps33": ("-", "macro strain zz (3D)"),
+    "eps23": ("-", "macro strain yz, tensor shear gamma23/2 (3D)"),
+    "eps13": ("-", "macro strain xz, tensor shear gamma13/2 (3D)"),
+    "sig33": ("Pa", "average stress zz (3D)"),
+    "sig23": ("Pa", "average stress yz (3D)"),
+    "sig13": ("Pa", "average stress xz (3D)"),
 }
+#: units of the energy columns of a 3D cell (whole-cell energies)
+UNITS_3D = {k: "J" for k in ("kinetic", "elastic", "dissipated", "damping", "external", "contact")}
 
 
-def columns_block(columns) -> list[dict]:
+def curve_columns(dim: int) -> tuple:
+    """The CSV columns of a dim-D cell's curve."""
+    return CSV_COLUMNS if dim == 2 else CSV_COLUMNS_3D
+
+
+def stress_names(direction) -> tuple:
+    """The Voigt stress keys of a direction (3 components: 2D, 6: 3D)."""
+    return ("sig11", "sig22", "sig12") if len(direction) == 3 else \
+        ("sig11", "sig22", "sig33", "sig23", "sig13", "sig12")
+
+
+def columns_block(columns, dim: int = 2) -> list[dict]:
     """The `columns` block of a result JSON: each CSV column in order with its unit and meaning."""
     unknown = [c for c in columns if c not in COLUMN_UNITS]
     if unknown:
         raise KeyError(f"curve columns without a unit in COLUMN_UNITS: {unknown}")
-    return [{"name": c, "unit": COLUMN_UNITS[c][0], "description": COLUMN_UNITS[c][1]} for c in columns]
+    units = {c: (UNITS_3D.get(c, COLUMN_UNITS[c][0]) if dim == 3 else COLUMN_UNITS[c][0]) for c in columns}
+    return [{"name": c, "unit": units[c], "description": COLUMN_UNITS[c][1].replace(" per unit thickness", "")
+             if dim == 3 else COLUMN_UNITS[c][1]} for c in columns]
 
 
 #: pressure units for printing moduli and stresses, largest first
@@ -76,10 +101,15 @@ def energy_balance_error(row: dict) -> float:
 
 
 def loading_measure(rows, direction) -> np.ndarray:
-    """Stress projected on the strain direction, sig11 d1 + sig22 d2 + sig12 d3 (Pa) per row."""
+    """Stress projected on the strain direction (Pa) per row: sig11 d1 + sig22 d2 + sig12 d3 in
+    2D, the six Voigt components in 3D, over the length of the direction's normal part."""
     d = np.asarray(direction, float)
-    n = np.linalg.norm(d[:2]) or 1.0
-    return np.array([(r["sig11"] * d[0] + r["sig22"] * d[1] + r["sig12"] * d[2]) / n for r in rows])
+    if len(d) == 3:
+        n = np.linalg.norm(d[:2]) or 1.0
+        return np.array([(r["sig11"] * d[0] + r["sig22"] * d[1] + r["sig12"] * d[2]) / n for r in rows])
+    keys = stress_names(d)
+    n = np.linalg.norm(d[:3]) or 1.0
+    return np.array([sum(r[k] * d[i] for i, k in enumerate(keys)) / n for r in rows])
 
 
 def find_peak(rows, direction) -> dict | None:
@@ -89,7 +119,8 @@ def find_peak(rows, direction) -> dict | None:
     s = loading_measure(rows, direction)
     i = int(np.argmax(s))
     r = rows[i]
-    out = {k: float(r[k]) for k in ("sig11", "sig22", "sig12", "eps11", "eps22", "eps12", "t")}
+    keys = stress_names(direction)
+    out = {k: float(r[k]) for k in (*keys, *(k.replace("sig", "eps") for k in keys), "t")}
     out["index"] = i
     out["measure"] = float(s[i])
     out["post_peak_drop"] = float(1.0 - s[-1] / s[i]) if s[i] > 0 else 0.0

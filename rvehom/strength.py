@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from . import assess
-from .averaging import CSV_COLUMNS, CurveWriter, columns_block, find_peak, loading_measure, max_energy_error
+from .averaging import CurveWriter, columns_block, curve_columns, find_peak, loading_measure, max_energy_error
 from .elastic import homogenise
 from .crack.hook import FractureParams, finish_fracture, make_fracture_hook
 from .errors import InputError, check_range
@@ -45,8 +45,9 @@ class StrengthParams:
     when the strain magnitude reaches strain_end (default 2e-3), or once the loading stress fell
     by stop_drop of its peak; n_output rows; explicit options; fracture: FractureParams (None: smeared
     damage only); picture: PNG of the deformed cell over its damage; crack_dir: VTU crack lines;
-    refine: split brittle cells wider than the crack-band snap-back size first (rvehom.refine),
-    False keeps the mesh and the law's strength reduction of those cells (with its warning)."""
+    refine: split brittle cells wider than the crack-band snap-back size first (rvehom.refine, 2D),
+    False keeps the mesh and the law's strength reduction of those cells (with its warning);
+    direction: a 3D cell's Voigt strain direction (six numbers), instead of theta."""
 
     theta_deg: float = 0.0
     rate: float = 100.0
@@ -59,6 +60,7 @@ class StrengthParams:
     picture: str | None = None
     crack_dir: str | None = None
     refine: bool = True
+    direction: tuple | None = None
 
     def __post_init__(self):
         check_range("--rate", self.rate, 0.0, 1e6, lo_open=True)
@@ -71,8 +73,12 @@ class StrengthParams:
 
     @property
     def path(self) -> StrainPath:
-        """The macro-strain path."""
-        return StrainPath(self.theta_deg, self.rate)
+        """The macro-strain path of a 2D cell (or of a 3D one given by theta)."""
+        return self.strain_path(3 if self.direction is not None else 2)
+
+    def strain_path(self, dim: int) -> StrainPath:
+        """The macro-strain path on a dim-D cell."""
+        return StrainPath(self.theta_deg, self.rate, dim=dim, components=self.direction)
 
     @property
     def end_time(self) -> float:
@@ -223,6 +229,8 @@ def refine_if_needed(rve, materials, params: StrengthParams):
     crack-band snap-back size are split first unless params.refine is False."""
     if not params.refine:
         return rve, {"enabled": False, "note": "--no-refine: cells above the snap-back size keep a reduced strength"}
+    if rve.mesh.topology.dim == 3:
+        return rve, {"enabled": False, "note": "3D: no refinement (rvehom.refine is 2D); use a fine mesh"}
     out, rep = refine_for_crack_band(rve, materials, snap_margin=params.explicit.snap_margin)
     return out, {"enabled": True, **rep.to_dict()}
 
@@ -254,7 +262,10 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
     on_setup(warnings) is called once the model is set up (e.g. to print its warnings). Warnings
     of the model set-up are captured and returned. Collective over rve.mesh.comm."""
     comm = rve.mesh.comm
-    path = params.path
+    dim = rve.mesh.topology.dim
+    path = params.strain_path(dim)
+    if dim == 3 and params.fracture is not None:
+        raise InputError("--fracture", True, "a 2D cell", "discrete fracture is 2D only; a 3D cell runs smeared damage")
     if checkpoint is not None and params.fracture is not None:
         raise InputError("--checkpoint", checkpoint.path, "a run without --fracture",
                          "the cracked topology is not checkpointed")
@@ -268,7 +279,7 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
     if params.fracture is not None:
         hook = make_fracture_hook(params.fracture, model, rve, materials, params.explicit.bc, params.crack_dir)
         model.add_row_field("opened_facets", lambda m: hook.n_opened)
-    columns = CSV_COLUMNS + (("contact", "opened_facets") if hook is not None else ())
+    columns = curve_columns(dim) + (("contact", "opened_facets") if hook is not None else ())
     warns = [str(w.message) for w in caught]
     if hasattr(materials, "ceramic"):
         warns += MeshSource.check_phases(rve, materials)
@@ -300,7 +311,7 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
         writer.close()
     peak = find_peak(hist.rows, path.direction)
     result = {
-        "peak": {k: peak[k] for k in ("sig11", "sig22", "sig12", "eps11", "eps22", "eps12", "t")},
+        "peak": {k: v for k, v in peak.items() if k.startswith(("sig", "eps")) or k == "t"}, "dim": dim,
         "peak_index": peak["index"], "theta_deg": path.theta_deg, "rate": path.rate, "bc": params.explicit.bc,
         "direction": list(path.direction), "method": "explicit",
         "dt": model.dt, "dt_crit": model.dt_crit, "dt_crit_element_bound": model.dt_crit_element,
@@ -314,7 +325,7 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
         "model": model.info(), "warnings": warns, "resumed": resumed, "estimate": estimate,
         "refinement": refinement,
         "timings": {**hist.timings, "run_s": time.perf_counter() - t0},
-        "columns": columns_block(columns),
+        "columns": columns_block(columns, dim),
     }
     finish_fracture(hook, model, params.picture, result)
     assess_result(result, hist.rows, path, model, rve, materials)

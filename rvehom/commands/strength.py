@@ -33,6 +33,9 @@ def add_arguments(p) -> None:
     add_mesh_source(p)
     p.add_argument("--theta", type=number, default=0.0, metavar="deg", help="macro-strain angle, eq 27 (default 0)")
     p.add_argument("--rate", type=number, default=100.0, metavar="1/s", help="strain rate (default 100 s^-1)")
+    p.add_argument("--direction", type=number, nargs=6, default=None, metavar=("E11", "E22", "E33", "G23", "G13", "G12"),
+                   help="3D cell: the macro-strain direction in Voigt order with engineering shears (instead of "
+                        "--theta, whose 3D path is (cos, sin, 0, 0, 0, 0))")
     add_bc(p)
     p.add_argument("--dt", type=number, default=None, metavar="s", help="time step (default dt-factor * dt_crit)")
     p.add_argument("--dt-factor", type=number, default=0.9, help="safety factor on dt_crit (default 0.9)")
@@ -102,7 +105,8 @@ def run(args) -> int:
     params = with_option_names(lambda: StrengthParams(
         theta_deg=args.theta, rate=args.rate, t_end=args.t_end, strain_end=args.strain_end,
         stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts, fracture=fracture_params_from_args(args),
-        picture=args.picture, crack_dir=args.crack_dir, refine=not args.no_refine))
+        picture=args.picture, crack_dir=args.crack_dir, refine=not args.no_refine,
+        direction=None if args.direction is None else tuple(args.direction)))
     ck = Checkpoint(args.checkpoint, args.checkpoint_every, args.resume) if args.checkpoint else None
     paths = output_paths(args)                 # checked (and folders made) once the inputs are valid
     execute(mesh_source_from_args(args), materials, params, paths, checkpoint=ck, quiet=args.quiet, force=args.force)

@@ -31,7 +31,7 @@ from ..loading import StrainPath, check_bc
 from . import stable
 from .contrib import ForceContributor, StepCallback
 from .ledger import ENERGY_KEYS, EnergyLedger, balance, check_row, dot
-from .operators import ReducedOperators
+from .operators import ReducedOperators, voigt_names
 from .transfer import Remesh, gather_global, take_global
 
 
@@ -105,13 +105,17 @@ class ExplicitRVE:
         self.ledger = EnergyLedger()
         self._damaged_seen = False   # cells damaged at an output row: dt_factor_damaged applies
         self._timings = {"setup_s": 0.0, "steps_s": 0.0, "output_s": 0.0, "rebuilds": 0}
-        # the compiled kernel needs the periodic reduced space; the numpy path does every kind
-        self.kernel = fused.select_kernel(opt.kernel) if opt.bc == "periodic" else "numpy"
-        self._fused: fused.FusedStep | None = None
         t0 = time.perf_counter()
         self._build(rve)
-        self.law = laws.from_materials(self.materials, self.cell_tag, self.cell_area, law=opt.law,
-                                       snap_margin=opt.snap_margin, warn=self.comm.rank == 0)
+        if len(self.Edot) != self.ops.nv:
+            raise InputError("strain path", f"{len(self.Edot)} Voigt components",
+                             f"{self.ops.nv} for a {self.ops.dim}D cell (StrainPath(..., dim={self.ops.dim}))")
+        # the compiled kernel is 2D and needs the periodic reduced space; the numpy path does every kind
+        self.kernel = fused.select_kernel(opt.kernel) if opt.bc == "periodic" and self.ops.dim == 2 else "numpy"
+        self._fused: fused.FusedStep | None = None
+        make_law = laws.from_materials if self.ops.dim == 2 else laws.from_materials_3d
+        self.law = make_law(self.materials, self.cell_tag, self.cell_area, law=opt.law,
+                            snap_margin=opt.snap_margin, warn=self.comm.rank == 0)
         self.state = self.law.initial_state()
         self.u_r[:] = 0.0                                  # fluctuation at rest, uniform motion dE/dt x
         self.v_r = np.zeros(self.n_own)
@@ -132,10 +136,11 @@ class ExplicitRVE:
         self.n_own, self.n_red_global = ops.n_own, ops.n_red_global
         self.x0, self.lengths = ops.x0, ops.lengths
         self._par = self.comm.size > 1
-        self._aff_rate = ops.affine(self.Edot)            # (n_nodes_local, 2), m/s
+        self.dim = ops.dim
+        self._aff_rate = ops.affine(self.Edot)            # (n_nodes_local, dim), m/s
         self.w, self.KE_aff = ops.affine_momentum(self.Edot)
-        self.eps = np.zeros((3, self.nc))
-        self.sig = np.zeros((3, self.nc))
+        self.eps = np.zeros((ops.nv, self.nc))
+        self.sig = np.zeros((ops.nv, self.nc))
         self._acc = None
         self._nbuf = np.empty(self.n_own)
 
@@ -155,7 +160,7 @@ class ExplicitRVE:
     def _stable(self) -> stable.StableStep:
         """Critical steps with the undamaged law and the contributors' bounds."""
         extra = sum(float(c.omega2_bound(self)) for c in self._forces)
-        return stable.stable_step(self.ops, self.law.effective, self.law.lam, self.law.mu, self._rho_rows(),
+        return stable.stable_step(self.ops, self.law.effective, self.law.stiffness(), self._rho_rows(),
                                   extra, self.options.power_iterations)
 
     def _initial_dt(self) -> float:
@@ -240,7 +245,9 @@ class ExplicitRVE:
         self._row_fields.append((name, fn))
 
     def add_force(self, contrib: ForceContributor) -> None:
-        """Register an extra-force contributor (penalty contact); dt_crit is recomputed."""
+        """Register an extra-force contributor (penalty contact, 2D); dt_crit is recomputed."""
+        if self.dim != 2:
+            raise InputError("force contributor", type(contrib).__name__, "a 2D cell", "contact is 2D only")
         if not isinstance(contrib, ForceContributor):
             raise InputError("force contributor", type(contrib).__name__,
                              "an object with nodes, force_at, omega2_bound, needs_dt_update")
@@ -267,14 +274,14 @@ class ExplicitRVE:
         vec = self.ops.vec
         e = self.eps
         E = self.macro_strain()
-        for k in range(3):
+        for k in range(self.ops.nv):
             e[k].fill(E[k])
-        _matvec_add(self.ops.Se, vec.u, e.ravel())         # eps = E(t) + B_r u / area
+        _matvec_add(self.ops.Se, vec.u, e.ravel())         # eps = E(t) + B_r u / measure
         _, self.state = self.law.update(e.T, self.state, out=self.sig.T, inplace=True)
         vec.f.fill(0.0)
         _matvec_add(self.ops.ST, self.sig.ravel(), vec.f)  # f = B_r^T sig
         Ed, P = self.Edot, 0.0
-        for k in range(3):                                   # sum of area x stress . dE/dt (no BLAS)
+        for k in range(self.ops.nv):                         # sum of measure x stress . dE/dt (no BLAS)
             if Ed[k] != 0.0:
                 P += float(Ed[k] * np.einsum("i,i->", self.sig[k], self.cell_area))
         if self._acc is not None and self._acc.n:
@@ -405,9 +412,13 @@ class ExplicitRVE:
         # periodicity vectors); the volume average of the cell strains equals it only while the
         # cell is continuous: once cracks open it misses their opening, so it is kept apart
         E = self.macro_strain(self.t - (self._dt_prev or 0.0))
-        out = {"eps11": float(E[0]), "eps22": float(E[1]), "eps12": 0.5 * float(E[2]),
-               "sig11": g[3], "sig22": g[4], "sig12": g[5],
-               "eps11_volume": g[0], "eps22_volume": g[1], "eps12_volume": 0.5 * g[2]}
+        nv = self.ops.nv
+        out = {}
+        for k, name in enumerate(voigt_names(self.dim)):          # tensor shears in the rows
+            f = 1.0 if k < self.dim else 0.5
+            out[f"eps{name}"] = f * float(E[k])
+            out[f"sig{name}"] = g[nv + k]
+            out[f"eps{name}_volume"] = f * g[k]
         if self.options.bc == "simplified":
             r = self.ops.reaction_stress(self.sig)
             out["sig11_volume"], out["sig22_volume"] = out["sig11"], out["sig22"]

@@ -62,10 +62,29 @@ class FreeDofMap:
         self.P = P
 
 
-def periodic_red_of_dof(pm: PeriodicMap) -> np.ndarray:
-    """Local full scalar dof -> global reduced scalar dof of a PeriodicMap (bs = 2)."""
+def periodic_red_of_dof(pm: PeriodicMap, bs: int = 2) -> np.ndarray:
+    """Local full scalar dof -> global reduced scalar dof of a PeriodicMap (block size bs = dim)."""
     r = np.asarray(pm.reduced_of, dtype=np.int64)
-    return (2 * r[:, None] + np.arange(2)[None, :]).ravel()
+    return (bs * r[:, None] + np.arange(bs)[None, :]).ravel()
+
+
+def voigt_size(dim: int) -> int:
+    """Voigt components of a strain in dim dimensions: 3 in 2D, 6 in 3D."""
+    return 3 if dim == 2 else 6
+
+
+def voigt_names(dim: int) -> tuple:
+    """Index names of the Voigt components: 11, 22, 12 (2D) or 11, 22, 33, 23, 13, 12 (3D)."""
+    return ("11", "22", "12") if dim == 2 else ("11", "22", "33", "23", "13", "12")
+
+
+def voigt_gradient(E, dim: int) -> np.ndarray:
+    """The symmetric displacement gradient (dim x dim) of a Voigt strain with engineering shears
+    ([11, 22, 12] in 2D, [11, 22, 33, 23, 13, 12] in 3D)."""
+    E = np.asarray(E, float)
+    if dim == 2:
+        return np.array([[E[0], 0.5 * E[2]], [0.5 * E[2], E[1]]])
+    return np.array([[E[0], 0.5 * E[5], 0.5 * E[4]], [0.5 * E[5], E[1], 0.5 * E[3]], [0.5 * E[4], 0.5 * E[3], E[2]]])
 
 
 @dataclass
@@ -146,10 +165,13 @@ class ReducedOperators:
         self.mesh, self.comm = mesh, mesh.comm
         self.bc = bc
         tdim = mesh.topology.dim
-        self.x0 = np.asarray(rve.x0, float)
-        self.lengths = np.asarray(rve.lengths, float)
-        V = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2,)))
-        W = dolfinx.fem.functionspace(mesh, ("DG", 0, (3,)))
+        self.dim, self.nv = tdim, voigt_size(tdim)
+        if tdim == 3 and bc != "periodic":
+            raise InputError("bc", bc, "'periodic' for a 3D cell", "the restrained-sides kind is 2D")
+        self.x0 = np.asarray(rve.x0, float)[:tdim]
+        self.lengths = np.asarray(rve.lengths, float)[:tdim]
+        V = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (tdim,)))
+        W = dolfinx.fem.functionspace(mesh, ("DG", 0, (self.nv,)))
         Q = dolfinx.fem.functionspace(mesh, ("DG", 0))
         self.V, self.W, self.Q = V, W, Q
         cmap = mesh.topology.index_map(tdim)
@@ -174,7 +196,7 @@ class ReducedOperators:
         self.B = self._strain_matrix()
         if bc == "periodic":
             self.pm = periodic_factory(V, rve) if periodic_factory is not None else PeriodicMap(V, rve)
-            self.P, red_of_dof = self.pm.P, periodic_red_of_dof(self.pm)
+            self.P, red_of_dof = self.pm.P, periodic_red_of_dof(self.pm, tdim)
         else:
             self.pm = None
             fm = FreeDofMap(V, self.x0, self.lengths)
@@ -184,7 +206,8 @@ class ReducedOperators:
 
     # ------------------------------------------------------------------ assembly
     def _lumped_mass(self, materials: dict, tag_of_cell) -> PETSc.Vec:
-        """Row-sum lumped mass int rho phi_i dx per full dof (kg per m thickness), ghosts summed."""
+        """Row-sum lumped mass int rho phi_i dx per full dof (kg per m thickness in 2D, kg in 3D),
+        ghosts summed."""
         Q, V = self.Q, self.V
         rho = dolfinx.fem.Function(Q)
         rq = np.zeros(Q.dofmap.index_map.size_local + Q.dofmap.index_map.num_ghosts)
@@ -196,17 +219,20 @@ class ReducedOperators:
         if bad:
             raise InputError("cell tags", "cells without a material", f"tags in {sorted(materials)}")
         v = ufl.TestFunction(V)
-        m = dolfinx.fem.petsc.assemble_vector(dolfinx.fem.form(ufl.inner(rho * ufl.as_vector([1.0, 1.0]), v) * ufl.dx))
+        ones = ufl.as_vector([1.0] * self.dim)
+        m = dolfinx.fem.petsc.assemble_vector(dolfinx.fem.form(ufl.inner(rho * ones, v) * ufl.dx))
         m.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         return m
 
     def _strain_matrix(self) -> PETSc.Mat:
-        """B: area * cell strain [e11, e22, gamma12] from the P1 nodal displacement."""
+        """B: measure * cell strain (Voigt, engineering shears: [e11, e22, g12] in 2D,
+        [e11, e22, e33, g23, g13, g12] in 3D) from the P1 nodal displacement."""
         u = ufl.TrialFunction(self.V)
         q = ufl.TestFunction(self.W)
         e = ufl.sym(ufl.grad(u))
-        B = dolfinx.fem.petsc.assemble_matrix(
-            dolfinx.fem.form(ufl.inner(ufl.as_vector([e[0, 0], e[1, 1], 2 * e[0, 1]]), q) * ufl.dx))
+        comps = [e[0, 0], e[1, 1], 2 * e[0, 1]] if self.dim == 2 else \
+            [e[0, 0], e[1, 1], e[2, 2], 2 * e[1, 2], 2 * e[0, 2], 2 * e[0, 1]]
+        B = dolfinx.fem.petsc.assemble_matrix(dolfinx.fem.form(ufl.inner(ufl.as_vector(comps), q) * ufl.dx))
         B.assemble()
         return B
 
@@ -223,16 +249,16 @@ class ReducedOperators:
         ghosts = np.unique(np.concatenate([ix[(ix < r0) | (ix >= r1)], need[(need < r0) | (need >= r1)]]))
         self.base_ghosts = ghosts
         self.vec = GhostedVectors(self.comm, self.n_own, self.n_red_global, ghosts)
-        nc = self.nc
-        S = sp.csr_matrix((np.asarray(dat), self.to_local(ix), np.asarray(ip)), shape=(3 * nc, self.vec.n_ext))
-        perm = (np.arange(nc)[None, :] * 3 + np.arange(3)[:, None]).ravel()   # component-major rows
+        nc, nv = self.nc, self.nv
+        S = sp.csr_matrix((np.asarray(dat), self.to_local(ix), np.asarray(ip)), shape=(nv * nc, self.vec.n_ext))
+        perm = (np.arange(nc)[None, :] * nv + np.arange(nv)[:, None]).ravel()   # component-major rows
         self.S = S[perm].tocsr()                          # area * strain (used for forces, B_r^T)
         # the assembled element blocks store exact zeros (e11 rows on y dofs, e22 rows on x dofs,
         # and zero gradients of right-angled cells): dropping them changes no sum and makes the
         # force mat-vec ~2x cheaper (the strain operator below drops them already)
         self.S.eliminate_zeros()
         self.ST = self.S.T.tocsr()
-        self.Se = (sp.diags(np.tile(self.inv_area, 3)) @ self.S).tocsr()   # strain (1/area folded in)
+        self.Se = (sp.diags(np.tile(self.inv_area, nv)) @ self.S).tocsr()   # strain (1/measure folded in)
         self.dof_local = np.where(red_of_dof >= 0, self.to_local(np.maximum(red_of_dof, 0)), -1)
         self.red_of_dof = red_of_dof                      # local full dof -> global reduced (-1 fixed)
         mr = self.P.createVecRight()
@@ -255,16 +281,20 @@ class ReducedOperators:
         imap = self.V.dofmap.index_map
         self.n_nodes_local = imap.size_local + imap.num_ghosts
         self.n_nodes_owned = imap.size_local
-        self.X = self.V.tabulate_dof_coordinates()[: self.n_nodes_local, :2] - self.x0
+        self.X = self.V.tabulate_dof_coordinates()[: self.n_nodes_local, : self.dim] - self.x0
         tol = 1e-8 * max(self.lengths)
         Xo = self.X[: self.n_nodes_owned]
         self.right_x = 2 * np.flatnonzero(np.abs(Xo[:, 0] - self.lengths[0]) < tol)
         self.top_y = 2 * np.flatnonzero(np.abs(Xo[:, 1] - self.lengths[1]) < tol) + 1
 
-    def affine(self, E) -> np.ndarray:
-        """Affine displacement E (x - x0) per local node, (n_nodes_local, 2), for Voigt E."""
-        X = self.X
-        return np.column_stack([E[0] * X[:, 0] + 0.5 * E[2] * X[:, 1], 0.5 * E[2] * X[:, 0] + E[1] * X[:, 1]])
+    def affine(self, E, X=None) -> np.ndarray:
+        """Affine displacement E (x - x0) per node, (n, dim), for Voigt E (engineering shears);
+        X: positions x - x0 (default the local nodes)."""
+        X = self.X if X is None else X
+        if self.dim == 2:       # written out: the same products as the 2D reference, bit for bit
+            return np.column_stack([E[0] * X[:, 0] + 0.5 * E[2] * X[:, 1], 0.5 * E[2] * X[:, 0] + E[1] * X[:, 1]])
+        H = voigt_gradient(E, 3)
+        return np.column_stack([H[i, 0] * X[:, 0] + H[i, 1] * X[:, 1] + H[i, 2] * X[:, 2] for i in range(3)])
 
     def affine_momentum(self, Edot) -> tuple[np.ndarray, float]:
         """w = P^T M (dE/dt x) (kg m/s per m, owned reduced dofs) and the kinetic energy of the
@@ -280,17 +310,17 @@ class ReducedOperators:
     # ------------------------------------------------------------------ fields
     def full_from_red(self, red_ext) -> np.ndarray:
         """Local full (n_nodes_local, 2) field from an extended reduced array (0 on fixed dofs)."""
-        out = np.zeros(2 * self.n_nodes_local)
+        out = np.zeros(self.dim * self.n_nodes_local)
         ok = self.dof_local >= 0
         out[ok] = red_ext[self.dof_local[ok]]
-        return out.reshape(-1, 2)
+        return out.reshape(-1, self.dim)
 
     def nodal_mass(self) -> np.ndarray:
         """Lumped nodal mass at local nodes (owned+ghost), kg per m thickness."""
         vec = self.m_full.copy()
         vec.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         with vec.localForm() as lf:
-            return lf.array[0::2].copy()
+            return lf.array[0:: self.dim].copy()
 
     def reaction_stress(self, sig: np.ndarray) -> tuple[float, float]:
         """Reaction-based stresses (simplified kind): R_right,x / b and R_top,y / a, Pa."""

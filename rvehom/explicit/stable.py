@@ -40,14 +40,17 @@ def _start_vector(ops: ReducedOperators) -> np.ndarray:
     """Deterministic start vector on the owned reduced dofs, identical on any partition."""
     x = np.zeros((ops.n_own,))
     own = (ops.dof_local >= 0) & (ops.dof_local < ops.n_own)
+    d = ops.dim
     if ops.pm is not None:             # only the independent node of each periodic class
-        own &= ~np.repeat(np.asarray(ops.pm.is_slave, bool)[: ops.n_nodes_local], 2)
-    Xd = np.repeat(ops.X, 2, axis=0)
+        own &= ~np.repeat(np.asarray(ops.pm.is_slave, bool)[: ops.n_nodes_local], d)
+    Xd = np.repeat(ops.X, d, axis=0)
     # integer hash of the rounded position: identical on any partition (coordinates may differ
     # in their last bits between partitions, so no smooth-but-steep hash)
     q = np.rint(np.mod(Xd / ops.lengths, 1.0) * 2 ** 20).astype(np.int64) % (2 ** 20)
-    comp = np.tile(np.array([0, 1], np.int64), ops.n_nodes_local)
+    comp = np.tile(np.arange(d, dtype=np.int64), ops.n_nodes_local)
     hsh = (q[:, 0] * 73856093) ^ (q[:, 1] * 19349663) ^ (comp * 83492791)
+    if d == 3:
+        hsh ^= q[:, 2] * 50331653
     val = (hsh % 10007) / 10007.0
     x[ops.dof_local[own]] = val[own] - 0.5
     return x
@@ -59,7 +62,7 @@ def apply_K(ops: ReducedOperators, x: np.ndarray, effective) -> np.ndarray:
     vec = ops.vec
     vec.u[: ops.n_own] = x
     vec.forward("u")
-    e = (ops.S @ vec.u).reshape(3, ops.nc) * ops.inv_area
+    e = (ops.S @ vec.u).reshape(ops.nv, ops.nc) * ops.inv_area
     s = np.ascontiguousarray(effective(e.T).T)
     vec.f[:] = ops.ST @ s.ravel()
     vec.reverse_add("f")
@@ -85,21 +88,18 @@ def power_lambda(ops: ReducedOperators, effective, iters: int) -> float:
     return lam
 
 
-def element_bound(ops: ReducedOperators, lam: np.ndarray, mu: np.ndarray, rho: np.ndarray) -> float:
+def element_bound(ops: ReducedOperators, C: np.ndarray, rho: np.ndarray) -> float:
     """max over cells of lambda_max(K_e, M_e) (lumped), an upper bound of omega_max^2 (1/s^2);
-    lam, mu (Pa) and rho (kg/m^3) per cell row."""
-    _, _, data = ops.B.getValuesCSR()      # full B: 6 entries per row, rows 3*cell + comp
-    d = np.asarray(data).reshape(ops.nc, 3, 6) * ops.inv_area[:, None, None]
-    C = np.zeros((ops.nc, 3, 3))
-    C[:, 0, 0] = C[:, 1, 1] = lam + 2 * mu
-    C[:, 0, 1] = C[:, 1, 0] = lam
-    C[:, 2, 2] = mu
+    C: Voigt stiffness per cell row (n, nv, nv), Pa; rho (kg/m^3) per cell row."""
+    nn = ops.dim + 1                       # nodes of a simplex
+    _, _, data = ops.B.getValuesCSR()      # full B: nn*dim entries per row, rows nv*cell + comp
+    d = np.asarray(data).reshape(ops.nc, ops.nv, nn * ops.dim) * ops.inv_area[:, None, None]
     Ke = np.einsum("cki,ckl,clj->cij", d, C, d) * ops.cell_area[:, None, None]
-    me = rho * ops.cell_area / 3.0
+    me = rho * ops.cell_area / nn
     lmax = np.linalg.eigvalsh(Ke)[:, -1] / me if ops.nc else np.zeros(0)
     return ops.comm.allreduce(float(lmax.max()) if lmax.size else 0.0, op=MPI.MAX)
 
 
-def stable_step(ops: ReducedOperators, effective, lam, mu, rho, extra: float, iters: int) -> StableStep:
+def stable_step(ops: ReducedOperators, effective, C, rho, extra: float, iters: int) -> StableStep:
     """The critical steps of the operators with the undamaged law and extra omega^2 (1/s^2)."""
-    return StableStep(power_lambda(ops, effective, iters), element_bound(ops, lam, mu, rho), float(extra))
+    return StableStep(power_lambda(ops, effective, iters), element_bound(ops, C, rho), float(extra))

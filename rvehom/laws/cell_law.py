@@ -99,6 +99,15 @@ class CellLaw(PhaseLaw):
         np.multiply(mu, g, out=s12)
         return s
 
+    def stiffness(self) -> np.ndarray:
+        """Undamaged plane-strain Voigt stiffness per cell (n, 3, 3), Pa."""
+        lam, mu = self.tensile.lam, self.tensile.mu
+        C = np.zeros((self.n, 3, 3))
+        C[:, 0, 0] = C[:, 1, 1] = lam + 2 * mu
+        C[:, 0, 1] = C[:, 1, 0] = lam
+        C[:, 2, 2] = mu
+        return C
+
     def update(self, eps: np.ndarray, state: LawState, out: np.ndarray | None = None,
                inplace: bool = False) -> tuple[np.ndarray, LawState]:
         """Stress (n,3) Pa at strains eps (n,3) and the state after this strain increment.

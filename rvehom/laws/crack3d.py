@@ -189,3 +189,28 @@ class CellLaw3D(PhaseLaw):
     def info(self, state: LawState) -> dict:
         """Summary for result files (this rank's cells)."""
         return {**self.tensile.info(), "dimension": 3, "crack_families": 1}
+
+
+def from_materials_3d(materials: dict, cell_tag: np.ndarray, volume: np.ndarray, law: str = "linear",
+                      snap_margin: float = 0.05, h=None, warn: bool = True) -> CellLaw3D:
+    """Per-cell 3D law from {tag: Material} and cell tags (phases without f_t stay elastic); a
+    phase with a compressive strength f_c is refused (no Mohr-Coulomb part in 3D)."""
+    cell_tag = np.asarray(cell_tag)
+    n = cell_tag.size
+    lam, mu, ft, G = np.zeros(n), np.zeros(n), np.full(n, np.inf), np.zeros(n)
+    seen = np.zeros(n, bool)
+    for tag, m in materials.items():
+        sel = cell_tag == tag
+        seen |= sel
+        if m.f_c is not None:
+            raise InputError(f"{m.name}.f_c", m.f_c, "None for a 3D cell", "the compressive law is 2D only")
+        lam[sel], mu[sel] = m.lame
+        if m.f_t is not None:
+            if m.G_f is None:
+                raise InputError(f"{m.name}.G_f", None, "a fracture energy (give G_f or K_IC)")
+            ft[sel], G[sel] = m.f_t, m.G_f
+    if not np.all(seen):
+        raise InputError("cell tags", sorted(set(np.unique(cell_tag[~seen]).tolist())),
+                         f"tags with a material: {sorted(materials)}")
+    hh = band_width_3d(volume) if h is None else np.broadcast_to(np.asarray(h, float), (n,))
+    return CellLaw3D.build(lam, mu, ft, G, hh, law=law, snap_margin=snap_margin, warn=warn)
