@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError, SimulationError
+from .errors import InputError
 
 KERNELS = ("numpy", "compiled")
 ASSEMBLIES = ("scatter", "deterministic")

@@ -7,7 +7,6 @@ import pytest
 
 import dolfinx_solver  # noqa: F401
 import dolfinx
-from petsc4py import PETSc
 
 from mpi_elastic import edge_periodicity_error, gmsh_square, load_msh
 from rvehom.elastic import homogenise, periodic_fields
