@@ -44,8 +44,8 @@ from petsc4py import PETSc
 
 from . import __version__
 from .anisotropy3d import SYMMETRY_TOL, engineering_constants, symmetry_class
-from .bounds import all_bounds, all_bounds_3d
-from .errors import InputError, MeshCheckError, SimulationError
+from .bounds import all_bounds, all_bounds_3d, reuss, reuss_3d, rule_of_mixtures, voigt, voigt_3d
+from .errors import InputError, MeshCheckError, SimulationError, check_range
 from .materials import E_nu_from_C, MaterialSet
 from .periodic import TOL_FRACTION_OF_H, PeriodicMap, min_cell_size, rigid_body_nullspace, rve_box
 
@@ -355,6 +355,24 @@ class _Cell:
         return vec.getArray()[: self.dim * self.n_owned].reshape(-1, self.dim)
 
 
+#: Poisson ratio above which P1 triangles/tetrahedra lock noticeably (measured, docs/elastic.md)
+NU_LOCKING = 0.45
+
+
+def reference_bounds(materials: MaterialSet, vf: float, dim: int) -> tuple[dict, list[str]]:
+    """The reference bounds {name: {E, nu}} that apply to these phases, and notes on those that do
+    not (e.g. Hashin-Shtrikman needs phases ordered in bulk and shear): bounds never block a result."""
+    try:
+        est = (all_bounds_3d if dim == 3 else all_bounds)(materials.ceramic, materials.polymer, vf)
+        notes = []
+    except InputError as e:
+        c, p = materials.ceramic, materials.polymer
+        est = {"rule_of_mixtures": rule_of_mixtures(c, p, vf),
+               "voigt": (voigt_3d if dim == 3 else voigt)(c, p, vf), "reuss": (reuss_3d if dim == 3 else reuss)(c, p, vf)}
+        notes = [f"Hashin-Shtrikman bounds not given: {e}"]
+    return {k: {"E": e.E, "nu": e.nu} for k, e in est.items()}, notes
+
+
 def _check_options(bc, degree, solver):
     """Validate the option names."""
     if bc not in BC_KINDS:
@@ -381,6 +399,7 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
     symmetry_tol: relative distance within which a 3D C* is given a symmetry class.
     """
     _check_options(bc, degree, solver)
+    check_range("rtol", rtol, 0.0, 1.0, lo_open=True, hi_open=True)
     materials = materials or MaterialSet()
     t0 = time.perf_counter()
     cell = _Cell(rve, materials, degree)
@@ -400,11 +419,13 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
     if cell.dim == 3:
         eng, sym = engineering_constants(C), symmetry_class(C, symmetry_tol)
         E_star, nu_star = eng["E1"], eng["nu12"]
-        est = all_bounds_3d(materials.ceramic, materials.polymer, vf)
     else:
         E_star, nu_star = E_nu_from_C(C)
-        est = all_bounds(materials.ceramic, materials.polymer, vf)
-    bounds = {k: {"E": e.E, "nu": e.nu} for k, e in est.items()}
+    bounds, notes = reference_bounds(materials, vf, cell.dim)
+    if degree == 1 and max(materials.ceramic.nu, materials.polymer.nu) > NU_LOCKING:
+        notes.append(f"a phase has nu > {NU_LOCKING:g}: P1 locks mildly (C66 +1.2 % measured at nu 0.4999, not "
+                     f"monotone in h); --degree 2 is recommended")
+    checks = {**checks, "notes": notes}
     inputs = {"materials": materials.to_dict(),
               "mesh": {"file": getattr(rve, "path", None), "sha256": getattr(rve, "sha256", None),
                        "x0": list(cell.x0), "lengths": list(cell.L)},

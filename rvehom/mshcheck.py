@@ -260,6 +260,9 @@ def inspect_model(path: Path, periodic_tol_rel: float, min_angle_deg: float,
     n_problems = len(problems)
     by_tag, n_tagged, sign_problem = _tagged_cells(kind, phase, pos, x, problems)
     fatal |= len(problems) > n_problems
+    wrong_type = [p for p in problems[n_problems:] if "only linear" in p]
+    if wrong_type:      # the element type is the problem: the counts below would only confuse
+        raise MeshCheckError(path, "; ".join(wrong_type))
     n_all = sum(len(tags) for et, tags in zip(*gmsh.model.mesh.getElements(D)[:2]))
     if n_all != n_tagged:
         fatal = True

@@ -304,3 +304,44 @@ def test_kill_and_resume_sweep_identical(tmp_path):
         assert cases(d) == want, seed
         assert not list((d / "cases").glob("*.part")) and not list(d.rglob(".*tmp*"))
     assert killed >= 3
+
+
+# ------------------------------------------------------------------ elastic and mesh inputs
+
+def test_bounds_never_block_and_p2_recommended(tmp_path, capsys):
+    rc, err = cli("elastic", "--mesh", MESH, "--polymer-nu", "0.49", "--json", tmp_path / "e.json", capsys=capsys)
+    assert rc == 0 and any("Hashin-Shtrikman bounds not given" in line for line in err)
+    assert any("--degree 2 is recommended" in line for line in err)
+    d = json.loads((tmp_path / "e.json").read_text())
+    assert "hs_lower" not in d["bounds"] and "voigt" in d["bounds"] and d["checks"]["notes"]
+
+
+def test_rtol_follows_the_request(tmp_path, capsys):
+    rc, _ = cli("elastic", "--mesh", MESH, "--solver", "iterative", "--rtol", "1e-6", "--quiet", capsys=capsys)
+    assert rc == 0
+    rc, err = cli("elastic", "--mesh", MESH, "--rtol", "-1", capsys=capsys)
+    assert rc == 2 and one_error_line(err, "elastic").startswith("rvehom elastic: error: --rtol")
+
+
+def test_quad_mesh_named_and_huge_mesh_refused(tmp_path, capsys):
+    import gmsh
+    q = tmp_path / "quad.msh"
+    gmsh.initialize(["", "-v", "0"])
+    try:
+        gmsh.model.add("q")
+        s = gmsh.model.occ.addRectangle(0, 0, 0, 0.0204, 0.0204)
+        gmsh.model.occ.synchronize()
+        gmsh.model.addPhysicalGroup(2, [s], 1, "ceramic")
+        gmsh.option.setNumber("Mesh.RecombineAll", 1)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.004)
+        gmsh.model.mesh.generate(2)
+        gmsh.write(str(q))
+    finally:
+        gmsh.finalize()
+    rc, err = cli("mesh", "--check", q, capsys=capsys)
+    line = one_error_line(err, "mesh")
+    assert rc == 2 and "Quadrilateral" in line and "no physical surface" not in line
+    t0 = time.perf_counter()
+    rc, err = cli("mesh", "rectangular", "--vf", "0.95", "--h", "1e-7", "-o", tmp_path / "big.msh", capsys=capsys)
+    assert rc == 2 and "--force" in one_error_line(err, "mesh") and time.perf_counter() - t0 < 20
+    assert not (tmp_path / "big.msh").exists()

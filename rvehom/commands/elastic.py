@@ -15,6 +15,7 @@ import argparse
 import sys
 import warnings
 
+from ..errors import check_range
 from .options import (add_bc, add_common_outputs, add_material_arguments, add_mesh_source, check_outputs,
                       materials_from_args, mesh_source_from_args, number)
 
@@ -123,7 +124,7 @@ def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "
     r = homogenise(rve, mats, bc=bc, degree=degree, solver=solver, rtol=rtol,
                    symmetry_tol=SYMMETRY_TOL if symmetry_tol is None else symmetry_tol)
     if MPI.COMM_WORLD.rank == 0:
-        for n in notes:
+        for n in notes + r.checks.get("notes", []):
             print(f"rvehom elastic: warning: {n}", file=sys.stderr)
         if not quiet:
             print(format_result(r))
@@ -141,6 +142,7 @@ def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "
 
 def run(args) -> int:
     """Homogenise, print the table on rank 0, write JSON if asked."""
+    check_range("--rtol", args.rtol, 0.0, 1.0, lo_open=True, hi_open=True)
     check_outputs({"--json": args.json, "--card": args.card}, {"--mesh": args.mesh, "--materials": args.materials})
     execute(mesh_source_from_args(args), materials_from_args(args), bc=args.bc, degree=args.degree,
             solver=args.solver, rtol=args.rtol, json_path=args.json, quiet=args.quiet,

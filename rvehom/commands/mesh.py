@@ -37,6 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", default=None, metavar="FILE",
                    help="output .msh (default out/meshes/<config>_<VF%%>.msh)")
     add_common_outputs(p, "write the summary with its inputs as JSON")
+    p.add_argument("--force", action="store_true", help="build even when the estimate exceeds 2e6 cells")
     p.add_argument("--check", metavar="FILE", default=None,
                    help="run the load checks on any .msh (tags, periodicity, VF, quality)")
     p.add_argument("--dim", type=int, choices=(2, 3), default=2,
@@ -131,6 +132,26 @@ def _output(args) -> Path:
     return out
 
 
+#: a 2D cell estimated above this many triangles is built only with --force
+MAX_CELLS = 2_000_000
+
+
+def check_mesh_size(args) -> int:
+    """The estimated triangle count of a 2D build (rvehom.study.size_field_estimate, 0.94-1.26 of
+    gmsh's count measured); refused above MAX_CELLS without --force, printed unless --quiet."""
+    from ..materials import MaterialSet
+    from ..source import MeshSource
+    from ..study import size_field_estimate
+    src = MeshSource(config=args.config, vf=args.vf, h=args.h, h_ceramic=args.h_ceramic, side=args.side)
+    n = size_field_estimate(src, MaterialSet())[0] * max(1, int(args.tiles)) ** 2
+    if n > MAX_CELLS and not args.force:
+        raise InputError("--h/--h-ceramic", (args.h, args.h_ceramic), f"sizes giving at most {MAX_CELLS:.0e} cells "
+                         "without --force", f"the estimate is {n:.3g} triangles")
+    if not args.quiet:
+        print(f"[mesh] estimated {n:.3g} triangles", flush=True)
+    return n
+
+
 def run(args) -> int:
     """Build (or check) a mesh and print its summary; exit code 0 on success."""
     if args.check:
@@ -153,6 +174,7 @@ def run(args) -> int:
         out = _output(args)
         kw = dict(side=args.side, h=args.h, h_ceramic=args.h_ceramic, grading=args.grading,
                   tiles=args.tiles, seed=args.seed, n_pellets=args.n_pellets, gap=args.gap)
+        check_mesh_size(args)
         summary = geometry.build(args.config, args.vf, out, **kw)
     print(format_summary(summary))
     if args.json:
