@@ -47,7 +47,8 @@ class StrengthParams:
     damage only); picture: PNG of the deformed cell over its damage; crack_dir: VTU crack lines;
     refine: split brittle cells wider than the crack-band snap-back size first (rvehom.refine, 2D),
     False keeps the mesh and the law's strength reduction of those cells (with its warning);
-    direction: a 3D cell's Voigt strain direction (six numbers), instead of theta."""
+    direction: a 3D cell's Voigt strain direction (six numbers), instead of theta;
+    static: the quasi-static path (rvehom.static: no mass, no inertia; rate unused)."""
 
     theta_deg: float = 0.0
     rate: float = 100.0
@@ -61,6 +62,7 @@ class StrengthParams:
     crack_dir: str | None = None
     refine: bool = True
     direction: tuple | None = None
+    static: bool = False
 
     def __post_init__(self):
         check_range("--rate", self.rate, 0.0, 1e6, lo_open=True)
@@ -223,6 +225,17 @@ def assess_result(result: dict, rows: list, path: StrainPath, model: ExplicitRVE
     result["rve_validity"] = assess.rve_validity(rows, peak, C, rho, rve.lengths, model.KE_aff)
 
 
+def assess_static(result: dict, rows: list, path: StrainPath, rve, materials, bc: str) -> None:
+    """peak_found, the implicit C* of the same mesh and the initial slope of a static result
+    (collective: one elastic solve); a static cell has no inertia, so no validity in time."""
+    peak = find_peak(rows, path.direction)
+    result.update(assess.peak_status(rows, path.direction, peak))
+    el = homogenise(rve, materials if hasattr(materials, "by_tag") else None, bc=bc)
+    C = np.asarray(el.C, float)
+    result["elastic"] = {"C_Pa": C.tolist(), "E_star_Pa": el.E_star, "nu_star": el.nu_star, "bc": bc,
+                         "source": "implicit homogenisation of the same mesh (rvehom.elastic)"}
+    result["initial_slope"] = assess.initial_slope(rows, path.direction, C)
+
 
 def refine_if_needed(rve, materials, params: StrengthParams):
     """(the cell to run on, the refinement block of the result): brittle cells wider than the
@@ -260,7 +273,16 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
     (written row by row); checkpoint: save every k steps / resume from it (not with fracture);
     force: run beyond MAX_STEPS;
     on_setup(warnings) is called once the model is set up (e.g. to print its warnings). Warnings
-    of the model set-up are captured and returned. Collective over rve.mesh.comm."""
+    of the model set-up are captured and returned. Collective over rve.mesh.comm.
+    params.static: the quasi-static path (rvehom.static.run_static; no checkpoints)."""
+    if params.static:
+        from .static import run_static
+        if checkpoint is not None:
+            raise InputError("--checkpoint", checkpoint.path, "a run without --static",
+                             "a static run is not checkpointed (it is short: rerun it)")
+        if params.fracture is not None:
+            raise InputError("--fracture", True, "a run without --static", "the static path is smeared damage only")
+        return run_static(rve, materials, params, csv, progress=progress, on_setup=on_setup)
     comm = rve.mesh.comm
     dim = rve.mesh.topology.dim
     path = params.strain_path(dim)

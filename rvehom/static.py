@@ -1,0 +1,495 @@
+"""Quasi-static strength path: no mass, no inertia; the same CellLaw as the explicit path. SI units.
+
+    params = StrengthParams(theta_deg=45, static=True, stop_drop=0.8)
+    run = run_static(rve, materials, params, csv="curve.csv")
+    run.result["peak"]["sig11"], run.result["crack_length"]
+
+Method (docs/static.md): load steps along the macro-strain direction d with a LOCAL (indirect
+displacement) control. Each step prescribes the growth of the largest equivalent strain in
+the cell: max_i (lambda e_i - thr_i) = Delta_i (thr_i = max(kappa_i, e0_i), Delta_i a share of
+cell i's softening span), and the macro-strain magnitude lambda is the unknown. Inside a step,
+secant iterations: the per-cell secant stiffness D_sec(omega, eps) of the rotating-crack law
+(sigma = D_sec eps exactly, from the trial state of CellLaw.update on the committed history)
+gives the fluctuation of a unit macro strain by one sparse solve (K_uu u1 = -K_ud d), the
+strain field is linear in lambda, so lambda follows from the control in closed form; repeat
+until lambda and the damage are stationary. Because the controlled strain grows monotonically
+in the localising cells, the path passes the RVE's snap-back (lambda decreases after the peak).
+
+The whole problem is gathered to rank 0 in a partition-independent order (cells and reduced
+dofs sorted by vertex positions from the mesh geometry): every rank count gives the same
+matrices, the same factorisations and the same curve, bit for bit. scipy splu (no cholmod).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from . import laws
+from .averaging import CurveWriter, columns_block, curve_columns, find_peak, loading_measure, max_energy_error
+from .errors import InputError, SimulationError
+from .laws.tensile import principal
+
+#: control increment: this share of a cell's softening span (ef - e0) per load step
+STEPS_PER_BAND = 25       # first share after the onset: 1/25 of the softening span
+STEPS_PER_CRACK = 60       # target: a step dissipates G_f x cell side / this
+MIN_SHARE = 1.0 / STEPS_PER_BAND   # the share never falls below the first one
+MAX_ITER = 60              # secant iterations per step before the increment is halved
+MAX_HALVINGS = 6
+TOL_RESIDUAL = 1e-8        # relative out-of-balance force of the law's stresses for a converged step
+MAX_STEPS = 20000
+DEFAULT_STOP_DROP = 0.8    # static runs always end on a drop (there is no time): this one if none given
+RESIDUAL_STIFFNESS = 1e-9  # share of C kept in the solver matrix of a cell (never in the stress)
+CRACKED_SHARE = 0.5        # a cell counts in the crack length once its strength fell below this share
+
+
+@dataclass(frozen=True)
+class StaticProblem:
+    """The gathered cell on rank 0 in canonical order: strain operator G (3 nc, n_red) (rows
+    3 c + k: e11, e22, gamma12 of cell c), areas (m^2), tags, free reduced dofs (one node
+    pinned for the periodic kind), volume (m^2), lengths (m)."""
+
+    G: sp.csr_matrix
+    area: np.ndarray
+    tag: np.ndarray
+    free: np.ndarray
+    volume: float
+    lengths: np.ndarray
+    n_red: int
+
+
+def _gather_cells(rve, materials: dict, bc: str):
+    """Every rank's cells: vertex positions (from x0, m, from the mesh geometry: bit-identical on
+    any partition), global reduced dofs per vertex (-1 fixed) and tags; gathered on rank 0."""
+    from .explicit.operators import ReducedOperators
+
+    ops = ReducedOperators(rve, materials, bc)
+    comm = ops.comm
+    geo = ops.mesh.geometry
+    X = geo.x[np.asarray(geo.dofmaps[0])[ops.cells], :2] - ops.x0          # (nc, 3, 2)
+    nodes = np.asarray(ops.V.dofmap.list)[ops.cells]                      # (nc, 3) local V nodes
+    if ops.nc and np.max(np.abs(X - np.asarray(ops.X)[nodes])) > 1e-9 * np.max(ops.lengths):
+        raise InputError("mesh geometry", "vertex order differs from the P1 dofmap", "a P1 (affine) mesh")
+    red = np.stack([np.asarray(ops.red_of_dof)[2 * nodes + k] for k in range(2)], axis=2)   # (nc, 3, 2)
+    loc = (X, red, np.asarray(ops.cell_tag, np.int32))
+    parts = comm.gather(loc, root=0)
+    info = (ops.n_red_global, np.asarray(ops.lengths, float), float(ops.volume))
+    if comm.rank != 0:
+        return None, info
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(3)), info
+
+
+def _canonical(X, red, tag, n_red: int, lengths, bc: str) -> StaticProblem:
+    """Rank-independent problem from the gathered cells: cells sorted by their sorted vertex
+    positions, reduced dofs renumbered by (smallest vertex position, component)."""
+    nc = len(X)
+    order_v = _sort_vertices(X)                           # vertices by x, then y
+    Xs = np.take_along_axis(X, order_v[:, :, None], axis=1)
+    Rs = np.take_along_axis(red, order_v[:, :, None], axis=1)
+    cell_order = np.lexsort(tuple(Xs[:, v, k] for v in (2, 1, 0) for k in (1, 0)))
+    Xs, Rs, tag = Xs[cell_order], Rs[cell_order], tag[cell_order]
+    # reduced dof renumbering: smallest (x, y) of its vertices, then the component
+    flat_red = Rs.reshape(-1)
+    flat_x = np.repeat(Xs.reshape(-1, 2), 2, axis=0)
+    comp = np.tile(np.arange(2), 3 * nc)
+    ok = flat_red >= 0
+    r, px, py, cp = flat_red[ok], flat_x[ok, 0], flat_x[ok, 1], comp[ok]
+    srt = np.lexsort((py, px, r))
+    first = np.concatenate([[True], r[srt][1:] != r[srt][:-1]])
+    reps = srt[first]                                     # one (smallest-position) entry per reduced dof
+    ured = r[reps]
+    if ured.size != n_red:
+        raise SimulationError(f"static gather: {ured.size} reduced dofs seen, {n_red} expected")
+    rank_of = np.lexsort((cp[reps], py[reps], px[reps]))
+    new_of_old = np.empty(n_red, np.int64)
+    new_of_old[ured[rank_of]] = np.arange(n_red)
+    # P1 strain operator from the vertex positions (exact, per cell)
+    x, y = Xs[:, :, 0], Xs[:, :, 1]
+    det = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
+    area = 0.5 * np.abs(det)
+    dNdx = np.stack([y[:, 1] - y[:, 2], y[:, 2] - y[:, 0], y[:, 0] - y[:, 1]], axis=1) / det[:, None]
+    dNdy = np.stack([x[:, 2] - x[:, 1], x[:, 0] - x[:, 2], x[:, 1] - x[:, 0]], axis=1) / det[:, None]
+    cols = np.where(Rs >= 0, new_of_old[np.maximum(Rs, 0)], -1)         # (nc, 3, 2)
+    rows, cc, vals = [], [], []
+    c3 = 3 * np.arange(nc)
+    for v in range(3):
+        for k, (row_off, coef) in enumerate(((0, dNdx[:, v]), (1, dNdy[:, v]))):
+            rows.append(c3 + row_off); cc.append(cols[:, v, k]); vals.append(coef)      # noqa: E702
+        rows.append(c3 + 2); cc.append(cols[:, v, 0]); vals.append(dNdy[:, v])         # noqa: E702
+        rows.append(c3 + 2); cc.append(cols[:, v, 1]); vals.append(dNdx[:, v])         # noqa: E702
+    rows, cc, vals = np.concatenate(rows), np.concatenate(cc), np.concatenate(vals)
+    keep = cc >= 0
+    G = sp.csr_matrix((vals[keep], (rows[keep], cc[keep])), shape=(3 * nc, n_red))
+    G.sum_duplicates()
+    free = np.ones(n_red, bool)
+    if bc == "periodic":
+        free[:2] = False                                  # pin the first node (rigid translation)
+    return StaticProblem(G, area, tag, np.flatnonzero(free), float(area.sum()), np.asarray(lengths, float), n_red)
+
+
+def _sort_vertices(X: np.ndarray) -> np.ndarray:
+    """Per cell: the order of its 3 vertices by x, then y."""
+    x, y = X[:, :, 0], X[:, :, 1]
+    rank = np.zeros(x.shape, np.int64)
+    for v in range(3):
+        for w in range(3):
+            if w != v:
+                rank[:, v] += (x[:, w] < x[:, v]) | ((x[:, w] == x[:, v]) & ((y[:, w] < y[:, v]) | (
+                    (y[:, w] == y[:, v]) & (w < v))))
+    order = np.empty_like(rank)
+    np.put_along_axis(order, rank, np.arange(3)[None, :].repeat(len(x), axis=0), axis=1)
+    return order
+
+
+def secant_stiffness(law, eps: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """Per-cell secant stiffness (n, 3, 3) Pa of the rotating-crack law at strains eps (n, 3),
+    damage omega (n,): D eps = the law's stress exactly. With the principal frame of s = C eps
+    (cos 2phi = c, sin 2phi = s2), g1 = C p (p the major projector), g2 = [1-c, 1+c, -s2]:
+    D = C - omega (g1 g1^T / M [s1 > 0] + Mt/4 g2 g2^T [e2 > 0])."""
+    t = law.tensile
+    C = law.stiffness()
+    dam = np.flatnonzero(omega > 0)
+    if dam.size == 0:
+        return C
+    s = law.effective(eps[dam], np.empty((dam.size, 3)))
+    s1, c, s2 = principal(s)
+    lam, mu, M, Mt = t.lam[dam], t.mu[dam], t.M[dam], t.Mt[dam]
+    g1 = np.stack([lam + mu * (1 + c), lam + mu * (1 - c), mu * s2], axis=1)
+    g2 = np.stack([1 - c, 1 + c, -s2], axis=1)
+    e2 = 0.5 * np.einsum("ij,ij->i", g2, eps[dam])
+    om = omega[dam]
+    w1 = np.where(s1 > 0, om / M, 0.0)
+    w2 = np.where(e2 > 0, 0.25 * om * Mt, 0.0)
+    C[dam] -= w1[:, None, None] * g1[:, :, None] * g1[:, None, :] + w2[:, None, None] * g2[:, :, None] * g2[:, None, :]
+    return C
+
+
+class SparseSPD:
+    """Solves of a symmetric positive definite scipy matrix whose pattern does not change: MUMPS
+    Cholesky through petsc4py on one process (the symbolic analysis is kept between solves when
+    the pattern is the same); scipy splu if MUMPS is not available. Measured (bench/RESULTS.md
+    'Static'): MUMPS Cholesky 0.09 s vs splu 0.25 s on a 7.2k-dof periodic cell."""
+
+    def __init__(self):
+        self.A = self.ksp = None
+        self.pattern = None
+        self.kind = "mumps-cholesky"
+
+    def solve(self, K: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+        if self.kind == "splu":
+            return spla.splu(K.tocsc(), permc_spec="MMD_AT_PLUS_A").solve(b)
+        from petsc4py import PETSc
+        K.sort_indices()
+        ip, ix = K.indptr.astype(PETSc.IntType), K.indices.astype(PETSc.IntType)
+        same = self.pattern is not None and np.array_equal(self.pattern[0], ip) and np.array_equal(self.pattern[1], ix)
+        if not same:
+            self.A = PETSc.Mat().createAIJ(size=K.shape, csr=(ip, ix, K.data), comm=PETSc.COMM_SELF)
+            self.A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+            self.A.setOption(PETSc.Mat.Option.SPD, True)
+            self.A.assemble()
+            self.ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+            self.ksp.setType("preonly")
+            pc = self.ksp.getPC()
+            pc.setType("cholesky")
+            try:
+                pc.setFactorSolverType("mumps")
+            except PETSc.Error:
+                self.kind = "splu"
+                return self.solve(K, b)
+            self.pattern = (ip, ix)
+        else:
+            self.A.setValuesCSR(ip, ix, K.data)
+            self.A.assemble()
+        self.ksp.setOperators(self.A)
+        bb = self.A.createVecRight()
+        bb.setArray(np.ascontiguousarray(b))
+        x = self.A.createVecLeft()
+        self.ksp.solve(bb, x)
+        if self.ksp.getConvergedReason() < 0:
+            raise SimulationError(f"static: the MUMPS solve failed (reason {self.ksp.getConvergedReason()})")
+        return x.getArray().copy()
+
+
+class StaticModel:
+    """The static path's state on rank 0: problem, law, history, counters."""
+
+    def __init__(self, prob: StaticProblem, materials: dict, direction, law_name: str, snap_margin: float,
+                 steps_per_band: int = STEPS_PER_BAND):
+        self.prob = prob
+        self.d = np.asarray(direction, float)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            self.law = laws.from_materials(materials, prob.tag, prob.area, law=law_name, snap_margin=snap_margin)
+        self.warnings = [str(w.message) for w in caught]
+        self.state = self.law.initial_state()
+        self.n = prob.area.size
+        self.lam = 0.0
+        self.eps = np.zeros((self.n, 3))
+        self.sig = np.zeros((self.n, 3))
+        self.work = 0.0
+        self.solves = 0
+        self.iterations = 0
+        self.halvings = 0
+        self.unconverged = 0
+        self.nstep = 0
+        self.steps_per_band = steps_per_band
+        t = self.law.tensile
+        self.brittle = np.flatnonzero(t.brittle)
+        self.span = np.where(t.brittle, t.ef - t.e0, np.inf) if t.law == "linear" else \
+            np.where(t.brittle, 3.0 * t.es, np.inf)
+        self.Gf = prob.G[:, prob.free].tocsr()
+        self.solver = SparseSPD()
+        self.t_solve = 0.0
+
+    # ------------------------------------------------------------------ one linear solve
+    def unit_strain(self, D: np.ndarray) -> np.ndarray:
+        """Cell strains (n, 3) of a unit macro strain along d in equilibrium with stiffness D."""
+        p = self.prob
+        t0 = time.perf_counter()
+        W = D * p.area[:, None, None]
+        Creg = self.law.stiffness() * (RESIDUAL_STIFFNESS * p.area)[:, None, None]
+        Wb = sp.bsr_matrix((W + Creg, np.arange(self.n), np.arange(self.n + 1)), shape=(3 * self.n, 3 * self.n))
+        G = p.G
+        rhs = -(G.T @ (W @ self.d).ravel())
+        f = p.free
+        Kf = (self.Gf.T @ (Wb @ self.Gf)).tocsr()
+        u = np.zeros(p.n_red)
+        u[f] = self.solver.solve(Kf, rhs[f])
+        self.solves += 1
+        self.t_solve += time.perf_counter() - t0
+        return self.d[None, :] + (G @ u).reshape(-1, 3)
+
+    def residual(self, sig: np.ndarray) -> float:
+        """Relative out-of-balance force of cell stresses sig on the free dofs:
+        |G^T (A sig)| / |G^T (A |sig|)| (2-norms)."""
+        p = self.prob
+        As = sig * p.area[:, None]
+        r = (p.G.T @ As.ravel())[p.free]
+        scale = (abs(p.G).T @ np.abs(As).ravel())[p.free]
+        return float(np.linalg.norm(r) / max(np.linalg.norm(scale), 1e-300))
+
+    def exhausted(self) -> np.ndarray:
+        """Cells whose tensile strength is spent (linear: kappa >= ef; exponential: f <= 1e-3 f_t)."""
+        return self.law.failed(self.state, 1e-3)
+
+    def eq_strain(self, eps: np.ndarray) -> np.ndarray:
+        """Equivalent strain <s1>/M of the brittle cells (the law's history measure)."""
+        b = self.brittle
+        s1, _, _ = principal(self.law.effective(eps[b], np.empty((b.size, 3))))
+        return np.maximum(s1, 0.0) / self.law.tensile.M[b]
+
+    # ------------------------------------------------------------------ one load step
+    def step(self, share: float, predictor: np.ndarray | None = None):
+        """Advance by the control increment share x softening span (0: to the first onset);
+        predictor: a strain guess (n, 3) for the first secant stiffness (else the last strains).
+        Converged when the law's stresses (trial state) are in equilibrium to TOL_RESIDUAL.
+        Returns (converged, (lambda, strains, stresses, trial state))."""
+        t = self.law.tensile
+        b = self.brittle
+        thr = np.maximum(self.state.kappa[b], t.e0[b])
+        target = thr + share * self.span[b]
+        live = ~self.exhausted()[b]                       # a failed cell has nothing left to control
+        state0 = self.state
+        if predictor is not None:
+            eps_dir = predictor
+            omega = self.law.update(predictor, state0)[1].omega
+        else:
+            eps_dir = self.eps if self.lam > 0 else np.tile(self.d, (self.n, 1))
+            omega = state0.omega
+        for _ in range(MAX_ITER):
+            D = secant_stiffness(self.law, eps_dir, omega)
+            e1 = self.unit_strain(D)
+            ehat = self.eq_strain(e1)
+            pos = (ehat > 0) & live
+            if not pos.any():
+                raise SimulationError("static: no live brittle cell is stretched along this path")
+            lam = float(np.min(target[pos] / ehat[pos]))
+            eps = lam * e1
+            sig, st = self.law.update(eps, state0)
+            self.iterations += 1
+            res = self.residual(sig)
+            omega, eps_dir = st.omega, eps
+            if res <= TOL_RESIDUAL:
+                return True, (lam, eps, sig, st)
+        return False, (lam, eps, sig, st)
+
+    def commit(self, lam, eps, sig, st) -> None:
+        """Accept a step: work by the trapezoid rule on <sig>.dE, state advanced."""
+        V = self.prob.volume
+        s_old = self.mean_stress()
+        self.lam, self.eps, self.sig, self.state = lam, eps, sig, st
+        s_new = self.mean_stress()
+        dE = (lam - self._lam_committed) * self.d if hasattr(self, "_lam_committed") else lam * self.d
+        self.work += V * float(np.dot(0.5 * (s_old + s_new), dE))
+        self._lam_committed = lam
+        self.nstep += 1
+
+    def mean_stress(self) -> np.ndarray:
+        """Volume-averaged stress (3,), Pa."""
+        return (self.prob.area @ self.sig) / self.prob.volume
+
+    def row(self) -> dict:
+        """One curve row (the explicit columns; t is the load-step count, no inertia)."""
+        A = self.prob.area
+        s = self.mean_stress()
+        E = self.lam * self.d
+        el = float(A @ self.law.energy_density(self.eps, self.state))
+        di = float(A @ self.law.dissipation_density(self.state))
+        tot = el + di
+        err = abs(self.work - tot) / max(abs(self.work), tot, 1e-300)
+        return {"t": float(self.nstep), "eps11": float(E[0]), "eps22": float(E[1]), "eps12": 0.5 * float(E[2]),
+                "sig11": float(s[0]), "sig22": float(s[1]), "sig12": float(s[2]), "kinetic": 0.0,
+                "elastic": el, "dissipated": di, "damping": 0.0, "external": self.work,
+                "damaged_cells": int(self.law.damaged_count(self.state)), "energy_error": err,
+                "energy_error_work": abs(self.work - tot) / max(abs(self.work), 1e-300)}
+
+    def crack_length(self) -> dict:
+        """Measured crack length (m): sum of area / band width h over the brittle cells whose
+        strength fell below CRACKED_SHARE of f_t (the band's cracked cells; a one-cell-wide band
+        of length L gives L); also over all damaged brittle cells (an upper bound)."""
+        t = self.law.tensile
+        b = self.brittle
+        k = self.state.kappa[b]
+        f = np.where(k > t.e0[b], t.softening(np.maximum(k, t.e0[b]), b), t.f_t[b])
+        A, h = self.prob.area[b], t.h[b]
+        cracked = f <= CRACKED_SHARE * t.f_t[b]
+        dam = self.state.omega[b] > 0
+        return {"crack_length": float(np.sum(A[cracked] / h[cracked])),
+                "crack_length_damaged": float(np.sum(A[dam] / h[dam])), "cracked_cells": int(cracked.sum())}
+
+    def info(self) -> dict:
+        """Model summary for the result file."""
+        return {"cells": int(self.n), "reduced_dofs": int(self.prob.n_red), "free_dofs": int(self.prob.free.size),
+                "law": self.law.info(self.state), "steps_per_band": self.steps_per_band,
+                "solver": f"{self.solver.kind} (secant stiffness, rank 0)"}
+
+
+def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | None, max_steps: int = MAX_STEPS,
+             steps_per_crack: int = STEPS_PER_CRACK):
+    """The load-step loop on rank 0: rows until the loading stress fell by stop_drop of its peak
+    (or the strain magnitude passed strain_end with no damage, or max_steps).
+
+    The control share adapts so that a step dissipates about G_f x side / steps_per_crack
+    (halved / doubled at most per step, within [MIN_SHARE, 1]); a step that does not converge
+    is retried with half the share (MAX_HALVINGS times, then accepted and counted)."""
+    rows = [model.row()]
+    writer.write(rows[-1])
+    t = model.law.tensile
+    b = model.brittle
+    side = float(np.sqrt(model.prob.volume))
+    target_dD = float(np.max(t.G_f[b])) * side / steps_per_crack if b.size else np.inf
+    share = 0.0
+    notes = []
+    eps_old = None
+    last_share = 0.0
+    while model.nstep < max_steps:
+        pred = None
+        if eps_old is not None and share > 0:
+            pred = model.eps + (model.eps - eps_old) * min(share / max(last_share, 1e-300), 4.0)
+        ok, res = model.step(share, pred)
+        h = 0
+        while not ok and h < MAX_HALVINGS and share > 0:
+            share *= 0.5
+            h += 1
+            model.halvings += 1
+            ok, res = model.step(share)
+        if not ok:
+            model.unconverged += 1
+        eps_old = model.eps
+        d_before = rows[-1]["dissipated"]
+        model.commit(*res)
+        rows.append(model.row())
+        writer.write(rows[-1])
+        last_share = share
+        dD = rows[-1]["dissipated"] - d_before
+        if share == 0.0:
+            share = 1.0 / STEPS_PER_BAND
+        elif dD > 0:
+            share = float(np.clip(share * np.clip(target_dD / dD, 0.5, 2.0), MIN_SHARE, 1.0))
+        else:
+            share = min(2.0 * share, 1.0)
+        s = loading_measure(rows, model.d)
+        if s.max() > 0 and s[-1] < (1.0 - stop_drop) * s.max():
+            break
+        if strain_end is not None and model.lam > strain_end and not rows[-1]["damaged_cells"]:
+            notes.append(f"strain magnitude passed {strain_end:g} without damage")
+            break
+    else:
+        notes.append(f"stopped after {max_steps} load steps")
+    return rows, notes
+
+
+def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=None):
+    """One static strength run on rve's communicator (collective; the path runs on rank 0 and the
+    rows and result are broadcast). Same result fields and CSV columns as run_strength, plus
+    method/rate "static", crack_length, solves and iterations."""
+    from .strength import StrengthRun, assess_static, refine_if_needed
+
+    comm = rve.mesh.comm
+    if rve.mesh.topology.dim != 2:
+        raise InputError("--static", True, "a 2D cell", "the static path is 2D")
+    bc = params.explicit.bc
+    if bc not in ("periodic", "simplified"):
+        raise InputError("bc", bc, "periodic or simplified for a strength run")
+    t0 = time.perf_counter()
+    rve, refinement = refine_if_needed(rve, materials, params)
+    mats = materials.by_tag() if hasattr(materials, "by_tag") else dict(materials)
+    gathered, (n_red, lengths, volume) = _gather_cells(rve, mats, bc)
+    path = params.strain_path(2)
+    stop_drop = params.stop_drop if params.stop_drop is not None else DEFAULT_STOP_DROP
+    payload = None
+    if comm.rank == 0:
+        try:
+            t1 = time.perf_counter()
+            prob = _canonical(*gathered, n_red, lengths, bc)
+            model = StaticModel(prob, mats, path.direction, params.explicit.law, params.explicit.snap_margin)
+            warns = list(model.warnings)
+            if hasattr(materials, "ceramic"):
+                from .source import MeshSource
+                warns += MeshSource.check_phases(rve, materials)
+            t_setup = time.perf_counter() - t1
+            writer = CurveWriter(csv, None, columns=curve_columns(2))
+            try:
+                rows, notes = run_path(model, writer, stop_drop, params.strain_end)
+            finally:
+                writer.close()
+            payload = ("ok", rows, notes, warns, model.info(), model.crack_length(),
+                       {"solves": model.solves, "iterations": model.iterations, "steps": model.nstep,
+                        "halvings": model.halvings, "unconverged_steps": model.unconverged},
+                       {"setup_s": t_setup, "solve_s": model.t_solve})
+        except Exception as e:          # noqa: BLE001 (re-raised on every rank below)
+            payload = ("error", e)
+    payload = comm.bcast(payload, root=0) if comm.size > 1 else payload
+    if payload[0] == "error":
+        raise payload[1]
+    _, rows, notes, warns, info, crack, counts, timings = payload
+    if on_setup is not None:
+        on_setup(warns)
+    peak = find_peak(rows, path.direction)
+    columns = curve_columns(2)
+    cols = columns_block(columns, 2)
+    cols[0] = {"name": "t", "unit": "-", "description": "load-step count (static path: no time)"}
+    result = {
+        "peak": {k: v for k, v in peak.items() if k.startswith(("sig", "eps")) or k == "t"}, "dim": 2,
+        "peak_index": peak["index"], "theta_deg": path.theta_deg, "rate": "static", "bc": bc,
+        "direction": list(path.direction), "method": "static",
+        "steps": counts["steps"], "rows": len(rows), "t_end": rows[-1]["t"],
+        "energy_balance_error": max_energy_error(rows, until_t=peak["t"]),
+        "energy_balance_error_max": max_energy_error(rows),
+        "energy_balance_error_end": float(rows[-1]["energy_error"]),
+        "energy_residual_over_work_at_peak": rows[peak["index"]]["energy_error_work"],
+        "post_peak_drop": peak["post_peak_drop"], "peak_at_end": peak["at_end"], "stop_drop": stop_drop,
+        "damaged_cells": rows[-1]["damaged_cells"], "dissipated_end": rows[-1]["dissipated"],
+        "external_end": rows[-1]["external"], **crack,
+        "crack_length_method": ("sum of area / band width h over the brittle cells whose strength fell "
+                                f"below {CRACKED_SHARE:g} f_t (crack_length_damaged: over all damaged cells)"),
+        **counts, "notes": notes, "model": info, "warnings": warns, "refinement": refinement,
+        "timings": {**timings, "run_s": time.perf_counter() - t0}, "columns": cols,
+    }
+    assess_static(result, rows, path, rve, materials, bc)
+    return StrengthRun(None, None, peak, None, columns, result, [])
