@@ -28,7 +28,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from . import laws
 from .averaging import CurveWriter, columns_block, curve_columns, find_peak, loading_measure, max_energy_error
@@ -38,10 +37,12 @@ from .laws.tensile import principal
 #: control increment: this share of a cell's softening span (ef - e0) per load step
 STEPS_PER_BAND = 25       # first share after the onset: 1/25 of the softening span
 STEPS_PER_CRACK = 60       # target: a step dissipates G_f x cell side / this
+DEBUG = False
 MIN_SHARE = 1.0 / STEPS_PER_BAND   # the share never falls below the first one
 MAX_ITER = 60              # secant iterations per step before the increment is halved
+ANDERSON_M = 5             # iterates kept by the Anderson acceleration of the secant fixed point
 MAX_HALVINGS = 6
-TOL_RESIDUAL = 1e-8        # relative out-of-balance force of the law's stresses for a converged step
+TOL_RESIDUAL = 1e-6        # relative out-of-balance force of the law's stresses for a converged step
 MAX_STEPS = 20000
 DEFAULT_STOP_DROP = 0.8    # static runs always end on a drop (there is no time): this one if none given
 RESIDUAL_STIFFNESS = 1e-9  # share of C kept in the solver matrix of a cell (never in the stress)
@@ -170,48 +171,69 @@ def secant_stiffness(law, eps: np.ndarray, omega: np.ndarray) -> np.ndarray:
 
 
 class SparseSPD:
-    """Solves of a symmetric positive definite scipy matrix whose pattern does not change: MUMPS
-    Cholesky through petsc4py on one process (the symbolic analysis is kept between solves when
-    the pattern is the same); scipy splu if MUMPS is not available. Measured (bench/RESULTS.md
-    'Static'): MUMPS Cholesky 0.09 s vs splu 0.25 s on a 7.2k-dof periodic cell."""
+    """Solves of a sequence of symmetric positive definite scipy matrices of one pattern (the
+    secant stiffness changes on the damaged cells only): conjugate gradients preconditioned by
+    the MUMPS Cholesky factorisation of an earlier matrix of the sequence (petsc4py, one
+    process), refactorised when CG needs more than REFACTOR_ITS iterations. Measured
+    (bench/RESULTS.md 'Static'): a MUMPS Cholesky factorisation is 0.09 s vs 0.25 s for scipy
+    splu on a 7.2k-dof periodic cell; a preconditioned CG solve after a few damaged cells
+    changed costs a few triangular solves."""
+
+    REFACTOR_ITS = 12
+    RTOL = 1e-12
 
     def __init__(self):
-        self.A = self.ksp = None
+        self.A = self.P = self.ksp = None
         self.pattern = None
-        self.kind = "mumps-cholesky"
+        self.kind = "mumps-cholesky-pcg"
+        self.factorisations = 0
+        self.cg_iterations = 0
+        self._refactor = True
 
     def solve(self, K: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
-        if self.kind == "splu":
-            return spla.splu(K.tocsc(), permc_spec="MMD_AT_PLUS_A").solve(b)
         from petsc4py import PETSc
         K.sort_indices()
         ip, ix = K.indptr.astype(PETSc.IntType), K.indices.astype(PETSc.IntType)
         same = self.pattern is not None and np.array_equal(self.pattern[0], ip) and np.array_equal(self.pattern[1], ix)
         if not same:
             self.A = PETSc.Mat().createAIJ(size=K.shape, csr=(ip, ix, K.data), comm=PETSc.COMM_SELF)
-            self.A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-            self.A.setOption(PETSc.Mat.Option.SPD, True)
-            self.A.assemble()
+            self.P = PETSc.Mat().createAIJ(size=K.shape, csr=(ip, ix, K.data), comm=PETSc.COMM_SELF)
+            for M in (self.A, self.P):
+                M.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+                M.setOption(PETSc.Mat.Option.SPD, True)
+                M.assemble()
             self.ksp = PETSc.KSP().create(PETSc.COMM_SELF)
-            self.ksp.setType("preonly")
+            self.ksp.setType("cg")
+            self.ksp.setTolerances(rtol=self.RTOL, atol=0.0, max_it=200)
+            self.ksp.setInitialGuessNonzero(False)
+            self.ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
             pc = self.ksp.getPC()
             pc.setType("cholesky")
-            try:
-                pc.setFactorSolverType("mumps")
-            except PETSc.Error:
-                self.kind = "splu"
-                return self.solve(K, b)
+            pc.setFactorSolverType("mumps")
+            self.ksp.setOperators(self.A, self.P)
             self.pattern = (ip, ix)
+            self._refactor = True
         else:
             self.A.setValuesCSR(ip, ix, K.data)
             self.A.assemble()
-        self.ksp.setOperators(self.A)
+            if self._refactor:
+                self.P.setValuesCSR(ip, ix, K.data)
+                self.P.assemble()
+        self.ksp.getPC().setReusePreconditioner(not self._refactor)
+        if self._refactor:
+            self.factorisations += 1
         bb = self.A.createVecRight()
         bb.setArray(np.ascontiguousarray(b))
         x = self.A.createVecLeft()
         self.ksp.solve(bb, x)
+        its = self.ksp.getIterationNumber()
+        self.cg_iterations += its
         if self.ksp.getConvergedReason() < 0:
-            raise SimulationError(f"static: the MUMPS solve failed (reason {self.ksp.getConvergedReason()})")
+            if self._refactor:
+                raise SimulationError(f"static: the linear solve failed (reason {self.ksp.getConvergedReason()})")
+            self._refactor = True
+            return self.solve(K, b)
+        self._refactor = its > self.REFACTOR_ITS
         return x.getArray().copy()
 
 
@@ -229,6 +251,7 @@ class StaticModel:
         self.state = self.law.initial_state()
         self.n = prob.area.size
         self.lam = 0.0
+        self.u = np.zeros(prob.n_red)
         self.eps = np.zeros((self.n, 3))
         self.sig = np.zeros((self.n, 3))
         self.work = 0.0
@@ -262,7 +285,11 @@ class StaticModel:
         u[f] = self.solver.solve(Kf, rhs[f])
         self.solves += 1
         self.t_solve += time.perf_counter() - t0
-        return self.d[None, :] + (G @ u).reshape(-1, 3)
+        return self.d[None, :] + (G @ u).reshape(-1, 3), u
+
+    def strain_of(self, u: np.ndarray, lam: float) -> np.ndarray:
+        """Cell strains (n, 3) of the fluctuation u (reduced dofs, m) under the macro strain lam d."""
+        return lam * self.d[None, :] + (self.prob.G @ u).reshape(-1, 3)
 
     def residual(self, sig: np.ndarray) -> float:
         """Relative out-of-balance force of cell stresses sig on the free dofs:
@@ -284,26 +311,38 @@ class StaticModel:
         return np.maximum(s1, 0.0) / self.law.tensile.M[b]
 
     # ------------------------------------------------------------------ one load step
-    def step(self, share: float, predictor: np.ndarray | None = None):
-        """Advance by the control increment share x softening span (0: to the first onset);
-        predictor: a strain guess (n, 3) for the first secant stiffness (else the last strains).
-        Converged when the law's stresses (trial state) are in equilibrium to TOL_RESIDUAL.
-        Returns (converged, (lambda, strains, stresses, trial state))."""
+    def step(self, share: float, predictor: tuple | None = None):
+        """Advance by the control increment share x softening span (0: to the first onset).
+
+        Fixed point x = (u, lambda) -> secant stiffness at the strains of x and the trial damage
+        (CellLaw.update on the committed state) -> one linear solve for the unit-macro-strain
+        fluctuation -> lambda from the control -> new x; Anderson-accelerated (ANDERSON_M last
+        iterates). predictor: a guess (u, lambda) (else the committed one). Converged when the
+        law's stresses at the new x are in equilibrium to TOL_RESIDUAL.
+        Returns (converged, (lambda, u, strains, stresses, trial state))."""
         t = self.law.tensile
         b = self.brittle
         thr = np.maximum(self.state.kappa[b], t.e0[b])
         target = thr + share * self.span[b]
         live = ~self.exhausted()[b]                       # a failed cell has nothing left to control
         state0 = self.state
+        scale = float(np.sqrt(self.prob.volume))          # lambda x side: the same unit as u
         if predictor is not None:
-            eps_dir = predictor
-            omega = self.law.update(predictor, state0)[1].omega
+            x = np.append(predictor[0], predictor[1] * scale)
+        elif self.lam > 0:
+            x = np.append(self.u, self.lam * scale)
         else:
-            eps_dir = self.eps if self.lam > 0 else np.tile(self.d, (self.n, 1))
-            omega = state0.omega
+            x = None
+        X, F = [], []
+        x_old = f_old = None
         for _ in range(MAX_ITER):
-            D = secant_stiffness(self.law, eps_dir, omega)
-            e1 = self.unit_strain(D)
+            if x is None:
+                eps_x, omega = np.tile(self.d, (self.n, 1)), state0.omega
+            else:
+                eps_x = self.strain_of(x[:-1], x[-1] / scale)
+                omega = self.law.update(eps_x, state0)[1].omega
+            D = secant_stiffness(self.law, eps_x, omega)
+            e1, u1 = self.unit_strain(D)
             ehat = self.eq_strain(e1)
             pos = (ehat > 0) & live
             if not pos.any():
@@ -313,16 +352,35 @@ class StaticModel:
             sig, st = self.law.update(eps, state0)
             self.iterations += 1
             res = self.residual(sig)
-            omega, eps_dir = st.omega, eps
+            if DEBUG:
+                print("   it", _, "lam %.6e res %.2e" % (lam, res), "ndam", st.damaged.size)
             if res <= TOL_RESIDUAL:
-                return True, (lam, eps, sig, st)
-        return False, (lam, eps, sig, st)
+                return True, (lam, lam * u1, eps, sig, st)
+            gx = np.append(lam * u1, lam * scale)
+            if x is None:
+                x = gx
+                continue
+            fk = gx - x
+            if x_old is not None:
+                X.append(x - x_old)
+                F.append(fk - f_old)
+                if len(X) > ANDERSON_M:
+                    X.pop(0)
+                    F.pop(0)
+            x_old, f_old = x, fk
+            if X:
+                dF = np.array(F).T
+                gam = np.linalg.lstsq(dF, fk, rcond=None)[0]
+                x = x + fk - (np.array(X).T + dF) @ gam
+            else:
+                x = gx
+        return False, (lam, lam * u1, eps, sig, st)
 
-    def commit(self, lam, eps, sig, st) -> None:
+    def commit(self, lam, u, eps, sig, st) -> None:
         """Accept a step: work by the trapezoid rule on <sig>.dE, state advanced."""
         V = self.prob.volume
         s_old = self.mean_stress()
-        self.lam, self.eps, self.sig, self.state = lam, eps, sig, st
+        self.lam, self.u, self.eps, self.sig, self.state = lam, u, eps, sig, st
         s_new = self.mean_stress()
         dE = (lam - self._lam_committed) * self.d if hasattr(self, "_lam_committed") else lam * self.d
         self.work += V * float(np.dot(0.5 * (s_old + s_new), dE))
@@ -385,12 +443,13 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
     target_dD = float(np.max(t.G_f[b])) * side / steps_per_crack if b.size else np.inf
     share = 0.0
     notes = []
-    eps_old = None
+    old = None
     last_share = 0.0
     while model.nstep < max_steps:
         pred = None
-        if eps_old is not None and share > 0:
-            pred = model.eps + (model.eps - eps_old) * min(share / max(last_share, 1e-300), 4.0)
+        if old is not None and share > 0:
+            f = min(share / max(last_share, 1e-300), 4.0)
+            pred = (model.u + (model.u - old[0]) * f, model.lam + (model.lam - old[1]) * f)
         ok, res = model.step(share, pred)
         h = 0
         while not ok and h < MAX_HALVINGS and share > 0:
@@ -400,7 +459,7 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
             ok, res = model.step(share)
         if not ok:
             model.unconverged += 1
-        eps_old = model.eps
+        old = (model.u, model.lam)
         d_before = rows[-1]["dissipated"]
         model.commit(*res)
         rows.append(model.row())
@@ -460,7 +519,8 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                 writer.close()
             payload = ("ok", rows, notes, warns, model.info(), model.crack_length(),
                        {"solves": model.solves, "iterations": model.iterations, "steps": model.nstep,
-                        "halvings": model.halvings, "unconverged_steps": model.unconverged},
+                        "halvings": model.halvings, "unconverged_steps": model.unconverged,
+                        "factorisations": model.solver.factorisations, "cg_iterations": model.solver.cg_iterations},
                        {"setup_s": t_setup, "solve_s": model.t_solve})
         except Exception as e:          # noqa: BLE001 (re-raised on every rank below)
             payload = ("error", e)

@@ -228,9 +228,16 @@ def assess_result(result: dict, rows: list, path: StrainPath, model: ExplicitRVE
 def assess_static(result: dict, rows: list, path: StrainPath, rve, materials, bc: str) -> None:
     """peak_found, the implicit C* of the same mesh and the initial slope of a static result
     (collective: one elastic solve); a static cell has no inertia, so no validity in time."""
+    from .materials import MaterialSet
     peak = find_peak(rows, path.direction)
     result.update(assess.peak_status(rows, path.direction, peak))
-    el = homogenise(rve, materials if hasattr(materials, "by_tag") else None, bc=bc)
+    if not hasattr(materials, "by_tag"):
+        if set(materials) != {1, 2}:
+            result["elastic"] = None
+            result["initial_slope"] = {"note": f"no implicit C*: materials by tags {sorted(materials)}, not 1 and 2"}
+            return
+        materials = MaterialSet(ceramic=materials[1], polymer=materials[2])
+    el = homogenise(rve, materials, bc=bc)
     C = np.asarray(el.C, float)
     result["elastic"] = {"C_Pa": C.tolist(), "E_star_Pa": el.E_star, "nu_star": el.nu_star, "bc": bc,
                          "source": "implicit homogenisation of the same mesh (rvehom.elastic)"}
