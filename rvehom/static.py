@@ -39,11 +39,13 @@ STEPS_PER_BAND = 25       # first share after the onset: 1/25 of the softening s
 STEPS_PER_CRACK = 60       # target: a step dissipates G_f x cell side / this
 DEBUG = False
 MIN_SHARE = 1.0 / STEPS_PER_BAND   # the share never falls below the first one
+MAX_SHARE = 1.0           # at most one softening span per step
 MAX_ITER = 60              # secant iterations per step before the increment is halved
 ANDERSON_M = 5             # iterates kept by the Anderson acceleration of the secant fixed point
 MAX_HALVINGS = 6
-TOL_RESIDUAL = 1e-6        # relative out-of-balance force of the law's stresses for a converged step
+TOL_RESIDUAL = 1e-4        # relative out-of-balance force of the law's stresses for a converged step
 MAX_STEPS = 20000
+FULL_SEPARATION = 1e-3     # the run ends once the loading stress is below this share of its peak
 DEFAULT_STOP_DROP = 0.8    # static runs always end on a drop (there is no time): this one if none given
 RESIDUAL_STIFFNESS = 1e-9  # share of C kept in the solver matrix of a cell (never in the stress)
 CRACKED_SHARE = 0.5        # a cell counts in the crack length once its strength fell below this share
@@ -147,6 +149,12 @@ def _sort_vertices(X: np.ndarray) -> np.ndarray:
     return order
 
 
+def _effective(lam, mu, eps):
+    """Undamaged plane-strain stress (m, 3) of strains eps (m, 3) on cells with Lame lam, mu (m,)."""
+    M = lam + 2.0 * mu
+    return np.stack([M * eps[:, 0] + lam * eps[:, 1], lam * eps[:, 0] + M * eps[:, 1], mu * eps[:, 2]], axis=1)
+
+
 def secant_stiffness(law, eps: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """Per-cell secant stiffness (n, 3, 3) Pa of the rotating-crack law at strains eps (n, 3),
     damage omega (n,): D eps = the law's stress exactly. With the principal frame of s = C eps
@@ -157,9 +165,8 @@ def secant_stiffness(law, eps: np.ndarray, omega: np.ndarray) -> np.ndarray:
     dam = np.flatnonzero(omega > 0)
     if dam.size == 0:
         return C
-    s = law.effective(eps[dam], np.empty((dam.size, 3)))
-    s1, c, s2 = principal(s)
     lam, mu, M, Mt = t.lam[dam], t.mu[dam], t.M[dam], t.Mt[dam]
+    s1, c, s2 = principal(_effective(lam, mu, eps[dam]))
     g1 = np.stack([lam + mu * (1 + c), lam + mu * (1 - c), mu * s2], axis=1)
     g2 = np.stack([1 - c, 1 + c, -s2], axis=1)
     e2 = 0.5 * np.einsum("ij,ij->i", g2, eps[dam])
@@ -263,8 +270,9 @@ class StaticModel:
         self.steps_per_band = steps_per_band
         t = self.law.tensile
         self.brittle = np.flatnonzero(t.brittle)
-        self.span = np.where(t.brittle, t.ef - t.e0, np.inf) if t.law == "linear" else \
-            np.where(t.brittle, 3.0 * t.es, np.inf)
+        self.span = np.full(self.n, np.inf)              # the softening span (strain) of each brittle cell
+        bb = t.brittle
+        self.span[bb] = (t.ef[bb] - t.e0[bb]) if t.law == "linear" else 3.0 * t.es[bb]
         self.Gf = prob.G[:, prob.free].tocsr()
         self.solver = SparseSPD()
         self.t_solve = 0.0
@@ -307,7 +315,8 @@ class StaticModel:
     def eq_strain(self, eps: np.ndarray) -> np.ndarray:
         """Equivalent strain <s1>/M of the brittle cells (the law's history measure)."""
         b = self.brittle
-        s1, _, _ = principal(self.law.effective(eps[b], np.empty((b.size, 3))))
+        t = self.law.tensile
+        s1, _, _ = principal(_effective(t.lam[b], t.mu[b], eps[b]))
         return np.maximum(s1, 0.0) / self.law.tensile.M[b]
 
     # ------------------------------------------------------------------ one load step
@@ -429,8 +438,14 @@ class StaticModel:
 
 def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | None, max_steps: int = MAX_STEPS,
              steps_per_crack: int = STEPS_PER_CRACK):
-    """The load-step loop on rank 0: rows until the loading stress fell by stop_drop of its peak
-    (or the strain magnitude passed strain_end with no damage, or max_steps).
+    """The load-step loop on rank 0: rows until the envelope of the loading stress fell by
+    stop_drop of its peak (or the stress below FULL_SEPARATION of it, or the strain magnitude
+    passed strain_end with no damage, or max_steps).
+
+    Envelope: the cells near the snap-back size soften one by one, each with its own small
+    snap-back, so the static curve is a saw-tooth whose dips are not the cell's strength; the
+    stop rule reads the saw-tooth tops (rows after which the stress fell while the damage grew:
+    where the next cell's damage resumed), which is what a loading at a finite rate follows.
 
     The control share adapts so that a step dissipates about G_f x side / steps_per_crack
     (halved / doubled at most per step, within [MIN_SHARE, 1]); a step that does not converge
@@ -445,35 +460,52 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
     notes = []
     old = None
     last_share = 0.0
+    envelope = []
+    reload = True                                         # the next step goes to a threshold, no growth
+    n_exhausted = 0
     while model.nstep < max_steps:
+        step_share = 0.0 if reload else share
         pred = None
-        if old is not None and share > 0:
-            f = min(share / max(last_share, 1e-300), 4.0)
+        if old is not None and step_share > 0 and last_share > 0:
+            f = min(step_share / last_share, 4.0)
             pred = (model.u + (model.u - old[0]) * f, model.lam + (model.lam - old[1]) * f)
-        ok, res = model.step(share, pred)
+        ok, res = model.step(step_share, pred)
         h = 0
-        while not ok and h < MAX_HALVINGS and share > 0:
-            share *= 0.5
+        while not ok and h < MAX_HALVINGS and step_share > 0:
+            step_share *= 0.5
             h += 1
             model.halvings += 1
-            ok, res = model.step(share)
+            ok, res = model.step(step_share)
         if not ok:
             model.unconverged += 1
+        if model.nstep == 0:                              # an elastic row at half the onset (initial slope)
+            lam, u, eps, sig, st = res
+            model.commit(0.5 * lam, 0.5 * u, 0.5 * eps, 0.5 * sig, model.state)
+            rows.append(model.row())
+            writer.write(rows[-1])
         old = (model.u, model.lam)
         d_before = rows[-1]["dissipated"]
         model.commit(*res)
         rows.append(model.row())
         writer.write(rows[-1])
-        last_share = share
+        last_share = step_share
         dD = rows[-1]["dissipated"] - d_before
-        if share == 0.0:
-            share = 1.0 / STEPS_PER_BAND
+        if reload:
+            share = share or 1.0 / STEPS_PER_BAND
         elif dD > 0:
-            share = float(np.clip(share * np.clip(target_dD / dD, 0.5, 2.0), MIN_SHARE, 1.0))
+            share = float(np.clip(step_share * np.clip(target_dD / dD, 0.5, 2.0), MIN_SHARE, MAX_SHARE))
         else:
-            share = min(2.0 * share, 1.0)
+            share = min(2.0 * step_share, MAX_SHARE)
+        # a cell that ran out of strength hands the control to the next one: first an elastic
+        # reload to that cell's threshold (a straight path, so the trapezoid work is exact)
+        ne = int(np.count_nonzero(model.exhausted()))
+        reload = ne > n_exhausted
+        n_exhausted = ne
         s = loading_measure(rows, model.d)
-        if s.max() > 0 and s[-1] < (1.0 - stop_drop) * s.max():
+        if len(s) >= 3 and s[-2] >= s[-3] and s[-2] > s[-1]:
+            envelope.append(float(s[-2]))                  # a saw-tooth top: damage resumed here
+        if s.max() > 0 and (min(envelope[-1:] or [s.max()]) < (1.0 - stop_drop) * s.max()
+                            or s[-1] < FULL_SEPARATION * s.max()):
             break
         if strain_end is not None and model.lam > strain_end and not rows[-1]["damaged_cells"]:
             notes.append(f"strain magnitude passed {strain_end:g} without damage")

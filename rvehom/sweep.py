@@ -61,6 +61,10 @@ CONTACT_KEYS = {"penalty": "penalty_factor", "friction": "friction", "tangential
 # ---------------------------------------------------------------------------------------
 # scene
 
+STATIC = "static"           # the quasi-static path in a scene's load.rates list (rvehom.static)
+STATIC_COST_S = 2e-5        # simulated time an explicit run of the same cost would have (estimate)
+
+
 @dataclass
 class Scene:
     """A parsed scene: meshes, materials overrides, load and solver options (SI units)."""
@@ -145,8 +149,10 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
     if not isinstance(rates, list) or not rates:
         raise InputError("scene load.rates", rates, "a non-empty list of strain rates (1/s)")
     for r in rates:
-        if isinstance(r, bool):
-            raise InputError("scene load.rates entry", r, "a strain rate in (0, 1e6] 1/s")
+        if r == STATIC:
+            continue
+        if isinstance(r, bool) or not isinstance(r, (int, float)):
+            raise InputError("scene load.rates entry", r, "a strain rate in (0, 1e6] 1/s, or \"static\"")
         check_range("scene load.rates entry", r, 0.0, 1e6, lo_open=True)
     bc = load.get("bc", "periodic")
     if bc not in BC_KINDS:
@@ -181,7 +187,7 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
     _check_keys(out, "output", SCENE_KEYS["output"])
     n_output = int(check_range("scene output.n_output", out.get("n_output", 200), 1, 1e6))
     return Scene(name=str(data.get("name", Path(path).stem if path else "scene")), meshes=meshes,
-                 thetas=[float(t) for t in thetas], rates=[float(r) for r in rates], bc=bc,
+                 thetas=[float(t) for t in thetas], rates=[r if r == STATIC else float(r) for r in rates], bc=bc,
                  strain_end=None if strain_end is None else float(strain_end),
                  t_end=None if t_end is None else float(t_end), stop_drop=sd, refine=refine, materials=mats,
                  explicit=dict(ex), fracture=fr, n_output=n_output, path=path, sha256=sha256,
@@ -212,12 +218,20 @@ class Case:
     hash: str | None = None
 
     def cost(self) -> float:
-        """Relative cost estimate: cells x simulated time (the step is set by the mesh)."""
-        return float(self.cells or 1) * self.t_end
+        """Relative cost estimate: cells x simulated time (the step is set by the mesh); a static
+        case counts as STATIC_COST_S of simulated time (a guess: load steps are few)."""
+        return float(self.cells or 1) * (STATIC_COST_S if self.rate == STATIC else self.t_end)
+
+    @property
+    def static(self) -> bool:
+        """The quasi-static path (rate "static")."""
+        return self.rate == STATIC
 
 
-def _slug(x: float) -> str:
-    """A number as a file-name-safe token (-45.5 -> m45p5)."""
+def _slug(x) -> str:
+    """A number as a file-name-safe token (-45.5 -> m45p5); "static" stays."""
+    if x == STATIC:
+        return STATIC
     return re.sub(r"[^0-9A-Za-z]", "", f"{x:g}".replace("-", "m").replace(".", "p").replace("+", ""))
 
 
@@ -226,7 +240,10 @@ def make_cases(scene: Scene) -> list[Case]:
     cases = []
     for m in scene.meshes:
         for r in scene.rates:
-            t_end = scene.t_end if scene.t_end is not None else scene.strain_end / r
+            if r == STATIC:
+                t_end = None
+            else:
+                t_end = scene.t_end if scene.t_end is not None else scene.strain_end / r
             for th in scene.thetas:
                 cid = f"{m.name}_r{_slug(r)}_t{_slug(th)}"
                 cases.append(Case(cid, len(cases), m, th, r, t_end))
@@ -280,6 +297,10 @@ def valid_result(out_dir, case: Case) -> dict | None:
 
 def case_params(case: Case, scene: Scene) -> StrengthParams:
     """The typed strength parameters of one case."""
+    if case.static:
+        return StrengthParams(theta_deg=case.theta_deg, static=True, strain_end=scene.strain_end,
+                              stop_drop=scene.stop_drop, n_output=scene.n_output,
+                              explicit=ExplicitOptions(bc=scene.bc, **scene.explicit), refine=scene.refine)
     return StrengthParams(theta_deg=case.theta_deg, rate=case.rate, t_end=case.t_end, stop_drop=scene.stop_drop,
                           n_output=scene.n_output, explicit=ExplicitOptions(bc=scene.bc, **scene.explicit),
                           fracture=scene.fracture_params, refine=scene.refine)

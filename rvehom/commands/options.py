@@ -84,6 +84,22 @@ def add_bc(p: argparse.ArgumentParser, kinds=BC_KINDS) -> None:
                    help="boundary conditions: " + ", ".join(kinds) + " (default periodic)")
 
 
+def add_rate_or_static(p: argparse.ArgumentParser, default_rate: float = 100.0) -> None:
+    """--rate (1/s) or --static (the quasi-static path, rvehom.static); rate_from_args refuses both."""
+    p.add_argument("--rate", type=number, default=None, metavar="1/s",
+                   help=f"strain rate (default {default_rate:g} s^-1; not with --static)")
+    p.add_argument("--static", action="store_true",
+                   help="quasi-static strength: no mass, no inertia (rvehom.static; not with --rate)")
+    p.set_defaults(_default_rate=default_rate)
+
+
+def rate_from_args(args) -> float:
+    """The strain rate of add_rate_or_static options (InputError for --rate with --static)."""
+    if args.static and args.rate is not None:
+        raise InputError("--rate", args.rate, "no --rate with --static", "a static run has no strain rate")
+    return float(args.rate) if args.rate is not None else float(args._default_rate)
+
+
 def add_common_outputs(p: argparse.ArgumentParser, json_help: str) -> None:
     """--json FILE and --quiet."""
     p.add_argument("--json", metavar="FILE", default=None, help=json_help)

@@ -1,6 +1,6 @@
 """`rvehom strength`: one strength run (explicit dynamic pass) -> curve CSV, result JSON, PNG.
 
-    rvehom strength (--mesh F | --config NAME --vf VF) --theta 45 --rate 100 [--bc periodic]
+    rvehom strength (--mesh F | --config NAME --vf VF) --theta 45 (--rate 100 | --static) [--bc periodic]
                     [--dt-factor 0.9] [--damping ALPHA] [--t-end T | --strain-end E] [--stop-drop F]
                     [-o DIR] [--json peak.json] [--csv curve.csv] [--png curve.png]
                     [--checkpoint ck.npz --checkpoint-every N] [--resume] [--fracture ...]
@@ -24,15 +24,15 @@ from ..explicit import ExplicitOptions
 from ..laws import LAWS
 from ..strength import DEFAULT_STRAIN_END, Checkpoint, StrengthParams, run_strength
 from .options import (add_bc, add_common_outputs, add_fracture_arguments, add_material_arguments,
-                      add_mesh_source, check_outputs, fracture_params_from_args, materials_from_args,
-                      mesh_source_from_args, number, with_option_names)
+                      add_mesh_source, add_rate_or_static, check_outputs, fracture_params_from_args,
+                      materials_from_args, mesh_source_from_args, number, rate_from_args, with_option_names)
 
 
 def add_arguments(p) -> None:
     """Options of `rvehom strength`."""
     add_mesh_source(p)
     p.add_argument("--theta", type=number, default=0.0, metavar="deg", help="macro-strain angle, eq 27 (default 0)")
-    p.add_argument("--rate", type=number, default=100.0, metavar="1/s", help="strain rate (default 100 s^-1)")
+    add_rate_or_static(p)
     p.add_argument("--direction", type=number, nargs=6, default=None, metavar=("E11", "E22", "E33", "G23", "G13", "G12"),
                    help="3D cell: the macro-strain direction in Voigt order with engineering shears (instead of "
                         "--theta, whose 3D path is (cos, sin, 0, 0, 0, 0))")
@@ -97,13 +97,14 @@ def run(args) -> int:
     """Run the strength pass; write CSV (progressively), JSON and optionally PNG."""
     if (args.resume or args.checkpoint_every) and not args.checkpoint:
         raise InputError("--checkpoint", None, "a file name with --resume/--checkpoint-every")
+    rate = rate_from_args(args)
     materials = materials_from_args(args)
     opts = with_option_names(lambda: ExplicitOptions(
         bc=args.bc, dt=args.dt, dt_factor=args.dt_factor, dt_factor_damaged=args.dt_factor_damaged or None,
         damping=args.damping, law=args.law, snap_margin=args.snap_margin, kernel=args.kernel,
         assembly=args.assembly))
     params = with_option_names(lambda: StrengthParams(
-        theta_deg=args.theta, rate=args.rate, t_end=args.t_end, strain_end=args.strain_end,
+        theta_deg=args.theta, rate=rate, static=args.static, t_end=args.t_end, strain_end=args.strain_end,
         stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts, fracture=fracture_params_from_args(args),
         picture=args.picture, crack_dir=args.crack_dir, refine=not args.no_refine,
         direction=None if args.direction is None else tuple(args.direction)))
@@ -146,10 +147,19 @@ def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: 
     if comm.rank == 0:
         provenance.write_json(paths["json"], result)
         if paths.get("png"):
-            plot_curve(paths["csv"], paths["png"], title=f"theta {params.theta_deg:g} deg, rate {params.rate:g} 1/s, "
-                                                         f"{params.explicit.bc}")
+            rate = "static" if params.static else f"rate {params.rate:g} 1/s"
+            plot_curve(paths["csv"], paths["png"], title=f"theta {params.theta_deg:g} deg, {rate}, {params.explicit.bc}")
         p = result["peak"]
         m = sr.model
+        if params.static:
+            print(f"static peak sig11 {p['sig11'] / 1e6:.2f} MPa, sig22 {p['sig22'] / 1e6:.2f} MPa ({result['steps']} "
+                  f"load steps, {result['solves']} solves, energy error {result['energy_balance_error']:.2e} to the "
+                  f"peak, {result['energy_balance_error_max']:.2e} over the run, dissipated "
+                  f"{result['dissipated_end']:.4g} J/m, crack length {result['crack_length'] * 1e3:.3g} mm) -> "
+                  f"{paths['json']}, {paths['csv']}")
+            for line in result_warnings(result):
+                print(f"rvehom strength: warning: {line}", file=sys.stderr)
+            return sr
         print(f"peak sig11 {p['sig11'] / 1e6:.2f} MPa, sig22 {p['sig22'] / 1e6:.2f} MPa at t {p['t']:.4g} s "
               f"({m.nstep} steps, dt {m.dt:.3g} s = {m.dt / m.dt_crit:.2f} dt_crit, energy error "
               f"{result['energy_balance_error']:.2e} to the peak, {result['energy_balance_error_max']:.2e} "

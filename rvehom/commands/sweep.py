@@ -31,7 +31,9 @@ def _list(scene, out) -> int:
             st = json.loads(p.read_text()).get("status", "?")
         except (OSError, ValueError):
             st = "-"
-        print(f"{c.id:40s} theta {c.theta_deg:7g} rate {c.rate:9g} t_end {c.t_end:.3g} s  [{st}]")
+        rate = f"{c.rate:>9}" if c.rate == "static" else f"{c.rate:9g}"
+        t_end = "static" if c.t_end is None else f"{c.t_end:.3g} s"
+        print(f"{c.id:40s} theta {c.theta_deg:7g} rate {rate} t_end {t_end}  [{st}]")
     return 0
 
 

@@ -1,0 +1,152 @@
+"""Quasi-static strength path (rvehom.static): the measured tables of docs/static.md.
+
+    python bench/static_strength.py compare [--angles 0 45 135 315] [--rate 10]
+        static vs explicit at --rate on meshes/rectangular_95.msh (both refined by rvehom.refine,
+        the default of strength runs): wall time of each, their ratio, peak difference
+    mpirun -n 2 python bench/static_strength.py surface [--angles ...]
+        the paper's 19-angle static surface on that mesh, cases spread over the ranks (one rank
+        per case: the static path runs on one rank), total wall time
+    python bench/static_strength.py objectivity [--h 2.8e-4 1.4e-4 0.7e-4] [--angles 0 90]
+        95 % rectangular cells generated at those ceramic sizes: static peak, dissipated energy,
+        measured crack length, dissipation / (G_f x crack length)
+
+Every mode appends its rows to bench/static_strength.json (section per mode) with the
+machine, the load average before and after each run, and the command. Timings: wall clock
+on this machine (2 cores shared by several sessions: read the load column).
+"""
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import dolfinx_solver  # noqa: F401
+from mpi4py import MPI
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from rvehom.errors import InputError, SimulationError  # noqa: E402
+from rvehom.loading import PAPER_ANGLES_DEG  # noqa: E402
+from rvehom.materials import MaterialSet  # noqa: E402
+from rvehom.provenance import machine_info, write_json  # noqa: E402
+from rvehom.source import MeshSource  # noqa: E402
+from rvehom.strength import StrengthParams, run_strength  # noqa: E402
+
+OUT = ROOT / "bench" / "static_strength.json"
+MESH = ROOT / "meshes" / "rectangular_95.msh"
+
+
+def load() -> float:
+    return os.getloadavg()[0]
+
+
+def one(rve, params, tmp):
+    """(result dict or error text, wall s, load before, load after) of one strength run."""
+    l0, t0 = load(), time.perf_counter()
+    try:
+        r = run_strength(rve, MaterialSet(), params, Path(tmp) / "c.csv", force=True).result
+    except (InputError, SimulationError) as e:
+        r = f"{type(e).__name__}: {e}"
+    return r, time.perf_counter() - t0, l0, load()
+
+
+def summary(r):
+    if isinstance(r, str):
+        return {"error": r[:300]}
+    keep = ("peak", "method", "steps", "solves", "energy_balance_error", "energy_balance_error_max",
+            "dissipated_end", "crack_length", "crack_length_damaged", "post_peak_drop", "peak_found",
+            "damaged_cells")
+    return {k: r.get(k) for k in keep}
+
+
+def save(mode, rows, extra=None):
+    if MPI.COMM_WORLD.rank:
+        return
+    d = json.loads(OUT.read_text()) if OUT.exists() else {}
+    d[mode] = {"command": " ".join(sys.argv), "machine": machine_info(), "ranks": MPI.COMM_WORLD.size,
+               "rows": rows, **(extra or {})}
+    write_json(OUT, d)
+
+
+def compare(args):
+    rve = MeshSource(file=str(MESH)).load(MPI.COMM_SELF)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for th in args.angles:
+            rs, ws, ls0, ls1 = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=0.8), tmp)
+            re, we, le0, le1 = one(rve, StrengthParams(theta_deg=th, rate=args.rate, stop_drop=0.8), tmp)
+            row = {"theta_deg": th, "static": summary(rs), "static_wall_s": ws, "static_load": [ls0, ls1],
+                   "explicit": summary(re), "explicit_wall_s": we, "explicit_load": [le0, le1],
+                   "wall_ratio_explicit_over_static": we / ws}
+            if not isinstance(rs, str) and not isinstance(re, str):
+                row["peak_sig11_diff_rel"] = rs["peak"]["sig11"] / re["peak"]["sig11"] - 1
+                row["peak_sig22_diff_rel"] = rs["peak"]["sig22"] / re["peak"]["sig22"] - 1 \
+                    if abs(re["peak"]["sig22"]) > 1e6 else None
+            rows.append(row)
+            print(json.dumps({k: row[k] for k in row if k not in ("static", "explicit")}), flush=True)
+            save("compare", rows, {"rate": args.rate, "mesh": str(MESH.relative_to(ROOT))})
+
+
+def surface(args):
+    world = MPI.COMM_WORLD
+    rve = MeshSource(file=str(MESH)).load(MPI.COMM_SELF)
+    mine = [th for i, th in enumerate(args.angles) if i % world.size == world.rank]
+    world.barrier()
+    t0, l0 = time.perf_counter(), load()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for th in mine:
+            r, w, a, b = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=0.8), tmp)
+            rows.append({"theta_deg": th, "wall_s": w, "load": [a, b], **summary(r)})
+            print(f"rank {world.rank} theta {th}: {w:.1f} s", flush=True)
+    world.barrier()
+    total = time.perf_counter() - t0
+    allrows = sorted(sum(world.gather(rows, root=0) or [], []), key=lambda r: r["theta_deg"]) if world.rank == 0 else []
+    if world.rank == 0:
+        print(f"{len(args.angles)} angles on {world.size} rank(s): {total:.1f} s (load {l0:.1f} -> {load():.1f})")
+    save("surface", allrows, {"total_wall_s": total, "load_start": l0, "mesh": str(MESH.relative_to(ROOT))})
+
+
+def objectivity(args):
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for h in args.h:
+            t0 = time.perf_counter()
+            rve = MeshSource(config="rectangular", vf=0.95, h_ceramic=h).load(MPI.COMM_SELF)
+            t_mesh = time.perf_counter() - t0
+            cells = int(rve.mesh.topology.index_map(2).size_global)
+            G_f = MaterialSet().ceramic.G_f
+            for th in args.angles:
+                r, w, a, b = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=0.8), tmp)
+                row = {"h_ceramic": h, "cells": cells, "mesh_s": t_mesh, "theta_deg": th, "wall_s": w,
+                       "load": [a, b], **summary(r)}
+                if not isinstance(r, str) and r["crack_length"] > 0:
+                    row["dissipated_over_Gf_crack"] = r["dissipated_end"] / (G_f * r["crack_length"])
+                rows.append(row)
+                print(json.dumps({k: row.get(k) for k in ("h_ceramic", "cells", "theta_deg", "wall_s", "peak",
+                                                           "dissipated_end", "crack_length",
+                                                           "dissipated_over_Gf_crack", "error")}), flush=True)
+                save("objectivity", rows)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="mode", required=True)
+    c = sub.add_parser("compare")
+    c.add_argument("--angles", type=float, nargs="+", default=[0, 45, 135, 315])
+    c.add_argument("--rate", type=float, default=10.0)
+    s = sub.add_parser("surface")
+    s.add_argument("--angles", type=float, nargs="+", default=list(PAPER_ANGLES_DEG))
+    o = sub.add_parser("objectivity")
+    o.add_argument("--h", type=float, nargs="+", default=[2.8e-4, 1.4e-4, 0.7e-4])
+    o.add_argument("--angles", type=float, nargs="+", default=[0, 90])
+    args = ap.parse_args()
+    {"compare": compare, "surface": surface, "objectivity": objectivity}[args.mode](args)
+
+
+if __name__ == "__main__":
+    main()

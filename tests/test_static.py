@@ -1,0 +1,136 @@
+"""Quasi-static strength path (rvehom.static): peak, crack-band dissipation, energy, CLI, sweep, MPI."""
+
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import MESHES, ROOT
+from rvehom import laws
+from rvehom.averaging import CSV_COLUMNS, read_curve
+from rvehom.errors import InputError
+from rvehom.materials import ceramic, plane_strain_C
+from rvehom.periodic import box_rve
+from rvehom.static import run_static, secant_stiffness
+from rvehom.strength import StrengthParams, run_strength
+
+sys.path.insert(0, str(Path(__file__).parent))
+from mpi_static import notched_column  # noqa: E402
+
+L = 0.0204
+
+
+def test_secant_stiffness_gives_the_law_stress():
+    mat = ceramic()
+    n = 300
+    law = laws.from_materials({1: mat}, np.ones(n, int), np.full(n, 1e-8))
+    rng = np.random.default_rng(1)
+    eps = rng.normal(size=(n, 3)) * 1e-3
+    _, st = law.update(eps, law.initial_state())
+    assert 0 < st.damaged.size < n and st.omega.max() == 1.0
+    eps2 = eps * rng.uniform(0.2, 1.0, size=(n, 1)) + rng.normal(size=(n, 3)) * 1e-4   # other directions too
+    D = secant_stiffness(law, eps2, st.omega)
+    s = law.stress(eps2, st)
+    assert np.max(np.abs(np.einsum("nij,nj->ni", D, eps2) - s)) < 1e-12 * np.max(np.abs(s))
+    assert np.all(np.linalg.eigvalsh(D) > -1e-6 * mat.E)                     # secant: never negative
+
+
+def test_uniform_cell_peak_is_ft_slope_is_implicit_C_and_energy_balances(tmp_path):
+    mat = ceramic(G_f_given=4000.0)
+    rve = box_rve((6, 6), lengths=(L, L))
+    run = run_static(rve, {1: mat, 2: mat}, StrengthParams(theta_deg=0.0, static=True), tmp_path / "c.csv")
+    r = run.result
+    assert r["method"] == "static" and r["rate"] == "static" and r["peak_found"]
+    assert r["peak"]["sig11"] == pytest.approx(mat.f_t, rel=1e-9)                  # eq 22 at the onset
+    C = plane_strain_C(mat.E, mat.nu)
+    assert r["peak"]["sig22"] == pytest.approx(mat.f_t * C[0, 1] / C[0, 0], rel=1e-9)
+    assert r["initial_slope"]["ratio"] == pytest.approx(1.0, abs=1e-9)            # vs rvehom.elastic
+    assert r["energy_balance_error_max"] < 1e-6
+    assert r["post_peak_drop"] >= 0.8 and r["damaged_cells"] == 72
+    assert tuple((tmp_path / "c.csv").read_text().splitlines()[0].split(",")) == CSV_COLUMNS
+    c = read_curve(tmp_path / "c.csv")
+    assert np.all(c["kinetic"] == 0) and np.all(np.diff(c["dissipated"]) >= -1e-12)
+
+
+def test_weak_column_dissipation_is_Gf_times_crack_length(tmp_path):
+    """A notched weak column (the paper's ceramic, cells below the snap-back size): the crack
+    runs cell by cell through the RVE's snap-back; dissipation = G_f x measured crack length."""
+    from mpi4py import MPI
+    rve, mats, mat = notched_column(52, MPI.COMM_WORLD)
+    t0 = time.perf_counter()
+    r = run_static(rve, mats, StrengthParams(theta_deg=0.0, static=True, refine=False, stop_drop=0.8),
+                   tmp_path / "c.csv").result
+    assert time.perf_counter() - t0 < 50
+    assert r["peak"]["sig11"] < 0.9 * mat.f_t * 1.0001                            # the notch starts it
+    assert r["crack_length"] > 3 * L / 52                                         # a crack grew
+    assert r["dissipated_end"] == pytest.approx(mat.G_f * r["crack_length"], rel=0.05)
+    assert r["energy_balance_error_max"] < 0.05
+    c = read_curve(tmp_path / "c.csv")
+    lam = np.hypot(c["eps11"], c["eps22"])
+    assert np.min(np.diff(lam[c["damaged_cells"] > 0])) < 0                        # snap-back passed
+
+
+def test_rate_with_static_refused_and_no_checkpoint(tmp_path):
+    from rvehom.cli import main
+    base = ["strength", "--mesh", str(MESHES / "rectangular_95.msh"), "--theta", "0", "--json",
+            str(tmp_path / "p.json"), "--csv", str(tmp_path / "c.csv"), "--quiet"]
+    assert main(base + ["--static", "--rate", "10"]) == 2
+    assert not (tmp_path / "p.json").exists()
+    rve = box_rve((4, 4), lengths=(L, L))
+    from rvehom.strength import Checkpoint
+    mat = ceramic(G_f_given=4000.0)
+    with pytest.raises(InputError, match="--checkpoint"):
+        run_strength(rve, {1: mat, 2: mat}, StrengthParams(static=True), tmp_path / "c.csv",
+                     checkpoint=Checkpoint(str(tmp_path / "k.npz"), 10))
+
+
+def test_strength_command_static_json(tmp_path):
+    from rvehom.cli import main
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["strength", "--mesh", str(MESHES / "laminate_90.msh"), "--theta", "90", "--static",
+                     "--no-refine", "--ceramic-G_f", "400", "--json", str(tmp_path / "p.json"),
+                     "--csv", str(tmp_path / "c.csv"), "--quiet"]) == 0
+    a = json.loads((tmp_path / "p.json").read_text())
+    for k in ("peak", "method", "rate", "crack_length", "dissipated_end", "energy_balance_error",
+              "energy_balance_error_max", "solves", "inputs", "refinement"):
+        assert k in a, k
+    assert a["method"] == "static" and a["inputs"]["strength"]["static"] is True
+    assert a["peak"]["sig22"] > 0
+
+
+def test_sweep_scene_with_static_and_a_rate(tmp_path):
+    from rvehom.cli import main
+    from rvehom.sweep import load_scene, make_cases
+    scene = tmp_path / "s.toml"
+    scene.write_text(f'name = "st"\n[mesh]\nfile = "{MESHES / "laminate_90.msh"}"\n[load]\nthetas = [90]\n'
+                     f'rates = ["static", 300]\nstrain_end = 1.2e-3\nrefine = false\n[output]\nn_output = 30\n'
+                     f'[materials.ceramic]\nG_f = 400.0\n')
+    cases = make_cases(load_scene(scene))
+    assert [c.id for c in cases] == ["laminate_90_rstatic_t90", "laminate_90_r300_t90"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["sweep", str(scene), "-o", str(tmp_path / "out"), "--quiet"]) == 0
+    st = json.loads((tmp_path / "out" / "cases" / "laminate_90_rstatic_t90.json").read_text())
+    ex = json.loads((tmp_path / "out" / "cases" / "laminate_90_r300_t90.json").read_text())
+    assert st["status"] == "ok" and st["rate"] == "static" and st["method"] == "static"
+    assert ex["status"] == "ok" and ex["method"] == "explicit"
+    with pytest.raises(InputError, match="rates entry"):
+        from rvehom.sweep import parse_scene
+        parse_scene({"mesh": {"file": str(MESHES / "laminate_90.msh")}, "load": {"rates": ["quasi"]}})
+
+
+@pytest.mark.slow
+def test_one_vs_two_ranks_identical_curve(mpi, tmp_path):
+    out = {}
+    for n in (1, 2):
+        mpi(n, ["tests/mpi_static.py", str(tmp_path / f"r{n}.json"), str(tmp_path / f"c{n}.csv")])
+        out[n] = json.loads((tmp_path / f"r{n}.json").read_text())
+    assert out[2]["ranks"] == 2 and out[1]["steps"] > 5
+    a, b = (tmp_path / "c1.csv").read_text(), (tmp_path / "c2.csv").read_text()
+    assert a == b                                             # every row, bit for bit
+    assert ROOT.exists()
