@@ -33,6 +33,7 @@ from . import laws
 from .averaging import CurveWriter, columns_block, curve_columns, find_peak, loading_measure, max_energy_error
 from .errors import InputError, SimulationError
 from .laws.tensile import principal
+from .strength_run import StrengthRun
 
 #: control increment: this share of a cell's softening span (ef - e0) per load step
 STEPS_PER_BAND = 25       # first share after the onset: 1/25 of the softening span
@@ -515,12 +516,40 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
     return rows, notes
 
 
+def assess_static(result: dict, rows: list, path, rve, materials, bc: str) -> None:
+    """peak_found, the implicit C* of the same mesh and the initial slope of a static result
+    (collective: one elastic solve); a static cell has no inertia, so no validity in time."""
+    from . import assess
+    from .elastic import homogenise
+    from .materials import MaterialSet
+    peak = find_peak(rows, path.direction)
+    result.update(assess.peak_status(rows, path.direction, peak))
+    if not hasattr(materials, "by_tag"):
+        if set(materials) != {1, 2}:
+            result["elastic"] = None
+            result["initial_slope"] = {"note": f"no implicit C*: materials by tags {sorted(materials)}, not 1 and 2"}
+            return
+        materials = MaterialSet(ceramic=materials[1], polymer=materials[2])
+    el = homogenise(rve, materials, bc=bc)
+    C = np.asarray(el.C, float)
+    result["elastic"] = {"C_Pa": C.tolist(), "E_star_Pa": el.E_star, "nu_star": el.nu_star, "bc": bc,
+                         "source": "implicit homogenisation of the same mesh (rvehom.elastic)"}
+    result["initial_slope"] = assess.initial_slope(rows, path.direction, C)
+
+
+def refine_if_needed(rve, materials, params):
+    """(the cell to run on, the refinement block of the result), as for explicit strength runs."""
+    from .refine import refine_for_crack_band
+    if not params.refine:
+        return rve, {"enabled": False, "note": "--no-refine: cells above the snap-back size keep a reduced strength"}
+    out, rep = refine_for_crack_band(rve, materials, snap_margin=params.explicit.snap_margin)
+    return out, {"enabled": True, **rep.to_dict()}
+
+
 def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=None):
     """One static strength run on rve's communicator (collective; the path runs on rank 0 and the
     rows and result are broadcast). Same result fields and CSV columns as run_strength, plus
     method/rate "static", crack_length, solves and iterations."""
-    from .strength import StrengthRun, assess_static, refine_if_needed
-
     comm = rve.mesh.comm
     if rve.mesh.topology.dim != 2:
         raise InputError("--static", True, "a 2D cell", "the static path is 2D")

@@ -30,6 +30,7 @@ from .explicit import ExplicitOptions, ExplicitRVE
 from .loading import StrainPath
 from .refine import refine_for_crack_band
 from .source import MeshSource
+from .strength_run import StrengthRun
 
 DEFAULT_STRAIN_END = 2.0e-3
 MIN_STEPS = 20             # a run shorter than this cannot resolve a peak: refused (peak_found flags the rest)
@@ -92,20 +93,6 @@ class StrengthParams:
     def to_dict(self) -> dict:
         """Plain dict for result files and hashes."""
         return asdict(self)
-
-
-@dataclass
-class StrengthRun:
-    """A finished run: the model, its history and peak, the fracture hook (or None), the CSV
-    columns, the result fields (JSON) and the set-up warnings."""
-
-    model: ExplicitRVE
-    hist: object
-    peak: dict
-    hook: object
-    columns: tuple
-    result: dict
-    warnings: list
 
 
 # ---------------------------------------------------------------------------------------
@@ -223,25 +210,6 @@ def assess_result(result: dict, rows: list, path: StrainPath, model: ExplicitRVE
     result["initial_slope"] = assess.initial_slope(rows, path.direction, C)
     rho = assess.mean_density(model.materials, model.cell_tag, model.cell_area, model.comm)
     result["rve_validity"] = assess.rve_validity(rows, peak, C, rho, rve.lengths, model.KE_aff)
-
-
-def assess_static(result: dict, rows: list, path: StrainPath, rve, materials, bc: str) -> None:
-    """peak_found, the implicit C* of the same mesh and the initial slope of a static result
-    (collective: one elastic solve); a static cell has no inertia, so no validity in time."""
-    from .materials import MaterialSet
-    peak = find_peak(rows, path.direction)
-    result.update(assess.peak_status(rows, path.direction, peak))
-    if not hasattr(materials, "by_tag"):
-        if set(materials) != {1, 2}:
-            result["elastic"] = None
-            result["initial_slope"] = {"note": f"no implicit C*: materials by tags {sorted(materials)}, not 1 and 2"}
-            return
-        materials = MaterialSet(ceramic=materials[1], polymer=materials[2])
-    el = homogenise(rve, materials, bc=bc)
-    C = np.asarray(el.C, float)
-    result["elastic"] = {"C_Pa": C.tolist(), "E_star_Pa": el.E_star, "nu_star": el.nu_star, "bc": bc,
-                         "source": "implicit homogenisation of the same mesh (rvehom.elastic)"}
-    result["initial_slope"] = assess.initial_slope(rows, path.direction, C)
 
 
 def refine_if_needed(rve, materials, params: StrengthParams):
