@@ -116,7 +116,8 @@ def objectivity(args):
     with tempfile.TemporaryDirectory() as tmp:
         for h in args.h:
             t0 = time.perf_counter()
-            rve = MeshSource(config="rectangular", vf=0.95, h_ceramic=h).load(MPI.COMM_SELF)
+            rve = MeshSource(config="rectangular", vf=0.95, h=max(h, 2.0666e-4) if h >= 2.0666e-4 else h,
+                             h_ceramic=h).load(MPI.COMM_SELF)
             t_mesh = time.perf_counter() - t0
             cells = int(rve.mesh.topology.index_map(2).size_global)
             G_f = MaterialSet().ceramic.G_f

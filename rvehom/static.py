@@ -41,7 +41,8 @@ STEPS_PER_CRACK = 60       # target: a step dissipates G_f x cell side / this
 DEBUG = False
 MIN_SHARE = 1.0 / STEPS_PER_BAND   # the share never falls below the first one
 MAX_SHARE = 1.0           # at most one softening span per step
-MAX_ITER = 60              # secant iterations per step before the increment is halved
+MAX_ITER = 16              # secant iterations per step before the increment is halved (oscillating
+                           # damage sets do not converge later: measured, docs/static.md)
 ANDERSON_M = 5             # iterates kept by the Anderson acceleration of the secant fixed point
 MAX_HALVINGS = 6
 TOL_RESIDUAL = 1e-4        # relative out-of-balance force of the law's stresses for a converged step
@@ -437,7 +438,7 @@ class StaticModel:
                 "solver": f"{self.solver.kind} (secant stiffness, rank 0)"}
 
 
-def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | None, max_steps: int = MAX_STEPS,
+def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | None, max_steps: int | None = None,
              steps_per_crack: int = STEPS_PER_CRACK):
     """The load-step loop on rank 0: rows until the envelope of the loading stress fell by
     stop_drop of its peak (or the stress below FULL_SEPARATION of it, or the strain magnitude
@@ -451,6 +452,7 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
     The control share adapts so that a step dissipates about G_f x side / steps_per_crack
     (halved / doubled at most per step, within [MIN_SHARE, 1]); a step that does not converge
     is retried with half the share (MAX_HALVINGS times, then accepted and counted)."""
+    max_steps = MAX_STEPS if max_steps is None else max_steps
     rows = [model.row()]
     writer.write(rows[-1])
     t = model.law.tensile

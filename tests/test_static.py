@@ -2,7 +2,6 @@
 
 import json
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -61,10 +60,9 @@ def test_weak_column_dissipation_is_Gf_times_crack_length(tmp_path):
     runs cell by cell through the RVE's snap-back; dissipation = G_f x measured crack length."""
     from mpi4py import MPI
     rve, mats, mat = notched_column(52, MPI.COMM_WORLD)
-    t0 = time.perf_counter()
     r = run_static(rve, mats, StrengthParams(theta_deg=0.0, static=True, refine=False, stop_drop=0.8),
                    tmp_path / "c.csv").result
-    assert time.perf_counter() - t0 < 50
+    assert r["solves"] < 400 and r["unconverged_steps"] == 0                      # measured: ~110 solves
     assert r["peak"]["sig11"] < 0.9 * mat.f_t * 1.0001                            # the notch starts it
     assert r["crack_length"] > 3 * L / 52                                         # a crack grew
     assert r["dissipated_end"] == pytest.approx(mat.G_f * r["crack_length"], rel=0.05)
