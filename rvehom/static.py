@@ -41,8 +41,9 @@ STEPS_PER_CRACK = 60       # target: a step dissipates G_f x cell side / this
 DEBUG = False
 MIN_SHARE = 1.0 / STEPS_PER_BAND   # the share never falls below the first one
 MAX_SHARE = 1.0           # at most one softening span per step
-MAX_ITER = 16              # secant iterations per step before the increment is halved (oscillating
-                           # damage sets do not converge later: measured, docs/static.md)
+MAX_ITER = 60              # secant iterations per step before the increment is halved (16 or an early
+                           # stagnation exit: 2x fewer solves on rectangular_95, 5-14x more on the
+                           # notched column; docs/static.md)
 ANDERSON_M = 5             # iterates kept by the Anderson acceleration of the secant fixed point
 MAX_HALVINGS = 6
 TOL_RESIDUAL = 1e-4        # relative out-of-balance force of the law's stresses for a converged step
