@@ -28,8 +28,10 @@ def test_every_curve_column_has_a_unit():
     assert [c["name"] for c in block] == list(CSV_COLUMNS) + ["contact", "opened_facets"]
     assert {c["unit"] for c in block} == {"s", "-", "Pa", "J/m", "count"}
     assert all(c["description"] for c in block)
-    with pytest.raises(KeyError, match="sig33"):
-        columns_block(("t", "sig33"))
+    with pytest.raises(KeyError, match="sig99"):
+        columns_block(("t", "sig99"))
+    # the 3D columns have units too (sig33 is a 3D column)
+    assert {c["unit"] for c in columns_block(("t", "sig33", "eps23"), dim=3)} == {"s", "Pa", "-"}
 
 
 def test_strength_json_columns_block_matches_the_csv(tmp_path):
