@@ -395,7 +395,7 @@ def fig4(pics: dict, crack_dir: Path, path) -> Path:
     """The crack pictures side by side (paper Fig 4 a-d)."""
     plt = _plt()
     n = len(pics)
-    fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, n, figsize=(max(3.2 * n, 6.4), 3.6), squeeze=False)
     for ax, (th, p) in zip(axes[0], pics.items()):
         ax.imshow(plt.imread(crack_dir / p["png"]))
         ax.set_title(f"theta {th} deg ({p['damaged_cells']} damaged cells)", fontsize=8)
