@@ -50,33 +50,34 @@ def test_rerun_executes_nothing_and_a_change_reruns_exactly_its_dependants(tmp_p
     study, out = write_study(tmp_path / "study.toml"), tmp_path / "out"
     assert cli("run", study, "-o", out, "--quiet") == 0
     first = statuses(out)
-    assert first == {"mesh-lam": "ran", "elastic-lam": "ran", "sweep": "ran", "fit": "ran", "report": "not available"}
+    assert first == {"mesh-lam": "ran", "elastic-lam": "ran", "sweep": "ran", "fit": "ran", "report": "ran"}
+    assert "## Strength law of lam" in (out / "report" / "report.md").read_text()     # rvehom.report.study_report
     el = json.loads((out / "elastic" / "lam.json").read_text())
     fit1 = json.loads((out / "fit" / "fit.json").read_text())
     assert (out / "mesh" / "lam.msh").is_file() and (out / "fit" / "card_lam.json").is_file()
 
     assert cli("run", study, "-o", out, "--quiet") == 0          # nothing changed: no stage runs
-    assert statuses(out) == {**{k: "cached" for k in first}, "report": "not available"}
+    assert statuses(out) == {k: "cached" for k in first}
     assert json.loads((out / "elastic" / "lam.json").read_text()) == el
 
     write_study(study, f_t=300e6)                                 # strength only: sweep and fit
     assert cli("run", study, "-o", out, "--quiet") == 0
     assert statuses(out) == {"mesh-lam": "cached", "elastic-lam": "cached", "sweep": "ran", "fit": "ran",
-                             "report": "not available"}
+                             "report": "ran"}
     case = json.loads(next((out / "sweep" / "cases").glob("*.json")).read_text())
     assert case["inputs"]["materials"]["ceramic"]["f_t"] == 300e6
 
     write_study(study, E=280e9, f_t=300e6)                        # stiffness: elastic, sweep, fit
     assert cli("run", study, "-o", out, "--quiet") == 0
     assert statuses(out) == {"mesh-lam": "cached", "elastic-lam": "ran", "sweep": "ran", "fit": "ran",
-                             "report": "not available"}
+                             "report": "ran"}
     el2 = json.loads((out / "elastic" / "lam.json").read_text())
     assert el2["E_star"] < el["E_star"]
 
     write_study(study, E=280e9, f_t=300e6, min_drop=0.1)          # a fit option: the fit alone
     assert cli("run", study, "-o", out, "--quiet") == 0
     assert statuses(out) == {"mesh-lam": "cached", "elastic-lam": "cached", "sweep": "cached", "fit": "ran",
-                             "report": "not available"}
+                             "report": "ran"}
     assert json.loads((out / "fit" / "fit.json").read_text())["groups"]["lam"]["options"]["min_drop"] == 0.1
     assert fit1["groups"]["lam"]["options"]["min_drop"] == 0.05
 
@@ -92,7 +93,7 @@ def test_dry_run_lists_stages_with_estimates_and_runs_nothing(tmp_path, capsys):
     assert not out.exists()
     for key in ("mesh-lam", "elastic-lam", "sweep", "fit"):
         assert re.search(rf"^{key}\s+run\s", text, re.M), text
-    assert re.search(r"^report\s+not available", text, re.M)
+    assert re.search(r"^report\s+run", text, re.M)
     sweep = next(line for line in text.splitlines() if line.startswith("sweep"))
     lo, hi = map(float, re.search(r"(\d[\d.e+]*)-(\d[\d.e+]*)", sweep).groups())
     assert 0 < lo <= hi
@@ -168,9 +169,9 @@ def test_cli_refuses_a_bad_study_with_exit_2(tmp_path, capsys):
 def test_two_ranks_then_one_rank_reuses_every_stage(tmp_path):
     study, out = write_study(tmp_path / "study.toml"), tmp_path / "out"
     run_mpi(2, ["-m", "rvehom.cli", "run", str(study), "-o", str(out), "--quiet"])
-    assert set(statuses(out).values()) == {"ran", "not available"}
+    assert set(statuses(out).values()) == {"ran"}
     assert cli("run", study, "-o", out, "--quiet") == 0
-    assert set(statuses(out).values()) == {"cached", "not available"}
+    assert set(statuses(out).values()) == {"cached"}
 
 
 def test_the_study_of_docs_study_md_parses_and_dry_runs_as_shown(tmp_path, monkeypatch):

@@ -29,6 +29,7 @@ def run(args) -> int:
     """Run (or plan) the study; exit 0 when every stage ran or was cached, 3 when a stage failed."""
     from mpi4py import MPI
 
+    from ..report import study_report
     from ..study import format_plan, load_study, plan_study, run_study
     if Path(args.out).is_file():
         raise InputError("-o", args.out, "a folder (or a path where one can be made), not a file")
@@ -36,9 +37,9 @@ def run(args) -> int:
     comm = MPI.COMM_WORLD
     if args.dry_run:
         if comm.rank == 0:
-            print(format_plan(plan_study(study, args.out, ranks=comm.size)))
+            print(format_plan(plan_study(study, args.out, ranks=comm.size, report_available=True)))
         return 0
-    doc = run_study(study, args.out, comm=comm, progress=not args.quiet)
+    doc = run_study(study, args.out, comm=comm, progress=not args.quiet, report=study_report)
     if comm.rank == 0:
         counts = {}
         for e in doc["stages"]:
