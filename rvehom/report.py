@@ -85,7 +85,7 @@ PRESETS = {
         "materials": _CERAMIC_COMPRESSION, "static": True,
         "main": {"mesh": _m("rectangular_95"), "thetas": [0.0, 45.0, 90.0, 135.0, 150.0, 160.0, 170.0, 280.0, 315.0],
                  "rates": [1000.0], "strain_end": 1.2e-2, "stop_drop": 0.5, "n_output": 120},
-        "dif": {"thetas": [0.0, 45.0, 90.0], "rates": [300.0, 1000.0], "strain_end": 2e-3, "stop_drop": 0.5,
+        "dif": {"thetas": [0.0, 45.0, 90.0], "rates": [100.0, 1000.0], "strain_end": 2e-3, "stop_drop": 0.5,
                 "n_output": 80},
         "elastic": {"meshes": [_m(f"{c}_{v}") for c in ("laminate", "rectangular", "diamond", "hexagonal")
                                for v in (90, 95, 99)] + [_m("pellets_70")]},
@@ -127,6 +127,19 @@ def _val(x):
 def _ci(x):
     """The 95 % interval of a {"value", "ci95"} entry (None for a bare number)."""
     return x.get("ci95") if isinstance(x, dict) else None
+
+
+def _verdict(v) -> str:
+    """An rve_validity entry (from the fit, when it reports one) as text; "not reported" without one."""
+    if v is None:
+        return "not reported"
+    if isinstance(v, dict):
+        for k in ("verdict", "ok", "passed", "valid"):
+            if k in v:
+                x = v[k]
+                return ("yes" if x else "NO") if isinstance(x, bool) else str(x)
+        return json.dumps(v, default=str)[:60]
+    return ("yes" if v else "NO") if isinstance(v, bool) else str(v)
 
 
 def _rate_key(r) -> str:
@@ -523,7 +536,8 @@ def table2(elastic_dir: Path, labels: list, main_json: Path, hyp: dict, explicit
                    f"{(296e9 - 25e9) / (304e9 - 25e9):.3f}.")
         why.append(f"- C11 (the uniaxial-strain slope sigma_11/eps_11 a strain-driven curve shows) "
                    f"{main['C11'] * G:.1f} GPa vs the paper's 295 GPa: at the hypothesis vf C11 = "
-                   f"{_fmt(hyp.get('C11'), G, 4)} GPa; the paper's 295 is C11, not E (section 5.2 calls it E).")
+                   f"{_fmt(hyp.get('C11'), G, 4)} GPa, consistent with the paper's 295 being C11 of the same "
+                   f"cell (section 5.2 calls it E).")
     if ex and ex["E"]:
         why.append(f"- explicit: E*, nu* from the dynamic curves' elastic rows ({_rate_key(ex['rate'])} 1/s) "
                    f"{ex['E'] * G:.1f} GPa / {_fmt(ex['nu'], 1, 4)} vs the paper's explicit 271 / 0.197 (and our "
@@ -572,9 +586,9 @@ def table3(group: dict | None, materials) -> tuple[str, dict]:
                    f"{_fmt(getattr(cer, 'phi_deg', None), 1, 3)} deg) sets sigma_c = {_fmt(sc, 1e-6, 4)} MPa; "
                    f"the paper's sigma_c = 198 MPa is below its own sigma_t (its Table 3 violates eq 21).")
     if st is not None:
-        why.append(f"- sigma_t {st / 1e6:.1f} vs 210 MPa: mean major stress of {n_cut} cut-off point(s); our "
-                   f"ceramic f_t is {cer.f_t / 1e6:.0f} MPa (the paper does not state it), and the coarse cells' "
-                   f"snap-back reduction / the rate move it.")
+        why.append(f"- sigma_t {st / 1e6:.1f} vs 210 MPa: mean major stress of {n_cut} cut-off point(s) at "
+                   f"{_rate_key(rate)} 1/s; our ceramic f_t is {cer.f_t / 1e6:.0f} MPa (the paper does not state "
+                   f"its own), and the composite fails below it where the polymer strips concentrate stress.")
     psi = _val(ent["psi_deg"])
     why.append(f"- psi {_fmt(psi, 1, 3)} vs 6 deg: {(group.get('dilation') or {}).get('basis', 'n/a')}; the "
                f"dilation of a crack model is the crack-opening direction.")
@@ -611,7 +625,8 @@ def table4(group: dict | None) -> tuple[str, dict]:
         else float(ref_r)
     paper_ref = pap.get(ref_num, (None, None))[1] if ref_num is not None else 210e6
     lines = [(f"| rate (1/s) | ours sigma_t (MPa) | ours DIF (ref {_rate_key(ref_r)}) | paper sigma_t (MPa) | "
-              f"paper DIF (static ref 210 MPa) | paper DIF (ref {_rate_key(ref_r)}) |"), "|---|---|---|---|---|---|"]
+              f"paper DIF (static ref 210 MPa) | paper DIF (ref {_rate_key(ref_r)}) | RVE valid in time |"),
+             "|---|---|---|---|---|---|---|"]
     rows = []
     for r in dif["rows"]:
         rate = r["rate"]
@@ -622,8 +637,9 @@ def table4(group: dict | None) -> tuple[str, dict]:
                      "paper_sigma_t": p[1] if p else None, "paper_dif_same_ref": pd2,
                      "rve_validity": r.get("rve_validity")})
         lines.append(f"| {_rate_key(rate)} | {_fmt(_val(r.get('strength')), 1e-6, 5)} | {_fmt_ci(r.get('dif'), 1, 4)} | "
-                     f"{_fmt(p[1] if p else None, 1e-6, 5)} | {p[0] if p else '-'} | {_fmt(pd2, 1, 4)} |")
-    lines.append("| **paper static** | | | 210 | 1.00 | |")
+                     f"{_fmt(p[1] if p else None, 1e-6, 5)} | {p[0] if p else '-'} | {_fmt(pd2, 1, 4)} | "
+                     f"{_verdict(r.get('rve_validity'))} |")
+    lines.append("| **paper static** | | | 210 | 1.00 | | |")
     why = [(f"- reference: ours {_rate_key(ref_r)} ({_fmt(ref_s, 1e-6, 5)} MPa); the paper's DIFs are relative to a "
             f"static 210 MPa (252.40 / 210 = 1.20); the last column renormalises the paper's to our reference.")]
     hi = max((r for r in rows if not isinstance(r["rate"], str)), key=lambda r: float(r["rate"]), default=None)
@@ -773,6 +789,16 @@ def _times_md(times: list, wall: float) -> str:
             f"{100 * (top['time_s_when_run'] or 0) / max(total, 1e-9):.0f} %).\n")
 
 
+def _spread_line(peaks: dict, labels: list, what: str) -> str:
+    """One line: the range of the peaks of the listed curves and its spread relative to their mean."""
+    v = [peaks[k] for k in labels if k in peaks]
+    if len(v) < 2:
+        return f"Per {what}: fewer than two curves."
+    mean = sum(v) / len(v)
+    return (f"Per {what} ({', '.join(k for k in labels if k in peaks)}): peaks {min(v) / 1e6:.0f}-{max(v) / 1e6:.0f} "
+            f"MPa, spread {(max(v) - min(v)) / mean * 100:.0f} % of their mean.")
+
+
 def report_markdown(doc: dict, t2: str, t3: str, t4: str, sc: dict) -> str:
     """The text of DIR/report.md."""
     c = sc["curves"]
@@ -804,9 +830,11 @@ cell, theta {', '.join(f'{t:g}' for t in sc['crack']['thetas'])} deg (the paper:
 ![Fig 5](fig5_curves_vf.png)
 ![Fig 6](fig6_curves_config.png)
 
-Uniaxial macro-strain (theta {c['theta']:g} deg) at {c['rate']:g} 1/s. Peak sigma_11 (MPa): {peaks}. The paper
-shows these curves without numbers; like it, the peaks move little with fraction and configuration, the slope
-(C11) does.
+Uniaxial macro-strain (theta {c['theta']:g} deg) at {c['rate']:g} 1/s. Peak sigma_11 (MPa): {peaks}.
+{_spread_line(doc['curves_peak_sig11'], [mesh_label(m) for m in c['vf']], 'fraction')}
+{_spread_line(doc['curves_peak_sig11'], [mesh_label(m) for m in c['config']], 'configuration')}
+The paper shows these curves without numbers and says the peaks are "similar" across fractions (90-99 %) and
+configurations while the slopes differ; the spreads above are ours to set beside that statement.
 
 ## Fig 7: effective yield surface with the plain ceramic
 
