@@ -98,15 +98,18 @@ PRESETS = {
     "full": {
         "name": "full", "description": "fine cells (no snap-back reduction), the paper's 19 angles",
         "materials": _CERAMIC_COMPRESSION, "static": True,
-        "main": {"mesh": _c("rectangular", 0.95, h_ceramic=2.8e-4), "thetas": "paper", "rates": [1000.0],
+        "main": {"mesh": _c("rectangular", 0.95, h_ceramic=2.8e-4), "thetas": "paper", "rates": [100.0, 1000.0],
                  "strain_end": 1.5e-2, "stop_drop": 0.9, "n_output": 300},
-        "dif": {"thetas": [0.0, 45.0, 90.0], "rates": [100.0, 1000.0], "strain_end": 1.5e-3, "stop_drop": 0.5,
-                "n_output": 200},
+        "dif": {"thetas": [0.0, 45.0, 90.0], "rates": [1.0, 10.0, 100.0, 1000.0], "strain_end": 1.5e-3,
+                "stop_drop": 0.5, "n_output": 200},
         "elastic": {"meshes": [_m(f"{c}_{v}") for c in ("laminate", "rectangular", "diamond", "hexagonal")
                                for v in (90, 95, 99)] + [_m("pellets_70")]},
-        "curves": {"vf": [_c("rectangular", v, h_ceramic=2.8e-4) for v in (0.90, 0.95, 0.99)],
+        # ceramic cells of 0.28 mm, below the snap-back size; where the default polymer size is larger
+        # (wide strips at 0.90, the pellets) the polymer gets the same size
+        "curves": {"vf": [_c("rectangular", 0.90, h=2.8e-4, h_ceramic=2.8e-4),
+                          _c("rectangular", 0.95, h_ceramic=2.8e-4), _c("rectangular", 0.99, h_ceramic=2.8e-4)],
                    "config": [_c(c, 0.95, h_ceramic=2.8e-4) for c in ("rectangular", "diamond", "hexagonal")]
-                   + [_c("pellets", 0.70, h_ceramic=2.8e-4)],
+                   + [_c("pellets", 0.70, h=2.8e-4, h_ceramic=2.8e-4)],
                    "theta": 0.0, "rate": 1000.0, "strain_end": 2e-3, "stop_drop": 0.6, "n_output": 200},
         "crack": {"thetas": [0.0, 45.0, 135.0, 315.0], "rate": 1000.0, "strain_end": 2e-3, "n_output": 60},
         "hypothesis": {"config": "rectangular", "lo": 0.95, "hi": 0.995, "tol": 5e-4, "target_E": 269e9},
@@ -408,9 +411,14 @@ def fig4(pics: dict, crack_dir: Path, path) -> Path:
     """The crack pictures side by side (paper Fig 4 a-d)."""
     plt = _plt()
     n = len(pics)
-    fig, axes = plt.subplots(1, n, figsize=(max(3.2 * n, 6.4), 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, n, figsize=(max(3.6 * n, 6.4), 3.8), squeeze=False)
     for ax, (th, p) in zip(axes[0], pics.items()):
-        ax.imshow(plt.imread(crack_dir / p["png"]))
+        img = plt.imread(crack_dir / p["png"])
+        ink = (img[..., :3] < 0.97).any(axis=2)          # crop the white margin of the render
+        rows, cols = ink.any(axis=1).nonzero()[0], ink.any(axis=0).nonzero()[0]
+        if rows.size and cols.size:
+            img = img[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+        ax.imshow(img)
         ax.set_title(f"theta {th} deg ({p['damaged_cells']} damaged cells)", fontsize=8)
         ax.axis("off")
     fig.suptitle("Fig 4: damage at the end of the run (smeared rotating crack)", fontsize=9)
@@ -593,10 +601,26 @@ def table3(group: dict | None, materials) -> tuple[str, dict]:
     why.append(f"- psi {_fmt(psi, 1, 3)} vs 6 deg: {(group.get('dilation') or {}).get('basis', 'n/a')}; the "
                f"dilation of a crack model is the crack-opening direction.")
     gf = group.get("fracture_energy") or {}
-    why.append(f"- G_f {_fmt(_val(ent['G_f']), 1, 4)} vs 121 N/m: {gf.get('basis', 'n/a')} (dissipated energy per "
-               f"cell side, taken after localisation).")
-    md = "\n".join(lines) + "\n\n" + "\n".join(why) + "\n"
-    return md, {"ours": ent, "rate": rate, "paper": P, "mc_points": n_mc, "cutoff_points": n_cut, "notes": notes}
+    per = [_val(g.get("G_f_dissipated", g.get("G_f"))) for g in (gf.get("cases") or {}).values()]
+    per = [x for x in per if x is not None]
+    rng = f"; per case {min(per):.4g}-{max(per):.4g} N/m over {len(per)} cut-off case(s)" if per else ""
+    why.append(f"- G_f {_fmt(_val(ent['G_f']), 1, 4)} vs 121 N/m: {gf.get('basis', 'n/a')}{rng}; dissipated energy "
+               f"per cell side taken after localisation (no RVE exists then), and on mixed paths it includes "
+               f"compressive crushing.")
+    per_rate = []
+    for rk, e in (group.get("per_rate") or {}).items():
+        f = e.get("fit") or {}
+        per_rate.append({"rate": rk, "c": f.get("c"), "phi_deg": f.get("phi_deg"), "sigma_t": f.get("sigma_t"),
+                         "cases": len(e.get("cases") or []), "censored": len(e.get("censored") or [])})
+    sub = ""
+    if len(per_rate) > 1:
+        sub = ("\nPer rate (the table above is the reference rate's):\n\n| rate (1/s) | c (MPa) | phi (deg) | "
+               "sigma_t (MPa) | failed / censored cases |\n|---|---|---|---|---|\n" + "\n".join(
+                   f"| {r['rate']} | {_fmt_ci(r['c'], 1e-6)} | {_fmt_ci(r['phi_deg'], 1)} | {_fmt_ci(r['sigma_t'], 1e-6)} | "
+                   f"{r['cases']} / {r['censored']} |" for r in per_rate) + "\n")
+    md = "\n".join(lines) + "\n" + sub + "\n" + "\n".join(why) + "\n"
+    return md, {"ours": ent, "rate": rate, "paper": P, "mc_points": n_mc, "cutoff_points": n_cut, "notes": notes,
+                "per_rate": per_rate}
 
 
 def table4(group: dict | None) -> tuple[str, dict]:
@@ -642,11 +666,14 @@ def table4(group: dict | None) -> tuple[str, dict]:
     lines.append("| **paper static** | | | 210 | 1.00 | | |")
     why = [(f"- reference: ours {_rate_key(ref_r)} ({_fmt(ref_s, 1e-6, 5)} MPa); the paper's DIFs are relative to a "
             f"static 210 MPa (252.40 / 210 = 1.20); the last column renormalises the paper's to our reference.")]
-    hi = max((r for r in rows if not isinstance(r["rate"], str)), key=lambda r: float(r["rate"]), default=None)
-    if hi and hi["dif"] is not None and hi["paper_dif_same_ref"]:
-        why.append(f"- DIF at {_rate_key(hi['rate'])} 1/s {hi['dif']:.3f} vs the paper's {hi['paper_dif_same_ref']:.3f} "
-                   f"(same reference): ours is the inertia of one explicit cell with a rate-independent "
-                   f"law; the paper's law is not stated, and its rise above 100 1/s is not reproduced by inertia.")
+    for r in rows:
+        if r["dif"] is not None and r["paper_dif_same_ref"] and r["rate"] != ref_r:
+            d = r["dif"] / r["paper_dif_same_ref"] - 1
+            why.append(f"- DIF at {_rate_key(r['rate'])} 1/s: ours {r['dif']:.3f}, the paper's {r['paper_dif_same_ref']:.3f} "
+                       f"on the same reference ({100 * d:+.1f} %).")
+    why.append("- mechanism: our ceramic law is rate-independent, so our DIF is the inertia of one explicit cell "
+               "(a structural response where the time to peak nears the wave transit across the cell, not a "
+               "material property); the paper does not state where its rate effect comes from.")
     why.append("- sigma_t per rate: the tension-side angles of the DIF sweep (cut-off points), mesh of the main sweep.")
     return "\n".join(lines) + "\n\n" + "\n".join(why) + "\n", {"rows": rows, "reference_rate": ref_r,
                                                              "reference_strength": ref_s, "jh2": dif.get("jh2"),
@@ -769,7 +796,7 @@ def paper_report(sc: dict, out_dir, comm=None, progress: bool = True) -> dict:
                "rate_note": rate_note, "table2": d2, "table3": d3, "table4": d4,
                "curves_peak_sig11": peaks, "crack": pics, "figures": {k: str(v.name) for k, v in figs.items()},
                "stage_times": times, "wall_s": wall,
-               "dominant_stage": max(times, key=lambda t: t.get("time_s_when_run") or 0.0)["stage"],
+               "dominant_stage": "{part}/{stage}".format(**max(times, key=lambda t: t.get("time_s_when_run") or 0.0)),
                "inputs": provenance.provenance({"report_scene": {k: v for k, v in sc.items()},
                                                 "report_scene_sha256": sc.get("sha256")}, comm.size)}
         provenance.write_json(out / "report.json", doc)

@@ -184,4 +184,4 @@ def test_the_study_of_docs_study_md_parses_and_dry_runs_as_shown(tmp_path, monke
     monkeypatch.chdir(tmp_path)
     study = parse_study(tomllib.loads(toml))
     assert [s for s in ("elastic", "sweep", "fit", "report") if getattr(study, s) is None] == []
-    assert format_plan(plan_study(study, "out/rect95")).strip() == table.strip()
+    assert format_plan(plan_study(study, "out/rect95", report_available=True)).strip() == table.strip()
