@@ -411,8 +411,12 @@ def fig4(pics: dict, crack_dir: Path, path) -> Path:
     """The crack pictures side by side (paper Fig 4 a-d)."""
     plt = _plt()
     n = len(pics)
-    fig, axes = plt.subplots(1, n, figsize=(max(3.6 * n, 6.4), 3.8), squeeze=False)
-    for ax, (th, p) in zip(axes[0], pics.items()):
+    nc = min(n, 2)
+    nr = math.ceil(n / nc)
+    fig, axes = plt.subplots(nr, nc, figsize=(4.4 * nc, 4.2 * nr + 0.4), squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    for ax, (th, p) in zip(axes.ravel(), pics.items()):
         img = plt.imread(crack_dir / p["png"])
         ink = (img[..., :3] < 0.97).any(axis=2)          # crop the white margin of the render
         rows, cols = ink.any(axis=1).nonzero()[0], ink.any(axis=0).nonzero()[0]
@@ -422,6 +426,7 @@ def fig4(pics: dict, crack_dir: Path, path) -> Path:
         ax.set_title(f"theta {th} deg ({p['damaged_cells']} damaged cells)", fontsize=8)
         ax.axis("off")
     fig.suptitle("Fig 4: damage at the end of the run (smeared rotating crack)", fontsize=9)
+    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -548,8 +553,9 @@ def table2(elastic_dir: Path, labels: list, main_json: Path, hyp: dict, explicit
                    f"cell (section 5.2 calls it E).")
     if ex and ex["E"]:
         why.append(f"- explicit: E*, nu* from the dynamic curves' elastic rows ({_rate_key(ex['rate'])} 1/s) "
-                   f"{ex['E'] * G:.1f} GPa / {_fmt(ex['nu'], 1, 4)} vs the paper's explicit 271 / 0.197 (and our "
-                   f"implicit {main['E'] * G:.1f} on the same mesh): a check only, inertia stiffens a dynamic curve.")
+                   f"{ex['E'] * G:.1f} GPa / {_fmt(ex['nu'], 1, 4)} vs the paper's explicit 271 / 0.197; our implicit "
+                   f"E* of the same mesh is {main['E'] * G:.1f} GPa ({100 * (ex['E'] / main['E'] - 1):+.1f} %): a check "
+                   f"only, the card's constants are the implicit ones.")
     hyp_md = ""
     if hyp.get("vf"):
         its = ", ".join(f"{i['vf']:.4f}: {i['E'] * G:.1f}" for i in hyp["iterates"])

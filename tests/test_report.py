@@ -38,12 +38,12 @@ def test_report_paper_on_the_tiny_scene_writes_every_table_and_figure_and_reuses
     assert doc["table3"]["ours"]["sigma_t"] is not None
     assert {t["part"] for t in doc["stage_times"]} >= {"elastic", "main", "dif", "curves", "hypothesis", "crack"}
     assert all(t["status"] == "ran" for t in doc["stage_times"])
-    # a re-run reuses every finished stage
-    assert cli("report", "paper", "-o", out, "--scene", TINY, "--quiet") == 0
+    # a re-run reuses every finished stage, also on 2 ranks (--ranks 2 re-launches under mpirun)
+    assert cli("report", "paper", "-o", out, "--scene", TINY, "--quiet", "--ranks", "2") == 0
     doc2 = json.loads((out / "report.json").read_text())
     assert {t["status"] for t in doc2["stage_times"] if t["part"] != "report"} == {"cached"}
     assert doc2["table2"]["hypothesis"]["vf"] == hyp["vf"]
-    assert doc2["wall_s"] < doc["wall_s"]
+    assert doc2["wall_s"] < doc["wall_s"] and doc2["inputs"]["ranks"] == 2
 
 
 def test_bad_report_scene_is_refused_naming_the_key(tmp_path):

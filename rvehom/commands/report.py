@@ -38,7 +38,8 @@ def add_arguments(p) -> None:
 
 def _relaunch(args, n: int) -> int:
     """Run the same command under mpirun -n n."""
-    mpirun = shutil.which("mpirun") or shutil.which("mpiexec")
+    near = Path(sys.executable).parent / "mpirun"         # the venv's mpich wheel, else PATH
+    mpirun = str(near) if near.exists() else (shutil.which("mpirun") or shutil.which("mpiexec"))
     if mpirun is None:
         raise InputError("--ranks", n, "1 (no mpirun/mpiexec on PATH)")
     cmd = [mpirun, "-n", str(n), sys.executable, "-m", "rvehom.cli", "report", args.what, "-o", str(args.out)]
