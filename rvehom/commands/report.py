@@ -27,7 +27,8 @@ def add_arguments(p) -> None:
                    help="output folder: report.md, report.json, fig4-7 PNGs, the studies' folders")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--quick", action="store_true",
-                   help="the reduced scene: coarse committed meshes, few angles, one rate per part (a few minutes)")
+                   help="the reduced scene: coarse committed meshes, few angles, one or two rates (80 s on 2 ranks); "
+                        "default: the full scene (fine cells, the paper's 19 angles; 6 min on 2 ranks)")
     g.add_argument("--scene", metavar="TOML", default=None,
                    help="a report scene file (its tables override the quick scene's; docs/report.md)")
     p.add_argument("--ranks", type=int, default=None, metavar="N",
