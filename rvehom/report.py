@@ -224,6 +224,14 @@ def check_scene(sc: dict, base) -> dict:
         m = dict(m)
         if "file" in m and not Path(m["file"]).is_absolute():
             m["file"] = str((Path(base) / m["file"]).resolve())
+        if "config" in m and "vf" in m:                      # the gmsh sizes, checked before anything runs
+            from . import geometry
+            side = m.get("side") or geometry.SIDE
+            try:
+                lay = geometry.layout(m["config"], m["vf"], side=side)
+                geometry.check_sizes(m.get("h"), m.get("h_ceramic"), 0.6, geometry.default_sizes(lay, side), side)
+            except InputError as e:
+                raise InputError(f"report scene mesh {mesh_label(m)}: {e.name}", e.value, e.allowed) from None
         return m
     sc["main"]["mesh"] = fix(sc["main"]["mesh"])
     sc["elastic"]["meshes"] = [fix(m) for m in sc["elastic"]["meshes"]]

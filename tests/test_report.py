@@ -56,6 +56,10 @@ def test_bad_report_scene_is_refused_naming_the_key(tmp_path):
     with pytest.raises(InputError, match="hypothesis.hi"):
         report_scene(bad)
     assert cli("report", "paper", "-o", tmp_path / "o", "--scene", bad) == 2
+    bad.write_text('[main]\nmesh = { config = "rectangular", vf = 0.9, h_ceramic = 2.8e-4 }\nthetas = [0.0]\n'
+                   'rates = [1000.0]\nstrain_end = 1e-3\nn_output = 10\n')
+    with pytest.raises(InputError, match="rectangular_90: h_ceramic"):      # below the default polymer size
+        report_scene(bad)
 
 
 def test_tables_read_both_fit_shapes_and_a_static_reference():
