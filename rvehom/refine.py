@@ -261,7 +261,7 @@ def _refine_round(msh, ct, ft, wide_cells, bnd: _Boundary, x0, lengths):
     lo, hi = bnd.start, bnd.start + bnd.local.size
     opt = dolfinx.mesh.RefinementOption.parent_cell_and_facet
     added = 0
-    for calls in range(1, bnd.tag.size + 2):   # each pass marks >= 1 more edge: bounded
+    for calls in range(1, bnd.tag.size + 2):   # each pass marks >= 1 more edge: bounded  # noqa: B007 (the count is returned)
         new, parent_cell, parent_facet = dolfinx.mesh.refine(msh, edges, partitioner=None, option=opt)
         split = _split(new, bnd, x0, lengths)
         lone = np.flatnonzero(split & ~split[bnd.image])      # the same on every rank (gathered)
