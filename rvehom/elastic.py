@@ -99,6 +99,7 @@ class ElasticResult:
     dim: int = 2                  # geometric dimension of the cell
     engineering: dict | None = None   # 3D: E1..E3 (Pa), nu12, nu13, nu23, G23, G13, G12 (Pa)
     symmetry: dict | None = None      # 3D: class, axis, tolerance, distances (anisotropy3d)
+    phases: dict | None = None        # per-phase mean strain/stress per case, strain concentration A
 
     def to_dict(self) -> dict:
         """JSON-ready dict (NaN -> None), without the field Functions."""
@@ -302,6 +303,10 @@ class _Cell:
         e = _eps(self.u)
         self.avg_sigma = [dolfinx.fem.form(s[i, j] * dx) for i, j in self.voigt]
         self.avg_eps = [dolfinx.fem.form(e[i, j] * dx) for i, j in self.voigt]
+        # ceramic-weighted integrals (tag field 1 on ceramic cells, 0 on polymer): phase averages
+        self.avg_sigma_c = [dolfinx.fem.form(self.tag * s[i, j] * dx) for i, j in self.voigt]
+        self.avg_eps_c = [dolfinx.fem.form(self.tag * e[i, j] * dx) for i, j in self.voigt]
+        self.phase_rows: list = []    # per load case (ceramic int sigma, int eps, total int sigma, int eps)
         self.volume = _assemble_scalar(dolfinx.fem.form(1.0 * dx))
         self.vf = _assemble_scalar(dolfinx.fem.form(self.tag * dx)) / self.volume
         imap = V.dofmap.index_map
@@ -346,6 +351,15 @@ class _Cell:
         e[self.dim:] *= 2.0
         return s, e
 
+    def record_phases(self) -> None:
+        """Store the ceramic and total integrals of stress and strain (Voigt, engineering shear) of
+        self.u, for the per-phase averages of the `phases` block."""
+        sc = np.array([_assemble_scalar(f) for f in self.avg_sigma_c])
+        ec = np.array([_assemble_scalar(f) for f in self.avg_eps_c])
+        s, e = self.averages()
+        ec[self.dim:] *= 2.0
+        self.phase_rows.append((sc, ec, s * self.volume, e * self.volume))
+
     def voigt_of(self, T: np.ndarray, shear: float) -> np.ndarray:
         """Voigt vector of a symmetric tensor T; shear entries times `shear` (2: engineering)."""
         return np.array([T[i, j] * (1.0 if i == j else shear) for i, j in self.voigt])
@@ -371,6 +385,49 @@ def reference_bounds(materials: MaterialSet, vf: float, dim: int) -> tuple[dict,
                "voigt": (voigt_3d if dim == 3 else voigt)(c, p, vf), "reuss": (reuss_3d if dim == 3 else reuss)(c, p, vf)}
         notes = [f"Hashin-Shtrikman bounds not given: {e}"]
     return {k: {"E": e.E, "nu": e.nu} for k, e in est.items()}, notes
+
+
+def phase_block(cell: _Cell, bc: str, C: np.ndarray) -> dict:
+    """The `phases` block: per phase (ceramic tag 1, polymer tag 2) its volume fraction, the
+    mean strain and stress of every load case (Voigt, engineering shear; Pa) and the strain
+    concentration tensor A with <eps>_phase = A_phase E (E: the macro strain of the case: the
+    imposed unit strain for periodic/kinematic, the averaged strain for traction; not given for
+    simplified, whose cases have no shear). Checks: |sum_p f_p A_p - I| and the relative
+    difference of sum_p f_p <sigma>_p from C* E."""
+    rows = cell.phase_rows
+    nv, V = len(cell.voigt), cell.volume
+    vol = {"ceramic": cell.vf * V, "polymer": (1.0 - cell.vf) * V}
+    E_mac = {"periodic": np.eye(nv), "kinematic": np.eye(nv)}.get(bc)
+    if bc == "traction":
+        E_mac = np.linalg.inv(C)      # columns: the averaged strain per unit stress
+    out, sumA, sum_sig = {}, np.zeros((nv, nv)), np.zeros((nv, len(rows)))
+    for name, tag in (("ceramic", 1), ("polymer", 2)):
+        if vol[name] <= 1e-12 * V:
+            continue
+        if name == "ceramic":
+            sig = np.array([r[0] for r in rows]).T / vol[name]
+            eps = np.array([r[1] for r in rows]).T / vol[name]
+        else:
+            sig = np.array([r[2] - r[0] for r in rows]).T / vol[name]
+            eps = np.array([r[3] - r[1] for r in rows]).T / vol[name]
+        f = vol[name] / V
+        sum_sig += f * sig
+        A = None
+        if E_mac is not None:
+            A = eps @ np.linalg.inv(E_mac)
+            sumA += f * A
+        out[name] = {"tag": tag, "volume_fraction": f,
+                     "strain_concentration": None if A is None else A.tolist(),
+                     "mean_strain": eps.T.tolist(), "mean_stress_Pa": sig.T.tolist()}
+    checks = {}
+    if E_mac is not None:
+        CE = np.asarray(C) @ E_mac
+        checks = {"sum_fA_minus_identity_max": float(np.abs(sumA - np.eye(nv)).max()),
+                  "sum_f_mean_stress_vs_C_E_rel": float(np.abs(sum_sig - CE).max() / np.abs(CE).max())}
+    note = ("cases: unit macro strains (Voigt columns)" if bc in ("periodic", "kinematic") else
+            "cases: unit macro stresses; E = the averaged strain" if bc == "traction" else
+            "simplified: normal-strain cases only; no strain concentration tensor")
+    return {**out, "cases": note, "checks": checks}
 
 
 def _check_options(bc, degree, solver):
@@ -422,6 +479,7 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
     else:
         E_star, nu_star = E_nu_from_C(C)
     bounds, notes = reference_bounds(materials, vf, cell.dim)
+    phases = phase_block(cell, bc, C)
     if degree == 1 and max(materials.ceramic.nu, materials.polymer.nu) > NU_LOCKING:
         notes.append(f"a phase has nu > {NU_LOCKING:g}: P1 locks mildly (C66 +1.2 % measured at nu 0.4999, not "
                      f"monotone in h); --degree 2 is recommended")
@@ -436,11 +494,12 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
                          ndofs=cell.ndofs, ndofs_solved=nsolved, ranks=comm.size, timings=timings,
                          bounds=bounds, anisotropy=anisotropy(C), vf=cell.vf, volume=cell.volume,
                          residuals=residuals, checks=checks, inputs=inputs, fields=fields,
-                         dim=cell.dim, engineering=eng, symmetry=sym)
+                         dim=cell.dim, engineering=eng, symmetry=sym, phases=phases)
 
 
 def _keep(cell, keep_fields, fields):
-    """Store a copy of the current displacement if asked."""
+    """Record the phase integrals of the current displacement; store a copy of it if asked."""
+    cell.record_phases()
     if keep_fields:
         f = dolfinx.fem.Function(cell.V, name=f"u{len(fields)}")
         f.x.array[:] = cell.u.x.array
