@@ -47,7 +47,8 @@ class StrengthParams:
     damage only); picture: PNG of the deformed cell over its damage; crack_dir: VTU crack lines;
     refine: split brittle cells wider than the crack-band snap-back size first (rvehom.refine, 2D),
     False keeps the mesh and the law's strength reduction of those cells (with its warning);
-    direction: a 3D cell's Voigt strain direction (six numbers), instead of theta."""
+    direction: a 3D cell's Voigt strain direction (six numbers), instead of theta; fields: a folder
+    for the field files of the n_output rows (rvehom.fields, XDMF; one file per mesh stage)."""
 
     theta_deg: float = 0.0
     rate: float = 100.0
@@ -61,6 +62,7 @@ class StrengthParams:
     crack_dir: str | None = None
     refine: bool = True
     direction: tuple | None = None
+    fields: str | None = None
 
     def __post_init__(self):
         check_range("--rate", self.rate, 0.0, 1e6, lo_open=True)
@@ -297,15 +299,18 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
             resumed = load_checkpoint(ck, model, key)
         if checkpoint.every > 0:
             model.add_callback(lambda m: save_checkpoint(ck, m, key), every=checkpoint.every)
-    writer = CurveWriter(csv, comm, columns=columns)
+    writer = curve = CurveWriter(csv, comm, columns=columns)
+    if params.fields is not None:
+        from .fields import StrengthFields
+        writer = StrengthFields(writer, model, params.fields)
     stop = None
     if params.stop_drop is not None:
         def stop(m, row):
             s = loading_measure(m.rows, path.direction)
             return s.max() > 0 and s[-1] < (1.0 - params.stop_drop) * s.max()
     try:
-        for r in model.rows:                   # resumed rows first
-            writer.write(r)
+        for r in model.rows:                   # resumed rows first (no fields: their state is gone)
+            curve.write(r)
         hist = model.run(params.end_time, writer=writer, n_output=params.n_output, progress=progress, stop=stop)
     finally:
         writer.close()
@@ -327,6 +332,8 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
         "timings": {**hist.timings, "run_s": time.perf_counter() - t0},
         "columns": columns_block(columns, dim),
     }
+    if params.fields is not None:
+        result["fields"] = {**writer.index(), "folder": str(params.fields)}
     finish_fracture(hook, model, params.picture, result)
     assess_result(result, hist.rows, path, model, rve, materials)
     return StrengthRun(model, hist, peak, hook, columns, result, list(caught))

@@ -3,7 +3,7 @@
     rvehom elastic (--mesh FILE.msh | --config rectangular --vf 0.95 [--h H] [--side S])
                    [--bc periodic|simplified|kinematic|traction] [--degree 1|2]
                    [--solver direct|iterative] [--ceramic-E ... | --materials M.toml]
-                   [--json out.json] [--card CARD.inp|CARD.json]   (also under mpirun -n N)
+                   [--json out.json] [--card CARD.inp|CARD.json] [--fields DIR]   (also under mpirun -n N)
 
 A 3D mesh (tetrahedra, `rvehom mesh CONFIG --dim 3`) gives the 6x6 C*, the engineering
 constants and the symmetry class; --card writes its anisotropic material card.
@@ -16,8 +16,8 @@ import sys
 import warnings
 
 from ..errors import check_range
-from .options import (add_bc, add_common_outputs, add_material_arguments, add_mesh_source, check_outputs,
-                      materials_from_args, mesh_source_from_args, number)
+from .options import (add_bc, add_common_outputs, add_fields, add_material_arguments, add_mesh_source,
+                      check_outputs, materials_from_args, mesh_source_from_args, number)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -35,6 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="3D: write the anisotropic elastic material card (.inp Abaqus or .json)")
     p.add_argument("--symmetry-tol", type=number, default=SYMMETRY_TOL,
                    help=f"3D: relative distance within which C* gets a symmetry class (default {SYMMETRY_TOL:g})")
+    add_fields(p, "of every load case")
     add_material_arguments(p)
 
 
@@ -102,9 +103,11 @@ def format_result(r) -> str:
 
 
 def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "direct", rtol: float = 1e-12,
-            json_path=None, quiet: bool = False, card_path=None, symmetry_tol: float | None = None):
+            json_path=None, quiet: bool = False, card_path=None, symmetry_tol: float | None = None,
+            fields_dir=None):
     """Homogenise the cell of a MeshSource, print the table on rank 0, write the JSON (and, for a
-    3D cell, the anisotropic card) if asked; returns the ElasticResult."""
+    3D cell, the anisotropic card; the field files of every load case into fields_dir) if asked;
+    returns the ElasticResult."""
     from mpi4py import MPI
 
     from ..elastic import homogenise
@@ -122,15 +125,26 @@ def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "
         warnings.simplefilter("ignore")
         notes = source.check_phases(rve, mats)
     r = homogenise(rve, mats, bc=bc, degree=degree, solver=solver, rtol=rtol,
-                   symmetry_tol=SYMMETRY_TOL if symmetry_tol is None else symmetry_tol)
+                   symmetry_tol=SYMMETRY_TOL if symmetry_tol is None else symmetry_tol,
+                   keep_fields=fields_dir is not None)
+    fields = None
+    if fields_dir is not None:
+        from ..fields import write_elastic_fields
+        fields = {**write_elastic_fields(rve, mats, r, fields_dir), "folder": str(fields_dir)}
     if MPI.COMM_WORLD.rank == 0:
         for n in notes + r.checks.get("notes", []):
             print(f"rvehom elastic: warning: {n}", file=sys.stderr)
         if not quiet:
             print(format_result(r))
         inputs = provenance({**r.to_dict()["inputs"], "mesh_source": source.to_dict()}, ranks=r.ranks)
+        if fields is not None:
+            from pathlib import Path
+            write_json(Path(fields_dir) / "fields.json", {**fields, "inputs": inputs})
+            print(f"wrote {len(fields['files'])} field files to {fields_dir}")
         if json_path:
             d = r.to_dict()
+            if fields is not None:
+                d["fields"] = fields
             d["inputs"] = inputs
             write_json(json_path, d)
             print(f"wrote {json_path}")
@@ -146,7 +160,7 @@ def run(args) -> int:
     check_outputs({"--json": args.json, "--card": args.card}, {"--mesh": args.mesh, "--materials": args.materials})
     execute(mesh_source_from_args(args), materials_from_args(args), bc=args.bc, degree=args.degree,
             solver=args.solver, rtol=args.rtol, json_path=args.json, quiet=args.quiet,
-            card_path=args.card, symmetry_tol=args.symmetry_tol)
+            card_path=args.card, symmetry_tol=args.symmetry_tol, fields_dir=args.fields)
     return 0
 
 

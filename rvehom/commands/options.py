@@ -90,6 +90,20 @@ def add_common_outputs(p: argparse.ArgumentParser, json_help: str) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
 
+def add_fields(p: argparse.ArgumentParser, what: str) -> None:
+    """--fields DIR: field files for ParaView (XDMF + HDF5, docs/fields.md)."""
+    p.add_argument("--fields", metavar="DIR", default=None,
+                   help=f"write the fields (total displacement, strain, stress, damage, phase tags) {what} "
+                        "as XDMF + HDF5 files for ParaView into DIR, with DIR/fields.json (docs/fields.md)")
+
+
+def add_plane(p: argparse.ArgumentParser) -> None:
+    """--plane strain|stress for a 2D cell."""
+    p.add_argument("--plane", choices=("strain", "stress"), default="strain",
+                   help="2D cell: plane strain (default, the paper's) or plane stress (sigma33 = 0: the phases' "
+                        "reduced in-plane moduli, lambda* = 2 lambda mu / (lambda + 2 mu))")
+
+
 def add_fracture_arguments(parser: argparse.ArgumentParser) -> None:
     """--fracture, --picture and the fracture/contact options of `rvehom strength`."""
     g = parser.add_argument_group("discrete fracture and contact (off unless --fracture)")

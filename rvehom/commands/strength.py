@@ -3,7 +3,7 @@
     rvehom strength (--mesh F | --config NAME --vf VF) --theta 45 --rate 100 [--bc periodic]
                     [--dt-factor 0.9] [--damping ALPHA] [--t-end T | --strain-end E] [--stop-drop F]
                     [-o DIR] [--json peak.json] [--csv curve.csv] [--png curve.png]
-                    [--checkpoint ck.npz --checkpoint-every N] [--resume] [--fracture ...]
+                    [--checkpoint ck.npz --checkpoint-every N] [--resume] [--fracture ...] [--fields DIR]
 
 `-o DIR` puts peak.json, curve.csv and curve.png there; --json/--csv/--png name them one by one.
 The CSV is written row by row (flushed), so a run stopped by a blow-up keeps its history; the
@@ -23,7 +23,7 @@ from ..errors import InputError
 from ..explicit import ExplicitOptions
 from ..laws import LAWS
 from ..strength import DEFAULT_STRAIN_END, Checkpoint, StrengthParams, run_strength
-from .options import (add_bc, add_common_outputs, add_fracture_arguments, add_material_arguments,
+from .options import (add_bc, add_common_outputs, add_fields, add_fracture_arguments, add_material_arguments,
                       add_mesh_source, check_outputs, fracture_params_from_args, materials_from_args,
                       mesh_source_from_args, number, with_option_names)
 
@@ -73,6 +73,7 @@ def add_arguments(p) -> None:
     p.add_argument("--no-refine", action="store_true",
                    help="keep the mesh: brittle cells wider than the crack-band snap-back size get a reduced "
                         "strength (with a warning) instead of being split (docs/refine.md)")
+    add_fields(p, "of every output row (a time series; a fractured run: one file per mesh stage)")
     add_material_arguments(p)
     add_fracture_arguments(p)
 
@@ -106,7 +107,7 @@ def run(args) -> int:
         theta_deg=args.theta, rate=args.rate, t_end=args.t_end, strain_end=args.strain_end,
         stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts, fracture=fracture_params_from_args(args),
         picture=args.picture, crack_dir=args.crack_dir, refine=not args.no_refine,
-        direction=None if args.direction is None else tuple(args.direction)))
+        direction=None if args.direction is None else tuple(args.direction), fields=args.fields))
     ck = Checkpoint(args.checkpoint, args.checkpoint_every, args.resume) if args.checkpoint else None
     paths = output_paths(args)                 # checked (and folders made) once the inputs are valid
     execute(mesh_source_from_args(args), materials, params, paths, checkpoint=ck, quiet=args.quiet, force=args.force)
@@ -144,6 +145,8 @@ def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: 
             "n_output": params.n_output, "stop_drop": params.stop_drop}, ranks=comm.size),
     })
     if comm.rank == 0:
+        if params.fields is not None:
+            provenance.write_json(Path(params.fields) / "fields.json", {**result["fields"], "inputs": result["inputs"]})
         provenance.write_json(paths["json"], result)
         if paths.get("png"):
             plot_curve(paths["csv"], paths["png"], title=f"theta {params.theta_deg:g} deg, rate {params.rate:g} 1/s, "

@@ -1,0 +1,87 @@
+"""--fields: XDMF field files read back with the values of the in-memory fields (1 and 2 ranks)."""
+
+import json
+
+import pytest
+
+from conftest import MESHES
+
+MESH = str(MESHES / "rectangular_95.msh")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    from conftest import run_mpi
+    out = {}
+    for n in (1, 2):
+        d = tmp_path_factory.mktemp(f"fields{n}")
+        run_mpi(n, ["tests/mpi_fields.py", MESH, str(d), str(d / "res.json")], timeout=300)
+        out[n] = json.loads((d / "res.json").read_text())
+    return out
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_elastic_fields_read_back(runs, n):
+    res = runs[n]
+    assert res["ranks"] == n
+    assert [e["case"] for e in res["elastic"]] == ["11", "22", "12"]
+    for e in res["elastic"]:
+        for k in ("u", "strain", "stress", "phase"):
+            err, pos = e[k]
+            assert pos < 1e-12 and err <= 1e-12 * (1e12 if k == "stress" else 1.0), (e["case"], k, e[k])
+        # the file's area-averaged stress is C*'s column of that case
+        scale = max(abs(v) for v in e["C_column"])
+        assert max(abs(a - c) for a, c in zip(e["avg_stress"], e["C_column"])) < 1e-9 * scale
+        assert e["n_nodes"] == 1405 and e["n_cells"] == 2492
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_strength_fields_read_back(runs, n):
+    s = runs[n]["strength"]
+    assert s["times"] == s["row_times"] and len(s["times"]) == 5 and s["files"] == 1
+    assert s["scale"]["damage"] > 0.5          # some cells damaged: the damage check is not vacuous
+    for k in ("u", "strain", "stress", "damage"):
+        err, pos = s[k]
+        assert pos < 1e-12 and err <= 1e-12 * s["scale"].get(k, 1.0), (k, s[k])
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_fractured_fields_one_file_per_stage(runs, n):
+    f = runs[n]["fracture"]
+    assert f["opened_facets"] > 0 and f["files"] >= 2 and f["n_nodes_file"] > 1405   # the split mesh
+    assert f["last_time"] == f["row_time"]
+    for k in ("u_corners", "stress", "damage"):
+        err, pos = f[k]
+        assert pos < 1e-12 and err <= 1e-12 * f["scale"].get(k.split("_")[0], 1.0), (k, f[k])
+
+
+def test_one_and_two_ranks_write_the_same_fields(runs):
+    a, b = runs[1], runs[2]
+    assert a["strength"]["times"] == pytest.approx(b["strength"]["times"], rel=1e-12)
+    assert a["strength"]["scale"]["stress"] == pytest.approx(b["strength"]["scale"]["stress"], rel=1e-9)
+
+
+def test_cli_elastic_fields_and_index(tmp_path):
+    from rvehom.cli import main
+    from rvehom.fields import read_fields
+    out = tmp_path / "f"
+    assert main(["elastic", "--mesh", MESH, "--fields", str(out), "--json", str(tmp_path / "e.json"), "--quiet"]) == 0
+    idx = json.loads((out / "fields.json").read_text())
+    assert [f["file"] for f in idx["files"]] == ["elastic_11.xdmf", "elastic_22.xdmf", "elastic_12.xdmf"]
+    assert idx["format"] == "xdmf" and idx["units"]["stress"] == "Pa" and "inputs" in idx
+    res = json.loads((tmp_path / "e.json").read_text())
+    assert res["fields"]["files"] == idx["files"]
+    d = read_fields(out / "elastic_22.xdmf")
+    assert set(d["frames"][0]) == {"u", "strain", "stress", "phase"}
+    S = d["frames"][0]["stress"].reshape(-1, 3, 3)
+    # plane strain: sigma33 = lambda (eps11 + eps22) is written, not zero
+    assert abs(S[:, 2, 2]).max() > 1e9
+
+
+def test_fields_on_a_file_is_refused(tmp_path):
+    from rvehom.errors import InputError
+    from rvehom.fields import check_fields_dir
+    f = tmp_path / "x"
+    f.write_text("")
+    with pytest.raises(InputError, match="--fields"):
+        check_fields_dir(f)
