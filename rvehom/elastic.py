@@ -46,7 +46,7 @@ from . import __version__
 from .anisotropy3d import SYMMETRY_TOL, engineering_constants, symmetry_class
 from .bounds import all_bounds, all_bounds_3d, reuss, reuss_3d, rule_of_mixtures, voigt, voigt_3d
 from .errors import InputError, MeshCheckError, SimulationError, check_range
-from .materials import E_nu_from_C, MaterialSet
+from .materials import E_nu_from_C, E_nu_plane_stress, MaterialSet, check_plane, in_plane
 from .periodic import TOL_FRACTION_OF_H, PeriodicMap, min_cell_size, rigid_body_nullspace, rve_box
 
 from .loading import BC_KINDS  # noqa: E402  (one list for every command)
@@ -100,6 +100,7 @@ class ElasticResult:
     engineering: dict | None = None   # 3D: E1..E3 (Pa), nu12, nu13, nu23, G23, G13, G12 (Pa)
     symmetry: dict | None = None      # 3D: class, axis, tolerance, distances (anisotropy3d)
     phases: dict | None = None        # per-phase mean strain/stress per case, strain concentration A
+    plane: str = "strain"             # 2D: plane strain (eps33 = 0) or plane stress (sigma33 = 0)
 
     def to_dict(self) -> dict:
         """JSON-ready dict (NaN -> None), without the field Functions."""
@@ -129,15 +130,16 @@ def E_nu_22(C) -> tuple[float, float]:
     return (C22 + 2 * C12) * (C22 - C12) / (C22 + C12), C12 / (C22 + C12)
 
 
-def anisotropy(C) -> dict:
-    """2D: C11 vs C22 and C66 vs (C11-C12)/2 (= 1 for isotropy); E*, nu* from C22 too.
-    3D: C22/C11, C33/C11 and the shear ratios C44, C55, C66 over (C11-C12)/2."""
+def anisotropy(C, plane: str = "strain") -> dict:
+    """2D: C11 vs C22 and C66 vs (C11-C12)/2 (= 1 for isotropy); E*, nu* from C22 too (plane
+    stress: nu = C12/C22, E = (C22^2 - C12^2)/C22). 3D: C22/C11, C33/C11 and the shear ratios
+    C44, C55, C66 over (C11-C12)/2."""
     C = np.asarray(C, float)
     if C.shape == (6, 6):
         c_iso = 0.5 * (C[0, 0] - C[0, 1])
         return {"C22_over_C11": C[1, 1] / C[0, 0], "C33_over_C11": C[2, 2] / C[0, 0],
                 "C66_isotropic": c_iso, "shear_ratios": [C[k, k] / c_iso for k in (3, 4, 5)]}
-    E22, nu22 = E_nu_22(C)
+    E22, nu22 = E_nu_22(C) if plane == "strain" else E_nu_plane_stress([[C[1, 1], C[0, 1]], [C[0, 1], C[1, 1]]])
     c_iso = 0.5 * (C[0, 0] - C[0, 1])
     return {"C22_over_C11": C[1, 1] / C[0, 0], "E_star_22": E22, "nu_star_22": nu22,
             "C66": C[2, 2], "C66_isotropic": c_iso, "shear_ratio": C[2, 2] / c_iso}
@@ -373,9 +375,22 @@ class _Cell:
 NU_LOCKING = 0.45
 
 
-def reference_bounds(materials: MaterialSet, vf: float, dim: int) -> tuple[dict, list[str]]:
+def reference_bounds(materials: MaterialSet, vf: float, dim: int, plane: str = "strain") -> tuple[dict, list[str]]:
     """The reference bounds {name: {E, nu}} that apply to these phases, and notes on those that do
-    not (e.g. Hashin-Shtrikman needs phases ordered in bulk and shear): bounds never block a result."""
+    not (e.g. Hashin-Shtrikman needs phases ordered in bulk and shear): bounds never block a result.
+    Plane stress: the 2D bounds of the plane-stress phases, E and nu from their C (E_nu_plane_stress);
+    the rule of mixtures of the phases' own E, nu."""
+    if dim == 2 and plane == "stress":
+        est, notes = _estimates(in_plane(materials, plane), vf, dim)
+        out = {k: dict(zip(("E", "nu"), E_nu_plane_stress(e.C))) for k, e in est.items() if e.C is not None}
+        rm = rule_of_mixtures(materials.ceramic, materials.polymer, vf)
+        return {"rule_of_mixtures": {"E": rm.E, "nu": rm.nu}, **out}, notes
+    est, notes = _estimates(materials, vf, dim)
+    return {k: {"E": e.E, "nu": e.nu} for k, e in est.items()}, notes
+
+
+def _estimates(materials: MaterialSet, vf: float, dim: int) -> tuple[dict, list[str]]:
+    """The bounds module's estimates for these phases (plane strain in 2D), and notes."""
     try:
         est = (all_bounds_3d if dim == 3 else all_bounds)(materials.ceramic, materials.polymer, vf)
         notes = []
@@ -384,7 +399,7 @@ def reference_bounds(materials: MaterialSet, vf: float, dim: int) -> tuple[dict,
         est = {"rule_of_mixtures": rule_of_mixtures(c, p, vf),
                "voigt": (voigt_3d if dim == 3 else voigt)(c, p, vf), "reuss": (reuss_3d if dim == 3 else reuss)(c, p, vf)}
         notes = [f"Hashin-Shtrikman bounds not given: {e}"]
-    return {k: {"E": e.E, "nu": e.nu} for k, e in est.items()}, notes
+    return est, notes
 
 
 def phase_block(cell: _Cell, bc: str, C: np.ndarray) -> dict:
@@ -450,16 +465,21 @@ def _find_node(cell: "_Cell", point) -> int:
 
 def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", degree: int = 1,
                solver: str = "direct", rtol: float = 1e-12, keep_fields: bool = False,
-               symmetry_tol: float = SYMMETRY_TOL) -> ElasticResult:
-    """Effective C* of the RVE for one boundary-condition kind: 3x3 plane strain (2D) or 6x6 (3D).
+               symmetry_tol: float = SYMMETRY_TOL, plane: str = "strain") -> ElasticResult:
+    """Effective C* of the RVE for one boundary-condition kind: 3x3 (2D) or 6x6 (3D).
 
-    symmetry_tol: relative distance within which a 3D C* is given a symmetry class.
+    symmetry_tol: relative distance within which a 3D C* is given a symmetry class; plane: a 2D
+    cell in plane strain (default, the paper's) or plane stress (the phases' reduced moduli,
+    rvehom.materials.plane_stress_equivalent; E*, nu* then the in-plane E_nu_plane_stress).
     """
     _check_options(bc, degree, solver)
     check_range("rtol", rtol, 0.0, 1.0, lo_open=True, hi_open=True)
+    check_plane(plane, "plane")
     materials = materials or MaterialSet()
+    if plane == "stress" and rve.mesh.geometry.dim == 3:
+        raise InputError("plane", plane, "'strain' (the default) for a 3D cell", "plane stress is a 2D idealisation")
     t0 = time.perf_counter()
-    cell = _Cell(rve, materials, degree)
+    cell = _Cell(rve, in_plane(materials, plane), degree)
     comm = cell.comm
     K = dolfinx.fem.petsc.assemble_matrix(cell.a)
     K.assemble()
@@ -477,8 +497,8 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
         eng, sym = engineering_constants(C), symmetry_class(C, symmetry_tol)
         E_star, nu_star = eng["E1"], eng["nu12"]
     else:
-        E_star, nu_star = E_nu_from_C(C)
-    bounds, notes = reference_bounds(materials, vf, cell.dim)
+        E_star, nu_star = (E_nu_from_C if plane == "strain" else E_nu_plane_stress)(C)
+    bounds, notes = reference_bounds(materials, vf, cell.dim, plane)
     phases = phase_block(cell, bc, C)
     if degree == 1 and max(materials.ceramic.nu, materials.polymer.nu) > NU_LOCKING:
         notes.append(f"a phase has nu > {NU_LOCKING:g}: P1 locks mildly (C66 +1.2 % measured at nu 0.4999, not "
@@ -488,13 +508,14 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
               "mesh": {"file": getattr(rve, "path", None), "sha256": getattr(rve, "sha256", None),
                        "x0": list(cell.x0), "lengths": list(cell.L)},
               "options": {"bc": bc, "degree": degree, "solver": solver, "rtol": rtol,
+                          **({"plane": plane} if cell.dim == 2 else {}),
                           **({"symmetry_tol": symmetry_tol} if cell.dim == 3 else {})},
               "version": __version__, "ranks": comm.size}
     return ElasticResult(C=C, E_star=E_star, nu_star=nu_star, bc=bc, degree=degree, solver=solver,
                          ndofs=cell.ndofs, ndofs_solved=nsolved, ranks=comm.size, timings=timings,
-                         bounds=bounds, anisotropy=anisotropy(C), vf=cell.vf, volume=cell.volume,
+                         bounds=bounds, anisotropy=anisotropy(C, plane), vf=cell.vf, volume=cell.volume,
                          residuals=residuals, checks=checks, inputs=inputs, fields=fields,
-                         dim=cell.dim, engineering=eng, symmetry=sym, phases=phases)
+                         dim=cell.dim, engineering=eng, symmetry=sym, phases=phases, plane=plane)
 
 
 def _keep(cell, keep_fields, fields):

@@ -101,8 +101,9 @@ def _pad3(A, a33=0.0):
 def elastic_frames(rve, materials, u_list, plane: str = "strain") -> list[list[dolfinx.fem.Function]]:
     """Per load case [u, strain, stress, phase] from the total displacements u_list (Functions of
     one space on rve.mesh); strain and stress are the DG0 interpolation (the cell-centre value;
-    exact for P1), 3x3 tensors also in 2D: eps33 = 0, and sigma33 = lambda (eps11 + eps22) in plane
-    strain, 0 in plane stress (`materials` are then the plane-stress equivalent phases)."""
+    exact for P1), 3x3 tensors also in 2D: plane strain eps33 = 0, sigma33 = lambda (eps11 + eps22);
+    plane stress sigma33 = 0, eps33 = -nu/(1 - nu) (eps11 + eps22) (`materials` are then the
+    plane-stress equivalent phases)."""
     from .elastic import material_fields
     mesh = rve.mesh
     d = mesh.geometry.dim
@@ -115,8 +116,10 @@ def elastic_frames(rve, materials, u_list, plane: str = "strain") -> list[list[d
         u.x.array[:] = u_in.x.array
         e = ufl.sym(ufl.grad(u))
         s = lam * ufl.tr(e) * ufl.Identity(d) + 2 * mu * e
-        if d == 2:
-            e, s = _pad3(e), _pad3(s, lam * ufl.tr(e) if plane == "strain" else 0.0)
+        if d == 2 and plane == "strain":
+            e, s = _pad3(e), _pad3(s, lam * ufl.tr(e))
+        elif d == 2:                      # lam = lambda*: eps33 = -lambda tr(e) / (lambda + 2 mu) (3D lambda)
+            e, s = _pad3(e, -lam / (2 * mu) * ufl.tr(e)), _pad3(s)
         out.append([u, _interpolate(e, T, "strain"), _interpolate(s, T, "stress"), phase])
     return out
 
@@ -132,9 +135,11 @@ def write_elastic_fields(rve, materials, result, folder) -> dict:
     folder = check_fields_dir(folder)
     if not result.fields:
         raise InputError("fields", "none", "an ElasticResult of homogenise(..., keep_fields=True)")
+    from .materials import in_plane
     names = case_names(result.dim)[: len(result.fields)]
+    plane = getattr(result, "plane", "strain")
     files = []
-    for name, funcs in zip(names, elastic_frames(rve, materials, result.fields)):
+    for name, funcs in zip(names, elastic_frames(rve, in_plane(materials, plane), result.fields, plane)):
         ff = FieldFile(rve.mesh.comm, folder / f"elastic_{name}.xdmf", rve.mesh)
         ff.write(funcs, 0.0)
         ff.close()
@@ -142,7 +147,7 @@ def write_elastic_fields(rve, materials, result, folder) -> dict:
     load = {"traction": "unit macro stress of the case (1 Pa): u in m/Pa, strain in 1/Pa, stress in Pa/Pa",
             }.get(result.bc, "unit macro strain of the case (engineering shear 1 for 12): u in m, stress in Pa")
     return {"format": FORMAT, "files": files, "units": UNITS, "fields": ["u", "strain", "stress", "phase"],
-            "load": load, "bc": result.bc}
+            "load": load, "bc": result.bc, "plane": plane if result.dim == 2 else None}
 
 
 class StrengthFields:

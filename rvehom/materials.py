@@ -143,6 +143,51 @@ class Material:
         return d
 
 
+#: 2D idealisations: plane strain (eps33 = 0, the paper's and the default) or plane stress (sigma33 = 0)
+PLANES = ("strain", "stress")
+
+
+def check_plane(plane: str, name: str = "--plane") -> str:
+    """plane, or InputError naming it."""
+    if plane not in PLANES:
+        raise InputError(name, plane, f"one of {PLANES}")
+    return plane
+
+
+def plane_stress_equivalent(m: Material) -> Material:
+    """The phase whose plane-strain law (the package's 2D operators) is m's plane-stress law:
+    nu' = nu / (1 + nu), E' = E (1 + 2 nu) / (1 + nu)^2, i.e. mu' = mu and lambda' = lambda* =
+    2 lambda mu / (lambda + 2 mu) (the reduced in-plane modulus); so the P-wave speed (stable step),
+    the cell law and the elastic operators are those of plane stress. The fracture energy is kept
+    as the phase's: the given G_f, else the plane-stress K_IC^2 / E (eq 25 with sigma33 = 0).
+    f_t, rho and the compressive parameters are unchanged."""
+    G = m.G_f_given if m.G_f_given is not None else (None if m.K_IC is None else m.K_IC ** 2 / m.E)
+    return m.replace(E=m.E * (1 + 2 * m.nu) / (1 + m.nu) ** 2, nu=m.nu / (1 + m.nu), G_f_given=G)
+
+
+def in_plane(materials, plane: str):
+    """The phases to hand to the 2D operators for `plane` (a MaterialSet or {tag: Material}): the
+    same for plane strain, the plane-stress equivalents (plane_stress_equivalent) for plane stress.
+    Plane stress refuses a phase with the compressive law (its out-of-plane stress is plane strain's)."""
+    check_plane(plane)
+    if plane == "strain":
+        return materials
+    phases = materials.by_tag() if hasattr(materials, "by_tag") else dict(materials)
+    for m in phases.values():
+        if m.f_c is not None:
+            raise InputError("--plane", plane, "plane strain with a compressive phase (f_c given)",
+                             f"{m.name}: the Mohr-Coulomb law uses the plane-strain sigma33 = nu (sigma11 + sigma22)")
+    eq = {t: plane_stress_equivalent(m) for t, m in phases.items()}
+    return MaterialSet(eq[1], eq[2]) if hasattr(materials, "by_tag") else eq
+
+
+def E_nu_plane_stress(C) -> tuple[float, float]:
+    """In-plane E, nu of a plane-stress 3x3 Voigt C from C11, C12: nu = C12/C11, E = (C11^2 - C12^2)/C11
+    (exact for an isotropic or square-symmetric C; the analogue of eqs 14-15)."""
+    C11, C12 = float(C[0][0]), float(C[0][1])
+    return (C11 ** 2 - C12 ** 2) / C11, C12 / C11
+
+
 def fracture_energy(E: float, nu: float, K_IC: float) -> float:
     """Plane-strain fracture energy G_f = (1 - nu^2) K_IC^2 / E (eq 25), N/m."""
     return (1.0 - nu ** 2) * K_IC ** 2 / E

@@ -26,6 +26,7 @@ from .averaging import CurveWriter, columns_block, curve_columns, find_peak, loa
 from .elastic import homogenise
 from .crack.hook import FractureParams, finish_fracture, make_fracture_hook
 from .errors import InputError, check_range
+from .materials import check_plane, in_plane
 from .explicit import ExplicitOptions, ExplicitRVE
 from .loading import StrainPath
 from .refine import refine_for_crack_band
@@ -48,7 +49,8 @@ class StrengthParams:
     refine: split brittle cells wider than the crack-band snap-back size first (rvehom.refine, 2D),
     False keeps the mesh and the law's strength reduction of those cells (with its warning);
     direction: a 3D cell's Voigt strain direction (six numbers), instead of theta; fields: a folder
-    for the field files of the n_output rows (rvehom.fields, XDMF; one file per mesh stage)."""
+    for the field files of the n_output rows (rvehom.fields, XDMF; one file per mesh stage); plane:
+    a 2D cell in plane strain (default) or plane stress (rvehom.materials.in_plane)."""
 
     theta_deg: float = 0.0
     rate: float = 100.0
@@ -63,9 +65,11 @@ class StrengthParams:
     refine: bool = True
     direction: tuple | None = None
     fields: str | None = None
+    plane: str = "strain"
 
     def __post_init__(self):
         check_range("--rate", self.rate, 0.0, 1e6, lo_open=True)
+        check_plane(self.plane)
         check_range("--n-output", self.n_output, 1, 1e6)
         if self.stop_drop is not None:
             check_range("--stop-drop", self.stop_drop, 0.0, 1.0, lo_open=True, hi_open=True)
@@ -146,7 +150,8 @@ def checkpoint_key(rve, materials, params: StrengthParams, ranks: int) -> dict:
         "mesh_sha256": getattr(rve, "sha256", None), "cells": int(rve.mesh.topology.index_map(2).size_global),
         "refine": params.refine, "refined_digest": rve.report.get("refine", {}).get("digest"),
         "materials": mats, "theta_deg": params.theta_deg, "rate": params.rate,
-        "explicit": params.explicit.to_dict(), "ranks": int(ranks)}, default=str))
+        "explicit": params.explicit.to_dict(), "ranks": int(ranks),
+        **({"plane": params.plane} if params.plane != "strain" else {})}, default=str))
 
 
 def _key_text(key: dict) -> str:
@@ -210,15 +215,17 @@ def load_checkpoint(path: Path, model: ExplicitRVE, key: dict) -> bool:
 # ---------------------------------------------------------------------------------------
 # the run
 
-def assess_result(result: dict, rows: list, path: StrainPath, model: ExplicitRVE, rve, materials) -> None:
+def assess_result(result: dict, rows: list, path: StrainPath, model: ExplicitRVE, rve, materials,
+                  plane: str = "strain") -> None:
     """Add peak_found, the implicit C* of the same mesh, the initial-slope check and the RVE
     validity in time (rvehom.assess) to an explicit result (collective: one elastic solve)."""
     peak = find_peak(rows, path.direction)
     result.update(assess.peak_status(rows, path.direction, peak))
     bc = model.options.bc
-    el = homogenise(rve, materials if hasattr(materials, "by_tag") else None, bc=bc)
+    el = homogenise(rve, materials if hasattr(materials, "by_tag") else None, bc=bc, plane=plane)
     C = np.asarray(el.C, float)
     result["elastic"] = {"C_Pa": C.tolist(), "E_star_Pa": el.E_star, "nu_star": el.nu_star, "bc": bc,
+                         "plane": plane,
                          "source": "implicit homogenisation of the same mesh (rvehom.elastic)"}
     result["initial_slope"] = assess.initial_slope(rows, path.direction, C)
     rho = assess.mean_density(model.materials, model.cell_tag, model.cell_area, model.comm)
@@ -271,6 +278,10 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
     if checkpoint is not None and params.fracture is not None:
         raise InputError("--checkpoint", checkpoint.path, "a run without --fracture",
                          "the cracked topology is not checkpointed")
+    if dim == 3 and params.plane != "strain":
+        raise InputError("--plane", params.plane, "'strain' (the default) for a 3D cell", "plane stress is 2D")
+    given = materials
+    materials = in_plane(materials, params.plane)     # plane stress: the phases' reduced in-plane moduli
     t0 = time.perf_counter()
     rve, refinement = refine_if_needed(rve, materials, params)
     with warnings.catch_warnings(record=True) as caught:
@@ -318,6 +329,7 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
     result = {
         "peak": {k: v for k, v in peak.items() if k.startswith(("sig", "eps")) or k == "t"}, "dim": dim,
         "peak_index": peak["index"], "theta_deg": path.theta_deg, "rate": path.rate, "bc": params.explicit.bc,
+        "plane": params.plane if dim == 2 else None,
         "direction": list(path.direction), "method": "explicit",
         "dt": model.dt, "dt_crit": model.dt_crit, "dt_crit_element_bound": model.dt_crit_element,
         "steps": model.nstep, "rows": len(hist.rows), "t_end": hist.rows[-1]["t"],
@@ -335,6 +347,6 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
     if params.fields is not None:
         result["fields"] = {**writer.index(), "folder": str(params.fields)}
     finish_fracture(hook, model, params.picture, result)
-    assess_result(result, hist.rows, path, model, rve, materials)
+    assess_result(result, hist.rows, path, model, rve, given, params.plane if dim == 2 else "strain")
     return StrengthRun(model, hist, peak, hook, columns, result, list(caught))
 

@@ -39,7 +39,7 @@ from .errors import InputError, MeshCheckError, check_range
 from .explicit import ExplicitOptions
 from .crack.hook import FractureParams
 from .loading import BC_KINDS, PAPER_ANGLES_DEG
-from .materials import load_materials
+from .materials import check_plane, load_materials
 from .provenance import file_sha256
 from .source import MeshSource
 from .strength import DEFAULT_STRAIN_END, StrengthParams, run_strength
@@ -47,7 +47,7 @@ from .strength import DEFAULT_STRAIN_END, StrengthParams, run_strength
 #: keys allowed in each scene table
 SCENE_KEYS = {
     "": {"name", "description", "mesh", "meshes", "materials", "load", "explicit", "fracture", "output"},
-    "load": {"thetas", "rates", "bc", "strain_end", "t_end", "stop_drop", "refine"},
+    "load": {"thetas", "rates", "bc", "strain_end", "t_end", "stop_drop", "refine", "plane"},
     "explicit": {"dt", "dt_factor", "dt_factor_damaged", "damping", "law", "snap_margin", "kernel", "assembly"},
     "output": {"n_output"},
 }
@@ -74,6 +74,7 @@ class Scene:
     t_end: float | None = None
     stop_drop: float | None = None
     refine: bool = True
+    plane: str = "strain"
     materials: dict = field(default_factory=dict)
     explicit: dict = field(default_factory=dict)
     fracture: dict = field(default_factory=dict)
@@ -162,6 +163,7 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
     refine = load.get("refine", True)
     if not isinstance(refine, bool):
         raise InputError("scene load.refine", refine, "true or false")
+    plane = check_plane(load.get("plane", "strain"), "scene load.plane")
     sd = load.get("stop_drop")
     if sd is not None:
         check_range("scene load.stop_drop", sd, 0.0, 1.0, lo_open=True, hi_open=True)
@@ -183,7 +185,7 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
     return Scene(name=str(data.get("name", Path(path).stem if path else "scene")), meshes=meshes,
                  thetas=[float(t) for t in thetas], rates=[float(r) for r in rates], bc=bc,
                  strain_end=None if strain_end is None else float(strain_end),
-                 t_end=None if t_end is None else float(t_end), stop_drop=sd, refine=refine, materials=mats,
+                 t_end=None if t_end is None else float(t_end), stop_drop=sd, refine=refine, plane=plane, materials=mats,
                  explicit=dict(ex), fracture=fr, n_output=n_output, path=path, sha256=sha256,
                  fracture_params=fparams)
 
@@ -243,6 +245,8 @@ def case_hash(case: Case, scene: Scene) -> str:
             "stop_drop": scene.stop_drop, "refine": scene.refine, "materials": scene.materials,
             "explicit": scene.explicit,
             "fracture": scene.fracture, "n_output": scene.n_output}
+    if scene.plane != "strain":          # plane-strain hashes as before the option existed
+        blob["plane"] = scene.plane
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
 
@@ -282,7 +286,7 @@ def case_params(case: Case, scene: Scene) -> StrengthParams:
     """The typed strength parameters of one case."""
     return StrengthParams(theta_deg=case.theta_deg, rate=case.rate, t_end=case.t_end, stop_drop=scene.stop_drop,
                           n_output=scene.n_output, explicit=ExplicitOptions(bc=scene.bc, **scene.explicit),
-                          fracture=scene.fracture_params, refine=scene.refine)
+                          fracture=scene.fracture_params, refine=scene.refine, plane=scene.plane)
 
 
 def run_case(case: Case, scene: Scene, out_dir, comm) -> dict:

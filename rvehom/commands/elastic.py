@@ -16,7 +16,7 @@ import sys
 import warnings
 
 from ..errors import check_range
-from .options import (add_bc, add_common_outputs, add_fields, add_material_arguments, add_mesh_source,
+from .options import (add_bc, add_common_outputs, add_fields, add_material_arguments, add_mesh_source, add_plane,
                       check_outputs, materials_from_args, mesh_source_from_args, number)
 
 
@@ -35,6 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="3D: write the anisotropic elastic material card (.inp Abaqus or .json)")
     p.add_argument("--symmetry-tol", type=number, default=SYMMETRY_TOL,
                    help=f"3D: relative distance within which C* gets a symmetry class (default {SYMMETRY_TOL:g})")
+    add_plane(p)
     add_fields(p, "of every load case")
     add_material_arguments(p)
 
@@ -42,7 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _head(r, order: str, U: str, G: float) -> list[str]:
     """Run line and the C* table (in the unit U = G Pa, n/a where not given)."""
     import numpy as np
-    lines = [f"bc {r.bc}, P{r.degree}, {r.solver}, {r.ndofs} dofs ({r.ndofs_solved} solved), "
+    plane = f"plane {r.plane}, " if getattr(r, "dim", 2) == 2 else ""
+    lines = [f"{plane}bc {r.bc}, P{r.degree}, {r.solver}, {r.ndofs} dofs ({r.ndofs_solved} solved), "
              f"{r.ranks} rank(s), measured vf {r.vf:.6f}",
              f"C* ({U}, Voigt {order}, engineering shear):"]
     for row in np.asarray(r.C):
@@ -83,7 +85,8 @@ def _middle_2d(r, U: str, G: float) -> list[str]:
     """E*, nu* (eqs 14-15) and the 2D anisotropy measures."""
     import numpy as np
     a = r.anisotropy
-    return [f"E* = {r.E_star / G:.3f} {U}, nu* = {r.nu_star:.4f}   (eqs 14-15 from C11, C12)",
+    how = "eqs 14-15" if getattr(r, "plane", "strain") == "strain" else "plane stress: nu = C12/C11, E = C11 (1 - nu^2)"
+    return [f"E* = {r.E_star / G:.3f} {U}, nu* = {r.nu_star:.4f}   ({how} from C11, C12)",
             f"from C22: E* = {a['E_star_22'] / G:.3f} {U}, nu* = {a['nu_star_22']:.4f}; "
             f"C22/C11 = {a['C22_over_C11']:.4f}, C66/((C11-C12)/2) = "
             + ("n/a" if not np.isfinite(a["shear_ratio"]) else f"{a['shear_ratio']:.4f}")]
@@ -104,7 +107,7 @@ def format_result(r) -> str:
 
 def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "direct", rtol: float = 1e-12,
             json_path=None, quiet: bool = False, card_path=None, symmetry_tol: float | None = None,
-            fields_dir=None):
+            fields_dir=None, plane: str = "strain"):
     """Homogenise the cell of a MeshSource, print the table on rank 0, write the JSON (and, for a
     3D cell, the anisotropic card; the field files of every load case into fields_dir) if asked;
     returns the ElasticResult."""
@@ -126,7 +129,7 @@ def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "
         notes = source.check_phases(rve, mats)
     r = homogenise(rve, mats, bc=bc, degree=degree, solver=solver, rtol=rtol,
                    symmetry_tol=SYMMETRY_TOL if symmetry_tol is None else symmetry_tol,
-                   keep_fields=fields_dir is not None)
+                   keep_fields=fields_dir is not None, plane=plane)
     fields = None
     if fields_dir is not None:
         from ..fields import write_elastic_fields
@@ -160,7 +163,7 @@ def run(args) -> int:
     check_outputs({"--json": args.json, "--card": args.card}, {"--mesh": args.mesh, "--materials": args.materials})
     execute(mesh_source_from_args(args), materials_from_args(args), bc=args.bc, degree=args.degree,
             solver=args.solver, rtol=args.rtol, json_path=args.json, quiet=args.quiet,
-            card_path=args.card, symmetry_tol=args.symmetry_tol, fields_dir=args.fields)
+            card_path=args.card, symmetry_tol=args.symmetry_tol, fields_dir=args.fields, plane=args.plane)
     return 0
 
 

@@ -24,7 +24,7 @@ from ..explicit import ExplicitOptions
 from ..laws import LAWS
 from ..strength import DEFAULT_STRAIN_END, Checkpoint, StrengthParams, run_strength
 from .options import (add_bc, add_common_outputs, add_fields, add_fracture_arguments, add_material_arguments,
-                      add_mesh_source, check_outputs, fracture_params_from_args, materials_from_args,
+                      add_mesh_source, add_plane, check_outputs, fracture_params_from_args, materials_from_args,
                       mesh_source_from_args, number, with_option_names)
 
 
@@ -73,6 +73,7 @@ def add_arguments(p) -> None:
     p.add_argument("--no-refine", action="store_true",
                    help="keep the mesh: brittle cells wider than the crack-band snap-back size get a reduced "
                         "strength (with a warning) instead of being split (docs/refine.md)")
+    add_plane(p)
     add_fields(p, "of every output row (a time series; a fractured run: one file per mesh stage)")
     add_material_arguments(p)
     add_fracture_arguments(p)
@@ -107,7 +108,8 @@ def run(args) -> int:
         theta_deg=args.theta, rate=args.rate, t_end=args.t_end, strain_end=args.strain_end,
         stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts, fracture=fracture_params_from_args(args),
         picture=args.picture, crack_dir=args.crack_dir, refine=not args.no_refine,
-        direction=None if args.direction is None else tuple(args.direction), fields=args.fields))
+        direction=None if args.direction is None else tuple(args.direction), fields=args.fields,
+        plane=args.plane))
     ck = Checkpoint(args.checkpoint, args.checkpoint_every, args.resume) if args.checkpoint else None
     paths = output_paths(args)                 # checked (and folders made) once the inputs are valid
     execute(mesh_source_from_args(args), materials, params, paths, checkpoint=ck, quiet=args.quiet, force=args.force)
