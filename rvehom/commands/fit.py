@@ -142,17 +142,25 @@ def plot_curves(cases, points, path) -> None:
     import matplotlib.pyplot as plt
 
     from .. import fit
-    fig, ax = plt.subplots(figsize=(7.5, 5))
+    fig, ax = plt.subplots(figsize=(9.5, 5))
     pk = {p["case"]: p for p in points}
-    for res, cv in sorted(cases, key=lambda rc: (rc[0]["rate"], rc[0]["theta_deg"])):
+    ordered = sorted(cases, key=lambda rc: (rc[0]["rate"], rc[0]["theta_deg"]))
+    # one distinct colour per case (the default cycle repeats after 10), a line style per rate
+    cmap = plt.get_cmap("tab20" if len(ordered) <= 20 else "turbo")
+    rates = sorted({res["rate"] for res, _ in ordered})
+    for k, (res, cv) in enumerate(ordered):
         e, s = fit.path_measures(cv, res["direction"])
-        line, = ax.plot(e * 1e3, s / 1e6, lw=1, label=f"{res['theta_deg']:g} deg, {res['rate']:g} 1/s")
+        col = cmap(k if len(ordered) <= 20 else k / max(1, len(ordered) - 1))
+        line, = ax.plot(e * 1e3, s / 1e6, lw=1.2, color=col, ls=("-", "--", ":", "-.")[rates.index(res["rate"]) % 4],
+                        label=f"{res['theta_deg']:g} deg, {res['rate']:g} 1/s")
         i = pk[res["case"]]["index"]
         ax.plot(e[i] * 1e3, s[i] / 1e6, "o" if pk[res["case"]]["reached"] else "x", color=line.get_color())
     ax.set_xlabel(r"strain along the path $\bar\varepsilon\cdot d$ (1e-3)")
     ax.set_ylabel(r"stress along the path $\bar\sigma\cdot d$ (MPa)")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=6, ncol=2)
+    ax.legend(fontsize=7, ncol=1 if len(ordered) <= 16 else 2, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+              borderaxespad=0.0, title="theta, rate", title_fontsize=7)
+    fig.subplots_adjust(right=0.72 if len(ordered) <= 16 else 0.6)
     ax.set_title("homogenised curves (o strength point, x run ended before failure)")
     _save(fig, path)
 
