@@ -43,6 +43,9 @@ _EXPORTS = {
     # elastic homogenisation
     "homogenise": ("rvehom.elastic", "homogenise"),
     "ElasticResult": ("rvehom.elastic", "ElasticResult"),
+    # field files for ParaView (XDMF + HDF5)
+    "write_elastic_fields": ("rvehom.fields", "write_elastic_fields"),
+    "read_fields": ("rvehom.fields", "read_fields"),
     # one strength run
     "ExplicitOptions": ("rvehom.explicit", "ExplicitOptions"),
     "FractureParams": ("rvehom.crack.hook", "FractureParams"),
