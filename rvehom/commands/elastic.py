@@ -43,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _head(r, order: str, U: str, G: float) -> list[str]:
     """Run line and the C* table (in the unit U = G Pa, n/a where not given)."""
     import numpy as np
-    plane = f"plane {r.plane}, " if getattr(r, "dim", 2) == 2 else ""
+    plane = "plane stress, " if getattr(r, "plane", "strain") == "stress" else ""   # plane strain: as before
     lines = [f"{plane}bc {r.bc}, P{r.degree}, {r.solver}, {r.ndofs} dofs ({r.ndofs_solved} solved), "
              f"{r.ranks} rank(s), measured vf {r.vf:.6f}",
              f"C* ({U}, Voigt {order}, engineering shear):"]
