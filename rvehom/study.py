@@ -37,7 +37,7 @@ from . import __version__, provenance
 from .averaging import read_curve
 from .errors import InputError, check_range
 from .loading import BC_KINDS
-from .materials import MaterialSet, load_materials
+from .materials import MaterialSet, check_plane, load_materials
 from .source import MeshSource
 
 #: stage kinds in the order they run
@@ -45,7 +45,7 @@ STAGES = ("mesh", "elastic", "sweep", "fit", "report")
 #: keys allowed in each study table ("" is the top level); [report] passes its keys to the builder
 STUDY_KEYS = {
     "": {"name", "description", "mesh", "meshes", "materials", *STAGES[1:]},
-    "elastic": {"bc", "degree", "solver", "rtol"},
+    "elastic": {"bc", "degree", "solver", "rtol", "plane"},
     "sweep": {"load", "explicit", "fracture", "output", "ranks_per_case"},
     "fit": {"out_of_plane", "min_drop", "reference_rate", "reference_sigma_t", "rate0", "dilation_window", "name"},
 }
@@ -142,6 +142,8 @@ def _check_elastic(t: dict) -> dict:
         if e[k] not in allowed or isinstance(e[k], bool):
             raise InputError(f"study elastic.{k}", e[k], f"one of {list(allowed)}")
     e["rtol"] = check_range("study elastic.rtol", e["rtol"], 0.0, 1.0, lo_open=True, hi_open=True)
+    if "plane" in e:                 # only when given: plane-strain stage hashes stay as they were
+        check_plane(e["plane"], "study elastic.plane")
     return e
 
 
@@ -245,7 +247,8 @@ def stages(study: Study) -> list[Stage]:
         out.append(Stage("sweep", "sweep", None, {
             "materials": mats.to_dict(), "thetas": sc.thetas, "rates": sc.rates, "bc": sc.bc,
             "strain_end": sc.strain_end, "t_end": sc.t_end, "stop_drop": sc.stop_drop, "refine": sc.refine,
-            "explicit": sc.explicit, "fracture": sc.fracture, "n_output": sc.n_output}, meshes))
+            "explicit": sc.explicit, "fracture": sc.fracture, "n_output": sc.n_output,
+            **({"plane": sc.plane} if sc.plane != "strain" else {})}, meshes))   # plane strain: hashes as before
     if study.fit is not None:
         out.append(Stage("fit", "fit", None, dict(study.fit), ("sweep",)))
     if study.report is not None:
@@ -352,7 +355,7 @@ def _run_elastic(stage: Stage, study: Study, run: _Run):
     src = MeshSource(file=str(mesh_file(m, run.out)), label=m.name, units=m.units)
     o = study.elastic
     r = homogenise(src.load(run.comm), study.material_set(), bc=o["bc"], degree=o["degree"], solver=o["solver"],
-                   rtol=o["rtol"])
+                   rtol=o["rtol"], plane=o.get("plane", "strain"))
 
     def write():
         d = r.to_dict()

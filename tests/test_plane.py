@@ -139,3 +139,19 @@ def test_checkpoint_key_and_scene_hash():
     assert hashes[None] == hashes["strain"] != hashes["stress"]
     with pytest.raises(InputError, match="load.plane"):
         parse_scene({**base, "load": {"plane": "x"}})
+
+
+def test_study_stage_hashes_follow_plane():
+    from rvehom.study import parse_study, stages
+    base = {"name": "p", "mesh": {"file": str(MESHES / "rectangular_95.msh"), "label": "r"}, "elastic": {},
+            "sweep": {"load": {"thetas": [0], "rates": [1000]}}}
+    plain = {s.key: s.inputs for s in stages(parse_study(json.loads(json.dumps(base))))}
+    d = json.loads(json.dumps(base))
+    d["elastic"]["plane"] = "stress"
+    d["sweep"]["load"]["plane"] = "stress"
+    ps = {s.key: s.inputs for s in stages(parse_study(d))}
+    assert "plane" not in plain["elastic-r"] and "plane" not in plain["sweep"]
+    assert ps["elastic-r"]["plane"] == "stress" and ps["sweep"]["plane"] == "stress"
+    d["elastic"]["plane"] = "flat"
+    with pytest.raises(InputError, match="elastic.plane"):
+        parse_study(d)
