@@ -110,11 +110,17 @@ def elastic_frames(rve, materials, u_list, plane: str = "strain") -> list[list[d
     lam, mu, _ = material_fields(rve, materials)
     T = _dg0(mesh, (3, 3))
     phase = phase_function(mesh, rve.cell_tags)
+    P1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (d,)))
     out = []
     for u_in in u_list:
-        u = dolfinx.fem.Function(u_in.function_space, name="u")
-        u.x.array[:] = u_in.x.array
-        e = ufl.sym(ufl.grad(u))
+        # XDMF writes nodal data on the mesh's own (P1) nodes: a P2 solution is written at the vertices
+        # (exact there); strain and stress come from the solution itself
+        u = dolfinx.fem.Function(P1, name="u")
+        if u_in.function_space.element.basix_element.degree == 1:
+            u.x.array[:] = u_in.x.array
+        else:
+            u.interpolate(u_in)
+        e = ufl.sym(ufl.grad(u_in))
         s = lam * ufl.tr(e) * ufl.Identity(d) + 2 * mu * e
         if d == 2 and plane == "strain":
             e, s = _pad3(e), _pad3(s, lam * ufl.tr(e))

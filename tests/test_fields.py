@@ -85,3 +85,45 @@ def test_fields_on_a_file_is_refused(tmp_path):
     f.write_text("")
     with pytest.raises(InputError, match="--fields"):
         check_fields_dir(f)
+
+
+def _area_mean(d, comp):
+    import numpy as np
+    g, t = d["geometry"], d["topology"]
+    p = g[t]
+    a = 0.5 * np.abs((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1]))
+    S = d["frames"][0]["stress"].reshape(-1, 3, 3)
+    return float((S[:, comp[0], comp[1]] * a).sum() / a.sum())
+
+
+def test_p2_fields_written_at_the_vertices(tmp_path):
+    """XDMF holds P1 nodal data: a P2 solution is written at the vertices; the cell stress (the
+    centre value of the linear P2 strain: the cell mean) still averages to C*."""
+    import rvehom
+    from rvehom.fields import read_fields, write_elastic_fields
+    rve = rvehom.load_mesh(MESH)
+    r = rvehom.homogenise(rve, rvehom.MaterialSet(), degree=2, keep_fields=True)
+    write_elastic_fields(rve, rvehom.MaterialSet(), r, tmp_path)
+    d = read_fields(tmp_path / "elastic_11.xdmf")
+    assert d["frames"][0]["u"].shape[0] == 1405
+    assert abs(_area_mean(d, (0, 0)) - r.C[0, 0]) < 1e-9 * r.C[0, 0]
+
+
+def test_plane_stress_fields_have_sigma33_zero_and_eps33(tmp_path):
+    import numpy as np
+
+    import rvehom
+    from rvehom.fields import read_fields, write_elastic_fields
+    from rvehom.materials import polymer
+    m = polymer(E=70e9, nu=0.3)
+    mats = rvehom.MaterialSet(m, m)
+    rve = rvehom.load_mesh(MESH)
+    r = rvehom.homogenise(rve, mats, plane="stress", keep_fields=True)
+    idx = write_elastic_fields(rve, mats, r, tmp_path)
+    assert idx["plane"] == "stress"
+    d = read_fields(tmp_path / "elastic_11.xdmf")
+    E = d["frames"][0]["strain"].reshape(-1, 3, 3)
+    S = d["frames"][0]["stress"].reshape(-1, 3, 3)
+    assert np.abs(S[:, 2, 2]).max() == 0.0
+    assert np.allclose(E[:, 2, 2], -m.nu / (1 - m.nu) * (E[:, 0, 0] + E[:, 1, 1]), rtol=1e-10, atol=1e-14)
+    assert np.allclose(S[:, 0, 0], m.E / (1 - m.nu ** 2), rtol=1e-9)     # homogeneous: uniform field
