@@ -127,3 +127,48 @@ def test_plane_stress_fields_have_sigma33_zero_and_eps33(tmp_path):
     assert np.abs(S[:, 2, 2]).max() == 0.0
     assert np.allclose(E[:, 2, 2], -m.nu / (1 - m.nu) * (E[:, 0, 0] + E[:, 1, 1]), rtol=1e-10, atol=1e-14)
     assert np.allclose(S[:, 0, 0], m.E / (1 - m.nu ** 2), rtol=1e-9)     # homogeneous: uniform field
+
+
+def test_3d_elastic_and_strength_fields(tmp_path):
+    """A 3D cell: six load-case files whose volume-averaged stress is C*'s column; the explicit
+    model's frames hold its cell strain (tensor shears) and a symmetric stress."""
+    import numpy as np
+
+    import rvehom
+    from rvehom.explicit import ExplicitRVE
+    from rvehom.fields import StrengthFields, read_fields, write_elastic_fields
+    from rvehom.loading import StrainPath
+    from rvehom.periodic import box_rve
+    rve = box_rve((3, 3, 3), lengths=(1e-3, 1e-3, 1e-3), ceramic=lambda x: x[0] < 0.5e-3)
+    mats = rvehom.MaterialSet()
+    r = rvehom.homogenise(rve, mats, keep_fields=True)
+    idx = write_elastic_fields(rve, mats, r, tmp_path / "e")
+    assert [f["case"] for f in idx["files"]] == ["11", "22", "33", "23", "13", "12"]
+    for j, f in enumerate(idx["files"]):
+        d = read_fields(tmp_path / "e" / f["file"])
+        p = d["geometry"][d["topology"]]
+        vol = np.abs(np.linalg.det(p[:, 1:] - p[:, :1])) / 6
+        S = d["frames"][0]["stress"].reshape(-1, 3, 3)
+        avg = [(S[:, i, k] * vol).sum() / vol.sum() for i, k in ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))]
+        assert np.abs(np.array(avg) - r.C[:, j]).max() < 1e-9 * np.abs(r.C).max()
+        assert np.abs(S - S.transpose(0, 2, 1)).max() == 0.0
+
+    class NoCurve:
+        def write(self, row):
+            pass
+
+        def close(self):
+            pass
+    m = ExplicitRVE(rve, mats, StrainPath(0.0, 100.0, dim=3))
+    sf = StrengthFields(NoCurve(), m, tmp_path / "s")
+    h = m.run(5e-8, writer=sf, n_output=3)
+    sf.close()
+    d = read_fields(tmp_path / "s" / "strength_stage0.xdmf")
+    assert d["times"] == [row["t"] for row in h.rows] and len(d["times"]) >= 3
+    mid = d["geometry"][d["topology"]].mean(axis=1)
+    import dolfinx
+    mem = dolfinx.mesh.compute_midpoints(m.mesh, 3, m.cells)
+    o_f, o_m = np.lexsort(np.round(mid.T[::-1] * 1e9)), np.lexsort(np.round(mem.T[::-1] * 1e9))
+    E = d["frames"][-1]["strain"].reshape(-1, 3, 3)[o_f]
+    voigt = np.column_stack([E[:, 0, 0], E[:, 1, 1], E[:, 2, 2], 2 * E[:, 1, 2], 2 * E[:, 0, 2], 2 * E[:, 0, 1]])
+    assert np.abs(voigt - m.eps.T[o_m]).max() <= 1e-15 * np.abs(m.eps).max()
