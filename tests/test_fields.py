@@ -78,13 +78,19 @@ def test_cli_elastic_fields_and_index(tmp_path):
     assert abs(S[:, 2, 2]).max() > 1e9
 
 
-def test_fields_on_a_file_is_refused(tmp_path):
+def test_fields_on_a_file_is_refused_before_computing(tmp_path, capsys):
+    from rvehom.cli import main
     from rvehom.errors import InputError
     from rvehom.fields import check_fields_dir
     f = tmp_path / "x"
     f.write_text("")
     with pytest.raises(InputError, match="--fields"):
         check_fields_dir(f)
+    for cmd in (["elastic", "--mesh", MESH], ["strength", "--mesh", MESH, "-o", str(tmp_path / "o")]):
+        assert main([*cmd, "--fields", str(f), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert "--fields" in err and "existing file" in err and "Traceback" not in err
+    assert not (tmp_path / "o" / "curve.csv").exists()
 
 
 def _area_mean(d, comp):

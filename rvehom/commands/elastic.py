@@ -17,7 +17,7 @@ import warnings
 
 from ..errors import check_range
 from .options import (add_bc, add_common_outputs, add_fields, add_material_arguments, add_mesh_source, add_plane,
-                      check_outputs, materials_from_args, mesh_source_from_args, number)
+                      check_fields_folder, check_outputs, materials_from_args, mesh_source_from_args, number)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -161,6 +161,7 @@ def run(args) -> int:
     """Homogenise, print the table on rank 0, write JSON if asked."""
     check_range("--rtol", args.rtol, 0.0, 1.0, lo_open=True, hi_open=True)
     check_outputs({"--json": args.json, "--card": args.card}, {"--mesh": args.mesh, "--materials": args.materials})
+    check_fields_folder(args.fields)
     execute(mesh_source_from_args(args), materials_from_args(args), bc=args.bc, degree=args.degree,
             solver=args.solver, rtol=args.rtol, json_path=args.json, quiet=args.quiet,
             card_path=args.card, symmetry_tol=args.symmetry_tol, fields_dir=args.fields, plane=args.plane)

@@ -97,6 +97,17 @@ def add_fields(p: argparse.ArgumentParser, what: str) -> None:
                         "as XDMF + HDF5 files for ParaView into DIR, with DIR/fields.json (docs/fields.md)")
 
 
+def check_fields_folder(path) -> None:
+    """Refuse, before anything is computed, a --fields DIR that is an existing file or cannot be written."""
+    if path is None:
+        return
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError("--fields", str(path), "a folder (created if missing)", "it is an existing file")
+    if not _writable_folder(p):
+        raise InputError("--fields", str(path), "a writable folder", f"{p} cannot be created or written")
+
+
 def add_plane(p: argparse.ArgumentParser) -> None:
     """--plane strain|stress for a 2D cell."""
     p.add_argument("--plane", choices=("strain", "stress"), default="strain",

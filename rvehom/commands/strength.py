@@ -24,8 +24,8 @@ from ..explicit import ExplicitOptions
 from ..laws import LAWS
 from ..strength import DEFAULT_STRAIN_END, Checkpoint, StrengthParams, run_strength
 from .options import (add_bc, add_common_outputs, add_fields, add_fracture_arguments, add_material_arguments,
-                      add_mesh_source, add_plane, check_outputs, fracture_params_from_args, materials_from_args,
-                      mesh_source_from_args, number, with_option_names)
+                      add_mesh_source, add_plane, check_fields_folder, check_outputs, fracture_params_from_args,
+                      materials_from_args, mesh_source_from_args, number, with_option_names)
 
 
 def add_arguments(p) -> None:
@@ -112,6 +112,7 @@ def run(args) -> int:
         plane=args.plane))
     ck = Checkpoint(args.checkpoint, args.checkpoint_every, args.resume) if args.checkpoint else None
     paths = output_paths(args)                 # checked (and folders made) once the inputs are valid
+    check_fields_folder(args.fields)
     execute(mesh_source_from_args(args), materials, params, paths, checkpoint=ck, quiet=args.quiet, force=args.force)
     return 0
 
