@@ -133,7 +133,8 @@ def abaqus_card(name: str, props: dict, dif: dict | None = None) -> str:
     if dif:
         lines.append("** dynamic increase factor of sigma_t (no rate term in Abaqus Mohr-Coulomb):")
         for r in dif.get("rows", []):
-            lines.append(f"**   rate {r['rate']:g} 1/s: DIF {r['dif']:.4f}, sigma_t {r['strength']:.6g} Pa")
+            rate = r["rate"] if isinstance(r["rate"], str) else f"{r['rate']:g} 1/s"
+            lines.append(f"**   rate {rate}: DIF {r['dif']:.4f}, sigma_t {r['strength']:.6g} Pa")
         jh = dif.get("jh2", {})
         if jh.get("C") is not None:
             lines.append(f"**   JH-2 style: DIF = 1 + {jh['C']:.5g} ln(rate / {jh['rate0']:g} 1/s)")

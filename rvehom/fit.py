@@ -34,6 +34,15 @@ from .errors import InputError, check_range
 
 #: default strain-rate normalisation of the JH-2 style law (1/s)
 JH2_RATE0 = 1.0
+#: the rate key of quasi-static results (`"rate": "static"`, `"method": "static"`)
+STATIC = "static"
+#: refusal rules of the MC line: at least this many failure points on it, whose directions in
+#: the (sigma_1, sigma_3) plane span at least this many degrees (else c, phi are not reported)
+MIN_MC_POINTS = 3
+MIN_MC_SPAN_DEG = 5.0
+#: the paper's Table 4 (rate 1/s: DIF, sigma_t Pa) and its quasi-static sigma_t (Table 3)
+PAPER_TABLE4 = {1.0: (1.20, 252.40e6), 10.0: (1.25, 262.93e6), 100.0: (1.35, 283.96e6), 1000.0: (1.70, 357.58e6)}
+PAPER_SIGMA_T_STATIC = 210e6
 
 
 class FitWarning(UserWarning):
@@ -197,6 +206,8 @@ class MCFit:
     out_of_plane: object = "ignore"
     checks: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    refused: str | None = None                            # why no MC line is reported (refusal rule)
+    intervals: dict = field(default_factory=dict)         # {"c"|"phi_deg"|"sigma_t": {value, ci95, se, dof}}
 
     def to_dict(self) -> dict:
         """Plain dict for result files."""
@@ -265,7 +276,8 @@ def consistency_warnings(checks: dict, sigma_t: float) -> list[str]:
 
 
 def fit_modified_mc(points, out_of_plane="ignore", assign: str = "active", max_iter: int = 20,
-                    warn: bool = True, min_spread_deg: float = 2.0) -> MCFit:
+                    warn: bool = True, min_spread_deg: float = MIN_MC_SPAN_DEG,
+                    min_points: int = MIN_MC_POINTS) -> MCFit:
     """Fit MC (c, phi) + Rankine cut-off sigma_t to yield-surface points (n, 2) in Pa.
 
     assign="quadrant": points whose minor principal stress is >= 0 (all tension) go to the
@@ -274,8 +286,10 @@ def fit_modified_mc(points, out_of_plane="ignore", assign: str = "active", max_i
     assignment is stable (a tensile-compressive point can lie on the cut-off).
     Least squares: orthogonal distance to the MC line in (sigma_1, sigma_3); the cut-off is
     the mean major stress of its points (the least-squares solution of sigma_1 - sigma_t = 0).
-    The MC line needs >= 2 points whose (sigma_1, sigma_3) directions differ by at least
-    min_spread_deg (mirror-image paths, e.g. theta 135 and 315, give the same point).
+    Refusal rule: the MC line needs >= min_points (3) failure points whose (sigma_1, sigma_3)
+    directions span at least min_spread_deg (5 deg; mirror-image paths, e.g. theta 135 and
+    315, give the same point); else c, phi are None and `refused` says why. Every fitted
+    parameter gets a 95 % interval from the least-squares covariance (`intervals`).
     """
     if assign not in ("active", "quadrant"):
         raise InputError("assign", assign, "'active' or 'quadrant'")
@@ -293,7 +307,7 @@ def fit_modified_mc(points, out_of_plane="ignore", assign: str = "active", max_i
         st = float(np.mean(s1[cut_idx])) if cut_idx.size else None
         rms_cut = float(np.sqrt(np.mean((s1[cut_idx] - st) ** 2))) if cut_idx.size else None
         spread = math.degrees(float(np.ptp(np.arctan2(s3[mc_idx], s1[mc_idx])))) if mc_idx.size else 0.0
-        if mc_idx.size >= 2 and spread >= min_spread_deg:
+        if mc_idx.size >= min_points and spread >= min_spread_deg:
             k, sc, rms_mc = fit_line_mc(s1[mc_idx], s3[mc_idx])
         else:
             k = sc = rms_mc = None
@@ -305,12 +319,14 @@ def fit_modified_mc(points, out_of_plane="ignore", assign: str = "active", max_i
         if np.array_equal(new, cut) or not new.any() or new.all():
             break
         mc_new = np.flatnonzero(~new)
-        if mc_new.size < 2 or math.degrees(float(np.ptp(np.arctan2(s3[mc_new], s1[mc_new])))) < min_spread_deg:
+        if mc_new.size < min_points or math.degrees(float(np.ptp(np.arctan2(s3[mc_new], s1[mc_new])))) < min_spread_deg:
             break
         cut = new
+    refused = None
     if k is None:
-        notes.append(f"c, phi not determinable: {int((~cut).sum())} point(s) off the cut-off, spanning "
-                     f"{spread:.2g} deg in (sigma_1, sigma_3) (need >= 2 spanning >= {min_spread_deg:g} deg)")
+        refused = (f"MC line refused: {int((~cut).sum())} failure point(s) off the cut-off, spanning "
+                   f"{spread:.2g} deg in (sigma_1, sigma_3) (need >= {min_points} spanning >= {min_spread_deg:g} deg)")
+        notes.append(f"c, phi not determinable: {refused}")
     if st is None:
         notes.append("sigma_t not determinable: no point on the tension cut-off")
     c = phi = None
@@ -330,10 +346,76 @@ def fit_modified_mc(points, out_of_plane="ignore", assign: str = "active", max_i
         if st is not None:
             checks = check_consistency(c, phi, st)
             notes += consistency_warnings(checks, st) if warn else []
+    intervals = {}
+    if c is not None:
+        intervals.update(mc_intervals(s1[~cut], s3[~cut], c, phi))
+    if st is not None:
+        intervals["sigma_t"] = mean_interval(s1[cut])
     return MCFit(c=c, phi_deg=phi, sigma_t=st, k=k, sigma_c=sc,
                  mc_points=np.flatnonzero(~cut).tolist(), cutoff_points=np.flatnonzero(cut).tolist(),
                  rms_mc=rms_mc, rms_cutoff=rms_cut, iterations=it, out_of_plane=out_of_plane,
-                 checks=checks, notes=notes)
+                 checks=checks, notes=notes, refused=refused, intervals=intervals)
+
+
+# ---------------------------------------------------------------------------------------
+# 95 % intervals (least-squares covariance; see docs/fit.md for why not the bootstrap)
+
+def _t975(dof: int) -> float:
+    """Two-sided 95 % Student-t quantile."""
+    from scipy.stats import t
+    return float(t.ppf(0.975, dof))
+
+
+def param(value, ci95=None, **extra) -> dict:
+    """A fitted parameter as stored in fit.json: {"value": v, "ci95": [lo, hi] or None, ...}."""
+    return {"value": None if value is None else float(value),
+            "ci95": None if ci95 is None else [float(ci95[0]), float(ci95[1])], **extra}
+
+
+def mean_interval(x) -> dict:
+    """sigma_t = mean of the cut-off points' major stress; t interval (n - 1 dof); None from 1 point."""
+    x = np.asarray(x, float)
+    n = len(x)
+    if n < 2:
+        return param(float(np.mean(x)) if n else None, None, se=None, dof=0,
+                     note="no interval from a single point")
+    se = float(np.std(x, ddof=1) / math.sqrt(n))
+    h = _t975(n - 1) * se
+    return param(float(np.mean(x)), (np.mean(x) - h, np.mean(x) + h), se=se, dof=n - 1)
+
+
+def mc_intervals(s1, s3, c: float, phi_deg: float) -> dict:
+    """95 % intervals of c (Pa) and phi (deg) of an orthogonal-distance MC line fit.
+
+    Covariance s^2 (J^T J)^-1 with J the Jacobian of the orthogonal residuals
+    (k s1 - s3 - sigma_c)/sqrt(k^2 + 1) with respect to (c, phi) at the solution,
+    s^2 = RSS/(n - 2); half-width t_{0.975, n-2} x standard error.
+    """
+    s1, s3 = np.asarray(s1, float), np.asarray(s3, float)
+    n = len(s1)
+
+    def res(x):
+        k, sc = mc_k_sigma_c(x[0], x[1])
+        return (k * s1 - s3 - sc) / math.sqrt(k * k + 1.0)
+
+    x0 = np.array([c, phi_deg])
+    h = np.array([1e-6 * c, 1e-6 * max(phi_deg, 1e-3)])
+    h[1] = min(h[1], 0.5 * (90.0 - phi_deg), 0.5 * phi_deg)
+    J = np.column_stack([(res(x0 + h[i] * np.eye(2)[i]) - res(x0 - h[i] * np.eye(2)[i])) / (2 * h[i])
+                         for i in range(2)])
+    dof = n - 2
+    if dof < 1:
+        return {"c": param(c, None, se=None, dof=0), "phi_deg": param(phi_deg, None, se=None, dof=0)}
+    s2 = float(np.sum(res(x0) ** 2) / dof)
+    try:
+        cov = s2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return {"c": param(c, None, se=None, dof=dof), "phi_deg": param(phi_deg, None, se=None, dof=dof)}
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    t = _t975(dof)
+    return {"c": param(c, (c - t * se[0], c + t * se[0]), se=float(se[0]), dof=dof),
+            "phi_deg": param(phi_deg, (phi_deg - t * se[1], phi_deg + t * se[1]), se=float(se[1]), dof=dof),
+            "corr_c_phi": float(cov[0, 1] / (se[0] * se[1])) if se[0] > 0 and se[1] > 0 else None}
 
 
 # ---------------------------------------------------------------------------------------
@@ -384,7 +466,7 @@ def elastic_from_curves(curves, peaks_index, directions, frac: float = 0.5) -> n
     check_range("frac", frac, 0.0, 1.0, lo_open=True)
     rows_A, rows_b = [], []
     for cv, ip, d in zip(curves, peaks_index, directions):
-        e, s = path_measures(cv, d)
+        _, s = path_measures(cv, d)
         if ip is None or s[ip] <= 0:
             continue
         sel = np.flatnonzero((np.arange(len(s)) <= ip) & (s <= frac * s[ip]) & (np.hypot(cv["eps11"], cv["eps22"]) > 0))
@@ -578,31 +660,110 @@ def dif_table(rates, strengths, reference_rate=None, reference_strength=None, ra
     return {"rows": rows, "reference_rate": ref_r, "reference_strength": ref_s, "jh2": jh, "bilinear": bl}
 
 
+def _rate_text(rate) -> str:
+    """A rate key as text: 'static' or the number (1/s) in %g."""
+    return STATIC if is_static(rate) else f"{float(rate):g}"
+
+
 def dif_markdown(table: dict, strength_name: str = "sigma_t") -> str:
-    """Markdown table (rate, DIF, strength MPa, fitted DIFs) like the paper's Table 4."""
-    head = f"| rate (1/s) | DIF | {strength_name} (MPa) | DIF JH-2 | DIF bilinear |\n|---|---|---|---|---|\n"
+    """Markdown table like the paper's Table 4: rate, DIF, strength (MPa) with its 95 % interval,
+    the fitted DIFs, the validity flags, the mesh spread and the paper's values in both
+    normalisations (relative to its quasi-static 210 MPa and to its 1 1/s row)."""
+    head = (f"| rate (1/s) | DIF | {strength_name} (MPa) | 95 % interval (MPa) | DIF JH-2 | DIF bilinear | "
+            "RVE valid | peaks found | mesh spread | paper DIF (ref static) | paper DIF (ref 1 1/s) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n")
+
+    def f(v, fmt=".3f"):
+        return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:{fmt}}"
+
     lines = []
     for r in table["rows"]:
-        lines.append(f"| {r['rate']:g} | {r['dif']:.3f} | {r['strength'] / 1e6:.2f} | "
-                     f"{r.get('dif_jh2', float('nan')):.3f} | {r.get('dif_bilinear', float('nan')):.3f} |")
+        ci = r.get("strength_ci95")
+        ci_t = "-" if not ci else f"{ci[0] / 1e6:.1f} - {ci[1] / 1e6:.1f}"
+        val = r.get("rve_valid")
+        val_t = "-" if val is None else ("yes" if val else f"NO ({r.get('n_rve_invalid', '?')} pts)")
+        pk = r.get("peak_found")
+        mc = r.get("mesh_convergence")
+        lines.append(f"| {_rate_text(r['rate'])} | {f(r['dif'])} | {r['strength'] / 1e6:.2f} | {ci_t} | "
+                     f"{f(r.get('dif_jh2'))} | {f(r.get('dif_bilinear'))} | {val_t} | "
+                     f"{'-' if pk is None else ('yes' if pk else 'NO')} | "
+                     f"{'-' if not mc else f(100 * mc['spread'], '.1f') + ' %'} | "
+                     f"{f(r.get('paper_dif'), '.2f')} | {f(r.get('paper_dif_rel_1'), '.2f')} |")
     jh, bl = table["jh2"], table["bilinear"]
-    foot = [f"\nReference: {table['reference_strength'] / 1e6:.2f} MPa at rate {table['reference_rate']:g} 1/s."]
-    if jh["C"] is not None:
-        foot.append(f"JH-2 style: DIF = 1 + {jh['C']:.4g} ln(rate / {jh['rate0']:g} 1/s), rms {jh['rms']:.3g}.")
-    if bl["law"] is not None:
+    ref = table["reference_rate"]
+    foot = [(f"\nReference: {table['reference_strength'] / 1e6:.2f} MPa at rate {_rate_text(ref)}"
+             f"{'' if is_static(ref) else ' 1/s'} ({table.get('reference_note', '')}).")]
+    if jh.get("C") is not None:
+        ci = jh.get("C_ci95")
+        foot.append(f"JH-2 style: DIF = 1 + {jh['C']:.4g} ln(rate / {jh['rate0']:g} 1/s)"
+                    f"{'' if not ci else f' (C 95 % interval {ci[0]:.3g} - {ci[1]:.3g})'}, rms {jh['rms']:.3g}.")
+    if bl.get("law") is not None:
         foot.append(f"Bilinear log-log ({bl['law']}): log10 DIF = {bl['log_dif_t']:.4g} + "
                     f"({bl['slope_lo']:.4g} below, {bl['slope_hi']:.4g} above) x log10(rate / {bl['rate_t']:.4g} 1/s), "
                     f"rms(log10) {bl['rms_log']:.3g}.")
+    foot.append("RVE valid: every fitted point of the rate passes rve_validity (t_peak >= 8 transit times, "
+                "K_fluct <= 5 % of the internal energy); NO: the strength is a structural response of one cell.")
+    foot.append(f"Paper Table 4: DIF relative to its quasi-static sigma_t {PAPER_SIGMA_T_STATIC / 1e6:g} MPa, "
+                "and the same rows relative to its 1 1/s row.")
     return head + "\n".join(lines) + "\n" + "\n".join(foot) + "\n"
 
 
 def dif_csv(table: dict) -> str:
-    """CSV text of the DIF table (SI units)."""
-    cols = ["rate", "dif", "strength", "dif_jh2", "dif_bilinear"]
+    """CSV text of the DIF table (SI units; empty cells where a value does not exist)."""
+    cols = ["rate", "dif", "strength", "strength_ci95_lo", "strength_ci95_hi", "dif_jh2", "dif_bilinear",
+            "rve_valid", "peak_found", "mesh_spread", "paper_dif", "paper_dif_rel_1"]
     out = [",".join(cols)]
     for r in table["rows"]:
-        out.append(",".join(repr(float(r[c])) if c in r else "" for c in cols))
+        ci = r.get("strength_ci95") or (None, None)
+        mc = r.get("mesh_convergence") or {}
+        vals = {**r, "strength_ci95_lo": ci[0], "strength_ci95_hi": ci[1], "mesh_spread": mc.get("spread")}
+        cells = []
+        for c in cols:
+            v = vals.get(c)
+            if c == "rate":
+                cells.append(_rate_text(v))
+            elif v is None:
+                cells.append("")
+            elif isinstance(v, bool):
+                cells.append("1" if v else "0")
+            else:
+                cells.append(repr(float(v)))
+        out.append(",".join(cells))
     return "\n".join(out) + "\n"
+
+
+# ---------------------------------------------------------------------------------------
+# rates: numbers (1/s) and the quasi-static key "static"
+
+def is_static(rate) -> bool:
+    """Whether a result's rate is the quasi-static key."""
+    return isinstance(rate, str) and rate.strip().lower() == STATIC
+
+
+def rate_value(rate):
+    """A result's rate: 'static' or a float > 0 (1/s), else InputError."""
+    if is_static(rate):
+        return STATIC
+    try:
+        r = float(rate)
+    except (TypeError, ValueError):
+        raise InputError("rate", rate, "a strain rate > 0 (1/s) or 'static'") from None
+    return check_range("rate", r, 0.0, None, lo_open=True)
+
+
+def rate_key(rate) -> str:
+    """The key of a rate in fit.json: 'static' or '%g' of the number."""
+    return _rate_text(rate_value(rate))
+
+
+def _rate_order(rate):
+    return (0, 0.0) if is_static(rate) else (1, float(rate))
+
+
+def _same_rate(a, b) -> bool:
+    if is_static(a) or is_static(b):
+        return is_static(a) and is_static(b)
+    return math.isclose(float(a), float(b), rel_tol=1e-9)
 
 
 # ---------------------------------------------------------------------------------------
@@ -614,65 +775,351 @@ def _cell_size(res: dict) -> float:
     return math.sqrt(a * b)
 
 
+def case_validity(res: dict) -> dict:
+    """The validity flags of a case: peak_found (None: not recorded), rve_valid (None: not
+    applicable, e.g. a static result, or not recorded), the ratio t_peak / t_transit."""
+    rv = res.get("rve_validity")
+    static = is_static(res.get("rate")) or res.get("method") == "static"
+    if static:
+        valid, ratio, note = None, None, "quasi-static: no inertia, rve_validity not applicable"
+    elif isinstance(rv, dict) and "verdict" in rv:
+        valid, ratio, note = rv["verdict"] == "valid", rv.get("ratio"), None
+    else:
+        valid, ratio, note = None, None, "no rve_validity block in the result (older result)"
+    pf = res.get("peak_found")
+    return {"peak_found": None if pf is None else bool(pf), "rve_valid": valid, "transit_ratio": ratio,
+            "validity_note": note}
+
+
 def case_points(cases: list, min_drop: float = 0.05) -> list[dict]:
-    """Strength point of each case: {case, theta, rate, index, kind, reached, sig11, sig22, sig12, point}."""
+    """Strength point of each case: {case, theta, rate, index, kind, reached, sig11, sig22, sig12,
+    point, peak_found, rve_valid, transit_ratio}."""
     out = []
     for res, cv in cases:
         sp = strength_point(cv, res["direction"], min_drop)
         i = sp["index"]
         s = {k: float(cv[k][i]) if k in cv else 0.0 for k in ("sig11", "sig22", "sig12", "eps11", "eps22")}
         p = surface_points([s["sig11"]], [s["sig22"]], [s["sig12"]])[0]
-        out.append({"case": res["case"], "theta_deg": res["theta_deg"], "rate": res["rate"], **sp, **s,
-                    "point": p.tolist()})
+        out.append({"case": res["case"], "theta_deg": res["theta_deg"], "rate": rate_value(res["rate"]),
+                    "method": res.get("method", "explicit"), **sp, **s, "point": p.tolist(), **case_validity(res)})
     return out
 
 
-def analyse_cases(cases: list, out_of_plane="ignore", min_drop: float = 0.05, reference_rate=None,
-                  reference_strength=None, rate0: float = JH2_RATE0, dilation_window: float = 1.0,
-                  rho: float | None = None) -> dict:
-    """Fit one material (mesh) from its cases [(result dict, curve dict)]: law per rate, DIF, card.
+def _use_point(p: dict, invalid: str) -> str | None:
+    """Why a point is excluded from the fit (None: it is fitted)."""
+    if not p["reached"]:
+        return "censored: the curve did not fall after its peak (a lower bound, not a failure)"
+    if p["peak_found"] is False:
+        return "peak_found false: the run ended at or near its peak"
+    if p["rve_valid"] is False and invalid == "exclude":
+        return f"rve_validity failed (t_peak / t_transit {p['transit_ratio']:.3g} < 8 or kinetic share > 5 %)"
+    return None
 
-    The law of the reference rate (lowest unless given) is the card's; sigma_t per rate
-    gives the DIF table. E*, nu* from the elastic rows of the reference-rate curves.
+
+def _fit_params(fd: dict, psi: dict | None = None) -> dict:
+    """{c, phi_deg, sigma_t[, psi_deg]} as {value, ci95} objects from an MCFit dict."""
+    iv = fd.get("intervals") or {}
+    out = {}
+    for k in ("c", "phi_deg", "sigma_t"):
+        out[k] = iv.get(k) or param(fd.get(k), None, note="not determined" if fd.get(k) is None else None)
+    if psi is not None:
+        out["psi_deg"] = psi
+    return out
+
+
+def _fit_rate(P: np.ndarray, names: list, out_of_plane) -> tuple[dict, list]:
+    """One MC + cut-off fit of points P (rows named by names); (fit dict, warnings)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", FitWarning)
+        f = fit_modified_mc(P, out_of_plane=out_of_plane)
+    d = f.to_dict()
+    d["mc_points"] = [names[j] for j in f.mc_points]
+    d["cutoff_points"] = [names[j] for j in f.cutoff_points]
+    d["parameters"] = _fit_params(d)
+    return d, [str(w.message) for w in caught]
+
+
+def _psi_param(values: list) -> dict:
+    """psi: the median of the per-case dilation angles; ci95 the t interval of their mean (n >= 2)."""
+    if not values:
+        return param(None, None, note="not determinable")
+    v = np.asarray(values, float)
+    if len(v) < 2:
+        return param(float(np.median(v)), None, n=1, note="one case: no interval")
+    h = _t975(len(v) - 1) * float(np.std(v, ddof=1)) / math.sqrt(len(v))
+    return param(float(np.median(v)), (float(np.mean(v)) - h, float(np.mean(v)) + h), n=len(v),
+                 note="value: median of the per-case psi; ci95: t interval of their mean")
+
+
+def implicit_elastic(cases: list) -> dict | None:
+    """The implicit C* of the group's mesh (the `elastic` block every strength result carries):
+    {C (Voigt 3x3, Pa), C2, E, nu, source, cases}, or None when no result has one."""
+    blocks = [(res["case"], res["elastic"]) for res, _ in cases if isinstance(res.get("elastic"), dict)
+              and res["elastic"].get("C_Pa") is not None]
+    if not blocks:
+        return None
+    C = np.asarray(blocks[0][1]["C_Pa"], float)
+    spread = max(float(np.max(np.abs(np.asarray(b["C_Pa"], float) - C))) for _, b in blocks) / float(np.max(np.abs(C)))
+    C2 = C[:2, :2]
+    E, nu = E_nu_from_C2(C2)
+    return {"C": C.tolist(), "C2": C2.tolist(), "E": E, "nu": nu,
+            "E_star_Pa": blocks[0][1].get("E_star_Pa"), "nu_star": blocks[0][1].get("nu_star"),
+            "source": "implicit homogenisation of the same mesh (the `elastic` block of the case results)",
+            "cases": len(blocks), "max_rel_difference_between_cases": spread}
+
+
+def _fracture_energy(ref_cases: list, cutoff: list) -> dict:
+    """Homogenised G_f on the cut-off cases of the reference rate: dissipated energy per unit
+    measured crack length (`crack_length`, m) when the result has it, else per cell side L."""
+    gfs = {}
+    for res, cv in ref_cases:
+        if res["case"] not in cutoff:
+            continue
+        e, s = path_measures(cv, res["direction"])
+        g = fracture_energy_from_curve(e, s, _cell_size(res))
+        if res.get("dissipated_end") is not None:   # dissipated energy (J/m per unit thickness)
+            D = float(res["dissipated_end"])
+            g["G_f_dissipated"] = D / _cell_size(res)
+            cl = res.get("crack_length")
+            if cl is not None and float(cl) > 0:
+                g["G_f_per_crack_length"] = D / float(cl)
+                g["crack_length"] = float(cl)
+        gfs[res["case"]] = g
+
+    def _mean(key, done):
+        v = [g[key] for g in gfs.values() if g.get(key) is not None and g.get("G_f") is not None
+             and g["complete"] == done]
+        return float(np.mean(v)) if v else None
+
+    done = True
+    if _mean("G_f", True) is None:
+        done = False
+    G_curve, G_side, G_crack = _mean("G_f", done), _mean("G_f_dissipated", done), _mean("G_f_per_crack_length", done)
+    basis = ("mean over tension cases softened to < 10 % of their peak" if done
+             else "LOWER BOUND: mean over tension cases that ended before full softening")
+    if G_crack is not None:
+        G, per = G_crack, "dissipated energy / measured crack length (crack_length of the result)"
+    elif G_side is not None:
+        G, per = G_side, ("dissipated energy / cell side L = sqrt(a b) (NOTE: no measured crack length in the "
+                          "results; one straight crack across the cell assumed)")
+    else:
+        G, per = G_curve, "curve area x L (no dissipated energy in the results)"
+    return {"G_f": G, "G_f_curve": G_curve, "G_f_dissipated": G_side, "G_f_per_crack_length": G_crack,
+            "basis": "not determinable: no tension case" if G is None else f"{basis}; {per}",
+            "localisation_note": "G_f is taken at the end of the run, after localisation: the cell is then one "
+                                 "crack, not an RVE; it is the energy of that crack per unit length",
+            "formula_curve": "G_f = L [int_0^e_end s de - s_end^2/(2 s_peak/e_peak)], L = sqrt(a b)",
+            "formula_dissipated": "G_f = D_end / l_crack (D_end: dissipated energy, J/m; l_crack the measured "
+                                  "crack length, else the cell side L)",
+            "cases": gfs}
+
+
+def _linear_law(x, y, se=None) -> dict | None:
+    """y = a + b x by (weighted) least squares with 95 % intervals; None below 2 points.
+
+    With per-point standard errors se: weights 1/se^2, covariance (A^T W A)^-1 scaled by the
+    reduced chi^2 when it exceeds 1 (normal quantile when not scaled, else t); without: the
+    residual variance (needs >= 3 points)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    n = len(x)
+    if n < 2 or np.ptp(x) == 0:
+        return None
+    A = np.column_stack([np.ones(n), x])
+    dof = n - 2
+    if se is not None and all(s is not None and s > 0 for s in se):
+        w = 1.0 / np.asarray(se, float) ** 2
+        cov = np.linalg.inv(A.T @ (A * w[:, None]))
+        coef = cov @ (A.T @ (w * y))
+        chi2 = float(np.sum(w * (A @ coef - y) ** 2))
+        q = 1.959963984540054
+        if dof > 0 and chi2 / dof > 1.0:
+            cov, q = cov * chi2 / dof, _t975(dof)
+        method = "weighted by the per-rate standard errors"
+    else:
+        coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+        if dof < 1:
+            return {"a": param(coef[0]), "b": param(coef[1]), "dof": 0, "method": "exact through 2 points: no interval"}
+        cov = np.linalg.inv(A.T @ A) * float(np.sum((A @ coef - y) ** 2)) / dof
+        q = _t975(dof)
+        method = "unweighted, residual variance"
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return {"a": param(coef[0], (coef[0] - q * sd[0], coef[0] + q * sd[0]), se=float(sd[0])),
+            "b": param(coef[1], (coef[1] - q * sd[1], coef[1] + q * sd[1]), se=float(sd[1])),
+            "dof": dof, "method": method}
+
+
+def rate_laws(per_rate: dict, rate0: float = JH2_RATE0) -> dict:
+    """Fitted rate laws p(rate) = a + b ln(rate / rate0) of c, phi, sigma_t (and C = b / a, the
+    JH-2 style coefficient) over the numeric rates where p is determined, 95 % intervals."""
+    out = {"form": "p(rate) = a + b ln(rate / rate0); C = b / a (JH-2 style p = a (1 + C ln(rate/rate0)))",
+           "rate0": rate0, "note": "static results are not in these laws (ln 0); see the dif block"}
+    for k in ("c", "phi_deg", "sigma_t"):
+        pts = [(float(e["rate"]), e["parameters"][k]) for e in per_rate.values()
+               if not is_static(e["rate"]) and e.get("parameters") and e["parameters"][k]["value"] is not None]
+        law = _linear_law([math.log(r / rate0) for r, _ in pts], [p["value"] for _, p in pts],
+                          [p.get("se") for _, p in pts]) if pts else None
+        if law is None:
+            out[k] = {"law": None, "rates": [r for r, _ in pts], "reason": "fewer than 2 rates with a value"}
+            continue
+        a, b = law["a"], law["b"]
+        C = b["value"] / a["value"] if a["value"] else None
+        ci = None
+        if C is not None and a.get("se") and b.get("se"):
+            sC = abs(C) * math.hypot(b["se"] / b["value"] if b["value"] else 0.0, a["se"] / a["value"])
+            if b["value"] == 0:
+                sC = b["se"] / abs(a["value"])
+            hw = (b["ci95"][1] - b["ci95"][0]) / (2 * b["se"]) * sC if b["se"] else 0.0
+            ci = (C - hw, C + hw)
+        out[k] = {"law": law, "a": a, "b": b, "C": param(C, ci, note="delta method (a, b independent)"),
+                  "rates": [r for r, _ in pts]}
+    return out
+
+
+def _dif_block(per_rate: dict, ref_key: str, rate0: float, ref_note: str, reference_strength=None) -> dict | None:
+    """The DIF table of sigma_t: reference the static strength when present (DIF(static) = 1 by
+    construction), else the given reference rate; validity flags; the paper's Table 4 beside it."""
+    have = {k: e for k, e in per_rate.items() if e.get("parameters") and e["parameters"]["sigma_t"]["value"]}
+    if reference_strength is not None:
+        ref_s, ref_r = float(reference_strength), "given"
+        ref_note = "--reference-sigma-t given"
+    elif ref_key in have:
+        ref_s, ref_r = have[ref_key]["parameters"]["sigma_t"]["value"], per_rate[ref_key]["rate"]
+    else:
+        return None
+    num = [(float(e["rate"]), e) for e in have.values() if not is_static(e["rate"])]
+    if len(have) < 2 and reference_strength is None:
+        return None
+    rows = []
+    one = next((e["parameters"]["sigma_t"]["value"] for r, e in num if math.isclose(r, 1.0)), None)
+    for k in sorted(have, key=lambda k: _rate_order(have[k]["rate"])):
+        e = have[k]
+        st = e["parameters"]["sigma_t"]
+        val = e.get("validity", {})
+        row = {"rate": e["rate"], "dif": st["value"] / ref_s, "strength": st["value"], "strength_ci95": st["ci95"],
+               "rve_valid": val.get("rve_valid"), "n_rve_invalid": val.get("n_rve_invalid"),
+               "peak_found": val.get("peak_found"), "n_points": len(e["cases"])}
+        if one is not None:
+            row["dif_rel_1"] = st["value"] / one
+        if not is_static(e["rate"]) and float(e["rate"]) in PAPER_TABLE4:
+            pd, ps = PAPER_TABLE4[float(e["rate"])]
+            row["paper_dif"], row["paper_sigma_t"] = pd, ps
+            row["paper_dif_rel_1"] = ps / PAPER_TABLE4[1.0][1]
+        rows.append(row)
+    jh = {"C": None, "rate0": rate0, "rms": None, "reason": "fewer than 1 dynamic rate"}
+    bl = {"law": None, "reason": "fewer than 2 distinct dynamic rates"}
+    if num:
+        r = np.array([x for x, _ in num])
+        d = np.array([e["parameters"]["sigma_t"]["value"] / ref_s for _, e in num])
+        xs = np.log(r / rate0)
+        if np.any(xs != 0) and (not is_static(ref_r) or True):
+            jh = fit_jh2(r, d, rate0)
+            n = len(r)
+            if jh["C"] is not None and n >= 2:
+                s2 = float(np.sum((1.0 + jh["C"] * xs - d) ** 2)) / (n - 1)
+                se = math.sqrt(s2 / float(np.dot(xs, xs)))
+                h = _t975(n - 1) * se
+                jh["C_ci95"] = [jh["C"] - h, jh["C"] + h]
+                jh["C_param"] = param(jh["C"], jh["C_ci95"], se=se, dof=n - 1)
+        if len(set(r.tolist())) >= 2:
+            bl = fit_bilinear_loglog(r, d)
+        for row in rows:
+            if not is_static(row["rate"]):
+                if jh["C"] is not None:
+                    row["dif_jh2"] = float(jh2(row["rate"], jh["C"], rate0))
+                if bl.get("law") is not None:
+                    row["dif_bilinear"] = float(bilinear_loglog(row["rate"], bl["log_dif_t"], bl["slope_lo"],
+                                                                bl["slope_hi"], bl["rate_t"]))
+    return {"rows": rows, "reference_rate": ref_r, "reference_strength": ref_s, "reference_note": ref_note,
+            "jh2": jh, "bilinear": bl,
+            "paper": {"table4": {f"{k:g}": {"dif": v[0], "sigma_t": v[1], "dif_rel_1": v[1] / PAPER_TABLE4[1.0][1]}
+                                 for k, v in PAPER_TABLE4.items()},
+                      "sigma_t_static": PAPER_SIGMA_T_STATIC,
+                      "note": "the paper's DIF 1.20 at 1 1/s implies a quasi-static reference (252.40 / 210.33 MPa)"}}
+
+
+def analyse_cases(cases: list, out_of_plane="ignore", min_drop: float = 0.05, reference_rate=None,
+                  reference_strength: float | None = None, rate0: float = JH2_RATE0, dilation_window: float = 1.0,
+                  rho: float | None = None, invalid: str = "keep") -> dict:
+    """Fit one material (mesh) from its cases [(result dict, curve dict)]: law per rate (with 95 %
+    intervals, both sigma_33 conventions side by side), rate laws, DIF, card.
+
+    Rates are numbers (1/s) or "static". The card's law is the reference rate's: "static" when
+    the cases have it, else the lowest rate (or reference_rate). E*, nu* are the implicit ones of
+    the same mesh (the results' `elastic` block); the curves' elastic slope is only a check.
+    invalid: "keep" (default: points failing rve_validity are fitted and flagged) or "exclude".
+    Points with peak_found false and censored points are never fitted.
     """
     if not cases:
         raise InputError("cases", 0, "at least one successful case")
+    if invalid not in ("keep", "exclude"):
+        raise InputError("invalid", invalid, "'keep' or 'exclude'")
     pts = case_points(cases, min_drop)
-    rates = sorted({p["rate"] for p in pts})
-    ref = float(min(rates)) if reference_rate is None else float(reference_rate)
-    if not any(math.isclose(r, ref, rel_tol=1e-9) for r in rates):
-        raise InputError("reference_rate", reference_rate, f"one of the swept rates {rates}")
+    rates = sorted({rate_key(p["rate"]) for p in pts}, key=lambda k: _rate_order(rate_value(k)))
+    if reference_rate is None:
+        ref_key = STATIC if STATIC in rates else min((k for k in rates), key=lambda k: _rate_order(rate_value(k)))
+        ref_note = ("the static strength" if ref_key == STATIC else
+                    "NO static result in the sweep: the lowest rate is the reference (a dynamic one)")
+    else:
+        ref_key = rate_key(reference_rate)
+        if ref_key not in rates:
+            raise InputError("reference_rate", reference_rate, f"one of the swept rates {rates}")
+        ref_note = "reference rate given"
+    conventions = ["ignore", "zero"] + ([out_of_plane] if out_of_plane not in ("ignore", "zero") else [])
     per_rate = {}
-    for r in rates:
-        idx = [i for i, p in enumerate(pts) if p["rate"] == r and p["reached"]]
-        entry = {"rate": r, "cases": [pts[i]["case"] for i in idx],
-                 "censored": [p["case"] for p in pts if p["rate"] == r and not p["reached"]]}
-        if idx:
-            P = np.array([pts[i]["point"] for i in idx])
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always", FitWarning)
-                f = fit_modified_mc(P, out_of_plane=out_of_plane)
-            d = f.to_dict()
-            d["mc_points"] = [entry["cases"][j] for j in f.mc_points]
-            d["cutoff_points"] = [entry["cases"][j] for j in f.cutoff_points]
-            entry["fit"] = d
-            entry["warnings"] = [str(w.message) for w in caught]
+    for key in rates:
+        mine = [p for p in pts if rate_key(p["rate"]) == key]
+        excl = {p["case"]: why for p in mine if (why := _use_point(p, invalid))}
+        use = [p for p in mine if p["case"] not in excl]
+        names = [p["case"] for p in use]
+        bad = [p["case"] for p in use if p["rve_valid"] is False]
+        vals = [p["rve_valid"] for p in use]
+        entry = {"rate": rate_value(key), "cases": names, "censored": [p["case"] for p in mine if not p["reached"]],
+                 "excluded": excl, "kept_rve_invalid": bad,
+                 "validity": {"rve_valid": None if all(v is None for v in vals) else not bad,
+                              "n_rve_invalid": len(bad),
+                              "peak_found": all(p["peak_found"] is not False for p in mine),
+                              "policy": f"points failing rve_validity are {'kept (flagged)' if invalid == 'keep' else 'excluded'}"
+                                        "; censored points and peak_found false are excluded"},
+                 "warnings": []}
+        if use:
+            P = np.array([p["point"] for p in use])
+            entry["fit"], entry["warnings"] = _fit_rate(P, names, out_of_plane)
+            entry["conventions"] = {}
+            for conv in conventions:
+                fd, _ = _fit_rate(P, names, conv) if conv != out_of_plane else (entry["fit"], None)
+                entry["conventions"][str(conv)] = {"parameters": fd["parameters"], "refused": fd["refused"],
+                                                   "mc_points": fd["mc_points"], "cutoff_points": fd["cutoff_points"]}
+            entry["parameters"] = entry["fit"]["parameters"]
+            if bad:
+                entry["warnings"].append(f"{len(bad)} of {len(use)} fitted points fail rve_validity: at this rate "
+                                         "the strength is a structural response of one cell, not a material property")
         else:
             entry["fit"] = None
+            entry["parameters"] = None
             entry["warnings"] = ["no case reached failure at this rate"]
-        per_rate[r] = entry
-    ref_entry = per_rate[[r for r in rates if math.isclose(r, ref, rel_tol=1e-9)][0]]
+        per_rate[key] = entry
+    ref_entry = per_rate[ref_key]
     law = ref_entry["fit"] or {}
-    # elastic stiffness from the reference-rate curves
-    ref_cases = [(res, cv) for res, cv in cases if math.isclose(res["rate"], ref, rel_tol=1e-9)]
+    ref_cases = [(res, cv) for res, cv in cases if rate_key(res["rate"]) == ref_key]
     peak_idx = {p["case"]: p["index"] for p in pts}
-    C2 = E = nu = None
+    # elastic constants: the implicit solve of the same mesh; the curves' slope only as a check
+    el = implicit_elastic(cases)
+    check = {}
     try:
-        C2 = elastic_from_curves([cv for _, cv in ref_cases], [peak_idx[res["case"]] for res, _ in ref_cases],
+        Cc = elastic_from_curves([cv for _, cv in ref_cases], [peak_idx[res["case"]] for res, _ in ref_cases],
                                  [res["direction"] for res, _ in ref_cases])
-        E, nu = E_nu_from_C2(C2)
+        Ec, nuc = E_nu_from_C2(Cc)
+        check = {"C2_curves": Cc.tolist(), "E_curves": Ec, "nu_curves": nuc}
+        if el is not None:
+            check["E_curves_over_implicit"] = Ec / el["E"]
     except InputError as e:
-        law.setdefault("notes", []).append(f"E*, nu* not determinable: {e}")
+        check = {"note": f"no elastic slope from the curves: {e}"}
+    if el is None:
+        C2 = E = nu = None
+        law.setdefault("notes", []).append("E*, nu* not on the card: the case results have no implicit `elastic` "
+                                           "block (re-run the sweep with this version); never taken from the curves")
+    else:
+        C2, E, nu = np.asarray(el["C2"]), el["E"], el["nu"]
     # dilation on the MC-governed reference-rate cases
     dil = {}
     if C2 is not None and law.get("mc_points"):
@@ -680,54 +1127,51 @@ def analyse_cases(cases: list, out_of_plane="ignore", min_drop: float = 0.05, re
             if res["case"] in law["mc_points"]:
                 dil[res["case"]] = dilation_angle(cv, C2, peak_idx[res["case"]], window=dilation_window)
     psis = [d["psi_deg"] for d in dil.values() if d.get("psi_deg") is not None]
-    psi = float(np.median(psis)) if psis else None
+    psi_p = _psi_param(psis)
+    psi = psi_p["value"]
     psi_reason = "median over MC-governed cases" if psis else (
         "not determinable: no MC-governed case with inelastic strain after its peak" if C2 is not None
         else "not determinable: no elastic stiffness")
-    # fracture energy on the cut-off (tension) cases of the reference rate
-    gfs = {}
-    for res, cv in ref_cases:
-        if res["case"] in (law.get("cutoff_points") or []):
-            e, s = path_measures(cv, res["direction"])
-            g = fracture_energy_from_curve(e, s, _cell_size(res))
-            if res.get("dissipated_end") is not None:   # cross-check: dissipated energy (J/m) / L
-                g["G_f_dissipated"] = float(res["dissipated_end"]) / _cell_size(res)
-            gfs[res["case"]] = g
-    def _mean(key, done):
-        v = [g[key] for g in gfs.values() if g.get(key) is not None and g.get("G_f") is not None
-             and g["complete"] == done]
-        return float(np.mean(v)) if v else None
-
-    G_f_curve = _mean("G_f", True)
-    G_f_diss = _mean("G_f_dissipated", True)
-    basis = "mean over tension cases softened to < 10 % of their peak"
-    if G_f_curve is None:
-        G_f_curve, G_f_diss = _mean("G_f", False), _mean("G_f_dissipated", False)
-        basis = "LOWER BOUND: mean over tension cases that ended before full softening"
-    # the card takes the dissipated energy when the runs report it: the curve area of an
-    # undamped dynamic run also holds the kinetic energy released at the snap
-    G_f = G_f_diss if G_f_diss is not None else G_f_curve
-    G_f_basis = ("not determinable: no tension case" if G_f is None else
-                 f"{basis}; {'dissipated energy / L' if G_f_diss is not None else 'curve area x L'}")
-    # DIF of sigma_t
-    dif = None
-    st_rates = [(r, per_rate[r]["fit"]["sigma_t"]) for r in rates
-                if per_rate[r]["fit"] and per_rate[r]["fit"].get("sigma_t")]
-    if st_rates and (len(st_rates) >= 2 or reference_strength is not None):
-        rr, ss = zip(*st_rates)
-        dif = dif_table(rr, ss, reference_rate=None if reference_strength is not None else ref,
-                        reference_strength=reference_strength, rate0=rate0)
+    if ref_entry.get("parameters"):
+        ref_entry["parameters"]["psi_deg"] = psi_p
+    gf = _fracture_energy(ref_cases, law.get("cutoff_points") or [])
+    dif = _dif_block(per_rate, ref_key, rate0, ref_note, reference_strength)
     props = {"E": E, "nu": nu, "rho": rho, "c": law.get("c"), "phi_deg": law.get("phi_deg"), "psi_deg": psi,
-             "sigma_t": law.get("sigma_t"), "sigma_c": law.get("sigma_c"), "k": law.get("k"), "G_f": G_f}
-    return {"reference_rate": ref, "rates": rates, "points": pts, "per_rate": {f"{r:g}": v for r, v in per_rate.items()},
-            "law": law, "C2": None if C2 is None else C2.tolist(), "dilation": {"psi_deg": psi, "basis": psi_reason,
-                                                                              "cases": dil},
-            "fracture_energy": {"G_f": G_f, "G_f_curve": G_f_curve, "G_f_dissipated": G_f_diss,
-                                "basis": G_f_basis, "formula_curve":
-                                "G_f = L [int_0^e_end s de - s_end^2/(2 s_peak/e_peak)], L = sqrt(a b)",
-                                "formula_dissipated": "G_f = D_end / L (D_end: dissipated energy, J/m; "
-                                                      "= dissipated energy per volume x L)",
-                                "cases": gfs},
-            "dif": dif, "properties": props,
+             "sigma_t": law.get("sigma_t"), "sigma_c": law.get("sigma_c"), "k": law.get("k"), "G_f": gf["G_f"]}
+    kept = [p["case"] for e in per_rate.values() for p in pts if p["case"] in e["cases"]]
+    excluded = {c: why for e in per_rate.values() for c, why in e["excluded"].items()}
+    return {"reference_rate": ref_entry["rate"], "reference_note": ref_note, "rates": [per_rate[k]["rate"] for k in rates],
+            "points": pts, "per_rate": per_rate, "law": law, "parameters": ref_entry.get("parameters"),
+            "rate_laws": rate_laws(per_rate, rate0),
+            "C2": None if C2 is None else np.asarray(C2).tolist(),
+            "elastic": {"implicit": el, "curve_check": check,
+                        "rule": "card E*, nu* from the implicit C* of the same mesh; the curves' slope is a check only"},
+            "dilation": {"psi_deg": psi, "parameter": psi_p, "basis": psi_reason, "cases": dil},
+            "fracture_energy": gf, "dif": dif, "properties": props,
+            "selection": {"kept": kept, "excluded": excluded, "invalid_policy": invalid},
             "options": {"out_of_plane": out_of_plane, "min_drop": min_drop, "reference_strength": reference_strength,
-                        "rate0": rate0, "dilation_window": dilation_window}}
+                        "reference_rate": reference_rate, "rate0": rate0, "dilation_window": dilation_window,
+                        "invalid": invalid, "min_mc_points": MIN_MC_POINTS, "min_mc_span_deg": MIN_MC_SPAN_DEG}}
+
+
+def mesh_convergence(groups: dict) -> dict:
+    """Per rate, sigma_t of every mesh label that has it and the spread (max - min)/mean; written
+    into each group's DIF rows as `mesh_convergence` (needs >= 2 meshes)."""
+    out = {}
+    for label, g in groups.items():
+        for key, e in g["per_rate"].items():
+            st = (e.get("parameters") or {}).get("sigma_t", {}).get("value")
+            if st:
+                out.setdefault(key, {})[label] = st
+    table = {}
+    for key, by in out.items():
+        if len(by) >= 2:
+            v = np.array(list(by.values()))
+            table[key] = {"sigma_t": by, "spread": float(np.ptp(v) / np.mean(v))}
+    for g in groups.values():
+        if g.get("dif"):
+            for row in g["dif"]["rows"]:
+                mc = table.get(_rate_text(row["rate"]))
+                if mc:
+                    row["mesh_convergence"] = mc
+    return table

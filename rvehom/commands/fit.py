@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from .options import rate_or_static
 
 
 def add_arguments(p) -> None:
@@ -26,8 +27,12 @@ def add_arguments(p) -> None:
                         "(add sigma_33 = 0) or a Poisson ratio nu (sigma_33 = nu (sigma_a + sigma_b))")
     p.add_argument("--min-drop", type=float, default=0.05,
                    help="a case has failed when its stress fell by this share after the peak (default 0.05)")
-    p.add_argument("--reference-rate", type=float, default=None, metavar="1/s",
-                   help="rate whose law goes on the card and is the DIF reference (default: lowest)")
+    p.add_argument("--reference-rate", type=rate_or_static, default=None, metavar="1/s|static",
+                   help="rate whose law goes on the card and is the DIF reference (default: 'static' when "
+                        "the sweep has quasi-static cases, else the lowest rate)")
+    p.add_argument("--invalid", choices=("keep", "exclude"), default="keep",
+                   help="points whose case fails rve_validity: keep them in the fit, flagged (default), or "
+                        "exclude them (censored points and peak_found false are always excluded)")
     p.add_argument("--reference-sigma-t", type=float, default=None, metavar="Pa",
                    help="DIF reference tensile strength instead (e.g. a quasi-static value)")
     p.add_argument("--rate0", type=float, default=1.0, metavar="1/s", help="JH-2 normalisation rate (default 1)")
@@ -112,7 +117,7 @@ def plot_surface(groups: dict, path, out_of_plane) -> None:
         for rate_s, entry in g["per_rate"].items():
             col = colors[k % len(colors)]
             k += 1
-            P = [p for p in g["points"] if f"{p['rate']:g}" == rate_s]
+            P = [p for p in g["points"] if fit.rate_key(p["rate"]) == rate_s]
             x = np.array([p["point"][0] for p in P]) / 1e6
             y = np.array([p["point"][1] for p in P]) / 1e6
             ok = np.array([p["reached"] for p in P], bool)
@@ -144,9 +149,10 @@ def plot_curves(cases, points, path) -> None:
     from .. import fit
     fig, ax = plt.subplots(figsize=(7.5, 5))
     pk = {p["case"]: p for p in points}
-    for res, cv in sorted(cases, key=lambda rc: (rc[0]["rate"], rc[0]["theta_deg"])):
+    for res, cv in sorted(cases, key=lambda rc: (not fit.is_static(rc[0]["rate"]), float(rc[0]["rate"]) if not
+                                                 fit.is_static(rc[0]["rate"]) else 0.0, rc[0]["theta_deg"])):
         e, s = fit.path_measures(cv, res["direction"])
-        line, = ax.plot(e * 1e3, s / 1e6, lw=1, label=f"{res['theta_deg']:g} deg, {res['rate']:g} 1/s")
+        line, = ax.plot(e * 1e3, s / 1e6, lw=1, label=f"{res['theta_deg']:g} deg, {fit.rate_key(res['rate'])}")
         i = pk[res["case"]]["index"]
         ax.plot(e[i] * 1e3, s[i] / 1e6, "o" if pk[res["case"]]["reached"] else "x", color=line.get_color())
     ax.set_xlabel(r"strain along the path $\bar\varepsilon\cdot d$ (1e-3)")
@@ -169,6 +175,23 @@ def _save(fig, path) -> None:
     tmp.replace(path)
 
 
+def _param_line(e: dict) -> str:
+    """c, phi, sigma_t with their 95 % intervals, one line."""
+    ps = e.get("parameters")
+    if not ps:
+        return "no fitted point"
+    out = []
+    for k, unit, sc in (("c", "MPa", 1e6), ("phi_deg", "deg", 1.0), ("sigma_t", "MPa", 1e6), ("psi_deg", "deg", 1.0)):
+        p = ps.get(k)
+        if not p or p.get("value") is None:
+            if k != "psi_deg":
+                out.append(f"{k} n/a")
+            continue
+        ci = p.get("ci95")
+        out.append(f"{k} {p['value'] / sc:.4g} {unit}" + (f" [{ci[0] / sc:.4g}, {ci[1] / sc:.4g}]" if ci else " [no interval]"))
+    return ", ".join(out) + f" ({len(e['cases'])} points)"
+
+
 def run(args) -> int:
     """Fit every mesh label of a sweep; write JSON, PNGs, DIF table and cards."""
     from .. import fit, provenance
@@ -182,7 +205,8 @@ def run(args) -> int:
         cs = [(r, c) for r, c in cases if r["mesh_label"] == label]
         g = fit.analyse_cases(cs, out_of_plane=oop, min_drop=args.min_drop, reference_rate=args.reference_rate,
                               reference_strength=args.reference_sigma_t, rate0=args.rate0,
-                              dilation_window=args.dilation_window, rho=_density(cs[0][0]))
+                              dilation_window=args.dilation_window, rho=_density(cs[0][0]),
+                              invalid=args.invalid)
         g["inputs_cases"] = {r["case"]: {"case_hash": r["case_hash"], "mesh_sha256": r["inputs"].get("mesh_sha256"),
                                          "csv": r["csv"]} for r, _ in cs}
         groups[label] = g
@@ -200,6 +224,12 @@ def run(args) -> int:
             files.append(atomic_write_text(out / f"dif{suffix}.csv", fit.dif_csv(g["dif"])))
         plot_curves(cs, g["points"], out / f"curves{suffix}.png")
         files.append(out / f"curves{suffix}.png")
+    convergence = fit.mesh_convergence(groups) if len(groups) >= 2 else {}
+    for label, g in groups.items():   # the DIF tables again, now with the mesh-convergence column
+        suffix = "" if len(labels) == 1 else f"_{label}"
+        if g["dif"] and convergence:
+            atomic_write_text(out / f"dif{suffix}.md", fit.dif_markdown(g["dif"]))
+            atomic_write_text(out / f"dif{suffix}.csv", fit.dif_csv(g["dif"]))
     plot_surface(groups, out / "yield_surface.png", oop)
     files.append(out / "yield_surface.png")
     inputs = {"sweep": str(args.sweep), "options": {k: v for k, v in vars(args).items() if not k.startswith("_")}}
@@ -208,17 +238,29 @@ def run(args) -> int:
         inputs["scene_file"], inputs["scene_sha256"] = m.get("scene_file"), m.get("scene_sha256")
     except (OSError, ValueError):
         pass
-    provenance.write_json(out / "fit.json", {"groups": groups, "files": [str(f) for f in files],
+    provenance.write_json(out / "fit.json", {"schema": "rvehom fit 2 (docs/fit.md)", "groups": groups,
+                                             "mesh_convergence": convergence, "files": [str(f) for f in files],
                                              "inputs": provenance.provenance(inputs)})
     for label, g in groups.items():
         L = g["law"]
         fmt = lambda v, s=1e6, f=".2f": "n/a" if v is None else f"{v / s:{f}}"  # noqa: E731
-        print(f"{label}: ref rate {g['reference_rate']:g} 1/s: c {fmt(L.get('c'))} MPa, phi {fmt(L.get('phi_deg'), 1)} deg, "
+        print(f"{label}: ref rate {fit.rate_key(g['reference_rate'])}: c {fmt(L.get('c'))} MPa, phi {fmt(L.get('phi_deg'), 1)} deg, "
               f"sigma_t {fmt(L.get('sigma_t'))} MPa, psi {fmt(g['dilation']['psi_deg'], 1)} deg, "
               f"G_f {fmt(g['fracture_energy']['G_f'], 1, '.1f')} N/m (curve area x L: "
               f"{fmt(g['fracture_energy']['G_f_curve'], 1, '.1f')} N/m); "
               f"{sum(p['reached'] for p in g['points'])}/{len(g['points'])} cases failed")
         for n in L.get("notes", []):
             print(f"  note: {n}")
+        for key, e in g["per_rate"].items():
+            print(f"  rate {key}: {_param_line(e)}")
+            if e.get("fit") and e["fit"].get("refused"):
+                print(f"    {e['fit']['refused']}: no Mohr-Coulomb line at this rate")
+            for w in e.get("warnings", []):
+                if "rve_validity" in w:
+                    print(f"    warning: {w}")
+            if e["excluded"]:
+                print(f"    excluded {len(e['excluded'])} point(s): {', '.join(sorted(e['excluded']))}")
+        if g["dif"]:
+            print(f"  DIF reference: {g['dif']['reference_rate']} ({g['dif']['reference_note']})")
     print(f"-> {out}/fit.json, yield_surface.png, curves*.png, card*.inp/json" + (", dif*.md/csv" if any(g['dif'] for g in groups.values()) else ""))
     return 0

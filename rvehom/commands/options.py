@@ -36,6 +36,16 @@ def number(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
 
 
+def rate_or_static(text: str):
+    """argparse type for a strain rate (1/s, a number > 0) or the quasi-static key 'static'."""
+    if text.strip().lower() == "static":
+        return "static"
+    v = number(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"expected a strain rate > 0 (1/s) or 'static', got {text!r}")
+    return v
+
+
 def add_mesh_source(p: argparse.ArgumentParser, required: bool = True) -> None:
     """--mesh FILE | --config NAME with --vf, --h, --h-ceramic, --side (m)."""
     src = p.add_mutually_exclusive_group(required=required)
