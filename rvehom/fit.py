@@ -315,11 +315,17 @@ def fit_modified_mc(points, out_of_plane="ignore", assign: str = "active", max_i
             break
         lam_mc, lam_r = ray_limits(s1, s3, k, sc, st)
         new = lam_r < lam_mc
-        # keep the last assignment that leaves both surfaces determined
-        if np.array_equal(new, cut) or not new.any() or new.all():
+        if np.array_equal(new, cut) or not new.any():
             break
         mc_new = np.flatnonzero(~new)
-        if mc_new.size < min_points or math.degrees(float(np.ptp(np.arctan2(s3[mc_new], s1[mc_new])))) < min_spread_deg:
+        span_new = math.degrees(float(np.ptp(np.arctan2(s3[mc_new], s1[mc_new])))) if mc_new.size else 0.0
+        if mc_new.size < min_points or span_new < min_spread_deg:
+            # the fitted surfaces put too many points on the cut-off: the rest cannot define the
+            # MC line (refused below), the cut-off is refitted on its points
+            cut, spread = new, span_new
+            k = sc = rms_mc = None
+            st = float(np.mean(s1[cut]))
+            rms_cut = float(np.sqrt(np.mean((s1[cut] - st) ** 2)))
             break
         cut = new
     refused = None
@@ -435,12 +441,13 @@ def strength_point(curve: dict, direction, min_drop: float = 0.05) -> dict:
     """
     check_range("min_drop", min_drop, 0.0, 1.0, lo_open=True, hi_open=True)
     s12 = curve.get("sig12", np.zeros_like(curve["sig11"]))
-    a, _, _ = principal_in_plane(curve["sig11"], curve["sig22"], s12)
+    a, b, _ = principal_in_plane(curve["sig11"], curve["sig22"], s12)
     n = len(a)
     if n == 0:
         raise InputError("curve rows", 0, "at least one row")
     ia = int(np.argmax(a))
-    if a[ia] > 0 and ia < n - 1 and np.min(a[ia:]) <= (1.0 - min_drop) * a[ia]:
+    tiny = 1e-6 * float(max(np.max(np.abs(a)), np.max(np.abs(b))))   # round-off is not tension
+    if a[ia] > tiny and ia < n - 1 and np.min(a[ia:]) <= (1.0 - min_drop) * a[ia]:
         return {"index": ia, "kind": "tension_peak", "reached": True,
                 "drop": float(1.0 - a[-1] / a[ia])}
     _, s = path_measures(curve, direction)
