@@ -134,7 +134,7 @@ def test_dif_static_reference_and_static_equivalent_rate():
     # the paper's Table 4 beside it, both normalisations
     assert rows["1000"]["paper_dif"] == 1.70 and rows["1000"]["paper_dif_rel_1"] == pytest.approx(357.58 / 252.40)
     # static is a rate key, first in order; c, phi, sigma_t as {value, ci95}
-    assert list(g["per_rate"])[0] == "static"
+    assert next(iter(g["per_rate"])) == "static"
     ps = g["per_rate"]["static"]["parameters"]
     assert ps["c"]["value"] == pytest.approx(C_TRUE, rel=1e-6) and len(ps["c"]["ci95"]) == 2
     assert ps["sigma_t"]["value"] == pytest.approx(ST_TRUE, rel=1e-9)
