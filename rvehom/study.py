@@ -153,6 +153,8 @@ def _check_fit(t: dict) -> dict:
         check_range("study fit.out_of_plane", oop, -1.0, 0.5, lo_open=True, hi_open=True)
     f["min_drop"] = check_range("study fit.min_drop", f["min_drop"], 0.0, 1.0, lo_open=True, hi_open=True)
     for k in ("reference_rate", "reference_sigma_t", "rate0", "dilation_window"):
+        if k == "reference_rate" and f[k] == "static":     # the quasi-static rate key
+            continue
         if f[k] is not None:
             f[k] = check_range(f"study fit.{k}", f[k], 0.0, None, lo_open=True)
     if not isinstance(f["name"], str) or not f["name"]:

@@ -251,8 +251,13 @@ def run(args) -> int:
               f"{sum(p['reached'] for p in g['points'])}/{len(g['points'])} cases failed")
         for n in L.get("notes", []):
             print(f"  note: {n}")
+        print(f"  reference: {g['reference_note']}")
         for key, e in g["per_rate"].items():
             print(f"  rate {key}: {_param_line(e)}")
+            for conv, cf in (e.get("conventions") or {}).items():
+                if conv != str(oop):
+                    print(f"    sigma_33 convention {conv}: "
+                          + (cf["refused"] if cf["refused"] else _param_line({**e, "parameters": cf["parameters"]})))
             if e.get("fit") and e["fit"].get("refused"):
                 print(f"    {e['fit']['refused']}: no Mohr-Coulomb line at this rate")
             for w in e.get("warnings", []):
