@@ -819,7 +819,8 @@ def _use_point(p: dict, invalid: str) -> str | None:
     if p["peak_found"] is False:
         return "peak_found false: the run ended at or near its peak"
     if p["rve_valid"] is False and invalid == "exclude":
-        return f"rve_validity failed (t_peak / t_transit {p['transit_ratio']:.3g} < 8 or kinetic share > 5 %)"
+        ratio = "?" if p["transit_ratio"] is None else f"{p['transit_ratio']:.3g}"
+        return f"rve_validity failed (t_peak / t_transit {ratio}: needs >= 8 and a kinetic share <= 5 %)"
     return None
 
 
@@ -952,7 +953,7 @@ def _linear_law(x, y, se=None) -> dict | None:
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
     return {"a": param(coef[0], (coef[0] - q * sd[0], coef[0] + q * sd[0]), se=float(sd[0])),
             "b": param(coef[1], (coef[1] - q * sd[1], coef[1] + q * sd[1]), se=float(sd[1])),
-            "dof": dof, "method": method}
+            "cov_ab": float(cov[0, 1]), "quantile": float(q), "dof": dof, "method": method}
 
 
 def rate_laws(per_rate: dict, rate0: float = JH2_RATE0) -> dict:
@@ -971,13 +972,12 @@ def rate_laws(per_rate: dict, rate0: float = JH2_RATE0) -> dict:
         a, b = law["a"], law["b"]
         C = b["value"] / a["value"] if a["value"] else None
         ci = None
-        if C is not None and a.get("se") and b.get("se"):
-            sC = abs(C) * math.hypot(b["se"] / b["value"] if b["value"] else 0.0, a["se"] / a["value"])
-            if b["value"] == 0:
-                sC = b["se"] / abs(a["value"])
-            hw = (b["ci95"][1] - b["ci95"][0]) / (2 * b["se"]) * sC if b["se"] else 0.0
+        if C is not None and a.get("se") is not None and b.get("se") is not None:
+            av, bv = a["value"], b["value"]
+            var = (b["se"] / av) ** 2 + (bv * a["se"] / av ** 2) ** 2 - 2 * bv / av ** 3 * law["cov_ab"]
+            hw = law["quantile"] * math.sqrt(max(var, 0.0))
             ci = (C - hw, C + hw)
-        out[k] = {"law": law, "a": a, "b": b, "C": param(C, ci, note="delta method (a, b independent)"),
+        out[k] = {"law": law, "a": a, "b": b, "C": param(C, ci, note="delta method with the (a, b) covariance"),
                   "rates": [r for r, _ in pts]}
     return out
 
@@ -1018,7 +1018,7 @@ def _dif_block(per_rate: dict, ref_key: str, rate0: float, ref_note: str, refere
         r = np.array([x for x, _ in num])
         d = np.array([e["parameters"]["sigma_t"]["value"] / ref_s for _, e in num])
         xs = np.log(r / rate0)
-        if np.any(xs != 0) and (not is_static(ref_r) or True):
+        if np.any(xs != 0):
             jh = fit_jh2(r, d, rate0)
             n = len(r)
             if jh["C"] is not None and n >= 2:

@@ -250,3 +250,30 @@ def test_fit_command_with_static_cases(tmp_path, capsys):
     card = json.loads((tmp_path / "fit" / "card.json").read_text())
     assert card["parameters"]["E"] == pytest.approx(fit.E_nu_from_C2(C_IMPL[:2, :2])[0])
     assert "rate static: DIF 1.0000" in (tmp_path / "fit" / "card.inp").read_text()
+
+
+def test_rate_laws_recover_a_linear_law_in_ln_rate_with_calibrated_intervals():
+    rates = [1.0, 10.0, 100.0, 1000.0]
+    a_true, b_true, se = 200e6, 8e6, 3e6
+    hit_b = hit_C = 0
+    for seed in range(200):
+        rng = np.random.default_rng(seed)
+        per_rate = {}
+        for r in rates:
+            v = a_true + b_true * math.log(r) + se * rng.standard_normal()
+            per_rate[f"{r:g}"] = {"rate": r, "parameters": {
+                "c": fit.param(v, (v - 1.96 * se, v + 1.96 * se), se=se),
+                "phi_deg": fit.param(None), "sigma_t": fit.param(v, None, se=None)}}
+        laws = fit.rate_laws(per_rate)
+        lo, hi = laws["c"]["b"]["ci95"]
+        hit_b += lo <= b_true <= hi
+        lo, hi = laws["c"]["C"]["ci95"]
+        hit_C += lo <= b_true / a_true <= hi
+        assert laws["phi_deg"]["law"] is None and laws["sigma_t"]["law"]["method"].startswith("unweighted")
+    assert hit_b >= 180 and hit_C >= 180, (hit_b, hit_C)
+    # no scatter: exact recovery
+    exact = {f"{r:g}": {"rate": r, "parameters": {"c": fit.param(a_true + b_true * math.log(r), se=se),
+                                                  "phi_deg": fit.param(None), "sigma_t": fit.param(None)}}
+             for r in rates}
+    law = fit.rate_laws(exact)["c"]
+    assert law["a"]["value"] == pytest.approx(a_true, rel=1e-12) and law["b"]["value"] == pytest.approx(b_true, rel=1e-9)
