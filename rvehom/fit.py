@@ -302,7 +302,7 @@ def fit_modified_mc(points, out_of_plane="ignore", assign: str = "active", max_i
     k = sc = st = None
     rms_mc = rms_cut = None
     it = 0
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007  (it is the iteration count after the loop)
         mc_idx, cut_idx = np.flatnonzero(~cut), np.flatnonzero(cut)
         st = float(np.mean(s1[cut_idx])) if cut_idx.size else None
         rms_cut = float(np.sqrt(np.mean((s1[cut_idx] - st) ** 2))) if cut_idx.size else None

@@ -277,3 +277,40 @@ def test_rate_laws_recover_a_linear_law_in_ln_rate_with_calibrated_intervals():
              for r in rates}
     law = fit.rate_laws(exact)["c"]
     assert law["a"]["value"] == pytest.approx(a_true, rel=1e-12) and law["b"]["value"] == pytest.approx(b_true, rel=1e-9)
+
+
+def test_fracture_results_measure_their_crack_length(tmp_path):
+    """A discrete-fracture sweep case records crack_length (the opened facets' total length) and
+    the fit divides the dissipated energy by it."""
+    from conftest import MESHES
+
+    from rvehom.cli import main
+    from rvehom.study import sweep_cases
+    scene = tmp_path / "s.toml"
+    scene.write_text(f'''name = "f"
+[mesh]
+file = "{MESHES / 'rectangular_95.msh'}"
+[load]
+thetas = [0]
+rates = [3000]
+strain_end = 1.5e-3
+[fracture]
+enabled = true
+every = 7
+[output]
+n_output = 40
+''')
+    assert main(["sweep", str(scene), "-o", str(tmp_path / "out"), "--quiet"]) == 0
+    (res, cv), = sweep_cases(tmp_path / "out")
+    b = res["cell_lengths"][1]
+    # at least one crack across the cell (3000 1/s fragments it: measured ~37 b of cracks)
+    assert res["crack_length"] >= b, res["crack_length"]
+    assert res["fracture"]["crack_length"] == res["crack_length"]
+    g = fit.analyse_cases([(res, cv)])
+    gf = g["fracture_energy"]["cases"][res["case"]]
+    assert gf["G_f_per_crack_length"] == pytest.approx(res["dissipated_end"] / res["crack_length"])
+    # objectivity: per unit crack length the dissipated energy is the ceramic's own G_f (38.5 N/m,
+    # measured 37.7), per cell side it is ~37x more
+    G_ceramic = res["inputs"]["materials"]["ceramic"]["G_f"]
+    assert gf["G_f_per_crack_length"] == pytest.approx(G_ceramic, rel=0.25)
+    assert gf["G_f_dissipated"] > 5 * G_ceramic

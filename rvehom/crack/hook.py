@@ -270,7 +270,9 @@ class FractureHook:
     def summary(self) -> dict:
         """Counts and timings for the result JSON."""
         ev = self.events
+        seg = self.crack_segments()
         return {"opened_facets": self.n_opened, "events": len(ev),
+                "crack_length": float(np.sum(np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1))),
                 "nodes_added": int(len(self.coords_cur) - len(self.g.coords)),
                 "time_topology": float(sum(e["time_topology"] for e in ev)),
                 "time_create_mesh": float(sum(e["time_create_mesh"] for e in ev)),
@@ -309,4 +311,5 @@ def finish_fracture(hook: FractureHook | None, model, picture: str | None, resul
     out["contact"] = contact
     if result is not None:
         result["fracture"] = out
+        result["crack_length"] = out["crack_length"]   # m: sum of the opened facets' lengths (rvehom.fit G_f)
     return out
