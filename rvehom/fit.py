@@ -1002,8 +1002,12 @@ def _dif_block(per_rate: dict, ref_key: str, rate0: float, ref_note: str, refere
         e = have[k]
         st = e["parameters"]["sigma_t"]
         val = e.get("validity", {})
+        rv = val.get("rve_valid")
         row = {"rate": e["rate"], "dif": st["value"] / ref_s, "strength": st["value"], "strength_ci95": st["ci95"],
-               "rve_valid": val.get("rve_valid"), "n_rve_invalid": val.get("n_rve_invalid"),
+               "rve_valid": rv, "n_rve_invalid": val.get("n_rve_invalid"),
+               "rve_validity": {"verdict": "not applicable (static)" if is_static(e["rate"]) else
+                                "not recorded" if rv is None else "valid" if rv else
+                                f"not valid ({val.get('n_rve_invalid')} of {len(e['cases'])} points)", "valid": rv},
                "peak_found": val.get("peak_found"), "n_points": len(e["cases"])}
         if one is not None:
             row["dif_rel_1"] = st["value"] / one
