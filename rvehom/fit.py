@@ -1133,7 +1133,7 @@ def analyse_cases(cases: list, out_of_plane="ignore", min_drop: float = 0.05, re
         C2, E, nu = np.asarray(el["C2"]), el["E"], el["nu"]
     # dilation on the MC-governed reference-rate cases
     dil = {}
-    if C2 is not None and law.get("mc_points"):
+    if C2 is not None and law.get("mc_points") and law.get("c") is not None:
         for res, cv in ref_cases:
             if res["case"] in law["mc_points"]:
                 dil[res["case"]] = dilation_angle(cv, C2, peak_idx[res["case"]], window=dilation_window)
@@ -1141,8 +1141,9 @@ def analyse_cases(cases: list, out_of_plane="ignore", min_drop: float = 0.05, re
     psi_p = _psi_param(psis)
     psi = psi_p["value"]
     psi_reason = "median over MC-governed cases" if psis else (
-        "not determinable: no MC-governed case with inelastic strain after its peak" if C2 is not None
-        else "not determinable: no elastic stiffness")
+        "not determinable: no elastic stiffness" if C2 is None else
+        "not determinable: the MC line is refused at the reference rate" if law.get("refused") else
+        "not determinable: no MC-governed case with inelastic strain after its peak")
     if ref_entry.get("parameters"):
         ref_entry["parameters"]["psi_deg"] = psi_p
     gf = _fracture_energy(ref_cases, law.get("cutoff_points") or [])

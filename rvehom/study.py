@@ -420,7 +420,12 @@ def fit_sweep(sweep_dir, out_dir, options: dict, study_path: str | None = None):
         files += [provenance.atomic_write_text(folder / f, t) for f, t in texts.items() if t is not None]
         files.append(provenance.write_json(folder / f"card_{label}.json", fit.json_card(
             name, p, g["dif"], inputs={"study": study_path, "sweep": str(sweep_dir), "mesh_label": label})))
-    path = provenance.write_json(folder / "fit.json", {"groups": groups, "files": [str(f) for f in files], "inputs":
+    convergence = fit.mesh_convergence(groups) if len(groups) >= 2 else {}
+    for label, g in groups.items():        # the DIF tables again, with the mesh-convergence column
+        if convergence and g["dif"]:
+            provenance.atomic_write_text(folder / f"dif_{label}.md", fit.dif_markdown(g["dif"]))
+    path = provenance.write_json(folder / "fit.json", {"groups": groups, "mesh_convergence": convergence,
+                                                      "files": [str(f) for f in files], "inputs":
                                  provenance.provenance({"study": study_path, "sweep": str(sweep_dir), "options": o})})
     return provenance.file_sha256(path), [path, *files], {"labels": sorted(groups)}
 
