@@ -668,8 +668,10 @@ def dif_table(rates, strengths, reference_rate=None, reference_strength=None, ra
 
 
 def _rate_text(rate) -> str:
-    """A rate key as text: 'static' or the number (1/s) in %g."""
-    return STATIC if is_static(rate) else f"{float(rate):g}"
+    """A rate key as text: 'static' (or another word, e.g. 'given') or the number (1/s) in %g."""
+    if isinstance(rate, str):
+        return STATIC if is_static(rate) else rate
+    return f"{float(rate):g}"
 
 
 def dif_markdown(table: dict, strength_name: str = "sigma_t") -> str:
@@ -699,7 +701,7 @@ def dif_markdown(table: dict, strength_name: str = "sigma_t") -> str:
     jh, bl = table["jh2"], table["bilinear"]
     ref = table["reference_rate"]
     foot = [(f"\nReference: {table['reference_strength'] / 1e6:.2f} MPa at rate {_rate_text(ref)}"
-             f"{'' if is_static(ref) else ' 1/s'} ({table.get('reference_note', '')}).")]
+             f"{'' if isinstance(ref, str) else ' 1/s'} ({table.get('reference_note', '')}).")]
     if jh.get("C") is not None:
         ci = jh.get("C_ci95")
         foot.append(f"JH-2 style: DIF = 1 + {jh['C']:.4g} ln(rate / {jh['rate0']:g} 1/s)"

@@ -314,3 +314,10 @@ n_output = 40
     G_ceramic = res["inputs"]["materials"]["ceramic"]["G_f"]
     assert gf["G_f_per_crack_length"] == pytest.approx(G_ceramic, rel=0.25)
     assert gf["G_f_dissipated"] > 5 * G_ceramic
+
+
+def test_given_reference_strength():
+    g = fit.analyse_cases(synthetic_cases(rates=(1.0, 1000.0)), reference_strength=ST_TRUE / 1.2)
+    d = g["dif"]
+    assert d["reference_rate"] == "given" and d["rows"][0]["dif"] == pytest.approx(1.2)
+    assert "given" in fit.dif_markdown(d) and fit.dif_csv(d).count("\n") == 3
