@@ -319,5 +319,5 @@ n_output = 40
 def test_given_reference_strength():
     g = fit.analyse_cases(synthetic_cases(rates=(1.0, 1000.0)), reference_strength=ST_TRUE / 1.2)
     d = g["dif"]
-    assert d["reference_rate"] == "given" and d["rows"][0]["dif"] == pytest.approx(1.2)
+    assert d["reference_rate"] == "given" and d["rows"][0]["dif"] == pytest.approx(1.2 * inertial_factor(1.0))
     assert "given" in fit.dif_markdown(d) and fit.dif_csv(d).count("\n") == 3
