@@ -155,6 +155,8 @@ def _check_fit(t: dict) -> dict:
         check_range("study fit.out_of_plane", oop, -1.0, 0.5, lo_open=True, hi_open=True)
     f["min_drop"] = check_range("study fit.min_drop", f["min_drop"], 0.0, 1.0, lo_open=True, hi_open=True)
     for k in ("reference_rate", "reference_sigma_t", "rate0", "dilation_window"):
+        if k == "reference_rate" and f[k] == "static":     # the quasi-static rate key
+            continue
         if f[k] is not None:
             f[k] = check_range(f"study fit.{k}", f[k], 0.0, None, lo_open=True)
     if not isinstance(f["name"], str) or not f["name"]:
@@ -421,7 +423,12 @@ def fit_sweep(sweep_dir, out_dir, options: dict, study_path: str | None = None):
         files += [provenance.atomic_write_text(folder / f, t) for f, t in texts.items() if t is not None]
         files.append(provenance.write_json(folder / f"card_{label}.json", fit.json_card(
             name, p, g["dif"], inputs={"study": study_path, "sweep": str(sweep_dir), "mesh_label": label})))
-    path = provenance.write_json(folder / "fit.json", {"groups": groups, "files": [str(f) for f in files], "inputs":
+    convergence = fit.mesh_convergence(groups) if len(groups) >= 2 else {}
+    for label, g in groups.items():        # the DIF tables again, with the mesh-convergence column
+        if convergence and g["dif"]:
+            provenance.atomic_write_text(folder / f"dif_{label}.md", fit.dif_markdown(g["dif"]))
+    path = provenance.write_json(folder / "fit.json", {"groups": groups, "mesh_convergence": convergence,
+                                                      "files": [str(f) for f in files], "inputs":
                                  provenance.provenance({"study": study_path, "sweep": str(sweep_dir), "options": o})})
     return provenance.file_sha256(path), [path, *files], {"labels": sorted(groups)}
 
