@@ -313,54 +313,26 @@ def _cached_part(comm, out: Path, key: str, inputs: dict, fn):
 
 def vf_for_modulus(target_E: float, config: str = "rectangular", lo: float = 0.95, hi: float = 0.995,
                    tol: float = 1e-3, materials=None, h=None, h_ceramic=None, comm=None, folder=None) -> dict:
-    """The ceramic fraction at which a configuration's periodic implicit E* equals target_E (Pa),
-    by bisection on vf in [lo, hi] (E* grows with vf) on gmsh cells at default (coarse) sizes;
-    returns vf, E*, nu*, C11 there (Pa) and every iterate. Collective; rank 0 builds the meshes."""
+    """The ceramic fraction at which a configuration's periodic implicit E* equals target_E (Pa):
+    rvehom.studies.vf_for_E (bisection on vf, meshes cached in `folder`), in the report's shape
+    (vf, E, nu, C11 (Pa) and every iterate); a target outside [E*(lo), E*(hi)] gives vf None and
+    a note instead of an error, so the rest of the report is still written. Collective."""
     from mpi4py import MPI
 
-    from . import geometry
-    from .elastic import homogenise
-    from .materials import MaterialSet
-    from .source import MeshSource
+    from . import studies
     comm = MPI.COMM_WORLD if comm is None else comm
-    materials = MaterialSet() if materials is None else materials
-    check_range("target_E", target_E, 0.0, None, lo_open=True)
-    check_range("lo", lo, 0.0, 1.0, lo_open=True, hi_open=True)
-    check_range("hi", hi, lo, 1.0, lo_open=True, hi_open=True)
-    folder = Path(folder) if folder is not None else Path(".")
-    iterates = []
-
-    def solve(vf):
-        path = folder / f"{config}_{vf:.6f}.msh"
-        err = None
-        if comm.rank == 0:
-            try:
-                kw = {k: v for k, v in (("h", h), ("h_ceramic", h_ceramic)) if v is not None}
-                geometry.build(config, vf, path, **kw)
-            except Exception as e:  # noqa: BLE001 - raised on every rank below
-                err = e
-        err = comm.bcast(err, root=0)
-        if err is not None:
-            raise err
-        r = homogenise(MeshSource(file=str(path)).load(comm), materials)
-        it = {"vf": vf, "vf_measured": r.vf, "E": r.E_star, "nu": r.nu_star, "C11": float(r.C[0][0]),
-              "C12": float(r.C[0][1]), "cells": None}
-        iterates.append(it)
-        return it
-
-    a, b = solve(lo), solve(hi)
-    if not (a["E"] <= target_E <= b["E"]):
-        return {"vf": None, "bracket": [a, b], "iterates": iterates, "target_E": target_E, "config": config,
-                "note": f"E* = {a['E'] / 1e9:.4g}-{b['E'] / 1e9:.4g} GPa over vf {lo:g}-{hi:g}: the target "
-                        f"{target_E / 1e9:.4g} GPa is not bracketed"}
-    while b["vf"] - a["vf"] > tol:
-        m = solve(0.5 * (a["vf"] + b["vf"]))
-        a, b = (m, b) if m["E"] < target_E else (a, m)
-    # linear interpolation inside the last bracket for the reported point, then one solve there
-    w = (target_E - a["E"]) / (b["E"] - a["E"]) if b["E"] != a["E"] else 0.5
-    best = solve(a["vf"] + w * (b["vf"] - a["vf"]))
-    return {"vf": best["vf"], "E": best["E"], "nu": best["nu"], "C11": best["C11"], "C12": best["C12"],
-            "target_E": target_E, "config": config, "tol": tol, "iterates": iterates,
+    try:
+        r = studies.vf_for_E(target_E, config, lo, hi, tol, materials=materials, comm=comm,
+                             cache=None if folder is None else Path(folder), h=h, h_ceramic=h_ceramic)
+    except InputError as e:
+        if e.name != "target_E":
+            raise
+        return {"vf": None, "target_E": target_E, "config": config, "iterates": [],
+                "note": f"the target E* {target_E / 1e9:.4g} GPa is not bracketed by vf {lo:g}-{hi:g} ({e})"}
+    its = [{"vf": st["vf"], "vf_measured": st["vf_measured"], "E": st["E_star"], "nu": st["nu_star"],
+            "C11": st["C11"], "cells": st["cells"]} for st in r["steps"]]
+    return {"vf": r["vf"], "E": r["E_star"], "nu": r["nu_star"], "C11": r["C11"], "target_E": target_E,
+            "config": config, "tol": tol, "iterates": its,
             "note": f"bisection on vf in [{lo:g}, {hi:g}] to {tol:g}, last bracket interpolated; default gmsh sizes"}
 
 
