@@ -150,6 +150,11 @@ def _rate_key(r) -> str:
     return r if isinstance(r, str) else f"{float(r):g}"
 
 
+def _rate_label(r) -> str:
+    """A rate with its unit for prose: "static" or "100 1/s"."""
+    return r if isinstance(r, str) else f"{float(r):g} 1/s"
+
+
 def _fmt(x, scale=1.0, digits=4, unit=""):
     """A number scaled (e.g. 1e-6 for MPa) to `digits` significant digits, or "n/a"."""
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
@@ -532,7 +537,7 @@ def table2(elastic_dir: Path, labels: list, main_json: Path, hyp: dict, explicit
                    f"{_fmt(hyp.get('C11'), G, 4)} GPa, consistent with the paper's 295 being C11 of the same "
                    f"cell (section 5.2 calls it E).")
     if ex and ex["E"]:
-        why.append(f"- explicit: E*, nu* from the dynamic curves' elastic rows ({_rate_key(ex['rate'])} 1/s) "
+        why.append(f"- explicit: E*, nu* from the dynamic curves' elastic rows ({_rate_label(ex['rate'])}) "
                    f"{ex['E'] * G:.1f} GPa / {_fmt(ex['nu'], 1, 4)} vs the paper's explicit 271 / 0.197; our implicit "
                    f"E* of the same mesh is {main['E'] * G:.1f} GPa ({100 * (ex['E'] / main['E'] - 1):+.1f} %): a check "
                    f"only, the card's constants are the implicit ones.")
@@ -563,12 +568,12 @@ def table3(group: dict | None, materials) -> tuple[str, dict]:
             ("fracture energy G_f", "G_f", 1, "N/m")]
     n_mc, n_cut = len(law.get("mc_points") or []), len(law.get("cutoff_points") or [])
     notes = law.get("notes") or []
-    lines = [f"| property | ours ({_rate_key(rate)} 1/s) | paper | unit |", "|---|---|---|---|"]
+    lines = [f"| property | ours ({_rate_label(rate)}) | paper | unit |", "|---|---|---|---|"]
     for name, k, s, u in rows:
         lines.append(f"| {name} | {_fmt_ci(ent[k], s)} | {P[k] * s:g} | {u} |")
     cer = materials.ceramic
     kind = "quasi-static" if rate == "static" else "explicit dynamic"
-    why = [(f"- all values: {kind} RVE runs at {_rate_key(rate)} 1/s; the paper's Table 3 is quasi-static "
+    why = [(f"- all values: {kind} RVE runs at {_rate_label(rate)}; the paper's Table 3 is quasi-static "
             f"(its Table 4 DIF 1.20 at 1 1/s implies that).")]
     c, phi, st = (_val(ent[k]) for k in ("c", "phi_deg", "sigma_t"))
     if c is None:
@@ -581,7 +586,7 @@ def table3(group: dict | None, materials) -> tuple[str, dict]:
                    f"the paper's sigma_c = 198 MPa is below its own sigma_t (its Table 3 violates eq 21).")
     if st is not None:
         why.append(f"- sigma_t {st / 1e6:.1f} vs 210 MPa: mean major stress of {n_cut} cut-off point(s) at "
-                   f"{_rate_key(rate)} 1/s; our ceramic f_t is {cer.f_t / 1e6:.0f} MPa (the paper does not state "
+                   f"{_rate_label(rate)}; our ceramic f_t is {cer.f_t / 1e6:.0f} MPa (the paper does not state "
                    f"its own), and the composite fails below it where the polymer strips concentrate stress.")
     psi = _val(ent["psi_deg"])
     why.append(f"- psi {_fmt(psi, 1, 3)} vs 6 deg: {(group.get('dilation') or {}).get('basis', 'n/a')}; the "
@@ -655,7 +660,7 @@ def table4(group: dict | None) -> tuple[str, dict]:
     for r in rows:
         if r["dif"] is not None and r["paper_dif_same_ref"] and r["rate"] != ref_r:
             d = r["dif"] / r["paper_dif_same_ref"] - 1
-            why.append(f"- DIF at {_rate_key(r['rate'])} 1/s: ours {r['dif']:.3f}, the paper's {r['paper_dif_same_ref']:.3f} "
+            why.append(f"- DIF at {_rate_label(r['rate'])}: ours {r['dif']:.3f}, the paper's {r['paper_dif_same_ref']:.3f} "
                        f"on the same reference ({100 * d:+.1f} %).")
     why.append("- mechanism: our ceramic law is rate-independent, so our DIF is the inertia of one explicit cell "
                "(a structural response where the time to peak nears the wave transit across the cell, not a "
@@ -777,7 +782,7 @@ def paper_report(sc: dict, out_dir, comm=None, progress: bool = True) -> dict:
         rate_note = ("the rate \"static\" (quasi-static path) for Table 3 and as the DIF reference" if use_static else
                      f"no \"static\" rate in this rvehom's sweep: the explicit path at "
                      f"{', '.join(_rate_key(r) for r in sc['main']['rates'])} 1/s for Table 3 and the lowest DIF "
-                     f"rate ({_rate_key(min(sc['dif']['rates']))} 1/s) as the DIF reference")
+                     f"rate ({_rate_label(min(sc['dif']['rates']))}) as the DIF reference")
         doc = {"scene": sc.get("name"), "scene_file": sc.get("path"), "static_used": use_static,
                "rate_note": rate_note, "table2": d2, "table3": d3, "table4": d4,
                "curves_peak_sig11": peaks, "crack": pics, "figures": {k: str(v.name) for k, v in figs.items()},
