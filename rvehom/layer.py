@@ -1,0 +1,800 @@
+"""The macro side of the multiscale loop: a 2D plane-strain layer of NX x NY cells, two ways.
+
+* resolved: the RVE mesh tiled NX x NY times (coincident nodes merged, phase tags kept) with
+  the full ceramic/polymer CellLaw (Rankine + rotating crack, crack band sqrt(2 area));
+* homogenised: the same outline meshed coarse (structured right triangles, `per_cell`
+  elements per cell side) with the homogenised law: anisotropic C* before damage, the card's
+  tension cut-off sigma_t with its G_f as a crack band on the coarse elements, and the card's
+  Mohr-Coulomb part (c, phi) as the compressive law when present (`HomogenisedLaw`).
+
+Both run on the same small explicit engine (`run_model`): central differences, row-sum lumped
+mass, P1 triangles, prescribed-velocity dofs and nodal loads, mass-proportional damping
+(optional), the element bound of the stable step, an energy ledger (internal, kinetic, external
+work, dissipated). It is NOT the periodic ExplicitRVE: a layer has boundary conditions and no
+macro strain. It is serial (numpy/scipy on one rank): `run_layer` refuses more than one rank.
+
+Loads (`LoadSpec`): "tension" (left end u_x = 0, right end u_x = U(t), one corner u_y = 0;
+the load is the reaction at the right end), "bending" (three-point: bottom supports u_y = 0
+within `patch` of both ends, u_x = 0 at the bottom-left corner, the top centre nodes within
+`patch`/2 of mid-span moved down at the rate), "impulse" (a pressure pulse P sin(pi t/T),
+t < T, on the left face, top and bottom on rollers u_y = 0 (uniaxial strain): the compressive
+pulse reflects at the free right face as tension; gauge sigma_xx one cell inside the free
+face; the first failed element gives the spall time and plane). U(t) follows the rate after a
+smooth (half-cosine) velocity ramp. SI units: m, s, Pa, N per m thickness.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from .errors import InputError, check_range
+from .laws import CellLaw, band_width, from_materials
+
+LOADS = ("tension", "bending", "impulse")
+MODELS = ("resolved", "homogenised", "both")
+BANDS = ("strength", "energy")
+
+#: card parameters the homogenised law needs (parameters block of card.json)
+CARD_NEEDS = ("sigma_t", "G_f")
+
+
+# ----------------------------------------------------------------------------------------
+# meshes
+# ----------------------------------------------------------------------------------------
+
+@dataclass
+class LayerMesh:
+    """A serial P1 triangle mesh of the layer (SI): nodes X (n, 2), triangles (m, 3), phase
+    tag per triangle (1 ceramic, 2 polymer; 0 for the homogenised material), the tile (cell)
+    index per triangle, the outline (Lx, Ly) from the origin, the cell size (a, b)."""
+
+    X: np.ndarray
+    cells: np.ndarray
+    tag: np.ndarray
+    tile: np.ndarray
+    lengths: tuple
+    cell: tuple
+    kind: str
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_nodes(self) -> int:
+        """Number of nodes."""
+        return self.X.shape[0]
+
+    @property
+    def n_cells(self) -> int:
+        """Number of triangles."""
+        return self.cells.shape[0]
+
+    def areas(self) -> np.ndarray:
+        """Signed-positive triangle areas (m^2)."""
+        return np.abs(_signed_areas(self.X, self.cells))
+
+    def centroids(self) -> np.ndarray:
+        """Triangle centroids (m, 2)."""
+        return self.X[self.cells].mean(axis=1)
+
+    def vf(self) -> float:
+        """Ceramic (tag 1) area fraction."""
+        a = self.areas()
+        return float(a[self.tag == 1].sum() / a.sum())
+
+
+def _signed_areas(X, cells):
+    p = X[cells]
+    return 0.5 * ((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
+                  - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1]))
+
+
+def rve_arrays(rve) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple, tuple]:
+    """(X - x0 (n, 2), triangles (m, 3), tags (m,), x0, lengths) of a serial 2D RVEMesh."""
+    mesh = rve.mesh
+    if mesh.comm.size > 1:
+        raise InputError("ranks", mesh.comm.size, "1 (the layer driver is serial)")
+    if rve.dim != 2:
+        raise InputError("cell dimension", rve.dim, "2 (the layer model is 2D plane strain)")
+    tdim = mesh.topology.dim
+    n = mesh.topology.index_map(tdim).size_local
+    cells = np.asarray(mesh.geometry.dofmaps[0][:n], np.int64)
+    x0 = np.asarray(rve.x0, float)[:2]
+    X = np.asarray(mesh.geometry.x[:, :2], float) - x0
+    tag = np.zeros(n, np.int32)
+    tag[rve.cell_tags.indices] = rve.cell_tags.values
+    return X, cells, tag, tuple(x0), tuple(float(v) for v in rve.lengths[:2])
+
+
+def _orient(X, cells):
+    """Triangles counter-clockwise."""
+    cells = cells.copy()
+    neg = _signed_areas(X, cells) < 0
+    cells[neg] = cells[neg][:, [0, 2, 1]]
+    return cells
+
+
+def tile(X, cells, tag, lengths, nx: int, ny: int, tol_rel: float = 1e-7) -> LayerMesh:
+    """The cell (nodes X from its low corner, triangles, tags, (a, b)) tiled nx x ny: cells
+    translated by (i a, j b), coincident nodes (within tol_rel x min(a, b)) merged."""
+    from scipy.spatial import cKDTree
+    nx = int(check_range("nx", nx, 1, None))
+    ny = int(check_range("ny", ny, 1, None))
+    a, b = lengths
+    tol = tol_rel * min(a, b)
+    Xs, Cs, Ts, Ks = [], [], [], []
+    n0 = X.shape[0]
+    k = 0
+    for j in range(ny):
+        for i in range(nx):
+            Xs.append(X + np.array([i * a, j * b]))
+            Cs.append(cells + k * n0)
+            Ts.append(tag)
+            Ks.append(np.full(cells.shape[0], k, np.int32))
+            k += 1
+    Xa = np.concatenate(Xs)
+    Ca = np.concatenate(Cs)
+    # merge: every node maps to the lowest index of its coincident group
+    pairs = cKDTree(Xa).query_pairs(tol, output_type="ndarray")
+    rep = np.arange(Xa.shape[0])
+    if pairs.size:
+        g = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(Xa),) * 2)
+        _, lab = sp.csgraph.connected_components(g, directed=False)
+        first = np.full(lab.max() + 1, len(Xa))
+        np.minimum.at(first, lab, np.arange(len(Xa)))
+        rep = first[lab]
+    keep, new = np.unique(rep, return_inverse=True)
+    Xm = Xa[keep]
+    Cm = _orient(Xm, new[Ca])
+    mesh = LayerMesh(Xm, Cm, np.concatenate(Ts), np.concatenate(Ks), (nx * a, ny * b), (a, b), "resolved",
+                     {"nx": nx, "ny": ny, "merged_nodes": int(Xa.shape[0] - Xm.shape[0]),
+                      "cell_triangles": int(cells.shape[0]), "merge_tol_m": tol})
+    return mesh
+
+
+def rectangle(lengths_cell, nx: int, ny: int, per_cell: int) -> LayerMesh:
+    """The outline of nx x ny cells meshed with per_cell x per_cell squares per cell, each
+    split into two right triangles along alternating diagonals (a 'union jack'-free pattern
+    that keeps the mesh symmetric under a half-turn)."""
+    per_cell = int(check_range("per_cell", per_cell, 1, 64))
+    a, b = lengths_cell
+    mx, my = nx * per_cell, ny * per_cell
+    xs = np.linspace(0.0, nx * a, mx + 1)
+    ys = np.linspace(0.0, ny * b, my + 1)
+    XX, YY = np.meshgrid(xs, ys)
+    X = np.column_stack([XX.ravel(), YY.ravel()])
+    idx = np.arange((mx + 1) * (my + 1)).reshape(my + 1, mx + 1)
+    tris = []
+    for j in range(my):
+        for i in range(mx):
+            p0, p1, p2, p3 = idx[j, i], idx[j, i + 1], idx[j + 1, i + 1], idx[j + 1, i]
+            if (i + j) % 2 == 0:
+                tris += [(p0, p1, p2), (p0, p2, p3)]
+            else:
+                tris += [(p0, p1, p3), (p1, p2, p3)]
+    cells = _orient(X, np.array(tris, np.int64))
+    c = cells.shape[0]
+    cen = X[cells].mean(axis=1)
+    tile_of = (np.minimum((cen[:, 1] // b).astype(int), ny - 1) * nx
+               + np.minimum((cen[:, 0] // a).astype(int), nx - 1)).astype(np.int32)
+    return LayerMesh(X, cells, np.zeros(c, np.int32), tile_of, (nx * a, ny * b), (a, b), "homogenised",
+                     {"nx": nx, "ny": ny, "per_cell": per_cell})
+
+
+# ----------------------------------------------------------------------------------------
+# the homogenised law
+# ----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class HomogenisedLaw(CellLaw):
+    """CellLaw with an anisotropic undamaged stiffness: s = D eps (D 3x3 Voigt [11, 22, 12],
+    engineering shear, one for every cell). The damage part (thresholds, crack band,
+    degradation of the stress along the crack normal, the Mohr-Coulomb part) is the isotropic
+    CellLaw's with the isotropic stand-in M = (D11 + D22)/2, lambda = D12, mu = (M - lambda)/2
+    of D (exact in the axes for a cubic D: sigma_nn = (1 - omega) s1 for a crack normal to x
+    or y; the shear coupling of an open crack uses mu instead of D33: the approximation)."""
+
+    D: np.ndarray = None
+
+    def effective(self, eps, out=None):
+        s = np.empty_like(eps) if out is None else out
+        D = self.D
+        e11, e22, g = eps[:, 0], eps[:, 1], eps[:, 2]
+        s[:, 0] = D[0, 0] * e11 + D[0, 1] * e22 + D[0, 2] * g
+        s[:, 1] = D[1, 0] * e11 + D[1, 1] * e22 + D[1, 2] * g
+        s[:, 2] = D[2, 0] * e11 + D[2, 1] * e22 + D[2, 2] * g
+        return s
+
+    def stiffness(self):
+        return np.broadcast_to(self.D, (self.n, 3, 3)).copy()
+
+    def take(self, idx):
+        return HomogenisedLaw(self.tensile.take(idx), self.compressive.take(idx), self.D)
+
+
+def isotropic_standin(D) -> tuple[float, float]:
+    """(lambda, mu) of the isotropic stand-in of a 3x3 plane-strain D (see HomogenisedLaw)."""
+    M = 0.5 * (D[0, 0] + D[1, 1])
+    lam = D[0, 1]
+    return float(lam), float(0.5 * (M - lam))
+
+
+@dataclass(frozen=True)
+class HomogenisedParams:
+    """What the homogenised model needs (SI): C* (3x3), density, sigma_t, G_f, and the
+    Mohr-Coulomb part (uniaxial compressive strength f_c, friction angle, crushing energy) or
+    None; `source` says where each value came from."""
+
+    C: np.ndarray
+    rho: float
+    sigma_t: float
+    G_f: float
+    f_c: float | None = None
+    phi_deg: float | None = None
+    G_c: float | None = None
+    source: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """Plain dict for result files."""
+        d = dataclasses.asdict(self)
+        d["C"] = np.asarray(self.C).tolist()
+        return d
+
+    def law(self, area, h=None, law: str = "linear", warn: bool = True, band: str = "strength",
+            snap_margin: float = 0.05) -> HomogenisedLaw:
+        """The law on cells of these areas (band width sqrt(2 area) unless h).
+
+        band: what a coarse element wider than h_max = 2 M G_f / sigma_t^2 keeps: "strength"
+        (sigma_t kept, its band G_f raised to (1 + snap_margin) h sigma_t^2 / (2 M): more energy
+        than the card's G_f is dissipated) or "energy" (the package's snap-back rule: G_f kept,
+        the element's strength reduced)."""
+        if band not in BANDS:
+            raise InputError("layer band", band, f"one of {BANDS}")
+        n = len(area)
+        lam, mu = isotropic_standin(self.C)
+        hh = band_width(area) if h is None else np.broadcast_to(np.asarray(h, float), (n,))
+        gf = np.full(n, self.G_f)
+        if band == "strength":
+            need = (1.0 + snap_margin) * (1.0 + 1e-6) * hh * self.sigma_t ** 2 / (2.0 * (lam + 2.0 * mu))
+            gf = np.maximum(gf, need)
+        fc = np.full(n, np.inf if self.f_c is None else self.f_c)
+        base = CellLaw.build(np.full(n, lam), np.full(n, mu), np.full(n, self.sigma_t), gf, hh,
+                             law=law, snap_margin=snap_margin, warn=warn, f_c=fc, phi_deg=np.full(n, self.phi_deg or 30.0),
+                             G_c=np.full(n, self.G_c if self.G_c else 0.0))
+        return HomogenisedLaw(base.tensile, base.compressive, np.asarray(self.C, float))
+
+
+def params_from_card(card: dict, C, rho_cell: float, mohr_coulomb: bool = True, GC_ratio: float = 100.0,
+                     where: str = "card") -> HomogenisedParams:
+    """HomogenisedParams from a card.json dict (rvehom fit) and the cell's C* and mean density.
+
+    Needs parameters.sigma_t and parameters.G_f (refused otherwise, naming what is missing);
+    rho from the card when it holds one, else the cell's area average; the Mohr-Coulomb part
+    from c and phi_deg when both are there (f_c = 2 c cos phi / (1 - sin phi), G_c = GC_ratio
+    G_f: the card has no crushing energy)."""
+    if not isinstance(card, dict) or not isinstance(card.get("parameters"), dict):
+        raise InputError(where, type(card).__name__, "a card.json with a 'parameters' table (rvehom fit)")
+    p = card["parameters"]
+    missing = [k for k in CARD_NEEDS if p.get(k) is None]
+    if missing:
+        raise InputError(f"{where} parameters", ", ".join(missing) + " missing",
+                         f"a card with {' and '.join(CARD_NEEDS)} (the tension cut-off in Pa and its fracture "
+                         f"energy in N/m)", "refit with tension cases that soften, or give them in the card")
+    st = check_range(f"{where} sigma_t", p["sigma_t"], 0.0, None, lo_open=True)
+    gf = check_range(f"{where} G_f", p["G_f"], 0.0, None, lo_open=True)
+    src = {"C": "rvehom.elastic periodic C* of the cell", "sigma_t": where, "G_f": where}
+    rho = p.get("rho")
+    if rho is None:
+        rho, src["rho"] = rho_cell, "cell area average (card has no rho)"
+    else:
+        rho, src["rho"] = check_range(f"{where} rho", rho, 0.0, None, lo_open=True), where
+    fc = phi = gc = None
+    if mohr_coulomb and p.get("c") is not None and p.get("phi_deg") is not None:
+        phi = check_range(f"{where} phi_deg", p["phi_deg"], 0.0, 90.0, lo_open=True, hi_open=True)
+        c = check_range(f"{where} c", p["c"], 0.0, None, lo_open=True)
+        s = math.sin(math.radians(phi))
+        fc = 2.0 * c * math.cos(math.radians(phi)) / (1.0 - s)
+        gc = GC_ratio * gf
+        src["mohr_coulomb"] = f"{where} c, phi_deg; f_c = 2 c cos phi/(1 - sin phi); G_c = {GC_ratio:g} G_f (assumed)"
+    else:
+        src["mohr_coulomb"] = "off" if not mohr_coulomb else "off: the card has no c, phi_deg"
+    return HomogenisedParams(np.asarray(C, float), float(rho), st, gf, fc, phi, gc, src)
+
+
+# ----------------------------------------------------------------------------------------
+# operators and the explicit engine
+# ----------------------------------------------------------------------------------------
+
+class Operators:
+    """Strain and force operators of a P1 mesh: S (3 m x 2 n, area x strain, component-major
+    rows [e11 of all cells, e22, g12]), Se = strain, ST = S^T; lumped nodal mass."""
+
+    def __init__(self, mesh: LayerMesh, rho_cell: np.ndarray):
+        X, T = mesh.X, mesh.cells
+        m = T.shape[0]
+        p = X[T]
+        A2 = _signed_areas(X, T) * 2.0
+        if np.any(A2 <= 0):
+            raise InputError("mesh", "degenerate triangles", "triangles with a positive area")
+        # gradients of the shape functions: dN_i/dx = (y_j - y_k)/2A, dN_i/dy = (x_k - x_j)/2A
+        bx = np.stack([p[:, 1, 1] - p[:, 2, 1], p[:, 2, 1] - p[:, 0, 1], p[:, 0, 1] - p[:, 1, 1]], 1) / A2[:, None]
+        by = np.stack([p[:, 2, 0] - p[:, 1, 0], p[:, 0, 0] - p[:, 2, 0], p[:, 1, 0] - p[:, 0, 0]], 1) / A2[:, None]
+        self.area = 0.5 * A2
+        self.m, self.n = m, X.shape[0]
+        c = np.repeat(np.arange(m), 3)
+        nx_ = 2 * T.ravel()
+        rows = np.concatenate([c, m + c, 2 * m + c, 2 * m + c])
+        cols = np.concatenate([nx_, nx_ + 1, nx_, nx_ + 1])
+        vals = np.concatenate([bx.ravel(), by.ravel(), by.ravel(), bx.ravel()])
+        Be = sp.csr_matrix((vals, (rows, cols)), shape=(3 * m, 2 * self.n))
+        self.Se = Be
+        self.S = (sp.diags(np.tile(self.area, 3)) @ Be).tocsr()
+        self.ST = self.S.T.tocsr()
+        self.bx, self.by = bx, by
+        mn = np.zeros(self.n)
+        np.add.at(mn, T.ravel(), np.repeat(rho_cell * self.area / 3.0, 3))
+        self.m_node = mn
+        self.m_dof = np.repeat(mn, 2)
+
+    def stiffness(self, C: np.ndarray) -> sp.csr_matrix:
+        """K = sum_e area B^T C_e B (C: (m, 3, 3) Pa), N/m per m."""
+        m = self.m
+        r, c, v = [], [], []
+        for i in range(3):
+            for j in range(3):
+                r.append(i * m + np.arange(m))
+                c.append(j * m + np.arange(m))
+                v.append(C[:, i, j] * self.area)
+        Dm = sp.csr_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))), shape=(3 * m, 3 * m))
+        return (self.Se.T @ Dm @ self.Se).tocsr()
+
+    def element_bound(self, C: np.ndarray, rho_cell: np.ndarray) -> float:
+        """max over triangles of lambda_max(K_e, M_e) (lumped), >= omega_max^2 (1/s^2)."""
+        m = self.m
+        B = np.zeros((m, 3, 6))
+        B[:, 0, 0::2] = self.bx
+        B[:, 1, 1::2] = self.by
+        B[:, 2, 0::2] = self.by
+        B[:, 2, 1::2] = self.bx
+        Ke = np.einsum("cki,ckl,clj->cij", B, C, B) * self.area[:, None, None]
+        me = rho_cell * self.area / 3.0
+        return float((np.linalg.eigvalsh(Ke)[:, -1] / me).max())
+
+
+@dataclass(frozen=True)
+class LoadSpec:
+    """A layer load (SI): kind, rate (m/s: the end or load point velocity), pressure (Pa) and
+    duration (s) of the pulse, run time t_end (s), velocity ramp (s), patch width (m: supports
+    and load point of the bending test; default one cell), damping (mass-proportional, 1/s),
+    dt factor of the stable step, output every n_out steps."""
+
+    kind: str = "tension"
+    rate: float = 1.0
+    pressure: float = 0.0
+    duration: float = 0.0
+    t_end: float = 1e-4
+    ramp: float | None = None
+    patch: float | None = None
+    damping: float = 0.0
+    dt_factor: float = 0.8
+    n_out: int = 20
+
+    def __post_init__(self):
+        if self.kind not in LOADS:
+            raise InputError("layer load", self.kind, f"one of {LOADS}")
+        check_range("layer t_end", self.t_end, 0.0, 1.0, lo_open=True)
+        check_range("layer dt_factor", self.dt_factor, 0.0, 1.0, lo_open=True)
+        check_range("layer damping", self.damping, 0.0, None)
+        if self.kind == "impulse":
+            check_range("layer pressure", self.pressure, 0.0, None, lo_open=True)
+            check_range("layer duration", self.duration, 0.0, self.t_end, lo_open=True)
+        else:
+            check_range("layer rate", self.rate, 0.0, None, lo_open=True)
+        if self.ramp is not None:
+            check_range("layer ramp", self.ramp, 0.0, self.t_end)
+        if self.patch is not None:
+            check_range("layer patch", self.patch, 0.0, None, lo_open=True)
+
+    def velocity(self, t: float) -> float:
+        """Prescribed velocity (m/s) at t: half-cosine ramp to the rate, then constant."""
+        tr = self.ramp if self.ramp is not None else 0.1 * self.t_end
+        if tr > 0 and t < tr:
+            return self.rate * 0.5 * (1.0 - math.cos(math.pi * t / tr))
+        return self.rate
+
+    def displacement(self, t: float) -> float:
+        """Integral of velocity(t) (m)."""
+        tr = self.ramp if self.ramp is not None else 0.1 * self.t_end
+        if tr > 0 and t < tr:
+            return self.rate * 0.5 * (t - tr / math.pi * math.sin(math.pi * t / tr))
+        return self.rate * (t - 0.5 * tr)
+
+    def pulse(self, t: float) -> float:
+        """Pulse pressure (Pa) at t."""
+        return self.pressure * math.sin(math.pi * t / self.duration) if t < self.duration else 0.0
+
+
+@dataclass
+class Boundary:
+    """Prescribed dofs: fixed (u = 0), moved (u = sign x U(t)) and their load dofs; nodal
+    pressure weights (impulse); gauge cells."""
+
+    fixed: np.ndarray
+    moved: np.ndarray
+    sign: float
+    pressure_dofs: np.ndarray
+    pressure_w: np.ndarray
+    gauge: np.ndarray
+    gauge_x: float | None
+
+
+def boundary(mesh: LayerMesh, load: LoadSpec) -> Boundary:
+    """The dofs and weights of a load on this mesh (see the module docstring)."""
+    X = mesh.X
+    Lx, Ly = mesh.lengths
+    a = mesh.cell[0]
+    tol = 1e-7 * min(mesh.cell)
+    left = np.flatnonzero(np.abs(X[:, 0]) < tol)
+    right = np.flatnonzero(np.abs(X[:, 0] - Lx) < tol)
+    bottom = np.flatnonzero(np.abs(X[:, 1]) < tol)
+    top = np.flatnonzero(np.abs(X[:, 1] - Ly) < tol)
+    corner = left[np.argmin(X[left, 1])]
+    empty = np.zeros(0, np.int64)
+    gauge, gx = empty, None
+    pd, pw = empty, np.zeros(0)
+    if load.kind == "tension":
+        fixed = np.union1d(2 * left, [2 * corner + 1])
+        moved, sign = 2 * right, 1.0
+    elif load.kind == "bending":
+        patch = a if load.patch is None else load.patch
+        sup = bottom[(X[bottom, 0] <= 0.5 * patch + tol) | (X[bottom, 0] >= Lx - 0.5 * patch - tol)]
+        cl = bottom[np.argmin(X[bottom, 0])]
+        fixed = np.union1d(2 * sup + 1, [2 * cl])
+        lp = top[np.abs(X[top, 0] - 0.5 * Lx) <= 0.5 * patch + tol]
+        moved, sign = 2 * lp + 1, -1.0
+    else:
+        fixed = np.union1d(2 * bottom + 1, 2 * top + 1)
+        moved, sign = empty, 1.0
+        # tributary lengths of the left-face nodes (lumped pressure)
+        order = left[np.argsort(X[left, 1])]
+        y = X[order, 1]
+        w = np.zeros(y.size)
+        seg = np.diff(y)
+        w[:-1] += 0.5 * seg
+        w[1:] += 0.5 * seg
+        pd, pw = 2 * order, w
+        cen = mesh.centroids()
+        gx = Lx - a
+        gauge = np.flatnonzero(np.abs(cen[:, 0] - gx) <= 0.5 * a)
+    return Boundary(np.asarray(fixed, np.int64), np.asarray(moved, np.int64), sign, pd, pw, gauge, gx)
+
+
+def static_stiffness(mesh: LayerMesh, ops: Operators, C: np.ndarray, load: LoadSpec) -> float | None:
+    """Linear static stiffness of the loaded structure (N/m per m: load per unit displacement of
+    the moved dofs); None for the impulse (no displacement control)."""
+    from scipy.sparse.linalg import spsolve
+    bc = boundary(mesh, load)
+    if bc.moved.size == 0:
+        return None
+    K = ops.stiffness(C)
+    nd = 2 * mesh.n_nodes
+    pres = np.union1d(bc.fixed, bc.moved)
+    free = np.setdiff1d(np.arange(nd), pres)
+    u = np.zeros(nd)
+    u[bc.moved] = bc.sign * 1.0
+    rhs = -(K[free][:, pres] @ u[pres])
+    u[free] = spsolve(K[free][:, free].tocsc(), rhs)
+    f = K @ u
+    return float(bc.sign * f[bc.moved].sum())
+
+
+@dataclass
+class ModelRun:
+    """One model's run: curves (t, displacement, load / gauge stress, energies), the final law
+    state (damage per triangle), first damage / failure (time, x, y), timing, sizes."""
+
+    curves: dict
+    omega: np.ndarray
+    failed: np.ndarray
+    first_damage: dict | None
+    first_failure: dict | None
+    wall_s: float
+    steps: int
+    dt: float
+    info: dict
+
+
+def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progress=None) -> ModelRun:
+    """Run one model of the layer to load.t_end (serial explicit central differences)."""
+    t0 = time.perf_counter()
+    ops = Operators(mesh, rho_cell)
+    C = law.stiffness()
+    lam_max = ops.element_bound(C, rho_cell)
+    dt = load.dt_factor * 2.0 / math.sqrt(lam_max)
+    nsteps = math.ceil(load.t_end / dt)
+    dt = load.t_end / nsteps
+    bc = boundary(mesh, load)
+    nd = 2 * mesh.n_nodes
+    m = mesh.n_cells
+    inv_m = 1.0 / ops.m_dof
+    u, v = np.zeros(nd), np.zeros(nd)
+    eps = np.zeros((3, m))
+    sig = np.zeros((3, m))
+    state = law.initial_state()
+    alpha = load.damping
+    cen = mesh.centroids()
+    keys = ("t", "disp", "load", "gauge_sxx", "W_int", "E_kin", "W_ext", "D", "D_visc")
+    rows = {k: [] for k in keys}
+    first_d = first_f = None
+    f_ext = np.zeros(nd)
+    W_ext = D_visc = 0.0
+    u_prev = u.copy()
+    area = ops.area
+
+    def forces(t):
+        e = (ops.Se @ u).reshape(3, m)
+        eps[:] = e
+        law.update(eps.T, state, out=sig.T, inplace=True)
+        fi = ops.ST @ sig.ravel()
+        f_ext[:] = 0.0
+        if bc.pressure_dofs.size:
+            f_ext[bc.pressure_dofs] = load.pulse(t) * bc.pressure_w
+        return fi
+
+    def record(t, fi):
+        rows["t"].append(t)
+        rows["disp"].append(load.displacement(t) if bc.moved.size else 0.0)
+        rows["load"].append(float(bc.sign * fi[bc.moved].sum()) if bc.moved.size else 0.0)
+        rows["gauge_sxx"].append(float(np.dot(sig[0, bc.gauge], area[bc.gauge]) / area[bc.gauge].sum())
+                                 if bc.gauge.size else 0.0)
+        psi = law.energy_density(np.ascontiguousarray(eps.T), state)
+        rows["W_int"].append(float(np.dot(psi, area)))
+        rows["E_kin"].append(float(0.5 * np.dot(ops.m_dof * v, v)))
+        rows["W_ext"].append(W_ext)
+        rows["D"].append(float(np.dot(law.dissipation_density(state), area)))
+        rows["D_visc"].append(D_visc)
+
+    fi = forces(0.0)
+    record(0.0, fi)
+    # leapfrog: v at half steps; prescribed dofs take the prescribed velocity
+    a_ = (f_ext - fi) * inv_m
+    v += 0.5 * dt * a_
+    v[bc.fixed] = 0.0
+    if bc.moved.size:
+        v[bc.moved] = bc.sign * load.velocity(0.5 * dt)
+    pres = np.concatenate([bc.fixed, bc.moved])
+    f_prev = f_ext.copy()
+    n_out = max(1, int(load.n_out))
+    for k in range(1, nsteps + 1):
+        t = k * dt
+        u_prev[:] = u
+        u += dt * v
+        if bc.moved.size:
+            u[bc.moved] = bc.sign * load.displacement(t)
+        u[bc.fixed] = 0.0
+        fi = forces(t)
+        a_ = (f_ext - fi) * inv_m
+        v_old = v.copy()
+        if alpha > 0:
+            v[:] = ((1.0 - 0.5 * alpha * dt) * v + dt * a_) / (1.0 + 0.5 * alpha * dt)
+            vm = 0.5 * (v + v_old)
+            vm[pres] = 0.0
+            D_visc += alpha * dt * float(np.dot(ops.m_dof * vm, vm))
+        else:
+            v += dt * a_
+        v[bc.fixed] = 0.0
+        if bc.moved.size:
+            v[bc.moved] = bc.sign * load.velocity(t + 0.5 * dt)
+        # work of the applied loads and of the reactions at the prescribed dofs (f_int + inertia
+        # there), trapezoid over the step's displacement increment
+        react = np.zeros(nd)
+        react[pres] = fi[pres] + ops.m_dof[pres] * (v[pres] - v_old[pres]) / dt
+        fnow = f_ext + react
+        W_ext += 0.5 * float(np.dot(f_prev + fnow, u - u_prev))
+        f_prev = fnow
+        if state.damaged.size and (first_d is None or first_f is None):
+            if first_d is None:
+                i = state.damaged
+                first_d = {"t": t, "x": float(cen[i, 0].mean()), "y": float(cen[i, 1].mean()), "cells": int(i.size)}
+            if first_f is None and k % 5 == 0:
+                fl = np.flatnonzero(law.failed(state))
+                if fl.size:
+                    first_f = {"t": t, "x": float(cen[fl, 0].mean()), "y": float(cen[fl, 1].mean()),
+                               "cells": int(fl.size)}
+        if k % n_out == 0 or k == nsteps:
+            record(t, fi)
+            if not np.isfinite(rows["load"][-1]) or not np.isfinite(rows["E_kin"][-1]):
+                from .errors import SimulationError
+                raise SimulationError(f"layer {mesh.kind}: non-finite state at t = {t:.3e} s")
+            if progress is not None and k % (50 * n_out) == 0:
+                progress(f"  {mesh.kind}: step {k}/{nsteps}, t {t:.3e} s, damaged {state.damaged.size}")
+    wall = time.perf_counter() - t0
+    curves = {k: np.asarray(v_) for k, v_ in rows.items()}
+    return ModelRun(curves, state.omega.copy(), law.failed(state), first_d, first_f, wall, nsteps, dt,
+                    {"nodes": mesh.n_nodes, "triangles": mesh.n_cells, "dt_s": dt, "steps": nsteps,
+                     "lambda_max_element": lam_max, "energy_balance_error": energy_error(curves),
+                     "snapback_reduced_triangles": int(law.tensile.n_snapback),
+                     "G_f_range_N_per_m": _range(law.tensile.G_f[law.tensile.brittle]),
+                     "f_t_eff_range_Pa": _range(law.tensile.f_t[law.tensile.brittle])})
+
+
+def _range(a):
+    return [float(a.min()), float(a.max())] if a.size else None
+
+
+def energy_error(c: dict) -> float:
+    """max |W_int + E_kin + D + D_visc - W_ext| / max(W_ext, W_int + E_kin + D + D_visc) over the run."""
+    tot = c["W_int"] + c["E_kin"] + c["D"] + c["D_visc"]
+    scale = max(float(np.max(np.abs(c["W_ext"]))), float(np.max(np.abs(tot))), 1e-300)
+    return float(np.max(np.abs(tot - c["W_ext"])) / scale)
+
+
+# ----------------------------------------------------------------------------------------
+# the two models and their comparison
+# ----------------------------------------------------------------------------------------
+
+def resolved_model(rve_arrays_, materials, nx: int, ny: int, law: str = "linear"):
+    """(mesh, law, rho per triangle) of the resolved layer: tiled cell, phase laws."""
+    X, cells, tag, _, lengths = rve_arrays_
+    mesh = tile(X, _orient(X, cells), tag, lengths, nx, ny)
+    area = mesh.areas()
+    by_tag = materials.by_tag()
+    cl = from_materials(by_tag, mesh.tag, area, law=law, warn=False)
+    rho = np.zeros(mesh.n_cells)
+    for t, mat in by_tag.items():
+        rho[mesh.tag == t] = mat.rho
+    return mesh, cl, rho
+
+
+def homogenised_model(params: HomogenisedParams, lengths, nx: int, ny: int, per_cell: int = 2,
+                      law: str = "linear", mesh: LayerMesh | None = None, band: str = "strength"):
+    """(mesh, law, rho per triangle) of the homogenised layer (coarse rectangle unless mesh)."""
+    mesh = rectangle(lengths, nx, ny, per_cell) if mesh is None else mesh
+    hl = params.law(mesh.areas(), law=law, warn=False, band=band)
+    return mesh, hl, np.full(mesh.n_cells, params.rho)
+
+
+def initial_slope(disp, load, frac: float = 0.3) -> float | None:
+    """Least-squares slope through the origin of load vs displacement up to frac x peak load
+    (after the ramp's first tenth); None when undetermined."""
+    disp, load = np.asarray(disp), np.asarray(load)
+    if load.size < 3 or np.max(load) <= 0:
+        return None
+    ip = int(np.argmax(load))
+    sel = (np.arange(load.size) <= ip) & (load <= frac * load[ip]) & (disp > 0)
+    if np.count_nonzero(sel) < 3:
+        sel = (np.arange(load.size) <= ip) & (disp > 0)
+    d, f = disp[sel], load[sel]
+    den = float(np.dot(d, d))
+    return float(np.dot(d, f) / den) if den > 0 else None
+
+
+def summary(run: ModelRun, load: LoadSpec, static_K: float | None) -> dict:
+    """Measures of one model: static and curve stiffness, peak load and its displacement, gauge
+    stress extremes, first damage / failure."""
+    c = run.curves
+    out = {"stiffness_static_N_per_m2": static_K, "wall_s": run.wall_s, **run.info,
+           "first_damage": run.first_damage, "first_failure": run.first_failure,
+           "failed_triangles": int(np.count_nonzero(run.failed)),
+           "damaged_triangles": int(np.count_nonzero(run.omega > 0))}
+    if load.kind != "impulse":
+        ip = int(np.argmax(c["load"]))
+        out.update({"stiffness_curve_N_per_m2": initial_slope(c["disp"], c["load"]),
+                    "peak_load_N_per_m": float(c["load"][ip]), "disp_at_peak_m": float(c["disp"][ip]),
+                    "t_at_peak_s": float(c["t"][ip])})
+    else:
+        out.update({"gauge_min_Pa": float(np.min(c["gauge_sxx"])), "gauge_max_Pa": float(np.max(c["gauge_sxx"])),
+                    "t_gauge_max_s": float(c["t"][int(np.argmax(c["gauge_sxx"]))])})
+    return out
+
+
+def _rel(h, r):
+    if h is None or r is None or r == 0:
+        return None
+    return float((h - r) / abs(r))
+
+
+def compare(res: dict, hom: dict, lengths) -> dict:
+    """Relative errors homogenised vs resolved ((h - r)/|r|); place errors relative to Lx."""
+    e = {}
+    for name, key in (("stiffness", "stiffness_static_N_per_m2"), ("stiffness_curve", "stiffness_curve_N_per_m2"),
+                      ("peak_load", "peak_load_N_per_m"), ("disp_at_peak", "disp_at_peak_m"),
+                      ("gauge_max", "gauge_max_Pa"), ("gauge_min", "gauge_min_Pa")):
+        if key in res and key in hom:
+            e[name] = _rel(hom[key], res[key])
+    for ev in ("first_damage", "first_failure"):
+        r, h = res.get(ev), hom.get(ev)
+        e[f"{ev}_time"] = _rel(h["t"], r["t"]) if (r and h) else None
+        e[f"{ev}_x_over_Lx"] = float((h["x"] - r["x"]) / lengths[0]) if (r and h) else None
+    return e
+
+
+def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model: str = "both",
+              per_cell: int = 2, hom_mesh: str = "coarse", law: str = "linear", band: str = "strength",
+              progress=None) -> dict:
+    """Both (or one) models of the layer: {mesh, runs, summaries, errors, wall_s, speedup}.
+
+    rve: a serial RVEMesh; params_fn(): the HomogenisedParams (called only when the homogenised
+    model runs); hom_mesh "coarse" (rectangle, per_cell elements per cell side) or "tiled" (the
+    resolved mesh, for checks)."""
+    from mpi4py import MPI
+    if MPI.COMM_WORLD.size > 1:
+        raise InputError("ranks", MPI.COMM_WORLD.size, "1: the layer driver is serial (numpy/scipy on one rank)",
+                         "run `rvehom layer` without mpirun")
+    if model not in MODELS:
+        raise InputError("--model", model, f"one of {MODELS}")
+    if hom_mesh not in ("coarse", "tiled"):
+        raise InputError("layer hom_mesh", hom_mesh, "'coarse' or 'tiled'")
+    arrs = rve_arrays(rve)
+    lengths = arrs[4]
+    out = {"runs": {}, "summaries": {}, "meshes": {}}
+    res_mesh = None
+    if model in ("resolved", "both") or hom_mesh == "tiled":
+        res_mesh, res_law, res_rho = resolved_model(arrs, materials, nx, ny, law)
+    if model in ("resolved", "both"):
+        Ks = static_stiffness(res_mesh, Operators(res_mesh, res_rho), res_law.stiffness(), load)
+        r = run_model(res_mesh, res_law, res_rho, load, progress)
+        out["runs"]["resolved"] = r
+        out["summaries"]["resolved"] = summary(r, load, Ks)
+        out["meshes"]["resolved"] = res_mesh
+    if model in ("homogenised", "both"):
+        params = params_fn()
+        hm, hlaw, hrho = homogenised_model(params, lengths, nx, ny, per_cell, law, band=band,
+                                           mesh=dataclasses.replace(res_mesh, kind="homogenised")
+                                           if hom_mesh == "tiled" else None)
+        Kh = static_stiffness(hm, Operators(hm, hrho), hlaw.stiffness(), load)
+        r = run_model(hm, hlaw, hrho, load, progress)
+        out["runs"]["homogenised"] = r
+        out["summaries"]["homogenised"] = summary(r, load, Kh)
+        out["meshes"]["homogenised"] = hm
+        out["params"] = params.to_dict()
+    if model == "both":
+        rs, hs = out["summaries"]["resolved"], out["summaries"]["homogenised"]
+        out["errors"] = compare(rs, hs, lengths)
+        out["speedup"] = rs["wall_s"] / hs["wall_s"] if hs["wall_s"] > 0 else None
+    out["wall_s"] = {k: s["wall_s"] for k, s in out["summaries"].items()}
+    out["lengths"] = [nx * lengths[0], ny * lengths[1]]
+    out["cell_lengths"] = list(lengths)
+    return out
+
+
+def mean_density(rve_arrays_, materials) -> float:
+    """Area-averaged density of the cell (kg/m^3)."""
+    X, cells, tag, _, _ = rve_arrays_
+    a = np.abs(_signed_areas(X, cells))
+    rho = np.zeros(tag.size)
+    for t, mat in materials.by_tag().items():
+        rho[tag == t] = mat.rho
+    return float(np.dot(a, rho) / a.sum())
+
+
+__all__ = [
+    "CARD_NEEDS",
+    "LOADS",
+    "MODELS",
+    "HomogenisedLaw",
+    "HomogenisedParams",
+    "LayerMesh",
+    "LoadSpec",
+    "ModelRun",
+    "Operators",
+    "boundary",
+    "compare",
+    "homogenised_model",
+    "initial_slope",
+    "isotropic_standin",
+    "mean_density",
+    "params_from_card",
+    "rectangle",
+    "resolved_model",
+    "run_layer",
+    "run_model",
+    "rve_arrays",
+    "static_stiffness",
+    "summary",
+    "tile",
+]
