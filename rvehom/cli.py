@@ -32,6 +32,9 @@ COMMANDS = {
               "Many strength runs (angles x rates) over MPI sub-communicators, resumable"),
     "fit": ("yield surface, Mohr-Coulomb fit, DIF, cards",
             "Yield surface, Modified Mohr-Coulomb + Rankine fit, DIF table, material cards"),
+    "layer": ("a layer of NX x NY cells: resolved vs homogenised (card)",
+              ("A 2D layer of NX x NY cells two ways (tiled RVE mesh vs coarse mesh with the homogenised law "
+               "of a card): tension, three-point bending or an impulse; errors and the speed-up")),
     "run": ("a whole study.toml, stages cached by input hash",
             "A whole study (mesh -> elastic -> sweep -> fit -> report) from one TOML file; each stage "
             "is cached by the hash of its inputs, so a re-run does only what changed"),

@@ -194,9 +194,12 @@ class HomogenisedLaw(CellLaw):
     """CellLaw with an anisotropic undamaged stiffness: s = D eps (D 3x3 Voigt [11, 22, 12],
     engineering shear, one for every cell). The damage part (thresholds, crack band,
     degradation of the stress along the crack normal, the Mohr-Coulomb part) is the isotropic
-    CellLaw's with the isotropic stand-in M = (D11 + D22)/2, lambda = D12, mu = (M - lambda)/2
-    of D (exact in the axes for a cubic D: sigma_nn = (1 - omega) s1 for a crack normal to x
-    or y; the shear coupling of an open crack uses mu instead of D33: the approximation)."""
+    CellLaw's with the isotropic stand-in M = max(D11, D22), lambda = D12, mu = (M - lambda)/2
+    of D. For a cubic D (D11 = D22: square cells) a crack normal to x or y is exact
+    (sigma_nn = (1 - omega) s1, G_f / h dissipated); the approximation is the shear coupling of
+    an open crack (mu instead of D33) and inclined cracks. For a strongly anisotropic D
+    (D11 != D22, laminates) only a crack normal to the stiffer axis is consistent; the energy
+    ledger's balance error (ModelRun.info) shows how far off the others are."""
 
     D: np.ndarray = None
 
@@ -218,7 +221,7 @@ class HomogenisedLaw(CellLaw):
 
 def isotropic_standin(D) -> tuple[float, float]:
     """(lambda, mu) of the isotropic stand-in of a 3x3 plane-strain D (see HomogenisedLaw)."""
-    M = 0.5 * (D[0, 0] + D[1, 1])
+    M = max(D[0, 0], D[1, 1])
     lam = D[0, 1]
     return float(lam), float(0.5 * (M - lam))
 
@@ -370,7 +373,7 @@ class LoadSpec:
     """A layer load (SI): kind, rate (m/s: the end or load point velocity), pressure (Pa) and
     duration (s) of the pulse, run time t_end (s), velocity ramp (s), patch width (m: supports
     and load point of the bending test; default one cell), damping (mass-proportional, 1/s),
-    dt factor of the stable step, output every n_out steps."""
+    dt factor of the stable step, n_out curve rows over the run (same times in both models)."""
 
     kind: str = "tension"
     rate: float = 1.0
@@ -381,7 +384,7 @@ class LoadSpec:
     patch: float | None = None
     damping: float = 0.0
     dt_factor: float = 0.8
-    n_out: int = 20
+    n_out: int = 400
 
     def __post_init__(self):
         if self.kind not in LOADS:
@@ -545,7 +548,7 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
             f_ext[bc.pressure_dofs] = load.pulse(t) * bc.pressure_w
         return fi
 
-    def record(t, fi):
+    def record(t, fi, vk):
         rows["t"].append(t)
         rows["disp"].append(load.displacement(t) if bc.moved.size else 0.0)
         rows["load"].append(float(bc.sign * fi[bc.moved].sum()) if bc.moved.size else 0.0)
@@ -553,13 +556,13 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
                                  if bc.gauge.size else 0.0)
         psi = law.energy_density(np.ascontiguousarray(eps.T), state)
         rows["W_int"].append(float(np.dot(psi, area)))
-        rows["E_kin"].append(float(0.5 * np.dot(ops.m_dof * v, v)))
+        rows["E_kin"].append(float(0.5 * np.dot(ops.m_dof * vk, vk)))   # v at the full step
         rows["W_ext"].append(W_ext)
         rows["D"].append(float(np.dot(law.dissipation_density(state), area)))
         rows["D_visc"].append(D_visc)
 
     fi = forces(0.0)
-    record(0.0, fi)
+    record(0.0, fi, v)
     # leapfrog: v at half steps; prescribed dofs take the prescribed velocity
     a_ = (f_ext - fi) * inv_m
     v += 0.5 * dt * a_
@@ -568,7 +571,8 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
         v[bc.moved] = bc.sign * load.velocity(0.5 * dt)
     pres = np.concatenate([bc.fixed, bc.moved])
     f_prev = f_ext.copy()
-    n_out = max(1, int(load.n_out))
+    dt_out = load.t_end / max(1, int(load.n_out))
+    next_out = dt_out
     for k in range(1, nsteps + 1):
         t = k * dt
         u_prev[:] = u
@@ -605,12 +609,13 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
                 if fl.size:
                     first_f = {"t": t, "x": float(cen[fl, 0].mean()), "y": float(cen[fl, 1].mean()),
                                "cells": int(fl.size)}
-        if k % n_out == 0 or k == nsteps:
-            record(t, fi)
+        if t >= next_out * (1.0 - 1e-9) or k == nsteps:
+            next_out += dt_out * max(1.0, math.floor((t - next_out) / dt_out + 1.0))
+            record(t, fi, 0.5 * (v + v_old))
             if not np.isfinite(rows["load"][-1]) or not np.isfinite(rows["E_kin"][-1]):
                 from .errors import SimulationError
                 raise SimulationError(f"layer {mesh.kind}: non-finite state at t = {t:.3e} s")
-            if progress is not None and k % (50 * n_out) == 0:
+            if progress is not None and len(rows["t"]) % 100 == 0:
                 progress(f"  {mesh.kind}: step {k}/{nsteps}, t {t:.3e} s, damaged {state.damaged.size}")
     wall = time.perf_counter() - t0
     curves = {k: np.asarray(v_) for k, v_ in rows.items()}
@@ -754,7 +759,7 @@ def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model
         out["params"] = params.to_dict()
     if model == "both":
         rs, hs = out["summaries"]["resolved"], out["summaries"]["homogenised"]
-        out["errors"] = compare(rs, hs, lengths)
+        out["errors"] = compare(rs, hs, (nx * lengths[0], ny * lengths[1]))
         out["speedup"] = rs["wall_s"] / hs["wall_s"] if hs["wall_s"] > 0 else None
     out["wall_s"] = {k: s["wall_s"] for k, s in out["summaries"].items()}
     out["lengths"] = [nx * lengths[0], ny * lengths[1]]
@@ -772,6 +777,262 @@ def mean_density(rve_arrays_, materials) -> float:
     return float(np.dot(a, rho) / a.sum())
 
 
+# ----------------------------------------------------------------------------------------
+# scenes and outputs
+# ----------------------------------------------------------------------------------------
+
+#: keys of the scene tables
+SCENE_TABLES = {"cell", "materials", "layer", "card"}
+LAYER_KEYS = {"nx", "ny", "load", "rate", "pressure", "duration", "t_end", "ramp", "patch", "damping",
+              "dt_factor", "n_out", "per_cell", "hom_mesh", "band", "softening"}
+CARD_KEYS = {"file", "mohr_coulomb", "GC_ratio", "sigma_t", "G_f", "rho", "c", "phi_deg"}
+
+
+@dataclass(frozen=True)
+class LayerScene:
+    """A layer scene (TOML, SI): the cell source, the phases, the layer and its load, the card
+    (a card.json file, or inline parameters), and the scene's provenance."""
+
+    source: object
+    materials: object
+    nx: int
+    ny: int
+    load: LoadSpec
+    per_cell: int
+    hom_mesh: str
+    band: str
+    softening: str
+    card: dict | None
+    card_where: str
+    mohr_coulomb: bool
+    GC_ratio: float
+    inputs: dict
+
+
+def load_layer_scene(path) -> LayerScene:
+    """Read and check a layer scene file (see docs/layer.md)."""
+    from pathlib import Path
+
+    from . import provenance
+    from .materials import load_materials
+    from .source import MeshSource
+    data, sha = provenance.read_toml(path, "SCENE.toml")
+    base = Path(path).resolve().parent
+    bad = set(data) - SCENE_TABLES
+    if bad:
+        raise InputError(f"{path} tables", sorted(bad), f"a subset of {sorted(SCENE_TABLES)}")
+    cell = dict(data.get("cell") or {})
+    if "mesh" in cell:
+        cell["file"] = cell.pop("mesh")
+    source = MeshSource.from_table(cell, base, where=f"{path} [cell]")
+    mats = data.get("materials") or {}
+    materials = load_materials(None, mats, override_name=f"{path} [materials.{{phase}}] {{key}}")
+    lay = data.get("layer")
+    if not isinstance(lay, dict):
+        raise InputError(f"{path} [layer]", lay, "a table with nx, ny, load and its parameters")
+    bad = set(lay) - LAYER_KEYS
+    if bad:
+        raise InputError(f"{path} [layer] keys", sorted(bad), f"a subset of {sorted(LAYER_KEYS)}")
+    for k in ("nx", "ny", "load"):
+        if k not in lay:
+            raise InputError(f"{path} [layer] {k}", None, "a value (nx, ny: cells along x, y; load: one of "
+                             f"{LOADS})")
+    nx, ny = (int(check_range(f"[layer] {k}", lay[k], 1, 1000)) for k in ("nx", "ny"))
+    lk = {k: lay[k] for k in ("rate", "pressure", "duration", "t_end", "ramp", "patch", "damping", "dt_factor",
+                              "n_out") if k in lay}
+    try:
+        load = LoadSpec(kind=lay["load"], **lk)
+    except InputError as e:
+        raise InputError(f"{path} [{e.name}]".replace("[layer ", "[layer] "), e.value, e.allowed, e.hint) from None
+    per_cell = int(check_range("[layer] per_cell", lay.get("per_cell", 2), 1, 64))
+    hom_mesh = lay.get("hom_mesh", "coarse")
+    if hom_mesh not in ("coarse", "tiled"):
+        raise InputError(f"{path} [layer] hom_mesh", hom_mesh, "'coarse' or 'tiled'")
+    band = lay.get("band", "strength")
+    if band not in BANDS:
+        raise InputError(f"{path} [layer] band", band, f"one of {BANDS}")
+    from .laws import LAWS
+    soft = lay.get("softening", "linear")
+    if soft not in LAWS:
+        raise InputError(f"{path} [layer] softening", soft, f"one of {LAWS}")
+    ct = data.get("card")
+    card, where, mc, gcr = None, "card", True, 100.0
+    inputs = {"scene": str(path), "scene_sha256": sha, "mesh": source.to_dict(), "materials": materials.to_dict()}
+    if ct is not None:
+        if not isinstance(ct, dict):
+            raise InputError(f"{path} [card]", ct, "a table: file = \"card.json\" or inline sigma_t, G_f, ...")
+        bad = set(ct) - CARD_KEYS
+        if bad:
+            raise InputError(f"{path} [card] keys", sorted(bad), f"a subset of {sorted(CARD_KEYS)}")
+        mc = bool(ct.get("mohr_coulomb", True))
+        gcr = check_range("[card] GC_ratio", ct.get("GC_ratio", 100.0), 0.0, None, lo_open=True)
+        inline = {k: ct[k] for k in ("sigma_t", "G_f", "rho", "c", "phi_deg") if k in ct}
+        if ct.get("file"):
+            f = Path(ct["file"])
+            f = f if f.is_absolute() or f.exists() else base / f
+            import json
+            if not f.is_file():
+                raise InputError(f"{path} [card] file", str(ct["file"]), "an existing card.json (rvehom fit)")
+            try:
+                card = json.loads(f.read_text())
+            except ValueError as e:
+                raise InputError(f"{path} [card] file", str(f), "a JSON card", str(e)) from None
+            if inline:
+                card = {**card, "parameters": {**(card.get("parameters") or {}), **inline}}
+            where = f"card {f}"
+            inputs["card"] = {"file": str(f), "sha256": provenance.file_sha256(f), "inline": inline}
+        else:
+            card, where = {"parameters": inline}, f"{path} [card]"
+            inputs["card"] = {"inline": inline}
+    return LayerScene(source, materials, nx, ny, load, per_cell, hom_mesh, band, soft, card, where, mc, gcr,
+                      inputs)
+
+
+def run_scene(scene: LayerScene, model: str = "both", progress=None) -> dict:
+    """Run a scene: the cell (serial), its C* (rvehom.elastic, periodic) when the homogenised
+    model runs, and run_layer."""
+    from mpi4py import MPI
+
+    from . import elastic
+    if MPI.COMM_WORLD.size > 1:
+        raise InputError("ranks", MPI.COMM_WORLD.size, "1: the layer driver is serial (numpy/scipy on one rank)",
+                         "run `rvehom layer` without mpirun")
+    if model not in MODELS:
+        raise InputError("--model", model, f"one of {MODELS}")
+    if model != "resolved" and scene.card is None:
+        raise InputError("[card]", None, "a [card] table (file = \"card.json\" or inline sigma_t, G_f) for the "
+                         "homogenised model", "or run --model resolved")
+    if model != "resolved":     # refuse a bad card before anything runs
+        params_from_card(scene.card, np.eye(3), 1.0, scene.mohr_coulomb, scene.GC_ratio, scene.card_where)
+    rve = scene.source.load(MPI.COMM_SELF)
+    arrs = rve_arrays(rve)
+    t0 = time.perf_counter()
+    cache = {}
+
+    def params_fn():
+        t = time.perf_counter()
+        er = elastic.homogenise(rve, scene.materials, bc="periodic")
+        cache["elastic_s"] = time.perf_counter() - t
+        cache["C"] = np.asarray(er.C)
+        return params_from_card(scene.card, er.C, mean_density(arrs, scene.materials), scene.mohr_coulomb,
+                                scene.GC_ratio, scene.card_where)
+
+    out = run_layer(rve, scene.materials, params_fn, scene.nx, scene.ny, scene.load, model, scene.per_cell,
+                    scene.hom_mesh, scene.softening, scene.band, progress)
+    out["elastic_s"] = cache.get("elastic_s")
+    out["total_s"] = time.perf_counter() - t0
+    out["cell"] = {"path": rve.path, "sha256": rve.sha256, "lengths": list(arrs[4]), "vf": rve.vf,
+                   "triangles": int(arrs[1].shape[0])}
+    return out
+
+
+def result_dict(scene: LayerScene, out: dict, files: list) -> dict:
+    """The layer.json content: inputs, the layer, errors, wall_s, speedup, per-model summaries."""
+    from . import provenance
+    ld = dataclasses.asdict(scene.load)
+    return {"inputs": provenance.provenance({**scene.inputs, "model_options": {
+                "per_cell": scene.per_cell, "hom_mesh": scene.hom_mesh, "band": scene.band,
+                "softening": scene.softening, "mohr_coulomb": scene.mohr_coulomb, "GC_ratio": scene.GC_ratio}}),
+            "units": {"load": "N/m (per m thickness)", "stiffness": "N/m per m", "stress": "Pa", "time": "s",
+                      "length": "m"},
+            "layer": {"nx": scene.nx, "ny": scene.ny, "lengths_m": out["lengths"], "cell_lengths_m": out["cell_lengths"],
+                      "load": ld},
+            "cell": out.get("cell"),
+            "errors": out.get("errors"), "wall_s": out["wall_s"], "speedup": out.get("speedup"),
+            "elastic_s": out.get("elastic_s"),
+            "homogenised_params": out.get("params"),
+            "models": out["summaries"],
+            "notes": [("errors are relative, (homogenised - resolved) / |resolved|; *_x_over_Lx are differences of "
+                       "the first damaged / failed place divided by the layer length"),
+                      ("wall_s: the explicit run of each model (mesh, operators, stable step, steps); the cell's "
+                       "C* solve (elastic_s) is outside it and done once per cell"),
+                      "serial driver: one rank"],
+            "files": files}
+
+
+def write_outputs(scene: LayerScene, out: dict, folder) -> dict:
+    """DIR/layer.json, curves_<model>.csv, curves.png, damage_<model>.png; returns the result dict."""
+    from pathlib import Path
+
+    from . import provenance
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    files = []
+    for name, r in out["runs"].items():
+        c = r.curves
+        cols = list(c)
+        lines = [",".join(cols)] + [",".join(repr(float(c[k][i])) for k in cols) for i in range(len(c["t"]))]
+        provenance.atomic_write_text(folder / f"curves_{name}.csv", "\n".join(lines) + "\n")
+        files.append(f"curves_{name}.csv")
+    files.append(plot_curves(out, scene.load, folder / "curves.png").name)
+    for name in out["runs"]:
+        files.append(plot_damage(out["meshes"][name], out["runs"][name], folder / f"damage_{name}.png",
+                                 f"{name}: damage omega at t_end").name)
+    res = result_dict(scene, out, files + ["layer.json"])
+    provenance.write_json(folder / "layer.json", res)
+    return res
+
+
+def plot_curves(out: dict, load: LoadSpec, png):
+    """Both models' load-displacement (tension, bending) or gauge stress-time (impulse) curves."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for name, r in out["runs"].items():
+        c = r.curves
+        ls = "-" if name == "resolved" else "--"
+        if load.kind == "impulse":
+            ax.plot(c["t"] * 1e6, c["gauge_sxx"] / 1e6, ls, label=name)
+            ff = r.first_failure
+            if ff:
+                ax.axvline(ff["t"] * 1e6, ls=ls, lw=0.8, color=ax.lines[-1].get_color())
+        else:
+            ax.plot(c["disp"] * 1e3, c["load"] / 1e3, ls, label=name)
+    if load.kind == "impulse":
+        ax.set_xlabel("time (us)")
+        ax.set_ylabel("gauge sigma_xx one cell inside the free face (MPa)")
+    else:
+        ax.set_xlabel("displacement (mm)")
+        ax.set_ylabel("load (kN per m thickness)")
+    ax.set_title(f"layer {load.kind}")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+    from pathlib import Path
+    return Path(png)
+
+
+def plot_damage(mesh: LayerMesh, run: ModelRun, png, title: str):
+    """The damage map (omega per triangle) of one model."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.tri import Triangulation
+    Lx, Ly = mesh.lengths
+    fig, ax = plt.subplots(figsize=(min(12.0, 2.0 + 8.0 * Lx / max(Lx, Ly)), 1.2 + 8.0 * Ly / max(Lx, Ly)))
+    tri = Triangulation(mesh.X[:, 0] * 1e3, mesh.X[:, 1] * 1e3, mesh.cells)
+    pc = ax.tripcolor(tri, facecolors=run.omega, vmin=0.0, vmax=1.0, cmap="inferno_r", edgecolors="none")
+    if mesh.kind == "resolved":
+        poly = mesh.tag == 2
+        if poly.any():
+            ax.tripcolor(Triangulation(mesh.X[:, 0] * 1e3, mesh.X[:, 1] * 1e3, mesh.cells[poly]),
+                         facecolors=np.full(int(poly.sum()), 0.15) + 0.0 * run.omega[poly], cmap="Blues",
+                         vmin=0, vmax=1, alpha=0.25, edgecolors="none")
+    fig.colorbar(pc, ax=ax, label="omega", shrink=0.8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    from pathlib import Path
+    return Path(png)
+
+
 __all__ = [
     "CARD_NEEDS",
     "LOADS",
@@ -779,6 +1040,7 @@ __all__ = [
     "HomogenisedLaw",
     "HomogenisedParams",
     "LayerMesh",
+    "LayerScene",
     "LoadSpec",
     "ModelRun",
     "Operators",
@@ -787,14 +1049,17 @@ __all__ = [
     "homogenised_model",
     "initial_slope",
     "isotropic_standin",
+    "load_layer_scene",
     "mean_density",
     "params_from_card",
     "rectangle",
     "resolved_model",
     "run_layer",
     "run_model",
+    "run_scene",
     "rve_arrays",
     "static_stiffness",
     "summary",
     "tile",
+    "write_outputs",
 ]

@@ -1,0 +1,47 @@
+"""`rvehom layer SCENE.toml -o DIR [--model resolved|homogenised|both]`: the macro check of a card.
+
+    rvehom layer workflows/scenes/layer_tension.toml -o out/layer --model both
+
+A layer of NX x NY cells two ways on the same outline, load and explicit engine: the RVE mesh
+tiled (resolved) and a coarse mesh with the homogenised law (C* of the cell, sigma_t and G_f
+of the card). Writes DIR/layer.json (errors, wall_s, speedup), curves_*.csv, curves.png and
+damage_*.png (docs/layer.md). Serial: one rank.
+"""
+
+from __future__ import annotations
+
+
+def add_arguments(p) -> None:
+    """Options of `rvehom layer`."""
+    from ..layer import MODELS
+    p.add_argument("scene", metavar="SCENE.toml", help="layer scene ([cell], [layer], [card]; docs/layer.md)")
+    p.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder (layer.json, PNGs, CSVs)")
+    p.add_argument("--model", choices=MODELS, default="both", help="which model(s) to run (default both)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def run(args) -> int:
+    """Run the scene and write the outputs; print the errors and the speed-up."""
+    from pathlib import Path
+
+    from ..layer import load_layer_scene, run_scene, write_outputs
+    from .options import check_outputs
+    scene = load_layer_scene(args.scene)
+    out_dir = Path(args.out)
+    check_outputs({"-o layer.json": out_dir / "layer.json"}, {"SCENE.toml": args.scene})
+    say = (lambda m: None) if args.quiet else print
+    out = run_scene(scene, args.model, progress=say)
+    res = write_outputs(scene, out, out_dir)
+    for name, s in res["models"].items():
+        pk = s.get("peak_load_N_per_m")
+        ff = s.get("first_failure")
+        say(f"{name:12s} {s['triangles']:7d} triangles, {s['steps']:6d} steps, {s['wall_s']:.2f} s; "
+            f"K_static {s['stiffness_static_N_per_m2'] or float('nan'):.4g} N/m/m"
+            + (f", peak {pk:.4g} N/m" if pk is not None else "")
+            + (f", first failure t {ff['t']:.3e} s at x {ff['x']:.4g} m" if ff else ", no failure"))
+    if res.get("errors"):
+        e = {k: v for k, v in res["errors"].items() if v is not None}
+        say("errors (homogenised vs resolved): " + ", ".join(f"{k} {v:+.3%}" for k, v in e.items()))
+        say(f"speed-up {res['speedup']:.1f}x")
+    say(f"wrote {out_dir / 'layer.json'}")
+    return 0

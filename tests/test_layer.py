@@ -1,0 +1,181 @@
+"""The layer model (rvehom.layer, `rvehom layer`): tiling, the homogeneous check (both models the
+same to round-off), the card refusal, the serial-driver refusal under MPI, the CLI outputs."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import MESHES
+from mpi4py import MPI
+
+from rvehom import layer as L
+from rvehom import mesh as meshmod
+from rvehom.cli import main
+from rvehom.errors import InputError
+from rvehom.materials import MaterialSet, ceramic
+
+MESH = MESHES / "laminate_90.msh"
+
+
+@pytest.fixture(scope="module")
+def rve():
+    return meshmod.load(str(MESH), comm=MPI.COMM_SELF)
+
+
+@pytest.fixture(scope="module")
+def arrays(rve):
+    return L.rve_arrays(rve)
+
+
+def _boundary_length(m):
+    e = np.sort(np.concatenate([m.cells[:, [0, 1]], m.cells[:, [1, 2]], m.cells[:, [2, 0]]]), axis=1)
+    u, c = np.unique(e, axis=0, return_counts=True)
+    b = u[c == 1]
+    return float(np.linalg.norm(m.X[b[:, 0]] - m.X[b[:, 1]], axis=1).sum()), int(c.max())
+
+
+@pytest.mark.parametrize("nx,ny", [(1, 1), (3, 2)])
+def test_tiling_cells_vf_and_matching(arrays, rve, nx, ny):
+    X, cells, tag, _, (a, b) = arrays
+    m = L.tile(X, cells, tag, (a, b), nx, ny)
+    assert m.n_cells == nx * ny * cells.shape[0]
+    assert m.vf() == pytest.approx(rve.vf, rel=1e-12)
+    assert m.areas().sum() == pytest.approx(nx * ny * a * b, rel=1e-12)
+    for t in (1, 2):
+        assert np.count_nonzero(m.tag == t) == nx * ny * np.count_nonzero(tag == t)
+    # node-matched: only the outline is a boundary (no internal seams), no edge used 3 times
+    perim, cmax = _boundary_length(m)
+    assert perim == pytest.approx(2 * (nx * a + ny * b), rel=1e-9)
+    assert cmax == 2
+    assert np.all(L._signed_areas(m.X, m.cells) > 0)
+
+
+def test_rectangle_outline(arrays):
+    a, b = arrays[4]
+    m = L.rectangle((a, b), 4, 2, 3)
+    assert m.n_cells == 2 * (4 * 3) * (2 * 3)
+    assert m.areas().sum() == pytest.approx(8 * a * b, rel=1e-12)
+    assert np.bincount(m.tile).tolist() == [18] * 8
+
+
+def _homogeneous():
+    c = ceramic()
+    return MaterialSet(c, c.replace(name="polymer"))
+
+
+def test_homogeneous_material_both_models_identical(rve, arrays):
+    """Both phases the same, the card = the phase (C* from the cell, sigma_t = f_t, G_f): on the
+    same mesh the two models give the same curve to round-off up to the peak (the first damage
+    included); after it a uniform strip localises where round-off decides (C* is the phase's C to
+    1e-12), so only the peak and the energies are compared there."""
+    from rvehom import elastic
+    mats = _homogeneous()
+    er = elastic.homogenise(rve, mats)
+    C_exact = mats.ceramic.C_plane_strain()
+    assert np.allclose(er.C, C_exact, rtol=1e-9, atol=1e-9 * C_exact.max())
+    card = {"parameters": {"sigma_t": mats.ceramic.f_t, "G_f": mats.ceramic.G_f}}
+    params = L.params_from_card(card, er.C, L.mean_density(arrays, mats))
+    assert params.rho == pytest.approx(mats.ceramic.rho)
+    load = L.LoadSpec("tension", rate=2.0, t_end=4.0e-5, ramp=1.0e-5, n_out=100)
+    out = L.run_layer(rve, mats, lambda: params, 2, 1, load, hom_mesh="tiled", band="energy")
+    r, h = out["runs"]["resolved"].curves, out["runs"]["homogenised"].curves
+    assert out["runs"]["resolved"].first_damage is not None          # the run reaches damage
+    scale = np.abs(r["load"]).max()
+    ip = int(np.argmax(r["load"]))
+    assert r["t"][ip] > out["runs"]["resolved"].first_damage["t"]
+    assert np.max(np.abs(r["load"][: ip + 1] - h["load"][: ip + 1])) <= 1e-7 * scale
+    assert np.array_equal(r["t"], h["t"])
+    assert h["D"][-1] == pytest.approx(r["D"][-1], rel=0.05)
+    assert out["errors"]["stiffness"] == pytest.approx(0.0, abs=1e-9)
+    assert out["errors"]["peak_load"] == pytest.approx(0.0, abs=1e-7)
+    # the ledger closes on both
+    for k in ("resolved", "homogenised"):
+        assert out["runs"][k].info["energy_balance_error"] < 0.02
+
+
+def test_homogeneous_static_stiffness_coarse_equals_tiled(rve, arrays):
+    """Uniform tension of a homogeneous strip is exact in P1: the coarse and the tiled meshes
+    give the same static stiffness (round-off), equal to E' b / L (plane strain, free sides)."""
+    mats = _homogeneous()
+    C = mats.ceramic.C_plane_strain()
+    params = L.HomogenisedParams(C, mats.ceramic.rho, 1e8, 40.0)
+    load = L.LoadSpec("tension")
+    res_mesh, res_law, res_rho = L.resolved_model(arrays, mats, 3, 2)
+    hm, hl, hr = L.homogenised_model(params, arrays[4], 3, 2, per_cell=2)
+    Kr = L.static_stiffness(res_mesh, L.Operators(res_mesh, res_rho), res_law.stiffness(), load)
+    Kh = L.static_stiffness(hm, L.Operators(hm, hr), hl.stiffness(), load)
+    E, nu = mats.ceramic.E, mats.ceramic.nu
+    Ex = E / (1 - nu ** 2)
+    Lx, Ly = hm.lengths
+    assert Kh == pytest.approx(Kr, rel=1e-9)
+    assert Kh == pytest.approx(Ex * Ly / Lx, rel=1e-9)
+
+
+def test_impulse_gauge_sees_the_pulse():
+    """A homogeneous plate in uniaxial strain: the gauge one cell inside the free face sees the
+    compressive pulse (-P within 10 %) at the wave arrival time, then its tensile reflection."""
+    c = ceramic(f_t=None)
+    C = c.C_plane_strain()
+    params = L.HomogenisedParams(C, c.rho, 1e12, 1e6)
+    a = 0.0204
+    cp = np.sqrt(C[0, 0] / c.rho)
+    P, T = 100e6, 4e-6
+    Lx = 8 * a
+    load = L.LoadSpec("impulse", pressure=P, duration=T, t_end=2.2 * Lx / cp, n_out=400)
+    m, law, rho = L.homogenised_model(params, (a, a), 8, 1, per_cell=8)
+    r = L.run_model(m, law, rho, load)
+    g, t = r.curves["gauge_sxx"], r.curves["t"]
+    i = int(np.argmin(g))
+    assert g[i] == pytest.approx(-P, rel=0.1)
+    assert t[i] == pytest.approx((Lx - a) / cp + T / 2, rel=0.1)
+    assert g.max() > 0.5 * P                       # the reflected tension reaches the gauge
+    assert r.info["energy_balance_error"] < 0.02
+
+
+def test_card_without_needed_parameters_is_refused():
+    with pytest.raises(InputError, match="sigma_t"):
+        L.params_from_card({"parameters": {"G_f": 40.0, "c": 1e8}}, np.eye(3), 1.0)
+    with pytest.raises(InputError, match="G_f"):
+        L.params_from_card({"parameters": {"sigma_t": 2e8, "G_f": None}}, np.eye(3), 1.0)
+    with pytest.raises(InputError, match="parameters"):
+        L.params_from_card({"name": "x"}, np.eye(3), 1.0)
+
+
+def _scene(tmp_path, card: str, load: str = "tension", extra: str = ""):
+    p = tmp_path / "scene.toml"
+    p.write_text(f'[cell]\nmesh = "{MESH}"\n[layer]\nnx = 2\nny = 1\nload = "{load}"\nrate = 1.0\n'
+                 f't_end = 4e-6\nramp = 2e-6\n{extra}\n{card}\n')
+    return p
+
+
+def test_cli_refuses_card_without_G_f(tmp_path, capsys):
+    cj = tmp_path / "card.json"
+    cj.write_text(json.dumps({"name": "m", "parameters": {"sigma_t": 2e8, "G_f": None, "c": 1e8}}))
+    sc = _scene(tmp_path, f'[card]\nfile = "{cj}"')
+    assert main(["layer", str(sc), "-o", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "G_f" in err and "missing" in err
+    assert not (tmp_path / "o" / "layer.json").exists()
+
+
+def test_cli_outputs(tmp_path):
+    sc = _scene(tmp_path, "[card]\nsigma_t = 1.5e8\nG_f = 40.0", load="bending")
+    assert main(["layer", str(sc), "-o", str(tmp_path / "o"), "--quiet"]) == 0
+    d = json.loads((tmp_path / "o" / "layer.json").read_text())
+    for f in ("curves.png", "damage_resolved.png", "damage_homogenised.png", "curves_resolved.csv"):
+        assert (tmp_path / "o" / f).stat().st_size > 0
+    assert set(d["wall_s"]) == {"resolved", "homogenised"} and d["speedup"] > 0
+    assert {"stiffness", "peak_load", "first_failure_time"} <= set(d["errors"])
+    assert d["inputs"]["scene_sha256"] and d["layer"]["load"]["kind"] == "bending"
+    assert np.isfinite(d["errors"]["stiffness"])        # 2 x 1 deep beam, 2 P1 per cell: far off (docs)
+    rows = (tmp_path / "o" / "curves_homogenised.csv").read_text().splitlines()
+    assert rows[0].startswith("t,disp,load") and len(rows) >= 5
+
+
+def test_mpi_two_ranks_refused(tmp_path, mpi):
+    out = tmp_path / "m.json"
+    mpi(2, ["tests/mpi_layer.py", str(out)])
+    res = json.loads(out.read_text())
+    assert len(res) == 2
+    for r in res:
+        assert r["ran"] is False and "serial" in r["refused"] and "ranks" in r["refused"]
