@@ -189,34 +189,65 @@ def rectangle(lengths_cell, nx: int, ny: int, per_cell: int) -> LayerMesh:
 # the homogenised law
 # ----------------------------------------------------------------------------------------
 
+def _spd_sqrt(S, inverse: bool = False) -> np.ndarray:
+    """Symmetric square root (or its inverse) of a symmetric positive definite matrix."""
+    S = 0.5 * (np.asarray(S, float) + np.asarray(S, float).T)
+    w, V = np.linalg.eigh(S)
+    if w.min() <= 0:
+        raise InputError("C*", "not positive definite", "a positive definite 3x3 plane-strain stiffness")
+    return (V * (w ** (-0.5 if inverse else 0.5))) @ V.T
+
+
 @dataclass(frozen=True)
 class HomogenisedLaw(CellLaw):
-    """CellLaw with an anisotropic undamaged stiffness: s = D eps (D 3x3 Voigt [11, 22, 12],
-    engineering shear, one for every cell). The damage part (thresholds, crack band,
-    degradation of the stress along the crack normal, the Mohr-Coulomb part) is the isotropic
-    CellLaw's with the isotropic stand-in M = max(D11, D22), lambda = D12, mu = (M - lambda)/2
-    of D. For a cubic D (D11 = D22: square cells) a crack normal to x or y is exact
-    (sigma_nn = (1 - omega) s1, G_f / h dissipated); the approximation is the shear coupling of
-    an open crack (mu instead of D33) and inclined cracks. For a strongly anisotropic D
-    (D11 != D22, laminates) only a crack normal to the stiffer axis is consistent; the energy
-    ledger's balance error (ModelRun.info) shows how far off the others are."""
+    """The isotropic CellLaw (Rankine + rotating crack, crack band, optional Mohr-Coulomb) in a
+    mapped strain space that makes its undamaged stiffness the anisotropic D (3x3 Voigt [11, 22,
+    12], engineering shear): eps~ = A eps, sigma = A^T sigma~(eps~), A = C0^-1/2 D^1/2 with C0
+    the isotropic stand-in of D (M = max(D11, D22), lambda = D12, mu = (M - lambda)/2), so
+    A^T C0 A = D. The free energy is the CellLaw's of eps~: stress, damage growth and dissipation
+    stay consistent (the energy ledger closes) for any D.
+
+    The approximation is in the failure surface: the Rankine criterion and the crack band act on
+    sigma~ = A^-T sigma. For a cubic D (D11 = D22: square cells) A only scales the shear
+    (sqrt(D33/mu)): a crack normal to x or y starts at sigma_nn = f_t and dissipates G_f / h
+    exactly; a shear-loaded or inclined crack sees sigma~_12 = sqrt(mu/D33) sigma_12. For a
+    strongly anisotropic D (laminates) the normal parts are mapped too."""
 
     D: np.ndarray = None
+    A: np.ndarray = None
 
-    def effective(self, eps, out=None):
-        s = np.empty_like(eps) if out is None else out
-        D = self.D
-        e11, e22, g = eps[:, 0], eps[:, 1], eps[:, 2]
-        s[:, 0] = D[0, 0] * e11 + D[0, 1] * e22 + D[0, 2] * g
-        s[:, 1] = D[1, 0] * e11 + D[1, 1] * e22 + D[1, 2] * g
-        s[:, 2] = D[2, 0] * e11 + D[2, 1] * e22 + D[2, 2] * g
-        return s
+    def update(self, eps, state, out=None, inplace=False):
+        et = np.ascontiguousarray(eps @ self.A.T)
+        sig_t, st = CellLaw.update(self, et, state, None, inplace)
+        res = sig_t @ self.A
+        if out is None:
+            return res, st
+        out[:] = res
+        return out, st
+
+    def stress(self, eps, state):
+        return CellLaw.stress(self, np.ascontiguousarray(eps @ self.A.T), state) @ self.A
+
+    def energy_density(self, eps, state):
+        return CellLaw.energy_density(self, np.ascontiguousarray(eps @ self.A.T), state)
+
+    def crack_angles(self, eps, state):
+        return CellLaw.crack_angles(self, np.ascontiguousarray(eps @ self.A.T), state)
 
     def stiffness(self):
         return np.broadcast_to(self.D, (self.n, 3, 3)).copy()
 
     def take(self, idx):
-        return HomogenisedLaw(self.tensile.take(idx), self.compressive.take(idx), self.D)
+        return HomogenisedLaw(self.tensile.take(idx), self.compressive.take(idx), self.D, self.A)
+
+    @classmethod
+    def of(cls, base: CellLaw, D) -> HomogenisedLaw:
+        """The mapped law of an isotropic base law (its lambda, mu: the stand-in C0) and D."""
+        D = 0.5 * (np.asarray(D, float) + np.asarray(D, float).T)
+        lam, mu = float(base.tensile.lam[0]), float(base.tensile.mu[0])
+        C0 = np.array([[lam + 2 * mu, lam, 0.0], [lam, lam + 2 * mu, 0.0], [0.0, 0.0, mu]])
+        A = _spd_sqrt(C0, inverse=True) @ _spd_sqrt(D)
+        return cls(base.tensile, base.compressive, D, A)
 
 
 def isotropic_standin(D) -> tuple[float, float]:
@@ -268,7 +299,7 @@ class HomogenisedParams:
         base = CellLaw.build(np.full(n, lam), np.full(n, mu), np.full(n, self.sigma_t), gf, hh,
                              law=law, snap_margin=snap_margin, warn=warn, f_c=fc, phi_deg=np.full(n, self.phi_deg or 30.0),
                              G_c=np.full(n, self.G_c if self.G_c else 0.0))
-        return HomogenisedLaw(base.tensile, base.compressive, np.asarray(self.C, float))
+        return HomogenisedLaw.of(base, self.C)
 
 
 def params_from_card(card: dict, C, rho_cell: float, mohr_coulomb: bool = True, GC_ratio: float = 100.0,
@@ -373,7 +404,8 @@ class LoadSpec:
     """A layer load (SI): kind, rate (m/s: the end or load point velocity), pressure (Pa) and
     duration (s) of the pulse, run time t_end (s), velocity ramp (s), patch width (m: supports
     and load point of the bending test; default one cell), damping (mass-proportional, 1/s),
-    dt factor of the stable step, n_out curve rows over the run (same times in both models)."""
+    dt factor of the stable step (and the factor once a cell is damaged: softening cells need
+    a smaller step for the energy to balance, as in ExplicitRVE), n_out curve rows over the run (same times in both models)."""
 
     kind: str = "tension"
     rate: float = 1.0
@@ -384,6 +416,7 @@ class LoadSpec:
     patch: float | None = None
     damping: float = 0.0
     dt_factor: float = 0.8
+    dt_factor_damaged: float | None = 0.35
     n_out: int = 400
 
     def __post_init__(self):
@@ -391,6 +424,8 @@ class LoadSpec:
             raise InputError("layer load", self.kind, f"one of {LOADS}")
         check_range("layer t_end", self.t_end, 0.0, 1.0, lo_open=True)
         check_range("layer dt_factor", self.dt_factor, 0.0, 1.0, lo_open=True)
+        if self.dt_factor_damaged is not None:
+            check_range("layer dt_factor_damaged", self.dt_factor_damaged, 0.0, 1.0, lo_open=True)
         check_range("layer damping", self.damping, 0.0, None)
         if self.kind == "impulse":
             check_range("layer pressure", self.pressure, 0.0, None, lo_open=True)
@@ -518,8 +553,6 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     C = law.stiffness()
     lam_max = ops.element_bound(C, rho_cell)
     dt = load.dt_factor * 2.0 / math.sqrt(lam_max)
-    nsteps = math.ceil(load.t_end / dt)
-    dt = load.t_end / nsteps
     bc = boundary(mesh, load)
     nd = 2 * mesh.n_nodes
     m = mesh.n_cells
@@ -563,40 +596,50 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
 
     fi = forces(0.0)
     record(0.0, fi, v)
-    # leapfrog: v at half steps; prescribed dofs take the prescribed velocity
+    # leapfrog with a variable step: v at half steps, prescribed dofs take the prescribed velocity;
+    # the step drops to dt_factor_damaged / dt_factor of itself at the first damage (softening)
+    h = min(dt, load.t_end)
+    dt_dam = dt if load.dt_factor_damaged is None else dt * min(1.0, load.dt_factor_damaged / load.dt_factor)
     a_ = (f_ext - fi) * inv_m
-    v += 0.5 * dt * a_
+    v += 0.5 * h * a_
     v[bc.fixed] = 0.0
     if bc.moved.size:
-        v[bc.moved] = bc.sign * load.velocity(0.5 * dt)
+        v[bc.moved] = bc.sign * load.velocity(0.5 * h)
     pres = np.concatenate([bc.fixed, bc.moved])
     f_prev = f_ext.copy()
     dt_out = load.t_end / max(1, int(load.n_out))
     next_out = dt_out
-    for k in range(1, nsteps + 1):
-        t = k * dt
+    t, k, t_end = 0.0, 0, load.t_end
+    done = False
+    while not done:
+        k += 1
         u_prev[:] = u
-        u += dt * v
+        u += h * v
+        t += h
+        done = t >= t_end * (1.0 - 1e-12)
         if bc.moved.size:
             u[bc.moved] = bc.sign * load.displacement(t)
         u[bc.fixed] = 0.0
         fi = forces(t)
+        h_new = dt_dam if state.damaged.size else dt
+        h_new = min(h_new, max(t_end - t, 1e-3 * h_new))
+        hm_ = 0.5 * (h + h_new)
         a_ = (f_ext - fi) * inv_m
         v_old = v.copy()
         if alpha > 0:
-            v[:] = ((1.0 - 0.5 * alpha * dt) * v + dt * a_) / (1.0 + 0.5 * alpha * dt)
+            v[:] = ((1.0 - 0.5 * alpha * hm_) * v + hm_ * a_) / (1.0 + 0.5 * alpha * hm_)
             vm = 0.5 * (v + v_old)
             vm[pres] = 0.0
-            D_visc += alpha * dt * float(np.dot(ops.m_dof * vm, vm))
+            D_visc += alpha * hm_ * float(np.dot(ops.m_dof * vm, vm))
         else:
-            v += dt * a_
+            v += hm_ * a_
         v[bc.fixed] = 0.0
         if bc.moved.size:
-            v[bc.moved] = bc.sign * load.velocity(t + 0.5 * dt)
+            v[bc.moved] = bc.sign * load.velocity(t + 0.5 * h_new)
         # work of the applied loads and of the reactions at the prescribed dofs (f_int + inertia
         # there), trapezoid over the step's displacement increment
         react = np.zeros(nd)
-        react[pres] = fi[pres] + ops.m_dof[pres] * (v[pres] - v_old[pres]) / dt
+        react[pres] = fi[pres] + ops.m_dof[pres] * (v[pres] - v_old[pres]) / hm_
         fnow = f_ext + react
         W_ext += 0.5 * float(np.dot(f_prev + fnow, u - u_prev))
         f_prev = fnow
@@ -609,18 +652,21 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
                 if fl.size:
                     first_f = {"t": t, "x": float(cen[fl, 0].mean()), "y": float(cen[fl, 1].mean()),
                                "cells": int(fl.size)}
-        if t >= next_out * (1.0 - 1e-9) or k == nsteps:
+        if t >= next_out * (1.0 - 1e-9) or done:
             next_out += dt_out * max(1.0, math.floor((t - next_out) / dt_out + 1.0))
-            record(t, fi, 0.5 * (v + v_old))
+            record(t, fi, (h_new * v_old + h * v) / (h + h_new))
             if not np.isfinite(rows["load"][-1]) or not np.isfinite(rows["E_kin"][-1]):
                 from .errors import SimulationError
                 raise SimulationError(f"layer {mesh.kind}: non-finite state at t = {t:.3e} s")
             if progress is not None and len(rows["t"]) % 100 == 0:
-                progress(f"  {mesh.kind}: step {k}/{nsteps}, t {t:.3e} s, damaged {state.damaged.size}")
+                progress(f"  {mesh.kind}: step {k}, t {t:.3e} s of {t_end:.3e} s, damaged {state.damaged.size}")
+        h = h_new
+    nsteps = k
     wall = time.perf_counter() - t0
     curves = {k: np.asarray(v_) for k, v_ in rows.items()}
     return ModelRun(curves, state.omega.copy(), law.failed(state), first_d, first_f, wall, nsteps, dt,
-                    {"nodes": mesh.n_nodes, "triangles": mesh.n_cells, "dt_s": dt, "steps": nsteps,
+                    {"nodes": mesh.n_nodes, "triangles": mesh.n_cells, "dt_s": dt,
+                     "dt_damaged_s": dt_dam, "steps": nsteps,
                      "lambda_max_element": lam_max, "energy_balance_error": energy_error(curves),
                      "snapback_reduced_triangles": int(law.tensile.n_snapback),
                      "G_f_range_N_per_m": _range(law.tensile.G_f[law.tensile.brittle]),
@@ -784,7 +830,7 @@ def mean_density(rve_arrays_, materials) -> float:
 #: keys of the scene tables
 SCENE_TABLES = {"cell", "materials", "layer", "card"}
 LAYER_KEYS = {"nx", "ny", "load", "rate", "pressure", "duration", "t_end", "ramp", "patch", "damping",
-              "dt_factor", "n_out", "per_cell", "hom_mesh", "band", "softening"}
+              "dt_factor", "dt_factor_damaged", "n_out", "per_cell", "hom_mesh", "band", "softening"}
 CARD_KEYS = {"file", "mohr_coulomb", "GC_ratio", "sigma_t", "G_f", "rho", "c", "phi_deg"}
 
 
@@ -839,7 +885,7 @@ def load_layer_scene(path) -> LayerScene:
                              f"{LOADS})")
     nx, ny = (int(check_range(f"[layer] {k}", lay[k], 1, 1000)) for k in ("nx", "ny"))
     lk = {k: lay[k] for k in ("rate", "pressure", "duration", "t_end", "ramp", "patch", "damping", "dt_factor",
-                              "n_out") if k in lay}
+                              "dt_factor_damaged", "n_out") if k in lay}
     try:
         load = LoadSpec(kind=lay["load"], **lk)
     except InputError as e:

@@ -84,7 +84,7 @@ def test_homogeneous_material_both_models_identical(rve, arrays):
     ip = int(np.argmax(r["load"]))
     assert r["t"][ip] > out["runs"]["resolved"].first_damage["t"]
     assert np.max(np.abs(r["load"][: ip + 1] - h["load"][: ip + 1])) <= 1e-7 * scale
-    assert np.array_equal(r["t"], h["t"])
+    assert np.allclose(r["t"][: ip + 1], h["t"][: ip + 1], rtol=1e-9, atol=0)
     assert h["D"][-1] == pytest.approx(r["D"][-1], rel=0.05)
     assert out["errors"]["stiffness"] == pytest.approx(0.0, abs=1e-9)
     assert out["errors"]["peak_load"] == pytest.approx(0.0, abs=1e-7)

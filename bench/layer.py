@@ -1,0 +1,153 @@
+"""Bench of the layer model (issue 14): homogenised vs resolved layer, errors and speed-up.
+
+    python bench/layer.py [--mesh meshes/rectangular_90.msh] [--out bench/layer.json] [--quick]
+
+1. The card, from the same cell and the same law: one periodic RVE strength run (theta = 0,
+   uniaxial macro strain along x, refine=False so the cell keeps the law the tiled layer uses)
+   at the layer's strain rate: sigma_t = its peak sigma_11 (the Rankine cut-off: sigma_11 is the
+   major principal stress there), G_f = dissipated energy at the end / L (L = sqrt(a b), the fit's
+   formula). This stands in for a full `rvehom sweep` + `rvehom fit` card (same two numbers; no
+   Mohr-Coulomb part: the layer loads here are tension-governed).
+2. Tension strips 4x1, 8x2, 16x4 (the same strain rate): static stiffness error (linear solve of
+   both models), curve slope, peak load.
+3. Three-point bending 8x2: errors and the speed-up for 2, 4 and 8 homogenised elements per
+   cell side (P1 triangles lock in bending: the stiffness error is mostly discretisation; the
+   homogenised model on the tiled mesh isolates the homogenisation error).
+4. Spall: a 12x1 plate on rollers (uniaxial strain), pressure pulse 1.5 sigma_t of length 1 and
+   4 cells (c T): first-failure time and plane of both models.
+
+Machine load (os.getloadavg) is recorded before and after; every ratio is measured in this run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from mpi4py import MPI
+
+from rvehom import elastic, provenance
+from rvehom import layer as L
+from rvehom import mesh as meshmod
+from rvehom.materials import MaterialSet
+from rvehom.strength import StrengthParams, run_strength
+
+
+def card_from_cell(rve, mats, rate):
+    """sigma_t and G_f of the cell from one theta = 0 strength run at this strain rate (1/s)."""
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as d:
+        p = StrengthParams(theta_deg=0.0, rate=rate, strain_end=3e-3, stop_drop=0.9, refine=False, n_output=200)
+        run = run_strength(rve, mats, p, csv=str(Path(d) / "c.csv"))
+    r = run.result
+    Lc = math.sqrt(rve.lengths[0] * rve.lengths[1])
+    return {"parameters": {"sigma_t": float(r["peak"]["sig11"]), "G_f": float(r["dissipated_end"]) / Lc,
+                           "rho": None},
+            "basis": f"theta 0 periodic strength run at {rate:g} 1/s, refine=False; G_f = dissipated_end / "
+                     f"sqrt(a b); peak sig22 {r['peak']['sig22']:.4g} Pa; post-peak drop {r['post_peak_drop']:.3f}",
+            "wall_s": time.perf_counter() - t0, "energy_balance_error": r["energy_balance_error"]}
+
+
+def one(rve, mats, params, nx, ny, load, per_cell, hom_mesh="coarse", model="both"):
+    out = L.run_layer(rve, mats, lambda: params, nx, ny, load, model=model, per_cell=per_cell, hom_mesh=hom_mesh)
+    keep = ("stiffness_static_N_per_m2", "stiffness_curve_N_per_m2", "peak_load_N_per_m", "disp_at_peak_m",
+            "first_damage", "first_failure", "wall_s", "triangles", "steps", "dt_s", "energy_balance_error",
+            "snapback_reduced_triangles", "gauge_min_Pa", "gauge_max_Pa", "failed_triangles")
+    return {"nx": nx, "ny": ny, "per_cell": per_cell, "hom_mesh": hom_mesh, "load": dataclasses.asdict(load),
+            "errors": out.get("errors"), "speedup": out.get("speedup"), "wall_s": out["wall_s"],
+            "models": {k: {q: s.get(q) for q in keep} for k, s in out["summaries"].items()}}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--mesh", default=str(ROOT / "meshes" / "rectangular_90.msh"))
+    ap.add_argument("--out", default=str(ROOT / "bench" / "layer.json"))
+    ap.add_argument("--strain-rate", type=float, default=2.0, help="layer and card strain rate (1/s)")
+    ap.add_argument("--quick", action="store_true", help="skip 16x4 and the 8-per-cell bending")
+    a = ap.parse_args()
+    load0 = os.getloadavg()
+    t_all = time.perf_counter()
+    rve = meshmod.load(a.mesh, comm=MPI.COMM_SELF)
+    mats = MaterialSet()
+    arr = L.rve_arrays(rve)
+    ca, cb = arr[4]
+    er = elastic.homogenise(rve, mats)
+    card = card_from_cell(rve, mats, a.strain_rate)
+    print("card", card, flush=True)
+    params = L.params_from_card(card, er.C, L.mean_density(arr, mats))
+    rho = params.rho
+    c_p = math.sqrt(max(er.C[0, 0], er.C[1, 1]) / rho)
+    res = {"card": card, "C_star_Pa": np.asarray(er.C).tolist(), "c_p_m_per_s": c_p, "tension": [], "bending": [],
+           "spall": []}
+    st = card["parameters"]["sigma_t"]
+    # ---- tension
+    sizes = [(4, 1), (8, 2)] + ([] if a.quick else [(16, 4)])
+    for nx, ny in sizes:
+        Lx = nx * ca
+        # peak displacement estimate from the homogenised static stiffness
+        hm, hl, hr = L.homogenised_model(params, (ca, cb), nx, ny, 2)
+        K = L.static_stiffness(hm, L.Operators(hm, hr), hl.stiffness(), L.LoadSpec("tension"))
+        d_pk = st * ny * cb / K
+        v = a.strain_rate * Lx
+        t_pk = d_pk / v
+        load = L.LoadSpec("tension", rate=v, t_end=1.6 * t_pk + 0.1 * t_pk, ramp=0.2 * t_pk, n_out=600)
+        r = one(rve, mats, params, nx, ny, load, 2)
+        r["transits_to_peak"] = t_pk * c_p / Lx
+        res["tension"].append(r)
+        print("tension", nx, ny, json.dumps(r["errors"]), r["speedup"], r["wall_s"], flush=True)
+    # ---- bending 8x2
+    nx, ny = 8, 2
+    Lx, h = nx * ca, ny * cb
+    hm, hl, hr = L.homogenised_model(params, (ca, cb), nx, ny, 8)
+    K = L.static_stiffness(hm, L.Operators(hm, hr), hl.stiffness(), L.LoadSpec("bending"))
+    F_pk = 2.0 * st * h * h / (3.0 * Lx)            # beam theory: sigma = 3 F L / (2 h^2) per unit thickness
+    d_pk = F_pk / K
+    t_pk = 12.0 * Lx / c_p                          # ~12 transits to the peak
+    load = L.LoadSpec("bending", rate=d_pk / t_pk, t_end=1.8 * t_pk, ramp=0.2 * t_pk, n_out=600)
+    for pc in (2, 4) + (() if a.quick else (8,)):
+        r = one(rve, mats, params, nx, ny, load, pc)
+        res["bending"].append(r)
+        print("bending", pc, json.dumps(r["errors"]), r["speedup"], r["wall_s"], flush=True)
+    r = one(rve, mats, params, nx, ny, load, 2, hom_mesh="tiled", model="homogenised")
+    base = res["bending"][0]["models"]["resolved"]
+    hs = r["models"]["homogenised"]
+    r["errors_vs_resolved"] = {"stiffness": hs["stiffness_static_N_per_m2"] / base["stiffness_static_N_per_m2"] - 1,
+                               "peak_load": hs["peak_load_N_per_m"] / base["peak_load_N_per_m"] - 1}
+    res["bending_tiled_homogenised"] = r
+    print("bending tiled", r["errors_vs_resolved"], flush=True)
+    # ---- spall
+    nx, ny = 12, 1
+    Lx = nx * ca
+    for cells in (1.0, 4.0):
+        T = cells * ca / c_p
+        load = L.LoadSpec("impulse", pressure=1.5 * st, duration=T, t_end=(2.0 * Lx) / c_p + T, n_out=800)
+        r = one(rve, mats, params, nx, ny, load, 4)
+        r["pulse_cells"] = cells
+        r["pulse_length_m"] = c_p * T
+        res["spall"].append(r)
+        ff = {k: r["models"][k]["first_failure"] for k in r["models"]}
+        print("spall", cells, json.dumps(ff), r["speedup"], flush=True)
+    res["machine"] = provenance.machine_info()
+    res["load_avg_before"] = list(load0)
+    res["load_avg_after"] = list(os.getloadavg())
+    res["total_s"] = time.perf_counter() - t_all
+    res["inputs"] = provenance.provenance({"mesh": a.mesh, "mesh_sha256": rve.sha256, "strain_rate": a.strain_rate,
+                                           "quick": a.quick, "materials": mats.to_dict()})
+    provenance.write_json(a.out, res)
+    print("wrote", a.out, "in", f"{res['total_s']:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
