@@ -11,8 +11,8 @@
 2. Tension strips 4x1, 8x2, 16x4 (the same strain rate): static stiffness error (linear solve of
    both models), curve slope, peak load.
 3. Three-point bending 8x2: errors and the speed-up for 2, 4 and 8 homogenised elements per
-   cell side (P1 triangles lock in bending: the stiffness error is mostly discretisation; the
-   homogenised model on the tiled mesh isolates the homogenisation error).
+   cell side, one resolved run (P1 triangles lock in bending: the stiffness error is mostly
+   discretisation; the homogenised law on the tiled mesh (static) isolates the homogenisation error).
 4. Spall: a 12x1 plate on rollers (uniaxial strain), pressure pulse 1.5 sigma_t of length 1 and
    4 cells (c T): first-failure time and plane of both models.
 
@@ -60,14 +60,24 @@ def card_from_cell(rve, mats, rate):
             "wall_s": time.perf_counter() - t0, "energy_balance_error": r["energy_balance_error"]}
 
 
-def one(rve, mats, params, nx, ny, load, per_cell, hom_mesh="coarse", model="both"):
+KEEP = ("stiffness_static_N_per_m2", "stiffness_curve_N_per_m2", "peak_load_N_per_m", "disp_at_peak_m", "t_at_peak_s",
+        "peak_reached", "first_damage", "first_failure", "wall_s", "triangles", "steps", "dt_s", "dt_damaged_s",
+        "energy_balance_error", "snapback_reduced_triangles", "gauge_min_Pa", "gauge_max_Pa", "failed_triangles")
+
+
+def run_one(rve, mats, params, nx, ny, load, model, per_cell=2, hom_mesh="coarse"):
+    """One model's summary (the KEEP fields)."""
     out = L.run_layer(rve, mats, lambda: params, nx, ny, load, model=model, per_cell=per_cell, hom_mesh=hom_mesh)
-    keep = ("stiffness_static_N_per_m2", "stiffness_curve_N_per_m2", "peak_load_N_per_m", "disp_at_peak_m",
-            "first_damage", "first_failure", "wall_s", "triangles", "steps", "dt_s", "energy_balance_error",
-            "snapback_reduced_triangles", "gauge_min_Pa", "gauge_max_Pa", "failed_triangles")
-    return {"nx": nx, "ny": ny, "per_cell": per_cell, "hom_mesh": hom_mesh, "load": dataclasses.asdict(load),
-            "errors": out.get("errors"), "speedup": out.get("speedup"), "wall_s": out["wall_s"],
-            "models": {k: {q: s.get(q) for q in keep} for k, s in out["summaries"].items()}}
+    s = out["summaries"][model]
+    return {q: s.get(q) for q in KEEP}
+
+
+def pair(res, hom, nx, ny, cell, load, per_cell):
+    """The comparison record of a resolved and a homogenised summary."""
+    return {"nx": nx, "ny": ny, "per_cell": per_cell, "load": dataclasses.asdict(load),
+            "errors": L.compare(res, hom, (nx * cell[0], ny * cell[1])),
+            "speedup": res["wall_s"] / hom["wall_s"], "wall_s": {"resolved": res["wall_s"], "homogenised": hom["wall_s"]},
+            "models": {"resolved": res, "homogenised": hom}}
 
 
 def main():
@@ -103,8 +113,9 @@ def main():
         v = a.strain_rate * Lx
         t_pk = d_pk / v
         load = L.LoadSpec("tension", rate=v, t_end=1.6 * t_pk + 0.1 * t_pk, ramp=0.2 * t_pk, n_out=600)
-        r = one(rve, mats, params, nx, ny, load, 2)
-        r["transits_to_peak"] = t_pk * c_p / Lx
+        rs = run_one(rve, mats, params, nx, ny, load, "resolved")
+        r = pair(rs, run_one(rve, mats, params, nx, ny, load, "homogenised", 2), nx, ny, (ca, cb), load, 2)
+        r["transits_to_peak_estimate"] = t_pk * c_p / Lx
         res["tension"].append(r)
         print("tension", nx, ny, json.dumps(r["errors"]), r["speedup"], r["wall_s"], flush=True)
     # ---- bending 8x2
@@ -115,25 +126,27 @@ def main():
     F_pk = 2.0 * st * h * h / (3.0 * Lx)            # beam theory: sigma = 3 F L / (2 h^2) per unit thickness
     d_pk = F_pk / K
     t_pk = 12.0 * Lx / c_p                          # ~12 transits to the peak
-    load = L.LoadSpec("bending", rate=d_pk / t_pk, t_end=1.8 * t_pk, ramp=0.2 * t_pk, n_out=600)
+    load = L.LoadSpec("bending", rate=d_pk / t_pk, t_end=3.0 * t_pk, ramp=0.2 * t_pk, n_out=900)
+    rs = run_one(rve, mats, params, nx, ny, load, "resolved")
     for pc in (2, 4) + (() if a.quick else (8,)):
-        r = one(rve, mats, params, nx, ny, load, pc)
+        r = pair(rs, run_one(rve, mats, params, nx, ny, load, "homogenised", pc), nx, ny, (ca, cb), load, pc)
         res["bending"].append(r)
         print("bending", pc, json.dumps(r["errors"]), r["speedup"], r["wall_s"], flush=True)
-    r = one(rve, mats, params, nx, ny, load, 2, hom_mesh="tiled", model="homogenised")
-    base = res["bending"][0]["models"]["resolved"]
-    hs = r["models"]["homogenised"]
-    r["errors_vs_resolved"] = {"stiffness": hs["stiffness_static_N_per_m2"] / base["stiffness_static_N_per_m2"] - 1,
-                               "peak_load": hs["peak_load_N_per_m"] / base["peak_load_N_per_m"] - 1}
-    res["bending_tiled_homogenised"] = r
-    print("bending tiled", r["errors_vs_resolved"], flush=True)
+    # the homogenisation error alone: the homogenised law on the tiled mesh (static stiffness)
+    rm, rl, rr = L.resolved_model(arr, mats, nx, ny)
+    Kr = L.static_stiffness(rm, L.Operators(rm, rr), rl.stiffness(), load)
+    hm, hl, hr = L.homogenised_model(params, (ca, cb), nx, ny, mesh=dataclasses.replace(rm, kind="homogenised"))
+    Kt = L.static_stiffness(hm, L.Operators(hm, hr), hl.stiffness(), load)
+    res["bending_tiled_static"] = {"K_resolved": Kr, "K_homogenised_tiled_mesh": Kt, "error": Kt / Kr - 1}
+    print("bending tiled static", res["bending_tiled_static"], flush=True)
     # ---- spall
     nx, ny = 12, 1
     Lx = nx * ca
     for cells in (1.0, 4.0):
         T = cells * ca / c_p
         load = L.LoadSpec("impulse", pressure=1.5 * st, duration=T, t_end=(2.0 * Lx) / c_p + T, n_out=800)
-        r = one(rve, mats, params, nx, ny, load, 4)
+        rs = run_one(rve, mats, params, nx, ny, load, "resolved")
+        r = pair(rs, run_one(rve, mats, params, nx, ny, load, "homogenised", 4), nx, ny, (ca, cb), load, 4)
         r["pulse_cells"] = cells
         r["pulse_length_m"] = c_p * T
         res["spall"].append(r)

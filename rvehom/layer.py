@@ -736,7 +736,9 @@ def summary(run: ModelRun, load: LoadSpec, static_K: float | None) -> dict:
         ip = int(np.argmax(c["load"]))
         out.update({"stiffness_curve_N_per_m2": initial_slope(c["disp"], c["load"]),
                     "peak_load_N_per_m": float(c["load"][ip]), "disp_at_peak_m": float(c["disp"][ip]),
-                    "t_at_peak_s": float(c["t"][ip])})
+                    "t_at_peak_s": float(c["t"][ip]),
+                    # the peak is a real one when the load fell by 10 % after it before t_end
+                    "peak_reached": bool(c["load"][ip] > 0 and np.min(c["load"][ip:]) < 0.9 * c["load"][ip])})
     else:
         out.update({"gauge_min_Pa": float(np.min(c["gauge_sxx"])), "gauge_max_Pa": float(np.max(c["gauge_sxx"])),
                     "t_gauge_max_s": float(c["t"][int(np.argmax(c["gauge_sxx"]))])})
