@@ -10,7 +10,8 @@
    Mohr-Coulomb part: the layer loads here are tension-governed).
 2. Tension strips 4x1, 8x2, 16x4 (the same strain rate): static stiffness error (linear solve of
    both models), curve slope, peak load.
-3. Three-point bending 8x2: errors and the speed-up for 2, 4 and 8 homogenised elements per
+3. Three-point bending 8x2 (slow load, light damping: see bending()): errors and the speed-up
+   for 2, 4 and 8 homogenised elements per
    cell side, one resolved run (P1 triangles lock in bending: the stiffness error is mostly
    discretisation; the homogenised law on the tiled mesh (static) isolates the homogenisation error).
 4. Spall: a 12x1 plate on rollers (uniaxial strain), pressure pulse 1.5 sigma_t of length 1 and
@@ -80,12 +81,44 @@ def pair(res, hom, nx, ny, cell, load, per_cell):
             "models": {"resolved": res, "homogenised": hom}}
 
 
+def bending(res, rve, mats, params, arr, cell, st, c_p, quick):
+    """Three-point bending 8x2: one resolved run, the homogenised at 2, 4 (, 8) per cell; the
+    load point reaches the beam-theory peak in ~24 wave transits after a ramp of 0.3 of that,
+    light mass-proportional damping (5 % of critical at the beam's observed oscillation period
+    of ~2.4 transits) so that the peak is not set by the ramp's ringing."""
+    ca, cb = cell
+    nx, ny = 8, 2
+    Lx, h = nx * ca, ny * cb
+    hm, hl, hr = L.homogenised_model(params, (ca, cb), nx, ny, 8)
+    K = L.static_stiffness(hm, L.Operators(hm, hr), hl.stiffness(), L.LoadSpec("bending"))
+    F_pk = 2.0 * st * h * h / (3.0 * Lx)            # beam theory: sigma = 3 F L / (2 h^2) per unit thickness
+    d_pk = F_pk / K
+    transit = Lx / c_p
+    t_pk = 24.0 * transit
+    alpha = 2.0 * 0.05 * 2.0 * math.pi / (2.4 * transit)
+    load = L.LoadSpec("bending", rate=d_pk / t_pk, t_end=2.6 * t_pk, ramp=0.3 * t_pk, damping=alpha, n_out=900)
+    rs = run_one(rve, mats, params, nx, ny, load, "resolved")
+    for pc in (2, 4) + (() if quick else (8,)):
+        r = pair(rs, run_one(rve, mats, params, nx, ny, load, "homogenised", pc), nx, ny, (ca, cb), load, pc)
+        res["bending"].append(r)
+        print("bending", pc, json.dumps(r["errors"]), r["speedup"], r["wall_s"], flush=True)
+    # the homogenisation error alone: the homogenised law on the tiled mesh (static stiffness)
+    rm, rl, rr = L.resolved_model(arr, mats, nx, ny)
+    Kr = L.static_stiffness(rm, L.Operators(rm, rr), rl.stiffness(), load)
+    hm, hl, hr = L.homogenised_model(params, (ca, cb), nx, ny, mesh=dataclasses.replace(rm, kind="homogenised"))
+    Kt = L.static_stiffness(hm, L.Operators(hm, hr), hl.stiffness(), load)
+    res["bending_tiled_static"] = {"K_resolved": Kr, "K_homogenised_tiled_mesh": Kt, "error": Kt / Kr - 1}
+    print("bending tiled static", res["bending_tiled_static"], flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--mesh", default=str(ROOT / "meshes" / "rectangular_90.msh"))
     ap.add_argument("--out", default=str(ROOT / "bench" / "layer.json"))
     ap.add_argument("--strain-rate", type=float, default=2.0, help="layer and card strain rate (1/s)")
     ap.add_argument("--quick", action="store_true", help="skip 16x4 and the 8-per-cell bending")
+    ap.add_argument("--only", choices=("tension", "bending", "spall"), default=None,
+                    help="run one part and replace it in an existing --out file (the others are kept)")
     a = ap.parse_args()
     load0 = os.getloadavg()
     t_all = time.perf_counter()
@@ -104,6 +137,8 @@ def main():
     st = card["parameters"]["sigma_t"]
     # ---- tension
     sizes = [(4, 1), (8, 2)] + ([] if a.quick else [(16, 4)])
+    if a.only not in (None, "tension"):
+        sizes = []
     for nx, ny in sizes:
         Lx = nx * ca
         # peak displacement estimate from the homogenised static stiffness
@@ -119,30 +154,12 @@ def main():
         res["tension"].append(r)
         print("tension", nx, ny, json.dumps(r["errors"]), r["speedup"], r["wall_s"], flush=True)
     # ---- bending 8x2
-    nx, ny = 8, 2
-    Lx, h = nx * ca, ny * cb
-    hm, hl, hr = L.homogenised_model(params, (ca, cb), nx, ny, 8)
-    K = L.static_stiffness(hm, L.Operators(hm, hr), hl.stiffness(), L.LoadSpec("bending"))
-    F_pk = 2.0 * st * h * h / (3.0 * Lx)            # beam theory: sigma = 3 F L / (2 h^2) per unit thickness
-    d_pk = F_pk / K
-    t_pk = 12.0 * Lx / c_p                          # ~12 transits to the peak
-    load = L.LoadSpec("bending", rate=d_pk / t_pk, t_end=3.0 * t_pk, ramp=0.2 * t_pk, n_out=900)
-    rs = run_one(rve, mats, params, nx, ny, load, "resolved")
-    for pc in (2, 4) + (() if a.quick else (8,)):
-        r = pair(rs, run_one(rve, mats, params, nx, ny, load, "homogenised", pc), nx, ny, (ca, cb), load, pc)
-        res["bending"].append(r)
-        print("bending", pc, json.dumps(r["errors"]), r["speedup"], r["wall_s"], flush=True)
-    # the homogenisation error alone: the homogenised law on the tiled mesh (static stiffness)
-    rm, rl, rr = L.resolved_model(arr, mats, nx, ny)
-    Kr = L.static_stiffness(rm, L.Operators(rm, rr), rl.stiffness(), load)
-    hm, hl, hr = L.homogenised_model(params, (ca, cb), nx, ny, mesh=dataclasses.replace(rm, kind="homogenised"))
-    Kt = L.static_stiffness(hm, L.Operators(hm, hr), hl.stiffness(), load)
-    res["bending_tiled_static"] = {"K_resolved": Kr, "K_homogenised_tiled_mesh": Kt, "error": Kt / Kr - 1}
-    print("bending tiled static", res["bending_tiled_static"], flush=True)
+    if a.only in (None, "bending"):
+        bending(res, rve, mats, params, arr, (ca, cb), st, c_p, a.quick)
     # ---- spall
     nx, ny = 12, 1
     Lx = nx * ca
-    for cells in (1.0, 4.0):
+    for cells in ((1.0, 4.0) if a.only in (None, "spall") else ()):
         T = cells * ca / c_p
         load = L.LoadSpec("impulse", pressure=1.5 * st, duration=T, t_end=(2.0 * Lx) / c_p + T, n_out=800)
         rs = run_one(rve, mats, params, nx, ny, load, "resolved")
@@ -158,6 +175,13 @@ def main():
     res["total_s"] = time.perf_counter() - t_all
     res["inputs"] = provenance.provenance({"mesh": a.mesh, "mesh_sha256": rve.sha256, "strain_rate": a.strain_rate,
                                            "quick": a.quick, "materials": mats.to_dict()})
+    if a.only is not None and Path(a.out).is_file():
+        old = json.loads(Path(a.out).read_text())
+        parts = {"tension": ("tension",), "bending": ("bending", "bending_tiled_static"), "spall": ("spall",)}[a.only]
+        keep = {k: v for k, v in old.items() if k not in parts}
+        res = {**keep, **{k: res[k] for k in parts}, "reruns": [*old.get("reruns", []), {
+            "part": a.only, "inputs": res["inputs"], "load_avg_before": res["load_avg_before"],
+            "load_avg_after": res["load_avg_after"], "total_s": res["total_s"]}]}
     provenance.write_json(a.out, res)
     print("wrote", a.out, "in", f"{res['total_s']:.0f} s")
 

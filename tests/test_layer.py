@@ -179,3 +179,49 @@ def test_mpi_two_ranks_refused(tmp_path, mpi):
     assert len(res) == 2
     for r in res:
         assert r["ran"] is False and "serial" in r["refused"] and "ranks" in r["refused"]
+
+
+def test_homogenised_law_is_C_star_before_damage_and_keeps_the_ledger():
+    """HomogenisedLaw: sigma = C* eps exactly before damage for an anisotropic C*; a coarse strip
+    cracks at sigma_t (peak = sigma_t x height within 3 %) and its energy ledger closes."""
+    D = np.array([[2.99e11, 4.04e10, 0.0], [4.04e10, 1.57e11, 0.0], [0.0, 0.0, 6.08e10]])   # laminate-like
+    p = L.HomogenisedParams(D, 3000.0, 1.0e8, 40.0)
+    area = np.full(5, 1e-5)
+    law = p.law(area)
+    eps = np.random.default_rng(1).normal(scale=1e-5, size=(5, 3))
+    sig, _ = law.update(eps, law.initial_state())
+    assert np.allclose(sig, eps @ D.T, rtol=1e-12, atol=1e-9)
+    lam, mu = L.isotropic_standin(D)
+    C0 = np.array([[lam + 2 * mu, lam, 0], [lam, lam + 2 * mu, 0], [0, 0, mu]])
+    assert np.allclose(law.A.T @ C0 @ law.A, D, rtol=1e-10, atol=1e-6 * D.max())
+    a = 0.0204
+    for C in (D, np.array([[2.02e11, 3.63e10, 0], [3.63e10, 2.02e11, 0], [0, 0, 6.14e10]])):
+        p = L.HomogenisedParams(C, 3000.0, 1.0e8, 40.0)
+        m, hl, rho = L.homogenised_model(p, (a, a), 4, 1, 2)
+        K = L.static_stiffness(m, L.Operators(m, rho), hl.stiffness(), L.LoadSpec("tension"))
+        tp = 1e8 * a / K / (8 * a)
+        r = L.run_model(m, hl, rho, L.LoadSpec("tension", rate=8 * a, t_end=1.7 * tp, ramp=0.2 * tp))
+        assert r.info["energy_balance_error"] < 0.02
+        assert np.max(r.curves["load"]) == pytest.approx(1e8 * a, rel=0.03)
+        assert np.count_nonzero(r.failed) > 0
+
+
+def test_card_from_rvehom_fit_and_mohr_coulomb_part():
+    """A card written by rvehom.cards.json_card (what `rvehom fit` writes) is read; its c, phi
+    give the compressive law's f_c = 2 c cos phi / (1 - sin phi); a bad phi is refused."""
+    from rvehom.cards import json_card
+    props = {"E": 1.5e11, "nu": 0.2, "rho": 3000.0, "c": 60e6, "phi_deg": 35.0, "psi_deg": None,
+             "sigma_t": 1.1e8, "sigma_c": None, "k": None, "G_f": 45.0}
+    card = json.loads(json.dumps(json_card("m", props)))
+    C = np.array([[2.02e11, 3.63e10, 0], [3.63e10, 2.02e11, 0], [0, 0, 6.14e10]])
+    p = L.params_from_card(card, C, 2900.0)
+    s = np.sin(np.radians(35.0))
+    assert p.f_c == pytest.approx(2 * 60e6 * np.cos(np.radians(35.0)) / (1 - s))
+    assert p.rho == 3000.0 and p.G_c == pytest.approx(100 * 45.0) and p.sigma_t == 1.1e8
+    law = p.law(np.full(3, 1e-5))
+    assert law.has_compressive
+    off = L.params_from_card(card, C, 2900.0, mohr_coulomb=False)
+    assert off.f_c is None and not off.law(np.full(3, 1e-5)).has_compressive
+    card["parameters"]["phi_deg"] = 95.0
+    with pytest.raises(InputError, match="phi_deg"):
+        L.params_from_card(card, C, 2900.0)
