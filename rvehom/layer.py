@@ -891,7 +891,7 @@ def load_layer_scene(path) -> LayerScene:
     try:
         load = LoadSpec(kind=lay["load"], **lk)
     except InputError as e:
-        raise InputError(f"{path} [{e.name}]".replace("[layer ", "[layer] "), e.value, e.allowed, e.hint) from None
+        raise InputError(f"{path} [layer] {e.name.removeprefix('layer ')}", e.value, e.allowed, e.hint) from None
     per_cell = int(check_range("[layer] per_cell", lay.get("per_cell", 2), 1, 64))
     hom_mesh = lay.get("hom_mesh", "coarse")
     if hom_mesh not in ("coarse", "tiled"):

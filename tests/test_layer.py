@@ -225,3 +225,13 @@ def test_card_from_rvehom_fit_and_mohr_coulomb_part():
     card["parameters"]["phi_deg"] = 95.0
     with pytest.raises(InputError, match="phi_deg"):
         L.params_from_card(card, C, 2900.0)
+
+
+def test_scene_errors_name_the_key(tmp_path, capsys):
+    sc = _scene(tmp_path, "[card]\nsigma_t = 1.5e8\nG_f = 40.0", load="twist")
+    assert main(["layer", str(sc), "-o", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "[layer] load = 'twist'" in err and "tension" in err
+    sc = _scene(tmp_path, "")
+    assert main(["layer", str(sc), "-o", str(tmp_path / "o")]) == 2
+    assert "[card]" in capsys.readouterr().err

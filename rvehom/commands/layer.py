@@ -35,13 +35,15 @@ def run(args) -> int:
     for name, s in res["models"].items():
         pk = s.get("peak_load_N_per_m")
         ff = s.get("first_failure")
-        say(f"{name:12s} {s['triangles']:7d} triangles, {s['steps']:6d} steps, {s['wall_s']:.2f} s; "
-            f"K_static {s['stiffness_static_N_per_m2'] or float('nan'):.4g} N/m/m"
+        ks = s["stiffness_static_N_per_m2"]
+        say(f"{name:12s} {s['triangles']:7d} triangles, {s['steps']:6d} steps, {s['wall_s']:.2f} s"
+            + (f"; K_static {ks:.4g} N/m/m" if ks is not None else "")
             + (f", peak {pk:.4g} N/m" if pk is not None else "")
             + (f", first failure t {ff['t']:.3e} s at x {ff['x']:.4g} m" if ff else ", no failure"))
     if res.get("errors"):
         e = {k: v for k, v in res["errors"].items() if v is not None}
-        say("errors (homogenised vs resolved): " + ", ".join(f"{k} {v:+.3%}" for k, v in e.items()))
+        say("errors (homogenised vs resolved): " + ", ".join(
+            f"{k} {v:+.3f}" if k.endswith("_over_Lx") else f"{k} {v:+.3%}" for k, v in e.items()))
         say(f"speed-up {res['speedup']:.1f}x")
     say(f"wrote {out_dir / 'layer.json'}")
     return 0
