@@ -303,13 +303,15 @@ class HomogenisedParams:
 
 
 def params_from_card(card: dict, C, rho_cell: float, mohr_coulomb: bool = True, GC_ratio: float = 100.0,
-                     where: str = "card") -> HomogenisedParams:
+                     where: str = "card", strain_rate: float | None = None) -> HomogenisedParams:
     """HomogenisedParams from a card.json dict (rvehom fit) and the cell's C* and mean density.
 
     Needs parameters.sigma_t and parameters.G_f (refused otherwise, naming what is missing);
     rho from the card when it holds one, else the cell's area average; the Mohr-Coulomb part
     from c and phi_deg when both are there (f_c = 2 c cos phi / (1 - sin phi), G_c = GC_ratio
-    G_f: the card has no crushing energy)."""
+    G_f: the card has no crushing energy). strain_rate (1/s): scale sigma_t once by the card's
+    JH-2 DIF at that rate, max(1, 1 + C ln(rate / rate0)) (the law itself stays
+    rate-independent); refused when the card has no fitted DIF."""
     if not isinstance(card, dict) or not isinstance(card.get("parameters"), dict):
         raise InputError(where, type(card).__name__, "a card.json with a 'parameters' table (rvehom fit)")
     p = card["parameters"]
@@ -321,6 +323,16 @@ def params_from_card(card: dict, C, rho_cell: float, mohr_coulomb: bool = True, 
     st = check_range(f"{where} sigma_t", p["sigma_t"], 0.0, None, lo_open=True)
     gf = check_range(f"{where} G_f", p["G_f"], 0.0, None, lo_open=True)
     src = {"C": "rvehom.elastic periodic C* of the cell", "sigma_t": where, "G_f": where}
+    if strain_rate is not None:
+        rate = check_range(f"{where} strain_rate", strain_rate, 0.0, None, lo_open=True)
+        jh = ((card.get("dif") or {}).get("jh2") or {})
+        if jh.get("C") is None or jh.get("rate0") is None:
+            raise InputError(f"{where} dif.jh2", None, "a card with a fitted DIF (dif.jh2.C, rate0) for strain_rate",
+                             "fit several rates, or drop strain_rate")
+        dif = max(1.0, 1.0 + float(jh["C"]) * math.log(rate / float(jh["rate0"])))
+        st *= dif
+        src["sigma_t"] = (f"{where} x DIF {dif:.4f} (JH-2: 1 + {float(jh['C']):.4g} ln({rate:g} / "
+                          f"{float(jh['rate0']):g}))")
     rho = p.get("rho")
     if rho is None:
         rho, src["rho"] = rho_cell, "cell area average (card has no rho)"
@@ -833,7 +845,7 @@ def mean_density(rve_arrays_, materials) -> float:
 SCENE_TABLES = {"cell", "materials", "layer", "card"}
 LAYER_KEYS = {"nx", "ny", "load", "rate", "pressure", "duration", "t_end", "ramp", "patch", "damping",
               "dt_factor", "dt_factor_damaged", "n_out", "per_cell", "hom_mesh", "band", "softening"}
-CARD_KEYS = {"file", "mohr_coulomb", "GC_ratio", "sigma_t", "G_f", "rho", "c", "phi_deg"}
+CARD_KEYS = {"file", "mohr_coulomb", "GC_ratio", "strain_rate", "sigma_t", "G_f", "rho", "c", "phi_deg"}
 
 
 @dataclass(frozen=True)
@@ -855,6 +867,7 @@ class LayerScene:
     mohr_coulomb: bool
     GC_ratio: float
     inputs: dict
+    strain_rate: float | None = None
 
 
 def load_layer_scene(path) -> LayerScene:
@@ -904,7 +917,7 @@ def load_layer_scene(path) -> LayerScene:
     if soft not in LAWS:
         raise InputError(f"{path} [layer] softening", soft, f"one of {LAWS}")
     ct = data.get("card")
-    card, where, mc, gcr = None, "card", True, 100.0
+    card, where, mc, gcr, dif_rate = None, "card", True, 100.0, None
     inputs = {"scene": str(path), "scene_sha256": sha, "mesh": source.to_dict(), "materials": materials.to_dict()}
     if ct is not None:
         if not isinstance(ct, dict):
@@ -913,6 +926,9 @@ def load_layer_scene(path) -> LayerScene:
         if bad:
             raise InputError(f"{path} [card] keys", sorted(bad), f"a subset of {sorted(CARD_KEYS)}")
         mc = bool(ct.get("mohr_coulomb", True))
+        dif_rate = ct.get("strain_rate")
+        if dif_rate is not None:
+            dif_rate = check_range(f"{path} [card] strain_rate", dif_rate, 0.0, None, lo_open=True)
         gcr = check_range("[card] GC_ratio", ct.get("GC_ratio", 100.0), 0.0, None, lo_open=True)
         inline = {k: ct[k] for k in ("sigma_t", "G_f", "rho", "c", "phi_deg") if k in ct}
         if ct.get("file"):
@@ -933,7 +949,7 @@ def load_layer_scene(path) -> LayerScene:
             card, where = {"parameters": inline}, f"{path} [card]"
             inputs["card"] = {"inline": inline}
     return LayerScene(source, materials, nx, ny, load, per_cell, hom_mesh, band, soft, card, where, mc, gcr,
-                      inputs)
+                      inputs, dif_rate)
 
 
 def run_scene(scene: LayerScene, model: str = "both", progress=None) -> dict:
@@ -951,7 +967,8 @@ def run_scene(scene: LayerScene, model: str = "both", progress=None) -> dict:
         raise InputError("[card]", None, "a [card] table (file = \"card.json\" or inline sigma_t, G_f) for the "
                          "homogenised model", "or run --model resolved")
     if model != "resolved":     # refuse a bad card before anything runs
-        params_from_card(scene.card, np.eye(3), 1.0, scene.mohr_coulomb, scene.GC_ratio, scene.card_where)
+        params_from_card(scene.card, np.eye(3), 1.0, scene.mohr_coulomb, scene.GC_ratio, scene.card_where,
+                         scene.strain_rate)
     rve = scene.source.load(MPI.COMM_SELF)
     arrs = rve_arrays(rve)
     t0 = time.perf_counter()
@@ -963,7 +980,7 @@ def run_scene(scene: LayerScene, model: str = "both", progress=None) -> dict:
         cache["elastic_s"] = time.perf_counter() - t
         cache["C"] = np.asarray(er.C)
         return params_from_card(scene.card, er.C, mean_density(arrs, scene.materials), scene.mohr_coulomb,
-                                scene.GC_ratio, scene.card_where)
+                                scene.GC_ratio, scene.card_where, scene.strain_rate)
 
     out = run_layer(rve, scene.materials, params_fn, scene.nx, scene.ny, scene.load, model, scene.per_cell,
                     scene.hom_mesh, scene.softening, scene.band, progress)
@@ -980,7 +997,8 @@ def result_dict(scene: LayerScene, out: dict, files: list) -> dict:
     ld = dataclasses.asdict(scene.load)
     return {"inputs": provenance.provenance({**scene.inputs, "model_options": {
                 "per_cell": scene.per_cell, "hom_mesh": scene.hom_mesh, "band": scene.band,
-                "softening": scene.softening, "mohr_coulomb": scene.mohr_coulomb, "GC_ratio": scene.GC_ratio}}),
+                "softening": scene.softening, "mohr_coulomb": scene.mohr_coulomb, "GC_ratio": scene.GC_ratio,
+                "dif_strain_rate": scene.strain_rate}}),
             "units": {"load": "N/m (per m thickness)", "stiffness": "N/m per m", "stress": "Pa", "time": "s",
                       "length": "m"},
             "layer": {"nx": scene.nx, "ny": scene.ny, "lengths_m": out["lengths"], "cell_lengths_m": out["cell_lengths"],

@@ -235,3 +235,14 @@ def test_scene_errors_name_the_key(tmp_path, capsys):
     sc = _scene(tmp_path, "")
     assert main(["layer", str(sc), "-o", str(tmp_path / "o")]) == 2
     assert "[card]" in capsys.readouterr().err
+
+
+def test_card_dif_scales_sigma_t_once():
+    """[card] strain_rate: sigma_t times the card's JH-2 DIF at that rate; refused without a DIF."""
+    C = np.diag([2e11, 2e11, 6e10])
+    card = {"parameters": {"sigma_t": 1e8, "G_f": 40.0}, "dif": {"jh2": {"C": 0.05, "rate0": 1.0}}}
+    p = L.params_from_card(card, C, 3000.0, strain_rate=1e3)
+    assert p.sigma_t == pytest.approx(1e8 * (1 + 0.05 * np.log(1e3)))
+    assert L.params_from_card(card, C, 3000.0, strain_rate=0.1).sigma_t == 1e8      # DIF >= 1
+    with pytest.raises(InputError, match="dif"):
+        L.params_from_card({"parameters": card["parameters"], "dif": None}, C, 3000.0, strain_rate=1e3)
