@@ -37,7 +37,7 @@ from . import __version__, provenance
 from .averaging import read_curve
 from .errors import InputError, check_range
 from .loading import BC_KINDS
-from .materials import MaterialSet, load_materials
+from .materials import MaterialSet, check_plane, load_materials
 from .source import MeshSource
 
 #: stage kinds in the order they run
@@ -45,7 +45,7 @@ STAGES = ("mesh", "elastic", "sweep", "fit", "report")
 #: keys allowed in each study table ("" is the top level); [report] passes its keys to the builder
 STUDY_KEYS = {
     "": {"name", "description", "mesh", "meshes", "materials", *STAGES[1:]},
-    "elastic": {"bc", "degree", "solver", "rtol"},
+    "elastic": {"bc", "degree", "solver", "rtol", "plane"},
     "sweep": {"load", "explicit", "fracture", "output", "ranks_per_case"},
     "fit": {"out_of_plane", "min_drop", "reference_rate", "reference_sigma_t", "rate0", "dilation_window", "name"},
 }
@@ -142,6 +142,8 @@ def _check_elastic(t: dict) -> dict:
         if e[k] not in allowed or isinstance(e[k], bool):
             raise InputError(f"study elastic.{k}", e[k], f"one of {list(allowed)}")
     e["rtol"] = check_range("study elastic.rtol", e["rtol"], 0.0, 1.0, lo_open=True, hi_open=True)
+    if "plane" in e:                 # only when given: plane-strain stage hashes stay as they were
+        check_plane(e["plane"], "study elastic.plane")
     return e
 
 
@@ -153,6 +155,8 @@ def _check_fit(t: dict) -> dict:
         check_range("study fit.out_of_plane", oop, -1.0, 0.5, lo_open=True, hi_open=True)
     f["min_drop"] = check_range("study fit.min_drop", f["min_drop"], 0.0, 1.0, lo_open=True, hi_open=True)
     for k in ("reference_rate", "reference_sigma_t", "rate0", "dilation_window"):
+        if k == "reference_rate" and f[k] == "static":     # the quasi-static rate key
+            continue
         if f[k] is not None:
             f[k] = check_range(f"study fit.{k}", f[k], 0.0, None, lo_open=True)
     if not isinstance(f["name"], str) or not f["name"]:
@@ -245,7 +249,8 @@ def stages(study: Study) -> list[Stage]:
         out.append(Stage("sweep", "sweep", None, {
             "materials": mats.to_dict(), "thetas": sc.thetas, "rates": sc.rates, "bc": sc.bc,
             "strain_end": sc.strain_end, "t_end": sc.t_end, "stop_drop": sc.stop_drop, "refine": sc.refine,
-            "explicit": sc.explicit, "fracture": sc.fracture, "n_output": sc.n_output}, meshes))
+            "explicit": sc.explicit, "fracture": sc.fracture, "n_output": sc.n_output,
+            **({"plane": sc.plane} if sc.plane != "strain" else {})}, meshes))   # plane strain: hashes as before
     if study.fit is not None:
         out.append(Stage("fit", "fit", None, dict(study.fit), ("sweep",)))
     if study.report is not None:
@@ -352,7 +357,7 @@ def _run_elastic(stage: Stage, study: Study, run: _Run):
     src = MeshSource(file=str(mesh_file(m, run.out)), label=m.name, units=m.units)
     o = study.elastic
     r = homogenise(src.load(run.comm), study.material_set(), bc=o["bc"], degree=o["degree"], solver=o["solver"],
-                   rtol=o["rtol"])
+                   rtol=o["rtol"], plane=o.get("plane", "strain"))
 
     def write():
         d = r.to_dict()
@@ -418,7 +423,12 @@ def fit_sweep(sweep_dir, out_dir, options: dict, study_path: str | None = None):
         files += [provenance.atomic_write_text(folder / f, t) for f, t in texts.items() if t is not None]
         files.append(provenance.write_json(folder / f"card_{label}.json", fit.json_card(
             name, p, g["dif"], inputs={"study": study_path, "sweep": str(sweep_dir), "mesh_label": label})))
-    path = provenance.write_json(folder / "fit.json", {"groups": groups, "files": [str(f) for f in files], "inputs":
+    convergence = fit.mesh_convergence(groups) if len(groups) >= 2 else {}
+    for label, g in groups.items():        # the DIF tables again, with the mesh-convergence column
+        if convergence and g["dif"]:
+            provenance.atomic_write_text(folder / f"dif_{label}.md", fit.dif_markdown(g["dif"]))
+    path = provenance.write_json(folder / "fit.json", {"groups": groups, "mesh_convergence": convergence,
+                                                      "files": [str(f) for f in files], "inputs":
                                  provenance.provenance({"study": study_path, "sweep": str(sweep_dir), "options": o})})
     return provenance.file_sha256(path), [path, *files], {"labels": sorted(groups)}
 
