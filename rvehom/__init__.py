@@ -73,6 +73,12 @@ _EXPORTS = {
     "run_study": ("rvehom.study", "run_study"),
     "sweep_cases": ("rvehom.study", "sweep_cases"),
     "ReportStage": ("rvehom.study", "ReportStage"),
+    # the paper regenerated (Tables 2-4, Figs 4-7 beside the paper's values)
+    "report_scene": ("rvehom.report", "report_scene"),
+    "paper_report": ("rvehom.report", "paper_report"),
+    # the macro side: a layer of cells, resolved vs homogenised
+    "load_layer_scene": ("rvehom.layer", "load_layer_scene"),
+    "run_layer_scene": ("rvehom.layer", "run_scene"),
 }
 
 __all__ = ["__version__", *_EXPORTS]
