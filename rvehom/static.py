@@ -556,6 +556,10 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
     comm = rve.mesh.comm
     if rve.mesh.topology.dim != 2:
         raise InputError("--static", True, "a 2D cell", "the static path is 2D")
+    if getattr(params, "plane", "strain") != "strain":
+        raise InputError("--plane", params.plane, "strain with --static", "the static path is plane strain")
+    if getattr(params, "fields", None):
+        raise InputError("--fields", params.fields, "none with --static", "the static path writes no field files")
     bc = params.explicit.bc
     if bc not in ("periodic", "simplified"):
         raise InputError("bc", bc, "periodic or simplified for a strength run")
