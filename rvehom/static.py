@@ -33,7 +33,7 @@ from . import laws
 from .averaging import CurveWriter, columns_block, curve_columns, find_peak, loading_measure, max_energy_error
 from .errors import InputError, SimulationError
 from .laws.tensile import principal
-from .strength_run import StrengthRun
+from .strength_run import DEFAULT_STRAIN_END, StrengthRun
 
 #: control increment: this share of a cell's softening span (ef - e0) per load step
 STEPS_PER_BAND = 25       # first share after the onset: 1/25 of the softening span
@@ -48,10 +48,21 @@ ANDERSON_M = 5             # iterates kept by the Anderson acceleration of the s
 MAX_HALVINGS = 6
 TOL_RESIDUAL = 1e-4        # relative out-of-balance force of the law's stresses for a converged step
 MAX_STEPS = 20000
+ELASTIC_ROWS = 10         # rows of the elastic rest of a path with no stretched brittle cell
 FULL_SEPARATION = 1e-3     # the run ends once the loading stress is below this share of its peak
 DEFAULT_STOP_DROP = 0.8    # static runs always end on a drop (there is no time): this one if none given
 RESIDUAL_STIFFNESS = 1e-9  # share of C kept in the solver matrix of a cell (never in the stress)
 CRACKED_SHARE = 0.5        # a cell counts in the crack length once its strength fell below this share
+
+
+class NoStretchedCell(Exception):
+    """No live brittle cell is stretched along the path: the rest of the path is elastic (the
+    strains are linear in the macro magnitude and no equivalent strain can grow). Carries the
+    unit-macro-strain strains e1 and fluctuation u1 of the current secant stiffness."""
+
+    def __init__(self, e1, u1):
+        super().__init__("no live brittle cell is stretched along this path")
+        self.e1, self.u1 = e1, u1
 
 
 @dataclass(frozen=True)
@@ -358,7 +369,7 @@ class StaticModel:
             ehat = self.eq_strain(e1)
             pos = (ehat > 0) & live
             if not pos.any():
-                raise SimulationError("static: no live brittle cell is stretched along this path")
+                raise NoStretchedCell(e1, u1)
             lam = float(np.min(target[pos] / ehat[pos]))
             eps = lam * e1
             sig, st = self.law.update(eps, state0)
@@ -473,7 +484,11 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
         if old is not None and step_share > 0 and last_share > 0:
             f = min(step_share / last_share, 4.0)
             pred = (model.u + (model.u - old[0]) * f, model.lam + (model.lam - old[1]) * f)
-        ok, res = model.step(step_share, pred)
+        try:
+            ok, res = model.step(step_share, pred)
+        except NoStretchedCell as e:
+            notes.append(_finish_elastic(model, writer, rows, e, strain_end))
+            break
         h = 0
         while not ok and h < MAX_HALVINGS and step_share > 0:
             step_share *= 0.5
@@ -492,6 +507,7 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
         model.commit(*res)
         rows.append(model.row())
         writer.write(rows[-1])
+        _refuse_crushing(model)
         last_share = step_share
         dD = rows[-1]["dissipated"] - d_before
         if reload:
@@ -517,6 +533,38 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
     else:
         notes.append(f"stopped after {max_steps} load steps")
     return rows, notes
+
+
+def _refuse_crushing(model) -> None:
+    """Stop (SimulationError) once a cell's compressive (shear) damage has started: the secant
+    stiffness is that of the tensile rotating crack, a crushed cell's shear damage is not in it,
+    so the equilibrium would no longer be the law's."""
+    n_crushed = int(np.size(model.state.crushed))
+    if n_crushed:
+        raise SimulationError(f"static: compressive (shear) damage started in {n_crushed} cell(s) at load step "
+                              f"{model.nstep}: the static path covers the tensile law only; run this angle "
+                              "with --rate (the explicit path has the compressive law)")
+
+
+def _finish_elastic(model, writer, rows: list, e: NoStretchedCell, strain_end: float | None) -> str:
+    """The path with no stretched brittle cell left: elastic (linear in the macro magnitude) up to
+    strain_end (default DEFAULT_STRAIN_END), ELASTIC_ROWS rows; returns the note for the result.
+    No peak is found on such a path unless one was passed before (a censored point for the fit)."""
+    end = DEFAULT_STRAIN_END if strain_end is None else float(strain_end)
+    lam0 = model.lam
+    if end > lam0:
+        for k in range(1, ELASTIC_ROWS + 1):
+            lam = lam0 + (end - lam0) * k / ELASTIC_ROWS
+            # the committed state's secant stiffness gave e1, u1: the strains are linear in lambda
+            # from the committed point on (no cell's damage grows), so the law is evaluated at lambda e1
+            eps = lam * e.e1
+            sig, st = model.law.update(eps, model.state)
+            model.commit(lam, lam * e.u1, eps, sig, st)
+            _refuse_crushing(model)
+            rows.append(model.row())
+            writer.write(rows[-1])
+    return (f"no live brittle cell is stretched along this path after load step {len(rows) - 1 - ELASTIC_ROWS}: "
+            f"the rest is elastic, loaded to the strain magnitude {max(end, lam0):g}")
 
 
 def assess_static(result: dict, rows: list, path, rve, materials, bc: str) -> None:

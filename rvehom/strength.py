@@ -31,9 +31,8 @@ from .explicit import ExplicitOptions, ExplicitRVE
 from .loading import StrainPath
 from .refine import refine_for_crack_band
 from .source import MeshSource
-from .strength_run import StrengthRun
+from .strength_run import DEFAULT_STRAIN_END, StrengthRun
 
-DEFAULT_STRAIN_END = 2.0e-3
 MIN_STEPS = 20             # a run shorter than this cannot resolve a peak: refused (peak_found flags the rest)
 MAX_STEPS = 2e7            # a longer run needs force=True (--force)
 CELL_UPDATES_PER_S = 3e7   # for the time estimate of a run (bench/RESULTS.md "Explicit")

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+#: the strain magnitude a strength run ends at when neither --strain-end nor --t-end is given
+DEFAULT_STRAIN_END = 2.0e-3
+
 
 @dataclass
 class StrengthRun:

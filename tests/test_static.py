@@ -101,6 +101,35 @@ def test_strength_command_static_json(tmp_path):
     assert a["peak"]["sig22"] > 0
 
 
+def test_compression_path_is_elastic_and_censored_not_an_error(tmp_path):
+    """A path that stretches no brittle cell (equal biaxial compression of a laminate): the
+    static run loads elastically to strain_end and reports no peak (a censored point), exit 0."""
+    from rvehom.cli import main
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["strength", "--mesh", str(MESHES / "laminate_90.msh"), "--theta", "225", "--static",
+                     "--no-refine", "--strain-end", "1e-3", "--json", str(tmp_path / "p.json"),
+                     "--csv", str(tmp_path / "c.csv"), "--quiet"]) == 0
+    a = json.loads((tmp_path / "p.json").read_text())
+    assert a["peak_found"] is False and a["dissipated_end"] == 0.0
+    assert any("no live brittle cell is stretched" in n for n in a["notes"])
+    cv = read_curve(tmp_path / "c.csv")
+    assert cv["eps11"][-1] == pytest.approx(-1e-3 / np.sqrt(2), rel=1e-9)     # loaded to the strain magnitude
+    assert np.all(cv["sig11"][1:] < 0) and a["energy_balance_error_max"] < 1e-8
+
+
+def test_crushing_stops_the_static_path_with_one_line(tmp_path):
+    """The static path has the tensile law only: once a cell's compressive damage starts, it stops
+    with a SimulationError that names the explicit path (exit 3)."""
+    from rvehom.cli import main
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rc = main(["strength", "--mesh", str(MESHES / "rectangular_95.msh"), "--theta", "180", "--static",
+                   "--no-refine", "--ceramic-f_c", "2.6e8", "--ceramic-phi_deg", "5", "--strain-end", "4e-3",
+                   "--json", str(tmp_path / "p.json"), "--csv", str(tmp_path / "c.csv"), "--quiet"])
+    assert rc == 3
+
+
 def test_sweep_scene_with_static_and_a_rate(tmp_path):
     from rvehom.cli import main
     from rvehom.sweep import load_scene, make_cases
