@@ -82,7 +82,7 @@ _PAPER_TENSION = [0.0, 20.0, 45.0, 70.0, 90.0]
 PRESETS = {
     "quick": {
         "name": "quick", "description": "coarse committed meshes, few angles, one rate per part",
-        "materials": _CERAMIC_COMPRESSION, "static": True,
+        "materials": _CERAMIC_COMPRESSION, "static": False,
         "main": {"mesh": _m("rectangular_95"), "thetas": [0.0, 45.0, 90.0, 135.0, 150.0, 160.0, 170.0, 280.0, 315.0],
                  "rates": [1000.0], "strain_end": 1.2e-2, "stop_drop": 0.5, "n_output": 120},
         "dif": {"thetas": [0.0, 45.0, 90.0], "rates": [100.0, 1000.0], "strain_end": 2e-3, "stop_drop": 0.5,
@@ -253,7 +253,9 @@ def check_scene(sc: dict, base) -> dict:
 
 def _studies(sc: dict, static: bool) -> dict:
     """The study dicts (rvehom.study schema) of a report scene's parts. static: add the rate
-    "static" to the DIF sweep and use it as the main sweep's rate (the sweep supports it)."""
+    "static" to the DIF sweep as its reference (when the sweep supports it). The main sweep
+    always runs at the scene's rates: its compression-side angles need the ceramic's
+    compressive law, which the static path does not have (docs/static.md)."""
     mats = sc.get("materials", {})
     main, dif, cur = sc["main"], sc["dif"], sc["curves"]
 
@@ -262,7 +264,7 @@ def _studies(sc: dict, static: bool) -> dict:
         if t.get("stop_drop") is not None:
             d["stop_drop"] = t["stop_drop"]
         return d
-    main_rates = ["static"] if static else list(main["rates"])
+    main_rates = list(main["rates"])
     dif_rates = (["static"] if static else []) + list(dif["rates"])
     mesh_main = dict(main["mesh"], label=mesh_label(main["mesh"]))
     seen, curve_meshes = set(), []
@@ -779,10 +781,13 @@ def paper_report(sc: dict, out_dir, comm=None, progress: bool = True) -> dict:
         times.append({"part": "report", "stage": "tables and figures", "status": "ran",
                       "time_s": time.perf_counter() - t0, "time_s_when_run": time.perf_counter() - t0})
         wall = time.perf_counter() - t_all
-        rate_note = ("the rate \"static\" (quasi-static path) for Table 3 and as the DIF reference" if use_static else
-                     f"no \"static\" rate in this rvehom's sweep: the explicit path at "
-                     f"{', '.join(_rate_key(r) for r in sc['main']['rates'])} 1/s for Table 3 and the lowest DIF "
-                     f"rate ({_rate_label(min(sc['dif']['rates']))}) as the DIF reference")
+        main_rates = f"{', '.join(_rate_key(r) for r in sc['main']['rates'])} 1/s"
+        rate_note = (f"the explicit path at {main_rates} for Table 3 (its compression-side angles need the "
+                     "compressive law, which the static path has not); "
+                     + ("the rate \"static\" (quasi-static path) as the DIF reference" if use_static else
+                        f"the lowest DIF rate ({_rate_label(min(sc['dif']['rates']))}) as the DIF reference "
+                        + ("(the scene has static = false)" if static_supported() else
+                           "(no \"static\" rate in this rvehom's sweep)")))
         doc = {"scene": sc.get("name"), "scene_file": sc.get("path"), "static_used": use_static,
                "rate_note": rate_note, "table2": d2, "table3": d3, "table4": d4,
                "curves_peak_sig11": peaks, "crack": pics, "figures": {k: str(v.name) for k, v in figs.items()},
