@@ -303,11 +303,20 @@ class _Cell:
         self.u = dolfinx.fem.Function(V, name="u")
         s = _sigma(_eps(self.u), self.lam, self.mu)
         e = _eps(self.u)
-        self.avg_sigma = [dolfinx.fem.form(s[i, j] * dx) for i, j in self.voigt]
-        self.avg_eps = [dolfinx.fem.form(e[i, j] * dx) for i, j in self.voigt]
-        # ceramic-weighted integrals (tag field 1 on ceramic cells, 0 on polymer): phase averages
-        self.avg_sigma_c = [dolfinx.fem.form(self.tag * s[i, j] * dx) for i, j in self.voigt]
-        self.avg_eps_c = [dolfinx.fem.form(self.tag * e[i, j] * dx) for i, j in self.voigt]
+        # the cell integrals of the Voigt stress and strain components in ONE vector assembly: a
+        # DG0 test function with 2 nv components picks them per cell (2 nv scalar assemblies before;
+        # the total and the ceramic sums are taken from the same per-cell values)
+        nv = len(self.voigt)
+        self.Qi = dolfinx.fem.functionspace(mesh, ("DG", 0, (2 * nv,)))
+        tau = ufl.TestFunction(self.Qi)
+        comps = [s[i, j] for i, j in self.voigt] + [e[i, j] for i, j in self.voigt]
+        self.cell_integrals = dolfinx.fem.form(ufl.inner(ufl.as_vector(comps), tau) * dx)
+        n_cells = mesh.topology.index_map(d).size_local
+        n_qi = self.Qi.dofmap.index_map.size_local
+        self._ceramic_w = np.zeros(n_qi)  # 1 on the Qi dof of an owned ceramic cell (tag field)
+        qdof = self.Qi.dofmap.list[:n_cells, 0]
+        keep = qdof < n_qi
+        self._ceramic_w[qdof[keep]] = self.tag.x.array[self.tag.function_space.dofmap.list[:n_cells, 0][keep]]
         self.phase_rows: list = []    # per load case (ceramic int sigma, int eps, total int sigma, int eps)
         self.volume = _assemble_scalar(dolfinx.fem.form(1.0 * dx))
         self.vf = _assemble_scalar(dolfinx.fem.form(self.tag * dx)) / self.volume
@@ -346,21 +355,28 @@ class _Cell:
                                            for i in range(d)]))
         return f
 
+    def integrals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Integrals over the cell and over the ceramic of the stress (Pa m^d) and strain (m^d;
+        Voigt, engineering shear) of self.u: (sigma, eps, sigma ceramic, eps ceramic)."""
+        b = dolfinx.fem.assemble_vector(self.cell_integrals)
+        nv = len(self.voigt)
+        per_cell = b.array[: len(self._ceramic_w) * 2 * nv].reshape(-1, 2 * nv)
+        tot = self.comm.allreduce(per_cell.sum(axis=0), op=MPI.SUM)
+        cer = self.comm.allreduce(self._ceramic_w @ per_cell, op=MPI.SUM)
+        for v in (tot, cer):
+            v[nv + self.dim:] *= 2.0
+        return tot[:nv], tot[nv:], cer[:nv], cer[nv:]
+
     def averages(self) -> tuple[np.ndarray, np.ndarray]:
         """Volume averages of stress (Pa) and strain (Voigt, engineering shear) of self.u."""
-        s = np.array([_assemble_scalar(f) for f in self.avg_sigma]) / self.volume
-        e = np.array([_assemble_scalar(f) for f in self.avg_eps]) / self.volume
-        e[self.dim:] *= 2.0
-        return s, e
+        s, e, _, _ = self.integrals()
+        return s / self.volume, e / self.volume
 
     def record_phases(self) -> None:
         """Store the ceramic and total integrals of stress and strain (Voigt, engineering shear) of
         self.u, for the per-phase averages of the `phases` block."""
-        sc = np.array([_assemble_scalar(f) for f in self.avg_sigma_c])
-        ec = np.array([_assemble_scalar(f) for f in self.avg_eps_c])
-        s, e = self.averages()
-        ec[self.dim:] *= 2.0
-        self.phase_rows.append((sc, ec, s * self.volume, e * self.volume))
+        s, e, sc, ec = self.integrals()
+        self.phase_rows.append((sc, ec, s, e))
 
     def voigt_of(self, T: np.ndarray, shear: float) -> np.ndarray:
         """Voigt vector of a symmetric tensor T; shear entries times `shear` (2: engineering)."""

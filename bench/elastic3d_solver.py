@@ -1,0 +1,198 @@
+"""Where the time of a 3D periodic C* goes, and CG + GAMG variants A/B on one assembled system.
+
+    mpirun -n 2 python bench/elastic3d_solver.py MESH.msh [--variants base,rtol6,...] [--ref-rtol 1e-12]
+                                                 [--repeats 1] [--json out.json]
+
+Stages timed like rvehom.elastic._run_periodic (the same internal objects): cell (spaces, forms,
+material fields), K assembly, periodic map, P^T K P, near-null space, the six right-hand sides,
+then per variant: solver set-up, each CG solve (iterations), the C* evaluation. Each variant is a
+set of PETSc options under the prefix `rvehom_per_` plus an rtol; its C* is compared with a
+tight reference solve (--ref-rtol, the base GAMG setting): the algebraic error of C*,
+max |C - C_ref| / max |C_ref|. Variants alternate over --repeats rounds, so that they see the same
+machine load (recorded before and after each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+#: name -> (rtol, PETSc options under rvehom_per_)
+VARIANTS = {
+    "base": (1e-8, {}),
+    "rtol7": (1e-7, {}),
+    "rtol6": (1e-6, {}),
+    "rtol5": (1e-5, {}),
+    "rtol4": (1e-4, {}),
+    "smooth1": (1e-8, {"pc_gamg_agg_nsmooths": 1}),
+    "smooth1_rtol6": (1e-6, {"pc_gamg_agg_nsmooths": 1}),
+    "thr01_rtol6": (1e-6, {"pc_gamg_threshold": 0.01}),
+    "thr05_rtol6": (1e-6, {"pc_gamg_threshold": 0.05}),
+    "aggr0_rtol6": (1e-6, {"pc_gamg_aggressive_coarsening": 0}),
+    "aggr2_rtol6": (1e-6, {"pc_gamg_aggressive_coarsening": 2}),
+    "sor_rtol6": (1e-6, {"mg_levels_pc_type": "sor"}),
+    "cheb3_rtol6": (1e-6, {"mg_levels_ksp_max_it": 3}),
+    "jacobi_rtol6": (1e-6, {"mg_levels_ksp_type": "richardson", "mg_levels_pc_type": "jacobi",
+                            "mg_levels_ksp_max_it": 2}),
+    "thr02_rtol6": (1e-6, {"pc_gamg_threshold": 0.02}),
+    "thr01_s1_rtol6": (1e-6, {"pc_gamg_threshold": 0.01, "pc_gamg_agg_nsmooths": 1}),
+    "thr01_rtol5": (1e-5, {"pc_gamg_threshold": 0.01}),
+    "cheb1_rtol6": (1e-6, {"mg_levels_ksp_max_it": 1}),
+    "bjacobi_icc_rtol6": (1e-6, {"pc_type": "bjacobi", "sub_pc_type": "icc"}),
+}
+
+
+def load_avg() -> str:
+    """The 1/5/15-minute load averages."""
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def main(argv=None) -> int:
+    """Profile the stages, then A/B the variants."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("mesh")
+    p.add_argument("--variants", default="base,rtol6")
+    p.add_argument("--ref-rtol", type=float, default=1e-12)
+    p.add_argument("--repeats", type=int, default=1)
+    p.add_argument("--degree", type=int, default=1)
+    p.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+
+    import numpy as np
+
+    import dolfinx_solver  # noqa: F401
+    import dolfinx.fem.petsc
+    from mpi4py import MPI
+    from petsc4py import PETSc
+
+    from rvehom import elastic as el
+    from rvehom import mesh as rmesh
+    from rvehom.materials import MaterialSet
+    from rvehom.periodic import PeriodicMap, box_rve
+
+    comm = MPI.COMM_WORLD
+    el.homogenise(box_rve((2, 2, 2), (0.01,) * 3), degree=a.degree, solver="iterative", rtol=1e-6)  # JIT warm-up
+    T = {}
+
+    def tick(name, t0):
+        T[name] = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
+        return time.perf_counter()
+
+    t = time.perf_counter()
+    rve = rmesh.load(a.mesh)
+    t = tick("mesh_load_s", t)
+    cell = el._Cell(rve, MaterialSet(), a.degree)
+    t = tick("cell_s", t)
+    K = dolfinx.fem.petsc.assemble_matrix(cell.a)
+    K.assemble()
+    t = tick("K_assembly_s", t)
+    pm = PeriodicMap(cell.V, cell.rve, tol=cell.tol)
+    t = tick("periodic_map_s", t)
+    A = K.ptap(pm.P)
+    t = tick("ptap_s", t)
+    T["A_block_size"] = A.getBlockSize()
+    g = el._find_node(cell, cell.x0)
+    own = np.flatnonzero(cell.start + np.arange(cell.n_owned) == g)
+    r = comm.allreduce(int(pm.reduced_of[own[0]]) if len(own) else -1, op=MPI.MAX)
+    lo, hi = pm.reduced_range
+    pin = 3 * r + np.arange(3) if lo <= r < hi else np.zeros(0, int)
+    near = pm.rigid_modes()
+    t = tick("near_null_s", t)
+    strains = el.unit_tensors(3, 0.5)
+    u_aff = [cell.affine(E) for E in strains]
+    Ku = []
+    for f in u_aff:
+        v = K.createVecLeft()
+        K.mult(f.x.petsc_vec, v)
+        Ku.append(v)
+    rhs = []
+    for v in Ku:
+        b = pm.reduce(v)
+        b.scale(-1.0)
+        rhs.append(b)
+    t = tick("rhs_s", t)
+    ndofs = cell.ndofs
+    info = {"mesh": a.mesh, "ndofs": ndofs, "ndofs_solved": 3 * pm.n_reduced_global, "ranks": comm.size,
+            "degree": a.degree, "stages": dict(T), "load": load_avg()}
+    if comm.rank == 0:
+        print(json.dumps(info), flush=True)
+
+    def c_forms(ws):
+        """C* by the forms (rvehom's averages) and by the dot products u_j . K a_k / V."""
+        t0 = time.perf_counter()
+        Cf = np.zeros((6, 6))
+        for j, w in enumerate(ws):
+            pm.expand(w, cell.u)
+            cell.u.x.array[:] += u_aff[j].x.array
+            Cf[:, j] = cell.averages()[0]
+        tf = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
+        t0 = time.perf_counter()
+        Cd = np.zeros((6, 6))
+        full = K.createVecRight()
+        for j, w in enumerate(ws):
+            pm.P.mult(w, full)
+            full.axpy(1.0, u_aff[j].x.petsc_vec)
+            for k in range(6):
+                Cd[k, j] = Ku[k].dot(full) / cell.volume
+        td = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
+        return Cf, tf, Cd, td
+
+    def run(name, rtol, opts):
+        o = PETSc.Options()
+        for k, v in opts.items():
+            o[f"rvehom_per_{k}"] = v
+        before = load_avg()
+        t0 = time.perf_counter()
+        S = el._Solver(A, pin, "iterative", near, rtol, "rvehom_per_", el.GAMG_SMOOTHS_3D)
+        S.setup()
+        t_setup = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
+        ws, ts = [], []
+        for b in rhs:
+            t1 = time.perf_counter()
+            w, _ = S.solve(b, None)
+            ts.append(comm.allreduce(time.perf_counter() - t1, op=MPI.MAX))
+            ws.append(w)
+        Cf, tf, Cd, td = c_forms(ws)
+        its = list(S.its)
+        S.destroy()
+        for k in opts:
+            o.delValue(f"rvehom_per_{k}")
+        return {"variant": name, "rtol": rtol, "options": opts, "setup_s": t_setup, "solve_s": ts,
+                "iterations": its, "C": Cf.tolist(), "C_forms_s": tf, "C_dot": Cd.tolist(), "C_dot_s": td,
+                "load_before": before, "load_after": load_avg()}
+
+    ref = run("reference", a.ref_rtol, {})
+    Cref = np.array(ref["C"])
+    ref["forms_vs_dot"] = float(np.abs(np.array(ref["C_dot"]) - Cref).max() / np.abs(Cref).max())
+    if comm.rank == 0:
+        print(json.dumps({k: ref[k] for k in ("setup_s", "solve_s", "iterations", "C_forms_s", "C_dot_s",
+                                             "forms_vs_dot", "load_before")}), flush=True)
+    rows = []
+    names = [v for v in a.variants.split(",") if v]
+    for _ in range(a.repeats):
+        for name in names:
+            rtol, opts = VARIANTS[name]
+            r = run(name, rtol, opts)
+            r["error_C"] = float(np.abs(np.array(r["C"]) - Cref).max() / np.abs(Cref).max())
+            r["total_solve_s"] = r["setup_s"] + sum(r["solve_s"])
+            rows.append(r)
+            if comm.rank == 0:
+                print(f"{name:20s} rtol {rtol:.0e} set-up {r['setup_s']:6.2f} s, solves {sum(r['solve_s']):7.2f} s "
+                      f"({r['solve_s'][0]:.2f} s/case), its {r['iterations']}, error C* {r['error_C']:.1e}, "
+                      f"load {r['load_before']}", flush=True)
+    if a.json and comm.rank == 0:
+        from rvehom.provenance import machine_info, write_json
+        write_json(a.json, {"info": info, "reference": ref, "rows": rows, "machine": machine_info(),
+                            "command": " ".join(["mpirun -n %d python" % comm.size] + sys.argv)})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
