@@ -5,7 +5,7 @@
 
 Cell: rectangular bricks at vf 0.90 (joint t = 0.70 mm in a 20.4 mm cube), level f: polymer
 element size h = t / f and ceramic size 6 h (HXT). Cases per level: P1 and P2 x {direct MUMPS,
-iterative CG + GAMG (rtol 1e-8)} x {1, 2} ranks, each in its own process (`mpirun -n R
+iterative CG + GAMG (rtol: rvehom's 3D default, ITERATIVE_RTOL_3D)} x {1, 2} ranks, each in its own process (`mpirun -n R
 python bench/elastic3d.py --worker ...`), as far as the time budget per case allows (a case
 whose predicted time, from the previous level's growth, exceeds --budget is not run and is
 listed as such). Timings are rvehom.elastic's (assembly incl. forms and P^T K P, solver
@@ -33,7 +33,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 CONFIG, VF = "rectangular", 0.90
-RTOL = 1e-8
+#: CG rtol: None = rvehom's default (rvehom.elastic.default_rtol: ITERATIVE_RTOL_3D for 3D cells);
+#: the 2026-12-16 run used 1e-8
+RTOL = None
 SECTION = "## 3D elastic"
 #: direct (MUMPS) cases above this many dofs are refused: 329k P1 dofs took 5.0 GB (1 rank) and
 #: 6.6 GB (2 ranks), 250k P2 dofs 7.0 / 9.8 GB; beyond it the fill-in passes the 8 GB goal and
@@ -66,7 +68,7 @@ def worker(a) -> int:
     from rvehom import mesh as rmesh
     from rvehom.elastic import homogenise
     from rvehom.periodic import box_rve
-    homogenise(box_rve((2, 2, 2), (0.01,) * 3), degree=a.degree, solver=a.solver, rtol=a.rtol)  # JIT warm-up
+    homogenise(box_rve((2, 2, 2), (0.01,) * 3), degree=a.degree, solver=a.solver)  # JIT warm-up
     t0 = time.perf_counter()
     rve = rmesh.load(a.worker)
     t_load = time.perf_counter() - t0
@@ -86,6 +88,7 @@ def worker(a) -> int:
         print("RESULT " + json.dumps({"C": r.C.tolist(), "ndofs": r.ndofs, "ndofs_solved": r.ndofs_solved,
                                       "timings": r.timings, "load_s": t_load, "setup_s": r.checks.get("setup_s"),
                                       "iterations": r.checks.get("iterations"), "ranks": r.ranks,
+                                      "rtol": r.inputs["options"]["rtol"],
                                       "rss_bytes": rss, "cells": rve.report["cells"],
                                       "offrank_pairs": r.checks.get("n_offrank_pairs")}), flush=True)
     return 0
@@ -95,7 +98,7 @@ def run_case(path: Path, degree: int, solver: str, ranks: int, timeout: float, p
     """Run one case in a fresh `mpirun -n ranks` process; the worker's result dict (or an error)."""
     exe = Path(sys.executable).parent / "mpirun"
     cmd = [str(exe), "-n", str(ranks), sys.executable, __file__, "--worker", str(path),
-           "--degree", str(degree), "--solver", solver, "--rtol", str(RTOL)]
+           "--degree", str(degree), "--solver", solver] + ([] if RTOL is None else ["--rtol", str(RTOL)])
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", PETSC_OPTIONS=petsc_options)
     before = load_avg()
     t0 = time.perf_counter()
@@ -233,13 +236,21 @@ def goal_lines(rows: list[dict]) -> list[str]:
     return lines
 
 
+def _rtol_text() -> str:
+    """The CG tolerance of the iterative cases, as text."""
+    if RTOL is not None:
+        return f"{RTOL:g}"
+    from rvehom.elastic import ITERATIVE_RTOL_3D
+    return f"{ITERATIVE_RTOL_3D:g} (rvehom's 3D default)"
+
+
 def section(data: dict) -> str:
     """The '## 3D elastic' section of bench/RESULTS.md."""
     m = data["machine"]
     lines = [SECTION, "",
              f"`{data['command']}` on {m.get('cpu', '?')} ({m.get('cpus')} cores), DOLFINx {m.get('dolfinx')}, "
              f"PETSc {m.get('petsc')}, {data['created']}. Cell: {CONFIG} bricks, vf {VF}, level f: h = joint/f, "
-             f"ceramic 6 h. CG rtol {RTOL}. Reference C*: {data['reference']}. The machine is shared by all "
+             f"ceramic 6 h. CG rtol {_rtol_text()}. Reference C*: {data['reference']}. The machine is shared by all "
              "engineers: the load averages before/after each case are in the table; compare cases of similar "
              "load, and ratios rather than absolute times.", ""]
     lines += table(data["rows"])
@@ -289,7 +300,7 @@ def main(argv=None) -> int:
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     p.add_argument("--degree", type=int, default=1, help=argparse.SUPPRESS)
     p.add_argument("--solver", default="direct", help=argparse.SUPPRESS)
-    p.add_argument("--rtol", type=float, default=RTOL, help=argparse.SUPPRESS)
+    p.add_argument("--rtol", type=float, default=None, help=argparse.SUPPRESS)
     p.add_argument("--levels", default="0.7,1,2,3,5.5", help="P1 levels f (h = joint/f)")
     p.add_argument("--p2-levels", default="0.7,1,2", help="P2 levels f")
     p.add_argument("--budget", type=float, default=900.0, help="largest predicted seconds per case")

@@ -44,6 +44,8 @@ VARIANTS = {
     "thr02_rtol6": (1e-6, {"pc_gamg_threshold": 0.02}),
     "thr01_s1_rtol6": (1e-6, {"pc_gamg_threshold": 0.01, "pc_gamg_agg_nsmooths": 1}),
     "thr01_rtol5": (1e-5, {"pc_gamg_threshold": 0.01}),
+    "thr01_rtol4": (1e-4, {"pc_gamg_threshold": 0.01}),
+    "smooth1_rtol5": (1e-5, {"pc_gamg_agg_nsmooths": 1}),
     "cheb1_rtol6": (1e-6, {"mg_levels_ksp_max_it": 1}),
     "bjacobi_icc_rtol6": (1e-6, {"pc_type": "bjacobi", "sub_pc_type": "icc"}),
 }
@@ -187,6 +189,8 @@ def main(argv=None) -> int:
                 print(f"{name:20s} rtol {rtol:.0e} set-up {r['setup_s']:6.2f} s, solves {sum(r['solve_s']):7.2f} s "
                       f"({r['solve_s'][0]:.2f} s/case), its {r['iterations']}, error C* {r['error_C']:.1e}, "
                       f"load {r['load_before']}", flush=True)
+    import resource
+    info["rss_bytes"] = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0)
     if a.json and comm.rank == 0:
         from rvehom.provenance import machine_info, write_json
         write_json(a.json, {"info": info, "reference": ref, "rows": rows, "machine": machine_info(),

@@ -479,16 +479,32 @@ def _find_node(cell: "_Cell", point) -> int:
     return cell.comm.allreduce(g, op=MPI.MAX)
 
 
+#: the CG relative tolerance when none is given: 2D cells (and the direct solver, which ignores it)
+DEFAULT_RTOL = 1e-12
+#: the CG relative tolerance of 3D cells when none is given: the loosest whose algebraic C* error
+#: is >= 100x below the P1 discretisation error of the benchmark cells (bench/RESULTS.md,
+#: "3D elastic", rtol study; docs/3d.md)
+ITERATIVE_RTOL_3D = 1e-4
+
+
+def default_rtol(dim: int, solver: str) -> float:
+    """The CG relative tolerance used when the caller gives none (None)."""
+    return ITERATIVE_RTOL_3D if dim == 3 and solver == "iterative" else DEFAULT_RTOL
+
+
 def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", degree: int = 1,
-               solver: str = "direct", rtol: float = 1e-12, keep_fields: bool = False,
+               solver: str = "direct", rtol: float | None = None, keep_fields: bool = False,
                symmetry_tol: float = SYMMETRY_TOL, plane: str = "strain") -> ElasticResult:
     """Effective C* of the RVE for one boundary-condition kind: 3x3 (2D) or 6x6 (3D).
 
+    rtol: CG relative tolerance (iterative); None: default_rtol (1e-12; 3D: ITERATIVE_RTOL_3D).
     symmetry_tol: relative distance within which a 3D C* is given a symmetry class; plane: a 2D
     cell in plane strain (default, the paper's) or plane stress (the phases' reduced moduli,
     rvehom.materials.plane_stress_equivalent; E*, nu* then the in-plane E_nu_plane_stress).
     """
     _check_options(bc, degree, solver)
+    if rtol is None:
+        rtol = default_rtol(rve.mesh.geometry.dim, solver)
     check_range("rtol", rtol, 0.0, 1.0, lo_open=True, hi_open=True)
     check_plane(plane, "plane")
     materials = materials or MaterialSet()

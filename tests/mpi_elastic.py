@@ -143,10 +143,11 @@ def main(argv=None) -> int:
     p.add_argument("--bc", default="periodic")
     p.add_argument("--solver", default="direct")
     p.add_argument("--project-loader", action="store_true")
+    p.add_argument("--rtol", type=float, default=None)
     a = p.parse_args(argv)
     from rvehom.elastic import homogenise
     rve = load_msh(a.mesh, project_loader=a.project_loader)
-    r = homogenise(rve, bc=a.bc, degree=a.degree, solver=a.solver, keep_fields=True)
+    r = homogenise(rve, bc=a.bc, degree=a.degree, solver=a.solver, rtol=a.rtol, keep_fields=True)
     per_err = max(edge_periodicity_error(f, rve) for f in r.fields) \
         if a.bc == "periodic" and r.dim == 2 else None
     if MPI.COMM_WORLD.rank == 0:

@@ -150,19 +150,32 @@ def test_unstructured_z_prisms_approach_plane_strain_with_h(tmp_path, degree, to
 
 
 def test_iterative_equals_direct():
-    d, i = result("hexagonal_3d_80.msh"), result("hexagonal_3d_80.msh", solver="iterative")
+    d, i = result("hexagonal_3d_80.msh"), result("hexagonal_3d_80.msh", solver="iterative", rtol=1e-12)
     assert np.abs(d.C - i.C).max() / np.abs(d.C).max() < 1e-8
     assert all(it > 1 for it in i.checks["iterations"])
+
+
+def test_iterative_default_rtol_3d():
+    """3D CG stops at ITERATIVE_RTOL_3D unless told otherwise; its algebraic C* error stays far
+    below the P1 discretisation error (bound 1e-5 here, measured ~1e-7 on the benchmark cells)."""
+    from rvehom.elastic import DEFAULT_RTOL, ITERATIVE_RTOL_3D, default_rtol
+    assert default_rtol(3, "iterative") == ITERATIVE_RTOL_3D > DEFAULT_RTOL == default_rtol(2, "iterative")
+    d, i = result("hexagonal_3d_80.msh"), result("hexagonal_3d_80.msh", solver="iterative")
+    tight = result("hexagonal_3d_80.msh", solver="iterative", rtol=1e-12)
+    assert i.inputs["options"]["rtol"] == ITERATIVE_RTOL_3D
+    assert max(i.checks["iterations"]) < min(tight.checks["iterations"])
+    assert np.abs(d.C - i.C).max() / np.abs(d.C).max() < 1e-5
+    assert max(i.residuals) <= 10 * ITERATIVE_RTOL_3D
 
 
 @pytest.mark.parametrize("name,degree,solver", [("hexagonal_3d_80.msh", 1, "direct"),
                                                ("laminate_3d_80.msh", 2, "direct"),
                                                ("hexagonal_3d_80.msh", 1, "iterative")])
 def test_one_vs_two_ranks_same_C(name, degree, solver, mpi, tmp_path):
-    serial = result(name, degree=degree, solver=solver)
+    serial = result(name, degree=degree, solver=solver, rtol=1e-12)
     out = tmp_path / "r.json"
     mpi(2, ["tests/mpi_elastic.py", str(M3 / name), str(out), "--degree", str(degree),
-            "--solver", solver, "--project-loader"], timeout=600)
+            "--solver", solver, "--project-loader", "--rtol", "1e-12"], timeout=600)
     d = json.loads(out.read_text())
     assert d["ranks"] == 2 and d["checks"]["n_offrank_pairs"] > 0
     tol = 1e-12 if solver == "direct" else 1e-9   # CG stops at rtol 1e-12 on each rank count

@@ -29,7 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--degree", type=int, choices=DEGREES, default=1, help="Lagrange degree (default 1)")
     p.add_argument("--solver", choices=SOLVERS, default="direct",
                    help="direct: MUMPS LU; iterative: CG + GAMG with rigid-body near-null space")
-    p.add_argument("--rtol", type=number, default=1e-12, help="iterative: relative tolerance (default 1e-12)")
+    from ..elastic import DEFAULT_RTOL, ITERATIVE_RTOL_3D
+    p.add_argument("--rtol", type=number, default=None,
+                   help=f"iterative: CG relative tolerance (default {DEFAULT_RTOL:g}; 3D cells {ITERATIVE_RTOL_3D:g})")
     add_common_outputs(p, "write the result with its inputs as JSON")
     p.add_argument("--card", metavar="FILE", default=None,
                    help="3D: write the anisotropic elastic material card (.inp Abaqus or .json)")
@@ -105,7 +107,7 @@ def format_result(r) -> str:
     return "\n".join(lines)
 
 
-def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "direct", rtol: float = 1e-12,
+def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "direct", rtol: float | None = None,
             json_path=None, quiet: bool = False, card_path=None, symmetry_tol: float | None = None,
             fields_dir=None, plane: str = "strain"):
     """Homogenise the cell of a MeshSource, print the table on rank 0, write the JSON (and, for a
@@ -159,7 +161,8 @@ def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "
 
 def run(args) -> int:
     """Homogenise, print the table on rank 0, write JSON if asked."""
-    check_range("--rtol", args.rtol, 0.0, 1.0, lo_open=True, hi_open=True)
+    if args.rtol is not None:
+        check_range("--rtol", args.rtol, 0.0, 1.0, lo_open=True, hi_open=True)
     check_outputs({"--json": args.json, "--card": args.card}, {"--mesh": args.mesh, "--materials": args.materials})
     check_fields_folder(args.fields)
     execute(mesh_source_from_args(args), materials_from_args(args), bc=args.bc, degree=args.degree,
