@@ -94,11 +94,13 @@ def worker(a) -> int:
     return 0
 
 
-def run_case(path: Path, degree: int, solver: str, ranks: int, timeout: float, petsc_options: str = "") -> dict:
-    """Run one case in a fresh `mpirun -n ranks` process; the worker's result dict (or an error)."""
+def run_case(path: Path, degree: int, solver: str, ranks: int, timeout: float, petsc_options: str = "",
+             script: Path | None = None, rtol: float | None = RTOL) -> dict:
+    """Run one case in a fresh `mpirun -n ranks` process; the worker's result dict (or an error).
+    script: another checkout's bench/elastic3d.py (its own rvehom), for a baseline."""
     exe = Path(sys.executable).parent / "mpirun"
-    cmd = [str(exe), "-n", str(ranks), sys.executable, __file__, "--worker", str(path),
-           "--degree", str(degree), "--solver", solver] + ([] if RTOL is None else ["--rtol", str(RTOL)])
+    cmd = [str(exe), "-n", str(ranks), sys.executable, str(script or __file__), "--worker", str(path),
+           "--degree", str(degree), "--solver", solver] + ([] if rtol is None else ["--rtol", str(rtol)])
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", PETSC_OPTIONS=petsc_options)
     before = load_avg()
     t0 = time.perf_counter()
@@ -141,6 +143,20 @@ def gamg_ab(path: Path, f: float, repeats: int, timeout: float) -> list[dict]:
             r = run_case(path, 1, "iterative", 1, timeout, opt)
             rows.append(dict(r, variant=name, f=f))
             print(f"  GAMG {name}: {r.get('timings')}, set-up {r.get('setup_s')}, its {r.get('iterations')}", flush=True)
+    return rows
+
+
+def baseline_ab(path: Path, f: float, root: Path, rtol: float, repeats: int, timeout: float) -> list[dict]:
+    """P1 CG + GAMG, 2 ranks on level f: this checkout (default rtol) against the checkout at root
+    (its bench/elastic3d.py and rvehom, CG rtol `rtol`), alternating so that both see the same load."""
+    rows = []
+    for _ in range(repeats):
+        for name, script, rt in (("this checkout (3D defaults)", None, None),
+                                 (f"baseline {root} (rtol {rtol:g})", root / "bench" / "elastic3d.py", rtol)):
+            r = run_case(path, 1, "iterative", 2, timeout, script=script, rtol=rt)
+            rows.append(dict(r, variant=name, f=f))
+            print(f"  {name}: {r.get('timings')}, set-up {r.get('setup_s')}, its {r.get('iterations')}, "
+                  f"load {r.get('load_before')}", flush=True)
     return rows
 
 
@@ -268,6 +284,37 @@ def section(data: dict) -> str:
             if "timings" in r:
                 lines.append(f"| {r['variant']} | {r['ndofs']} | {r['setup_s']:.2f} | {r['timings']['solve_s']:.1f} | "
                              f"{r['iterations'][0]} | {r['load_before']} |")
+    sweep = ROOT / "bench" / "elastic3d_cg.json"
+    if sweep.exists():
+        sw = json.loads(sweep.read_text())
+        lines += ["", "### P1 CG + GAMG with the 3D defaults (2 ranks), for the 1M-dof goal and the exponent", "",
+                  f"`{sw['command']}` ({sw['created']}; bench/elastic3d_cg.json). Error of C* against the "
+                  "reference above (P2, f = 1).", ""]
+        ref = data.get("reference_C")
+        for r in sw["rows"]:
+            if "C" in r and ref is not None:
+                r["error_C"], r["is_ref"] = rel_err(r["C"], ref), False
+        lines += table(sw["rows"]) + ["", "Goals (this run):"] + goal_lines(sw["rows"])
+    profiles = sorted((ROOT / "bench").glob("elastic3d_solver_f*.json"))
+    if profiles:
+        from elastic3d_solver import render
+        lines += ["", "### Where the time goes; CG + GAMG variants on one assembled system", "",
+                  "`bench/elastic3d_solver.py`: the stages of rvehom.elastic._run_periodic timed one by one (max "
+                  "over ranks), then each variant's set-up and six solves on the same system, its C* against a "
+                  "tight solve (algebraic error). Variants run one after the other: compare them at similar load.",
+                  "", render([str(p) for p in profiles])]
+    if data.get("baseline_ab"):
+        lines += ["", "### Before/after (P1 CG + GAMG, 2 ranks, alternating runs, same mesh)", "",
+                  f"`{data.get('baseline_command', '')}`", "",
+                  "| variant | dofs | rtol | total s | assembly s | set-up s | solve s (set-up + 6 solves) | iterations | "
+                  "C* vs first row | memory GB | load before / after |", "|" + "---|" * 11]
+        ok = [r for r in data["baseline_ab"] if "timings" in r]
+        for r in ok:
+            t = r["timings"]
+            lines.append(f"| {r['variant']} | {r['ndofs']} | {r.get('rtol', '?')} | {t['total_s']:.1f} | "
+                         f"{t['assemble_s']:.1f} | {r['setup_s']:.1f} | {t['solve_s']:.1f} | {r['iterations'][0]} | "
+                         f"{rel_err(r['C'], ok[0]['C']):.1e} | {r['rss_bytes'] / 1e9:.2f} | "
+                         f"{r['load_before']} / {r['load_after']} |")
     if data.get("peer"):
         lines += ["", "### Peer (sfepy, same meshes, P1, one process, direct solver as sfepy chose)", "",
                   "| level f | dofs | max rel. diff of C* vs rvehom P1 | sfepy wall s | sfepy solver s | "
@@ -320,6 +367,10 @@ def main(argv=None) -> int:
                    help="--render: take the plane-strain study from this JSON (a separate --plane-strain run)")
     p.add_argument("--plane-strain", action="store_true",
                    help="only the z-prism vs plane-strain study (prints its table, merges it into the JSON)")
+    p.add_argument("--baseline", default=None, metavar="ROOT",
+                   help="only: A/B this checkout's P1 CG (2 ranks) against the checkout at ROOT on level --baseline-level")
+    p.add_argument("--baseline-level", type=float, default=4.7)
+    p.add_argument("--baseline-rtol", type=float, default=1e-8)
     p.add_argument("--gamg-ab", type=float, default=None, metavar="F",
                    help="also compare the GAMG smoothing variants on level F (2 alternating repeats)")
     a = p.parse_args(argv)
@@ -338,6 +389,15 @@ def main(argv=None) -> int:
         print(text)
         if a.write_results:
             write_results_md(text, ROOT / "bench" / "RESULTS.md")
+        return 0
+    if a.baseline:
+        data = json.loads(Path(a.json).read_text())
+        data["baseline_ab"] = baseline_ab(mesh_path(a.baseline_level, folder), a.baseline_level, Path(a.baseline),
+                                          a.baseline_rtol, 2, 3 * a.budget)
+        data["baseline_command"] = " ".join(["python"] + sys.argv) + f"  ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})"
+        write_json(a.json, data)
+        if a.write_results:
+            write_results_md(section(data), ROOT / "bench" / "RESULTS.md")
         return 0
     if a.plane_strain:
         data = json.loads(Path(a.json).read_text()) if Path(a.json).exists() else \

@@ -2,6 +2,7 @@
 
     mpirun -n 2 python bench/elastic3d_solver.py MESH.msh [--variants base,rtol6,...] [--ref-rtol 1e-12]
                                                  [--repeats 1] [--json out.json]
+    python bench/elastic3d_solver.py --render A.json [B.json ...]      (markdown tables)
 
 Stages timed like rvehom.elastic._run_periodic (the same internal objects): cell (spaces, forms,
 material fields), K assembly, periodic map, P^T K P, near-null space, the six right-hand sides,
@@ -56,8 +57,40 @@ def load_avg() -> str:
     return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
+def render(paths: list[str]) -> str:
+    """Markdown: the stage profile and the variant table of each JSON written by --json."""
+    lines = []
+    for path in paths:
+        d = json.loads(Path(path).read_text())
+        info, ref, m = d["info"], d["reference"], d["machine"]
+        st = info["stages"]
+        lines += [f"`{d['command']}` ({info['ndofs']} P{info['degree']} dofs, {info['ndofs_solved']} solved, "
+                  f"{info['ranks']} ranks, {m.get('cpu', '?')}, {m.get('cpus')} cores, peak memory of this script "
+                  f"{'not recorded' if 'rss_bytes' not in info else '%.2f GB' % (info['rss_bytes'] / 1e9)}; "
+                  f"load at the start {info['load']}):", "",
+                  "| stage | s |", "|---|---|"]
+        lines += [f"| {k[:-2].replace('_', ' ')} | {v:.2f} |" for k, v in st.items() if k.endswith("_s")]
+        lines += [f"| reference solve (rtol {ref['rtol']:g}): set-up | {ref['setup_s']:.2f} |",
+                  f"| reference: six solves ({ref['iterations'][0]}-{ref['iterations'][-1]} its) | {sum(ref['solve_s']):.2f} |",
+                  f"| C* from the forms (six cases; one DG0 vector assembly per case) | {ref['C_forms_s']:.2f} |",
+                  f"| C* from dot products u_j . K a_k / V (check: {ref['forms_vs_dot']:.1e} from the forms) | "
+                  f"{ref['C_dot_s']:.2f} |", "",
+                  "| variant | rtol | PETSc options (rvehom_per_) | set-up s | six solves s | iterations | "
+                  "algebraic error of C* | load before |", "|---|---|---|---|---|---|---|---|"]
+        for r in d["rows"]:
+            opts = " ".join(f"-{k} {v}" for k, v in r["options"].items()) or "(rvehom 3D GAMG)"
+            its = r["iterations"]
+            lines.append(f"| {r['variant']} | {r['rtol']:g} | {opts} | {r['setup_s']:.2f} | {sum(r['solve_s']):.2f} | "
+                         f"{min(its)}-{max(its)} | {r['error_C']:.1e} | {r['load_before']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     """Profile the stages, then A/B the variants."""
+    if argv is None and len(sys.argv) > 1 and sys.argv[1] == "--render":
+        print(render(sys.argv[2:]))
+        return 0
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("mesh")
     p.add_argument("--variants", default="base,rtol6")
