@@ -367,15 +367,16 @@ class _Cell:
             v[nv + self.dim:] *= 2.0
         return tot[:nv], tot[nv:], cer[:nv], cer[nv:]
 
-    def averages(self) -> tuple[np.ndarray, np.ndarray]:
-        """Volume averages of stress (Pa) and strain (Voigt, engineering shear) of self.u."""
-        s, e, _, _ = self.integrals()
+    def averages(self, ints=None) -> tuple[np.ndarray, np.ndarray]:
+        """Volume averages of stress (Pa) and strain (Voigt, engineering shear) of self.u (from
+        `ints`, the integrals() of the current self.u, if given)."""
+        s, e, _, _ = self.integrals() if ints is None else ints
         return s / self.volume, e / self.volume
 
-    def record_phases(self) -> None:
+    def record_phases(self, ints=None) -> None:
         """Store the ceramic and total integrals of stress and strain (Voigt, engineering shear) of
-        self.u, for the per-phase averages of the `phases` block."""
-        s, e, sc, ec = self.integrals()
+        self.u, for the per-phase averages of the `phases` block (`ints`: as in averages)."""
+        s, e, sc, ec = self.integrals() if ints is None else ints
         self.phase_rows.append((sc, ec, s, e))
 
     def voigt_of(self, T: np.ndarray, shear: float) -> np.ndarray:
@@ -550,9 +551,10 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
                          dim=cell.dim, engineering=eng, symmetry=sym, phases=phases, plane=plane)
 
 
-def _keep(cell, keep_fields, fields):
-    """Record the phase integrals of the current displacement; store a copy of it if asked."""
-    cell.record_phases()
+def _keep(cell, keep_fields, fields, ints=None):
+    """Record the phase integrals of the current displacement (`ints`: its integrals() if
+    already assembled); store a copy of it if asked."""
+    cell.record_phases(ints)
     if keep_fields:
         f = dolfinx.fem.Function(cell.V, name=f"u{len(fields)}")
         f.x.array[:] = cell.u.x.array
@@ -618,13 +620,14 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None):
         t_solve += time.perf_counter() - ts
         pm.expand(w, cell.u)
         cell.u.x.array[:] += u_aff.x.array
-        s, e = cell.averages()
+        ints = cell.integrals()
+        s, e = cell.averages(ints)
         C[:, j] = s
         e_imp = cell.voigt_of(E, 2.0)
         eps_err = max(eps_err, float(np.abs(e - e_imp).max()))
         eps_avg.append(e)
         res.append(rr)
-        _keep(cell, keep_fields, fields)
+        _keep(cell, keep_fields, fields, ints)
     S.destroy()
     checks = {"max_avg_strain_error": eps_err, "periodic_max_mismatch_m": pm.max_mismatch,
               "iterations": S.its, "setup_s": cell.comm.allreduce(t_setup, op=MPI.MAX), "n_reduced_nodes": pm.n_reduced_global,
@@ -664,9 +667,10 @@ def _run_kinematic(cell: _Cell, K, solver, rtol, keep_fields):
         t_solve += time.perf_counter() - ts
         cell.u.x.petsc_vec.array[:] = u.getArray()
         cell.u.x.scatter_forward()
-        C[:, j], _ = cell.averages()
+        ints = cell.integrals()
+        C[:, j], _ = cell.averages(ints)
         res.append(rr)
-        _keep(cell, keep_fields, fields)
+        _keep(cell, keep_fields, fields, ints)
     S.destroy()
     return C, res, {"iterations": S.its}, t_asm, t_solve, cell.ndofs, fields
 
@@ -712,12 +716,13 @@ def _run_traction(cell: _Cell, K, solver, rtol, keep_fields):
         t_solve += time.perf_counter() - ts
         cell.u.x.petsc_vec.array[:] = u.getArray()
         cell.u.x.scatter_forward()
-        s, e = cell.averages()
+        ints = cell.integrals()
+        s, e = cell.averages(ints)
         Scomp[:, j] = e
         sig_err = max(sig_err, float(np.abs(s - cell.voigt_of(T, 1.0)).max()))
         res.append(rr)
         f.destroy()
-        _keep(cell, keep_fields, fields)
+        _keep(cell, keep_fields, fields, ints)
     S.destroy()
     C = np.linalg.inv(Scomp)
     return C, res, {"iterations": S.its, "max_avg_stress_error_Pa_per_Pa": sig_err}, t_asm, t_solve, \
