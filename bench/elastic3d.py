@@ -154,7 +154,7 @@ def baseline_ab(path: Path, f: float, root: Path, rtol: float, repeats: int, tim
         for name, script, rt in (("this checkout (3D defaults)", None, None),
                                  (f"baseline {root} (rtol {rtol:g})", root / "bench" / "elastic3d.py", rtol)):
             r = run_case(path, 1, "iterative", 2, timeout, script=script, rtol=rt)
-            rows.append(dict(r, variant=name, f=f))
+            rows.append(dict(r, variant=name, f=f, rtol=r.get("rtol", rt)))
             print(f"  {name}: {r.get('timings')}, set-up {r.get('setup_s')}, its {r.get('iterations')}, "
                   f"load {r.get('load_before')}", flush=True)
     return rows
@@ -228,7 +228,7 @@ def table(rows: list[dict]) -> list[str]:
             continue
         t = r["timings"]
         its = r["iterations"][0] if r["solver"] == "iterative" else "-"
-        err = "ref" if r.get("is_ref") else f"{r['error_C']:.1e}"
+        err = "ref" if r.get("is_ref") else f"{r['error_C']:.1e}" if "error_C" in r else "-"
         lines.append(f"{head} {r['ndofs']} | {err} | {t['total_s']:.1f} | {t['assemble_s']:.1f} | "
                      f"{r['setup_s']:.1f} | {t['solve_s']:.1f} | {its} | {r['rss_bytes'] / 1e9:.2f} | "
                      f"{r['load_before']} / {r['load_after']} |")
@@ -290,7 +290,7 @@ def section(data: dict) -> str:
         lines += ["", "### P1 CG + GAMG with the 3D defaults (2 ranks), for the 1M-dof goal and the exponent", "",
                   f"`{sw['command']}` ({sw['created']}; bench/elastic3d_cg.json). Error of C* against the "
                   "reference above (P2, f = 1).", ""]
-        ref = data.get("reference_C")
+        ref = data.get("reference_C") or next((r["C"] for r in data["rows"] if r.get("is_ref")), None)
         for r in sw["rows"]:
             if "C" in r and ref is not None:
                 r["error_C"], r["is_ref"] = rel_err(r["C"], ref), False
