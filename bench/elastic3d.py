@@ -252,10 +252,10 @@ def goal_lines(rows: list[dict]) -> list[str]:
     return lines
 
 
-def _rtol_text() -> str:
-    """The CG tolerance of the iterative cases, as text."""
-    if RTOL is not None:
-        return f"{RTOL:g}"
+def _rtol_text(rtol: float | None = RTOL) -> str:
+    """The CG tolerance of the iterative cases of a run, as text (None: the library default)."""
+    if rtol is not None:
+        return f"{rtol:g}"
     from rvehom.elastic import ITERATIVE_RTOL_3D
     return f"{ITERATIVE_RTOL_3D:g} (rvehom's 3D default)"
 
@@ -266,7 +266,7 @@ def section(data: dict) -> str:
     lines = [SECTION, "",
              f"`{data['command']}` on {m.get('cpu', '?')} ({m.get('cpus')} cores), DOLFINx {m.get('dolfinx')}, "
              f"PETSc {m.get('petsc')}, {data['created']}. Cell: {CONFIG} bricks, vf {VF}, level f: h = joint/f, "
-             f"ceramic 6 h. CG rtol {_rtol_text()}. Reference C*: {data['reference']}. The machine is shared by all "
+             f"ceramic 6 h. CG rtol {_rtol_text(data.get('inputs', {}).get('rtol'))}. Reference C*: {data['reference']}. The machine is shared by all "
              "engineers: the load averages before/after each case are in the table; compare cases of similar "
              "load, and ratios rather than absolute times.", ""]
     lines += table(data["rows"])
@@ -325,7 +325,7 @@ def section(data: dict) -> str:
                 continue
             lines.append(f"| {p['f']:g} | {p['ndofs']} | {p['diff']:.1e} | {p['wall_s']:.1f} | {p['solve_s']:.1f} | "
                          f"{p['ours_s']:.1f} | {p['load_before']} |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n\n"
 
 
 def write_results_md(text: str, path: Path) -> None:
