@@ -303,11 +303,20 @@ class _Cell:
         self.u = dolfinx.fem.Function(V, name="u")
         s = _sigma(_eps(self.u), self.lam, self.mu)
         e = _eps(self.u)
-        self.avg_sigma = [dolfinx.fem.form(s[i, j] * dx) for i, j in self.voigt]
-        self.avg_eps = [dolfinx.fem.form(e[i, j] * dx) for i, j in self.voigt]
-        # ceramic-weighted integrals (tag field 1 on ceramic cells, 0 on polymer): phase averages
-        self.avg_sigma_c = [dolfinx.fem.form(self.tag * s[i, j] * dx) for i, j in self.voigt]
-        self.avg_eps_c = [dolfinx.fem.form(self.tag * e[i, j] * dx) for i, j in self.voigt]
+        # the cell integrals of the Voigt stress and strain components in ONE vector assembly: a
+        # DG0 test function with 2 nv components picks them per cell (2 nv scalar assemblies before;
+        # the total and the ceramic sums are taken from the same per-cell values)
+        nv = len(self.voigt)
+        self.Qi = dolfinx.fem.functionspace(mesh, ("DG", 0, (2 * nv,)))
+        tau = ufl.TestFunction(self.Qi)
+        comps = [s[i, j] for i, j in self.voigt] + [e[i, j] for i, j in self.voigt]
+        self.cell_integrals = dolfinx.fem.form(ufl.inner(ufl.as_vector(comps), tau) * dx)
+        n_cells = mesh.topology.index_map(d).size_local
+        n_qi = self.Qi.dofmap.index_map.size_local
+        self._ceramic_w = np.zeros(n_qi)  # 1 on the Qi dof of an owned ceramic cell (tag field)
+        qdof = self.Qi.dofmap.list[:n_cells, 0]
+        keep = qdof < n_qi
+        self._ceramic_w[qdof[keep]] = self.tag.x.array[self.tag.function_space.dofmap.list[:n_cells, 0][keep]]
         self.phase_rows: list = []    # per load case (ceramic int sigma, int eps, total int sigma, int eps)
         self.volume = _assemble_scalar(dolfinx.fem.form(1.0 * dx))
         self.vf = _assemble_scalar(dolfinx.fem.form(self.tag * dx)) / self.volume
@@ -346,21 +355,29 @@ class _Cell:
                                            for i in range(d)]))
         return f
 
-    def averages(self) -> tuple[np.ndarray, np.ndarray]:
-        """Volume averages of stress (Pa) and strain (Voigt, engineering shear) of self.u."""
-        s = np.array([_assemble_scalar(f) for f in self.avg_sigma]) / self.volume
-        e = np.array([_assemble_scalar(f) for f in self.avg_eps]) / self.volume
-        e[self.dim:] *= 2.0
-        return s, e
+    def integrals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Integrals over the cell and over the ceramic of the stress (Pa m^d) and strain (m^d;
+        Voigt, engineering shear) of self.u: (sigma, eps, sigma ceramic, eps ceramic)."""
+        b = dolfinx.fem.assemble_vector(self.cell_integrals)
+        nv = len(self.voigt)
+        per_cell = b.array[: len(self._ceramic_w) * 2 * nv].reshape(-1, 2 * nv)
+        tot = self.comm.allreduce(per_cell.sum(axis=0), op=MPI.SUM)
+        cer = self.comm.allreduce(self._ceramic_w @ per_cell, op=MPI.SUM)
+        for v in (tot, cer):
+            v[nv + self.dim:] *= 2.0
+        return tot[:nv], tot[nv:], cer[:nv], cer[nv:]
 
-    def record_phases(self) -> None:
+    def averages(self, ints=None) -> tuple[np.ndarray, np.ndarray]:
+        """Volume averages of stress (Pa) and strain (Voigt, engineering shear) of self.u (from
+        `ints`, the integrals() of the current self.u, if given)."""
+        s, e, _, _ = self.integrals() if ints is None else ints
+        return s / self.volume, e / self.volume
+
+    def record_phases(self, ints=None) -> None:
         """Store the ceramic and total integrals of stress and strain (Voigt, engineering shear) of
-        self.u, for the per-phase averages of the `phases` block."""
-        sc = np.array([_assemble_scalar(f) for f in self.avg_sigma_c])
-        ec = np.array([_assemble_scalar(f) for f in self.avg_eps_c])
-        s, e = self.averages()
-        ec[self.dim:] *= 2.0
-        self.phase_rows.append((sc, ec, s * self.volume, e * self.volume))
+        self.u, for the per-phase averages of the `phases` block (`ints`: as in averages)."""
+        s, e, sc, ec = self.integrals() if ints is None else ints
+        self.phase_rows.append((sc, ec, s, e))
 
     def voigt_of(self, T: np.ndarray, shear: float) -> np.ndarray:
         """Voigt vector of a symmetric tensor T; shear entries times `shear` (2: engineering)."""
@@ -463,16 +480,32 @@ def _find_node(cell: "_Cell", point) -> int:
     return cell.comm.allreduce(g, op=MPI.MAX)
 
 
+#: the CG relative tolerance when none is given: 2D cells (and the direct solver, which ignores it)
+DEFAULT_RTOL = 1e-12
+#: the CG relative tolerance of 3D cells when none is given: the loosest whose algebraic C* error
+#: is >= 100x below the P1 discretisation error of the benchmark cells (bench/RESULTS.md,
+#: "3D elastic", rtol study; docs/3d.md)
+ITERATIVE_RTOL_3D = 1e-4
+
+
+def default_rtol(dim: int, solver: str) -> float:
+    """The CG relative tolerance used when the caller gives none (None)."""
+    return ITERATIVE_RTOL_3D if dim == 3 and solver == "iterative" else DEFAULT_RTOL
+
+
 def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", degree: int = 1,
-               solver: str = "direct", rtol: float = 1e-12, keep_fields: bool = False,
+               solver: str = "direct", rtol: float | None = None, keep_fields: bool = False,
                symmetry_tol: float = SYMMETRY_TOL, plane: str = "strain") -> ElasticResult:
     """Effective C* of the RVE for one boundary-condition kind: 3x3 (2D) or 6x6 (3D).
 
+    rtol: CG relative tolerance (iterative); None: default_rtol (1e-12; 3D: ITERATIVE_RTOL_3D).
     symmetry_tol: relative distance within which a 3D C* is given a symmetry class; plane: a 2D
     cell in plane strain (default, the paper's) or plane stress (the phases' reduced moduli,
     rvehom.materials.plane_stress_equivalent; E*, nu* then the in-plane E_nu_plane_stress).
     """
     _check_options(bc, degree, solver)
+    if rtol is None:
+        rtol = default_rtol(rve.mesh.geometry.dim, solver)
     check_range("rtol", rtol, 0.0, 1.0, lo_open=True, hi_open=True)
     check_plane(plane, "plane")
     materials = materials or MaterialSet()
@@ -518,9 +551,10 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
                          dim=cell.dim, engineering=eng, symmetry=sym, phases=phases, plane=plane)
 
 
-def _keep(cell, keep_fields, fields):
-    """Record the phase integrals of the current displacement; store a copy of it if asked."""
-    cell.record_phases()
+def _keep(cell, keep_fields, fields, ints=None):
+    """Record the phase integrals of the current displacement (`ints`: its integrals() if
+    already assembled); store a copy of it if asked."""
+    cell.record_phases(ints)
     if keep_fields:
         f = dolfinx.fem.Function(cell.V, name=f"u{len(fields)}")
         f.x.array[:] = cell.u.x.array
@@ -586,13 +620,14 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None):
         t_solve += time.perf_counter() - ts
         pm.expand(w, cell.u)
         cell.u.x.array[:] += u_aff.x.array
-        s, e = cell.averages()
+        ints = cell.integrals()
+        s, e = cell.averages(ints)
         C[:, j] = s
         e_imp = cell.voigt_of(E, 2.0)
         eps_err = max(eps_err, float(np.abs(e - e_imp).max()))
         eps_avg.append(e)
         res.append(rr)
-        _keep(cell, keep_fields, fields)
+        _keep(cell, keep_fields, fields, ints)
     S.destroy()
     checks = {"max_avg_strain_error": eps_err, "periodic_max_mismatch_m": pm.max_mismatch,
               "iterations": S.its, "setup_s": cell.comm.allreduce(t_setup, op=MPI.MAX), "n_reduced_nodes": pm.n_reduced_global,
@@ -632,9 +667,10 @@ def _run_kinematic(cell: _Cell, K, solver, rtol, keep_fields):
         t_solve += time.perf_counter() - ts
         cell.u.x.petsc_vec.array[:] = u.getArray()
         cell.u.x.scatter_forward()
-        C[:, j], _ = cell.averages()
+        ints = cell.integrals()
+        C[:, j], _ = cell.averages(ints)
         res.append(rr)
-        _keep(cell, keep_fields, fields)
+        _keep(cell, keep_fields, fields, ints)
     S.destroy()
     return C, res, {"iterations": S.its}, t_asm, t_solve, cell.ndofs, fields
 
@@ -680,12 +716,13 @@ def _run_traction(cell: _Cell, K, solver, rtol, keep_fields):
         t_solve += time.perf_counter() - ts
         cell.u.x.petsc_vec.array[:] = u.getArray()
         cell.u.x.scatter_forward()
-        s, e = cell.averages()
+        ints = cell.integrals()
+        s, e = cell.averages(ints)
         Scomp[:, j] = e
         sig_err = max(sig_err, float(np.abs(s - cell.voigt_of(T, 1.0)).max()))
         res.append(rr)
         f.destroy()
-        _keep(cell, keep_fields, fields)
+        _keep(cell, keep_fields, fields, ints)
     S.destroy()
     C = np.linalg.inv(Scomp)
     return C, res, {"iterations": S.its, "max_avg_stress_error_Pa_per_Pa": sig_err}, t_asm, t_solve, \
