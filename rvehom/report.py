@@ -251,6 +251,13 @@ def check_scene(sc: dict, base) -> dict:
     return sc
 
 
+def _tension_only(mats: dict) -> dict:
+    """The scene's material overrides without the compressive law (f_c, phi_deg, G_c): the DIF
+    part with a static reference runs both paths on the tensile law, the one the static path has."""
+    return {ph: {k: v for k, v in (tab or {}).items() if k not in ("f_c", "phi_deg", "G_c")}
+            for ph, tab in (mats or {}).items()}
+
+
 def _studies(sc: dict, static: bool) -> dict:
     """The study dicts (rvehom.study schema) of a report scene's parts. static: add the rate
     "static" to the DIF sweep as its reference (when the sweep supports it). The main sweep
@@ -278,7 +285,7 @@ def _studies(sc: dict, static: bool) -> dict:
         "main": {"name": "main", "mesh": mesh_main, "materials": mats, "elastic": {},
                  "sweep": {"load": load(main, main_rates, main["thetas"]), "output": {"n_output": main["n_output"]}},
                  "fit": {}},
-        "dif": {"name": "dif", "mesh": mesh_main, "materials": mats,
+        "dif": {"name": "dif", "mesh": mesh_main, "materials": _tension_only(mats) if static else mats,
                 "sweep": {"load": load(dif, dif_rates, dif["thetas"]), "output": {"n_output": dif["n_output"]}},
                 "fit": {}},
         "curves": {"name": "curves", "meshes": curve_meshes, "materials": mats,
@@ -784,7 +791,9 @@ def paper_report(sc: dict, out_dir, comm=None, progress: bool = True) -> dict:
         main_rates = f"{', '.join(_rate_key(r) for r in sc['main']['rates'])} 1/s"
         rate_note = (f"the explicit path at {main_rates} for Table 3 (its compression-side angles need the "
                      "compressive law, which the static path has not); "
-                     + ("the rate \"static\" (quasi-static path) as the DIF reference" if use_static else
+                     + ("the rate \"static\" (quasi-static path) as the DIF reference, the DIF part on the "
+                        "tensile law only (compressive law off in both paths: the static path has the tensile "
+                        "law only)" if use_static else
                         f"the lowest DIF rate ({_rate_label(min(sc['dif']['rates']))}) as the DIF reference "
                         + ("(the scene has static = false)" if static_supported() else
                            "(no \"static\" rate in this rvehom's sweep)")))
