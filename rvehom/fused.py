@@ -361,6 +361,208 @@ def run_steps(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, E, Edot, u, f, nodes
 
 
 # ---------------------------------------------------------------------------------------
+# penalty contact on node pairs (rvehom.crack.contact.PenaltyContact.forces, compiled) and the
+# integrator's nodal access of a force contributor (ExplicitRVE._contributor_forces / _work)
+
+#: acc slots of a pair kernel's scalar state
+A_STORED, A_DISS, A_CLOSED, A_MAXPEN, A_IDLE, A_HIST, A_HAS_GT = range(7)
+
+
+@_jit
+def pair_forces(u, v, h00, h01, h10, h11, d00, d01, d10, d11, pi, pj, ia, ib, shift, X, sign, live, kn, kt,
+                cd, mu, st, gt_prev, d_prev, d_prev2, F, Fd, gn_last, acc, f):
+    """PenaltyContact.forces on flat arrays, operation by operation: forces f (k_nodes, 2) N/m
+    (overwritten) for total u, v (k_nodes, 2) of the pair nodes; H = [[h00, h01], [h10, h11]]
+    the macro displacement gradient, D its rate; the per-pair history (st, gt_prev, d_prev,
+    d_prev2, F, Fd, gn_last) advanced in place, the scalars in acc (A_*)."""
+    for r in range(f.shape[0]):
+        f[r, 0] = 0.0
+        f[r, 1] = 0.0
+    npair = pi.shape[0]
+    if npair == 0:
+        return
+    anyclosed = False
+    for k in range(npair):
+        i, j, a, b = pi[k], pj[k], ia[k], ib[k]
+        s0, s1 = shift[k, 0], shift[k, 1]
+        g0 = (u[j, 0] - u[i, 0]) - (s0 * h00 + s1 * h01)
+        g1 = (u[j, 1] - u[i, 1]) - (s0 * h10 + s1 * h11)
+        t0 = (X[b, 0] + u[b, 0]) - (X[a, 0] + u[a, 0])
+        t1 = (X[b, 1] + u[b, 1]) - (X[a, 1] + u[a, 1])
+        nrm = max(math.sqrt(t0 * t0 + t1 * t1), 1e-300)
+        t0 /= nrm
+        t1 /= nrm
+        n0, n1 = sign[k] * t1, sign[k] * -t0
+        gn = g0 * n0 + g1 * n1
+        gn_last[k] = gn
+        if gn < 0.0 and live[k]:
+            anyclosed = True
+    hist = acc[A_HIST]
+    if acc[A_IDLE] != 0.0 and not anyclosed:      # nothing closed now nor at the last call
+        for k in range(npair):
+            i, j, a, b = pi[k], pj[k], ia[k], ib[k]
+            s0, s1 = shift[k, 0], shift[k, 1]
+            g0 = (u[j, 0] - u[i, 0]) - (s0 * h00 + s1 * h01)
+            g1 = (u[j, 1] - u[i, 1]) - (s0 * h10 + s1 * h11)
+            t0 = (X[b, 0] + u[b, 0]) - (X[a, 0] + u[a, 0])
+            t1 = (X[b, 1] + u[b, 1]) - (X[a, 1] + u[a, 1])
+            nrm = max(math.sqrt(t0 * t0 + t1 * t1), 1e-300)
+            gt_prev[k] = g0 * (t0 / nrm) + g1 * (t1 / nrm)
+            d_prev2[k, 0], d_prev2[k, 1] = d_prev[k, 0], d_prev[k, 1]
+            d_prev[k, 0], d_prev[k, 1] = u[j, 0] - u[i, 0], u[j, 1] - u[i, 1]
+        acc[A_HIST] = min(hist + 1.0, 2.0)
+        acc[A_HAS_GT] = 1.0
+        acc[A_STORED] = 0.0
+        acc[A_CLOSED] = 0.0
+        return
+    has_gt = acc[A_HAS_GT] != 0.0
+    stored = 0.0
+    dfric = 0.0
+    dopen = 0.0
+    ddamp = 0.0
+    nclosed = 0
+    pmax = 0.0
+    for k in range(npair):
+        i, j, a, b = pi[k], pj[k], ia[k], ib[k]
+        s0, s1 = shift[k, 0], shift[k, 1]
+        g0 = (u[j, 0] - u[i, 0]) - (s0 * h00 + s1 * h01)
+        g1 = (u[j, 1] - u[i, 1]) - (s0 * h10 + s1 * h11)
+        t0 = (X[b, 0] + u[b, 0]) - (X[a, 0] + u[a, 0])
+        t1 = (X[b, 1] + u[b, 1]) - (X[a, 1] + u[a, 1])
+        nrm = max(math.sqrt(t0 * t0 + t1 * t1), 1e-300)
+        t0 /= nrm
+        t1 /= nrm
+        n0, n1 = sign[k] * t1, sign[k] * -t0
+        gn = g0 * n0 + g1 * n1
+        gt = g0 * t0 + g1 * t1
+        vr0 = (v[j, 0] - v[i, 0]) - (s0 * d00 + s1 * d01)
+        vr1 = (v[j, 1] - v[i, 1]) - (s0 * d10 + s1 * d11)
+        vn = vr0 * n0 + vr1 * n1
+        pen = max(-gn, 0.0) * (1.0 if live[k] else 0.0)
+        closed = pen > 0.0
+        fn = max(kn[k] * pen - cd[k] * vn, 0.0) if closed else 0.0
+        dgt = gt - gt_prev[k] if has_gt else 0.0
+        gt_prev[k] = gt
+        st_old = st[k]
+        st_trial = st_old + dgt if closed else 0.0
+        ktk = kt[k]
+        ft_trial = ktk * st_trial
+        lim = mu * fn
+        if abs(ft_trial) > lim:
+            ft = (1.0 if ft_trial > 0.0 else (-1.0 if ft_trial < 0.0 else 0.0)) * lim
+        else:
+            ft = ft_trial
+        st_new = ft / ktk if ktk > 0.0 else 0.0
+        dfric += abs(ft) * abs(st_trial - st_new)
+        if not closed:
+            dopen += 0.5 * ktk * (st_old * st_old)
+        st[k] = st_new
+        fd = fn - kn[k] * pen if closed else 0.0
+        F0, F1 = fn * n0 - ft * t0, fn * n1 - ft * t1
+        dd0, dd1 = u[j, 0] - u[i, 0], u[j, 1] - u[i, 1]
+        if hist >= 2.0:     # the damping force of the last call on the centred increment
+            ddamp += Fd[k, 0] * (0.5 * (dd0 - d_prev2[k, 0])) + Fd[k, 1] * (0.5 * (dd1 - d_prev2[k, 1]))
+        d_prev2[k, 0], d_prev2[k, 1] = d_prev[k, 0], d_prev[k, 1]
+        d_prev[k, 0], d_prev[k, 1] = dd0, dd1
+        F[k, 0], F[k, 1] = F0, F1
+        Fd[k, 0], Fd[k, 1] = fd * n0, fd * n1
+        stored += 0.5 * kn[k] * (pen * pen) + 0.5 * ktk * (st_new * st_new)
+        if closed:
+            nclosed += 1
+            pmax = max(pmax, pen)
+    for k in range(npair):                        # np.add.at(f, j, F); np.add.at(f, i, -F)
+        f[pj[k], 0] += F[k, 0]
+        f[pj[k], 1] += F[k, 1]
+    for k in range(npair):
+        f[pi[k], 0] += -F[k, 0]
+        f[pi[k], 1] += -F[k, 1]
+    if hist >= 2.0:
+        acc[A_DISS] -= ddamp
+    acc[A_HIST] = min(hist + 1.0, 2.0)
+    acc[A_HAS_GT] = 1.0
+    acc[A_STORED] = stored
+    acc[A_DISS] += dfric + dopen
+    acc[A_CLOSED] = nclosed
+    if nclosed:
+        acc[A_MAXPEN] = max(acc[A_MAXPEN], pmax)
+    acc[A_IDLE] = 1.0 if nclosed == 0 else 0.0
+
+
+@_jit
+def access_forces(E, f, idx, mask, X, uc, vc, aff, fint, ut, vt, fc, pi, pj, ia, ib, shift, PX, sign, live,
+                  kn, kt, cd, mu, st, gt_prev, d_prev, d_prev2, F, Fd, gn_last, acc, Edot):
+    """ExplicitRVE._contributor_forces with one pair contact: total u, v at the access nodes,
+    the pair forces, f[idx] += -fc mask (flat reduced vector); returns their affine power (W/m)."""
+    k = idx.shape[0]
+    if k == 0:
+        return 0.0
+    E0, E1, E2 = E[0], E[1], E[2]
+    for r in range(k):
+        ut[r, 0] = (E0 * X[r, 0] + 0.5 * E2 * X[r, 1]) + uc[r, 0]
+        ut[r, 1] = (0.5 * E2 * X[r, 0] + E1 * X[r, 1]) + uc[r, 1]
+        vt[r, 0] = vc[r, 0] + aff[r, 0]
+        vt[r, 1] = vc[r, 1] + aff[r, 1]
+    h01 = 0.5 * E2
+    d01 = 0.5 * Edot[2]
+    pair_forces(ut, vt, E0, h01, h01, E1, Edot[0], d01, d01, Edot[1], pi, pj, ia, ib, shift, PX, sign, live,
+                kn, kt, cd, mu, st, gt_prev, d_prev, d_prev2, F, Fd, gn_last, acc, fc)
+    P = 0.0
+    for r in range(k):
+        for d in range(2):
+            w = -fc[r, d] * mask[r, d]
+            fint[r, d] = w
+            f[idx[r, d]] += w
+            P += w * aff[r, d]
+    return P
+
+
+@_jit
+def access_work(u, idx, mask, uc, vc, fint, aff, dt, dtm):
+    """ExplicitRVE._contributor_work: the access nodes' new fluctuation u and half-step velocity
+    (uc, vc updated in place); returns the work dtm f_int . v_mid (J/m)."""
+    W = 0.0
+    for r in range(idx.shape[0]):
+        for d in range(2):
+            un = u[idx[r, d]] * mask[r, d]
+            vp = (un - uc[r, d]) / dt
+            W += fint[r, d] * (0.5 * (vc[r, d] + vp) + aff[r, d])
+            uc[r, d] = un
+            vc[r, d] = vp
+    return dtm * W
+
+
+@_jit
+def run_steps_contact(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, W_c, E, Edot, u, f, nodes, grad, area, phase,
+                      ptab, lawp, st, flags, law_exp, comp, rows, st_model, mirror, eps_out, sig_out, va, vb,
+                      inv_m, m, alpha, idx, mask, X, uc, vc, aff, fint, ut, vt, fc, pi, pj, ia, ib, shift, PX,
+                      sign, live, kn, kt, cd, mu, pst, gt_prev, d_prev, d_prev2, F, Fd, gn_last, acc):
+    """run_steps with one penalty pair contact through the nodal access (one rank): the cell
+    pass, the contact forces at t_n added after it (the order of the numpy contributor path, so
+    the forces are the same to the bit), the nodal pass, the contact work. Returns t, W_int,
+    P_prev, damping work, nstep, W_c."""
+    Dd = 0.0
+    for k in range(nsteps):
+        dtm = dt if dt_prev < 0.0 else 0.5 * (dt + dt_prev)
+        E[0], E[1], E[2] = Edot[0] * t, Edot[1] * t, Edot[2] * t
+        v_old, v_new = (va, vb) if k % 2 == 0 else (vb, va)
+        P, w = fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
+                          rows, st_model, mirror, eps_out, sig_out, k == nsteps - 1, False, v_old, v_new, inv_m, m,
+                          dt, dtm, alpha)
+        P += access_forces(E, f, idx, mask, X, uc, vc, aff, fint, ut, vt, fc, pi, pj, ia, ib, shift, PX, sign,
+                           live, kn, kt, cd, mu, pst, gt_prev, d_prev, d_prev2, F, Fd, gn_last, acc, Edot)
+        w = move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha)
+        W_c += access_work(u, idx, mask, uc, vc, fint, aff, dt, dtm)
+        if nstep > 0:
+            W_int += 0.5 * dt_prev * (P_prev + P)
+        P_prev = P
+        Dd += w
+        dt_prev = dt
+        t += dt
+        nstep += 1
+    return t, W_int, P_prev, Dd, nstep, W_c
+
+
+# ---------------------------------------------------------------------------------------
 # availability, compilation, cache
 
 _STATUS: dict = {}
@@ -389,11 +591,30 @@ def _warm_up() -> None:
                       alpha, fuse)
     nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp, _, _, _, eps, sig = cells
     law_stress(eps, sig, phase, ptab, lawp, st, flags, law_exp, comp, True)
+    pairs, acc, access = _tiny_pairs()
+    ut, vt, fc = (np.zeros((3, 2)) for _ in range(3))
+    pair_forces(ut, vt, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *pairs, acc, fc)
+    access_forces(np.zeros(3), f, *access, ut, vt, fc, *pairs, acc, np.ones(3))
+    idx, mask, _, uc, vc, aff, fint = access
+    access_work(u, idx, mask, uc, vc, aff, fint, 1.0, 1.0)
+    run_steps_contact(2, 0.0, 1.0, -1.0, 0.0, 0.0, 0, 0.0, np.zeros(3), np.ones(3), u, f, *cells, va, vb, inv_m, m,
+                      0.0, *access, ut, vt, fc, *pairs, acc)
+
+
+def _tiny_pairs():
+    """Pair-kernel and nodal-access arguments for 2 pairs on 3 nodes (their real types)."""
+    i2 = np.array([0, 1], np.int64)
+    pairs = (i2, i2 + 1, i2, i2 + 1, np.zeros((2, 2)), np.eye(3)[:, :2].copy(), np.ones(2), np.ones(2, bool),
+             np.ones(2), np.ones(2), np.ones(2), 0.3, np.zeros(2), np.zeros(2), np.zeros((2, 2)),
+             np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2)), np.zeros(2))
+    acc = np.array([0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 1.0])
+    access = (np.arange(6, dtype=np.int64).reshape(3, 2), np.ones((3, 2)), *(np.zeros((3, 2)) for _ in range(5)))
+    return pairs, acc, access
 
 
 def _dispatchers():
     """The compiled entry points (numba dispatchers)."""
-    return [fused_step, move_nodes, run_steps, law_stress]
+    return [fused_step, move_nodes, run_steps, law_stress, pair_forces, access_forces, access_work, run_steps_contact]
 
 
 def available() -> bool:
@@ -710,6 +931,48 @@ def deterministic_mass(cells: FusedCells) -> np.ndarray:
 # ---------------------------------------------------------------------------------------
 # the compiled step of an ExplicitRVE
 
+class PairRun:
+    """One penalty pair contact on the compiled path: the integrator's nodal access (NodeAccess:
+    idx, mask, X, uc, vc, aff_rate, f_int; uc, vc, f_int advanced in place from now on) and the
+    contact's kernel state (`pc.kernel_state()`, None: this rank computes no pair). Contact node
+    r is access row r (one contributor, whose part is the whole access list)."""
+
+    def __init__(self, acc, pc):
+        if pc is not None and (len(acc.parts) != 1 or acc.parts[0] != slice(0, acc.n)):
+            raise InputError("force contributors", len(acc.parts), "one pair contact on the compiled path")
+        self.pc = pc if (pc is not None and acc.n) else None
+        c = np.ascontiguousarray
+        acc.uc, acc.vc, acc.f_int = c(acc.uc, float), c(acc.vc, float), c(acc.f_int, float)
+        self.acc = acc
+        self.idx, self.mask, self.X, self.aff = (c(acc.idx, np.int64), c(acc.mask, float), c(acc.X, float),
+                                                 c(acc.aff_rate, float))
+        k = acc.n if self.pc is not None else 0
+        self.scratch = tuple(np.zeros((k, 2)) for _ in range(3))
+        if self.pc is None:
+            self.idx = self.idx[:0]
+
+    @property
+    def k(self) -> int:
+        """Access rows this rank computes (0: none)."""
+        return int(self.idx.shape[0])
+
+    def access(self, idx=None) -> tuple:
+        """(idx, mask, X, uc, vc, aff, fint) for the kernels; idx: the indices to use (renumbered)."""
+        a = self.acc
+        return (self.idx if idx is None else idx, self.mask, self.X, a.uc, a.vc, self.aff, a.f_int)
+
+    def state(self) -> tuple:
+        """(pair arrays, acc) of the contact for this advance (see PenaltyContact.kernel_state)."""
+        if self.pc is None:
+            pairs, acc = _tiny_pairs()[:2]
+            return pairs, acc
+        return self.pc.kernel_state()
+
+    def store(self, acc) -> None:
+        if self.pc is not None:
+            self.pc.kernel_store(acc)
+
+
 class FusedStep:
     """The compiled explicit step of one ExplicitRVE (periodic cells), built for the model's
     current operators, law and law state (`valid_for` tells when the integrator must build a
@@ -754,6 +1017,7 @@ class FusedStep:
         self.perm = uniq[np.argsort(first, kind="stable")].astype(np.int64)   # new slot -> model slot
         inv = np.empty(self.perm.size, np.int64)
         inv[self.perm] = np.arange(self.perm.size)
+        self.k_inv = inv
         self.k_nodes = np.ascontiguousarray(inv[c.nodes], np.uint32)
         self.k_m = self.m[self.perm]
         self.k_inv_m = 1.0 / self.k_m
@@ -763,14 +1027,49 @@ class FusedStep:
         return (self._ops is model.ops and self._law is model.law and self._state is model.state
                 and self.eps is model.eps and self.sig is model.sig)
 
-    def advance(self, model, n: int, v, v_prev, dt_prev, contributors=None):
+    def advance(self, model, n: int, v, v_prev, dt_prev, contributors=None, pairs: PairRun | None = None):
         """n steps of the model (its t, nstep, ledger, u; v, v_prev, dt_prev passed and returned:
         (v, v_prev, dt_prev)). contributors: (add_forces(E) -> affine power W/m, record_work(dt,
-        dtm)) of the model's nodal-access force contributors, or None. Call sync(model) before
+        dtm)) of the model's nodal-access force contributors (numpy), or None; pairs: one pair
+        contact computed by the compiled kernels instead (PairRun). Call sync(model) before
         the model's law state or cell fields are read."""
+        if pairs is not None:
+            arrays, pacc = pairs.state()
+            try:
+                return self._advance(model, n, v, v_prev, dt_prev, None, (pairs, arrays, pacc))
+            finally:
+                pairs.store(pacc)
+        return self._advance(model, n, v, v_prev, dt_prev, contributors, None)
+
+    def _advance(self, model, n, v, v_prev, dt_prev, contributors, pairs):
         c, vec = self.cells, model.ops.vec
         alpha, led = float(model.options.damping), model.ledger
-        if not self.parallel and contributors is None:
+        if pairs is not None and pairs[0].k == 0 and not self.parallel:
+            pairs = None                  # no pair on this (only) rank: the contact-free loop
+        if not self.parallel and contributors is None and pairs is not None:
+            pr, arrays, pacc = pairs
+            if self.perm is not None:
+                P = self.perm
+                U, Va, Vb = (a.reshape(-1, 2) for a in (vec.u, v, v_prev))
+                u, va, vb = (a[P].ravel() for a in (U, Va, Vb))
+                f, nodes, inv_m, m = np.zeros_like(u), self.k_nodes, self.k_inv_m, self.k_m
+                idx = 2 * self.k_inv[pr.idx // 2] + pr.idx % 2
+            else:
+                u, f, va, vb, nodes, inv_m, m, idx = vec.u, vec.f, v, v_prev, c.nodes, self.inv_m, self.m, None
+                f.fill(0.0)
+            res = run_steps_contact(int(n), model.t, model.dt, -1.0 if dt_prev is None else dt_prev, led.W_int,
+                                    led.P_prev, model.nstep, led.contact, self._E, model.Edot, u, f, nodes, c.grad,
+                                    c.area, c.phase, c.ptab, c.lawp, self.st, c.flags, c.law_exp, c.comp,
+                                    self.row_of, self.st_model, self.mirror, self.eps, self.sig, va, vb, inv_m, m,
+                                    alpha, *pr.access(idx), *pr.scratch, *arrays, pacc)
+            if self.perm is not None:
+                U[P], Va[P], Vb[P] = u.reshape(-1, 2), va.reshape(-1, 2), vb.reshape(-1, 2)
+            model.t, led.W_int, led.P_prev, dd, model.nstep, led.contact = res
+            led.damping += dd
+            if n % 2:
+                v, v_prev = v_prev, v
+            dt_prev = model.dt if n else dt_prev
+        elif not self.parallel and contributors is None:
             if self.perm is not None:              # the kernel's own numbering: permuted copies in and out
                 P = self.perm
                 U, Va, Vb = (a.reshape(-1, 2) for a in (vec.u, v, v_prev))
@@ -791,10 +1090,10 @@ class FusedStep:
             dt_prev = model.dt if n else dt_prev
         else:
             for i in range(int(n)):
-                v, v_prev, dt_prev = self._one_step(model, v, v_prev, dt_prev, contributors, i == n - 1)
+                v, v_prev, dt_prev = self._one_step(model, v, v_prev, dt_prev, contributors, i == n - 1, pairs)
         return v, v_prev, dt_prev
 
-    def _one_step(self, model, v, v_prev, dt_prev, contributors, store):
+    def _one_step(self, model, v, v_prev, dt_prev, contributors, store, pairs=None):
         """One step with ghost exchange and/or contributors (nodal update in a pass of its own)."""
         c, vec = self.cells, model.ops.vec
         dt = model.dt
@@ -808,7 +1107,10 @@ class FusedStep:
             vec.f[model.n_own:] = 0.0        # ghost rows hold partial sums: owned rows are complete
         if contributors is not None:
             P += contributors[0](E)
-        if self.assembly == "scatter" or contributors is not None:
+        elif pairs is not None and pairs[0].k:
+            pr, arrays, pacc = pairs
+            P += access_forces(E, vec.f, *pr.access(), *pr.scratch, *arrays, pacc, model.Edot)
+        if self.assembly == "scatter" or contributors is not None or pairs is not None:
             vec.reverse_add("f")
         model.ledger.add_power(P, dt_prev if model.nstep > 0 else None)
         model.ledger.damping += move_nodes(vec.f, self.inv_m, self.m, v, v_prev, vec.u, dt, dtm,
@@ -816,6 +1118,10 @@ class FusedStep:
         vec.forward("u")
         if contributors is not None:
             contributors[1](dt, dtm)
+        elif pairs is not None and pairs[0].k:
+            pr = pairs[0]
+            idx, mask, _, uc, vc, aff, fint = pr.access()
+            model.ledger.contact += access_work(vec.u, idx, mask, uc, vc, fint, aff, dt, dtm)
         model.t += dt
         model.nstep += 1
         return v_prev, v, dt

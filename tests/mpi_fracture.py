@@ -153,6 +153,49 @@ def explicit(out):
         json.dump(res, open(out, "w"), default=float)
 
 
+def pair_kernel_runs(n=12, comm=None):
+    """The fractured scene twice on the compiled cell kernel: the contact by the numpy
+    contributor path (force_at) and by the compiled pair kernel (rvehom.fused.pair_forces).
+    Returns {name: (model, hook, history)}."""
+    from rvehom.explicit import integrator
+    real = integrator.ExplicitRVE._pair_run
+    out = {}
+    try:
+        for name in ("numpy", "compiled"):
+            integrator.ExplicitRVE._pair_run = real if name == "compiled" else (lambda self: None)
+            out[name] = explicit_run(n=n, comm=comm)
+            out[name][0].used_pair_kernel = out[name][0]._pair_run() is not None
+    finally:
+        integrator.ExplicitRVE._pair_run = real
+    return out
+
+
+def pair_differences(runs) -> dict:
+    """Largest relative differences between the two runs of pair_kernel_runs (collective)."""
+    (ma, ha, ra), (mb, hb, rb) = runs["numpy"], runs["compiled"]
+    assert ma.kernel == mb.kernel == "compiled"
+    ea, eb = ma.energy(), mb.energy()
+    ca, cb = ha.contact.energy(ma), hb.contact.energy(mb)
+    rel = lambda x, y: abs(x - y) / max(abs(x), 1e-300)  # noqa: E731
+    ua, ub = ma.u_r[: ma.n_own], mb.u_r[: mb.n_own]
+    du = ma.comm.allreduce(float(np.max(np.abs(ua - ub), initial=0.0)), op=MPI.MAX)
+    umax = ma.comm.allreduce(float(np.max(np.abs(ua), initial=0.0)), op=MPI.MAX)
+    s0, s1 = np.array([r["sig22"] for r in ra.rows]), np.array([r["sig22"] for r in rb.rows])
+    return {"opened": [ha.n_opened, hb.n_opened], "closed": [ca["contact_closed_pairs"], cb["contact_closed_pairs"]],
+            "steps": [ma.nstep, mb.nstep], "u": du / umax, "sig22": float(np.max(np.abs(s0 - s1)) / np.max(np.abs(s0))),
+            "contact_work": rel(ea["contact"], eb["contact"]), "kinetic": rel(ea["kinetic"], eb["kinetic"]),
+            "contact_stored": rel(ca["contact_stored"], cb["contact_stored"]),
+            "contact_dissipated": rel(ca["contact_dissipated"], cb["contact_dissipated"]),
+            "max_penetration": rel(ca["contact_max_penetration"], cb["contact_max_penetration"]),
+            "pair_path": [not ma.used_pair_kernel, mb.used_pair_kernel]}
+
+
+def pairs(out):
+    res = pair_differences(pair_kernel_runs())
+    if MPI.COMM_WORLD.rank == 0:
+        json.dump(res, open(out, "w"), default=float)
+
+
 if __name__ == "__main__":
     mode, out = sys.argv[1], sys.argv[2]
-    {"synthetic": synthetic, "explicit": explicit}[mode](out)
+    {"synthetic": synthetic, "explicit": explicit, "pairs": pairs}[mode](out)

@@ -176,6 +176,45 @@ def test_transfer_keeps_springs_and_energy():
     assert np.allclose(np.bincount(prev, f2[:, 1], len(s.coords)), f1[:, 1], rtol=1e-12, atol=1e-12 * np.abs(f1).max())
 
 
+def test_compiled_pair_forces_equal_numpy():
+    """fused.pair_forces (kernel="compiled") against the numpy PenaltyContact.forces on the same
+    inputs: closing, sliding (friction stick and slip), damping, reopening, with a macro gradient
+    and its rate; forces, springs and energy accounts to 1e-12."""
+    from rvehom import fused
+    if not fused.available():
+        pytest.skip("compiled kernel unavailable here")
+    topo, s = cracked_block(6)
+    m, E, h = cell_fields(s.cells, s.coords)
+    a = PenaltyContact(s.pairs, s.coords, m, E, h, ContactParams(damping=0.3))
+    b = PenaltyContact(s.pairs, s.coords, m, E, h, ContactParams(damping=0.3))
+    rng = np.random.default_rng(3)
+    n = len(s.coords)
+    top = np.zeros(n, bool)
+    top[a.j] = True
+    u = np.zeros((n, 2))
+    nrm = a.gaps(u)[2]
+    seen_closed = seen_slip = 0
+    H, Hd = np.array([[1e-5, 3e-6], [3e-6, -2e-5]]), np.array([[10.0, 3.0], [3.0, -20.0]])
+    for k in range(100):                         # ends closed (stored > 0)
+        phase = np.sin(k / 12.0)
+        u[:] = rng.normal(0.0, 2e-10, (n, 2))
+        u[a.j] += -phase * 2e-7 * nrm + np.array([1e-8 * np.cos(k / 7.0), 0.0])
+        v = rng.normal(0.0, 0.1, (n, 2))
+        fa = a.forces(u, v, 1e-9, H * phase, Hd)
+        fb = b.forces(u, v, 1e-9, H * phase, Hd, kernel="compiled")
+        assert np.allclose(fb, fa, rtol=0, atol=1e-12 * max(np.abs(fa).max(), 1e-300)), k
+        seen_closed += a.n_closed > 0
+        seen_slip += bool(np.any(np.abs(a.kt * a.st) >= a.params.friction * 0.999 * np.abs(a.F).max()))
+        assert a.n_closed == b.n_closed and a._idle == b._idle
+    assert 20 < seen_closed < 90 and seen_slip
+    for name in ("stored", "dissipated", "max_penetration"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert abs(x - y) <= 1e-12 * abs(x) and x > 0, (name, x, y)
+    for name in ("st", "F", "Fd", "d_prev", "d_prev2", "gt_prev", "gn_last"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert np.allclose(y, x, rtol=0, atol=1e-12 * max(np.abs(x).max(), 1e-300)), name
+
+
 # --------------------------------------------------------------------------- buffer-zone search
 
 

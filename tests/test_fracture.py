@@ -307,6 +307,36 @@ def test_same_facets_in_a_fractured_run_on_1_and_2_ranks(mpi, tmp_path):
     assert abs(a["peak"]["sig22"] - b["peak"]["sig22"]) < 1e-3 * a["peak"]["sig22"]
 
 
+def _check_pair_differences(d):
+    assert d["pair_path"] == [True, True] and d["opened"][0] >= 12 and d["opened"][0] == d["opened"][1]
+    assert d["closed"][0] > 0 and d["closed"] == [d["closed"][0]] * 2 and d["steps"][0] == d["steps"][1]
+    bad = {k: v for k, v in d.items() if not isinstance(v, list) and not v <= 1e-12}
+    assert not bad, bad
+
+
+def test_compiled_pair_contact_equals_numpy_contributor_path():
+    """The fractured scene with the contact on the compiled pair kernel (inside the compiled
+    step loop) against the numpy contributor path (force_at per step), both on the compiled
+    cell kernel: displacement, stress rows, contact work and accounts equal to 1e-12."""
+    from rvehom import fused
+    if not fused.available():
+        pytest.skip("compiled kernel unavailable here")
+    from mpi4py import MPI
+    from mpi_fracture import pair_differences, pair_kernel_runs
+    _check_pair_differences(pair_differences(pair_kernel_runs(comm=MPI.COMM_SELF)))
+
+
+def test_compiled_pair_contact_equals_numpy_on_2_ranks(mpi, tmp_path):
+    """The same on 2 ranks (the contact worker on rank 0, ghost scatter of its forces)."""
+    import json
+    from rvehom import fused
+    if not fused.available():
+        pytest.skip("compiled kernel unavailable here")
+    out = tmp_path / "pairs.json"
+    mpi(2, ["tests/mpi_fracture.py", "pairs", str(out)])
+    _check_pair_differences(json.loads(out.read_text()))
+
+
 def test_two_insertion_events_independent_energy_balance():
     """Several insertion events (dt factor 0.7: the crack grows in 4 events): the balance with the
     contact energy counted independently (stored + dissipated, carried across every re-split)

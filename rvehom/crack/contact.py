@@ -157,14 +157,17 @@ class PenaltyContact(_EnergyAccounts):
         return np.einsum("kd,kd->k", g, n), np.einsum("kd,kd->k", g, t), n, t
 
     # ------------------------------------------------------------------ forces
-    def forces(self, u, v, dt, H=None, Hdot=None) -> np.ndarray:
+    def forces(self, u, v, dt, H=None, Hdot=None, kernel: str = "numpy") -> np.ndarray:
         """Contact forces (nn, 2), N/m, on the nodes for displacement u and velocity v (nn, 2).
 
         Advances the tangential springs and the energy counters by one step dt (s): call
         once per time step, with the displacement at which the internal forces are taken.
+        kernel "compiled": the same arithmetic by rvehom.fused.pair_forces (numba).
         """
         u = np.asarray(u, float).reshape(-1, 2)
         v = np.asarray(v, float).reshape(-1, 2)
+        if kernel == "compiled":
+            return self._forces_compiled(u, v, H, Hdot)
         f = np.zeros((self.n_nodes, 2))
         if len(self.i) == 0:
             return f
@@ -216,6 +219,60 @@ class PenaltyContact(_EnergyAccounts):
         if self.n_closed:
             self.max_penetration = max(self.max_penetration, float(pen.max()))
         self._idle = self.n_closed == 0            # then F = Fd = 0 and st = 0
+        return f
+
+    # ------------------------------------------------------------------ compiled form
+    def kernel_state(self) -> tuple:
+        """(arrays, acc): the pair arrays and per-pair history of rvehom.fused.pair_forces (pi,
+        pj, ia, ib, shift, X, sign, live, kn, kt, c, mu, st, gt_prev, d_prev, d_prev2, F, Fd,
+        gn_last; contiguous, advanced in place by the kernel) and its scalar state acc (fused.A_*).
+        Call `kernel_store(acc)` after the kernel ran."""
+        k = len(self.i)
+        z1, z2 = (lambda: np.zeros(k)), (lambda: np.zeros((k, 2)))     # noqa: E731
+        hist = 0 if self.d_prev is None else (1 if self.d_prev2 is None else 2)
+        has_gt = self.gt_prev is not None
+        self.gt_prev = np.ascontiguousarray(self.gt_prev, float) if has_gt else z1()
+        self.d_prev = np.ascontiguousarray(self.d_prev, float) if hist >= 1 else z2()
+        self.d_prev2 = np.array(self.d_prev2, float) if hist == 2 else z2()   # never the same object as d_prev
+        self.st = np.ascontiguousarray(self.st, float)
+        self.F = np.ascontiguousarray(self.F, float)
+        self.Fd = np.ascontiguousarray(self.Fd, float)
+        if getattr(self, "gn_last", None) is None or len(self.gn_last) != k:
+            self.gn_last = z1()
+        if not hasattr(self, "_kconst"):
+            c = np.ascontiguousarray
+            self._kconst = (c(self.i, np.int64), c(self.j, np.int64), c(self.ia, np.int64), c(self.ib, np.int64),
+                            c(self.shift, float), c(self.X, float), c(self.sign, float), c(self.live, bool),
+                            c(self.kn, float), c(self.kt, float), c(self.c, float), float(self.params.friction))
+        acc = np.array([self.stored, self.dissipated, self.n_closed, self.max_penetration, float(self._idle),
+                        hist, float(has_gt)])
+        return (*self._kconst, self.st, self.gt_prev, self.d_prev, self.d_prev2, self.F, self.Fd,
+                self.gn_last), acc
+
+    def kernel_store(self, acc) -> None:
+        """The scalar state back from the kernel's acc (and which history arrays are valid)."""
+        self.stored, self.dissipated = float(acc[0]), float(acc[1])
+        self.n_closed, self.max_penetration, self._idle = int(acc[2]), float(acc[3]), bool(acc[4])
+        hist = int(acc[5])
+        if hist < 2:
+            self.d_prev2 = None
+        if hist < 1:
+            self.d_prev = None
+        if not acc[6]:
+            self.gt_prev = None
+
+    def _forces_compiled(self, u, v, H, Hdot) -> np.ndarray:
+        """forces() by the compiled pair kernel."""
+        from .. import fused
+        f = np.zeros((self.n_nodes, 2))
+        if len(self.i) == 0:
+            return f
+        H = np.zeros((2, 2)) if H is None else np.asarray(H, float)
+        D = np.zeros((2, 2)) if Hdot is None else np.asarray(Hdot, float)
+        arrays, acc = self.kernel_state()
+        fused.pair_forces(np.ascontiguousarray(u), np.ascontiguousarray(v), H[0, 0], H[0, 1], H[1, 0], H[1, 1],
+                          D[0, 0], D[0, 1], D[1, 0], D[1, 1], *arrays, acc, f)
+        self.kernel_store(acc)
         return f
 
     # ------------------------------------------------------------------ time step
@@ -790,6 +847,14 @@ class CrackContact:
         if self.search is not None:
             fc += self.search.forces(u, v, model.dt, H, Hd)
         return fc
+
+    def compiled_pairs(self, model: ContactModel):
+        """The compiled form of force_at (rvehom.fused.pair_forces, run by the model's compiled
+        step): (True, the PenaltyContact this rank computes, or None when it computes none), or
+        (False, None) when force_at must run (the buffer-zone search has no compiled form)."""
+        if self.params.search:
+            return False, None
+        return True, (self.pc if self._worker else None)
 
     def omega2_bound(self, model: ContactModel) -> float:
         """Upper bound of the largest eigenvalue of M^-1 K_contact, 1/s^2."""

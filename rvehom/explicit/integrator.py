@@ -367,17 +367,34 @@ class ExplicitRVE:
             # to 36 mantissa bits is the same on any rank count (a bit-identical run needs it)
             self.dt = fused.round_dt(self.dt)
         # contributors registered (on every rank, even where they hold no node: the ghost scatter is collective)
-        hooks = (self._contributor_forces, self._contributor_work) if self._acc is not None else None
+        pairs = self._pair_run()
+        hooks = (self._contributor_forces, self._contributor_work) if self._acc is not None and pairs is None \
+            else None
         every = self.options.check_every
         while n > 0:
             k = min(n, every - self.nstep % every)
             self.v_r, self._v_prev, self._dt_prev = self._fused.advance(self, k, self.v_r, self._v_prev,
-                                                                        self._dt_prev, hooks)
+                                                                        self._dt_prev, hooks, pairs)
             n -= k
             if self.nstep % every == 0:
                 self._check_finite()
         self._fused.sync(self)                  # the law state and cell fields, for rows and callbacks
         self._timings["steps_s"] += time.perf_counter() - t0
+
+    def _pair_run(self) -> fused.PairRun | None:
+        """The one contributor's pair contact on the compiled kernels (`compiled_pairs(model)` ->
+        (ok, pair contact or None on a rank that computes none)); None: the numpy contributor
+        path (no contributor, several, or one without a compiled form)."""
+        acc = self._acc
+        if acc is None or len(self._forces) != 1 or not hasattr(self._forces[0], "compiled_pairs"):
+            return None
+        ok, pc = self._forces[0].compiled_pairs(self)
+        if not ok:
+            return None
+        key = getattr(self, "_pair_key", None)
+        if key is None or key[0] is not acc or key[1] is not pc:         # new access or contact (rebuild)
+            self._pair_key, self._pairs = (acc, pc), fused.PairRun(acc, pc)
+        return self._pairs
 
     def _check_finite(self) -> None:
         """Stop on a non-finite displacement (collective)."""
