@@ -322,6 +322,15 @@ def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, l
 
 
 @_jit
+def count_positive(a):
+    """Number of entries > 0."""
+    n = 0
+    for x in a:
+        n += x > 0.0
+    return n
+
+
+@_jit
 def move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha):
     """Central difference of all owned nodes (flat x/y dofs); damping work (J/m)."""
     cdt = 0.5 * alpha * dtm
@@ -591,6 +600,7 @@ def _warm_up() -> None:
                       alpha, fuse)
     nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp, _, _, _, eps, sig = cells
     law_stress(eps, sig, phase, ptab, lawp, st, flags, law_exp, comp, True)
+    count_positive(st[S_OMEGA])
     pairs, acc, access = _tiny_pairs()
     ut, vt, fc = (np.zeros((3, 2)) for _ in range(3))
     pair_forces(ut, vt, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *pairs, acc, fc)
@@ -614,7 +624,8 @@ def _tiny_pairs():
 
 def _dispatchers():
     """The compiled entry points (numba dispatchers)."""
-    return [fused_step, move_nodes, run_steps, law_stress, pair_forces, access_forces, access_work, run_steps_contact]
+    return [fused_step, move_nodes, run_steps, law_stress, pair_forces, access_forces, access_work, run_steps_contact,
+            count_positive]
 
 
 def available() -> bool:
@@ -964,8 +975,9 @@ class PairRun:
     def state(self) -> tuple:
         """(pair arrays, acc) of the contact for this advance (see PenaltyContact.kernel_state)."""
         if self.pc is None:
-            pairs, acc = _tiny_pairs()[:2]
-            return pairs, acc
+            if not hasattr(self, "_none"):
+                self._none = _tiny_pairs()[:2]          # typed placeholders, never computed
+            return self._none
         return self.pc.kernel_state()
 
     def store(self, acc) -> None:
@@ -1130,5 +1142,9 @@ class FusedStep:
         """The model's index lists of damaged and crushed cells after advance (its law state
         arrays and cell fields are written by the kernel itself)."""
         st = model.state
-        st.damaged = np.flatnonzero(st.omega > 0)
-        st.crushed = np.flatnonzero(st.omega_c > 0)
+        # damage never decreases within a FusedStep's life: the lists change only when the counts do
+        nd, nc = count_positive(st.omega), count_positive(st.omega_c)
+        if nd != len(st.damaged):
+            st.damaged = np.flatnonzero(st.omega > 0)
+        if nc != len(st.crushed):
+            st.crushed = np.flatnonzero(st.omega_c > 0)

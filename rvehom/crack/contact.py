@@ -227,10 +227,16 @@ class PenaltyContact(_EnergyAccounts):
         pj, ia, ib, shift, X, sign, live, kn, kt, c, mu, st, gt_prev, d_prev, d_prev2, F, Fd,
         gn_last; contiguous, advanced in place by the kernel) and its scalar state acc (fused.A_*).
         Call `kernel_store(acc)` after the kernel ran."""
-        k = len(self.i)
-        z1, z2 = (lambda: np.zeros(k)), (lambda: np.zeros((k, 2)))     # noqa: E731
         hist = 0 if self.d_prev is None else (1 if self.d_prev2 is None else 2)
         has_gt = self.gt_prev is not None
+        acc = np.array([self.stored, self.dissipated, self.n_closed, self.max_penetration, float(self._idle),
+                        hist, float(has_gt)])
+        ks = getattr(self, "_kstate", None)
+        if ks is not None and all(a is b for a, b in zip(ks[12:], (self.st, self.gt_prev, self.d_prev, self.d_prev2,
+                                                                  self.F, self.Fd, self.gn_last))):
+            return ks, acc                     # the kernel's own arrays (not replaced since)
+        k = len(self.i)
+        z1, z2 = (lambda: np.zeros(k)), (lambda: np.zeros((k, 2)))     # noqa: E731
         self.gt_prev = np.ascontiguousarray(self.gt_prev, float) if has_gt else z1()
         self.d_prev = np.ascontiguousarray(self.d_prev, float) if hist >= 1 else z2()
         self.d_prev2 = np.array(self.d_prev2, float) if hist == 2 else z2()   # never the same object as d_prev
@@ -244,22 +250,23 @@ class PenaltyContact(_EnergyAccounts):
             self._kconst = (c(self.i, np.int64), c(self.j, np.int64), c(self.ia, np.int64), c(self.ib, np.int64),
                             c(self.shift, float), c(self.X, float), c(self.sign, float), c(self.live, bool),
                             c(self.kn, float), c(self.kt, float), c(self.c, float), float(self.params.friction))
-        acc = np.array([self.stored, self.dissipated, self.n_closed, self.max_penetration, float(self._idle),
-                        hist, float(has_gt)])
-        return (*self._kconst, self.st, self.gt_prev, self.d_prev, self.d_prev2, self.F, self.Fd,
-                self.gn_last), acc
+        self._kstate = (*self._kconst, self.st, self.gt_prev, self.d_prev, self.d_prev2, self.F, self.Fd,
+                        self.gn_last)
+        return self._kstate, acc
 
     def kernel_store(self, acc) -> None:
         """The scalar state back from the kernel's acc (and which history arrays are valid)."""
         self.stored, self.dissipated = float(acc[0]), float(acc[1])
         self.n_closed, self.max_penetration, self._idle = int(acc[2]), float(acc[3]), bool(acc[4])
         hist = int(acc[5])
-        if hist < 2:
-            self.d_prev2 = None
-        if hist < 1:
-            self.d_prev = None
-        if not acc[6]:
-            self.gt_prev = None
+        if hist < 2 or not acc[6]:        # history not complete yet: the numpy path's None
+            self._kstate = None
+            if hist < 2:
+                self.d_prev2 = None
+            if hist < 1:
+                self.d_prev = None
+            if not acc[6]:
+                self.gt_prev = None
 
     def _forces_compiled(self, u, v, H, Hdot) -> np.ndarray:
         """forces() by the compiled pair kernel."""

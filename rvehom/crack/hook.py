@@ -138,16 +138,16 @@ class FractureHook:
     def __call__(self, model: CrackModel) -> Remesh | None:
         """Open the facets of newly failed cells; a Remesh, or None when nothing opens."""
         comm = self.comm
-        failed = np.asarray(model.failed_cells(self.params.residual), dtype=bool)
+        failed = np.flatnonzero(model.failed_cells(self.params.residual))
         rows = self._cell_rows(model)
-        new = failed & ~self.processed[rows]
-        n_new = int(np.count_nonzero(new))
+        failed = failed[~self.processed[rows[failed]]]            # rows of newly failed cells
+        n_new = int(failed.size)
         if (comm.allreduce(n_new) if comm.size > 1 else n_new) == 0:
             self._maybe_output(model)
             return None
         t0 = _time()
-        ang = np.asarray(model.crack_angles())[new]
-        cid = allgather_concat(comm, rows[new])
+        ang = np.asarray(model.crack_angles())[failed]
+        cid = allgather_concat(comm, rows[failed])
         ang = allgather_concat(comm, ang)
         o = np.argsort(cid, kind="stable")
         cid, ang = cid[o], ang[o]

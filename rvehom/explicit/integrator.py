@@ -217,7 +217,10 @@ class ExplicitRVE:
         return self.ops.nodal_mass()
 
     def failed_cells(self, residual: float = 1e-3) -> np.ndarray:
-        """Mask per cell row: tensile strength exhausted, f(kappa) <= residual * f_t."""
+        """Mask per cell row: tensile strength exhausted, f(kappa) <= residual * f_t (only the
+        damaged cells can be: residual < 1)."""
+        if residual < 1.0:
+            return self.law.failed(self.state, residual, self.state.damaged)
         return self.law.failed(self.state, residual)
 
     def crack_angles(self) -> np.ndarray:

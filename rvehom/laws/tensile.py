@@ -164,12 +164,18 @@ class PhaseLaw:
         """Shear modulus per cell, Pa."""
         return self.tensile.mu
 
-    def failed(self, state, residual: float = 1e-3) -> np.ndarray:
-        """Mask of cells whose tensile strength is exhausted: f(kappa) <= residual * f_t."""
+    def failed(self, state, residual: float = 1e-3, candidates=None) -> np.ndarray:
+        """Mask of cells whose tensile strength is exhausted: f(kappa) <= residual * f_t.
+        candidates: cell indices that can have failed (e.g. the damaged ones, state.damaged:
+        f(kappa) <= residual f_t < M kappa means omega > 0), or None: all cells."""
         out = np.zeros(self.n, bool)
-        act = state.kappa > self.tensile.e0
-        if np.any(act):
-            i = np.flatnonzero(act)
+        if candidates is None:
+            act = state.kappa > self.tensile.e0
+            i = np.flatnonzero(act) if np.any(act) else None
+        else:
+            c = np.asarray(candidates, np.int64)
+            i = c[state.kappa[c] > self.tensile.e0[c]] if c.size else None
+        if i is not None and i.size:
             out[i] = self.tensile.softening(state.kappa[i], i) <= residual * self.tensile.f_t[i]
         return out
 
