@@ -322,6 +322,18 @@ def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, l
 
 
 @_jit
+def failed_rows(cand, kern, kappa, lawp, law_exp, residual, out):
+    """out[r] = True for the model rows r in cand whose tensile strength is exhausted,
+    q(kappa) <= residual f_t (CellLaw.failed, the same arithmetic); kern[r]: kernel index of row r."""
+    for r in cand:
+        k = kern[r]
+        e0 = lawp[k, P_E0]
+        if kappa[r] > e0:
+            ft = lawp[k, P_FT]
+            out[r] = _soften(law_exp, ft, e0, kappa[r], lawp[k, P_EF], lawp[k, P_ES]) <= residual * ft
+
+
+@_jit
 def count_positive(a):
     """Number of entries > 0."""
     n = 0
@@ -601,6 +613,8 @@ def _warm_up() -> None:
     nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp, _, _, _, eps, sig = cells
     law_stress(eps, sig, phase, ptab, lawp, st, flags, law_exp, comp, True)
     count_positive(st[S_OMEGA])
+    failed_rows(np.arange(2, dtype=np.int64), np.arange(2, dtype=np.int64), st[S_KAPPA], lawp, False, 1e-3,
+                np.zeros(2, bool))
     pairs, acc, access = _tiny_pairs()
     ut, vt, fc = (np.zeros((3, 2)) for _ in range(3))
     pair_forces(ut, vt, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *pairs, acc, fc)
@@ -625,7 +639,7 @@ def _tiny_pairs():
 def _dispatchers():
     """The compiled entry points (numba dispatchers)."""
     return [fused_step, move_nodes, run_steps, law_stress, pair_forces, access_forces, access_work, run_steps_contact,
-            count_positive]
+            count_positive, failed_rows]
 
 
 def available() -> bool:
@@ -1137,6 +1151,13 @@ class FusedStep:
         model.t += dt
         model.nstep += 1
         return v_prev, v, dt
+
+    def failed(self, model, residual: float) -> np.ndarray:
+        """CellLaw.failed of the model's rows (its law state), on the damaged cells only."""
+        out = np.zeros(model.nc, bool)
+        failed_rows(np.asarray(model.state.damaged, np.int64), self.cells.rows, model.state.kappa, self.cells.lawp,
+                    self.cells.law_exp, float(residual), out)
+        return out
 
     def sync(self, model) -> None:
         """The model's index lists of damaged and crushed cells after advance (its law state

@@ -160,8 +160,15 @@ class ExplicitRVE:
     def _stable(self) -> stable.StableStep:
         """Critical steps with the undamaged law and the contributors' bounds."""
         extra = sum(float(c.omega2_bound(self)) for c in self._forces)
-        return stable.stable_step(self.ops, self.law.effective, self.law.stiffness(), self._rho_rows(),
-                                  extra, self.options.power_iterations)
+        C, rho = self.law.stiffness(), self._rho_rows()
+        key = (self.ops, C, rho, self.options.power_iterations)
+        got = getattr(self, "_stable_cache", None)
+        if (got is not None and got[0][0] is self.ops and got[0][3] == key[3] and np.array_equal(got[0][1], C)
+                and np.array_equal(got[0][2], rho)):          # same operators, moduli, densities: same K, M
+            return stable.StableStep(got[1].lambda_K, got[1].lambda_elem, float(extra))  # only extra changed
+        s = stable.stable_step(self.ops, self.law.effective, C, rho, extra, self.options.power_iterations)
+        self._stable_cache = (key, s)
+        return s
 
     def _initial_dt(self) -> float:
         """dt_crit from the operator; dt from the options (a dt above dt_crit is refused)."""
@@ -220,6 +227,8 @@ class ExplicitRVE:
         """Mask per cell row: tensile strength exhausted, f(kappa) <= residual * f_t (only the
         damaged cells can be: residual < 1)."""
         if residual < 1.0:
+            if self.kernel == "compiled" and self._fused is not None and self._fused.valid_for(self):
+                return self._fused.failed(self, residual)
             return self.law.failed(self.state, residual, self.state.damaged)
         return self.law.failed(self.state, residual)
 
