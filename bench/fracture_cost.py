@@ -23,12 +23,33 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 import mpi_fracture as scene  # noqa: E402
 
 
+def _cpu():
+    """CPU time of this process (s), the largest over the ranks at the end of a timed block."""
+    return time.process_time()
+
+
 def smeared_run(n, t_end):
-    """Same scene, fracture off."""
+    """Same scene, fracture off: (model, history, wall s, CPU s)."""
     model = scene.weak_row_model(n)[0]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu()
     hist = model.run(t_end, n_output=150)
-    return model, hist, time.perf_counter() - t0
+    return model, hist, time.perf_counter() - t0, MPI.COMM_WORLD.allreduce(_cpu() - c0, op=MPI.MAX)
+
+
+def fractured_run(n, t_end, numpy_contact=False):
+    """The fractured scene: (model, hook, history, wall s, CPU s); numpy_contact: the contact
+    through the numpy contributor path (force_at per step) even on the compiled kernel (the
+    code before the compiled pair kernel)."""
+    from rvehom.explicit import integrator
+    real = integrator.ExplicitRVE._pair_run
+    if numpy_contact:
+        integrator.ExplicitRVE._pair_run = lambda self: None
+    try:
+        t0, c0 = time.perf_counter(), _cpu()
+        r = scene.explicit_run(n=n, t_end=t_end)
+        return (*r, time.perf_counter() - t0, MPI.COMM_WORLD.allreduce(_cpu() - c0, op=MPI.MAX))
+    finally:
+        integrator.ExplicitRVE._pair_run = real
 
 
 def balance(model, hook, hist):
@@ -203,6 +224,8 @@ def main():
     ap.add_argument("--akantu", action="store_true", help="Akantu cohesive peer at the --dt-factors")
     ap.add_argument("--repeat", type=int, default=1, help="runs per size; the fastest wall time is kept")
     ap.add_argument("--contact-table", action="store_true", help="pure contact energy vs penalty factor and damping")
+    ap.add_argument("--numpy-contact", action="store_true",
+                    help="also time the fractured run with the contact on the numpy contributor path")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     comm = MPI.COMM_WORLD
@@ -222,24 +245,28 @@ def main():
             print(json.dumps({k: v for k, v in r.items() if k != "rows"}), flush=True)
             peer.append(r)
     for n in a.sizes:
-        best0 = best1 = None
+        best0 = best1 = best2 = None
         for _ in range(max(1, a.repeat)):        # alternating, fastest of each kept (shared machine)
             r0 = smeared_run(n, a.t_end)
-            if best0 is None or r0[2] < best0[2]:
+            if best0 is None or r0[3] < best0[3]:
                 best0 = r0
-            t0 = time.perf_counter()
-            r1 = scene.explicit_run(n=n, t_end=a.t_end)
-            r1 = (*r1, time.perf_counter() - t0)
-            if best1 is None or r1[3] < best1[3]:
+            r1 = fractured_run(n, a.t_end)
+            if best1 is None or r1[4] < best1[4]:
                 best1 = r1
-        m0, h0, w0 = best0
-        m1, hook, h1, w1 = best1
+            if a.numpy_contact:
+                r2 = fractured_run(n, a.t_end, numpy_contact=True)
+                if best2 is None or r2[4] < best2[4]:
+                    best2 = r2
+        m0, h0, w0, c0 = best0
+        m1, hook, h1, w1, c1 = best1
         ev = hook.events
         tim = m1.timings()
-        rec = {"n": n, "cells": 2 * n * n, "ranks": comm.size, "repeat": a.repeat,
+        rec = {"n": n, "cells": 2 * n * n, "ranks": comm.size, "repeat": a.repeat, "kernel": m1.kernel,
                "smeared_wall_s": w0, "smeared_step_ms": 1e3 * m0.timings()["per_step_s"], "smeared_steps": m0.nstep,
                "fractured_wall_s": w1, "fractured_step_ms": 1e3 * tim["per_step_s"], "fractured_steps": m1.nstep,
-               "slowdown": w1 / w0, "events": len(ev), "opened": hook.n_opened,
+               "slowdown": w1 / w0, "smeared_cpu_s": c0, "fractured_cpu_s": c1, "slowdown_cpu": c1 / c0,
+               "step_ratio": tim["per_step_s"] / m0.timings()["per_step_s"], "steps_ratio": m1.nstep / m0.nstep,
+               "events": len(ev), "opened": hook.n_opened,
                "event_topology_ms": 1e3 * float(np.mean([e["time_topology"] for e in ev])) if ev else None,
                "event_create_mesh_ms": 1e3 * float(np.mean([e["time_create_mesh"] for e in ev])) if ev else None,
                "event_maps_ms": 1e3 * float(np.mean([e["time_maps"] for e in ev])) if ev else None,
@@ -247,6 +274,11 @@ def main():
                "energy_error_max": max(r["energy_error"] for r in h1.rows)}
         ins = sum(rec[k] or 0 for k in ("event_topology_ms", "event_create_mesh_ms", "event_maps_ms")) + rec["model_rebuild_ms"]
         rec["insertion_over_step"] = ins / rec["smeared_step_ms"]
+        rec["insertion_total_s"] = 1e-3 * ins * len(ev)
+        if best2 is not None:
+            m2, _, _, w2, c2 = best2
+            rec.update({"numpy_contact_wall_s": w2, "numpy_contact_cpu_s": c2, "slowdown_cpu_numpy_contact": c2 / c0,
+                        "numpy_contact_step_ms": 1e3 * m2.timings()["per_step_s"]})
         rec.update({k: v for k, v in balance(m1, hook, h1).items() if k != "energy_error_max"})
         if a.search:
             t0 = time.perf_counter()
