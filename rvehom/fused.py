@@ -6,7 +6,7 @@ cells gathers the cell's 3 nodes, forms its strain from the assembled element gr
 applies the law of rvehom.laws (elastic fast path, tensile growth and degradation, the
 Mohr-Coulomb compressive part) and scatters the cell force, summing the power
 area x sigma . dE/dt on the way; the central-difference update of a node follows right after
-its last cell (one rank), or in a pass of its own (after the ghost exchange). The law's
+its last cell (one rank, FUSE_MOVE; measured slower, so off), or in a pass of its own. The law's
 arithmetic is that of the numpy law, operation by operation: for the same strain and state a
 cell's stress and history are bit-identical (tests/test_fused.py).
 
@@ -54,6 +54,9 @@ from .errors import InputError
 KERNELS = ("numpy", "compiled")
 ASSEMBLIES = ("scatter", "deterministic")
 BOUND_MARGIN = 1e-8          # the numpy law's fast-path margin (rvehom.laws.state.BOUND_MARGIN)
+#: one rank: move each node right after its last cell (F_LAST*) instead of a nodal pass of its own.
+#: Measured slower at every size (80k cells: 1.04-1.09 vs 0.95-0.98 ms CPU, the same bits), so off.
+FUSE_MOVE = False
 
 F_DAM, F_CRUSH, F_COMP, F_OWNED, F_LAST0, F_LAST1, F_LAST2, F_GREW = 1, 2, 4, 8, 16, 32, 64, 128
 (P_M, P_LAM, P_MU, P_MT, P_E0, P_EF, P_ES, P_FT, P_K, P_NU, P_KMC, P_EB, P_EC0, P_Q0, P_ECF, P_ECS,
@@ -1106,7 +1109,7 @@ class FusedStep:
             res = run_steps(int(n), model.t, model.dt, -1.0 if dt_prev is None else dt_prev, led.W_int,
                             led.P_prev, model.nstep, self._E, model.Edot, u, f, nodes, c.grad, c.area,
                             c.phase, c.ptab, c.lawp, self.st, c.flags, c.law_exp, c.comp, self.row_of, self.st_model,
-                            self.mirror, self.eps, self.sig, va, vb, inv_m, m, alpha, self.assembly == "scatter")
+                            self.mirror, self.eps, self.sig, va, vb, inv_m, m, alpha, FUSE_MOVE)
             if self.perm is not None:
                 U[P], Va[P], Vb[P] = u.reshape(-1, 2), va.reshape(-1, 2), vb.reshape(-1, 2)
             model.t, led.W_int, led.P_prev, dd, model.nstep = res
