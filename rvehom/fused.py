@@ -618,6 +618,12 @@ def _warm_up() -> None:
     count_positive(st[S_OMEGA])
     failed_rows(np.arange(2, dtype=np.int64), np.arange(2, dtype=np.int64), st[S_KAPPA], lawp, False, 1e-3,
                 np.zeros(2, bool))
+
+
+def _warm_up_pairs() -> None:
+    """Call the pair-contact kernels once on tiny inputs (only in runs with contact)."""
+    cells, (va, vb, inv_m, m) = _tiny_inputs()
+    u, f = np.zeros(6), np.zeros(6)
     pairs, acc, access = _tiny_pairs()
     ut, vt, fc = (np.zeros((3, 2)) for _ in range(3))
     pair_forces(ut, vt, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *pairs, acc, fc)
@@ -645,6 +651,24 @@ def _dispatchers():
             count_positive, failed_rows]
 
 
+def pairs_available() -> bool:
+    """True when the compiled pair-contact kernels run here (compiled or loaded once per process,
+    on first use: a run without contact does not load them)."""
+    if not available():
+        return False
+    if "pairs_ok" not in _STATUS:
+        t0 = time.perf_counter()
+        try:
+            _warm_up_pairs()
+            _STATUS["pairs_ok"] = True
+        except Exception as e:  # noqa: BLE001 - the numpy contributor path runs instead
+            _STATUS["pairs_ok"] = False
+            print(f"rvehom: compiled pair contact unavailable ({type(e).__name__}); contact on the numpy path",
+                  file=sys.stderr, flush=True)
+        _STATUS["pairs_first_call_s"] = time.perf_counter() - t0
+    return _STATUS["pairs_ok"]
+
+
 def available() -> bool:
     """True when the compiled kernels run here (compiles or loads them once per process)."""
     if "ok" not in _STATUS:
@@ -663,9 +687,12 @@ def available() -> bool:
 
 
 def kernel_report() -> dict:
-    """Availability, reason, first-call time (compile or cache load, s) and numba cache hits/misses."""
+    """Availability, reason, first-call time (compile or cache load, s; the pair-contact kernels
+    apart, loaded only by runs with contact) and numba cache hits/misses of all the kernels."""
     available()
+    pairs_available()
     out = {"available": _STATUS["ok"], "reason": _STATUS["reason"], "first_call_s": _STATUS["first_call_s"],
+           "pairs_first_call_s": _STATUS.get("pairs_first_call_s"),
            "numba": None if numba is None else numba.__version__}
     if _STATUS["ok"]:
         hits = misses = 0

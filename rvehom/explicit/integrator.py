@@ -401,7 +401,7 @@ class ExplicitRVE:
         if acc is None or len(self._forces) != 1 or not hasattr(self._forces[0], "compiled_pairs"):
             return None
         ok, pc = self._forces[0].compiled_pairs(self)
-        if not ok:
+        if not ok or not fused.pairs_available():
             return None
         key = getattr(self, "_pair_key", None)
         if key is None or key[0] is not acc or key[1] is not pc:         # new access or contact (rebuild)
