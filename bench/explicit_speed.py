@@ -505,6 +505,22 @@ def steps_for(ncells: int) -> int:
 
 # Measured before/after notes kept in the section (earlier runs of this script and A/B runs).
 HISTORY = [
+    "**This run (issue 12, branch kernel2; load average 4.6-6.4, indicative)**: Akantu is not installed in this "
+    "venv any more, so its columns are empty (previous run: 26x in wall time, 17-19x in CPU time at 80k). 80k "
+    "cells, 1 rank, compiled scatter: 0.99 ms CPU per step (1.89 ms wall), 1.13 ms in the one-process A/B "
+    "(7.1e7 cell-updates/s): the 1.5e8 goal (0.53 ms) is **not met**; step / fused bound 0.82 in the A/B (113 "
+    "B/cell over 6.6 GB/s: within 1.5x, met). Profile of the 80k step (1 rank, CPU thread time, fastest of 8 "
+    "interleaved chunks): the fused nodal update (each node moved after its last cell) 1.04-1.09 ms vs a "
+    "separate nodal pass 0.95-0.98 ms (same bits): the separate pass is kept (`fused.FUSE_MOVE = False`). Cell "
+    "and node order: the model's (DOLFINx) order, first-touch node renumbering, Morton or row-major cell order, "
+    "cells interleaved from 2/4/8 streams: 0.96-1.03 ms, no gain (consecutive cells already share nodes: "
+    "median node-index jump 1). The elastic core alone (strain, C eps, bound, force, power) on the kernel's "
+    "arrays: 9.7-9.9 ns per cell; without the u gathers 9.2, without the f scatters 8.0; streaming the per-cell "
+    "arrays alone (44 B/cell) 2.7 ns: the loop is ~100 scalar x86 instructions per cell at ~3.5-4 per cycle "
+    "(instruction-bound, not memory-bound: 9 MB per step fits the L3, so the step beats the DRAM copy "
+    "bandwidth's bound). FMA contraction (numba fastmath 'contract'): core 8.3 vs 9.7 ns, whole step 3-4 % "
+    "(noise level), and the law would no longer be bit-identical to the numpy law: not kept; the law as a "
+    "separate (not numba-inlined) function: 3.7x slower; unsigned indices: no change.",
     "**Compiled fused kernel** (rvehom/fused.py; this run at load average 8, indicative). Goals at 80k cells, "
     "1 rank: >= 1.5e8 cell-updates/s per core (0.53 ms): **not met** (0.97 ms CPU, 1.12 ms in the A/B: 7-9e7); "
     ">= 20x Akantu's step in the same run: met in wall time (26x), narrowly not in CPU time (17-19x); within "
