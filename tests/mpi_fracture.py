@@ -153,17 +153,18 @@ def explicit(out):
         json.dump(res, open(out, "w"), default=float)
 
 
-def pair_kernel_runs(n=12, comm=None):
-    """The fractured scene twice on the compiled cell kernel: the contact by the numpy
-    contributor path (force_at) and by the compiled pair kernel (rvehom.fused.pair_forces).
-    Returns {name: (model, hook, history)}."""
+def pair_kernel_runs(n=12, comm=None, assembly="scatter"):
+    """The fractured scene twice on the compiled cell kernel (force assembly `assembly`): the
+    contact by the numpy contributor path (force_at) and by the compiled pair kernel
+    (rvehom.fused.pair_forces). Returns {name: (model, hook, history)}."""
     from rvehom.explicit import integrator
     real = integrator.ExplicitRVE._pair_run
     out = {}
     try:
         for name in ("numpy", "compiled"):
             integrator.ExplicitRVE._pair_run = real if name == "compiled" else (lambda self: None)
-            out[name] = explicit_run(n=n, comm=comm)
+            out[name] = explicit_run(n=n, comm=comm,
+                                     setup=lambda m, h: setattr(m.options, "assembly", assembly))
             out[name][0].used_pair_kernel = out[name][0]._pair_run() is not None
     finally:
         integrator.ExplicitRVE._pair_run = real
@@ -173,7 +174,7 @@ def pair_kernel_runs(n=12, comm=None):
 def pair_differences(runs) -> dict:
     """Largest relative differences between the two runs of pair_kernel_runs (collective)."""
     (ma, ha, ra), (mb, hb, rb) = runs["numpy"], runs["compiled"]
-    assert ma.kernel == mb.kernel == "compiled"
+    assert ma.kernel == mb.kernel == "compiled" and ma._fused.assembly == mb._fused.assembly == ma.options.assembly
     ea, eb = ma.energy(), mb.energy()
     ca, cb = ha.contact.energy(ma), hb.contact.energy(mb)
     rel = lambda x, y: abs(x - y) / max(abs(x), 1e-300)  # noqa: E731

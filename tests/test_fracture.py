@@ -314,16 +314,18 @@ def _check_pair_differences(d):
     assert not bad, bad
 
 
-def test_compiled_pair_contact_equals_numpy_contributor_path():
+@pytest.mark.parametrize("assembly", ["scatter", "deterministic"])
+def test_compiled_pair_contact_equals_numpy_contributor_path(assembly):
     """The fractured scene with the contact on the compiled pair kernel (inside the compiled
-    step loop) against the numpy contributor path (force_at per step), both on the compiled
-    cell kernel: displacement, stress rows, contact work and accounts equal to 1e-12."""
+    step loop; deterministic: in the kernel's own node numbering) against the numpy contributor
+    path (force_at per step), both on the compiled cell kernel: displacement, stress rows,
+    contact work and accounts equal to 1e-12."""
     from rvehom import fused
     if not fused.available():
         pytest.skip("compiled kernel unavailable here")
     from mpi4py import MPI
     from mpi_fracture import pair_differences, pair_kernel_runs
-    _check_pair_differences(pair_differences(pair_kernel_runs(comm=MPI.COMM_SELF)))
+    _check_pair_differences(pair_differences(pair_kernel_runs(comm=MPI.COMM_SELF, assembly=assembly)))
 
 
 def test_compiled_pair_contact_equals_numpy_on_2_ranks(mpi, tmp_path):
