@@ -16,7 +16,11 @@ class ForceContributor(Protocol):
     The model asks for the nodes after `add_force` and after every rebuild (collective), ghosts
     their reduced dofs on this rank where needed, passes the total u, v at just those nodes every
     step and adds the returned forces through its reverse ghost scatter. The model keeps the one
-    ledger of the contributors' work (`energies["contact"]`)."""
+    ledger of the contributors' work (`energies["contact"]`).
+
+    Optional: `compiled_pairs(model) -> (ok, pair contact or None)`, a compiled form of force_at
+    that the compiled kernel (rvehom.fused.PairRun) runs instead of calling force_at every step
+    (the penalty contact of rvehom.crack.contact has one; ok False: call force_at)."""
 
     def nodes(self, model) -> np.ndarray:
         """GLOBAL V node indices whose total u, v this rank needs (collective)."""
