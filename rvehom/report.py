@@ -570,14 +570,17 @@ def table3(group: dict | None, materials) -> tuple[str, dict]:
         return "No fit (the main sweep has no successful case).\n", {}
     law, pr = group.get("law") or {}, group.get("properties") or {}
     rate = group.get("reference_rate")
-    ent = {"c": law.get("c", pr.get("c")), "phi_deg": law.get("phi_deg", pr.get("phi_deg")),
-           "psi_deg": pr.get("psi_deg"), "sigma_t": law.get("sigma_t", pr.get("sigma_t")), "G_f": pr.get("G_f")}
+    par = group.get("parameters") or {}           # {"value", "ci95"} per fitted parameter (fit.json 2)
+    ent = {"c": par.get("c", law.get("c", pr.get("c"))),
+           "phi_deg": par.get("phi_deg", law.get("phi_deg", pr.get("phi_deg"))),
+           "psi_deg": par.get("psi_deg", pr.get("psi_deg")),
+           "sigma_t": par.get("sigma_t", law.get("sigma_t", pr.get("sigma_t"))), "G_f": pr.get("G_f")}
     rows = [("cohesion c", "c", 1e-6, "MPa"), ("friction angle phi", "phi_deg", 1, "deg"),
             ("dilation angle psi", "psi_deg", 1, "deg"), ("tensile strength sigma_t", "sigma_t", 1e-6, "MPa"),
             ("fracture energy G_f", "G_f", 1, "N/m")]
     n_mc, n_cut = len(law.get("mc_points") or []), len(law.get("cutoff_points") or [])
     notes = law.get("notes") or []
-    lines = [f"| property | ours ({_rate_label(rate)}) | paper | unit |", "|---|---|---|---|"]
+    lines = [f"| property | ours ({_rate_label(rate)}), value [95 % interval] | paper | unit |", "|---|---|---|---|"]
     for name, k, s, u in rows:
         lines.append(f"| {name} | {_fmt_ci(ent[k], s)} | {P[k] * s:g} | {u} |")
     cer = materials.ceramic
@@ -609,7 +612,7 @@ def table3(group: dict | None, materials) -> tuple[str, dict]:
                f"compressive crushing.")
     per_rate = []
     for rk, e in (group.get("per_rate") or {}).items():
-        f = e.get("fit") or {}
+        f = {**(e.get("fit") or {}), **(e.get("parameters") or {})}     # intervals when the fit has them
         per_rate.append({"rate": rk, "c": f.get("c"), "phi_deg": f.get("phi_deg"), "sigma_t": f.get("sigma_t"),
                          "cases": len(e.get("cases") or []), "censored": len(e.get("censored") or [])})
     sub = ""
