@@ -7,6 +7,7 @@ import hashlib
 import json
 import os
 import platform
+import re
 import socket
 import sys
 from pathlib import Path
@@ -120,4 +121,23 @@ def atomic_write_text(path, text: str) -> Path:
     except OSError as e:
         tmp.unlink(missing_ok=True)
         raise OSError(e.errno, f"cannot write {path}: {e.strerror}") from None
+    remove_stale_temporaries(path)
     return path
+
+
+def remove_stale_temporaries(path: Path) -> None:
+    """Remove the temporary files of earlier writes of `path` whose process is gone (a process
+    killed with -9 between writing and renaming leaves one behind): no debris after a resume."""
+    for old in path.parent.glob(f".{path.name}.tmp*"):
+        digits = re.match(r"\d+", old.name.rsplit(".tmp", 1)[1])
+        if digits is None:
+            continue
+        pid = int(digits.group())
+        if pid == os.getpid():
+            continue
+        try:
+            os.kill(pid, 0)                 # still running (another writer): leave it
+        except ProcessLookupError:
+            old.unlink(missing_ok=True)
+        except PermissionError:
+            pass

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import assess
+from . import assess, provenance
 from .averaging import CurveWriter, columns_block, curve_columns, find_peak, loading_measure, max_energy_error
 from .elastic import homogenise
 from .crack.hook import FractureParams, finish_fracture, make_fracture_hook
@@ -160,6 +160,7 @@ def save_checkpoint(path: Path, model: ExplicitRVE, key: dict) -> None:
     finally:
         if tmp.exists():
             tmp.unlink()
+    provenance.remove_stale_temporaries(path)
 
 
 def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:

@@ -345,3 +345,20 @@ def test_quad_mesh_named_and_huge_mesh_refused(tmp_path, capsys):
     rc, err = cli("mesh", "rectangular", "--vf", "0.95", "--h", "1e-7", "-o", tmp_path / "big.msh", capsys=capsys)
     assert rc == 2 and "--force" in one_error_line(err, "mesh") and time.perf_counter() - t0 < 20
     assert not (tmp_path / "big.msh").exists()
+
+
+def test_stale_temporaries_of_killed_writers_are_removed(tmp_path):
+    """A writer killed with -9 between writing and renaming leaves `.name.tmpPID`: the next write
+    of the same file removes it (its process is gone) and keeps a live writer's."""
+    import os
+
+    from rvehom.provenance import write_json
+    p = subprocess.Popen(["sleep", "0"])
+    p.wait()                                             # a pid that no longer runs
+    dead = tmp_path / f".x.json.tmp{p.pid}"
+    dead.write_text("{")
+    live = tmp_path / f".x.json.tmp{os.getppid()}"
+    live.write_text("{")
+    write_json(tmp_path / "x.json", {"a": 1})
+    assert not dead.exists() and live.exists()
+    assert json.loads((tmp_path / "x.json").read_text()) == {"a": 1}
