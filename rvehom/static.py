@@ -67,6 +67,8 @@ class StaticProblem:
     volume: float
     lengths: np.ndarray
     n_red: int
+    B: np.ndarray | None = None        # (nc, 3, 6) per-cell strain operator on its local dofs
+    dofs: np.ndarray | None = None     # (nc, 6) the local dofs' reduced numbers (-1: fixed)
 
 
 def _gather_cells(rve, materials: dict, bc: str):
@@ -135,7 +137,12 @@ def _canonical(X, red, tag, n_red: int, lengths, bc: str) -> StaticProblem:
     free = np.ones(n_red, bool)
     if bc == "periodic":
         free[:2] = False                                  # pin the first node (rigid translation)
-    return StaticProblem(G, area, tag, np.flatnonzero(free), float(area.sum()), np.asarray(lengths, float), n_red)
+    B = np.zeros((nc, 3, 6))
+    for v in range(3):
+        B[:, 0, 2 * v] = B[:, 2, 2 * v + 1] = dNdx[:, v]
+        B[:, 1, 2 * v + 1] = B[:, 2, 2 * v] = dNdy[:, v]
+    return StaticProblem(G, area, tag, np.flatnonzero(free), float(area.sum()), np.asarray(lengths, float), n_red,
+                         B, cols.reshape(nc, 6))
 
 
 def _sort_vertices(X: np.ndarray) -> np.ndarray:
@@ -201,13 +208,22 @@ class SparseSPD:
         self._refactor = True
 
     def solve(self, K: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+        """x with K x = b (K: scipy CSR; its pattern is compared with the last one)."""
         from petsc4py import PETSc
         K.sort_indices()
         ip, ix = K.indptr.astype(PETSc.IntType), K.indices.astype(PETSc.IntType)
         same = self.pattern is not None and np.array_equal(self.pattern[0], ip) and np.array_equal(self.pattern[1], ix)
+        return self.solve_csr(ip, ix, K.data, b, same)
+
+    def solve_csr(self, ip: np.ndarray, ix: np.ndarray, data: np.ndarray, b: np.ndarray,
+                  same: bool = True) -> np.ndarray:
+        """x with K x = b for K given by sorted CSR arrays (PETSc.IntType indices); same: the
+        pattern is the one of the previous call (no check)."""
+        from petsc4py import PETSc
+        same = same and self.pattern is not None
         if not same:
-            self.A = PETSc.Mat().createAIJ(size=K.shape, csr=(ip, ix, K.data), comm=PETSc.COMM_SELF)
-            self.P = PETSc.Mat().createAIJ(size=K.shape, csr=(ip, ix, K.data), comm=PETSc.COMM_SELF)
+            self.A = PETSc.Mat().createAIJ(size=(len(ip) - 1,) * 2, csr=(ip, ix, data), comm=PETSc.COMM_SELF)
+            self.P = PETSc.Mat().createAIJ(size=(len(ip) - 1,) * 2, csr=(ip, ix, data), comm=PETSc.COMM_SELF)
             for M in (self.A, self.P):
                 M.setOption(PETSc.Mat.Option.SYMMETRIC, True)
                 M.setOption(PETSc.Mat.Option.SPD, True)
@@ -224,10 +240,10 @@ class SparseSPD:
             self.pattern = (ip, ix)
             self._refactor = True
         else:
-            self.A.setValuesCSR(ip, ix, K.data)
+            self.A.setValuesCSR(ip, ix, data)
             self.A.assemble()
             if self._refactor:
-                self.P.setValuesCSR(ip, ix, K.data)
+                self.P.setValuesCSR(ip, ix, data)
                 self.P.assemble()
         self.ksp.getPC().setReusePreconditioner(not self._refactor)
         if self._refactor:
@@ -242,7 +258,7 @@ class SparseSPD:
             if self._refactor:
                 raise SimulationError(f"static: the linear solve failed (reason {self.ksp.getConvergedReason()})")
             self._refactor = True
-            return self.solve(K, b)
+            return self.solve_csr(ip, ix, data, b)
         self._refactor = its > self.REFACTOR_ITS
         return x.getArray().copy()
 
@@ -276,27 +292,65 @@ class StaticModel:
         self.span = np.full(self.n, np.inf)              # the softening span (strain) of each brittle cell
         bb = t.brittle
         self.span[bb] = (t.ef[bb] - t.e0[bb]) if t.law == "linear" else 3.0 * t.es[bb]
-        self.Gf = prob.G[:, prob.free].tocsr()
         self.solver = SparseSPD()
         self.t_solve = 0.0
+        self.t_assemble = 0.0
+        self._setup_operator()
+
+    def _setup_operator(self) -> None:
+        """The free-dof stiffness pattern (CSR), each cell's 36 local entries' positions in it,
+        and the data of the undamaged (elastic) stiffness K_el: a secant stiffness is then
+        K_el minus the damaged cells' element matrices (only those are recomputed)."""
+        from petsc4py import PETSc
+        p = self.prob
+        nf = p.free.size
+        fmap = np.full(p.n_red, -1, np.int64)
+        fmap[p.free] = np.arange(nf)
+        ld = np.where(p.dofs >= 0, fmap[np.maximum(p.dofs, 0)], -1)          # (nc, 6) free numbers
+        ii = np.repeat(ld, 6, axis=1)
+        jj = np.tile(ld, (1, 6))
+        ok = (ii >= 0) & (jj >= 0)
+        key = np.where(ok, ii * nf + jj, -1)
+        ukey = np.unique(key[ok])
+        self._pos = np.where(ok, np.searchsorted(ukey, np.maximum(key, 0)), -1)   # (nc, 36)
+        self._ok = ok
+        rows = ukey // nf
+        self._ip = np.searchsorted(rows, np.arange(nf + 1)).astype(PETSc.IntType)
+        self._ix = (ukey % nf).astype(PETSc.IntType)
+        self._nnz = ukey.size
+        self.C = self.law.stiffness()
+        self.GT = p.G.T.tocsr()
+        self._Kel = self._element_sum(np.arange(self.n), self.C * ((1.0 + RESIDUAL_STIFFNESS) * p.area)[:, None, None])
+        self._first_solve = True
+
+    def _element_sum(self, cells: np.ndarray, W: np.ndarray) -> np.ndarray:
+        """CSR data of sum over cells of B_c^T W_c B_c (W: (len(cells), 3, 3))."""
+        B = self.prob.B[cells]
+        Ke = np.matmul(np.matmul(B.transpose(0, 2, 1), W), B).reshape(len(cells), 36)
+        ok = self._ok[cells]
+        return np.bincount(self._pos[cells][ok], weights=Ke[ok], minlength=self._nnz)
 
     # ------------------------------------------------------------------ one linear solve
     def unit_strain(self, D: np.ndarray) -> np.ndarray:
-        """Cell strains (n, 3) of a unit macro strain along d in equilibrium with stiffness D."""
+        """Cell strains (n, 3) of a unit macro strain along d in equilibrium with stiffness D.
+        The operator is K_el - sum over the damaged cells of B^T A (C - D) B: only the cells
+        whose D differs from C are assembled (docs/static.md 'Linear algebra')."""
         p = self.prob
         t0 = time.perf_counter()
-        W = D * p.area[:, None, None]
-        Creg = self.law.stiffness() * (RESIDUAL_STIFFNESS * p.area)[:, None, None]
-        Wb = sp.bsr_matrix((W + Creg, np.arange(self.n), np.arange(self.n + 1)), shape=(3 * self.n, 3 * self.n))
-        G = p.G
-        rhs = -(G.T @ (W @ self.d).ravel())
+        dW = self.C - D
+        dam = np.flatnonzero(np.any(dW.reshape(self.n, 9) != 0.0, axis=1))
+        data = self._Kel - self._element_sum(dam, dW[dam] * p.area[dam, None, None]) if dam.size else self._Kel
+        rhs = -(self.GT @ (np.einsum("nij,j->ni", D, self.d) * p.area[:, None]).ravel())
         f = p.free
-        Kf = (self.Gf.T @ (Wb @ self.Gf)).tocsr()
+        t1 = time.perf_counter()
         u = np.zeros(p.n_red)
-        u[f] = self.solver.solve(Kf, rhs[f])
+        u[f] = self.solver.solve_csr(self._ip, self._ix, data, rhs[f], same=not self._first_solve)
+        self._first_solve = False
         self.solves += 1
-        self.t_solve += time.perf_counter() - t0
-        return self.d[None, :] + (G @ u).reshape(-1, 3), u
+        t2 = time.perf_counter()
+        self.t_assemble += t1 - t0
+        self.t_solve += t2 - t0
+        return self.d[None, :] + (p.G @ u).reshape(-1, 3), u
 
     def strain_of(self, u: np.ndarray, lam: float) -> np.ndarray:
         """Cell strains (n, 3) of the fluctuation u (reduced dofs, m) under the macro strain lam d."""
@@ -589,7 +643,7 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                        {"solves": model.solves, "iterations": model.iterations, "steps": model.nstep,
                         "halvings": model.halvings, "unconverged_steps": model.unconverged,
                         "factorisations": model.solver.factorisations, "cg_iterations": model.solver.cg_iterations},
-                       {"setup_s": t_setup, "solve_s": model.t_solve})
+                       {"setup_s": t_setup, "solve_s": model.t_solve, "assemble_s": model.t_assemble})
         except Exception as e:          # noqa: BLE001 (re-raised on every rank below)
             payload = ("error", e)
     payload = comm.bcast(payload, root=0) if comm.size > 1 else payload
