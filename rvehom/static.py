@@ -216,9 +216,10 @@ class SparseSPD:
         return self.solve_csr(ip, ix, K.data, b, same)
 
     def solve_csr(self, ip: np.ndarray, ix: np.ndarray, data: np.ndarray, b: np.ndarray,
-                  same: bool = True) -> np.ndarray:
+                  same: bool = True, x0: np.ndarray | None = None) -> np.ndarray:
         """x with K x = b for K given by sorted CSR arrays (PETSc.IntType indices); same: the
-        pattern is the one of the previous call (no check)."""
+        pattern is the one of the previous call (no check); x0: CG's initial guess (the
+        tolerance stays relative to |b|)."""
         from petsc4py import PETSc
         same = same and self.pattern is not None
         if not same:
@@ -251,6 +252,9 @@ class SparseSPD:
         bb = self.A.createVecRight()
         bb.setArray(np.ascontiguousarray(b))
         x = self.A.createVecLeft()
+        self.ksp.setInitialGuessNonzero(x0 is not None)
+        if x0 is not None:
+            x.setArray(np.ascontiguousarray(x0))
         self.ksp.solve(bb, x)
         its = self.ksp.getIterationNumber()
         self.cg_iterations += its
@@ -258,9 +262,116 @@ class SparseSPD:
             if self._refactor:
                 raise SimulationError(f"static: the linear solve failed (reason {self.ksp.getConvergedReason()})")
             self._refactor = True
-            return self.solve_csr(ip, ix, data, b)
+            return self.solve_csr(ip, ix, data, b, x0=x0)
         self._refactor = its > self.REFACTOR_ITS
         return x.getArray().copy()
+
+
+
+class ElasticWoodbury:
+    """Exact solves of K = K_el - G_d^T W G_d (W block diagonal: the damaged cells' A (C - D))
+    with ONE Cholesky factorisation of the elastic K_el (MUMPS, petsc4py, one process) and a
+    dense system of size 3 x (damaged cells) (Woodbury / push-through identity):
+
+        K^-1 b = y + Z W (I - S W)^-1 G_d y,   y = K_el^-1 b,  Z = K_el^-1 G_d^T,  S = G_d Z.
+
+    Z and S grow by 3 columns per newly damaged cell (3 solves with K_el each); W changes in
+    every secant iteration at no solve. The right-hand side of a unit macro strain is
+    b = b_el + G_d^T W d, so y = y_el + Z (W d) needs no solve either. Used while the damaged
+    cells' columns fit in MAX_DOUBLES (else the caller falls back to preconditioned CG)."""
+
+    MAX_DOUBLES = 16_000_000          # Z's size limit (128 MB)
+    REFINE_RTOL = 1e-10               # refinement solves while |b - K x| > this x |b|
+    MAX_REFINE = 3                    # then the caller solves by CG (an ill-conditioned capacitance)
+
+    def __init__(self, ip, ix, data, Gfree: sp.csr_matrix):
+        from petsc4py import PETSc
+        n = len(ip) - 1
+        self.K = sp.csr_matrix((data, ix, ip), shape=(n, n))
+        self.A = PETSc.Mat().createAIJ(size=(n, n), csr=(ip, ix, data), comm=PETSc.COMM_SELF)
+        self.A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        self.A.setOption(PETSc.Mat.Option.SPD, True)
+        self.A.assemble()
+        self.ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+        self.ksp.setType("preonly")
+        pc = self.ksp.getPC()
+        pc.setType("cholesky")
+        pc.setFactorSolverType("mumps")
+        self.ksp.setOperators(self.A)
+        self.ksp.setUp()
+        self._b, self._x = self.A.createVecRight(), self.A.createVecLeft()
+        self.Gfree = Gfree
+        self.n = n
+        self.cells = np.zeros(0, np.int64)
+        self.slot = {}
+        self.Z = np.zeros((n, 0))
+        self.S = np.zeros((0, 0))
+        self.Gd = None
+        self.solves = 0
+        self.refinements = 0
+        self.failures = 0
+
+    def kel_solve(self, b: np.ndarray) -> np.ndarray:
+        self._b.setArray(np.ascontiguousarray(b))
+        self.ksp.solve(self._b, self._x)
+        self.solves += 1
+        return self._x.getArray().copy()
+
+    def fits(self, m: int) -> bool:
+        return 3 * m * self.n <= self.MAX_DOUBLES
+
+    def add(self, cells: np.ndarray) -> bool:
+        """Add the cells not yet in the set (their Z columns); False if they do not fit."""
+        new = np.array([c for c in cells if c not in self.slot], np.int64)
+        if new.size == 0:
+            return True
+        if not self.fits(self.cells.size + new.size):
+            return False
+        rows = (3 * new[:, None] + np.arange(3)).ravel()
+        Gn = self.Gfree[rows]
+        Zn = np.stack([self.kel_solve(Gn[i].toarray().ravel()) for i in range(rows.size)], axis=1)
+        for c in new:
+            self.slot[int(c)] = len(self.slot)
+        self.cells = np.concatenate([self.cells, new])
+        self.Z = np.hstack([self.Z, Zn])
+        allrows = (3 * self.cells[:, None] + np.arange(3)).ravel()
+        self.Gd = self.Gfree[allrows]
+        self.S = self.Gd @ self.Z
+        self.S = 0.5 * (self.S + self.S.T)
+        return True
+
+    def solve(self, Wc: np.ndarray, y: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """x with K x = b, K = K_el - G_d^T blockdiag(Wc) G_d (Wc: (m, 3, 3) for self.cells),
+        y = K_el^-1 b given."""
+        if self.cells.size == 0:
+            return y
+        x = self._apply(Wc, y)
+        nb = np.linalg.norm(b)
+        for _ in range(self.MAX_REFINE + 1):
+            r = b - self.matvec(Wc, x)
+            if np.linalg.norm(r) <= self.REFINE_RTOL * nb:
+                return x
+            if _ == self.MAX_REFINE:
+                break
+            self.refinements += 1
+            x += self._apply(Wc, self.kel_solve(r))
+        self.failures += 1
+        return None
+
+    def _apply(self, Wc, y):
+        m = self.cells.size
+        if m == 0:
+            return y
+        g = self.Gd @ y
+        SW = np.einsum("imk,mkl->iml", self.S.reshape(3 * m, m, 3), Wc).reshape(3 * m, 3 * m)
+        q = np.linalg.solve(np.eye(3 * m) - SW, g)
+        return y + self.Z @ np.einsum("mkl,ml->mk", Wc, q.reshape(m, 3)).ravel()
+
+    def matvec(self, Wc, x):
+        if self.cells.size == 0:
+            return self.K @ x
+        e = (self.Gd @ x).reshape(-1, 3)
+        return self.K @ x - self.Gd.T @ np.einsum("mkl,ml->mk", Wc, e).ravel()
 
 
 class StaticModel:
@@ -322,6 +433,9 @@ class StaticModel:
         self.GT = p.G.T.tocsr()
         self._Kel = self._element_sum(np.arange(self.n), self.C * ((1.0 + RESIDUAL_STIFFNESS) * p.area)[:, None, None])
         self._first_solve = True
+        self._u1_last = None                              # the last unit fluctuation: CG's initial guess
+        self.wood = None                                  # ElasticWoodbury, built at the first solve
+        self.linear = "woodbury"                          # or "pcg" once the damaged set is too large
 
     def _element_sum(self, cells: np.ndarray, W: np.ndarray) -> np.ndarray:
         """CSR data of sum over cells of B_c^T W_c B_c (W: (len(cells), 3, 3))."""
@@ -333,24 +447,57 @@ class StaticModel:
     # ------------------------------------------------------------------ one linear solve
     def unit_strain(self, D: np.ndarray) -> np.ndarray:
         """Cell strains (n, 3) of a unit macro strain along d in equilibrium with stiffness D.
-        The operator is K_el - sum over the damaged cells of B^T A (C - D) B: only the cells
-        whose D differs from C are assembled (docs/static.md 'Linear algebra')."""
+        The operator is K_el - sum over the damaged cells of B^T A (C - D) B (only the cells
+        whose D differs from C enter): exact low-rank (Woodbury) solves on one factorisation of
+        K_el while the damaged cells are few, else preconditioned CG on the assembled matrix
+        (docs/static.md 'Linear algebra')."""
         p = self.prob
         t0 = time.perf_counter()
         dW = self.C - D
         dam = np.flatnonzero(np.any(dW.reshape(self.n, 9) != 0.0, axis=1))
-        data = self._Kel - self._element_sum(dam, dW[dam] * p.area[dam, None, None]) if dam.size else self._Kel
-        rhs = -(self.GT @ (np.einsum("nij,j->ni", D, self.d) * p.area[:, None]).ravel())
+        dWa = dW[dam] * p.area[dam, None, None]
         f = p.free
-        t1 = time.perf_counter()
         u = np.zeros(p.n_red)
-        u[f] = self.solver.solve_csr(self._ip, self._ix, data, rhs[f], same=not self._first_solve)
-        self._first_solve = False
+        if self.linear == "woodbury":
+            if self.wood is None:
+                self.wood = ElasticWoodbury(self._ip, self._ix, self._Kel, p.G[:, f].tocsr())
+                self._b_el = -(self.GT @ (np.einsum("nij,j->ni", self.C, self.d) * p.area[:, None]).ravel())[f]
+                self._y_el = self.wood.kel_solve(self._b_el)
+            if not self.wood.add(dam):
+                self.linear = "pcg"
+        if self.linear == "woodbury":
+            w = self.wood
+            Wc = np.zeros((w.cells.size, 3, 3))
+            Wc[[w.slot[int(c)] for c in dam]] = dWa
+            Wd = np.einsum("mkl,l->mk", Wc, self.d).ravel()
+            b = self._b_el + (w.Gd.T @ Wd if w.cells.size else 0.0)
+            y = self._y_el + (w.Z @ Wd if w.cells.size else 0.0)
+            t1 = time.perf_counter()
+            x = w.solve(Wc, y, b)
+            if DEBUG and x is None:
+                print("   woodbury: no accurate solve, CG")
+        if self.linear == "woodbury" and x is not None:
+            u[f] = x
+        else:
+            data = self._Kel - self._element_sum(dam, dWa) if dam.size else self._Kel
+            rhs = -(self.GT @ (np.einsum("nij,j->ni", D, self.d) * p.area[:, None]).ravel())
+            t1 = time.perf_counter()
+            u[f] = self.solver.solve_csr(self._ip, self._ix, data, rhs[f], same=not self._first_solve,
+                                         x0=self._u1_last)
+            self._first_solve = False
+            self._u1_last = u[f].copy()
         self.solves += 1
         t2 = time.perf_counter()
         self.t_assemble += t1 - t0
         self.t_solve += t2 - t0
         return self.d[None, :] + (p.G @ u).reshape(-1, 3), u
+
+    def linear_counts(self) -> dict:
+        """How the linear solves were done (result file)."""
+        w = self.wood
+        return {"linear_solver": self.linear if w is not None else "none",
+                "elastic_solves": w.solves if w else 0, "woodbury_cells": int(w.cells.size) if w else 0,
+                "woodbury_refinements": w.refinements if w else 0, "woodbury_to_cg": w.failures if w else 0}
 
     def strain_of(self, u: np.ndarray, lam: float) -> np.ndarray:
         """Cell strains (n, 3) of the fluctuation u (reduced dofs, m) under the macro strain lam d."""
@@ -490,7 +637,8 @@ class StaticModel:
         """Model summary for the result file."""
         return {"cells": int(self.n), "reduced_dofs": int(self.prob.n_red), "free_dofs": int(self.prob.free.size),
                 "law": self.law.info(self.state), "steps_per_band": self.steps_per_band,
-                "solver": f"{self.solver.kind} (secant stiffness, rank 0)"}
+                "solver": ("exact low-rank (Woodbury) updates of one MUMPS Cholesky of the elastic stiffness, "
+                           f"{self.solver.kind} once the damaged cells are too many (secant stiffness, rank 0)")}
 
 
 def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | None, max_steps: int | None = None,
@@ -642,7 +790,8 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
             payload = ("ok", rows, notes, warns, model.info(), model.crack_length(),
                        {"solves": model.solves, "iterations": model.iterations, "steps": model.nstep,
                         "halvings": model.halvings, "unconverged_steps": model.unconverged,
-                        "factorisations": model.solver.factorisations, "cg_iterations": model.solver.cg_iterations},
+                        "factorisations": model.solver.factorisations + (model.wood is not None),
+                        "cg_iterations": model.solver.cg_iterations, **model.linear_counts()},
                        {"setup_s": t_setup, "solve_s": model.t_solve, "assemble_s": model.t_assemble})
         except Exception as e:          # noqa: BLE001 (re-raised on every rank below)
             payload = ("error", e)
