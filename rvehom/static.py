@@ -321,7 +321,8 @@ class ElasticWoodbury:
         return 3 * m * self.n <= self.MAX_DOUBLES
 
     def add(self, cells: np.ndarray) -> bool:
-        """Add the cells not yet in the set (their Z columns); False if they do not fit."""
+        """Add the cells not yet in the set (their Z columns); False if they do not fit (the set
+        is then left as it is, and this solve goes to CG)."""
         new = np.array([c for c in cells if c not in self.slot], np.int64)
         if new.size == 0:
             return True
@@ -435,7 +436,8 @@ class StaticModel:
         self._first_solve = True
         self._u1_last = None                              # the last unit fluctuation: CG's initial guess
         self.wood = None                                  # ElasticWoodbury, built at the first solve
-        self.linear = "woodbury"                          # or "pcg" once the damaged set is too large
+        self.linear = "woodbury"                          # "pcg": CG on the assembled matrix for every solve
+        self.cg_fallbacks = 0                             # solves by CG (too many damaged cells, ill-conditioned)
 
     def _element_sum(self, cells: np.ndarray, W: np.ndarray) -> np.ndarray:
         """CSR data of sum over cells of B_c^T W_c B_c (W: (len(cells), 3, 3))."""
@@ -458,34 +460,34 @@ class StaticModel:
         dWa = dW[dam] * p.area[dam, None, None]
         f = p.free
         u = np.zeros(p.n_red)
+        x = None
         if self.linear == "woodbury":
             if self.wood is None:
                 self.wood = ElasticWoodbury(self._ip, self._ix, self._Kel, p.G[:, f].tocsr())
                 self._b_el = -(self.GT @ (np.einsum("nij,j->ni", self.C, self.d) * p.area[:, None]).ravel())[f]
                 self._y_el = self.wood.kel_solve(self._b_el)
-            if not self.wood.add(dam):
-                self.linear = "pcg"
-        if self.linear == "woodbury":
             w = self.wood
-            Wc = np.zeros((w.cells.size, 3, 3))
-            Wc[[w.slot[int(c)] for c in dam]] = dWa
-            Wd = np.einsum("mkl,l->mk", Wc, self.d).ravel()
-            b = self._b_el + (w.Gd.T @ Wd if w.cells.size else 0.0)
-            y = self._y_el + (w.Z @ Wd if w.cells.size else 0.0)
-            t1 = time.perf_counter()
-            x = w.solve(Wc, y, b)
-            if DEBUG and x is None:
-                print("   woodbury: no accurate solve, CG")
-        if self.linear == "woodbury" and x is not None:
-            u[f] = x
-        else:
+            if w.add(dam):
+                Wc = np.zeros((w.cells.size, 3, 3))
+                Wc[[w.slot[int(c)] for c in dam]] = dWa
+                Wd = np.einsum("mkl,l->mk", Wc, self.d).ravel()
+                b = self._b_el + (w.Gd.T @ Wd if w.cells.size else 0.0)
+                y = self._y_el + (w.Z @ Wd if w.cells.size else 0.0)
+                x = w.solve(Wc, y, b)
+            if x is None:
+                self.cg_fallbacks += 1
+                if DEBUG:
+                    print("   woodbury: no accurate solve or too many damaged cells:", dam.size, "-> CG")
+        t1 = time.perf_counter()
+        if x is None:
             data = self._Kel - self._element_sum(dam, dWa) if dam.size else self._Kel
             rhs = -(self.GT @ (np.einsum("nij,j->ni", D, self.d) * p.area[:, None]).ravel())
             t1 = time.perf_counter()
-            u[f] = self.solver.solve_csr(self._ip, self._ix, data, rhs[f], same=not self._first_solve,
-                                         x0=self._u1_last)
+            x = self.solver.solve_csr(self._ip, self._ix, data, rhs[f], same=not self._first_solve,
+                                      x0=self._u1_last)
             self._first_solve = False
-            self._u1_last = u[f].copy()
+        u[f] = x
+        self._u1_last = x.copy()
         self.solves += 1
         t2 = time.perf_counter()
         self.t_assemble += t1 - t0
@@ -497,7 +499,8 @@ class StaticModel:
         w = self.wood
         return {"linear_solver": self.linear if w is not None else "none",
                 "elastic_solves": w.solves if w else 0, "woodbury_cells": int(w.cells.size) if w else 0,
-                "woodbury_refinements": w.refinements if w else 0, "woodbury_to_cg": w.failures if w else 0}
+                "woodbury_refinements": w.refinements if w else 0, "woodbury_to_cg": w.failures if w else 0,
+                "cg_fallback_solves": self.cg_fallbacks}
 
     def strain_of(self, u: np.ndarray, lam: float) -> np.ndarray:
         """Cell strains (n, 3) of the fluctuation u (reduced dofs, m) under the macro strain lam d."""
