@@ -165,13 +165,13 @@ def _effective(lam, mu, eps):
     return np.stack([M * eps[:, 0] + lam * eps[:, 1], lam * eps[:, 0] + M * eps[:, 1], mu * eps[:, 2]], axis=1)
 
 
-def secant_stiffness(law, eps: np.ndarray, omega: np.ndarray) -> np.ndarray:
+def secant_stiffness(law, eps: np.ndarray, omega: np.ndarray, C: np.ndarray | None = None) -> np.ndarray:
     """Per-cell secant stiffness (n, 3, 3) Pa of the rotating-crack law at strains eps (n, 3),
     damage omega (n,): D eps = the law's stress exactly. With the principal frame of s = C eps
     (cos 2phi = c, sin 2phi = s2), g1 = C p (p the major projector), g2 = [1-c, 1+c, -s2]:
     D = C - omega (g1 g1^T / M [s1 > 0] + Mt/4 g2 g2^T [e2 > 0])."""
     t = law.tensile
-    C = law.stiffness()
+    C = law.stiffness() if C is None else C.copy()       # C: the law's stiffness(), cached by the caller
     dam = np.flatnonzero(omega > 0)
     if dam.size == 0:
         return C
@@ -432,6 +432,7 @@ class StaticModel:
         self._nnz = ukey.size
         self.C = self.law.stiffness()
         self.GT = p.G.T.tocsr()
+        self.absGT = abs(self.GT)
         self._Kel = self._element_sum(np.arange(self.n), self.C * ((1.0 + RESIDUAL_STIFFNESS) * p.area)[:, None, None])
         self._first_solve = True
         self._u1_last = None                              # the last unit fluctuation: CG's initial guess
@@ -511,8 +512,8 @@ class StaticModel:
         |G^T (A sig)| / |G^T (A |sig|)| (2-norms)."""
         p = self.prob
         As = sig * p.area[:, None]
-        r = (p.G.T @ As.ravel())[p.free]
-        scale = (abs(p.G).T @ np.abs(As).ravel())[p.free]
+        r = (self.GT @ As.ravel())[p.free]
+        scale = (self.absGT @ np.abs(As).ravel())[p.free]
         return float(np.linalg.norm(r) / max(np.linalg.norm(scale), 1e-300))
 
     def exhausted(self) -> np.ndarray:
@@ -557,7 +558,7 @@ class StaticModel:
             else:
                 eps_x = self.strain_of(x[:-1], x[-1] / scale)
                 omega = self.law.update(eps_x, state0)[1].omega
-            D = secant_stiffness(self.law, eps_x, omega)
+            D = secant_stiffness(self.law, eps_x, omega, self.C)
             e1, u1 = self.unit_strain(D)
             ehat = self.eq_strain(e1)
             pos = (ehat > 0) & live
