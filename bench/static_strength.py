@@ -59,7 +59,8 @@ def summary(r):
         return {"error": r[:300]}
     keep = ("peak", "method", "steps", "solves", "energy_balance_error", "energy_balance_error_max",
             "dissipated_end", "crack_length", "crack_length_damaged", "post_peak_drop", "peak_found",
-            "damaged_cells")
+            "damaged_cells", "iterations", "factorisations", "cg_iterations", "linear_solver", "elastic_solves",
+            "woodbury_cells", "cg_fallback_solves", "timings")
     return {k: r.get(k) for k in keep}
 
 

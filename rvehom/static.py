@@ -275,6 +275,8 @@ class ElasticWoodbury:
 
         K^-1 b = y + Z W (I - S W)^-1 G_d y,   y = K_el^-1 b,  Z = K_el^-1 G_d^T,  S = G_d Z.
 
+    The dense system is restricted to the cells damaged in this iteration (W = 0 elsewhere).
+
     Z and S grow by 3 columns per newly damaged cell (3 solves with K_el each); W changes in
     every secant iteration at no solve. The right-hand side of a unit macro strain is
     b = b_el + G_d^T W d, so y = y_el + Z (W d) needs no solve either. Used while the damaged
@@ -363,10 +365,18 @@ class ElasticWoodbury:
         m = self.cells.size
         if m == 0:
             return y
-        g = self.Gd @ y
-        SW = np.einsum("imk,mkl->iml", self.S.reshape(3 * m, m, 3), Wc).reshape(3 * m, 3 * m)
-        q = np.linalg.solve(np.eye(3 * m) - SW, g)
-        return y + self.Z @ np.einsum("mkl,ml->mk", Wc, q.reshape(m, 3)).ravel()
+        act = np.flatnonzero(np.any(Wc.reshape(m, 9) != 0.0, axis=1))    # the cells damaged now
+        a = act.size
+        if a == 0:
+            return y
+        idx = (3 * act[:, None] + np.arange(3)).ravel()
+        Wa = Wc[act]
+        g = (self.Gd @ y)[idx]
+        SW = np.einsum("imk,mkl->iml", self.S[np.ix_(idx, idx)].reshape(3 * a, a, 3), Wa).reshape(3 * a, 3 * a)
+        q = np.linalg.solve(np.eye(3 * a) - SW, g)
+        coef = np.zeros(3 * m)
+        coef[idx] = np.einsum("mkl,ml->mk", Wa, q.reshape(a, 3)).ravel()
+        return y + self.Z @ coef
 
     def matvec(self, Wc, x):
         if self.cells.size == 0:
