@@ -17,7 +17,8 @@ in the localising cells, the path passes the RVE's snap-back (lambda decreases a
 
 The whole problem is gathered to rank 0 in a partition-independent order (cells and reduced
 dofs sorted by vertex positions from the mesh geometry): every rank count gives the same
-matrices, the same factorisations and the same curve, bit for bit. scipy splu (no cholmod).
+matrices, the same factorisations and the same curve, bit for bit. Linear solves: exact low-rank
+(Woodbury) updates of one MUMPS Cholesky of the elastic stiffness (ElasticWoodbury), CG as fallback.
 """
 
 from __future__ import annotations

@@ -132,3 +132,36 @@ def test_one_vs_two_ranks_identical_curve(mpi, tmp_path):
     a, b = (tmp_path / "c1.csv").read_text(), (tmp_path / "c2.csv").read_text()
     assert a == b                                             # every row, bit for bit
     assert ROOT.exists()
+
+
+def test_low_rank_solve_equals_a_direct_solve_of_the_assembled_secant_stiffness():
+    """The Woodbury solves on one elastic factorisation (rvehom.static.ElasticWoodbury) give the
+    unit-strain fluctuation of the assembled K = G^T A D_sec G (scipy spsolve) on a damaged cell."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+    from mpi4py import MPI
+    from rvehom.static import RESIDUAL_STIFFNESS, StaticModel, _canonical, _gather_cells
+    mat = ceramic(G_f_given=4000.0)
+    rve = box_rve((6, 6), lengths=(L, L), comm=MPI.COMM_SELF)
+    mats = {1: mat, 2: mat}
+    ex = StrengthParams().explicit
+    gathered, (n_red, lengths, _) = _gather_cells(rve, mats, "periodic")
+    prob = _canonical(*gathered, n_red, lengths, "periodic")
+    d = np.array([1.0, 0.2, 0.3])
+    model = StaticModel(prob, mats, d, ex.law, ex.snap_margin)
+    rng = np.random.default_rng(3)
+    omega = np.zeros(model.n)
+    for share in (0.1, 0.3):                            # the damaged set grows between the solves
+        cells = rng.choice(model.n, int(share * model.n), replace=False)
+        omega[cells] = rng.uniform(0.2, 0.95, cells.size)
+        eps = rng.normal(size=(model.n, 3)) * 1e-4 + 3e-4 * d
+        D = secant_stiffness(model.law, eps, omega)
+        e1, u1 = model.unit_strain(D)
+        W = (D + RESIDUAL_STIFFNESS * model.C) * prob.area[:, None, None]
+        Wb = sp.block_diag(list(W), format="csr")
+        Gf = prob.G[:, prob.free]
+        K = (Gf.T @ Wb @ Gf).tocsc()
+        rhs = -(Gf.T @ (np.einsum("nij,j->ni", D, d) * prob.area[:, None]).ravel())
+        ref = spla.spsolve(K, rhs)
+        assert np.max(np.abs(u1[prob.free] - ref)) < 1e-8 * np.max(np.abs(ref))
+    assert model.linear_counts()["woodbury_cells"] == int(np.count_nonzero(omega)) and model.cg_fallbacks == 0
