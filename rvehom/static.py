@@ -344,12 +344,12 @@ class ElasticWoodbury:
         self.S = 0.5 * (self.S + self.S.T)
         return True
 
-    def solve(self, Wc: np.ndarray, y: np.ndarray, b: np.ndarray) -> np.ndarray:
+    def solve(self, Wc: np.ndarray, y0: np.ndarray, b: np.ndarray, w0: np.ndarray | None = None) -> np.ndarray:
         """x with K x = b, K = K_el - G_d^T blockdiag(Wc) G_d (Wc: (m, 3, 3) for self.cells),
-        y = K_el^-1 b given."""
+        K_el^-1 b = y0 + Z w0 given (w0 None: 0); None if not accurate to REFINE_RTOL."""
         if self.cells.size == 0:
-            return y
-        x = self._apply(Wc, y)
+            return y0
+        x = self._apply(Wc, y0, w0)
         nb = np.linalg.norm(b)
         for _ in range(self.MAX_REFINE + 1):
             r = b - self.matvec(Wc, x)
@@ -362,22 +362,22 @@ class ElasticWoodbury:
         self.failures += 1
         return None
 
-    def _apply(self, Wc, y):
+    def _apply(self, Wc, y0, w0=None):
+        """K^-1 b from K_el^-1 b = y0 + Z w0: one product with Z (G_d Z w0 = S w0)."""
         m = self.cells.size
-        if m == 0:
-            return y
         act = np.flatnonzero(np.any(Wc.reshape(m, 9) != 0.0, axis=1))    # the cells damaged now
         a = act.size
-        if a == 0:
-            return y
-        idx = (3 * act[:, None] + np.arange(3)).ravel()
-        Wa = Wc[act]
-        g = (self.Gd @ y)[idx]
-        SW = np.einsum("imk,mkl->iml", self.S[np.ix_(idx, idx)].reshape(3 * a, a, 3), Wa).reshape(3 * a, 3 * a)
-        q = np.linalg.solve(np.eye(3 * a) - SW, g)
-        coef = np.zeros(3 * m)
-        coef[idx] = np.einsum("mkl,ml->mk", Wa, q.reshape(a, 3)).ravel()
-        return y + self.Z @ coef
+        coef = np.zeros(3 * m) if w0 is None else w0.copy()
+        if a:
+            idx = (3 * act[:, None] + np.arange(3)).ravel()
+            Wa = Wc[act]
+            g = (self.Gd @ y0)[idx]
+            if w0 is not None:
+                g += self.S[idx] @ w0
+            SW = np.einsum("imk,mkl->iml", self.S[np.ix_(idx, idx)].reshape(3 * a, a, 3), Wa).reshape(3 * a, 3 * a)
+            q = np.linalg.solve(np.eye(3 * a) - SW, g)
+            coef[idx] += np.einsum("mkl,ml->mk", Wa, q.reshape(a, 3)).ravel()
+        return y0 + self.Z @ coef
 
     def matvec(self, Wc, x):
         if self.cells.size == 0:
@@ -484,8 +484,7 @@ class StaticModel:
                 Wc[[w.slot[int(c)] for c in dam]] = dWa
                 Wd = np.einsum("mkl,l->mk", Wc, self.d).ravel()
                 b = self._b_el + (w.Gd.T @ Wd if w.cells.size else 0.0)
-                y = self._y_el + (w.Z @ Wd if w.cells.size else 0.0)
-                x = w.solve(Wc, y, b)
+                x = w.solve(Wc, self._y_el, b, Wd)
             if x is None:
                 self.cg_fallbacks += 1
                 if DEBUG:
