@@ -284,6 +284,7 @@ class ElasticWoodbury:
     cells' columns fit in MAX_DOUBLES (else the caller falls back to preconditioned CG)."""
 
     MAX_DOUBLES = 16_000_000          # Z's size limit (128 MB)
+    MAX_RANK_SHARE = 0.25             # the dense system's size at most this share of the dofs
     REFINE_RTOL = 1e-10               # refinement solves while |b - K x| > this x |b|
     MAX_REFINE = 3                    # then the caller solves by CG (an ill-conditioned capacitance)
 
@@ -321,7 +322,10 @@ class ElasticWoodbury:
         return self._x.getArray().copy()
 
     def fits(self, m: int) -> bool:
-        return 3 * m * self.n <= self.MAX_DOUBLES
+        """m cells fit: Z within MAX_DOUBLES and the dense system (3 m) at most MAX_RANK_SHARE
+        of the dofs (else a sparse solve is cheaper: e.g. laminate_90, 462 dofs, 304 damaged
+        cells took 113 s by Woodbury against a few s by CG)."""
+        return 3 * m * self.n <= self.MAX_DOUBLES and 3 * m <= self.MAX_RANK_SHARE * self.n
 
     def add(self, cells: np.ndarray) -> bool:
         """Add the cells not yet in the set (their Z columns); False if they do not fit (the set
