@@ -17,7 +17,8 @@ in the localising cells, the path passes the RVE's snap-back (lambda decreases a
 
 The whole problem is gathered to rank 0 in a partition-independent order (cells and reduced
 dofs sorted by vertex positions from the mesh geometry): every rank count gives the same
-matrices, the same factorisations and the same curve, bit for bit. scipy splu (no cholmod).
+matrices, the same factorisations and the same curve, bit for bit. Linear solves: exact low-rank
+(Woodbury) updates of one MUMPS Cholesky of the elastic stiffness (ElasticWoodbury), CG as fallback.
 """
 
 from __future__ import annotations
@@ -78,6 +79,8 @@ class StaticProblem:
     volume: float
     lengths: np.ndarray
     n_red: int
+    B: np.ndarray | None = None        # (nc, 3, 6) per-cell strain operator on its local dofs
+    dofs: np.ndarray | None = None     # (nc, 6) the local dofs' reduced numbers (-1: fixed)
 
 
 def _gather_cells(rve, materials: dict, bc: str):
@@ -146,7 +149,12 @@ def _canonical(X, red, tag, n_red: int, lengths, bc: str) -> StaticProblem:
     free = np.ones(n_red, bool)
     if bc == "periodic":
         free[:2] = False                                  # pin the first node (rigid translation)
-    return StaticProblem(G, area, tag, np.flatnonzero(free), float(area.sum()), np.asarray(lengths, float), n_red)
+    B = np.zeros((nc, 3, 6))
+    for v in range(3):
+        B[:, 0, 2 * v] = B[:, 2, 2 * v + 1] = dNdx[:, v]
+        B[:, 1, 2 * v + 1] = B[:, 2, 2 * v] = dNdy[:, v]
+    return StaticProblem(G, area, tag, np.flatnonzero(free), float(area.sum()), np.asarray(lengths, float), n_red,
+                         B, cols.reshape(nc, 6))
 
 
 def _sort_vertices(X: np.ndarray) -> np.ndarray:
@@ -169,13 +177,13 @@ def _effective(lam, mu, eps):
     return np.stack([M * eps[:, 0] + lam * eps[:, 1], lam * eps[:, 0] + M * eps[:, 1], mu * eps[:, 2]], axis=1)
 
 
-def secant_stiffness(law, eps: np.ndarray, omega: np.ndarray) -> np.ndarray:
+def secant_stiffness(law, eps: np.ndarray, omega: np.ndarray, C: np.ndarray | None = None) -> np.ndarray:
     """Per-cell secant stiffness (n, 3, 3) Pa of the rotating-crack law at strains eps (n, 3),
     damage omega (n,): D eps = the law's stress exactly. With the principal frame of s = C eps
     (cos 2phi = c, sin 2phi = s2), g1 = C p (p the major projector), g2 = [1-c, 1+c, -s2]:
     D = C - omega (g1 g1^T / M [s1 > 0] + Mt/4 g2 g2^T [e2 > 0])."""
     t = law.tensile
-    C = law.stiffness()
+    C = law.stiffness() if C is None else C.copy()       # C: the law's stiffness(), cached by the caller
     dam = np.flatnonzero(omega > 0)
     if dam.size == 0:
         return C
@@ -212,13 +220,23 @@ class SparseSPD:
         self._refactor = True
 
     def solve(self, K: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+        """x with K x = b (K: scipy CSR; its pattern is compared with the last one)."""
         from petsc4py import PETSc
         K.sort_indices()
         ip, ix = K.indptr.astype(PETSc.IntType), K.indices.astype(PETSc.IntType)
         same = self.pattern is not None and np.array_equal(self.pattern[0], ip) and np.array_equal(self.pattern[1], ix)
+        return self.solve_csr(ip, ix, K.data, b, same)
+
+    def solve_csr(self, ip: np.ndarray, ix: np.ndarray, data: np.ndarray, b: np.ndarray,
+                  same: bool = True, x0: np.ndarray | None = None) -> np.ndarray:
+        """x with K x = b for K given by sorted CSR arrays (PETSc.IntType indices); same: the
+        pattern is the one of the previous call (no check); x0: CG's initial guess (the
+        tolerance stays relative to |b|)."""
+        from petsc4py import PETSc
+        same = same and self.pattern is not None
         if not same:
-            self.A = PETSc.Mat().createAIJ(size=K.shape, csr=(ip, ix, K.data), comm=PETSc.COMM_SELF)
-            self.P = PETSc.Mat().createAIJ(size=K.shape, csr=(ip, ix, K.data), comm=PETSc.COMM_SELF)
+            self.A = PETSc.Mat().createAIJ(size=(len(ip) - 1,) * 2, csr=(ip, ix, data), comm=PETSc.COMM_SELF)
+            self.P = PETSc.Mat().createAIJ(size=(len(ip) - 1,) * 2, csr=(ip, ix, data), comm=PETSc.COMM_SELF)
             for M in (self.A, self.P):
                 M.setOption(PETSc.Mat.Option.SYMMETRIC, True)
                 M.setOption(PETSc.Mat.Option.SPD, True)
@@ -235,10 +253,10 @@ class SparseSPD:
             self.pattern = (ip, ix)
             self._refactor = True
         else:
-            self.A.setValuesCSR(ip, ix, K.data)
+            self.A.setValuesCSR(ip, ix, data)
             self.A.assemble()
             if self._refactor:
-                self.P.setValuesCSR(ip, ix, K.data)
+                self.P.setValuesCSR(ip, ix, data)
                 self.P.assemble()
         self.ksp.getPC().setReusePreconditioner(not self._refactor)
         if self._refactor:
@@ -246,6 +264,9 @@ class SparseSPD:
         bb = self.A.createVecRight()
         bb.setArray(np.ascontiguousarray(b))
         x = self.A.createVecLeft()
+        self.ksp.setInitialGuessNonzero(x0 is not None)
+        if x0 is not None:
+            x.setArray(np.ascontiguousarray(x0))
         self.ksp.solve(bb, x)
         its = self.ksp.getIterationNumber()
         self.cg_iterations += its
@@ -253,9 +274,131 @@ class SparseSPD:
             if self._refactor:
                 raise SimulationError(f"static: the linear solve failed (reason {self.ksp.getConvergedReason()})")
             self._refactor = True
-            return self.solve(K, b)
+            return self.solve_csr(ip, ix, data, b, x0=x0)
         self._refactor = its > self.REFACTOR_ITS
         return x.getArray().copy()
+
+
+
+class ElasticWoodbury:
+    """Exact solves of K = K_el - G_d^T W G_d (W block diagonal: the damaged cells' A (C - D))
+    with ONE Cholesky factorisation of the elastic K_el (MUMPS, petsc4py, one process) and a
+    dense system of size 3 x (damaged cells) (Woodbury / push-through identity):
+
+        K^-1 b = y + Z W (I - S W)^-1 G_d y,   y = K_el^-1 b,  Z = K_el^-1 G_d^T,  S = G_d Z.
+
+    The dense system is restricted to the cells damaged in this iteration (W = 0 elsewhere).
+
+    Z and S grow by 3 columns per newly damaged cell (3 solves with K_el each); W changes in
+    every secant iteration at no solve. The right-hand side of a unit macro strain is
+    b = b_el + G_d^T W d, so y = y_el + Z (W d) needs no solve either. Used while the damaged
+    cells' columns fit in MAX_DOUBLES (else the caller falls back to preconditioned CG)."""
+
+    MAX_DOUBLES = 16_000_000          # Z's size limit (128 MB)
+    MAX_RANK_SHARE = 0.25             # the dense system's size at most this share of the dofs
+    REFINE_RTOL = 1e-10               # refinement solves while |b - K x| > this x |b|
+    MAX_REFINE = 3                    # then the caller solves by CG (an ill-conditioned capacitance)
+
+    def __init__(self, ip, ix, data, Gfree: sp.csr_matrix):
+        from petsc4py import PETSc
+        n = len(ip) - 1
+        self.K = sp.csr_matrix((data, ix, ip), shape=(n, n))
+        self.A = PETSc.Mat().createAIJ(size=(n, n), csr=(ip, ix, data), comm=PETSc.COMM_SELF)
+        self.A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        self.A.setOption(PETSc.Mat.Option.SPD, True)
+        self.A.assemble()
+        self.ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+        self.ksp.setType("preonly")
+        pc = self.ksp.getPC()
+        pc.setType("cholesky")
+        pc.setFactorSolverType("mumps")
+        self.ksp.setOperators(self.A)
+        self.ksp.setUp()
+        self._b, self._x = self.A.createVecRight(), self.A.createVecLeft()
+        self.Gfree = Gfree
+        self.n = n
+        self.cells = np.zeros(0, np.int64)
+        self.slot = {}
+        self.Z = np.zeros((n, 0))
+        self.S = np.zeros((0, 0))
+        self.Gd = None
+        self.solves = 0
+        self.refinements = 0
+        self.failures = 0
+
+    def kel_solve(self, b: np.ndarray) -> np.ndarray:
+        self._b.setArray(np.ascontiguousarray(b))
+        self.ksp.solve(self._b, self._x)
+        self.solves += 1
+        return self._x.getArray().copy()
+
+    def fits(self, m: int) -> bool:
+        """m cells fit: Z within MAX_DOUBLES and the dense system (3 m) at most MAX_RANK_SHARE
+        of the dofs (else a sparse solve is cheaper: e.g. laminate_90, 462 dofs, 304 damaged
+        cells took 113 s by Woodbury against a few s by CG)."""
+        return 3 * m * self.n <= self.MAX_DOUBLES and 3 * m <= self.MAX_RANK_SHARE * self.n
+
+    def add(self, cells: np.ndarray) -> bool:
+        """Add the cells not yet in the set (their Z columns); False if they do not fit (the set
+        is then left as it is, and this solve goes to CG)."""
+        new = np.array([c for c in cells if c not in self.slot], np.int64)
+        if new.size == 0:
+            return True
+        if not self.fits(self.cells.size + new.size):
+            return False
+        rows = (3 * new[:, None] + np.arange(3)).ravel()
+        Gn = self.Gfree[rows]
+        Zn = np.stack([self.kel_solve(Gn[i].toarray().ravel()) for i in range(rows.size)], axis=1)
+        for c in new:
+            self.slot[int(c)] = len(self.slot)
+        self.cells = np.concatenate([self.cells, new])
+        self.Z = np.hstack([self.Z, Zn])
+        allrows = (3 * self.cells[:, None] + np.arange(3)).ravel()
+        self.Gd = self.Gfree[allrows]
+        self.S = self.Gd @ self.Z
+        self.S = 0.5 * (self.S + self.S.T)
+        return True
+
+    def solve(self, Wc: np.ndarray, y0: np.ndarray, b: np.ndarray, w0: np.ndarray | None = None) -> np.ndarray:
+        """x with K x = b, K = K_el - G_d^T blockdiag(Wc) G_d (Wc: (m, 3, 3) for self.cells),
+        K_el^-1 b = y0 + Z w0 given (w0 None: 0); None if not accurate to REFINE_RTOL."""
+        if self.cells.size == 0:
+            return y0
+        x = self._apply(Wc, y0, w0)
+        nb = np.linalg.norm(b)
+        for _ in range(self.MAX_REFINE + 1):
+            r = b - self.matvec(Wc, x)
+            if np.linalg.norm(r) <= self.REFINE_RTOL * nb:
+                return x
+            if _ == self.MAX_REFINE:
+                break
+            self.refinements += 1
+            x += self._apply(Wc, self.kel_solve(r))
+        self.failures += 1
+        return None
+
+    def _apply(self, Wc, y0, w0=None):
+        """K^-1 b from K_el^-1 b = y0 + Z w0: one product with Z (G_d Z w0 = S w0)."""
+        m = self.cells.size
+        act = np.flatnonzero(np.any(Wc.reshape(m, 9) != 0.0, axis=1))    # the cells damaged now
+        a = act.size
+        coef = np.zeros(3 * m) if w0 is None else w0.copy()
+        if a:
+            idx = (3 * act[:, None] + np.arange(3)).ravel()
+            Wa = Wc[act]
+            g = (self.Gd @ y0)[idx]
+            if w0 is not None:
+                g += self.S[idx] @ w0
+            SW = np.einsum("imk,mkl->iml", self.S[np.ix_(idx, idx)].reshape(3 * a, a, 3), Wa).reshape(3 * a, 3 * a)
+            q = np.linalg.solve(np.eye(3 * a) - SW, g)
+            coef[idx] += np.einsum("mkl,ml->mk", Wa, q.reshape(a, 3)).ravel()
+        return y0 + self.Z @ coef
+
+    def matvec(self, Wc, x):
+        if self.cells.size == 0:
+            return self.K @ x
+        e = (self.Gd @ x).reshape(-1, 3)
+        return self.K @ x - self.Gd.T @ np.einsum("mkl,ml->mk", Wc, e).ravel()
 
 
 class StaticModel:
@@ -287,27 +430,103 @@ class StaticModel:
         self.span = np.full(self.n, np.inf)              # the softening span (strain) of each brittle cell
         bb = t.brittle
         self.span[bb] = (t.ef[bb] - t.e0[bb]) if t.law == "linear" else 3.0 * t.es[bb]
-        self.Gf = prob.G[:, prob.free].tocsr()
         self.solver = SparseSPD()
         self.t_solve = 0.0
+        self.t_assemble = 0.0
+        self._setup_operator()
+
+    def _setup_operator(self) -> None:
+        """The free-dof stiffness pattern (CSR), each cell's 36 local entries' positions in it,
+        and the data of the undamaged (elastic) stiffness K_el: a secant stiffness is then
+        K_el minus the damaged cells' element matrices (only those are recomputed)."""
+        from petsc4py import PETSc
+        p = self.prob
+        nf = p.free.size
+        fmap = np.full(p.n_red, -1, np.int64)
+        fmap[p.free] = np.arange(nf)
+        ld = np.where(p.dofs >= 0, fmap[np.maximum(p.dofs, 0)], -1)          # (nc, 6) free numbers
+        ii = np.repeat(ld, 6, axis=1)
+        jj = np.tile(ld, (1, 6))
+        ok = (ii >= 0) & (jj >= 0)
+        key = np.where(ok, ii * nf + jj, -1)
+        ukey = np.unique(key[ok])
+        self._pos = np.where(ok, np.searchsorted(ukey, np.maximum(key, 0)), -1)   # (nc, 36)
+        self._ok = ok
+        rows = ukey // nf
+        self._ip = np.searchsorted(rows, np.arange(nf + 1)).astype(PETSc.IntType)
+        self._ix = (ukey % nf).astype(PETSc.IntType)
+        self._nnz = ukey.size
+        self.C = self.law.stiffness()
+        self.GT = p.G.T.tocsr()
+        self.absGT = abs(self.GT)
+        self._Kel = self._element_sum(np.arange(self.n), self.C * ((1.0 + RESIDUAL_STIFFNESS) * p.area)[:, None, None])
+        self._first_solve = True
+        self._u1_last = None                              # the last unit fluctuation: CG's initial guess
+        self.wood = None                                  # ElasticWoodbury, built at the first solve
+        self.linear = "woodbury"                          # "pcg": CG on the assembled matrix for every solve
+        self.cg_fallbacks = 0                             # solves by CG (too many damaged cells, ill-conditioned)
+
+    def _element_sum(self, cells: np.ndarray, W: np.ndarray) -> np.ndarray:
+        """CSR data of sum over cells of B_c^T W_c B_c (W: (len(cells), 3, 3))."""
+        B = self.prob.B[cells]
+        Ke = np.matmul(np.matmul(B.transpose(0, 2, 1), W), B).reshape(len(cells), 36)
+        ok = self._ok[cells]
+        return np.bincount(self._pos[cells][ok], weights=Ke[ok], minlength=self._nnz)
 
     # ------------------------------------------------------------------ one linear solve
     def unit_strain(self, D: np.ndarray) -> np.ndarray:
-        """Cell strains (n, 3) of a unit macro strain along d in equilibrium with stiffness D."""
+        """Cell strains (n, 3) of a unit macro strain along d in equilibrium with stiffness D.
+        The operator is K_el - sum over the damaged cells of B^T A (C - D) B (only the cells
+        whose D differs from C enter): exact low-rank (Woodbury) solves on one factorisation of
+        K_el while the damaged cells are few, else preconditioned CG on the assembled matrix
+        (docs/static.md 'Linear algebra')."""
         p = self.prob
         t0 = time.perf_counter()
-        W = D * p.area[:, None, None]
-        Creg = self.law.stiffness() * (RESIDUAL_STIFFNESS * p.area)[:, None, None]
-        Wb = sp.bsr_matrix((W + Creg, np.arange(self.n), np.arange(self.n + 1)), shape=(3 * self.n, 3 * self.n))
-        G = p.G
-        rhs = -(G.T @ (W @ self.d).ravel())
+        dW = self.C - D
+        dam = np.flatnonzero(np.any(dW.reshape(self.n, 9) != 0.0, axis=1))
+        dWa = dW[dam] * p.area[dam, None, None]
         f = p.free
-        Kf = (self.Gf.T @ (Wb @ self.Gf)).tocsr()
         u = np.zeros(p.n_red)
-        u[f] = self.solver.solve(Kf, rhs[f])
+        x = None
+        if self.linear == "woodbury":
+            if self.wood is None:
+                self.wood = ElasticWoodbury(self._ip, self._ix, self._Kel, p.G[:, f].tocsr())
+                self._b_el = -(self.GT @ (np.einsum("nij,j->ni", self.C, self.d) * p.area[:, None]).ravel())[f]
+                self._y_el = self.wood.kel_solve(self._b_el)
+            w = self.wood
+            if w.add(dam):
+                Wc = np.zeros((w.cells.size, 3, 3))
+                Wc[[w.slot[int(c)] for c in dam]] = dWa
+                Wd = np.einsum("mkl,l->mk", Wc, self.d).ravel()
+                b = self._b_el + (w.Gd.T @ Wd if w.cells.size else 0.0)
+                x = w.solve(Wc, self._y_el, b, Wd)
+            if x is None:
+                self.cg_fallbacks += 1
+                if DEBUG:
+                    print("   woodbury: no accurate solve or too many damaged cells:", dam.size, "-> CG")
+        t1 = time.perf_counter()
+        if x is None:
+            data = self._Kel - self._element_sum(dam, dWa) if dam.size else self._Kel
+            rhs = -(self.GT @ (np.einsum("nij,j->ni", D, self.d) * p.area[:, None]).ravel())
+            t1 = time.perf_counter()
+            x = self.solver.solve_csr(self._ip, self._ix, data, rhs[f], same=not self._first_solve,
+                                      x0=self._u1_last)
+            self._first_solve = False
+        u[f] = x
+        self._u1_last = x.copy()
         self.solves += 1
-        self.t_solve += time.perf_counter() - t0
-        return self.d[None, :] + (G @ u).reshape(-1, 3), u
+        t2 = time.perf_counter()
+        self.t_assemble += t1 - t0
+        self.t_solve += t2 - t0
+        return self.d[None, :] + (p.G @ u).reshape(-1, 3), u
+
+    def linear_counts(self) -> dict:
+        """How the linear solves were done (result file)."""
+        w = self.wood
+        return {"linear_solver": self.linear if w is not None else "none",
+                "elastic_solves": w.solves if w else 0, "woodbury_cells": int(w.cells.size) if w else 0,
+                "woodbury_refinements": w.refinements if w else 0, "woodbury_to_cg": w.failures if w else 0,
+                "cg_fallback_solves": self.cg_fallbacks}
 
     def strain_of(self, u: np.ndarray, lam: float) -> np.ndarray:
         """Cell strains (n, 3) of the fluctuation u (reduced dofs, m) under the macro strain lam d."""
@@ -318,8 +537,8 @@ class StaticModel:
         |G^T (A sig)| / |G^T (A |sig|)| (2-norms)."""
         p = self.prob
         As = sig * p.area[:, None]
-        r = (p.G.T @ As.ravel())[p.free]
-        scale = (abs(p.G).T @ np.abs(As).ravel())[p.free]
+        r = (self.GT @ As.ravel())[p.free]
+        scale = (self.absGT @ np.abs(As).ravel())[p.free]
         return float(np.linalg.norm(r) / max(np.linalg.norm(scale), 1e-300))
 
     def exhausted(self) -> np.ndarray:
@@ -364,7 +583,7 @@ class StaticModel:
             else:
                 eps_x = self.strain_of(x[:-1], x[-1] / scale)
                 omega = self.law.update(eps_x, state0)[1].omega
-            D = secant_stiffness(self.law, eps_x, omega)
+            D = secant_stiffness(self.law, eps_x, omega, self.C)
             e1, u1 = self.unit_strain(D)
             ehat = self.eq_strain(e1)
             pos = (ehat > 0) & live
@@ -447,7 +666,8 @@ class StaticModel:
         """Model summary for the result file."""
         return {"cells": int(self.n), "reduced_dofs": int(self.prob.n_red), "free_dofs": int(self.prob.free.size),
                 "law": self.law.info(self.state), "steps_per_band": self.steps_per_band,
-                "solver": f"{self.solver.kind} (secant stiffness, rank 0)"}
+                "solver": ("exact low-rank (Woodbury) updates of one MUMPS Cholesky of the elastic stiffness, "
+                           f"{self.solver.kind} once the damaged cells are too many (secant stiffness, rank 0)")}
 
 
 def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | None, max_steps: int | None = None,
@@ -636,8 +856,9 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
             payload = ("ok", rows, notes, warns, model.info(), model.crack_length(),
                        {"solves": model.solves, "iterations": model.iterations, "steps": model.nstep,
                         "halvings": model.halvings, "unconverged_steps": model.unconverged,
-                        "factorisations": model.solver.factorisations, "cg_iterations": model.solver.cg_iterations},
-                       {"setup_s": t_setup, "solve_s": model.t_solve})
+                        "factorisations": model.solver.factorisations + (model.wood is not None),
+                        "cg_iterations": model.solver.cg_iterations, **model.linear_counts()},
+                       {"setup_s": t_setup, "solve_s": model.t_solve, "assemble_s": model.t_assemble})
         except Exception as e:          # noqa: BLE001 (re-raised on every rank below)
             payload = ("error", e)
     payload = comm.bcast(payload, root=0) if comm.size > 1 else payload
