@@ -171,7 +171,7 @@ def test_low_rank_solve_equals_a_direct_solve_of_the_assembled_secant_stiffness(
     from mpi4py import MPI
     from rvehom.static import RESIDUAL_STIFFNESS, StaticModel, _canonical, _gather_cells
     mat = ceramic(G_f_given=4000.0)
-    rve = box_rve((6, 6), lengths=(L, L), comm=MPI.COMM_SELF)
+    rve = box_rve((12, 12), lengths=(L, L), comm=MPI.COMM_SELF)
     mats = {1: mat, 2: mat}
     ex = StrengthParams().explicit
     gathered, (n_red, lengths, _) = _gather_cells(rve, mats, "periodic")
@@ -180,7 +180,9 @@ def test_low_rank_solve_equals_a_direct_solve_of_the_assembled_secant_stiffness(
     model = StaticModel(prob, mats, d, ex.law, ex.snap_margin)
     rng = np.random.default_rng(3)
     omega = np.zeros(model.n)
-    for share in (0.1, 0.3):                            # the damaged set grows between the solves
+    # the damaged set grows between the solves: low-rank while 3 x damaged <= MAX_RANK_SHARE x dofs,
+    # then (0.4 of the cells) the CG fallback; both equal a direct solve
+    for k, share in enumerate((0.03, 0.04, 0.4)):
         cells = rng.choice(model.n, int(share * model.n), replace=False)
         omega[cells] = rng.uniform(0.2, 0.95, cells.size)
         eps = rng.normal(size=(model.n, 3)) * 1e-4 + 3e-4 * d
@@ -193,4 +195,7 @@ def test_low_rank_solve_equals_a_direct_solve_of_the_assembled_secant_stiffness(
         rhs = -(Gf.T @ (np.einsum("nij,j->ni", D, d) * prob.area[:, None]).ravel())
         ref = spla.spsolve(K, rhs)
         assert np.max(np.abs(u1[prob.free] - ref)) < 1e-8 * np.max(np.abs(ref))
-    assert model.linear_counts()["woodbury_cells"] == int(np.count_nonzero(omega)) and model.cg_fallbacks == 0
+        if k < 2:
+            assert model.linear_counts()["woodbury_cells"] == int(np.count_nonzero(omega))
+            assert model.cg_fallbacks == 0
+    assert model.cg_fallbacks >= 1
