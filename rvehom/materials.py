@@ -13,6 +13,11 @@ the paper's homogenised 35.64 deg), G_c the crushing energy (N/m; default
 GC_RATIO_DEFAULT x G_f). The paper (section 5.1) estimates the ceramic's compressive
 strength at 10 x its tensile strength; that is a suggestion for f_c, not a default (the
 law stays off unless f_c is given). See docs/compression.md.
+
+Optional strength scatter, off by default (f_t_weibull_m = None): every tile of a phase (a
+connected component of its cells, connected across the periodic sides) gets f_t x X with X
+Weibull of modulus f_t_weibull_m scaled to mean 1, drawn from a numpy Generator seeded by
+strength_seed (rvehom.laws.scatter, docs/fit.md "Size of the cell for strength").
 """
 
 from __future__ import annotations
@@ -51,6 +56,8 @@ class Material:
     f_c: float | None = None    # uniaxial compressive strength, Pa (None: compression never fails)
     phi_deg: float = PHI_DEG_DEFAULT  # Mohr-Coulomb friction angle, deg (used when f_c is given)
     G_c_given: float | None = None  # crushing energy override, N/m (default GC_RATIO_DEFAULT x G_f)
+    f_t_weibull_m: float | None = None  # Weibull modulus of the per-tile f_t scatter (None: uniform f_t)
+    strength_seed: int = 0          # seed of the per-tile draw (used with f_t_weibull_m)
 
     def __post_init__(self):
         check_range(f"{self.name}.E", self.E, 0.0, None, lo_open=True)
@@ -65,6 +72,15 @@ class Material:
         check_range(f"{self.name}.phi_deg", self.phi_deg, 0.0, 90.0, lo_open=True, hi_open=True)
         if self.G_c_given is not None:
             check_range(f"{self.name}.G_c", self.G_c_given, 0.0, None, lo_open=True)
+        if self.f_t_weibull_m is not None:
+            check_range(f"{self.name}.f_t_weibull_m", self.f_t_weibull_m, 0.5, 1000.0)
+            if self.f_t is None:
+                raise InputError(f"{self.name}.f_t_weibull_m", self.f_t_weibull_m, "none for a phase without f_t",
+                                 "the scatter multiplies f_t")
+        if not isinstance(self.strength_seed, (int, float)) or isinstance(self.strength_seed, bool) \
+                or not float(self.strength_seed).is_integer() or not 0 <= self.strength_seed < 2 ** 63:
+            raise InputError(f"{self.name}.strength_seed", self.strength_seed, "an integer in [0, 2^63)")
+        object.__setattr__(self, "strength_seed", int(self.strength_seed))
         if self.f_c is not None:
             check_range(f"{self.name}.f_c", self.f_c, 0.0, None, lo_open=True)
             if self.f_t is not None and not self.f_c > self.f_t:
@@ -74,6 +90,11 @@ class Material:
                 raise InputError(f"{self.name}.G_c", None, "a crushing energy > 0 N/m",
                                  "give G_c, or G_f / K_IC (then G_c = "
                                  f"{GC_RATIO_DEFAULT:g} x G_f)")
+
+    @property
+    def scatter(self) -> bool:
+        """True when this phase's f_t scatters per tile (f_t_weibull_m given)."""
+        return self.f_t_weibull_m is not None
 
     @property
     def G_f(self) -> float | None:
@@ -140,6 +161,8 @@ class Material:
         d = dataclasses.asdict(self)
         d["G_f"] = self.G_f
         d["G_c"] = self.G_c if self.f_c is not None else None
+        if self.f_t_weibull_m is None:       # no scatter: the dict (result files, keys, hashes) as before
+            del d["f_t_weibull_m"], d["strength_seed"]
         return d
 
 
@@ -242,7 +265,7 @@ class MaterialSet:
 
 
 #: the keys of a phase table (TOML) or of the --ceramic-X / --polymer-X options
-_FIELDS = {"E", "nu", "rho", "K_IC", "f_t", "G_f", "f_c", "phi_deg", "G_c"}
+_FIELDS = {"E", "nu", "rho", "K_IC", "f_t", "G_f", "f_c", "phi_deg", "G_c", "f_t_weibull_m", "strength_seed"}
 _RENAME = {"G_f": "G_f_given", "G_c": "G_c_given"}
 
 
@@ -257,6 +280,8 @@ def _phase_from_dict(base: Material, d: dict, name_of) -> Material:
     kw = {_RENAME.get(k, k): (None if v in ("none", "None") else v) for k, v in d.items()}
     if kw.get("phi_deg", 0.0) is None:
         raise InputError(name_of("phi_deg"), None, "an angle in (0, 90) deg")
+    if kw.get("strength_seed", 0) is None:
+        raise InputError(name_of("strength_seed"), None, "an integer in [0, 2^63)")
     try:
         return base.replace(**kw)
     except InputError as e:          # name the key as the user wrote it

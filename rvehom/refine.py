@@ -41,7 +41,7 @@ from mpi4py import MPI
 from scipy.spatial import cKDTree
 
 from .errors import InputError, MeshCheckError, check_range
-from .laws import band_width, from_materials
+from .laws import band_width, from_materials, local_strength
 from .materials import MaterialSet
 from .mesh import (BOTTOM, LEFT, PHASE_TAGS, RIGHT, SIDE_TAGS, TOP, RVEMesh, _periodic_mismatch,
                    _portable_error, _rebuild_error, _triangle_geometry, distributed_summary)
@@ -144,13 +144,19 @@ class _Cells:
     min_angle: float          # over all ranks, deg
 
 
-def _cells(msh, ct, by_tag, snap_margin, law_h) -> _Cells:
-    """Tags, areas, band widths and the snap-back verdict of the cell law on the owned cells."""
+def _cells(msh, ct, by_tag, snap_margin, law_h, box=None) -> _Cells:
+    """Tags, areas, band widths and the snap-back verdict of the cell law on the owned cells
+    (box: (x0, lengths) of the periodic cell, for a phase with a per-tile f_t)."""
     signed, ang, _ = _owned_geometry(msh)
     area = np.abs(signed)
     tag = _owned_cell_tags(msh, ct)
     h = np.asarray(law_h(area), dtype=float)
-    law = from_materials(by_tag, tag, area, snap_margin=snap_margin, h=h * (1.0 + H_GUARD), warn=False)
+    field = {}
+    if any(getattr(m, "f_t_weibull_m", None) is not None for m in by_tag.values()):   # per-tile f_t
+        n = msh.topology.index_map(msh.topology.dim).size_local
+        xy = msh.geometry.x[np.asarray(msh.geometry.dofmaps[0])[:n], :2]
+        field["f_t"] = local_strength(by_tag, tag, xy, box[1], box[0], msh.comm)[0]
+    law = from_materials(by_tag, tag, area, snap_margin=snap_margin, h=h * (1.0 + H_GUARD), warn=False, **field)
     wide = np.asarray(law.tensile.snapback, bool) | np.asarray(law.compressive.snapback_c, bool)
     h_max = np.minimum(law.tensile.h_max, law.compressive.h_max_c)
     amin = msh.comm.allreduce(float(ang.min()) if ang.size else np.inf, op=MPI.MIN)
@@ -357,7 +363,7 @@ def _refine_serial(arrays: _Arrays, coord_element, by_tag, snap_margin, law_h, m
                    path, lim) -> tuple[_Arrays, dict]:
     """The rounds on one process: mark, refine with periodic closure, until no cell snaps back."""
     msh, ct, ft = _build(MPI.COMM_SELF, arrays, coord_element)
-    cells = _cells(msh, ct, by_tag, snap_margin, law_h)
+    cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L))
     log = {"marked": [], "calls": [], "images": []}
     while cells.wide.any():
         if len(log["marked"]) >= max_rounds:
@@ -368,7 +374,7 @@ def _refine_serial(arrays: _Arrays, coord_element, by_tag, snap_margin, law_h, m
                                           bnd, x0, L)
         log["calls"].append(c)
         log["images"].append(a)
-        cells = _cells(msh, ct, by_tag, snap_margin, law_h)
+        cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L))
     return _arrays(msh, ct, ft), log
 
 
@@ -566,7 +572,7 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
     comm = msh.comm
     path = getattr(rve, "path", None) or "<in-memory mesh>"
     x0, L = np.asarray(rve.x0, float), np.asarray(rve.lengths, float)
-    first = cells = _cells(msh, ct, by_tag, snap_margin, law_h)
+    first = cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L))
     cells_before = _cell_counts(msh, ct)
     hb0, hmax, lim = _phase_widths(comm, first, by_tag, snap_margin)
     n_wide0 = comm.allreduce(int(np.count_nonzero(first.wide)))
@@ -579,7 +585,7 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
         arrays, log = res if comm.rank == 0 else (None, None)
         log = comm.bcast(log, root=0)
         msh, ct, ft = _build(comm, arrays, element)
-        cells = _cells(msh, ct, by_tag, snap_margin, law_h)
+        cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L))
         out = RVEMesh(mesh=msh, cell_tags=ct, facet_tags=ft, path=getattr(rve, "path", None),
                       sha256=getattr(rve, "sha256", None), x0=tuple(x0), lengths=tuple(L), report={})
     check = verify(out)

@@ -142,16 +142,19 @@ class Checkpoint:
         return sorted(found)
 
 
-def checkpoint_key(rve, materials, params: StrengthParams, ranks: int) -> dict:
+def checkpoint_key(rve, materials, params: StrengthParams, ranks: int, field: dict | None = None) -> dict:
     """Everything that changes the state of a run (a resumed run must match it field by field);
-    the run length, output rows and stop rule do not, so a run can be resumed to a later end."""
+    the run length, output rows and stop rule do not, so a run can be resumed to a later end.
+    field: the per-tile strength field's info (model.strength_field), when a phase scatters."""
     mats = materials.to_dict() if hasattr(materials, "to_dict") else {str(k): m.to_dict() for k, m in materials.items()}
     return json.loads(json.dumps({
         "mesh_sha256": getattr(rve, "sha256", None), "cells": int(rve.mesh.topology.index_map(2).size_global),
         "refine": params.refine, "refined_digest": rve.report.get("refine", {}).get("digest"),
         "materials": mats, "theta_deg": params.theta_deg, "rate": params.rate,
         "explicit": params.explicit.to_dict(), "ranks": int(ranks),
-        **({"plane": params.plane} if params.plane != "strain" else {})}, default=str))
+        **({"plane": params.plane} if params.plane != "strain" else {}),
+        **({"strength_field": {k: {f: v[f] for f in ("m", "seed", "tiles", "digest")} for k, v in field.items()}}
+           if field else {})}, default=str))
 
 
 def _key_text(key: dict) -> str:
@@ -300,7 +303,7 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
         on_setup(warns)
     resumed = False
     if checkpoint is not None:
-        key = checkpoint_key(rve, materials, params, comm.size)
+        key = checkpoint_key(rve, materials, params, comm.size, model.strength_field)
         ck = checkpoint.rank_path(comm)
         if checkpoint.resume:
             if not ck.exists() and checkpoint.other_rank_counts(comm):
@@ -344,6 +347,8 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
         "timings": {**hist.timings, "run_s": time.perf_counter() - t0},
         "columns": columns_block(columns, dim),
     }
+    if model.strength_field is not None:
+        result["strength_field"] = model.strength_field
     if params.fields is not None:
         result["fields"] = {**writer.index(), "folder": str(params.fields)}
     finish_fracture(hook, model, params.picture, result)

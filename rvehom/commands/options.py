@@ -25,7 +25,9 @@ MATERIAL_FIELDS = (("E", "Pa", "Young's modulus"), ("nu", "-", "Poisson ratio"),
                    ("f_t", "Pa", "tensile strength"), ("G_f", "N/m", "fracture energy (default from K_IC, eq 25)"),
                    ("f_c", "Pa", "compressive strength (default: compression never fails)"),
                    ("phi_deg", "deg", "friction angle of the compressive law (default 30)"),
-                   ("G_c", "N/m", "crushing energy (default 100 G_f)"))
+                   ("G_c", "N/m", "crushing energy (default 100 G_f)"),
+                   ("f_t_weibull_m", "-", "Weibull modulus of a per-tile f_t scatter (mean f_t; default: none, "
+                    "uniform f_t)"))
 
 
 def number(text: str) -> float:
@@ -80,11 +82,15 @@ def add_material_arguments(p: argparse.ArgumentParser) -> None:
             dflt = "none" if val is None else f"{val:g}"
             g.add_argument(f"--{phase}-{f}", type=number, default=None, metavar=unit, dest=f"{phase}_{f}",
                            help=f"{phase} {what} ({unit}; default {dflt})")
+    g.add_argument("--strength-seed", type=int, default=None, metavar="INT",
+                   help="seed of the per-tile f_t draw of a phase with f_t_weibull_m (default 0)")
 
 
 def materials_from_args(args) -> MaterialSet:
     """The MaterialSet of add_material_arguments options."""
     ov = {ph: {f: getattr(args, f"{ph}_{f}", None) for f, _, _ in MATERIAL_FIELDS} for ph in ("ceramic", "polymer")}
+    for ph in ov:                            # one seed for every phase's draw (each phase its own stream)
+        ov[ph]["strength_seed"] = getattr(args, "strength_seed", None)
     return load_materials(getattr(args, "materials", None), ov, override_name="--{phase}-{key}")
 
 

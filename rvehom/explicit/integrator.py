@@ -114,8 +114,17 @@ class ExplicitRVE:
         self.kernel = fused.select_kernel(opt.kernel) if opt.bc == "periodic" and self.ops.dim == 2 else "numpy"
         self._fused: fused.FusedStep | None = None
         make_law = laws.from_materials if self.ops.dim == 2 else laws.from_materials_3d
+        field = {}
+        if self.ops.dim == 2 and laws.scatter.scatter_phases(self.materials):   # per-tile f_t (laws.scatter)
+            geo = self.mesh.geometry
+            xy = geo.x[np.asarray(geo.dofmaps[0])[self.cells], :2]
+            ft, self.strength_field = laws.local_strength(self.materials, self.cell_tag, xy, self.lengths,
+                                                          self.x0, self.comm)
+            field = {"f_t": ft}
+        else:
+            self.strength_field = None
         self.law = make_law(self.materials, self.cell_tag, self.cell_area, law=opt.law,
-                            snap_margin=opt.snap_margin, warn=self.comm.rank == 0)
+                            snap_margin=opt.snap_margin, warn=self.comm.rank == 0, **field)
         self.state = self.law.initial_state()
         self.u_r[:] = 0.0                                  # fluctuation at rest, uniform motion dE/dt x
         self.v_r = np.zeros(self.n_own)

@@ -11,9 +11,10 @@ damage (`compressive.py`) are composed by `CellLaw` (`cell_law.py`). SI units.
 """
 
 from .cell_law import CellLaw, band_width, from_materials, law_fields, law_from_fields, principal
+from .scatter import local_strength, strength_field, tile_labels
 from .crack3d import CellLaw3D, band_width_3d, from_materials_3d
 from .state import LawState
 from .tensile import LAWS
 
 __all__ = ["CellLaw", "CellLaw3D", "LawState", "band_width_3d", "from_materials_3d", "LAWS", "band_width", "from_materials", "law_fields", "law_from_fields",
-           "principal"]
+           "local_strength", "principal", "strength_field", "tile_labels"]

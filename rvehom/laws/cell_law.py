@@ -233,14 +233,22 @@ def band_width(area: np.ndarray) -> np.ndarray:
 
 
 def from_materials(materials: dict, cell_tag: np.ndarray, area: np.ndarray, law: str = "linear",
-                   snap_margin: float = 0.05, h=None, warn: bool = True) -> CellLaw:
+                   snap_margin: float = 0.05, h=None, warn: bool = True, f_t=None) -> CellLaw:
     """Per-cell law from {tag: Material} and cell tags; phases without f_t stay elastic, the
-    compressive law is on for phases with f_c. h: band width per cell (default band_width(area))."""
+    compressive law is on for phases with f_c. h: band width per cell (default band_width(area)).
+    f_t: nominal tensile strength per cell (Pa) of the phases with f_t, the per-tile field of
+    rvehom.laws.scatter (required when a phase has f_t_weibull_m; see local_strength)."""
     cell_tag = np.asarray(cell_tag)
     n = cell_tag.size
     lam, mu, ft, G = np.zeros(n), np.zeros(n), np.full(n, np.inf), np.zeros(n)
     fc, phi, Gc = np.full(n, np.inf), np.full(n, 30.0), np.zeros(n)
     seen = np.zeros(n, bool)
+    scattered = [m.name for m in materials.values() if getattr(m, "f_t_weibull_m", None) is not None]
+    if scattered and f_t is None:
+        raise InputError("strength field", None, "a per-cell f_t from rvehom.laws.scatter.local_strength",
+                         f"{scattered} scatter(s) per tile (f_t_weibull_m): the tiles need the mesh")
+    if f_t is not None:
+        f_t = np.broadcast_to(np.asarray(f_t, float), (n,))
     for tag, m in materials.items():
         sel = cell_tag == tag
         seen |= sel
@@ -249,7 +257,7 @@ def from_materials(materials: dict, cell_tag: np.ndarray, area: np.ndarray, law:
             if m.G_f is None:
                 raise InputError(f"{m.name}.G_f", None, "a fracture energy (give G_f or K_IC)",
                                  "a phase with f_t needs G_f")
-            ft[sel], G[sel] = m.f_t, m.G_f
+            ft[sel], G[sel] = (m.f_t if f_t is None else f_t[sel]), m.G_f
         if m.f_c is not None:
             fc[sel], phi[sel], Gc[sel] = m.f_c, m.phi_deg, m.G_c
     if not np.all(seen):

@@ -204,6 +204,9 @@ def from_materials_3d(materials: dict, cell_tag: np.ndarray, volume: np.ndarray,
         seen |= sel
         if m.f_c is not None:
             raise InputError(f"{m.name}.f_c", m.f_c, "None for a 3D cell", "the compressive law is 2D only")
+        if getattr(m, "f_t_weibull_m", None) is not None:
+            raise InputError(f"{m.name}.f_t_weibull_m", m.f_t_weibull_m, "none for a 3D cell",
+                             "the per-tile strength scatter is 2D only")
         lam[sel], mu[sel] = m.lame
         if m.f_t is not None:
             if m.G_f is None:
