@@ -65,12 +65,19 @@ def summarise(rows: list, tiles, thetas, goal: float) -> dict:
                 continue
             sd = float(v.std(ddof=1)) if v.size > 1 else None
             half = float(stats.t.ppf(0.975, v.size - 1) * sd / math.sqrt(v.size)) if v.size > 1 else None
-            tl = [r.get("tile_count") for r in rows if r["tiles"] == n and r["theta_deg"] == th]
+            sel = [r for r in rows if r["tiles"] == n and r["theta_deg"] == th]
+            tl = [r.get("tile_count") for r in sel]
+            wmin = np.array([r["tile_f_t_min_Pa"] for r in sel if r.get("tile_f_t_min_Pa")])
+            ratio = np.array([r["strength_point_major_Pa"] / r["tile_f_t_min_Pa"] for r in sel if r.get("tile_f_t_min_Pa")])
             per[str(n)] = {"runs": int(v.size), "mean_Pa": float(v.mean()), "std_Pa": sd,
                            "cv": None if sd is None else sd / float(v.mean()),
                            "min_Pa": float(v.min()), "max_Pa": float(v.max()),
                            "mean_ci95_Pa": None if half is None else [float(v.mean()) - half, float(v.mean()) + half],
-                           "tiles_per_cell": tl[0] if tl else None}
+                           "tiles_per_cell": tl[0] if tl else None,
+                           # weakest link: the strength over the weakest tile's f_t (constant if it holds)
+                           "weakest_tile_f_t_mean_Pa": float(wmin.mean()) if wmin.size else None,
+                           "strength_over_weakest_tile_mean": float(ratio.mean()) if ratio.size else None,
+                           "strength_over_weakest_tile_std": float(ratio.std(ddof=1)) if ratio.size > 1 else None}
         ok = [int(n) for n, d in per.items() if d["cv"] is not None and d["cv"] < goal]
         out[f"{th:g}"] = {"per_size": per, "goal_cv": goal,
                           "smallest_size_below_goal": f"{min(ok)}x{min(ok)}" if ok else None}
@@ -185,7 +192,8 @@ def main(argv=None) -> int:
                   f"{'n/a' if v is None else f'{100 * v:.1f} %'}" for k, v in spread.items()]
     else:
         lines += ["| theta | tiles | runs | tiles per cell | mean (MPa) | 95 % CI of the mean (MPa) | std (MPa) | cv | "
-                  "min-max (MPa) |", "|---|---|---|---|---|---|---|---|---|"]
+                  "min-max (MPa) | weakest tile f_t, mean (MPa) | strength / weakest tile f_t |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for th, sm in summary.items():
             for n, d in sm["per_size"].items():
                 ci = "-" if d["mean_ci95_Pa"] is None else \
@@ -193,14 +201,18 @@ def main(argv=None) -> int:
                 sd = "-" if d["std_Pa"] is None else f"{d['std_Pa'] / 1e6:.2f}"
                 cv = "-" if d["cv"] is None else f"{100 * d['cv']:.1f} %"
                 lines.append(f"| {th} | {n}x{n} | {d['runs']} | {d['tiles_per_cell']} | {d['mean_Pa'] / 1e6:.2f} | {ci} | "
-                             f"{sd} | {cv} | {d['min_Pa'] / 1e6:.1f}-{d['max_Pa'] / 1e6:.1f} |")
+                             f"{sd} | {cv} | {d['min_Pa'] / 1e6:.1f}-{d['max_Pa'] / 1e6:.1f} | "
+                             f"{(d['weakest_tile_f_t_mean_Pa'] or float('nan')) / 1e6:.1f} | "
+                             f"{d['strength_over_weakest_tile_mean'] or float('nan'):.3f} +- "
+                             f"{d['strength_over_weakest_tile_std'] or float('nan'):.3f} |")
             got = sm["smallest_size_below_goal"]
             lines.append(f"\ntheta {th}: spread (cv) below {100 * a.spread_goal:g} % "
                          + (f"from {got}" if got else f"not reached up to {max(a.tiles)}x{max(a.tiles)}"))
     md = "\n".join(lines) + "\n"
     atomic_write_text(out / "cell_size.md", md)
     write_json(out / "cell_size.json", {"rows": rows, "strength_spread": spread, "scatter_summary": summary,
-                                        "wall_s": time.perf_counter() - t0, "load_average_start": load0,
+                                        "wall_s": time.perf_counter() - t0,
+                                        "runs_wall_s": float(sum(r["wall_s"] for r in rows)), "load_average_start": load0,
                                         "load_average_end": os.getloadavg(), "machine": machine_info(),
                                         "inputs": provenance(vars(a), ranks=comm.size)})
     print(md + f"-> {out}/cell_size.json ({time.perf_counter() - t0:.0f} s)")
