@@ -96,14 +96,17 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="strength seeds (with --weibull-m)")
     p.add_argument("--spread-goal", type=float, default=0.05, help="cv of the strength over seeds that an RVE must reach")
     p.add_argument("--resume", action="store_true", help="keep the rows of <out>/cell_size.json with the same inputs")
+    p.add_argument("--summarise-only", action="store_true",
+                   help="no run: summarise the rows of <out>/cell_size.json with the same inputs (implies --resume)")
     p.add_argument("-o", "--out", default="out/cell_size")
     a = p.parse_args(argv)
     comm = MPI.COMM_WORLD
     out = Path(a.out)
     seeds = a.seeds if a.weibull_m is not None else [None]
     cell = mesh.load(a.mesh, comm)
-    C1 = np.asarray(homogenise(cell, MaterialSet()).C)
+    C1 = None if a.summarise_only else np.asarray(homogenise(cell, MaterialSet()).C)
     old = []
+    a.resume = a.resume or a.summarise_only
     if a.resume and (out / "cell_size.json").exists():
         old = json.loads((out / "cell_size.json").read_text()).get("rows", []) if comm.rank == 0 else None
         old = comm.bcast(old, root=0)
@@ -117,6 +120,9 @@ def main(argv=None) -> int:
                                                 "inputs": provenance(vars(a), ranks=comm.size)})
 
     for n in a.tiles:
+        if a.summarise_only:
+            rows += [r for th in a.thetas for seed in seeds for r in old if r.get("key") == _key(a, n, th, seed)]
+            continue
         rve = studies.tile_rve(cell, n) if n > 1 else cell
         C = np.asarray(homogenise(rve, MaterialSet()).C)
         dC = float(np.max(np.abs(C - C1)) / np.max(np.abs(C1)))
