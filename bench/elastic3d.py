@@ -5,7 +5,7 @@
 
 Cell: rectangular bricks at vf 0.90 (joint t = 0.70 mm in a 20.4 mm cube), level f: polymer
 element size h = t / f and ceramic size 6 h (HXT). Cases per level: P1 and P2 x {direct MUMPS,
-iterative CG + GAMG (rtol 1e-8)} x {1, 2} ranks, each in its own process (`mpirun -n R
+iterative CG + GAMG (rtol: rvehom's 3D default, ITERATIVE_RTOL_3D)} x {1, 2} ranks, each in its own process (`mpirun -n R
 python bench/elastic3d.py --worker ...`), as far as the time budget per case allows (a case
 whose predicted time, from the previous level's growth, exceeds --budget is not run and is
 listed as such). Timings are rvehom.elastic's (assembly incl. forms and P^T K P, solver
@@ -33,7 +33,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 CONFIG, VF = "rectangular", 0.90
-RTOL = 1e-8
+#: CG rtol: None = rvehom's default (rvehom.elastic.default_rtol: ITERATIVE_RTOL_3D for 3D cells);
+#: the 2026-12-16 run used 1e-8
+RTOL = None
 SECTION = "## 3D elastic"
 #: direct (MUMPS) cases above this many dofs are refused: 329k P1 dofs took 5.0 GB (1 rank) and
 #: 6.6 GB (2 ranks), 250k P2 dofs 7.0 / 9.8 GB; beyond it the fill-in passes the 8 GB goal and
@@ -66,7 +68,7 @@ def worker(a) -> int:
     from rvehom import mesh as rmesh
     from rvehom.elastic import homogenise
     from rvehom.periodic import box_rve
-    homogenise(box_rve((2, 2, 2), (0.01,) * 3), degree=a.degree, solver=a.solver, rtol=a.rtol)  # JIT warm-up
+    homogenise(box_rve((2, 2, 2), (0.01,) * 3), degree=a.degree, solver=a.solver)  # JIT warm-up
     t0 = time.perf_counter()
     rve = rmesh.load(a.worker)
     t_load = time.perf_counter() - t0
@@ -86,16 +88,19 @@ def worker(a) -> int:
         print("RESULT " + json.dumps({"C": r.C.tolist(), "ndofs": r.ndofs, "ndofs_solved": r.ndofs_solved,
                                       "timings": r.timings, "load_s": t_load, "setup_s": r.checks.get("setup_s"),
                                       "iterations": r.checks.get("iterations"), "ranks": r.ranks,
+                                      "rtol": r.inputs["options"]["rtol"],
                                       "rss_bytes": rss, "cells": rve.report["cells"],
                                       "offrank_pairs": r.checks.get("n_offrank_pairs")}), flush=True)
     return 0
 
 
-def run_case(path: Path, degree: int, solver: str, ranks: int, timeout: float, petsc_options: str = "") -> dict:
-    """Run one case in a fresh `mpirun -n ranks` process; the worker's result dict (or an error)."""
+def run_case(path: Path, degree: int, solver: str, ranks: int, timeout: float, petsc_options: str = "",
+             script: Path | None = None, rtol: float | None = RTOL) -> dict:
+    """Run one case in a fresh `mpirun -n ranks` process; the worker's result dict (or an error).
+    script: another checkout's bench/elastic3d.py (its own rvehom), for a baseline."""
     exe = Path(sys.executable).parent / "mpirun"
-    cmd = [str(exe), "-n", str(ranks), sys.executable, __file__, "--worker", str(path),
-           "--degree", str(degree), "--solver", solver, "--rtol", str(RTOL)]
+    cmd = [str(exe), "-n", str(ranks), sys.executable, str(script or __file__), "--worker", str(path),
+           "--degree", str(degree), "--solver", solver] + ([] if rtol is None else ["--rtol", str(rtol)])
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", PETSC_OPTIONS=petsc_options)
     before = load_avg()
     t0 = time.perf_counter()
@@ -138,6 +143,20 @@ def gamg_ab(path: Path, f: float, repeats: int, timeout: float) -> list[dict]:
             r = run_case(path, 1, "iterative", 1, timeout, opt)
             rows.append(dict(r, variant=name, f=f))
             print(f"  GAMG {name}: {r.get('timings')}, set-up {r.get('setup_s')}, its {r.get('iterations')}", flush=True)
+    return rows
+
+
+def baseline_ab(path: Path, f: float, root: Path, rtol: float, repeats: int, timeout: float) -> list[dict]:
+    """P1 CG + GAMG, 2 ranks on level f: this checkout (default rtol) against the checkout at root
+    (its bench/elastic3d.py and rvehom, CG rtol `rtol`), alternating so that both see the same load."""
+    rows = []
+    for _ in range(repeats):
+        for name, script, rt in (("this checkout (3D defaults)", None, None),
+                                 (f"baseline {root} (rtol {rtol:g})", root / "bench" / "elastic3d.py", rtol)):
+            r = run_case(path, 1, "iterative", 2, timeout, script=script, rtol=rt)
+            rows.append(dict(r, variant=name, f=f, rtol=r.get("rtol", rt)))
+            print(f"  {name}: {r.get('timings')}, set-up {r.get('setup_s')}, its {r.get('iterations')}, "
+                  f"load {r.get('load_before')}", flush=True)
     return rows
 
 
@@ -209,7 +228,7 @@ def table(rows: list[dict]) -> list[str]:
             continue
         t = r["timings"]
         its = r["iterations"][0] if r["solver"] == "iterative" else "-"
-        err = "ref" if r.get("is_ref") else f"{r['error_C']:.1e}"
+        err = "ref" if r.get("is_ref") else f"{r['error_C']:.1e}" if "error_C" in r else "-"
         lines.append(f"{head} {r['ndofs']} | {err} | {t['total_s']:.1f} | {t['assemble_s']:.1f} | "
                      f"{r['setup_s']:.1f} | {t['solve_s']:.1f} | {its} | {r['rss_bytes'] / 1e9:.2f} | "
                      f"{r['load_before']} / {r['load_after']} |")
@@ -233,13 +252,21 @@ def goal_lines(rows: list[dict]) -> list[str]:
     return lines
 
 
+def _rtol_text(rtol: float | None = RTOL) -> str:
+    """The CG tolerance of the iterative cases of a run, as text (None: the library default)."""
+    if rtol is not None:
+        return f"{rtol:g}"
+    from rvehom.elastic import ITERATIVE_RTOL_3D
+    return f"{ITERATIVE_RTOL_3D:g} (rvehom's 3D default)"
+
+
 def section(data: dict) -> str:
     """The '## 3D elastic' section of bench/RESULTS.md."""
     m = data["machine"]
     lines = [SECTION, "",
              f"`{data['command']}` on {m.get('cpu', '?')} ({m.get('cpus')} cores), DOLFINx {m.get('dolfinx')}, "
              f"PETSc {m.get('petsc')}, {data['created']}. Cell: {CONFIG} bricks, vf {VF}, level f: h = joint/f, "
-             f"ceramic 6 h. CG rtol {RTOL}. Reference C*: {data['reference']}. The machine is shared by all "
+             f"ceramic 6 h. CG rtol {_rtol_text(data.get('inputs', {}).get('rtol'))}. Reference C*: {data['reference']}. The machine is shared by all "
              "engineers: the load averages before/after each case are in the table; compare cases of similar "
              "load, and ratios rather than absolute times.", ""]
     lines += table(data["rows"])
@@ -257,6 +284,37 @@ def section(data: dict) -> str:
             if "timings" in r:
                 lines.append(f"| {r['variant']} | {r['ndofs']} | {r['setup_s']:.2f} | {r['timings']['solve_s']:.1f} | "
                              f"{r['iterations'][0]} | {r['load_before']} |")
+    sweep = ROOT / "bench" / "elastic3d_cg.json"
+    if sweep.exists():
+        sw = json.loads(sweep.read_text())
+        lines += ["", "### P1 CG + GAMG with the 3D defaults (2 ranks), for the 1M-dof goal and the exponent", "",
+                  f"`{sw['command']}` ({sw['created']}; bench/elastic3d_cg.json). Error of C* against the "
+                  "reference above (P2, f = 1).", ""]
+        ref = data.get("reference_C") or next((r["C"] for r in data["rows"] if r.get("is_ref")), None)
+        for r in sw["rows"]:
+            if "C" in r and ref is not None:
+                r["error_C"], r["is_ref"] = rel_err(r["C"], ref), False
+        lines += table(sw["rows"]) + ["", "Goals (this run):"] + goal_lines(sw["rows"])
+    profiles = sorted((ROOT / "bench").glob("elastic3d_solver_f*.json"))
+    if profiles:
+        from elastic3d_solver import render
+        lines += ["", "### Where the time goes; CG + GAMG variants on one assembled system", "",
+                  "`bench/elastic3d_solver.py`: the stages of rvehom.elastic._run_periodic timed one by one (max "
+                  "over ranks), then each variant's set-up and six solves on the same system, its C* against a "
+                  "tight solve (algebraic error). Variants run one after the other: compare them at similar load.",
+                  "", render([str(p) for p in profiles])]
+    if data.get("baseline_ab"):
+        lines += ["", "### Before/after (P1 CG + GAMG, 2 ranks, alternating runs, same mesh)", "",
+                  f"`{data.get('baseline_command', '')}`", "",
+                  "| variant | dofs | rtol | total s | assembly s | set-up s | solve s (set-up + 6 solves) | iterations | "
+                  "C* vs first row | memory GB | load before / after |", "|" + "---|" * 11]
+        ok = [r for r in data["baseline_ab"] if "timings" in r]
+        for r in ok:
+            t = r["timings"]
+            lines.append(f"| {r['variant']} | {r['ndofs']} | {r.get('rtol', '?')} | {t['total_s']:.1f} | "
+                         f"{t['assemble_s']:.1f} | {r['setup_s']:.1f} | {t['solve_s']:.1f} | {r['iterations'][0]} | "
+                         f"{rel_err(r['C'], ok[0]['C']):.1e} | {r['rss_bytes'] / 1e9:.2f} | "
+                         f"{r['load_before']} / {r['load_after']} |")
     if data.get("peer"):
         lines += ["", "### Peer (sfepy, same meshes, P1, one process, direct solver as sfepy chose)", "",
                   "| level f | dofs | max rel. diff of C* vs rvehom P1 | sfepy wall s | sfepy solver s | "
@@ -267,7 +325,7 @@ def section(data: dict) -> str:
                 continue
             lines.append(f"| {p['f']:g} | {p['ndofs']} | {p['diff']:.1e} | {p['wall_s']:.1f} | {p['solve_s']:.1f} | "
                          f"{p['ours_s']:.1f} | {p['load_before']} |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n\n"
 
 
 def write_results_md(text: str, path: Path) -> None:
@@ -289,7 +347,7 @@ def main(argv=None) -> int:
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     p.add_argument("--degree", type=int, default=1, help=argparse.SUPPRESS)
     p.add_argument("--solver", default="direct", help=argparse.SUPPRESS)
-    p.add_argument("--rtol", type=float, default=RTOL, help=argparse.SUPPRESS)
+    p.add_argument("--rtol", type=float, default=None, help=argparse.SUPPRESS)
     p.add_argument("--levels", default="0.7,1,2,3,5.5", help="P1 levels f (h = joint/f)")
     p.add_argument("--p2-levels", default="0.7,1,2", help="P2 levels f")
     p.add_argument("--budget", type=float, default=900.0, help="largest predicted seconds per case")
@@ -309,6 +367,10 @@ def main(argv=None) -> int:
                    help="--render: take the plane-strain study from this JSON (a separate --plane-strain run)")
     p.add_argument("--plane-strain", action="store_true",
                    help="only the z-prism vs plane-strain study (prints its table, merges it into the JSON)")
+    p.add_argument("--baseline", default=None, metavar="ROOT",
+                   help="only: A/B this checkout's P1 CG (2 ranks) against the checkout at ROOT on level --baseline-level")
+    p.add_argument("--baseline-level", type=float, default=4.7)
+    p.add_argument("--baseline-rtol", type=float, default=1e-8)
     p.add_argument("--gamg-ab", type=float, default=None, metavar="F",
                    help="also compare the GAMG smoothing variants on level F (2 alternating repeats)")
     a = p.parse_args(argv)
@@ -327,6 +389,15 @@ def main(argv=None) -> int:
         print(text)
         if a.write_results:
             write_results_md(text, ROOT / "bench" / "RESULTS.md")
+        return 0
+    if a.baseline:
+        data = json.loads(Path(a.json).read_text())
+        data["baseline_ab"] = baseline_ab(mesh_path(a.baseline_level, folder), a.baseline_level, Path(a.baseline),
+                                          a.baseline_rtol, 2, 3 * a.budget)
+        data["baseline_command"] = " ".join(["python"] + sys.argv) + f"  ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})"
+        write_json(a.json, data)
+        if a.write_results:
+            write_results_md(section(data), ROOT / "bench" / "RESULTS.md")
         return 0
     if a.plane_strain:
         data = json.loads(Path(a.json).read_text()) if Path(a.json).exists() else \

@@ -31,8 +31,8 @@ from .explicit import ExplicitOptions, ExplicitRVE
 from .loading import StrainPath
 from .refine import refine_for_crack_band
 from .source import MeshSource
+from .strength_run import DEFAULT_STRAIN_END, StrengthRun
 
-DEFAULT_STRAIN_END = 2.0e-3
 MIN_STEPS = 20             # a run shorter than this cannot resolve a peak: refused (peak_found flags the rest)
 MAX_STEPS = 2e7            # a longer run needs force=True (--force)
 CELL_UPDATES_PER_S = 3e7   # for the time estimate of a run (bench/RESULTS.md "Explicit")
@@ -50,7 +50,8 @@ class StrengthParams:
     False keeps the mesh and the law's strength reduction of those cells (with its warning);
     direction: a 3D cell's Voigt strain direction (six numbers), instead of theta; fields: a folder
     for the field files of the n_output rows (rvehom.fields, XDMF; one file per mesh stage); plane:
-    a 2D cell in plane strain (default) or plane stress (rvehom.materials.in_plane)."""
+    a 2D cell in plane strain (default) or plane stress (rvehom.materials.in_plane);
+    static: the quasi-static path (rvehom.static: no mass, no inertia; rate unused)."""
 
     theta_deg: float = 0.0
     rate: float = 100.0
@@ -66,6 +67,7 @@ class StrengthParams:
     direction: tuple | None = None
     fields: str | None = None
     plane: str = "strain"
+    static: bool = False
 
     def __post_init__(self):
         check_range("--rate", self.rate, 0.0, 1e6, lo_open=True)
@@ -96,20 +98,6 @@ class StrengthParams:
     def to_dict(self) -> dict:
         """Plain dict for result files and hashes."""
         return asdict(self)
-
-
-@dataclass
-class StrengthRun:
-    """A finished run: the model, its history and peak, the fracture hook (or None), the CSV
-    columns, the result fields (JSON) and the set-up warnings."""
-
-    model: ExplicitRVE
-    hist: object
-    peak: dict
-    hook: object
-    columns: tuple
-    result: dict
-    warnings: list
 
 
 # ---------------------------------------------------------------------------------------
@@ -235,7 +223,6 @@ def assess_result(result: dict, rows: list, path: StrainPath, model: ExplicitRVE
     result["rve_validity"] = assess.rve_validity(rows, peak, C, rho, rve.lengths, model.KE_aff)
 
 
-
 def refine_if_needed(rve, materials, params: StrengthParams):
     """(the cell to run on, the refinement block of the result): brittle cells wider than the
     crack-band snap-back size are split first unless params.refine is False."""
@@ -272,7 +259,16 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
     (written row by row); checkpoint: save every k steps / resume from it (not with fracture);
     force: run beyond MAX_STEPS;
     on_setup(warnings) is called once the model is set up (e.g. to print its warnings). Warnings
-    of the model set-up are captured and returned. Collective over rve.mesh.comm."""
+    of the model set-up are captured and returned. Collective over rve.mesh.comm.
+    params.static: the quasi-static path (rvehom.static.run_static; no checkpoints)."""
+    if params.static:
+        from .static import run_static
+        if checkpoint is not None:
+            raise InputError("--checkpoint", checkpoint.path, "a run without --static",
+                             "a static run is not checkpointed (it is short: rerun it)")
+        if params.fracture is not None:
+            raise InputError("--fracture", True, "a run without --static", "the static path is smeared damage only")
+        return run_static(rve, materials, params, csv, progress=progress, on_setup=on_setup)
     comm = rve.mesh.comm
     dim = rve.mesh.topology.dim
     path = params.strain_path(dim)

@@ -169,8 +169,15 @@ class ExplicitRVE:
     def _stable(self) -> stable.StableStep:
         """Critical steps with the undamaged law and the contributors' bounds."""
         extra = sum(float(c.omega2_bound(self)) for c in self._forces)
-        return stable.stable_step(self.ops, self.law.effective, self.law.stiffness(), self._rho_rows(),
-                                  extra, self.options.power_iterations)
+        C, rho = self.law.stiffness(), self._rho_rows()
+        key = (self.ops, C, rho, self.options.power_iterations)
+        got = getattr(self, "_stable_cache", None)
+        if (got is not None and got[0][0] is self.ops and got[0][3] == key[3] and np.array_equal(got[0][1], C)
+                and np.array_equal(got[0][2], rho)):          # same operators, moduli, densities: same K, M
+            return stable.StableStep(got[1].lambda_K, got[1].lambda_elem, float(extra))  # only extra changed
+        s = stable.stable_step(self.ops, self.law.effective, C, rho, extra, self.options.power_iterations)
+        self._stable_cache = (key, s)
+        return s
 
     def _initial_dt(self) -> float:
         """dt_crit from the operator; dt from the options (a dt above dt_crit is refused)."""
@@ -226,7 +233,12 @@ class ExplicitRVE:
         return self.ops.nodal_mass()
 
     def failed_cells(self, residual: float = 1e-3) -> np.ndarray:
-        """Mask per cell row: tensile strength exhausted, f(kappa) <= residual * f_t."""
+        """Mask per cell row: tensile strength exhausted, f(kappa) <= residual * f_t (only the
+        damaged cells can be: residual < 1)."""
+        if residual < 1.0:
+            if self.kernel == "compiled" and self._fused is not None and self._fused.valid_for(self):
+                return self._fused.failed(self, residual)
+            return self.law.failed(self.state, residual, self.state.damaged)
         return self.law.failed(self.state, residual)
 
     def crack_angles(self) -> np.ndarray:
@@ -376,17 +388,34 @@ class ExplicitRVE:
             # to 36 mantissa bits is the same on any rank count (a bit-identical run needs it)
             self.dt = fused.round_dt(self.dt)
         # contributors registered (on every rank, even where they hold no node: the ghost scatter is collective)
-        hooks = (self._contributor_forces, self._contributor_work) if self._acc is not None else None
+        pairs = self._pair_run()
+        hooks = (self._contributor_forces, self._contributor_work) if self._acc is not None and pairs is None \
+            else None
         every = self.options.check_every
         while n > 0:
             k = min(n, every - self.nstep % every)
             self.v_r, self._v_prev, self._dt_prev = self._fused.advance(self, k, self.v_r, self._v_prev,
-                                                                        self._dt_prev, hooks)
+                                                                        self._dt_prev, hooks, pairs)
             n -= k
             if self.nstep % every == 0:
                 self._check_finite()
         self._fused.sync(self)                  # the law state and cell fields, for rows and callbacks
         self._timings["steps_s"] += time.perf_counter() - t0
+
+    def _pair_run(self) -> fused.PairRun | None:
+        """The one contributor's pair contact on the compiled kernels (`compiled_pairs(model)` ->
+        (ok, pair contact or None on a rank that computes none)); None: the numpy contributor
+        path (no contributor, several, or one without a compiled form)."""
+        acc = self._acc
+        if acc is None or len(self._forces) != 1 or not hasattr(self._forces[0], "compiled_pairs"):
+            return None
+        ok, pc = self._forces[0].compiled_pairs(self)
+        if not ok or not fused.pairs_available():
+            return None
+        key = getattr(self, "_pair_key", None)
+        if key is None or key[0] is not acc or key[1] is not pc:         # new access or contact (rebuild)
+            self._pair_key, self._pairs = (acc, pc), fused.PairRun(acc, pc)
+        return self._pairs
 
     def _check_finite(self) -> None:
         """Stop on a non-finite displacement (collective)."""
