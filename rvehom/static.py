@@ -78,6 +78,7 @@ class StaticProblem:
     volume: float
     lengths: np.ndarray
     n_red: int
+    X: np.ndarray | None = None      # (nc, 3, 2) vertex positions from x0 (m), for a per-tile f_t
 
 
 def _gather_cells(rve, materials: dict, bc: str):
@@ -146,7 +147,8 @@ def _canonical(X, red, tag, n_red: int, lengths, bc: str) -> StaticProblem:
     free = np.ones(n_red, bool)
     if bc == "periodic":
         free[:2] = False                                  # pin the first node (rigid translation)
-    return StaticProblem(G, area, tag, np.flatnonzero(free), float(area.sum()), np.asarray(lengths, float), n_red)
+    return StaticProblem(G, area, tag, np.flatnonzero(free), float(area.sum()), np.asarray(lengths, float), n_red,
+                         X=Xs)
 
 
 def _sort_vertices(X: np.ndarray) -> np.ndarray:
@@ -267,7 +269,11 @@ class StaticModel:
         self.d = np.asarray(direction, float)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            self.law = laws.from_materials(materials, prob.tag, prob.area, law=law_name, snap_margin=snap_margin)
+            # per-tile f_t (rvehom.laws.scatter) when a phase scatters: the cells are all here, canonical order
+            ft, self.strength_field = laws.strength_field(materials, prob.tag, prob.X, prob.lengths) \
+                if prob.X is not None else (None, None)
+            self.law = laws.from_materials(materials, prob.tag, prob.area, law=law_name, snap_margin=snap_margin,
+                                           **({"f_t": ft} if ft is not None else {}))
         self.warnings = [str(w.message) for w in caught]
         self.state = self.law.initial_state()
         self.n = prob.area.size
@@ -637,13 +643,13 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                        {"solves": model.solves, "iterations": model.iterations, "steps": model.nstep,
                         "halvings": model.halvings, "unconverged_steps": model.unconverged,
                         "factorisations": model.solver.factorisations, "cg_iterations": model.solver.cg_iterations},
-                       {"setup_s": t_setup, "solve_s": model.t_solve})
+                       {"setup_s": t_setup, "solve_s": model.t_solve}, model.strength_field)
         except Exception as e:          # noqa: BLE001 (re-raised on every rank below)
             payload = ("error", e)
     payload = comm.bcast(payload, root=0) if comm.size > 1 else payload
     if payload[0] == "error":
         raise payload[1]
-    _, rows, notes, warns, info, crack, counts, timings = payload
+    _, rows, notes, warns, info, crack, counts, timings, field = payload
     if on_setup is not None:
         on_setup(warns)
     peak = find_peak(rows, path.direction)
@@ -667,5 +673,7 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
         **counts, "notes": notes, "model": info, "warnings": warns, "refinement": refinement,
         "timings": {**timings, "run_s": time.perf_counter() - t0}, "columns": cols,
     }
+    if field is not None:
+        result["strength_field"] = field
     assess_static(result, rows, path, rve, materials, bc)
     return StrengthRun(None, None, peak, None, columns, result, [])

@@ -181,3 +181,23 @@ def test_same_field_on_one_and_two_ranks(mpi, tmp_path):
         assert a[k]["field"] == b[k]["field"] and a[k]["info"] == b[k]["info"]
     assert a["refined"]["rounds"] >= 1 and a["refined"]["cells"] > 1760
     assert a["refined"]["info"]["ceramic"]["tile_f_t_Pa"] == a["unrefined_info"]["ceramic"]["tile_f_t_Pa"]
+
+
+def test_static_path_uses_the_same_field():
+    """The static model (rank-0 canonical cells) gets the explicit model's per-tile f_t, cell by
+    cell (matched by centroid), and refuses nothing: the field is passed to from_materials."""
+    import dolfinx
+    from rvehom import static
+    rve = mesh.load(MESHES / "pellets_70.msh", MPI.COMM_WORLD)
+    by_tag = SCATTER.by_tag()
+    gathered, (n_red, lengths, _) = static._gather_cells(rve, by_tag, "periodic")
+    prob = static._canonical(*gathered, n_red, lengths, "periodic")
+    sm = static.StaticModel(prob, by_tag, (1.0, 0.0, 0.0), "linear", 0.05)
+    em = ExplicitRVE(rve, SCATTER, StrainPath(0.0, 100.0))
+    assert sm.strength_field == em.strength_field and sm.strength_field["ceramic"]["tiles"] == 16
+    cs = np.round(prob.X.mean(axis=1), 9)
+    ce = np.round(dolfinx.mesh.compute_midpoints(em.mesh, 2, em.cells)[:, :2] - np.asarray(em.x0)[:2], 9)
+    a = np.column_stack([cs, sm.law.tensile.f_t_nominal])
+    b = np.column_stack([ce, em.law.tensile.f_t_nominal])
+    a, b = a[np.lexsort((a[:, 1], a[:, 0]))], b[np.lexsort((b[:, 1], b[:, 0]))]
+    assert np.array_equal(a, b)

@@ -48,7 +48,8 @@ from rvehom.strength import StrengthParams, run_strength  # noqa: E402
 
 def _key(a, n: int, th: float, seed) -> dict:
     """The inputs that define one run (a row is reused by --resume only when they match)."""
-    return {"mesh": str(a.mesh), "tiles": n, "theta_deg": th, "rate": a.rate, "strain_end": a.strain_end,
+    return {"mesh": str(a.mesh), "tiles": n, "theta_deg": th, "rate": "static" if a.static else a.rate,
+            "strain_end": a.strain_end,
             "stop_drop": a.stop_drop, "weibull_m": a.weibull_m, "seed": seed}
 
 
@@ -90,6 +91,7 @@ def main(argv=None) -> int:
     p.add_argument("--tiles", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--thetas", type=float, nargs="+", default=[0.0, 45.0])
     p.add_argument("--rate", type=float, default=100.0)
+    p.add_argument("--static", action="store_true", help="the quasi-static path (rvehom.static; --rate unused)")
     p.add_argument("--strain-end", type=float, default=1.2e-3)
     p.add_argument("--stop-drop", type=float, default=0.9)
     p.add_argument("--weibull-m", type=float, default=None, help="ceramic f_t Weibull modulus (default: no scatter)")
@@ -137,7 +139,7 @@ def main(argv=None) -> int:
                 mats = MaterialSet() if a.weibull_m is None else \
                     MaterialSet(ceramic(f_t_weibull_m=a.weibull_m, strength_seed=seed))
                 params = StrengthParams(theta_deg=th, rate=a.rate, strain_end=a.strain_end, stop_drop=a.stop_drop,
-                                        n_output=200, explicit=ExplicitOptions(bc="periodic"))
+                                        n_output=200, explicit=ExplicitOptions(bc="periodic"), static=a.static)
                 tag = "" if seed is None else f"_m{a.weibull_m:g}_s{seed}"
                 csv = out / f"tiles{n}_t{th:g}{tag}.csv"
                 sr = run_strength(rve, mats, params, csv)
