@@ -81,6 +81,7 @@ class StaticProblem:
     n_red: int
     B: np.ndarray | None = None        # (nc, 3, 6) per-cell strain operator on its local dofs
     dofs: np.ndarray | None = None     # (nc, 6) the local dofs' reduced numbers (-1: fixed)
+    X: np.ndarray | None = None        # (nc, 3, 2) vertex positions from x0 (m), for a per-tile f_t
 
 
 def _gather_cells(rve, materials: dict, bc: str):
@@ -154,7 +155,7 @@ def _canonical(X, red, tag, n_red: int, lengths, bc: str) -> StaticProblem:
         B[:, 0, 2 * v] = B[:, 2, 2 * v + 1] = dNdx[:, v]
         B[:, 1, 2 * v + 1] = B[:, 2, 2 * v] = dNdy[:, v]
     return StaticProblem(G, area, tag, np.flatnonzero(free), float(area.sum()), np.asarray(lengths, float), n_red,
-                         B, cols.reshape(nc, 6))
+                         B, cols.reshape(nc, 6), X=Xs)
 
 
 def _sort_vertices(X: np.ndarray) -> np.ndarray:
@@ -410,7 +411,11 @@ class StaticModel:
         self.d = np.asarray(direction, float)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            self.law = laws.from_materials(materials, prob.tag, prob.area, law=law_name, snap_margin=snap_margin)
+            # per-tile f_t (rvehom.laws.scatter) when a phase scatters: the cells are all here, canonical order
+            ft, self.strength_field = laws.strength_field(materials, prob.tag, prob.X, prob.lengths) \
+                if prob.X is not None else (None, None)
+            self.law = laws.from_materials(materials, prob.tag, prob.area, law=law_name, snap_margin=snap_margin,
+                                           **({"f_t": ft} if ft is not None else {}))
         self.warnings = [str(w.message) for w in caught]
         self.state = self.law.initial_state()
         self.n = prob.area.size
@@ -858,13 +863,14 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                         "halvings": model.halvings, "unconverged_steps": model.unconverged,
                         "factorisations": model.solver.factorisations + (model.wood is not None),
                         "cg_iterations": model.solver.cg_iterations, **model.linear_counts()},
-                       {"setup_s": t_setup, "solve_s": model.t_solve, "assemble_s": model.t_assemble})
+                       {"setup_s": t_setup, "solve_s": model.t_solve, "assemble_s": model.t_assemble},
+                       model.strength_field)
         except Exception as e:          # noqa: BLE001 (re-raised on every rank below)
             payload = ("error", e)
     payload = comm.bcast(payload, root=0) if comm.size > 1 else payload
     if payload[0] == "error":
         raise payload[1]
-    _, rows, notes, warns, info, crack, counts, timings = payload
+    _, rows, notes, warns, info, crack, counts, timings, field = payload
     if on_setup is not None:
         on_setup(warns)
     peak = find_peak(rows, path.direction)
@@ -888,5 +894,7 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
         **counts, "notes": notes, "model": info, "warnings": warns, "refinement": refinement,
         "timings": {**timings, "run_s": time.perf_counter() - t0}, "columns": cols,
     }
+    if field is not None:
+        result["strength_field"] = field
     assess_static(result, rows, path, rve, materials, bc)
     return StrengthRun(None, None, peak, None, columns, result, [])
