@@ -3,6 +3,7 @@ sub-command help, material option defaults, crack picture scale and outline, a c
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -77,8 +78,10 @@ def test_every_material_option_shows_its_default(sub):
     for phase in ("ceramic", "polymer"):
         for f in ("E", "nu", "rho", "K_IC", "f_t", "G_f", "f_c", "phi_deg", "G_c"):
             opt = f"--{phase}-{f}"
-            assert opt in text
-            after = text.split(opt, 2)[2] if text.count(opt) > 1 else text.split(opt, 1)[1]
+            # the option itself, not a longer one it is a prefix of (--ceramic-f_t_weibull_m)
+            hits = [m.end() for m in re.finditer(re.escape(opt) + r"(?![\w-])", text)]
+            assert hits, opt
+            after = text[hits[1] if len(hits) > 1 else hits[0]:]      # the help entry, after the usage line
             assert "default" in after.split("--", 1)[0], opt
 
 
