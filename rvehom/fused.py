@@ -50,6 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
+from .ordering import vertex_order
 
 KERNELS = ("numpy", "compiled")
 ASSEMBLIES = ("scatter", "deterministic")
@@ -849,7 +850,7 @@ def _row_records(model) -> dict:
     X = geo.x[np.asarray(geo.dofmaps[0])[model.cells], :2] - np.asarray(model.x0, float)   # (nc, 3, 2)
     if nc and np.max(np.abs(X - np.asarray(ops.X)[nodes])) > 1e-9 * np.max(model.lengths):
         raise InputError("mesh geometry", "vertex order differs from the P1 dofmap", "a P1 (affine) mesh")
-    order = _sort3(X)
+    order = vertex_order(X)
     pick = lambda a: np.take_along_axis(a, order.reshape(nc, 3, *([1] * (a.ndim - 2))), axis=1)  # noqa: E731
     gnode = pick(gd[..., 0] // 2)
     X, coef = pick(X), pick(coef.reshape(nc, 3, 2))
@@ -863,21 +864,6 @@ def _row_records(model) -> dict:
            "flags": flags}
     rec.update({f"state.{k}": np.asarray(getattr(model.state, k), float) for k in STATE_FIELDS})
     return rec
-
-
-def _sort3(X: np.ndarray) -> np.ndarray:
-    """Per row of X (n, 3, 2): the order of its 3 points by x, then y (a rank count of pairwise
-    comparisons: no per-row sort)."""
-    x, y = X[:, :, 0], X[:, :, 1]
-    rank = np.zeros(x.shape, np.int64)
-    for v in range(3):
-        for w in range(3):
-            if w != v:
-                rank[:, v] += (x[:, w] < x[:, v]) | ((x[:, w] == x[:, v]) & ((y[:, w] < y[:, v]) | (
-                    (y[:, w] == y[:, v]) & (w < v))))
-    order = np.empty_like(rank)
-    np.put_along_axis(order, rank, np.arange(3)[None, :].repeat(len(x), axis=0), axis=1)
-    return order
 
 
 def _exchange_ghost_cells(model, rec: dict) -> dict:

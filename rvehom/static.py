@@ -34,6 +34,7 @@ from . import laws
 from .averaging import CurveWriter, columns_block, curve_columns, find_peak, loading_measure, max_energy_error
 from .errors import InputError, SimulationError
 from .laws.tensile import principal
+from .ordering import vertex_order
 from .strength_run import DEFAULT_STRAIN_END, StrengthRun
 
 #: control increment: this share of a cell's softening span (ef - e0) per load step
@@ -109,7 +110,7 @@ def _canonical(X, red, tag, n_red: int, lengths, bc: str) -> StaticProblem:
     """Rank-independent problem from the gathered cells: cells sorted by their sorted vertex
     positions, reduced dofs renumbered by (smallest vertex position, component)."""
     nc = len(X)
-    order_v = _sort_vertices(X)                           # vertices by x, then y
+    order_v = vertex_order(X)                           # vertices by x, then y
     Xs = np.take_along_axis(X, order_v[:, :, None], axis=1)
     Rs = np.take_along_axis(red, order_v[:, :, None], axis=1)
     cell_order = np.lexsort(tuple(Xs[:, v, k] for v in (2, 1, 0) for k in (1, 0)))
@@ -156,20 +157,6 @@ def _canonical(X, red, tag, n_red: int, lengths, bc: str) -> StaticProblem:
         B[:, 1, 2 * v + 1] = B[:, 2, 2 * v] = dNdy[:, v]
     return StaticProblem(G, area, tag, np.flatnonzero(free), float(area.sum()), np.asarray(lengths, float), n_red,
                          B, cols.reshape(nc, 6), X=Xs)
-
-
-def _sort_vertices(X: np.ndarray) -> np.ndarray:
-    """Per cell: the order of its 3 vertices by x, then y."""
-    x, y = X[:, :, 0], X[:, :, 1]
-    rank = np.zeros(x.shape, np.int64)
-    for v in range(3):
-        for w in range(3):
-            if w != v:
-                rank[:, v] += (x[:, w] < x[:, v]) | ((x[:, w] == x[:, v]) & ((y[:, w] < y[:, v]) | (
-                    (y[:, w] == y[:, v]) & (w < v))))
-    order = np.empty_like(rank)
-    np.put_along_axis(order, rank, np.arange(3)[None, :].repeat(len(x), axis=0), axis=1)
-    return order
 
 
 def _effective(lam, mu, eps):
