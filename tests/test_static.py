@@ -86,13 +86,18 @@ def test_rate_with_static_refused_and_no_checkpoint(tmp_path):
                      checkpoint=Checkpoint(str(tmp_path / "k.npz"), 10))
 
 
-def test_strength_command_static_json(tmp_path):
+def _static_cli(tmp_path, mesh: str, theta: str, *extra: str) -> int:
+    """`rvehom strength --static` on a committed mesh (warnings silenced), -> exit code; writes
+    tmp_path/p.json and c.csv."""
     from rvehom.cli import main
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        assert main(["strength", "--mesh", str(MESHES / "laminate_90.msh"), "--theta", "90", "--static",
-                     "--no-refine", "--ceramic-G_f", "400", "--json", str(tmp_path / "p.json"),
-                     "--csv", str(tmp_path / "c.csv"), "--quiet"]) == 0
+        return main(["strength", "--mesh", str(MESHES / mesh), "--theta", theta, "--static", "--no-refine",
+                     *extra, "--json", str(tmp_path / "p.json"), "--csv", str(tmp_path / "c.csv"), "--quiet"])
+
+
+def test_strength_command_static_json(tmp_path):
+    assert _static_cli(tmp_path, "laminate_90.msh", "90", "--ceramic-G_f", "400") == 0
     a = json.loads((tmp_path / "p.json").read_text())
     for k in ("peak", "method", "rate", "crack_length", "dissipated_end", "energy_balance_error",
               "energy_balance_error_max", "solves", "inputs", "refinement"):
@@ -104,12 +109,7 @@ def test_strength_command_static_json(tmp_path):
 def test_compression_path_is_elastic_and_censored_not_an_error(tmp_path):
     """A path that stretches no brittle cell (equal biaxial compression of a laminate): the
     static run loads elastically to strain_end and reports no peak (a censored point), exit 0."""
-    from rvehom.cli import main
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        assert main(["strength", "--mesh", str(MESHES / "laminate_90.msh"), "--theta", "225", "--static",
-                     "--no-refine", "--strain-end", "1e-3", "--json", str(tmp_path / "p.json"),
-                     "--csv", str(tmp_path / "c.csv"), "--quiet"]) == 0
+    assert _static_cli(tmp_path, "laminate_90.msh", "225", "--strain-end", "1e-3") == 0
     a = json.loads((tmp_path / "p.json").read_text())
     assert a["peak_found"] is False and a["dissipated_end"] == 0.0
     assert any("no live brittle cell is stretched" in n for n in a["notes"])
@@ -121,13 +121,8 @@ def test_compression_path_is_elastic_and_censored_not_an_error(tmp_path):
 def test_crushing_stops_the_static_path_with_one_line(tmp_path):
     """The static path has the tensile law only: once a cell's compressive damage starts, it stops
     with a SimulationError that names the explicit path (exit 3)."""
-    from rvehom.cli import main
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        rc = main(["strength", "--mesh", str(MESHES / "rectangular_95.msh"), "--theta", "180", "--static",
-                   "--no-refine", "--ceramic-f_c", "2.6e8", "--ceramic-phi_deg", "5", "--strain-end", "4e-3",
-                   "--json", str(tmp_path / "p.json"), "--csv", str(tmp_path / "c.csv"), "--quiet"])
-    assert rc == 3
+    assert _static_cli(tmp_path, "rectangular_95.msh", "180", "--ceramic-f_c", "2.6e8", "--ceramic-phi_deg", "5",
+                       "--strain-end", "4e-3") == 3
 
 
 def test_sweep_scene_with_static_and_a_rate(tmp_path):

@@ -164,13 +164,11 @@ def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: 
                   f"peak, {result['energy_balance_error_max']:.2e} over the run, dissipated "
                   f"{result['dissipated_end']:.4g} J/m, crack length {result['crack_length'] * 1e3:.3g} mm) -> "
                   f"{paths['json']}, {paths['csv']}")
-            for line in result_warnings(result):
-                print(f"rvehom strength: warning: {line}", file=sys.stderr)
-            return sr
-        print(f"peak sig11 {p['sig11'] / 1e6:.2f} MPa, sig22 {p['sig22'] / 1e6:.2f} MPa at t {p['t']:.4g} s "
-              f"({m.nstep} steps, dt {m.dt:.3g} s = {m.dt / m.dt_crit:.2f} dt_crit, energy error "
-              f"{result['energy_balance_error']:.2e} to the peak, {result['energy_balance_error_max']:.2e} "
-              f"over the run) -> {paths['json']}, {paths['csv']}")
+        else:
+            print(f"peak sig11 {p['sig11'] / 1e6:.2f} MPa, sig22 {p['sig22'] / 1e6:.2f} MPa at t {p['t']:.4g} s "
+                  f"({m.nstep} steps, dt {m.dt:.3g} s = {m.dt / m.dt_crit:.2f} dt_crit, energy error "
+                  f"{result['energy_balance_error']:.2e} to the peak, {result['energy_balance_error_max']:.2e} "
+                  f"over the run) -> {paths['json']}, {paths['csv']}")
         for line in result_warnings(result):
             print(f"rvehom strength: warning: {line}", file=sys.stderr)
     return sr
