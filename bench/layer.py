@@ -11,9 +11,11 @@
 2. Tension strips 4x1, 8x2, 16x4 (the same strain rate): static stiffness error (linear solve of
    both models), curve slope, peak load.
 3. Three-point bending 8x2 (slow load, light damping: see bending()): errors and the speed-up
-   for 2, 4 and 8 homogenised elements per
-   cell side, one resolved run (P1 triangles lock in bending: the stiffness error is mostly
-   discretisation; the homogenised law on the tiled mesh (static) isolates the homogenisation error).
+   for 2, 4 and 8 homogenised elements per cell side, P1 triangles ("tri") and bilinear
+   quadrilaterals with the centre shear strain ("quad"), one resolved run (P1 triangles lock in
+   bending: their stiffness error is mostly discretisation; the homogenised law on the tiled
+   mesh (static) isolates the homogenisation error; the static stiffness of both coarse meshes
+   at 1-32 per cell shows the discretisation share).
 4. Spall: a 12x1 plate on rollers (uniaxial strain), pressure pulse 1.5 sigma_t of length 1 and
    4 cells (c T): first-failure time and plane of both models.
 
@@ -66,22 +68,23 @@ KEEP = ("stiffness_static_N_per_m2", "stiffness_curve_N_per_m2", "peak_load_N_pe
         "energy_balance_error", "snapback_reduced_triangles", "gauge_min_Pa", "gauge_max_Pa", "failed_triangles")
 
 
-def run_one(rve, mats, params, nx, ny, load, model, per_cell=2, hom_mesh="coarse"):
+def run_one(rve, mats, params, nx, ny, load, model, per_cell=2, hom_mesh="coarse", element="tri"):
     """One model's summary (the KEEP fields)."""
-    out = L.run_layer(rve, mats, lambda: params, nx, ny, load, model=model, per_cell=per_cell, hom_mesh=hom_mesh)
+    out = L.run_layer(rve, mats, lambda: params, nx, ny, load, model=model, per_cell=per_cell, hom_mesh=hom_mesh,
+                      element=element)
     s = out["summaries"][model]
     return {q: s.get(q) for q in KEEP}
 
 
-def pair(res, hom, nx, ny, cell, load, per_cell):
+def pair(res, hom, nx, ny, cell, load, per_cell, element="tri"):
     """The comparison record of a resolved and a homogenised summary."""
-    return {"nx": nx, "ny": ny, "per_cell": per_cell, "load": dataclasses.asdict(load),
+    return {"nx": nx, "ny": ny, "per_cell": per_cell, "element": element, "load": dataclasses.asdict(load),
             "errors": L.compare(res, hom, (nx * cell[0], ny * cell[1])),
             "speedup": res["wall_s"] / hom["wall_s"], "wall_s": {"resolved": res["wall_s"], "homogenised": hom["wall_s"]},
             "models": {"resolved": res, "homogenised": hom}}
 
 
-def bending(res, rve, mats, params, arr, cell, st, c_p, quick):
+def bending(res, rve, mats, params, arr, cell, st, c_p, quick, elements=("tri", "quad")):
     """Three-point bending 8x2: one resolved run, the homogenised at 2, 4 (, 8) per cell; the
     load point reaches the beam-theory peak in ~24 wave transits after a ramp of 0.3 of that,
     light mass-proportional damping (5 % of critical at the beam's observed oscillation period
@@ -98,16 +101,27 @@ def bending(res, rve, mats, params, arr, cell, st, c_p, quick):
     alpha = 2.0 * 0.05 * 2.0 * math.pi / (2.4 * transit)
     load = L.LoadSpec("bending", rate=d_pk / t_pk, t_end=2.6 * t_pk, ramp=0.3 * t_pk, damping=alpha, n_out=900)
     rs = run_one(rve, mats, params, nx, ny, load, "resolved")
-    for pc in (2, 4) + (() if quick else (8,)):
-        r = pair(rs, run_one(rve, mats, params, nx, ny, load, "homogenised", pc), nx, ny, (ca, cb), load, pc)
-        res["bending"].append(r)
-        print("bending", pc, json.dumps(r["errors"]), r["speedup"], r["wall_s"], flush=True)
+    for el in elements:
+        for pc in (2, 4) + (() if quick else (8,)):
+            r = pair(rs, run_one(rve, mats, params, nx, ny, load, "homogenised", pc, element=el), nx, ny, (ca, cb),
+                     load, pc, el)
+            res["bending"].append(r)
+            print("bending", el, pc, json.dumps(r["errors"]), r["speedup"], r["wall_s"], flush=True)
+    # the discretisation share: static stiffness of the homogenised continuum on finer meshes
+    res["bending_static_convergence"] = {}
+    for el in elements:
+        for pc in (1, 2, 4, 8, 16, 32):
+            hm, hl, hr = L.homogenised_model(params, (ca, cb), nx, ny, pc, element=el)
+            res["bending_static_convergence"][f"{el}_{pc}"] = L.static_stiffness(hm, L.Operators(hm, hr),
+                                                                                 hl.stiffness(), load)
     # the homogenisation error alone: the homogenised law on the tiled mesh (static stiffness)
     rm, rl, rr = L.resolved_model(arr, mats, nx, ny)
     Kr = L.static_stiffness(rm, L.Operators(rm, rr), rl.stiffness(), load)
     hm, hl, hr = L.homogenised_model(params, (ca, cb), nx, ny, mesh=dataclasses.replace(rm, kind="homogenised"))
     Kt = L.static_stiffness(hm, L.Operators(hm, hr), hl.stiffness(), load)
     res["bending_tiled_static"] = {"K_resolved": Kr, "K_homogenised_tiled_mesh": Kt, "error": Kt / Kr - 1}
+    res["bending_static_convergence"] = {k: {"K": v, "error": v / Kr - 1}
+                                         for k, v in res["bending_static_convergence"].items()}
     print("bending tiled static", res["bending_tiled_static"], flush=True)
 
 
@@ -177,7 +191,8 @@ def main():
                                            "quick": a.quick, "materials": mats.to_dict()})
     if a.only is not None and Path(a.out).is_file():
         old = json.loads(Path(a.out).read_text())
-        parts = {"tension": ("tension",), "bending": ("bending", "bending_tiled_static"), "spall": ("spall",)}[a.only]
+        parts = {"tension": ("tension",), "bending": ("bending", "bending_tiled_static", "bending_static_convergence"),
+                 "spall": ("spall",)}[a.only]
         keep = {k: v for k, v in old.items() if k not in parts}
         res = {**keep, **{k: res[k] for k in parts}, "reruns": [*old.get("reruns", []), {
             "part": a.only, "inputs": res["inputs"], "load_avg_before": res["load_avg_before"],

@@ -81,6 +81,14 @@ class LayerMesh:
         """Triangle centroids (m, 2)."""
         return self.X[self.cells].mean(axis=1)
 
+    def triangles(self) -> tuple[np.ndarray, np.ndarray]:
+        """(triangles (t, 3), element of each triangle): quadrilaterals split along 0-2."""
+        if self.cells.shape[1] == 3:
+            return self.cells, np.arange(self.n_cells)
+        c = self.cells
+        return (np.vstack([c[:, [0, 1, 2]], c[:, [0, 2, 3]]]),
+                np.concatenate([np.arange(self.n_cells)] * 2))
+
     def vf(self) -> float:
         """Ceramic (tag 1) area fraction."""
         a = self.areas()
@@ -88,9 +96,13 @@ class LayerMesh:
 
 
 def _signed_areas(X, cells):
+    """Signed areas of the polygons cells (m, k) (k = 3 triangles, 4 quadrilaterals; shoelace)."""
     p = X[cells]
-    return 0.5 * ((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
-                  - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1]))
+    if cells.shape[1] == 3:
+        return 0.5 * ((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
+                      - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1]))
+    q = np.roll(p, -1, axis=1)
+    return 0.5 * (p[:, :, 0] * q[:, :, 1] - q[:, :, 0] * p[:, :, 1]).sum(axis=1)
 
 
 def rve_arrays(rve) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple, tuple]:
@@ -111,10 +123,10 @@ def rve_arrays(rve) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple, tuple]:
 
 
 def _orient(X, cells):
-    """Triangles counter-clockwise."""
+    """Triangles (or quadrilaterals) counter-clockwise."""
     cells = cells.copy()
     neg = _signed_areas(X, cells) < 0
-    cells[neg] = cells[neg][:, [0, 2, 1]]
+    cells[neg] = cells[neg][:, ::-1]
     return cells
 
 
@@ -156,11 +168,21 @@ def tile(X, cells, tag, lengths, nx: int, ny: int, tol_rel: float = 1e-7) -> Lay
     return mesh
 
 
-def rectangle(lengths_cell, nx: int, ny: int, per_cell: int) -> LayerMesh:
-    """The outline of nx x ny cells meshed with per_cell x per_cell squares per cell, each
-    split into two right triangles along alternating diagonals (a 'union jack'-free pattern
-    that keeps the mesh symmetric under a half-turn)."""
+#: elements of the homogenised (coarse) mesh: "tri" right triangles on alternating diagonals,
+#: "cross" four triangles per square around a centre node (union jack), "quad" bilinear
+#: quadrilaterals, 2 x 2 Gauss points, the shear strain taken at the element centre (selective
+#: reduced integration of the shear: no parasitic shear in bending, no hourglass mode)
+ELEMENTS = ("tri", "cross", "quad")
+
+
+def rectangle(lengths_cell, nx: int, ny: int, per_cell: int, element: str = "tri") -> LayerMesh:
+    """The outline of nx x ny cells meshed with per_cell x per_cell squares per cell: each split
+    into two right triangles along alternating diagonals (element "tri": a pattern that keeps
+    the mesh symmetric under a half-turn), into four triangles around its centre ("cross"), or
+    kept as a bilinear quadrilateral ("quad")."""
     per_cell = int(check_range("per_cell", per_cell, 1, 64))
+    if element not in ELEMENTS:
+        raise InputError("layer element", element, f"one of {ELEMENTS}")
     a, b = lengths_cell
     mx, my = nx * per_cell, ny * per_cell
     xs = np.linspace(0.0, nx * a, mx + 1)
@@ -168,11 +190,20 @@ def rectangle(lengths_cell, nx: int, ny: int, per_cell: int) -> LayerMesh:
     XX, YY = np.meshgrid(xs, ys)
     X = np.column_stack([XX.ravel(), YY.ravel()])
     idx = np.arange((mx + 1) * (my + 1)).reshape(my + 1, mx + 1)
+    if element == "cross":
+        XC, YC = np.meshgrid(0.5 * (xs[1:] + xs[:-1]), 0.5 * (ys[1:] + ys[:-1]))
+        cidx = X.shape[0] + np.arange(mx * my).reshape(my, mx)
+        X = np.vstack([X, np.column_stack([XC.ravel(), YC.ravel()])])
     tris = []
     for j in range(my):
         for i in range(mx):
             p0, p1, p2, p3 = idx[j, i], idx[j, i + 1], idx[j + 1, i + 1], idx[j + 1, i]
-            if (i + j) % 2 == 0:
+            if element == "quad":
+                tris.append((p0, p1, p2, p3))
+            elif element == "cross":
+                c_ = cidx[j, i]
+                tris += [(p0, p1, c_), (p1, p2, c_), (p2, p3, c_), (p3, p0, c_)]
+            elif (i + j) % 2 == 0:
                 tris += [(p0, p1, p2), (p0, p2, p3)]
             else:
                 tris += [(p0, p1, p3), (p1, p2, p3)]
@@ -182,7 +213,7 @@ def rectangle(lengths_cell, nx: int, ny: int, per_cell: int) -> LayerMesh:
     tile_of = (np.minimum((cen[:, 1] // b).astype(int), ny - 1) * nx
                + np.minimum((cen[:, 0] // a).astype(int), nx - 1)).astype(np.int32)
     return LayerMesh(X, cells, np.zeros(c, np.int32), tile_of, (nx * a, ny * b), (a, b), "homogenised",
-                     {"nx": nx, "ny": ny, "per_cell": per_cell})
+                     {"nx": nx, "ny": ny, "per_cell": per_cell, "element": element})
 
 
 # ----------------------------------------------------------------------------------------
@@ -355,39 +386,102 @@ def params_from_card(card: dict, C, rho_cell: float, mohr_coulomb: bool = True, 
 # operators and the explicit engine
 # ----------------------------------------------------------------------------------------
 
+_G = 1.0 / math.sqrt(3.0)
+#: 2 x 2 Gauss points of the reference square [-1, 1]^2 (counter-clockwise, weight 1 each)
+_GAUSS_Q4 = np.array([[-_G, -_G], [_G, -_G], [_G, _G], [-_G, _G]])
+_XI_Q4 = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+
+
+def _q4_grad(p, xi, eta):
+    """(dN/dx, dN/dy (m, 4), det J (m,)) of bilinear quadrilaterals p (m, 4, 2) at (xi, eta)."""
+    dxi = 0.25 * _XI_Q4[:, 0] * (1.0 + eta * _XI_Q4[:, 1])
+    deta = 0.25 * _XI_Q4[:, 1] * (1.0 + xi * _XI_Q4[:, 0])
+    J = np.stack([np.einsum("k,mkd->md", dxi, p), np.einsum("k,mkd->md", deta, p)], axis=1)  # (m, 2, 2)
+    det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+    # [dN/dx; dN/dy] = J^-1 [dN/dxi; dN/deta]
+    gx = (J[:, 1, 1, None] * dxi - J[:, 0, 1, None] * deta) / det[:, None]
+    gy = (-J[:, 1, 0, None] * dxi + J[:, 0, 0, None] * deta) / det[:, None]
+    return gx, gy, det
+
+
 class Operators:
-    """Strain and force operators of a P1 mesh: S (3 m x 2 n, area x strain, component-major
-    rows [e11 of all cells, e22, g12]), Se = strain, ST = S^T; lumped nodal mass."""
+    """Strain and force operators of a P1 triangle or a bilinear quadrilateral mesh on its
+    material points (one per triangle; 2 x 2 Gauss points per quadrilateral with the shear
+    strain of the element centre, a B-bar: selective reduced integration of the shear, exact in
+    pure bending of rectangles): Se (3 p x 2 n, strain at the points, component-major rows [e11
+    of all points, e22, g12]), S = diag(w) Se with the point weights w (area), ST = S^T; the
+    lumped (row-sum) nodal mass; pt_xy, pt_elem: place and element of each point."""
 
     def __init__(self, mesh: LayerMesh, rho_cell: np.ndarray):
         X, T = mesh.X, mesh.cells
-        m = T.shape[0]
+        ne, k = T.shape
         p = X[T]
-        A2 = _signed_areas(X, T) * 2.0
-        if np.any(A2 <= 0):
-            raise InputError("mesh", "degenerate triangles", "triangles with a positive area")
-        # gradients of the shape functions: dN_i/dx = (y_j - y_k)/2A, dN_i/dy = (x_k - x_j)/2A
-        bx = np.stack([p[:, 1, 1] - p[:, 2, 1], p[:, 2, 1] - p[:, 0, 1], p[:, 0, 1] - p[:, 1, 1]], 1) / A2[:, None]
-        by = np.stack([p[:, 2, 0] - p[:, 1, 0], p[:, 0, 0] - p[:, 2, 0], p[:, 1, 0] - p[:, 0, 0]], 1) / A2[:, None]
-        self.area = 0.5 * A2
-        self.m, self.n = m, X.shape[0]
-        c = np.repeat(np.arange(m), 3)
-        nx_ = 2 * T.ravel()
+        if np.any(_signed_areas(X, T) <= 0):
+            raise InputError("mesh", "degenerate elements", "elements with a positive area")
+        self.n = X.shape[0]
+        self.n_elem, self.nodes_per = ne, k
+        if k == 3:
+            A2 = _signed_areas(X, T) * 2.0
+            # gradients of the shape functions: dN_i/dx = (y_j - y_k)/2A, dN_i/dy = (x_k - x_j)/2A
+            bx = np.stack([p[:, 1, 1] - p[:, 2, 1], p[:, 2, 1] - p[:, 0, 1], p[:, 0, 1] - p[:, 1, 1]], 1) / A2[:, None]
+            by = np.stack([p[:, 2, 0] - p[:, 1, 0], p[:, 0, 0] - p[:, 2, 0], p[:, 1, 0] - p[:, 0, 0]], 1) / A2[:, None]
+            w = 0.5 * A2
+            bxs, bys = bx, by                     # shear row: the same (constant strain)
+            nodes = T
+            pt_elem = np.arange(ne)
+            pt_xy = p.mean(axis=1)
+            mass_w = np.repeat((rho_cell * w / 3.0)[:, None], 3, axis=1)
+        elif k == 4:
+            gxc, gyc, _ = _q4_grad(p, 0.0, 0.0)
+            bx, by, bxs, bys, w, xy, mw = [], [], [], [], [], [], []
+            for xi, eta in _GAUSS_Q4:
+                gx, gy, det = _q4_grad(p, xi, eta)
+                N = 0.25 * (1.0 + xi * _XI_Q4[:, 0]) * (1.0 + eta * _XI_Q4[:, 1])
+                bx.append(gx)
+                by.append(gy)
+                bxs.append(gxc)
+                bys.append(gyc)
+                w.append(det)
+                xy.append(np.einsum("k,mkd->md", N, p))
+                mw.append(rho_cell[:, None] * det[:, None] * N[None, :])
+            # points ordered element-major (the 4 points of an element together)
+            def em(a):
+                return np.stack(a, axis=1).reshape(4 * ne, *a[0].shape[1:])
+            bx, by, bxs, bys, w, pt_xy = em(bx), em(by), em(bxs), em(bys), em(w), em(xy)
+            nodes = np.repeat(T, 4, axis=0)
+            pt_elem = np.repeat(np.arange(ne), 4)
+            mass_w = np.stack(mw, axis=1).sum(axis=1)          # (ne, 4): row sums of the mass
+            mass_w = np.repeat(mass_w / 4.0, 4, axis=0)        # spread over the element's 4 points
+        else:
+            raise InputError("mesh element", f"{k} nodes", "triangles (3) or quadrilaterals (4)")
+        m = nodes.shape[0]
+        self.m = m
+        self.area = w
+        self.pt_xy, self.pt_elem = pt_xy, pt_elem
+        c = np.repeat(np.arange(m), k)
+        nx_ = 2 * nodes.ravel()
         rows = np.concatenate([c, m + c, 2 * m + c, 2 * m + c])
         cols = np.concatenate([nx_, nx_ + 1, nx_, nx_ + 1])
-        vals = np.concatenate([bx.ravel(), by.ravel(), by.ravel(), bx.ravel()])
+        vals = np.concatenate([bx.ravel(), by.ravel(), bys.ravel(), bxs.ravel()])
         Be = sp.csr_matrix((vals, (rows, cols)), shape=(3 * m, 2 * self.n))
         self.Se = Be
         self.S = (sp.diags(np.tile(self.area, 3)) @ Be).tocsr()
         self.ST = self.S.T.tocsr()
-        self.bx, self.by = bx, by
+        self.bx, self.by, self.bxs, self.bys, self.nodes = bx, by, bxs, bys, nodes
         mn = np.zeros(self.n)
-        np.add.at(mn, T.ravel(), np.repeat(rho_cell * self.area / 3.0, 3))
+        np.add.at(mn, nodes.ravel(), mass_w.ravel())
         self.m_node = mn
         self.m_dof = np.repeat(mn, 2)
 
+    def to_elements(self, a: np.ndarray, how: str = "max") -> np.ndarray:
+        """A per-point array reduced per element (max, or any for booleans)."""
+        if self.m == self.n_elem:
+            return a
+        r = np.asarray(a).reshape(self.n_elem, -1)
+        return r.any(axis=1) if how == "any" else r.max(axis=1)
+
     def stiffness(self, C: np.ndarray) -> sp.csr_matrix:
-        """K = sum_e area B^T C_e B (C: (m, 3, 3) Pa), N/m per m."""
+        """K = sum_points w B^T C_p B (C: (p, 3, 3) Pa), N/m per m."""
         m = self.m
         r, c, v = [], [], []
         for i in range(3):
@@ -399,16 +493,26 @@ class Operators:
         return (self.Se.T @ Dm @ self.Se).tocsr()
 
     def element_bound(self, C: np.ndarray, rho_cell: np.ndarray) -> float:
-        """max over triangles of lambda_max(K_e, M_e) (lumped), >= omega_max^2 (1/s^2)."""
-        m = self.m
-        B = np.zeros((m, 3, 6))
+        """max over elements of lambda_max(K_e, M_e) (lumped), >= omega_max^2 (1/s^2)."""
+        m, k = self.m, self.nodes_per
+        B = np.zeros((m, 3, 2 * k))
         B[:, 0, 0::2] = self.bx
         B[:, 1, 1::2] = self.by
-        B[:, 2, 0::2] = self.by
-        B[:, 2, 1::2] = self.bx
+        B[:, 2, 0::2] = self.bys
+        B[:, 2, 1::2] = self.bxs
         Ke = np.einsum("cki,ckl,clj->cij", B, C, B) * self.area[:, None, None]
-        me = rho_cell * self.area / 3.0
-        return float((np.linalg.eigvalsh(Ke)[:, -1] / me).max())
+        Ke = Ke.reshape(self.n_elem, -1, 2 * k, 2 * k).sum(axis=1)
+        # the element's share of the lumped mass: its row sums (the nodal mass of this element)
+        if k == 3:
+            me = np.repeat((rho_cell * self.area / 3.0)[:, None], 3, axis=1)
+        else:
+            me = np.zeros((self.n_elem, 4))
+            for g, (xi, eta) in enumerate(_GAUSS_Q4):
+                N = 0.25 * (1.0 + xi * _XI_Q4[:, 0]) * (1.0 + eta * _XI_Q4[:, 1])
+                me += rho_cell[:, None] * self.area[g::4][:, None] * N[None, :]
+        md = np.repeat(me, 2, axis=1) ** -0.5
+        Ks = Ke * md[:, :, None] * md[:, None, :]
+        return float(np.linalg.eigvalsh(Ks)[:, -1].max())
 
 
 @dataclass(frozen=True)
@@ -558,8 +662,100 @@ class ModelRun:
     info: dict
 
 
-def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progress=None) -> ModelRun:
-    """Run one model of the layer to load.t_end (serial explicit central differences)."""
+class _Points:
+    """The material points of one rank: a contiguous block [r0, r1) of the points (element
+    order), its law and state, and the exchange that gives every rank the stresses (and the
+    per-point scalars) of all points in point order, so that every rank assembles the same
+    nodal forces with the same sparse product as one rank: the sums do not depend on the rank
+    count (the owner-computes / all-gather design; the node update is replicated)."""
+
+    def __init__(self, ops: Operators, law, comm):
+        self.comm = comm
+        size = 1 if comm is None else comm.size
+        rank = 0 if comm is None else comm.rank
+        m = ops.m
+        # contiguous blocks of whole elements (points of one element stay on one rank)
+        per = m // ops.n_elem
+        eb = np.linspace(0, ops.n_elem, size + 1).round().astype(np.int64)
+        self.bounds = eb * per
+        self.r0, self.r1 = int(self.bounds[rank]), int(self.bounds[rank + 1])
+        self.counts = np.diff(self.bounds)
+        self.parallel = size > 1
+        self.m = m
+        if self.parallel:
+            own = np.arange(self.r0, self.r1)
+            self.law = law.take(own)
+            rows = np.concatenate([own, m + own, 2 * m + own])
+            self.Se = ops.Se[rows].tocsr()
+        else:
+            self.law, self.Se = law, ops.Se
+        self.n = self.r1 - self.r0
+        self.eps = np.zeros((3, self.n))
+        self.sig_own = np.zeros((3, self.n))
+        self.sig = np.zeros((3, m)) if self.parallel else self.sig_own
+        self.state = self.law.initial_state()
+        self._buf = np.zeros(3 * m)
+
+    def update(self, u):
+        """Strains of the own points, their law update (in place), and the stresses of all points."""
+        self.eps[:] = (self.Se @ u).reshape(3, self.n)
+        self.law.update(self.eps.T, self.state, out=self.sig_own.T, inplace=True)
+        if self.parallel:
+            from mpi4py import MPI
+            self.comm.Allgatherv(self.sig_own.ravel(), [self._buf, 3 * self.counts, 3 * self.bounds[:-1],
+                                                        MPI.DOUBLE])
+            for q in range(self.counts.size):
+                o0, o1 = self.bounds[q], self.bounds[q + 1]
+                self.sig[:, o0:o1] = self._buf[3 * o0:3 * o1].reshape(3, o1 - o0)
+        return self.sig
+
+    def gather(self, a):
+        """A per-point array of the own points -> the array of all points (point order)."""
+        if not self.parallel:
+            return np.asarray(a)
+        from mpi4py import MPI
+        a = np.ascontiguousarray(a)
+        out = np.empty(self.m, dtype=a.dtype)
+        mt = {np.dtype(float): MPI.DOUBLE, np.dtype(bool): MPI.BOOL}[a.dtype]
+        self.comm.Allgatherv(a, [out, self.counts, self.bounds[:-1], mt])
+        return out
+
+    def any_damaged(self) -> bool:
+        """Has any point (of any rank) damage?"""
+        n = int(self.state.damaged.size)
+        return bool(self.comm.allreduce(n) if self.parallel else n)
+
+    def damaged_indices(self) -> np.ndarray:
+        """Sorted indices (all points) of the damaged points."""
+        i = np.sort(np.asarray(self.state.damaged, np.int64)) + self.r0
+        if self.parallel:
+            i = np.concatenate(self.comm.allgather(i))
+        return i
+
+    def psi(self):
+        """Free energy density of all points (Pa)."""
+        return self.gather(self.law.energy_density(np.ascontiguousarray(self.eps.T), self.state))
+
+    def dissipation(self):
+        """Dissipated energy density of all points (Pa)."""
+        return self.gather(self.law.dissipation_density(self.state))
+
+    def failed(self):
+        """Failed flags of all points."""
+        return self.gather(np.asarray(self.law.failed(self.state), bool))
+
+    def omega(self):
+        """Damage of all points."""
+        return self.gather(np.asarray(self.state.omega, float))
+
+
+def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progress=None, comm=None) -> ModelRun:
+    """Run one model of the layer to load.t_end (explicit central differences).
+
+    law: on the material points of Operators(mesh) (one per triangle; 4 per quadrilateral);
+    comm: an MPI communicator to distribute the law updates over its ranks (contiguous blocks
+    of elements; every rank gathers all stresses and assembles and integrates the same nodal
+    forces in the same order: the curves do not depend on the rank count), or None (serial)."""
     t0 = time.perf_counter()
     ops = Operators(mesh, rho_cell)
     C = law.stiffness()
@@ -567,14 +763,12 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     dt = load.dt_factor * 2.0 / math.sqrt(lam_max)
     bc = boundary(mesh, load)
     nd = 2 * mesh.n_nodes
-    m = mesh.n_cells
     inv_m = 1.0 / ops.m_dof
     u, v = np.zeros(nd), np.zeros(nd)
-    eps = np.zeros((3, m))
-    sig = np.zeros((3, m))
-    state = law.initial_state()
+    pts = _Points(ops, law, comm)
+    sig = pts.sig
     alpha = load.damping
-    cen = mesh.centroids()
+    cen = ops.pt_xy
     keys = ("t", "disp", "load", "gauge_sxx", "W_int", "E_kin", "W_ext", "D", "D_visc")
     rows = {k: [] for k in keys}
     first_d = first_f = None
@@ -582,11 +776,10 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     W_ext = D_visc = 0.0
     u_prev = u.copy()
     area = ops.area
+    gauge = np.flatnonzero(np.isin(ops.pt_elem, bc.gauge)) if bc.gauge.size else bc.gauge
 
     def forces(t):
-        e = (ops.Se @ u).reshape(3, m)
-        eps[:] = e
-        law.update(eps.T, state, out=sig.T, inplace=True)
+        pts.update(u)
         fi = ops.ST @ sig.ravel()
         f_ext[:] = 0.0
         if bc.pressure_dofs.size:
@@ -597,13 +790,12 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
         rows["t"].append(t)
         rows["disp"].append(load.displacement(t) if bc.moved.size else 0.0)
         rows["load"].append(float(bc.sign * fi[bc.moved].sum()) if bc.moved.size else 0.0)
-        rows["gauge_sxx"].append(float(np.dot(sig[0, bc.gauge], area[bc.gauge]) / area[bc.gauge].sum())
-                                 if bc.gauge.size else 0.0)
-        psi = law.energy_density(np.ascontiguousarray(eps.T), state)
-        rows["W_int"].append(float(np.dot(psi, area)))
+        rows["gauge_sxx"].append(float(np.dot(sig[0, gauge], area[gauge]) / area[gauge].sum())
+                                 if gauge.size else 0.0)
+        rows["W_int"].append(float(np.dot(pts.psi(), area)))
         rows["E_kin"].append(float(0.5 * np.dot(ops.m_dof * vk, vk)))   # v at the full step
         rows["W_ext"].append(W_ext)
-        rows["D"].append(float(np.dot(law.dissipation_density(state), area)))
+        rows["D"].append(float(np.dot(pts.dissipation(), area)))
         rows["D_visc"].append(D_visc)
 
     fi = forces(0.0)
@@ -623,6 +815,8 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     next_out = dt_out
     t, k, t_end = 0.0, 0, load.t_end
     done = False
+    damaged = False
+    n_damaged = 0
     while not done:
         k += 1
         u_prev[:] = u
@@ -633,7 +827,8 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
             u[bc.moved] = bc.sign * load.displacement(t)
         u[bc.fixed] = 0.0
         fi = forces(t)
-        h_new = dt_dam if state.damaged.size else dt
+        damaged = damaged or pts.any_damaged()     # damage never heals: one check per step until then
+        h_new = dt_dam if damaged else dt
         h_new = min(h_new, max(t_end - t, 1e-3 * h_new))
         hm_ = 0.5 * (h + h_new)
         a_ = (f_ext - fi) * inv_m
@@ -655,12 +850,12 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
         fnow = f_ext + react
         W_ext += 0.5 * float(np.dot(f_prev + fnow, u - u_prev))
         f_prev = fnow
-        if state.damaged.size and (first_d is None or first_f is None):
+        if damaged and (first_d is None or first_f is None):
             if first_d is None:
-                i = state.damaged
+                i = pts.damaged_indices()
                 first_d = {"t": t, "x": float(cen[i, 0].mean()), "y": float(cen[i, 1].mean()), "cells": int(i.size)}
             if first_f is None and k % 5 == 0:
-                fl = np.flatnonzero(law.failed(state))
+                fl = np.flatnonzero(pts.failed())
                 if fl.size:
                     first_f = {"t": t, "x": float(cen[fl, 0].mean()), "y": float(cen[fl, 1].mean()),
                                "cells": int(fl.size)}
@@ -671,13 +866,20 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
                 from .errors import SimulationError
                 raise SimulationError(f"layer {mesh.kind}: non-finite state at t = {t:.3e} s")
             if progress is not None and len(rows["t"]) % 100 == 0:
-                progress(f"  {mesh.kind}: step {k}, t {t:.3e} s of {t_end:.3e} s, damaged {state.damaged.size}")
+                n_damaged = int(pts.damaged_indices().size)
+                progress(f"  {mesh.kind}: step {k}, t {t:.3e} s of {t_end:.3e} s, damaged {n_damaged}")
         h = h_new
     nsteps = k
     wall = time.perf_counter() - t0
+    if pts.parallel:
+        wall = float(comm.allreduce(wall, op=__import__("mpi4py").MPI.MAX))
     curves = {k: np.asarray(v_) for k, v_ in rows.items()}
-    return ModelRun(curves, state.omega.copy(), law.failed(state), first_d, first_f, wall, nsteps, dt,
-                    {"nodes": mesh.n_nodes, "triangles": mesh.n_cells, "dt_s": dt,
+    omega = ops.to_elements(pts.omega())
+    failed = ops.to_elements(pts.failed(), "any")
+    return ModelRun(curves, omega, failed, first_d, first_f, wall, nsteps, dt,
+                    {"nodes": mesh.n_nodes, "triangles": mesh.n_cells, "elements": mesh.n_cells,
+                     "element": "tri" if mesh.cells.shape[1] == 3 else "quad", "points": ops.m,
+                     "ranks": 1 if comm is None else comm.size, "dt_s": dt,
                      "dt_damaged_s": dt_dam, "steps": nsteps,
                      "lambda_max_element": lam_max, "energy_balance_error": energy_error(curves),
                      "snapback_reduced_triangles": int(law.tensile.n_snapback),
@@ -714,10 +916,18 @@ def resolved_model(rve_arrays_, materials, nx: int, ny: int, law: str = "linear"
 
 
 def homogenised_model(params: HomogenisedParams, lengths, nx: int, ny: int, per_cell: int = 2,
-                      law: str = "linear", mesh: LayerMesh | None = None, band: str = "strength"):
-    """(mesh, law, rho per triangle) of the homogenised layer (coarse rectangle unless mesh)."""
-    mesh = rectangle(lengths, nx, ny, per_cell) if mesh is None else mesh
-    hl = params.law(mesh.areas(), law=law, warn=False, band=band)
+                      law: str = "linear", mesh: LayerMesh | None = None, band: str = "strength",
+                      element: str = "tri"):
+    """(mesh, law on its material points, rho per element) of the homogenised layer (coarse
+    rectangle of `element`s unless mesh). Crack band: sqrt(2 area) on triangles, sqrt(area) (the
+    side) on quadrilaterals (for all 4 points of the element)."""
+    mesh = rectangle(lengths, nx, ny, per_cell, element) if mesh is None else mesh
+    ae = mesh.areas()
+    if mesh.cells.shape[1] == 4:
+        k = len(_GAUSS_Q4)
+        hl = params.law(np.repeat(ae / k, k), h=np.repeat(np.sqrt(ae), k), law=law, warn=False, band=band)
+    else:
+        hl = params.law(ae, law=law, warn=False, band=band)
     return mesh, hl, np.full(mesh.n_cells, params.rho)
 
 
@@ -780,12 +990,12 @@ def compare(res: dict, hom: dict, lengths) -> dict:
 
 def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model: str = "both",
               per_cell: int = 2, hom_mesh: str = "coarse", law: str = "linear", band: str = "strength",
-              progress=None) -> dict:
+              progress=None, element: str = "tri") -> dict:
     """Both (or one) models of the layer: {mesh, runs, summaries, errors, wall_s, speedup}.
 
     rve: a serial RVEMesh; params_fn(): the HomogenisedParams (called only when the homogenised
-    model runs); hom_mesh "coarse" (rectangle, per_cell elements per cell side) or "tiled" (the
-    resolved mesh, for checks)."""
+    model runs); hom_mesh "coarse" (rectangle of `element`s, per_cell per cell side: ELEMENTS)
+    or "tiled" (the resolved mesh, for checks)."""
     from mpi4py import MPI
     if MPI.COMM_WORLD.size > 1:
         raise InputError("ranks", MPI.COMM_WORLD.size, "1: the layer driver is serial (numpy/scipy on one rank)",
@@ -810,7 +1020,7 @@ def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model
         params = params_fn()
         hm, hlaw, hrho = homogenised_model(params, lengths, nx, ny, per_cell, law, band=band,
                                            mesh=dataclasses.replace(res_mesh, kind="homogenised")
-                                           if hom_mesh == "tiled" else None)
+                                           if hom_mesh == "tiled" else None, element=element)
         Kh = static_stiffness(hm, Operators(hm, hrho), hlaw.stiffness(), load)
         r = run_model(hm, hlaw, hrho, load, progress)
         out["runs"]["homogenised"] = r
@@ -844,7 +1054,7 @@ def mean_density(rve_arrays_, materials) -> float:
 #: keys of the scene tables
 SCENE_TABLES = {"cell", "materials", "layer", "card"}
 LAYER_KEYS = {"nx", "ny", "load", "rate", "pressure", "duration", "t_end", "ramp", "patch", "damping",
-              "dt_factor", "dt_factor_damaged", "n_out", "per_cell", "hom_mesh", "band", "softening"}
+              "dt_factor", "dt_factor_damaged", "n_out", "per_cell", "hom_mesh", "band", "softening", "element"}
 CARD_KEYS = {"file", "mohr_coulomb", "GC_ratio", "strain_rate", "sigma_t", "G_f", "rho", "c", "phi_deg"}
 
 
@@ -868,6 +1078,7 @@ class LayerScene:
     GC_ratio: float
     inputs: dict
     strain_rate: float | None = None
+    element: str = "tri"
 
 
 def load_layer_scene(path) -> LayerScene:
@@ -909,6 +1120,9 @@ def load_layer_scene(path) -> LayerScene:
     hom_mesh = lay.get("hom_mesh", "coarse")
     if hom_mesh not in ("coarse", "tiled"):
         raise InputError(f"{path} [layer] hom_mesh", hom_mesh, "'coarse' or 'tiled'")
+    element = lay.get("element", "tri")
+    if element not in ELEMENTS:
+        raise InputError(f"{path} [layer] element", element, f"one of {ELEMENTS}")
     band = lay.get("band", "strength")
     if band not in BANDS:
         raise InputError(f"{path} [layer] band", band, f"one of {BANDS}")
@@ -949,7 +1163,7 @@ def load_layer_scene(path) -> LayerScene:
             card, where = {"parameters": inline}, f"{path} [card]"
             inputs["card"] = {"inline": inline}
     return LayerScene(source, materials, nx, ny, load, per_cell, hom_mesh, band, soft, card, where, mc, gcr,
-                      inputs, dif_rate)
+                      inputs, dif_rate, element)
 
 
 def run_scene(scene: LayerScene, model: str = "both", progress=None) -> dict:
@@ -983,7 +1197,7 @@ def run_scene(scene: LayerScene, model: str = "both", progress=None) -> dict:
                                 scene.GC_ratio, scene.card_where, scene.strain_rate)
 
     out = run_layer(rve, scene.materials, params_fn, scene.nx, scene.ny, scene.load, model, scene.per_cell,
-                    scene.hom_mesh, scene.softening, scene.band, progress)
+                    scene.hom_mesh, scene.softening, scene.band, progress, scene.element)
     out["elastic_s"] = cache.get("elastic_s")
     out["total_s"] = time.perf_counter() - t0
     out["cell"] = {"path": rve.path, "sha256": rve.sha256, "lengths": list(arrs[4]), "vf": rve.vf,
@@ -996,7 +1210,7 @@ def result_dict(scene: LayerScene, out: dict, files: list) -> dict:
     from . import provenance
     ld = dataclasses.asdict(scene.load)
     return {"inputs": provenance.provenance({**scene.inputs, "model_options": {
-                "per_cell": scene.per_cell, "hom_mesh": scene.hom_mesh, "band": scene.band,
+                "per_cell": scene.per_cell, "element": scene.element, "hom_mesh": scene.hom_mesh, "band": scene.band,
                 "softening": scene.softening, "mohr_coulomb": scene.mohr_coulomb, "GC_ratio": scene.GC_ratio,
                 "dif_strain_rate": scene.strain_rate}}),
             "units": {"load": "N/m (per m thickness)", "stiffness": "N/m per m", "stress": "Pa", "time": "s",
@@ -1079,8 +1293,9 @@ def plot_damage(mesh: LayerMesh, run: ModelRun, png, title: str):
     from matplotlib.tri import Triangulation
     Lx, Ly = mesh.lengths
     fig, ax = plt.subplots(figsize=(min(12.0, 2.0 + 8.0 * Lx / max(Lx, Ly)), 1.2 + 8.0 * Ly / max(Lx, Ly)))
-    tri = Triangulation(mesh.X[:, 0] * 1e3, mesh.X[:, 1] * 1e3, mesh.cells)
-    pc = ax.tripcolor(tri, facecolors=run.omega, vmin=0.0, vmax=1.0, cmap="inferno_r", edgecolors="none")
+    tris, el = mesh.triangles()
+    tri = Triangulation(mesh.X[:, 0] * 1e3, mesh.X[:, 1] * 1e3, tris)
+    pc = ax.tripcolor(tri, facecolors=run.omega[el], vmin=0.0, vmax=1.0, cmap="inferno_r", edgecolors="none")
     if mesh.kind == "resolved":
         poly = mesh.tag == 2
         if poly.any():
@@ -1101,6 +1316,7 @@ def plot_damage(mesh: LayerMesh, run: ModelRun, png, title: str):
 
 __all__ = [
     "CARD_NEEDS",
+    "ELEMENTS",
     "LOADS",
     "MODELS",
     "HomogenisedLaw",
