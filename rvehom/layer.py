@@ -11,7 +11,12 @@ Both run on the same small explicit engine (`run_model`): central differences, r
 mass, P1 triangles, prescribed-velocity dofs and nodal loads, mass-proportional damping
 (optional), the element bound of the stable step, an energy ledger (internal, kinetic, external
 work, dissipated). It is NOT the periodic ExplicitRVE: a layer has boundary conditions and no
-macro strain. It is serial (numpy/scipy on one rank): `run_layer` refuses more than one rank.
+macro strain. It runs on any number of MPI ranks (numpy/scipy on each): every rank holds the
+whole mesh; the material points (the expensive law updates) are split in contiguous blocks of
+elements; every rank gathers all the stresses and assembles the nodal forces with the same
+sparse product, so the sums, and the curves, are the same on 1 or N ranks (`run_model`).
+Homogenised elements: P1 triangles, crossed triangles, or bilinear quadrilaterals with the
+shear strain of the element centre (`ELEMENTS`; the quadrilateral does not lock in bending).
 
 Loads (`LoadSpec`): "tension" (left end u_x = 0, right end u_x = U(t), one corner u_y = 0;
 the load is the reaction at the right end), "bending" (three-point: bottom supports u_y = 0
@@ -50,7 +55,7 @@ CARD_NEEDS = ("sigma_t", "G_f")
 
 @dataclass
 class LayerMesh:
-    """A serial P1 triangle mesh of the layer (SI): nodes X (n, 2), triangles (m, 3), phase
+    """A P1 triangle (m, 3) or bilinear quadrilateral (m, 4) mesh of the layer (SI): nodes X (n, 2), elements cells, phase
     tag per triangle (1 ceramic, 2 polymer; 0 for the homogenised material), the tile (cell)
     index per triangle, the outline (Lx, Ly) from the origin, the cell size (a, b)."""
 
@@ -106,10 +111,12 @@ def _signed_areas(X, cells):
 
 
 def rve_arrays(rve) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple, tuple]:
-    """(X - x0 (n, 2), triangles (m, 3), tags (m,), x0, lengths) of a serial 2D RVEMesh."""
+    """(X - x0 (n, 2), triangles (m, 3), tags (m,), x0, lengths) of a serial 2D RVEMesh (the
+    cell loaded whole on every rank: comm=MPI.COMM_SELF)."""
     mesh = rve.mesh
     if mesh.comm.size > 1:
-        raise InputError("ranks", mesh.comm.size, "1 (the layer driver is serial)")
+        raise InputError("cell mesh ranks", mesh.comm.size, "1: load the cell whole on every rank "
+                         "(rvehom.mesh.load(path, comm=MPI.COMM_SELF)); the layer distributes its own elements")
     if rve.dim != 2:
         raise InputError("cell dimension", rve.dim, "2 (the layer model is 2D plane strain)")
     tdim = mesh.topology.dim
@@ -715,8 +722,10 @@ class _Points:
             return np.asarray(a)
         from mpi4py import MPI
         a = np.ascontiguousarray(a)
+        if a.dtype == bool:
+            return self.gather(a.astype(np.uint8)).astype(bool)
         out = np.empty(self.m, dtype=a.dtype)
-        mt = {np.dtype(float): MPI.DOUBLE, np.dtype(bool): MPI.BOOL}[a.dtype]
+        mt = {np.dtype(np.float64): MPI.DOUBLE, np.dtype(np.uint8): MPI.UNSIGNED_CHAR}[a.dtype]
         self.comm.Allgatherv(a, [out, self.counts, self.bounds[:-1], mt])
         return out
 
@@ -990,16 +999,16 @@ def compare(res: dict, hom: dict, lengths) -> dict:
 
 def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model: str = "both",
               per_cell: int = 2, hom_mesh: str = "coarse", law: str = "linear", band: str = "strength",
-              progress=None, element: str = "tri") -> dict:
+              progress=None, element: str = "tri", comm=None) -> dict:
     """Both (or one) models of the layer: {mesh, runs, summaries, errors, wall_s, speedup}.
 
     rve: a serial RVEMesh; params_fn(): the HomogenisedParams (called only when the homogenised
     model runs); hom_mesh "coarse" (rectangle of `element`s, per_cell per cell side: ELEMENTS)
-    or "tiled" (the resolved mesh, for checks)."""
+    or "tiled" (the resolved mesh, for checks); comm: the ranks that share each model's law
+    updates (default MPI.COMM_WORLD; every rank holds the meshes and the results, the curves
+    do not depend on the rank count: see run_model)."""
     from mpi4py import MPI
-    if MPI.COMM_WORLD.size > 1:
-        raise InputError("ranks", MPI.COMM_WORLD.size, "1: the layer driver is serial (numpy/scipy on one rank)",
-                         "run `rvehom layer` without mpirun")
+    comm = MPI.COMM_WORLD if comm is None else comm
     if model not in MODELS:
         raise InputError("--model", model, f"one of {MODELS}")
     if hom_mesh not in ("coarse", "tiled"):
@@ -1012,7 +1021,7 @@ def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model
         res_mesh, res_law, res_rho = resolved_model(arrs, materials, nx, ny, law)
     if model in ("resolved", "both"):
         Ks = static_stiffness(res_mesh, Operators(res_mesh, res_rho), res_law.stiffness(), load)
-        r = run_model(res_mesh, res_law, res_rho, load, progress)
+        r = run_model(res_mesh, res_law, res_rho, load, progress, comm)
         out["runs"]["resolved"] = r
         out["summaries"]["resolved"] = summary(r, load, Ks)
         out["meshes"]["resolved"] = res_mesh
@@ -1022,7 +1031,7 @@ def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model
                                            mesh=dataclasses.replace(res_mesh, kind="homogenised")
                                            if hom_mesh == "tiled" else None, element=element)
         Kh = static_stiffness(hm, Operators(hm, hrho), hlaw.stiffness(), load)
-        r = run_model(hm, hlaw, hrho, load, progress)
+        r = run_model(hm, hlaw, hrho, load, progress, comm)
         out["runs"]["homogenised"] = r
         out["summaries"]["homogenised"] = summary(r, load, Kh)
         out["meshes"]["homogenised"] = hm
@@ -1032,6 +1041,7 @@ def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model
         out["errors"] = compare(rs, hs, (nx * lengths[0], ny * lengths[1]))
         out["speedup"] = rs["wall_s"] / hs["wall_s"] if hs["wall_s"] > 0 else None
     out["wall_s"] = {k: s["wall_s"] for k, s in out["summaries"].items()}
+    out["ranks"] = comm.size
     out["lengths"] = [nx * lengths[0], ny * lengths[1]]
     out["cell_lengths"] = list(lengths)
     return out
@@ -1167,14 +1177,11 @@ def load_layer_scene(path) -> LayerScene:
 
 
 def run_scene(scene: LayerScene, model: str = "both", progress=None) -> dict:
-    """Run a scene: the cell (serial), its C* (rvehom.elastic, periodic) when the homogenised
-    model runs, and run_layer."""
+    """Run a scene: the cell (whole on every rank), its C* (rvehom.elastic, periodic, on every
+    rank) when the homogenised model runs, and run_layer on MPI.COMM_WORLD."""
     from mpi4py import MPI
 
     from . import elastic
-    if MPI.COMM_WORLD.size > 1:
-        raise InputError("ranks", MPI.COMM_WORLD.size, "1: the layer driver is serial (numpy/scipy on one rank)",
-                         "run `rvehom layer` without mpirun")
     if model not in MODELS:
         raise InputError("--model", model, f"one of {MODELS}")
     if model != "resolved" and scene.card is None:
@@ -1226,7 +1233,9 @@ def result_dict(scene: LayerScene, out: dict, files: list) -> dict:
                        "the first damaged / failed place divided by the layer length"),
                       ("wall_s: the explicit run of each model (mesh, operators, stable step, steps); the cell's "
                        "C* solve (elastic_s) is outside it and done once per cell"),
-                      "serial driver: one rank"],
+                      (f"ranks: {out.get('ranks', 1)} (law updates distributed over contiguous blocks of elements, "
+                       "nodal forces assembled from all stresses in one fixed order: the same curves on any rank "
+                       "count); wall_s is the slowest rank's")],
             "files": files}
 
 

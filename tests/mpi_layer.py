@@ -1,7 +1,9 @@
-"""MPI check script of the layer driver: it is serial, so more than one rank must be refused
-with a clear line on every rank (and one rank must run).
+"""MPI check script of the layer driver: a small tension strip (2 x 1 laminate cells), both
+models (resolved tiled mesh; homogenised quadrilaterals), run through the peak and the
+softening on all ranks of COMM_WORLD; rank 0 writes the curves and the first-damage /
+first-failure events so that a 1-rank and a 2-rank run can be compared.
 
-Usage: mpirun -n N python tests/mpi_layer.py out.json   (rank 0 writes the JSON)
+Usage: mpirun -n N python tests/mpi_layer.py out.json
 """
 
 import json
@@ -11,7 +13,6 @@ import numpy as np
 from mpi4py import MPI
 
 from rvehom import mesh as meshmod
-from rvehom.errors import InputError
 from rvehom.layer import LoadSpec, params_from_card, run_layer
 from rvehom.materials import MaterialSet
 
@@ -20,17 +21,19 @@ def main(out):
     comm = MPI.COMM_WORLD
     rve = meshmod.load("meshes/laminate_90.msh", comm=MPI.COMM_SELF)
     mats = MaterialSet()
-    load = LoadSpec("tension", rate=1.0, t_end=2e-6, ramp=1e-6)
-    res = {"ranks": comm.size}
-    try:
-        r = run_layer(rve, mats, lambda: params_from_card({"parameters": {"sigma_t": 1e8, "G_f": 40.0}},
-                                                          np.diag([3e11, 3e11, 1e11]), 3000.0),
-                      1, 1, load, model="both")
-        res["ran"] = True
-        res["peak"] = r["summaries"]["resolved"]["peak_load_N_per_m"]
-    except InputError as e:
-        res["ran"] = False
-        res["refused"] = str(e)
+    load = LoadSpec("tension", rate=float(sys.argv[3]) if len(sys.argv) > 3 else 1.0,
+                    t_end=float(sys.argv[2]) if len(sys.argv) > 2 else 6e-5, ramp=1e-5, n_out=200)
+    card = {"parameters": {"sigma_t": 1.2e8, "G_f": 40.0}}
+    r = run_layer(rve, mats, lambda: params_from_card(card, np.diag([3e11, 1.6e11, 6e10]), 3000.0), 2, 1, load,
+                  model="both", per_cell=2, element="quad", comm=comm)
+    res = {"ranks": comm.size, "models": {}}
+    for name, run in r["runs"].items():
+        res["models"][name] = {"curves": {k: np.asarray(v).tolist() for k, v in run.curves.items()},
+                               "first_damage": run.first_damage, "first_failure": run.first_failure,
+                               "omega_sum": float(np.sum(run.omega)), "failed": int(np.count_nonzero(run.failed)),
+                               "steps": run.steps, "dt": run.dt, "ranks": run.info["ranks"],
+                               "summary_peak": r["summaries"][name].get("peak_load_N_per_m"),
+                               "peak_reached": r["summaries"][name].get("peak_reached")}
     allres = comm.gather(res, root=0)
     if comm.rank == 0:
         with open(out, "w") as f:

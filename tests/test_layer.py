@@ -1,5 +1,5 @@
 """The layer model (rvehom.layer, `rvehom layer`): tiling, the homogeneous check (both models the
-same to round-off), the card refusal, the serial-driver refusal under MPI, the CLI outputs."""
+same to round-off), the card refusal, 1 vs 2 MPI ranks, the quadrilateral element, the CLI outputs."""
 
 import json
 
@@ -172,13 +172,29 @@ def test_cli_outputs(tmp_path):
     assert rows[0].startswith("t,disp,load") and len(rows) >= 5
 
 
-def test_mpi_two_ranks_refused(tmp_path, mpi):
-    out = tmp_path / "m.json"
-    mpi(2, ["tests/mpi_layer.py", str(out)])
-    res = json.loads(out.read_text())
-    assert len(res) == 2
-    for r in res:
-        assert r["ran"] is False and "serial" in r["refused"] and "ranks" in r["refused"]
+def test_mpi_one_vs_two_ranks_same_curves(tmp_path, mpi):
+    """The law updates split over 2 ranks (contiguous blocks of elements), the nodal forces
+    assembled from all stresses in one order: both models give the same curves on 1 and 2
+    ranks (1e-10 relative; in fact bit for bit) through the peak and the softening, the same
+    first damage / failure and the same final damage."""
+    o1, o2 = tmp_path / "r1.json", tmp_path / "r2.json"
+    mpi(1, ["tests/mpi_layer.py", str(o1)])
+    mpi(2, ["tests/mpi_layer.py", str(o2)])
+    a, b = json.loads(o1.read_text())[0], json.loads(o2.read_text())[0]
+    assert a["ranks"] == 1 and b["ranks"] == 2
+    for name in ("resolved", "homogenised"):
+        ma, mb = a["models"][name], b["models"][name]
+        assert mb["ranks"] == 2 and ma["ranks"] == 1
+        assert ma["peak_reached"] and ma["failed"] > 0            # the run goes through the peak and softens
+        assert mb["steps"] == ma["steps"] and mb["dt"] == ma["dt"]
+        for k, x in ma["curves"].items():
+            x, y = np.asarray(x), np.asarray(mb["curves"][k])
+            assert x.shape == y.shape
+            assert np.max(np.abs(x - y)) <= 1e-10 * max(np.abs(x).max(), 1e-300), (name, k)
+        for ev in ("first_damage", "first_failure"):
+            assert mb[ev] == pytest.approx(ma[ev], rel=1e-10)
+        assert mb["omega_sum"] == pytest.approx(ma["omega_sum"], rel=1e-10)
+        assert mb["failed"] == ma["failed"]
 
 
 def test_homogenised_law_is_C_star_before_damage_and_keeps_the_ledger():
@@ -246,3 +262,50 @@ def test_card_dif_scales_sigma_t_once():
     assert L.params_from_card(card, C, 3000.0, strain_rate=0.1).sigma_t == 1e8      # DIF >= 1
     with pytest.raises(InputError, match="dif"):
         L.params_from_card({"parameters": card["parameters"], "dif": None}, C, 3000.0, strain_rate=1e3)
+
+
+def _pure_bending_error(element):
+    """Interior nodal error of the FE solution with the exact pure-bending field on the outline
+    (nu = 0: u = k x y, v = -k x^2 / 2; sigma_xx = E k y, no shear) on a 4 x 1 cell beam."""
+    import scipy.sparse.linalg as sla
+    mu = 1e11
+    C = np.diag([2 * mu, 2 * mu, mu])                      # plane strain, lambda = 0
+    p = L.HomogenisedParams(C, 3000.0, 1e8, 40.0)
+    m, law, rho = L.homogenised_model(p, (0.02, 0.02), 4, 1, 2, element=element)
+    ops = L.Operators(m, rho)
+    K = ops.stiffness(law.stiffness())
+    k = 1.0
+    x, y = m.X[:, 0], m.X[:, 1] - 0.01
+    ue = np.column_stack([k * x * y, -0.5 * k * x * x]).ravel()
+    Lx, Ly = m.lengths
+    tol = 1e-9
+    bnd = np.flatnonzero((x < tol) | (x > Lx - tol) | (m.X[:, 1] < tol) | (m.X[:, 1] > Ly - tol))
+    pres = np.sort(np.concatenate([2 * bnd, 2 * bnd + 1]))
+    free = np.setdiff1d(np.arange(2 * m.n_nodes), pres)
+    u = ue.copy()
+    u[free] = sla.spsolve(K[free][:, free].tocsc(), -(K[free][:, pres] @ ue[pres]))
+    return float(np.max(np.abs(u[free] - ue[free])) / np.abs(ue).max())
+
+
+def test_quadrilateral_exact_in_pure_bending_and_no_spurious_modes():
+    """The homogenised quadrilateral (2 x 2 Gauss points, the centre shear strain) has exactly the
+    3 rigid zero modes and represents pure bending exactly (the P1 triangles do not: shear
+    locking); its lumped mass is the element's mass; its tension strip cracks at sigma_t with
+    a closed energy ledger."""
+    C = np.array([[2.02e11, 3.63e10, 0], [3.63e10, 2.02e11, 0], [0, 0, 6.14e10]])
+    p = L.HomogenisedParams(C, 3000.0, 1.0e8, 40.0)
+    m, law, rho = L.homogenised_model(p, (0.02, 0.03), 1, 1, 1, element="quad")
+    ops = L.Operators(m, rho)
+    w = np.linalg.eigvalsh(ops.stiffness(law.stiffness()).toarray())
+    assert np.count_nonzero(np.abs(w) < 1e-9 * w.max()) == 3
+    assert ops.m_node.sum() == pytest.approx(3000.0 * 0.02 * 0.03, rel=1e-12)
+    assert _pure_bending_error("quad") < 1e-9
+    assert _pure_bending_error("tri") > 1e-3                  # 0.46 %, with the whole outline prescribed
+    a = 0.0204
+    m, hl, rho = L.homogenised_model(p, (a, a), 4, 1, 2, element="quad")
+    K = L.static_stiffness(m, L.Operators(m, rho), hl.stiffness(), L.LoadSpec("tension"))
+    tp = 1e8 * a / K / (8 * a)
+    r = L.run_model(m, hl, rho, L.LoadSpec("tension", rate=8 * a, t_end=1.7 * tp, ramp=0.2 * tp))
+    assert r.info["energy_balance_error"] < 0.02
+    assert np.max(r.curves["load"]) == pytest.approx(1e8 * a, rel=0.03)
+    assert 0 < np.count_nonzero(r.failed) <= m.n_cells and r.omega.shape == (m.n_cells,)

@@ -5,7 +5,7 @@
 A layer of NX x NY cells two ways on the same outline, load and explicit engine: the RVE mesh
 tiled (resolved) and a coarse mesh with the homogenised law (C* of the cell, sigma_t and G_f
 of the card). Writes DIR/layer.json (errors, wall_s, speedup), curves_*.csv, curves.png and
-damage_*.png (docs/layer.md). Serial: one rank.
+damage_*.png (docs/layer.md). Runs under mpirun -n N (the same curves on any rank count).
 """
 
 from __future__ import annotations
@@ -24,13 +24,18 @@ def run(args) -> int:
     """Run the scene and write the outputs; print the errors and the speed-up."""
     from pathlib import Path
 
+    from mpi4py import MPI
+
     from ..layer import load_layer_scene, run_scene, write_outputs
     from .options import check_outputs
     scene = load_layer_scene(args.scene)
     out_dir = Path(args.out)
     check_outputs({"-o layer.json": out_dir / "layer.json"}, {"SCENE.toml": args.scene})
-    say = (lambda m: None) if args.quiet else print
+    root = MPI.COMM_WORLD.rank == 0
+    say = (lambda m: None) if (args.quiet or not root) else print
     out = run_scene(scene, args.model, progress=say)
+    if not root:                      # every rank holds the same results: rank 0 writes them
+        return 0
     res = write_outputs(scene, out, out_dir)
     for name, s in res["models"].items():
         pk = s.get("peak_load_N_per_m")
