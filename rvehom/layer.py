@@ -671,10 +671,11 @@ class ModelRun:
 
 class _Points:
     """The material points of one rank: a contiguous block [r0, r1) of the points (element
-    order), its law and state, and the exchange that gives every rank the stresses (and the
-    per-point scalars) of all points in point order, so that every rank assembles the same
-    nodal forces with the same sparse product as one rank: the sums do not depend on the rank
-    count (the owner-computes / all-gather design; the node update is replicated)."""
+    order), its law and state; a contiguous block of the nodes whose force rows this rank
+    assembles. Every rank gathers the stresses of all points (point order) and computes its
+    rows of the one force product ST sig (each row summed in the same order as on one rank),
+    then the rows are gathered: the nodal forces, and so the curves, do not depend on the rank
+    count (owner computes + all-gather; the node update itself is replicated)."""
 
     def __init__(self, ops: Operators, law, comm):
         self.comm = comm
@@ -689,11 +690,17 @@ class _Points:
         self.counts = np.diff(self.bounds)
         self.parallel = size > 1
         self.m = m
+        nb = np.linspace(0, ops.n, size + 1).round().astype(np.int64)
+        self.dof_bounds = 2 * nb
+        self.d0, self.d1 = int(self.dof_bounds[rank]), int(self.dof_bounds[rank + 1])
+        self.ST = ops.ST
         if self.parallel:
             own = np.arange(self.r0, self.r1)
             self.law = law.take(own)
             rows = np.concatenate([own, m + own, 2 * m + own])
             self.Se = ops.Se[rows].tocsr()
+            self.STr = ops.ST[self.d0:self.d1].tocsr()
+            self.fi = np.zeros(2 * ops.n)
         else:
             self.law, self.Se = law, ops.Se
         self.n = self.r1 - self.r0
@@ -715,6 +722,17 @@ class _Points:
                 o0, o1 = self.bounds[q], self.bounds[q + 1]
                 self.sig[:, o0:o1] = self._buf[3 * o0:3 * o1].reshape(3, o1 - o0)
         return self.sig
+
+    def forces(self, u):
+        """Internal nodal forces of all dofs at the displacement u (the same on every rank)."""
+        sig = self.update(u)
+        if not self.parallel:
+            return self.ST @ sig.ravel()
+        from mpi4py import MPI
+        fo = self.STr @ sig.ravel()
+        db = self.dof_bounds
+        self.comm.Allgatherv(fo, [self.fi, np.diff(db), db[:-1], MPI.DOUBLE])
+        return self.fi.copy()
 
     def gather(self, a):
         """A per-point array of the own points -> the array of all points (point order)."""
@@ -788,8 +806,7 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     gauge = np.flatnonzero(np.isin(ops.pt_elem, bc.gauge)) if bc.gauge.size else bc.gauge
 
     def forces(t):
-        pts.update(u)
-        fi = ops.ST @ sig.ravel()
+        fi = pts.forces(u)
         f_ext[:] = 0.0
         if bc.pressure_dofs.size:
             f_ext[bc.pressure_dofs] = load.pulse(t) * bc.pressure_w
