@@ -198,7 +198,7 @@ def main():
             "part": a.only, "inputs": res["inputs"], "load_avg_before": res["load_avg_before"],
             "load_avg_after": res["load_avg_after"], "total_s": res["total_s"]}]}
     provenance.write_json(a.out, res)
-    print("wrote", a.out, "in", f"{res['total_s']:.0f} s")
+    print("wrote", a.out, "in", f"{time.perf_counter() - t_all:.0f} s")
 
 
 if __name__ == "__main__":

@@ -656,7 +656,8 @@ def static_stiffness(mesh: LayerMesh, ops: Operators, C: np.ndarray, load: LoadS
 @dataclass
 class ModelRun:
     """One model's run: curves (t, displacement, load / gauge stress, energies), the final law
-    state (damage per triangle), first damage / failure (time, x, y), timing, sizes."""
+    state (damage per element), first damage / failure (time, x, y), timing, sizes, and the
+    damage per element when the first failure was detected (None without a failure)."""
 
     curves: dict
     omega: np.ndarray
@@ -667,6 +668,7 @@ class ModelRun:
     steps: int
     dt: float
     info: dict
+    omega_first_failure: np.ndarray | None = None
 
 
 class _Points:
@@ -677,7 +679,7 @@ class _Points:
     then the rows are gathered: the nodal forces, and so the curves, do not depend on the rank
     count (owner computes + all-gather; the node update itself is replicated)."""
 
-    def __init__(self, ops: Operators, law, comm):
+    def __init__(self, ops: Operators, law, comm, split_rows: bool = False):
         self.comm = comm
         size = 1 if comm is None else comm.size
         rank = 0 if comm is None else comm.rank
@@ -708,25 +710,33 @@ class _Points:
         self.sig_own = np.zeros((3, self.n))
         self.sig = np.zeros((3, m)) if self.parallel else self.sig_own
         self.state = self.law.initial_state()
-        self._buf = np.zeros(3 * m)
+        self._cnt = 3 * self.counts + 1
+        self._dsp = np.concatenate([[0], np.cumsum(self._cnt)[:-1]])
+        self._buf = np.zeros(int(self._cnt.sum()))
+        self._send = np.zeros(3 * self.n + 1)
+        self._n_damaged = 0
+        self.split_rows = split_rows
 
     def update(self, u):
         """Strains of the own points, their law update (in place), and the stresses of all points."""
         self.eps[:] = (self.Se @ u).reshape(3, self.n)
         self.law.update(self.eps.T, self.state, out=self.sig_own.T, inplace=True)
         if self.parallel:
+            # one exchange: the own stresses and the own damaged-point count (the step control)
             from mpi4py import MPI
-            self.comm.Allgatherv(self.sig_own.ravel(), [self._buf, 3 * self.counts, 3 * self.bounds[:-1],
-                                                        MPI.DOUBLE])
+            self._send[:-1] = self.sig_own.ravel()
+            self._send[-1] = self.state.damaged.size
+            self.comm.Allgatherv(self._send, [self._buf, self._cnt, self._dsp, MPI.DOUBLE])
             for q in range(self.counts.size):
-                o0, o1 = self.bounds[q], self.bounds[q + 1]
-                self.sig[:, o0:o1] = self._buf[3 * o0:3 * o1].reshape(3, o1 - o0)
+                o0, o1, d = self.bounds[q], self.bounds[q + 1], self._dsp[q]
+                self.sig[:, o0:o1] = self._buf[d:d + 3 * (o1 - o0)].reshape(3, o1 - o0)
+            self._n_damaged = int(self._buf[self._dsp + self._cnt - 1].sum())
         return self.sig
 
     def forces(self, u):
         """Internal nodal forces of all dofs at the displacement u (the same on every rank)."""
         sig = self.update(u)
-        if not self.parallel:
+        if not (self.parallel and self.split_rows):
             return self.ST @ sig.ravel()
         from mpi4py import MPI
         fo = self.STr @ sig.ravel()
@@ -748,9 +758,8 @@ class _Points:
         return out
 
     def any_damaged(self) -> bool:
-        """Has any point (of any rank) damage?"""
-        n = int(self.state.damaged.size)
-        return bool(self.comm.allreduce(n) if self.parallel else n)
+        """Has any point (of any rank) damage (at the last update)?"""
+        return bool(self._n_damaged if self.parallel else self.state.damaged.size)
 
     def damaged_indices(self) -> np.ndarray:
         """Sorted indices (all points) of the damaged points."""
@@ -776,13 +785,16 @@ class _Points:
         return self.gather(np.asarray(self.state.omega, float))
 
 
-def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progress=None, comm=None) -> ModelRun:
+def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progress=None, comm=None,
+              split_rows: bool = False) -> ModelRun:
     """Run one model of the layer to load.t_end (explicit central differences).
 
     law: on the material points of Operators(mesh) (one per triangle; 4 per quadrilateral);
     comm: an MPI communicator to distribute the law updates over its ranks (contiguous blocks
     of elements; every rank gathers all stresses and assembles and integrates the same nodal
-    forces in the same order: the curves do not depend on the rank count), or None (serial)."""
+    forces in the same order: the curves do not depend on the rank count), or None (serial);
+    split_rows: each rank computes its block of the force rows and they are gathered (two
+    exchanges per step), or False: every rank computes all rows (one exchange per step)."""
     t0 = time.perf_counter()
     ops = Operators(mesh, rho_cell)
     C = law.stiffness()
@@ -792,7 +804,7 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     nd = 2 * mesh.n_nodes
     inv_m = 1.0 / ops.m_dof
     u, v = np.zeros(nd), np.zeros(nd)
-    pts = _Points(ops, law, comm)
+    pts = _Points(ops, law, comm, split_rows)
     sig = pts.sig
     alpha = load.damping
     cen = ops.pt_xy
@@ -843,6 +855,7 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     done = False
     damaged = False
     n_damaged = 0
+    omega_ff = None
     while not done:
         k += 1
         u_prev[:] = u
@@ -885,6 +898,7 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
                 if fl.size:
                     first_f = {"t": t, "x": float(cen[fl, 0].mean()), "y": float(cen[fl, 1].mean()),
                                "cells": int(fl.size)}
+                    omega_ff = ops.to_elements(pts.omega())
         if t >= next_out * (1.0 - 1e-9) or done:
             next_out += dt_out * max(1.0, math.floor((t - next_out) / dt_out + 1.0))
             record(t, fi, (h_new * v_old + h * v) / (h + h_new))
@@ -910,7 +924,7 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
                      "lambda_max_element": lam_max, "energy_balance_error": energy_error(curves),
                      "snapback_reduced_triangles": int(law.tensile.n_snapback),
                      "G_f_range_N_per_m": _range(law.tensile.G_f[law.tensile.brittle]),
-                     "f_t_eff_range_Pa": _range(law.tensile.f_t[law.tensile.brittle])})
+                     "f_t_eff_range_Pa": _range(law.tensile.f_t[law.tensile.brittle])}, omega_ff)
 
 
 def _range(a):
@@ -1251,13 +1265,14 @@ def result_dict(scene: LayerScene, out: dict, files: list) -> dict:
                       ("wall_s: the explicit run of each model (mesh, operators, stable step, steps); the cell's "
                        "C* solve (elastic_s) is outside it and done once per cell"),
                       (f"ranks: {out.get('ranks', 1)} (law updates distributed over contiguous blocks of elements, "
-                       "nodal forces assembled from all stresses in one fixed order: the same curves on any rank "
-                       "count); wall_s is the slowest rank's")],
+                       "every nodal force row summed in one fixed order from all stresses: the same curves on any "
+                       "rank count); wall_s is the slowest rank's")],
             "files": files}
 
 
 def write_outputs(scene: LayerScene, out: dict, folder) -> dict:
-    """DIR/layer.json, curves_<model>.csv, curves.png, damage_<model>.png; returns the result dict."""
+    """DIR/layer.json, curves_<model>.csv, curves.png, damage_<model>.png (t_end) and
+    damage_<model>_first_failure.png; returns the result dict."""
     from pathlib import Path
 
     from . import provenance
@@ -1271,9 +1286,14 @@ def write_outputs(scene: LayerScene, out: dict, folder) -> dict:
         provenance.atomic_write_text(folder / f"curves_{name}.csv", "\n".join(lines) + "\n")
         files.append(f"curves_{name}.csv")
     files.append(plot_curves(out, scene.load, folder / "curves.png").name)
-    for name in out["runs"]:
-        files.append(plot_damage(out["meshes"][name], out["runs"][name], folder / f"damage_{name}.png",
+    for name, r in out["runs"].items():
+        files.append(plot_damage(out["meshes"][name], r, folder / f"damage_{name}.png",
                                  f"{name}: damage omega at t_end").name)
+        if r.omega_first_failure is not None:
+            ff = r.first_failure
+            files.append(plot_damage(out["meshes"][name], r, folder / f"damage_{name}_first_failure.png",
+                                     f"{name}: damage omega at the first failure, t = {ff['t'] * 1e6:.4g} us "
+                                     f"(x = {ff['x'] * 1e3:.4g} mm)", omega=r.omega_first_failure).name)
     res = result_dict(scene, out, files + ["layer.json"])
     provenance.write_json(folder / "layer.json", res)
     return res
@@ -1311,8 +1331,8 @@ def plot_curves(out: dict, load: LoadSpec, png):
     return Path(png)
 
 
-def plot_damage(mesh: LayerMesh, run: ModelRun, png, title: str):
-    """The damage map (omega per triangle) of one model."""
+def plot_damage(mesh: LayerMesh, run: ModelRun, png, title: str, omega: np.ndarray | None = None):
+    """The damage map (omega per element: run.omega at t_end unless omega) of one model."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -1321,12 +1341,13 @@ def plot_damage(mesh: LayerMesh, run: ModelRun, png, title: str):
     fig, ax = plt.subplots(figsize=(min(12.0, 2.0 + 8.0 * Lx / max(Lx, Ly)), 1.2 + 8.0 * Ly / max(Lx, Ly)))
     tris, el = mesh.triangles()
     tri = Triangulation(mesh.X[:, 0] * 1e3, mesh.X[:, 1] * 1e3, tris)
-    pc = ax.tripcolor(tri, facecolors=run.omega[el], vmin=0.0, vmax=1.0, cmap="inferno_r", edgecolors="none")
+    om = run.omega if omega is None else omega
+    pc = ax.tripcolor(tri, facecolors=om[el], vmin=0.0, vmax=1.0, cmap="inferno_r", edgecolors="none")
     if mesh.kind == "resolved":
         poly = mesh.tag == 2
         if poly.any():
             ax.tripcolor(Triangulation(mesh.X[:, 0] * 1e3, mesh.X[:, 1] * 1e3, mesh.cells[poly]),
-                         facecolors=np.full(int(poly.sum()), 0.15) + 0.0 * run.omega[poly], cmap="Blues",
+                         facecolors=np.full(int(poly.sum()), 0.15), cmap="Blues",
                          vmin=0, vmax=1, alpha=0.25, edgecolors="none")
     fig.colorbar(pc, ax=ax, label="omega", shrink=0.8)
     ax.set_aspect("equal")

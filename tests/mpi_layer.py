@@ -13,7 +13,7 @@ import numpy as np
 from mpi4py import MPI
 
 from rvehom import mesh as meshmod
-from rvehom.layer import LoadSpec, params_from_card, run_layer
+from rvehom.layer import LoadSpec, homogenised_model, params_from_card, run_layer, run_model
 from rvehom.materials import MaterialSet
 
 
@@ -21,8 +21,7 @@ def main(out):
     comm = MPI.COMM_WORLD
     rve = meshmod.load("meshes/laminate_90.msh", comm=MPI.COMM_SELF)
     mats = MaterialSet()
-    load = LoadSpec("tension", rate=float(sys.argv[3]) if len(sys.argv) > 3 else 1.0,
-                    t_end=float(sys.argv[2]) if len(sys.argv) > 2 else 6e-5, ramp=1e-5, n_out=200)
+    load = LoadSpec("tension", rate=1.0, t_end=6e-5, ramp=1e-5, n_out=200)
     card = {"parameters": {"sigma_t": 1.2e8, "G_f": 40.0}}
     r = run_layer(rve, mats, lambda: params_from_card(card, np.diag([3e11, 1.6e11, 6e10]), 3000.0), 2, 1, load,
                   model="both", per_cell=2, element="quad", comm=comm)
@@ -34,6 +33,16 @@ def main(out):
                                "steps": run.steps, "dt": run.dt, "ranks": run.info["ranks"],
                                "summary_peak": r["summaries"][name].get("peak_load_N_per_m"),
                                "peak_reached": r["summaries"][name].get("peak_reached")}
+    # the other force assembly (each rank its block of force rows, gathered): the same curves
+    hm = r["meshes"]["homogenised"]
+    p = params_from_card(card, np.diag([3e11, 1.6e11, 6e10]), 3000.0)
+    _, hl, hr = homogenised_model(p, hm.cell, 2, 1, 2, element="quad")
+    run = run_model(hm, hl, hr, load, comm=comm, split_rows=True)
+    res["models"]["homogenised_split_rows"] = {
+        "curves": {k: np.asarray(v).tolist() for k, v in run.curves.items()}, "first_damage": run.first_damage,
+        "first_failure": run.first_failure, "omega_sum": float(np.sum(run.omega)),
+        "failed": int(np.count_nonzero(run.failed)), "steps": run.steps, "dt": run.dt, "ranks": run.info["ranks"],
+        "peak_reached": r["summaries"]["homogenised"].get("peak_reached")}
     allres = comm.gather(res, root=0)
     if comm.rank == 0:
         with open(out, "w") as f:

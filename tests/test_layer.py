@@ -159,7 +159,7 @@ def test_cli_refuses_card_without_G_f(tmp_path, capsys):
 
 
 def test_cli_outputs(tmp_path):
-    sc = _scene(tmp_path, "[card]\nsigma_t = 1.5e8\nG_f = 40.0", load="bending")
+    sc = _scene(tmp_path, "[card]\nsigma_t = 1.5e8\nG_f = 40.0", load="bending", extra='element = "quad"')
     assert main(["layer", str(sc), "-o", str(tmp_path / "o"), "--quiet"]) == 0
     d = json.loads((tmp_path / "o" / "layer.json").read_text())
     for f in ("curves.png", "damage_resolved.png", "damage_homogenised.png", "curves_resolved.csv"):
@@ -167,6 +167,8 @@ def test_cli_outputs(tmp_path):
     assert set(d["wall_s"]) == {"resolved", "homogenised"} and d["speedup"] > 0
     assert {"stiffness", "peak_load", "first_failure_time"} <= set(d["errors"])
     assert d["inputs"]["scene_sha256"] and d["layer"]["load"]["kind"] == "bending"
+    assert d["inputs"]["model_options"]["element"] == "quad" and d["models"]["homogenised"]["element"] == "quad"
+    assert d["models"]["homogenised"]["points"] == 4 * d["models"]["homogenised"]["elements"]
     assert np.isfinite(d["errors"]["stiffness"])        # 2 x 1 deep beam, 2 P1 per cell: far off (docs)
     rows = (tmp_path / "o" / "curves_homogenised.csv").read_text().splitlines()
     assert rows[0].startswith("t,disp,load") and len(rows) >= 5
@@ -182,7 +184,8 @@ def test_mpi_one_vs_two_ranks_same_curves(tmp_path, mpi):
     mpi(2, ["tests/mpi_layer.py", str(o2)])
     a, b = json.loads(o1.read_text())[0], json.loads(o2.read_text())[0]
     assert a["ranks"] == 1 and b["ranks"] == 2
-    for name in ("resolved", "homogenised"):
+    assert a["models"]["homogenised_split_rows"]["curves"] == a["models"]["homogenised"]["curves"]
+    for name in ("resolved", "homogenised", "homogenised_split_rows"):
         ma, mb = a["models"][name], b["models"][name]
         assert mb["ranks"] == 2 and ma["ranks"] == 1
         assert ma["peak_reached"] and ma["failed"] > 0            # the run goes through the peak and softens
@@ -248,6 +251,10 @@ def test_scene_errors_name_the_key(tmp_path, capsys):
     assert main(["layer", str(sc), "-o", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "[layer] load = 'twist'" in err and "tension" in err
+    sc = _scene(tmp_path, "[card]\nsigma_t = 1.5e8\nG_f = 40.0", extra='element = "hex"')
+    assert main(["layer", str(sc), "-o", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "[layer] element = 'hex'" in err and "quad" in err
     sc = _scene(tmp_path, "")
     assert main(["layer", str(sc), "-o", str(tmp_path / "o")]) == 2
     assert "[card]" in capsys.readouterr().err
@@ -309,3 +316,5 @@ def test_quadrilateral_exact_in_pure_bending_and_no_spurious_modes():
     assert r.info["energy_balance_error"] < 0.02
     assert np.max(r.curves["load"]) == pytest.approx(1e8 * a, rel=0.03)
     assert 0 < np.count_nonzero(r.failed) <= m.n_cells and r.omega.shape == (m.n_cells,)
+    assert r.omega_first_failure.shape == (m.n_cells,)              # the map at the first failure
+    assert np.all(r.omega_first_failure <= r.omega + 1e-15) and r.omega_first_failure.max() > 0

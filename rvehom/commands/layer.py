@@ -41,7 +41,8 @@ def run(args) -> int:
         pk = s.get("peak_load_N_per_m")
         ff = s.get("first_failure")
         ks = s["stiffness_static_N_per_m2"]
-        say(f"{name:12s} {s['triangles']:7d} triangles, {s['steps']:6d} steps, {s['wall_s']:.2f} s"
+        say(f"{name:12s} {s['elements']:7d} {'quadrilaterals' if s.get('element') == 'quad' else 'triangles'}, "
+            f"{s['steps']:6d} steps, {s['wall_s']:.2f} s on {s.get('ranks', 1)} rank(s)"
             + (f"; K_static {ks:.4g} N/m/m" if ks is not None else "")
             + (f", peak {pk:.4g} N/m" if pk is not None else "")
             + (f", first failure t {ff['t']:.3e} s at x {ff['x']:.4g} m" if ff else ", no failure"))
