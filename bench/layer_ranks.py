@@ -4,6 +4,7 @@ compared with the run on the other rank counts already in the output file.
 
     python bench/layer_ranks.py                 # 1 rank
     mpirun -n 2 python bench/layer_ranks.py     # 2 ranks (appends to bench/layer_ranks.json)
+    python bench/layer_ranks.py --breakdown     # serial step breakdown (what a rank split can gain)
 
 Each run replaces the record of its rank count; once two are present the file holds the wall
 ratio and the largest curve difference between them (relative to the curve's maximum).
@@ -32,6 +33,42 @@ from rvehom import provenance
 from rvehom.materials import MaterialSet
 
 
+def breakdown(a, n=300):
+    """Serial step parts of the resolved strip: strains (split over ranks), law (split), force
+    product (split only with split_rows), the rest (node update, replicated); the ideal 2-rank
+    gain of each design (Amdahl, no exchange cost)."""
+    load0 = os.getloadavg()
+    rve = meshmod.load(a.mesh, comm=MPI.COMM_SELF)
+    mats = MaterialSet()
+    rm, rl, rr = L.resolved_model(L.rve_arrays(rve), mats, a.nx, a.ny)
+    ops = L.Operators(rm, rr)
+    pts = L._Points(ops, rl, None)
+    u = np.random.default_rng(0).normal(size=2 * rm.n_nodes) * 1e-9      # elastic: ~1e-7 strains
+
+    def timed(f):
+        t = time.perf_counter()
+        for _ in range(n):
+            f()
+        return (time.perf_counter() - t) / n
+
+    t_se = timed(lambda: pts.eps.__setitem__(slice(None), (pts.Se @ u).reshape(3, pts.n)))
+    t_law = timed(lambda: pts.law.update(pts.eps.T, pts.state, out=pts.sig_own.T, inplace=True))
+    t_st = timed(lambda: ops.ST @ pts.sig.ravel())
+    r = L.run_model(rm, rl, rr, L.LoadSpec("tension", rate=0.3264, t_end=4e-5, ramp=1e-5, n_out=20))
+    step = r.wall_s / r.steps
+    f1, f2 = (t_se + t_law) / step, (t_se + t_law + t_st) / step
+    res = {"step_ms": 1e3 * step, "strains_ms": 1e3 * t_se, "law_ms": 1e3 * t_law, "force_product_ms": 1e3 * t_st,
+           "rest_ms": 1e3 * (step - t_se - t_law - t_st), "steps_timed": r.steps,
+           "ideal_2_rank_speedup_default": 1.0 / (1.0 - f1 / 2.0),
+           "ideal_2_rank_speedup_split_rows": 1.0 / (1.0 - f2 / 2.0),
+           "load_avg_before": list(load0), "load_avg_after": list(os.getloadavg())}
+    path = Path(a.out)
+    old = json.loads(path.read_text()) if path.is_file() else {"runs": {}}
+    old["breakdown"] = res
+    provenance.write_json(path, old)
+    print(json.dumps(res))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--mesh", default=str(ROOT / "meshes" / "rectangular_90.msh"))
@@ -39,7 +76,11 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "bench" / "layer_ranks.json"))
     ap.add_argument("--nx", type=int, default=8)
     ap.add_argument("--ny", type=int, default=2)
+    ap.add_argument("--breakdown", action="store_true",
+                    help="time the parts of a serial step (elastic phase) instead, into the file's 'breakdown'")
     a = ap.parse_args()
+    if a.breakdown:
+        return breakdown(a)
     comm = MPI.COMM_WORLD
     load0 = os.getloadavg()
     rec = [t for t in json.loads(Path(a.bench).read_text())["tension"] if (t["nx"], t["ny"]) == (a.nx, a.ny)]
