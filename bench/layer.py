@@ -1,6 +1,7 @@
 """Bench of the layer model (issue 14): homogenised vs resolved layer, errors and speed-up.
 
     python bench/layer.py [--mesh meshes/rectangular_90.msh] [--out bench/layer.json] [--quick]
+                          [--only tension|bending|spall] [--element tri|quad]
 
 1. The card, from the same cell and the same law: one periodic RVE strength run (theta = 0,
    uniaxial macro strain along x, refine=False so the cell keeps the law the tiled layer uses)
@@ -131,6 +132,8 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "bench" / "layer.json"))
     ap.add_argument("--strain-rate", type=float, default=2.0, help="layer and card strain rate (1/s)")
     ap.add_argument("--quick", action="store_true", help="skip 16x4 and the 8-per-cell bending")
+    ap.add_argument("--element", choices=L.ELEMENTS, default="tri",
+                    help="homogenised element of the tension and spall parts (bending runs tri and quad)")
     ap.add_argument("--only", choices=("tension", "bending", "spall"), default=None,
                     help="run one part and replace it in an existing --out file (the others are kept)")
     a = ap.parse_args()
@@ -163,7 +166,8 @@ def main():
         t_pk = d_pk / v
         load = L.LoadSpec("tension", rate=v, t_end=1.6 * t_pk + 0.1 * t_pk, ramp=0.2 * t_pk, n_out=600)
         rs = run_one(rve, mats, params, nx, ny, load, "resolved")
-        r = pair(rs, run_one(rve, mats, params, nx, ny, load, "homogenised", 2), nx, ny, (ca, cb), load, 2)
+        r = pair(rs, run_one(rve, mats, params, nx, ny, load, "homogenised", 2, element=a.element), nx, ny, (ca, cb),
+                 load, 2, a.element)
         r["transits_to_peak_estimate"] = t_pk * c_p / Lx
         res["tension"].append(r)
         print("tension", nx, ny, json.dumps(r["errors"]), r["speedup"], r["wall_s"], flush=True)
@@ -177,7 +181,8 @@ def main():
         T = cells * ca / c_p
         load = L.LoadSpec("impulse", pressure=1.5 * st, duration=T, t_end=(2.0 * Lx) / c_p + T, n_out=800)
         rs = run_one(rve, mats, params, nx, ny, load, "resolved")
-        r = pair(rs, run_one(rve, mats, params, nx, ny, load, "homogenised", 4), nx, ny, (ca, cb), load, 4)
+        r = pair(rs, run_one(rve, mats, params, nx, ny, load, "homogenised", 4, element=a.element), nx, ny, (ca, cb),
+                 load, 4, a.element)
         r["pulse_cells"] = cells
         r["pulse_length_m"] = c_p * T
         res["spall"].append(r)
@@ -188,7 +193,8 @@ def main():
     res["load_avg_after"] = list(os.getloadavg())
     res["total_s"] = time.perf_counter() - t_all
     res["inputs"] = provenance.provenance({"mesh": a.mesh, "mesh_sha256": rve.sha256, "strain_rate": a.strain_rate,
-                                           "quick": a.quick, "materials": mats.to_dict()})
+                                           "quick": a.quick, "element": a.element,
+                                           "materials": mats.to_dict()})
     if a.only is not None and Path(a.out).is_file():
         old = json.loads(Path(a.out).read_text())
         parts = {"tension": ("tension",), "bending": ("bending", "bending_tiled_static", "bending_static_convergence"),
