@@ -55,9 +55,10 @@ CARD_NEEDS = ("sigma_t", "G_f")
 
 @dataclass
 class LayerMesh:
-    """A P1 triangle (m, 3) or bilinear quadrilateral (m, 4) mesh of the layer (SI): nodes X (n, 2), elements cells, phase
-    tag per triangle (1 ceramic, 2 polymer; 0 for the homogenised material), the tile (cell)
-    index per triangle, the outline (Lx, Ly) from the origin, the cell size (a, b)."""
+    """A mesh of the layer (SI): nodes X (n, 2), elements `cells` (P1 triangles (m, 3) or
+    bilinear quadrilaterals (m, 4), counter-clockwise), phase tag per element (1 ceramic,
+    2 polymer; 0 for the homogenised material), the tile (cell) index per element, the outline
+    (Lx, Ly) from the origin, the cell size (a, b)."""
 
     X: np.ndarray
     cells: np.ndarray
@@ -79,11 +80,11 @@ class LayerMesh:
         return self.cells.shape[0]
 
     def areas(self) -> np.ndarray:
-        """Signed-positive triangle areas (m^2)."""
+        """Element areas (m^2)."""
         return np.abs(_signed_areas(self.X, self.cells))
 
     def centroids(self) -> np.ndarray:
-        """Triangle centroids (m, 2)."""
+        """Element vertex means (m, 2): the centroid of a triangle or a parallelogram."""
         return self.X[self.cells].mean(axis=1)
 
     def triangles(self) -> tuple[np.ndarray, np.ndarray]:
@@ -672,12 +673,13 @@ class ModelRun:
 
 
 class _Points:
-    """The material points of one rank: a contiguous block [r0, r1) of the points (element
-    order), its law and state; a contiguous block of the nodes whose force rows this rank
-    assembles. Every rank gathers the stresses of all points (point order) and computes its
-    rows of the one force product ST sig (each row summed in the same order as on one rank),
-    then the rows are gathered: the nodal forces, and so the curves, do not depend on the rank
-    count (owner computes + all-gather; the node update itself is replicated)."""
+    """The material points of one rank: a contiguous block [r0, r1) of the points (whole
+    elements, element order), its law and state. Each update one all-gather gives every rank
+    the stresses of all points (point order) and the damaged-point counts; every rank then
+    computes the one force product ST sig (each row summed in the same order as on one rank),
+    or with split_rows its contiguous block of rows, gathered in a second exchange. Either way
+    the nodal forces, and so the curves, do not depend on the rank count (owner computes +
+    all-gather; the node update itself is replicated)."""
 
     def __init__(self, ops: Operators, law, comm, split_rows: bool = False):
         self.comm = comm
