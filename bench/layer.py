@@ -1,7 +1,7 @@
 """Bench of the layer model (issue 14): homogenised vs resolved layer, errors and speed-up.
 
     python bench/layer.py [--mesh meshes/rectangular_90.msh] [--out bench/layer.json] [--quick]
-                          [--only tension|bending|spall] [--element tri|quad]
+                          [--only tension|bending|spall|bending_static] [--element tri|quad]
 
 1. The card, from the same cell and the same law: one periodic RVE strength run (theta = 0,
    uniaxial macro strain along x, refine=False so the cell keeps the law the tiled layer uses)
@@ -126,6 +126,22 @@ def bending(res, rve, mats, params, arr, cell, st, c_p, quick, elements=("tri", 
     print("bending tiled static", res["bending_tiled_static"], flush=True)
 
 
+def bending_static(res, mats, params, arr, cell):
+    """Static three-point-bending stiffness of the 8x2 beam: every homogenised element at 1-16 per
+    cell against the resolved (tiled) beam: the discretisation share of the bending error."""
+    load = L.LoadSpec("bending")
+    rm, rl, rr = L.resolved_model(arr, mats, 8, 2)
+    Kr = L.static_stiffness(rm, L.Operators(rm, rr), rl.stiffness(), load)
+    out = {"K_resolved": Kr}
+    for el in L.ELEMENTS:
+        for pc in (1, 2, 4, 8, 16):
+            hm, hl, hr = L.homogenised_model(params, cell, 8, 2, pc, element=el)
+            K = L.static_stiffness(hm, L.Operators(hm, hr), hl.stiffness(), load)
+            out[f"{el}_{pc}"] = {"K": K, "error": K / Kr - 1, "elements": hm.n_cells}
+    res["bending_static_elements"] = out
+    print("bending static", {k: round(v["error"], 4) for k, v in out.items() if k != "K_resolved"}, flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--mesh", default=str(ROOT / "meshes" / "rectangular_90.msh"))
@@ -134,7 +150,7 @@ def main():
     ap.add_argument("--quick", action="store_true", help="skip 16x4 and the 8-per-cell bending")
     ap.add_argument("--element", choices=L.ELEMENTS, default="tri",
                     help="homogenised element of the tension and spall parts (bending runs tri and quad)")
-    ap.add_argument("--only", choices=("tension", "bending", "spall"), default=None,
+    ap.add_argument("--only", choices=("tension", "bending", "spall", "bending_static"), default=None,
                     help="run one part and replace it in an existing --out file (the others are kept)")
     a = ap.parse_args()
     load0 = os.getloadavg()
@@ -174,6 +190,8 @@ def main():
     # ---- bending 8x2
     if a.only in (None, "bending"):
         bending(res, rve, mats, params, arr, (ca, cb), st, c_p, a.quick)
+    if a.only in (None, "bending_static"):
+        bending_static(res, mats, params, arr, (ca, cb))
     # ---- spall
     nx, ny = 12, 1
     Lx = nx * ca
@@ -198,7 +216,7 @@ def main():
     if a.only is not None and Path(a.out).is_file():
         old = json.loads(Path(a.out).read_text())
         parts = {"tension": ("tension",), "bending": ("bending", "bending_tiled_static", "bending_static_convergence"),
-                 "spall": ("spall",)}[a.only]
+                 "spall": ("spall",), "bending_static": ("bending_static_elements",)}[a.only]
         keep = {k: v for k, v in old.items() if k not in parts}
         res = {**keep, **{k: res[k] for k in parts}, "reruns": [*old.get("reruns", []), {
             "part": a.only, "inputs": res["inputs"], "load_avg_before": res["load_avg_before"],
