@@ -406,10 +406,12 @@ def _pair_and_set_periodic(sides: dict, A: float, B: float, tol: float) -> int:
 
 
 def size_field(interfaces: list[int], polymer: list[int] | None, h: float, hc: float,
-                grading: float, near: float, longest: float, dim: int = 2) -> int:
+                grading: float, near: float, longest: float, dim: int = 2,
+                corners: list[int] | None = None, h_corner: float | None = None) -> int:
     """Background size (model units): h in the polymer surfaces/volumes (if given) and within
     `near` of the interfaces (curves in 2D, surfaces in 3D), growing linearly by `grading`
-    per unit distance up to hc."""
+    per unit distance up to hc; with corners (point tags) and h_corner: h_corner at those points,
+    growing by `grading` per unit distance."""
     import gmsh
     f = gmsh.model.mesh.field
     dist = f.add("Distance")
@@ -432,6 +434,16 @@ def size_field(interfaces: list[int], polymer: list[int] | None, h: float, hc: f
         f.setNumbers(const, "SurfacesList" if dim == 2 else "VolumesList", polymer)
         f.setNumber(const, "IncludeBoundary", 1)
         fields.append(const)
+    if corners and h_corner:
+        dc = f.add("Distance")
+        f.setNumbers(dc, "PointsList", corners)
+        tc = f.add("Threshold")
+        f.setNumber(tc, "InField", dc)
+        f.setNumber(tc, "SizeMin", h_corner)
+        f.setNumber(tc, "SizeMax", hc)
+        f.setNumber(tc, "DistMin", 0.0)
+        f.setNumber(tc, "DistMax", max(hc - h_corner, 0.0) / grading)
+        fields.append(tc)
     fmin = f.add("Min")
     f.setNumbers(fmin, "FieldsList", fields)
     f.setAsBackgroundMesh(fmin)
@@ -619,8 +631,20 @@ def strip_resolution(xy: np.ndarray, tri: np.ndarray, phase: np.ndarray, width: 
     return {"spanning_edges": int(len(span)), "bound": float(width / edge.max())}
 
 
+def _tile_corner_points(lay: Layout, A: float, B: float, tol: float) -> list[int]:
+    """Model points (tags) at the tile outlines' vertices inside the closed cell (model units)."""
+    import gmsh
+    verts = np.concatenate([p * UNIT for p in lay.polygons]) if lay.polygons else np.zeros((0, 2))
+    out = []
+    for _, tag in gmsh.model.getEntities(0):
+        x = np.asarray(gmsh.model.getValue(0, tag, []))[:2]
+        if verts.size and np.min(np.linalg.norm(verts - x, axis=1)) <= tol:
+            out.append(tag)
+    return out
+
+
 def _mesh_layout(lay: Layout, path: Path, h: float, hc: float, grading: float,
-                 curve_elements: int, algorithm: int) -> dict:
+                 curve_elements: int, algorithm: int, h_corner: float | None = None) -> dict:
     """Mesh a layout with gmsh (OCC, mm) and write a periodic .msh 4.1 in metres."""
     import gmsh
     U = UNIT
@@ -655,7 +679,9 @@ def _mesh_layout(lay: Layout, path: Path, h: float, hc: float, grading: float,
             xs, ys, table = pellet_size_grid(lay, h, hc, grading, curve_elements)
             view = _grid_background(xs * U, ys * U, table * U)
         else:
-            size_field(interfaces, polymer, h * U, hc * U, grading, 0.0, longest)
+            corners = _tile_corner_points(lay, A, B, tol) if h_corner else None
+            size_field(interfaces, polymer, h * U, hc * U, grading, 0.0, longest,
+                       corners=corners, h_corner=None if h_corner is None else h_corner * U)
         gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
         gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
         gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
@@ -681,12 +707,15 @@ def _mesh_layout(lay: Layout, path: Path, h: float, hc: float, grading: float,
 def build(config: str, vf: float, path, side: float = SIDE, h: float | None = None,
           h_ceramic: float | None = None, grading: float = 0.6, tiles: int = 1, seed: int = 0,
           n_pellets: int | None = None, gap: float | None = None, curve_elements: int = 64,
-          algorithm: int = 6) -> dict:
+          algorithm: int = 6, h_corner: float | None = None) -> dict:
     """Mesh a configuration at ceramic volume fraction vf into a .msh (m); return a summary.
 
     h: element size in the polymer strips (m; default strip/2.5), h_ceramic: largest size
     away from interfaces (m; default side/12), grading: size growth per unit distance from
-    the interfaces (-), tiles: pattern repetitions per direction, seed/n_pellets/gap: pellets.
+    the interfaces (-), tiles: pattern repetitions per direction, seed/n_pellets/gap: pellets,
+    h_corner: element size at the tiles' corners (m, <= h; graded by `grading`): the stress
+    concentration at a sharp tile corner sets the first cracking, so a strength that does not
+    follow the mesh needs the corners resolved (docs/static.md "Objectivity").
     The written file is re-read and checked: measured VF within 0.5 % of the geometry's,
     periodic mismatch < 1e-12 x cell length (MeshCheckError otherwise).
     """
@@ -696,7 +725,11 @@ def build(config: str, vf: float, path, side: float = SIDE, h: float | None = No
     ce = int(check_range("curve_elements", curve_elements, 8, 1000))
     if algorithm not in (1, 2, 5, 6, 7, 8, 9, 11):
         raise InputError("algorithm", algorithm, "a gmsh 2D algorithm number (1,2,5,6,7,8,9,11)")
-    info = _mesh_layout(lay, path, h, hc, grading, ce, int(algorithm))
+    if h_corner is not None:
+        if config in ("pellets", "laminate"):
+            raise InputError("h_corner", h_corner, "none for " + config, "the cell has no tile corners")
+        h_corner = check_positive("h_corner", h_corner, h)
+    info = _mesh_layout(lay, path, h, hc, grading, ce, int(algorithm), h_corner)
     rep = inspect_msh(path, periodic_tol_rel=PERIODIC_TOL_REL)
     err = abs(rep["vf"] - float(vf)) / float(vf)
     if err > VF_TOL_REL:
@@ -707,7 +740,7 @@ def build(config: str, vf: float, path, side: float = SIDE, h: float | None = No
         "config": config, "vf_requested": float(vf), "vf_geometry": lay.vf,
         "vf": rep["vf"], "vf_rel_error": err,
         "side": side, "tiles": int(tiles), "lengths": rep["lengths"], "x0": rep["x0"],
-        "strip": lay.strip, "h": h, "h_ceramic": hc, "grading": grading,
+        "strip": lay.strip, "h": h, "h_ceramic": hc, "grading": grading, "h_corner": h_corner,
         "seed": int(seed) if config == "pellets" else None,
         "n_pellets": len(lay.pellets) if config == "pellets" else None,
         "curve_elements": ce if config == "pellets" else None,

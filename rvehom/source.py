@@ -17,7 +17,7 @@ from .geometry import CONFIGS
 
 @dataclass(frozen=True)
 class MeshSource:
-    """A .msh file, or config + ceramic volume fraction vf (+ h, h_ceramic, side in m)."""
+    """A .msh file, or config + ceramic volume fraction vf (+ h, h_ceramic, side, h_corner in m)."""
 
     file: str | None = None
     config: str | None = None
@@ -26,6 +26,7 @@ class MeshSource:
     h_ceramic: float | None = None
     side: float | None = None
     label: str | None = None
+    h_corner: float | None = None
     units: str = "m"
 
     #: length units of a mesh file and their factor to metres
@@ -51,7 +52,7 @@ class MeshSource:
         if self.vf is None:
             raise InputError("--vf", None, "a ceramic volume fraction in (0, 1) with --config")
         check_range("--vf", self.vf, 0.0, 1.0, lo_open=True, hi_open=True)
-        for k in ("h", "h_ceramic", "side"):
+        for k in ("h", "h_ceramic", "side", "h_corner"):
             v = getattr(self, k)
             if v is not None:
                 check_range(f"--{k.replace('_', '-')}", v, 0.0, 1.0, lo_open=True)
@@ -67,7 +68,7 @@ class MeshSource:
 
     def geometry_kw(self) -> dict:
         """Keyword arguments of rvehom.mesh.from_config (the sizes that were given)."""
-        return {k: getattr(self, k) for k in ("h", "h_ceramic", "side") if getattr(self, k) is not None}
+        return {k: getattr(self, k) for k in ("h", "h_ceramic", "side", "h_corner") if getattr(self, k) is not None}
 
     def load(self, comm=None):
         """The RVEMesh on comm (COMM_WORLD by default); checked on load, scaled to metres from
@@ -106,11 +107,11 @@ class MeshSource:
 
     @classmethod
     def from_table(cls, d: dict, base: Path | str = ".", where: str = "scene mesh") -> "MeshSource":
-        """From a scene's [mesh] table (keys file | config, vf, h, h_ceramic, side, label); a
+        """From a scene's [mesh] table (keys file | config, vf, h, h_ceramic, side, h_corner, label); a
         relative file is looked up from the current directory, then from base."""
         if not isinstance(d, dict):
             raise InputError(where, d, "a table with file = ... or config = ..., vf = ...")
-        allowed = {"file", "config", "vf", "h", "h_ceramic", "side", "label"}
+        allowed = {"file", "config", "vf", "h", "h_ceramic", "side", "label", "h_corner"}
         bad = set(d) - allowed
         if bad:
             raise InputError(f"{where} keys", sorted(bad), f"a subset of {sorted(allowed)}")
@@ -120,7 +121,7 @@ class MeshSource:
             f = str(p if p.is_absolute() or p.exists() else Path(base) / p)
         try:
             return cls(file=f, config=d.get("config"), vf=d.get("vf"), h=d.get("h"),
-                       h_ceramic=d.get("h_ceramic"), side=d.get("side"),
+                       h_ceramic=d.get("h_ceramic"), side=d.get("side"), h_corner=d.get("h_corner"),
                        label=None if d.get("label") is None else str(d["label"]))
         except InputError as e:          # the scene's key names instead of the CLI options
             key = {"--mesh": "file"}.get(e.name, e.name.lstrip("-").replace("-", "_"))

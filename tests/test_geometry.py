@@ -121,6 +121,9 @@ def test_tiles(tmp_path):
     (dict(config="rectangular", vf=0.9, tiles=0), "tiles"),
     (dict(config="rectangular", vf=0.9, grading=-1), "grading"),
     (dict(config="pellets", vf=0.5, gap=-1e-4), "gap"),
+    (dict(config="rectangular", vf=0.9, h=2e-4, h_corner=3e-4), "h_corner"),
+    (dict(config="rectangular", vf=0.9, h_corner=-1e-5), "h_corner"),
+    (dict(config="laminate", vf=0.9, h_corner=1e-5), "h_corner"),
 ])
 def test_bad_inputs(tmp_path, kw, name):
     """Bad input stops with an InputError naming the input, its value and the range."""
@@ -136,3 +139,27 @@ def test_vf_error_names_range():
     """The VF message gives the configuration's buildable interval."""
     with pytest.raises(InputError, match=r"\[0\.3, 0\.995\] for diamond"):
         geometry.layout("diamond", 0.999)
+
+
+@pytest.mark.parametrize("config", ["rectangular", "hexagonal"])
+def test_corner_size(tmp_path, config):
+    """h_corner refines at the tile corners only: the smallest edge there is about h_corner, edges
+    away from every corner keep the strip size, VF and periodicity are unchanged."""
+    import meshio
+    h, hc = 4e-4, 8e-4
+    base = geometry.build(config, 0.95, tmp_path / "a.msh", h=h, h_ceramic=hc)
+    fine = geometry.build(config, 0.95, tmp_path / "b.msh", h=h, h_ceramic=hc, h_corner=h / 8)
+    assert fine["h_corner"] == h / 8 and base["h_corner"] is None
+    assert fine["periodic_mismatch"] < 1e-12 * SIDE
+    assert abs(fine["vf"] - base["vf"]) < 1e-9
+    assert base["edge_min"] > h / 4 and fine["edge_min"] < h / 4
+    m = meshio.read(tmp_path / "b.msh")
+    x, tri = m.points[:, :2], m.cells_dict["triangle"]
+    lay = geometry.layout(config, 0.95)
+    corners = np.concatenate(lay.polygons)
+    cen = x[tri].mean(axis=1)
+    d = np.min(np.linalg.norm(cen[:, None, :] - corners[None, :, :], axis=2), axis=1)
+    a, b = x[tri[:, 1]] - x[tri[:, 0]], x[tri[:, 2]] - x[tri[:, 0]]
+    size = np.sqrt(np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))        # sqrt(2 x area)
+    assert np.min(size[d < h / 8]) < h / 4          # refined at a corner
+    assert np.min(size[d > 5 * h]) > h / 4          # not far from the corners

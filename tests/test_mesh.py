@@ -237,3 +237,20 @@ def scaled_msh(text: str, f: float) -> str:
                     out.append(" ".join([v[0]] + [repr(float(x) * f) for x in v[1:k]] + v[k:]))
                     i += 1
     return "\n".join(out) + "\n"
+
+
+def test_corner_size_through_the_mesh_source(tmp_path):
+    """h_corner reaches the generator from a scene table and the cache key (a different file),
+    and a mesh file with --h-corner is refused naming the option."""
+    from rvehom.source import MeshSource
+    a = MeshSource.from_table({"config": "rectangular", "vf": 0.9, "h_ceramic": 1e-3})
+    b = MeshSource.from_table({"config": "rectangular", "vf": 0.9, "h_ceramic": 1e-3, "h_corner": 1e-4})
+    assert b.geometry_kw()["h_corner"] == 1e-4 and "h_corner" not in a.geometry_kw()
+    ra, rb = a.load(MPI.COMM_SELF), b.load(MPI.COMM_SELF)
+    assert rb.path != ra.path
+    assert rb.mesh.topology.index_map(2).size_local > ra.mesh.topology.index_map(2).size_local
+    with pytest.raises(InputError, match="--h-corner = -1.0"):
+        MeshSource(config="rectangular", vf=0.9, h_corner=-1.0)
+    assert cli_main(["strength", "--mesh", str(MESHES / "rectangular_95.msh"), "--h-corner", "1e-5",
+                     "--static", "--json", str(tmp_path / "x.json")]) == 2
+    assert not (tmp_path / "x.json").exists()

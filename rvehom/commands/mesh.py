@@ -26,6 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="element size in the polymer strips (m; default strip width / 2.5)")
     p.add_argument("--h-ceramic", type=float, default=None,
                    help="largest element size away from interfaces (m; default side/12)")
+    p.add_argument("--h-corner", type=float, default=None,
+                   help="element size at the tiles' corners (m, <= h; graded; 2D tiles only)")
     p.add_argument("--grading", type=float, default=0.6,
                    help="size growth per unit distance from the interfaces (-)")
     p.add_argument("--tiles", type=int, default=1, help="pattern repetitions per direction")
@@ -113,6 +115,8 @@ def _build_3d(args) -> tuple[dict, dict]:
     if args.config is None:
         raise InputError("config", None, "one of " + ", ".join(geometry3d.CONFIGS_3D) + " (3D cells)")
     geometry3d.check_config_3d(args.config)
+    if args.h_corner is not None:
+        raise InputError("--h-corner", args.h_corner, "none with --dim 3", "corner sizes are 2D only")
     if args.vf is None:
         lo, hi = geometry3d.VF_RANGE_3D[args.config]
         raise InputError("--vf", None, f"a ceramic volume fraction in [{lo}, {hi}]")
@@ -173,7 +177,7 @@ def run(args) -> int:
             raise InputError("--vf", None, f"a ceramic volume fraction in [{lo}, {hi}]")
         out = _output(args)
         kw = dict(side=args.side, h=args.h, h_ceramic=args.h_ceramic, grading=args.grading,
-                  tiles=args.tiles, seed=args.seed, n_pellets=args.n_pellets, gap=args.gap)
+                  tiles=args.tiles, seed=args.seed, n_pellets=args.n_pellets, gap=args.gap, h_corner=args.h_corner)
         check_mesh_size(args)
         summary = geometry.build(args.config, args.vf, out, **kw)
     print(format_summary(summary))

@@ -60,14 +60,19 @@ def add_mesh_source(p: argparse.ArgumentParser, required: bool = True) -> None:
                    help="--config: largest ceramic cell size (m); below 2 M G_f/f_t^2 (0.42 mm for the paper's "
                         "ceramic) no cell needs the snap-back strength reduction")
     p.add_argument("--side", type=number, default=None, metavar="m", help="--config: cell side (m; default 0.0204)")
+    p.add_argument("--h-corner", type=number, default=None, metavar="m",
+                   help="--config: element size at the tiles' corners (m, <= --h; graded): the corners' stress "
+                        "concentration sets the first cracking, resolve them for a mesh-independent strength")
     p.add_argument("--units", choices=sorted(MeshSource.UNITS), default="m",
                    help="--mesh: length unit of the file (default m; mm and um are scaled to metres)")
 
 
 def mesh_source_from_args(args) -> MeshSource:
     """The MeshSource of add_mesh_source options."""
+    if args.mesh and args.h_corner is not None:
+        raise InputError("--h-corner", args.h_corner, "only with --config", "a mesh file keeps its own sizes")
     return MeshSource(file=args.mesh, config=args.config, vf=args.vf, h=args.h, h_ceramic=args.h_ceramic,
-                      side=args.side, units=args.units)
+                      side=args.side, units=args.units, h_corner=args.h_corner)
 
 
 def add_material_arguments(p: argparse.ArgumentParser) -> None:
