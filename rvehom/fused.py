@@ -338,6 +338,23 @@ def failed_rows(cand, kern, kappa, lawp, law_exp, residual, out):
 
 
 @_jit
+def watch_hit(st, lawp, flags, skip, law_exp, residual):
+    """True when an owned damaged cell c with skip[c] == 0 has exhausted its tensile strength,
+    q(kappa) <= residual f_t (the test of failed_rows / CellLaw.failed, the same arithmetic):
+    the compiled form of a fracture hook's check, run inside the step loops."""
+    kap = st[S_KAPPA]
+    for c in range(flags.shape[0]):
+        fl = flags[c]
+        if fl & F_DAM and fl & F_OWNED and skip[c] == 0:
+            e0 = lawp[c, P_E0]
+            if kap[c] > e0:
+                ft = lawp[c, P_FT]
+                if _soften(law_exp, ft, e0, kap[c], lawp[c, P_EF], lawp[c, P_ES]) <= residual * ft:
+                    return True
+    return False
+
+
+@_jit
 def count_positive(a):
     """Number of entries > 0."""
     n = 0
@@ -361,18 +378,22 @@ def move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha):
 @_jit
 def run_steps(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, E, Edot, u, f, nodes, grad, area, phase, ptab,
               lawp, st, flags, law_exp, comp, rows, st_model, mirror, eps_out, sig_out, va, vb, inv_m, m, alpha,
-              fuse):
+              fuse, watch_every, skip, residual):
     """nsteps steps on one rank (no ghosts), v alternating between va (current) and vb; eps/sig
     stored on the last; fuse: nodal update inside the cell pass, else a pass of its own.
-    Returns t, W_int, P_prev, damping work, nstep (dt_prev < 0: no previous step)."""
+    watch_every > 0: after every step that makes nstep a multiple of it, watch_hit(skip, residual)
+    is asked and a hit ends the loop there (eps/sig are stored on those steps too).
+    Returns t, W_int, P_prev, damping work, nstep, hit (dt_prev < 0: no previous step)."""
     Dd = 0.0
+    hit = False
     for k in range(nsteps):
         dtm = dt if dt_prev < 0.0 else 0.5 * (dt + dt_prev)
         E[0], E[1], E[2] = Edot[0] * t, Edot[1] * t, Edot[2] * t
         v_old, v_new = (va, vb) if k % 2 == 0 else (vb, va)
+        wat = watch_every > 0 and (nstep + 1) % watch_every == 0
         P, w = fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
-                          rows, st_model, mirror, eps_out, sig_out, k == nsteps - 1, fuse, v_old, v_new, inv_m, m,
-                          dt, dtm, alpha)
+                          rows, st_model, mirror, eps_out, sig_out, k == nsteps - 1 or wat, fuse, v_old, v_new,
+                          inv_m, m, dt, dtm, alpha)
         if not fuse:
             w = move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha)
         if nstep > 0:
@@ -382,7 +403,10 @@ def run_steps(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, E, Edot, u, f, nodes
         dt_prev = dt
         t += dt
         nstep += 1
-    return t, W_int, P_prev, Dd, nstep
+        if wat and watch_hit(st, lawp, flags, skip, law_exp, residual):
+            hit = True
+            break
+    return t, W_int, P_prev, Dd, nstep, hit
 
 
 # ---------------------------------------------------------------------------------------
@@ -560,19 +584,22 @@ def access_work(u, idx, mask, uc, vc, fint, aff, dt, dtm):
 def run_steps_contact(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, W_c, E, Edot, u, f, nodes, grad, area, phase,
                       ptab, lawp, st, flags, law_exp, comp, rows, st_model, mirror, eps_out, sig_out, va, vb,
                       inv_m, m, alpha, idx, mask, X, uc, vc, aff, fint, ut, vt, fc, pi, pj, ia, ib, shift, PX,
-                      sign, live, kn, kt, cd, mu, pst, gt_prev, d_prev, d_prev2, F, Fd, gn_last, acc):
+                      sign, live, kn, kt, cd, mu, pst, gt_prev, d_prev, d_prev2, F, Fd, gn_last, acc,
+                      watch_every, skip, residual):
     """run_steps with one penalty pair contact through the nodal access (one rank): the cell
     pass, the contact forces at t_n added after it (the order of the numpy contributor path, so
-    the forces are the same to the bit), the nodal pass, the contact work. Returns t, W_int,
-    P_prev, damping work, nstep, W_c."""
+    the forces are the same to the bit), the nodal pass, the contact work; the watch as in
+    run_steps. Returns t, W_int, P_prev, damping work, nstep, W_c, hit."""
     Dd = 0.0
+    hit = False
     for k in range(nsteps):
         dtm = dt if dt_prev < 0.0 else 0.5 * (dt + dt_prev)
         E[0], E[1], E[2] = Edot[0] * t, Edot[1] * t, Edot[2] * t
         v_old, v_new = (va, vb) if k % 2 == 0 else (vb, va)
+        wat = watch_every > 0 and (nstep + 1) % watch_every == 0
         P, w = fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
-                          rows, st_model, mirror, eps_out, sig_out, k == nsteps - 1, False, v_old, v_new, inv_m, m,
-                          dt, dtm, alpha)
+                          rows, st_model, mirror, eps_out, sig_out, k == nsteps - 1 or wat, False, v_old, v_new,
+                          inv_m, m, dt, dtm, alpha)
         P += access_forces(E, f, idx, mask, X, uc, vc, aff, fint, ut, vt, fc, pi, pj, ia, ib, shift, PX, sign,
                            live, kn, kt, cd, mu, pst, gt_prev, d_prev, d_prev2, F, Fd, gn_last, acc, Edot)
         w = move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha)
@@ -584,7 +611,10 @@ def run_steps_contact(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, W_c, E, Edot
         dt_prev = dt
         t += dt
         nstep += 1
-    return t, W_int, P_prev, Dd, nstep, W_c
+        if wat and watch_hit(st, lawp, flags, skip, law_exp, residual):
+            hit = True
+            break
+    return t, W_int, P_prev, Dd, nstep, W_c, hit
 
 
 # ---------------------------------------------------------------------------------------
@@ -613,10 +643,11 @@ def _warm_up() -> None:
         move_nodes(f, inv_m, m, va, vb, u, 1.0, 1.0, alpha)
         for fuse in (True, False):
             run_steps(2, 0.0, 1.0, -1.0, 0.0, 0.0, 0, np.zeros(3), np.ones(3), u, f, *cells, va, vb, inv_m, m,
-                      alpha, fuse)
+                      alpha, fuse, 1, np.zeros(2, np.uint8), 1e-3)
     nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp, _, _, _, eps, sig = cells
     law_stress(eps, sig, phase, ptab, lawp, st, flags, law_exp, comp, True)
     count_positive(st[S_OMEGA])
+    watch_hit(st, lawp, flags, np.zeros(2, np.uint8), False, 1e-3)
     failed_rows(np.arange(2, dtype=np.int64), np.arange(2, dtype=np.int64), st[S_KAPPA], lawp, False, 1e-3,
                 np.zeros(2, bool))
 
@@ -632,7 +663,7 @@ def _warm_up_pairs() -> None:
     idx, mask, _, uc, vc, aff, fint = access
     access_work(u, idx, mask, uc, vc, aff, fint, 1.0, 1.0)
     run_steps_contact(2, 0.0, 1.0, -1.0, 0.0, 0.0, 0, 0.0, np.zeros(3), np.ones(3), u, f, *cells, va, vb, inv_m, m,
-                      0.0, *access, ut, vt, fc, *pairs, acc)
+                      0.0, *access, ut, vt, fc, *pairs, acc, 1, np.zeros(2, np.uint8), 1e-3)
 
 
 def _tiny_pairs():
@@ -649,7 +680,7 @@ def _tiny_pairs():
 def _dispatchers():
     """The compiled entry points (numba dispatchers)."""
     return [fused_step, move_nodes, run_steps, law_stress, pair_forces, access_forces, access_work, run_steps_contact,
-            count_positive, failed_rows]
+            count_positive, failed_rows, watch_hit]
 
 
 def pairs_available() -> bool:
@@ -1069,23 +1100,47 @@ class FusedStep:
         return (self._ops is model.ops and self._law is model.law and self._state is model.state
                 and self.eps is model.eps and self.sig is model.sig)
 
-    def advance(self, model, n: int, v, v_prev, dt_prev, contributors=None, pairs: PairRun | None = None):
+    def advance(self, model, n: int, v, v_prev, dt_prev, contributors=None, pairs: PairRun | None = None,
+                watch=None):
         """n steps of the model (its t, nstep, ledger, u; v, v_prev, dt_prev passed and returned:
         (v, v_prev, dt_prev)). contributors: (add_forces(E) -> affine power W/m, record_work(dt,
         dtm)) of the model's nodal-access force contributors (numpy), or None; pairs: one pair
-        contact computed by the compiled kernels instead (PairRun). Call sync(model) before
-        the model's law state or cell fields are read."""
+        contact computed by the compiled kernels instead (PairRun); watch: (every, residual,
+        skip per model row) on one rank: stop after the first step that makes nstep a multiple of
+        every where an unskipped damaged cell has failed (watch_hit; self.hit tells). Call
+        sync(model) before the model's law state or cell fields are read."""
+        self.hit = False
+        wspec = self._watch_args(watch)
         if pairs is not None:
             arrays, pacc = pairs.state()
             try:
-                return self._advance(model, n, v, v_prev, dt_prev, None, (pairs, arrays, pacc))
+                return self._advance(model, n, v, v_prev, dt_prev, None, (pairs, arrays, pacc), wspec)
             finally:
                 pairs.store(pacc)
-        return self._advance(model, n, v, v_prev, dt_prev, contributors, None)
+        return self._advance(model, n, v, v_prev, dt_prev, contributors, None, wspec)
 
-    def _advance(self, model, n, v, v_prev, dt_prev, contributors, pairs):
+    def _watch_args(self, watch) -> tuple:
+        """(every, skip in kernel order (uint8), residual) of a watch (every 0: none)."""
+        if watch is None or self.parallel:
+            return 0, self._no_skip(), 1.0
+        every, residual, skip_rows = watch
+        key = getattr(self, "_skip_key", None)
+        if key is None or key[0] is not skip_rows:
+            k = np.ones(self.cells.n, np.uint8)
+            k[self.cells.rows] = np.asarray(skip_rows, bool)
+            self._skip_key = (skip_rows, k)
+        return int(every), self._skip_key[1], float(residual)
+
+    def _no_skip(self) -> np.ndarray:
+        if not hasattr(self, "_skip0"):
+            self._skip0 = np.ones(self.cells.n, np.uint8)
+        return self._skip0
+
+    def _advance(self, model, n, v, v_prev, dt_prev, contributors, pairs, wspec=None):
         c, vec = self.cells, model.ops.vec
         alpha, led = float(model.options.damping), model.ledger
+        wspec = wspec or (0, self._no_skip(), 1.0)
+        n0 = model.nstep
         if pairs is not None and pairs[0].k == 0 and not self.parallel:
             pairs = None                  # no pair on this (only) rank: the contact-free loop
         if not self.parallel and contributors is None and pairs is not None:
@@ -1103,14 +1158,15 @@ class FusedStep:
                                     led.P_prev, model.nstep, led.contact, self._E, model.Edot, u, f, nodes, c.grad,
                                     c.area, c.phase, c.ptab, c.lawp, self.st, c.flags, c.law_exp, c.comp,
                                     self.row_of, self.st_model, self.mirror, self.eps, self.sig, va, vb, inv_m, m,
-                                    alpha, *pr.access(idx), *pr.scratch, *arrays, pacc)
+                                    alpha, *pr.access(idx), *pr.scratch, *arrays, pacc, *wspec)
             if self.perm is not None:
                 U[P], Va[P], Vb[P] = u.reshape(-1, 2), va.reshape(-1, 2), vb.reshape(-1, 2)
-            model.t, led.W_int, led.P_prev, dd, model.nstep, led.contact = res
+            model.t, led.W_int, led.P_prev, dd, model.nstep, led.contact, self.hit = res
             led.damping += dd
-            if n % 2:
+            done = model.nstep - n0
+            if done % 2:
                 v, v_prev = v_prev, v
-            dt_prev = model.dt if n else dt_prev
+            dt_prev = model.dt if done else dt_prev
         elif not self.parallel and contributors is None:
             if self.perm is not None:              # the kernel's own numbering: permuted copies in and out
                 P = self.perm
@@ -1122,17 +1178,24 @@ class FusedStep:
             res = run_steps(int(n), model.t, model.dt, -1.0 if dt_prev is None else dt_prev, led.W_int,
                             led.P_prev, model.nstep, self._E, model.Edot, u, f, nodes, c.grad, c.area,
                             c.phase, c.ptab, c.lawp, self.st, c.flags, c.law_exp, c.comp, self.row_of, self.st_model,
-                            self.mirror, self.eps, self.sig, va, vb, inv_m, m, alpha, FUSE_MOVE)
+                            self.mirror, self.eps, self.sig, va, vb, inv_m, m, alpha, FUSE_MOVE, *wspec)
             if self.perm is not None:
                 U[P], Va[P], Vb[P] = u.reshape(-1, 2), va.reshape(-1, 2), vb.reshape(-1, 2)
-            model.t, led.W_int, led.P_prev, dd, model.nstep = res
+            model.t, led.W_int, led.P_prev, dd, model.nstep, self.hit = res
             led.damping += dd
-            if n % 2:
+            done = model.nstep - n0
+            if done % 2:
                 v, v_prev = v_prev, v
-            dt_prev = model.dt if n else dt_prev
+            dt_prev = model.dt if done else dt_prev
         else:
+            every, skip, residual = wspec
             for i in range(int(n)):
-                v, v_prev, dt_prev = self._one_step(model, v, v_prev, dt_prev, contributors, i == n - 1, pairs)
+                wat = every > 0 and (model.nstep + 1) % every == 0
+                v, v_prev, dt_prev = self._one_step(model, v, v_prev, dt_prev, contributors, i == n - 1 or wat,
+                                                    pairs)
+                if wat and watch_hit(self.st, c.lawp, c.flags, skip, c.law_exp, residual):
+                    self.hit = True
+                    break
         return v, v_prev, dt_prev
 
     def _one_step(self, model, v, v_prev, dt_prev, contributors, store, pairs=None):

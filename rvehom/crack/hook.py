@@ -135,6 +135,15 @@ class FractureHook:
         return self._rows
 
     # ------------------------------------------------------------------ callback
+    def watch(self, model: CrackModel):
+        """(residual, skip per cell row) for the explicit model's compiled step loop: __call__
+        does something only when a cell row not skipped (not yet processed) has failed, so the
+        model may run its check there and call this hook only then (ExplicitRVE._watch); None
+        when the hook has other work at its calls (crack line outputs every k steps)."""
+        if self.out_dir is not None and self.params.output_every:
+            return None
+        return self.params.residual, self.processed[self._cell_rows(model)]
+
     def __call__(self, model: CrackModel) -> Remesh | None:
         """Open the facets of newly failed cells; a Remesh, or None when nothing opens."""
         comm = self.comm

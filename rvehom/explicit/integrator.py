@@ -338,10 +338,14 @@ class ExplicitRVE:
         self.ledger.contact += dtm * dot(acc.f_int, 0.5 * (acc.vc + vplus) + acc.aff_rate)
         acc.uc, acc.vc = uc, vplus
 
-    def step(self, n: int = 1) -> None:
-        """Advance n central-difference steps (compiled kernel or numpy path, see self.kernel)."""
+    def step(self, n: int = 1, watch=None) -> None:
+        """Advance n central-difference steps (compiled kernel or numpy path, see self.kernel).
+        watch (compiled kernel, one rank): (every, residual, skip per cell row): stop early after
+        the first step that makes nstep a multiple of every where a damaged cell not skipped has
+        failed (self.watch_hit tells); see run()."""
+        self.watch_hit = False
         if self.kernel == "compiled":
-            self._step_compiled(int(n))
+            self._step_compiled(int(n), watch)
             return
         alpha = self.options.damping
         t0 = time.perf_counter()
@@ -378,7 +382,7 @@ class ExplicitRVE:
                 self._check_finite()
         self._timings["steps_s"] += time.perf_counter() - t0
 
-    def _step_compiled(self, n: int) -> None:
+    def _step_compiled(self, n: int, watch=None) -> None:
         """n steps with the compiled fused kernel (rvehom.fused), in chunks up to the NaN checks."""
         t0 = time.perf_counter()
         if self._fused is None or not self._fused.valid_for(self):
@@ -394,11 +398,15 @@ class ExplicitRVE:
         every = self.options.check_every
         while n > 0:
             k = min(n, every - self.nstep % every)
+            n0 = self.nstep
             self.v_r, self._v_prev, self._dt_prev = self._fused.advance(self, k, self.v_r, self._v_prev,
-                                                                        self._dt_prev, hooks, pairs)
-            n -= k
+                                                                        self._dt_prev, hooks, pairs, watch)
+            n -= self.nstep - n0
             if self.nstep % every == 0:
                 self._check_finite()
+            if self._fused.hit:
+                self.watch_hit = True
+                break
         self._fused.sync(self)                  # the law state and cell fields, for rows and callbacks
         self._timings["steps_s"] += time.perf_counter() - t0
 
@@ -497,11 +505,13 @@ class ExplicitRVE:
 
         t_out = next_output(self.t)
         stop_now = False
+        watch = self._watch()
         while self.t < t_stop and not stop_now:
             k = max(1, int(math.ceil((t_out - self.t) / self.dt * (1 - 1e-12))))
-            for _, ev in self._callbacks:
-                k = min(k, ev - (self.nstep % ev) or ev)
-            self.step(k)
+            for fn, ev in self._callbacks:
+                if watch is None or fn is not watch[0]:
+                    k = min(k, ev - (self.nstep % ev) or ev)
+            self.step(k, None if watch is None else watch[1:])
             if self.t >= t_out * (1 - 1e-12) or self.t >= t_stop:
                 row = self._emit(hist, writer)
                 t_out = next_output(self.t)
@@ -510,15 +520,30 @@ class ExplicitRVE:
                     stop_now = True
             for fn, ev in self._callbacks:       # after the row: a remesh does not change it
                 if self.nstep % ev == 0:
+                    if watch is not None and fn is watch[0] and not self.watch_hit:
+                        continue                 # its check ran in the step loop: nothing failed
                     res = fn(self)
                     if res is not None:
                         self.rebuild(res)
+                    if watch is not None and fn is watch[0]:
+                        watch = self._watch()     # cells it processed (and the rows of a new mesh)
             if any([c.needs_dt_update(self) for c in self._forces]):   # every contributor asked (collective)
                 self.update_dt()
         bar.close()
         hist.peak = find_peak(hist.rows, self.path.direction)
         hist.timings = self.timings()
         return hist
+
+    def _watch(self):
+        """(callback, every, residual, skip per cell row) when the one callback's check can run in
+        the compiled step loop (`fn.watch(model)` -> (residual, skip) or None: the callback is then
+        called only at the multiples of `every` where a damaged cell not skipped has failed, the
+        steps where it would open facets; the same steps, the same results), else None."""
+        if self.kernel != "compiled" or self._par or len(self._callbacks) != 1:
+            return None
+        fn, ev = self._callbacks[0]
+        spec = fn.watch(self) if hasattr(fn, "watch") else None
+        return None if spec is None else (fn, ev, float(spec[0]), np.asarray(spec[1], bool))
 
     def _emit(self, hist: History, writer) -> dict:
         """Write one row (and check it); returns it."""
