@@ -52,6 +52,32 @@ def fractured_run(n, t_end, numpy_contact=False):
         integrator.ExplicitRVE._pair_run = real
 
 
+def _load():
+    """1-minute load average of the machine (other jobs share it), or None."""
+    try:
+        import os
+        return os.getloadavg()[0]
+    except OSError:
+        return None
+
+
+def profile(model, hook) -> dict:
+    """The run by phase (wall s, this rank) and counts: setup, steps, rows, callbacks (the
+    fracture check calls that reached the hook; an insertion's topology / mesh / maps are part of
+    them), rebuilds (state transfer, operators, contact node access, stable step, power
+    iterations), dt and dt_crit at the end."""
+    t = model.timings()
+    out = {k: t.get(k, 0) for k in ("setup_s", "steps_s", "output_s", "callbacks", "callback_s", "rebuilds",
+                                    "rebuild_s", "rebuild_transfer_s", "rebuild_operators_s", "rebuild_access_s",
+                                    "rebuild_stable_s", "rebuild_power_iterations", "steps")}
+    out.update(dt=model.dt, dt_crit=model.dt_crit)
+    if hook is not None:
+        ev = hook.events
+        out.update(events=len(ev), **{f"event_{k}_s": float(sum(e[f"time_{k}"] for e in ev))
+                                      for k in ("topology", "create_mesh", "maps")})
+    return out
+
+
 def balance(model, hook, hist):
     """Energy-balance measures of a fractured run (fractions of the external work)."""
     from rvehom.crack.contact import penalty_energy_gain
@@ -280,6 +306,9 @@ def main():
             rec.update({"numpy_contact_wall_s": w2, "numpy_contact_cpu_s": c2, "slowdown_cpu_numpy_contact": c2 / c0,
                         "numpy_contact_step_ms": 1e3 * m2.timings()["per_step_s"]})
         rec.update({k: v for k, v in balance(m1, hook, h1).items() if k != "energy_error_max"})
+        rec["smeared_profile"] = profile(m0, None)
+        rec["fractured_profile"] = profile(m1, hook)
+        rec["load_avg"] = _load()
         if a.search:
             t0 = time.perf_counter()
             m2, hook2, h2 = scene.explicit_run(n=n, t_end=a.t_end, search=True)

@@ -159,11 +159,21 @@ def test_identity_remesh_and_extra_force_hooks():
     a, b = make(), make()
     a.run(8e-6, n_output=20)
 
+    # power_rtol 0: dt_crit re-estimated after the remesh exactly as at the start (cold, 100 iterations)
+    b.options.power_rtol = 0.0
     b.add_callback(identity_remesh(rve), every=25)
     b.run(8e-6, n_output=20)
     assert b.timings()["rebuilds"] > 0 and b.law.damaged_count(b.state) > 0
     np.testing.assert_allclose(b.sig, a.sig, rtol=1e-9, atol=1e-9 * np.abs(a.sig).max())
     np.testing.assert_array_equal(b.state.omega, a.state.omega)
+    # the default: warm-started from the carried eigenvector, stopped on a relative change; its
+    # estimate only grows from the start's (a Rayleigh quotient of the same mesh) and stays close
+    w = make()
+    w.add_callback(identity_remesh(rve), every=25)
+    w.run(8e-6, n_output=20)
+    assert w.timings()["rebuilds"] > 0 and w._stable_cache[1].iterations < w.options.power_iterations
+    assert a.dt_crit * (1 - 1e-3) <= w.dt_crit <= a.dt_crit * (1 + 1e-9)
+    np.testing.assert_allclose(w.sig, a.sig, rtol=1e-3, atol=1e-3 * np.abs(a.sig).max())
 
     class Spring:
         """A stiff spring between two interior nodes (a stand-in for a contact pair), through the

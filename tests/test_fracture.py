@@ -340,7 +340,8 @@ def test_compiled_pair_contact_equals_numpy_on_2_ranks(mpi, tmp_path):
 
 
 def test_two_insertion_events_independent_energy_balance():
-    """Several insertion events (dt factor 0.7: the crack grows in 4 events): the balance with the
+    """Several insertion events (dt factor 0.5: the crack grows in 4 events; which factor gives
+    several is chaotic in dt): the balance with the
     contact energy counted independently (stored + dissipated, carried across every re-split)
     closes within 3 % at every output row, and the model's contact work (the one ledger of the
     contact work) exceeds stored + dissipated by less than 1 % of the external work."""
@@ -353,7 +354,7 @@ def test_two_insertion_events_independent_energy_balance():
         model.add_row_field("contact_sd", contact_sd)
         model.add_row_field("contact_diss", lambda m: hook.contact.energy(m)["contact_dissipated"])
 
-    model, hook, hist = mod.explicit_run(dt_factor=0.7, setup=setup)
+    model, hook, hist = mod.explicit_run(dt_factor=0.5, setup=setup)
     assert len(hook.events) >= 2
     ext = np.array([r["external"] for r in hist.rows])
     tot = np.array([r["kinetic"] + r["elastic"] + r["dissipated"] + r["damping"] + r["contact_sd"]

@@ -24,9 +24,10 @@ Model (node-to-node on the duplicated copies, lumped over each facet):
   here: it is the integrator's ledger (the explicit model's `energies["contact"]`, or the
   test integrator's), and `penalty_energy_gain(work, report)` = work - stored - dissipated
   is the energy the discrete penalty scheme creates (penalty contact can gain energy);
-* stable step: the contact springs add at most max_i 2 sum_p k_p / m_i to omega^2
-  (Gershgorin on M^-1 K_c), `omega2_bound`; the integrator adds it to its own omega_max^2
-  and recomputes dt when contact pairs appear.
+* stable step: the contact springs (all pairs taken closed) enter the explicit model's
+  dt_crit power iteration on M^-1 (K + K_c) (`linear_stiffness`); their Gershgorin bound
+  max_i 2 sum_p k_p / m_i (`omega2_bound`) goes into the reported element bound, and is added
+  to omega_max^2 instead with the buffer-zone search; dt is recomputed when pairs appear.
 
 Penetration: under a closing traction sigma the penetration is sigma / p = sigma h /
 (factor E), i.e. sigma / (factor E) of the cell size (Munjiza); at the ceramic's f_t
@@ -874,6 +875,28 @@ class CrackContact:
             self._omega2_reported = ws
             w2 += ws
         return w2 / self.pc.damping_dt_factor() ** 2
+
+    def linear_stiffness(self, model: ContactModel):
+        """(key, fn) for the model's dt_crit power iteration: fn(x) = K_c x (N/m, internal-force
+        sign) at the nodes of `nodes(model)` for a displacement x (k, 2) there, K_c the pair
+        springs closed, isotropic max(k_n, k_t) and divided by the damping reduction squared (the
+        same stiffness the Gershgorin bound `omega2_bound` takes); key: the PenaltyContact (the
+        same object: the same K_c). None (the bound is added instead) without pairs or with the
+        buffer-zone search (its contacts change every step)."""
+        self._refresh(model)
+        if self.pc is None or self.search is not None or self.params.search:
+            return None
+        pc = self.pc
+        k = (np.maximum(pc.kn, pc.kt) / pc.damping_dt_factor() ** 2)[:, None]
+
+        def fn(x):
+            x = np.asarray(x, float).reshape(-1, 2)
+            F = k * (x[pc.j] - x[pc.i])
+            f = np.zeros_like(x)
+            np.add.at(f, pc.j, F)
+            np.add.at(f, pc.i, -F)
+            return f
+        return pc, fn
 
     def needs_dt_update(self, model: ContactModel) -> bool:
         """True when the search saw a stiffer contact row than the bound given to the model

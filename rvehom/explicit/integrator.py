@@ -47,7 +47,10 @@ class ExplicitOptions:
     damping: float = 0.0            # mass-proportional damping alpha (1/s) on the fluctuation
     law: str = "linear"             # softening law: linear | exponential
     snap_margin: float = 0.05       # snap-back strength reduction margin (rvehom.laws)
-    power_iterations: int = 100     # for dt_crit
+    power_iterations: int = 100     # for dt_crit (at most, after a remesh: see power_rtol)
+    power_rtol: float = 1e-4        # after a remesh, warm-started from the carried eigenvector: stop on
+                                    # this relative change of the Rayleigh quotient (>= 20 iterations;
+                                    # 0: a cold start and all the iterations, as at the start)
     check_every: int = 20           # steps between NaN checks
     blowup_tol: float = 0.25        # energy created / external work that stops the run
     kernel: str = "auto"            # step kernel: auto (compiled if available) | numpy | compiled (rvehom.fused)
@@ -62,6 +65,7 @@ class ExplicitOptions:
         if self.dt_factor_damaged is not None:
             check_range("dt_factor_damaged", self.dt_factor_damaged, 0.0, 1.0, lo_open=True)
         check_range("damping", self.damping, 0.0, None)
+        check_range("power_rtol", self.power_rtol, 0.0, 0.1)
         if self.dt is not None:
             check_range("dt", self.dt, 0.0, None, lo_open=True)
         if self.law not in laws.LAWS:
@@ -167,17 +171,69 @@ class ExplicitRVE:
 
     # ------------------------------------------------------------------ time step
     def _stable(self) -> stable.StableStep:
-        """Critical steps with the undamaged law and the contributors' bounds."""
-        extra = sum(float(c.omega2_bound(self)) for c in self._forces)
+        """Critical steps with the undamaged law and the contributors: those with a linear
+        stiffness (`linear_stiffness(model)` -> (key, fn) or None) inside the power iteration,
+        the others by their omega^2 bound (added: a looser bound)."""
+        extra = bound = 0.0
+        coupled = []
+        for c in self._forces:
+            w2 = float(c.omega2_bound(self))
+            bound += w2
+            lin = c.linear_stiffness(self) if hasattr(c, "linear_stiffness") else None
+            if lin is None:
+                extra += w2
+            else:
+                coupled.append(lin)
         C, rho = self.law.stiffness(), self._rho_rows()
-        key = (self.ops, C, rho, self.options.power_iterations)
+        iters = self.options.power_iterations
+        ckey = tuple(k for k, _ in coupled)
         got = getattr(self, "_stable_cache", None)
-        if (got is not None and got[0][0] is self.ops and got[0][3] == key[3] and np.array_equal(got[0][1], C)
-                and np.array_equal(got[0][2], rho)):          # same operators, moduli, densities: same K, M
-            return stable.StableStep(got[1].lambda_K, got[1].lambda_elem, float(extra))  # only extra changed
-        s = stable.stable_step(self.ops, self.law.effective, C, rho, extra, self.options.power_iterations)
-        self._stable_cache = (key, s)
+        if (got is not None and got[0][0] is self.ops and got[0][3] == iters and np.array_equal(got[0][1], C)
+                and np.array_equal(got[0][2], rho) and len(got[0][4]) == len(ckey)
+                and all(a is b for a, b in zip(got[0][4], ckey))):   # same K, M and coupled stiffness
+            g = got[1]                                                  # only the bounds changed
+            return stable.StableStep(g.lambda_K, g.lambda_elem, float(extra), float(bound), g.iterations, g.vector)
+        warm, self._eig_warm = getattr(self, "_eig_warm", None), None
+        lam_old = getattr(self, "_lam_carry", 0.0) if warm is not None else 0.0
+        le, self._elem_carry = getattr(self, "_elem_carry", None), None
+        if warm is not None and not self.options.power_rtol > 0:
+            warm = None                  # power_rtol 0: cold start, all the iterations, as at the start
+        if warm is not None:             # the carried eigenvector, plus the cold start (every mode in it)
+            cold = stable._start_vector(self.ops)
+            nw = math.sqrt(self.comm.allreduce(float(np.dot(warm * self.ops.m_r, warm))))
+            nc = math.sqrt(self.comm.allreduce(float(np.dot(cold * self.ops.m_r, cold))))
+            warm = warm / nw + cold / nc if nw > 0 and nc > 0 else None
+        s = stable.stable_step(self.ops, self.law.effective, C, rho, extra, iters,
+                               self._couple([fn for _, fn in coupled]) if coupled else None, bound,
+                               x0=warm, rtol=self.options.power_rtol if warm is not None else 0.0,
+                               min_iter=20, lambda_elem=le)
+        if warm is not None and s.lambda_K < lam_old:
+            # a remesh only duplicates nodes and adds pairs: the old space embeds in the new one
+            # (duplicates equal, masses summing to the parent's), so the old estimate is a
+            # Rayleigh quotient of the new operator too, a lower bound of its largest eigenvalue
+            s = stable.StableStep(lam_old, s.lambda_elem, s.extra, s.extra_bound, s.iterations, s.vector)
+        self._stable_cache = ((self.ops, C, rho, iters, ckey), s)
         return s
+
+    def _couple(self, fns):
+        """K_c x on owned reduced dofs for the contributors' linear stiffnesses fns (each
+        fn(x (k, 2) at its nodes) -> forces (k, 2), N/m), through the nodal access (collective)."""
+        acc, vec, n_own = self._acc, self.ops.vec, self.n_own
+
+        def couple(x):
+            vec.x[:n_own] = x
+            vec.forward("x")
+            xc = vec.x[acc.idx] * acc.mask
+            fc = np.zeros_like(xc)
+            for fn, sl in zip(fns, acc.parts):
+                if sl.stop > sl.start:
+                    fc[sl] += np.asarray(fn(xc[sl]), float).reshape(-1, 2)
+            fc *= acc.mask
+            vec.x[:] = 0.0
+            np.add.at(vec.x, acc.idx, fc)
+            vec.reverse_add("x")
+            return vec.x[:n_own].copy()
+        return couple
 
     def _initial_dt(self) -> float:
         """dt_crit from the operator; dt from the options (a dt above dt_crit is refused)."""
@@ -522,7 +578,10 @@ class ExplicitRVE:
                 if self.nstep % ev == 0:
                     if watch is not None and fn is watch[0] and not self.watch_hit:
                         continue                 # its check ran in the step loop: nothing failed
+                    tc = time.perf_counter()
                     res = fn(self)
+                    self._timings["callbacks"] = self._timings.get("callbacks", 0) + 1
+                    self._timings["callback_s"] = self._timings.get("callback_s", 0.0) + time.perf_counter() - tc
                     if res is not None:
                         self.rebuild(res)
                     if watch is not None and fn is watch[0]:
@@ -642,6 +701,15 @@ class ExplicitRVE:
                  "v": self.full_velocity()[own] - self._aff_rate[own],
                  # the previous half-step velocity (energy() uses both)
                  "v_prev": self.ops.full_from_red(self._velocity_ext(self._v_prev))[own]}
+        got = getattr(self, "_stable_cache", None)
+        if got is not None and got[1].vector is not None and got[1].vector.size == self.n_own:
+            # the dt_crit eigenvector: the next power iteration starts from it (duplicated nodes
+            # take their parent's value, as u); the element bound stays (same cells, same moduli)
+            vec = self.ops.vec
+            vec.x[: self.n_own] = got[1].vector
+            vec.forward("x")
+            nodal["eig"] = self.ops.full_from_red(vec.x)[own]
+        elem, lam_K = self.lambda_elem, self.lambda_K
         n_nodes = imap.size_global
         ncg = self.mesh.topology.index_map(self.mesh.topology.dim).size_global
         # the cell strain/stress of the last step (state t_n) travel with their cells, so a row or
@@ -651,7 +719,9 @@ class ExplicitRVE:
                     "eps": self.eps.T, "sig": self.sig.T}
         old_global = self.cell_global
         nodal_all = {k: gather_global(comm, v, g_nodes, n_nodes) for k, v in nodal.items()}
+        t1 = time.perf_counter()
         self._build(remesh.rve, periodic_factory=remesh.periodic_factory)
+        t2 = time.perf_counter()
         cp = np.asarray(remesh.cell_parent, np.int64)
         if cp.size != self.nc:
             raise InputError("Remesh.cell_parent", cp.size, f"one entry per owned cell ({self.nc})")
@@ -672,10 +742,23 @@ class ExplicitRVE:
         self.v_r[dl[ok]] = nodal_all["v"][npar].ravel()[ok]
         self._v_prev = np.zeros(self.n_own)
         self._v_prev[dl[ok]] = nodal_all["v_prev"][npar].ravel()[ok]
+        if "eig" in nodal_all:
+            self._eig_warm = np.zeros(self.n_own)
+            self._eig_warm[dl[ok]] = nodal_all["eig"][npar].ravel()[ok]
+        self._elem_carry, self._lam_carry = elem, lam_K
+        t3 = time.perf_counter()
         self._setup_access()
+        t4 = time.perf_counter()
         self.update_dt()
-        self._timings["rebuilds"] += 1
-        self._timings["rebuild_s"] = self._timings.get("rebuild_s", 0.0) + time.perf_counter() - t0
+        t5 = time.perf_counter()
+        tm = self._timings
+        tm["rebuilds"] += 1
+        # phases (wall, s): state transfer (gather + take + injection), operators (DOLFINx spaces,
+        # forms, B, periodic map, mass), contributors' node access (contact pairs), stable step
+        for k, v in (("rebuild_s", t5 - t0), ("rebuild_transfer_s", (t1 - t0) + (t3 - t2)),
+                     ("rebuild_operators_s", t2 - t1), ("rebuild_access_s", t4 - t3), ("rebuild_stable_s", t5 - t4)):
+            tm[k] = tm.get(k, 0.0) + v
+        tm["rebuild_power_iterations"] = tm.get("rebuild_power_iterations", 0) + self._stable_cache[1].iterations
 
 
 def _matvec_add(A, x, y) -> None:

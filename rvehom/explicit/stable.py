@@ -1,9 +1,13 @@
 """The stable central-difference step of the reduced lumped-mass system. SI units.
 
-dt_crit = 2/omega_max, omega_max^2 the largest eigenvalue of M_r^-1 K_r (undamaged law, plus
-the contributors' stiffness bounds) by power iteration on the operator, from a deterministic
-start vector (a function of the periodic-invariant position of each dof, so the same on any
-number of ranks); an element bound max_e lambda(K_e, M_e) >= omega_max^2 is reported beside it.
+dt_crit = 2/omega_max, omega_max^2 the largest eigenvalue of M_r^-1 (K_r + K_c) (undamaged law;
+K_c the linear stiffness of the force contributors that offer one, e.g. the penalty contact
+springs; the others add their omega^2 bound) by power iteration on the operator, from a
+deterministic start vector (a function of the periodic-invariant position of each dof, so the
+same on any number of ranks) or, after a remesh, from the previous eigenvector carried to the
+new nodes (stopped when the Rayleigh quotient changes by less than a relative tolerance); an
+element bound max_e lambda(K_e, M_e) (+ every contributor's bound) >= omega_max^2 is reported
+beside it.
 """
 
 from __future__ import annotations
@@ -21,9 +25,12 @@ from .operators import ReducedOperators
 class StableStep:
     """Largest eigenvalues (1/s^2) and the critical steps (s) they give."""
 
-    lambda_K: float          # power iteration on M_r^-1 K_r
+    lambda_K: float          # power iteration on M_r^-1 (K_r + K_c of the coupled contributors)
     lambda_elem: float       # element bound
-    extra: float             # contributors' omega^2 bounds
+    extra: float             # omega^2 bounds of the contributors not in the iteration
+    extra_bound: float | None = None   # every contributor's omega^2 bound (None: extra)
+    iterations: int = 0      # power iterations done
+    vector: np.ndarray | None = None   # the last M-normalised iterate (owned reduced dofs)
 
     @property
     def dt_crit(self) -> float:
@@ -32,8 +39,8 @@ class StableStep:
 
     @property
     def dt_crit_element(self) -> float:
-        """2 / sqrt(lambda_elem + extra), s (a lower bound of dt_crit)."""
-        return 2.0 / math.sqrt(self.lambda_elem + self.extra)
+        """2 / sqrt(lambda_elem + every contributor's bound), s (a lower bound of dt_crit)."""
+        return 2.0 / math.sqrt(self.lambda_elem + (self.extra if self.extra_bound is None else self.extra_bound))
 
 
 def _start_vector(ops: ReducedOperators) -> np.ndarray:
@@ -69,23 +76,35 @@ def apply_K(ops: ReducedOperators, x: np.ndarray, effective) -> np.ndarray:
     return vec.f[: ops.n_own].copy()
 
 
-def power_lambda(ops: ReducedOperators, effective, iters: int) -> float:
-    """Largest eigenvalue of M_r^-1 K_r by power iteration (1/s^2); the u/f buffers are restored."""
+def power_lambda(ops: ReducedOperators, effective, iters: int, couple=None, x0=None, rtol: float = 0.0,
+                 full: bool = False, min_iter: int = 1):
+    """Largest eigenvalue of M_r^-1 (K_r + K_c) by power iteration (1/s^2); the u/f buffers are
+    restored. couple(x) -> K_c x (owned reduced, collective) or None; x0: start vector (owned
+    reduced; None: the deterministic one); rtol > 0: stop once the Rayleigh quotient changed by
+    less than rtol (relative) in one iteration (it only grows), after min_iter iterations. full: (lambda, iterations, the
+    last M-normalised iterate) instead of lambda."""
     comm = ops.comm
-    x = _start_vector(ops)
+    x = _start_vector(ops) if x0 is None else np.array(x0, float)
     lam = 0.0
     saved = ops.vec.u.copy()
-    for _ in range(iters):
+    xn, it = x, 0
+    for it in range(1, iters + 1):
         nrm = math.sqrt(comm.allreduce(float(np.dot(x * ops.m_r, x))))
         if nrm == 0:
             break
-        x = x / nrm
-        y = apply_K(ops, x, effective)
-        lam = comm.allreduce(float(np.dot(x, y)))   # x^T K x with x^T M x = 1
+        xn = x / nrm
+        y = apply_K(ops, xn, effective)
+        if couple is not None:
+            y += couple(xn)
+        new = comm.allreduce(float(np.dot(xn, y)))   # x^T K x with x^T M x = 1
+        done = rtol > 0 and it > max(1, min_iter) and abs(new - lam) <= rtol * abs(new)
+        lam = new
+        if done:
+            break
         x = y * ops.inv_m
     ops.vec.u[:] = saved          # the operator applications used the state buffers
     ops.vec.f[:] = 0.0
-    return lam
+    return (lam, it, xn) if full else lam
 
 
 def element_bound(ops: ReducedOperators, C: np.ndarray, rho: np.ndarray) -> float:
@@ -100,6 +119,12 @@ def element_bound(ops: ReducedOperators, C: np.ndarray, rho: np.ndarray) -> floa
     return ops.comm.allreduce(float(lmax.max()) if lmax.size else 0.0, op=MPI.MAX)
 
 
-def stable_step(ops: ReducedOperators, effective, C, rho, extra: float, iters: int) -> StableStep:
-    """The critical steps of the operators with the undamaged law and extra omega^2 (1/s^2)."""
-    return StableStep(power_lambda(ops, effective, iters), element_bound(ops, C, rho), float(extra))
+def stable_step(ops: ReducedOperators, effective, C, rho, extra: float, iters: int, couple=None,
+                extra_bound: float | None = None, x0=None, rtol: float = 0.0, min_iter: int = 1,
+                lambda_elem: float | None = None) -> StableStep:
+    """The critical steps of the operators with the undamaged law, the coupled contributors'
+    stiffness (couple) and extra omega^2 (1/s^2); lambda_elem: a known element bound (the same
+    cells: a remesh only duplicates nodes), else computed."""
+    lam, it, x = power_lambda(ops, effective, iters, couple, x0, rtol, full=True, min_iter=min_iter)
+    le = element_bound(ops, C, rho) if lambda_elem is None else float(lambda_elem)
+    return StableStep(lam, le, float(extra), None if extra_bound is None else float(extra_bound), it, x)
