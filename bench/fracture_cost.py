@@ -6,6 +6,8 @@ fractured run over a smeared-only run on the same mesh.
 
 Scene: ceramic cell (G_f raised to 500 N/m so coarse cells need no snap-back reduction),
 y tension at 5 /s, a 20 % weaker row of squares at mid height (tests/mpi_fracture.py).
+Both runs are timed from the model's construction (slowdown_cpu; slowdown_cpu_run without it in
+either); each record has both runs by phase (smeared_profile, fractured_profile).
 """
 
 import argparse
@@ -28,26 +30,41 @@ def _cpu():
     return time.process_time()
 
 
+def _cpu_max(c0):
+    """CPU time since c0, the largest over the ranks (collective)."""
+    return MPI.COMM_WORLD.allreduce(_cpu() - c0, op=MPI.MAX)
+
+
 def smeared_run(n, t_end):
-    """Same scene, fracture off: (model, history, wall s, CPU s)."""
-    model = scene.weak_row_model(n)[0]
+    """Same scene, fracture off: (model, history, wall s, CPU s, model setup CPU s); the times
+    include the model's setup (the same as the fractured run's), the setup also apart."""
     t0, c0 = time.perf_counter(), _cpu()
+    model = scene.weak_row_model(n)[0]
+    setup = _cpu_max(c0)
     hist = model.run(t_end, n_output=150)
-    return model, hist, time.perf_counter() - t0, MPI.COMM_WORLD.allreduce(_cpu() - c0, op=MPI.MAX)
+    return model, hist, time.perf_counter() - t0, _cpu_max(c0), setup
 
 
-def fractured_run(n, t_end, numpy_contact=False):
-    """The fractured scene: (model, hook, history, wall s, CPU s); numpy_contact: the contact
-    through the numpy contributor path (force_at per step) even on the compiled kernel (the
-    code before the compiled pair kernel)."""
+def fractured_run(n, t_end, numpy_contact=False, penalty_factor=2.0):
+    """The fractured scene (tests/mpi_fracture.py explicit_run, written out to time the model's
+    setup apart): (model, hook, history, wall s, CPU s, model setup CPU s); the times include
+    the model's setup, the hook's (mesh gather, topology) and the run. numpy_contact: the
+    contact through the numpy contributor path (force_at per step) even on the compiled kernel
+    (the code before the compiled pair kernel); penalty_factor: the contact's (ContactParams)."""
+    from rvehom.crack import hook as hk
+    from rvehom.crack.contact import ContactParams
     from rvehom.explicit import integrator
     real = integrator.ExplicitRVE._pair_run
     if numpy_contact:
         integrator.ExplicitRVE._pair_run = lambda self: None
     try:
         t0, c0 = time.perf_counter(), _cpu()
-        r = scene.explicit_run(n=n, t_end=t_end)
-        return (*r, time.perf_counter() - t0, MPI.COMM_WORLD.allreduce(_cpu() - c0, op=MPI.MAX))
+        model, rve, mats = scene.weak_row_model(n)
+        setup = _cpu_max(c0)
+        hook = hk.make_fracture_hook(hk.FractureParams(every=5, contact=ContactParams(penalty_factor=penalty_factor)), model, rve, mats,
+                                     "periodic")
+        hist = model.run(t_end, n_output=150)
+        return model, hook, hist, time.perf_counter() - t0, _cpu_max(c0), setup
     finally:
         integrator.ExplicitRVE._pair_run = real
 
@@ -252,6 +269,7 @@ def main():
     ap.add_argument("--contact-table", action="store_true", help="pure contact energy vs penalty factor and damping")
     ap.add_argument("--numpy-contact", action="store_true",
                     help="also time the fractured run with the contact on the numpy contributor path")
+    ap.add_argument("--penalty-factor", type=float, default=2.0, help="contact penalty factor of the fractured runs")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     comm = MPI.COMM_WORLD
@@ -276,21 +294,25 @@ def main():
             r0 = smeared_run(n, a.t_end)
             if best0 is None or r0[3] < best0[3]:
                 best0 = r0
-            r1 = fractured_run(n, a.t_end)
+            r1 = fractured_run(n, a.t_end, penalty_factor=a.penalty_factor)
             if best1 is None or r1[4] < best1[4]:
                 best1 = r1
             if a.numpy_contact:
                 r2 = fractured_run(n, a.t_end, numpy_contact=True)
                 if best2 is None or r2[4] < best2[4]:
                     best2 = r2
-        m0, h0, w0, c0 = best0
-        m1, hook, h1, w1, c1 = best1
+        m0, h0, w0, c0, s0 = best0
+        m1, hook, h1, w1, c1, s1 = best1
         ev = hook.events
         tim = m1.timings()
         rec = {"n": n, "cells": 2 * n * n, "ranks": comm.size, "repeat": a.repeat, "kernel": m1.kernel,
+               "penalty_factor": a.penalty_factor,
                "smeared_wall_s": w0, "smeared_step_ms": 1e3 * m0.timings()["per_step_s"], "smeared_steps": m0.nstep,
                "fractured_wall_s": w1, "fractured_step_ms": 1e3 * tim["per_step_s"], "fractured_steps": m1.nstep,
                "slowdown": w1 / w0, "smeared_cpu_s": c0, "fractured_cpu_s": c1, "slowdown_cpu": c1 / c0,
+               "smeared_setup_cpu_s": s0, "fractured_setup_cpu_s": s1,
+               # without the model's setup in either (the hook's setup stays in the fractured run)
+               "slowdown_cpu_run": (c1 - s1) / max(c0 - s0, 1e-300),
                "step_ratio": tim["per_step_s"] / m0.timings()["per_step_s"], "steps_ratio": m1.nstep / m0.nstep,
                "events": len(ev), "opened": hook.n_opened,
                "event_topology_ms": 1e3 * float(np.mean([e["time_topology"] for e in ev])) if ev else None,
@@ -302,7 +324,7 @@ def main():
         rec["insertion_over_step"] = ins / rec["smeared_step_ms"]
         rec["insertion_total_s"] = 1e-3 * ins * len(ev)
         if best2 is not None:
-            m2, _, _, w2, c2 = best2
+            m2, _, _, w2, c2, _ = best2
             rec.update({"numpy_contact_wall_s": w2, "numpy_contact_cpu_s": c2, "slowdown_cpu_numpy_contact": c2 / c0,
                         "numpy_contact_step_ms": 1e3 * m2.timings()["per_step_s"]})
         rec.update({k: v for k, v in balance(m1, hook, h1).items() if k != "energy_error_max"})
