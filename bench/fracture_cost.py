@@ -55,8 +55,15 @@ def fractured_run(n, t_end, numpy_contact=False, penalty_factor=2.0):
     from rvehom.crack.contact import ContactParams
     from rvehom.explicit import integrator
     real = integrator.ExplicitRVE._pair_run
+    real_rebuild = integrator.ExplicitRVE.rebuild
     if numpy_contact:
         integrator.ExplicitRVE._pair_run = lambda self: None
+
+    def rebuild(self, remesh):          # the rebuilds' CPU time too (wall is the model's own timing)
+        c = _cpu()
+        real_rebuild(self, remesh)
+        self._timings["rebuild_cpu_s"] = self._timings.get("rebuild_cpu_s", 0.0) + _cpu() - c
+    integrator.ExplicitRVE.rebuild = rebuild
     try:
         t0, c0 = time.perf_counter(), _cpu()
         model, rve, mats = scene.weak_row_model(n)
@@ -67,6 +74,7 @@ def fractured_run(n, t_end, numpy_contact=False, penalty_factor=2.0):
         return model, hook, hist, time.perf_counter() - t0, _cpu_max(c0), setup
     finally:
         integrator.ExplicitRVE._pair_run = real
+        integrator.ExplicitRVE.rebuild = real_rebuild
 
 
 def _load():
@@ -85,7 +93,7 @@ def profile(model, hook) -> dict:
     iterations), dt and dt_crit at the end."""
     t = model.timings()
     out = {k: t.get(k, 0) for k in ("setup_s", "steps_s", "output_s", "callbacks", "callback_s", "rebuilds",
-                                    "rebuild_s", "rebuild_transfer_s", "rebuild_operators_s", "rebuild_access_s",
+                                    "rebuild_s", "rebuild_cpu_s", "rebuild_transfer_s", "rebuild_operators_s", "rebuild_access_s",
                                     "rebuild_stable_s", "rebuild_power_iterations", "steps")}
     out.update(dt=model.dt, dt_crit=model.dt_crit)
     if hook is not None:

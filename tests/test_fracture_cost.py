@@ -63,6 +63,30 @@ def test_contact_springs_in_the_power_iteration():
     assert 0.99 * lam_true <= m.lambda_K <= lam_true * (1 + 1e-9)
     assert m.dt_crit == pytest.approx(2.0 / np.sqrt(m.lambda_K), rel=1e-12)
     assert m.dt_crit_element <= m.dt_crit
-    # warm started after the remesh: fewer iterations than the cold 100
+    # warm started after the remesh: the bulk and the coupled iteration together take fewer than
+    # one cold iteration's 100
     assert s.iterations < m.options.power_iterations
     assert m.timings()["rebuild_power_iterations"] < m.options.power_iterations * len(hook.events)
+    # the bulk alone: its own eigenvalue (the cells' dt_crit), not below the bulk of a long iteration
+    assert 0.99 * lam_bulk <= m.lambda_bulk <= lam_bulk * (1 + 1e-9)
+    # dt once damaged: dt_factor_damaged x the cells' own dt_crit, below dt_factor x the coupled one
+    o = m.options
+    assert m.dt == pytest.approx(min(o.dt_factor * m.dt_crit, o.dt_factor_damaged * m.dt_crit_bulk), rel=1e-12)
+    assert m.dt < o.dt_factor * m.dt_crit
+
+
+def test_fractured_run_takes_the_smeared_runs_steps_and_keeps_its_balance():
+    """With the default factors the contact springs do not lower dt (dt_factor_damaged x the
+    cells' dt_crit is below dt_factor x the coupled one): about as many steps as the smeared run,
+    and the energy balances stay closed."""
+    _compiled()
+    mod = _scene()
+    m0 = mod.weak_row_model(24)[0]
+    m0.run(1.5e-4, n_output=150)
+    m, hook, hist = mod.explicit_run(n=24)
+    assert len(hook.events) >= 1
+    assert m.nstep <= 1.01 * m0.nstep
+    assert max(r["energy_error"] for r in hist.rows) < 0.01
+    e, c = m.energy(), hook.contact.energy(m)
+    tot = e["kinetic"] + e["elastic"] + e["dissipated"] + e["damping"] + c["contact_stored"] + c["contact_dissipated"]
+    assert abs(tot - e["external"]) < 0.01 * e["external"]

@@ -192,28 +192,39 @@ class ExplicitRVE:
                 and np.array_equal(got[0][2], rho) and len(got[0][4]) == len(ckey)
                 and all(a is b for a, b in zip(got[0][4], ckey))):   # same K, M and coupled stiffness
             g = got[1]                                                  # only the bounds changed
-            return stable.StableStep(g.lambda_K, g.lambda_elem, float(extra), float(bound), g.iterations, g.vector)
-        warm, self._eig_warm = getattr(self, "_eig_warm", None), None
-        lam_old = getattr(self, "_lam_carry", 0.0) if warm is not None else 0.0
-        le, self._elem_carry = getattr(self, "_elem_carry", None), None
-        if warm is not None and not self.options.power_rtol > 0:
-            warm = None                  # power_rtol 0: cold start, all the iterations, as at the start
-        if warm is not None:             # the carried eigenvector, plus the cold start (every mode in it)
-            cold = stable._start_vector(self.ops)
-            nw = math.sqrt(self.comm.allreduce(float(np.dot(warm * self.ops.m_r, warm))))
-            nc = math.sqrt(self.comm.allreduce(float(np.dot(cold * self.ops.m_r, cold))))
-            warm = warm / nw + cold / nc if nw > 0 and nc > 0 else None
-        s = stable.stable_step(self.ops, self.law.effective, C, rho, extra, iters,
-                               self._couple([fn for _, fn in coupled]) if coupled else None, bound,
-                               x0=warm, rtol=self.options.power_rtol if warm is not None else 0.0,
-                               min_iter=20, lambda_elem=le)
-        if warm is not None and s.lambda_K < lam_old:
-            # a remesh only duplicates nodes and adds pairs: the old space embeds in the new one
-            # (duplicates equal, masses summing to the parent's), so the old estimate is a
-            # Rayleigh quotient of the new operator too, a lower bound of its largest eigenvalue
-            s = stable.StableStep(lam_old, s.lambda_elem, s.extra, s.extra_bound, s.iterations, s.vector)
+            return stable.StableStep(g.lambda_K, g.lambda_elem, float(extra), float(bound), g.iterations, g.vector,
+                                     g.lambda_bulk)
+        carry, self._carry = getattr(self, "_carry", None), None      # from a remesh (rebuild)
+        warm = carry["vec"] if carry is not None else None
+        lb, it, xb = self._power(None, warm, carry["lam_bulk"] if carry is not None else 0.0)
+        lam = lb
+        if coupled:                      # from the bulk eigenvector (+ the cold start) after a remesh
+            lam, itc, _ = self._power(self._couple([fn for _, fn in coupled]), xb if carry is not None else None,
+                                      carry["lam"] if carry is not None else 0.0)
+            it += itc
+        le = carry["elem"] if carry is not None else stable.element_bound(self.ops, C, rho)
+        s = stable.StableStep(lam, le, float(extra), float(bound), it, xb, lb)
         self._stable_cache = ((self.ops, C, rho, iters, ckey), s)
         return s
+
+    def _power(self, couple, warm, floor: float):
+        """(lambda, iterations, M-normalised last iterate) of M_r^-1 (K_r + couple): cold (the
+        deterministic start, all power_iterations), or, with warm (a remesh's carried vector) and
+        power_rtol > 0, from warm plus the cold start (every mode in it, the crack faces' new ones
+        too) stopped on power_rtol after >= 20 iterations, and never below floor: a remesh only
+        duplicates nodes and adds pairs, so the old space embeds in the new one (duplicates equal,
+        masses summing to the parent's) and the old estimate is a Rayleigh quotient of the new
+        operator too, a lower bound of its largest eigenvalue."""
+        ops, iters = self.ops, self.options.power_iterations
+        if warm is None or not self.options.power_rtol > 0:
+            return stable.power_lambda(ops, self.law.effective, iters, couple, full=True)
+        cold = stable._start_vector(ops)
+        nw = math.sqrt(self.comm.allreduce(float(np.dot(warm * ops.m_r, warm))))
+        nc = math.sqrt(self.comm.allreduce(float(np.dot(cold * ops.m_r, cold))))
+        x0 = warm / nw + cold / nc if nw > 0 else cold
+        lam, it, x = stable.power_lambda(ops, self.law.effective, iters, couple, x0, self.options.power_rtol,
+                                         full=True, min_iter=20)
+        return max(lam, floor), it, x
 
     def _couple(self, fns):
         """K_c x on owned reduced dofs for the contributors' linear stiffnesses fns (each
@@ -248,8 +259,19 @@ class ExplicitRVE:
         return float(opt.dt)
 
     def _set_stable(self, s: stable.StableStep) -> None:
-        self.lambda_K, self.lambda_elem = s.lambda_K, s.lambda_elem
-        self.dt_crit, self.dt_crit_element = s.dt_crit, s.dt_crit_element
+        self.lambda_K, self.lambda_elem, self.lambda_bulk = s.lambda_K, s.lambda_elem, s.lambda_bulk
+        self.dt_crit, self.dt_crit_element, self.dt_crit_bulk = s.dt_crit, s.dt_crit_element, s.dt_crit_bulk
+
+    def _dt_target(self) -> float:
+        """The step dt is lowered to: dt_factor x dt_crit (stability, the contributors' stiffness
+        in it) and, once cells are damaged, at most dt_factor_damaged x the cells' own dt_crit
+        (dt_crit_bulk: the accuracy of the softening cells, their own highest frequency; the
+        contact springs do not change it). Without contributors: dt_factor_in_force x dt_crit."""
+        o = self.options
+        tgt = o.dt_factor * self.dt_crit
+        if self._damaged_seen and o.dt_factor_damaged is not None:
+            tgt = min(tgt, o.dt_factor_damaged * self.dt_crit_bulk)
+        return tgt
 
     @property
     def dt_factor(self) -> float:
@@ -262,7 +284,7 @@ class ExplicitRVE:
     def update_dt(self) -> None:
         """Recompute dt_crit (new mesh or contact stiffness); lower dt if it is now too large."""
         self._set_stable(self._stable())
-        self.dt = min(self.dt, self.dt_factor * self.dt_crit)
+        self.dt = min(self.dt, self._dt_target())
 
     # ------------------------------------------------------------------ fields
     def macro_strain(self, t=None) -> np.ndarray:
@@ -616,7 +638,7 @@ class ExplicitRVE:
         if row["damaged_cells"] and not self._damaged_seen:      # the same on every rank (a sum)
             self._damaged_seen = True
             if self.options.dt is None:
-                self.dt = min(self.dt, self.dt_factor * self.dt_crit)
+                self.dt = min(self.dt, self._dt_target())
         return row
 
     def timings(self) -> dict:
@@ -703,13 +725,13 @@ class ExplicitRVE:
                  "v_prev": self.ops.full_from_red(self._velocity_ext(self._v_prev))[own]}
         got = getattr(self, "_stable_cache", None)
         if got is not None and got[1].vector is not None and got[1].vector.size == self.n_own:
-            # the dt_crit eigenvector: the next power iteration starts from it (duplicated nodes
-            # take their parent's value, as u); the element bound stays (same cells, same moduli)
+            # the bulk dt_crit eigenvector: the next power iteration starts from it (duplicated
+            # nodes take their parent's value, as u); the element bound stays (same cells, moduli)
             vec = self.ops.vec
             vec.x[: self.n_own] = got[1].vector
             vec.forward("x")
             nodal["eig"] = self.ops.full_from_red(vec.x)[own]
-        elem, lam_K = self.lambda_elem, self.lambda_K
+        carry = {"elem": self.lambda_elem, "lam": self.lambda_K, "lam_bulk": self.lambda_bulk, "vec": None}
         n_nodes = imap.size_global
         ncg = self.mesh.topology.index_map(self.mesh.topology.dim).size_global
         # the cell strain/stress of the last step (state t_n) travel with their cells, so a row or
@@ -743,9 +765,9 @@ class ExplicitRVE:
         self._v_prev = np.zeros(self.n_own)
         self._v_prev[dl[ok]] = nodal_all["v_prev"][npar].ravel()[ok]
         if "eig" in nodal_all:
-            self._eig_warm = np.zeros(self.n_own)
-            self._eig_warm[dl[ok]] = nodal_all["eig"][npar].ravel()[ok]
-        self._elem_carry, self._lam_carry = elem, lam_K
+            carry["vec"] = np.zeros(self.n_own)
+            carry["vec"][dl[ok]] = nodal_all["eig"][npar].ravel()[ok]
+        self._carry = carry
         t3 = time.perf_counter()
         self._setup_access()
         t4 = time.perf_counter()

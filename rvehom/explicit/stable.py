@@ -30,7 +30,13 @@ class StableStep:
     extra: float             # omega^2 bounds of the contributors not in the iteration
     extra_bound: float | None = None   # every contributor's omega^2 bound (None: extra)
     iterations: int = 0      # power iterations done
-    vector: np.ndarray | None = None   # the last M-normalised iterate (owned reduced dofs)
+    vector: np.ndarray | None = None   # the last M-normalised iterate of the bulk (owned reduced dofs)
+    lambda_bulk: float | None = None   # the cells alone, M_r^-1 K_r (None: lambda_K)
+
+    @property
+    def dt_crit_bulk(self) -> float:
+        """2 / sqrt(lambda_bulk), s: the cells' own critical step (no contributor)."""
+        return 2.0 / math.sqrt(self.lambda_K if self.lambda_bulk is None else self.lambda_bulk)
 
     @property
     def dt_crit(self) -> float:
@@ -127,4 +133,5 @@ def stable_step(ops: ReducedOperators, effective, C, rho, extra: float, iters: i
     cells: a remesh only duplicates nodes), else computed."""
     lam, it, x = power_lambda(ops, effective, iters, couple, x0, rtol, full=True, min_iter=min_iter)
     le = element_bound(ops, C, rho) if lambda_elem is None else float(lambda_elem)
-    return StableStep(lam, le, float(extra), None if extra_bound is None else float(extra_bound), it, x)
+    return StableStep(lam, le, float(extra), None if extra_bound is None else float(extra_bound), it, x,
+                      None if couple is not None else lam)
