@@ -1046,6 +1046,12 @@ class PairRun:
             self.pc.kernel_store(acc)
 
 
+def _MPI_LOR():
+    """MPI.LOR (mpi4py imported only where a parallel run needs it)."""
+    from mpi4py import MPI
+    return MPI.LOR
+
+
 class FusedStep:
     """The compiled explicit step of one ExplicitRVE (periodic cells), built for the model's
     current operators, law and law state (`valid_for` tells when the integrator must build a
@@ -1106,9 +1112,10 @@ class FusedStep:
         (v, v_prev, dt_prev)). contributors: (add_forces(E) -> affine power W/m, record_work(dt,
         dtm)) of the model's nodal-access force contributors (numpy), or None; pairs: one pair
         contact computed by the compiled kernels instead (PairRun); watch: (every, residual,
-        skip per model row) on one rank: stop after the first step that makes nstep a multiple of
+        skip per model row): stop after the first step that makes nstep a multiple of
         every where an unskipped damaged cell has failed (watch_hit; self.hit tells). Call
-        sync(model) before the model's law state or cell fields are read."""
+        sync(model) before the model's law state or cell fields are read. On several ranks the
+        watch is collective (an allreduce at each check)."""
         self.hit = False
         wspec = self._watch_args(watch)
         if pairs is not None:
@@ -1121,7 +1128,7 @@ class FusedStep:
 
     def _watch_args(self, watch) -> tuple:
         """(every, skip in kernel order (uint8), residual) of a watch (every 0: none)."""
-        if watch is None or self.parallel:
+        if watch is None:
             return 0, self._no_skip(), 1.0
         every, residual, skip_rows = watch
         key = getattr(self, "_skip_key", None)
@@ -1193,9 +1200,13 @@ class FusedStep:
                 wat = every > 0 and (model.nstep + 1) % every == 0
                 v, v_prev, dt_prev = self._one_step(model, v, v_prev, dt_prev, contributors, i == n - 1 or wat,
                                                     pairs)
-                if wat and watch_hit(self.st, c.lawp, c.flags, skip, c.law_exp, residual):
-                    self.hit = True
-                    break
+                if wat:
+                    hit = watch_hit(self.st, c.lawp, c.flags, skip, c.law_exp, residual)
+                    if self.parallel:                # every rank stops at the same step
+                        hit = model.comm.allreduce(bool(hit), op=_MPI_LOR())
+                    if hit:
+                        self.hit = True
+                        break
         return v, v_prev, dt_prev
 
     def _one_step(self, model, v, v_prev, dt_prev, contributors, store, pairs=None):

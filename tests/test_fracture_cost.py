@@ -67,7 +67,7 @@ def test_contact_springs_in_the_power_iteration():
     # one cold iteration's 100
     assert s.iterations < m.options.power_iterations
     assert m.timings()["rebuild_power_iterations"] < m.options.power_iterations * len(hook.events)
-    # the bulk alone: its own eigenvalue (the cells' dt_crit), not below the bulk of a long iteration
+    # the bulk alone (the cells' dt_crit): carried over the remesh, a lower bound, close
     assert 0.99 * lam_bulk <= m.lambda_bulk <= lam_bulk * (1 + 1e-9)
     # dt once damaged: dt_factor_damaged x the cells' own dt_crit, below dt_factor x the coupled one
     o = m.options

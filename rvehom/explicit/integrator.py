@@ -196,7 +196,14 @@ class ExplicitRVE:
                                      g.lambda_bulk)
         carry, self._carry = getattr(self, "_carry", None), None      # from a remesh (rebuild)
         warm = carry["vec"] if carry is not None else None
-        lb, it, xb = self._power(None, warm, carry["lam_bulk"] if carry is not None else 0.0)
+        if coupled and warm is not None and self.options.power_rtol > 0:
+            # after a remesh with coupled contributors: one iteration, the coupled one (stability);
+            # the cells' own eigenvalue (for dt_factor_damaged, an accuracy factor) is the previous
+            # one, a lower bound (a remesh only adds modes: +0.3 % on the test scene), and the
+            # carried vector is kept for the next remesh
+            lb, it, xb = carry["lam_bulk"], 0, warm
+        else:
+            lb, it, xb = self._power(None, warm, carry["lam_bulk"] if carry is not None else 0.0)
         lam = lb
         if coupled:                      # from the bulk eigenvector (+ the cold start) after a remesh
             lam, itc, _ = self._power(self._couple([fn for _, fn in coupled]), xb if carry is not None else None,
@@ -418,7 +425,7 @@ class ExplicitRVE:
 
     def step(self, n: int = 1, watch=None) -> None:
         """Advance n central-difference steps (compiled kernel or numpy path, see self.kernel).
-        watch (compiled kernel, one rank): (every, residual, skip per cell row): stop early after
+        watch (compiled kernel): (every, residual, skip per cell row): stop early after
         the first step that makes nstep a multiple of every where a damaged cell not skipped has
         failed (self.watch_hit tells); see run()."""
         self.watch_hit = False
@@ -620,7 +627,7 @@ class ExplicitRVE:
         the compiled step loop (`fn.watch(model)` -> (residual, skip) or None: the callback is then
         called only at the multiples of `every` where a damaged cell not skipped has failed, the
         steps where it would open facets; the same steps, the same results), else None."""
-        if self.kernel != "compiled" or self._par or len(self._callbacks) != 1:
+        if self.kernel != "compiled" or len(self._callbacks) != 1:
             return None
         fn, ev = self._callbacks[0]
         spec = fn.watch(self) if hasattr(fn, "watch") else None
