@@ -139,7 +139,9 @@ def checkpoint_key(rve, materials, params: StrengthParams, ranks: int, field: di
         "mesh_sha256": getattr(rve, "sha256", None), "cells": int(rve.mesh.topology.index_map(2).size_global),
         "refine": params.refine, "refined_digest": rve.report.get("refine", {}).get("digest"),
         "materials": mats, "theta_deg": params.theta_deg, "rate": params.rate,
-        "explicit": params.explicit.to_dict(), "ranks": int(ranks),
+        # power_rtol acts only after a remesh (fracture, which cannot be checkpointed): left out, so
+        # checkpoints written before it existed still resume
+        "explicit": {k: v for k, v in params.explicit.to_dict().items() if k != "power_rtol"}, "ranks": int(ranks),
         **({"plane": params.plane} if params.plane != "strain" else {}),
         **({"strength_field": {k: {f: v[f] for f in ("m", "seed", "tiles", "digest")} for k, v in field.items()}}
            if field else {})}, default=str))
