@@ -42,8 +42,9 @@ class ExplicitOptions:
     bc: str = "periodic"            # "periodic" or "simplified"
     dt: float | None = None         # requested step (s); None: dt_factor * dt_crit
     dt_factor: float = 0.9          # safety factor on dt_crit
-    dt_factor_damaged: float | None = 0.35  # factor once cells are damaged (None: keep dt_factor), see
-                                            # docs/explicit.md "Energy over the whole run"
+    dt_factor_damaged: float | None = 0.35  # once cells are damaged dt <= this x the cells' own dt_crit
+                                            # (and <= dt_factor x dt_crit; None: keep dt_factor), see
+                                            # docs/explicit.md "Critical step", "Energy over the whole run"
     damping: float = 0.0            # mass-proportional damping alpha (1/s) on the fluctuation
     law: str = "linear"             # softening law: linear | exponential
     snap_margin: float = 0.05       # snap-back strength reduction margin (rvehom.laws)
