@@ -42,12 +42,16 @@ class ExplicitOptions:
     bc: str = "periodic"            # "periodic" or "simplified"
     dt: float | None = None         # requested step (s); None: dt_factor * dt_crit
     dt_factor: float = 0.9          # safety factor on dt_crit
-    dt_factor_damaged: float | None = 0.35  # factor once cells are damaged (None: keep dt_factor), see
-                                            # docs/explicit.md "Energy over the whole run"
+    dt_factor_damaged: float | None = 0.35  # once cells are damaged dt <= this x the cells' own dt_crit
+                                            # (and <= dt_factor x dt_crit; None: keep dt_factor), see
+                                            # docs/explicit.md "Critical step", "Energy over the whole run"
     damping: float = 0.0            # mass-proportional damping alpha (1/s) on the fluctuation
     law: str = "linear"             # softening law: linear | exponential
     snap_margin: float = 0.05       # snap-back strength reduction margin (rvehom.laws)
-    power_iterations: int = 100     # for dt_crit
+    power_iterations: int = 100     # for dt_crit (at most, after a remesh: see power_rtol)
+    power_rtol: float = 1e-4        # after a remesh, warm-started from the carried eigenvector: stop on
+                                    # this relative change of the Rayleigh quotient (>= 20 iterations;
+                                    # 0: a cold start and all the iterations, as at the start)
     check_every: int = 20           # steps between NaN checks
     blowup_tol: float = 0.25        # energy created / external work that stops the run
     kernel: str = "auto"            # step kernel: auto (compiled if available) | numpy | compiled (rvehom.fused)
@@ -62,6 +66,7 @@ class ExplicitOptions:
         if self.dt_factor_damaged is not None:
             check_range("dt_factor_damaged", self.dt_factor_damaged, 0.0, 1.0, lo_open=True)
         check_range("damping", self.damping, 0.0, None)
+        check_range("power_rtol", self.power_rtol, 0.0, 0.1)
         if self.dt is not None:
             check_range("dt", self.dt, 0.0, None, lo_open=True)
         if self.law not in laws.LAWS:
@@ -167,17 +172,87 @@ class ExplicitRVE:
 
     # ------------------------------------------------------------------ time step
     def _stable(self) -> stable.StableStep:
-        """Critical steps with the undamaged law and the contributors' bounds."""
-        extra = sum(float(c.omega2_bound(self)) for c in self._forces)
+        """Critical steps with the undamaged law and the contributors: those with a linear
+        stiffness (`linear_stiffness(model)` -> (key, fn) or None) inside the power iteration,
+        the others by their omega^2 bound (added: a looser bound)."""
+        extra = bound = 0.0
+        coupled = []
+        for c in self._forces:
+            w2 = float(c.omega2_bound(self))
+            bound += w2
+            lin = c.linear_stiffness(self) if hasattr(c, "linear_stiffness") else None
+            if lin is None:
+                extra += w2
+            else:
+                coupled.append(lin)
         C, rho = self.law.stiffness(), self._rho_rows()
-        key = (self.ops, C, rho, self.options.power_iterations)
+        iters = self.options.power_iterations
+        ckey = tuple(k for k, _ in coupled)
         got = getattr(self, "_stable_cache", None)
-        if (got is not None and got[0][0] is self.ops and got[0][3] == key[3] and np.array_equal(got[0][1], C)
-                and np.array_equal(got[0][2], rho)):          # same operators, moduli, densities: same K, M
-            return stable.StableStep(got[1].lambda_K, got[1].lambda_elem, float(extra))  # only extra changed
-        s = stable.stable_step(self.ops, self.law.effective, C, rho, extra, self.options.power_iterations)
-        self._stable_cache = (key, s)
+        if (got is not None and got[0][0] is self.ops and got[0][3] == iters and np.array_equal(got[0][1], C)
+                and np.array_equal(got[0][2], rho) and len(got[0][4]) == len(ckey)
+                and all(a is b for a, b in zip(got[0][4], ckey))):   # same K, M and coupled stiffness
+            g = got[1]                                                  # only the bounds changed
+            return stable.StableStep(g.lambda_K, g.lambda_elem, float(extra), float(bound), g.iterations, g.vector,
+                                     g.lambda_bulk)
+        carry, self._carry = getattr(self, "_carry", None), None      # from a remesh (rebuild)
+        warm = carry["vec"] if carry is not None else None
+        if coupled and warm is not None and self.options.power_rtol > 0:
+            # after a remesh with coupled contributors: one iteration, the coupled one (stability);
+            # the cells' own eigenvalue (for dt_factor_damaged, an accuracy factor) is the previous
+            # one, a lower bound (a remesh only adds modes: +0.3 % on the test scene), and the
+            # carried vector is kept for the next remesh
+            lb, it, xb = carry["lam_bulk"], 0, warm
+        else:
+            lb, it, xb = self._power(None, warm, carry["lam_bulk"] if carry is not None else 0.0)
+        lam = lb
+        if coupled:                      # from the bulk eigenvector (+ the cold start) after a remesh
+            lam, itc, _ = self._power(self._couple([fn for _, fn in coupled]), xb if carry is not None else None,
+                                      carry["lam"] if carry is not None else 0.0)
+            it += itc
+        le = carry["elem"] if carry is not None else stable.element_bound(self.ops, C, rho)
+        s = stable.StableStep(lam, le, float(extra), float(bound), it, xb, lb)
+        self._stable_cache = ((self.ops, C, rho, iters, ckey), s)
         return s
+
+    def _power(self, couple, warm, floor: float):
+        """(lambda, iterations, M-normalised last iterate) of M_r^-1 (K_r + couple): cold (the
+        deterministic start, all power_iterations), or, with warm (a remesh's carried vector) and
+        power_rtol > 0, from warm plus the cold start (every mode in it, the crack faces' new ones
+        too) stopped on power_rtol after >= 20 iterations, and never below floor: a remesh only
+        duplicates nodes and adds pairs, so the old space embeds in the new one (duplicates equal,
+        masses summing to the parent's) and the old estimate is a Rayleigh quotient of the new
+        operator too, a lower bound of its largest eigenvalue."""
+        ops, iters = self.ops, self.options.power_iterations
+        if warm is None or not self.options.power_rtol > 0:
+            return stable.power_lambda(ops, self.law.effective, iters, couple, full=True)
+        cold = stable._start_vector(ops)
+        nw = math.sqrt(self.comm.allreduce(float(np.dot(warm * ops.m_r, warm))))
+        nc = math.sqrt(self.comm.allreduce(float(np.dot(cold * ops.m_r, cold))))
+        x0 = warm / nw + cold / nc if nw > 0 else cold
+        lam, it, x = stable.power_lambda(ops, self.law.effective, iters, couple, x0, self.options.power_rtol,
+                                         full=True, min_iter=20)
+        return max(lam, floor), it, x
+
+    def _couple(self, fns):
+        """K_c x on owned reduced dofs for the contributors' linear stiffnesses fns (each
+        fn(x (k, 2) at its nodes) -> forces (k, 2), N/m), through the nodal access (collective)."""
+        acc, vec, n_own = self._acc, self.ops.vec, self.n_own
+
+        def couple(x):
+            vec.x[:n_own] = x
+            vec.forward("x")
+            xc = vec.x[acc.idx] * acc.mask
+            fc = np.zeros_like(xc)
+            for fn, sl in zip(fns, acc.parts):
+                if sl.stop > sl.start:
+                    fc[sl] += np.asarray(fn(xc[sl]), float).reshape(-1, 2)
+            fc *= acc.mask
+            vec.x[:] = 0.0
+            np.add.at(vec.x, acc.idx, fc)
+            vec.reverse_add("x")
+            return vec.x[:n_own].copy()
+        return couple
 
     def _initial_dt(self) -> float:
         """dt_crit from the operator; dt from the options (a dt above dt_crit is refused)."""
@@ -192,8 +267,19 @@ class ExplicitRVE:
         return float(opt.dt)
 
     def _set_stable(self, s: stable.StableStep) -> None:
-        self.lambda_K, self.lambda_elem = s.lambda_K, s.lambda_elem
-        self.dt_crit, self.dt_crit_element = s.dt_crit, s.dt_crit_element
+        self.lambda_K, self.lambda_elem, self.lambda_bulk = s.lambda_K, s.lambda_elem, s.lambda_bulk
+        self.dt_crit, self.dt_crit_element, self.dt_crit_bulk = s.dt_crit, s.dt_crit_element, s.dt_crit_bulk
+
+    def _dt_target(self) -> float:
+        """The step dt is lowered to: dt_factor x dt_crit (stability, the contributors' stiffness
+        in it) and, once cells are damaged, at most dt_factor_damaged x the cells' own dt_crit
+        (dt_crit_bulk: the accuracy of the softening cells, their own highest frequency; the
+        contact springs do not change it). Without contributors: dt_factor_in_force x dt_crit."""
+        o = self.options
+        tgt = o.dt_factor * self.dt_crit
+        if self._damaged_seen and o.dt_factor_damaged is not None:
+            tgt = min(tgt, o.dt_factor_damaged * self.dt_crit_bulk)
+        return tgt
 
     @property
     def dt_factor(self) -> float:
@@ -206,7 +292,7 @@ class ExplicitRVE:
     def update_dt(self) -> None:
         """Recompute dt_crit (new mesh or contact stiffness); lower dt if it is now too large."""
         self._set_stable(self._stable())
-        self.dt = min(self.dt, self.dt_factor * self.dt_crit)
+        self.dt = min(self.dt, self._dt_target())
 
     # ------------------------------------------------------------------ fields
     def macro_strain(self, t=None) -> np.ndarray:
@@ -338,10 +424,14 @@ class ExplicitRVE:
         self.ledger.contact += dtm * dot(acc.f_int, 0.5 * (acc.vc + vplus) + acc.aff_rate)
         acc.uc, acc.vc = uc, vplus
 
-    def step(self, n: int = 1) -> None:
-        """Advance n central-difference steps (compiled kernel or numpy path, see self.kernel)."""
+    def step(self, n: int = 1, watch=None) -> None:
+        """Advance n central-difference steps (compiled kernel or numpy path, see self.kernel).
+        watch (compiled kernel): (every, residual, skip per cell row): stop early after
+        the first step that makes nstep a multiple of every where a damaged cell not skipped has
+        failed (self.watch_hit tells); see run()."""
+        self.watch_hit = False
         if self.kernel == "compiled":
-            self._step_compiled(int(n))
+            self._step_compiled(int(n), watch)
             return
         alpha = self.options.damping
         t0 = time.perf_counter()
@@ -378,7 +468,7 @@ class ExplicitRVE:
                 self._check_finite()
         self._timings["steps_s"] += time.perf_counter() - t0
 
-    def _step_compiled(self, n: int) -> None:
+    def _step_compiled(self, n: int, watch=None) -> None:
         """n steps with the compiled fused kernel (rvehom.fused), in chunks up to the NaN checks."""
         t0 = time.perf_counter()
         if self._fused is None or not self._fused.valid_for(self):
@@ -394,11 +484,15 @@ class ExplicitRVE:
         every = self.options.check_every
         while n > 0:
             k = min(n, every - self.nstep % every)
+            n0 = self.nstep
             self.v_r, self._v_prev, self._dt_prev = self._fused.advance(self, k, self.v_r, self._v_prev,
-                                                                        self._dt_prev, hooks, pairs)
-            n -= k
+                                                                        self._dt_prev, hooks, pairs, watch)
+            n -= self.nstep - n0
             if self.nstep % every == 0:
                 self._check_finite()
+            if self._fused.hit:
+                self.watch_hit = True
+                break
         self._fused.sync(self)                  # the law state and cell fields, for rows and callbacks
         self._timings["steps_s"] += time.perf_counter() - t0
 
@@ -497,11 +591,13 @@ class ExplicitRVE:
 
         t_out = next_output(self.t)
         stop_now = False
+        watch = self._watch()
         while self.t < t_stop and not stop_now:
             k = max(1, int(math.ceil((t_out - self.t) / self.dt * (1 - 1e-12))))
-            for _, ev in self._callbacks:
-                k = min(k, ev - (self.nstep % ev) or ev)
-            self.step(k)
+            for fn, ev in self._callbacks:
+                if watch is None or fn is not watch[0]:
+                    k = min(k, ev - (self.nstep % ev) or ev)
+            self.step(k, None if watch is None else watch[1:])
             if self.t >= t_out * (1 - 1e-12) or self.t >= t_stop:
                 row = self._emit(hist, writer)
                 t_out = next_output(self.t)
@@ -510,15 +606,33 @@ class ExplicitRVE:
                     stop_now = True
             for fn, ev in self._callbacks:       # after the row: a remesh does not change it
                 if self.nstep % ev == 0:
+                    if watch is not None and fn is watch[0] and not self.watch_hit:
+                        continue                 # its check ran in the step loop: nothing failed
+                    tc = time.perf_counter()
                     res = fn(self)
+                    self._timings["callbacks"] = self._timings.get("callbacks", 0) + 1
+                    self._timings["callback_s"] = self._timings.get("callback_s", 0.0) + time.perf_counter() - tc
                     if res is not None:
                         self.rebuild(res)
+                    if watch is not None and fn is watch[0]:
+                        watch = self._watch()     # cells it processed (and the rows of a new mesh)
             if any([c.needs_dt_update(self) for c in self._forces]):   # every contributor asked (collective)
                 self.update_dt()
         bar.close()
         hist.peak = find_peak(hist.rows, self.path.direction)
         hist.timings = self.timings()
         return hist
+
+    def _watch(self):
+        """(callback, every, residual, skip per cell row) when the one callback's check can run in
+        the compiled step loop (`fn.watch(model)` -> (residual, skip) or None: the callback is then
+        called only at the multiples of `every` where a damaged cell not skipped has failed, the
+        steps where it would open facets; the same steps, the same results), else None."""
+        if self.kernel != "compiled" or len(self._callbacks) != 1:
+            return None
+        fn, ev = self._callbacks[0]
+        spec = fn.watch(self) if hasattr(fn, "watch") else None
+        return None if spec is None else (fn, ev, float(spec[0]), np.asarray(spec[1], bool))
 
     def _emit(self, hist: History, writer) -> dict:
         """Write one row (and check it); returns it."""
@@ -532,7 +646,7 @@ class ExplicitRVE:
         if row["damaged_cells"] and not self._damaged_seen:      # the same on every rank (a sum)
             self._damaged_seen = True
             if self.options.dt is None:
-                self.dt = min(self.dt, self.dt_factor * self.dt_crit)
+                self.dt = min(self.dt, self._dt_target())
         return row
 
     def timings(self) -> dict:
@@ -617,6 +731,15 @@ class ExplicitRVE:
                  "v": self.full_velocity()[own] - self._aff_rate[own],
                  # the previous half-step velocity (energy() uses both)
                  "v_prev": self.ops.full_from_red(self._velocity_ext(self._v_prev))[own]}
+        got = getattr(self, "_stable_cache", None)
+        if got is not None and got[1].vector is not None and got[1].vector.size == self.n_own:
+            # the bulk dt_crit eigenvector: the next power iteration starts from it (duplicated
+            # nodes take their parent's value, as u); the element bound stays (same cells, moduli)
+            vec = self.ops.vec
+            vec.x[: self.n_own] = got[1].vector
+            vec.forward("x")
+            nodal["eig"] = self.ops.full_from_red(vec.x)[own]
+        carry = {"elem": self.lambda_elem, "lam": self.lambda_K, "lam_bulk": self.lambda_bulk, "vec": None}
         n_nodes = imap.size_global
         ncg = self.mesh.topology.index_map(self.mesh.topology.dim).size_global
         # the cell strain/stress of the last step (state t_n) travel with their cells, so a row or
@@ -626,7 +749,9 @@ class ExplicitRVE:
                     "eps": self.eps.T, "sig": self.sig.T}
         old_global = self.cell_global
         nodal_all = {k: gather_global(comm, v, g_nodes, n_nodes) for k, v in nodal.items()}
+        t1 = time.perf_counter()
         self._build(remesh.rve, periodic_factory=remesh.periodic_factory)
+        t2 = time.perf_counter()
         cp = np.asarray(remesh.cell_parent, np.int64)
         if cp.size != self.nc:
             raise InputError("Remesh.cell_parent", cp.size, f"one entry per owned cell ({self.nc})")
@@ -647,10 +772,23 @@ class ExplicitRVE:
         self.v_r[dl[ok]] = nodal_all["v"][npar].ravel()[ok]
         self._v_prev = np.zeros(self.n_own)
         self._v_prev[dl[ok]] = nodal_all["v_prev"][npar].ravel()[ok]
+        if "eig" in nodal_all:
+            carry["vec"] = np.zeros(self.n_own)
+            carry["vec"][dl[ok]] = nodal_all["eig"][npar].ravel()[ok]
+        self._carry = carry
+        t3 = time.perf_counter()
         self._setup_access()
+        t4 = time.perf_counter()
         self.update_dt()
-        self._timings["rebuilds"] += 1
-        self._timings["rebuild_s"] = self._timings.get("rebuild_s", 0.0) + time.perf_counter() - t0
+        t5 = time.perf_counter()
+        tm = self._timings
+        tm["rebuilds"] += 1
+        # phases (wall, s): state transfer (gather + take + injection), operators (DOLFINx spaces,
+        # forms, B, periodic map, mass), contributors' node access (contact pairs), stable step
+        for k, v in (("rebuild_s", t5 - t0), ("rebuild_transfer_s", (t1 - t0) + (t3 - t2)),
+                     ("rebuild_operators_s", t2 - t1), ("rebuild_access_s", t4 - t3), ("rebuild_stable_s", t5 - t4)):
+            tm[k] = tm.get(k, 0.0) + v
+        tm["rebuild_power_iterations"] = tm.get("rebuild_power_iterations", 0) + self._stable_cache[1].iterations
 
 
 def _matvec_add(A, x, y) -> None:
