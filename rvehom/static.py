@@ -55,6 +55,14 @@ FULL_SEPARATION = 1e-3     # the run ends once the loading stress is below this 
 DEFAULT_STOP_DROP = 0.8    # static runs always end on a drop (there is no time): this one if none given
 RESIDUAL_STIFFNESS = 1e-9  # share of C kept in the solver matrix of a cell (never in the stress)
 CRACKED_SHARE = 0.5        # a cell counts in the crack length once its strength fell below this share
+NEWTON = True              # consistent-tangent Newton first in each step (the secant fixed point as fallback)
+NEWTON_MAX_ITER = 6        # Newton iterations of a step before it falls back to the secant iterations
+FD_REL = 1e-7              # forward-difference step of the law's tangent, relative to the cell's largest strain
+NEWTON_HALVINGS = 0        # retries of a failed Newton step with half the share before the secant (2: the
+                           # notched column's path ran 2x longer, same solves on rectangular_95)
+NEWTON_DAMPING = 4         # halvings of a Newton update that would damage many more cells
+NEWTON_RTOL = (1e-6, 1e-8)   # accuracy of the two solves of a Newton iteration (correction, unit strain)
+TOL_CONTROL = 1e-6         # Newton: |max_i e_i / target_i - 1| of the local control at a converged step
 
 
 class NoStretchedCell(Exception):
@@ -307,7 +315,8 @@ class ElasticWoodbury:
         self.n = n
         self.cells = np.zeros(0, np.int64)
         self.slot = {}
-        self.Z = np.zeros((n, 0))
+        self._Zbuf = np.zeros((n, 0), order="F")         # Z's columns, capacity doubled as cells come
+        self.Z = self._Zbuf
         self.S = np.zeros((0, 0))
         self.Gd = None
         self.solves = 0
@@ -336,15 +345,25 @@ class ElasticWoodbury:
             return False
         rows = (3 * new[:, None] + np.arange(3)).ravel()
         Gn = self.Gfree[rows]
-        Zn = np.stack([self.kel_solve(Gn[i].toarray().ravel()) for i in range(rows.size)], axis=1)
+        k0, k1 = self.Z.shape[1], self.Z.shape[1] + rows.size
+        if k1 > self._Zbuf.shape[1]:
+            buf = np.zeros((self.n, max(2 * self._Zbuf.shape[1], k1, 48)), order="F")
+            buf[:, :k0] = self.Z
+            self._Zbuf = buf
+        for i in range(rows.size):
+            self._Zbuf[:, k0 + i] = self.kel_solve(Gn[i].toarray().ravel())
         for c in new:
             self.slot[int(c)] = len(self.slot)
         self.cells = np.concatenate([self.cells, new])
-        self.Z = np.hstack([self.Z, Zn])
-        allrows = (3 * self.cells[:, None] + np.arange(3)).ravel()
-        self.Gd = self.Gfree[allrows]
-        self.S = self.Gd @ self.Z
-        self.S = 0.5 * (self.S + self.S.T)
+        self.Z = self._Zbuf[:, :k1]
+        # S = G_d Z grown by its new rows and columns (symmetric: the new columns are the rows' transpose)
+        S = np.zeros((k1, k1))
+        S[:k0, :k0] = self.S
+        S[k0:, :] = Gn @ self.Z
+        S[k0:, k0:] = 0.5 * (S[k0:, k0:] + S[k0:, k0:].T)
+        S[:k0, k0:] = S[k0:, :k0].T
+        self.S = S
+        self.Gd = sp.vstack([self.Gd, Gn], format="csr") if self.Gd is not None else Gn.tocsr()
         return True
 
     def solve(self, Wc: np.ndarray, y0: np.ndarray, b: np.ndarray, w0: np.ndarray | None = None) -> np.ndarray:
@@ -388,6 +407,49 @@ class ElasticWoodbury:
         e = (self.Gd @ x).reshape(-1, 3)
         return self.K @ x - self.Gd.T @ np.einsum("mkl,ml->mk", Wc, e).ravel()
 
+    def solve_many(self, Wc: np.ndarray, Y0: np.ndarray, B: np.ndarray, W0: np.ndarray,
+                   rtol: np.ndarray | float | None = None) -> np.ndarray | None:
+        """Columns X (n, k) with K X = B for k right-hand sides at once (one dense LU of the
+        capacitance; Wc may be non-symmetric, e.g. a consistent tangent), K_el^-1 B = Y0 + Z W0
+        given; refined like solve; None if a column misses its rtol (per column; default REFINE_RTOL)."""
+        if self.cells.size == 0:
+            return Y0
+        X = self._apply_many(Wc, Y0, W0)
+        nb = np.linalg.norm(B, axis=0) * (self.REFINE_RTOL if rtol is None else np.asarray(rtol))
+        for it in range(self.MAX_REFINE + 1):
+            R = B - self._matvec_many(Wc, X)
+            bad = np.linalg.norm(R, axis=0) > nb
+            if not bad.any():
+                return X
+            if it == self.MAX_REFINE:
+                break
+            for j in np.flatnonzero(bad):
+                self.refinements += 1
+                X[:, j] += self._apply_many(Wc, self.kel_solve(R[:, j])[:, None], None)[:, 0]
+        self.failures += 1
+        return None
+
+    def _apply_many(self, Wc, Y0, W0):
+        m, k = self.cells.size, Y0.shape[1]
+        act = np.flatnonzero(np.any(Wc.reshape(m, 9) != 0.0, axis=1))
+        a = act.size
+        coef = np.zeros((3 * m, k)) if W0 is None else W0.copy()
+        if a:
+            idx = (3 * act[:, None] + np.arange(3)).ravel()
+            Wa = Wc[act]
+            g = (self.Gd @ Y0)[idx]
+            if W0 is not None:
+                g += self.S[idx] @ W0
+            SW = np.einsum("imk,mkl->iml", self.S[np.ix_(idx, idx)].reshape(3 * a, a, 3), Wa).reshape(3 * a, 3 * a)
+            q = np.linalg.solve(np.eye(3 * a) - SW, g)
+            coef[idx] += np.einsum("mkl,mlj->mkj", Wa, q.reshape(a, 3, k)).reshape(3 * a, k)
+        return Y0 + self.Z @ coef
+
+    def _matvec_many(self, Wc, X):
+        m, k = self.cells.size, X.shape[1]
+        e = (self.Gd @ X).reshape(m, 3, k)
+        return self.K @ X - self.Gd.T @ np.einsum("mkl,mlj->mkj", Wc, e).reshape(3 * m, k)
+
 
 class StaticModel:
     """The static path's state on rank 0: problem, law, history, counters."""
@@ -423,6 +485,15 @@ class StaticModel:
         bb = t.brittle
         self.span[bb] = (t.ef[bb] - t.e0[bb]) if t.law == "linear" else 3.0 * t.es[bb]
         self.solver = SparseSPD()
+        self.newton = NEWTON
+        self._commits = 0                                # commits so far (the committed state's version)
+        self.newton_steps = 0                            # steps converged by Newton
+        self.newton_iterations = 0                       # Newton iterations (converged steps and fallbacks)
+        self.newton_fallbacks = 0                        # steps handed to the secant iterations
+        self.newton_dampings = 0
+        self.newton_halvings = 0                         # Newton steps retried with half the share
+        self.newton_overshoots = 0
+        self.secant_iterations = 0
         self.t_solve = 0.0
         self.t_assemble = 0.0
         self._setup_operator()
@@ -544,9 +615,143 @@ class StaticModel:
         s1, _, _ = principal(_effective(t.lam[b], t.mu[b], eps[b]))
         return np.maximum(s1, 0.0) / self.law.tensile.M[b]
 
+    # ------------------------------------------------------------------ Newton
+    def law_tangent(self, eps: np.ndarray, cells: np.ndarray, state0) -> np.ndarray:
+        # state0 is the committed state (self.state): the subset's law and state are cached per commit
+        """Consistent tangent (m, 3, 3) Pa of CellLaw.update on the committed state0 at the strains
+        eps of cells (forward differences: 4 law evaluations on those cells only, so it is exactly
+        the shared law's tangent, with no law code of its own)."""
+        key = (self._commits, cells.tobytes())
+        if getattr(self, "_tangent_key", None) != key:       # the subset's law and state, once per set
+            self._tangent_key, self._tangent_sub = key, (self.law.take(cells), state0.take(cells))
+        lw, st0 = self._tangent_sub
+        e = eps[cells]
+        h = FD_REL * np.maximum(np.max(np.abs(e), axis=1), 1e-300)
+        s0 = lw.update(e, st0)[0]
+        D = np.empty((cells.size, 3, 3))
+        for k in range(3):
+            ek = e.copy()
+            ek[:, k] += h
+            D[:, :, k] = (lw.update(ek, st0)[0] - s0) / h[:, None]
+        return D
+
+    def _newton(self, target: np.ndarray, live: np.ndarray, predictor: tuple | None):
+        """Consistent-tangent Newton on (u, lambda) with the local control as a bordered constraint:
+        R(u, lambda) = G^T A sigma = 0 and e_c / target_c = 1 for the controlling cell c (the live
+        brittle cell with the largest e_i / target_i at the iterate). The tangent K_t = K_el -
+        G_d^T A (C - D_t) G_d (D_t of law_tangent on the damaged cells) is solved by the low-rank
+        updates of the one elastic factorisation with two right-hand sides (-R and the unit macro
+        strain): du = a + dlambda b, dlambda from the linearised control. Returns the step's
+        (lambda, u, strains, stresses, trial state), or None (not converged in NEWTON_MAX_ITER,
+        a solve that misses its accuracy, no stretched cell): the caller then runs the secant
+        iterations."""
+        p, w = self.prob, self.wood
+        f = p.free
+        t = self.law.tensile
+        state0 = self.state
+        u, lam = (self.u.copy(), self.lam) if predictor is None else (predictor[0].copy(), float(predictor[1]))
+        bl = self.brittle[live]
+        tg = target[live]
+        lb, mb, Mb = t.lam[bl], t.mu[bl], t.M[bl]
+        eps = self.strain_of(u, lam)
+        sig, st = self.law.update(eps, state0)
+        res = self.residual(sig)
+        for _ in range(NEWTON_MAX_ITER + 1):
+            s1, co, s2 = principal(_effective(lb, mb, eps[bl]))
+            ratio = np.maximum(s1, 0.0) / (Mb * tg)
+            c = int(np.argmax(ratio))
+            gc = float(ratio[c] - 1.0)
+            if DEBUG:
+                print(f"   newton {_} lam {lam:.6e} res {res:.2e} ctrl {gc:.2e} cell {bl[c]} ndam {st.damaged.size}")
+            if not np.isfinite(res) or res > 1.0:
+                return self._newton_fail("diverged")
+            if res <= TOL_RESIDUAL and abs(gc) <= TOL_CONTROL:
+                return lam, u, eps, sig, st
+            if _ == NEWTON_MAX_ITER:
+                return self._newton_fail("not converged")
+            t0 = time.perf_counter()
+            sub = st.damaged
+            Dt = self.law_tangent(eps, sub, state0)
+            if not w.add(sub):
+                return self._newton_fail("low-rank set full")
+            Wc = np.zeros((w.cells.size, 3, 3))
+            Wc[[w.slot[int(i)] for i in sub]] = (self.C[sub] - Dt) * p.area[sub, None, None]
+            Wd = np.einsum("mkl,l->mk", Wc, self.d).ravel()
+            Rf = (self.GT @ (sig * p.area[:, None]).ravel())[f]
+            # K_el^-1 (-R) with no solve: sigma = C eps - r/A, r nonzero on the damaged cells only, so
+            # -R = lam b_el - K_el u / (1 + rho) + G_d^T r, i.e. K_el^-1 (-R) = lam y_el - u / (1 + rho) + Z r
+            r = np.zeros((w.cells.size, 3))
+            r[[w.slot[int(i)] for i in sub]] = (np.einsum("mkl,ml->mk", self.C[sub], eps[sub]) - sig[sub]) \
+                * p.area[sub, None]
+            Y0 = np.column_stack([lam * self._y_el - u[f] / (1.0 + RESIDUAL_STIFFNESS), self._y_el])
+            W0 = np.column_stack([r.ravel(), Wd])
+            B = np.column_stack([-Rf, self._b_el + (w.Gd.T @ Wd if w.cells.size else 0.0)])
+            X = w.solve_many(Wc, Y0, B, W0, rtol=NEWTON_RTOL)
+            self.solves += 1
+            self.newton_iterations += 1
+            self.iterations += 1
+            self.t_solve += time.perf_counter() - t0
+            if X is None:
+                return self._newton_fail("inaccurate tangent solve")
+            # the linearised control over every live brittle cell: r_i = s1_i / (M_i target_i) is
+            # alpha_i + beta_i dlam after du = a + dlam b; {dlam: max_i r_i <= 1} = [x_lo, x_hi];
+            # the control is met at either end: take the one nearer the iterate (dlam = 0)
+            U = np.zeros((p.n_red, 2))
+            U[f] = X
+            E = (p.G @ U).reshape(self.n, 3, 2)[bl]
+            g1 = np.stack([lb + mb * (1 + co), lb + mb * (1 - co), mb * s2], axis=1) / (Mb * tg)[:, None]
+            alpha = s1 / (Mb * tg) + np.einsum("ik,ik->i", g1, E[:, :, 0])
+            beta = g1 @ self.d + np.einsum("ik,ik->i", g1, E[:, :, 1])
+            up, dn = beta > 0, beta < 0
+            x_hi = float(np.min((1.0 - alpha[up]) / beta[up])) if up.any() else np.inf
+            x_lo = float(np.max((1.0 - alpha[dn]) / beta[dn])) if dn.any() else -np.inf
+            if not (np.isfinite(x_lo) or np.isfinite(x_hi)):
+                return self._newton_fail("no control point")
+            if x_lo > x_hi:
+                # the linearised cells overshoot for every dlam: the dlam of the least overshoot
+                # (the minimum of the convex max_i (alpha_i + beta_i dlam), by golden sections)
+                lo, hi = x_hi, x_lo
+                for _g in range(60):
+                    m1, m2 = lo + 0.382 * (hi - lo), hi - 0.382 * (hi - lo)
+                    if np.max(alpha + beta * m1) <= np.max(alpha + beta * m2):
+                        hi = m2
+                    else:
+                        lo = m1
+                dlam = 0.5 * (lo + hi)
+                self.newton_overshoots += 1
+            else:
+                dlam = x_lo if abs(x_lo) < abs(x_hi) else x_hi
+            du = X[:, 0] + dlam * X[:, 1]
+            # damped (halved) when the update would damage many more cells (an overshoot: each new
+            # cell costs 3 elastic solves for the low-rank set) or, after the first iteration, raise
+            # the out-of-balance force (a line search against the cycling of the loading set)
+            nd = st.damaged.size
+            for _h in range(NEWTON_DAMPING + 1):
+                un = u.copy()
+                un[f] += du
+                en = self.strain_of(un, lam + dlam)
+                sn, stn = self.law.update(en, state0)
+                rn = self.residual(sn)
+                if _h == NEWTON_DAMPING or (stn.damaged.size <= nd + 4 + nd // 10 and (_ == 0 or rn < res)):
+                    break
+                du, dlam = 0.5 * du, 0.5 * dlam
+                self.newton_dampings += 1
+            u, lam, eps, sig, st, res = un, lam + dlam, en, sn, stn, rn
+        return None
+
+    @staticmethod
+    def _newton_fail(why: str):
+        if DEBUG:
+            print("   newton failed:", why)
+        return None
+
     # ------------------------------------------------------------------ one load step
-    def step(self, share: float, predictor: tuple | None = None):
+    def step(self, share: float, predictor: tuple | None = None, secant: bool = True, newton: bool = True):
         """Advance by the control increment share x softening span (0: to the first onset).
+
+        First the consistent-tangent Newton (_newton), where it applies (a committed point and the
+        low-rank solver); if it does not converge: (False, None) when secant is False (the caller
+        halves the share), else the secant fixed point from the same start.
 
         Fixed point x = (u, lambda) -> secant stiffness at the strains of x and the trial damage
         (CellLaw.update on the committed state) -> one linear solve for the unit-macro-strain
@@ -559,6 +764,14 @@ class StaticModel:
         thr = np.maximum(self.state.kappa[b], t.e0[b])
         target = thr + share * self.span[b]
         live = ~self.exhausted()[b]                       # a failed cell has nothing left to control
+        if newton and self.newton and self.lam > 0 and self.wood is not None and self.linear == "woodbury" and live.any():
+            out = self._newton(target, live, predictor)
+            if out is not None:
+                self.newton_steps += 1
+                return True, out
+            self.newton_fallbacks += 1
+            if not secant:
+                return False, None
         state0 = self.state
         scale = float(np.sqrt(self.prob.volume))          # lambda x side: the same unit as u
         if predictor is not None:
@@ -585,6 +798,7 @@ class StaticModel:
             eps = lam * e1
             sig, st = self.law.update(eps, state0)
             self.iterations += 1
+            self.secant_iterations += 1
             res = self.residual(sig)
             if DEBUG:
                 print("   it", _, "lam %.6e res %.2e" % (lam, res), "ndam", st.damaged.size)
@@ -615,6 +829,7 @@ class StaticModel:
         V = self.prob.volume
         s_old = self.mean_stress()
         self.lam, self.u, self.eps, self.sig, self.state = lam, u, eps, sig, st
+        self._commits += 1
         s_new = self.mean_stress()
         dE = (lam - self._lam_committed) * self.d if hasattr(self, "_lam_committed") else lam * self.d
         self.work += V * float(np.dot(0.5 * (s_old + s_new), dE))
@@ -623,7 +838,11 @@ class StaticModel:
 
     def mean_stress(self) -> np.ndarray:
         """Volume-averaged stress (3,), Pa."""
-        return (self.prob.area @ self.sig) / self.prob.volume
+        return self.mean_stress_of(self.sig)
+
+    def mean_stress_of(self, sig: np.ndarray) -> np.ndarray:
+        """Volume average (3,) Pa of the cell stresses sig (n, 3)."""
+        return (self.prob.area @ sig) / self.prob.volume
 
     def row(self) -> dict:
         """One curve row (the explicit columns; t is the load-step count, no inertia)."""
@@ -697,7 +916,15 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
             f = min(step_share / last_share, 4.0)
             pred = (model.u + (model.u - old[0]) * f, model.lam + (model.lam - old[1]) * f)
         try:
-            ok, res = model.step(step_share, pred)
+            ok, res = model.step(step_share, pred, secant=False)
+            for _n in range(NEWTON_HALVINGS):              # Newton failed: half the share, Newton again
+                if res is not None or step_share <= 0:
+                    break
+                step_share *= 0.5
+                model.newton_halvings += 1
+                ok, res = model.step(step_share, None, secant=_n == NEWTON_HALVINGS - 1)
+            if res is None:
+                ok, res = model.step(step_share, pred if step_share == share else None, newton=False)
         except NoStretchedCell as e:
             notes.append(_finish_elastic(model, writer, rows, e, strain_end))
             break
@@ -734,8 +961,10 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
         reload = ne > n_exhausted
         n_exhausted = ne
         s = loading_measure(rows, model.d)
-        if len(s) >= 3 and s[-2] >= s[-3] and s[-2] > s[-1]:
-            envelope.append(float(s[-2]))                  # a saw-tooth top: damage resumed here
+        if len(s) >= 3 and s[-2] > s[-3] and s[-2] > s[-1]:
+            # a saw-tooth top: damage resumed here (strictly: a reload of zero length repeats a
+            # row of a falling branch, which is no top)
+            envelope.append(float(s[-2]))
         if s.max() > 0 and (min(envelope[-1:] or [s.max()]) < (1.0 - stop_drop) * s.max()
                             or s[-1] < FULL_SEPARATION * s.max()):
             break
@@ -847,6 +1076,9 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                 writer.close()
             payload = ("ok", rows, notes, warns, model.info(), model.crack_length(),
                        {"solves": model.solves, "iterations": model.iterations, "steps": model.nstep,
+                        "newton_steps": model.newton_steps, "newton_iterations": model.newton_iterations,
+                        "newton_fallbacks": model.newton_fallbacks, "newton_dampings": model.newton_dampings,
+                        "newton_halvings": model.newton_halvings, "secant_iterations": model.secant_iterations,
                         "halvings": model.halvings, "unconverged_steps": model.unconverged,
                         "factorisations": model.solver.factorisations + (model.wood is not None),
                         "cg_iterations": model.solver.cg_iterations, **model.linear_counts()},

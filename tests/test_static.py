@@ -62,7 +62,9 @@ def test_weak_column_dissipation_is_Gf_times_crack_length(tmp_path):
     rve, mats, mat = notched_column(52, MPI.COMM_WORLD)
     r = run_static(rve, mats, StrengthParams(theta_deg=0.0, static=True, refine=False, stop_drop=0.8),
                    tmp_path / "c.csv").result
-    assert r["solves"] < 400 and r["unconverged_steps"] == 0                      # measured: ~110 solves
+    # measured: secant only 111 solves in 21 steps; Newton (secant fallback in ~1 step of 5) 588 in
+    # 81 steps: that path ends at a later saw-tooth top (a longer crack), so the bound is per step
+    assert r["solves"] < 10 * r["steps"] and r["unconverged_steps"] == 0
     assert r["peak"]["sig11"] < 0.9 * mat.f_t * 1.0001                            # the notch starts it
     assert r["crack_length"] > 3 * L / 52                                         # a crack grew
     assert r["dissipated_end"] == pytest.approx(mat.G_f * r["crack_length"], rel=0.05)
@@ -194,3 +196,70 @@ def test_low_rank_solve_equals_a_direct_solve_of_the_assembled_secant_stiffness(
             assert model.linear_counts()["woodbury_cells"] == int(np.count_nonzero(omega))
             assert model.cg_fallbacks == 0
     assert model.cg_fallbacks >= 1
+
+
+def test_newton_tangent_solve_and_step_agree_with_direct_solves_and_the_secant_step():
+    """The Newton pieces on a damaged 12 x 12 cell: law_tangent is the law's own derivative
+    (central differences to 1e-5), ElasticWoodbury.solve_many with the non-symmetric tangent blocks
+    equals scipy spsolve of the assembled tangent, and a Newton step reaches the same point as the
+    secant fixed point from the same committed state (the same control and equilibrium)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+    from mpi4py import MPI
+    from rvehom.static import RESIDUAL_STIFFNESS, StaticModel, _canonical, _gather_cells
+    mat = ceramic(G_f_given=4000.0)
+    rve = box_rve((12, 12), lengths=(L, L), comm=MPI.COMM_SELF)
+    mats = {1: mat, 2: mat}
+    ex = StrengthParams().explicit
+    gathered, (n_red, lengths, _) = _gather_cells(rve, mats, "periodic")
+    prob = _canonical(*gathered, n_red, lengths, "periodic")
+    d = np.array([1.0, 0.2, 0.3])
+    model = StaticModel(prob, mats, d, ex.law, ex.snap_margin)
+    rng = np.random.default_rng(5)
+    e0 = float(model.law.tensile.e0[0])
+    eps = np.tile(0.8 * e0 * d / np.linalg.norm(d), (model.n, 1)) + rng.normal(size=(model.n, 3)) * 0.02 * e0
+    hot = rng.choice(model.n, 12, replace=False)
+    eps[hot] *= 1.6                                                   # these cells soften
+    sig, st = model.law.update(eps, model.state)
+    sub = st.damaged
+    assert 0 < sub.size <= 20
+    Dt = model.law_tangent(eps, sub, model.state)
+    h = 1e-4 * np.max(np.abs(eps[sub]), axis=1)
+    for k in range(3):
+        ep, em = eps.copy(), eps.copy()
+        ep[sub, k] += h
+        em[sub, k] -= h
+        cd = (model.law.update(ep, model.state)[0][sub] - model.law.update(em, model.state)[0][sub]) / (2 * h[:, None])
+        assert np.max(np.abs(Dt[:, :, k] - cd)) < 1e-5 * np.max(np.abs(model.C))
+    assert np.max(np.abs(Dt - np.swapaxes(Dt, 1, 2))) > 1e-6 * mat.E           # not symmetric
+    # the tangent solve (two right-hand sides) against a direct sparse solve
+    model.unit_strain(model.C)                                        # builds the elastic factorisation
+    w = model.wood
+    assert w.add(sub)
+    Wc = np.zeros((w.cells.size, 3, 3))
+    Wc[[w.slot[int(i)] for i in sub]] = (model.C[sub] - Dt) * prob.area[sub, None, None]
+    f = prob.free
+    B = rng.normal(size=(f.size, 2))
+    X = w.solve_many(Wc, np.column_stack([w.kel_solve(B[:, 0]), w.kel_solve(B[:, 1])]), B, None)
+    Dall = model.C.copy()
+    Dall[sub] = Dt
+    W = (Dall + RESIDUAL_STIFFNESS * model.C) * prob.area[:, None, None]
+    Gf = prob.G[:, f]
+    K = (Gf.T @ sp.block_diag(list(W), format="csr") @ Gf).tocsc()
+    ref = np.column_stack([spla.spsolve(K, B[:, j]) for j in range(2)])
+    assert np.max(np.abs(X - ref)) < 1e-8 * np.max(np.abs(ref))
+    # one post-onset step, Newton against the secant fixed point, from the same committed state
+    crve, cmats, _ = notched_column(52, MPI.COMM_SELF)                 # cells below the snap-back size
+    gathered, (n_red, lengths, _) = _gather_cells(crve, cmats, "periodic")
+    cprob = _canonical(*gathered, n_red, lengths, "periodic")
+    out = {}
+    for newton in (False, True):
+        m = StaticModel(cprob, cmats, np.array([1.0, 0.0, 0.0]), ex.law, ex.snap_margin)
+        m.commit(*m.step(0.0)[1])                                     # to the first onset (secant)
+        ok, res = m.step(1.0 / 25, newton=newton)                       # the first share after the onset
+        assert ok
+        out[newton] = res
+    assert out[True][0] == pytest.approx(out[False][0], rel=1e-3)                     # lambda
+    s_n, s_s = (m.mean_stress_of(out[k][3]) for k in (True, False))
+    assert np.max(np.abs(s_n - s_s)) < 1e-3 * np.max(np.abs(s_s))
+    assert m.newton_steps == 1
