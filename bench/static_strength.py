@@ -23,6 +23,12 @@ import tempfile
 import time
 from pathlib import Path
 
+# one BLAS thread per process, as the rvehom command sets it (rvehom/cli.py): with OpenBLAS worker
+# threads the static path ran 8.5x slower on the shared 2-core machine (theta 0: 94 s against 11 s
+# at load 5, this session); the explicit runs get the same setting
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
 import dolfinx_solver  # noqa: F401
 from mpi4py import MPI
 
@@ -60,7 +66,8 @@ def summary(r):
     keep = ("peak", "method", "steps", "solves", "energy_balance_error", "energy_balance_error_max",
             "dissipated_end", "crack_length", "crack_length_damaged", "post_peak_drop", "peak_found",
             "damaged_cells", "iterations", "factorisations", "cg_iterations", "linear_solver", "elastic_solves",
-            "woodbury_cells", "cg_fallback_solves", "timings")
+            "woodbury_cells", "cg_fallback_solves", "timings", "newton_steps", "newton_iterations",
+            "newton_fallbacks", "secant_iterations", "newton_dampings", "energy_balance_error_end")
     return {k: r.get(k) for k in keep}
 
 

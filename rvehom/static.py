@@ -1054,8 +1054,10 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
         raise InputError("bc", bc, "periodic or simplified for a strength run")
     t0 = time.perf_counter()
     rve, refinement = refine_if_needed(rve, materials, params)
+    t_refine = time.perf_counter() - t0
     mats = materials.by_tag() if hasattr(materials, "by_tag") else dict(materials)
     gathered, (n_red, lengths, volume) = _gather_cells(rve, mats, bc)
+    t_gather = time.perf_counter() - t0 - t_refine
     path = params.strain_path(2)
     stop_drop = params.stop_drop if params.stop_drop is not None else DEFAULT_STOP_DROP
     payload = None
@@ -1070,10 +1072,12 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                 warns += MeshSource.check_phases(rve, materials)
             t_setup = time.perf_counter() - t1
             writer = CurveWriter(csv, None, columns=curve_columns(2))
+            t2 = time.perf_counter()
             try:
                 rows, notes = run_path(model, writer, stop_drop, params.strain_end)
             finally:
                 writer.close()
+            t_path = time.perf_counter() - t2
             payload = ("ok", rows, notes, warns, model.info(), model.crack_length(),
                        {"solves": model.solves, "iterations": model.iterations, "steps": model.nstep,
                         "newton_steps": model.newton_steps, "newton_iterations": model.newton_iterations,
@@ -1082,7 +1086,8 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                         "halvings": model.halvings, "unconverged_steps": model.unconverged,
                         "factorisations": model.solver.factorisations + (model.wood is not None),
                         "cg_iterations": model.solver.cg_iterations, **model.linear_counts()},
-                       {"setup_s": t_setup, "solve_s": model.t_solve, "assemble_s": model.t_assemble},
+                       {"refine_s": t_refine, "gather_s": t_gather, "setup_s": t_setup, "path_s": t_path,
+                        "solve_s": model.t_solve, "assemble_s": model.t_assemble},
                        model.strength_field)
         except Exception as e:          # noqa: BLE001 (re-raised on every rank below)
             payload = ("error", e)
@@ -1115,5 +1120,8 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
     }
     if field is not None:
         result["strength_field"] = field
+    t3 = time.perf_counter()
     assess_static(result, rows, path, rve, materials, bc)
+    result["timings"]["assess_s"] = time.perf_counter() - t3
+    result["timings"]["run_s"] = time.perf_counter() - t0
     return StrengthRun(None, None, peak, None, columns, result, [])
