@@ -110,10 +110,13 @@ def surface(args):
         for th in mine:
             r, w, a, b = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=0.8), tmp)
             rows.append({"theta_deg": th, "wall_s": w, "load": [a, b], **summary(r)})
-            print(f"rank {world.rank} theta {th}: {w:.1f} s", flush=True)
+            print(f"rank {world.rank} theta {th}: {w:.1f} s", {k: rows[-1].get(k) for k in (
+                "steps", "solves", "newton_steps", "newton_fallbacks", "secant_iterations", "woodbury_cells")},
+                flush=True)
     world.barrier()
     total = time.perf_counter() - t0
-    allrows = sorted(sum(world.gather(rows, root=0) or [], []), key=lambda r: r["theta_deg"]) if world.rank == 0 else []
+    gathered = world.gather(rows, root=0)                  # collective: every rank takes part
+    allrows = sorted(sum(gathered, []), key=lambda r: r["theta_deg"]) if world.rank == 0 else []
     if world.rank == 0:
         print(f"{len(args.angles)} angles on {world.size} rank(s): {total:.1f} s (load {l0:.1f} -> {load():.1f})")
     save("surface", allrows, {"total_wall_s": total, "load_start": l0, "mesh": str(MESH.relative_to(ROOT))})

@@ -486,6 +486,7 @@ class StaticModel:
         self.span[bb] = (t.ef[bb] - t.e0[bb]) if t.law == "linear" else 3.0 * t.es[bb]
         self.solver = SparseSPD()
         self.newton = NEWTON
+        self.newton_best = None                          # (u, lambda) of the last Newton's best iterate
         self._commits = 0                                # commits so far (the committed state's version)
         self.newton_steps = 0                            # steps converged by Newton
         self.newton_iterations = 0                       # Newton iterations (converged steps and fallbacks)
@@ -656,11 +657,14 @@ class StaticModel:
         eps = self.strain_of(u, lam)
         sig, st = self.law.update(eps, state0)
         res = self.residual(sig)
+        self.newton_best, best = None, np.inf
         for _ in range(NEWTON_MAX_ITER + 1):
             s1, co, s2 = principal(_effective(lb, mb, eps[bl]))
             ratio = np.maximum(s1, 0.0) / (Mb * tg)
             c = int(np.argmax(ratio))
             gc = float(ratio[c] - 1.0)
+            if res + abs(gc) < best:                     # the secant fallback starts from the best iterate
+                self.newton_best, best = (u, lam), res + abs(gc)
             if DEBUG:
                 print(f"   newton {_} lam {lam:.6e} res {res:.2e} ctrl {gc:.2e} cell {bl[c]} ndam {st.damaged.size}")
             if not np.isfinite(res) or res > 1.0:
@@ -772,6 +776,7 @@ class StaticModel:
             self.newton_fallbacks += 1
             if not secant:
                 return False, None
+            predictor = self.newton_best
         state0 = self.state
         scale = float(np.sqrt(self.prob.volume))          # lambda x side: the same unit as u
         if predictor is not None:
@@ -923,8 +928,8 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
                 step_share *= 0.5
                 model.newton_halvings += 1
                 ok, res = model.step(step_share, None, secant=_n == NEWTON_HALVINGS - 1)
-            if res is None:
-                ok, res = model.step(step_share, pred if step_share == share else None, newton=False)
+            if res is None:                                # the secant from Newton's best iterate
+                ok, res = model.step(step_share, model.newton_best, newton=False)
         except NoStretchedCell as e:
             notes.append(_finish_elastic(model, writer, rows, e, strain_end))
             break
