@@ -23,6 +23,12 @@ import tempfile
 import time
 from pathlib import Path
 
+# one BLAS thread per process, as the rvehom command sets it (rvehom/cli.py): with OpenBLAS worker
+# threads the static path ran 8.5x slower on the shared 2-core machine (theta 0: 94 s against 11 s
+# at load 5, this session); the explicit runs get the same setting
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
 import dolfinx_solver  # noqa: F401
 from mpi4py import MPI
 
@@ -60,7 +66,8 @@ def summary(r):
     keep = ("peak", "method", "steps", "solves", "energy_balance_error", "energy_balance_error_max",
             "dissipated_end", "crack_length", "crack_length_damaged", "post_peak_drop", "peak_found",
             "damaged_cells", "iterations", "factorisations", "cg_iterations", "linear_solver", "elastic_solves",
-            "woodbury_cells", "cg_fallback_solves", "timings")
+            "woodbury_cells", "cg_fallback_solves", "timings", "newton_steps", "newton_iterations",
+            "newton_fallbacks", "secant_iterations", "newton_dampings", "energy_balance_error_end")
     return {k: r.get(k) for k in keep}
 
 
@@ -103,10 +110,13 @@ def surface(args):
         for th in mine:
             r, w, a, b = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=0.8), tmp)
             rows.append({"theta_deg": th, "wall_s": w, "load": [a, b], **summary(r)})
-            print(f"rank {world.rank} theta {th}: {w:.1f} s", flush=True)
+            print(f"rank {world.rank} theta {th}: {w:.1f} s", {k: rows[-1].get(k) for k in (
+                "steps", "solves", "newton_steps", "newton_fallbacks", "secant_iterations", "woodbury_cells")},
+                flush=True)
     world.barrier()
     total = time.perf_counter() - t0
-    allrows = sorted(sum(world.gather(rows, root=0) or [], []), key=lambda r: r["theta_deg"]) if world.rank == 0 else []
+    gathered = world.gather(rows, root=0)                  # collective: every rank takes part
+    allrows = sorted(sum(gathered, []), key=lambda r: r["theta_deg"]) if world.rank == 0 else []
     if world.rank == 0:
         print(f"{len(args.angles)} angles on {world.size} rank(s): {total:.1f} s (load {l0:.1f} -> {load():.1f})")
     save("surface", allrows, {"total_wall_s": total, "load_start": l0, "mesh": str(MESH.relative_to(ROOT))})
