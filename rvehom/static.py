@@ -889,8 +889,9 @@ class StaticModel:
 def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | None, max_steps: int | None = None,
              steps_per_crack: int = STEPS_PER_CRACK):
     """The load-step loop on rank 0: rows until the envelope of the loading stress fell by
-    stop_drop of its peak (or the stress below FULL_SEPARATION of it, or the strain magnitude
-    passed strain_end with no damage, or max_steps).
+    stop_drop of its peak (or the stress below FULL_SEPARATION of it, or a step that would take the
+    strain magnitude beyond strain_end (default DEFAULT_STRAIN_END, as the explicit path's end), or
+    max_steps).
 
     Envelope: the cells near the snap-back size soften one by one, each with its own small
     snap-back, so the static curve is a saw-tooth whose dips are not the cell's strength; the
@@ -901,6 +902,7 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
     (halved / doubled at most per step, within [MIN_SHARE, 1]); a step that does not converge
     is retried with half the share (MAX_HALVINGS times, then accepted and counted)."""
     max_steps = MAX_STEPS if max_steps is None else max_steps
+    cap = DEFAULT_STRAIN_END if strain_end is None else float(strain_end)
     rows = [model.row()]
     writer.write(rows[-1])
     t = model.law.tensile
@@ -941,6 +943,20 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
             ok, res = model.step(step_share)
         if not ok:
             model.unconverged += 1
+        if res[0] > cap:                                  # the explicit path's strain end, the same here
+            if model.nstep == 0:                          # first cracking beyond it: elastic up to it
+                lam, u, eps, sig, _ = res
+                for k in range(1, ELASTIC_ROWS + 1):
+                    f = cap / lam * k / ELASTIC_ROWS
+                    model.commit(f * lam, f * u, f * eps, f * sig, model.state)
+                    rows.append(model.row())
+                    writer.write(rows[-1])
+                notes.append(f"the first cell cracks at the strain magnitude {lam:g}, beyond strain_end {cap:g}: "
+                             "elastic up to strain_end, no peak")
+            else:
+                notes.append(f"load step {model.nstep + 1} would take the strain magnitude to {res[0]:g}, beyond "
+                             f"strain_end {cap:g}: stopped there")
+            break
         if model.nstep == 0:                              # an elastic row at half the onset (initial slope)
             lam, u, eps, sig, st = res
             model.commit(0.5 * lam, 0.5 * u, 0.5 * eps, 0.5 * sig, model.state)

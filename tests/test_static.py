@@ -263,3 +263,18 @@ def test_newton_tangent_solve_and_step_agree_with_direct_solves_and_the_secant_s
     s_n, s_s = (m.mean_stress_of(out[k][3]) for k in (True, False))
     assert np.max(np.abs(s_n - s_s)) < 1e-3 * np.max(np.abs(s_s))
     assert m.newton_steps == 1
+
+
+def test_strain_end_caps_a_compression_dominated_path(tmp_path):
+    """theta 280 (mostly compression, a little tension along 1) with the tensile law only: the
+    first cell cracks only far beyond the explicit path's strain end; the static path stops at
+    strain_end like the explicit one (elastic up to it, no peak), not at a 'peak' of GPa reached
+    at several per cent strain."""
+    assert _static_cli(tmp_path, "rectangular_95.msh", "280", "--no-refine", "--strain-end", "2e-3") == 0
+    a = json.loads((tmp_path / "p.json").read_text())
+    cv = read_curve(tmp_path / "c.csv")
+    mag = np.hypot(cv["eps11"], cv["eps22"])
+    assert mag.max() <= 2e-3 * (1 + 1e-9)
+    assert a["peak_found"] is False and a["dissipated_end"] == 0.0
+    assert any("beyond strain_end" in n for n in a["notes"])
+    assert np.all(cv["sig22"][1:] < 0) and a["energy_balance_error_max"] < 1e-8
