@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import geometry, geometry3d
+from . import geometry, geometry3d, meshcache
 from .errors import InputError, MeshCheckError
 # tags, thresholds and inspect_msh are re-exported: callers use rvehom.mesh for all of them
 from .mshcheck import (AREA_TOL_REL, BOTTOM, CERAMIC, LEFT, MIN_ANGLE_DEG,  # noqa: F401
@@ -112,7 +112,8 @@ def distributed_summary(rve_mesh, cell_tags, facet_tags, comm) -> dict:
 
 def load(path, comm=None, check: bool = True, periodic_tol_rel: float = PERIODIC_TOL_REL,
          min_angle_deg: float = MIN_ANGLE_DEG, require_phases: bool = True,
-         expected_vf: float | None = None, vf_tol_rel: float = 0.005) -> RVEMesh:
+         expected_vf: float | None = None, vf_tol_rel: float = 0.005,
+         cache: bool | None = None) -> RVEMesh:
     """Read a contract-following .msh on rank 0, check it, and distribute it over comm.
 
     Checks (2D / 3D): tags 1, 2 and 11-14 / 11-16 present (and nothing else), linear
@@ -121,6 +122,11 @@ def load(path, comm=None, check: bool = True, periodic_tol_rel: float = PERIODIC
     inverted or zero-measure cells, cells tile the bounding rectangle / box, min angle
     (3D: dihedral) >= min_angle_deg, measured VF (vs expected_vf if given). Every rank
     raises the same MeshCheckError when a check fails (and ``check``).
+
+    cache: keep / use a binary copy next to the file, keyed by its SHA-256 (rvehom.meshcache:
+    the same mesh, checks and partition without gmsh, the checks or the partitioner); None:
+    for 3D files of >= meshcache.CACHE_MIN_CELLS cells; False: never (not even read).
+    ``report["cache"]`` says what happened (hit, written, off, ...).
     """
     import dolfinx_solver  # noqa: F401  (must precede dolfinx)
     from dolfinx.io import gmsh as dgmsh
@@ -132,15 +138,31 @@ def load(path, comm=None, check: bool = True, periodic_tol_rel: float = PERIODIC
     path = Path(path)
     root = 0
     report, err, mine, prev = None, None, False, None
+    cached, arrays, sha = None, None, None
+    key = meshcache.check_key(periodic_tol_rel, min_angle_deg, require_phases)
     if comm.rank == root:
         try:
-            mine, prev = gmsh_session()
-            open_model(path)
-            report, problems = inspect_model(path, periodic_tol_rel, min_angle_deg,
-                                              require_phases)
-            problems += vf_problem(report, expected_vf, vf_tol_rel)
+            sha = file_sha256(path) if path.exists() else None
+            cached = meshcache.read(path, sha, key) if (sha and cache is not False) else None
+            if cached is not None:
+                report, problems = dict(cached["report"]), list(cached["problems"])
+                report["cache"] = "hit"
+            else:
+                mine, prev = gmsh_session()
+                open_model(path)
+                report, problems = inspect_model(path, periodic_tol_rel, min_angle_deg,
+                                                  require_phases)
+                report["sha256"] = sha
+                want = cache is True or (cache is None and report["dim"] == 3
+                                         and report["cells"] >= meshcache.CACHE_MIN_CELLS)
+                report["cache"] = "off"
+                if want and not report["fatal"]:
+                    import gmsh
+                    arrays = meshcache.extract(gmsh.model)
+                    report["cache"] = "not cacheable (mixed element types)" if arrays is None else \
+                        meshcache.write(path, sha, key, arrays, dict(report), list(problems))
+            problems = problems + vf_problem(report, expected_vf, vf_tol_rel)
             report["problems"] = problems
-            report["sha256"] = file_sha256(path)
             if (check and problems) or report["fatal"]:
                 err = "; ".join(problems)
         except MeshCheckError as e:
@@ -153,14 +175,31 @@ def load(path, comm=None, check: bool = True, periodic_tol_rel: float = PERIODIC
     if err is not None:
         raise MeshCheckError(path, err)
 
+    # the stored partition for this many ranks (cache hit), or the default one, recorded
+    use_cache = report["cache"] in ("hit", "written")
+    part = None
+    if use_cache and comm.size > 1:
+        stored = meshcache.read_partition(path, sha, comm.size, report["cells"]) if comm.rank == root else None
+        have = comm.bcast(stored is not None, root=root)
+        part = meshcache.Partitioner(stored if have and comm.rank == root else
+                                     ((np.zeros(0, np.int32), np.zeros(1, np.int32)) if have else None))
+        report["cache_partition"] = "stored" if have else "computed"
     try:
-        import gmsh
-        data = dgmsh.model_to_mesh(gmsh.model if comm.rank == root else None, comm, root,
-                                   gdim=report["dim"])
+        if report["cache"] == "hit":
+            msh, ct, ft = meshcache.build_mesh(comm, root, cached, report["dim"], part)
+        else:
+            import gmsh
+            kw = {} if part is None else {"partitioner": part}
+            data = dgmsh.model_to_mesh(gmsh.model if comm.rank == root else None, comm, root,
+                                       gdim=report["dim"], **kw)
+            msh, ct, ft = data.mesh, data.cell_tags, data.facet_tags
     finally:
-        if comm.rank == root:
+        if comm.rank == root and report["cache"] != "hit":
             gmsh_close(mine, prev)
-    msh, ct, ft = data.mesh, data.cell_tags, data.facet_tags
+    if part is not None and part.recorded is not None:
+        rec = comm.gather(part.recorded, root=root)
+        if comm.rank == root and all(len(r[0]) == 0 for r in rec[1:]):  # all input cells on root
+            meshcache.write_partition(path, sha, comm.size, *rec[root])
     ct.name, ft.name = "phase", "sides"
     dist = distributed_summary(msh, ct, ft, comm)
     report["distributed"] = dist
