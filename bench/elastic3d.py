@@ -90,7 +90,9 @@ def worker(a) -> int:
                                       "iterations": r.checks.get("iterations"), "ranks": r.ranks,
                                       "rtol": r.inputs["options"]["rtol"],
                                       "rss_bytes": rss, "cells": rve.report["cells"],
-                                      "offrank_pairs": r.checks.get("n_offrank_pairs")}), flush=True)
+                                      "offrank_pairs": r.checks.get("n_offrank_pairs"),
+                                      "mesh_cache": rve.report.get("cache"),
+                                      "mesh_partition": rve.report.get("cache_partition")}), flush=True)
     return 0
 
 
@@ -146,17 +148,21 @@ def gamg_ab(path: Path, f: float, repeats: int, timeout: float) -> list[dict]:
     return rows
 
 
-def baseline_ab(path: Path, f: float, root: Path, rtol: float, repeats: int, timeout: float) -> list[dict]:
-    """P1 CG + GAMG, 2 ranks on level f: this checkout (default rtol) against the checkout at root
-    (its bench/elastic3d.py and rvehom, CG rtol `rtol`), alternating so that both see the same load."""
+def baseline_ab(path: Path, f: float, root: Path, rtol: float | None, repeats: int, timeout: float) -> list[dict]:
+    """P1 CG + GAMG, 2 ranks on level f: this checkout (its defaults) against the checkout at root
+    (its bench/elastic3d.py and rvehom, CG rtol `rtol`; None: its default), alternating so that both
+    see the same load. This checkout's binary mesh copies (rvehom.meshcache) are deleted first: its
+    first run reads the .msh and writes them (cold), the later ones read them; one more run of this
+    checkout closes the sequence."""
+    for old in path.parent.glob(f"{path.name}.*.npz"):
+        old.unlink()
     rows = []
-    for _ in range(repeats):
-        for name, script, rt in (("this checkout (3D defaults)", None, None),
-                                 (f"baseline {root} (rtol {rtol:g})", root / "bench" / "elastic3d.py", rtol)):
-            r = run_case(path, 1, "iterative", 2, timeout, script=script, rtol=rt)
-            rows.append(dict(r, variant=name, f=f, rtol=r.get("rtol", rt)))
-            print(f"  {name}: {r.get('timings')}, set-up {r.get('setup_s')}, its {r.get('iterations')}, "
-                  f"load {r.get('load_before')}", flush=True)
+    seq = [("this checkout", None, None), (f"baseline {root}", root / "bench" / "elastic3d.py", rtol)] * repeats
+    for name, script, rt in seq + seq[:1]:
+        r = run_case(path, 1, "iterative", 2, timeout, script=script, rtol=rt)
+        rows.append(dict(r, variant=name, f=f, rtol=r.get("rtol", rt)))
+        print(f"  {name}: load {r.get('load_s')} s ({r.get('mesh_cache')}), {r.get('timings')}, set-up {r.get('setup_s')}, "
+              f"its {r.get('iterations')}, wall {r.get('wall_s')}, load avg {r.get('load_before')}", flush=True)
     return rows
 
 
@@ -306,13 +312,20 @@ def section(data: dict) -> str:
     if data.get("baseline_ab"):
         lines += ["", "### Before/after (P1 CG + GAMG, 2 ranks, alternating runs, same mesh)", "",
                   f"`{data.get('baseline_command', '')}`", "",
-                  "| variant | dofs | rtol | total s | assembly s | set-up s | solve s (set-up + 6 solves) | iterations | "
-                  "C* vs first row | memory GB | load before / after |", "|" + "---|" * 11]
+                  "mesh read: rvehom.mesh.load (the .msh, or this checkout's binary copy: `cold` = first read, "
+                  "which writes it; `hit` = read from it); C* s: rvehom.elastic.homogenise (forms, assembly, "
+                  "P^T K P, set-up, six solves, averages); wall: the whole `mpirun` process (start-up, JIT "
+                  "warm-up, read, C*).", "",
+                  "| variant | dofs | rtol | mesh read s | C* s | assembly s | set-up s | solve s (set-up + 6 solves) | "
+                  "iterations | wall s | C* vs first row | memory GB | load before / after |", "|" + "---|" * 13]
         ok = [r for r in data["baseline_ab"] if "timings" in r]
         for r in ok:
             t = r["timings"]
-            lines.append(f"| {r['variant']} | {r['ndofs']} | {r.get('rtol', '?')} | {t['total_s']:.1f} | "
+            tag = {"hit": " (hit)", "written": " (cold)"}.get(r.get("mesh_cache"), "")
+            lines.append(f"| {r['variant']}{tag} | {r['ndofs']} | {r.get('rtol', '?')} | "
+                         f"{r['load_s']:.1f} | {t['total_s']:.1f} | "
                          f"{t['assemble_s']:.1f} | {r['setup_s']:.1f} | {t['solve_s']:.1f} | {r['iterations'][0]} | "
+                         f"{r.get('wall_s', float('nan')):.1f} | "
                          f"{rel_err(r['C'], ok[0]['C']):.1e} | {r['rss_bytes'] / 1e9:.2f} | "
                          f"{r['load_before']} / {r['load_after']} |")
     if data.get("peer"):
@@ -370,7 +383,8 @@ def main(argv=None) -> int:
     p.add_argument("--baseline", default=None, metavar="ROOT",
                    help="only: A/B this checkout's P1 CG (2 ranks) against the checkout at ROOT on level --baseline-level")
     p.add_argument("--baseline-level", type=float, default=4.7)
-    p.add_argument("--baseline-rtol", type=float, default=1e-8)
+    p.add_argument("--repeats", type=int, default=2, help="--baseline: alternating rounds")
+    p.add_argument("--baseline-rtol", type=float, default=None, help="the baseline's CG rtol (default: its own)")
     p.add_argument("--gamg-ab", type=float, default=None, metavar="F",
                    help="also compare the GAMG smoothing variants on level F (2 alternating repeats)")
     a = p.parse_args(argv)
@@ -393,7 +407,7 @@ def main(argv=None) -> int:
     if a.baseline:
         data = json.loads(Path(a.json).read_text())
         data["baseline_ab"] = baseline_ab(mesh_path(a.baseline_level, folder), a.baseline_level, Path(a.baseline),
-                                          a.baseline_rtol, 2, 3 * a.budget)
+                                          a.baseline_rtol, a.repeats, 3 * a.budget)
         data["baseline_command"] = " ".join(["python"] + sys.argv) + f"  ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})"
         write_json(a.json, data)
         if a.write_results:
