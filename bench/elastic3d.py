@@ -309,6 +309,11 @@ def section(data: dict) -> str:
                   "over ranks), then each variant's set-up and six solves on the same system, its C* against a "
                   "tight solve (algebraic error). Variants run one after the other: compare them at similar load.",
                   "", render([str(p) for p in profiles])]
+    mread = ROOT / "bench" / "mesh_read.json"
+    if mread.exists():
+        from mesh_read import render as render_read
+        lines += ["", "### Mesh reading: the .msh path by phase, and the binary copy (rvehom.meshcache)", "",
+                  render_read(str(mread))]
     if data.get("baseline_ab"):
         lines += ["", "### Before/after (P1 CG + GAMG, 2 ranks, alternating runs, same mesh)", "",
                   f"`{data.get('baseline_command', '')}`", "",

@@ -32,6 +32,7 @@ VARIANTS = {
     "rtol6": (1e-6, {}),
     "rtol5": (1e-5, {}),
     "rtol4": (1e-4, {}),
+    "rtol3": (1e-3, {}),
     "smooth1": (1e-8, {"pc_gamg_agg_nsmooths": 1}),
     "smooth1_rtol6": (1e-6, {"pc_gamg_agg_nsmooths": 1}),
     "thr01_rtol6": (1e-6, {"pc_gamg_threshold": 0.01}),
