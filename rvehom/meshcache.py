@@ -1,10 +1,10 @@
 """A binary copy of a checked .msh next to it, keyed by the file's SHA-256, for fast re-reads.
 
-Reading a large 3D .msh costs more than its elastic solve: at 1.65M tetrahedra (1.03M P1
-dofs) gmsh's reader took 4 s, the file checks (rvehom.mshcheck) 19 s and DOLFINx's
-distribution 36 s on 2 ranks, of which the dual graph and the SCOTCH partition were 34 s
-(bench/RESULTS.md "3D elastic", "Mesh reading"). `rvehom.mesh.load` therefore keeps, next
-to ``cell.msh``:
+Reading a large 3D .msh costs about as much as its elastic solve: at 1.65M tetrahedra (1.03M
+P1 dofs) on 2 ranks gmsh's reader took 4-6 s, the file checks (rvehom.mshcheck) 19-33 s and
+DOLFINx's distribution (model_to_mesh) 36-60 s, most of it the dual graph built on the rank
+that holds every cell and the SCOTCH partition (bench/RESULTS.md "3D elastic", "Mesh reading";
+docs/3d.md). `rvehom.mesh.load` therefore keeps, next to ``cell.msh``:
 
 - ``cell.msh.<sha16>.npz``: the node coordinates, the cells and facets with their tags exactly
   as ``dolfinx.io.gmsh.model_to_mesh`` extracts them, and the check report (written with the
