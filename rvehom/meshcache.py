@@ -9,7 +9,8 @@ docs/3d.md). `rvehom.mesh.load` therefore keeps, next to ``cell.msh``:
 - ``cell.msh.<sha16>.npz``: the node coordinates, the cells and facets with their tags exactly
   as ``dolfinx.io.gmsh.model_to_mesh`` extracts them, and the check report (written with the
   check thresholds it used: other thresholds are a miss);
-- ``cell.msh.<sha16>.part<R>.npz``: the cell partition DOLFINx computed for R ranks.
+- ``cell.msh.<sha16>.part<R>.npz``: the cell partition DOLFINx computed for R ranks (read only
+  with its copy: another DOLFINx version is a miss of the copy, which is then rewritten).
 
 A cached read builds the mesh with ``dolfinx.mesh.create_mesh`` from the same arrays on rank
 0 and, when the partition for this number of ranks is stored, hands it to DOLFINx instead of
@@ -47,8 +48,11 @@ def partition_file(path: Path, sha: str, ranks: int) -> Path:
 
 
 def check_key(periodic_tol_rel: float, min_angle_deg: float, require_phases: bool) -> str:
-    """The check thresholds a cached report was made with (JSON)."""
-    return json.dumps({"version": CACHE_VERSION, "periodic_tol_rel": float(periodic_tol_rel),
+    """The check thresholds a cached report was made with, and the DOLFINx version (whose
+    partitioner made the stored partitions), as JSON."""
+    import dolfinx
+    return json.dumps({"version": CACHE_VERSION, "dolfinx": dolfinx.__version__,
+                       "periodic_tol_rel": float(periodic_tol_rel),
                        "min_angle_deg": float(min_angle_deg), "require_phases": bool(require_phases)},
                       sort_keys=True)
 
@@ -115,15 +119,17 @@ def _atomic_savez(target: Path, **arrays) -> None:
 
 
 def write(path: Path, sha: str, key: str, arrays: dict, report: dict, problems: list) -> str:
-    """Store the copy (rank 0); delete copies of other versions of the file. Returns what was
+    """Store the copy (rank 0); delete copies of other versions of the file and every stored
+    partition (made for the copy being replaced). Returns what was
     done (for the report): 'written' or 'not written: <reason>'."""
     meta = {"sha256": sha, "key": key, "report": report, "problems": problems,
             "gmsh_cell_type": arrays["gmsh_cell_type"]}
     try:
         _atomic_savez(cache_file(path, sha), meta=np.array(json.dumps(meta)),
                       **{k: arrays[k] for k in ("x", "cells", "cell_values", "facets", "facet_values")})
-        for old in path.parent.glob(f"{path.name}.*.npz"):
-            if not old.name.startswith(f"{path.name}.{sha[:16]}."):
+        keep = cache_file(path, sha).name
+        for old in path.parent.glob(f"{path.name}.*.npz"):  # older versions, their partitions
+            if old.name != keep:
                 old.unlink(missing_ok=True)
     except Exception as e:  # noqa: BLE001 - only a speed-up: never fail a load
         return f"not written: {type(e).__name__}: {e}"

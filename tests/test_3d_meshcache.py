@@ -56,8 +56,11 @@ def test_auto_mode_leaves_small_files_alone_and_misses_are_safe(cell, tmp_path):
     assert mesh.load(cell).report["cache"] == "off" and copies(tmp_path) == []
     mesh.load(cell, cache=True)
     (f,) = tmp_path.glob("*.npz")
-    # other check thresholds: a miss (the copy is rewritten with them)
+    # other check thresholds: a miss (the copy is rewritten with them, its partitions dropped)
+    part = meshcache.partition_file(cell, mesh.load(cell, cache=True).sha256, 2)
+    part.write_bytes(b"stale")
     assert mesh.load(cell, cache=True, min_angle_deg=2.0).report["cache"] == "written"
+    assert not part.exists()
     assert mesh.load(cell, cache=True).report["cache"] == "written"
     # a damaged copy: a miss, the .msh is read and the copy rewritten
     f.write_bytes(b"not an npz")
