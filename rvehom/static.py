@@ -890,8 +890,8 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
              steps_per_crack: int = STEPS_PER_CRACK):
     """The load-step loop on rank 0: rows until the envelope of the loading stress fell by
     stop_drop of its peak (or the stress below FULL_SEPARATION of it, or a step that would take the
-    strain magnitude beyond strain_end (default DEFAULT_STRAIN_END, as the explicit path's end), or
-    max_steps).
+    strain magnitude beyond strain_end (default DEFAULT_STRAIN_END, as the explicit path's end)
+    with the loading stress at its maximum so far, or max_steps).
 
     Envelope: the cells near the snap-back size soften one by one, each with its own small
     snap-back, so the static curve is a saw-tooth whose dips are not the cell's strength; the
@@ -943,7 +943,10 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
             ok, res = model.step(step_share)
         if not ok:
             model.unconverged += 1
-        if res[0] > cap:                                  # the explicit path's strain end, the same here
+        # the explicit path's strain end, here while the loading stress is still at its maximum
+        # (before a peak, or rising past an earlier one); after a peak the softening may need more
+        s_res = float(np.dot(model.prob.area @ res[3], model.d)) / (model.prob.volume * (np.linalg.norm(model.d[:2]) or 1.0))
+        if res[0] > cap and s_res >= loading_measure(rows, model.d).max():
             if model.nstep == 0:                          # first cracking beyond it: elastic up to it
                 lam, u, eps, sig, _ = res
                 for k in range(1, ELASTIC_ROWS + 1):
