@@ -108,8 +108,8 @@ def surface(args):
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for th in mine:
-            r, w, a, b = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=0.8), tmp)
-            rows.append({"theta_deg": th, "wall_s": w, "load": [a, b], **summary(r)})
+            r, w, a, b = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop), tmp)
+            rows.append({"theta_deg": th, "wall_s": w, "load": [a, b], "stop_drop": args.stop_drop, **summary(r)})
             print(f"rank {world.rank} theta {th}: {w:.1f} s", {k: rows[-1].get(k) for k in (
                 "steps", "solves", "newton_steps", "newton_fallbacks", "secant_iterations", "woodbury_cells")},
                 flush=True)
@@ -119,7 +119,7 @@ def surface(args):
     allrows = sorted(sum(gathered, []), key=lambda r: r["theta_deg"]) if world.rank == 0 else []
     if world.rank == 0:
         print(f"{len(args.angles)} angles on {world.size} rank(s): {total:.1f} s (load {l0:.1f} -> {load():.1f})")
-    save("surface", allrows, {"total_wall_s": total, "load_start": l0, "mesh": str(MESH.relative_to(ROOT))})
+    save(args.section, allrows, {"stop_drop": args.stop_drop, "total_wall_s": total, "load_start": l0, "mesh": str(MESH.relative_to(ROOT))})
 
 
 def objectivity(args):
@@ -153,6 +153,9 @@ def main():
     c.add_argument("--rate", type=float, default=10.0)
     s = sub.add_parser("surface")
     s.add_argument("--angles", type=float, nargs="+", default=list(PAPER_ANGLES_DEG))
+    s.add_argument("--stop-drop", type=float, default=0.8,
+                   help="envelope drop that ends each run (a yield surface needs the peaks only: 0.5 is enough)")
+    s.add_argument("--section", default="surface", help="JSON section to write (default surface)")
     o = sub.add_parser("objectivity")
     o.add_argument("--h", type=float, nargs="+", default=[2.8e-4, 1.4e-4, 0.7e-4])
     o.add_argument("--angles", type=float, nargs="+", default=[0, 90])
