@@ -85,8 +85,8 @@ def compare(args):
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for th in args.angles:
-            rs, ws, ls0, ls1 = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=0.8), tmp)
-            re, we, le0, le1 = one(rve, StrengthParams(theta_deg=th, rate=args.rate, stop_drop=0.8), tmp)
+            rs, ws, ls0, ls1 = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop), tmp)
+            re, we, le0, le1 = one(rve, StrengthParams(theta_deg=th, rate=args.rate, stop_drop=args.stop_drop), tmp)
             row = {"theta_deg": th, "static": summary(rs), "static_wall_s": ws, "static_load": [ls0, ls1],
                    "explicit": summary(re), "explicit_wall_s": we, "explicit_load": [le0, le1],
                    "wall_ratio_explicit_over_static": we / ws}
@@ -96,7 +96,7 @@ def compare(args):
                     if abs(re["peak"]["sig22"]) > 1e6 else None
             rows.append(row)
             print(json.dumps({k: row[k] for k in row if k not in ("static", "explicit")}), flush=True)
-            save("compare", rows, {"rate": args.rate, "mesh": str(MESH.relative_to(ROOT))})
+            save(args.section, rows, {"stop_drop": args.stop_drop, "rate": args.rate, "mesh": str(MESH.relative_to(ROOT))})
 
 
 def surface(args):
@@ -151,6 +151,8 @@ def main():
     c = sub.add_parser("compare")
     c.add_argument("--angles", type=float, nargs="+", default=[0, 45, 135, 315])
     c.add_argument("--rate", type=float, default=10.0)
+    c.add_argument("--stop-drop", type=float, default=0.8, help="envelope drop that ends both runs")
+    c.add_argument("--section", default="compare", help="JSON section to write (default compare)")
     s = sub.add_parser("surface")
     s.add_argument("--angles", type=float, nargs="+", default=list(PAPER_ANGLES_DEG))
     s.add_argument("--stop-drop", type=float, default=0.8,

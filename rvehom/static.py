@@ -52,7 +52,8 @@ TOL_RESIDUAL = 1e-4        # relative out-of-balance force of the law's stresses
 MAX_STEPS = 20000
 ELASTIC_ROWS = 10         # rows of the elastic rest of a path with no stretched brittle cell
 FULL_SEPARATION = 1e-3     # the run ends once the loading stress is below this share of its peak
-DEFAULT_STOP_DROP = 0.8    # static runs always end on a drop (there is no time): this one if none given
+DEFAULT_STOP_DROP = 0.5    # static runs always end on a drop (there is no time): this one if none given
+#                           (0.5: the same peaks as 0.8 on all 19 paper angles, 20x less work: bench/RESULTS.md)
 RESIDUAL_STIFFNESS = 1e-9  # share of C kept in the solver matrix of a cell (never in the stress)
 CRACKED_SHARE = 0.5        # a cell counts in the crack length once its strength fell below this share
 NEWTON = True              # consistent-tangent Newton first in each step (the secant fixed point as fallback)

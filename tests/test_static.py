@@ -14,7 +14,7 @@ from rvehom.averaging import CSV_COLUMNS, read_curve
 from rvehom.errors import InputError
 from rvehom.materials import ceramic, plane_strain_C
 from rvehom.periodic import box_rve
-from rvehom.static import run_static, secant_stiffness
+from rvehom.static import DEFAULT_STOP_DROP, run_static, secant_stiffness
 from rvehom.strength import StrengthParams, run_strength
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -49,7 +49,7 @@ def test_uniform_cell_peak_is_ft_slope_is_implicit_C_and_energy_balances(tmp_pat
     assert r["peak"]["sig22"] == pytest.approx(mat.f_t * C[0, 1] / C[0, 0], rel=1e-9)
     assert r["initial_slope"]["ratio"] == pytest.approx(1.0, abs=1e-9)            # vs rvehom.elastic
     assert r["energy_balance_error_max"] < 1e-6
-    assert r["post_peak_drop"] >= 0.8 and r["damaged_cells"] == 72
+    assert r["post_peak_drop"] >= DEFAULT_STOP_DROP and r["damaged_cells"] == 72
     assert tuple((tmp_path / "c.csv").read_text().splitlines()[0].split(",")) == CSV_COLUMNS
     c = read_curve(tmp_path / "c.csv")
     assert np.all(c["kinetic"] == 0) and np.all(np.diff(c["dissipated"]) >= -1e-12)
