@@ -144,9 +144,10 @@ class _Cells:
     min_angle: float          # over all ranks, deg
 
 
-def _cells(msh, ct, by_tag, snap_margin, law_h, box=None) -> _Cells:
+def _cells(msh, ct, by_tag, snap_margin, law_h, box=None, band_limit=None) -> _Cells:
     """Tags, areas, band widths and the snap-back verdict of the cell law on the owned cells
-    (box: (x0, lengths) of the periodic cell, for a phase with a per-tile f_t)."""
+    (box: (x0, lengths) of the periodic cell, for a phase with a per-tile f_t); band_limit (m):
+    a brittle cell whose band width is at or above it is marked too."""
     signed, ang, _ = _owned_geometry(msh)
     area = np.abs(signed)
     tag = _owned_cell_tags(msh, ct)
@@ -159,6 +160,8 @@ def _cells(msh, ct, by_tag, snap_margin, law_h, box=None) -> _Cells:
     law = from_materials(by_tag, tag, area, snap_margin=snap_margin, h=h * (1.0 + H_GUARD), warn=False, **field)
     wide = np.asarray(law.tensile.snapback, bool) | np.asarray(law.compressive.snapback_c, bool)
     h_max = np.minimum(law.tensile.h_max, law.compressive.h_max_c)
+    if band_limit is not None:
+        wide |= np.isin(tag, _brittle_tags(by_tag)) & (h >= band_limit)
     amin = msh.comm.allreduce(float(ang.min()) if ang.size else np.inf, op=MPI.MIN)
     return _Cells(tag, area, h, wide, h_max, amin)
 
@@ -360,10 +363,10 @@ def _arrays(msh, ct, ft) -> _Arrays:
 
 
 def _refine_serial(arrays: _Arrays, coord_element, by_tag, snap_margin, law_h, max_rounds, x0, L,
-                   path, lim) -> tuple[_Arrays, dict]:
+                   path, lim, band_limit=None) -> tuple[_Arrays, dict]:
     """The rounds on one process: mark, refine with periodic closure, until no cell snaps back."""
     msh, ct, ft = _build(MPI.COMM_SELF, arrays, coord_element)
-    cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L))
+    cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L), band_limit)
     log = {"marked": [], "calls": [], "images": []}
     while cells.wide.any():
         if len(log["marked"]) >= max_rounds:
@@ -374,7 +377,7 @@ def _refine_serial(arrays: _Arrays, coord_element, by_tag, snap_margin, law_h, m
                                           bnd, x0, L)
         log["calls"].append(c)
         log["images"].append(a)
-        cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L))
+        cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L), band_limit)
     return _arrays(msh, ct, ft), log
 
 
@@ -555,37 +558,44 @@ def _too_many_rounds(max_rounds, rounds, comm, cells: _Cells, lim: dict) -> Inpu
 
 def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
                           max_rounds: int = DEFAULT_MAX_ROUNDS,
-                          law_h: Callable[[np.ndarray], np.ndarray] = band_width) -> tuple[RVEMesh, RefineReport]:
+                          law_h: Callable[[np.ndarray], np.ndarray] = band_width,
+                          band_limit: float | None = None) -> tuple[RVEMesh, RefineReport]:
     """Refine the brittle cells of a periodic cell until none snaps back; (RVEMesh, RefineReport).
 
     rve: an RVEMesh (or a look-alike with mesh, cell_tags, facet_tags, x0, lengths);
     materials: MaterialSet or {tag: Material}; snap_margin: the cell law's margin (-);
-    law_h: band width (m) from cell area (m^2), the law's (rvehom.laws.band_width) by default.
-    A mesh with no cell to refine comes back as it is (rounds 0). Raises InputError when cells
+    law_h: band width (m) from cell area (m^2), the law's (rvehom.laws.band_width) by default;
+    band_limit (m): also split every brittle cell whose band width is at or above it (a finer
+    target than the snap-back size: docs/static.md "Objectivity" measures the peak converged
+    once h <= 0.7 l_ch, l_ch = E G_f / f_t^2). A mesh with no cell to refine comes back as it is (rounds 0). Raises InputError when cells
     are still too wide after max_rounds rounds, MeshCheckError when the result fails `verify`.
     Collective over rve.mesh.comm; the refined cells do not depend on the partition.
     """
     _check_inputs(snap_margin, max_rounds, law_h)
+    if band_limit is not None:
+        band_limit = check_range("--refine-h", band_limit, 0.0, 1.0, lo_open=True)
     by_tag = _by_tag(materials)
     t0 = time.perf_counter()
     msh, ct, ft = rve.mesh, rve.cell_tags, rve.facet_tags
     comm = msh.comm
     path = getattr(rve, "path", None) or "<in-memory mesh>"
     x0, L = np.asarray(rve.x0, float), np.asarray(rve.lengths, float)
-    first = cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L))
+    first = cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L), band_limit)
     cells_before = _cell_counts(msh, ct)
     hb0, hmax, lim = _phase_widths(comm, first, by_tag, snap_margin)
+    if band_limit is not None:
+        lim = {k: min(v, band_limit) for k, v in lim.items()}
     n_wide0 = comm.allreduce(int(np.count_nonzero(first.wide)))
     log = {"marked": [], "calls": [], "images": []}
     out = rve
     if n_wide0 > 0:
         element = msh.ufl_domain().ufl_coordinate_element()
         res = _on_rank0(comm, _refine_serial, _gather(rve), element, by_tag, snap_margin, law_h,
-                        max_rounds, x0, L, path, lim)
+                        max_rounds, x0, L, path, lim, band_limit)
         arrays, log = res if comm.rank == 0 else (None, None)
         log = comm.bcast(log, root=0)
         msh, ct, ft = _build(comm, arrays, element)
-        cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L))
+        cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L), band_limit)
         out = RVEMesh(mesh=msh, cell_tags=ct, facet_tags=ft, path=getattr(rve, "path", None),
                       sha256=getattr(rve, "sha256", None), x0=tuple(x0), lengths=tuple(L), report={})
     check = verify(out)

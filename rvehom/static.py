@@ -1059,8 +1059,9 @@ def refine_if_needed(rve, materials, params):
     from .refine import refine_for_crack_band
     if not params.refine:
         return rve, {"enabled": False, "note": "--no-refine: cells above the snap-back size keep a reduced strength"}
-    out, rep = refine_for_crack_band(rve, materials, snap_margin=params.explicit.snap_margin)
-    return out, {"enabled": True, **rep.to_dict()}
+    out, rep = refine_for_crack_band(rve, materials, snap_margin=params.explicit.snap_margin,
+                                     band_limit=getattr(params, "refine_h", None))
+    return out, {"enabled": True, "refine_h": getattr(params, "refine_h", None), **rep.to_dict()}
 
 
 def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=None):

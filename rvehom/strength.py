@@ -51,7 +51,9 @@ class StrengthParams:
     direction: a 3D cell's Voigt strain direction (six numbers), instead of theta; fields: a folder
     for the field files of the n_output rows (rvehom.fields, XDMF; one file per mesh stage); plane:
     a 2D cell in plane strain (default) or plane stress (rvehom.materials.in_plane);
-    static: the quasi-static path (rvehom.static: no mass, no inertia; rate unused)."""
+    static: the quasi-static path (rvehom.static: no mass, no inertia; rate unused);
+    refine_h: a finer refinement target (m): every brittle cell with a band width at or above it
+    is split too (rvehom.refine band_limit; docs/static.md "Objectivity")."""
 
     theta_deg: float = 0.0
     rate: float = 100.0
@@ -68,9 +70,14 @@ class StrengthParams:
     fields: str | None = None
     plane: str = "strain"
     static: bool = False
+    refine_h: float | None = None
 
     def __post_init__(self):
         check_range("--rate", self.rate, 0.0, 1e6, lo_open=True)
+        if self.refine_h is not None:
+            check_range("--refine-h", self.refine_h, 0.0, 1.0, lo_open=True)
+            if not self.refine:
+                raise InputError("--refine-h", self.refine_h, "none with --no-refine")
         check_plane(self.plane)
         check_range("--n-output", self.n_output, 1, 1e6)
         if self.stop_drop is not None:
@@ -138,6 +145,7 @@ def checkpoint_key(rve, materials, params: StrengthParams, ranks: int, field: di
     return json.loads(json.dumps({
         "mesh_sha256": getattr(rve, "sha256", None), "cells": int(rve.mesh.topology.index_map(2).size_global),
         "refine": params.refine, "refined_digest": rve.report.get("refine", {}).get("digest"),
+        **({"refine_h": params.refine_h} if params.refine_h is not None else {}),
         "materials": mats, "theta_deg": params.theta_deg, "rate": params.rate,
         # power_rtol acts only after a remesh (fracture, which cannot be checkpointed): left out, so
         # checkpoints written before it existed still resume
@@ -233,8 +241,9 @@ def refine_if_needed(rve, materials, params: StrengthParams):
         return rve, {"enabled": False, "note": "--no-refine: cells above the snap-back size keep a reduced strength"}
     if rve.mesh.topology.dim == 3:
         return rve, {"enabled": False, "note": "3D: no refinement (rvehom.refine is 2D); use a fine mesh"}
-    out, rep = refine_for_crack_band(rve, materials, snap_margin=params.explicit.snap_margin)
-    return out, {"enabled": True, **rep.to_dict()}
+    out, rep = refine_for_crack_band(rve, materials, snap_margin=params.explicit.snap_margin,
+                                     band_limit=params.refine_h)
+    return out, {"enabled": True, "refine_h": params.refine_h, **rep.to_dict()}
 
 
 def check_run_size(model: ExplicitRVE, t_end: float, force: bool = False) -> dict:

@@ -324,3 +324,18 @@ def test_refined_peak_equals_fine_mesh_peak(coarse, refined, tmp_path):
                         tmp_path / "auto.csv").result
     assert auto["refinement"]["rounds"] > 0 and auto["model"]["damage"]["n_snapback"] == 0
     assert abs(auto["peak"]["sig11"] - p_fine) < 0.03 * p_fine
+
+
+def test_band_limit_refines_below_the_snapback_size(coarse, refined):
+    """band_limit (--refine-h) splits every brittle cell at or above it: after the call no
+    ceramic band is that wide, the phases keep their areas, the cell stays periodic, and the
+    report records the limit; a bad limit is an InputError naming --refine-h."""
+    lim = 0.5 * refined[1].band_width_max_after["ceramic"]
+    out, rep = refine.refine_for_crack_band(coarse, MATS, band_limit=lim)
+    assert rep.band_width_max_after["ceramic"] < lim <= rep.h_limit["ceramic"] * (1 + 1e-12)
+    assert rep.cells_after["ceramic"] > refined[1].cells_after["ceramic"]
+    assert rep.vf_after == pytest.approx(rep.vf_before, rel=1e-12)
+    assert rep.mismatch_after == 0.0
+    assert_exactly_periodic(out)
+    with pytest.raises(InputError, match=r"^--refine-h = "):
+        refine.refine_for_crack_band(coarse, MATS, band_limit=-1e-4)

@@ -278,3 +278,9 @@ def test_strain_end_caps_a_compression_dominated_path(tmp_path):
     assert a["peak_found"] is False and a["dissipated_end"] == 0.0
     assert any("beyond strain_end" in n for n in a["notes"])
     assert np.all(cv["sig22"][1:] < 0) and a["energy_balance_error_max"] < 1e-8
+
+
+def test_refine_h_reaches_the_refinement_and_is_refused_with_no_refine(tmp_path):
+    """--refine-h with --no-refine is refused naming it (exit 2, no result file)."""
+    assert _static_cli(tmp_path, "laminate_90.msh", "90", "--refine-h", "1e-4") == 2
+    assert not (tmp_path / "p.json").exists()

@@ -74,6 +74,9 @@ def add_arguments(p) -> None:
     p.add_argument("--no-refine", action="store_true",
                    help="keep the mesh: brittle cells wider than the crack-band snap-back size get a reduced "
                         "strength (with a warning) instead of being split (docs/refine.md)")
+    p.add_argument("--refine-h", type=number, default=None, metavar="m",
+                   help="also split every brittle cell whose crack-band width is at or above this (m): a "
+                        "mesh-independent peak needs about 0.7 l_ch = 0.7 E G_f/f_t^2 (docs/static.md)")
     add_plane(p)
     add_fields(p, "of every output row (a time series; a fractured run: one file per mesh stage)")
     add_material_arguments(p)
@@ -111,7 +114,7 @@ def run(args) -> int:
         stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts, fracture=fracture_params_from_args(args),
         picture=args.picture, crack_dir=args.crack_dir, refine=not args.no_refine,
         direction=None if args.direction is None else tuple(args.direction), fields=args.fields,
-        plane=args.plane))
+        plane=args.plane, refine_h=args.refine_h))
     ck = Checkpoint(args.checkpoint, args.checkpoint_every, args.resume) if args.checkpoint else None
     paths = output_paths(args)                 # checked (and folders made) once the inputs are valid
     check_fields_folder(args.fields)
