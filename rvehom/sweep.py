@@ -47,7 +47,7 @@ from .strength import DEFAULT_STRAIN_END, StrengthParams, run_strength
 #: keys allowed in each scene table
 SCENE_KEYS = {
     "": {"name", "description", "mesh", "meshes", "materials", "load", "explicit", "fracture", "output"},
-    "load": {"thetas", "rates", "bc", "strain_end", "t_end", "stop_drop", "refine", "plane"},
+    "load": {"thetas", "rates", "bc", "strain_end", "t_end", "stop_drop", "refine", "refine_h", "plane"},
     "explicit": {"dt", "dt_factor", "dt_factor_damaged", "damping", "law", "snap_margin", "kernel", "assembly"},
     "output": {"n_output"},
 }
@@ -78,6 +78,7 @@ class Scene:
     t_end: float | None = None
     stop_drop: float | None = None
     refine: bool = True
+    refine_h: float | None = None
     plane: str = "strain"
     materials: dict = field(default_factory=dict)
     explicit: dict = field(default_factory=dict)
@@ -169,6 +170,11 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
     refine = load.get("refine", True)
     if not isinstance(refine, bool):
         raise InputError("scene load.refine", refine, "true or false")
+    refine_h = load.get("refine_h")
+    if refine_h is not None:
+        check_range("scene load.refine_h", refine_h, 0.0, 1.0, lo_open=True)
+        if not refine:
+            raise InputError("scene load.refine_h", refine_h, "none with refine = false")
     plane = check_plane(load.get("plane", "strain"), "scene load.plane")
     sd = load.get("stop_drop")
     if sd is not None:
@@ -191,7 +197,7 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
     return Scene(name=str(data.get("name", Path(path).stem if path else "scene")), meshes=meshes,
                  thetas=[float(t) for t in thetas], rates=[r if r == STATIC else float(r) for r in rates], bc=bc,
                  strain_end=None if strain_end is None else float(strain_end),
-                 t_end=None if t_end is None else float(t_end), stop_drop=sd, refine=refine, plane=plane, materials=mats,
+                 t_end=None if t_end is None else float(t_end), stop_drop=sd, refine=refine, refine_h=refine_h, plane=plane, materials=mats,
                  explicit=dict(ex), fracture=fr, n_output=n_output, path=path, sha256=sha256,
                  fracture_params=fparams)
 
@@ -264,6 +270,11 @@ def case_hash(case: Case, scene: Scene) -> str:
             "fracture": scene.fracture, "n_output": scene.n_output}
     if scene.plane != "strain":          # plane-strain hashes as before the option existed
         blob["plane"] = scene.plane
+    if scene.refine_h is not None:
+        blob["refine_h"] = scene.refine_h
+    if case.static and scene.stop_drop is None:     # the static path's own default stop drop
+        from .static import DEFAULT_STOP_DROP
+        blob["static_stop_drop"] = DEFAULT_STOP_DROP
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
 
@@ -304,10 +315,12 @@ def case_params(case: Case, scene: Scene) -> StrengthParams:
     if case.static:
         return StrengthParams(theta_deg=case.theta_deg, static=True, strain_end=scene.strain_end,
                               stop_drop=scene.stop_drop, n_output=scene.n_output,
-                              explicit=ExplicitOptions(bc=scene.bc, **scene.explicit), refine=scene.refine)
+                              explicit=ExplicitOptions(bc=scene.bc, **scene.explicit), refine=scene.refine,
+                              refine_h=scene.refine_h)
     return StrengthParams(theta_deg=case.theta_deg, rate=case.rate, t_end=case.t_end, stop_drop=scene.stop_drop,
                           n_output=scene.n_output, explicit=ExplicitOptions(bc=scene.bc, **scene.explicit),
-                          fracture=scene.fracture_params, refine=scene.refine, plane=scene.plane)
+                          fracture=scene.fracture_params, refine=scene.refine, plane=scene.plane,
+                          refine_h=scene.refine_h)
 
 
 def run_case(case: Case, scene: Scene, out_dir, comm) -> dict:

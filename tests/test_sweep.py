@@ -147,3 +147,24 @@ def test_fit_reads_only_the_manifest_cases(tmp_path, capsys):
     man = json.loads((out / "manifest.json").read_text())
     assert {c["hash"] for c in man["cases"]} == {v["case_hash"] for g in fit["groups"].values()
                                                for v in g["inputs_cases"].values()}
+
+
+def test_scene_refine_h_and_static_stop_drop_in_the_case_hash(monkeypatch):
+    """load.refine_h reaches the case parameters and the case hash; a bad one is refused; a static
+    case's hash carries the static path's own default stop drop (its results changed with it)."""
+    import rvehom.static
+    from rvehom.sweep import case_hash, case_params, make_cases, parse_scene
+    base = {"mesh": {"file": str(MESHES / "rectangular_95.msh")}, "load": {"thetas": [0], "rates": ["static", 100]}}
+    a = parse_scene(base)
+    b = parse_scene({**base, "load": {**base["load"], "refine_h": 1.4e-4}})
+    ca, cb = make_cases(a), make_cases(b)
+    assert [case_params(c, b).refine_h for c in cb] == [1.4e-4, 1.4e-4]
+    assert all(case_hash(x, a) != case_hash(y, b) for x, y in zip(ca, cb))
+    st, dyn = [c for c in ca if c.static][0], [c for c in ca if not c.static][0]
+    h_st, h_dyn = case_hash(st, a), case_hash(dyn, a)
+    monkeypatch.setattr(rvehom.static, "DEFAULT_STOP_DROP", 0.8)
+    assert case_hash(st, a) != h_st and case_hash(dyn, a) == h_dyn
+    with pytest.raises(InputError, match=r"scene load.refine_h = -1"):
+        parse_scene({**base, "load": {**base["load"], "refine_h": -1}})
+    with pytest.raises(InputError, match=r"scene load.refine_h"):
+        parse_scene({**base, "load": {**base["load"], "refine_h": 1e-4, "refine": False}})
