@@ -369,50 +369,16 @@ class ElasticWoodbury:
 
     def solve(self, Wc: np.ndarray, y0: np.ndarray, b: np.ndarray, w0: np.ndarray | None = None) -> np.ndarray:
         """x with K x = b, K = K_el - G_d^T blockdiag(Wc) G_d (Wc: (m, 3, 3) for self.cells),
-        K_el^-1 b = y0 + Z w0 given (w0 None: 0); None if not accurate to REFINE_RTOL."""
-        if self.cells.size == 0:
-            return y0
-        x = self._apply(Wc, y0, w0)
-        nb = np.linalg.norm(b)
-        for _ in range(self.MAX_REFINE + 1):
-            r = b - self.matvec(Wc, x)
-            if np.linalg.norm(r) <= self.REFINE_RTOL * nb:
-                return x
-            if _ == self.MAX_REFINE:
-                break
-            self.refinements += 1
-            x += self._apply(Wc, self.kel_solve(r))
-        self.failures += 1
-        return None
+        K_el^-1 b = y0 + Z w0 given (w0 None: 0); None if not accurate to REFINE_RTOL.
+        The one-column case of solve_many."""
+        x = self.solve_many(Wc, y0[:, None], b[:, None], None if w0 is None else w0[:, None])
+        return None if x is None else x[:, 0]
 
-    def _apply(self, Wc, y0, w0=None):
-        """K^-1 b from K_el^-1 b = y0 + Z w0: one product with Z (G_d Z w0 = S w0)."""
-        m = self.cells.size
-        act = np.flatnonzero(np.any(Wc.reshape(m, 9) != 0.0, axis=1))    # the cells damaged now
-        a = act.size
-        coef = np.zeros(3 * m) if w0 is None else w0.copy()
-        if a:
-            idx = (3 * act[:, None] + np.arange(3)).ravel()
-            Wa = Wc[act]
-            g = (self.Gd @ y0)[idx]
-            if w0 is not None:
-                g += self.S[idx] @ w0
-            SW = np.einsum("imk,mkl->iml", self.S[np.ix_(idx, idx)].reshape(3 * a, a, 3), Wa).reshape(3 * a, 3 * a)
-            q = np.linalg.solve(np.eye(3 * a) - SW, g)
-            coef[idx] += np.einsum("mkl,ml->mk", Wa, q.reshape(a, 3)).ravel()
-        return y0 + self.Z @ coef
-
-    def matvec(self, Wc, x):
-        if self.cells.size == 0:
-            return self.K @ x
-        e = (self.Gd @ x).reshape(-1, 3)
-        return self.K @ x - self.Gd.T @ np.einsum("mkl,ml->mk", Wc, e).ravel()
-
-    def solve_many(self, Wc: np.ndarray, Y0: np.ndarray, B: np.ndarray, W0: np.ndarray,
+    def solve_many(self, Wc: np.ndarray, Y0: np.ndarray, B: np.ndarray, W0: np.ndarray | None,
                    rtol: np.ndarray | float | None = None) -> np.ndarray | None:
         """Columns X (n, k) with K X = B for k right-hand sides at once (one dense LU of the
         capacitance; Wc may be non-symmetric, e.g. a consistent tangent), K_el^-1 B = Y0 + Z W0
-        given; refined like solve; None if a column misses its rtol (per column; default REFINE_RTOL)."""
+        given; refined by residual corrections (MAX_REFINE); None if a column misses its rtol (per column; default REFINE_RTOL)."""
         if self.cells.size == 0:
             return Y0
         X = self._apply_many(Wc, Y0, W0)
@@ -905,6 +871,7 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
     max_steps = MAX_STEPS if max_steps is None else max_steps
     cap = DEFAULT_STRAIN_END if strain_end is None else float(strain_end)
     rows = [model.row()]
+    s_top = float(loading_measure(rows, model.d).max())    # the loading stress's maximum so far
     writer.write(rows[-1])
     t = model.law.tensile
     b = model.brittle
@@ -946,8 +913,9 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
             model.unconverged += 1
         # the explicit path's strain end, here while the loading stress is still at its maximum
         # (before a peak, or rising past an earlier one); after a peak the softening may need more
-        s_res = float(np.dot(model.prob.area @ res[3], model.d)) / (model.prob.volume * (np.linalg.norm(model.d[:2]) or 1.0))
-        if res[0] > cap and s_res >= loading_measure(rows, model.d).max():
+        mean = (model.prob.area @ res[3]) / model.prob.volume
+        s_res = loading_measure([dict(zip(("sig11", "sig22", "sig12"), mean))], model.d)[0]
+        if res[0] > cap and s_res >= s_top:
             if model.nstep == 0:                          # first cracking beyond it: elastic up to it
                 lam, u, eps, sig, _ = res
                 for k in range(1, ELASTIC_ROWS + 1):
@@ -986,6 +954,7 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
         reload = ne > n_exhausted
         n_exhausted = ne
         s = loading_measure(rows, model.d)
+        s_top = float(s.max())
         if len(s) >= 3 and s[-2] > s[-3] and s[-2] > s[-1]:
             # a saw-tooth top: damage resumed here (strictly: a reload of zero length repeats a
             # row of a falling branch, which is no top)

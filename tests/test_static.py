@@ -160,13 +160,11 @@ def test_one_vs_two_ranks_identical_curve(mpi, tmp_path):
     assert ROOT.exists()
 
 
-def test_low_rank_solve_equals_a_direct_solve_of_the_assembled_secant_stiffness():
-    """The Woodbury solves on one elastic factorisation (rvehom.static.ElasticWoodbury) give the
-    unit-strain fluctuation of the assembled K = G^T A D_sec G (scipy spsolve) on a damaged cell."""
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
+def _box_model_12():
+    """A uniform 12 x 12 ceramic cell's StaticModel (G_f 4000 N/m, direction (1, 0.2, 0.3)), one
+    rank: (model, problem, direction)."""
     from mpi4py import MPI
-    from rvehom.static import RESIDUAL_STIFFNESS, StaticModel, _canonical, _gather_cells
+    from rvehom.static import StaticModel, _canonical, _gather_cells
     mat = ceramic(G_f_given=4000.0)
     rve = box_rve((12, 12), lengths=(L, L), comm=MPI.COMM_SELF)
     mats = {1: mat, 2: mat}
@@ -174,7 +172,16 @@ def test_low_rank_solve_equals_a_direct_solve_of_the_assembled_secant_stiffness(
     gathered, (n_red, lengths, _) = _gather_cells(rve, mats, "periodic")
     prob = _canonical(*gathered, n_red, lengths, "periodic")
     d = np.array([1.0, 0.2, 0.3])
-    model = StaticModel(prob, mats, d, ex.law, ex.snap_margin)
+    return StaticModel(prob, mats, d, ex.law, ex.snap_margin), prob, d
+
+
+def test_low_rank_solve_equals_a_direct_solve_of_the_assembled_secant_stiffness():
+    """The Woodbury solves on one elastic factorisation (rvehom.static.ElasticWoodbury) give the
+    unit-strain fluctuation of the assembled K = G^T A D_sec G (scipy spsolve) on a damaged cell."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+    from rvehom.static import RESIDUAL_STIFFNESS
+    model, prob, d = _box_model_12()
     rng = np.random.default_rng(3)
     omega = np.zeros(model.n)
     # the damaged set grows between the solves: low-rank while 3 x damaged <= MAX_RANK_SHARE x dofs,
@@ -207,14 +214,8 @@ def test_newton_tangent_solve_and_step_agree_with_direct_solves_and_the_secant_s
     import scipy.sparse.linalg as spla
     from mpi4py import MPI
     from rvehom.static import RESIDUAL_STIFFNESS, StaticModel, _canonical, _gather_cells
-    mat = ceramic(G_f_given=4000.0)
-    rve = box_rve((12, 12), lengths=(L, L), comm=MPI.COMM_SELF)
-    mats = {1: mat, 2: mat}
-    ex = StrengthParams().explicit
-    gathered, (n_red, lengths, _) = _gather_cells(rve, mats, "periodic")
-    prob = _canonical(*gathered, n_red, lengths, "periodic")
-    d = np.array([1.0, 0.2, 0.3])
-    model = StaticModel(prob, mats, d, ex.law, ex.snap_margin)
+    model, prob, d = _box_model_12()
+    mat, ex = ceramic(G_f_given=4000.0), StrengthParams().explicit
     rng = np.random.default_rng(5)
     e0 = float(model.law.tensile.e0[0])
     eps = np.tile(0.8 * e0 * d / np.linalg.norm(d), (model.n, 1)) + rng.normal(size=(model.n, 3)) * 0.02 * e0
