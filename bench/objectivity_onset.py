@@ -15,6 +15,7 @@ from rvehom.source import MeshSource
 from rvehom.materials import MaterialSet
 from rvehom.strength import StrengthParams
 from rvehom import static as S
+from rvehom.refine import refine_if_needed
 
 th = float(sys.argv[1]) if len(sys.argv) > 1 else 0.0
 hs = [float(x) for x in sys.argv[2:]] or [4e-4, 2.8e-4, 2e-4, 1.4e-4, 1e-4, 0.7e-4]
@@ -23,7 +24,7 @@ for h in hs:
     t0 = time.perf_counter()
     rve = MeshSource(config="rectangular", vf=0.95, h=h, h_ceramic=h).load(MPI.COMM_SELF)
     p = StrengthParams(theta_deg=th, static=True)
-    rve, ref = S.refine_if_needed(rve, mats, p)
+    rve, ref = refine_if_needed(rve, mats, p)
     m = mats.by_tag()
     g, (n_red, L, V) = S._gather_cells(rve, m, "periodic")
     prob = S._canonical(*g, n_red, L, "periodic")

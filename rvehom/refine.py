@@ -615,3 +615,17 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
     if rep.refined:
         out.report = _refined_mesh_report(getattr(rve, "report", {}) or {}, msh, ct, ft, L, check, rep)
     return out, rep
+
+
+def refine_if_needed(rve, materials, params):
+    """(the cell to run on, the refinement block of a strength result) for strength parameters
+    (rvehom.strength.StrengthParams: refine, refine_h, explicit.snap_margin): brittle cells at or
+    above the crack-band snap-back size (and at or above refine_h, when given) are split first
+    unless params.refine is False; a 3D cell is not refined."""
+    if not params.refine:
+        return rve, {"enabled": False, "note": "--no-refine: cells above the snap-back size keep a reduced strength"}
+    if rve.mesh.topology.dim == 3:
+        return rve, {"enabled": False, "note": "3D: no refinement (rvehom.refine is 2D); use a fine mesh"}
+    refine_h = getattr(params, "refine_h", None)
+    out, rep = refine_for_crack_band(rve, materials, snap_margin=params.explicit.snap_margin, band_limit=refine_h)
+    return out, {"enabled": True, "refine_h": refine_h, **rep.to_dict()}

@@ -1023,16 +1023,6 @@ def assess_static(result: dict, rows: list, path, rve, materials, bc: str) -> No
     result["initial_slope"] = assess.initial_slope(rows, path.direction, C)
 
 
-def refine_if_needed(rve, materials, params):
-    """(the cell to run on, the refinement block of the result), as for explicit strength runs."""
-    from .refine import refine_for_crack_band
-    if not params.refine:
-        return rve, {"enabled": False, "note": "--no-refine: cells above the snap-back size keep a reduced strength"}
-    out, rep = refine_for_crack_band(rve, materials, snap_margin=params.explicit.snap_margin,
-                                     band_limit=getattr(params, "refine_h", None))
-    return out, {"enabled": True, "refine_h": getattr(params, "refine_h", None), **rep.to_dict()}
-
-
 def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=None):
     """One static strength run on rve's communicator (collective; the path runs on rank 0 and the
     rows and result are broadcast). Same result fields and CSV columns as run_strength, plus
@@ -1048,6 +1038,7 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
     if bc not in ("periodic", "simplified"):
         raise InputError("bc", bc, "periodic or simplified for a strength run")
     t0 = time.perf_counter()
+    from .refine import refine_if_needed
     rve, refinement = refine_if_needed(rve, materials, params)
     t_refine = time.perf_counter() - t0
     mats = materials.by_tag() if hasattr(materials, "by_tag") else dict(materials)

@@ -29,7 +29,7 @@ from .errors import InputError, check_range
 from .materials import check_plane, in_plane
 from .explicit import ExplicitOptions, ExplicitRVE
 from .loading import StrainPath
-from .refine import refine_for_crack_band
+from .refine import refine_if_needed
 from .source import MeshSource
 from .strength_run import DEFAULT_STRAIN_END, StrengthRun
 
@@ -232,18 +232,6 @@ def assess_result(result: dict, rows: list, path: StrainPath, model: ExplicitRVE
     result["initial_slope"] = assess.initial_slope(rows, path.direction, C)
     rho = assess.mean_density(model.materials, model.cell_tag, model.cell_area, model.comm)
     result["rve_validity"] = assess.rve_validity(rows, peak, C, rho, rve.lengths, model.KE_aff)
-
-
-def refine_if_needed(rve, materials, params: StrengthParams):
-    """(the cell to run on, the refinement block of the result): brittle cells wider than the
-    crack-band snap-back size are split first unless params.refine is False."""
-    if not params.refine:
-        return rve, {"enabled": False, "note": "--no-refine: cells above the snap-back size keep a reduced strength"}
-    if rve.mesh.topology.dim == 3:
-        return rve, {"enabled": False, "note": "3D: no refinement (rvehom.refine is 2D); use a fine mesh"}
-    out, rep = refine_for_crack_band(rve, materials, snap_margin=params.explicit.snap_margin,
-                                     band_limit=params.refine_h)
-    return out, {"enabled": True, "refine_h": params.refine_h, **rep.to_dict()}
 
 
 def check_run_size(model: ExplicitRVE, t_end: float, force: bool = False) -> dict:
