@@ -277,6 +277,72 @@ class SparseSPD:
 
 
 
+class ElasticFactor:
+    """One Cholesky factorisation of the elastic free-dof stiffness K_el (MUMPS, petsc4py, one
+    process) and the solves on it, shared by the static runs of one process on the same cell
+    (StaticShared: the angles of a sweep or a surface): K_el does not depend on the direction.
+    cell_columns caches each cell's three columns K_el^-1 G_c^T (the Woodbury Z of that cell):
+    a cell's columns are always computed the same way (one single-right-hand-side solve each, as
+    before the sharing), so a reused column is bit-identical to a recomputed one and a run does not
+    depend on the runs before it. A 3-column MUMPS solve (solve_cols) costs about half of three
+    single solves, but its round-off differs, and the post-peak path follows round-off
+    (docs/static.md "Speed"): it is used for the unit solutions of C* only."""
+
+    def __init__(self, ip, ix, data):
+        from petsc4py import PETSc
+        n = len(ip) - 1
+        self.n = n
+        self.K = sp.csr_matrix((data, ix, ip), shape=(n, n))
+        self.A = PETSc.Mat().createAIJ(size=(n, n), csr=(ip, ix, data), comm=PETSc.COMM_SELF)
+        self.A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        self.A.setOption(PETSc.Mat.Option.SPD, True)
+        self.A.assemble()
+        self.ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+        self.ksp.setType("preonly")
+        pc = self.ksp.getPC()
+        pc.setType("cholesky")
+        pc.setFactorSolverType("mumps")
+        self.ksp.setOperators(self.A)
+        self.ksp.setUp()
+        self.F = pc.getFactorMatrix()
+        self._b, self._x = self.A.createVecRight(), self.A.createVecLeft()
+        self._cols = {}                                   # cell -> (n, 3) K_el^-1 G_c^T
+        self.solves = 0
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        self._b.setArray(np.ascontiguousarray(b))
+        self.ksp.solve(self._b, self._x)
+        self.solves += 1
+        return self._x.getArray().copy()
+
+    def solve_cols(self, B: np.ndarray) -> np.ndarray:
+        """K_el^-1 B for the k columns of B (n, k) in one solve (MUMPS multiple right-hand sides)."""
+        from petsc4py import PETSc
+        B = np.asfortranarray(B, dtype=float)
+        k = B.shape[1]
+        Bm = PETSc.Mat().createDense((self.n, k), array=B.ravel(order="F"), comm=PETSc.COMM_SELF)
+        X = np.zeros((self.n, k), order="F")
+        Xm = PETSc.Mat().createDense((self.n, k), array=X.ravel(order="F"), comm=PETSc.COMM_SELF)
+        Bm.assemble()
+        Xm.assemble()
+        self.F.matSolve(Bm, Xm)
+        out = Xm.getDenseArray(readonly=True).copy()
+        Bm.destroy()
+        Xm.destroy()
+        self.solves += k
+        return out
+
+    def cell_columns(self, cell: int, Gc: sp.csr_matrix) -> tuple[np.ndarray, bool]:
+        """(K_el^-1 Gc^T (n, 3), computed now) for cell's 3 strain rows Gc (free dofs)."""
+        cols = self._cols.get(cell)
+        if cols is not None:
+            return cols, False
+        A = Gc.toarray()
+        cols = np.column_stack([self.solve(A[i]) for i in range(3)])
+        self._cols[cell] = cols
+        return cols, True
+
+
 class ElasticWoodbury:
     """Exact solves of K = K_el - G_d^T W G_d (W block diagonal: the damaged cells' A (C - D))
     with ONE Cholesky factorisation of the elastic K_el (MUMPS, petsc4py, one process) and a
@@ -296,39 +362,25 @@ class ElasticWoodbury:
     REFINE_RTOL = 1e-10               # refinement solves while |b - K x| > this x |b|
     MAX_REFINE = 3                    # then the caller solves by CG (an ill-conditioned capacitance)
 
-    def __init__(self, ip, ix, data, Gfree: sp.csr_matrix):
-        from petsc4py import PETSc
-        n = len(ip) - 1
-        self.K = sp.csr_matrix((data, ix, ip), shape=(n, n))
-        self.A = PETSc.Mat().createAIJ(size=(n, n), csr=(ip, ix, data), comm=PETSc.COMM_SELF)
-        self.A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-        self.A.setOption(PETSc.Mat.Option.SPD, True)
-        self.A.assemble()
-        self.ksp = PETSc.KSP().create(PETSc.COMM_SELF)
-        self.ksp.setType("preonly")
-        pc = self.ksp.getPC()
-        pc.setType("cholesky")
-        pc.setFactorSolverType("mumps")
-        self.ksp.setOperators(self.A)
-        self.ksp.setUp()
-        self._b, self._x = self.A.createVecRight(), self.A.createVecLeft()
+    def __init__(self, ip, ix, data, Gfree: sp.csr_matrix, factor: "ElasticFactor | None" = None):
+        self.factor = ElasticFactor(ip, ix, data) if factor is None else factor
+        self.K = self.factor.K
         self.Gfree = Gfree
-        self.n = n
+        self.n = self.K.shape[0]
         self.cells = np.zeros(0, np.int64)
         self.slot = {}
-        self._Zbuf = np.zeros((n, 0), order="F")         # Z's columns, capacity doubled as cells come
+        self._Zbuf = np.zeros((self.n, 0), order="F")    # Z's columns, capacity doubled as cells come
         self.Z = self._Zbuf
         self.S = np.zeros((0, 0))
         self.Gd = None
-        self.solves = 0
+        self.solves = 0                                   # elastic solves of this run
+        self.reused = 0                                   # cells whose Z columns came from the shared factor
         self.refinements = 0
         self.failures = 0
 
     def kel_solve(self, b: np.ndarray) -> np.ndarray:
-        self._b.setArray(np.ascontiguousarray(b))
-        self.ksp.solve(self._b, self._x)
         self.solves += 1
-        return self._x.getArray().copy()
+        return self.factor.solve(b)
 
     def fits(self, m: int) -> bool:
         """m cells fit: Z within MAX_DOUBLES and the dense system (3 m) at most MAX_RANK_SHARE
@@ -351,8 +403,11 @@ class ElasticWoodbury:
             buf = np.zeros((self.n, max(2 * self._Zbuf.shape[1], k1, 48)), order="F")
             buf[:, :k0] = self.Z
             self._Zbuf = buf
-        for i in range(rows.size):
-            self._Zbuf[:, k0 + i] = self.kel_solve(Gn[i].toarray().ravel())
+        for i, c in enumerate(new):                    # one cell's 3 columns: one solve of 3 right-hand sides
+            cols, fresh = self.factor.cell_columns(int(c), Gn[3 * i:3 * i + 3])
+            self._Zbuf[:, k0 + 3 * i:k0 + 3 * i + 3] = cols
+            self.solves += 3 * fresh
+            self.reused += 1 - fresh
         for c in new:
             self.slot[int(c)] = len(self.slot)
         self.cells = np.concatenate([self.cells, new])
@@ -418,11 +473,53 @@ class ElasticWoodbury:
         return self.K @ X - self.Gd.T @ np.einsum("mkl,mlj->mkj", Wc, e).reshape(3 * m, k)
 
 
+def _operator(prob: StaticProblem, C: np.ndarray) -> dict:
+    """The free-dof stiffness pattern of prob (sorted CSR, PETSc index type), each cell's 36 local
+    entries' positions in it (pos, ok), G^T, |G^T| and the data of K_el = sum B^T A C (1 + rho) B."""
+    from petsc4py import PETSc
+    p = prob
+    nf = p.free.size
+    fmap = np.full(p.n_red, -1, np.int64)
+    fmap[p.free] = np.arange(nf)
+    ld = np.where(p.dofs >= 0, fmap[np.maximum(p.dofs, 0)], -1)          # (nc, 6) free numbers
+    ii = np.repeat(ld, 6, axis=1)
+    jj = np.tile(ld, (1, 6))
+    ok = (ii >= 0) & (jj >= 0)
+    key = np.where(ok, ii * nf + jj, -1)
+    ks = np.sort(key[ok])                                 # unique by a sort (np.unique's hash: 5x slower here)
+    ukey = ks[np.concatenate([[True], ks[1:] != ks[:-1]])]
+    pos = np.where(ok, np.searchsorted(ukey, np.maximum(key, 0)), -1)   # (nc, 36)
+    rows = ukey // nf
+    GT = p.G.T.tocsr()
+    ops = {"pos": pos, "ok": ok, "ip": np.searchsorted(rows, np.arange(nf + 1)).astype(PETSc.IntType),
+           "ix": (ukey % nf).astype(PETSc.IntType), "nnz": ukey.size, "GT": GT, "absGT": abs(GT)}
+    Bc = p.B
+    W = C * ((1.0 + RESIDUAL_STIFFNESS) * p.area)[:, None, None]
+    Ke = np.matmul(np.matmul(Bc.transpose(0, 2, 1), W), Bc).reshape(len(Bc), 36)
+    ops["Kel"] = np.bincount(pos[ok], weights=Ke[ok], minlength=ops["nnz"])
+    return ops
+
+
+class StaticShared:
+    """Set-up shared by the static runs of one process on one cell (the same mesh, tags,
+    materials, boundary kind, law and refinement): the refined cell and its refinement block,
+    the gathered canonical problem, the stiffness pattern and K_el, its factorisation with the
+    unit elastic solutions and the cells' Woodbury columns, and the elastic C*. None of it
+    depends on the direction, so the angles of a sweep or a surface pay it once; a run gives the
+    same numbers with or without it (tests/test_static.py)."""
+
+    def __init__(self):
+        self.rve = self.refinement = self.gathered = self.info = self.prob = None
+        self.ops = self.factor = self.B3 = self.Y3 = self.Cstar = self.Gfree = None
+        self.rve_in = None                                # the cell object given (the key's identity)
+        self.t_refine = self.t_gather = 0.0
+
+
 class StaticModel:
     """The static path's state on rank 0: problem, law, history, counters."""
 
     def __init__(self, prob: StaticProblem, materials: dict, direction, law_name: str, snap_margin: float,
-                 steps_per_band: int = STEPS_PER_BAND):
+                 steps_per_band: int = STEPS_PER_BAND, shared: "StaticShared | None" = None):
         self.prob = prob
         self.d = np.asarray(direction, float)
         with warnings.catch_warnings(record=True) as caught:
@@ -464,38 +561,56 @@ class StaticModel:
         self.secant_iterations = 0
         self.t_solve = 0.0
         self.t_assemble = 0.0
-        self._setup_operator()
+        self._setup_operator(shared)
 
-    def _setup_operator(self) -> None:
+    def _setup_operator(self, shared: "StaticShared | None" = None) -> None:
         """The free-dof stiffness pattern (CSR), each cell's 36 local entries' positions in it,
         and the data of the undamaged (elastic) stiffness K_el: a secant stiffness is then
-        K_el minus the damaged cells' element matrices (only those are recomputed)."""
-        from petsc4py import PETSc
-        p = self.prob
-        nf = p.free.size
-        fmap = np.full(p.n_red, -1, np.int64)
-        fmap[p.free] = np.arange(nf)
-        ld = np.where(p.dofs >= 0, fmap[np.maximum(p.dofs, 0)], -1)          # (nc, 6) free numbers
-        ii = np.repeat(ld, 6, axis=1)
-        jj = np.tile(ld, (1, 6))
-        ok = (ii >= 0) & (jj >= 0)
-        key = np.where(ok, ii * nf + jj, -1)
-        ukey = np.unique(key[ok])
-        self._pos = np.where(ok, np.searchsorted(ukey, np.maximum(key, 0)), -1)   # (nc, 36)
-        self._ok = ok
-        rows = ukey // nf
-        self._ip = np.searchsorted(rows, np.arange(nf + 1)).astype(PETSc.IntType)
-        self._ix = (ukey % nf).astype(PETSc.IntType)
-        self._nnz = ukey.size
+        K_el minus the damaged cells' element matrices (only those are recomputed). Taken from
+        shared when it has them (the same cell and materials: they do not depend on the direction)."""
         self.C = self.law.stiffness()
-        self.GT = p.G.T.tocsr()
-        self.absGT = abs(self.GT)
-        self._Kel = self._element_sum(np.arange(self.n), self.C * ((1.0 + RESIDUAL_STIFFNESS) * p.area)[:, None, None])
+        ops = shared.ops if shared is not None else None
+        if ops is None:
+            ops = _operator(self.prob, self.C)
+            if shared is not None:
+                shared.ops = ops
+        self._pos, self._ok, self._ip, self._ix, self._nnz = ops["pos"], ops["ok"], ops["ip"], ops["ix"], ops["nnz"]
+        self.GT, self.absGT, self._Kel = ops["GT"], ops["absGT"], ops["Kel"]
+        self.shared = shared
         self._first_solve = True
         self._u1_last = None                              # the last unit fluctuation: CG's initial guess
         self.wood = None                                  # ElasticWoodbury, built at the first solve
         self.linear = "woodbury"                          # "pcg": CG on the assembled matrix for every solve
         self.cg_fallbacks = 0                             # solves by CG (too many damaged cells, ill-conditioned)
+
+    def elastic_factor(self) -> ElasticFactor:
+        """The one factorisation of K_el (the shared one when there is one) and the unit elastic
+        solutions (free dofs): B3[:, k] = -(G^T A C e_k), Y3 = K_el^-1 B3 (one 3-column solve), k
+        over the Voigt unit strains; a direction's b_el = B3 d and y_el = Y3 d need no solve."""
+        sh = self.shared if self.shared is not None else StaticShared()
+        if sh.factor is None:
+            p = self.prob
+            sh.factor = ElasticFactor(self._ip, self._ix, self._Kel)
+            sh.B3 = np.column_stack([-(self.GT @ (self.C[:, :, k] * p.area[:, None]).ravel())[p.free]
+                                     for k in range(3)])
+            sh.Y3 = sh.factor.solve_cols(sh.B3)
+        if self.shared is None:
+            self.shared = sh
+        return sh.factor
+
+    def elastic_C(self) -> np.ndarray:
+        """The homogenised elastic C* (3, 3) Pa of this cell from the unit elastic solutions
+        (elastic_factor): column k is the mean stress of the unit strain e_k plus its periodic
+        (or restrained) fluctuation; K_el carries the factor 1 + RESIDUAL_STIFFNESS, undone here.
+        Equals rvehom.elastic's implicit C* of the same mesh (tests/test_static.py)."""
+        self.elastic_factor()
+        sh, p = self.shared, self.prob
+        if sh.Cstar is None:
+            U = np.zeros((p.n_red, 3))
+            U[p.free] = (1.0 + RESIDUAL_STIFFNESS) * sh.Y3
+            E = np.eye(3)[None, :, :] + (p.G @ U).reshape(self.n, 3, 3)        # (cell, component, k)
+            sh.Cstar = np.einsum("n,nij,njk->ik", p.area, self.C, E) / p.volume
+        return sh.Cstar
 
     def _element_sum(self, cells: np.ndarray, W: np.ndarray) -> np.ndarray:
         """CSR data of sum over cells of B_c^T W_c B_c (W: (len(cells), 3, 3))."""
@@ -521,7 +636,10 @@ class StaticModel:
         x = None
         if self.linear == "woodbury":
             if self.wood is None:
-                self.wood = ElasticWoodbury(self._ip, self._ix, self._Kel, p.G[:, f].tocsr())
+                fac = self.elastic_factor()
+                if self.shared.Gfree is None:
+                    self.shared.Gfree = p.G[:, f].tocsr()
+                self.wood = ElasticWoodbury(self._ip, self._ix, self._Kel, self.shared.Gfree, factor=fac)
                 self._b_el = -(self.GT @ (np.einsum("nij,j->ni", self.C, self.d) * p.area[:, None]).ravel())[f]
                 self._y_el = self.wood.kel_solve(self._b_el)
             w = self.wood
@@ -557,6 +675,7 @@ class StaticModel:
         return {"linear_solver": self.linear if w is not None else "none",
                 "elastic_solves": w.solves if w else 0, "woodbury_cells": int(w.cells.size) if w else 0,
                 "woodbury_refinements": w.refinements if w else 0, "woodbury_to_cg": w.failures if w else 0,
+                "woodbury_cells_reused": w.reused if w else 0,
                 "cg_fallback_solves": self.cg_fallbacks}
 
     def strain_of(self, u: np.ndarray, lam: float) -> np.ndarray:
@@ -1002,25 +1121,52 @@ def _finish_elastic(model, writer, rows: list, e: NoStretchedCell, strain_end: f
             f"the rest is elastic, loaded to the strain magnitude {max(end, lam0):g}")
 
 
-def assess_static(result: dict, rows: list, path, rve, materials, bc: str) -> None:
-    """peak_found, the implicit C* of the same mesh and the initial slope of a static result
-    (collective: one elastic solve); a static cell has no inertia, so no validity in time."""
+def assess_static(result: dict, rows: list, path, C, bc: str) -> None:
+    """peak_found, the elastic C* (3, 3) Pa of the same mesh and the initial slope of a static
+    result; a static cell has no inertia, so no validity in time. C: StaticModel.elastic_C, the
+    static path's own factorisation (3 unit-strain solves, no separate DOLFINx solve), which equals
+    rvehom.elastic's implicit C* of the same mesh to 1e-9 (tests/test_static.py)."""
     from . import assess
-    from .elastic import homogenise
-    from .materials import MaterialSet
+    from .materials import E_nu_from_C
     peak = find_peak(rows, path.direction)
     result.update(assess.peak_status(rows, path.direction, peak))
-    if not hasattr(materials, "by_tag"):
-        if set(materials) != {1, 2}:
-            result["elastic"] = None
-            result["initial_slope"] = {"note": f"no implicit C*: materials by tags {sorted(materials)}, not 1 and 2"}
-            return
-        materials = MaterialSet(ceramic=materials[1], polymer=materials[2])
-    el = homogenise(rve, materials, bc=bc)
-    C = np.asarray(el.C, float)
-    result["elastic"] = {"C_Pa": C.tolist(), "E_star_Pa": el.E_star, "nu_star": el.nu_star, "bc": bc,
-                         "source": "implicit homogenisation of the same mesh (rvehom.elastic)"}
+    C = np.asarray(C, float).copy()
+    if bc == "simplified":
+        # restrained sides: the normal entries only (side reactions), as rvehom.elastic gives them
+        C[2, :] = C[:, 2] = np.nan
+    E, nu = E_nu_from_C(C)
+    result["elastic"] = {"C_Pa": C.tolist(), "E_star_Pa": E, "nu_star": nu, "bc": bc,
+                         "source": "the static path's own elastic factorisation of the same mesh (unit-strain "
+                                   "solves; equals rvehom.elastic's implicit C* to 1e-9)"}
     result["initial_slope"] = assess.initial_slope(rows, path.direction, C)
+
+
+#: the last cell's shared set-up (StaticShared), by _shared_key: one entry
+_SHARED: dict = {}
+
+
+def MPI_MIN():
+    from mpi4py import MPI
+    return MPI.MIN
+
+
+def _shared_key(rve, materials, params, bc: str):
+    """What the shared set-up of a static run depends on: the cell object and a hash of its local
+    geometry and tags, the materials, the boundary kind, the law and the refinement options
+    (not the direction, the stop rule or the strain end). None: no sharing."""
+    import hashlib
+    try:
+        msh = rve.mesh
+        h = hashlib.blake2b(np.ascontiguousarray(msh.geometry.x).tobytes(), digest_size=16)
+        ct = getattr(rve, "cell_tags", None)
+        if ct is not None:
+            h.update(np.ascontiguousarray(ct.indices).tobytes())
+            h.update(np.ascontiguousarray(ct.values).tobytes())
+        ex = params.explicit
+        return (id(rve), msh.comm.size, h.hexdigest(), repr(materials), bc, ex.law, float(ex.snap_margin),
+                bool(params.refine), getattr(params, "refine_h", None))
+    except Exception:                      # noqa: BLE001 (an unusual cell object: no sharing)
+        return None
 
 
 def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=None):
@@ -1038,20 +1184,41 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
     if bc not in ("periodic", "simplified"):
         raise InputError("bc", bc, "periodic or simplified for a strength run")
     t0 = time.perf_counter()
-    from .refine import refine_if_needed
-    rve, refinement = refine_if_needed(rve, materials, params)
-    t_refine = time.perf_counter() - t0
     mats = materials.by_tag() if hasattr(materials, "by_tag") else dict(materials)
-    gathered, (n_red, lengths, volume) = _gather_cells(rve, mats, bc)
-    t_gather = time.perf_counter() - t0 - t_refine
+    key = _shared_key(rve, materials, params, bc)
+    sh = _SHARED.get(key) if key is not None else None
+    hit = comm.allreduce(int(sh is not None and sh.rve_in is rve), op=MPI_MIN()) if comm.size > 1 \
+        else int(sh is not None and sh.rve_in is rve)
+    if not hit:
+        from .refine import refine_if_needed
+        sh = StaticShared()
+        sh.rve_in = rve
+        sh.rve, sh.refinement = refine_if_needed(rve, materials, params)
+        sh.t_refine = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        sh.gathered, sh.info = _gather_cells(sh.rve, mats, bc)
+        sh.t_gather = time.perf_counter() - t1
+        _SHARED.clear()                                   # one cell at a time (memory: Z columns, K_el)
+        if key is not None:
+            _SHARED[key] = sh
+    rve, refinement = sh.rve, sh.refinement
+    t_refine = time.perf_counter() - t0
+    gathered, (n_red, lengths, _) = sh.gathered, sh.info
+    t_gather = 0.0 if hit else sh.t_gather
+    t_refine -= t_gather
     path = params.strain_path(2)
     stop_drop = params.stop_drop if params.stop_drop is not None else DEFAULT_STOP_DROP
     payload = None
     if comm.rank == 0:
         try:
             t1 = time.perf_counter()
-            prob = _canonical(*gathered, n_red, lengths, bc)
-            model = StaticModel(prob, mats, path.direction, params.explicit.law, params.explicit.snap_margin)
+            if sh.prob is None:
+                sh.prob = _canonical(*gathered, n_red, lengths, bc)
+            prob = sh.prob
+            model = StaticModel(prob, mats, path.direction, params.explicit.law, params.explicit.snap_margin,
+                                shared=sh)
+            fresh_factor = sh.factor is None
+            model.elastic_factor()
             warns = list(model.warnings)
             if hasattr(materials, "ceramic"):
                 from .source import MeshSource
@@ -1064,23 +1231,26 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
             finally:
                 writer.close()
             t_path = time.perf_counter() - t2
+            t3 = time.perf_counter()
+            Cstar = model.elastic_C()
+            t_cstar = time.perf_counter() - t3
             payload = ("ok", rows, notes, warns, model.info(), model.crack_length(),
                        {"solves": model.solves, "iterations": model.iterations, "steps": model.nstep,
                         "newton_steps": model.newton_steps, "newton_iterations": model.newton_iterations,
                         "newton_fallbacks": model.newton_fallbacks, "newton_dampings": model.newton_dampings,
                         "newton_halvings": model.newton_halvings, "secant_iterations": model.secant_iterations,
                         "halvings": model.halvings, "unconverged_steps": model.unconverged,
-                        "factorisations": model.solver.factorisations + (model.wood is not None),
+                        "factorisations": model.solver.factorisations + int(fresh_factor),
                         "cg_iterations": model.solver.cg_iterations, **model.linear_counts()},
                        {"refine_s": t_refine, "gather_s": t_gather, "setup_s": t_setup, "path_s": t_path,
-                        "solve_s": model.t_solve, "assemble_s": model.t_assemble},
-                       model.strength_field)
+                        "solve_s": model.t_solve, "assemble_s": model.t_assemble, "assess_s": t_cstar},
+                       model.strength_field, Cstar)
         except Exception as e:          # noqa: BLE001 (re-raised on every rank below)
             payload = ("error", e)
     payload = comm.bcast(payload, root=0) if comm.size > 1 else payload
     if payload[0] == "error":
         raise payload[1]
-    _, rows, notes, warns, info, crack, counts, timings, field = payload
+    _, rows, notes, warns, info, crack, counts, timings, field, Cstar = payload
     if on_setup is not None:
         on_setup(warns)
     peak = find_peak(rows, path.direction)
@@ -1102,12 +1272,11 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
         "crack_length_method": ("sum of area / band width h over the brittle cells whose strength fell "
                                 f"below {CRACKED_SHARE:g} f_t (crack_length_damaged: over all damaged cells)"),
         **counts, "notes": notes, "model": info, "warnings": warns, "refinement": refinement,
+        "setup_reused": bool(hit),
         "timings": {**timings, "run_s": time.perf_counter() - t0}, "columns": cols,
     }
     if field is not None:
         result["strength_field"] = field
-    t3 = time.perf_counter()
-    assess_static(result, rows, path, rve, materials, bc)
-    result["timings"]["assess_s"] = time.perf_counter() - t3
+    assess_static(result, rows, path, Cstar, bc)
     result["timings"]["run_s"] = time.perf_counter() - t0
     return StrengthRun(None, None, peak, None, columns, result, [])

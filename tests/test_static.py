@@ -285,3 +285,47 @@ def test_refine_h_reaches_the_refinement_and_is_refused_with_no_refine(tmp_path)
     """--refine-h with --no-refine is refused naming it (exit 2, no result file)."""
     assert _static_cli(tmp_path, "laminate_90.msh", "90", "--refine-h", "1e-4") == 2
     assert not (tmp_path / "p.json").exists()
+
+
+def test_own_C_star_equals_the_implicit_one_and_shared_setup_gives_the_same_run(tmp_path):
+    """The static result's C* comes from its own elastic factorisation (StaticModel.elastic_C, no
+    DOLFINx solve): equal to rvehom.elastic's implicit C* of the same two-phase mesh to 1e-9, for
+    both boundary kinds. The set-up shared across runs on one cell (rvehom.static.StaticShared)
+    gives byte-identical curves and the same result as a fresh set-up, in either order of angles."""
+    from dataclasses import replace
+
+    from mpi4py import MPI
+    from rvehom import static as S
+    from rvehom.elastic import homogenise
+    from rvehom.materials import MaterialSet
+    mats = MaterialSet(ceramic=ceramic(G_f_given=400.0))
+    rve = box_rve((10, 10), lengths=(L, L), comm=MPI.COMM_SELF,
+                  ceramic=lambda m: (np.abs(m[0] - L / 2) < 0.35 * L) & (np.abs(m[1] - L / 2) < 0.35 * L))
+
+    def run(theta, name, bc="periodic", **kw):
+        p = StrengthParams(theta_deg=theta, static=True, refine=False, **kw)
+        p = replace(p, explicit=replace(p.explicit, bc=bc))
+        r = run_static(rve, mats, p, tmp_path / name).result
+        return r, (tmp_path / name).read_bytes()
+
+    for bc in ("periodic", "simplified"):
+        S._SHARED.clear()
+        r, _ = run(0.0, f"c_{bc}.csv", bc, strain_end=1e-5)        # elastic to the strain end: C* only
+        ref = np.asarray(homogenise(rve, mats, bc=bc).C, float)
+        own = np.asarray(r["elastic"]["C_Pa"], float)
+        assert np.array_equal(np.isnan(own), np.isnan(ref))                     # simplified: no shear entries
+        assert np.nanmax(np.abs(own - ref)) < 1e-9 * np.nanmax(np.abs(ref))
+        if bc == "periodic":                        # (simplified: NaN shear entries, as before)
+            assert r["initial_slope"]["ratio"] == pytest.approx(1.0, abs=1e-8)   # K_el carries 1 + 1e-9
+    S._SHARED.clear()
+    fresh = {th: run(th, f"f{th:g}.csv") for th in (0.0, 45.0)}
+    S._SHARED.clear()
+    shared = {th: run(th, f"s{th:g}.csv") for th in (45.0, 0.0)}         # the other order: 0 reuses 45's set-up
+    assert not shared[45.0][0]["setup_reused"] and shared[0.0][0]["setup_reused"]
+    assert shared[0.0][0]["factorisations"] == fresh[0.0][0]["factorisations"] - 1     # no K_el factorisation
+    assert shared[0.0][0]["woodbury_cells_reused"] > 0
+    for th in (0.0, 45.0):
+        assert shared[th][1] == fresh[th][1]                                   # the curve, byte for byte
+        for k in ("peak", "dissipated_end", "crack_length", "steps", "solves", "elastic"):
+            assert shared[th][0][k] == fresh[th][0][k]
+    S._SHARED.clear()
