@@ -684,12 +684,21 @@ class StaticModel:
 
     def residual(self, sig: np.ndarray) -> float:
         """Relative out-of-balance force of cell stresses sig on the free dofs:
-        |G^T (A sig)| / |G^T (A |sig|)| (2-norms)."""
+        |G^T (A sig)| / |G^T (A |sig|)| (2-norms). The force G^T (A sig) on the free dofs is kept
+        (self.last_force, with the sig it belongs to) for the Newton iteration that follows."""
         p = self.prob
         As = sig * p.area[:, None]
         r = (self.GT @ As.ravel())[p.free]
+        self.last_force = (sig, r)
         scale = (self.absGT @ np.abs(As).ravel())[p.free]
         return float(np.linalg.norm(r) / max(np.linalg.norm(scale), 1e-300))
+
+    def force(self, sig: np.ndarray) -> np.ndarray:
+        """G^T (A sig) on the free dofs (the one residual just computed for this sig, if so)."""
+        last = getattr(self, "last_force", None)
+        if last is not None and last[0] is sig:
+            return last[1]
+        return (self.GT @ (sig * self.prob.area[:, None]).ravel())[self.prob.free]
 
     def exhausted(self) -> np.ndarray:
         """Cells whose tensile strength is spent (linear: kappa >= ef; exponential: f <= 1e-3 f_t)."""
@@ -767,7 +776,7 @@ class StaticModel:
             Wc = np.zeros((w.cells.size, 3, 3))
             Wc[[w.slot[int(i)] for i in sub]] = (self.C[sub] - Dt) * p.area[sub, None, None]
             Wd = np.einsum("mkl,l->mk", Wc, self.d).ravel()
-            Rf = (self.GT @ (sig * p.area[:, None]).ravel())[f]
+            Rf = self.force(sig)
             # K_el^-1 (-R) with no solve: sigma = C eps - r/A, r nonzero on the damaged cells only, so
             # -R = lam b_el - K_el u / (1 + rho) + G_d^T r, i.e. K_el^-1 (-R) = lam y_el - u / (1 + rho) + Z r
             r = np.zeros((w.cells.size, 3))

@@ -67,7 +67,8 @@ class LawState:
 
     def copy(self) -> "LawState":
         """Deep copy."""
-        return LawState(*(np.array(a, copy=True) for a in dataclasses.astuple(self)))
+        # (not dataclasses.astuple: it deep-copies every array, then np.array copied it again)
+        return LawState(*(np.array(getattr(self, f.name), copy=True) for f in dataclasses.fields(self)))
 
     def take(self, idx) -> "LawState":
         """The state of cells idx, in that order (remesh, redistribution)."""
