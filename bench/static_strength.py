@@ -1,9 +1,12 @@
 """Quasi-static strength path (rvehom.static): the measured tables of docs/static.md.
 
-    python bench/static_strength.py compare [--angles 0 45 135 315] [--rate 10]
-        static vs explicit at --rate on meshes/rectangular_95.msh (both refined by rvehom.refine,
-        the default of strength runs): wall time of each, their ratio, peak difference
-    mpirun -n 2 python bench/static_strength.py surface [--angles ...]
+    python bench/static_strength.py compare [--angles 0 45 135 315] [--rate 10] [--mesh M]
+        static vs explicit at --rate on --mesh (default meshes/rectangular_95.msh; both refined by
+        rvehom.refine, the default of strength runs): wall time of each, their ratio, peak
+        difference. Each angle's static run twice: cold (rvehom.static's shared set-up cleared:
+        refinement, gather, factorisation, C* paid by this run) and then with the set-up shared
+        across the angles of the process (as a sweep or `surface` runs them): both walls recorded
+    mpirun -n 2 python bench/static_strength.py surface [--angles ...] [--mesh M]
         the paper's 19-angle static surface on that mesh, cases spread over the ranks (one rank
         per case: the static path runs on one rank), total wall time
     python bench/static_strength.py objectivity [--h 2.8e-4 1.4e-4 0.7e-4] [--angles 0 90]
@@ -67,7 +70,8 @@ def summary(r):
             "dissipated_end", "crack_length", "crack_length_damaged", "post_peak_drop", "peak_found",
             "damaged_cells", "iterations", "factorisations", "cg_iterations", "linear_solver", "elastic_solves",
             "woodbury_cells", "cg_fallback_solves", "timings", "newton_steps", "newton_iterations",
-            "newton_fallbacks", "secant_iterations", "newton_dampings", "energy_balance_error_end")
+            "newton_fallbacks", "secant_iterations", "newton_dampings", "energy_balance_error_end",
+            "setup_reused", "woodbury_cells_reused", "woodbury_refinements")
     return {k: r.get(k) for k in keep}
 
 
@@ -81,27 +85,41 @@ def save(mode, rows, extra=None):
 
 
 def compare(args):
-    rve = MeshSource(file=str(MESH)).load(MPI.COMM_SELF)
+    from rvehom import static
+    mesh = Path(args.mesh)
+    rve = MeshSource(file=str(mesh)).load(MPI.COMM_SELF)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for th in args.angles:
-            rs, ws, ls0, ls1 = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop), tmp)
+            sp = StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop)
+            static._SHARED.clear()                        # cold: this run pays the whole set-up
+            rc, wc, lc0, lc1 = one(rve, sp, tmp)
+            rs, ws, ls0, ls1 = one(rve, sp, tmp)          # the set-up shared (a sweep's later angles)
             re, we, le0, le1 = one(rve, StrengthParams(theta_deg=th, rate=args.rate, stop_drop=args.stop_drop), tmp)
             row = {"theta_deg": th, "static": summary(rs), "static_wall_s": ws, "static_load": [ls0, ls1],
+                   "static_cold": summary(rc), "static_cold_wall_s": wc, "static_cold_load": [lc0, lc1],
                    "explicit": summary(re), "explicit_wall_s": we, "explicit_load": [le0, le1],
-                   "wall_ratio_explicit_over_static": we / ws}
+                   "wall_ratio_explicit_over_static": we / ws, "wall_ratio_explicit_over_static_cold": we / wc,
+                   "static_same_as_cold": (not isinstance(rs, str) and not isinstance(rc, str)
+                                           and all(rs[k] == rc[k] for k in ("peak", "dissipated_end", "steps", "solves")))}
             if not isinstance(rs, str) and not isinstance(re, str):
                 row["peak_sig11_diff_rel"] = rs["peak"]["sig11"] / re["peak"]["sig11"] - 1
                 row["peak_sig22_diff_rel"] = rs["peak"]["sig22"] / re["peak"]["sig22"] - 1 \
                     if abs(re["peak"]["sig22"]) > 1e6 else None
             rows.append(row)
-            print(json.dumps({k: row[k] for k in row if k not in ("static", "explicit")}), flush=True)
-            save(args.section, rows, {"stop_drop": args.stop_drop, "rate": args.rate, "mesh": str(MESH.relative_to(ROOT))})
+            print(json.dumps({k: row[k] for k in row if k not in ("static", "explicit", "static_cold")}), flush=True)
+            save(args.section, rows, {"stop_drop": args.stop_drop, "rate": args.rate, "mesh": _rel(mesh)})
+
+
+def _rel(p: Path) -> str:
+    p = p.resolve()
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
 
 
 def surface(args):
     world = MPI.COMM_WORLD
-    rve = MeshSource(file=str(MESH)).load(MPI.COMM_SELF)
+    mesh = Path(args.mesh)
+    rve = MeshSource(file=str(mesh)).load(MPI.COMM_SELF)
     mine = [th for i, th in enumerate(args.angles) if i % world.size == world.rank]
     world.barrier()
     t0, l0 = time.perf_counter(), load()
@@ -119,7 +137,8 @@ def surface(args):
     allrows = sorted(sum(gathered, []), key=lambda r: r["theta_deg"]) if world.rank == 0 else []
     if world.rank == 0:
         print(f"{len(args.angles)} angles on {world.size} rank(s): {total:.1f} s (load {l0:.1f} -> {load():.1f})")
-    save(args.section, allrows, {"stop_drop": args.stop_drop, "total_wall_s": total, "load_start": l0, "mesh": str(MESH.relative_to(ROOT))})
+    save(args.section, allrows, {"stop_drop": args.stop_drop, "total_wall_s": total, "load_start": l0,
+                                 "load_end": load(), "mesh": _rel(mesh)})
 
 
 def objectivity(args):
@@ -153,11 +172,13 @@ def main():
     c.add_argument("--rate", type=float, default=10.0)
     c.add_argument("--stop-drop", type=float, default=0.8, help="envelope drop that ends both runs")
     c.add_argument("--section", default="compare", help="JSON section to write (default compare)")
+    c.add_argument("--mesh", default=str(MESH), help="the cell's mesh file (default meshes/rectangular_95.msh)")
     s = sub.add_parser("surface")
     s.add_argument("--angles", type=float, nargs="+", default=list(PAPER_ANGLES_DEG))
     s.add_argument("--stop-drop", type=float, default=0.8,
                    help="envelope drop that ends each run (a yield surface needs the peaks only: 0.5 is enough)")
     s.add_argument("--section", default="surface", help="JSON section to write (default surface)")
+    s.add_argument("--mesh", default=str(MESH), help="the cell's mesh file (default meshes/rectangular_95.msh)")
     o = sub.add_parser("objectivity")
     o.add_argument("--h", type=float, nargs="+", default=[2.8e-4, 1.4e-4, 0.7e-4])
     o.add_argument("--angles", type=float, nargs="+", default=[0, 90])

@@ -511,7 +511,6 @@ class StaticShared:
     def __init__(self):
         self.rve = self.refinement = self.gathered = self.info = self.prob = None
         self.ops = self.factor = self.B3 = self.Y3 = self.Cstar = self.Gfree = None
-        self.rve_in = None                                # the cell object given (the key's identity)
         self.t_refine = self.t_gather = 0.0
 
 
@@ -810,9 +809,15 @@ class StaticModel:
                 # the linearised cells overshoot for every dlam: the dlam of the least overshoot
                 # (the minimum of the convex max_i (alpha_i + beta_i dlam), by golden sections)
                 lo, hi = x_hi, x_lo
+                # only the cells that can attain the maximum on [lo, hi] (their larger end value at
+                # least the envelope's lower bound max_j min(end values)): the same maxima, exactly
+                f_lo, f_hi = alpha + beta * lo, alpha + beta * hi
+                env_lo = float(np.max(np.minimum(f_lo, f_hi)))
+                top = np.maximum(f_lo, f_hi) >= env_lo - 1e-9 * abs(env_lo)        # (a margin for round-off)
+                a_t, b_t = alpha[top], beta[top]
                 for _g in range(60):
                     m1, m2 = lo + 0.382 * (hi - lo), hi - 0.382 * (hi - lo)
-                    if np.max(alpha + beta * m1) <= np.max(alpha + beta * m2):
+                    if np.max(a_t + b_t * m1) <= np.max(a_t + b_t * m2):
                         hi = m2
                     else:
                         lo = m1
@@ -1160,9 +1165,11 @@ def MPI_MIN():
 
 
 def _shared_key(rve, materials, params, bc: str):
-    """What the shared set-up of a static run depends on: the cell object and a hash of its local
-    geometry and tags, the materials, the boundary kind, the law and the refinement options
-    (not the direction, the stop rule or the strain end). None: no sharing."""
+    """What the shared set-up of a static run depends on: a hash of the cell's local geometry and
+    tags (a sweep loads the same mesh again for each case: the same key), its lengths and origin,
+    the rank count, the materials, the boundary kind, the law and the refinement options (not the
+    direction, the stop rule or the strain end). None: no sharing. Every rank must hit (run_static
+    takes the minimum over the ranks)."""
     import hashlib
     try:
         msh = rve.mesh
@@ -1172,7 +1179,8 @@ def _shared_key(rve, materials, params, bc: str):
             h.update(np.ascontiguousarray(ct.indices).tobytes())
             h.update(np.ascontiguousarray(ct.values).tobytes())
         ex = params.explicit
-        return (id(rve), msh.comm.size, h.hexdigest(), repr(materials), bc, ex.law, float(ex.snap_margin),
+        return (type(rve).__name__, msh.comm.size, h.hexdigest(), repr(getattr(rve, "lengths", None)),
+                repr(getattr(rve, "x0", None)), repr(materials), bc, ex.law, float(ex.snap_margin),
                 bool(params.refine), getattr(params, "refine_h", None))
     except Exception:                      # noqa: BLE001 (an unusual cell object: no sharing)
         return None
@@ -1196,12 +1204,10 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
     mats = materials.by_tag() if hasattr(materials, "by_tag") else dict(materials)
     key = _shared_key(rve, materials, params, bc)
     sh = _SHARED.get(key) if key is not None else None
-    hit = comm.allreduce(int(sh is not None and sh.rve_in is rve), op=MPI_MIN()) if comm.size > 1 \
-        else int(sh is not None and sh.rve_in is rve)
+    hit = comm.allreduce(int(sh is not None), op=MPI_MIN()) if comm.size > 1 else int(sh is not None)
     if not hit:
         from .refine import refine_if_needed
         sh = StaticShared()
-        sh.rve_in = rve
         sh.rve, sh.refinement = refine_if_needed(rve, materials, params)
         sh.t_refine = time.perf_counter() - t0
         t1 = time.perf_counter()
@@ -1248,6 +1254,7 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                         "newton_steps": model.newton_steps, "newton_iterations": model.newton_iterations,
                         "newton_fallbacks": model.newton_fallbacks, "newton_dampings": model.newton_dampings,
                         "newton_halvings": model.newton_halvings, "secant_iterations": model.secant_iterations,
+                        "newton_overshoots": model.newton_overshoots,
                         "halvings": model.halvings, "unconverged_steps": model.unconverged,
                         "factorisations": model.solver.factorisations + int(fresh_factor),
                         "cg_iterations": model.solver.cg_iterations, **model.linear_counts()},
