@@ -54,13 +54,20 @@ def load() -> float:
 
 
 def one(rve, params, tmp):
-    """(result dict or error text, wall s, load before, load after) of one strength run."""
-    l0, t0 = load(), time.perf_counter()
+    """(result dict or error text, wall s, load before, load after) of one strength run; the
+    result carries bench_cpu_s, the process CPU time of the run (less sensitive than the wall to
+    the other sessions' load on the shared cores)."""
+    l0, t0, c0 = load(), time.perf_counter(), time.process_time()
     try:
         r = run_strength(rve, MaterialSet(), params, Path(tmp) / "c.csv", force=True).result
+        r["bench_cpu_s"] = time.process_time() - c0
     except (InputError, SimulationError) as e:
         r = f"{type(e).__name__}: {e}"
     return r, time.perf_counter() - t0, l0, load()
+
+
+def _cpu(r) -> float:
+    return r["bench_cpu_s"] if isinstance(r, dict) else float("nan")
 
 
 def summary(r):
@@ -71,7 +78,7 @@ def summary(r):
             "damaged_cells", "iterations", "factorisations", "cg_iterations", "linear_solver", "elastic_solves",
             "woodbury_cells", "cg_fallback_solves", "timings", "newton_steps", "newton_iterations",
             "newton_fallbacks", "secant_iterations", "newton_dampings", "energy_balance_error_end",
-            "setup_reused", "woodbury_cells_reused", "woodbury_refinements")
+            "setup_reused", "woodbury_cells_reused", "woodbury_refinements", "bench_cpu_s")
     return {k: r.get(k) for k in keep}
 
 
@@ -92,7 +99,7 @@ def compare(args):
     with tempfile.TemporaryDirectory() as tmp:
         for th in args.angles:
             sp = StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop)
-            static._SHARED.clear()                        # cold: this run pays the whole set-up
+            getattr(static, "_SHARED", {}).clear()        # cold: this run pays the whole set-up
             rc, wc, lc0, lc1 = one(rve, sp, tmp)
             rs, ws, ls0, ls1 = one(rve, sp, tmp)          # the set-up shared (a sweep's later angles)
             re, we, le0, le1 = one(rve, StrengthParams(theta_deg=th, rate=args.rate, stop_drop=args.stop_drop), tmp)
@@ -100,6 +107,8 @@ def compare(args):
                    "static_cold": summary(rc), "static_cold_wall_s": wc, "static_cold_load": [lc0, lc1],
                    "explicit": summary(re), "explicit_wall_s": we, "explicit_load": [le0, le1],
                    "wall_ratio_explicit_over_static": we / ws, "wall_ratio_explicit_over_static_cold": we / wc,
+                   "cpu_ratio_explicit_over_static": _cpu(re) / _cpu(rs), "cpu_ratio_explicit_over_static_cold":
+                       _cpu(re) / _cpu(rc),
                    "static_same_as_cold": (not isinstance(rs, str) and not isinstance(rc, str)
                                            and all(rs[k] == rc[k] for k in ("peak", "dissipated_end", "steps", "solves")))}
             if not isinstance(rs, str) and not isinstance(re, str):

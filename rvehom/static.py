@@ -63,6 +63,8 @@ NEWTON_HALVINGS = 0        # retries of a failed Newton step with half the share
                            # notched column's path ran 2x longer, same solves on rectangular_95)
 NEWTON_DAMPING = 4         # halvings of a Newton update that would damage many more cells
 NEWTON_RTOL = (1e-6, 1e-8)   # accuracy of the two solves of a Newton iteration (correction, unit strain)
+BATCHED_SOLVES = False     # Woodbury columns by one 3-column solve per cell, y_el from the unit solutions
+ONSET_NUDGE = 0.0          # the first onset's macro magnitude this share beyond the threshold
 TOL_CONTROL = 1e-6         # Newton: |max_i e_i / target_i - 1| of the local control at a converged step
 
 
@@ -337,8 +339,11 @@ class ElasticFactor:
         cols = self._cols.get(cell)
         if cols is not None:
             return cols, False
-        A = Gc.toarray()
-        cols = np.column_stack([self.solve(A[i]) for i in range(3)])
+        if BATCHED_SOLVES:
+            cols = self.solve_cols(Gc.toarray().T)
+        else:
+            A = Gc.toarray()
+            cols = np.column_stack([self.solve(A[i]) for i in range(3)])
         self._cols[cell] = cols
         return cols, True
 
@@ -639,8 +644,11 @@ class StaticModel:
                 if self.shared.Gfree is None:
                     self.shared.Gfree = p.G[:, f].tocsr()
                 self.wood = ElasticWoodbury(self._ip, self._ix, self._Kel, self.shared.Gfree, factor=fac)
-                self._b_el = -(self.GT @ (np.einsum("nij,j->ni", self.C, self.d) * p.area[:, None]).ravel())[f]
-                self._y_el = self.wood.kel_solve(self._b_el)
+                if BATCHED_SOLVES:
+                    self._b_el, self._y_el = self.shared.B3 @ self.d, self.shared.Y3 @ self.d
+                else:
+                    self._b_el = -(self.GT @ (np.einsum("nij,j->ni", self.C, self.d) * p.area[:, None]).ravel())[f]
+                    self._y_el = self.wood.kel_solve(self._b_el)
             w = self.wood
             if w.add(dam):
                 Wc = np.zeros((w.cells.size, 3, 3))
@@ -900,6 +908,8 @@ class StaticModel:
             if not pos.any():
                 raise NoStretchedCell(e1, u1)
             lam = float(np.min(target[pos] / ehat[pos]))
+            if x is None and ONSET_NUDGE:
+                lam *= 1.0 + ONSET_NUDGE
             eps = lam * e1
             sig, st = self.law.update(eps, state0)
             self.iterations += 1
