@@ -5,7 +5,9 @@
         rvehom.refine, the default of strength runs): wall time of each, their ratio, peak
         difference. Each angle's static run twice: cold (rvehom.static's shared set-up cleared:
         refinement, gather, factorisation, C* paid by this run) and then with the set-up shared
-        across the angles of the process (as a sweep or `surface` runs them): both walls recorded
+        (as a sweep's or `surface`'s later angles run: the mesh, the factorisation and C* reused;
+        the cold run's Woodbury columns are dropped first, so none of this angle's own is reused):
+        both walls recorded
     mpirun -n 2 python bench/static_strength.py surface [--angles ...] [--mesh M]
         the paper's 19-angle static surface on that mesh, cases spread over the ranks (one rank
         per case: the static path runs on one rank), total wall time
@@ -101,6 +103,8 @@ def compare(args):
             sp = StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop)
             getattr(static, "_SHARED", {}).clear()        # cold: this run pays the whole set-up
             rc, wc, lc0, lc1 = one(rve, sp, tmp)
+            for sh in getattr(static, "_SHARED", {}).values():
+                sh.factor._cols.clear()                   # not this angle's own Woodbury columns
             rs, ws, ls0, ls1 = one(rve, sp, tmp)          # the set-up shared (a sweep's later angles)
             re, we, le0, le1 = one(rve, StrengthParams(theta_deg=th, rate=args.rate, stop_drop=args.stop_drop), tmp)
             row = {"theta_deg": th, "static": summary(rs), "static_wall_s": ws, "static_load": [ls0, ls1],
