@@ -290,6 +290,8 @@ class ElasticFactor:
     single solves, but its round-off differs, and the post-peak path follows round-off
     (docs/static.md "Speed"): it is used for the unit solutions of C* only."""
 
+    MAX_CACHED_DOUBLES = 16_000_000   # the cached Woodbury columns (128 MB) across the runs on this factor
+
     def __init__(self, ip, ix, data):
         from petsc4py import PETSc
         n = len(ip) - 1
@@ -344,6 +346,8 @@ class ElasticFactor:
         else:
             A = Gc.toarray()
             cols = np.column_stack([self.solve(A[i]) for i in range(3)])
+        while self._cols and 3 * self.n * (len(self._cols) + 1) > self.MAX_CACHED_DOUBLES:
+            self._cols.pop(next(iter(self._cols)))        # the oldest first (recomputed bit-identically)
         self._cols[cell] = cols
         return cols, True
 
