@@ -730,16 +730,20 @@ class StaticModel:
         the shared law's tangent, with no law code of its own)."""
         key = (self._commits, cells.tobytes())
         if getattr(self, "_tangent_key", None) != key:       # the subset's law and state, once per set
-            self._tangent_key, self._tangent_sub = key, (self.law.take(cells), state0.take(cells))
+            four = np.tile(cells, 4)                          # the point and its 3 perturbations: one call
+            self._tangent_key, self._tangent_sub = key, (self.law.take(four), state0.take(four))
         lw, st0 = self._tangent_sub
         e = eps[cells]
+        m = cells.size
         h = FD_REL * np.maximum(np.max(np.abs(e), axis=1), 1e-300)
-        s0 = lw.update(e, st0)[0]
-        D = np.empty((cells.size, 3, 3))
+        e4 = np.tile(e, (4, 1))
         for k in range(3):
-            ek = e.copy()
-            ek[:, k] += h
-            D[:, :, k] = (lw.update(ek, st0)[0] - s0) / h[:, None]
+            e4[(k + 1) * m:(k + 2) * m, k] += h
+        s4 = lw.update(e4, st0)[0]                            # (per-cell law: the same as 4 calls)
+        s0 = s4[:m]
+        D = np.empty((m, 3, 3))
+        for k in range(3):
+            D[:, :, k] = (s4[(k + 1) * m:(k + 2) * m] - s0) / h[:, None]
         return D
 
     def _newton(self, target: np.ndarray, live: np.ndarray, predictor: tuple | None):
