@@ -1222,7 +1222,9 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
     mats = materials.by_tag() if hasattr(materials, "by_tag") else dict(materials)
     key = _shared_key(rve, materials, params, bc)
     sh = _SHARED.get(key) if key is not None else None
-    hit = comm.allreduce(int(sh is not None), op=MPI_MIN()) if comm.size > 1 else int(sh is not None)
+    # usable: every rank has the entry, and rank 0's holds the gathered problem (it was rank 0 then)
+    mine = int(sh is not None and (comm.rank != 0 or sh.gathered is not None))
+    hit = comm.allreduce(mine, op=MPI_MIN()) if comm.size > 1 else mine
     if not hit:
         from .refine import refine_if_needed
         sh = StaticShared()

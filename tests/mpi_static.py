@@ -37,11 +37,17 @@ def main(out, csv):
     comm = MPI.COMM_WORLD
     rve, mats, _ = notched_column(24, comm)
     mats = {k: m.replace(G_f_given=400.0) for k, m in mats.items()}
-    r = run_static(rve, mats, StrengthParams(theta_deg=0.0, static=True, refine=False, stop_drop=0.8), csv).result
+    params = StrengthParams(theta_deg=0.0, static=True, refine=False, stop_drop=0.8)
+    r = run_static(rve, mats, params, csv).result
+    # again on a freshly built cell object: the set-up shared by content, the same curve
+    rve2, _, _ = notched_column(24, comm)
+    r2 = run_static(rve2, mats, params, csv + ".again").result
     if comm.rank == 0:
         with open(out, "w") as f:
             json.dump({"ranks": comm.size, "peak": r["peak"], "dissipated_end": r["dissipated_end"],
-                       "steps": r["steps"], "crack_length": r["crack_length"]}, f)
+                       "steps": r["steps"], "crack_length": r["crack_length"],
+                       "setup_reused": [r["setup_reused"], r2["setup_reused"]],
+                       "again_same_curve": open(csv).read() == open(csv + ".again").read()}, f)
     assert np.isfinite(r["dissipated_end"])
 
 

@@ -155,6 +155,8 @@ def test_one_vs_two_ranks_identical_curve(mpi, tmp_path):
         mpi(n, ["tests/mpi_static.py", str(tmp_path / f"r{n}.json"), str(tmp_path / f"c{n}.csv")])
         out[n] = json.loads((tmp_path / f"r{n}.json").read_text())
     assert out[2]["ranks"] == 2 and out[1]["steps"] > 5
+    for n in (1, 2):                                          # the second run on the shared set-up
+        assert out[n]["setup_reused"] == [False, True] and out[n]["again_same_curve"]
     a, b = (tmp_path / "c1.csv").read_text(), (tmp_path / "c2.csv").read_text()
     assert a == b                                             # every row, bit for bit
     assert ROOT.exists()
