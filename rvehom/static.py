@@ -412,7 +412,7 @@ class ElasticWoodbury:
             buf = np.zeros((self.n, max(2 * self._Zbuf.shape[1], k1, 48)), order="F")
             buf[:, :k0] = self.Z
             self._Zbuf = buf
-        for i, c in enumerate(new):                    # one cell's 3 columns: one solve of 3 right-hand sides
+        for i, c in enumerate(new):                    # a cell's 3 columns, cached on the shared factor
             cols, fresh = self.factor.cell_columns(int(c), Gn[3 * i:3 * i + 3])
             self._Zbuf[:, k0 + 3 * i:k0 + 3 * i + 3] = cols
             self.solves += 3 * fresh
