@@ -128,14 +128,16 @@ def test_crushing_stops_the_static_path_with_one_line(tmp_path):
 
 
 def test_sweep_scene_with_static_and_a_rate(tmp_path):
+    from rvehom import static
     from rvehom.cli import main
+    static._SHARED.clear()                                    # (an earlier test's cell must not count)
     from rvehom.sweep import load_scene, make_cases
     scene = tmp_path / "s.toml"
-    scene.write_text(f'name = "st"\n[mesh]\nfile = "{MESHES / "laminate_90.msh"}"\n[load]\nthetas = [90]\n'
+    scene.write_text(f'name = "st"\n[mesh]\nfile = "{MESHES / "laminate_90.msh"}"\n[load]\nthetas = [90, 85]\n'
                      f'rates = ["static", 300]\nstrain_end = 1.2e-3\nrefine = false\n[output]\nn_output = 30\n'
                      f'[materials.ceramic]\nG_f = 400.0\n')
     cases = make_cases(load_scene(scene))
-    assert [c.id for c in cases] == ["laminate_90_rstatic_t90", "laminate_90_r300_t90"]
+    assert {c.id for c in cases} == {f"laminate_90_r{r}_t{a}" for r in ("static", "300") for a in (90, 85)}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert main(["sweep", str(scene), "-o", str(tmp_path / "out"), "--quiet"]) == 0
@@ -143,6 +145,9 @@ def test_sweep_scene_with_static_and_a_rate(tmp_path):
     ex = json.loads((tmp_path / "out" / "cases" / "laminate_90_r300_t90.json").read_text())
     assert st["status"] == "ok" and st["rate"] == "static" and st["method"] == "static"
     assert ex["status"] == "ok" and ex["method"] == "explicit"
+    # the sweep reloads the mesh per case: the second static case shares the first's set-up (by content)
+    st85 = json.loads((tmp_path / "out" / "cases" / "laminate_90_rstatic_t85.json").read_text())
+    assert st85["status"] == "ok" and [st["setup_reused"], st85["setup_reused"]] == [False, True]
     with pytest.raises(InputError, match="rates entry"):
         from rvehom.sweep import parse_scene
         parse_scene({"mesh": {"file": str(MESHES / "laminate_90.msh")}, "load": {"rates": ["quasi"]}})
