@@ -56,6 +56,10 @@ H_GUARD = 1e-9
 MATCH_TOL_REL = 1e-6
 #: a node is on a side line within this fraction of the largest cell length
 ON_SIDE_TOL_REL = 1e-9
+#: band_limit "auto": this fraction of the smallest snap-back size h_max of the brittle phases
+#: (0.141 mm for the paper's ceramic, 0.74 l_ch): the static peak of the 95 % rectangular cell
+#: is mesh-independent there to 0.5 % (docs/static.md "Objectivity")
+AUTO_BAND_FRACTION = 1.0 / 3.0
 #: (image side, its master side, axis of the shift) for the two periodic directions
 PAIRS = ((RIGHT, LEFT, 0), (TOP, BOTTOM, 1))
 
@@ -86,6 +90,8 @@ class RefineReport:
     refines_per_round: list           # Plaza calls per round until the split boundary edges matched
     image_edges_per_round: list       # boundary edges marked for periodicity only, per round
     cells_per_rank_after: list
+    band_limit: float | None          # the band-width target (m) of every phase, None: snap-back only
+    band_limit_rule: str | None       # "given" (m), "auto" (AUTO_BAND_FRACTION x h_max), None
     digest: str                       # partition-independent hash of the cells (mesh_digest)
     time_s: float                     # wall time of the whole call (max over ranks), s
     ranks: int
@@ -161,7 +167,7 @@ def _cells(msh, ct, by_tag, snap_margin, law_h, box=None, band_limit=None) -> _C
     wide = np.asarray(law.tensile.snapback, bool) | np.asarray(law.compressive.snapback_c, bool)
     h_max = np.minimum(law.tensile.h_max, law.compressive.h_max_c)
     if band_limit is not None:
-        wide |= np.isin(tag, _brittle_tags(by_tag)) & (h >= band_limit)
+        wide |= h >= band_limit          # every phase: the polymer's elements set the corner stress too
     amin = msh.comm.allreduce(float(ang.min()) if ang.size else np.inf, op=MPI.MIN)
     return _Cells(tag, area, h, wide, h_max, amin)
 
@@ -565,24 +571,29 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
     rve: an RVEMesh (or a look-alike with mesh, cell_tags, facet_tags, x0, lengths);
     materials: MaterialSet or {tag: Material}; snap_margin: the cell law's margin (-);
     law_h: band width (m) from cell area (m^2), the law's (rvehom.laws.band_width) by default;
-    band_limit (m): also split every brittle cell whose band width is at or above it (a finer
+    band_limit (m, or "auto" = AUTO_BAND_FRACTION x the smallest snap-back size of the brittle
+    phases): also split every cell, of any phase, whose band width is at or above it (a finer
     target than the snap-back size: docs/static.md "Objectivity" measures the peak converged
-    once h <= 0.7 l_ch, l_ch = E G_f / f_t^2). A mesh with no cell to refine comes back as it is (rounds 0). Raises InputError when cells
+    once h <= 0.74 l_ch, l_ch = E G_f / f_t^2, in both phases: refining only the brittle phase
+    leaves coarse polymer elements at the tile corners and lowers the peak by 10 %). A mesh with no cell to refine comes back as it is (rounds 0). Raises InputError when cells
     are still too wide after max_rounds rounds, MeshCheckError when the result fails `verify`.
     Collective over rve.mesh.comm; the refined cells do not depend on the partition.
     """
     _check_inputs(snap_margin, max_rounds, law_h)
-    if band_limit is not None:
-        band_limit = check_range("--refine-h", band_limit, 0.0, 1.0, lo_open=True)
+    auto = check_band_limit("--refine-h", band_limit) == "auto"
     by_tag = _by_tag(materials)
     t0 = time.perf_counter()
     msh, ct, ft = rve.mesh, rve.cell_tags, rve.facet_tags
     comm = msh.comm
     path = getattr(rve, "path", None) or "<in-memory mesh>"
     x0, L = np.asarray(rve.x0, float), np.asarray(rve.lengths, float)
-    first = cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L), band_limit)
+    first = cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L), None if auto else band_limit)
     cells_before = _cell_counts(msh, ct)
     hb0, hmax, lim = _phase_widths(comm, first, by_tag, snap_margin)
+    if auto:
+        band_limit = auto_band_limit(hmax)
+        if band_limit is not None:
+            first = cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L), band_limit)
     if band_limit is not None:
         lim = {k: min(v, band_limit) for k, v in lim.items()}
     n_wide0 = comm.allreduce(int(np.count_nonzero(first.wide)))
@@ -610,11 +621,30 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
         mismatch_after=check["mismatch"], periodic_map_mismatch=check["periodic_map_mismatch"],
         marked_per_round=log["marked"], refines_per_round=log["calls"], image_edges_per_round=log["images"],
         cells_per_rank_after=comm.allgather(msh.topology.index_map(msh.topology.dim).size_local),
+        band_limit=band_limit, band_limit_rule="auto" if auto else ("given" if band_limit is not None else None),
         digest=mesh_digest(msh, ct), time_s=comm.allreduce(time.perf_counter() - t0, op=MPI.MAX),
         ranks=comm.size)
     if rep.refined:
         out.report = _refined_mesh_report(getattr(rve, "report", {}) or {}, msh, ct, ft, L, check, rep)
     return out, rep
+
+
+def check_band_limit(name: str, value):
+    """A band-width target: None, "auto" or a length in (0, 1] m; returns it (InputError otherwise)."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        if value.strip().lower() == "auto":
+            return "auto"
+        raise InputError(name, value, 'a length in m in (0, 1], or "auto"')
+    return check_range(name, value, 0.0, 1.0, lo_open=True)
+
+
+def auto_band_limit(h_max: dict) -> float | None:
+    """The "auto" band-width target (m) from the brittle phases' snap-back sizes (m); None
+    when no phase is brittle (nothing to regularise)."""
+    finite = [v for v in h_max.values() if np.isfinite(v)]
+    return AUTO_BAND_FRACTION * min(finite) if finite else None
 
 
 def refine_if_needed(rve, materials, params):
@@ -628,4 +658,14 @@ def refine_if_needed(rve, materials, params):
         return rve, {"enabled": False, "note": "3D: no refinement (rvehom.refine is 2D); use a fine mesh"}
     refine_h = getattr(params, "refine_h", None)
     out, rep = refine_for_crack_band(rve, materials, snap_margin=params.explicit.snap_margin, band_limit=refine_h)
-    return out, {"enabled": True, "refine_h": refine_h, **rep.to_dict()}
+    block = {"enabled": True, "refine_h": refine_h, **rep.to_dict()}
+    if refine_h is None:
+        target = auto_band_limit(rep.h_max)
+        widest = max(rep.band_width_max_after.values(), default=0.0)
+        if target is not None and widest >= target:
+            block["note"] = (f"brittle band widths up to {widest:.3g} m, above the 'auto' target {target:.3g} m "
+                             f"(a third of the snap-back size): a peak that starts at a tile corner can be "
+                             f"several per cent mesh-dependent there (+6 to +9 % measured on the 95 % "
+                             f"rectangular cell); --refine-h auto brings the peaks of different meshes within ~3 % "
+                             f"(measured; about 4x the cells; docs/refine.md)")
+    return out, block

@@ -29,7 +29,7 @@ from .errors import InputError, check_range
 from .materials import check_plane, in_plane
 from .explicit import ExplicitOptions, ExplicitRVE
 from .loading import StrainPath
-from .refine import refine_if_needed
+from .refine import check_band_limit, refine_if_needed
 from .source import MeshSource
 from .strength_run import DEFAULT_STRAIN_END, StrengthRun
 
@@ -52,8 +52,9 @@ class StrengthParams:
     for the field files of the n_output rows (rvehom.fields, XDMF; one file per mesh stage); plane:
     a 2D cell in plane strain (default) or plane stress (rvehom.materials.in_plane);
     static: the quasi-static path (rvehom.static: no mass, no inertia; rate unused);
-    refine_h: a finer refinement target (m): every brittle cell with a band width at or above it
-    is split too (rvehom.refine band_limit; docs/static.md "Objectivity")."""
+    refine_h: a finer refinement target (m, or "auto": a third of the snap-back size): every cell
+    with a band width at or above it is split too (rvehom.refine band_limit; docs/static.md
+    "Objectivity")."""
 
     theta_deg: float = 0.0
     rate: float = 100.0
@@ -70,12 +71,12 @@ class StrengthParams:
     fields: str | None = None
     plane: str = "strain"
     static: bool = False
-    refine_h: float | None = None
+    refine_h: float | str | None = None
 
     def __post_init__(self):
         check_range("--rate", self.rate, 0.0, 1e6, lo_open=True)
         if self.refine_h is not None:
-            check_range("--refine-h", self.refine_h, 0.0, 1.0, lo_open=True)
+            object.__setattr__(self, "refine_h", check_band_limit("--refine-h", self.refine_h))
             if not self.refine:
                 raise InputError("--refine-h", self.refine_h, "none with --no-refine")
         check_plane(self.plane)
@@ -145,7 +146,7 @@ def checkpoint_key(rve, materials, params: StrengthParams, ranks: int, field: di
     return json.loads(json.dumps({
         "mesh_sha256": getattr(rve, "sha256", None), "cells": int(rve.mesh.topology.index_map(2).size_global),
         "refine": params.refine, "refined_digest": rve.report.get("refine", {}).get("digest"),
-        **({"refine_h": params.refine_h} if params.refine_h is not None else {}),
+        **({"refine_h": params.refine_h, "refine_h_phases": "all"} if params.refine_h is not None else {}),
         "materials": mats, "theta_deg": params.theta_deg, "rate": params.rate,
         # power_rtol acts only after a remesh (fracture, which cannot be checkpointed): left out, so
         # checkpoints written before it existed still resume

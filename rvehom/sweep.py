@@ -41,6 +41,7 @@ from .crack.hook import FractureParams
 from .loading import BC_KINDS, PAPER_ANGLES_DEG
 from .materials import check_plane, load_materials
 from .provenance import file_sha256
+from .refine import check_band_limit
 from .source import MeshSource
 from .strength import DEFAULT_STRAIN_END, StrengthParams, run_strength
 
@@ -78,7 +79,7 @@ class Scene:
     t_end: float | None = None
     stop_drop: float | None = None
     refine: bool = True
-    refine_h: float | None = None
+    refine_h: float | str | None = None
     plane: str = "strain"
     materials: dict = field(default_factory=dict)
     explicit: dict = field(default_factory=dict)
@@ -172,7 +173,7 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
         raise InputError("scene load.refine", refine, "true or false")
     refine_h = load.get("refine_h")
     if refine_h is not None:
-        check_range("scene load.refine_h", refine_h, 0.0, 1.0, lo_open=True)
+        refine_h = check_band_limit("scene load.refine_h", refine_h)
         if not refine:
             raise InputError("scene load.refine_h", refine_h, "none with refine = false")
     plane = check_plane(load.get("plane", "strain"), "scene load.plane")
@@ -270,8 +271,9 @@ def case_hash(case: Case, scene: Scene) -> str:
             "fracture": scene.fracture, "n_output": scene.n_output}
     if scene.plane != "strain":          # plane-strain hashes as before the option existed
         blob["plane"] = scene.plane
-    if scene.refine_h is not None:
+    if scene.refine_h is not None:       # refine_h splits both phases since it also refines the polymer
         blob["refine_h"] = scene.refine_h
+        blob["refine_h_phases"] = "all"
     if case.static and scene.stop_drop is None:     # the static path's own default stop drop
         from .static import DEFAULT_STOP_DROP
         blob["static_stop_drop"] = DEFAULT_STOP_DROP

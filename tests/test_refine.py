@@ -11,6 +11,7 @@ import dolfinx
 
 from rvehom import elastic, mesh, refine
 from rvehom.errors import InputError
+from rvehom.laws import band_width
 from rvehom.materials import MaterialSet, ceramic, polymer
 from rvehom.periodic import PeriodicMap
 
@@ -339,3 +340,38 @@ def test_band_limit_refines_below_the_snapback_size(coarse, refined):
     assert_exactly_periodic(out)
     with pytest.raises(InputError, match=r"^--refine-h = "):
         refine.refine_for_crack_band(coarse, MATS, band_limit=-1e-4)
+
+
+def _widest_polymer_band(rve) -> float:
+    msh = rve.mesh
+    n = msh.topology.index_map(2).size_local
+    tag = np.zeros(n + msh.topology.index_map(2).num_ghosts, np.int32)
+    tag[rve.cell_tags.indices] = rve.cell_tags.values
+    x = msh.geometry.x[:, :2][msh.geometry.dofmaps[0][:n]]
+    a, b = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]
+    area = 0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+    return float(band_width(area[tag[:n] == 2]).max())
+
+
+def test_band_limit_refines_the_polymer_too_and_auto_is_a_third_of_the_snapback_size(coarse):
+    """band_limit splits the cells of every phase (the polymer's elements at a tile corner set
+    the corner stress: refining the ceramic alone lowered the 95 % cell's peak by 10 %);
+    "auto" is AUTO_BAND_FRACTION x the smallest snap-back size, recorded as such; a bad key or
+    length is an InputError naming the input and the allowed values."""
+    hp = _widest_polymer_band(coarse)
+    out, rep = refine.refine_for_crack_band(coarse, MATS, band_limit=0.6 * hp)
+    assert _widest_polymer_band(out) < 0.6 * hp
+    assert rep.cells_after["polymer"] > rep.cells_before["polymer"]
+    assert rep.band_limit == 0.6 * hp and rep.band_limit_rule == "given"
+    auto, ra = refine.refine_for_crack_band(coarse, MATS, band_limit="auto")
+    h_max = min(ra.h_max.values())
+    assert ra.band_limit == pytest.approx(refine.AUTO_BAND_FRACTION * h_max, rel=1e-12)
+    assert ra.band_limit_rule == "auto"
+    assert ra.band_width_max_after["ceramic"] < ra.band_limit and _widest_polymer_band(auto) < ra.band_limit
+    assert ra.mismatch_after == 0.0
+    assert_exactly_periodic(auto)
+    for bad in ("fine", -1.0, 2.0):
+        with pytest.raises(InputError, match=r'^--refine-h = .*"auto"' if isinstance(bad, str) else r"^--refine-h = "):
+            refine.refine_for_crack_band(coarse, MATS, band_limit=bad)
+    _, r0 = refine.refine_for_crack_band(coarse, MATS)
+    assert r0.band_limit is None and r0.band_limit_rule is None

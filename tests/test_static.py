@@ -284,4 +284,11 @@ def test_strain_end_caps_a_compression_dominated_path(tmp_path):
 def test_refine_h_reaches_the_refinement_and_is_refused_with_no_refine(tmp_path):
     """--refine-h with --no-refine is refused naming it (exit 2, no result file)."""
     assert _static_cli(tmp_path, "laminate_90.msh", "90", "--refine-h", "1e-4") == 2
+    assert _static_cli(tmp_path, "laminate_90.msh", "90", "--refine-h", "auto") == 2
     assert not (tmp_path / "p.json").exists()
+    from rvehom.commands.options import length_or_auto
+    from rvehom.strength import StrengthParams
+    assert StrengthParams(static=True, refine_h=length_or_auto("Auto")).refine_h == "auto"
+    assert StrengthParams(static=True, refine_h=length_or_auto("1.4e-4")).refine_h == 1.4e-4
+    with pytest.raises(InputError, match=r"^--refine-h = 'fine' is not allowed: expected a length in m in \(0, 1\], or \"auto\""):
+        StrengthParams(static=True, refine_h="fine")

@@ -164,6 +164,11 @@ def test_scene_refine_h_and_static_stop_drop_in_the_case_hash(monkeypatch):
     h_st, h_dyn = case_hash(st, a), case_hash(dyn, a)
     monkeypatch.setattr(rvehom.static, "DEFAULT_STOP_DROP", 0.8)
     assert case_hash(st, a) != h_st and case_hash(dyn, a) == h_dyn
+    c = parse_scene({**base, "load": {**base["load"], "refine_h": "auto"}})
+    assert [case_params(x, c).refine_h for x in make_cases(c)] == ["auto", "auto"]
+    assert case_hash(make_cases(c)[0], c) not in {case_hash(x, a) for x in ca} | {case_hash(x, b) for x in cb}
+    with pytest.raises(InputError, match=r"scene load.refine_h = 'fine' is not allowed: expected a length in m in \(0, 1\], or \"auto\""):
+        parse_scene({**base, "load": {**base["load"], "refine_h": "fine"}})
     with pytest.raises(InputError, match=r"scene load.refine_h = -1"):
         parse_scene({**base, "load": {**base["load"], "refine_h": -1}})
     with pytest.raises(InputError, match=r"scene load.refine_h"):

@@ -38,6 +38,13 @@ def number(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
 
 
+def length_or_auto(text: str):
+    """argparse type for a length (m) or the key 'auto' (e.g. --refine-h)."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    return number(text)
+
+
 def rate_or_static(text: str):
     """argparse type for a strain rate (1/s, a number > 0) or the quasi-static key 'static'."""
     if text.strip().lower() == "static":

@@ -25,7 +25,7 @@ from ..laws import LAWS
 from ..strength import DEFAULT_STRAIN_END, Checkpoint, StrengthParams, run_strength
 from .options import (add_bc, add_common_outputs, add_fields, add_fracture_arguments, add_material_arguments,
                       add_mesh_source, add_plane, add_rate_or_static, check_fields_folder, check_outputs,
-                      fracture_params_from_args, materials_from_args, mesh_source_from_args, number,
+                      fracture_params_from_args, materials_from_args, mesh_source_from_args, number, length_or_auto,
                       rate_from_args, with_option_names)
 
 
@@ -74,9 +74,10 @@ def add_arguments(p) -> None:
     p.add_argument("--no-refine", action="store_true",
                    help="keep the mesh: brittle cells wider than the crack-band snap-back size get a reduced "
                         "strength (with a warning) instead of being split (docs/refine.md)")
-    p.add_argument("--refine-h", type=number, default=None, metavar="m",
-                   help="also split every brittle cell whose crack-band width is at or above this (m): a "
-                        "mesh-independent peak needs about 0.7 l_ch = 0.7 E G_f/f_t^2 (docs/static.md)")
+    p.add_argument("--refine-h", type=length_or_auto, default=None, metavar="m|auto",
+                   help="also split every cell (both phases) whose crack-band width is at or above this (m); "
+                        "'auto': a third of the snap-back size (0.14 mm for the paper's ceramic), where the "
+                        "peak is mesh-independent (docs/static.md 'Objectivity')")
     add_plane(p)
     add_fields(p, "of every output row (a time series; a fractured run: one file per mesh stage)")
     add_material_arguments(p)
@@ -174,6 +175,9 @@ def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: 
                   f"over the run) -> {paths['json']}, {paths['csv']}")
         for line in result_warnings(result):
             print(f"rvehom strength: warning: {line}", file=sys.stderr)
+        note = (result.get("refinement") or {}).get("note")
+        if note and not quiet:
+            print(f"rvehom strength: note: {note}", file=sys.stderr)
     return sr
 
 
