@@ -313,7 +313,7 @@ def test_own_C_star_equals_the_implicit_one_and_shared_setup_gives_the_same_run(
     from rvehom.elastic import homogenise
     from rvehom.materials import MaterialSet
     mats = MaterialSet(ceramic=ceramic(G_f_given=400.0))
-    rve = box_rve((10, 10), lengths=(L, L), comm=MPI.COMM_SELF,
+    rve = box_rve((8, 8), lengths=(L, L), comm=MPI.COMM_SELF,
                   ceramic=lambda m: (np.abs(m[0] - L / 2) < 0.35 * L) & (np.abs(m[1] - L / 2) < 0.35 * L))
 
     def run(theta, name, bc="periodic", **kw):
