@@ -128,14 +128,16 @@ def test_crushing_stops_the_static_path_with_one_line(tmp_path):
 
 
 def test_sweep_scene_with_static_and_a_rate(tmp_path):
+    from rvehom import static
     from rvehom.cli import main
+    static._SHARED.clear()                                    # (an earlier test's cell must not count)
     from rvehom.sweep import load_scene, make_cases
     scene = tmp_path / "s.toml"
-    scene.write_text(f'name = "st"\n[mesh]\nfile = "{MESHES / "laminate_90.msh"}"\n[load]\nthetas = [90]\n'
+    scene.write_text(f'name = "st"\n[mesh]\nfile = "{MESHES / "laminate_90.msh"}"\n[load]\nthetas = [90, 85]\n'
                      f'rates = ["static", 300]\nstrain_end = 1.2e-3\nrefine = false\n[output]\nn_output = 30\n'
                      f'[materials.ceramic]\nG_f = 400.0\n')
     cases = make_cases(load_scene(scene))
-    assert [c.id for c in cases] == ["laminate_90_rstatic_t90", "laminate_90_r300_t90"]
+    assert {c.id for c in cases} == {f"laminate_90_r{r}_t{a}" for r in ("static", "300") for a in (90, 85)}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert main(["sweep", str(scene), "-o", str(tmp_path / "out"), "--quiet"]) == 0
@@ -143,6 +145,9 @@ def test_sweep_scene_with_static_and_a_rate(tmp_path):
     ex = json.loads((tmp_path / "out" / "cases" / "laminate_90_r300_t90.json").read_text())
     assert st["status"] == "ok" and st["rate"] == "static" and st["method"] == "static"
     assert ex["status"] == "ok" and ex["method"] == "explicit"
+    # the sweep reloads the mesh per case: the second static case shares the first's set-up (by content)
+    st85 = json.loads((tmp_path / "out" / "cases" / "laminate_90_rstatic_t85.json").read_text())
+    assert st85["status"] == "ok" and [st["setup_reused"], st85["setup_reused"]] == [False, True]
     with pytest.raises(InputError, match="rates entry"):
         from rvehom.sweep import parse_scene
         parse_scene({"mesh": {"file": str(MESHES / "laminate_90.msh")}, "load": {"rates": ["quasi"]}})
@@ -155,6 +160,8 @@ def test_one_vs_two_ranks_identical_curve(mpi, tmp_path):
         mpi(n, ["tests/mpi_static.py", str(tmp_path / f"r{n}.json"), str(tmp_path / f"c{n}.csv")])
         out[n] = json.loads((tmp_path / f"r{n}.json").read_text())
     assert out[2]["ranks"] == 2 and out[1]["steps"] > 5
+    for n in (1, 2):                                          # the second run on the shared set-up
+        assert out[n]["setup_reused"] == [False, True] and out[n]["again_same_curve"]
     a, b = (tmp_path / "c1.csv").read_text(), (tmp_path / "c2.csv").read_text()
     assert a == b                                             # every row, bit for bit
     assert ROOT.exists()
@@ -292,3 +299,47 @@ def test_refine_h_reaches_the_refinement_and_is_refused_with_no_refine(tmp_path)
     assert StrengthParams(static=True, refine_h=length_or_auto("1.4e-4")).refine_h == 1.4e-4
     with pytest.raises(InputError, match=r"^--refine-h = 'fine' is not allowed: expected a length in m in \(0, 1\], or \"auto\""):
         StrengthParams(static=True, refine_h="fine")
+
+
+def test_own_C_star_equals_the_implicit_one_and_shared_setup_gives_the_same_run(tmp_path):
+    """The static result's C* comes from its own elastic factorisation (StaticModel.elastic_C, no
+    DOLFINx solve): equal to rvehom.elastic's implicit C* of the same two-phase mesh to 1e-9, for
+    both boundary kinds. The set-up shared across runs on one cell (rvehom.static.StaticShared)
+    gives byte-identical curves and the same result as a fresh set-up, in either order of angles."""
+    from dataclasses import replace
+
+    from mpi4py import MPI
+    from rvehom import static as S
+    from rvehom.elastic import homogenise
+    from rvehom.materials import MaterialSet
+    mats = MaterialSet(ceramic=ceramic(G_f_given=400.0))
+    rve = box_rve((8, 8), lengths=(L, L), comm=MPI.COMM_SELF,
+                  ceramic=lambda m: (np.abs(m[0] - L / 2) < 0.35 * L) & (np.abs(m[1] - L / 2) < 0.35 * L))
+
+    def run(theta, name, bc="periodic", **kw):
+        p = StrengthParams(theta_deg=theta, static=True, refine=False, **kw)
+        p = replace(p, explicit=replace(p.explicit, bc=bc))
+        r = run_static(rve, mats, p, tmp_path / name).result
+        return r, (tmp_path / name).read_bytes()
+
+    for bc in ("periodic", "simplified"):
+        S._SHARED.clear()
+        r, _ = run(0.0, f"c_{bc}.csv", bc, strain_end=1e-5)        # elastic to the strain end: C* only
+        ref = np.asarray(homogenise(rve, mats, bc=bc).C, float)
+        own = np.asarray(r["elastic"]["C_Pa"], float)
+        assert np.array_equal(np.isnan(own), np.isnan(ref))                     # simplified: no shear entries
+        assert np.nanmax(np.abs(own - ref)) < 1e-9 * np.nanmax(np.abs(ref))
+        if bc == "periodic":                        # (simplified: NaN shear entries, as before)
+            assert r["initial_slope"]["ratio"] == pytest.approx(1.0, abs=1e-8)   # K_el carries 1 + 1e-9
+    S._SHARED.clear()
+    fresh = {th: run(th, f"f{th:g}.csv") for th in (0.0, 45.0)}
+    S._SHARED.clear()
+    shared = {th: run(th, f"s{th:g}.csv") for th in (45.0, 0.0)}         # the other order: 0 reuses 45's set-up
+    assert not shared[45.0][0]["setup_reused"] and shared[0.0][0]["setup_reused"]
+    assert shared[0.0][0]["factorisations"] == fresh[0.0][0]["factorisations"] - 1     # no K_el factorisation
+    assert shared[0.0][0]["woodbury_cells_reused"] > 0
+    for th in (0.0, 45.0):
+        assert shared[th][1] == fresh[th][1]                                   # the curve, byte for byte
+        for k in ("peak", "dissipated_end", "crack_length", "steps", "solves", "elastic"):
+            assert shared[th][0][k] == fresh[th][0][k]
+    S._SHARED.clear()
