@@ -26,8 +26,7 @@ from .contact import ContactModel, ContactParams, CrackContact, CrackState, pena
 from .distributed import (allgather_concat, class_periodic_map, dof_node_ids, gather_cellwise, gather_mesh,
                           gather_nodal, global_lookup, node_ids, p1_space, rebuild_mesh)
 from .picture import CrackLineSeries, damage_picture, render_crack_picture
-from .topology import (Split, build_topology, canonical_opened, cell_areas, choose_facets, class_masters,
-                       duplicate_nodes)
+from .topology import Split, build_topology, cell_areas, class_masters, open_failed_cells
 
 
 @runtime_checkable
@@ -160,22 +159,14 @@ class FractureHook:
         ang = allgather_concat(comm, ang)
         o = np.argsort(cid, kind="stable")
         cid, ang = cid[o], ang[o]
-        ang = np.where(np.isfinite(ang), ang, 0.0)
-        self.processed[cid] = True
-        d = np.c_[np.cos(ang), np.sin(ang)]
-        f, shadowed = choose_facets(self.topo, cid, d, self.opened, self.params.continue_cos,
-                                    self.params.shadow_cos, return_shadowed=True)
         # shadowed cells count as cracked: the discrete crack beside them represents their
         # band (re-examining them later with their rotated direction would chop the band)
-        f = f[f >= 0]
-        if self.params.max_per_event:
-            f = f[: self.params.max_per_event]
-        f = np.setdiff1d(canonical_opened(self.topo, f), self.opened)
-        if len(f) == 0:
+        ev = open_failed_cells(self.topo, self.opened, self.processed, cid, ang, self.params.continue_cos,
+                               self.params.shadow_cos, self.params.max_per_event)
+        if ev is None:
             self._maybe_output(model)
             return None
-        opened = np.union1d(self.opened, f)
-        split = duplicate_nodes(self.topo, opened)
+        f, opened, split = ev
         t1 = _time()
         new_rve = rebuild_mesh(comm, split.cells, split.coords, self.g.tags, self.x0, self.lengths,
                                path=self.rve0.path, sha256=self.rve0.sha256)

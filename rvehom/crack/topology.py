@@ -318,6 +318,30 @@ def choose_facets(topo: Topology, failed_cells, directions, opened=None,
     return (out, shadowed) if return_shadowed else out
 
 
+def open_failed_cells(topo: Topology, opened, processed, cells, angles, continue_cos: float = 0.8,
+                      shadow_cos: float = 0.9, max_per_event: int = 0):
+    """One insertion event (the fracture criterion and insertion shared by the RVE's FractureHook
+    and the layer driver): newly failed `cells` (sorted original cell ids, not yet processed) with
+    their crack normal `angles` (rad, NaN taken as 0) are marked in `processed` (in place; shadowed
+    cells count as processed: the crack beside them represents their band); one facet per cell is
+    chosen (choose_facets), capped at max_per_event (0: no cap), and the ORIGINAL mesh is re-split
+    with the cumulative set. Returns (new facets, all opened facets, Split), or None when nothing
+    new opens."""
+    cells = np.asarray(cells, dtype=np.int64)
+    ang = np.where(np.isfinite(angles), angles, 0.0)
+    processed[cells] = True
+    d = np.c_[np.cos(ang), np.sin(ang)]
+    f, _ = choose_facets(topo, cells, d, opened, continue_cos, shadow_cos, return_shadowed=True)
+    f = f[f >= 0]
+    if max_per_event:
+        f = f[:max_per_event]
+    f = np.setdiff1d(canonical_opened(topo, f), opened)
+    if len(f) == 0:
+        return None
+    opened = np.union1d(opened, f)
+    return f, opened, duplicate_nodes(topo, opened)
+
+
 # --------------------------------------------------------------------------- duplication
 
 
