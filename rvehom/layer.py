@@ -621,13 +621,22 @@ def boundary(mesh: LayerMesh, load: LoadSpec) -> Boundary:
     else:
         fixed = np.union1d(2 * bottom + 1, 2 * top + 1)
         moved, sign = empty, 1.0
-        # tributary lengths of the left-face nodes (lumped pressure)
-        order = left[np.argsort(X[left, 1])]
-        y = X[order, 1]
-        w = np.zeros(y.size)
-        seg = np.diff(y)
-        w[:-1] += 0.5 * seg
-        w[1:] += 0.5 * seg
+        # tributary lengths of the left-face nodes (lumped pressure), from the element edges on
+        # that face: right after a node duplication each copy gets the share of its own edges
+        order = left[np.argsort(X[left, 1], kind="stable")]
+        k_ = mesh.cells.shape[1]
+        e = np.concatenate([mesh.cells[:, [i, (i + 1) % k_]] for i in range(k_)])
+        on = np.abs(X[e, 0]).max(axis=1) < tol
+        e = e[on]
+        es = np.sort(e, axis=1)
+        _, inv_, cnt = np.unique(es, axis=0, return_inverse=True, return_counts=True)
+        e = e[cnt[inv_.ravel()] == 1]                  # outline edges only
+        pos = np.full(mesh.n_nodes, -1, np.int64)
+        pos[order] = np.arange(order.size)
+        w = np.zeros(order.size)
+        half = 0.5 * np.abs(X[e[:, 1], 1] - X[e[:, 0], 1])
+        np.add.at(w, pos[e[:, 0]], half)
+        np.add.at(w, pos[e[:, 1]], half)
         pd, pw = 2 * order, w
         cen = mesh.centroids()
         gx = Lx - a
@@ -670,6 +679,7 @@ class ModelRun:
     dt: float
     info: dict
     omega_first_failure: np.ndarray | None = None
+    fracture: dict | None = None
 
 
 class _Points:
@@ -718,6 +728,25 @@ class _Points:
         self._send = np.zeros(3 * self.n + 1)
         self._n_damaged = 0
         self.split_rows = split_rows
+
+    def set_operators(self, ops: Operators) -> None:
+        """New strain / force operators on the same material points (after a node duplication:
+        the elements and their order are unchanged, only their nodes are renumbered)."""
+        if ops.m != self.m:
+            raise InputError("material points after a remesh", ops.m, f"{self.m} (the same elements)")
+        self.ST = ops.ST
+        if self.parallel:
+            own = np.arange(self.r0, self.r1)
+            m = self.m
+            self.Se = ops.Se[np.concatenate([own, m + own, 2 * m + own])].tocsr()
+            nb = np.linspace(0, ops.n, self.counts.size + 1).round().astype(np.int64)
+            self.dof_bounds = 2 * nb
+            rank = self.comm.rank
+            self.d0, self.d1 = int(self.dof_bounds[rank]), int(self.dof_bounds[rank + 1])
+            self.STr = ops.ST[self.d0:self.d1].tocsr()
+            self.fi = np.zeros(2 * ops.n)
+        else:
+            self.Se = ops.Se
 
     def update(self, u):
         """Strains of the own points, their law update (in place), and the stresses of all points."""
@@ -778,17 +807,141 @@ class _Points:
         """Dissipated energy density of all points (Pa)."""
         return self.gather(self.law.dissipation_density(self.state))
 
-    def failed(self):
-        """Failed flags of all points."""
-        return self.gather(np.asarray(self.law.failed(self.state), bool))
+    def failed(self, residual: float = 1e-3, damaged_only: bool = False):
+        """Failed flags of all points: f(kappa) <= residual f_t (damaged_only: look at the damaged
+        points only, the only ones that can have failed)."""
+        cand = self.state.damaged if damaged_only else None
+        return self.gather(np.asarray(self.law.failed(self.state, residual, cand), bool))
+
+    def crack_angles(self):
+        """Crack normal angle of all points (rad, NaN undamaged)."""
+        return self.gather(np.asarray(self.law.crack_angles(np.ascontiguousarray(self.eps.T), self.state), float))
 
     def omega(self):
         """Damage of all points."""
         return self.gather(np.asarray(self.state.omega, float))
 
 
+class LayerFracture:
+    """Discrete fracture of a triangle layer in the layer engine (the resolved model): the RVE's
+    criterion and insertion (`rvehom.crack`: failed points -> `topology.open_failed_cells` ->
+    node duplication of the ORIGINAL mesh with the cumulative set of opened facets) and its
+    penalty contact (`contact.PenaltyContact` on the face pairs, state carried by
+    `contact.transfer_contact`). Not periodic: a layer's outline is a free boundary or a grip,
+    and boundary edges never open. Every rank holds the whole mesh and runs the same numpy
+    steps on gathered arrays, so the split (and the curves) do not depend on the rank count.
+    E per cell from the law's (lambda, mu); h = sqrt(2 area), as the RVE's FractureHook."""
+
+    def __init__(self, mesh: LayerMesh, law, params):
+        from .crack.topology import build_topology, cell_areas
+        if mesh.cells.shape[1] != 3:
+            raise InputError("layer fracture mesh", f"{mesh.cells.shape[1]}-node elements",
+                             "P1 triangles (the resolved, tiled mesh)")
+        self.params = params
+        self.mesh0 = mesh
+        self.topo = build_topology(mesh.cells, mesh.X)
+        lam, mu = np.asarray(law.tensile.lam, float), np.asarray(law.tensile.mu, float)
+        self.E_cell = mu * (3.0 * lam + 2.0 * mu) / (lam + mu)
+        self.h_cell = np.sqrt(2.0 * cell_areas(mesh.cells, mesh.X))
+        self.opened = np.zeros(0, np.int64)
+        self.processed = np.zeros(mesh.n_cells, bool)
+        self.split = None
+        self.cells_cur = mesh.cells
+        self.contact = None
+        self.events: list[dict] = []
+        self.work = 0.0                 # work of the contact forces on the crack faces, J/m (ledger)
+        self.stiffness_ratio = 1.0      # lambda_max(M^-1 (K + K_c)) / lambda_max(M^-1 K)
+
+    def check(self, pts: _Points, t: float, step: int):
+        """An insertion event at this step: (prev, split) with prev the previous node of every
+        new node, or None (nothing new has failed, or nothing new opens). Collective."""
+        from .crack.topology import open_failed_cells
+        failed = pts.failed(self.params.residual, damaged_only=True)
+        cid = np.flatnonzero(failed & ~self.processed)
+        if cid.size == 0:
+            return None
+        t0 = time.perf_counter()
+        ang = pts.crack_angles()[cid]
+        ev = open_failed_cells(self.topo, self.opened, self.processed, cid, ang, self.params.continue_cos,
+                               self.params.shadow_cos, self.params.max_per_event)
+        if ev is None:
+            return None
+        f, opened, split = ev
+        prev = np.empty(len(split.coords), np.int64)
+        prev[split.cells.ravel()] = self.cells_cur.ravel()
+        self.events.append({"t": float(t), "step": int(step), "new_facets": int(len(f)),
+                            "opened_facets": int(len(opened)), "new_nodes": int(split.n_new_nodes),
+                            "nodes": int(len(split.coords)), "time_s": time.perf_counter() - t0})
+        self.opened, self.split, self.cells_cur = opened, split, split.cells
+        return prev, split
+
+    def new_contact(self, split, m_node, u) -> np.ndarray:
+        """The contact on the new pairs (state of the old matched pairs carried over); returns
+        the pair forces now on the body (nd,), N/m: the carried pairs' last forces."""
+        from .crack.contact import PenaltyContact, transfer_contact
+        old = self.contact
+        new = PenaltyContact(split.pairs, split.coords, m_node, self.E_cell, self.h_cell, self.params.contact)
+        transfer_contact(old, new, None if old is None else self._facets, split.pairs.facet, u.reshape(-1, 2))
+        self.contact, self._facets = new, split.pairs.facet
+        f = np.zeros((len(split.coords), 2))
+        np.add.at(f, new.j, new.F)
+        np.add.at(f, new.i, -new.F)
+        return f.ravel()
+
+    def spring_matrix(self, nd: int) -> sp.csr_matrix:
+        """K_c (nd x nd): every live pair closed, isotropic max(k_n, k_t) / (damping reduction)^2
+        (the stiffness the RVE's dt_crit power iteration takes, CrackContact.linear_stiffness)."""
+        pc = self.contact
+        k = np.maximum(pc.kn, pc.kt) / pc.damping_dt_factor() ** 2
+        r, c, v = [], [], []
+        for d in (0, 1):
+            i, j = 2 * pc.i + d, 2 * pc.j + d
+            r += [i, j, i, j]
+            c += [i, j, j, i]
+            v += [k, k, -k, -k]
+        return sp.csr_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))), shape=(nd, nd))
+
+    def coupled_ratio(self, ops: Operators, C: np.ndarray, comm) -> float:
+        """lambda_max(M^-1 (K + K_c)) / lambda_max(M^-1 K) (Lanczos, fixed start; rank 0's value
+        on every rank), K the undamaged stiffness: scales the element bound of the stable step."""
+        from scipy.sparse.linalg import eigsh
+        ratio = None
+        if comm is None or comm.rank == 0:
+            s = sp.diags(1.0 / np.sqrt(ops.m_dof))
+            A0 = (s @ ops.stiffness(C) @ s).tocsr()
+            A1 = (A0 + s @ self.spring_matrix(A0.shape[0]) @ s).tocsr()
+            v0 = np.ones(A0.shape[0])
+            l0 = eigsh(A0, k=1, which="LA", tol=1e-6, v0=v0, return_eigenvectors=False)[0]
+            l1 = eigsh(A1, k=1, which="LA", tol=1e-6, v0=v0, return_eigenvectors=False)[0]
+            ratio = max(1.0, float(l1 / l0))
+        if comm is not None and comm.size > 1:
+            ratio = comm.bcast(ratio, root=0)
+        self.stiffness_ratio = ratio
+        return ratio
+
+    def summary(self) -> dict:
+        """Counts, crack length and contact accounts for layer.json (J/m, m)."""
+        pc = self.contact
+        p = self.split.pairs if self.split is not None else None
+        live = 0 if pc is None else len(pc)
+        stored = 0.0 if pc is None else float(pc.stored)
+        diss = 0.0 if pc is None else float(pc.dissipated)
+        return {"enabled": True, "opened_facets": int(len(self.opened)), "events": len(self.events),
+                "crack_length_m": float(np.sum(p.length)) if p is not None else 0.0,
+                "nodes_added": int(0 if self.split is None else self.split.n_new_nodes),
+                "contact_pairs": int(0 if pc is None else len(pc.i)), "contact_pairs_live": int(live),
+                "contact_work": float(self.work), "contact_stored": stored, "contact_dissipated": diss,
+                "contact_energy_gain": float(self.work - stored - diss),
+                "contact_closed_pairs": int(0 if pc is None else pc.n_closed),
+                "contact_max_penetration_m": float(0.0 if pc is None else pc.max_penetration),
+                "contact_stiffness_ratio": float(self.stiffness_ratio),
+                "time_events_s": float(sum(e["time_s"] for e in self.events)),
+                "event_log": self.events,
+                "params": dataclasses.asdict(self.params)}
+
+
 def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progress=None, comm=None,
-              split_rows: bool = False) -> ModelRun:
+              split_rows: bool = False, fracture=None) -> ModelRun:
     """Run one model of the layer to load.t_end (explicit central differences).
 
     law: on the material points of Operators(mesh) (one per triangle; 4 per quadrilateral);
@@ -796,7 +949,10 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     of elements; every rank gathers all stresses and assembles and integrates the same nodal
     forces in the same order: the curves do not depend on the rank count), or None (serial);
     split_rows: each rank computes its block of the force rows and they are gathered (two
-    exchanges per step), or False: every rank computes all rows (one exchange per step)."""
+    exchanges per step), or False: every rank computes all rows (one exchange per step);
+    fracture: a crack.hook.FractureParams (triangle meshes): every `every` steps the failed
+    points open facets (LayerFracture: node duplication, penalty contact on the faces; the
+    boundary conditions are re-found on the new nodes by place), or None (smeared only)."""
     t0 = time.perf_counter()
     ops = Operators(mesh, rho_cell)
     C = law.stiffness()
@@ -818,6 +974,11 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     u_prev = u.copy()
     area = ops.area
     gauge = np.flatnonzero(np.isin(ops.pt_elem, bc.gauge)) if bc.gauge.size else bc.gauge
+    frac = None if fracture is None else LayerFracture(mesh, law, fracture)
+    fc = fc_prev = None                       # contact forces on the body (nd,), once pairs exist
+    if frac is not None:
+        keys = keys + ("W_contact", "contact_stored", "contact_dissipated", "opened_facets")
+        rows = {k: [] for k in keys}
 
     def forces(t):
         fi = pts.forces(u)
@@ -829,6 +990,8 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     def record(t, fi, vk):
         rows["t"].append(t)
         rows["disp"].append(load.displacement(t) if bc.moved.size else 0.0)
+        if fc is not None:
+            fi = fi - fc                      # the grip's reaction: internal minus contact forces
         rows["load"].append(float(bc.sign * fi[bc.moved].sum()) if bc.moved.size else 0.0)
         rows["gauge_sxx"].append(float(np.dot(sig[0, gauge], area[gauge]) / area[gauge].sum())
                                  if gauge.size else 0.0)
@@ -837,6 +1000,12 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
         rows["W_ext"].append(W_ext)
         rows["D"].append(float(np.dot(pts.dissipation(), area)))
         rows["D_visc"].append(D_visc)
+        if frac is not None:
+            pc = frac.contact
+            rows["W_contact"].append(frac.work)
+            rows["contact_stored"].append(0.0 if pc is None else float(pc.stored))
+            rows["contact_dissipated"].append(0.0 if pc is None else float(pc.dissipated))
+            rows["opened_facets"].append(float(len(frac.opened)))
 
     fi = forces(0.0)
     record(0.0, fi, v)
@@ -872,7 +1041,13 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
         h_new = dt_dam if damaged else dt
         h_new = min(h_new, max(t_end - t, 1e-3 * h_new))
         hm_ = 0.5 * (h + h_new)
-        a_ = (f_ext - fi) * inv_m
+        if fc is not None:                         # contact at u_{n+1}, damping on the half-step v
+            fc = frac.contact.forces(u.reshape(-1, 2), v.reshape(-1, 2), h).ravel()
+            a_ = (f_ext + fc - fi) * inv_m
+            frac.work -= 0.5 * float(np.dot(fc_prev + fc, u - u_prev))
+            fc_prev = fc
+        else:
+            a_ = (f_ext - fi) * inv_m
         v_old = v.copy()
         if alpha > 0:
             v[:] = ((1.0 - 0.5 * alpha * hm_) * v + hm_ * a_) / (1.0 + 0.5 * alpha * hm_)
@@ -888,6 +1063,8 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
         # there), trapezoid over the step's displacement increment
         react = np.zeros(nd)
         react[pres] = fi[pres] + ops.m_dof[pres] * (v[pres] - v_old[pres]) / hm_
+        if fc is not None:
+            react[pres] -= fc[pres]
         fnow = f_ext + react
         W_ext += 0.5 * float(np.dot(f_prev + fnow, u - u_prev))
         f_prev = fnow
@@ -909,7 +1086,38 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
                 raise SimulationError(f"layer {mesh.kind}: non-finite state at t = {t:.3e} s")
             if progress is not None and len(rows["t"]) % 100 == 0:
                 n_damaged = int(pts.damaged_indices().size)
-                progress(f"  {mesh.kind}: step {k}, t {t:.3e} s of {t_end:.3e} s, damaged {n_damaged}")
+                progress(f"  {mesh.kind}: step {k}, t {t:.3e} s of {t_end:.3e} s, damaged {n_damaged}"
+                         + (f", opened facets {len(frac.opened)}" if frac is not None else ""))
+        if frac is not None and damaged and not done and k % frac.params.every == 0:
+            ev = frac.check(pts, t, k)
+            if ev is not None:
+                # node duplication: the same elements (and material points) on split nodes; u, v
+                # copied to the copies (exact); the operators, masses and boundary dofs re-found
+                # on the new nodes by place; the last step's reaction and contact forces rebuilt
+                # in the new numbering, so the trapezoid work terms of the next step stay exact
+                prev, split = ev
+                mesh = dataclasses.replace(mesh, X=split.coords, cells=split.cells,
+                                           info={**mesh.info, "opened_facets": int(len(frac.opened))})
+                ops = Operators(mesh, rho_cell)
+                bc = boundary(mesh, load)
+                nd = 2 * mesh.n_nodes
+                dof = (2 * prev[:, None] + np.arange(2)).ravel()
+                u, v, u_prev, v_old = u[dof], v[dof], u_prev[dof], v_old[dof]
+                inv_m = 1.0 / ops.m_dof
+                pres = np.concatenate([bc.fixed, bc.moved])
+                pts.set_operators(ops)
+                fc = frac.new_contact(split, ops.m_node, u)
+                fc_prev = fc
+                fi = ops.ST @ sig.ravel()
+                f_ext = np.zeros(nd)
+                if bc.pressure_dofs.size:
+                    f_ext[bc.pressure_dofs] = load.pulse(t) * bc.pressure_w
+                react = np.zeros(nd)
+                react[pres] = fi[pres] - fc[pres] + ops.m_dof[pres] * (v[pres] - v_old[pres]) / hm_
+                f_prev = f_ext + react
+                ratio = frac.coupled_ratio(ops, C, comm)
+                dt_c = load.dt_factor * 2.0 / math.sqrt(lam_max * ratio)
+                dt, dt_dam = min(dt, dt_c), min(dt_dam, dt_c)
         h = h_new
     nsteps = k
     wall = time.perf_counter() - t0
@@ -918,6 +1126,12 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     curves = {k: np.asarray(v_) for k, v_ in rows.items()}
     omega = ops.to_elements(pts.omega())
     failed = ops.to_elements(pts.failed(), "any")
+    fr = None
+    if frac is not None:
+        fr = frac.summary()
+        fr["energy_balance_error_independent"] = energy_error(curves, independent=True)
+        fr["final"] = {"cells": mesh.cells, "coords": mesh.X, "u": u.reshape(-1, 2).copy(),
+                       "crack_nodes": _crack_nodes(frac.split)}
     return ModelRun(curves, omega, failed, first_d, first_f, wall, nsteps, dt,
                     {"nodes": mesh.n_nodes, "triangles": mesh.n_cells, "elements": mesh.n_cells,
                      "element": "tri" if mesh.cells.shape[1] == 3 else "quad", "points": ops.m,
@@ -926,16 +1140,28 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
                      "lambda_max_element": lam_max, "energy_balance_error": energy_error(curves),
                      "snapback_reduced_triangles": int(law.tensile.n_snapback),
                      "G_f_range_N_per_m": _range(law.tensile.G_f[law.tensile.brittle]),
-                     "f_t_eff_range_Pa": _range(law.tensile.f_t[law.tensile.brittle])}, omega_ff)
+                     "f_t_eff_range_Pa": _range(law.tensile.f_t[law.tensile.brittle])}, omega_ff, fr)
 
 
 def _range(a):
     return [float(a.min()), float(a.max())] if a.size else None
 
 
-def energy_error(c: dict) -> float:
-    """max |W_int + E_kin + D + D_visc - W_ext| / max(W_ext, W_int + E_kin + D + D_visc) over the run."""
+def _crack_nodes(split) -> np.ndarray:
+    """(k, 2, 2) node ids [[a1, b1], [a2, b2]] of both faces of each opened facet."""
+    if split is None or len(split.pairs) == 0:
+        return np.zeros((0, 2, 2), np.int64)
+    p = split.pairs
+    return np.stack([np.c_[p.a1, p.b1], np.c_[p.a2, p.b2]], axis=1)
+
+
+def energy_error(c: dict, independent: bool = False) -> float:
+    """max |W_int + E_kin + D + D_visc (+ W_contact) - W_ext| / max(W_ext, the sum) over the run;
+    W_contact (with fracture) is the work of the contact forces, or with independent=True the
+    contact's own accounts (stored + friction/damping dissipated) instead."""
     tot = c["W_int"] + c["E_kin"] + c["D"] + c["D_visc"]
+    if "W_contact" in c:
+        tot = tot + (c["contact_stored"] + c["contact_dissipated"] if independent else c["W_contact"])
     scale = max(float(np.max(np.abs(c["W_ext"]))), float(np.max(np.abs(tot))), 1e-300)
     return float(np.max(np.abs(tot - c["W_ext"])) / scale)
 

@@ -152,21 +152,24 @@ def add_plane(p: argparse.ArgumentParser) -> None:
                         "reduced in-plane moduli, lambda* = 2 lambda mu / (lambda + 2 mu))")
 
 
-def add_fracture_arguments(parser: argparse.ArgumentParser) -> None:
-    """--fracture, --picture and the fracture/contact options of `rvehom strength`."""
+def add_fracture_arguments(parser: argparse.ArgumentParser, outputs: bool = True, search: bool = True) -> None:
+    """--fracture, --picture and the fracture/contact options of `rvehom strength` (outputs=False:
+    without --picture, --crack-dir, --crack-output-every; search=False: without --contact-search*)."""
     g = parser.add_argument_group("discrete fracture and contact (off unless --fracture)")
     g.add_argument("--fracture", action="store_true",
                    help="open failed facets (node duplication) and add penalty contact on them")
-    g.add_argument("--picture", metavar="PNG", default=None,
-                   help="write an off-screen picture of the deformed cracked cell over its damage")
+    if outputs:
+        g.add_argument("--picture", metavar="PNG", default=None,
+                       help="write an off-screen picture of the deformed cracked cell over its damage")
     g.add_argument("--fracture-every", type=int, default=10, metavar="STEPS",
                    help="look for failed cells every k steps (default 10)")
     g.add_argument("--fracture-residual", type=number, default=1e-3, metavar="-",
                    help="a cell has failed when its residual strength is below this share of f_t (default 1e-3)")
-    g.add_argument("--crack-dir", metavar="DIR", default=None,
-                   help="write the opened facets as VTK line meshes (cracks_*.vtu + cracks.pvd)")
-    g.add_argument("--crack-output-every", type=int, default=0, metavar="STEPS",
-                   help="also write the crack line mesh every k steps (0: at insertion events)")
+    if outputs:
+        g.add_argument("--crack-dir", metavar="DIR", default=None,
+                       help="write the opened facets as VTK line meshes (cracks_*.vtu + cracks.pvd)")
+        g.add_argument("--crack-output-every", type=int, default=0, metavar="STEPS",
+                       help="also write the crack line mesh every k steps (0: at insertion events)")
     g.add_argument("--contact-penalty", type=number, default=2.0, metavar="-",
                    help="normal penalty factor: p = factor * E / h (default 2)")
     g.add_argument("--contact-friction", type=number, default=0.3, metavar="-",
@@ -175,24 +178,26 @@ def add_fracture_arguments(parser: argparse.ArgumentParser) -> None:
                    help="tangential / normal penalty ratio (default 0.5)")
     g.add_argument("--contact-damping", type=number, default=0.1, metavar="-",
                    help="contact damping, fraction of critical per pair (default 0.1)")
-    g.add_argument("--contact-search", action="store_true",
-                   help="also search contact between non-partner crack faces (KD-tree buffer zone)")
-    g.add_argument("--contact-buffer", type=number, default=0.5, metavar="H",
-                   help="buffer-zone size of that search, in cell sizes (default 0.5)")
-    g.add_argument("--contact-search-every", type=int, default=20, metavar="STEPS",
-                   help="rebuild the search candidates at least every k steps (default 20)")
+    if search:
+        g.add_argument("--contact-search", action="store_true",
+                       help="also search contact between non-partner crack faces (KD-tree buffer zone)")
+        g.add_argument("--contact-buffer", type=number, default=0.5, metavar="H",
+                       help="buffer-zone size of that search, in cell sizes (default 0.5)")
+        g.add_argument("--contact-search-every", type=int, default=20, metavar="STEPS",
+                       help="rebuild the search candidates at least every k steps (default 20)")
 
 
 def fracture_params_from_args(args):
     """FractureParams (with ContactParams) of add_fracture_arguments options; None without --fracture."""
     if not args.fracture:
         return None
+    d = ContactParams()
     cp = ContactParams(penalty_factor=args.contact_penalty, friction=args.contact_friction,
                        tangential_ratio=args.contact_tangential, damping=args.contact_damping,
-                       search=args.contact_search, buffer=args.contact_buffer,
-                       search_every=args.contact_search_every)
+                       search=getattr(args, "contact_search", d.search), buffer=getattr(args, "contact_buffer", d.buffer),
+                       search_every=getattr(args, "contact_search_every", d.search_every))
     return FractureParams(every=args.fracture_every, residual=args.fracture_residual,
-                          output_every=args.crack_output_every, contact=cp)
+                          output_every=getattr(args, "crack_output_every", 0), contact=cp)
 
 
 
