@@ -957,7 +957,7 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     ops = Operators(mesh, rho_cell)
     C = law.stiffness()
     lam_max = ops.element_bound(C, rho_cell)
-    dt = load.dt_factor * 2.0 / math.sqrt(lam_max)
+    dt = dt0 = load.dt_factor * 2.0 / math.sqrt(lam_max)
     bc = boundary(mesh, load)
     nd = 2 * mesh.n_nodes
     inv_m = 1.0 / ops.m_dof
@@ -1012,7 +1012,7 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     # leapfrog with a variable step: v at half steps, prescribed dofs take the prescribed velocity;
     # the step drops to dt_factor_damaged / dt_factor of itself at the first damage (softening)
     h = min(dt, load.t_end)
-    dt_dam = dt if load.dt_factor_damaged is None else dt * min(1.0, load.dt_factor_damaged / load.dt_factor)
+    dt_dam = dt_dam0 = dt if load.dt_factor_damaged is None else dt * min(1.0, load.dt_factor_damaged / load.dt_factor)
     a_ = (f_ext - fi) * inv_m
     v += 0.5 * h * a_
     v[bc.fixed] = 0.0
@@ -1130,13 +1130,14 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     if frac is not None:
         fr = frac.summary()
         fr["energy_balance_error_independent"] = energy_error(curves, independent=True)
+        fr["dt_final_s"], fr["dt_damaged_final_s"] = dt, dt_dam
         fr["final"] = {"cells": mesh.cells, "coords": mesh.X, "u": u.reshape(-1, 2).copy(),
                        "crack_nodes": _crack_nodes(frac.split)}
-    return ModelRun(curves, omega, failed, first_d, first_f, wall, nsteps, dt,
+    return ModelRun(curves, omega, failed, first_d, first_f, wall, nsteps, dt0,
                     {"nodes": mesh.n_nodes, "triangles": mesh.n_cells, "elements": mesh.n_cells,
                      "element": "tri" if mesh.cells.shape[1] == 3 else "quad", "points": ops.m,
-                     "ranks": 1 if comm is None else comm.size, "dt_s": dt,
-                     "dt_damaged_s": dt_dam, "steps": nsteps,
+                     "ranks": 1 if comm is None else comm.size, "dt_s": dt0,
+                     "dt_damaged_s": dt_dam0, "steps": nsteps,
                      "lambda_max_element": lam_max, "energy_balance_error": energy_error(curves),
                      "snapback_reduced_triangles": int(law.tensile.n_snapback),
                      "G_f_range_N_per_m": _range(law.tensile.G_f[law.tensile.brittle]),
@@ -1222,6 +1223,8 @@ def summary(run: ModelRun, load: LoadSpec, static_K: float | None) -> dict:
            "first_damage": run.first_damage, "first_failure": run.first_failure,
            "failed_triangles": int(np.count_nonzero(run.failed)),
            "damaged_triangles": int(np.count_nonzero(run.omega > 0))}
+    if run.fracture is not None:
+        out["fracture"] = {k: v for k, v in run.fracture.items() if k != "final"}
     if load.kind != "impulse":
         ip = int(np.argmax(c["load"]))
         out.update({"stiffness_curve_N_per_m2": initial_slope(c["disp"], c["load"]),
@@ -1256,20 +1259,39 @@ def compare(res: dict, hom: dict, lengths) -> dict:
     return e
 
 
+def check_fracture(fracture, model: str) -> None:
+    """Refuse what the layer's discrete fracture does not do: the homogenised model alone (it keeps
+    its crack-band law), the buffer-zone contact search (partner node-to-node contact only)."""
+    if fracture is None:
+        return
+    from .crack.hook import FractureParams
+    if not isinstance(fracture, FractureParams):
+        raise InputError("layer fracture", type(fracture).__name__, "a rvehom.crack.hook.FractureParams or None")
+    if model == "homogenised":
+        raise InputError("--fracture with --model", model, "resolved or both",
+                         "discrete fracture is for the resolved (tiled) model; the homogenised model keeps its "
+                         "crack-band law")
+    if fracture.contact.search:
+        raise InputError("layer fracture contact search", True, "false (the layer has partner node-to-node "
+                         "contact only)")
+
+
 def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model: str = "both",
               per_cell: int = 2, hom_mesh: str = "coarse", law: str = "linear", band: str = "strength",
-              progress=None, element: str = "tri", comm=None) -> dict:
+              progress=None, element: str = "tri", comm=None, fracture=None) -> dict:
     """Both (or one) models of the layer: {mesh, runs, summaries, errors, wall_s, speedup}.
 
     rve: a serial RVEMesh; params_fn(): the HomogenisedParams (called only when the homogenised
     model runs); hom_mesh "coarse" (rectangle of `element`s, per_cell per cell side: ELEMENTS)
     or "tiled" (the resolved mesh, for checks); comm: the ranks that share each model's law
     updates (default MPI.COMM_WORLD; every rank holds the meshes and the results, the curves
-    do not depend on the rank count: see run_model)."""
+    do not depend on the rank count: see run_model); fracture: a crack.hook.FractureParams for
+    discrete fracture in the resolved model (the homogenised model keeps its crack band), or None."""
     from mpi4py import MPI
     comm = MPI.COMM_WORLD if comm is None else comm
     if model not in MODELS:
         raise InputError("--model", model, f"one of {MODELS}")
+    check_fracture(fracture, model)
     if hom_mesh not in ("coarse", "tiled"):
         raise InputError("layer hom_mesh", hom_mesh, "'coarse' or 'tiled'")
     arrs = rve_arrays(rve)
@@ -1280,7 +1302,7 @@ def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model
         res_mesh, res_law, res_rho = resolved_model(arrs, materials, nx, ny, law)
     if model in ("resolved", "both"):
         Ks = static_stiffness(res_mesh, Operators(res_mesh, res_rho), res_law.stiffness(), load)
-        r = run_model(res_mesh, res_law, res_rho, load, progress, comm)
+        r = run_model(res_mesh, res_law, res_rho, load, progress, comm, fracture=fracture)
         out["runs"]["resolved"] = r
         out["summaries"]["resolved"] = summary(r, load, Ks)
         out["meshes"]["resolved"] = res_mesh
@@ -1293,6 +1315,9 @@ def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model
         r = run_model(hm, hlaw, hrho, load, progress, comm)
         out["runs"]["homogenised"] = r
         out["summaries"]["homogenised"] = summary(r, load, Kh)
+        if fracture is not None:
+            out["summaries"]["homogenised"]["fracture"] = {
+                "enabled": False, "note": "crack band (smeared) law: the homogenised model has no discrete cracks"}
         out["meshes"]["homogenised"] = hm
         out["params"] = params.to_dict()
     if model == "both":
@@ -1321,9 +1346,10 @@ def mean_density(rve_arrays_, materials) -> float:
 # ----------------------------------------------------------------------------------------
 
 #: keys of the scene tables
-SCENE_TABLES = {"cell", "materials", "layer", "card"}
+SCENE_TABLES = {"cell", "materials", "layer", "card", "fracture"}
 LAYER_KEYS = {"nx", "ny", "load", "rate", "pressure", "duration", "t_end", "ramp", "patch", "damping",
-              "dt_factor", "dt_factor_damaged", "n_out", "per_cell", "hom_mesh", "band", "softening", "element"}
+              "dt_factor", "dt_factor_damaged", "n_out", "per_cell", "hom_mesh", "band", "softening", "element",
+              "fracture"}
 CARD_KEYS = {"file", "mohr_coulomb", "GC_ratio", "strain_rate", "sigma_t", "G_f", "rho", "c", "phi_deg"}
 
 
@@ -1348,6 +1374,7 @@ class LayerScene:
     inputs: dict
     strain_rate: float | None = None
     element: str = "tri"
+    fracture: object = None        # crack.hook.FractureParams ([layer] fracture = true) or None
 
 
 def load_layer_scene(path) -> LayerScene:
@@ -1399,6 +1426,21 @@ def load_layer_scene(path) -> LayerScene:
     soft = lay.get("softening", "linear")
     if soft not in LAWS:
         raise InputError(f"{path} [layer] softening", soft, f"one of {LAWS}")
+    fr_on = lay.get("fracture", False)
+    if not isinstance(fr_on, bool):
+        raise InputError(f"{path} [layer] fracture", fr_on, "true or false (discrete fracture in the resolved model)")
+    ft = data.get("fracture")
+    if ft is not None and not isinstance(ft, dict):
+        raise InputError(f"{path} [fracture]", ft, "a table of fracture / contact options (docs/fracture.md)")
+    if ft and not fr_on:
+        raise InputError(f"{path} [layer] fracture", fr_on, "true (a [fracture] table needs it)")
+    fracture = None
+    if fr_on:
+        from .sweep import fracture_params_from_table
+        if "enabled" in (ft or {}):
+            raise InputError(f"{path} [fracture] enabled", ft["enabled"], "absent: [layer] fracture = true turns it on")
+        fracture = fracture_params_from_table({**(ft or {}), "enabled": True})
+        check_fracture(fracture, "resolved")
     ct = data.get("card")
     card, where, mc, gcr, dif_rate = None, "card", True, 100.0, None
     inputs = {"scene": str(path), "scene_sha256": sha, "mesh": source.to_dict(), "materials": materials.to_dict()}
@@ -1432,17 +1474,20 @@ def load_layer_scene(path) -> LayerScene:
             card, where = {"parameters": inline}, f"{path} [card]"
             inputs["card"] = {"inline": inline}
     return LayerScene(source, materials, nx, ny, load, per_cell, hom_mesh, band, soft, card, where, mc, gcr,
-                      inputs, dif_rate, element)
+                      inputs, dif_rate, element, fracture)
 
 
-def run_scene(scene: LayerScene, model: str = "both", progress=None) -> dict:
+def run_scene(scene: LayerScene, model: str = "both", progress=None, fracture=None) -> dict:
     """Run a scene: the cell (whole on every rank), its C* (rvehom.elastic, periodic, on every
-    rank) when the homogenised model runs, and run_layer on MPI.COMM_WORLD."""
+    rank) when the homogenised model runs, and run_layer on MPI.COMM_WORLD. fracture: the
+    FractureParams of the command line (`--fracture`), or None: the scene's ([layer] fracture)."""
     from mpi4py import MPI
 
     from . import elastic
     if model not in MODELS:
         raise InputError("--model", model, f"one of {MODELS}")
+    fracture = scene.fracture if fracture is None else fracture
+    check_fracture(fracture, model)
     if model != "resolved" and scene.card is None:
         raise InputError("[card]", None, "a [card] table (file = \"card.json\" or inline sigma_t, G_f) for the "
                          "homogenised model", "or run --model resolved")
@@ -1463,7 +1508,8 @@ def run_scene(scene: LayerScene, model: str = "both", progress=None) -> dict:
                                 scene.GC_ratio, scene.card_where, scene.strain_rate)
 
     out = run_layer(rve, scene.materials, params_fn, scene.nx, scene.ny, scene.load, model, scene.per_cell,
-                    scene.hom_mesh, scene.softening, scene.band, progress, scene.element)
+                    scene.hom_mesh, scene.softening, scene.band, progress, scene.element, fracture=fracture)
+    out["fracture_params"] = None if fracture is None else dataclasses.asdict(fracture)
     out["elastic_s"] = cache.get("elastic_s")
     out["total_s"] = time.perf_counter() - t0
     out["cell"] = {"path": rve.path, "sha256": rve.sha256, "lengths": list(arrs[4]), "vf": rve.vf,
@@ -1488,6 +1534,7 @@ def result_dict(scene: LayerScene, out: dict, files: list) -> dict:
             "elastic_s": out.get("elastic_s"),
             "homogenised_params": out.get("params"),
             "models": out["summaries"],
+            "fracture": _fracture_block(out),
             "notes": [("errors are relative, (homogenised - resolved) / |resolved|; *_x_over_Lx are differences of "
                        "the first damaged / failed place divided by the layer length"),
                       ("wall_s: the explicit run of each model (mesh, operators, stable step, steps); the cell's "
@@ -1496,6 +1543,28 @@ def result_dict(scene: LayerScene, out: dict, files: list) -> dict:
                        "every nodal force row summed in one fixed order from all stresses: the same curves on any "
                        "rank count); wall_s is the slowest rank's")],
             "files": files}
+
+
+def _fracture_block(out: dict) -> dict:
+    """layer.json `fracture`: on/off per model, the resolved model's counts, crack length and
+    contact energies (the full block is in models.resolved.fracture)."""
+    fp = out.get("fracture_params")
+    r = out["runs"].get("resolved")
+    blk = {"enabled": fp is not None, "params": fp,
+           "resolved": ("discrete: failed facets open (node duplication), penalty contact on the faces"
+                        if fp is not None else "smeared (crack band) only"),
+           "homogenised": "crack band (smeared) law, no discrete cracks"}
+    if r is not None and r.fracture is not None:
+        f = r.fracture
+        blk.update({k: f[k] for k in ("opened_facets", "events", "crack_length_m", "nodes_added", "contact_pairs",
+                                      "contact_pairs_live", "contact_work", "contact_stored", "contact_dissipated",
+                                      "contact_energy_gain", "contact_max_penetration_m",
+                                      "energy_balance_error_independent")})
+        blk["energy_balance_error"] = r.info["energy_balance_error"]
+        blk["energy_ledger_J_per_m"] = {k: float(r.curves[k][-1]) for k in
+                                        ("W_ext", "W_int", "E_kin", "D", "D_visc", "W_contact", "contact_stored",
+                                         "contact_dissipated")}
+    return blk
 
 
 def write_outputs(scene: LayerScene, out: dict, folder) -> dict:
@@ -1517,6 +1586,14 @@ def write_outputs(scene: LayerScene, out: dict, folder) -> dict:
     for name, r in out["runs"].items():
         files.append(plot_damage(out["meshes"][name], r, folder / f"damage_{name}.png",
                                  f"{name}: damage omega at t_end").name)
+        if r.fracture is not None:
+            from .crack.picture import render_crack_picture
+            fin = r.fracture["final"]
+            n_open = r.fracture["opened_facets"]
+            render_crack_picture(folder / f"crack_{name}.png", fin["cells"], fin["coords"], fin["u"], r.omega,
+                                 fin["crack_nodes"], tags=out["meshes"][name].tag,
+                                 title=f"{name}: {n_open} opened facets at t_end (displacement magnified)")
+            files.append(f"crack_{name}.png")
         if r.omega_first_failure is not None:
             ff = r.first_failure
             files.append(plot_damage(out["meshes"][name], r, folder / f"damage_{name}_first_failure.png",

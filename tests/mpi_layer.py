@@ -3,7 +3,8 @@ models (resolved tiled mesh; homogenised quadrilaterals), run through the peak a
 softening on all ranks of COMM_WORLD; rank 0 writes the curves and the first-damage /
 first-failure events so that a 1-rank and a 2-rank run can be compared.
 
-Usage: mpirun -n N python tests/mpi_layer.py out.json
+Usage: mpirun -n N python tests/mpi_layer.py out.json [fracture]
+(fracture: the resolved strip only, with discrete fracture: facets, contact and curves per rank count)
 """
 
 import json
@@ -15,6 +16,26 @@ from mpi4py import MPI
 from rvehom import mesh as meshmod
 from rvehom.layer import LoadSpec, homogenised_model, params_from_card, run_layer, run_model
 from rvehom.materials import MaterialSet
+
+
+def main_fracture(out):
+    """The resolved 2 x 1 strip with discrete fracture through the peak and the softening."""
+    from rvehom.crack.hook import FractureParams
+    from rvehom.layer import resolved_model, rve_arrays
+    comm = MPI.COMM_WORLD
+    rve = meshmod.load("meshes/laminate_90.msh", comm=MPI.COMM_SELF)
+    m, law, rho = resolved_model(rve_arrays(rve), MaterialSet(), 2, 1)
+    load = LoadSpec("tension", rate=1.0, t_end=3e-5, ramp=1e-5, n_out=150)
+    run = run_model(m, law, rho, load, comm=comm, fracture=FractureParams())
+    f = run.fracture
+    res = {"ranks": comm.size, "curves": {k: np.asarray(v).tolist() for k, v in run.curves.items()},
+           "steps": run.steps, "events": [(e["step"], e["new_facets"], e["new_nodes"]) for e in f["event_log"]],
+           "opened": f["opened_facets"], "crack_length": f["crack_length_m"], "pairs": f["contact_pairs"],
+           "coords": np.asarray(f["final"]["coords"]).tolist(), "u": np.asarray(f["final"]["u"]).tolist(),
+           "omega_sum": float(np.sum(run.omega)), "first_failure": run.first_failure}
+    if comm.rank == 0:
+        with open(out, "w") as fh:
+            json.dump(res, fh)
 
 
 def main(out):
@@ -50,4 +71,7 @@ def main(out):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    if sys.argv[2:] == ["fracture"]:
+        main_fracture(sys.argv[1])
+    else:
+        main(sys.argv[1])

@@ -6,6 +6,8 @@ A layer of NX x NY cells two ways on the same outline, load and explicit engine:
 tiled (resolved) and a coarse mesh with the homogenised law (C* of the cell, sigma_t and G_f
 of the card). Writes DIR/layer.json (errors, wall_s, speedup), curves_*.csv, curves.png and
 damage_*.png (docs/layer.md). Runs under mpirun -n N (the same curves on any rank count).
+`--fracture` (or the scene's [layer] fracture = true): failed facets of the resolved model open as
+discrete cracks with penalty contact (crack_resolved.png); the homogenised model keeps its crack band.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ def add_arguments(p) -> None:
     p.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder (layer.json, PNGs, CSVs)")
     p.add_argument("--model", choices=MODELS, default="both", help="which model(s) to run (default both)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    from .options import add_fracture_arguments
+    add_fracture_arguments(p, outputs=False, search=False)
 
 
 def run(args) -> int:
@@ -27,13 +31,14 @@ def run(args) -> int:
     from mpi4py import MPI
 
     from ..layer import load_layer_scene, run_scene, write_outputs
-    from .options import check_outputs
+    from .options import check_outputs, fracture_params_from_args
     scene = load_layer_scene(args.scene)
+    fracture = fracture_params_from_args(args)      # None: the scene's ([layer] fracture)
     out_dir = Path(args.out)
     check_outputs({"-o layer.json": out_dir / "layer.json"}, {"SCENE.toml": args.scene})
     root = MPI.COMM_WORLD.rank == 0
     say = (lambda m: None) if (args.quiet or not root) else print
-    out = run_scene(scene, args.model, progress=say)
+    out = run_scene(scene, args.model, progress=say, fracture=fracture)
     if not root:                      # every rank holds the same results: rank 0 writes them
         return 0
     res = write_outputs(scene, out, out_dir)
@@ -46,6 +51,14 @@ def run(args) -> int:
             + (f"; K_static {ks:.4g} N/m/m" if ks is not None else "")
             + (f", peak {pk:.4g} N/m" if pk is not None else "")
             + (f", first failure t {ff['t']:.3e} s at x {ff['x']:.4g} m" if ff else ", no failure"))
+        fr = s.get("fracture")
+        if fr and fr.get("enabled"):
+            say(f"{'':12s} discrete fracture: {fr['opened_facets']} opened facets ({fr['crack_length_m'] * 1e3:.4g} mm "
+                f"of crack), {fr['contact_pairs']} contact pairs, {fr['events']} events; contact work "
+                f"{fr['contact_work']:.4g} J/m (stored {fr['contact_stored']:.3g}, dissipated "
+                f"{fr['contact_dissipated']:.4g}); energy balance error {s['energy_balance_error']:.2%}")
+        elif fr:
+            say(f"{'':12s} {fr['note']}")
     if res.get("errors"):
         e = {k: v for k, v in res["errors"].items() if v is not None}
         say("errors (homogenised vs resolved): " + ", ".join(
