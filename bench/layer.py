@@ -2,6 +2,7 @@
 
     python bench/layer.py [--mesh meshes/rectangular_90.msh] [--out bench/layer.json] [--quick]
                           [--only tension|bending|spall|bending_static] [--element tri|quad]
+    python bench/layer.py --fracture tension [bending] [--fracture-out bench/layer_fracture.json]
 
 1. The card, from the same cell and the same law: one periodic RVE strength run (theta = 0,
    uniaxial macro strain along x, refine=False so the cell keeps the law the tiled layer uses)
@@ -19,6 +20,10 @@
    at 1-32 per cell shows the discretisation share).
 4. Spall: a 12x1 plate on rollers (uniaxial strain), pressure pulse 1.5 sigma_t of length 1 and
    4 cells (c T): first-failure time and plane of both models.
+5. `--fracture PART ...`: the resolved 8x2 model of that part (the load of the tension 8x2 / the
+   bending 8x2 record of --out, so the same runs as the tables) smeared (the baseline, in the same
+   invocation) and with discrete fracture (default FractureParams): peak, post-peak, wall time,
+   cracked facets, crack length, the energy ledger; written to --fracture-out (parts merged).
 
 Machine load (os.getloadavg) is recorded before and after; every ratio is measured in this run.
 """
@@ -142,6 +147,83 @@ def bending_static(res, mats, params, arr, cell):
     print("bending static", {k: round(v["error"], 4) for k, v in out.items() if k != "K_resolved"}, flush=True)
 
 
+def _post_peak(c):
+    """Post-peak measures of a load-displacement curve (dict of arrays)."""
+    ip = int(np.argmax(c["load"]))
+    pk, dp = float(c["load"][ip]), float(c["disp"][ip])
+    d = c["disp"]
+    out = {"peak_load_N_per_m": pk, "disp_at_peak_m": dp, "t_at_peak_s": float(c["t"][ip]),
+           "load_end_over_peak": float(c["load"][-1] / pk), "disp_end_m": float(d[-1]),
+           "min_load_after_peak_over_peak": float(np.min(c["load"][ip:]) / pk)}
+    for q in (1.1, 1.25, 1.5):
+        j = int(np.searchsorted(d, q * dp))
+        out[f"load_at_{q:g}_disp_peak_over_peak"] = float(c["load"][j] / pk) if j < d.size else None
+    # disp where the load first falls below half the peak after it
+    below = np.flatnonzero(c["load"][ip:] < 0.5 * pk)
+    out["disp_at_half_peak_after_m"] = float(d[ip + below[0]]) if below.size else None
+    out["W_ext_end_J_per_m"] = float(c["W_ext"][-1])
+    out["D_end_J_per_m"] = float(c["D"][-1])
+    return out
+
+
+def fracture_part(part, ref, rve, mats):
+    """The resolved 8x2 model of one part, smeared vs fractured (see the module docstring, 5)."""
+    from rvehom.crack.hook import FractureParams
+    recs = [r for r in ref[part] if r["nx"] == 8 and r["ny"] == 2]
+    if not recs:
+        raise SystemExit(f"no {part} 8x2 record in the --out file: run bench/layer.py --only {part} first")
+    load = L.LoadSpec(**recs[0]["load"])
+    arr = L.rve_arrays(rve)
+    m, law, rho = L.resolved_model(arr, mats, 8, 2)
+    out = {"part": part, "nx": 8, "ny": 2, "load": dataclasses.asdict(load), "triangles": m.n_cells,
+           "load_avg_before": list(os.getloadavg())}
+    runs = {}
+    for name, fr in (("smeared", None), ("fractured", FractureParams())):
+        r = L.run_model(m, law, rho, load, fracture=fr,
+                        progress=lambda msg: print(msg, flush=True))
+        runs[name] = r
+        rec = {"wall_s": r.wall_s, "steps": r.steps, "energy_balance_error": r.info["energy_balance_error"],
+               "first_damage": r.first_damage, "first_failure": r.first_failure,
+               "failed_triangles": int(np.count_nonzero(r.failed)), **_post_peak(r.curves)}
+        if r.fracture is not None:
+            rec["fracture"] = {k: v for k, v in r.fracture.items() if k not in ("final", "event_log")}
+            rec["fracture"]["first_events"] = r.fracture["event_log"][:5]
+            c = r.curves
+            rec["ledger_end_J_per_m"] = {k: float(c[k][-1]) for k in ("W_ext", "W_int", "E_kin", "D", "D_visc",
+                                                                       "W_contact", "contact_stored",
+                                                                       "contact_dissipated")}
+        out[name] = rec
+        print(part, name, json.dumps({k: v for k, v in rec.items() if k not in ("fracture",)}), flush=True)
+    a, b = runs["smeared"].curves, runs["fractured"].curves
+    ev = runs["fractured"].fracture["event_log"]
+    t1 = ev[0]["t"] if ev else np.inf
+    sel = a["t"] <= t1
+    out["max_rel_diff_before_first_insertion"] = float(max(
+        np.max(np.abs(a[k][sel] - b[k][sel])) / max(np.max(np.abs(a[k])), 1e-300) for k in a))
+    out["first_insertion_t_s"] = None if not ev else t1
+    out["peak_change"] = out["fractured"]["peak_load_N_per_m"] / out["smeared"]["peak_load_N_per_m"] - 1
+    out["wall_ratio_fractured_over_smeared"] = out["fractured"]["wall_s"] / out["smeared"]["wall_s"]
+    out["load_avg_after"] = list(os.getloadavg())
+    return out
+
+
+def main_fracture(a):
+    """bench/layer.py --fracture PART ...: the fracture rows, merged into --fracture-out."""
+    t_all = time.perf_counter()
+    ref = json.loads(Path(a.out).read_text())
+    rve = meshmod.load(a.mesh, comm=MPI.COMM_SELF)
+    mats = MaterialSet()
+    fo = Path(a.fracture_out)
+    res = json.loads(fo.read_text()) if fo.is_file() else {"parts": {}}
+    for part in a.fracture:
+        res["parts"][part] = fracture_part(part, ref, rve, mats)
+        res["machine"] = provenance.machine_info()
+        res["inputs"] = provenance.provenance({"mesh": a.mesh, "mesh_sha256": rve.sha256, "loads_from": a.out,
+                                               "parts": a.fracture, "materials": mats.to_dict()})
+        provenance.write_json(fo, res)
+    print("wrote", fo, "in", f"{time.perf_counter() - t_all:.0f} s")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--mesh", default=str(ROOT / "meshes" / "rectangular_90.msh"))
@@ -152,7 +234,12 @@ def main():
                     help="homogenised element of the tension and spall parts (bending runs tri and quad)")
     ap.add_argument("--only", choices=("tension", "bending", "spall", "bending_static"), default=None,
                     help="run one part and replace it in an existing --out file (the others are kept)")
+    ap.add_argument("--fracture", nargs="+", choices=("tension", "bending"), default=None,
+                    help="only the discrete-fracture rows of these parts (resolved 8x2, smeared vs fractured)")
+    ap.add_argument("--fracture-out", default=str(ROOT / "bench" / "layer_fracture.json"))
     a = ap.parse_args()
+    if a.fracture:
+        return main_fracture(a)
     load0 = os.getloadavg()
     t_all = time.perf_counter()
     rve = meshmod.load(a.mesh, comm=MPI.COMM_SELF)
