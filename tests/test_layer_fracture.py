@@ -188,3 +188,11 @@ def test_mpi_one_vs_two_ranks_same_fractured_curves(tmp_path, mpi):
         x, y = np.asarray(x), np.asarray(b["curves"][k])
         assert np.max(np.abs(x - y)) <= 1e-10 * max(np.abs(x).max(), 1e-300), k
     assert np.max(np.abs(np.asarray(a["u"]) - np.asarray(b["u"]))) <= 1e-10 * np.abs(a["u"]).max()
+
+
+def test_example_scene_turns_fracture_on():
+    from conftest import ROOT
+    sc = L.load_layer_scene(ROOT / "workflows/scenes/layer_tension_fracture.toml")
+    assert isinstance(sc.fracture, FractureParams) and sc.fracture.every == 10
+    assert sc.fracture.contact.penalty_factor == 2.0 and sc.fracture.contact.damping == 0.1
+    assert L.load_layer_scene(ROOT / "workflows/scenes/layer_tension.toml").fracture is None
