@@ -2,7 +2,7 @@
 
     python bench/layer.py [--mesh meshes/rectangular_90.msh] [--out bench/layer.json] [--quick]
                           [--only tension|bending|spall|bending_static] [--element tri|quad]
-    python bench/layer.py --fracture tension [bending] [--fracture-out bench/layer_fracture.json]
+    python bench/layer.py --fracture tension [bending] [--fracture-size 8 2] [--fracture-out bench/layer_fracture.json]
 
 1. The card, from the same cell and the same law: one periodic RVE strength run (theta = 0,
    uniaxial macro strain along x, refine=False so the cell keeps the law the tiled layer uses)
@@ -166,19 +166,48 @@ def _post_peak(c):
     return out
 
 
-def fracture_part(part, ref, rve, mats):
-    """The resolved 8x2 model of one part, smeared vs fractured (see the module docstring, 5)."""
+def bending_load(params, cell, nx, ny, c_p):
+    """The bending load of bending() for an nx x ny beam (slow, lightly damped; see there)."""
+    ca, cb = cell
+    Lx, h = nx * ca, ny * cb
+    hm, hl, hr = L.homogenised_model(params, (ca, cb), nx, ny, 8)
+    K = L.static_stiffness(hm, L.Operators(hm, hr), hl.stiffness(), L.LoadSpec("bending"))
+    F_pk = 2.0 * params.sigma_t * h * h / (3.0 * Lx)
+    d_pk = F_pk / K
+    transit = Lx / c_p
+    t_pk = 24.0 * transit
+    alpha = 2.0 * 0.05 * 2.0 * math.pi / (2.4 * transit)
+    return L.LoadSpec("bending", rate=d_pk / t_pk, t_end=2.6 * t_pk, ramp=0.3 * t_pk, damping=alpha, n_out=900)
+
+
+def fracture_part(part, ref, rve, mats, baseline=True, size=(8, 2)):
+    """The resolved 8x2 model of one part, smeared vs fractured (see the module docstring, 5);
+    baseline=False: the fractured run only, compared with the smeared record of the --out file
+    (peak, first failure: the curves are deterministic; its wall time is of another run)."""
     from rvehom.crack.hook import FractureParams
-    recs = [r for r in ref[part] if r["nx"] == 8 and r["ny"] == 2]
-    if not recs:
-        raise SystemExit(f"no {part} 8x2 record in the --out file: run bench/layer.py --only {part} first")
-    load = L.LoadSpec(**recs[0]["load"])
+    nx, ny = size
     arr = L.rve_arrays(rve)
-    m, law, rho = L.resolved_model(arr, mats, 8, 2)
-    out = {"part": part, "nx": 8, "ny": 2, "load": dataclasses.asdict(load), "triangles": m.n_cells,
+    recs = [r for r in ref[part] if r["nx"] == nx and r["ny"] == ny]
+    if recs:
+        load = L.LoadSpec(**recs[0]["load"])
+    elif part == "bending" and baseline:
+        # the bending() load for this beam, from the --out file's card and C*
+        params = L.params_from_card(ref["card"], np.asarray(ref["C_star_Pa"]), L.mean_density(arr, mats))
+        load = bending_load(params, arr[4], nx, ny, ref["c_p_m_per_s"])
+    else:
+        raise SystemExit(f"no {part} {nx}x{ny} record in the --out file: run bench/layer.py --only {part} first")
+    m, law, rho = L.resolved_model(arr, mats, nx, ny)
+    out = {"part": part, "nx": nx, "ny": ny, "load": dataclasses.asdict(load), "triangles": m.n_cells,
            "load_avg_before": list(os.getloadavg())}
     runs = {}
-    for name, fr in (("smeared", None), ("fractured", FractureParams())):
+    todo = (("smeared", None), ("fractured", FractureParams())) if baseline else (("fractured", FractureParams()),)
+    if not baseline:
+        rs = recs[0]["models"]["resolved"]
+        out["smeared"] = {"from": "the resolved record of the --out file (another run: wall time not comparable)",
+                          **{k: rs.get(k) for k in ("peak_load_N_per_m", "disp_at_peak_m", "t_at_peak_s", "wall_s",
+                                                    "steps", "first_failure", "first_damage", "energy_balance_error",
+                                                    "failed_triangles")}}
+    for name, fr in todo:
         r = L.run_model(m, law, rho, load, fracture=fr,
                         progress=lambda msg: print(msg, flush=True))
         runs[name] = r
@@ -194,15 +223,16 @@ def fracture_part(part, ref, rve, mats):
                                                                        "contact_dissipated")}
         out[name] = rec
         print(part, name, json.dumps({k: v for k, v in rec.items() if k not in ("fracture",)}), flush=True)
-    a, b = runs["smeared"].curves, runs["fractured"].curves
     ev = runs["fractured"].fracture["event_log"]
     t1 = ev[0]["t"] if ev else np.inf
-    sel = a["t"] <= t1
-    out["max_rel_diff_before_first_insertion"] = float(max(
-        np.max(np.abs(a[k][sel] - b[k][sel])) / max(np.max(np.abs(a[k])), 1e-300) for k in a))
     out["first_insertion_t_s"] = None if not ev else t1
+    if baseline:
+        a, b = runs["smeared"].curves, runs["fractured"].curves
+        sel = a["t"] <= t1
+        out["max_rel_diff_before_first_insertion"] = float(max(
+            np.max(np.abs(a[k][sel] - b[k][sel])) / max(np.max(np.abs(a[k])), 1e-300) for k in a))
+        out["wall_ratio_fractured_over_smeared"] = out["fractured"]["wall_s"] / out["smeared"]["wall_s"]
     out["peak_change"] = out["fractured"]["peak_load_N_per_m"] / out["smeared"]["peak_load_N_per_m"] - 1
-    out["wall_ratio_fractured_over_smeared"] = out["fractured"]["wall_s"] / out["smeared"]["wall_s"]
     out["load_avg_after"] = list(os.getloadavg())
     return out
 
@@ -215,8 +245,10 @@ def main_fracture(a):
     mats = MaterialSet()
     fo = Path(a.fracture_out)
     res = json.loads(fo.read_text()) if fo.is_file() else {"parts": {}}
+    size = tuple(a.fracture_size)
     for part in a.fracture:
-        res["parts"][part] = fracture_part(part, ref, rve, mats)
+        key = part if size == (8, 2) else f"{part}_{size[0]}x{size[1]}"
+        res["parts"][key] = fracture_part(part, ref, rve, mats, baseline=not a.no_baseline, size=size)
         res["machine"] = provenance.machine_info()
         res["inputs"] = provenance.provenance({"mesh": a.mesh, "mesh_sha256": rve.sha256, "loads_from": a.out,
                                                "parts": a.fracture, "materials": mats.to_dict()})
@@ -237,6 +269,10 @@ def main():
     ap.add_argument("--fracture", nargs="+", choices=("tension", "bending"), default=None,
                     help="only the discrete-fracture rows of these parts (resolved 8x2, smeared vs fractured)")
     ap.add_argument("--fracture-out", default=str(ROOT / "bench" / "layer_fracture.json"))
+    ap.add_argument("--fracture-size", nargs=2, type=int, default=(8, 2), metavar=("NX", "NY"),
+                    help="with --fracture: the layer size (default 8 2; bending at another size: the bending() load)")
+    ap.add_argument("--no-baseline", action="store_true",
+                    help="with --fracture: no smeared run, compare with the --out file's resolved record")
     a = ap.parse_args()
     if a.fracture:
         return main_fracture(a)
