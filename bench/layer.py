@@ -201,6 +201,8 @@ def fracture_part(part, ref, rve, mats, baseline=True, size=(8, 2)):
            "load_avg_before": list(os.getloadavg())}
     runs = {}
     todo = (("smeared", None), ("fractured", FractureParams())) if baseline else (("fractured", FractureParams()),)
+    if baseline == "only":
+        todo = (("smeared", None),)
     if not baseline:
         rs = recs[0]["models"]["resolved"]
         out["smeared"] = {"from": "the resolved record of the --out file (another run: wall time not comparable)",
@@ -223,6 +225,9 @@ def fracture_part(part, ref, rve, mats, baseline=True, size=(8, 2)):
                                                                        "contact_dissipated")}
         out[name] = rec
         print(part, name, json.dumps({k: v for k, v in rec.items() if k not in ("fracture",)}), flush=True)
+    if "fractured" not in runs:
+        out["load_avg_after"] = list(os.getloadavg())
+        return out
     ev = runs["fractured"].fracture["event_log"]
     t1 = ev[0]["t"] if ev else np.inf
     out["first_insertion_t_s"] = None if not ev else t1
@@ -248,7 +253,8 @@ def main_fracture(a):
     size = tuple(a.fracture_size)
     for part in a.fracture:
         key = part if size == (8, 2) else f"{part}_{size[0]}x{size[1]}"
-        res["parts"][key] = fracture_part(part, ref, rve, mats, baseline=not a.no_baseline, size=size)
+        base = "only" if a.smeared_only else not a.no_baseline
+        res["parts"][key] = fracture_part(part, ref, rve, mats, baseline=base, size=size)
         res["machine"] = provenance.machine_info()
         res["inputs"] = provenance.provenance({"mesh": a.mesh, "mesh_sha256": rve.sha256, "loads_from": a.out,
                                                "parts": a.fracture, "materials": mats.to_dict()})
@@ -271,6 +277,8 @@ def main():
     ap.add_argument("--fracture-out", default=str(ROOT / "bench" / "layer_fracture.json"))
     ap.add_argument("--fracture-size", nargs=2, type=int, default=(8, 2), metavar=("NX", "NY"),
                     help="with --fracture: the layer size (default 8 2; bending at another size: the bending() load)")
+    ap.add_argument("--smeared-only", action="store_true",
+                    help="with --fracture: the smeared baseline only (to run beside a --no-baseline run)")
     ap.add_argument("--no-baseline", action="store_true",
                     help="with --fracture: no smeared run, compare with the --out file's resolved record")
     a = ap.parse_args()
