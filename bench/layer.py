@@ -190,7 +190,7 @@ def fracture_part(part, ref, rve, mats, baseline=True, size=(8, 2)):
     recs = [r for r in ref[part] if r["nx"] == nx and r["ny"] == ny]
     if recs:
         load = L.LoadSpec(**recs[0]["load"])
-    elif part == "bending" and baseline:
+    elif part == "bending":
         # the bending() load for this beam, from the --out file's card and C*
         params = L.params_from_card(ref["card"], np.asarray(ref["C_star_Pa"]), L.mean_density(arr, mats))
         load = bending_load(params, arr[4], nx, ny, ref["c_p_m_per_s"])
@@ -203,7 +203,7 @@ def fracture_part(part, ref, rve, mats, baseline=True, size=(8, 2)):
     todo = (("smeared", None), ("fractured", FractureParams())) if baseline else (("fractured", FractureParams()),)
     if baseline == "only":
         todo = (("smeared", None),)
-    if not baseline:
+    if not baseline and recs:
         rs = recs[0]["models"]["resolved"]
         out["smeared"] = {"from": "the resolved record of the --out file (another run: wall time not comparable)",
                           **{k: rs.get(k) for k in ("peak_load_N_per_m", "disp_at_peak_m", "t_at_peak_s", "wall_s",
@@ -237,7 +237,8 @@ def fracture_part(part, ref, rve, mats, baseline=True, size=(8, 2)):
         out["max_rel_diff_before_first_insertion"] = float(max(
             np.max(np.abs(a[k][sel] - b[k][sel])) / max(np.max(np.abs(a[k])), 1e-300) for k in a))
         out["wall_ratio_fractured_over_smeared"] = out["fractured"]["wall_s"] / out["smeared"]["wall_s"]
-    out["peak_change"] = out["fractured"]["peak_load_N_per_m"] / out["smeared"]["peak_load_N_per_m"] - 1
+    if "smeared" in out:
+        out["peak_change"] = out["fractured"]["peak_load_N_per_m"] / out["smeared"]["peak_load_N_per_m"] - 1
     out["load_avg_after"] = list(os.getloadavg())
     return out
 
