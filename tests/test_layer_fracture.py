@@ -196,3 +196,21 @@ def test_example_scene_turns_fracture_on():
     assert isinstance(sc.fracture, FractureParams) and sc.fracture.every == 10
     assert sc.fracture.contact.penalty_factor == 2.0 and sc.fracture.contact.damping == 0.1
     assert L.load_layer_scene(ROOT / "workflows/scenes/layer_tension.toml").fracture is None
+
+
+def test_bending_with_fracture_keeps_supports_and_platen(strip):
+    """Three-point bending of the 2 x 1 strip past its peak with discrete fracture: every copy under
+    the platen moves with it, every copy on the supports stays put, the ledger closes."""
+    _, (m, law, rho) = strip
+    load = L.LoadSpec("bending", rate=2.0, t_end=8e-5, ramp=1e-5, n_out=80)
+    r = L.run_model(m, law, rho, load, fracture=FractureParams())
+    f, c = r.fracture, r.curves
+    assert f["opened_facets"] > 0 and f["nodes_added"] > 0
+    ip = int(np.argmax(c["load"]))
+    assert np.min(c["load"][ip:]) < 0.7 * c["load"][ip]           # past the peak
+    fin = f["final"]
+    b = L.boundary(L.LayerMesh(fin["coords"], fin["cells"], m.tag, m.tile, m.lengths, m.cell, "resolved"), load)
+    u = fin["u"].ravel()
+    assert b.moved.size > 0 and np.all(u[b.moved] == -load.displacement(load.t_end))
+    assert np.all(u[b.fixed] == 0.0)
+    assert r.info["energy_balance_error"] < 0.01 and f["energy_balance_error_independent"] < 0.03
