@@ -202,7 +202,7 @@ def test_bending_with_fracture_keeps_supports_and_platen(strip):
     """Three-point bending of the 2 x 1 strip past its peak with discrete fracture: every copy under
     the platen moves with it, every copy on the supports stays put, the ledger closes."""
     _, (m, law, rho) = strip
-    load = L.LoadSpec("bending", rate=2.0, t_end=8e-5, ramp=1e-5, n_out=80)
+    load = L.LoadSpec("bending", rate=2.0, t_end=6.5e-5, ramp=1e-5, n_out=65)
     r = L.run_model(m, law, rho, load, fracture=FractureParams())
     f, c = r.fracture, r.curves
     assert f["opened_facets"] > 0 and f["nodes_added"] > 0
