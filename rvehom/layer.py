@@ -621,13 +621,22 @@ def boundary(mesh: LayerMesh, load: LoadSpec) -> Boundary:
     else:
         fixed = np.union1d(2 * bottom + 1, 2 * top + 1)
         moved, sign = empty, 1.0
-        # tributary lengths of the left-face nodes (lumped pressure)
-        order = left[np.argsort(X[left, 1])]
-        y = X[order, 1]
-        w = np.zeros(y.size)
-        seg = np.diff(y)
-        w[:-1] += 0.5 * seg
-        w[1:] += 0.5 * seg
+        # tributary lengths of the left-face nodes (lumped pressure), from the element edges on
+        # that face: right after a node duplication each copy gets the share of its own edges
+        order = left[np.argsort(X[left, 1], kind="stable")]
+        k_ = mesh.cells.shape[1]
+        e = np.concatenate([mesh.cells[:, [i, (i + 1) % k_]] for i in range(k_)])
+        on = np.abs(X[e, 0]).max(axis=1) < tol
+        e = e[on]
+        es = np.sort(e, axis=1)
+        _, inv_, cnt = np.unique(es, axis=0, return_inverse=True, return_counts=True)
+        e = e[cnt[inv_.ravel()] == 1]                  # outline edges only
+        pos = np.full(mesh.n_nodes, -1, np.int64)
+        pos[order] = np.arange(order.size)
+        w = np.zeros(order.size)
+        half = 0.5 * np.abs(X[e[:, 1], 1] - X[e[:, 0], 1])
+        np.add.at(w, pos[e[:, 0]], half)
+        np.add.at(w, pos[e[:, 1]], half)
         pd, pw = 2 * order, w
         cen = mesh.centroids()
         gx = Lx - a
@@ -670,6 +679,7 @@ class ModelRun:
     dt: float
     info: dict
     omega_first_failure: np.ndarray | None = None
+    fracture: dict | None = None
 
 
 class _Points:
@@ -718,6 +728,25 @@ class _Points:
         self._send = np.zeros(3 * self.n + 1)
         self._n_damaged = 0
         self.split_rows = split_rows
+
+    def set_operators(self, ops: Operators) -> None:
+        """New strain / force operators on the same material points (after a node duplication:
+        the elements and their order are unchanged, only their nodes are renumbered)."""
+        if ops.m != self.m:
+            raise InputError("material points after a remesh", ops.m, f"{self.m} (the same elements)")
+        self.ST = ops.ST
+        if self.parallel:
+            own = np.arange(self.r0, self.r1)
+            m = self.m
+            self.Se = ops.Se[np.concatenate([own, m + own, 2 * m + own])].tocsr()
+            nb = np.linspace(0, ops.n, self.counts.size + 1).round().astype(np.int64)
+            self.dof_bounds = 2 * nb
+            rank = self.comm.rank
+            self.d0, self.d1 = int(self.dof_bounds[rank]), int(self.dof_bounds[rank + 1])
+            self.STr = ops.ST[self.d0:self.d1].tocsr()
+            self.fi = np.zeros(2 * ops.n)
+        else:
+            self.Se = ops.Se
 
     def update(self, u):
         """Strains of the own points, their law update (in place), and the stresses of all points."""
@@ -778,17 +807,141 @@ class _Points:
         """Dissipated energy density of all points (Pa)."""
         return self.gather(self.law.dissipation_density(self.state))
 
-    def failed(self):
-        """Failed flags of all points."""
-        return self.gather(np.asarray(self.law.failed(self.state), bool))
+    def failed(self, residual: float = 1e-3, damaged_only: bool = False):
+        """Failed flags of all points: f(kappa) <= residual f_t (damaged_only: look at the damaged
+        points only, the only ones that can have failed)."""
+        cand = self.state.damaged if damaged_only else None
+        return self.gather(np.asarray(self.law.failed(self.state, residual, cand), bool))
+
+    def crack_angles(self):
+        """Crack normal angle of all points (rad, NaN undamaged)."""
+        return self.gather(np.asarray(self.law.crack_angles(np.ascontiguousarray(self.eps.T), self.state), float))
 
     def omega(self):
         """Damage of all points."""
         return self.gather(np.asarray(self.state.omega, float))
 
 
+class LayerFracture:
+    """Discrete fracture of a triangle layer in the layer engine (the resolved model): the RVE's
+    criterion and insertion (`rvehom.crack`: failed points -> `topology.open_failed_cells` ->
+    node duplication of the ORIGINAL mesh with the cumulative set of opened facets) and its
+    penalty contact (`contact.PenaltyContact` on the face pairs, state carried by
+    `contact.transfer_contact`). Not periodic: a layer's outline is a free boundary or a grip,
+    and boundary edges never open. Every rank holds the whole mesh and runs the same numpy
+    steps on gathered arrays, so the split (and the curves) do not depend on the rank count.
+    E per cell from the law's (lambda, mu); h = sqrt(2 area), as the RVE's FractureHook."""
+
+    def __init__(self, mesh: LayerMesh, law, params):
+        from .crack.topology import build_topology, cell_areas
+        if mesh.cells.shape[1] != 3:
+            raise InputError("layer fracture mesh", f"{mesh.cells.shape[1]}-node elements",
+                             "P1 triangles (the resolved, tiled mesh)")
+        self.params = params
+        self.mesh0 = mesh
+        self.topo = build_topology(mesh.cells, mesh.X)
+        lam, mu = np.asarray(law.tensile.lam, float), np.asarray(law.tensile.mu, float)
+        self.E_cell = mu * (3.0 * lam + 2.0 * mu) / (lam + mu)
+        self.h_cell = np.sqrt(2.0 * cell_areas(mesh.cells, mesh.X))
+        self.opened = np.zeros(0, np.int64)
+        self.processed = np.zeros(mesh.n_cells, bool)
+        self.split = None
+        self.cells_cur = mesh.cells
+        self.contact = None
+        self.events: list[dict] = []
+        self.work = 0.0                 # work of the contact forces on the crack faces, J/m (ledger)
+        self.stiffness_ratio = 1.0      # lambda_max(M^-1 (K + K_c)) / lambda_max(M^-1 K)
+
+    def check(self, pts: _Points, t: float, step: int):
+        """An insertion event at this step: (prev, split) with prev the previous node of every
+        new node, or None (nothing new has failed, or nothing new opens). Collective."""
+        from .crack.topology import open_failed_cells
+        failed = pts.failed(self.params.residual, damaged_only=True)
+        cid = np.flatnonzero(failed & ~self.processed)
+        if cid.size == 0:
+            return None
+        t0 = time.perf_counter()
+        ang = pts.crack_angles()[cid]
+        ev = open_failed_cells(self.topo, self.opened, self.processed, cid, ang, self.params.continue_cos,
+                               self.params.shadow_cos, self.params.max_per_event)
+        if ev is None:
+            return None
+        f, opened, split = ev
+        prev = np.empty(len(split.coords), np.int64)
+        prev[split.cells.ravel()] = self.cells_cur.ravel()
+        self.events.append({"t": float(t), "step": int(step), "new_facets": int(len(f)),
+                            "opened_facets": int(len(opened)), "new_nodes": int(split.n_new_nodes),
+                            "nodes": int(len(split.coords)), "time_s": time.perf_counter() - t0})
+        self.opened, self.split, self.cells_cur = opened, split, split.cells
+        return prev, split
+
+    def new_contact(self, split, m_node, u) -> np.ndarray:
+        """The contact on the new pairs (state of the old matched pairs carried over); returns
+        the pair forces now on the body (nd,), N/m: the carried pairs' last forces."""
+        from .crack.contact import PenaltyContact, transfer_contact
+        old = self.contact
+        new = PenaltyContact(split.pairs, split.coords, m_node, self.E_cell, self.h_cell, self.params.contact)
+        transfer_contact(old, new, None if old is None else self._facets, split.pairs.facet, u.reshape(-1, 2))
+        self.contact, self._facets = new, split.pairs.facet
+        f = np.zeros((len(split.coords), 2))
+        np.add.at(f, new.j, new.F)
+        np.add.at(f, new.i, -new.F)
+        return f.ravel()
+
+    def spring_matrix(self, nd: int) -> sp.csr_matrix:
+        """K_c (nd x nd): every live pair closed, isotropic max(k_n, k_t) / (damping reduction)^2
+        (the stiffness the RVE's dt_crit power iteration takes, CrackContact.linear_stiffness)."""
+        pc = self.contact
+        k = np.maximum(pc.kn, pc.kt) / pc.damping_dt_factor() ** 2
+        r, c, v = [], [], []
+        for d in (0, 1):
+            i, j = 2 * pc.i + d, 2 * pc.j + d
+            r += [i, j, i, j]
+            c += [i, j, j, i]
+            v += [k, k, -k, -k]
+        return sp.csr_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))), shape=(nd, nd))
+
+    def coupled_ratio(self, ops: Operators, C: np.ndarray, comm) -> float:
+        """lambda_max(M^-1 (K + K_c)) / lambda_max(M^-1 K) (Lanczos, fixed start; rank 0's value
+        on every rank), K the undamaged stiffness: scales the element bound of the stable step."""
+        from scipy.sparse.linalg import eigsh
+        ratio = None
+        if comm is None or comm.rank == 0:
+            s = sp.diags(1.0 / np.sqrt(ops.m_dof))
+            A0 = (s @ ops.stiffness(C) @ s).tocsr()
+            A1 = (A0 + s @ self.spring_matrix(A0.shape[0]) @ s).tocsr()
+            v0 = np.ones(A0.shape[0])
+            l0 = eigsh(A0, k=1, which="LA", tol=1e-6, v0=v0, return_eigenvectors=False)[0]
+            l1 = eigsh(A1, k=1, which="LA", tol=1e-6, v0=v0, return_eigenvectors=False)[0]
+            ratio = max(1.0, float(l1 / l0))
+        if comm is not None and comm.size > 1:
+            ratio = comm.bcast(ratio, root=0)
+        self.stiffness_ratio = ratio
+        return ratio
+
+    def summary(self) -> dict:
+        """Counts, crack length and contact accounts for layer.json (J/m, m)."""
+        pc = self.contact
+        p = self.split.pairs if self.split is not None else None
+        live = 0 if pc is None else len(pc)
+        stored = 0.0 if pc is None else float(pc.stored)
+        diss = 0.0 if pc is None else float(pc.dissipated)
+        return {"enabled": True, "opened_facets": int(len(self.opened)), "events": len(self.events),
+                "crack_length_m": float(np.sum(p.length)) if p is not None else 0.0,
+                "nodes_added": int(0 if self.split is None else self.split.n_new_nodes),
+                "contact_pairs": int(0 if pc is None else len(pc.i)), "contact_pairs_live": int(live),
+                "contact_work": float(self.work), "contact_stored": stored, "contact_dissipated": diss,
+                "contact_energy_gain": float(self.work - stored - diss),
+                "contact_closed_pairs": int(0 if pc is None else pc.n_closed),
+                "contact_max_penetration_m": float(0.0 if pc is None else pc.max_penetration),
+                "contact_stiffness_ratio": float(self.stiffness_ratio),
+                "time_events_s": float(sum(e["time_s"] for e in self.events)),
+                "event_log": self.events,
+                "params": dataclasses.asdict(self.params)}
+
+
 def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progress=None, comm=None,
-              split_rows: bool = False) -> ModelRun:
+              split_rows: bool = False, fracture=None) -> ModelRun:
     """Run one model of the layer to load.t_end (explicit central differences).
 
     law: on the material points of Operators(mesh) (one per triangle; 4 per quadrilateral);
@@ -796,12 +949,15 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     of elements; every rank gathers all stresses and assembles and integrates the same nodal
     forces in the same order: the curves do not depend on the rank count), or None (serial);
     split_rows: each rank computes its block of the force rows and they are gathered (two
-    exchanges per step), or False: every rank computes all rows (one exchange per step)."""
+    exchanges per step), or False: every rank computes all rows (one exchange per step);
+    fracture: a crack.hook.FractureParams (triangle meshes): every `every` steps the failed
+    points open facets (LayerFracture: node duplication, penalty contact on the faces; the
+    boundary conditions are re-found on the new nodes by place), or None (smeared only)."""
     t0 = time.perf_counter()
     ops = Operators(mesh, rho_cell)
     C = law.stiffness()
     lam_max = ops.element_bound(C, rho_cell)
-    dt = load.dt_factor * 2.0 / math.sqrt(lam_max)
+    dt = dt0 = load.dt_factor * 2.0 / math.sqrt(lam_max)
     bc = boundary(mesh, load)
     nd = 2 * mesh.n_nodes
     inv_m = 1.0 / ops.m_dof
@@ -818,6 +974,11 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     u_prev = u.copy()
     area = ops.area
     gauge = np.flatnonzero(np.isin(ops.pt_elem, bc.gauge)) if bc.gauge.size else bc.gauge
+    frac = None if fracture is None else LayerFracture(mesh, law, fracture)
+    fc = fc_prev = None                       # contact forces on the body (nd,), once pairs exist
+    if frac is not None:
+        keys = keys + ("W_contact", "contact_stored", "contact_dissipated", "opened_facets")
+        rows = {k: [] for k in keys}
 
     def forces(t):
         fi = pts.forces(u)
@@ -829,6 +990,8 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     def record(t, fi, vk):
         rows["t"].append(t)
         rows["disp"].append(load.displacement(t) if bc.moved.size else 0.0)
+        if fc is not None:
+            fi = fi - fc                      # the grip's reaction: internal minus contact forces
         rows["load"].append(float(bc.sign * fi[bc.moved].sum()) if bc.moved.size else 0.0)
         rows["gauge_sxx"].append(float(np.dot(sig[0, gauge], area[gauge]) / area[gauge].sum())
                                  if gauge.size else 0.0)
@@ -837,13 +1000,19 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
         rows["W_ext"].append(W_ext)
         rows["D"].append(float(np.dot(pts.dissipation(), area)))
         rows["D_visc"].append(D_visc)
+        if frac is not None:
+            pc = frac.contact
+            rows["W_contact"].append(frac.work)
+            rows["contact_stored"].append(0.0 if pc is None else float(pc.stored))
+            rows["contact_dissipated"].append(0.0 if pc is None else float(pc.dissipated))
+            rows["opened_facets"].append(float(len(frac.opened)))
 
     fi = forces(0.0)
     record(0.0, fi, v)
     # leapfrog with a variable step: v at half steps, prescribed dofs take the prescribed velocity;
     # the step drops to dt_factor_damaged / dt_factor of itself at the first damage (softening)
     h = min(dt, load.t_end)
-    dt_dam = dt if load.dt_factor_damaged is None else dt * min(1.0, load.dt_factor_damaged / load.dt_factor)
+    dt_dam = dt_dam0 = dt if load.dt_factor_damaged is None else dt * min(1.0, load.dt_factor_damaged / load.dt_factor)
     a_ = (f_ext - fi) * inv_m
     v += 0.5 * h * a_
     v[bc.fixed] = 0.0
@@ -872,7 +1041,13 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
         h_new = dt_dam if damaged else dt
         h_new = min(h_new, max(t_end - t, 1e-3 * h_new))
         hm_ = 0.5 * (h + h_new)
-        a_ = (f_ext - fi) * inv_m
+        if fc is not None:                         # contact at u_{n+1}, damping on the half-step v
+            fc = frac.contact.forces(u.reshape(-1, 2), v.reshape(-1, 2), h).ravel()
+            a_ = (f_ext + fc - fi) * inv_m
+            frac.work -= 0.5 * float(np.dot(fc_prev + fc, u - u_prev))
+            fc_prev = fc
+        else:
+            a_ = (f_ext - fi) * inv_m
         v_old = v.copy()
         if alpha > 0:
             v[:] = ((1.0 - 0.5 * alpha * hm_) * v + hm_ * a_) / (1.0 + 0.5 * alpha * hm_)
@@ -888,6 +1063,8 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
         # there), trapezoid over the step's displacement increment
         react = np.zeros(nd)
         react[pres] = fi[pres] + ops.m_dof[pres] * (v[pres] - v_old[pres]) / hm_
+        if fc is not None:
+            react[pres] -= fc[pres]
         fnow = f_ext + react
         W_ext += 0.5 * float(np.dot(f_prev + fnow, u - u_prev))
         f_prev = fnow
@@ -909,7 +1086,38 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
                 raise SimulationError(f"layer {mesh.kind}: non-finite state at t = {t:.3e} s")
             if progress is not None and len(rows["t"]) % 100 == 0:
                 n_damaged = int(pts.damaged_indices().size)
-                progress(f"  {mesh.kind}: step {k}, t {t:.3e} s of {t_end:.3e} s, damaged {n_damaged}")
+                progress(f"  {mesh.kind}: step {k}, t {t:.3e} s of {t_end:.3e} s, damaged {n_damaged}"
+                         + (f", opened facets {len(frac.opened)}" if frac is not None else ""))
+        if frac is not None and damaged and not done and k % frac.params.every == 0:
+            ev = frac.check(pts, t, k)
+            if ev is not None:
+                # node duplication: the same elements (and material points) on split nodes; u, v
+                # copied to the copies (exact); the operators, masses and boundary dofs re-found
+                # on the new nodes by place; the last step's reaction and contact forces rebuilt
+                # in the new numbering, so the trapezoid work terms of the next step stay exact
+                prev, split = ev
+                mesh = dataclasses.replace(mesh, X=split.coords, cells=split.cells,
+                                           info={**mesh.info, "opened_facets": int(len(frac.opened))})
+                ops = Operators(mesh, rho_cell)
+                bc = boundary(mesh, load)
+                nd = 2 * mesh.n_nodes
+                dof = (2 * prev[:, None] + np.arange(2)).ravel()
+                u, v, u_prev, v_old = u[dof], v[dof], u_prev[dof], v_old[dof]
+                inv_m = 1.0 / ops.m_dof
+                pres = np.concatenate([bc.fixed, bc.moved])
+                pts.set_operators(ops)
+                fc = frac.new_contact(split, ops.m_node, u)
+                fc_prev = fc
+                fi = ops.ST @ sig.ravel()
+                f_ext = np.zeros(nd)
+                if bc.pressure_dofs.size:
+                    f_ext[bc.pressure_dofs] = load.pulse(t) * bc.pressure_w
+                react = np.zeros(nd)
+                react[pres] = fi[pres] - fc[pres] + ops.m_dof[pres] * (v[pres] - v_old[pres]) / hm_
+                f_prev = f_ext + react
+                ratio = frac.coupled_ratio(ops, C, comm)
+                dt_c = load.dt_factor * 2.0 / math.sqrt(lam_max * ratio)
+                dt, dt_dam = min(dt, dt_c), min(dt_dam, dt_c)
         h = h_new
     nsteps = k
     wall = time.perf_counter() - t0
@@ -918,24 +1126,43 @@ def run_model(mesh: LayerMesh, law, rho_cell: np.ndarray, load: LoadSpec, progre
     curves = {k: np.asarray(v_) for k, v_ in rows.items()}
     omega = ops.to_elements(pts.omega())
     failed = ops.to_elements(pts.failed(), "any")
-    return ModelRun(curves, omega, failed, first_d, first_f, wall, nsteps, dt,
+    fr = None
+    if frac is not None:
+        fr = frac.summary()
+        fr["energy_balance_error_independent"] = energy_error(curves, independent=True)
+        fr["dt_final_s"], fr["dt_damaged_final_s"] = dt, dt_dam
+        fr["final"] = {"cells": mesh.cells, "coords": mesh.X, "u": u.reshape(-1, 2).copy(),
+                       "crack_nodes": _crack_nodes(frac.split)}
+    return ModelRun(curves, omega, failed, first_d, first_f, wall, nsteps, dt0,
                     {"nodes": mesh.n_nodes, "triangles": mesh.n_cells, "elements": mesh.n_cells,
                      "element": "tri" if mesh.cells.shape[1] == 3 else "quad", "points": ops.m,
-                     "ranks": 1 if comm is None else comm.size, "dt_s": dt,
-                     "dt_damaged_s": dt_dam, "steps": nsteps,
+                     "ranks": 1 if comm is None else comm.size, "dt_s": dt0,
+                     "dt_damaged_s": dt_dam0, "steps": nsteps,
                      "lambda_max_element": lam_max, "energy_balance_error": energy_error(curves),
                      "snapback_reduced_triangles": int(law.tensile.n_snapback),
                      "G_f_range_N_per_m": _range(law.tensile.G_f[law.tensile.brittle]),
-                     "f_t_eff_range_Pa": _range(law.tensile.f_t[law.tensile.brittle])}, omega_ff)
+                     "f_t_eff_range_Pa": _range(law.tensile.f_t[law.tensile.brittle])}, omega_ff, fr)
 
 
 def _range(a):
     return [float(a.min()), float(a.max())] if a.size else None
 
 
-def energy_error(c: dict) -> float:
-    """max |W_int + E_kin + D + D_visc - W_ext| / max(W_ext, W_int + E_kin + D + D_visc) over the run."""
+def _crack_nodes(split) -> np.ndarray:
+    """(k, 2, 2) node ids [[a1, b1], [a2, b2]] of both faces of each opened facet."""
+    if split is None or len(split.pairs) == 0:
+        return np.zeros((0, 2, 2), np.int64)
+    p = split.pairs
+    return np.stack([np.c_[p.a1, p.b1], np.c_[p.a2, p.b2]], axis=1)
+
+
+def energy_error(c: dict, independent: bool = False) -> float:
+    """max |W_int + E_kin + D + D_visc (+ W_contact) - W_ext| / max(W_ext, the sum) over the run;
+    W_contact (with fracture) is the work of the contact forces, or with independent=True the
+    contact's own accounts (stored + friction/damping dissipated) instead."""
     tot = c["W_int"] + c["E_kin"] + c["D"] + c["D_visc"]
+    if "W_contact" in c:
+        tot = tot + (c["contact_stored"] + c["contact_dissipated"] if independent else c["W_contact"])
     scale = max(float(np.max(np.abs(c["W_ext"]))), float(np.max(np.abs(tot))), 1e-300)
     return float(np.max(np.abs(tot - c["W_ext"])) / scale)
 
@@ -996,6 +1223,8 @@ def summary(run: ModelRun, load: LoadSpec, static_K: float | None) -> dict:
            "first_damage": run.first_damage, "first_failure": run.first_failure,
            "failed_triangles": int(np.count_nonzero(run.failed)),
            "damaged_triangles": int(np.count_nonzero(run.omega > 0))}
+    if run.fracture is not None:
+        out["fracture"] = {k: v for k, v in run.fracture.items() if k != "final"}
     if load.kind != "impulse":
         ip = int(np.argmax(c["load"]))
         out.update({"stiffness_curve_N_per_m2": initial_slope(c["disp"], c["load"]),
@@ -1030,20 +1259,39 @@ def compare(res: dict, hom: dict, lengths) -> dict:
     return e
 
 
+def check_fracture(fracture, model: str) -> None:
+    """Refuse what the layer's discrete fracture does not do: the homogenised model alone (it keeps
+    its crack-band law), the buffer-zone contact search (partner node-to-node contact only)."""
+    if fracture is None:
+        return
+    from .crack.hook import FractureParams
+    if not isinstance(fracture, FractureParams):
+        raise InputError("layer fracture", type(fracture).__name__, "a rvehom.crack.hook.FractureParams or None")
+    if model == "homogenised":
+        raise InputError("--fracture with --model", model, "resolved or both",
+                         "discrete fracture is for the resolved (tiled) model; the homogenised model keeps its "
+                         "crack-band law")
+    if fracture.contact.search:
+        raise InputError("layer fracture contact search", True, "false (the layer has partner node-to-node "
+                         "contact only)")
+
+
 def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model: str = "both",
               per_cell: int = 2, hom_mesh: str = "coarse", law: str = "linear", band: str = "strength",
-              progress=None, element: str = "tri", comm=None) -> dict:
+              progress=None, element: str = "tri", comm=None, fracture=None) -> dict:
     """Both (or one) models of the layer: {mesh, runs, summaries, errors, wall_s, speedup}.
 
     rve: a serial RVEMesh; params_fn(): the HomogenisedParams (called only when the homogenised
     model runs); hom_mesh "coarse" (rectangle of `element`s, per_cell per cell side: ELEMENTS)
     or "tiled" (the resolved mesh, for checks); comm: the ranks that share each model's law
     updates (default MPI.COMM_WORLD; every rank holds the meshes and the results, the curves
-    do not depend on the rank count: see run_model)."""
+    do not depend on the rank count: see run_model); fracture: a crack.hook.FractureParams for
+    discrete fracture in the resolved model (the homogenised model keeps its crack band), or None."""
     from mpi4py import MPI
     comm = MPI.COMM_WORLD if comm is None else comm
     if model not in MODELS:
         raise InputError("--model", model, f"one of {MODELS}")
+    check_fracture(fracture, model)
     if hom_mesh not in ("coarse", "tiled"):
         raise InputError("layer hom_mesh", hom_mesh, "'coarse' or 'tiled'")
     arrs = rve_arrays(rve)
@@ -1054,7 +1302,7 @@ def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model
         res_mesh, res_law, res_rho = resolved_model(arrs, materials, nx, ny, law)
     if model in ("resolved", "both"):
         Ks = static_stiffness(res_mesh, Operators(res_mesh, res_rho), res_law.stiffness(), load)
-        r = run_model(res_mesh, res_law, res_rho, load, progress, comm)
+        r = run_model(res_mesh, res_law, res_rho, load, progress, comm, fracture=fracture)
         out["runs"]["resolved"] = r
         out["summaries"]["resolved"] = summary(r, load, Ks)
         out["meshes"]["resolved"] = res_mesh
@@ -1067,6 +1315,9 @@ def run_layer(rve, materials, params_fn, nx: int, ny: int, load: LoadSpec, model
         r = run_model(hm, hlaw, hrho, load, progress, comm)
         out["runs"]["homogenised"] = r
         out["summaries"]["homogenised"] = summary(r, load, Kh)
+        if fracture is not None:
+            out["summaries"]["homogenised"]["fracture"] = {
+                "enabled": False, "note": "crack band (smeared) law: the homogenised model has no discrete cracks"}
         out["meshes"]["homogenised"] = hm
         out["params"] = params.to_dict()
     if model == "both":
@@ -1095,9 +1346,10 @@ def mean_density(rve_arrays_, materials) -> float:
 # ----------------------------------------------------------------------------------------
 
 #: keys of the scene tables
-SCENE_TABLES = {"cell", "materials", "layer", "card"}
+SCENE_TABLES = {"cell", "materials", "layer", "card", "fracture"}
 LAYER_KEYS = {"nx", "ny", "load", "rate", "pressure", "duration", "t_end", "ramp", "patch", "damping",
-              "dt_factor", "dt_factor_damaged", "n_out", "per_cell", "hom_mesh", "band", "softening", "element"}
+              "dt_factor", "dt_factor_damaged", "n_out", "per_cell", "hom_mesh", "band", "softening", "element",
+              "fracture"}
 CARD_KEYS = {"file", "mohr_coulomb", "GC_ratio", "strain_rate", "sigma_t", "G_f", "rho", "c", "phi_deg"}
 
 
@@ -1122,6 +1374,7 @@ class LayerScene:
     inputs: dict
     strain_rate: float | None = None
     element: str = "tri"
+    fracture: object = None        # crack.hook.FractureParams ([layer] fracture = true) or None
 
 
 def load_layer_scene(path) -> LayerScene:
@@ -1173,6 +1426,21 @@ def load_layer_scene(path) -> LayerScene:
     soft = lay.get("softening", "linear")
     if soft not in LAWS:
         raise InputError(f"{path} [layer] softening", soft, f"one of {LAWS}")
+    fr_on = lay.get("fracture", False)
+    if not isinstance(fr_on, bool):
+        raise InputError(f"{path} [layer] fracture", fr_on, "true or false (discrete fracture in the resolved model)")
+    ft = data.get("fracture")
+    if ft is not None and not isinstance(ft, dict):
+        raise InputError(f"{path} [fracture]", ft, "a table of fracture / contact options (docs/fracture.md)")
+    if ft and not fr_on:
+        raise InputError(f"{path} [layer] fracture", fr_on, "true (a [fracture] table needs it)")
+    fracture = None
+    if fr_on:
+        from .sweep import fracture_params_from_table
+        if "enabled" in (ft or {}):
+            raise InputError(f"{path} [fracture] enabled", ft["enabled"], "absent: [layer] fracture = true turns it on")
+        fracture = fracture_params_from_table({**(ft or {}), "enabled": True})
+        check_fracture(fracture, "resolved")
     ct = data.get("card")
     card, where, mc, gcr, dif_rate = None, "card", True, 100.0, None
     inputs = {"scene": str(path), "scene_sha256": sha, "mesh": source.to_dict(), "materials": materials.to_dict()}
@@ -1206,17 +1474,20 @@ def load_layer_scene(path) -> LayerScene:
             card, where = {"parameters": inline}, f"{path} [card]"
             inputs["card"] = {"inline": inline}
     return LayerScene(source, materials, nx, ny, load, per_cell, hom_mesh, band, soft, card, where, mc, gcr,
-                      inputs, dif_rate, element)
+                      inputs, dif_rate, element, fracture)
 
 
-def run_scene(scene: LayerScene, model: str = "both", progress=None) -> dict:
+def run_scene(scene: LayerScene, model: str = "both", progress=None, fracture=None) -> dict:
     """Run a scene: the cell (whole on every rank), its C* (rvehom.elastic, periodic, on every
-    rank) when the homogenised model runs, and run_layer on MPI.COMM_WORLD."""
+    rank) when the homogenised model runs, and run_layer on MPI.COMM_WORLD. fracture: the
+    FractureParams of the command line (`--fracture`), or None: the scene's ([layer] fracture)."""
     from mpi4py import MPI
 
     from . import elastic
     if model not in MODELS:
         raise InputError("--model", model, f"one of {MODELS}")
+    fracture = scene.fracture if fracture is None else fracture
+    check_fracture(fracture, model)
     if model != "resolved" and scene.card is None:
         raise InputError("[card]", None, "a [card] table (file = \"card.json\" or inline sigma_t, G_f) for the "
                          "homogenised model", "or run --model resolved")
@@ -1237,7 +1508,8 @@ def run_scene(scene: LayerScene, model: str = "both", progress=None) -> dict:
                                 scene.GC_ratio, scene.card_where, scene.strain_rate)
 
     out = run_layer(rve, scene.materials, params_fn, scene.nx, scene.ny, scene.load, model, scene.per_cell,
-                    scene.hom_mesh, scene.softening, scene.band, progress, scene.element)
+                    scene.hom_mesh, scene.softening, scene.band, progress, scene.element, fracture=fracture)
+    out["fracture_params"] = None if fracture is None else dataclasses.asdict(fracture)
     out["elastic_s"] = cache.get("elastic_s")
     out["total_s"] = time.perf_counter() - t0
     out["cell"] = {"path": rve.path, "sha256": rve.sha256, "lengths": list(arrs[4]), "vf": rve.vf,
@@ -1262,6 +1534,7 @@ def result_dict(scene: LayerScene, out: dict, files: list) -> dict:
             "elastic_s": out.get("elastic_s"),
             "homogenised_params": out.get("params"),
             "models": out["summaries"],
+            "fracture": _fracture_block(out),
             "notes": [("errors are relative, (homogenised - resolved) / |resolved|; *_x_over_Lx are differences of "
                        "the first damaged / failed place divided by the layer length"),
                       ("wall_s: the explicit run of each model (mesh, operators, stable step, steps); the cell's "
@@ -1270,6 +1543,28 @@ def result_dict(scene: LayerScene, out: dict, files: list) -> dict:
                        "every nodal force row summed in one fixed order from all stresses: the same curves on any "
                        "rank count); wall_s is the slowest rank's")],
             "files": files}
+
+
+def _fracture_block(out: dict) -> dict:
+    """layer.json `fracture`: on/off per model, the resolved model's counts, crack length and
+    contact energies (the full block is in models.resolved.fracture)."""
+    fp = out.get("fracture_params")
+    r = out["runs"].get("resolved")
+    blk = {"enabled": fp is not None, "params": fp,
+           "resolved": ("discrete: failed facets open (node duplication), penalty contact on the faces"
+                        if fp is not None else "smeared (crack band) only"),
+           "homogenised": "crack band (smeared) law, no discrete cracks"}
+    if r is not None and r.fracture is not None:
+        f = r.fracture
+        blk.update({k: f[k] for k in ("opened_facets", "events", "crack_length_m", "nodes_added", "contact_pairs",
+                                      "contact_pairs_live", "contact_work", "contact_stored", "contact_dissipated",
+                                      "contact_energy_gain", "contact_max_penetration_m",
+                                      "energy_balance_error_independent")})
+        blk["energy_balance_error"] = r.info["energy_balance_error"]
+        blk["energy_ledger_J_per_m"] = {k: float(r.curves[k][-1]) for k in
+                                        ("W_ext", "W_int", "E_kin", "D", "D_visc", "W_contact", "contact_stored",
+                                         "contact_dissipated")}
+    return blk
 
 
 def write_outputs(scene: LayerScene, out: dict, folder) -> dict:
@@ -1291,6 +1586,14 @@ def write_outputs(scene: LayerScene, out: dict, folder) -> dict:
     for name, r in out["runs"].items():
         files.append(plot_damage(out["meshes"][name], r, folder / f"damage_{name}.png",
                                  f"{name}: damage omega at t_end").name)
+        if r.fracture is not None:
+            from .crack.picture import render_crack_picture
+            fin = r.fracture["final"]
+            n_open = r.fracture["opened_facets"]
+            render_crack_picture(folder / f"crack_{name}.png", fin["cells"], fin["coords"], fin["u"], r.omega,
+                                 fin["crack_nodes"], tags=out["meshes"][name].tag,
+                                 title=f"{name}: {n_open} opened facets at t_end (displacement magnified)")
+            files.append(f"crack_{name}.png")
         if r.omega_first_failure is not None:
             ff = r.first_failure
             files.append(plot_damage(out["meshes"][name], r, folder / f"damage_{name}_first_failure.png",
