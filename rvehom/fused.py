@@ -60,6 +60,7 @@ BOUND_MARGIN = 1e-8          # the numpy law's fast-path margin (rvehom.laws.sta
 FUSE_MOVE = False
 
 F_DAM, F_CRUSH, F_COMP, F_OWNED, F_LAST0, F_LAST1, F_LAST2, F_GREW = 1, 2, 4, 8, 16, 32, 64, 128
+F_HIST = F_DAM | F_CRUSH      # a cell with damage history: always through the full law
 (P_M, P_LAM, P_MU, P_MT, P_E0, P_EF, P_ES, P_FT, P_K, P_NU, P_KMC, P_EB, P_EC0, P_Q0, P_ECF, P_ECS,
  P_Q) = range(17)
 #: lawp columns: (part of the CellLaw, field)
@@ -259,6 +260,21 @@ def _move(k, f, inv_m, m, v_old, v_new, u, dt, dtm, alpha, k1, k2):
 
 
 @_jit
+def _slow_cell(c, e11, e22, g, M, lam, mu, lawp, st, flags, law_exp, comp, rows, st_model, mirror):
+    """The law of a cell off the elastic fast path (damaged, crushed, compressive, or at its
+    threshold): _law_cell with its history advanced, the grown history mirrored to the model's
+    row when mirror. Called (not inlined) so the hot loop stays small."""
+    s11, s22, s12 = _law_cell(c, e11, e22, g, M, lam, mu, lawp, st, flags, law_exp, comp, True)
+    fl = flags[c]
+    if fl & F_GREW:
+        flags[c] = fl ^ F_GREW
+        if mirror and rows[c] >= 0:
+            for j in range(len(st)):
+                st_model[j][rows[c]] = st[j][c]
+    return s11, s22, s12
+
+
+@_jit
 def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
                rows, st_model, mirror, eps_out, sig_out, store, move, v_old, v_new, inv_m, m, dt, dtm, alpha):
     """One pass over the cells: strain E + grad . (u_v - u_0), law (history advanced),
@@ -267,7 +283,10 @@ def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, l
     cell c (-1: a ghost cell); when store, eps/sig (3, n_rows) are written at those rows; when
     mirror, the history of a cell that grew is copied to st_model at its row too. Returns the
     power sum area sigma . dE/dt over OWNED cells (W/m) and the damping work of the moved
-    nodes (J/m)."""
+    nodes (J/m). Fast path: an undamaged, uncrushed cell whose elastic stress is below both
+    bounds of _law_cell (tensile max(s11, s22) + |s12| < thr_lo; Mohr-Coulomb on COMPRESSIVE
+    cells) keeps that stress (what _law_cell returns for it, the same bits); any other cell
+    goes through _slow_cell."""
     one = ptab.shape[0] == 1
     M0, l0, m0 = ptab[0, 0], ptab[0, 1], ptab[0, 2]
     E0, E1, E2 = E[0], E[1], E[2]
@@ -276,6 +295,7 @@ def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, l
     k2 = dtm / (1.0 + cdt)
     p11 = p22 = p12 = 0.0
     work = 0.0
+    thr_lo, thrc_lo = st[S_THR_LO], st[S_THRC_LO]
     for c in range(area.shape[0]):
         i0, i1, i2 = 2 * nodes[3 * c], 2 * nodes[3 * c + 1], 2 * nodes[3 * c + 2]
         g1x, g1y, g2x, g2y = grad[4 * c], grad[4 * c + 1], grad[4 * c + 2], grad[4 * c + 3]
@@ -289,13 +309,21 @@ def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, l
         else:
             p = phase[c]
             M, lam, mu = ptab[p, 0], ptab[p, 1], ptab[p, 2]
-        s11, s22, s12 = _law_cell(c, e11, e22, g, M, lam, mu, lawp, st, flags, law_exp, comp, True)
+        s11 = M * e11 + lam * e22
+        s22 = lam * e11 + M * e22
+        s12 = mu * g
         fl = flags[c]
-        if fl & F_GREW:
-            flags[c] = fl ^ F_GREW
-            if mirror and rows[c] >= 0:
-                for j in range(len(st)):
-                    st_model[j][rows[c]] = st[j][c]
+        hot = (fl & F_HIST) != 0
+        if not hot:
+            hi = max(s11, s22)
+            a = abs(s12)
+            hot = hi + a >= thr_lo[c]
+            if not hot and fl & F_COMP:               # _law_cell's Mohr-Coulomb bound, inline
+                s33 = (s11 + s22) * lawp[c, P_NU]
+                hot = max(hi + a, s33) * lawp[c, P_KMC] - min(min(s11, s22) - a, s33) >= thrc_lo[c]
+        if hot:
+            s11, s22, s12 = _slow_cell(c, e11, e22, g, M, lam, mu, lawp, st, flags, law_exp, comp, rows, st_model,
+                                       mirror)
         a = area[c]
         t11, t22, t12 = a * s11, a * s22, a * s12
         f1x, f1y = g1x * t11 + g1y * t12, g1y * t22 + g1x * t12
@@ -306,7 +334,6 @@ def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, l
         f[i2 + 1] += f2y
         f[i0] -= f1x + f2x
         f[i0 + 1] -= f1y + f2y
-        fl = flags[c]
         if fl & F_OWNED:
             p11 += t11
             p22 += t22
