@@ -98,6 +98,45 @@ def test_law_cell_by_cell_equals_numpy_law(variant):
         assert law.tensile.n_snapback > 50
 
 
+
+@needs_numba
+def test_fused_step_fast_path_equals_numpy_law():
+    """fused_step's elastic fast path (cells below both bounds skip the law) and its _slow_cell
+    give the numpy law's stresses and history bit for bit: n separate cells (3 nodes each,
+    gradients (1, 0) and (0, 1), so the strain from u is exact) on the strain histories of
+    the law test, two phases, compressive law on, linear softening."""
+    rng = np.random.default_rng(5)
+    n, nstep = 800, 90
+    law = _two_phase_law(n, rng)
+    ref = law.initial_state()
+    mine = ref.copy()
+    lawp, flags = fused.law_arrays(law, mine)
+    st = fused.state_tuple({k: getattr(mine, k) for k in fused.STATE_FIELDS})
+    ptab, phase = fused.phase_table(lawp)
+    nodes = np.arange(3 * n, dtype=np.uint32)
+    grad = np.tile([1.0, 0.0, 0.0, 1.0], n)
+    area, rows = np.ones(n), np.arange(n, dtype=np.int64)
+    u, f = np.zeros(6 * n), np.zeros(6 * n)
+    eps_f, sig_f, sig_n = np.empty((3, n)), np.empty((3, n)), np.empty((3, n))
+    nod = (np.zeros(6 * n), np.zeros(6 * n), np.ones(3 * n), np.ones(3 * n))
+    fast = 0
+    for eps in _history(rng, n, nstep, FT / law.tensile.M.max()):
+        eps = np.ascontiguousarray(eps)
+        _, ref = law.update(eps.T, ref, out=sig_n.T, inplace=True)
+        u[2::6], u[3::6], u[5::6] = eps[0], eps[2], eps[1]        # node 1 (e11, gamma), node 2 (0, e22)
+        fast += np.count_nonzero(~(flags & (fused.F_DAM | fused.F_CRUSH)).astype(bool)
+                                 & (np.maximum(sig_n[0], sig_n[1]) + np.abs(sig_n[2]) < st[fused.S_THR_LO]))
+        fused.fused_step(np.zeros(3), np.zeros(3), u, f, nodes, grad, area, phase, ptab, lawp, st, flags, False,
+                         law.has_compressive, rows, st, False, eps_f, sig_f, True, False, *nod, 1.0, 1.0, 0.0)
+        np.testing.assert_array_equal(eps_f, eps)
+        np.testing.assert_array_equal(sig_f, sig_n)
+    for k in fused.STATE_FIELDS:
+        np.testing.assert_array_equal(getattr(mine, k), getattr(ref, k), err_msg=k)
+    np.testing.assert_array_equal(np.flatnonzero(flags & fused.F_DAM), ref.damaged)
+    np.testing.assert_array_equal(np.flatnonzero(flags & fused.F_CRUSH), ref.crushed)
+    assert fast > n * nstep // 10 and ref.damaged.size > 100 and ref.crushed.size > 10    # both paths taken
+
+
 def _two_phase_model(comm, kernel="numpy", assembly="deterministic", damping=0.0, n=12, rate=6000.0):
     """Ceramic tile (compressive law on) in a polymer frame, loaded at -60 deg (tension in x,
     compression in y) so that both laws act within 500 steps; dt fixed (rank independent)."""
