@@ -532,7 +532,9 @@ HISTORY = [
     "read-modify-writes per cell), not the arithmetic, set the time. A pull assembly (per-cell copies of u and "
     "per-cell forces, each node summing its cells' forces in cell order with its central difference in the "
     "same loop; bit-identical u, v, f): cell pass 7.9 ns per cell (numba did not vectorise it), node pass 11.1: "
-    "1.55 vs 0.88 ms, not kept. Whole studies (one run each, before = main a09f9da, cache warm): "
+    "1.55 vs 0.88 ms, not kept. Cells in edge-sharing pairs (greedy matching, 79998 of 80000 cells paired; a pair "
+    "loads 4 nodes' u and updates 4 nodes' f instead of 6 + 6): 9.08 vs 9.16 ns per cell for the elastic core, no "
+    "gain either, so the fewer indirect accesses alone do not speed it up. Whole studies (one run each, before = main a09f9da, cache warm): "
     "`mpirun -n 2 rvehom sweep workflows/scenes/dif.toml` 96.2 s before (load 5.8-7.2), 70.0 s after (load "
     "4.4-5.8), all 12 curves bit-identical; `rvehom demo` 28.4 s wall / 12.3 s CPU before, 31.0 s / 13.9 s after "
     "(load 6.2; the demo's explicit part is well under a second).",
