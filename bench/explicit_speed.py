@@ -534,7 +534,12 @@ HISTORY = [
     "same loop; bit-identical u, v, f): cell pass 7.9 ns per cell (numba did not vectorise it), node pass 11.1: "
     "1.55 vs 0.88 ms, not kept. Cells in edge-sharing pairs (greedy matching, 79998 of 80000 cells paired; a pair "
     "loads 4 nodes' u and updates 4 nodes' f instead of 6 + 6): 9.08 vs 9.16 ns per cell for the elastic core, no "
-    "gain either, so the fewer indirect accesses alone do not speed it up. Whole studies (one run each, before = main a09f9da, cache warm): "
+    "gain either, so the fewer indirect accesses alone do not speed it up. Fractured step (`python "
+    "bench/fracture_cost.py --sizes 12 24 48 --repeat 3`, before = main a09f9da, then this branch twice; load "
+    "6.9-7.8, so noisy; JSON `bench/fracture_cost_kernel4*.json`): fractured / smeared wall time per step at "
+    "288 / 1152 / 4608 cells 1.60 / 1.14 / 1.18 before, 1.63 / 1.27 / 1.13 and 2.26 / 1.14 / 1.37 after (the "
+    "contact's pair kernel is unchanged, the cell pass is the same fast-path loop); whole fractured run over "
+    "the smeared one (CPU) 3.77 / 1.33 / 1.25 before, 2.84 / 1.44 / 1.22 and 3.37 / 1.40 / 1.33 after. Whole studies (one run each, before = main a09f9da, cache warm): "
     "`mpirun -n 2 rvehom sweep workflows/scenes/dif.toml` 96.2 s before (load 5.8-7.2), 70.0 s after (load "
     "4.4-5.8), all 12 curves bit-identical; `rvehom demo` 28.4 s wall / 12.3 s CPU before, 31.0 s / 13.9 s after "
     "(load 6.2; the demo's explicit part is well under a second).",
