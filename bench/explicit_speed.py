@@ -205,7 +205,7 @@ def fused_breakdown(model, fs) -> dict:
     flags, eps, sig = c.flags.copy(), np.zeros((3, model.nc)), np.zeros((3, model.nc))
 
     def cells(move):
-        return fused.fused_step(E, model.Edot, u, f, c.nodes, c.grad, c.area, c.phase, c.ptab, c.lawp, st, flags,
+        return fused.fused_step(E, model.Edot, u, f, c.dofs, c.grad, c.area, c.phase, c.ptab, c.lawp, st, flags,
                                 c.law_exp, c.comp, fs.row_of, st, False, eps, sig, False, move, va, vb, fs.inv_m,
                                 fs.m, 1e-30, 1e-30, 0.0)
     return {"cell_pass": _tm(lambda: cells(False)),

@@ -31,6 +31,7 @@ atomic increments on every call with array arguments made the per-cell law call 
 
 Per-cell arrays (built by `cells_from_model` from an ExplicitRVE; the kernel sees plain arrays):
     nodes (3 n,) uint32  local node slot per vertex (reduced dofs 2 slot, 2 slot + 1)
+    dofs  (3 n,) uint32  2 nodes: the x dof of each vertex (what the kernel reads; saves the doubling)
     grad  (4 n,)         dN/dx, dN/dy of vertices 1 and 2 (1/m; vertex 0 is minus their sum)
     area  (n,)           cell area (m^2)
     phase (n,) uint8     row of ptab (n_phase, 3) = M, lambda, mu (Pa)
@@ -275,10 +276,10 @@ def _slow_cell(c, e11, e22, g, M, lam, mu, lawp, st, flags, law_exp, comp, rows,
 
 
 @_jit
-def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
+def fused_step(E, Edot, u, f, dofs, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
                rows, st_model, mirror, eps_out, sig_out, store, move, v_old, v_new, inv_m, m, dt, dtm, alpha):
     """One pass over the cells: strain E + grad . (u_v - u_0), law (history advanced),
-    f += area B^T sigma (N/m), and, when move, the central difference of every node right after
+    f += area B^T sigma (N/m); dofs (3 n,) uint32: the x dof (2 slot) of each vertex's node, and, when move, the central difference of every node right after
     its last cell (flags F_LAST*). Flat u, f (x, y per node slot). rows[c]: the model row of
     cell c (-1: a ghost cell); when store, eps/sig (3, n_rows) are written at those rows; when
     mirror, the history of a cell that grew is copied to st_model at its row too. Returns the
@@ -297,7 +298,7 @@ def fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, l
     work = 0.0
     thr_lo, thrc_lo = st[S_THR_LO], st[S_THRC_LO]
     for c in range(area.shape[0]):
-        i0, i1, i2 = 2 * nodes[3 * c], 2 * nodes[3 * c + 1], 2 * nodes[3 * c + 2]
+        i0, i1, i2 = dofs[3 * c], dofs[3 * c + 1], dofs[3 * c + 2]
         g1x, g1y, g2x, g2y = grad[4 * c], grad[4 * c + 1], grad[4 * c + 2], grad[4 * c + 3]
         d1x, d1y = u[i1] - u[i0], u[i1 + 1] - u[i0 + 1]
         d2x, d2y = u[i2] - u[i0], u[i2 + 1] - u[i0 + 1]
@@ -403,7 +404,7 @@ def move_nodes(f, inv_m, m, v_old, v_new, u, dt, dtm, alpha):
 
 
 @_jit
-def run_steps(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, E, Edot, u, f, nodes, grad, area, phase, ptab,
+def run_steps(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, E, Edot, u, f, dofs, grad, area, phase, ptab,
               lawp, st, flags, law_exp, comp, rows, st_model, mirror, eps_out, sig_out, va, vb, inv_m, m, alpha,
               fuse, watch_every, skip, residual):
     """nsteps steps on one rank (no ghosts), v alternating between va (current) and vb; eps/sig
@@ -418,7 +419,7 @@ def run_steps(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, E, Edot, u, f, nodes
         E[0], E[1], E[2] = Edot[0] * t, Edot[1] * t, Edot[2] * t
         v_old, v_new = (va, vb) if k % 2 == 0 else (vb, va)
         wat = watch_every > 0 and (nstep + 1) % watch_every == 0
-        P, w = fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
+        P, w = fused_step(E, Edot, u, f, dofs, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
                           rows, st_model, mirror, eps_out, sig_out, k == nsteps - 1 or wat, fuse, v_old, v_new,
                           inv_m, m, dt, dtm, alpha)
         if not fuse:
@@ -608,7 +609,7 @@ def access_work(u, idx, mask, uc, vc, fint, aff, dt, dtm):
 
 
 @_jit
-def run_steps_contact(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, W_c, E, Edot, u, f, nodes, grad, area, phase,
+def run_steps_contact(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, W_c, E, Edot, u, f, dofs, grad, area, phase,
                       ptab, lawp, st, flags, law_exp, comp, rows, st_model, mirror, eps_out, sig_out, va, vb,
                       inv_m, m, alpha, idx, mask, X, uc, vc, aff, fint, ut, vt, fc, pi, pj, ia, ib, shift, PX,
                       sign, live, kn, kt, cd, mu, pst, gt_prev, d_prev, d_prev2, F, Fd, gn_last, acc,
@@ -624,7 +625,7 @@ def run_steps_contact(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, W_c, E, Edot
         E[0], E[1], E[2] = Edot[0] * t, Edot[1] * t, Edot[2] * t
         v_old, v_new = (va, vb) if k % 2 == 0 else (vb, va)
         wat = watch_every > 0 and (nstep + 1) % watch_every == 0
-        P, w = fused_step(E, Edot, u, f, nodes, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
+        P, w = fused_step(E, Edot, u, f, dofs, grad, area, phase, ptab, lawp, st, flags, law_exp, comp,
                           rows, st_model, mirror, eps_out, sig_out, k == nsteps - 1 or wat, False, v_old, v_new,
                           inv_m, m, dt, dtm, alpha)
         P += access_forces(E, f, idx, mask, X, uc, vc, aff, fint, ut, vt, fc, pi, pj, ia, ib, shift, PX, sign,
@@ -652,7 +653,7 @@ _STATUS: dict = {}
 
 def _tiny_inputs(n=2):
     """Kernel arguments for n cells on 3 nodes, every array of its real type (for compilation)."""
-    nodes = np.tile(np.array([0, 1, 2], np.uint32), n)
+    nodes = np.tile(np.array([0, 2, 4], np.uint32), n)         # x dofs of nodes 0, 1, 2
     st = tuple(np.full(n, np.inf) if k.startswith("thr") else np.zeros(n) for k in STATE_FIELDS)
     cells = (nodes, np.ones(4 * n), np.ones(n), np.zeros(n, np.uint8), np.ones((1, 3)),
              np.ones((n, len(LAW_PARAMS))), st, np.full(n, F_OWNED | F_COMP, np.uint8), False, True,
@@ -805,6 +806,7 @@ class FusedCells:
     """The kernel's per-cell arrays (kernel order) and where the model's rows sit in them."""
 
     nodes: np.ndarray       # (3 n,) uint32 local node slot of each vertex (reduced dofs 2 slot + x/y)
+    dofs: np.ndarray        # (3 n,) uint32 2 nodes: the x dof of each vertex (what the kernel reads)
     grad: np.ndarray        # (4 n,) dN/dx, dN/dy of vertices 1 and 2 (1/m); vertex 0: minus their sum
     area: np.ndarray        # (n,) m^2
     phase: np.ndarray       # (n,) uint8 row of ptab
@@ -1012,7 +1014,10 @@ def cells_from_model(model, assembly: str = "scatter") -> FusedCells:
     _mark_last(slots, flags, n_own_n)
     lawp = np.ascontiguousarray(rec["lawp"])
     ptab, phase = phase_table(lawp)
-    return FusedCells(nodes=np.ascontiguousarray(slots, np.uint32).ravel(), grad=np.ascontiguousarray(rec["grad"]).ravel(),
+    nodes = np.ascontiguousarray(slots, np.uint32).ravel()
+    if nodes.size and int(nodes.max()) >= 2 ** 31:
+        raise InputError("node slots", int(nodes.max()), "below 2^31 (uint32 dof indices)")
+    return FusedCells(nodes=nodes, dofs=2 * nodes, grad=np.ascontiguousarray(rec["grad"]).ravel(),
                       area=np.ascontiguousarray(rec["area"]), phase=phase, ptab=ptab, lawp=lawp, flags=flags,
                       rho=rec["rho"], state={k: np.ascontiguousarray(rec[f"state.{k}"]) for k in STATE_FIELDS},
                       rows=rows, n_own_nodes=n_own_n, law_exp=model.law.tensile.law == "exponential",
@@ -1125,6 +1130,7 @@ class FusedStep:
         inv[self.perm] = np.arange(self.perm.size)
         self.k_inv = inv
         self.k_nodes = np.ascontiguousarray(inv[c.nodes], np.uint32)
+        self.k_dofs = 2 * self.k_nodes
         self.k_m = self.m[self.perm]
         self.k_inv_m = 1.0 / self.k_m
 
@@ -1183,13 +1189,13 @@ class FusedStep:
                 P = self.perm
                 U, Va, Vb = (a.reshape(-1, 2) for a in (vec.u, v, v_prev))
                 u, va, vb = (a[P].ravel() for a in (U, Va, Vb))
-                f, nodes, inv_m, m = np.zeros_like(u), self.k_nodes, self.k_inv_m, self.k_m
+                f, dofs, inv_m, m = np.zeros_like(u), self.k_dofs, self.k_inv_m, self.k_m
                 idx = 2 * self.k_inv[pr.idx // 2] + pr.idx % 2
             else:
-                u, f, va, vb, nodes, inv_m, m, idx = vec.u, vec.f, v, v_prev, c.nodes, self.inv_m, self.m, None
+                u, f, va, vb, dofs, inv_m, m, idx = vec.u, vec.f, v, v_prev, c.dofs, self.inv_m, self.m, None
                 f.fill(0.0)
             res = run_steps_contact(int(n), model.t, model.dt, -1.0 if dt_prev is None else dt_prev, led.W_int,
-                                    led.P_prev, model.nstep, led.contact, self._E, model.Edot, u, f, nodes, c.grad,
+                                    led.P_prev, model.nstep, led.contact, self._E, model.Edot, u, f, dofs, c.grad,
                                     c.area, c.phase, c.ptab, c.lawp, self.st, c.flags, c.law_exp, c.comp,
                                     self.row_of, self.st_model, self.mirror, self.eps, self.sig, va, vb, inv_m, m,
                                     alpha, *pr.access(idx), *pr.scratch, *arrays, pacc, *wspec)
@@ -1206,11 +1212,11 @@ class FusedStep:
                 P = self.perm
                 U, Va, Vb = (a.reshape(-1, 2) for a in (vec.u, v, v_prev))
                 u, va, vb = (a[P].ravel() for a in (U, Va, Vb))
-                f, nodes, inv_m, m = np.zeros_like(u), self.k_nodes, self.k_inv_m, self.k_m
+                f, dofs, inv_m, m = np.zeros_like(u), self.k_dofs, self.k_inv_m, self.k_m
             else:
-                u, f, va, vb, nodes, inv_m, m = vec.u, vec.f, v, v_prev, c.nodes, self.inv_m, self.m
+                u, f, va, vb, dofs, inv_m, m = vec.u, vec.f, v, v_prev, c.dofs, self.inv_m, self.m
             res = run_steps(int(n), model.t, model.dt, -1.0 if dt_prev is None else dt_prev, led.W_int,
-                            led.P_prev, model.nstep, self._E, model.Edot, u, f, nodes, c.grad, c.area,
+                            led.P_prev, model.nstep, self._E, model.Edot, u, f, dofs, c.grad, c.area,
                             c.phase, c.ptab, c.lawp, self.st, c.flags, c.law_exp, c.comp, self.row_of, self.st_model,
                             self.mirror, self.eps, self.sig, va, vb, inv_m, m, alpha, FUSE_MOVE, *wspec)
             if self.perm is not None:
@@ -1243,7 +1249,7 @@ class FusedStep:
         dtm = dt if dt_prev is None else 0.5 * (dt + dt_prev)
         E = model.Edot * model.t
         vec.f.fill(0.0)
-        P, _ = fused_step(E, model.Edot, vec.u, vec.f, c.nodes, c.grad, c.area, c.phase, c.ptab, c.lawp, self.st,
+        P, _ = fused_step(E, model.Edot, vec.u, vec.f, c.dofs, c.grad, c.area, c.phase, c.ptab, c.lawp, self.st,
                           c.flags, c.law_exp, c.comp, self.row_of, self.st_model, self.mirror, self.eps, self.sig,
                           store, False, v, v_prev, self.inv_m, self.m, dt, dtm, 0.0)
         if self.assembly == "deterministic":

@@ -113,7 +113,7 @@ def test_fused_step_fast_path_equals_numpy_law():
     lawp, flags = fused.law_arrays(law, mine)
     st = fused.state_tuple({k: getattr(mine, k) for k in fused.STATE_FIELDS})
     ptab, phase = fused.phase_table(lawp)
-    nodes = np.arange(3 * n, dtype=np.uint32)
+    dofs = 2 * np.arange(3 * n, dtype=np.uint32)
     grad = np.tile([1.0, 0.0, 0.0, 1.0], n)
     area, rows = np.ones(n), np.arange(n, dtype=np.int64)
     u, f = np.zeros(6 * n), np.zeros(6 * n)
@@ -126,7 +126,7 @@ def test_fused_step_fast_path_equals_numpy_law():
         u[2::6], u[3::6], u[5::6] = eps[0], eps[2], eps[1]        # node 1 (e11, gamma), node 2 (0, e22)
         fast += np.count_nonzero(~(flags & (fused.F_DAM | fused.F_CRUSH)).astype(bool)
                                  & (np.maximum(sig_n[0], sig_n[1]) + np.abs(sig_n[2]) < st[fused.S_THR_LO]))
-        fused.fused_step(np.zeros(3), np.zeros(3), u, f, nodes, grad, area, phase, ptab, lawp, st, flags, False,
+        fused.fused_step(np.zeros(3), np.zeros(3), u, f, dofs, grad, area, phase, ptab, lawp, st, flags, False,
                          law.has_compressive, rows, st, False, eps_f, sig_f, True, False, *nod, 1.0, 1.0, 0.0)
         np.testing.assert_array_equal(eps_f, eps)
         np.testing.assert_array_equal(sig_f, sig_n)
