@@ -550,8 +550,9 @@ HISTORY = [
     "288 / 1152 / 4608 cells 1.60 / 1.14 / 1.18 before, 1.63 / 1.27 / 1.13 and 2.26 / 1.14 / 1.37 after (the "
     "contact's pair kernel is unchanged, the cell pass is the same fast-path loop); whole fractured run over "
     "the smeared one (CPU) 3.77 / 1.33 / 1.25 before, 2.84 / 1.44 / 1.22 and 3.37 / 1.40 / 1.33 after. Whole studies (one run each, before = main a09f9da, cache warm): "
-    "`mpirun -n 2 rvehom sweep workflows/scenes/dif.toml` 96.2 s before (load 5.8-7.2), 70.0 s after (load "
-    "4.4-5.8), all 12 curves bit-identical; `rvehom demo` 28.4 s wall / 12.3 s CPU before, 31.0 s / 13.9 s after "
+    "`mpirun -n 2 rvehom sweep workflows/scenes/dif.toml` 36.0 s before, 30.0 s after with the final kernel "
+    "(back to back at load 2.0-2.3); with the fast path only 96.2 s before (load 5.8-7.2), 70.0 s after (load "
+    "4.4-5.8); all 12 curves bit-identical each time; `rvehom demo` 28.4 s wall / 12.3 s CPU before, 31.0 s / 13.9 s after "
     "(load 6.2; the demo's explicit part is well under a second).",
     "**80k row re-run (issue 12, branch kernel3; load average 6-7, indicative)**: `python "
     "bench/explicit_speed.py --worker --cells 80000 --steps 400 --kernel scatter --out x.json`, twice each, "
