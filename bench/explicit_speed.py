@@ -205,7 +205,7 @@ def fused_breakdown(model, fs) -> dict:
     flags, eps, sig = c.flags.copy(), np.zeros((3, model.nc)), np.zeros((3, model.nc))
 
     def cells(move):
-        return fused.fused_step(E, model.Edot, u, f, c.nodes, c.grad, c.area, c.phase, c.ptab, c.lawp, st, flags,
+        return fused.fused_step(E, model.Edot, u, f, c.dofs, c.grad, c.area, c.phase, c.ptab, c.lawp, st, flags,
                                 c.law_exp, c.comp, fs.row_of, st, False, eps, sig, False, move, va, vb, fs.inv_m,
                                 fs.m, 1e-30, 1e-30, 0.0)
     return {"cell_pass": _tm(lambda: cells(False)),
@@ -505,7 +505,62 @@ def steps_for(ncells: int) -> int:
 
 # Measured before/after notes kept in the section (earlier runs of this script and A/B runs).
 HISTORY = [
-    "**This run (issue 12, branch kernel2; load average 4.6-6.4, indicative)**: Akantu is not installed in this "
+    "**This run (issue 12, branch kernel4 at its dofs commit; load average 7.1 before, 3.0 after, indicative; Akantu "
+    "5.0.7 installed again)**. Changes: (1) an elastic fast path in the compiled cell loop (an undamaged, uncrushed "
+    "cell below both of the law's bounds keeps its elastic stress without entering the law; the law of any other "
+    "cell in a called, not inlined `fused._slow_cell`; same bits, test `test_fused_step_fast_path_equals_numpy_law`); "
+    "(2) the kernel reads pre-doubled x-dof indices (`FusedCells.dofs`; same bits). Before/after in one process "
+    "(main a09f9da vs this branch, 80k cells, 1 rank, CPU thread time, fastest of 12 interleaved chunks of 20 "
+    "steps, u bit-identical): after (1), load ~6: whole step 1.039 -> 0.943 ms, compressive law 1.392 -> 1.217 "
+    "ms, cell pass alone 0.895 -> 0.770 ms; after (1) + (2), load 2.3: 1.024 -> 0.898 ms (1.14x), compressive "
+    "1.177 -> 1.062 (1.11x), 320k 4.060 -> 3.564 (1.14x); at load 7-8: 1.778 -> 1.395 ms, compressive "
+    "1.618 -> 1.420 (1.14x), two-phase 1.071 -> 0.942 (1.14x), deterministic assembly 2.883 -> 2.389 (1.21x). "
+    "In the table: 0.861 ms CPU (0.883 ms wall) per step at 80k, 1 rank: 9.1e7 cell-updates/s per core (0.971 "
+    "ms, 8.2e7, in the A/B); goal 1.5e8 (0.53 ms) **not met**. Akantu, same mesh, same run: 40.38 ms wall, "
+    "15.56 ms CPU per step at 80k: 45.7x in wall time (goal 20x: met), 18.1x in CPU time (16.0x in the A/B): "
+    "**not met** in CPU time (320k: 23x wall, 19.3x CPU in the A/B). The first run of this branch (fast path "
+    "only, load 4.2-8.2): 0.972 ms CPU, 2.18 ms wall; Akantu 44.33 ms wall, 14.48 ms CPU: 20.4x wall, 14.9x CPU. "
+    "Bound: the fused layout's 113 B/cell (9.04 MB per step) over the 64 MiB copy bandwidth (DRAM, 8.7 GB/s in "
+    "the A/B process) is 1.04 ms: step / bound 0.94 (within 1.5x, met against that bound); the same 9.04 MB "
+    "copied while cache-resident (the real bound of an L3-resident step: 0.171 ms, 52.9 GB/s, DRAM copy 9.8 "
+    "GB/s in the same process, load 5.9) is 5x faster than the step: against the cache-resident bound the 1.5x "
+    "goal is **not met**. Profile of the 80k step (1 rank, load 5.3, after (1)): step(100) 0.913 ms = cell pass "
+    "0.811 + nodal pass 0.072 + ~0.03 (step loop, W_int, the last step's eps/sig store, sync 0.08 ms per call); "
+    "one call of step(1) costs 0.34 ms more than a step (Python integrator, sync, store), 7 us per step at 50 steps per call. Measured and not kept (80k, 1 rank, one "
+    "process): LLVM's SLP vectoriser on the kernel (numba `config.SLP_VECTORIZE`): 0.979 vs 0.962 ms, no gain; "
+    "the store/move branches removed: 0.949 vs 0.934 ms, none; cell orders (interleaved 2/4/8 streams, shuffled "
+    "in blocks of 16/64): 9.06-9.82 vs 9.14 ns per cell, none (random order 17.5): the force scatter is not "
+    "latency-bound; nodes as complex128 pairs (one 16-byte value per node, same bits): 8.71 vs 9.06 ns per cell "
+    "(4 %, noise level); an AVX2 C core through cffi (4 cells per iteration, 6 gathers, the force scatter from a "
+    "4-cell buffer, same force bits): 9.19 vs 9.00 ns per cell for numba: no gain; without its force scatter "
+    "4.45, without its u gathers 4.57, without both 2.01 ns per cell: the indirect accesses (6 loads, 6 "
+    "read-modify-writes per cell), not the arithmetic, set the time. A pull assembly (per-cell copies of u and "
+    "per-cell forces, each node summing its cells' forces in cell order with its central difference in the "
+    "same loop; bit-identical u, v, f): cell pass 7.9 ns per cell (numba did not vectorise it), node pass 11.1: "
+    "1.55 vs 0.88 ms, not kept. Struct-of-arrays in blocks (per block of 128-2048 cells: a gather pass of the u "
+    "differences into small buffers, an arithmetic pass over contiguous per-cell gradients that LLVM vectorises "
+    "(AVX2 vmulpd), a scatter pass): 0.77-0.88 vs 0.72 ms for the elastic core, not kept. Cell pass, 80k, load 7, "
+    "same bits: pre-doubled node indices (change (2)) 0.787 vs 0.807 ms (2.5 %), with the compressive law 0.920 vs "
+    "0.965 ms; the Mohr-Coulomb parameters nu_p, k_mc in a compact "
+"(2 n) array instead of the 136-byte lawp row: 0.882 ms (another 4 %; not yet taken). Cells in edge-sharing pairs (greedy matching, 79998 of 80000 cells paired; a pair "
+    "loads 4 nodes' u and updates 4 nodes' f instead of 6 + 6): 9.08 vs 9.16 ns per cell for the elastic core, no "
+    "gain either, so the fewer indirect accesses alone do not speed it up. Fractured step (`python "
+    "bench/fracture_cost.py --sizes 12 24 48 --repeat 3`, before = main a09f9da, then this branch twice; load "
+    "6.9-7.8, so noisy; JSON `bench/fracture_cost_kernel4*.json`): fractured / smeared wall time per step at "
+    "288 / 1152 / 4608 cells 1.60 / 1.14 / 1.18 before, 1.63 / 1.27 / 1.13 and 2.26 / 1.14 / 1.37 after (the "
+    "contact's pair kernel is unchanged, the cell pass is the same fast-path loop); whole fractured run over "
+    "the smeared one (CPU) 3.77 / 1.33 / 1.25 before, 2.84 / 1.44 / 1.22 and 3.37 / 1.40 / 1.33 after. Whole studies (one run each, before = main a09f9da, cache warm): "
+    "`mpirun -n 2 rvehom sweep workflows/scenes/dif.toml` 36.0 s before, 30.0 s after with the final kernel "
+    "(back to back at load 2.0-2.3); with the fast path only 96.2 s before (load 5.8-7.2), 70.0 s after (load "
+    "4.4-5.8); all 12 curves bit-identical each time; `rvehom demo` 28.4 s wall / 12.3 s CPU before, 31.0 s / 13.9 s after "
+    "(load 6.2; the demo's explicit part is well under a second).",
+    "**80k row re-run (issue 12, branch kernel3; load average 6-7, indicative)**: `python "
+    "bench/explicit_speed.py --worker --cells 80000 --steps 400 --kernel scatter --out x.json`, twice each, "
+    "alternating the code before (main 517d19b) and after this branch (its step loops only gained the fracture "
+    "check of a callback, off without one): 1.09 / 1.91 ms CPU per step before (the second under a load "
+    "spike), 1.06 / 1.10 after (7.3e7 cell-updates/s per core): no change; goal (b), 1.5e8 (0.53 ms), **not "
+    "met**, not worked on in this branch (the time went to the fractured whole run, goal (a)).",
+    "**Run of branch kernel2 (issue 12; load average 4.6-6.4, indicative)**: Akantu is not installed in this "
     "venv any more, so its columns are empty (previous run: 26x in wall time, 17-19x in CPU time at 80k). 80k "
     "cells, 1 rank, compiled scatter: 0.99 ms CPU per step (1.89 ms wall), 1.13 ms in the one-process A/B "
     "(7.1e7 cell-updates/s): the 1.5e8 goal (0.53 ms) is **not met**; step / fused bound 0.82 in the A/B (113 "
