@@ -25,8 +25,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-#: name -> (rtol, PETSc options under rvehom_per_)
+#: name -> (rtol, PETSc options under rvehom_per_[, energy tolerance: CG stopped on the energy
+#: error and C* from the energy form, rvehom.reduced])
 VARIANTS = {
+    "energy5": (1e-4, {}, 1e-5),
+    "energy6": (1e-4, {}, 1e-6),
+    "energy7": (1e-4, {}, 1e-7),
+    "energy8": (1e-4, {}, 1e-8),
+    "energy4": (1e-4, {}, 1e-4),
     "base": (1e-8, {}),
     "rtol7": (1e-7, {}),
     "rtol6": (1e-6, {}),
@@ -99,6 +105,8 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=1)
     p.add_argument("--degree", type=int, default=1)
     p.add_argument("--json", default=None)
+    p.add_argument("--old-stages", action="store_true",
+                   help="also time the previous assembly (PETSc K, then K.ptap(P)) for comparison")
     a = p.parse_args(argv)
 
     import numpy as np
@@ -112,6 +120,7 @@ def main(argv=None) -> int:
     from rvehom import mesh as rmesh
     from rvehom.materials import MaterialSet
     from rvehom.periodic import PeriodicMap, box_rve
+    from rvehom.reduced import ReducedSystem
 
     comm = MPI.COMM_WORLD
     el.homogenise(box_rve((2, 2, 2), (0.01,) * 3), degree=a.degree, solver="iterative", rtol=1e-6)  # JIT warm-up
@@ -126,13 +135,19 @@ def main(argv=None) -> int:
     t = tick("mesh_load_s", t)
     cell = el._Cell(rve, MaterialSet(), a.degree)
     t = tick("cell_s", t)
-    K = dolfinx.fem.petsc.assemble_matrix(cell.a)
-    K.assemble()
-    t = tick("K_assembly_s", t)
     pm = PeriodicMap(cell.V, cell.rve, tol=cell.tol)
     t = tick("periodic_map_s", t)
-    A = K.ptap(pm.P)
-    t = tick("ptap_s", t)
+    if a.old_stages:
+        K = dolfinx.fem.petsc.assemble_matrix(cell.a)
+        K.assemble()
+        t = tick("old_K_assembly_s", t)
+        A_old = K.ptap(pm.P)
+        t = tick("old_ptap_s", t)
+        A_old.destroy()
+        K.destroy()
+    rs = ReducedSystem(cell.a, pm)
+    A = rs.A
+    t = tick("reduced_assembly_s", t)
     T["A_block_size"] = A.getBlockSize()
     g = el._find_node(cell, cell.x0)
     own = np.flatnonzero(cell.start + np.arange(cell.n_owned) == g)
@@ -143,16 +158,8 @@ def main(argv=None) -> int:
     t = tick("near_null_s", t)
     strains = el.unit_tensors(3, 0.5)
     u_aff = [cell.affine(E) for E in strains]
-    Ku = []
-    for f in u_aff:
-        v = K.createVecLeft()
-        K.mult(f.x.petsc_vec, v)
-        Ku.append(v)
-    rhs = []
-    for v in Ku:
-        b = pm.reduce(v)
-        b.scale(-1.0)
-        rhs.append(b)
+    rhs = [rs.rhs(E)[0] for E in strains]
+    G = rs.voigt_energy(strains)
     t = tick("rhs_s", t)
     ndofs = cell.ndofs
     info = {"mesh": a.mesh, "ndofs": ndofs, "ndofs_solved": 3 * pm.n_reduced_global, "ranks": comm.size,
@@ -161,7 +168,7 @@ def main(argv=None) -> int:
         print(json.dumps(info), flush=True)
 
     def c_forms(ws):
-        """C* by the forms (rvehom's averages) and by the dot products u_j . K a_k / V."""
+        """C* by the forms (rvehom's stress averages) and by the energy form a(u_i, u_j) / V."""
         t0 = time.perf_counter()
         Cf = np.zeros((6, 6))
         for j, w in enumerate(ws):
@@ -170,17 +177,11 @@ def main(argv=None) -> int:
             Cf[:, j] = cell.averages()[0]
         tf = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
         t0 = time.perf_counter()
-        Cd = np.zeros((6, 6))
-        full = K.createVecRight()
-        for j, w in enumerate(ws):
-            pm.P.mult(w, full)
-            full.axpy(1.0, u_aff[j].x.petsc_vec)
-            for k in range(6):
-                Cd[k, j] = Ku[k].dot(full) / cell.volume
-        td = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
-        return Cf, tf, Cd, td
+        Ce = el.energy_C(A, ws, rhs, G) / cell.volume
+        te = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
+        return Cf, tf, Ce, te
 
-    def run(name, rtol, opts):
+    def run(name, rtol, opts, energy_tol=None):
         o = PETSc.Options()
         for k, v in opts.items():
             o[f"rvehom_per_{k}"] = v
@@ -189,39 +190,44 @@ def main(argv=None) -> int:
         S = el._Solver(A, pin, "iterative", near, rtol, "rvehom_per_", el.GAMG_SMOOTHS_3D)
         S.setup()
         t_setup = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
-        ws, ts = [], []
-        for b in rhs:
+        ws, ts, res = [], [], []
+        for j, b in enumerate(rhs):
             t1 = time.perf_counter()
-            w, _ = S.solve(b, None)
+            w, rr = S.solve(b, None) if energy_tol is None else S.solve_energy(b, energy_tol, G[j, j])
             ts.append(comm.allreduce(time.perf_counter() - t1, op=MPI.MAX))
             ws.append(w)
-        Cf, tf, Cd, td = c_forms(ws)
+            res.append(rr)
+        Cf, tf, Ce, te = c_forms(ws)
         its = list(S.its)
         S.destroy()
         for k in opts:
             o.delValue(f"rvehom_per_{k}")
-        return {"variant": name, "rtol": rtol, "options": opts, "setup_s": t_setup, "solve_s": ts,
-                "iterations": its, "C": Cf.tolist(), "C_forms_s": tf, "C_dot": Cd.tolist(), "C_dot_s": td,
-                "load_before": before, "load_after": load_avg()}
+        return {"variant": name, "rtol": rtol, "energy_tol": energy_tol, "options": opts, "setup_s": t_setup,
+                "solve_s": ts, "iterations": its, "residuals": res, "energy_estimates": S.energy_estimates,
+                "C": (Cf if energy_tol is None else Ce).tolist(), "C_stress": Cf.tolist(), "C_energy": Ce.tolist(),
+                "C_forms_s": tf, "C_energy_s": te, "load_before": before, "load_after": load_avg()}
 
     ref = run("reference", a.ref_rtol, {})
     Cref = np.array(ref["C"])
-    ref["forms_vs_dot"] = float(np.abs(np.array(ref["C_dot"]) - Cref).max() / np.abs(Cref).max())
+    ref["forms_vs_energy"] = float(np.abs(np.array(ref["C_energy"]) - Cref).max() / np.abs(Cref).max())
     if comm.rank == 0:
-        print(json.dumps({k: ref[k] for k in ("setup_s", "solve_s", "iterations", "C_forms_s", "C_dot_s",
-                                             "forms_vs_dot", "load_before")}), flush=True)
+        print(json.dumps({k: ref[k] for k in ("setup_s", "solve_s", "iterations", "C_forms_s", "C_energy_s",
+                                             "forms_vs_energy", "load_before")}), flush=True)
     rows = []
     names = [v for v in a.variants.split(",") if v]
     for _ in range(a.repeats):
         for name in names:
-            rtol, opts = VARIANTS[name]
-            r = run(name, rtol, opts)
-            r["error_C"] = float(np.abs(np.array(r["C"]) - Cref).max() / np.abs(Cref).max())
+            rtol, opts, *etol = VARIANTS[name]
+            r = run(name, rtol, opts, *etol)
+            err = {k: float(np.abs(np.array(r[k]) - Cref).max() / np.abs(Cref).max()) for k in ("C", "C_stress", "C_energy")}
+            r["error_C"], r["error_C_stress"], r["error_C_energy"] = err["C"], err["C_stress"], err["C_energy"]
             r["total_solve_s"] = r["setup_s"] + sum(r["solve_s"])
             rows.append(r)
             if comm.rank == 0:
                 print(f"{name:20s} rtol {rtol:.0e} set-up {r['setup_s']:6.2f} s, solves {sum(r['solve_s']):7.2f} s "
-                      f"({r['solve_s'][0]:.2f} s/case), its {r['iterations']}, error C* {r['error_C']:.1e}, "
+                      f"({r['solve_s'][0]:.2f} s/case), its {r['iterations']}, error C* {r['error_C']:.1e} "
+                      f"(stress avg {r['error_C_stress']:.1e}, energy {r['error_C_energy']:.1e}), "
+                      f"res {max(r['residuals']):.1e}, "
                       f"load {r['load_before']}", flush=True)
     import resource
     info["rss_bytes"] = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0)

@@ -48,6 +48,7 @@ from .bounds import all_bounds, all_bounds_3d, reuss, reuss_3d, rule_of_mixtures
 from .errors import InputError, MeshCheckError, SimulationError, check_range
 from .materials import E_nu_from_C, E_nu_plane_stress, MaterialSet, check_plane, in_plane
 from .periodic import TOL_FRACTION_OF_H, PeriodicMap, min_cell_size, rigid_body_nullspace, rve_box
+from .reduced import ReducedSystem, energy_cg
 
 from .loading import BC_KINDS  # noqa: E402  (one list for every command)
 SOLVERS = ("direct", "iterative")
@@ -228,6 +229,7 @@ class _Solver:
         # accepted true residual: 1e-8, or 10 x a looser iterative tolerance the caller chose
         self.res_max = max(1e-8, 10 * rtol) if kind == "iterative" else 1e-8
         self.its = []
+        self.energy_estimates: list[float] = []
 
     def setup(self):
         """Factorise / build the preconditioner."""
@@ -264,6 +266,26 @@ class _Solver:
         if reason < 0 or not np.isfinite(res) or res > self.res_max:
             raise SimulationError(f"linear solve failed: KSP reason {reason}, relative residual {res:.3g}")
         return u, res
+
+    def solve_energy(self, b: PETSc.Vec, tol: float, energy0: float) -> tuple[PETSc.Vec, float]:
+        """Solve with load b (zero on the constrained rows) by CG stopped on the energy error
+        (rvehom.reduced.energy_cg: estimated relative error of u^T K u below tol; energy0 = the
+        affine part's energy u_E^T K u_E); returns (w, relative true residual)."""
+        b = b.copy()
+        b.setValues(self.rows, np.zeros(len(self.rows)))
+        b.assemble()
+        w, its, est = energy_cg(self.A, self.ksp.getPC(), b, tol, energy0)
+        r = b.duplicate()
+        self.A.mult(w, r)
+        r.axpy(-1.0, b)
+        bn = b.norm()
+        res = r.norm() / bn if bn > 0 else r.norm()
+        self.its.append(its)
+        self.energy_estimates.append(est)
+        if not np.isfinite(res) or res > energy_res_max(tol):
+            raise SimulationError(f"linear solve failed: energy CG stopped at {its} iterations with relative "
+                                  f"residual {res:.3g} (> {energy_res_max(tol):g})")
+        return w, res
 
     def destroy(self):
         """Free PETSc objects."""
@@ -350,9 +372,9 @@ class _Cell:
     def affine(self, E: np.ndarray, f: dolfinx.fem.Function | None = None) -> dolfinx.fem.Function:
         """Interpolated u = E (x - x0), m (exact for P1/P2)."""
         f = f or dolfinx.fem.Function(self.V)
-        x0, d = self.x0, self.dim
-        f.interpolate(lambda x: np.vstack([sum(E[i, k] * (x[k] - x0[k]) for k in range(d))
-                                           for i in range(d)]))
+        if not hasattr(self, "_dof_x"):   # Lagrange dofs are point values at these coordinates
+            self._dof_x = self.V.tabulate_dof_coordinates()[:, : self.dim] - self.x0[None, :]
+        f.x.array[:] = (self._dof_x @ np.asarray(E, float).T).ravel()
         return f
 
     def integrals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -488,6 +510,23 @@ DEFAULT_RTOL = 1e-12
 ITERATIVE_RTOL_3D = 1e-4
 
 
+#: the relative energy tolerance of a 3D periodic CG solve when no rtol is given: CG stops when
+#: the estimated error of each case's energy u^T K u (= V C*_jj) is below it (rvehom.reduced);
+#: C* from the energy form then has an algebraic error of about this size (measured against tight
+#: solves: bench/RESULTS.md "3D elastic", docs/3d.md)
+ENERGY_TOL_3D = 1e-6
+#: the largest relative true residual accepted from an energy-stopped solve is
+#: min(ENERGY_RES_MAX, ENERGY_RES_FACTOR sqrt(energy_tol)): the energy, not the residual, is what
+#: is converged (measured residuals 3-10 sqrt(energy_tol)); a failed solve shows one near 1
+ENERGY_RES_MAX = 0.5
+ENERGY_RES_FACTOR = 100.0
+
+
+def energy_res_max(energy_tol: float) -> float:
+    """The largest relative true residual accepted from a solve stopped at this energy tolerance."""
+    return min(ENERGY_RES_MAX, ENERGY_RES_FACTOR * math.sqrt(energy_tol))
+
+
 def default_rtol(dim: int, solver: str) -> float:
     """The CG relative tolerance used when the caller gives none (None)."""
     return ITERATIVE_RTOL_3D if dim == 3 and solver == "iterative" else DEFAULT_RTOL
@@ -495,15 +534,26 @@ def default_rtol(dim: int, solver: str) -> float:
 
 def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", degree: int = 1,
                solver: str = "direct", rtol: float | None = None, keep_fields: bool = False,
-               symmetry_tol: float = SYMMETRY_TOL, plane: str = "strain") -> ElasticResult:
+               symmetry_tol: float = SYMMETRY_TOL, plane: str = "strain",
+               energy_tol: float | None = None) -> ElasticResult:
     """Effective C* of the RVE for one boundary-condition kind: 3x3 (2D) or 6x6 (3D).
 
     rtol: CG relative tolerance (iterative); None: default_rtol (1e-12; 3D: ITERATIVE_RTOL_3D).
+    energy_tol: periodic + iterative: stop CG on the estimated relative energy error of each load
+    case instead (C* then from the energy form, its algebraic error ~ energy_tol); None: the 3D
+    default ENERGY_TOL_3D when no rtol is given for a 3D periodic iterative solve, else residual
+    stopping. A given rtol always means residual stopping (the tight-solve flag).
     symmetry_tol: relative distance within which a 3D C* is given a symmetry class; plane: a 2D
     cell in plane strain (default, the paper's) or plane stress (the phases' reduced moduli,
     rvehom.materials.plane_stress_equivalent; E*, nu* then the in-plane E_nu_plane_stress).
     """
     _check_options(bc, degree, solver)
+    if energy_tol is not None:
+        check_range("energy_tol", energy_tol, 0.0, 1.0, lo_open=True, hi_open=True)
+    elif rtol is None and bc == "periodic" and solver == "iterative" and rve.mesh.geometry.dim == 3:
+        energy_tol = ENERGY_TOL_3D
+    if bc != "periodic" or solver != "iterative":
+        energy_tol = None
     if rtol is None:
         rtol = default_rtol(rve.mesh.geometry.dim, solver)
     check_range("rtol", rtol, 0.0, 1.0, lo_open=True, hi_open=True)
@@ -514,13 +564,18 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
     t0 = time.perf_counter()
     cell = _Cell(rve, in_plane(materials, plane), degree)
     comm = cell.comm
-    K = dolfinx.fem.petsc.assemble_matrix(cell.a)
-    K.assemble()
+    K = None
+    if bc != "periodic":      # the periodic path assembles its reduced operator directly
+        K = dolfinx.fem.petsc.assemble_matrix(cell.a)
+        K.assemble()
     t_asm = time.perf_counter() - t0
-    run = {"periodic": _run_periodic, "kinematic": _run_kinematic,
-           "traction": _run_traction, "simplified": _run_simplified}[bc]
-    C, residuals, checks, t_asm2, t_solve, nsolved, fields = run(cell, K, solver, rtol, keep_fields)
-    K.destroy()
+    if bc == "periodic":
+        out = _run_periodic(cell, K, solver, rtol, keep_fields, energy_tol=energy_tol)
+    else:
+        run = {"kinematic": _run_kinematic, "traction": _run_traction, "simplified": _run_simplified}[bc]
+        out = run(cell, K, solver, rtol, keep_fields)
+        K.destroy()
+    C, residuals, checks, t_asm2, t_solve, nsolved, fields = out
     total = time.perf_counter() - t0
     timings = {"assemble_s": t_asm + t_asm2, "solve_s": t_solve, "total_s": total}
     timings = {k: comm.allreduce(v, op=MPI.MAX) for k, v in timings.items()}
@@ -540,7 +595,9 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
     inputs = {"materials": materials.to_dict(),
               "mesh": {"file": getattr(rve, "path", None), "sha256": getattr(rve, "sha256", None),
                        "x0": list(cell.x0), "lengths": list(cell.L)},
-              "options": {"bc": bc, "degree": degree, "solver": solver, "rtol": rtol,
+              "options": {"bc": bc, "degree": degree, "solver": solver,
+                          "rtol": None if energy_tol is not None else rtol,
+                          **({"energy_tol": energy_tol} if energy_tol is not None else {}),
                           **({"plane": plane} if cell.dim == 2 else {}),
                           **({"symmetry_tol": symmetry_tol} if cell.dim == 3 else {})},
               "version": __version__, "ranks": comm.size}
@@ -570,21 +627,27 @@ def periodic_fields(rve, strains, materials: MaterialSet | None = None, degree: 
     """
     _check_options("periodic", degree, solver)
     cell = _Cell(rve, materials or MaterialSet(), degree)
-    K = dolfinx.fem.petsc.assemble_matrix(cell.a)
-    K.assemble()
     strains = [np.asarray(E, float).reshape(cell.dim, cell.dim) for E in strains]
-    C, res, checks, *_, fields = _run_periodic(cell, K, solver, 1e-12, True, strains)
-    K.destroy()
+    C, res, checks, *_, fields = _run_periodic(cell, None, solver, 1e-12, True, strains)
     return [{"u": f, "sigma": C[:, j], "eps": checks["avg_strain"][j], "residual": res[j]}
             for j, f in enumerate(fields)]
 
 
-def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None):
-    """Periodic fluctuation on the reduced system; each macro strain -> a column of averaged stress."""
-    strains = unit_tensors(cell.dim, 0.5) if strains is None else strains
+def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None, energy_tol=None):
+    """Periodic fluctuation on the reduced system; each macro strain -> a column of averaged stress.
+
+    The reduced operator P^T K P and the right-hand sides -P^T K u_E are assembled directly
+    (rvehom.reduced.ReducedSystem; K is not used). energy_tol (iterative, unit strains only): CG
+    stopped on the energy error and C* from the energy form C_ij = a(u_i, u_j) / V (error
+    quadratic in the solution error; rvehom.reduced); None: CG stopped on the residual (rtol) and
+    C* from the volume-averaged stress."""
+    unit = strains is None
+    strains = unit_tensors(cell.dim, 0.5) if unit else strains
+    energy = energy_tol is not None and solver == "iterative" and unit
     t0 = time.perf_counter()
     pm = PeriodicMap(cell.V, cell.rve, tol=cell.tol)
-    A = K.ptap(pm.P)
+    rs = ReducedSystem(cell.a, pm)
+    A = rs.A
     # pin the reduced node of the lower-left corner (rigid translation)
     g = _find_node(cell, cell.x0)
     if g < 0:
@@ -601,22 +664,20 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None):
     near = pm.rigid_modes() if solver == "iterative" else None
     S = _Solver(A, pin, solver, near, rtol, "rvehom_per_", _smooths(cell))
     u_aff = dolfinx.fem.Function(cell.V)
-    Ku = K.createVecLeft()
+    G = rs.voigt_energy(strains) if energy else None     # u_Ei^T K u_Ej = V <C>_ij
     t_asm = time.perf_counter() - t0
     t1 = time.perf_counter()
     S.setup()
     t_solve = t_setup = time.perf_counter() - t1
     C = np.zeros((len(cell.voigt), len(strains)))
-    res, eps_err, fields, eps_avg = [], 0.0, [], []
+    res, eps_err, fields, eps_avg, W, B = [], 0.0, [], [], [], []
     for j, E in enumerate(strains):
         ta = time.perf_counter()
         cell.affine(E, u_aff)
-        K.mult(u_aff.x.petsc_vec, Ku)
-        Ku.scale(-1.0)
-        b = pm.reduce(Ku)
+        b, _ = rs.rhs(E)
         t_asm += time.perf_counter() - ta
         ts = time.perf_counter()
-        w, rr = S.solve(b, None)
+        w, rr = S.solve_energy(b, energy_tol, G[j, j]) if energy else S.solve(b, None)
         t_solve += time.perf_counter() - ts
         pm.expand(w, cell.u)
         cell.u.x.array[:] += u_aff.x.array
@@ -628,12 +689,38 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None):
         eps_avg.append(e)
         res.append(rr)
         _keep(cell, keep_fields, fields, ints)
+        if energy:
+            W.append(w)
+            B.append(b)
+    extra = {}
+    if energy:
+        C_stress = C
+        C = energy_C(A, W, B, G) / cell.volume
+        extra = {"stop": "energy", "energy_tol": energy_tol, "energy_estimates": S.energy_estimates,
+                 "C_stress_average_vs_energy_rel": float(np.abs(C_stress - C).max() / np.abs(C).max())}
     S.destroy()
+    rs.destroy()
     checks = {"max_avg_strain_error": eps_err, "periodic_max_mismatch_m": pm.max_mismatch,
               "iterations": S.its, "setup_s": cell.comm.allreduce(t_setup, op=MPI.MAX), "n_reduced_nodes": pm.n_reduced_global,
               "n_offrank_pairs": pm.n_offrank_pairs_global,
-              "avg_strain": [e.tolist() for e in eps_avg]}
+              "avg_strain": [e.tolist() for e in eps_avg], **extra}
     return C, res, checks, t_asm, t_solve, d * pm.n_reduced_global, fields
+
+
+def energy_C(A: PETSc.Mat, W: list, B: list, G: np.ndarray) -> np.ndarray:
+    """The energy form a(u_i, u_j) of u_j = u_Ej + P w_j: G_ij - w_i.b_j - b_i.w_j + w_i^T A w_j
+    (G_ij = u_Ei^T K u_Ej, b_j = -P^T K u_Ej), J per unit strains; symmetric by construction."""
+    n = len(W)
+    AW = []
+    for w in W:
+        v = w.duplicate()
+        A.mult(w, v)
+        AW.append(v)
+    M = np.array(G, float)
+    for i in range(n):
+        for j in range(n):
+            M[i, j] += -W[i].dot(B[j]) - B[i].dot(W[j]) + W[i].dot(AW[j])
+    return 0.5 * (M + M.T)
 
 
 def _smooths(cell) -> int | None:

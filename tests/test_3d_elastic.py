@@ -155,17 +155,37 @@ def test_iterative_equals_direct():
     assert all(it > 1 for it in i.checks["iterations"])
 
 
-def test_iterative_default_rtol_3d():
-    """3D CG stops at ITERATIVE_RTOL_3D unless told otherwise; its algebraic C* error stays far
-    below the P1 discretisation error (bound 1e-5 here, measured ~1e-7 on the benchmark cells)."""
-    from rvehom.elastic import DEFAULT_RTOL, ITERATIVE_RTOL_3D, default_rtol
+def test_iterative_default_3d_stops_on_energy():
+    """3D periodic CG stops on the energy error (ENERGY_TOL_3D) unless an rtol is given; C* from the
+    energy form is symmetric and within a few ENERGY_TOL_3D of direct, in fewer iterations than the
+    residual test at ITERATIVE_RTOL_3D; a given rtol is a residual test (the tight-solve flag)."""
+    from rvehom.elastic import DEFAULT_RTOL, ENERGY_TOL_3D, ITERATIVE_RTOL_3D, default_rtol, energy_res_max
     assert default_rtol(3, "iterative") == ITERATIVE_RTOL_3D > DEFAULT_RTOL == default_rtol(2, "iterative")
     d, i = result("hexagonal_3d_80.msh"), result("hexagonal_3d_80.msh", solver="iterative")
+    res = result("hexagonal_3d_80.msh", solver="iterative", rtol=ITERATIVE_RTOL_3D)
     tight = result("hexagonal_3d_80.msh", solver="iterative", rtol=1e-12)
-    assert i.inputs["options"]["rtol"] == ITERATIVE_RTOL_3D
-    assert max(i.checks["iterations"]) < min(tight.checks["iterations"])
-    assert np.abs(d.C - i.C).max() / np.abs(d.C).max() < 1e-5
-    assert max(i.residuals) <= 10 * ITERATIVE_RTOL_3D
+    assert i.inputs["options"]["energy_tol"] == ENERGY_TOL_3D and i.inputs["options"]["rtol"] is None
+    assert i.checks["stop"] == "energy" and "stop" not in res.checks
+    assert res.inputs["options"]["rtol"] == ITERATIVE_RTOL_3D and "energy_tol" not in res.inputs["options"]
+    assert sum(i.checks["iterations"]) < sum(res.checks["iterations"]) < sum(tight.checks["iterations"])
+    assert np.abs(d.C - i.C).max() / np.abs(d.C).max() < 3 * ENERGY_TOL_3D
+    assert np.array_equal(i.C, i.C.T)
+    assert max(i.residuals) <= energy_res_max(ENERGY_TOL_3D) < 0.5
+    assert max(res.residuals) <= 10 * ITERATIVE_RTOL_3D
+    assert np.abs(d.C - res.C).max() / np.abs(d.C).max() < 1e-5
+
+
+@pytest.mark.parametrize("tol", [1e-4, 1e-6, 1e-8])
+def test_energy_tol_bounds_the_C_error(tol):
+    """The energy stopping test's estimate holds: the algebraic error of C* (against direct) stays
+    below 3 x energy_tol over four decades (measured 0.3-1.0 x on the benchmark cells), and a tighter
+    tolerance costs more iterations."""
+    d = result("hexagonal_3d_80.msh")
+    r = result("hexagonal_3d_80.msh", solver="iterative", energy_tol=tol)
+    loose = result("hexagonal_3d_80.msh", solver="iterative", energy_tol=tol * 100)
+    assert np.abs(d.C - r.C).max() / np.abs(d.C).max() < 3 * tol
+    assert min(r.checks["iterations"]) > max(loose.checks["iterations"])
+    assert max(r.checks["energy_estimates"]) <= tol
 
 
 @pytest.mark.parametrize("name,degree,solver", [("hexagonal_3d_80.msh", 1, "direct"),
