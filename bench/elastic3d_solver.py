@@ -33,6 +33,16 @@ VARIANTS = {
     "energy7": (1e-4, {}, 1e-7),
     "energy8": (1e-4, {}, 1e-8),
     "energy4": (1e-4, {}, 1e-4),
+    "e6_thr01": (1e-4, {"pc_gamg_threshold": 0.01}, 1e-6),
+    "e6_thr005": (1e-4, {"pc_gamg_threshold": 0.005}, 1e-6),
+    "e6_aggr0": (1e-4, {"pc_gamg_aggressive_coarsening": 0}, 1e-6),
+    "e6_aggr2": (1e-4, {"pc_gamg_aggressive_coarsening": 2}, 1e-6),
+    "e6_eig5": (1e-4, {"mg_levels_esteig_ksp_max_it": 5}, 1e-6),
+    "e6_cheb1": (1e-4, {"mg_levels_ksp_max_it": 1}, 1e-6),
+    "e6_cheb3": (1e-4, {"mg_levels_ksp_max_it": 3}, 1e-6),
+    "e6_sor": (1e-4, {"mg_levels_pc_type": "sor"}, 1e-6),
+    "e6_smooth1": (1e-4, {"pc_gamg_agg_nsmooths": 1}, 1e-6),
+    "e6_lim": (1e-4, {"pc_gamg_coarse_eq_limit": 2000}, 1e-6),
     "base": (1e-8, {}),
     "rtol7": (1e-7, {}),
     "rtol6": (1e-6, {}),
@@ -120,6 +130,7 @@ def main(argv=None) -> int:
     from rvehom import mesh as rmesh
     from rvehom.materials import MaterialSet
     from rvehom.periodic import PeriodicMap, box_rve
+    from rvehom.errors import SimulationError
     from rvehom.reduced import ReducedSystem
 
     comm = MPI.COMM_WORLD
@@ -218,7 +229,15 @@ def main(argv=None) -> int:
     for _ in range(a.repeats):
         for name in names:
             rtol, opts, *etol = VARIANTS[name]
-            r = run(name, rtol, opts, *etol)
+            try:
+                r = run(name, rtol, opts, *etol)
+            except SimulationError as e:       # a variant that fails is a result too
+                for k in opts:
+                    PETSc.Options().delValue(f"rvehom_per_{k}")
+                rows.append({"variant": name, "rtol": rtol, "options": opts, "error": str(e)})
+                if comm.rank == 0:
+                    print(f"{name:20s} failed: {e}", flush=True)
+                continue
             err = {k: float(np.abs(np.array(r[k]) - Cref).max() / np.abs(Cref).max()) for k in ("C", "C_stress", "C_energy")}
             r["error_C"], r["error_C_stress"], r["error_C_energy"] = err["C"], err["C_stress"], err["C_energy"]
             r["total_solve_s"] = r["setup_s"] + sum(r["solve_s"])

@@ -70,13 +70,14 @@ class MeshSource:
         """Keyword arguments of rvehom.mesh.from_config (the sizes that were given)."""
         return {k: getattr(self, k) for k in ("h", "h_ceramic", "side", "h_corner") if getattr(self, k) is not None}
 
-    def load(self, comm=None):
+    def load(self, comm=None, cache: bool | None = None):
         """The RVEMesh on comm (COMM_WORLD by default); checked on load, scaled to metres from
-        `units`, refused when the cell size is implausible (a file in other units)."""
+        `units`, refused when the cell size is implausible (a file in other units). cache: a file's
+        binary copy (rvehom.mesh.load; None: automatic, for large 3D files)."""
         from . import mesh as meshmod
         if not self.file:
             return meshmod.from_config(self.config, self.vf, comm=comm, **self.geometry_kw())
-        rve = meshmod.load(self.file, comm=comm)
+        rve = meshmod.load(self.file, comm=comm, cache=cache)
         f = self.UNITS[self.units]
         if f != 1.0:
             rve.mesh.geometry.x[:] *= f

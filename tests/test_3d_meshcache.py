@@ -92,3 +92,20 @@ def test_two_ranks_cached_partition_gives_the_same_mesh_and_C(cell, mpi, tmp_pat
     assert d["partition"] == [None, "computed", "stored"]
     C = np.array(d["C"])
     assert np.abs(C - C[0]).max() <= 1e-12 * np.abs(C[0]).max()
+
+
+def test_cli_mesh_cache_flags_and_energy_tol(cell, tmp_path):
+    """`rvehom elastic --mesh-cache` writes the copy for a small file, `--no-mesh-cache` neither reads
+    nor writes one; --energy-tol reaches the solver and the JSON."""
+    from rvehom.cli import main
+    out = tmp_path / "r.json"
+    assert main(["elastic", "--mesh", str(cell), "--mesh-cache", "--solver", "iterative", "--energy-tol", "1e-8",
+                 "--json", str(out), "--quiet"]) == 0
+    assert len(copies(tmp_path)) == 1
+    d = json.loads(out.read_text())
+    assert d["inputs"]["options"]["energy_tol"] == 1e-8 and d["checks"]["stop"] == "energy"
+    for p in tmp_path.glob("*.npz"):
+        p.unlink()
+    assert main(["elastic", "--mesh", str(cell), "--no-mesh-cache", "--quiet"]) == 0
+    assert copies(tmp_path) == []
+    assert main(["elastic", "--mesh", str(cell), "--solver", "iterative", "--energy-tol", "2", "--quiet"]) == 2

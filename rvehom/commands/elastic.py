@@ -16,8 +16,9 @@ import sys
 import warnings
 
 from ..errors import check_range
-from .options import (add_bc, add_common_outputs, add_fields, add_material_arguments, add_mesh_source, add_plane,
-                      check_fields_folder, check_outputs, materials_from_args, mesh_source_from_args, number)
+from .options import (add_bc, add_common_outputs, add_fields, add_material_arguments, add_mesh_cache, add_mesh_source,
+                      add_plane, check_fields_folder, check_outputs, materials_from_args, mesh_cache_from_args,
+                      mesh_source_from_args, number)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -25,13 +26,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..anisotropy3d import SYMMETRY_TOL
     from ..elastic import DEGREES, SOLVERS
     add_mesh_source(p)
+    add_mesh_cache(p)
     add_bc(p)
     p.add_argument("--degree", type=int, choices=DEGREES, default=1, help="Lagrange degree (default 1)")
     p.add_argument("--solver", choices=SOLVERS, default="direct",
                    help="direct: MUMPS LU; iterative: CG + GAMG with rigid-body near-null space")
-    from ..elastic import DEFAULT_RTOL, ITERATIVE_RTOL_3D
+    from ..elastic import DEFAULT_RTOL, ENERGY_TOL_3D, ITERATIVE_RTOL_3D
     p.add_argument("--rtol", type=number, default=None,
-                   help=f"iterative: CG relative tolerance (default {DEFAULT_RTOL:g}; 3D cells {ITERATIVE_RTOL_3D:g})")
+                   help=f"iterative: CG relative residual tolerance (default {DEFAULT_RTOL:g}; 3D cells "
+                        f"{ITERATIVE_RTOL_3D:g}, but a 3D periodic solve stops on the energy error unless --rtol "
+                        "is given: --rtol 1e-12 for a tight solve)")
+    p.add_argument("--energy-tol", type=number, default=None,
+                   help=f"iterative, periodic: stop CG when the estimated relative error of each case's energy "
+                        f"(C*_jj) is below this; C* from the energy form, algebraic error ~ this (3D default "
+                        f"{ENERGY_TOL_3D:g})")
     add_common_outputs(p, "write the result with its inputs as JSON")
     p.add_argument("--card", metavar="FILE", default=None,
                    help="3D: write the anisotropic elastic material card (.inp Abaqus or .json)")
@@ -109,7 +117,7 @@ def format_result(r) -> str:
 
 def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "direct", rtol: float | None = None,
             json_path=None, quiet: bool = False, card_path=None, symmetry_tol: float | None = None,
-            fields_dir=None, plane: str = "strain"):
+            fields_dir=None, plane: str = "strain", energy_tol: float | None = None, mesh_cache: bool | None = None):
     """Homogenise the cell of a MeshSource, print the table on rank 0, write the JSON (and, for a
     3D cell, the anisotropic card; the field files of every load case into fields_dir) if asked;
     returns the ElasticResult."""
@@ -123,7 +131,7 @@ def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "
         raise InputError("--card", card_path, "a file name ending in .inp (Abaqus) or .json")
     if card_path is not None and bc == "simplified":
         raise InputError("--card", card_path, "a bc kind with shear cases (periodic, kinematic, traction)")
-    rve = source.load()
+    rve = source.load(cache=mesh_cache)
     if card_path is not None and rve.mesh.geometry.dim != 3:
         raise InputError("--card", card_path, "a 3D cell (the anisotropic card needs the 6x6 C*)")
     with warnings.catch_warnings():
@@ -131,7 +139,7 @@ def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "
         notes = source.check_phases(rve, mats)
     r = homogenise(rve, mats, bc=bc, degree=degree, solver=solver, rtol=rtol,
                    symmetry_tol=SYMMETRY_TOL if symmetry_tol is None else symmetry_tol,
-                   keep_fields=fields_dir is not None, plane=plane)
+                   keep_fields=fields_dir is not None, plane=plane, energy_tol=energy_tol)
     fields = None
     if fields_dir is not None:
         from ..fields import write_elastic_fields
@@ -163,11 +171,14 @@ def run(args) -> int:
     """Homogenise, print the table on rank 0, write JSON if asked."""
     if args.rtol is not None:
         check_range("--rtol", args.rtol, 0.0, 1.0, lo_open=True, hi_open=True)
+    if args.energy_tol is not None:
+        check_range("--energy-tol", args.energy_tol, 0.0, 1.0, lo_open=True, hi_open=True)
     check_outputs({"--json": args.json, "--card": args.card}, {"--mesh": args.mesh, "--materials": args.materials})
     check_fields_folder(args.fields)
     execute(mesh_source_from_args(args), materials_from_args(args), bc=args.bc, degree=args.degree,
             solver=args.solver, rtol=args.rtol, json_path=args.json, quiet=args.quiet,
-            card_path=args.card, symmetry_tol=args.symmetry_tol, fields_dir=args.fields, plane=args.plane)
+            card_path=args.card, symmetry_tol=args.symmetry_tol, fields_dir=args.fields, plane=args.plane,
+            energy_tol=args.energy_tol, mesh_cache=mesh_cache_from_args(args))
     return 0
 
 

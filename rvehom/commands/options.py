@@ -67,6 +67,18 @@ def add_mesh_source(p: argparse.ArgumentParser, required: bool = True) -> None:
                    help="--mesh: length unit of the file (default m; mm and um are scaled to metres)")
 
 
+def add_mesh_cache(p: argparse.ArgumentParser) -> None:
+    """--mesh-cache / --no-mesh-cache: the binary copy next to a --mesh file (rvehom.meshcache)."""
+    p.add_argument("--mesh-cache", action=argparse.BooleanOptionalAction, default=None,
+                   help="--mesh: keep and read a binary copy (with the partition) next to the file, keyed by its "
+                        "SHA-256 (default: for 3D files of >= 200 000 cells; --no-mesh-cache: never read or write one)")
+
+
+def mesh_cache_from_args(args) -> bool | None:
+    """The rvehom.mesh.load cache argument of add_mesh_cache options (None: automatic)."""
+    return getattr(args, "mesh_cache", None)
+
+
 def mesh_source_from_args(args) -> MeshSource:
     """The MeshSource of add_mesh_source options."""
     if args.mesh and args.h_corner is not None:
