@@ -89,6 +89,8 @@ def worker(a) -> int:
                                       "timings": r.timings, "load_s": t_load, "setup_s": r.checks.get("setup_s"),
                                       "iterations": r.checks.get("iterations"), "ranks": r.ranks,
                                       "rtol": r.inputs["options"]["rtol"],
+                                      "energy_tol": r.inputs["options"].get("energy_tol"),
+                                      "timings_detail": {k: r.checks.get(k) for k in ("setup_s",)},
                                       "rss_bytes": rss, "cells": rve.report["cells"],
                                       "offrank_pairs": r.checks.get("n_offrank_pairs"),
                                       "mesh_cache": rve.report.get("cache"),
@@ -148,13 +150,15 @@ def gamg_ab(path: Path, f: float, repeats: int, timeout: float) -> list[dict]:
     return rows
 
 
-def baseline_ab(path: Path, f: float, root: Path, rtol: float | None, repeats: int, timeout: float) -> list[dict]:
+def baseline_ab(path: Path, f: float, root: Path, rtol: float | None, repeats: int, timeout: float,
+                keep_copies: bool = False) -> list[dict]:
     """P1 CG + GAMG, 2 ranks on level f: this checkout (its defaults) against the checkout at root
     (its bench/elastic3d.py and rvehom, CG rtol `rtol`; None: its default), alternating so that both
     see the same load. This checkout's binary mesh copies (rvehom.meshcache) are deleted first: its
     first run reads the .msh and writes them (cold), the later ones read them; one more run of this
-    checkout closes the sequence."""
-    for old in path.parent.glob(f"{path.name}.*.npz"):
+    checkout closes the sequence. keep_copies: keep the existing copies (every run reads them; the
+    baseline reads them too when its rvehom has the same copy format)."""
+    for old in ([] if keep_copies else path.parent.glob(f"{path.name}.*.npz")):
         old.unlink()
     rows = []
     seq = [("this checkout", None, None), (f"baseline {root}", root / "bench" / "elastic3d.py", rtol)] * repeats
@@ -321,13 +325,14 @@ def section(data: dict) -> str:
                   "which writes it; `hit` = read from it); C* s: rvehom.elastic.homogenise (forms, assembly, "
                   "P^T K P, set-up, six solves, averages); wall: the whole `mpirun` process (start-up, JIT "
                   "warm-up, read, C*).", "",
-                  "| variant | dofs | rtol | mesh read s | C* s | assembly s | set-up s | solve s (set-up + 6 solves) | "
+                  "| variant | dofs | CG stop (rtol or energy tol) | mesh read s | C* s | assembly s | set-up s | solve s (set-up + 6 solves) | "
                   "iterations | wall s | C* vs first row | memory GB | load before / after |", "|" + "---|" * 13]
         ok = [r for r in data["baseline_ab"] if "timings" in r]
         for r in ok:
             t = r["timings"]
             tag = {"hit": " (hit)", "written": " (cold)"}.get(r.get("mesh_cache"), "")
-            lines.append(f"| {r['variant']}{tag} | {r['ndofs']} | {r.get('rtol', '?')} | "
+            stop = f"energy {r['energy_tol']:g}" if r.get("energy_tol") else r.get("rtol", "?")
+            lines.append(f"| {r['variant']}{tag} | {r['ndofs']} | {stop} | "
                          f"{r['load_s']:.1f} | {t['total_s']:.1f} | "
                          f"{t['assemble_s']:.1f} | {r['setup_s']:.1f} | {t['solve_s']:.1f} | {r['iterations'][0]} | "
                          f"{r.get('wall_s', float('nan')):.1f} | "
@@ -390,6 +395,8 @@ def main(argv=None) -> int:
     p.add_argument("--baseline-level", type=float, default=4.7)
     p.add_argument("--repeats", type=int, default=2, help="--baseline: alternating rounds")
     p.add_argument("--baseline-rtol", type=float, default=None, help="the baseline's CG rtol (default: its own)")
+    p.add_argument("--keep-copies", action="store_true",
+                   help="--baseline: keep the binary mesh copies (no cold first read)")
     p.add_argument("--gamg-ab", type=float, default=None, metavar="F",
                    help="also compare the GAMG smoothing variants on level F (2 alternating repeats)")
     a = p.parse_args(argv)
@@ -412,7 +419,7 @@ def main(argv=None) -> int:
     if a.baseline:
         data = json.loads(Path(a.json).read_text())
         data["baseline_ab"] = baseline_ab(mesh_path(a.baseline_level, folder), a.baseline_level, Path(a.baseline),
-                                          a.baseline_rtol, a.repeats, 3 * a.budget)
+                                          a.baseline_rtol, a.repeats, 3 * a.budget, a.keep_copies)
         data["baseline_command"] = " ".join(["python"] + sys.argv) + f"  ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})"
         write_json(a.json, data)
         if a.write_results:

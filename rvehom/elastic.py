@@ -194,25 +194,37 @@ def _assemble_scalar(form) -> float:
 #: cheaper iterations; `python bench/elastic3d.py --gamg-ab 2`, bench/RESULTS.md "3D
 #: elastic"); 2D keeps PETSc's default (1). -rvehom_per_pc_gamg_agg_nsmooths overrides it.
 GAMG_SMOOTHS_3D = 0
+#: periodic iterative solves: CG and the finest-level smoother multiply with a block (BAIJ) copy of
+#: the reduced matrix (15-20 % faster products than AIJ at 330k dofs; GAMG needs the AIJ one)
+BLOCK_PRODUCTS = True
 
 
 class _Solver:
     """A constrained SPD solve A u = b with rows R fixed (A copied, rows/cols zeroed)."""
 
     def __init__(self, A: PETSc.Mat, rows: np.ndarray, kind: str, near_null, rtol: float, prefix: str,
-                 gamg_smooths: int | None = None):
+                 gamg_smooths: int | None = None, copy: bool = True, amat: PETSc.Mat | None = None):
+        """copy=False: constrain A itself (the caller's matrix is changed). amat: the same matrix in
+        another format (iterative: a block BAIJ copy, constrained in place too) for the products of
+        CG and of the finest-level smoother; GAMG builds its hierarchy from A."""
         self.A0 = A
         self.rows = np.asarray(rows, dtype=PETSc.IntType)
         diag = A.getDiagonal()
         n = diag.getSize()
         self.dscale = diag.sum() / n  # keeps the constrained rows well scaled for CG
-        self.A = A.copy()
+        self.A = A.copy() if copy else A
         self.A.zeroRowsColumns(self.rows, diag=self.dscale)
+        self.Amat = self.A
+        if amat is not None and kind == "iterative":
+            amat.zeroRowsColumns(self.rows, diag=self.dscale)
+            self.Amat = amat
         if near_null is not None:
             self.A.setNearNullSpace(near_null)
         ksp = PETSc.KSP().create(A.getComm())
         ksp.setOptionsPrefix(prefix)
-        ksp.setOperators(self.A)
+        ksp.setOperators(self.Amat, self.A)
+        if self.Amat is not self.A:
+            ksp.getPC().setUseAmat(True)
         if kind == "direct":
             ksp.setType("preonly")
             ksp.getPC().setType("lu")
@@ -274,7 +286,7 @@ class _Solver:
         b = b.copy()
         b.setValues(self.rows, np.zeros(len(self.rows)))
         b.assemble()
-        w, its, est = energy_cg(self.A, self.ksp.getPC(), b, tol, energy0)
+        w, its, est = energy_cg(self.Amat, self.ksp.getPC(), b, tol, energy0)
         r = b.duplicate()
         self.A.mult(w, r)
         r.axpy(-1.0, b)
@@ -646,7 +658,7 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None, energ
     energy = energy_tol is not None and solver == "iterative" and unit
     t0 = time.perf_counter()
     pm = PeriodicMap(cell.V, cell.rve, tol=cell.tol)
-    rs = ReducedSystem(cell.a, pm)
+    rs = ReducedSystem(cell.a, pm, keep_block=solver == "iterative" and BLOCK_PRODUCTS)
     A = rs.A
     # pin the reduced node of the lower-left corner (rigid translation)
     g = _find_node(cell, cell.x0)
@@ -662,9 +674,11 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None, energ
     d = cell.dim
     pin = d * r + np.arange(d) if lo <= r < hi else np.zeros(0, int)
     near = pm.rigid_modes() if solver == "iterative" else None
-    S = _Solver(A, pin, solver, near, rtol, "rvehom_per_", _smooths(cell))
-    u_aff = dolfinx.fem.Function(cell.V)
     G = rs.voigt_energy(strains) if energy else None     # u_Ei^T K u_Ej = V <C>_ij
+    rhs = [rs.rhs(E)[0] for E in strains]
+    rs.release_local()                                   # the local blocks are not needed any more
+    S = _Solver(A, pin, solver, near, rtol, "rvehom_per_", _smooths(cell), copy=False, amat=rs.B)
+    u_aff = dolfinx.fem.Function(cell.V)     # u_Ei^T K u_Ej = V <C>_ij
     t_asm = time.perf_counter() - t0
     t1 = time.perf_counter()
     S.setup()
@@ -674,7 +688,7 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None, energ
     for j, E in enumerate(strains):
         ta = time.perf_counter()
         cell.affine(E, u_aff)
-        b, _ = rs.rhs(E)
+        b = rhs[j]
         t_asm += time.perf_counter() - ta
         ts = time.perf_counter()
         w, rr = S.solve_energy(b, energy_tol, G[j, j]) if energy else S.solve(b, None)
@@ -697,11 +711,14 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None, energ
         C_stress = C
         C = energy_C(A, W, B, G) / cell.volume
         extra = {"stop": "energy", "energy_tol": energy_tol, "energy_estimates": S.energy_estimates,
+                 "block_products": rs.B is not None,
                  "C_stress_average_vs_energy_rel": float(np.abs(C_stress - C).max() / np.abs(C).max())}
     S.destroy()
     rs.destroy()
+    stages = {k: cell.comm.allreduce(v, op=MPI.MAX) for k, v in rs.times.items()}
     checks = {"max_avg_strain_error": eps_err, "periodic_max_mismatch_m": pm.max_mismatch,
               "iterations": S.its, "setup_s": cell.comm.allreduce(t_setup, op=MPI.MAX), "n_reduced_nodes": pm.n_reduced_global,
+              "reduced_assembly_s": stages,
               "n_offrank_pairs": pm.n_offrank_pairs_global,
               "avg_strain": [e.tolist() for e in eps_avg], **extra}
     return C, res, checks, t_asm, t_solve, d * pm.n_reduced_global, fields

@@ -29,6 +29,8 @@ Two pieces of the periodic elastic solve (rvehom.elastic._run_periodic), SI unit
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 import dolfinx_solver  # noqa: F401  (must precede dolfinx / petsc4py)
@@ -37,6 +39,20 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from .errors import SimulationError
+
+
+def _merge_blocks(k0: np.ndarray, b0: np.ndarray, k1: np.ndarray, b1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted unique (k0, b0) plus (k1, b1) (any order, repeats allowed): the sums per key; the
+    few received blocks are added in place or inserted (no re-sort of the whole)."""
+    k1, b1 = _sum_blocks(k1, b1)
+    if len(k0) == 0:
+        return k1, b1
+    j = np.searchsorted(k0, k1)
+    hit = (j < len(k0)) & (k0[np.minimum(j, len(k0) - 1)] == k1)
+    b0 = b0.copy()
+    b0[j[hit]] += b1[hit]
+    new = ~hit
+    return np.insert(k0, j[new], k1[new]), np.insert(b0, j[new], b1[new], axis=0)
 
 
 def _sum_blocks(keys: np.ndarray, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -54,20 +70,19 @@ def _sum_blocks(keys: np.ndarray, blocks: np.ndarray) -> tuple[np.ndarray, np.nd
     return k[first], out
 
 
-#: the PETSc type of the reduced matrix: AIJ with block size gdim (what GAMG takes); "baij" keeps
-#: the block matrix it is built as
-MAT_TYPE = "aij"
-
-
 class ReducedSystem:
     """P^T K P of the bilinear form ``a`` on V (blocked vector Lagrange) for a PeriodicMap ``pm``."""
 
-    def __init__(self, a, pm):
+    def __init__(self, a, pm, keep_block: bool = False):
         comm = pm.comm
         self.comm, self.pm, self.bs = comm, pm, pm.bs
         bs = pm.bs
+        self.times: dict = {}
+        t = time.perf_counter()
         M = dolfinx.fem.create_matrix(a)
+        t = self._tick("sparsity_s", t)
         dolfinx.fem.assemble_matrix(M, a)
+        t = self._tick("local_assembly_s", t)
         self._M = M                       # keeps the arrays the scipy view shares alive
         self.K_local = M.to_scipy(ghosted=True)   # this rank's cell contributions, local numbering
         indptr, cols = self.K_local.indptr, self.K_local.indices
@@ -88,17 +103,18 @@ class ReducedSystem:
             R, Cc, data = R[keep], Cc[keep], data[keep]
         N = np.int64(pm.n_reduced_global)
         keys, blocks = _sum_blocks(R * N + Cc, data)
+        t = self._tick("reduce_s", t)
         # send the rows another rank owns (ghost rows, slaves whose master is off-rank)
-        starts = np.array(comm.allgather(pm.reduced_range[0]), dtype=np.int64)
-        owner = np.searchsorted(starts, keys // N, side="right") - 1
         lo, hi = pm.reduced_range
         if comm.size > 1:
+            starts = np.array(comm.allgather(lo), dtype=np.int64)
+            owner = np.searchsorted(starts, keys // N, side="right") - 1
             out = [(keys[owner == p], blocks[owner == p]) if p != comm.rank else None for p in range(comm.size)]
-            got = comm.alltoall(out)
+            got = [g for g in comm.alltoall(out) if g is not None]
             mine = owner == comm.rank
-            keys = np.concatenate([keys[mine]] + [g[0] for g in got if g is not None])
-            blocks = np.concatenate([blocks[mine]] + [g[1] for g in got if g is not None])
-            keys, blocks = _sum_blocks(keys, blocks)
+            keys, blocks = _merge_blocks(keys[mine], blocks[mine], np.concatenate([g[0] for g in got]),
+                                         np.concatenate([g[1] for g in got]))
+        t = self._tick("exchange_s", t)
         brow = keys // N - lo             # local reduced block row (sorted)
         bcol = (keys % N).astype(PETSc.IntType)   # global reduced block column
         n_own = hi - lo
@@ -107,8 +123,21 @@ class ReducedSystem:
         nr, Ng = bs * n_own, bs * int(N)
         B = PETSc.Mat().createBAIJ(size=((nr, Ng), (nr, Ng)), bsize=bs, csr=(bptr, bcol, blocks.ravel()), comm=comm)
         B.assemble()
-        A = B.convert("aij") if MAT_TYPE == "aij" else B
+        if keep_block:                    # a block (BAIJ) copy for fast products, and the AIJ for GAMG
+            A = PETSc.Mat()
+            B.convert("aij", out=A)
+            self.B = B
+        else:
+            A = B.convert("aij")          # in place
+            self.B = None
         self.A = A
+        self._tick("petsc_matrix_s", t)
+
+    def _tick(self, name: str, t0: float) -> float:
+        """Record the seconds since t0 under name (this rank); returns now."""
+        t = time.perf_counter()
+        self.times[name] = t - t0
+        return t
 
     @staticmethod
     def _column_map(M, V) -> np.ndarray:
@@ -161,9 +190,15 @@ class ReducedSystem:
         G = Ur.T @ (self.K_local @ U)
         return self.comm.allreduce(G, op=MPI.SUM)
 
+    def release_local(self):
+        """Drop this rank's local blocks (DOLFINx's CSR matrix): rhs and voigt_energy need them."""
+        self._M = self.K_local = None
+
     def destroy(self):
-        """Free the PETSc matrix."""
+        """Free the PETSc matrices."""
         self.A.destroy()
+        if self.B is not None:
+            self.B.destroy()
 
 
 #: the largest ratio of consecutive energy terms taken as geometric (no estimate above it)
