@@ -90,7 +90,7 @@ def worker(a) -> int:
                                       "iterations": r.checks.get("iterations"), "ranks": r.ranks,
                                       "rtol": r.inputs["options"]["rtol"],
                                       "energy_tol": r.inputs["options"].get("energy_tol"),
-                                      "timings_detail": {k: r.checks.get(k) for k in ("setup_s",)},
+                                      "stages": r.checks.get("reduced_assembly_s"),
                                       "rss_bytes": rss, "cells": rve.report["cells"],
                                       "offrank_pairs": r.checks.get("n_offrank_pairs"),
                                       "mesh_cache": rve.report.get("cache"),

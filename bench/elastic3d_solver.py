@@ -86,19 +86,31 @@ def render(paths: list[str]) -> str:
                   f"{'not recorded' if 'rss_bytes' not in info else '%.2f GB' % (info['rss_bytes'] / 1e9)}; "
                   f"load at the start {info['load']}):", "",
                   "| stage | s |", "|---|---|"]
-        lines += [f"| {k[:-2].replace('_', ' ')} | {v:.2f} |" for k, v in st.items() if k.endswith("_s")]
+        lines += [f"| {k[:-2].replace('_', ' ')} | {v:.2f} |" for k, v in st.items() if k.endswith("_s") and not isinstance(v, dict)]
+        for v in st.values():
+            if isinstance(v, dict):
+                lines += [f"| - {kk[:-2].replace('_', ' ')} | {vv:.2f} |" for kk, vv in v.items()]
         lines += [f"| reference solve (rtol {ref['rtol']:g}): set-up | {ref['setup_s']:.2f} |",
                   f"| reference: six solves ({ref['iterations'][0]}-{ref['iterations'][-1]} its) | {sum(ref['solve_s']):.2f} |",
-                  f"| C* from the forms (six cases; one DG0 vector assembly per case) | {ref['C_forms_s']:.2f} |",
-                  f"| C* from dot products u_j . K a_k / V (check: {ref['forms_vs_dot']:.1e} from the forms) | "
-                  f"{ref['C_dot_s']:.2f} |", "",
-                  "| variant | rtol | PETSc options (rvehom_per_) | set-up s | six solves s | iterations | "
-                  "algebraic error of C* | load before |", "|---|---|---|---|---|---|---|---|"]
+                  f"| C* from the forms (six cases; one DG0 vector assembly per case) | {ref['C_forms_s']:.2f} |"]
+        if "C_dot_s" in ref:
+            lines.append(f"| C* from dot products u_j . K a_k / V (check: {ref['forms_vs_dot']:.1e} from the forms) | "
+                         f"{ref['C_dot_s']:.2f} |")
+        if "C_energy_s" in ref:
+            lines.append(f"| C* from the energy form a(u_i, u_j) / V (check: {ref['forms_vs_energy']:.1e} from the "
+                         f"forms) | {ref['C_energy_s']:.2f} |")
+        lines += ["", "| variant | CG stop | PETSc options (rvehom_per_) | set-up s | six solves s | iterations | "
+                  "algebraic error of C* | (stress-average C*) | load before |", "|---|---|---|---|---|---|---|---|---|"]
         for r in d["rows"]:
             opts = " ".join(f"-{k} {v}" for k, v in r["options"].items()) or "(rvehom 3D GAMG)"
+            stop = f"energy {r['energy_tol']:g}" if r.get("energy_tol") else f"rtol {r['rtol']:g}"
+            if "error" in r:
+                lines.append(f"| {r['variant']} | {stop} | {opts} | failed: {r['error'][:90]} | | | | | |")
+                continue
             its = r["iterations"]
-            lines.append(f"| {r['variant']} | {r['rtol']:g} | {opts} | {r['setup_s']:.2f} | {sum(r['solve_s']):.2f} | "
-                         f"{min(its)}-{max(its)} | {r['error_C']:.1e} | {r['load_before']} |")
+            lines.append(f"| {r['variant']} | {stop} | {opts} | {r['setup_s']:.2f} | {sum(r['solve_s']):.2f} | "
+                         f"{min(its)}-{max(its)} | {r['error_C']:.1e} | "
+                         f"{r.get('error_C_stress', r['error_C']):.1e} | {r['load_before']} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -156,9 +168,10 @@ def main(argv=None) -> int:
         t = tick("old_ptap_s", t)
         A_old.destroy()
         K.destroy()
-    rs = ReducedSystem(cell.a, pm)
+    rs = ReducedSystem(cell.a, pm, keep_block=el.BLOCK_PRODUCTS)
     A = rs.A
     t = tick("reduced_assembly_s", t)
+    T["reduced_assembly_detail_s"] = {k: comm.allreduce(v, op=MPI.MAX) for k, v in rs.times.items()}
     T["A_block_size"] = A.getBlockSize()
     g = el._find_node(cell, cell.x0)
     own = np.flatnonzero(cell.start + np.arange(cell.n_owned) == g)
@@ -198,7 +211,7 @@ def main(argv=None) -> int:
             o[f"rvehom_per_{k}"] = v
         before = load_avg()
         t0 = time.perf_counter()
-        S = el._Solver(A, pin, "iterative", near, rtol, "rvehom_per_", el.GAMG_SMOOTHS_3D)
+        S = el._Solver(A, pin, "iterative", near, rtol, "rvehom_per_", el.GAMG_SMOOTHS_3D, amat=rs.B)
         S.setup()
         t_setup = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
         ws, ts, res = [], [], []
