@@ -43,14 +43,13 @@ from .errors import SimulationError
 
 def _merge_blocks(k0: np.ndarray, b0: np.ndarray, k1: np.ndarray, b1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sorted unique (k0, b0) plus (k1, b1) (any order, repeats allowed): the sums per key; the
-    few received blocks are added in place or inserted (no re-sort of the whole)."""
+    few received blocks are added to b0 in place (b0 is changed) or inserted (no re-sort)."""
     k1, b1 = _sum_blocks(k1, b1)
     if len(k0) == 0:
         return k1, b1
     j = np.searchsorted(k0, k1)
     hit = (j < len(k0)) & (k0[np.minimum(j, len(k0) - 1)] == k1)
-    b0 = b0.copy()
-    b0[j[hit]] += b1[hit]
+    b0[j[hit]] += b1[hit]          # in place: b0 is the caller's temporary
     new = ~hit
     return np.insert(k0, j[new], k1[new]), np.insert(b0, j[new], b1[new], axis=0)
 
@@ -107,12 +106,14 @@ class ReducedSystem:
         # send the rows another rank owns (ghost rows, slaves whose master is off-rank)
         lo, hi = pm.reduced_range
         if comm.size > 1:
-            starts = np.array(comm.allgather(lo), dtype=np.int64)
-            owner = np.searchsorted(starts, keys // N, side="right") - 1
-            out = [(keys[owner == p], blocks[owner == p]) if p != comm.rank else None for p in range(comm.size)]
+            # keys are sorted by reduced row and each rank owns a contiguous row range: slices
+            starts = np.array(comm.allgather(lo) + [N], dtype=np.int64)
+            cut = np.searchsorted(keys, starts * N)
+            out = [(keys[cut[p]:cut[p + 1]], blocks[cut[p]:cut[p + 1]]) if p != comm.rank else None
+                   for p in range(comm.size)]
             got = [g for g in comm.alltoall(out) if g is not None]
-            mine = owner == comm.rank
-            keys, blocks = _merge_blocks(keys[mine], blocks[mine], np.concatenate([g[0] for g in got]),
+            me = slice(cut[comm.rank], cut[comm.rank + 1])
+            keys, blocks = _merge_blocks(keys[me], blocks[me], np.concatenate([g[0] for g in got]),
                                          np.concatenate([g[1] for g in got]))
         t = self._tick("exchange_s", t)
         brow = keys // N - lo             # local reduced block row (sorted)
