@@ -52,7 +52,22 @@ from .reduced import ReducedSystem, energy_cg
 
 from .loading import BC_KINDS  # noqa: E402  (one list for every command)
 SOLVERS = ("direct", "iterative")
+#: what a caller may ask for: a solver, or "auto" (resolve_solver: direct for 2D cells and small 3D
+#: cells, CG + GAMG for 3D cells above AUTO_DIRECT_MAX_DOFS_3D)
+SOLVER_CHOICES = SOLVERS + ("auto",)
 DEGREES = (1, 2)
+#: "auto" keeps MUMPS (exact to round-off) for 3D cells up to this many dofs and takes CG + GAMG
+#: above: on the 2-core machine, 2 ranks, idle, the energy-stopped CG gave the full 6x6 C* of a
+#: 36k-dof brick cell in 0.70 s against 1.68 s for MUMPS and of a 145k-dof one in 2.8 s against
+#: 11.2 s (0.42 / 1.25 GB), C* within 1.9e-6 / 8.5e-7 of the direct one (docs/3d.md, "Solver choice")
+AUTO_DIRECT_MAX_DOFS_3D = 30_000
+#: MUMPS memory model for 3D cells (sum over ranks, bytes): DIRECT_MEM_3D[degree] * (dofs / 1e5) **
+#: DIRECT_MEM_EXPONENT, fitted above the measured peaks (P1: 0.66 / 2.14 / 5.04 GB at 36k / 145k /
+#: 329k dofs on 1 rank, 6.63 GB on 2; P2: 6.95 / 9.75 GB at 250k on 1 / 2 ranks); a direct 3D solve
+#: whose estimate exceeds the memory the machine has available is refused before the factorisation
+#: (the kernel would kill it: a 1.03M-dof P1 cell took 25 GB on 2 ranks)
+DIRECT_MEM_3D = {1: 1.35e9, 2: 2.9e9}
+DIRECT_MEM_EXPONENT = 1.2
 
 #: Voigt index -> tensor index pair: 2D [11, 22, 12], 3D [11, 22, 33, 23, 13, 12]
 VOIGT = {2: ((0, 0), (1, 1), (0, 1)), 3: ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))}
@@ -502,8 +517,57 @@ def _check_options(bc, degree, solver):
         raise InputError("bc", bc, f"one of {BC_KINDS}")
     if degree not in DEGREES:
         raise InputError("degree", degree, f"one of {DEGREES}")
-    if solver not in SOLVERS:
-        raise InputError("solver", solver, f"one of {SOLVERS}")
+    if solver not in SOLVER_CHOICES:
+        raise InputError("solver", solver, f"one of {SOLVER_CHOICES}")
+
+
+def direct_memory_estimate(ndofs: int, degree: int, ranks: int) -> float:
+    """Estimated peak memory (bytes, all ranks) of the MUMPS solve of a 3D cell (DIRECT_MEM_3D)."""
+    return DIRECT_MEM_3D[degree] * (ndofs / 1e5) ** DIRECT_MEM_EXPONENT * (1.0 + 0.35 * (ranks - 1))
+
+
+def available_memory() -> float | None:
+    """MemAvailable of this machine (bytes), None where /proc/meminfo is not readable."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def _machine_memory(comm) -> float | None:
+    """The available memory of the nodes the ranks of comm run on (bytes; each node counted once),
+    the same on every rank; None where a node cannot tell."""
+    name = MPI.Get_processor_name()
+    have = available_memory()
+    seen = comm.allgather((name, have))
+    per_node = dict(seen)
+    if any(v is None for v in per_node.values()):
+        return None
+    return float(sum(per_node.values()))
+
+
+def resolve_solver(solver: str, dim: int, ndofs: int, degree: int, ranks: int,
+                   available: float | None = None) -> tuple[str, str]:
+    """The solver to run and why: "auto" -> direct for 2D cells and 3D cells of at most
+    AUTO_DIRECT_MAX_DOFS_3D dofs, iterative above; a direct 3D solve whose memory estimate
+    (direct_memory_estimate) exceeds the available memory is refused (InputError) before it starts."""
+    if solver == "auto":
+        if dim == 3 and ndofs > AUTO_DIRECT_MAX_DOFS_3D:
+            return "iterative", f"auto: iterative (3D cell, {ndofs} dofs > {AUTO_DIRECT_MAX_DOFS_3D})"
+        why = "2D cell" if dim == 2 else f"3D cell, {ndofs} dofs <= {AUTO_DIRECT_MAX_DOFS_3D}"
+        return "direct", f"auto: direct ({why})"
+    if solver == "direct" and dim == 3:
+        need = direct_memory_estimate(ndofs, degree, ranks)
+        have = available_memory() if available is None else available
+        if have is not None and need > have:
+            raise InputError("solver", solver, "iterative or auto for this cell",
+                             f"MUMPS on {ndofs} P{degree} dofs on {ranks} rank(s) needs about "
+                             f"{need / 1e9:.1f} GB, the machine has {have / 1e9:.1f} GB available")
+    return solver, "given"
 
 
 def _find_node(cell: "_Cell", point) -> int:
@@ -545,7 +609,7 @@ def default_rtol(dim: int, solver: str) -> float:
 
 
 def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", degree: int = 1,
-               solver: str = "direct", rtol: float | None = None, keep_fields: bool = False,
+               solver: str = "auto", rtol: float | None = None, keep_fields: bool = False,
                symmetry_tol: float = SYMMETRY_TOL, plane: str = "strain",
                energy_tol: float | None = None) -> ElasticResult:
     """Effective C* of the RVE for one boundary-condition kind: 3x3 (2D) or 6x6 (3D).
@@ -562,13 +626,8 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
     _check_options(bc, degree, solver)
     if energy_tol is not None:
         check_range("energy_tol", energy_tol, 0.0, 1.0, lo_open=True, hi_open=True)
-    elif rtol is None and bc == "periodic" and solver == "iterative" and rve.mesh.geometry.dim == 3:
-        energy_tol = ENERGY_TOL_3D
-    if bc != "periodic" or solver != "iterative":
-        energy_tol = None
-    if rtol is None:
-        rtol = default_rtol(rve.mesh.geometry.dim, solver)
-    check_range("rtol", rtol, 0.0, 1.0, lo_open=True, hi_open=True)
+    if rtol is not None:
+        check_range("rtol", rtol, 0.0, 1.0, lo_open=True, hi_open=True)
     check_plane(plane, "plane")
     materials = materials or MaterialSet()
     if plane == "stress" and rve.mesh.geometry.dim == 3:
@@ -576,6 +635,16 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
     t0 = time.perf_counter()
     cell = _Cell(rve, in_plane(materials, plane), degree)
     comm = cell.comm
+    dim = rve.mesh.geometry.dim
+    asked = solver
+    solver, solver_choice = resolve_solver(solver, dim, cell.ndofs, degree, comm.size,
+                                           available=_machine_memory(comm) if solver == "direct" and dim == 3 else None)
+    if energy_tol is None and rtol is None and bc == "periodic" and solver == "iterative" and dim == 3:
+        energy_tol = ENERGY_TOL_3D
+    if bc != "periodic" or solver != "iterative":
+        energy_tol = None
+    if rtol is None:
+        rtol = default_rtol(dim, solver)
     K = None
     if bc != "periodic":      # the periodic path assembles its reduced operator directly
         K = dolfinx.fem.petsc.assemble_matrix(cell.a)
@@ -603,11 +672,11 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
     if degree == 1 and max(materials.ceramic.nu, materials.polymer.nu) > NU_LOCKING:
         notes.append(f"a phase has nu > {NU_LOCKING:g}: P1 locks mildly (C66 +1.2 % measured at nu 0.4999, not "
                      f"monotone in h); --degree 2 is recommended")
-    checks = {**checks, "notes": notes}
+    checks = {**checks, "notes": notes, "solver_choice": solver_choice}
     inputs = {"materials": materials.to_dict(),
               "mesh": {"file": getattr(rve, "path", None), "sha256": getattr(rve, "sha256", None),
                        "x0": list(cell.x0), "lengths": list(cell.L)},
-              "options": {"bc": bc, "degree": degree, "solver": solver,
+              "options": {"bc": bc, "degree": degree, "solver": solver, "solver_asked": asked,
                           "rtol": None if energy_tol is not None else rtol,
                           **({"energy_tol": energy_tol} if energy_tol is not None else {}),
                           **({"plane": plane} if cell.dim == 2 else {}),
@@ -639,6 +708,8 @@ def periodic_fields(rve, strains, materials: MaterialSet | None = None, degree: 
     """
     _check_options("periodic", degree, solver)
     cell = _Cell(rve, materials or MaterialSet(), degree)
+    solver, _ = resolve_solver(solver, cell.dim, cell.ndofs, degree, cell.comm.size,
+                               available=_machine_memory(cell.comm) if solver == "direct" and cell.dim == 3 else None)
     strains = [np.asarray(E, float).reshape(cell.dim, cell.dim) for E in strains]
     C, res, checks, *_, fields = _run_periodic(cell, None, solver, 1e-12, True, strains)
     return [{"u": f, "sigma": C[:, j], "eps": checks["avg_strain"][j], "residual": res[j]}

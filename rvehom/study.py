@@ -136,9 +136,9 @@ def _table(data: dict, key: str, where: str) -> dict | None:
 
 def _check_elastic(t: dict) -> dict:
     """The [elastic] table with its defaults, validated."""
-    from .elastic import DEGREES, SOLVERS
+    from .elastic import DEGREES, SOLVER_CHOICES
     e = {**ELASTIC_DEFAULTS, **t}
-    for k, allowed in (("bc", BC_KINDS), ("degree", DEGREES), ("solver", SOLVERS)):
+    for k, allowed in (("bc", BC_KINDS), ("degree", DEGREES), ("solver", SOLVER_CHOICES)):
         if e[k] not in allowed or isinstance(e[k], bool):
             raise InputError(f"study elastic.{k}", e[k], f"one of {list(allowed)}")
     e["rtol"] = check_range("study elastic.rtol", e["rtol"], 0.0, 1.0, lo_open=True, hi_open=True)

@@ -2,7 +2,7 @@
 
     rvehom elastic (--mesh FILE.msh | --config rectangular --vf 0.95 [--h H] [--side S])
                    [--bc periodic|simplified|kinematic|traction] [--degree 1|2]
-                   [--solver direct|iterative] [--ceramic-E ... | --materials M.toml]
+                   [--solver auto|direct|iterative] [--ceramic-E ... | --materials M.toml]
                    [--json out.json] [--card CARD.inp|CARD.json] [--fields DIR]   (also under mpirun -n N)
 
 A 3D mesh (tetrahedra, `rvehom mesh CONFIG --dim 3`) gives the 6x6 C*, the engineering
@@ -24,13 +24,15 @@ from .options import (add_bc, add_common_outputs, add_fields, add_material_argum
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of `rvehom elastic` (SI units)."""
     from ..anisotropy3d import SYMMETRY_TOL
-    from ..elastic import DEGREES, SOLVERS
+    from ..elastic import AUTO_DIRECT_MAX_DOFS_3D, DEGREES, SOLVER_CHOICES
     add_mesh_source(p)
     add_mesh_cache(p)
     add_bc(p)
     p.add_argument("--degree", type=int, choices=DEGREES, default=1, help="Lagrange degree (default 1)")
-    p.add_argument("--solver", choices=SOLVERS, default="direct",
-                   help="direct: MUMPS LU; iterative: CG + GAMG with rigid-body near-null space")
+    p.add_argument("--solver", choices=SOLVER_CHOICES, default="auto",
+                   help="direct: MUMPS LU; iterative: CG + GAMG with rigid-body near-null space; auto "
+                        f"(default): direct for 2D cells and 3D cells up to {AUTO_DIRECT_MAX_DOFS_3D} dofs, "
+                        "iterative above (a direct 3D solve that would not fit the machine's memory is refused)")
     from ..elastic import DEFAULT_RTOL, ENERGY_TOL_3D, ITERATIVE_RTOL_3D
     p.add_argument("--rtol", type=number, default=None,
                    help=f"iterative: CG relative residual tolerance (default {DEFAULT_RTOL:g}; 3D cells "
@@ -54,7 +56,8 @@ def _head(r, order: str, U: str, G: float) -> list[str]:
     """Run line and the C* table (in the unit U = G Pa, n/a where not given)."""
     import numpy as np
     plane = "plane stress, " if getattr(r, "plane", "strain") == "stress" else ""   # plane strain: as before
-    lines = [f"{plane}bc {r.bc}, P{r.degree}, {r.solver}, {r.ndofs} dofs ({r.ndofs_solved} solved), "
+    auto = " (auto)" if str(r.checks.get("solver_choice", "")).startswith("auto") else ""
+    lines = [f"{plane}bc {r.bc}, P{r.degree}, {r.solver}{auto}, {r.ndofs} dofs ({r.ndofs_solved} solved), "
              f"{r.ranks} rank(s), measured vf {r.vf:.6f}",
              f"C* ({U}, Voigt {order}, engineering shear):"]
     for row in np.asarray(r.C):
@@ -115,7 +118,7 @@ def format_result(r) -> str:
     return "\n".join(lines)
 
 
-def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "direct", rtol: float | None = None,
+def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "auto", rtol: float | None = None,
             json_path=None, quiet: bool = False, card_path=None, symmetry_tol: float | None = None,
             fields_dir=None, plane: str = "strain", energy_tol: float | None = None, mesh_cache: bool | None = None):
     """Homogenise the cell of a MeshSource, print the table on rank 0, write the JSON (and, for a
