@@ -52,12 +52,13 @@ from .reduced import ReducedSystem, energy_cg
 
 from .loading import BC_KINDS  # noqa: E402  (one list for every command)
 SOLVERS = ("direct", "iterative")
-#: what a caller may ask for: a solver, or "auto" (resolve_solver: direct for 2D cells and small 3D
-#: cells, CG + GAMG for 3D cells above AUTO_DIRECT_MAX_DOFS_3D)
+#: what a caller may ask for: a solver, or "auto" (resolve_solver: CG + GAMG for periodic 3D cells
+#: above AUTO_DIRECT_MAX_DOFS_3D, direct otherwise)
 SOLVER_CHOICES = SOLVERS + ("auto",)
 DEGREES = (1, 2)
-#: "auto" keeps MUMPS (exact to round-off) for 3D cells up to this many dofs and takes CG + GAMG
-#: above: on the 2-core machine, 2 ranks, idle, the energy-stopped CG gave the full 6x6 C* of a
+#: "auto" keeps MUMPS (exact to round-off) for periodic 3D cells up to this many dofs and takes CG +
+#: GAMG, stopped on the energy error (ENERGY_TOL_3D), above (the other bc kinds stop CG on the
+#: residual, whose C* error at the 3D rtol is ~1e-3 on small cells: they stay direct): on the 2-core machine, 2 ranks, idle, the energy-stopped CG gave the full 6x6 C* of a
 #: 36k-dof brick cell in 0.70 s against 1.68 s for MUMPS and of a 145k-dof one in 2.8 s against
 #: 11.2 s (0.42 / 1.25 GB), C* within 1.9e-6 / 8.5e-7 of the direct one (docs/3d.md, "Solver choice")
 AUTO_DIRECT_MAX_DOFS_3D = 30_000
@@ -551,23 +552,28 @@ def _machine_memory(comm) -> float | None:
 
 
 def resolve_solver(solver: str, dim: int, ndofs: int, degree: int, ranks: int,
-                   available: float | None = None) -> tuple[str, str]:
-    """The solver to run and why: "auto" -> direct for 2D cells and 3D cells of at most
-    AUTO_DIRECT_MAX_DOFS_3D dofs, iterative above; a direct 3D solve whose memory estimate
-    (direct_memory_estimate) exceeds the available memory is refused (InputError) before it starts."""
+                   available: float | None = None, bc: str = "periodic") -> tuple[str, str]:
+    """The solver to run and why: "auto" -> iterative for periodic 3D cells of more than
+    AUTO_DIRECT_MAX_DOFS_3D dofs, direct otherwise; a direct 3D solve (asked or chosen) whose memory
+    estimate (direct_memory_estimate) exceeds the available memory is refused (InputError) before
+    it starts."""
+    why = "given"
     if solver == "auto":
-        if dim == 3 and ndofs > AUTO_DIRECT_MAX_DOFS_3D:
-            return "iterative", f"auto: iterative (3D cell, {ndofs} dofs > {AUTO_DIRECT_MAX_DOFS_3D})"
-        why = "2D cell" if dim == 2 else f"3D cell, {ndofs} dofs <= {AUTO_DIRECT_MAX_DOFS_3D}"
-        return "direct", f"auto: direct ({why})"
+        if dim == 3 and bc == "periodic" and ndofs > AUTO_DIRECT_MAX_DOFS_3D:
+            return "iterative", f"auto: iterative (periodic 3D cell, {ndofs} dofs > {AUTO_DIRECT_MAX_DOFS_3D})"
+        why = ("auto: direct (2D cell)" if dim == 2 else
+               f"auto: direct (3D cell, {ndofs} dofs <= {AUTO_DIRECT_MAX_DOFS_3D})" if bc == "periodic" else
+               f"auto: direct (bc {bc}: CG stops on the residual)")
+        solver = "direct"
     if solver == "direct" and dim == 3:
         need = direct_memory_estimate(ndofs, degree, ranks)
         have = available_memory() if available is None else available
         if have is not None and need > have:
-            raise InputError("solver", solver, "iterative or auto for this cell",
+            raise InputError("solver", solver if why == "given" else "auto -> direct",
+                             "iterative for this cell (--solver iterative)",
                              f"MUMPS on {ndofs} P{degree} dofs on {ranks} rank(s) needs about "
                              f"{need / 1e9:.1f} GB, the machine has {have / 1e9:.1f} GB available")
-    return solver, "given"
+    return solver, why
 
 
 def _find_node(cell: "_Cell", point) -> int:
@@ -638,7 +644,7 @@ def homogenise(rve, materials: MaterialSet | None = None, bc: str = "periodic", 
     dim = rve.mesh.geometry.dim
     asked = solver
     solver, solver_choice = resolve_solver(solver, dim, cell.ndofs, degree, comm.size,
-                                           available=_machine_memory(comm) if solver == "direct" and dim == 3 else None)
+                                           available=_machine_memory(comm) if dim == 3 else None, bc=bc)
     if energy_tol is None and rtol is None and bc == "periodic" and solver == "iterative" and dim == 3:
         energy_tol = ENERGY_TOL_3D
     if bc != "periodic" or solver != "iterative":
@@ -709,7 +715,7 @@ def periodic_fields(rve, strains, materials: MaterialSet | None = None, degree: 
     _check_options("periodic", degree, solver)
     cell = _Cell(rve, materials or MaterialSet(), degree)
     solver, _ = resolve_solver(solver, cell.dim, cell.ndofs, degree, cell.comm.size,
-                               available=_machine_memory(cell.comm) if solver == "direct" and cell.dim == 3 else None)
+                               available=_machine_memory(cell.comm) if cell.dim == 3 else None)
     strains = [np.asarray(E, float).reshape(cell.dim, cell.dim) for E in strains]
     C, res, checks, *_, fields = _run_periodic(cell, None, solver, 1e-12, True, strains)
     return [{"u": f, "sigma": C[:, j], "eps": checks["avg_strain"][j], "residual": res[j]}

@@ -23,6 +23,12 @@ def test_resolve_solver_rules():
     s, why = resolve_solver("auto", 3, AUTO_DIRECT_MAX_DOFS_3D + 1, 1, 1)
     assert s == "iterative" and "auto" in why and str(AUTO_DIRECT_MAX_DOFS_3D) in why
     assert resolve_solver("iterative", 3, 10, 1, 1) == ("iterative", "given")
+    assert resolve_solver("iterative", 3, 10**8, 1, 1, available=1.0) == ("iterative", "given")
+    # the non-periodic kinds stop CG on the residual (C* error ~1e-3 at the 3D rtol): auto stays direct
+    s, why = resolve_solver("auto", 3, 10**6, 1, 2, available=1e12, bc="kinematic")
+    assert s == "direct" and "kinematic" in why
+    with pytest.raises(InputError, match="auto -> direct"):
+        resolve_solver("auto", 3, 10**6, 1, 2, available=1e9, bc="traction")
     # the memory model grows with dofs, degree and ranks, and covers the measured peaks
     assert direct_memory_estimate(329_000, 1, 1) >= 5.04e9
     assert direct_memory_estimate(329_000, 1, 2) >= 6.63e9
