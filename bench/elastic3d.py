@@ -270,6 +270,30 @@ def _rtol_text(rtol: float | None = RTOL) -> str:
     return f"{ITERATIVE_RTOL_3D:g} (rvehom's 3D default)"
 
 
+def baseline_lines(data: dict) -> list[str]:
+    """The before/after table of a --baseline run (data['baseline_ab'])."""
+    lines = ["", "### Before/after (P1 CG + GAMG, 2 ranks, alternating runs, same mesh)", "",
+             f"`{data.get('baseline_command', '')}`", "",
+             "mesh read: rvehom.mesh.load (the .msh, or this checkout's binary copy: `cold` = first read, "
+             "which writes it; `hit` = read from it); C* s: rvehom.elastic.homogenise (forms, assembly, "
+             "P^T K P, set-up, six solves, averages); wall: the whole `mpirun` process (start-up, JIT "
+             "warm-up, read, C*).", "",
+             "| variant | dofs | CG stop (rtol or energy tol) | mesh read s | C* s | assembly s | set-up s | solve s (set-up + 6 solves) | "
+             "iterations | wall s | C* vs first row | memory GB | load before / after |", "|" + "---|" * 13]
+    ok = [r for r in data["baseline_ab"] if "timings" in r]
+    for r in ok:
+        t = r["timings"]
+        tag = {"hit": " (hit)", "written": " (cold)"}.get(r.get("mesh_cache"), "")
+        stop = f"energy {r['energy_tol']:g}" if r.get("energy_tol") else r.get("rtol", "?")
+        lines.append(f"| {r['variant']}{tag} | {r['ndofs']} | {stop} | "
+                         f"{r['load_s']:.1f} | {t['total_s']:.1f} | "
+                         f"{t['assemble_s']:.1f} | {r['setup_s']:.1f} | {t['solve_s']:.1f} | {r['iterations'][0]} | "
+                         f"{r.get('wall_s', float('nan')):.1f} | "
+                         f"{rel_err(r['C'], ok[0]['C']):.1e} | {r['rss_bytes'] / 1e9:.2f} | "
+                         f"{r['load_before']} / {r['load_after']} |")
+    return lines
+
+
 def section(data: dict) -> str:
     """The '## 3D elastic' section of bench/RESULTS.md."""
     m = data["machine"]
@@ -305,6 +329,15 @@ def section(data: dict) -> str:
             if "C" in r and ref is not None:
                 r["error_C"], r["is_ref"] = rel_err(r["C"], ref), False
         lines += table(sw["rows"]) + ["", "Goals (this run):"] + goal_lines(sw["rows"])
+    idle = ROOT / "bench" / "elastic3d_cg_energy.json"
+    if idle.exists():
+        sw = json.loads(idle.read_text())
+        lines += ["", "### P1 CG + GAMG, reduced assembly and energy stop (2 ranks), idle machine", "",
+                  f"`{sw['command']}` ({sw['created']}; bench/elastic3d_cg_energy.json). Nothing else ran on "
+                  "the machine (load averages in the table).", ""]
+        lines += table(sw["rows"]) + ["", "Goals (this run):"] + goal_lines(sw["rows"])
+        if sw.get("baseline_ab"):
+            lines += baseline_lines(sw)
     profiles = sorted((ROOT / "bench").glob("elastic3d_solver_f*.json"))
     if profiles:
         from elastic3d_solver import render
@@ -319,25 +352,7 @@ def section(data: dict) -> str:
         lines += ["", "### Mesh reading: the .msh path by phase, and the binary copy (rvehom.meshcache)", "",
                   render_read(str(mread))]
     if data.get("baseline_ab"):
-        lines += ["", "### Before/after (P1 CG + GAMG, 2 ranks, alternating runs, same mesh)", "",
-                  f"`{data.get('baseline_command', '')}`", "",
-                  "mesh read: rvehom.mesh.load (the .msh, or this checkout's binary copy: `cold` = first read, "
-                  "which writes it; `hit` = read from it); C* s: rvehom.elastic.homogenise (forms, assembly, "
-                  "P^T K P, set-up, six solves, averages); wall: the whole `mpirun` process (start-up, JIT "
-                  "warm-up, read, C*).", "",
-                  "| variant | dofs | CG stop (rtol or energy tol) | mesh read s | C* s | assembly s | set-up s | solve s (set-up + 6 solves) | "
-                  "iterations | wall s | C* vs first row | memory GB | load before / after |", "|" + "---|" * 13]
-        ok = [r for r in data["baseline_ab"] if "timings" in r]
-        for r in ok:
-            t = r["timings"]
-            tag = {"hit": " (hit)", "written": " (cold)"}.get(r.get("mesh_cache"), "")
-            stop = f"energy {r['energy_tol']:g}" if r.get("energy_tol") else r.get("rtol", "?")
-            lines.append(f"| {r['variant']}{tag} | {r['ndofs']} | {stop} | "
-                         f"{r['load_s']:.1f} | {t['total_s']:.1f} | "
-                         f"{t['assemble_s']:.1f} | {r['setup_s']:.1f} | {t['solve_s']:.1f} | {r['iterations'][0]} | "
-                         f"{r.get('wall_s', float('nan')):.1f} | "
-                         f"{rel_err(r['C'], ok[0]['C']):.1e} | {r['rss_bytes'] / 1e9:.2f} | "
-                         f"{r['load_before']} / {r['load_after']} |")
+        lines += baseline_lines(data)
     if data.get("peer"):
         lines += ["", "### Peer (sfepy, same meshes, P1, one process, direct solver as sfepy chose)", "",
                   "| level f | dofs | max rel. diff of C* vs rvehom P1 | sfepy wall s | sfepy solver s | "
