@@ -72,20 +72,62 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: seconds a rank that stops with an error waits for the other ranks to stop with theirs (then the
+#: line is printed once, by rank 0); past it every rank prints its own line
+ERROR_GATHER_S = 3.0
+
+
+def _error_comm():
+    """A private duplicate of COMM_WORLD for the error report (its barrier cannot meet another
+    collective), made by every rank before the command runs; None for a run on one rank (the
+    launcher's size variable, so a one-rank run does not start MPI here)."""
+    import os
+    size = os.environ.get("PMI_SIZE") or os.environ.get("OMPI_COMM_WORLD_SIZE") or "1"
+    if not size.isdigit() or int(size) <= 1:
+        return None
+    import dolfinx_solver  # noqa: F401  (must precede petsc4py / dolfinx: the MPI they use)
+    from mpi4py import MPI
+    return MPI.COMM_WORLD.Dup() if MPI.COMM_WORLD.size > 1 else None
+
+
+def _report(comm, line: str) -> None:
+    """Print an error line once. On several ranks: when every rank stops with an error within
+    ERROR_GATHER_S, rank 0 prints each distinct line once (a line only some ranks have is marked
+    with their ranks); otherwise each rank prints its own, marked with its rank."""
+    if comm is None:
+        print(line, file=sys.stderr)
+        return
+    import time
+    req = comm.Ibarrier()
+    t0 = time.monotonic()
+    while not req.Test():
+        if time.monotonic() - t0 > ERROR_GATHER_S:
+            print(f"{line} (rank {comm.rank})", file=sys.stderr)
+            return
+        time.sleep(0.01)
+    lines = comm.gather(line, root=0)
+    if comm.rank == 0:
+        for u in dict.fromkeys(lines):
+            ranks = [r for r, x in enumerate(lines) if x == u]
+            print(u if len(ranks) == len(lines) else f"{u} (rank {', '.join(map(str, ranks))})", file=sys.stderr)
+
+
 def main(argv=None) -> int:
     """Entry point: parse, run, and turn errors into one clear line: exit 2 bad input, 3 numerical
-    stop (what was written is kept), 4 a file could not be written (disk full, permissions)."""
+    stop (what was written is kept), 4 a file could not be written (disk full, permissions). On
+    several ranks the line is printed once when every rank stops with it (_report)."""
     args = build_parser().parse_args(argv)
+    ecomm = _error_comm()
     try:
         rc = args._run(args)
     except (InputError, MeshCheckError) as e:
-        print(f"rvehom {args.command}: error: {e}", file=sys.stderr)
+        _report(ecomm, f"rvehom {args.command}: error: {e}")
         return 2
     except SimulationError as e:
-        print(f"rvehom {args.command}: stopped: {e}", file=sys.stderr)
+        _report(ecomm, f"rvehom {args.command}: stopped: {e}")
         return 3
     except OSError as e:             # disk full, permissions: whole rows / no temp files are left
-        print(f"rvehom {args.command}: error: {e}", file=sys.stderr)
+        _report(ecomm, f"rvehom {args.command}: error: {e}")
         return 4
     return int(rc or 0)
 

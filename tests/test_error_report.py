@@ -1,0 +1,33 @@
+"""Errors of a run on several ranks reach the user once (rvehom.cli._report)."""
+
+from conftest import run_mpi
+
+
+def _lines(r):
+    return [x for x in r.stderr.splitlines() if x.startswith("rvehom x:")]
+
+
+def test_a_collective_error_is_printed_once():
+    assert _lines(run_mpi(2, ["tests/mpi_error_report.py", "same"])) == ["rvehom x: error: the same"]
+
+
+def test_different_lines_are_printed_with_their_ranks():
+    got = _lines(run_mpi(2, ["tests/mpi_error_report.py", "differ"]))
+    assert sorted(got) == ["rvehom x: error: rank line 0 (rank 0)", "rvehom x: error: rank line 1 (rank 1)"]
+
+
+def test_an_error_on_one_rank_is_printed_by_that_rank():
+    assert _lines(run_mpi(2, ["tests/mpi_error_report.py", "one"])) == ["rvehom x: error: only here (rank 1)"]
+
+
+def test_cli_error_under_mpirun_once():
+    """A bad option seen by both ranks of `mpirun -n 2 rvehom ...`: exit 2, one line."""
+    import subprocess
+    import sys
+    from conftest import ROOT, mpirun_exe
+    r = subprocess.run([mpirun_exe(), "-n", "2", sys.executable, "-m", "rvehom.cli", "strength", "--mesh",
+                        "meshes/rectangular_95.msh", "--static", "--rate", "10"],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 2
+    err = [x for x in r.stderr.splitlines() if x.startswith("rvehom strength: error:")]
+    assert len(err) == 1 and "--rate" in err[0]
