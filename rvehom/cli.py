@@ -85,9 +85,15 @@ def _error_comm():
     size = os.environ.get("PMI_SIZE") or os.environ.get("OMPI_COMM_WORLD_SIZE") or "1"
     if not size.isdigit() or int(size) <= 1:
         return None
-    import dolfinx_solver  # noqa: F401  (must precede petsc4py / dolfinx: the MPI they use)
-    from mpi4py import MPI
-    return MPI.COMM_WORLD.Dup() if MPI.COMM_WORLD.size > 1 else None
+    global _ERROR_COMM
+    if _ERROR_COMM is None:          # one per process (main may be called many times in a script)
+        import dolfinx_solver  # noqa: F401  (must precede petsc4py / dolfinx: the MPI they use)
+        from mpi4py import MPI
+        _ERROR_COMM = MPI.COMM_WORLD.Dup() if MPI.COMM_WORLD.size > 1 else False
+    return _ERROR_COMM or None
+
+
+_ERROR_COMM = None
 
 
 def _report(comm, line: str) -> None:
