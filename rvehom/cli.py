@@ -96,10 +96,12 @@ def _error_comm():
 _ERROR_COMM = None
 
 
-def _report(comm, line: str) -> None:
+def _report(comm, line: str, code: int) -> None:
     """Print an error line once. On several ranks: when every rank stops with an error within
     ERROR_GATHER_S, rank 0 prints each distinct line once (a line only some ranks have is marked
-    with their ranks); otherwise each rank prints its own, marked with its rank."""
+    with their ranks) and every rank returns; otherwise (the other ranks are not in error and
+    would wait for this one forever) this rank prints its line marked with its rank and aborts
+    the whole job with `code`."""
     if comm is None:
         print(line, file=sys.stderr)
         return
@@ -108,8 +110,9 @@ def _report(comm, line: str) -> None:
     t0 = time.monotonic()
     while not req.Test():
         if time.monotonic() - t0 > ERROR_GATHER_S:
-            print(f"{line} (rank {comm.rank})", file=sys.stderr)
-            return
+            print(f"{line} (rank {comm.rank}; the other ranks were not stopped: the job is aborted)",
+                  file=sys.stderr, flush=True)
+            comm.Abort(code)
         time.sleep(0.01)
     lines = comm.gather(line, root=0)
     if comm.rank == 0:
@@ -127,13 +130,13 @@ def main(argv=None) -> int:
     try:
         rc = args._run(args)
     except (InputError, MeshCheckError) as e:
-        _report(ecomm, f"rvehom {args.command}: error: {e}")
+        _report(ecomm, f"rvehom {args.command}: error: {e}", 2)
         return 2
     except SimulationError as e:
-        _report(ecomm, f"rvehom {args.command}: stopped: {e}")
+        _report(ecomm, f"rvehom {args.command}: stopped: {e}", 3)
         return 3
     except OSError as e:             # disk full, permissions: whole rows / no temp files are left
-        _report(ecomm, f"rvehom {args.command}: error: {e}")
+        _report(ecomm, f"rvehom {args.command}: error: {e}", 4)
         return 4
     return int(rc or 0)
 

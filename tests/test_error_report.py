@@ -16,8 +16,16 @@ def test_different_lines_are_printed_with_their_ranks():
     assert sorted(got) == ["rvehom x: error: rank line 0 (rank 0)", "rvehom x: error: rank line 1 (rank 1)"]
 
 
-def test_an_error_on_one_rank_is_printed_by_that_rank():
-    assert _lines(run_mpi(2, ["tests/mpi_error_report.py", "one"])) == ["rvehom x: error: only here (rank 1)"]
+def test_an_error_on_one_rank_is_printed_by_that_rank_and_ends_the_job():
+    """The other rank waits in a collective: the job ends (no hang) with the error's exit code."""
+    import subprocess
+    import sys
+    from conftest import ROOT, mpirun_exe
+    r = subprocess.run([mpirun_exe(), "-n", "2", sys.executable, "tests/mpi_error_report.py", "one"],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 2
+    got = _lines(r)
+    assert len(got) == 1 and got[0].startswith("rvehom x: error: only here (rank 1;") and "aborted" in got[0]
 
 
 def test_cli_error_under_mpirun_once():
