@@ -51,7 +51,8 @@ def add_arguments(p) -> None:
                    help="snap-back strength reduction margin (docs/explicit.md; default 0.05)")
     p.add_argument("--kernel", choices=("auto", "numpy", "compiled"), default="auto",
                    help="explicit step: the compiled fused kernel (numba) or the numpy path (default auto: "
-                        "compiled when it can run here, else numpy with a one-line note)")
+                        "compiled when it can run here, else numpy with a one-line note; 3D cells: compiled "
+                        "strain and force passes, numpy law)")
     p.add_argument("--assembly", choices=("scatter", "deterministic"), default="scatter",
                    help="compiled kernel's force sums: scatter (default) or deterministic (bit-identical results "
                         "on any rank count; costs 20-50 %% more per step on one rank, docs/explicit.md)")

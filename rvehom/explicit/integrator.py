@@ -118,6 +118,7 @@ class ExplicitRVE:
         # the compiled kernel is 2D and needs the periodic reduced space; the numpy path does every kind
         self.kernel = fused.select_kernel(opt.kernel) if opt.bc == "periodic" and self.ops.dim == 2 else "numpy"
         self._fused: fused.FusedStep | None = None
+        self._setup_g3()
         make_law = laws.from_materials if self.ops.dim == 2 else laws.from_materials_3d
         field = {}
         if self.ops.dim == 2 and laws.scatter.scatter_phases(self.materials):   # per-tile f_t (laws.scatter)
@@ -139,6 +140,18 @@ class ExplicitRVE:
         self._timings["setup_s"] = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ assembly
+    def _setup_g3(self) -> None:
+        """3D cells: the strain and force mat-vecs compiled per tetrahedron (rvehom.gather3d; the
+        law stays numpy) unless the numpy kernel is asked for or they cannot run on every rank."""
+        self._g3 = None
+        kernel = self.options.kernel
+        self._g3_reason = "numpy requested" if kernel == "numpy" else ""
+        if self.ops.dim == 3 and kernel != "numpy" and fused.select_kernel(kernel) == "compiled":
+            from ..gather3d import Gather3D
+            g3, why = Gather3D.build(self.ops)
+            every = self.comm.allreduce(g3 is not None, op=MPI.LAND)
+            self._g3, self._g3_reason = (g3, "") if every else (None, why or "another rank has no compiled passes")
+
     def _build(self, rve, periodic_factory=None) -> None:
         """Operators, cell arrays and the affine-motion terms on rve."""
         ops = ReducedOperators(rve, self.materials, self.options.bc, periodic_factory)
@@ -381,12 +394,19 @@ class ExplicitRVE:
         vec = self.ops.vec
         e = self.eps
         E = self.macro_strain()
-        for k in range(self.ops.nv):
-            e[k].fill(E[k])
-        _matvec_add(self.ops.Se, vec.u, e.ravel())         # eps = E(t) + B_r u / measure
+        g3 = self._g3
+        if g3 is not None:                                   # 3D: compiled per-tetrahedron passes
+            g3.strain(vec.u, E, e)
+        else:
+            for k in range(self.ops.nv):
+                e[k].fill(E[k])
+            _matvec_add(self.ops.Se, vec.u, e.ravel())     # eps = E(t) + B_r u / measure
         _, self.state = self.law.update(e.T, self.state, out=self.sig.T, inplace=True)
         vec.f.fill(0.0)
-        _matvec_add(self.ops.ST, self.sig.ravel(), vec.f)  # f = B_r^T sig
+        if g3 is not None:
+            g3.force(self.sig, vec.f)
+        else:
+            _matvec_add(self.ops.ST, self.sig.ravel(), vec.f)  # f = B_r^T sig
         Ed, P = self.Edot, 0.0
         for k in range(self.ops.nv):                         # sum of measure x stress . dE/dt (no BLAS)
             if Ed[k] != 0.0:
@@ -664,7 +684,8 @@ class ExplicitRVE:
             "cells": self.comm.allreduce(self.nc), "reduced_dofs": self.n_red_global,
             "dt": self.dt, "dt_crit": self.dt_crit, "dt_crit_element_bound": self.dt_crit_element,
             "volume_m2": self.volume, "bc": self.options.bc, "damage": self._law_info(),
-            "kernel": self.kernel, "assembly": self.options.assembly if self.kernel == "compiled" else "scatter",
+            "kernel": self.kernel if self._g3 is None else "compiled-3d",
+            "assembly": self.options.assembly if self.kernel == "compiled" else "scatter",
         }
 
     def _law_info(self) -> dict:
@@ -751,6 +772,7 @@ class ExplicitRVE:
         nodal_all = {k: gather_global(comm, v, g_nodes, n_nodes) for k, v in nodal.items()}
         t1 = time.perf_counter()
         self._build(remesh.rve, periodic_factory=remesh.periodic_factory)
+        self._setup_g3()
         t2 = time.perf_counter()
         cp = np.asarray(remesh.cell_parent, np.int64)
         if cp.size != self.nc:
