@@ -6,7 +6,9 @@ The 3D numpy step spends ~60 % of its time in those two scipy mat-vecs: a row of
 operator carries its own column indices and values (18-36 non-zeros per tetrahedron and
 operator, ~0.25-0.45 kB read per cell and mat-vec), while a tetrahedron is fully described by
 12 dof indices and 12 numbers V dN_a/dx_j (0.14 kB), read once for the strain and once for the
-force. The law stays the numpy one (rvehom.laws.crack3d, its Gershgorin fast path).
+force. The effective stress C eps and the law's Gershgorin screen are compiled too (`stress_pass`,
+the same operations as rvehom.laws.crack3d); the cells the screen selects and the damaged ones go
+through the numpy law (`CellLaw3D.update_candidates`).
 
 The per-cell arrays are read from the model's own operator S (area x strain, component-major
 rows, Voigt [11, 22, 33, 23, 13, 12], engineering shears): g[c, a, j] is the e_jj row's entry at
@@ -28,9 +30,10 @@ MATCH_TOL = 1e-13
 
 
 @_jit
-def strain_pass(dofs, g, inv_area, u, E, eps):
-    """eps[k, c] = E[k] + (B u)_k / V_c for every tetrahedron c (Voigt, engineering shears)."""
-    nc = dofs.shape[0]
+def strain_pass(nodes, g, inv_area, u, E, eps):
+    """eps[k, c] = E[k] + (B u)_k / V_c for every tetrahedron c (Voigt, engineering shears); nodes:
+    the reduced node of each vertex (its dofs 3 node + i)."""
+    nc = nodes.shape[0]
     for c in range(nc):
         exx = 0.0
         eyy = 0.0
@@ -39,9 +42,10 @@ def strain_pass(dofs, g, inv_area, u, E, eps):
         gxz = 0.0
         gxy = 0.0
         for a in range(4):
-            ux = u[dofs[c, 3 * a]]
-            uy = u[dofs[c, 3 * a + 1]]
-            uz = u[dofs[c, 3 * a + 2]]
+            d = 3 * nodes[c, a]
+            ux = u[d]
+            uy = u[d + 1]
+            uz = u[d + 2]
             gx = g[c, a, 0]
             gy = g[c, a, 1]
             gz = g[c, a, 2]
@@ -61,9 +65,41 @@ def strain_pass(dofs, g, inv_area, u, E, eps):
 
 
 @_jit
-def force_pass(dofs, g, sig, f):
+def stress_pass(eps, lam, mu, thr_lo, sig, cand):
+    """sig = C eps (isotropic, per cell; the same operations as CellLaw3D.effective) and the cells
+    whose Gershgorin bound of s1 reaches thr_lo (as CellLaw3D.update) into cand; returns their count."""
+    nc = eps.shape[1]
+    m = 0
+    for c in range(nc):
+        la = lam[c]
+        tm = 2.0 * mu[c]
+        tr = eps[0, c] + eps[1, c] + eps[2, c]
+        s0 = la * tr + tm * eps[0, c]
+        s1 = la * tr + tm * eps[1, c]
+        s2 = la * tr + tm * eps[2, c]
+        s3 = mu[c] * eps[3, c]
+        s4 = mu[c] * eps[4, c]
+        s5 = mu[c] * eps[5, c]
+        sig[0, c] = s0
+        sig[1, c] = s1
+        sig[2, c] = s2
+        sig[3, c] = s3
+        sig[4, c] = s4
+        sig[5, c] = s5
+        ax = abs(s3)
+        ay = abs(s4)
+        az = abs(s5)
+        b = max(max(s0 + ay + az, s1 + ax + az), s2 + ax + ay)
+        if b >= thr_lo[c]:
+            cand[m] = c
+            m += 1
+    return m
+
+
+@_jit
+def force_pass(nodes, g, sig, f):
     """f += B^T sigma (per tetrahedron: V dN_a/dx_j times the stress, into its 12 dofs)."""
-    nc = dofs.shape[0]
+    nc = nodes.shape[0]
     for c in range(nc):
         sxx = sig[0, c]
         syy = sig[1, c]
@@ -75,9 +111,10 @@ def force_pass(dofs, g, sig, f):
             gx = g[c, a, 0]
             gy = g[c, a, 1]
             gz = g[c, a, 2]
-            f[dofs[c, 3 * a]] += gx * sxx + gy * sxy + gz * sxz
-            f[dofs[c, 3 * a + 1]] += gy * syy + gx * sxy + gz * syz
-            f[dofs[c, 3 * a + 2]] += gz * szz + gx * sxz + gy * syz
+            d = 3 * nodes[c, a]
+            f[d] += gx * sxx + gy * sxy + gz * sxz
+            f[d + 1] += gy * syy + gx * sxy + gz * syz
+            f[d + 2] += gz * szz + gx * sxz + gy * syz
 
 
 def rebuilt_operator(dofs: np.ndarray, g: np.ndarray, n_ext: int) -> sp.csr_matrix:
@@ -101,6 +138,7 @@ class Gather3D:
 
     def __init__(self, dofs: np.ndarray, g: np.ndarray, inv_area: np.ndarray):
         self.dofs = np.ascontiguousarray(dofs, dtype=np.int64)
+        self.nodes = np.ascontiguousarray(self.dofs[:, ::3] // 3, dtype=np.int32)   # 16 B per cell
         self.g = np.ascontiguousarray(g, dtype=float)
         self.inv_area = np.ascontiguousarray(inv_area, dtype=float)
 
@@ -120,6 +158,12 @@ class Gather3D:
         dofs = np.asarray(ops.dof_local, dtype=np.int64)[full]
         if (dofs < 0).any():
             return None, "fixed dofs (non-periodic kind)"
+        blocked = (dofs[:, ::3] % 3 == 0).all() and \
+            (dofs.reshape(nc, 4, 3) == dofs[:, ::3, None] + np.arange(3)[None, None, :]).all()
+        if not blocked:
+            return None, "reduced dofs not in node triples"
+        if dofs.max(initial=0) >= 2 ** 31:
+            return None, "more than 2^31 local dofs"
         if (np.sort(dofs, axis=1)[:, 1:] == np.sort(dofs, axis=1)[:, :-1]).any():
             return None, "a tetrahedron with two vertices on one reduced node"
         S = ops.S.tocsr()
@@ -142,8 +186,16 @@ class Gather3D:
 
     def strain(self, u: np.ndarray, E: np.ndarray, eps: np.ndarray) -> None:
         """eps (6, nc) = E + B u / V, in place."""
-        strain_pass(self.dofs, self.g, self.inv_area, u, np.ascontiguousarray(E, dtype=float), eps)
+        strain_pass(self.nodes, self.g, self.inv_area, u, np.ascontiguousarray(E, dtype=float), eps)
+
+    def stress(self, eps: np.ndarray, lam: np.ndarray, mu: np.ndarray, thr_lo: np.ndarray,
+               sig: np.ndarray) -> np.ndarray:
+        """sig (6, nc) = C eps in place; returns the cells whose s1 bound reaches thr_lo."""
+        if not hasattr(self, "_cand"):
+            self._cand = np.empty(self.nodes.shape[0], dtype=np.int64)
+        m = stress_pass(eps, lam, mu, thr_lo, sig, self._cand)
+        return self._cand[:m].copy()
 
     def force(self, sig: np.ndarray, f: np.ndarray) -> None:
         """f += B^T sig (sig (6, nc)), in place."""
-        force_pass(self.dofs, self.g, sig, f)
+        force_pass(self.nodes, self.g, sig, f)

@@ -401,7 +401,12 @@ class ExplicitRVE:
             for k in range(self.ops.nv):
                 e[k].fill(E[k])
             _matvec_add(self.ops.Se, vec.u, e.ravel())     # eps = E(t) + B_r u / measure
-        _, self.state = self.law.update(e.T, self.state, out=self.sig.T, inplace=True)
+        if g3 is not None:
+            t = self.law.tensile
+            cand = g3.stress(e, t.lam, t.mu, self.state.thr_lo, self.sig)
+            _, self.state = self.law.update_candidates(self.sig.T, cand, self.state, inplace=True)
+        else:
+            _, self.state = self.law.update(e.T, self.state, out=self.sig.T, inplace=True)
         vec.f.fill(0.0)
         if g3 is not None:
             g3.force(self.sig, vec.f)

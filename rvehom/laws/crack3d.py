@@ -124,12 +124,18 @@ class CellLaw3D(PhaseLaw):
         if eps.shape[0] != self.n:
             raise InputError("strain", f"{eps.shape[0]} cells", f"{self.n} cells (one row per cell)")
         sig = self.effective(eps, out)
-        st = state
         # Gershgorin bound of s1 on every cell: max_i (s_ii + sum_j |s_ij|); exact s1 on candidates
         b = self._b
         ax, ay, az = np.abs(sig[:, 3]), np.abs(sig[:, 4]), np.abs(sig[:, 5])
         np.maximum(np.maximum(sig[:, 0] + ay + az, sig[:, 1] + ax + az), sig[:, 2] + ax + ay, out=b)
-        j = np.flatnonzero(b >= st.thr_lo)
+        return self.update_candidates(sig, np.flatnonzero(b >= state.thr_lo), state, inplace)
+
+    def update_candidates(self, sig: np.ndarray, j: np.ndarray, state: LawState,
+                          inplace: bool = False) -> tuple[np.ndarray, LawState]:
+        """The rest of `update` from the effective stress sig = C eps (n, 6, changed in place) and
+        the cells j whose Gershgorin bound reached their lower threshold (a compiled pass may
+        compute both: rvehom.gather3d)."""
+        st = state
         if j.size:
             s1, n = principal3(sig[j])
             g = s1 > st.thr[j]
