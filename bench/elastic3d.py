@@ -294,6 +294,24 @@ def baseline_lines(data: dict) -> list[str]:
     return lines
 
 
+def sweep_lines(name: str, title: str, note: str, ref=None) -> list[str]:
+    """The subsection of a saved level sweep bench/NAME (absent: none): its table and goals, the
+    error of C* against ref when given, and its before/after table when it has one."""
+    path = ROOT / "bench" / name
+    if not path.exists():
+        return []
+    sw = json.loads(path.read_text())
+    lines = ["", f"### {title}", "", f"`{sw['command']}` ({sw['created']}; bench/{name}). {note}", ""]
+    if ref is not None:
+        for r in sw["rows"]:
+            if "C" in r:
+                r["error_C"], r["is_ref"] = rel_err(r["C"], ref), False
+    lines += table(sw["rows"]) + ["", "Goals (this run):"] + goal_lines(sw["rows"])
+    if sw.get("baseline_ab"):
+        lines += baseline_lines(sw)
+    return lines
+
+
 def section(data: dict) -> str:
     """The '## 3D elastic' section of bench/RESULTS.md."""
     m = data["machine"]
@@ -318,26 +336,11 @@ def section(data: dict) -> str:
             if "timings" in r:
                 lines.append(f"| {r['variant']} | {r['ndofs']} | {r['setup_s']:.2f} | {r['timings']['solve_s']:.1f} | "
                              f"{r['iterations'][0]} | {r['load_before']} |")
-    sweep = ROOT / "bench" / "elastic3d_cg.json"
-    if sweep.exists():
-        sw = json.loads(sweep.read_text())
-        lines += ["", "### P1 CG + GAMG with the 3D defaults (2 ranks), for the 1M-dof goal and the exponent", "",
-                  f"`{sw['command']}` ({sw['created']}; bench/elastic3d_cg.json). Error of C* against the "
-                  "reference above (P2, f = 1).", ""]
-        ref = data.get("reference_C") or next((r["C"] for r in data["rows"] if r.get("is_ref")), None)
-        for r in sw["rows"]:
-            if "C" in r and ref is not None:
-                r["error_C"], r["is_ref"] = rel_err(r["C"], ref), False
-        lines += table(sw["rows"]) + ["", "Goals (this run):"] + goal_lines(sw["rows"])
-    idle = ROOT / "bench" / "elastic3d_cg_energy.json"
-    if idle.exists():
-        sw = json.loads(idle.read_text())
-        lines += ["", "### P1 CG + GAMG, reduced assembly and energy stop (2 ranks), idle machine", "",
-                  f"`{sw['command']}` ({sw['created']}; bench/elastic3d_cg_energy.json). Nothing else ran on "
-                  "the machine (load averages in the table).", ""]
-        lines += table(sw["rows"]) + ["", "Goals (this run):"] + goal_lines(sw["rows"])
-        if sw.get("baseline_ab"):
-            lines += baseline_lines(sw)
+    ref = data.get("reference_C") or next((r["C"] for r in data["rows"] if r.get("is_ref")), None)
+    lines += sweep_lines("elastic3d_cg.json", "P1 CG + GAMG with the 3D defaults (2 ranks), for the 1M-dof goal "
+                         "and the exponent", "Error of C* against the reference above (P2, f = 1).", ref)
+    lines += sweep_lines("elastic3d_cg_energy.json", "P1 CG + GAMG, reduced assembly and energy stop (2 ranks), "
+                         "idle machine", "Nothing else ran on the machine (load averages in the table).")
     profiles = sorted((ROOT / "bench").glob("elastic3d_solver_f*.json"))
     if profiles:
         from elastic3d_solver import render

@@ -755,7 +755,7 @@ def _run_periodic(cell: _Cell, K, solver, rtol, keep_fields, strains=None, energ
     rhs = [rs.rhs(E)[0] for E in strains]
     rs.release_local()                                   # the local blocks are not needed any more
     S = _Solver(A, pin, solver, near, rtol, "rvehom_per_", _smooths(cell), copy=False, amat=rs.B)
-    u_aff = dolfinx.fem.Function(cell.V)     # u_Ei^T K u_Ej = V <C>_ij
+    u_aff = dolfinx.fem.Function(cell.V)     # the affine part u_E of each case (added to the fluctuation)
     t_asm = time.perf_counter() - t0
     t1 = time.perf_counter()
     S.setup()

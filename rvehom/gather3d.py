@@ -139,6 +139,7 @@ class Gather3D:
     def __init__(self, dofs: np.ndarray, g: np.ndarray, inv_area: np.ndarray):
         self.dofs = np.ascontiguousarray(dofs, dtype=np.int64)
         self.nodes = np.ascontiguousarray(self.dofs[:, ::3] // 3, dtype=np.int32)   # 16 B per cell
+        self._cand = np.empty(self.nodes.shape[0], dtype=np.int64)                 # stress: screened cells
         self.g = np.ascontiguousarray(g, dtype=float)
         self.inv_area = np.ascontiguousarray(inv_area, dtype=float)
 
@@ -191,8 +192,6 @@ class Gather3D:
     def stress(self, eps: np.ndarray, lam: np.ndarray, mu: np.ndarray, thr_lo: np.ndarray,
                sig: np.ndarray) -> np.ndarray:
         """sig (6, nc) = C eps in place; returns the cells whose s1 bound reaches thr_lo."""
-        if not hasattr(self, "_cand"):
-            self._cand = np.empty(self.nodes.shape[0], dtype=np.int64)
         m = stress_pass(eps, lam, mu, thr_lo, sig, self._cand)
         return self._cand[:m].copy()
 

@@ -1177,11 +1177,6 @@ def assess_static(result: dict, rows: list, path, C, bc: str) -> None:
 _SHARED: dict = {}
 
 
-def MPI_MIN():
-    from mpi4py import MPI
-    return MPI.MIN
-
-
 def _shared_key(rve, materials, params, bc: str):
     """What the shared set-up of a static run depends on: a hash of the cell's local geometry and
     tags (a sweep loads the same mesh again for each case: the same key), its lengths and origin,
@@ -1224,7 +1219,11 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
     sh = _SHARED.get(key) if key is not None else None
     # usable: every rank has the entry, and rank 0's holds the gathered problem (it was rank 0 then)
     mine = int(sh is not None and (comm.rank != 0 or sh.gathered is not None))
-    hit = comm.allreduce(mine, op=MPI_MIN()) if comm.size > 1 else mine
+    if comm.size > 1:
+        from mpi4py import MPI
+        hit = comm.allreduce(mine, op=MPI.MIN)
+    else:
+        hit = mine
     if not hit:
         from .refine import refine_if_needed
         sh = StaticShared()

@@ -1,6 +1,15 @@
 """Errors of a run on several ranks reach the user once (rvehom.cli._report)."""
 
-from conftest import run_mpi
+import subprocess
+import sys
+
+from conftest import ROOT, mpirun_exe, run_mpi
+
+
+def _mpirun2(*args):
+    """`mpirun -n 2 python args...` from the repository root, whatever its exit code."""
+    return subprocess.run([mpirun_exe(), "-n", "2", sys.executable, *args], capture_output=True, text=True,
+                          timeout=300, cwd=ROOT)
 
 
 def _lines(r):
@@ -18,11 +27,7 @@ def test_different_lines_are_printed_with_their_ranks():
 
 def test_an_error_on_one_rank_is_printed_by_that_rank_and_ends_the_job():
     """The other rank waits in a collective: the job ends (no hang) with the error's exit code."""
-    import subprocess
-    import sys
-    from conftest import ROOT, mpirun_exe
-    r = subprocess.run([mpirun_exe(), "-n", "2", sys.executable, "tests/mpi_error_report.py", "one"],
-                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    r = _mpirun2("tests/mpi_error_report.py", "one")
     assert r.returncode == 2
     got = _lines(r)
     assert len(got) == 1 and got[0].startswith("rvehom x: error: only here (rank 1;") and "aborted" in got[0]
@@ -30,12 +35,7 @@ def test_an_error_on_one_rank_is_printed_by_that_rank_and_ends_the_job():
 
 def test_cli_error_under_mpirun_once():
     """A bad option seen by both ranks of `mpirun -n 2 rvehom ...`: exit 2, one line."""
-    import subprocess
-    import sys
-    from conftest import ROOT, mpirun_exe
-    r = subprocess.run([mpirun_exe(), "-n", "2", sys.executable, "-m", "rvehom.cli", "strength", "--mesh",
-                        "meshes/rectangular_95.msh", "--static", "--rate", "10"],
-                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    r = _mpirun2("-m", "rvehom.cli", "strength", "--mesh", "meshes/rectangular_95.msh", "--static", "--rate", "10")
     assert r.returncode == 2
     err = [x for x in r.stderr.splitlines() if x.startswith("rvehom strength: error:")]
     assert len(err) == 1 and "--rate" in err[0]

@@ -31,8 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--degree", type=int, choices=DEGREES, default=1, help="Lagrange degree (default 1)")
     p.add_argument("--solver", choices=SOLVER_CHOICES, default="auto",
                    help="direct: MUMPS LU; iterative: CG + GAMG with rigid-body near-null space; auto "
-                        f"(default): direct for 2D cells and 3D cells up to {AUTO_DIRECT_MAX_DOFS_3D} dofs, "
-                        "iterative above (a direct 3D solve that would not fit the machine's memory is refused)")
+                        f"(default): iterative for periodic 3D cells above {AUTO_DIRECT_MAX_DOFS_3D} dofs, direct "
+                        "otherwise (a direct 3D solve that would not fit the machine's memory is refused)")
     from ..elastic import DEFAULT_RTOL, ENERGY_TOL_3D, ITERATIVE_RTOL_3D
     p.add_argument("--rtol", type=number, default=None,
                    help=f"iterative: CG relative residual tolerance (default {DEFAULT_RTOL:g}; 3D cells "

@@ -141,8 +141,9 @@ class ExplicitRVE:
 
     # ------------------------------------------------------------------ assembly
     def _setup_g3(self) -> None:
-        """3D cells: the strain and force mat-vecs compiled per tetrahedron (rvehom.gather3d; the
-        law stays numpy) unless the numpy kernel is asked for or they cannot run on every rank."""
+        """3D cells: the strain, elastic-stress and force passes compiled per tetrahedron
+        (rvehom.gather3d; the numpy law only on the cells its screen selects and the damaged ones)
+        unless the numpy kernel is asked for or they cannot run on every rank."""
         self._g3 = None
         kernel = self.options.kernel
         self._g3_reason = "numpy requested" if kernel == "numpy" else ""
@@ -395,22 +396,19 @@ class ExplicitRVE:
         e = self.eps
         E = self.macro_strain()
         g3 = self._g3
-        if g3 is not None:                                   # 3D: compiled per-tetrahedron passes
+        if g3 is not None:          # 3D: compiled strain, elastic-stress and force passes (rvehom.gather3d)
             g3.strain(vec.u, E, e)
+            t = self.law.tensile
+            cand = g3.stress(e, t.lam, t.mu, self.state.thr_lo, self.sig)   # the law's screen, compiled
+            _, self.state = self.law.update_candidates(self.sig.T, cand, self.state, inplace=True)
+            vec.f.fill(0.0)
+            g3.force(self.sig, vec.f)
         else:
             for k in range(self.ops.nv):
                 e[k].fill(E[k])
             _matvec_add(self.ops.Se, vec.u, e.ravel())     # eps = E(t) + B_r u / measure
-        if g3 is not None:
-            t = self.law.tensile
-            cand = g3.stress(e, t.lam, t.mu, self.state.thr_lo, self.sig)
-            _, self.state = self.law.update_candidates(self.sig.T, cand, self.state, inplace=True)
-        else:
             _, self.state = self.law.update(e.T, self.state, out=self.sig.T, inplace=True)
-        vec.f.fill(0.0)
-        if g3 is not None:
-            g3.force(self.sig, vec.f)
-        else:
+            vec.f.fill(0.0)
             _matvec_add(self.ops.ST, self.sig.ravel(), vec.f)  # f = B_r^T sig
         Ed, P = self.Edot, 0.0
         for k in range(self.ops.nv):                         # sum of measure x stress . dE/dt (no BLAS)
