@@ -12,8 +12,10 @@
         the paper's 19-angle static surface on that mesh, cases spread over the ranks (one rank
         per case: the static path runs on one rank), total wall time
     python bench/static_strength.py objectivity [--h 2.8e-4 1.4e-4 0.7e-4] [--angles 0 90]
-        95 % rectangular cells generated at those ceramic sizes: static peak, dissipated energy,
-        measured crack length, dissipation / (G_f x crack length)
+            [--mesh meshes/rectangular_95.msh] [--refine-h auto] [--stop-drop 0.5] [--section S]
+        95 % rectangular cells generated at those ceramic sizes (and the --mesh files), each run with
+        that --refine-h: static peak, dissipated energy, measured crack length, dissipation /
+        (G_f x crack length), the refinement (cells, rounds, mode) and the spread of the peaks
 
 Every mode appends its rows to bench/static_strength.json (section per mode) with the
 machine, the load average before and after each run, and the command. Timings: wall clock
@@ -41,6 +43,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from rvehom.errors import InputError, SimulationError  # noqa: E402
+from rvehom.commands.options import length_or_auto  # noqa: E402
 from rvehom.loading import PAPER_ANGLES_DEG  # noqa: E402
 from rvehom.materials import MaterialSet  # noqa: E402
 from rvehom.provenance import machine_info, write_json  # noqa: E402
@@ -155,26 +158,41 @@ def surface(args):
 
 
 def objectivity(args):
+    refine_h = None if args.refine_h == "none" else length_or_auto(args.refine_h)
+    sources = [(f"generated h_ceramic {h:g} m", h, dict(config="rectangular", vf=0.95, h=h, h_ceramic=h))
+               for h in args.h]
+    sources += [(_rel(Path(m)), None, dict(file=str(m))) for m in args.mesh]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for h in args.h:
+        for name, h, src in sources:
             t0 = time.perf_counter()
-            rve = MeshSource(config="rectangular", vf=0.95, h=max(h, 2.0666e-4) if h >= 2.0666e-4 else h,
-                             h_ceramic=h).load(MPI.COMM_SELF)
+            rve = MeshSource(**src).load(MPI.COMM_SELF)
             t_mesh = time.perf_counter() - t0
             cells = int(rve.mesh.topology.index_map(2).size_global)
             G_f = MaterialSet().ceramic.G_f
             for th in args.angles:
-                r, w, a, b = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=0.8), tmp)
-                row = {"h_ceramic": h, "cells": cells, "mesh_s": t_mesh, "theta_deg": th, "wall_s": w,
-                       "load": [a, b], **summary(r)}
-                if not isinstance(r, str) and r["crack_length"] > 0:
-                    row["dissipated_over_Gf_crack"] = r["dissipated_end"] / (G_f * r["crack_length"])
+                r, w, a, b = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop,
+                                                     refine_h=refine_h), tmp)
+                row = {"mesh": name, "h_ceramic": h, "cells": cells, "mesh_s": t_mesh, "theta_deg": th,
+                       "refine_h": refine_h, "stop_drop": args.stop_drop, "wall_s": w, "load": [a, b], **summary(r)}
+                if not isinstance(r, str):
+                    ref = r.get("refinement", {})
+                    row["refinement"] = {k: ref.get(k) for k in ("cells_after", "rounds", "mode", "band_limit",
+                                                                 "band_width_max_after", "min_angle_after_deg")}
+                    if r["crack_length"] > 0:
+                        row["dissipated_over_Gf_crack"] = r["dissipated_end"] / (G_f * r["crack_length"])
                 rows.append(row)
-                print(json.dumps({k: row.get(k) for k in ("h_ceramic", "cells", "theta_deg", "wall_s", "peak",
+                print(json.dumps({k: row.get(k) for k in ("mesh", "cells", "theta_deg", "wall_s", "peak",
                                                            "dissipated_end", "crack_length",
                                                            "dissipated_over_Gf_crack", "error")}), flush=True)
-                save("objectivity", rows)
+                save(args.section, rows)
+    ok = [r for r in rows if "error" not in r and r.get("peak")]
+    for th in args.angles:
+        p = [r["peak"]["sig11"] if th % 180 == 0 else r["peak"]["sig22"] for r in ok if r["theta_deg"] == th]
+        if len(p) > 1:
+            spread = (max(p) - min(p)) / min(p)
+            print(f"theta {th:g}: peaks {', '.join(f'{v / 1e6:.2f}' for v in p)} MPa, spread {100 * spread:.2f} %")
+            save(args.section, rows, {f"peak_spread_theta_{th:g}": spread})
 
 
 def main():
@@ -195,6 +213,10 @@ def main():
     o = sub.add_parser("objectivity")
     o.add_argument("--h", type=float, nargs="+", default=[2.8e-4, 1.4e-4, 0.7e-4])
     o.add_argument("--angles", type=float, nargs="+", default=[0, 90])
+    o.add_argument("--mesh", nargs="*", default=[], help="mesh files to add (e.g. meshes/rectangular_95.msh)")
+    o.add_argument("--refine-h", default="none", help='the runs\' --refine-h: "auto", a length (m) or "none"')
+    o.add_argument("--stop-drop", type=float, default=0.8)
+    o.add_argument("--section", default="objectivity", help="JSON section to write (default objectivity)")
     args = ap.parse_args()
     {"compare": compare, "surface": surface, "objectivity": objectivity}[args.mode](args)
 

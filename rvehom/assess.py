@@ -30,8 +30,9 @@ KINETIC_SHARE = 0.05   # K_fluct / internal energy allowed at the peak
 SLOPE_TOL = 0.02       # relative slope difference beyond which the initial slope is flagged
 
 
-def peak_status(rows: list, direction, peak: dict, min_drop: float = MIN_DROP) -> dict:
-    """peak_found and, when not found, why (a sentence)."""
+def peak_status(rows: list, direction, peak: dict, min_drop: float = MIN_DROP,
+                hint: str = "raise --strain-end / --t-end") -> dict:
+    """peak_found and, when not found, why (a sentence ending with hint: what to change)."""
     s = loading_measure(rows, direction)
     damaged = max((r.get("damaged_cells", 0) for r in rows), default=0)
     reason = None
@@ -40,10 +41,10 @@ def peak_status(rows: list, direction, peak: dict, min_drop: float = MIN_DROP) -
     elif not np.max(s) > 0:
         reason = "the loading stress never became positive"
     elif damaged == 0:
-        reason = "no cell damaged: the run ended before any failure (raise --strain-end / --t-end)"
+        reason = f"no cell damaged: the run ended before any failure ({hint})"
     elif peak["at_end"] or peak["post_peak_drop"] < min_drop:
         reason = (f"the stress fell by {100 * peak['post_peak_drop']:.1f} % after its maximum (< "
-                  f"{100 * min_drop:g} %): the run ended at or near the peak (raise --strain-end / --t-end)")
+                  f"{100 * min_drop:g} %): the run ended at or near the peak ({hint})")
     return {"peak_found": reason is None, "peak_note": reason}
 
 

@@ -60,6 +60,12 @@ ON_SIDE_TOL_REL = 1e-9
 #: (0.141 mm for the paper's ceramic, 0.74 l_ch): the static peak of the 95 % rectangular cell
 #: is mesh-independent there to 0.5 % (docs/static.md "Objectivity")
 AUTO_BAND_FRACTION = 1.0 / 3.0
+#: refinement modes of refine_for_crack_band ("auto": uniform with band_limit "auto" on a
+#: quasi-uniform mesh, else local)
+REFINE_MODES = ("auto", "local", "uniform")
+#: "auto" mode: a mesh is quasi-uniform when its widest band width is at most this many times the
+#: median (all cells, both phases; generated meshes 1.15-1.25, the graded committed meshes > 3)
+UNIFORM_MAX_SPREAD = 2.0
 #: (image side, its master side, axis of the shift) for the two periodic directions
 PAIRS = ((RIGHT, LEFT, 0), (TOP, BOTTOM, 1))
 
@@ -92,6 +98,8 @@ class RefineReport:
     cells_per_rank_after: list
     band_limit: float | None          # the band-width target (m) of every phase, None: snap-back only
     band_limit_rule: str | None       # "given" (m), "auto" (AUTO_BAND_FRACTION x h_max), None
+    mode: str                         # "local" (marked cells split) or "uniform" (every cell, per round)
+    band_spread: float                # widest / median band width over all cells before, -
     digest: str                       # partition-independent hash of the cells (mesh_digest)
     time_s: float                     # wall time of the whole call (max over ranks), s
     ranks: int
@@ -170,6 +178,12 @@ def _cells(msh, ct, by_tag, snap_margin, law_h, box=None, band_limit=None) -> _C
         wide |= h >= band_limit          # every phase: the polymer's elements set the corner stress too
     amin = msh.comm.allreduce(float(ang.min()) if ang.size else np.inf, op=MPI.MIN)
     return _Cells(tag, area, h, wide, h_max, amin)
+
+
+def _band_spread(comm, h: np.ndarray) -> float:
+    """Widest over median band width (m / m) of the cells of all ranks (both phases)."""
+    allh = np.concatenate(comm.allgather(np.asarray(h, float))) if comm.size > 1 else np.asarray(h, float)
+    return float(allh.max() / np.median(allh)) if allh.size else 1.0
 
 
 def _brittle_tags(by_tag) -> list[int]:
@@ -369,8 +383,9 @@ def _arrays(msh, ct, ft) -> _Arrays:
 
 
 def _refine_serial(arrays: _Arrays, coord_element, by_tag, snap_margin, law_h, max_rounds, x0, L,
-                   path, lim, band_limit=None) -> tuple[_Arrays, dict]:
-    """The rounds on one process: mark, refine with periodic closure, until no cell snaps back."""
+                   path, lim, band_limit=None, uniform=False) -> tuple[_Arrays, dict]:
+    """The rounds on one process: mark, refine with periodic closure, until no cell snaps back
+    (uniform: a round splits every cell once any cell is marked)."""
     msh, ct, ft = _build(MPI.COMM_SELF, arrays, coord_element)
     cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L), band_limit)
     log = {"marked": [], "calls": [], "images": []}
@@ -379,8 +394,8 @@ def _refine_serial(arrays: _Arrays, coord_element, by_tag, snap_margin, law_h, m
             raise _too_many_rounds(max_rounds, len(log["marked"]), MPI.COMM_SELF, cells, lim)
         bnd = _boundary(msh, ft, L, path)
         log["marked"].append(int(np.count_nonzero(cells.wide)))
-        msh, ct, ft, c, a = _refine_round(msh, ct, ft, np.flatnonzero(cells.wide).astype(np.int32),
-                                          bnd, x0, L)
+        marked = np.arange(cells.wide.size, dtype=np.int32) if uniform else np.flatnonzero(cells.wide).astype(np.int32)
+        msh, ct, ft, c, a = _refine_round(msh, ct, ft, marked, bnd, x0, L)
         log["calls"].append(c)
         log["images"].append(a)
         cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L), band_limit)
@@ -565,7 +580,7 @@ def _too_many_rounds(max_rounds, rounds, comm, cells: _Cells, lim: dict) -> Inpu
 def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
                           max_rounds: int = DEFAULT_MAX_ROUNDS,
                           law_h: Callable[[np.ndarray], np.ndarray] = band_width,
-                          band_limit: float | None = None) -> tuple[RVEMesh, RefineReport]:
+                          band_limit: float | None = None, mode: str = "auto") -> tuple[RVEMesh, RefineReport]:
     """Refine the brittle cells of a periodic cell until none snaps back; (RVEMesh, RefineReport).
 
     rve: an RVEMesh (or a look-alike with mesh, cell_tags, facet_tags, x0, lengths);
@@ -575,12 +590,23 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
     phases): also split every cell, of any phase, whose band width is at or above it (a finer
     target than the snap-back size: docs/static.md "Objectivity" measures the peak converged
     once h <= 0.74 l_ch, l_ch = E G_f / f_t^2, in both phases: refining only the brittle phase
-    leaves coarse polymer elements at the tile corners and lowers the peak by 10 %). A mesh with no cell to refine comes back as it is (rounds 0). Raises InputError when cells
+    leaves coarse polymer elements at the tile corners and lowers the peak by 10 %);
+    mode: "local" splits the marked cells only (with the closure Plaza needs), "uniform" splits
+    every cell of the mesh in each round that has a marked cell (each triangle into four by Plaza's
+    rule: no transition between split and unsplit cells), "auto" (default) is uniform with
+    band_limit "auto" on a quasi-uniform mesh (widest band width <= UNIFORM_MAX_SPREAD x the
+    median) and local otherwise: a local split of the few cells of a generated mesh just above
+    the target moved the corner-crack peak by 2.7 %, uniform rounds keep such a mesh uniform;
+    a graded mesh refined uniformly multiplies its cells by 4 per round down to its finest
+    cells (the committed 95 % cell: 2492 -> 638k cells), locally it becomes more uniform
+    (docs/refine.md "Modes"). A mesh with no cell to refine comes back as it is (rounds 0). Raises InputError when cells
     are still too wide after max_rounds rounds, MeshCheckError when the result fails `verify`.
     Collective over rve.mesh.comm; the refined cells do not depend on the partition.
     """
     _check_inputs(snap_margin, max_rounds, law_h)
     auto = check_band_limit("--refine-h", band_limit) == "auto"
+    if mode not in REFINE_MODES:
+        raise InputError("refinement mode", mode, " or ".join(REFINE_MODES))
     by_tag = _by_tag(materials)
     t0 = time.perf_counter()
     msh, ct, ft = rve.mesh, rve.cell_tags, rve.facet_tags
@@ -589,6 +615,8 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
     x0, L = np.asarray(rve.x0, float), np.asarray(rve.lengths, float)
     first = cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L), None if auto else band_limit)
     cells_before = _cell_counts(msh, ct)
+    spread = _band_spread(comm, first.h)
+    uniform = mode == "uniform" or (mode == "auto" and auto and spread <= UNIFORM_MAX_SPREAD)
     hb0, hmax, lim = _phase_widths(comm, first, by_tag, snap_margin)
     if auto:
         band_limit = auto_band_limit(hmax)
@@ -602,7 +630,7 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
     if n_wide0 > 0:
         element = msh.ufl_domain().ufl_coordinate_element()
         res = _on_rank0(comm, _refine_serial, _gather(rve), element, by_tag, snap_margin, law_h,
-                        max_rounds, x0, L, path, lim, band_limit)
+                        max_rounds, x0, L, path, lim, band_limit, uniform)
         arrays, log = res if comm.rank == 0 else (None, None)
         log = comm.bcast(log, root=0)
         msh, ct, ft = _build(comm, arrays, element)
@@ -622,6 +650,7 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
         marked_per_round=log["marked"], refines_per_round=log["calls"], image_edges_per_round=log["images"],
         cells_per_rank_after=comm.allgather(msh.topology.index_map(msh.topology.dim).size_local),
         band_limit=band_limit, band_limit_rule="auto" if auto else ("given" if band_limit is not None else None),
+        mode="uniform" if uniform else "local", band_spread=spread,
         digest=mesh_digest(msh, ct), time_s=comm.allreduce(time.perf_counter() - t0, op=MPI.MAX),
         ranks=comm.size)
     if rep.refined:

@@ -43,6 +43,9 @@ STEPS_PER_CRACK = 60       # target: a step dissipates G_f x cell side / this
 DEBUG = False
 MIN_SHARE = 1.0 / STEPS_PER_BAND   # the share never falls below the first one
 MAX_SHARE = 1.0           # at most one softening span per step
+PRE_PEAK_SHARE = 0.01      # at most this share while the loading stress rises to a new maximum: with
+                            # larger steps more cells soften together and the peak follows the step size
+                            # (docs/static.md "Step size"; 0.01 is within 0.3 % of 0.0025)
 MAX_ITER = 60              # secant iterations per step before the increment is halved (16 or an early
                            # stagnation exit: 2x fewer solves on rectangular_95, 5-14x more on the
                            # notched column; docs/static.md)
@@ -1106,6 +1109,8 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
         n_exhausted = ne
         s = loading_measure(rows, model.d)
         s_top = float(s.max())
+        if s[-1] >= s_top:                                # rising to a new maximum: small steps (the
+            share = min(share, PRE_PEAK_SHARE)            # peak follows the path: docs/static.md "Step")
         if len(s) >= 3 and s[-2] > s[-3] and s[-2] > s[-1]:
             # a saw-tooth top: damage resumed here (strictly: a reload of zero length repeats a
             # row of a falling branch, which is no top)
@@ -1161,7 +1166,7 @@ def assess_static(result: dict, rows: list, path, C, bc: str) -> None:
     from . import assess
     from .materials import E_nu_from_C
     peak = find_peak(rows, path.direction)
-    result.update(assess.peak_status(rows, path.direction, peak))
+    result.update(assess.peak_status(rows, path.direction, peak, hint="raise --strain-end"))
     C = np.asarray(C, float).copy()
     if bc == "simplified":
         # restrained sides: the normal entries only (side reactions), as rvehom.elastic gives them

@@ -53,8 +53,8 @@ class StrengthParams:
     a 2D cell in plane strain (default) or plane stress (rvehom.materials.in_plane);
     static: the quasi-static path (rvehom.static: no mass, no inertia; rate unused);
     refine_h: a finer refinement target (m, or "auto": a third of the snap-back size): every cell
-    with a band width at or above it is split too (rvehom.refine band_limit; docs/static.md
-    "Objectivity")."""
+    with a band width at or above it is split too (rvehom.refine band_limit; with "auto" every
+    cell of the mesh, in uniform rounds, until none is; docs/static.md "Objectivity")."""
 
     theta_deg: float = 0.0
     rate: float = 100.0
@@ -147,6 +147,7 @@ def checkpoint_key(rve, materials, params: StrengthParams, ranks: int, field: di
         "mesh_sha256": getattr(rve, "sha256", None), "cells": int(rve.mesh.topology.index_map(2).size_global),
         "refine": params.refine, "refined_digest": rve.report.get("refine", {}).get("digest"),
         **({"refine_h": params.refine_h, "refine_h_phases": "all"} if params.refine_h is not None else {}),
+        **({"refine_h_mode": "uniform"} if params.refine_h == "auto" else {}),
         "materials": mats, "theta_deg": params.theta_deg, "rate": params.rate,
         # power_rtol acts only after a remesh (fracture, which cannot be checkpointed): left out, so
         # checkpoints written before it existed still resume

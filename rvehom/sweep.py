@@ -274,6 +274,8 @@ def case_hash(case: Case, scene: Scene) -> str:
     if scene.refine_h is not None:       # refine_h splits both phases since it also refines the polymer
         blob["refine_h"] = scene.refine_h
         blob["refine_h_phases"] = "all"
+        if scene.refine_h == "auto":      # since 2026-12-24 "auto" refines in uniform rounds
+            blob["refine_h_mode"] = "uniform"
     if case.static and scene.stop_drop is None:     # the static path's own default stop drop
         from .static import DEFAULT_STOP_DROP
         blob["static_stop_drop"] = DEFAULT_STOP_DROP

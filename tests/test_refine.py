@@ -342,7 +342,7 @@ def test_band_limit_refines_below_the_snapback_size(coarse, refined):
         refine.refine_for_crack_band(coarse, MATS, band_limit=-1e-4)
 
 
-def _widest_polymer_band(rve) -> float:
+def _widest_polymer_band(rve, phase: int = 2) -> float:
     msh = rve.mesh
     n = msh.topology.index_map(2).size_local
     tag = np.zeros(n + msh.topology.index_map(2).num_ghosts, np.int32)
@@ -350,7 +350,7 @@ def _widest_polymer_band(rve) -> float:
     x = msh.geometry.x[:, :2][msh.geometry.dofmaps[0][:n]]
     a, b = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]
     area = 0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
-    return float(band_width(area[tag[:n] == 2]).max())
+    return float(band_width(area[tag[:n] == phase]).max())
 
 
 def test_band_limit_refines_the_polymer_too_and_auto_is_a_third_of_the_snapback_size(coarse):
@@ -367,6 +367,7 @@ def test_band_limit_refines_the_polymer_too_and_auto_is_a_third_of_the_snapback_
     h_max = min(ra.h_max.values())
     assert ra.band_limit == pytest.approx(refine.AUTO_BAND_FRACTION * h_max, rel=1e-12)
     assert ra.band_limit_rule == "auto"
+    assert ra.band_spread > refine.UNIFORM_MAX_SPREAD and ra.mode == "local"     # a graded mesh: local rounds
     assert ra.band_width_max_after["ceramic"] < ra.band_limit and _widest_polymer_band(auto) < ra.band_limit
     assert ra.mismatch_after == 0.0
     assert_exactly_periodic(auto)
@@ -375,3 +376,37 @@ def test_band_limit_refines_the_polymer_too_and_auto_is_a_third_of_the_snapback_
             refine.refine_for_crack_band(coarse, MATS, band_limit=bad)
     _, r0 = refine.refine_for_crack_band(coarse, MATS)
     assert r0.band_limit is None and r0.band_limit_rule is None
+
+
+def test_uniform_mode_splits_every_cell_in_each_round_and_auto_is_uniform(coarse):
+    """mode "uniform": every round splits every cell of both phases into four (the same pattern
+    everywhere: no transition between split and unsplit cells near the target), until no
+    band is at or above the limit; the cell stays exactly periodic with its tags and phase areas;
+    band_limit "auto" picks it on a quasi-uniform mesh (the graded committed cell stays local), a
+    given length stays local; a bad mode is refused."""
+    lim = 0.9 * _widest_polymer_band(coarse, phase=1)    # the snap-back size then needs 3 rounds
+    out, rep = refine.refine_for_crack_band(coarse, MATS, band_limit=lim, mode="uniform")
+    n0 = rep.cells_before["total"]
+    assert rep.mode == "uniform" and rep.rounds == 3
+    assert rep.cells_after["total"] == n0 * 4 ** rep.rounds
+    for ph in ("ceramic", "polymer"):
+        assert rep.cells_after[ph] == rep.cells_before[ph] * 4 ** rep.rounds
+    assert _widest_polymer_band(out) < lim and rep.band_width_max_after["ceramic"] < lim
+    assert rep.vf_after == pytest.approx(rep.vf_before, rel=1e-12)
+    assert rep.min_angle_after_deg >= 0.9 * rep.min_angle_before_deg      # Plaza: angles stay bounded
+    assert rep.mismatch_after == 0.0
+    assert_exactly_periodic(out)
+    assert_side_tags(out)
+    _, local = refine.refine_for_crack_band(coarse, MATS, band_limit=lim)
+    assert local.mode == "local" and local.cells_after["total"] < rep.cells_after["total"]
+    box = half_ceramic_box(MPI.COMM_SELF)
+    hb = refine.refine_for_crack_band(box, MATS)[1]
+    h_auto = refine.AUTO_BAND_FRACTION * min(hb.h_max.values())
+    assert hb.band_width_max_before["ceramic"] >= h_auto     # the box needs the auto target
+    _, ra = refine.refine_for_crack_band(box, MATS, band_limit="auto")
+    assert ra.band_spread <= refine.UNIFORM_MAX_SPREAD        # a quasi-uniform mesh: uniform rounds
+    assert ra.mode == "uniform" and ra.cells_after["total"] == ra.cells_before["total"] * 4 ** ra.rounds
+    _, rl = refine.refine_for_crack_band(box, MATS, band_limit="auto", mode="local")
+    assert rl.mode == "local" and rl.cells_after["total"] <= ra.cells_after["total"]
+    with pytest.raises(InputError, match=r"^refinement mode = 'even' is not allowed: expected auto or local or uniform"):
+        refine.refine_for_crack_band(coarse, MATS, mode="even")
