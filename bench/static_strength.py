@@ -16,6 +16,10 @@
         95 % rectangular cells generated at those ceramic sizes (and the --mesh files), each run with
         that --refine-h: static peak, dissipated energy, measured crack length, dissipation /
         (G_f x crack length), the refinement (cells, rounds, mode) and the spread of the peaks
+    python bench/static_strength.py steps [--mesh M] [--theta 0] [--shares 1 0.04 0.01 0.0025]
+            [--refine-h auto] [--refine-mode local] [--section S]
+        the static peak against the largest control share of a load step while the stress rises
+        (rvehom.static.PRE_PEAK_SHARE; 1 was the behaviour before 2026-12-24)
 
 Every mode appends its rows to bench/static_strength.json (section per mode) with the
 machine, the load average before and after each run, and the command. Timings: wall clock
@@ -195,6 +199,36 @@ def objectivity(args):
             save(args.section, rows, {f"peak_spread_theta_{th:g}": spread})
 
 
+def steps(args):
+    """The peak against the largest load-step share while the stress rises (static.PRE_PEAK_SHARE)."""
+    from rvehom import refine, static
+    rve = MeshSource(file=str(args.mesh)).load(MPI.COMM_SELF)
+    refine_h = None if args.refine_h == "none" else length_or_auto(args.refine_h)
+    keep = static.PRE_PEAK_SHARE, static.MIN_SHARE, refine.refine_for_crack_band
+    if args.refine_mode != "auto":
+        import functools
+        refine.refine_for_crack_band = functools.partial(keep[2], mode=args.refine_mode)
+    rows = []
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for share in args.shares:
+                static.PRE_PEAK_SHARE = share
+                static.MIN_SHARE = min(keep[1], share)
+                r, w, a, b = one(rve, StrengthParams(theta_deg=args.theta, static=True, stop_drop=args.stop_drop,
+                                                     refine_h=refine_h), tmp)
+                row = {"mesh": _rel(Path(args.mesh)), "theta_deg": args.theta, "pre_peak_share": share,
+                       "min_share": static.MIN_SHARE, "refine_h": refine_h, "refine_mode": args.refine_mode,
+                       "wall_s": w, "load": [a, b], **summary(r)}
+                if not isinstance(r, str):
+                    row["cells"] = r.get("refinement", {}).get("cells_after")
+                rows.append(row)
+                print(json.dumps({k: row.get(k) for k in ("pre_peak_share", "wall_s", "peak", "steps", "solves",
+                                                           "error")}), flush=True)
+                save(args.section, rows)
+    finally:
+        static.PRE_PEAK_SHARE, static.MIN_SHARE, refine.refine_for_crack_band = keep
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="mode", required=True)
@@ -217,8 +251,16 @@ def main():
     o.add_argument("--refine-h", default="none", help='the runs\' --refine-h: "auto", a length (m) or "none"')
     o.add_argument("--stop-drop", type=float, default=0.8)
     o.add_argument("--section", default="objectivity", help="JSON section to write (default objectivity)")
+    t = sub.add_parser("steps")
+    t.add_argument("--mesh", default=str(MESH))
+    t.add_argument("--theta", type=float, default=0.0)
+    t.add_argument("--shares", type=float, nargs="+", default=[1.0, 0.04, 0.01, 0.0025])
+    t.add_argument("--refine-h", default="none", help='"auto", a length (m) or "none"')
+    t.add_argument("--refine-mode", default="auto", choices=["auto", "local", "uniform"])
+    t.add_argument("--stop-drop", type=float, default=0.5)
+    t.add_argument("--section", default="steps", help="JSON section to write (default steps)")
     args = ap.parse_args()
-    {"compare": compare, "surface": surface, "objectivity": objectivity}[args.mode](args)
+    {"compare": compare, "surface": surface, "objectivity": objectivity, "steps": steps}[args.mode](args)
 
 
 if __name__ == "__main__":

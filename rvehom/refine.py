@@ -605,8 +605,7 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
     """
     _check_inputs(snap_margin, max_rounds, law_h)
     auto = check_band_limit("--refine-h", band_limit) == "auto"
-    if mode not in REFINE_MODES:
-        raise InputError("refinement mode", mode, " or ".join(REFINE_MODES))
+    check_refine_mode("refinement mode", mode)
     by_tag = _by_tag(materials)
     t0 = time.perf_counter()
     msh, ct, ft = rve.mesh, rve.cell_tags, rve.facet_tags
@@ -669,6 +668,13 @@ def check_band_limit(name: str, value):
     return check_range(name, value, 0.0, 1.0, lo_open=True)
 
 
+def check_refine_mode(name: str, value) -> str:
+    """A refinement mode: one of REFINE_MODES; returns it (InputError otherwise)."""
+    if value not in REFINE_MODES:
+        raise InputError(name, value, " or ".join(REFINE_MODES))
+    return value
+
+
 def auto_band_limit(h_max: dict) -> float | None:
     """The "auto" band-width target (m) from the brittle phases' snap-back sizes (m); None
     when no phase is brittle (nothing to regularise)."""
@@ -686,7 +692,8 @@ def refine_if_needed(rve, materials, params):
     if rve.mesh.topology.dim == 3:
         return rve, {"enabled": False, "note": "3D: no refinement (rvehom.refine is 2D); use a fine mesh"}
     refine_h = getattr(params, "refine_h", None)
-    out, rep = refine_for_crack_band(rve, materials, snap_margin=params.explicit.snap_margin, band_limit=refine_h)
+    out, rep = refine_for_crack_band(rve, materials, snap_margin=params.explicit.snap_margin, band_limit=refine_h,
+                                     mode=getattr(params, "refine_mode", "auto"))
     block = {"enabled": True, "refine_h": refine_h, **rep.to_dict()}
     if refine_h is None:
         target = auto_band_limit(rep.h_max)

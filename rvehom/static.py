@@ -1199,7 +1199,7 @@ def _shared_key(rve, materials, params, bc: str):
         ex = params.explicit
         return (type(rve).__name__, msh.comm.size, h.hexdigest(), repr(getattr(rve, "lengths", None)),
                 repr(getattr(rve, "x0", None)), repr(materials), bc, ex.law, float(ex.snap_margin),
-                bool(params.refine), getattr(params, "refine_h", None))
+                bool(params.refine), getattr(params, "refine_h", None), getattr(params, "refine_mode", "auto"))
     except Exception:                      # noqa: BLE001 (an unusual cell object: no sharing)
         return None
 

@@ -29,7 +29,7 @@ from .errors import InputError, check_range
 from .materials import check_plane, in_plane
 from .explicit import ExplicitOptions, ExplicitRVE
 from .loading import StrainPath
-from .refine import check_band_limit, refine_if_needed
+from .refine import check_band_limit, check_refine_mode, refine_if_needed
 from .source import MeshSource
 from .strength_run import DEFAULT_STRAIN_END, StrengthRun
 
@@ -54,7 +54,9 @@ class StrengthParams:
     static: the quasi-static path (rvehom.static: no mass, no inertia; rate unused);
     refine_h: a finer refinement target (m, or "auto": a third of the snap-back size): every cell
     with a band width at or above it is split too (rvehom.refine band_limit; with "auto" every
-    cell of the mesh, in uniform rounds, until none is; docs/static.md "Objectivity")."""
+    cell of the mesh, in uniform rounds, until none is; docs/static.md "Objectivity"); refine_mode:
+    "auto" (uniform rounds for refine_h "auto" on a quasi-uniform mesh, else local), "local" or
+    "uniform" (rvehom.refine mode, docs/refine.md "Modes")."""
 
     theta_deg: float = 0.0
     rate: float = 100.0
@@ -72,6 +74,7 @@ class StrengthParams:
     plane: str = "strain"
     static: bool = False
     refine_h: float | str | None = None
+    refine_mode: str = "auto"
 
     def __post_init__(self):
         check_range("--rate", self.rate, 0.0, 1e6, lo_open=True)
@@ -79,6 +82,9 @@ class StrengthParams:
             object.__setattr__(self, "refine_h", check_band_limit("--refine-h", self.refine_h))
             if not self.refine:
                 raise InputError("--refine-h", self.refine_h, "none with --no-refine")
+        check_refine_mode("--refine-mode", self.refine_mode)
+        if self.refine_mode != "auto" and not self.refine:
+            raise InputError("--refine-mode", self.refine_mode, "auto (the default) with --no-refine")
         check_plane(self.plane)
         check_range("--n-output", self.n_output, 1, 1e6)
         if self.stop_drop is not None:
@@ -147,7 +153,7 @@ def checkpoint_key(rve, materials, params: StrengthParams, ranks: int, field: di
         "mesh_sha256": getattr(rve, "sha256", None), "cells": int(rve.mesh.topology.index_map(2).size_global),
         "refine": params.refine, "refined_digest": rve.report.get("refine", {}).get("digest"),
         **({"refine_h": params.refine_h, "refine_h_phases": "all"} if params.refine_h is not None else {}),
-        **({"refine_h_mode": "uniform"} if params.refine_h == "auto" else {}),
+        **({"refine_mode": params.refine_mode} if params.refine_h == "auto" or params.refine_mode != "auto" else {}),
         "materials": mats, "theta_deg": params.theta_deg, "rate": params.rate,
         # power_rtol acts only after a remesh (fracture, which cannot be checkpointed): left out, so
         # checkpoints written before it existed still resume

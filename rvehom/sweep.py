@@ -41,14 +41,15 @@ from .crack.hook import FractureParams
 from .loading import BC_KINDS, PAPER_ANGLES_DEG
 from .materials import check_plane, load_materials
 from .provenance import file_sha256
-from .refine import check_band_limit
+from .refine import check_band_limit, check_refine_mode
 from .source import MeshSource
 from .strength import DEFAULT_STRAIN_END, StrengthParams, run_strength
 
 #: keys allowed in each scene table
 SCENE_KEYS = {
     "": {"name", "description", "mesh", "meshes", "materials", "load", "explicit", "fracture", "output"},
-    "load": {"thetas", "rates", "bc", "strain_end", "t_end", "stop_drop", "refine", "refine_h", "plane"},
+    "load": {"thetas", "rates", "bc", "strain_end", "t_end", "stop_drop", "refine", "refine_h", "refine_mode",
+             "plane"},
     "explicit": {"dt", "dt_factor", "dt_factor_damaged", "damping", "law", "snap_margin", "kernel", "assembly"},
     "output": {"n_output"},
 }
@@ -80,6 +81,7 @@ class Scene:
     stop_drop: float | None = None
     refine: bool = True
     refine_h: float | str | None = None
+    refine_mode: str = "auto"
     plane: str = "strain"
     materials: dict = field(default_factory=dict)
     explicit: dict = field(default_factory=dict)
@@ -176,6 +178,9 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
         refine_h = check_band_limit("scene load.refine_h", refine_h)
         if not refine:
             raise InputError("scene load.refine_h", refine_h, "none with refine = false")
+    refine_mode = check_refine_mode("scene load.refine_mode", load.get("refine_mode", "auto"))
+    if refine_mode != "auto" and not refine:
+        raise InputError("scene load.refine_mode", refine_mode, "auto (the default) with refine = false")
     plane = check_plane(load.get("plane", "strain"), "scene load.plane")
     sd = load.get("stop_drop")
     if sd is not None:
@@ -198,7 +203,8 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
     return Scene(name=str(data.get("name", Path(path).stem if path else "scene")), meshes=meshes,
                  thetas=[float(t) for t in thetas], rates=[r if r == STATIC else float(r) for r in rates], bc=bc,
                  strain_end=None if strain_end is None else float(strain_end),
-                 t_end=None if t_end is None else float(t_end), stop_drop=sd, refine=refine, refine_h=refine_h, plane=plane, materials=mats,
+                 t_end=None if t_end is None else float(t_end), stop_drop=sd, refine=refine, refine_h=refine_h,
+                 refine_mode=refine_mode, plane=plane, materials=mats,
                  explicit=dict(ex), fracture=fr, n_output=n_output, path=path, sha256=sha256,
                  fracture_params=fparams)
 
@@ -274,11 +280,14 @@ def case_hash(case: Case, scene: Scene) -> str:
     if scene.refine_h is not None:       # refine_h splits both phases since it also refines the polymer
         blob["refine_h"] = scene.refine_h
         blob["refine_h_phases"] = "all"
-        if scene.refine_h == "auto":      # since 2026-12-24 "auto" refines in uniform rounds
-            blob["refine_h_mode"] = "uniform"
+    if scene.refine_h == "auto" or scene.refine_mode != "auto":   # "auto" may refine uniformly since 2026-12-24
+        blob["refine_mode"] = scene.refine_mode
     if case.static and scene.stop_drop is None:     # the static path's own default stop drop
         from .static import DEFAULT_STOP_DROP
         blob["static_stop_drop"] = DEFAULT_STOP_DROP
+    if case.static:                                 # the path's step rule before the peak (2026-12-24)
+        from .static import PRE_PEAK_SHARE
+        blob["static_pre_peak_share"] = PRE_PEAK_SHARE
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
 
@@ -320,11 +329,11 @@ def case_params(case: Case, scene: Scene) -> StrengthParams:
         return StrengthParams(theta_deg=case.theta_deg, static=True, strain_end=scene.strain_end,
                               stop_drop=scene.stop_drop, n_output=scene.n_output,
                               explicit=ExplicitOptions(bc=scene.bc, **scene.explicit), refine=scene.refine,
-                              refine_h=scene.refine_h)
+                              refine_h=scene.refine_h, refine_mode=scene.refine_mode)
     return StrengthParams(theta_deg=case.theta_deg, rate=case.rate, t_end=case.t_end, stop_drop=scene.stop_drop,
                           n_output=scene.n_output, explicit=ExplicitOptions(bc=scene.bc, **scene.explicit),
                           fracture=scene.fracture_params, refine=scene.refine, plane=scene.plane,
-                          refine_h=scene.refine_h)
+                          refine_h=scene.refine_h, refine_mode=scene.refine_mode)
 
 
 def run_case(case: Case, scene: Scene, out_dir, comm) -> dict:

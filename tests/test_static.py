@@ -299,6 +299,15 @@ def test_refine_h_reaches_the_refinement_and_is_refused_with_no_refine(tmp_path)
     assert StrengthParams(static=True, refine_h=length_or_auto("1.4e-4")).refine_h == 1.4e-4
     with pytest.raises(InputError, match=r"^--refine-h = 'fine' is not allowed: expected a length in m in \(0, 1\], or \"auto\""):
         StrengthParams(static=True, refine_h="fine")
+    assert _static_cli(tmp_path, "laminate_90.msh", "90", "--refine-mode", "uniform") == 2    # with --no-refine
+    with pytest.raises(SystemExit) as ex:                      # argparse's choices
+        _static_cli(tmp_path, "laminate_90.msh", "90", "--refine-mode", "even")
+    assert ex.value.code == 2
+    assert not (tmp_path / "p.json").exists()
+    with pytest.raises(InputError, match=r"^--refine-mode = 'even' is not allowed: expected auto or local or uniform"):
+        StrengthParams(static=True, refine_mode="even")
+    with pytest.raises(InputError, match=r"^--refine-mode = 'local' is not allowed: expected auto \(the default\) with --no-refine"):
+        StrengthParams(static=True, refine_mode="local", refine=False)
 
 
 def test_own_C_star_equals_the_implicit_one_and_shared_setup_gives_the_same_run(tmp_path):

@@ -173,3 +173,12 @@ def test_scene_refine_h_and_static_stop_drop_in_the_case_hash(monkeypatch):
         parse_scene({**base, "load": {**base["load"], "refine_h": -1}})
     with pytest.raises(InputError, match=r"scene load.refine_h"):
         parse_scene({**base, "load": {**base["load"], "refine_h": 1e-4, "refine": False}})
+    u = parse_scene({**base, "load": {**base["load"], "refine_h": "auto", "refine_mode": "local"}})
+    assert [case_params(x, u).refine_mode for x in make_cases(u)] == ["local", "local"]
+    assert {case_hash(x, u) for x in make_cases(u)}.isdisjoint({case_hash(x, c) for x in make_cases(c)})
+    monkeypatch.setattr(rvehom.static, "PRE_PEAK_SHARE", 0.5)      # the static path's step rule is in its hash
+    assert case_hash(st, a) != h_st and case_hash(dyn, a) == h_dyn
+    with pytest.raises(InputError, match=r"scene load.refine_mode = 'even' is not allowed: expected auto or local or uniform"):
+        parse_scene({**base, "load": {**base["load"], "refine_mode": "even"}})
+    with pytest.raises(InputError, match=r"scene load.refine_mode = 'uniform' is not allowed"):
+        parse_scene({**base, "load": {**base["load"], "refine_mode": "uniform", "refine": False}})

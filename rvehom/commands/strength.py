@@ -79,6 +79,10 @@ def add_arguments(p) -> None:
                    help="also split every cell (both phases) whose crack-band width is at or above this (m); "
                         "'auto': a third of the snap-back size (0.14 mm for the paper's ceramic), where the "
                         "peak is mesh-independent (docs/static.md 'Objectivity')")
+    p.add_argument("--refine-mode", choices=["auto", "local", "uniform"], default="auto",
+                   help="local: split the marked cells only; uniform: every cell in each round that has a "
+                        "marked one; auto (default): uniform for --refine-h auto on a quasi-uniform mesh "
+                        "(widest band <= 2x the median), else local (docs/refine.md 'Modes')")
     add_plane(p)
     add_fields(p, "of every output row (a time series; a fractured run: one file per mesh stage)")
     add_material_arguments(p)
@@ -116,7 +120,7 @@ def run(args) -> int:
         stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts, fracture=fracture_params_from_args(args),
         picture=args.picture, crack_dir=args.crack_dir, refine=not args.no_refine,
         direction=None if args.direction is None else tuple(args.direction), fields=args.fields,
-        plane=args.plane, refine_h=args.refine_h))
+        plane=args.plane, refine_h=args.refine_h, refine_mode=args.refine_mode))
     ck = Checkpoint(args.checkpoint, args.checkpoint_every, args.resume) if args.checkpoint else None
     paths = output_paths(args)                 # checked (and folders made) once the inputs are valid
     check_fields_folder(args.fields)
