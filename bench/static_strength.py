@@ -181,7 +181,7 @@ def objectivity(args):
                        "refine_h": refine_h, "stop_drop": args.stop_drop, "wall_s": w, "load": [a, b], **summary(r)}
                 if not isinstance(r, str):
                     ref = r.get("refinement", {})
-                    row["refinement"] = {k: ref.get(k) for k in ("cells_after", "rounds", "mode", "band_limit",
+                    row["refinement"] = {k: ref.get(k) for k in ("cells_after", "rounds", "mode", "band_spread", "band_limit",
                                                                  "band_width_max_after", "min_angle_after_deg")}
                     if r["crack_length"] > 0:
                         row["dissipated_over_Gf_crack"] = r["dissipated_end"] / (G_f * r["crack_length"])

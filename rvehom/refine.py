@@ -64,7 +64,7 @@ AUTO_BAND_FRACTION = 1.0 / 3.0
 #: quasi-uniform mesh, else local)
 REFINE_MODES = ("auto", "local", "uniform")
 #: "auto" mode: a mesh is quasi-uniform when its widest band width is at most this many times the
-#: median (all cells, both phases; generated meshes 1.15-1.25, the graded committed meshes > 3)
+#: median (all cells, both phases; generated meshes 1.14-1.24, the graded committed cells 6-11.5)
 UNIFORM_MAX_SPREAD = 2.0
 #: (image side, its master side, axis of the shift) for the two periodic directions
 PAIRS = ((RIGHT, LEFT, 0), (TOP, BOTTOM, 1))
@@ -702,6 +702,6 @@ def refine_if_needed(rve, materials, params):
             block["note"] = (f"brittle band widths up to {widest:.3g} m, above the 'auto' target {target:.3g} m "
                              f"(a third of the snap-back size): a peak that starts at a tile corner can be "
                              f"several per cent mesh-dependent there (+6 to +9 % measured on the 95 % "
-                             f"rectangular cell); --refine-h auto brings the peaks of different meshes within ~3 % "
-                             f"(measured; about 4x the cells; docs/refine.md)")
+                             f"rectangular cell); --refine-h auto brought three generated meshes within 1.1 % "
+                             f"(measured; 4x to 16x the cells; a graded mesh stayed 6 % above; docs/refine.md)")
     return out, block
