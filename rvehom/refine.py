@@ -56,10 +56,15 @@ H_GUARD = 1e-9
 MATCH_TOL_REL = 1e-6
 #: a node is on a side line within this fraction of the largest cell length
 ON_SIDE_TOL_REL = 1e-9
-#: band_limit "auto": this fraction of the smallest snap-back size h_max of the brittle phases
-#: (0.141 mm for the paper's ceramic, 0.74 l_ch): the static peak of the 95 % rectangular cell
-#: is mesh-independent there to 0.5 % (docs/static.md "Objectivity")
+#: band_limit "auto" with uniform rounds: this fraction of the smallest snap-back size h_max of
+#: the brittle phases (0.141 mm for the paper's ceramic, 0.74 l_ch); uniform rounds take a
+#: quasi-uniform mesh one whole level below it (widest band 0.074-0.081 mm on the generated 95 %
+#: cells, whose static peaks then agree within 1.1 %: docs/static.md "Objectivity")
 AUTO_BAND_FRACTION = 1.0 / 3.0
+#: band_limit "auto" with local rounds: this fraction (0.070 mm): local rounds stop each cell just
+#: below the target, so the target is halved to reach the same resolution (the committed graded
+#: 95 % cell: 156.7 MPa at 1/3, 144.1 MPa at 1/6, the generated meshes 146.2-147.8 MPa)
+AUTO_BAND_FRACTION_LOCAL = 1.0 / 6.0
 #: refinement modes of refine_for_crack_band ("auto": uniform with band_limit "auto" on a
 #: quasi-uniform mesh, else local)
 REFINE_MODES = ("auto", "local", "uniform")
@@ -586,8 +591,8 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
     rve: an RVEMesh (or a look-alike with mesh, cell_tags, facet_tags, x0, lengths);
     materials: MaterialSet or {tag: Material}; snap_margin: the cell law's margin (-);
     law_h: band width (m) from cell area (m^2), the law's (rvehom.laws.band_width) by default;
-    band_limit (m, or "auto" = AUTO_BAND_FRACTION x the smallest snap-back size of the brittle
-    phases): also split every cell, of any phase, whose band width is at or above it (a finer
+    band_limit (m, or "auto" = AUTO_BAND_FRACTION (uniform rounds) or AUTO_BAND_FRACTION_LOCAL
+    (local rounds) x the smallest snap-back size of the brittle phases): also split every cell, of any phase, whose band width is at or above it (a finer
     target than the snap-back size: docs/static.md "Objectivity" measures the peak converged
     once h <= 0.74 l_ch, l_ch = E G_f / f_t^2, in both phases: refining only the brittle phase
     leaves coarse polymer elements at the tile corners and lowers the peak by 10 %);
@@ -618,7 +623,7 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
     uniform = mode == "uniform" or (mode == "auto" and auto and spread <= UNIFORM_MAX_SPREAD)
     hb0, hmax, lim = _phase_widths(comm, first, by_tag, snap_margin)
     if auto:
-        band_limit = auto_band_limit(hmax)
+        band_limit = auto_band_limit(hmax, uniform)
         if band_limit is not None:
             first = cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L), band_limit)
     if band_limit is not None:
@@ -675,11 +680,12 @@ def check_refine_mode(name: str, value) -> str:
     return value
 
 
-def auto_band_limit(h_max: dict) -> float | None:
-    """The "auto" band-width target (m) from the brittle phases' snap-back sizes (m); None
-    when no phase is brittle (nothing to regularise)."""
+def auto_band_limit(h_max: dict, uniform: bool = True) -> float | None:
+    """The "auto" band-width target (m) from the brittle phases' snap-back sizes (m), for uniform
+    or local rounds; None when no phase is brittle (nothing to regularise)."""
     finite = [v for v in h_max.values() if np.isfinite(v)]
-    return AUTO_BAND_FRACTION * min(finite) if finite else None
+    frac = AUTO_BAND_FRACTION if uniform else AUTO_BAND_FRACTION_LOCAL
+    return frac * min(finite) if finite else None
 
 
 def refine_if_needed(rve, materials, params):

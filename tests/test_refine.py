@@ -353,10 +353,11 @@ def _widest_polymer_band(rve, phase: int = 2) -> float:
     return float(band_width(area[tag[:n] == phase]).max())
 
 
-def test_band_limit_refines_the_polymer_too_and_auto_is_a_third_of_the_snapback_size(coarse):
+def test_band_limit_refines_the_polymer_too_and_auto_is_a_share_of_the_snapback_size(coarse):
     """band_limit splits the cells of every phase (the polymer's elements at a tile corner set
     the corner stress: refining the ceramic alone lowered the 95 % cell's peak by 10 %);
-    "auto" is AUTO_BAND_FRACTION x the smallest snap-back size, recorded as such; a bad key or
+    "auto" is AUTO_BAND_FRACTION_LOCAL x the smallest snap-back size on this graded mesh (local
+    rounds), recorded as such; a bad key or
     length is an InputError naming the input and the allowed values."""
     hp = _widest_polymer_band(coarse)
     out, rep = refine.refine_for_crack_band(coarse, MATS, band_limit=0.6 * hp)
@@ -365,7 +366,7 @@ def test_band_limit_refines_the_polymer_too_and_auto_is_a_third_of_the_snapback_
     assert rep.band_limit == 0.6 * hp and rep.band_limit_rule == "given"
     auto, ra = refine.refine_for_crack_band(coarse, MATS, band_limit="auto")
     h_max = min(ra.h_max.values())
-    assert ra.band_limit == pytest.approx(refine.AUTO_BAND_FRACTION * h_max, rel=1e-12)
+    assert ra.band_limit == pytest.approx(refine.AUTO_BAND_FRACTION_LOCAL * h_max, rel=1e-12)   # local rounds
     assert ra.band_limit_rule == "auto"
     assert ra.band_spread > refine.UNIFORM_MAX_SPREAD and ra.mode == "local"     # a graded mesh: local rounds
     assert ra.band_width_max_after["ceramic"] < ra.band_limit and _widest_polymer_band(auto) < ra.band_limit
@@ -405,8 +406,10 @@ def test_uniform_mode_splits_every_cell_in_each_round_and_auto_is_uniform(coarse
     assert hb.band_width_max_before["ceramic"] >= h_auto     # the box needs the auto target
     _, ra = refine.refine_for_crack_band(box, MATS, band_limit="auto")
     assert ra.band_spread <= refine.UNIFORM_MAX_SPREAD        # a quasi-uniform mesh: uniform rounds
+    assert ra.band_limit == pytest.approx(h_auto, rel=1e-12)
     assert ra.mode == "uniform" and ra.cells_after["total"] == ra.cells_before["total"] * 4 ** ra.rounds
     _, rl = refine.refine_for_crack_band(box, MATS, band_limit="auto", mode="local")
-    assert rl.mode == "local" and rl.cells_after["total"] <= ra.cells_after["total"]
+    assert rl.mode == "local" and rl.band_limit == pytest.approx(h_auto / 2, rel=1e-12)   # local: 1/6
+    assert rl.band_width_max_after["ceramic"] < rl.band_limit < ra.band_width_max_after["ceramic"]
     with pytest.raises(InputError, match=r"^refinement mode = 'even' is not allowed: expected auto or local or uniform"):
         refine.refine_for_crack_band(coarse, MATS, mode="even")
