@@ -43,9 +43,10 @@ STEPS_PER_CRACK = 60       # target: a step dissipates G_f x cell side / this
 DEBUG = False
 MIN_SHARE = 1.0 / STEPS_PER_BAND   # the share never falls below the first one
 MAX_SHARE = 1.0           # at most one softening span per step
-PRE_PEAK_SHARE = 0.01      # at most this share while the loading stress rises to a new maximum: with
+PRE_PEAK_SHARE = MIN_SHARE  # at most this share while the loading stress rises to a new maximum: with
                             # larger steps more cells soften together and the peak follows the step size
-                            # (docs/static.md "Step size"; 0.01 is within 0.3 % of 0.0025)
+                            # (docs/static.md, Method item 4: 1/25 is within 0.3-0.9 % of 0.0025; 0.01
+                            # within 0.1-0.3 %, but it changed post-peak paths and made 45 deg 3x slower)
 MAX_ITER = 60              # secant iterations per step before the increment is halved (16 or an early
                            # stagnation exit: 2x fewer solves on rectangular_95, 5-14x more on the
                            # notched column; docs/static.md)
@@ -369,8 +370,12 @@ class ElasticWoodbury:
     b = b_el + G_d^T W d, so y = y_el + Z (W d) needs no solve either. Used while the damaged
     cells' columns fit in MAX_DOUBLES (else the caller falls back to preconditioned CG)."""
 
-    MAX_DOUBLES = 16_000_000          # Z's size limit (128 MB)
+    MAX_DOUBLES = 160_000_000         # Z's size limit (1.28 GB; 128 MB before 2026-12-24: on a 197k-cell
+                                      # cell that was 13 damaged cells, and the rest of a run went to CG
+                                      # at ~1.3 s a solve: 24 min instead of ~2)
     MAX_RANK_SHARE = 0.25             # the dense system's size at most this share of the dofs
+    MAX_DENSE = 1200                  # and at most this size (a dense LU of 1200 ~ 60 ms; the 128 MB
+                                      # limit was 1095 on the refined committed 95 % cell)
     REFINE_RTOL = 1e-10               # refinement solves while |b - K x| > this x |b|
     MAX_REFINE = 3                    # then the caller solves by CG (an ill-conditioned capacitance)
 
@@ -396,9 +401,10 @@ class ElasticWoodbury:
 
     def fits(self, m: int) -> bool:
         """m cells fit: Z within MAX_DOUBLES and the dense system (3 m) at most MAX_RANK_SHARE
-        of the dofs (else a sparse solve is cheaper: e.g. laminate_90, 462 dofs, 304 damaged
-        cells took 113 s by Woodbury against a few s by CG)."""
-        return 3 * m * self.n <= self.MAX_DOUBLES and 3 * m <= self.MAX_RANK_SHARE * self.n
+        of the dofs and MAX_DENSE (else a sparse solve is cheaper: e.g. laminate_90, 462 dofs, 304
+        damaged cells took 113 s by Woodbury against a few s by CG)."""
+        return (3 * m * self.n <= self.MAX_DOUBLES and 3 * m <= self.MAX_RANK_SHARE * self.n
+                and 3 * m <= self.MAX_DENSE)
 
     def add(self, cells: np.ndarray) -> bool:
         """Add the cells not yet in the set (their Z columns); False if they do not fit (the set
