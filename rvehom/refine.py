@@ -59,11 +59,11 @@ ON_SIDE_TOL_REL = 1e-9
 #: band_limit "auto" with uniform rounds: this fraction of the smallest snap-back size h_max of
 #: the brittle phases (0.141 mm for the paper's ceramic, 0.74 l_ch); uniform rounds take a
 #: quasi-uniform mesh one whole level below it (widest band 0.074-0.081 mm on the generated 95 %
-#: cells, whose static peaks then agree within 1.1 %: docs/static.md "Objectivity")
+#: cells, whose static peaks then agree within 0.85 %: docs/static.md "Objectivity")
 AUTO_BAND_FRACTION = 1.0 / 3.0
 #: band_limit "auto" with local rounds: this fraction (0.070 mm): local rounds stop each cell just
 #: below the target, so the target is halved to reach the same resolution (the committed graded
-#: 95 % cell: 156.7 MPa at 1/3, 144.1 MPa at 1/6, the generated meshes 146.2-147.8 MPa)
+#: 95 % cell: 154.8 MPa at 1/3, 144.1 MPa at 1/6, the generated meshes 146.5-147.7 MPa)
 AUTO_BAND_FRACTION_LOCAL = 1.0 / 6.0
 #: refinement modes of refine_for_crack_band ("auto": uniform with band_limit "auto" on a
 #: quasi-uniform mesh, else local)
@@ -708,6 +708,6 @@ def refine_if_needed(rve, materials, params):
             block["note"] = (f"brittle band widths up to {widest:.3g} m, above the 'auto' target {target:.3g} m "
                              f"(a third of the snap-back size): a peak that starts at a tile corner can be "
                              f"several per cent mesh-dependent there (+6 to +9 % measured on the 95 % "
-                             f"rectangular cell); --refine-h auto brought three generated meshes within 1.1 % "
+                             f"rectangular cell); --refine-h auto brought three generated meshes within 0.85 % "
                              f"(measured; 4x to 16x the cells; the graded committed mesh 2.5 % below them; docs/refine.md)")
     return out, block
