@@ -709,5 +709,5 @@ def refine_if_needed(rve, materials, params):
                              f"(a third of the snap-back size): a peak that starts at a tile corner can be "
                              f"several per cent mesh-dependent there (+6 to +9 % measured on the 95 % "
                              f"rectangular cell); --refine-h auto brought three generated meshes within 0.85 % "
-                             f"(measured; 4x to 16x the cells; the graded committed mesh 2.5 % below them; docs/refine.md)")
+                             f"(measured; 4x to 25x the cells; the graded committed mesh 2.5 % below them; docs/refine.md)")
     return out, block

@@ -1116,7 +1116,7 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
         s = loading_measure(rows, model.d)
         s_top = float(s.max())
         if s[-1] >= s_top:                                # rising to a new maximum: small steps (the
-            share = min(share, PRE_PEAK_SHARE)            # peak follows the path: docs/static.md "Step")
+            share = min(share, PRE_PEAK_SHARE)            # peak follows the path: docs/static.md, Method 4)
         if len(s) >= 3 and s[-2] > s[-3] and s[-2] > s[-1]:
             # a saw-tooth top: damage resumed here (strictly: a reload of zero length repeats a
             # row of a falling branch, which is no top)

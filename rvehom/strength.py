@@ -53,8 +53,9 @@ class StrengthParams:
     a 2D cell in plane strain (default) or plane stress (rvehom.materials.in_plane);
     static: the quasi-static path (rvehom.static: no mass, no inertia; rate unused);
     refine_h: a finer refinement target (m, or "auto": a third of the snap-back size): every cell
-    with a band width at or above it is split too (rvehom.refine band_limit; with "auto" every
-    cell of the mesh, in uniform rounds, until none is; docs/static.md "Objectivity"); refine_mode:
+    with a band width at or above it is split too (rvehom.refine band_limit: "auto" is a third of
+    it in uniform rounds on a quasi-uniform mesh, a sixth in local rounds on a graded one;
+    docs/static.md "Objectivity"); refine_mode:
     "auto" (uniform rounds for refine_h "auto" on a quasi-uniform mesh, else local), "local" or
     "uniform" (rvehom.refine mode, docs/refine.md "Modes")."""
 
