@@ -531,6 +531,7 @@ def plan_study(study: Study, out_dir, ranks: int = 1, report_available: bool = F
     mats = study.material_set()
     sc = scene(study, {m.name: None for m in study.meshes}) if study.sweep is not None else None
     margin = sc.explicit.get("snap_margin", 0.05) if sc else 0.05
+    target = (sc.refine_h, sc.refine_mode) if sc is not None and sc.refine else (None, "auto")
     digests, plan, est = {}, [], {}
     for st in stages(study):
         if st.kind == "report" and not report_available:
@@ -542,7 +543,7 @@ def plan_study(study: Study, out_dir, ranks: int = 1, report_available: bool = F
         e = PlanEntry(st.key, st.kind, "cached" if rec else "run")
         if st.kind == "mesh":
             m = _source(study, st.label)
-            est[m.name] = x = mesh_estimate(m, out, mats, margin)
+            est[m.name] = x = mesh_estimate(m, out, mats, margin, *target)
             e.cells, e.counted, e.note = x.cells, x.counted, x.how
             e.time_s = x.cells / (MESH_CHECK_CELLS_PER_S if m.file else MESH_CELLS_PER_S)
         elif st.kind == "elastic":   # P1: dofs = 2 nodes ~ cells
@@ -594,17 +595,49 @@ def sweep_estimate(study: Study, sc, est: dict, ranks: int) -> tuple:
     return top, (int(lo), int(math.ceil(hi))), total / groups, note
 
 
-def mesh_estimate(m: MeshSource, out_dir, materials: MaterialSet, snap_margin: float = 0.05) -> CellEstimate:
+def mesh_estimate(m: MeshSource, out_dir, materials: MaterialSet, snap_margin: float = 0.05,
+                  refine_h=None, refine_mode: str = "auto") -> CellEstimate:
     """The CellEstimate of a cell: counted on its .msh when it exists (element bound of the
-    lumped-mass step per triangle), else from the geometry's size field (gmsh not run)."""
+    lumped-mass step per triangle), else from the geometry's size field (gmsh not run; the
+    refine_h target is not counted there). refine_h / refine_mode: the sweep's finer target
+    (m or "auto") and rounds (rvehom.refine; counted on the mesh file)."""
     path = mesh_file(m, out_dir)
     if not path.is_file():
         n, dt, n_ref = size_field_estimate(m, materials, snap_margin)
         return CellEstimate(n, dt, n_ref, dt, False, "estimated from the size field (mesh not built yet)")
     dt_e, h, tag = triangle_steps(path, materials)
     k = refine_rounds(h, tag, materials, snap_margin)
-    return CellEstimate(len(dt_e), float(dt_e.min()), int((4 ** k).sum()), float((dt_e / 2.0 ** k).min()), True,
-                        "counted on the mesh file")
+    how = "counted on the mesh file"
+    if refine_h is not None:
+        k, rule = target_rounds(h, k, materials, refine_h, refine_mode)
+        how += f"; refine_h {refine_h} ({rule})"
+    return CellEstimate(len(dt_e), float(dt_e.min()), int((4 ** k).sum()), float((dt_e / 2.0 ** k).min()), True, how)
+
+
+def target_rounds(h, k, materials: MaterialSet, refine_h, refine_mode: str = "auto"):
+    """(halvings per cell, "local" or "uniform") with a finer band-width target refine_h (m, or
+    "auto") on top of the snap-back rounds k, as rvehom.refine makes them (every phase; "auto":
+    a third of the smallest snap-back size in uniform rounds on a quasi-uniform mesh, a sixth in
+    local rounds otherwise; uniform: every cell gets the largest count). The closure is not counted."""
+    import numpy as np
+    from .refine import AUTO_BAND_FRACTION, AUTO_BAND_FRACTION_LOCAL, UNIFORM_MAX_SPREAD
+    h = np.asarray(h, float)
+    spread = float(h.max() / np.median(h)) if h.size else 1.0
+    auto = refine_h == "auto"
+    uniform = refine_mode == "uniform" or (refine_mode == "auto" and auto and spread <= UNIFORM_MAX_SPREAD)
+    if auto:
+        h_max = [snapback_width(p, 0.0) for p in materials.by_tag().values()]
+        h_max = [v for v in h_max if v is not None]
+        if not h_max:
+            return k, "local"
+        target = (AUTO_BAND_FRACTION if uniform else AUTO_BAND_FRACTION_LOCAL) * min(h_max)
+    else:
+        target = float(refine_h)
+    kt = np.where(h >= target, np.floor(np.log2(h / target)).astype(np.int64) + 1, 0)
+    k = np.maximum(k, kt)
+    if uniform:
+        k = np.full_like(k, int(k.max()) if k.size else 0)
+    return k, "uniform" if uniform else "local"
 
 
 def refine_rounds(h, tag, materials: MaterialSet, snap_margin: float):

@@ -185,3 +185,28 @@ def test_the_study_of_docs_study_md_parses_and_dry_runs_as_shown(tmp_path, monke
     study = parse_study(tomllib.loads(toml))
     assert [s for s in ("elastic", "sweep", "fit", "report") if getattr(study, s) is None] == []
     assert format_plan(plan_study(study, "out/rect95", report_available=True)).strip() == table.strip()
+
+
+@pytest.mark.parametrize("mesh_name, refine_h", [("laminate_90.msh", "auto"), ("rectangular_95.msh", 1.4e-4)])
+def test_cell_estimate_counts_the_refine_h_target(mesh_name, refine_h):
+    """The planner's count of the refined cells follows the sweep's refine_h and mode as
+    rvehom.refine makes them: exact for uniform rounds (laminate_90 is quasi-uniform, so "auto"
+    refines it uniformly), a lower bound within 10 % for local rounds (the closure is not counted)."""
+    from mpi4py import MPI
+
+    from rvehom import mesh, refine
+    from rvehom.materials import MaterialSet
+    from rvehom.study import refine_rounds, target_rounds, triangle_steps
+    mats = MaterialSet()
+    _, h, tag = triangle_steps(MESHES / mesh_name, mats)
+    k0 = refine_rounds(h, tag, mats, 0.05)
+    k, rule = target_rounds(h, k0, mats, refine_h)
+    est = int((4 ** k).sum())
+    _, rep = refine.refine_for_crack_band(mesh.load(MESHES / mesh_name, MPI.COMM_SELF), mats, band_limit=refine_h)
+    assert rule == rep.mode
+    real = rep.cells_after["total"]
+    assert est > int((4 ** k0).sum())                   # the target adds cells to the snap-back rounds
+    if rule == "uniform":
+        assert est == real
+    else:
+        assert 0.9 * real <= est <= real
