@@ -371,7 +371,7 @@ class ElasticWoodbury:
     cells' columns fit in MAX_DOUBLES (else the caller falls back to preconditioned CG)."""
 
     MAX_DOUBLES = 160_000_000         # Z's size limit (1.28 GB; 128 MB before 2026-12-24: on a 197k-cell
-                                      # cell that was 13 damaged cells, and the rest of a run went to CG
+                                      # cell that was 27 damaged cells, and the rest of a run went to CG
                                       # at ~1.3 s a solve: 24 min instead of ~2)
     MAX_RANK_SHARE = 0.25             # the dense system's size at most this share of the dofs
     MAX_DENSE = 1200                  # and at most this size (a dense LU of 1200 ~ 60 ms; the 128 MB
