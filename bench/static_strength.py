@@ -201,13 +201,10 @@ def objectivity(args):
 
 def steps(args):
     """The peak against the largest load-step share while the stress rises (static.PRE_PEAK_SHARE)."""
-    from rvehom import refine, static
+    from rvehom import static
     rve = MeshSource(file=str(args.mesh)).load(MPI.COMM_SELF)
     refine_h = None if args.refine_h == "none" else length_or_auto(args.refine_h)
-    keep = static.PRE_PEAK_SHARE, static.MIN_SHARE, refine.refine_for_crack_band
-    if args.refine_mode != "auto":
-        import functools
-        refine.refine_for_crack_band = functools.partial(keep[2], mode=args.refine_mode)
+    keep = static.PRE_PEAK_SHARE, static.MIN_SHARE
     rows = []
     try:
         with tempfile.TemporaryDirectory() as tmp:
@@ -215,7 +212,7 @@ def steps(args):
                 static.PRE_PEAK_SHARE = share
                 static.MIN_SHARE = min(keep[1], share)
                 r, w, a, b = one(rve, StrengthParams(theta_deg=args.theta, static=True, stop_drop=args.stop_drop,
-                                                     refine_h=refine_h), tmp)
+                                                     refine_h=refine_h, refine_mode=args.refine_mode), tmp)
                 row = {"mesh": _rel(Path(args.mesh)), "theta_deg": args.theta, "pre_peak_share": share,
                        "min_share": static.MIN_SHARE, "refine_h": refine_h, "refine_mode": args.refine_mode,
                        "wall_s": w, "load": [a, b], **summary(r)}
@@ -226,7 +223,7 @@ def steps(args):
                                                            "error")}), flush=True)
                 save(args.section, rows)
     finally:
-        static.PRE_PEAK_SHARE, static.MIN_SHARE, refine.refine_for_crack_band = keep
+        static.PRE_PEAK_SHARE, static.MIN_SHARE = keep
 
 
 def main():

@@ -102,7 +102,7 @@ class RefineReport:
     image_edges_per_round: list       # boundary edges marked for periodicity only, per round
     cells_per_rank_after: list
     band_limit: float | None          # the band-width target (m) of every phase, None: snap-back only
-    band_limit_rule: str | None       # "given" (m), "auto" (AUTO_BAND_FRACTION x h_max), None
+    band_limit_rule: str | None       # "given" (m), "auto" (auto_band_limit: by the rounds), None
     mode: str                         # "local" (marked cells split) or "uniform" (every cell, per round)
     band_spread: float                # widest / median band width over all cells before, -
     digest: str                       # partition-independent hash of the cells (mesh_digest)
@@ -185,10 +185,21 @@ def _cells(msh, ct, by_tag, snap_margin, law_h, box=None, band_limit=None) -> _C
     return _Cells(tag, area, h, wide, h_max, amin)
 
 
+def band_spread(h) -> float:
+    """Widest over median band width (m / m) of cells h (both phases)."""
+    h = np.asarray(h, float)
+    return float(h.max() / np.median(h)) if h.size else 1.0
+
+
 def _band_spread(comm, h: np.ndarray) -> float:
-    """Widest over median band width (m / m) of the cells of all ranks (both phases)."""
-    allh = np.concatenate(comm.allgather(np.asarray(h, float))) if comm.size > 1 else np.asarray(h, float)
-    return float(allh.max() / np.median(allh)) if allh.size else 1.0
+    """band_spread of the cells of all ranks."""
+    return band_spread(np.concatenate(comm.allgather(np.asarray(h, float))) if comm.size > 1 else h)
+
+
+def uniform_rounds(mode: str, auto: bool, spread: float) -> bool:
+    """Whether the rounds split every cell: mode "uniform", or "auto" with band_limit "auto" on a
+    quasi-uniform mesh (band_spread <= UNIFORM_MAX_SPREAD)."""
+    return mode == "uniform" or (mode == "auto" and auto and spread <= UNIFORM_MAX_SPREAD)
 
 
 def _brittle_tags(by_tag) -> list[int]:
@@ -620,7 +631,7 @@ def refine_for_crack_band(rve, materials, snap_margin: float = 0.05,
     first = cells = _cells(msh, ct, by_tag, snap_margin, law_h, (x0, L), None if auto else band_limit)
     cells_before = _cell_counts(msh, ct)
     spread = _band_spread(comm, first.h)
-    uniform = mode == "uniform" or (mode == "auto" and auto and spread <= UNIFORM_MAX_SPREAD)
+    uniform = uniform_rounds(mode, auto, spread)
     hb0, hmax, lim = _phase_widths(comm, first, by_tag, snap_margin)
     if auto:
         band_limit = auto_band_limit(hmax, uniform)

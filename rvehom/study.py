@@ -620,17 +620,15 @@ def target_rounds(h, k, materials: MaterialSet, refine_h, refine_mode: str = "au
     a third of the smallest snap-back size in uniform rounds on a quasi-uniform mesh, a sixth in
     local rounds otherwise; uniform: every cell gets the largest count). The closure is not counted."""
     import numpy as np
-    from .refine import AUTO_BAND_FRACTION, AUTO_BAND_FRACTION_LOCAL, UNIFORM_MAX_SPREAD
+    from .refine import auto_band_limit, band_spread, uniform_rounds
     h = np.asarray(h, float)
-    spread = float(h.max() / np.median(h)) if h.size else 1.0
     auto = refine_h == "auto"
-    uniform = refine_mode == "uniform" or (refine_mode == "auto" and auto and spread <= UNIFORM_MAX_SPREAD)
+    uniform = uniform_rounds(refine_mode, auto, band_spread(h))
     if auto:
-        h_max = [snapback_width(p, 0.0) for p in materials.by_tag().values()]
-        h_max = [v for v in h_max if v is not None]
-        if not h_max:
+        target = auto_band_limit({t: w for t, p in materials.by_tag().items()
+                                  if (w := snapback_width(p, 0.0)) is not None}, uniform)
+        if target is None:
             return k, "local"
-        target = (AUTO_BAND_FRACTION if uniform else AUTO_BAND_FRACTION_LOCAL) * min(h_max)
     else:
         target = float(refine_h)
     kt = np.where(h >= target, np.floor(np.log2(h / target)).astype(np.int64) + 1, 0)

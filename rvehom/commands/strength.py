@@ -80,7 +80,8 @@ def add_arguments(p) -> None:
                         "'auto': a third of the snap-back size (0.14 mm for the paper's ceramic) in uniform "
                         "rounds on a quasi-uniform mesh, a sixth in local rounds on a graded one: peaks of "
                         "different meshes within 2.5 %% (docs/static.md 'Objectivity')")
-    p.add_argument("--refine-mode", choices=["auto", "local", "uniform"], default="auto",
+    from ..refine import REFINE_MODES
+    p.add_argument("--refine-mode", choices=REFINE_MODES, default="auto",
                    help="local: split the marked cells only; uniform: every cell in each round that has a "
                         "marked one; auto (default): uniform for --refine-h auto on a quasi-uniform mesh "
                         "(widest band <= 2x the median), else local (docs/refine.md 'Modes')")
