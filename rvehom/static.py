@@ -26,6 +26,7 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import scipy.sparse as sp
@@ -69,6 +70,14 @@ NEWTON_DAMPING = 4         # halvings of a Newton update that would damage many 
 NEWTON_RTOL = (1e-6, 1e-8)   # accuracy of the two solves of a Newton iteration (correction, unit strain)
 BATCHED_SOLVES = False     # Woodbury columns by one 3-column solve per cell, y_el from the unit solutions
 ONSET_NUDGE = 0.0          # the first onset's macro magnitude this share beyond the threshold
+REDUCED_NEWTON = True      # the Newton iterations on the damaged cells only (_newton_reduced), _newton as fallback
+REDUCED_CANDIDATE = 0.9    # live brittle cells at least this share of their threshold are evaluated each iteration,
+REDUCED_MAX_CANDIDATES = 3000   # at most this many of them (the nearest),
+REDUCED_TOP = 32           # and the live brittle cells nearest to their control target
+REDUCED_TOL = 0.5          # the reduced iterations stop at this share of TOL_RESIDUAL (then the whole-mesh check)
+REDUCED_SECANT = True      # a failed reduced Newton: the secant fixed point on the damaged cells next
+REDUCED_THEN_FULL = True   # after a failed reduced Newton, _newton before the secant iterations
+REDUCED_MAX_ITER = 12      # reduced Newton iterations of a step before the fallbacks
 TOL_CONTROL = 1e-6         # Newton: |max_i e_i / target_i - 1| of the local control at a converged step
 
 
@@ -575,6 +584,10 @@ class StaticModel:
         self.newton_dampings = 0
         self.newton_halvings = 0                         # Newton steps retried with half the share
         self.newton_overshoots = 0
+        self.newton_full_checks = 0                      # whole-mesh checks of the reduced Newton
+        self.reduced_fallbacks = 0                       # reduced steps handed to _newton
+        self.reduced_secant_steps = 0                    # steps converged by _secant_reduced
+        self.reduced_secant_iterations = 0
         self.secant_iterations = 0
         self.t_solve = 0.0
         self.t_assemble = 0.0
@@ -711,7 +724,8 @@ class StaticModel:
         r = (self.GT @ As.ravel())[p.free]
         self.last_force = (sig, r)
         scale = (self.absGT @ np.abs(As).ravel())[p.free]
-        return float(np.linalg.norm(r) / max(np.linalg.norm(scale), 1e-300))
+        self.last_scale = float(np.linalg.norm(scale))
+        return float(np.linalg.norm(r) / max(self.last_scale, 1e-300))
 
     def force(self, sig: np.ndarray) -> np.ndarray:
         """G^T (A sig) on the free dofs (the one residual just computed for this sig, if so)."""
@@ -825,31 +839,9 @@ class StaticModel:
             g1 = np.stack([lb + mb * (1 + co), lb + mb * (1 - co), mb * s2], axis=1) / (Mb * tg)[:, None]
             alpha = s1 / (Mb * tg) + np.einsum("ik,ik->i", g1, E[:, :, 0])
             beta = g1 @ self.d + np.einsum("ik,ik->i", g1, E[:, :, 1])
-            up, dn = beta > 0, beta < 0
-            x_hi = float(np.min((1.0 - alpha[up]) / beta[up])) if up.any() else np.inf
-            x_lo = float(np.max((1.0 - alpha[dn]) / beta[dn])) if dn.any() else -np.inf
-            if not (np.isfinite(x_lo) or np.isfinite(x_hi)):
+            dlam = self._control_dlam(alpha, beta)
+            if dlam is None:
                 return self._newton_fail("no control point")
-            if x_lo > x_hi:
-                # the linearised cells overshoot for every dlam: the dlam of the least overshoot
-                # (the minimum of the convex max_i (alpha_i + beta_i dlam), by golden sections)
-                lo, hi = x_hi, x_lo
-                # only the cells that can attain the maximum on [lo, hi] (their larger end value at
-                # least the envelope's lower bound max_j min(end values)): the same maxima, exactly
-                f_lo, f_hi = alpha + beta * lo, alpha + beta * hi
-                env_lo = float(np.max(np.minimum(f_lo, f_hi)))
-                top = np.maximum(f_lo, f_hi) >= env_lo - 1e-9 * abs(env_lo)        # (a margin for round-off)
-                a_t, b_t = alpha[top], beta[top]
-                for _g in range(60):
-                    m1, m2 = lo + 0.382 * (hi - lo), hi - 0.382 * (hi - lo)
-                    if np.max(a_t + b_t * m1) <= np.max(a_t + b_t * m2):
-                        hi = m2
-                    else:
-                        lo = m1
-                dlam = 0.5 * (lo + hi)
-                self.newton_overshoots += 1
-            else:
-                dlam = x_lo if abs(x_lo) < abs(x_hi) else x_hi
             du = X[:, 0] + dlam * X[:, 1]
             # damped (halved) when the update would damage many more cells (an overshoot: each new
             # cell costs 3 elastic solves for the low-rank set) or, after the first iteration, raise
@@ -867,6 +859,441 @@ class StaticModel:
                 self.newton_dampings += 1
             u, lam, eps, sig, st, res = un, lam + dlam, en, sn, stn, rn
         return None
+
+    def _control_dlam(self, alpha: np.ndarray, beta: np.ndarray) -> float | None:
+        """dlam of the linearised control r_i = alpha_i + beta_i dlam over the live brittle cells:
+        {dlam: max_i r_i <= 1} = [x_lo, x_hi]; the end nearer the iterate (dlam = 0), or the dlam
+        of the least overshoot when the interval is empty; None when no cell bounds it."""
+        up, dn = beta > 0, beta < 0
+        x_hi = float(np.min((1.0 - alpha[up]) / beta[up])) if up.any() else np.inf
+        x_lo = float(np.max((1.0 - alpha[dn]) / beta[dn])) if dn.any() else -np.inf
+        if not (np.isfinite(x_lo) or np.isfinite(x_hi)):
+            return None
+        if x_lo > x_hi:
+            # the linearised cells overshoot for every dlam: the dlam of the least overshoot
+            # (the minimum of the convex max_i (alpha_i + beta_i dlam), by golden sections)
+            lo, hi = x_hi, x_lo
+            # only the cells that can attain the maximum on [lo, hi] (their larger end value at
+            # least the envelope's lower bound max_j min(end values)): the same maxima, exactly
+            f_lo, f_hi = alpha + beta * lo, alpha + beta * hi
+            env_lo = float(np.max(np.minimum(f_lo, f_hi)))
+            top = np.maximum(f_lo, f_hi) >= env_lo - 1e-9 * abs(env_lo)        # (a margin for round-off)
+            a_t, b_t = alpha[top], beta[top]
+            for _g in range(60):
+                m1, m2 = lo + 0.382 * (hi - lo), hi - 0.382 * (hi - lo)
+                if np.max(a_t + b_t * m1) <= np.max(a_t + b_t * m2):
+                    hi = m2
+                else:
+                    lo = m1
+            dlam = 0.5 * (lo + hi)
+            self.newton_overshoots += 1
+        else:
+            dlam = x_lo if abs(x_lo) < abs(x_hi) else x_hi
+        return dlam
+
+    # ------------------------------------------------------------------ Newton on the damaged cells
+    def _reduced_setup(self) -> None:
+        """E0 (n, 3): the cell strains of a unit macro strain with the elastic fluctuation
+        kappa y_el (kappa = 1 + RESIDUAL_STIFFNESS undoes K_el's factor), and the brittle index of
+        each cell: the reduced Newton's strains are lam E0 + kappa G Z r."""
+        if getattr(self, "_E0", None) is None:
+            p = self.prob
+            U = np.zeros(p.n_red)
+            U[p.free] = (1.0 + RESIDUAL_STIFFNESS) * self._y_el
+            self._E0 = self.d[None, :] + (p.G @ U).reshape(-1, 3)
+            self._bidx = np.full(self.n, -1, np.int64)
+            self._bidx[self.brittle] = np.arange(self.brittle.size)
+
+    def _candidates(self, ehat: np.ndarray, thr: np.ndarray, target: np.ndarray, live: np.ndarray) -> np.ndarray:
+        """The cells the reduced Newton evaluates besides the low-rank set (global indices): the
+        live brittle cells whose equivalent strain ehat is at least REDUCED_CANDIDATE of their
+        threshold thr (those that may start to damage in this step), at most REDUCED_MAX_CANDIDATES
+        of them (the nearest), and the REDUCED_TOP ones nearest to their control target (the
+        next controlling cell, also after a reload when every live cell unloads)."""
+        b = self.brittle
+        q = np.where(live, ehat / thr, -np.inf)
+        near = np.flatnonzero(q >= REDUCED_CANDIDATE)
+        if near.size > REDUCED_MAX_CANDIDATES:
+            near = near[np.argpartition(-q[near], REDUCED_MAX_CANDIDATES - 1)[:REDUCED_MAX_CANDIDATES]]
+        qt = np.where(live, ehat / target, -np.inf)
+        k = min(REDUCED_TOP, int(np.count_nonzero(live)))
+        top = np.argpartition(-qt, k - 1)[:k] if k else np.zeros(0, np.int64)
+        return b[np.union1d(near, top)]
+
+    def _reduced_view(self, V: np.ndarray) -> SimpleNamespace:
+        """The reduced Newton's data on the evaluated cells V (sorted global indices, the
+        low-rank set among them): their law and committed state, their strain rows G_V on the
+        free dofs they touch (Gv, used), H = G_V Z (3|V|, 3m), C, area, E0, brittle index, and
+        G_d G_d^T (3m, 3m) for the norm of the out-of-balance force G_d^T F."""
+        w = self.wood
+        rows = (3 * V[:, None] + np.arange(3)).ravel()
+        Gv = self.shared.Gfree[rows].tocsc()
+        used = np.flatnonzero(np.diff(Gv.indptr))           # the dofs of V's cells: only those rows of Z
+        Gv = Gv[:, used].tocsr()
+        return SimpleNamespace(law=self.law.take(V), state0=self.state.take(V), Gv=Gv, used=used,
+                               H=Gv @ w.Z[used], C=self.C[V], A=self.prob.area[V], E0=self._E0[V],
+                               b=self._bidx[V],
+                               GG=(w.Gd @ w.Gd.T).toarray() if w.cells.size else np.zeros((0, 0)))
+
+    def _newton_reduced(self, target: np.ndarray, live: np.ndarray, predictor: tuple | None):
+        """The consistent-tangent Newton of _newton written on the damaged cells only.
+
+        The cells outside the low-rank set are elastic, so with the cells' stress drops
+        r = A (C eps - sigma) on the set (3 m values) the equilibrium fluctuation is exactly
+        u = kappa (lam y_el + Z r) (no solve), and the strains are eps = lam E0 + kappa G Z r.
+        The unknowns are (r, lam); the equations F = r - A (C eps - sigma(eps)) = 0 on the set
+        and the local control, linearised as in _newton (the law's forward-difference tangent,
+        the same interval rule for dlam, the same damping). The full out-of-balance force is
+        exactly G_d^T F, so its norm needs no pass over the mesh. An iteration evaluates the law
+        on the evaluated cells V only: the set and the candidates (live brittle cells whose
+        equivalent strain is at least REDUCED_CANDIDATE of their threshold at the start), O(|V| m)
+        work instead of the whole mesh. A converged iterate is checked on the whole mesh (the
+        strains, the law, the residual and the control of every cell, as in _newton); a cell
+        outside V that is damaged or over its target joins V and the iterations go on.
+        Returns what _newton returns, or None (the caller then runs _newton's fallbacks)."""
+        p, w = self.prob, self.wood
+        f = p.free
+        t = self.law.tensile
+        state0 = self.state
+        self._reduced_setup()
+        kap = 1.0 + RESIDUAL_STIFFNESS
+        E0 = self._E0
+        u, lam = (self.u, self.lam) if predictor is None else (predictor[0], float(predictor[1]))
+        bl_all = self.brittle
+        thr = np.maximum(state0.kappa[bl_all], t.e0[bl_all])
+        # the equivalent strains and the residual's scale at the committed point: kept by the
+        # whole-mesh check that accepted it (else computed here)
+        cache = getattr(self, "_reduced_cache", None)
+        if cache is not None and cache[0] is self.eps:
+            ehat, scale = cache[1], cache[2]
+        else:
+            ehat = self.eq_strain(self.eps)
+            scale = float(np.linalg.norm((self.absGT @ np.abs(self.sig * p.area[:, None]).ravel())[f]))
+        scale = max(scale, 1e-300)
+        V = np.union1d(self._candidates(ehat, thr, target, live), w.cells).astype(np.int64)
+        vw = self._reduced_view(V)
+        # the start: the stress drops of the damaged cells at the committed (or predicted) strains
+        eV0 = lam * self.d[None, :] + (vw.Gv @ u[f][vw.used]).reshape(-1, 3)
+        sV0, stV0 = vw.law.update(eV0, vw.state0)
+        dmg0 = V[stV0.damaged]
+        if not w.add(dmg0):
+            return self._newton_fail("low-rank set full")
+        if w.cells.size * 3 != vw.H.shape[1]:
+            vw = self._reduced_view(V)
+        r = np.zeros(3 * w.cells.size)
+        if dmg0.size:
+            dl0 = stV0.damaged
+            r.reshape(-1, 3)[[w.slot[int(i)] for i in dmg0]] = \
+                (np.einsum("mkl,ml->mk", vw.C[dl0], eV0[dl0]) - sV0[dl0]) * vw.A[dl0, None]
+        self.newton_best = None
+        best = np.inf
+        iters = 0
+        checks = 0
+
+        def view(V):
+            return self._reduced_view(V)
+
+        def evaluate(r, lam, V, vw):
+            eV = lam * vw.E0 + kap * (vw.H @ r).reshape(-1, 3)
+            sV, stV = vw.law.update(eV, vw.state0)
+            return eV, sV, stV
+
+        def drops(eV, sV, stV, vw):
+            """phi (3m,): A (C eps - sigma) on the set's damaged cells (0 on the others), and the
+            damaged cells (local indices in V)."""
+            dl = stV.damaged
+            phi = np.zeros((w.cells.size, 3))
+            if dl.size:
+                sl = np.array([w.slot[int(V[i])] for i in dl], np.int64)
+                phi[sl] = (np.einsum("mkl,ml->mk", vw.C[dl], eV[dl]) - sV[dl]) * vw.A[dl, None]
+            return phi.ravel(), dl
+
+        eV, sV, stV = evaluate(r, lam, V, vw)
+        force = False                                           # one more iteration after a missed full check
+        restarted = False
+        while True:
+            # new damage inside V: into the low-rank set (3 elastic solves each), r grows by zeros
+            newc = np.array([int(V[i]) for i in stV.damaged if int(V[i]) not in w.slot], np.int64)
+            if newc.size:
+                if not w.add(newc):
+                    return self._newton_fail("low-rank set full")
+                r = np.concatenate([r, np.zeros(3 * newc.size)])
+                vw = view(V)
+            phi, dl = drops(eV, sV, stV, vw)
+            F = r - phi
+            res = float(np.sqrt(max(F @ vw.GG @ F, 0.0))) / scale
+            lv = vw.b >= 0
+            lv[lv] = live[vw.b[lv]]
+            li = np.flatnonzero(lv)                             # live brittle cells of V (local)
+            bi = vw.b[li]
+            lb, mb, Mb, tg = t.lam[bl_all[bi]], t.mu[bl_all[bi]], t.M[bl_all[bi]], target[bi]
+            s1, co, s2 = principal(_effective(lb, mb, eV[li]))
+            ratio = np.maximum(s1, 0.0) / (Mb * tg)
+            if ratio.size == 0:
+                return self._newton_fail("no live cell in the evaluated set")
+            c = int(np.argmax(ratio))
+            gc = float(ratio[c] - 1.0)
+            if res + abs(gc) < best:
+                best, self._reduced_best = res + abs(gc), (r.copy(), lam, V, scale, thr)
+            if DEBUG:
+                print(f"   reduced {iters} lam {lam:.6e} res {res:.2e} ctrl {gc:.2e} |V| {V.size} m {w.cells.size} "
+                      f"ndam {dl.size}")
+            if not np.isfinite(res) or res > 1.0:
+                return self._reduced_fail("diverged")
+            if res <= REDUCED_TOL * TOL_RESIDUAL and abs(gc) <= TOL_CONTROL and not force:
+                # the whole mesh at this iterate: accepted by _newton's own test
+                checks += 1
+                kind, out = self._reduced_check(r, lam, V, live, target, thr)
+                if kind == "ok":
+                    return out
+                if kind == "miss":
+                    if checks > 2:
+                        return self._reduced_fail(f"whole-mesh check: {out[1]}")
+                    scale, force = out[0], True                 # the test's scale moved with the iterate
+                    continue
+                if checks > 4:
+                    return self._reduced_fail("the evaluated set keeps growing")
+                V = out
+                vw = view(V)
+                eV, sV, stV = evaluate(r, lam, V, vw)
+                continue
+            if iters == REDUCED_MAX_ITER:
+                # not converged: perhaps the path needs cells outside V (they stay elastic here):
+                # once, the whole mesh at this iterate, and the iterations again on the grown V
+                if restarted:
+                    return self._reduced_fail("not converged")
+                restarted = True
+                kind, out = self._reduced_check(r, lam, V, live, target, thr)
+                if kind != "grow":
+                    return self._reduced_fail("not converged")
+                V, iters = out, 0
+                vw = view(V)
+                eV, sV, stV = evaluate(r, lam, V, vw)
+                continue
+            force = False
+            iters += 1
+            self.newton_iterations += 1
+            self.iterations += 1
+            self.solves += 1
+            # tangent: forward differences of the law on the damaged cells of V (as law_tangent)
+            m3 = 3 * w.cells.size
+            J = np.zeros((w.cells.size, 3, 3))                  # A (C - D_t) per set slot
+            if dl.size:
+                ed = eV[dl]
+                md = dl.size
+                h = FD_REL * np.maximum(np.max(np.abs(ed), axis=1), 1e-300)
+                four = np.tile(dl, 4)
+                e4 = np.tile(ed, (4, 1))
+                for k in range(3):
+                    e4[(k + 1) * md:(k + 2) * md, k] += h
+                key = (id(vw), dl.tobytes())                   # the subset's law and state, once per set
+                if getattr(vw, "fd_key", None) != key:
+                    vw.fd_key, vw.fd_sub = key, (vw.law.take(four), vw.state0.take(four))
+                s4 = vw.fd_sub[0].update(e4, vw.fd_sub[1])[0]
+                Dt = np.empty((md, 3, 3))
+                for k in range(3):
+                    Dt[:, :, k] = (s4[(k + 1) * md:(k + 2) * md] - s4[:md]) / h[:, None]
+                sl = np.array([w.slot[int(V[i])] for i in dl], np.int64)
+                J[sl] = (vw.C[dl] - Dt) * vw.A[dl, None, None]
+            # (I - Jphi kap S) dr - Jphi E0_d dlam = -F: only the damaged slots have Jphi != 0
+            act = np.flatnonzero(np.any(J.reshape(-1, 9) != 0.0, axis=1))
+            ia = (3 * act[:, None] + np.arange(3)).ravel()
+            a_vec = -F.copy()                                   # the undamaged slots: dr = -F (= -r)
+            b_vec = np.zeros(m3)
+            if ia.size:
+                Ja = J[act]                                     # (na, 3, 3)
+                na = act.size
+                S = w.S
+                JS = np.einsum("akl,alj->akj", Ja, (kap * S[ia]).reshape(na, 3, m3)).reshape(3 * na, m3)
+                nia = np.setdiff1d(np.arange(m3), ia)
+                Aaa = np.eye(3 * na) - JS[:, ia]
+                rhs_a = -F[ia] + JS[:, nia] @ a_vec[nia]
+                E0s = E0[w.cells[act]]                          # (na, 3) (the set's cells)
+                rhs_b = np.einsum("akl,al->ak", Ja, E0s).ravel()
+                sol = np.linalg.solve(Aaa, np.column_stack([rhs_a, rhs_b]))
+                a_vec[ia] = sol[:, 0]
+                b_vec[ia] = sol[:, 1]
+            # the linearised control over the live brittle cells of V (as _newton)
+            Ha = (vw.H @ a_vec).reshape(-1, 3)[li] * kap
+            Hb = (vw.H @ b_vec).reshape(-1, 3)[li] * kap + vw.E0[li]
+            g1 = np.stack([lb + mb * (1 + co), lb + mb * (1 - co), mb * s2], axis=1) / (Mb * tg)[:, None]
+            alpha = s1 / (Mb * tg) + np.einsum("ik,ik->i", g1, Ha)
+            beta = np.einsum("ik,ik->i", g1, Hb)
+            dlam = self._control_dlam(alpha, beta)
+            if dlam is None:
+                return self._reduced_fail("no control point")
+            dr = a_vec + dlam * b_vec
+            nd = dl.size
+            for _h in range(NEWTON_DAMPING + 1):
+                rn_, ln_ = r + dr, lam + dlam
+                eN, sN, stN = evaluate(rn_, ln_, V, vw)
+                last = _h == NEWTON_DAMPING
+                if not last and stN.damaged.size > nd + 4 + nd // 10:
+                    dr, dlam = 0.5 * dr, 0.5 * dlam             # it would damage many more cells
+                    self.newton_dampings += 1
+                    continue
+                if iters == 1 or last:
+                    break
+                # the out-of-balance test needs the new cells in the set (as _newton's next iteration)
+                newN = np.array([int(V[i]) for i in stN.damaged if int(V[i]) not in w.slot], np.int64)
+                if newN.size:
+                    if not w.add(newN):
+                        return self._reduced_fail("low-rank set full")
+                    z = np.zeros(3 * newN.size)
+                    r, dr, rn_ = np.concatenate([r, z]), np.concatenate([dr, z]), np.concatenate([rn_, z])
+                    vw = view(V)
+                phiN, _dl = drops(eN, sN, stN, vw)
+                FN = rn_ - phiN
+                if float(np.sqrt(max(FN @ vw.GG @ FN, 0.0))) / scale < res:
+                    break
+                dr, dlam = 0.5 * dr, 0.5 * dlam
+                self.newton_dampings += 1
+            r, lam, eV, sV, stV = rn_, ln_, eN, sN, stN
+
+    def _secant_reduced(self, target: np.ndarray, live: np.ndarray):
+        """The secant fixed point of step() on the damaged cells only, from the failed reduced
+        Newton's best iterate (its evaluated cells V): x = the strains of V and lam -> trial
+        damage -> secant stiffness D on V's damaged cells -> the unit macro strain's response
+        e1 = E0 + kappa G Z tau with (I - kappa W S) tau = W E0 on those cells (W = A (C - D), a
+        dense solve of their size, no elastic solve) -> lam from the control over V's live brittle
+        cells -> new x, Anderson-accelerated as in step(). Converged when the law's stresses at
+        the new point are in equilibrium (|G_d^T F| as in the reduced Newton), then the
+        whole-mesh check of _reduced_check. Returns what _newton returns, or None."""
+        best = getattr(self, "_reduced_start", None)
+        if best is None:
+            return None
+        r, lam, V, scale, thr = best
+        w = self.wood
+        t = self.law.tensile
+        kap = 1.0 + RESIDUAL_STIFFNESS
+        vw = self._reduced_view(V)
+        r = np.concatenate([r, np.zeros(vw.H.shape[1] - r.size)])   # the set may have grown since
+        eV = lam * vw.E0 + kap * (vw.H @ r).reshape(-1, 3)
+        x = np.append(eV.ravel(), lam)
+        X, F = [], []
+        x_old = f_old = None
+        checks = 0
+        for _ in range(MAX_ITER):
+            ex = x[:-1].reshape(-1, 3)
+            omega = vw.law.update(ex, vw.state0)[1].omega
+            dl = np.flatnonzero(omega > 0)
+            newc = np.array([int(V[i]) for i in dl if int(V[i]) not in w.slot], np.int64)
+            if newc.size:
+                if not w.add(newc):
+                    return self._newton_fail("reduced secant: low-rank set full")
+                vw = self._reduced_view(V)
+            m3 = 3 * w.cells.size
+            tau = np.zeros(m3)
+            if dl.size:
+                D = secant_stiffness(vw.law, ex, omega, vw.C)
+                Wl = (vw.C[dl] - D[dl]) * vw.A[dl, None, None]
+                sl = np.array([w.slot[int(V[i])] for i in dl], np.int64)
+                ia = (3 * sl[:, None] + np.arange(3)).ravel()
+                WS = np.einsum("akl,alj->akj", Wl, w.S[np.ix_(ia, ia)].reshape(dl.size, 3, ia.size))
+                tau[ia] = np.linalg.solve(np.eye(ia.size) - kap * WS.reshape(ia.size, ia.size),
+                                          np.einsum("akl,al->ak", Wl, vw.E0[dl]).ravel())
+            e1 = vw.E0 + kap * (vw.H @ tau).reshape(-1, 3)
+            lv = vw.b >= 0
+            lv[lv] = live[vw.b[lv]]
+            li = np.flatnonzero(lv)
+            bi = vw.b[li]
+            cells = self.brittle[bi]
+            s1, _c, _s = principal(_effective(t.lam[cells], t.mu[cells], e1[li]))
+            ehat = np.maximum(s1, 0.0) / t.M[cells]
+            pos = ehat > 0
+            if not pos.any():
+                return self._newton_fail("reduced secant: no stretched cell in the evaluated set")
+            lam = float(np.min(target[bi][pos] / ehat[pos]))
+            eps = lam * e1
+            sig, st = vw.law.update(eps, vw.state0)
+            self.iterations += 1
+            self.secant_iterations += 1
+            self.reduced_secant_iterations += 1
+            r = lam * tau
+            phi = np.zeros((w.cells.size, 3))
+            dn = st.damaged
+            if any(int(V[i]) not in w.slot for i in dn):
+                res = np.inf                                    # new damage at the new point: next iteration
+            else:
+                if dn.size:
+                    phi[[w.slot[int(V[i])] for i in dn]] = \
+                        (np.einsum("mkl,ml->mk", vw.C[dn], eps[dn]) - sig[dn]) * vw.A[dn, None]
+                Fv = r - phi.ravel()
+                res = float(np.sqrt(max(Fv @ vw.GG @ Fv, 0.0))) / scale
+            if DEBUG:
+                print(f"   reduced secant {_} lam {lam:.6e} res {res:.2e} |V| {V.size} m {w.cells.size} ndam {dn.size}")
+            if res <= REDUCED_TOL * TOL_RESIDUAL:
+                checks += 1
+                kind, out = self._reduced_check(r, lam, V, live, target, thr)
+                if kind == "ok":
+                    return out
+                if checks > 4:
+                    return self._newton_fail("reduced secant: whole-mesh check")
+                if kind == "grow":
+                    V = out
+                    vw = self._reduced_view(V)
+                    e_now = lam * vw.E0 + kap * (vw.H @ r).reshape(-1, 3)
+                    x, X, F, x_old, f_old = np.append(e_now.ravel(), lam), [], [], None, None
+                    continue
+                scale = out[0]
+            gx = np.append(eps.ravel(), lam)
+            fk = gx - x
+            if x_old is not None:
+                X.append(x - x_old)
+                F.append(fk - f_old)
+                if len(X) > ANDERSON_M:
+                    X.pop(0)
+                    F.pop(0)
+            x_old, f_old = x, fk
+            if X:
+                dF = np.array(F).T
+                gam = np.linalg.lstsq(dF, fk, rcond=None)[0]
+                x = x + fk - (np.array(X).T + dF) @ gam
+            else:
+                x = gx
+        return self._newton_fail("reduced secant: not converged")
+
+    def _reduced_check(self, r: np.ndarray, lam: float, V: np.ndarray, live: np.ndarray, target: np.ndarray,
+                       thr: np.ndarray):
+        """The whole mesh at the reduced iterate (r, lam): u = kappa (lam y_el + Z r), its strains,
+        the law, the residual and the control of every cell (_newton's test). Returns ("ok",
+        (lam, u, eps, sig, state)) when accepted; ("grow", V) with the cells outside V that are
+        damaged or over their target (and the new candidates) added; ("miss", (scale, why)) when
+        only the tolerance missed (the residual's scale at this iterate for another iteration)."""
+        p, w = self.prob, self.wood
+        f = p.free
+        self.newton_full_checks += 1
+        un = np.zeros(p.n_red)
+        un[f] = (1.0 + RESIDUAL_STIFFNESS) * (lam * self._y_el + w.Z @ r)
+        en = self.strain_of(un, lam)
+        sn, stn = self.law.update(en, self.state)
+        rn = self.residual(sn)
+        ehat_n = self.eq_strain(en)
+        self._reduced_cache = (en, ehat_n, self.last_scale)   # for the next step, once committed
+        rat = np.where(live, ehat_n / target, -np.inf)
+        out_dam = np.setdiff1d(stn.damaged, V)
+        out_over = np.setdiff1d(self.brittle[rat > 1.0 + TOL_CONTROL], V)
+        if out_dam.size or out_over.size:
+            more = self._candidates(ehat_n, thr, target, live)
+            return "grow", np.union1d(np.union1d(V, more), np.union1d(out_dam, out_over)).astype(np.int64)
+        gcn = float(np.max(rat) - 1.0) if live.any() else 0.0
+        if rn <= TOL_RESIDUAL and abs(gcn) <= TOL_CONTROL:
+            return "ok", (lam, un, en, sn, stn)
+        return "miss", (max(self.last_scale, 1e-300), f"res {rn:.2e} ctrl {gcn:.2e}")
+
+    def _reduced_fail(self, why: str):
+        """A failed reduced Newton: its best iterate as the fallbacks' start (reduced for
+        _secant_reduced, the full fields for the others)."""
+        best = getattr(self, "_reduced_best", None)
+        self._reduced_start = best
+        if best is not None and self.wood is not None:
+            r, lam = best[:2]
+            if r.size <= self.wood.Z.shape[1]:
+                un = np.zeros(self.prob.n_red)
+                un[self.prob.free] = (1.0 + RESIDUAL_STIFFNESS) * (lam * self._y_el + self.wood.Z[:, :r.size] @ r)
+                self.newton_best = (un, lam)
+        self._reduced_best = None
+        return self._newton_fail(why)
 
     @staticmethod
     def _newton_fail(why: str):
@@ -894,7 +1321,17 @@ class StaticModel:
         target = thr + share * self.span[b]
         live = ~self.exhausted()[b]                       # a failed cell has nothing left to control
         if newton and self.newton and self.lam > 0 and self.wood is not None and self.linear == "woodbury" and live.any():
-            out = self._newton(target, live, predictor)
+            out = None
+            if REDUCED_NEWTON:
+                self._reduced_best = self._reduced_start = None
+                out = self._newton_reduced(target, live, predictor)
+                if out is None and REDUCED_SECANT:
+                    out = self._secant_reduced(target, live)
+                    self.reduced_secant_steps += out is not None
+                if out is None:
+                    self.reduced_fallbacks += 1
+            if out is None and (not REDUCED_NEWTON or REDUCED_THEN_FULL):
+                out = self._newton(target, live, predictor)
             if out is not None:
                 self.newton_steps += 1
                 return True, out

@@ -273,6 +273,46 @@ def test_newton_tangent_solve_and_step_agree_with_direct_solves_and_the_secant_s
     assert m.newton_steps == 1
 
 
+@pytest.mark.parametrize("kind", ["newton", "secant"])
+def test_reduced_step_reaches_the_point_of_the_whole_mesh_step(kind, monkeypatch):
+    """The Newton on the damaged cells only (_newton_reduced) and its secant fallback
+    (_secant_reduced) against the whole-mesh Newton / secant step from the same committed
+    states: three post-onset steps of the notched column, the same lambda and mean stress (to
+    the step tolerance), each step accepted by the whole-mesh check (REDUCED_MAX_ITER 0 sends
+    every step to the reduced secant)."""
+    from mpi4py import MPI
+    from rvehom import static
+    from rvehom.static import StaticModel, _canonical, _gather_cells
+    ex = StrengthParams().explicit
+    crve, cmats, _ = notched_column(52, MPI.COMM_SELF)
+    gathered, (n_red, lengths, _) = _gather_cells(crve, cmats, "periodic")
+    cprob = _canonical(*gathered, n_red, lengths, "periodic")
+    if kind == "secant":
+        monkeypatch.setattr(static, "REDUCED_MAX_ITER", 0)
+    runs = {}
+    for reduced in (False, True):
+        monkeypatch.setattr(static, "REDUCED_NEWTON", reduced)
+        m = StaticModel(cprob, cmats, np.array([1.0, 0.0, 0.0]), ex.law, ex.snap_margin)
+        m.commit(*m.step(0.0)[1])
+        pts = []
+        for share in (1.0 / 25, 0.1, 0.2):
+            ok, res = m.step(share, newton=kind == "newton" or reduced)
+            assert ok
+            pts.append((res[0], m.mean_stress_of(res[3]), res[4].damaged.size))
+            m.commit(*res)
+        runs[reduced] = (pts, m)
+    m = runs[True][1]
+    for (la, sa, na), (lb, sb, nb) in zip(runs[False][0], runs[True][0]):
+        assert lb == pytest.approx(la, rel=2e-3)
+        assert np.max(np.abs(sb - sa)) < 2e-3 * np.max(np.abs(sa))
+        assert na == nb
+    assert m.newton_full_checks >= 3 and m.reduced_fallbacks == 0
+    if kind == "secant":
+        assert m.reduced_secant_steps == 3
+    else:
+        assert m.newton_steps == 3 and m.reduced_secant_steps == 0
+
+
 def test_strain_end_caps_a_compression_dominated_path(tmp_path):
     """theta 280 (mostly compression, a little tension along 1) with the tensile law only: the
     first cell cracks only far beyond the explicit path's strain end; the static path stops at
