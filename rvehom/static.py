@@ -69,6 +69,8 @@ NEWTON_HALVINGS = 0        # retries of a failed Newton step with half the share
 NEWTON_DAMPING = 4         # halvings of a Newton update that would damage many more cells
 NEWTON_RTOL = (1e-6, 1e-8)   # accuracy of the two solves of a Newton iteration (correction, unit strain)
 BATCHED_SOLVES = False     # Woodbury columns by one 3-column solve per cell, y_el from the unit solutions
+COLUMN_BATCH = True        # the Woodbury columns of the cells a set update adds in one multi-column solve
+BATCH_COLUMNS = 4          # zero-padded to a multiple of this many columns (else the last ones round off differently)
 ONSET_NUDGE = 0.0          # the first onset's macro magnitude this share beyond the threshold
 REDUCED_NEWTON = True      # the Newton iterations on the damaged cells only (_newton_reduced), _newton as fallback
 REDUCED_CANDIDATE = 0.9    # live brittle cells at least this share of their threshold are evaluated each iteration,
@@ -349,6 +351,36 @@ class ElasticFactor:
         self.solves += k
         return out
 
+    def cells_columns(self, cells: np.ndarray, Gn: sp.csr_matrix) -> tuple[np.ndarray, int]:
+        """(K_el^-1 Gn^T (n, 3 len(cells)), the number of cells computed now) for the cells' strain
+        rows Gn (3 per cell, free dofs): the cached cells' columns, the others in ONE multiple
+        right-hand-side solve, zero-padded to a multiple of BATCH_COLUMNS columns. With MUMPS on
+        OpenBLAS a column of such a solve has the same bits whatever the other columns, their
+        number and its position (checked for 4 to 60 columns at random positions; a column
+        count that is not a multiple of 4 puts the last columns through another BLAS kernel,
+        with other round-off), so a cached column equals a recomputed one and a run does not
+        depend on the runs before it (tests/test_static.py checks it on this machine)."""
+        out = np.empty((self.n, 3 * cells.size), order="F")
+        todo = [i for i, c in enumerate(cells) if int(c) not in self._cols]
+        if todo:
+            rows = (3 * np.asarray(todo)[:, None] + np.arange(3)).ravel()
+            A = Gn[rows].toarray().T
+            pad = -A.shape[1] % BATCH_COLUMNS
+            if pad:
+                A = np.column_stack([A, np.zeros((self.n, pad))])
+            X = self.solve_cols(A)
+            self.solves -= A.shape[1] - rows.size               # the padding is no solve of a cell
+            for j, i in enumerate(todo):
+                self._store(int(cells[i]), np.asfortranarray(X[:, 3 * j:3 * j + 3]))
+        for i, c in enumerate(cells):
+            out[:, 3 * i:3 * i + 3] = self._cols[int(c)]
+        return out, len(todo)
+
+    def _store(self, cell: int, cols: np.ndarray) -> None:
+        while self._cols and 3 * self.n * (len(self._cols) + 1) > self.MAX_CACHED_DOUBLES:
+            self._cols.pop(next(iter(self._cols)))        # the oldest first (recomputed bit-identically)
+        self._cols[cell] = cols
+
     def cell_columns(self, cell: int, Gc: sp.csr_matrix) -> tuple[np.ndarray, bool]:
         """(K_el^-1 Gc^T (n, 3), computed now) for cell's 3 strain rows Gc (free dofs)."""
         cols = self._cols.get(cell)
@@ -430,11 +462,17 @@ class ElasticWoodbury:
             buf = np.zeros((self.n, max(2 * self._Zbuf.shape[1], k1, 48)), order="F")
             buf[:, :k0] = self.Z
             self._Zbuf = buf
-        for i, c in enumerate(new):                    # a cell's 3 columns, cached on the shared factor
-            cols, fresh = self.factor.cell_columns(int(c), Gn[3 * i:3 * i + 3])
-            self._Zbuf[:, k0 + 3 * i:k0 + 3 * i + 3] = cols
+        if COLUMN_BATCH:                               # the new cells' columns in one solve (cached)
+            cols, fresh = self.factor.cells_columns(new, Gn)
+            self._Zbuf[:, k0:k1] = cols
             self.solves += 3 * fresh
-            self.reused += 1 - fresh
+            self.reused += new.size - fresh
+        else:
+            for i, c in enumerate(new):                # a cell's 3 columns, cached on the shared factor
+                cols, fresh = self.factor.cell_columns(int(c), Gn[3 * i:3 * i + 3])
+                self._Zbuf[:, k0 + 3 * i:k0 + 3 * i + 3] = cols
+                self.solves += 3 * fresh
+                self.reused += 1 - fresh
         for c in new:
             self.slot[int(c)] = len(self.slot)
         self.cells = np.concatenate([self.cells, new])

@@ -313,6 +313,36 @@ def test_reduced_step_reaches_the_point_of_the_whole_mesh_step(kind, monkeypatch
         assert m.newton_steps == 3 and m.reduced_secant_steps == 0
 
 
+def test_batched_woodbury_columns_do_not_depend_on_their_batch():
+    """ElasticFactor.cells_columns: a cell's three columns K_el^-1 G_c^T from one multi-column
+    solve have the same bits alone (zero-padded to BATCH_COLUMNS), in a batch of 9 cells,
+    and from the cache, and they solve K_el x = G_c^T (so a run does not depend on
+    the runs before it on a shared factor)."""
+    from rvehom import static
+    model, prob, d = _box_model_12()
+    model.unit_strain(model.C)                                        # builds the elastic factorisation
+    fac = model.wood.factor
+    Gf = model.shared.Gfree
+    cells = np.array([7, 3, 40, 41, 90, 11, 128, 64, 5])
+    rows = (3 * cells[:, None] + np.arange(3)).ravel()
+    alone = {}
+    for c in cells[::-1]:
+        fac._cols.clear()
+        Xi, fresh = fac.cells_columns(np.array([c]), Gf[3 * c:3 * c + 3])
+        assert fresh == 1
+        alone[int(c)] = Xi
+    fac._cols.clear()
+    X9, fresh9 = fac.cells_columns(cells, Gf[rows])
+    assert fresh9 == cells.size
+    for i, c in enumerate(cells):
+        assert np.array_equal(X9[:, 3 * i:3 * i + 3], alone[int(c)])
+    Xc, fresh = fac.cells_columns(cells[::-1], Gf[(3 * cells[::-1, None] + np.arange(3)).ravel()])
+    assert fresh == 0 and np.array_equal(Xc[:, :3], alone[int(cells[-1])])
+    R = fac.K @ X9 - Gf[rows].toarray().T
+    assert np.linalg.norm(R) <= 1e-10 * np.linalg.norm(Gf[rows].toarray())
+    assert static.BATCH_COLUMNS % 4 == 0
+
+
 def test_strain_end_caps_a_compression_dominated_path(tmp_path):
     """theta 280 (mostly compression, a little tension along 1) with the tensile law only: the
     first cell cracks only far beyond the explicit path's strain end; the static path stops at
