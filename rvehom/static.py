@@ -361,7 +361,13 @@ class ElasticFactor:
         with other round-off), so a cached column equals a recomputed one and a run does not
         depend on the runs before it (tests/test_static.py checks it on this machine)."""
         out = np.empty((self.n, 3 * cells.size), order="F")
-        todo = [i for i, c in enumerate(cells) if int(c) not in self._cols]
+        todo = []
+        for i, c in enumerate(cells):                            # the cached ones first (storing the
+            cached = self._cols.get(int(c))                      # new ones may evict them)
+            if cached is None:
+                todo.append(i)
+            else:
+                out[:, 3 * i:3 * i + 3] = cached
         if todo:
             rows = (3 * np.asarray(todo)[:, None] + np.arange(3)).ravel()
             A = Gn[rows].toarray().T
@@ -371,9 +377,8 @@ class ElasticFactor:
             X = self.solve_cols(A)
             self.solves -= A.shape[1] - rows.size               # the padding is no solve of a cell
             for j, i in enumerate(todo):
+                out[:, 3 * i:3 * i + 3] = X[:, 3 * j:3 * j + 3]
                 self._store(int(cells[i]), np.asfortranarray(X[:, 3 * j:3 * j + 3]))
-        for i, c in enumerate(cells):
-            out[:, 3 * i:3 * i + 3] = self._cols[int(c)]
         return out, len(todo)
 
     def _store(self, cell: int, cols: np.ndarray) -> None:
@@ -1760,6 +1765,10 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                         "newton_fallbacks": model.newton_fallbacks, "newton_dampings": model.newton_dampings,
                         "newton_halvings": model.newton_halvings, "secant_iterations": model.secant_iterations,
                         "newton_overshoots": model.newton_overshoots,
+                        "reduced_newton": bool(REDUCED_NEWTON), "newton_full_checks": model.newton_full_checks,
+                        "reduced_fallbacks": model.reduced_fallbacks,
+                        "reduced_secant_steps": model.reduced_secant_steps,
+                        "reduced_secant_iterations": model.reduced_secant_iterations,
                         "halvings": model.halvings, "unconverged_steps": model.unconverged,
                         "factorisations": model.solver.factorisations + int(fresh_factor),
                         "cg_iterations": model.solver.cg_iterations, **model.linear_counts()},

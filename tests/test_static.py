@@ -102,9 +102,13 @@ def test_strength_command_static_json(tmp_path):
     assert _static_cli(tmp_path, "laminate_90.msh", "90", "--ceramic-G_f", "400") == 0
     a = json.loads((tmp_path / "p.json").read_text())
     for k in ("peak", "method", "rate", "crack_length", "dissipated_end", "energy_balance_error",
-              "energy_balance_error_max", "solves", "inputs", "refinement"):
+              "energy_balance_error_max", "solves", "inputs", "refinement", "newton_full_checks",
+              "reduced_fallbacks", "reduced_secant_steps"):
         assert k in a, k
     assert a["method"] == "static" and a["inputs"]["strength"]["static"] is True
+    # (every cell of this coarse laminate cracks at once: no low-rank set, the reduced Newton
+    # hands every step to the whole-mesh solvers, and says so)
+    assert a["reduced_newton"] is True and a["reduced_fallbacks"] > 0 and a["newton_full_checks"] >= 0
     assert a["peak"]["sig22"] > 0
 
 
@@ -341,6 +345,17 @@ def test_batched_woodbury_columns_do_not_depend_on_their_batch():
     R = fac.K @ X9 - Gf[rows].toarray().T
     assert np.linalg.norm(R) <= 1e-10 * np.linalg.norm(Gf[rows].toarray())
     assert static.BATCH_COLUMNS % 4 == 0
+    # a cache smaller than the batch (its oldest cells are evicted while the new ones are
+    # stored): the same columns, none lost (a KeyError of the first version, on rectangular_99)
+    small = type(fac).MAX_CACHED_DOUBLES
+    try:
+        type(fac).MAX_CACHED_DOUBLES = 3 * fac.n * 2                 # two cells
+        fac._cols.clear()
+        fac.cells_columns(cells[:2], Gf[rows[:6]])
+        Xs, fresh = fac.cells_columns(cells, Gf[rows])
+        assert fresh == cells.size - 2 and np.array_equal(Xs, X9) and len(fac._cols) <= 2
+    finally:
+        type(fac).MAX_CACHED_DOUBLES = small
 
 
 def test_strain_end_caps_a_compression_dominated_path(tmp_path):
