@@ -77,6 +77,7 @@ REDUCED_CANDIDATE = 0.9    # live brittle cells at least this share of their thr
 REDUCED_MAX_CANDIDATES = 3000   # at most this many of them (the nearest),
 REDUCED_TOP = 32           # and the live brittle cells nearest to their control target
 REDUCED_TOL = 0.5          # the reduced iterations stop at this share of TOL_RESIDUAL (then the whole-mesh check)
+REDUCED_START_COMMITTED = True   # the first iteration linearises at the committed strains (as _newton)
 REDUCED_SECANT = True      # a failed reduced Newton: the secant fixed point on the damaged cells next
 REDUCED_THEN_FULL = True   # after a failed reduced Newton, _newton before the secant iterations
 REDUCED_MAX_ITER = 12      # reduced Newton iterations of a step before the fallbacks
@@ -1002,6 +1003,9 @@ class StaticModel:
         kap = 1.0 + RESIDUAL_STIFFNESS
         E0 = self._E0
         u, lam = (self.u, self.lam) if predictor is None else (predictor[0], float(predictor[1]))
+        # a predictor extrapolates the committed points: in the reduced variables the same
+        # extrapolation of their stress drops (the predicted u is kappa (lam y_el + Z r) then)
+        extrapolate = predictor is not None and len(predictor) > 2 and getattr(self, "_drops_prev", None) is not None
         bl_all = self.brittle
         thr = np.maximum(state0.kappa[bl_all], t.e0[bl_all])
         # the equivalent strains and the residual's scale at the committed point: kept by the
@@ -1051,7 +1055,25 @@ class StaticModel:
                 phi[sl] = (np.einsum("mkl,ml->mk", vw.C[dl], eV[dl]) - sV[dl]) * vw.A[dl, None]
             return phi.ravel(), dl
 
-        eV, sV, stV = evaluate(r, lam, V, vw)
+        if extrapolate:
+            cells = np.union1d(self._drops[0], self._drops_prev[0])
+            if not w.add(cells):
+                return self._newton_fail("low-rank set full")
+            if w.cells.size * 3 != vw.H.shape[1]:
+                vw = self._reduced_view(V)
+            rc, ro = np.zeros((w.cells.size, 3)), np.zeros((w.cells.size, 3))
+            for (cl, dr), rr in ((self._drops, rc), (self._drops_prev, ro)):
+                if cl.size:
+                    rr[[w.slot[int(i)] for i in cl]] = dr
+            r = (rc + (rc - ro) * float(predictor[2])).ravel()
+            eV, sV, stV = evaluate(r, lam, V, vw)
+        elif predictor is None and REDUCED_START_COMMITTED:
+            # the first linearisation at the committed point itself, as _newton's: its strains
+            # (not their reduced representation, which differs by round-off and can count a cell
+            # that sits exactly at its threshold, e.g. the onset cell, as damaged: docs/static.md)
+            eV, sV, stV = eV0, sV0, stV0
+        else:
+            eV, sV, stV = evaluate(r, lam, V, vw)
         force = False                                           # one more iteration after a missed full check
         restarted = False
         while True:
@@ -1442,6 +1464,9 @@ class StaticModel:
         s_old = self.mean_stress()
         self.lam, self.u, self.eps, self.sig, self.state = lam, u, eps, sig, st
         self._commits += 1
+        dm = st.damaged                                   # the stress drops A (C eps - sigma) of the damaged
+        self._drops_prev, self._drops = getattr(self, "_drops", None), \
+            (dm, (np.einsum("mkl,ml->mk", self.C[dm], eps[dm]) - sig[dm]) * self.prob.area[dm, None])
         s_new = self.mean_stress()
         dE = (lam - self._lam_committed) * self.d if hasattr(self, "_lam_committed") else lam * self.d
         self.work += V * float(np.dot(0.5 * (s_old + s_new), dE))
@@ -1529,7 +1554,7 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
         pred = None
         if old is not None and step_share > 0 and last_share > 0:
             f = min(step_share / last_share, 4.0)
-            pred = (model.u + (model.u - old[0]) * f, model.lam + (model.lam - old[1]) * f)
+            pred = (model.u + (model.u - old[0]) * f, model.lam + (model.lam - old[1]) * f, f)
         try:
             ok, res = model.step(step_share, pred, secant=False)
             for _n in range(NEWTON_HALVINGS):              # Newton failed: half the share, Newton again

@@ -281,9 +281,10 @@ def test_newton_tangent_solve_and_step_agree_with_direct_solves_and_the_secant_s
 def test_reduced_step_reaches_the_point_of_the_whole_mesh_step(kind, monkeypatch):
     """The Newton on the damaged cells only (_newton_reduced) and its secant fallback
     (_secant_reduced) against the whole-mesh Newton / secant step from the same committed
-    states: three post-onset steps of the notched column, the same lambda and mean stress (to
-    the step tolerance), each step accepted by the whole-mesh check (REDUCED_MAX_ITER 0 sends
-    every step to the reduced secant)."""
+    states: three post-onset steps of the notched column (the later ones from run_path's
+    extrapolating predictor), the same lambda and mean stress (to the step tolerance), each
+    step accepted by the whole-mesh check (REDUCED_MAX_ITER 0 sends every step to the reduced
+    secant)."""
     from mpi4py import MPI
     from rvehom import static
     from rvehom.static import StaticModel, _canonical, _gather_cells
@@ -299,10 +300,16 @@ def test_reduced_step_reaches_the_point_of_the_whole_mesh_step(kind, monkeypatch
         m = StaticModel(cprob, cmats, np.array([1.0, 0.0, 0.0]), ex.law, ex.snap_margin)
         m.commit(*m.step(0.0)[1])
         pts = []
+        old, last = None, None
         for share in (1.0 / 25, 0.1, 0.2):
-            ok, res = m.step(share, newton=kind == "newton" or reduced)
+            pred = None                                   # the third step from run_path's predictor
+            if old is not None and kind == "newton":
+                f = share / last
+                pred = (m.u + (m.u - old[0]) * f, m.lam + (m.lam - old[1]) * f, f)
+            ok, res = m.step(share, pred, newton=kind == "newton" or reduced)
             assert ok
             pts.append((res[0], m.mean_stress_of(res[3]), res[4].damaged.size))
+            old, last = (m.u, m.lam), share
             m.commit(*res)
         runs[reduced] = (pts, m)
     m = runs[True][1]
