@@ -77,7 +77,8 @@ REDUCED_CANDIDATE = 0.9    # live brittle cells at least this share of their thr
 REDUCED_MAX_CANDIDATES = 3000   # at most this many of them (the nearest),
 REDUCED_TOP = 32           # and the live brittle cells nearest to their control target
 REDUCED_TOL = 0.5          # the reduced iterations stop at this share of TOL_RESIDUAL (then the whole-mesh check)
-REDUCED_START_COMMITTED = True   # the first iteration linearises at the committed strains (as _newton)
+REDUCED_PROJECTED_RETRY = False  # a failed reduced Newton once more from the projected start (see _newton_reduced)
+REDUCED_SECANT_MAX_ITER = 60   # its iterations before the whole-mesh fallbacks
 REDUCED_SECANT = True      # a failed reduced Newton: the secant fixed point on the damaged cells next
 REDUCED_THEN_FULL = True   # after a failed reduced Newton, _newton before the secant iterations
 REDUCED_MAX_ITER = 12      # reduced Newton iterations of a step before the fallbacks
@@ -631,6 +632,7 @@ class StaticModel:
         self.newton_full_checks = 0                      # whole-mesh checks of the reduced Newton
         self.reduced_fallbacks = 0                       # reduced steps handed to _newton
         self.reduced_secant_steps = 0                    # steps converged by _secant_reduced
+        self.reduced_retries = 0                         # reduced Newton steps retried from the projected start
         self.reduced_secant_iterations = 0
         self.secant_iterations = 0
         self.t_solve = 0.0
@@ -979,7 +981,8 @@ class StaticModel:
                                b=self._bidx[V],
                                GG=(w.Gd @ w.Gd.T).toarray() if w.cells.size else np.zeros((0, 0)))
 
-    def _newton_reduced(self, target: np.ndarray, live: np.ndarray, predictor: tuple | None):
+    def _newton_reduced(self, target: np.ndarray, live: np.ndarray, predictor: tuple | None,
+                        start: str = "faithful"):
         """The consistent-tangent Newton of _newton written on the damaged cells only.
 
         The cells outside the low-rank set are elastic, so with the cells' stress drops
@@ -1005,7 +1008,8 @@ class StaticModel:
         u, lam = (self.u, self.lam) if predictor is None else (predictor[0], float(predictor[1]))
         # a predictor extrapolates the committed points: in the reduced variables the same
         # extrapolation of their stress drops (the predicted u is kappa (lam y_el + Z r) then)
-        extrapolate = predictor is not None and len(predictor) > 2 and getattr(self, "_drops_prev", None) is not None
+        extrapolate = start == "faithful" and predictor is not None and len(predictor) > 2 \
+            and getattr(self, "_drops_prev", None) is not None
         bl_all = self.brittle
         thr = np.maximum(state0.kappa[bl_all], t.e0[bl_all])
         # the equivalent strains and the residual's scale at the committed point: kept by the
@@ -1067,7 +1071,7 @@ class StaticModel:
                     rr[[w.slot[int(i)] for i in cl]] = dr
             r = (rc + (rc - ro) * float(predictor[2])).ravel()
             eV, sV, stV = evaluate(r, lam, V, vw)
-        elif predictor is None and REDUCED_START_COMMITTED:
+        elif start == "faithful" and predictor is None:
             # the first linearisation at the committed point itself, as _newton's: its strains
             # (not their reduced representation, which differs by round-off and can count a cell
             # that sits exactly at its threshold, e.g. the onset cell, as damaged: docs/static.md)
@@ -1118,20 +1122,24 @@ class StaticModel:
                     continue
                 if checks > 4:
                     return self._reduced_fail("the evaluated set keeps growing")
-                V = out
+                V = out[0]
                 vw = view(V)
                 eV, sV, stV = evaluate(r, lam, V, vw)
                 continue
             if iters == REDUCED_MAX_ITER:
                 # not converged: perhaps the path needs cells outside V (they stay elastic here):
-                # once, the whole mesh at this iterate, and the iterations again on the grown V
-                if restarted:
+                # once, the whole mesh at the best iterate, and, if a few cells outside V took
+                # part there (at most the damping's 4 + 10 %: a diverged iterate damages hundreds,
+                # whose columns would cost 3 solves each), the iterations again on the grown V
+                if restarted or self._reduced_best is None:
                     return self._reduced_fail("not converged")
                 restarted = True
-                kind, out = self._reduced_check(r, lam, V, live, target, thr)
-                if kind != "grow":
+                rb, lb = self._reduced_best[:2]
+                rb = np.concatenate([rb, np.zeros(r.size - rb.size)])
+                kind, out = self._reduced_check(rb, lb, V, live, target, thr)
+                if kind != "grow" or out[1] > 4 + dl.size // 10:
                     return self._reduced_fail("not converged")
-                V, iters = out, 0
+                V, iters, r, lam = out[0], 0, rb, lb
                 vw = view(V)
                 eV, sV, stV = evaluate(r, lam, V, vw)
                 continue
@@ -1238,7 +1246,7 @@ class StaticModel:
         X, F = [], []
         x_old = f_old = None
         checks = 0
-        for _ in range(MAX_ITER):
+        for _ in range(REDUCED_SECANT_MAX_ITER):
             ex = x[:-1].reshape(-1, 3)
             omega = vw.law.update(ex, vw.state0)[1].omega
             dl = np.flatnonzero(omega > 0)
@@ -1295,7 +1303,7 @@ class StaticModel:
                 if checks > 4:
                     return self._newton_fail("reduced secant: whole-mesh check")
                 if kind == "grow":
-                    V = out
+                    V = out[0]
                     vw = self._reduced_view(V)
                     e_now = lam * vw.E0 + kap * (vw.H @ r).reshape(-1, 3)
                     x, X, F, x_old, f_old = np.append(e_now.ravel(), lam), [], [], None, None
@@ -1322,8 +1330,8 @@ class StaticModel:
                        thr: np.ndarray):
         """The whole mesh at the reduced iterate (r, lam): u = kappa (lam y_el + Z r), its strains,
         the law, the residual and the control of every cell (_newton's test). Returns ("ok",
-        (lam, u, eps, sig, state)) when accepted; ("grow", V) with the cells outside V that are
-        damaged or over their target (and the new candidates) added; ("miss", (scale, why)) when
+        (lam, u, eps, sig, state)) when accepted; ("grow", (V, n)) with the cells outside V that are
+        damaged (n of them) or over their target (and the new candidates) added; ("miss", (scale, why)) when
         only the tolerance missed (the residual's scale at this iterate for another iteration)."""
         p, w = self.prob, self.wood
         f = p.free
@@ -1340,7 +1348,8 @@ class StaticModel:
         out_over = np.setdiff1d(self.brittle[rat > 1.0 + TOL_CONTROL], V)
         if out_dam.size or out_over.size:
             more = self._candidates(ehat_n, thr, target, live)
-            return "grow", np.union1d(np.union1d(V, more), np.union1d(out_dam, out_over)).astype(np.int64)
+            return "grow", (np.union1d(np.union1d(V, more), np.union1d(out_dam, out_over)).astype(np.int64),
+                            int(out_dam.size))
         gcn = float(np.max(rat) - 1.0) if live.any() else 0.0
         if rn <= TOL_RESIDUAL and abs(gcn) <= TOL_CONTROL:
             return "ok", (lam, un, en, sn, stn)
@@ -1390,6 +1399,10 @@ class StaticModel:
             if REDUCED_NEWTON:
                 self._reduced_best = self._reduced_start = None
                 out = self._newton_reduced(target, live, predictor)
+                if out is None and REDUCED_PROJECTED_RETRY:
+                    self.reduced_retries += 1
+                    self._reduced_best = self._reduced_start = None
+                    out = self._newton_reduced(target, live, predictor, start="projected")
                 if out is None and REDUCED_SECANT:
                     out = self._secant_reduced(target, live)
                     self.reduced_secant_steps += out is not None
@@ -1792,7 +1805,7 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                         "newton_overshoots": model.newton_overshoots,
                         "reduced_newton": bool(REDUCED_NEWTON), "newton_full_checks": model.newton_full_checks,
                         "reduced_fallbacks": model.reduced_fallbacks,
-                        "reduced_secant_steps": model.reduced_secant_steps,
+                        "reduced_secant_steps": model.reduced_secant_steps, "reduced_retries": model.reduced_retries,
                         "reduced_secant_iterations": model.reduced_secant_iterations,
                         "halvings": model.halvings, "unconverged_steps": model.unconverged,
                         "factorisations": model.solver.factorisations + int(fresh_factor),
