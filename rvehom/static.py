@@ -572,6 +572,31 @@ def _operator(prob: StaticProblem, C: np.ndarray) -> dict:
     return ops
 
 
+class _Anderson:
+    """Anderson acceleration of a fixed point x -> g(x) with the last m differences (type II):
+    next(x, g(x)) gives the next iterate (the plain g(x) until there is a difference)."""
+
+    def __init__(self, m: int):
+        self.m = m
+        self.X, self.F = [], []
+        self.x_old = self.f_old = None
+
+    def next(self, x: np.ndarray, gx: np.ndarray) -> np.ndarray:
+        fk = gx - x
+        if self.x_old is not None:
+            self.X.append(x - self.x_old)
+            self.F.append(fk - self.f_old)
+            if len(self.X) > self.m:
+                self.X.pop(0)
+                self.F.pop(0)
+        self.x_old, self.f_old = x, fk
+        if self.X:
+            dF = np.array(self.F).T
+            gam = np.linalg.lstsq(dF, fk, rcond=None)[0]
+            return x + fk - (np.array(self.X).T + dF) @ gam
+        return gx
+
+
 class StaticShared:
     """Set-up shared by the static runs of one process on one cell (the same mesh, tags,
     materials, boundary kind, law and refinement): the refined cell and its refinement block,
@@ -1243,8 +1268,7 @@ class StaticModel:
         r = np.concatenate([r, np.zeros(vw.H.shape[1] - r.size)])   # the set may have grown since
         eV = lam * vw.E0 + kap * (vw.H @ r).reshape(-1, 3)
         x = np.append(eV.ravel(), lam)
-        X, F = [], []
-        x_old = f_old = None
+        acc = _Anderson(ANDERSON_M)
         checks = 0
         for _ in range(REDUCED_SECANT_MAX_ITER):
             ex = x[:-1].reshape(-1, 3)
@@ -1306,24 +1330,10 @@ class StaticModel:
                     V = out[0]
                     vw = self._reduced_view(V)
                     e_now = lam * vw.E0 + kap * (vw.H @ r).reshape(-1, 3)
-                    x, X, F, x_old, f_old = np.append(e_now.ravel(), lam), [], [], None, None
+                    x, acc = np.append(e_now.ravel(), lam), _Anderson(ANDERSON_M)
                     continue
                 scale = out[0]
-            gx = np.append(eps.ravel(), lam)
-            fk = gx - x
-            if x_old is not None:
-                X.append(x - x_old)
-                F.append(fk - f_old)
-                if len(X) > ANDERSON_M:
-                    X.pop(0)
-                    F.pop(0)
-            x_old, f_old = x, fk
-            if X:
-                dF = np.array(F).T
-                gam = np.linalg.lstsq(dF, fk, rcond=None)[0]
-                x = x + fk - (np.array(X).T + dF) @ gam
-            else:
-                x = gx
+            x = acc.next(x, np.append(eps.ravel(), lam))
         return self._newton_fail("reduced secant: not converged")
 
     def _reduced_check(self, r: np.ndarray, lam: float, V: np.ndarray, live: np.ndarray, target: np.ndarray,
@@ -1425,8 +1435,7 @@ class StaticModel:
             x = np.append(self.u, self.lam * scale)
         else:
             x = None
-        X, F = [], []
-        x_old = f_old = None
+        acc = _Anderson(ANDERSON_M)
         for _ in range(MAX_ITER):
             if x is None:
                 eps_x, omega = np.tile(self.d, (self.n, 1)), state0.omega
@@ -1455,20 +1464,7 @@ class StaticModel:
             if x is None:
                 x = gx
                 continue
-            fk = gx - x
-            if x_old is not None:
-                X.append(x - x_old)
-                F.append(fk - f_old)
-                if len(X) > ANDERSON_M:
-                    X.pop(0)
-                    F.pop(0)
-            x_old, f_old = x, fk
-            if X:
-                dF = np.array(F).T
-                gam = np.linalg.lstsq(dF, fk, rcond=None)[0]
-                x = x + fk - (np.array(X).T + dF) @ gam
-            else:
-                x = gx
+            x = acc.next(x, gx)
         return False, (lam, lam * u1, eps, sig, st)
 
     def commit(self, lam, u, eps, sig, st) -> None:
