@@ -1022,6 +1022,11 @@ class StaticModel:
         work instead of the whole mesh. A converged iterate is checked on the whole mesh (the
         strains, the law, the residual and the control of every cell, as in _newton); a cell
         outside V that is damaged or over its target joins V and the iterations go on.
+        start "faithful" (default) begins where _newton begins: at the committed strains
+        themselves, or at run_path's predictor extrapolated in the reduced variables (the last two
+        committed points' stress drops), so both follow the same branch; "projected" begins at
+        r from the law at the predicted strains (converges more often, other branches:
+        docs/static.md, Method 3c).
         Returns what _newton returns, or None (the caller then runs _newton's fallbacks)."""
         p, w = self.prob, self.wood
         f = p.free
