@@ -21,6 +21,14 @@
         the static peak against the largest control share of a load step while the stress rises
         (rvehom.static.PRE_PEAK_SHARE; 1 was the behaviour before 2026-12-24)
 
+    python bench/static_strength.py meshes [--angles 0 45 90 135 200] [--solver reduced] [--section S]
+        every committed mesh (meshes/*.msh) x those angles in this process (the set-up shared across
+        one mesh's angles, as a sweep does), default refinement and stop drop 0.5: exit status,
+        peak, steps, energy errors, wall; the total wall
+    --solver (surface, meshes): reduced (the default of rvehom.static: Method 3c), whole-mesh
+        (REDUCED_NEWTON and COLUMN_BATCH off: the solver before 2026-12-24) or
+        whole-mesh-batched (only the Woodbury columns' round-off differs from whole-mesh)
+
 Every mode appends its rows to bench/static_strength.json (section per mode) with the
 machine, the load average before and after each run, and the command. Timings: wall clock
 on this machine (2 cores shared by several sessions: read the load column).
@@ -136,7 +144,43 @@ def _rel(p: Path) -> str:
     return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
 
 
+SOLVERS = {"reduced": {"REDUCED_NEWTON": True, "COLUMN_BATCH": True},
+           "whole-mesh": {"REDUCED_NEWTON": False, "COLUMN_BATCH": False},
+           "whole-mesh-batched": {"REDUCED_NEWTON": False, "COLUMN_BATCH": True}}
+
+
+def use_solver(name: str) -> dict:
+    """Set rvehom.static's solver switches for --solver name; returns them (for the JSON)."""
+    from rvehom import static
+    for k, v in SOLVERS[name].items():
+        setattr(static, k, v)
+    return {"solver": name, **SOLVERS[name]}
+
+
+def meshes(args):
+    from rvehom import static
+    extra = use_solver(args.solver)
+    rows = []
+    t0, l0 = time.perf_counter(), load()
+    with tempfile.TemporaryDirectory() as tmp:
+        for mesh in sorted((ROOT / "meshes").glob("*.msh")):
+            static._SHARED.clear()
+            rve = MeshSource(file=str(mesh)).load(MPI.COMM_SELF)
+            for th in args.angles:
+                r, w, a, b = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop), tmp)
+                row = {"mesh": _rel(mesh), "theta_deg": th, "wall_s": w, "load": [a, b], **summary(r)}
+                rows.append(row)
+                pk = row.get("peak") or {}
+                print(f"{mesh.stem} {th:g}: {w:.1f} s, peak sig11 {pk.get('sig11', float('nan')) / 1e6:.2f} MPa, "
+                      f"steps {row.get('steps')}, error {row.get('error', 'none')}", flush=True)
+    total = time.perf_counter() - t0
+    print(f"{len(rows)} cases, {args.solver}: {total:.1f} s, {sum('error' in r for r in rows)} errors")
+    save(args.section, rows, {**extra, "stop_drop": args.stop_drop, "total_wall_s": total, "load_start": l0,
+                              "load_end": load()})
+
+
 def surface(args):
+    extra = use_solver(args.solver)
     world = MPI.COMM_WORLD
     mesh = Path(args.mesh)
     rve = MeshSource(file=str(mesh)).load(MPI.COMM_SELF)
@@ -157,7 +201,7 @@ def surface(args):
     allrows = sorted(sum(gathered, []), key=lambda r: r["theta_deg"]) if world.rank == 0 else []
     if world.rank == 0:
         print(f"{len(args.angles)} angles on {world.size} rank(s): {total:.1f} s (load {l0:.1f} -> {load():.1f})")
-    save(args.section, allrows, {"stop_drop": args.stop_drop, "total_wall_s": total, "load_start": l0,
+    save(args.section, allrows, {**extra, "stop_drop": args.stop_drop, "total_wall_s": total, "load_start": l0,
                                  "load_end": load(), "mesh": _rel(mesh)})
 
 
@@ -241,6 +285,12 @@ def main():
                    help="envelope drop that ends each run (a yield surface needs the peaks only: 0.5 is enough)")
     s.add_argument("--section", default="surface", help="JSON section to write (default surface)")
     s.add_argument("--mesh", default=str(MESH), help="the cell's mesh file (default meshes/rectangular_95.msh)")
+    s.add_argument("--solver", default="reduced", choices=sorted(SOLVERS))
+    g = sub.add_parser("meshes")
+    g.add_argument("--angles", type=float, nargs="+", default=[0, 45, 90, 135, 200])
+    g.add_argument("--stop-drop", type=float, default=0.5)
+    g.add_argument("--solver", default="reduced", choices=sorted(SOLVERS))
+    g.add_argument("--section", default="meshes", help="JSON section to write (default meshes)")
     o = sub.add_parser("objectivity")
     o.add_argument("--h", type=float, nargs="+", default=[2.8e-4, 1.4e-4, 0.7e-4])
     o.add_argument("--angles", type=float, nargs="+", default=[0, 90])
@@ -257,7 +307,7 @@ def main():
     t.add_argument("--stop-drop", type=float, default=0.5)
     t.add_argument("--section", default="steps", help="JSON section to write (default steps)")
     args = ap.parse_args()
-    {"compare": compare, "surface": surface, "objectivity": objectivity, "steps": steps}[args.mode](args)
+    {"compare": compare, "surface": surface, "objectivity": objectivity, "steps": steps, "meshes": meshes}[args.mode](args)
 
 
 if __name__ == "__main__":
