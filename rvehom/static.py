@@ -69,8 +69,8 @@ NEWTON_HALVINGS = 0        # retries of a failed Newton step with half the share
 NEWTON_DAMPING = 4         # halvings of a Newton update that would damage many more cells
 NEWTON_RTOL = (1e-6, 1e-8)   # accuracy of the two solves of a Newton iteration (correction, unit strain)
 BATCHED_SOLVES = False     # Woodbury columns by one 3-column solve per cell, y_el from the unit solutions
-COLUMN_BATCH = True        # the Woodbury columns of the cells a set update adds in one multi-column solve
-BATCH_COLUMNS = 4          # zero-padded to a multiple of this many columns (else the last ones round off differently)
+COLUMN_BATCH = True        # a cell's Woodbury columns in one padded multi-column solve (else three single solves)
+BATCH_COLUMNS = 4          # a cell's 3 Woodbury columns are solved as this many (zero-padded: 4 columns cost 2.3 ms each)
 ONSET_NUDGE = 0.0          # the first onset's macro magnitude this share beyond the threshold
 REDUCED_NEWTON = True      # the Newton iterations on the damaged cells only (_newton_reduced), _newton as fallback
 REDUCED_CANDIDATE = 0.9    # live brittle cells at least this share of their threshold are evaluated each iteration,
@@ -355,13 +355,14 @@ class ElasticFactor:
 
     def cells_columns(self, cells: np.ndarray, Gn: sp.csr_matrix) -> tuple[np.ndarray, int]:
         """(K_el^-1 Gn^T (n, 3 len(cells)), the number of cells computed now) for the cells' strain
-        rows Gn (3 per cell, free dofs): the cached cells' columns, the others in ONE multiple
-        right-hand-side solve, zero-padded to a multiple of BATCH_COLUMNS columns. With MUMPS on
-        OpenBLAS a column of such a solve has the same bits whatever the other columns, their
-        number and its position (checked for 4 to 60 columns at random positions; a column
-        count that is not a multiple of 4 puts the last columns through another BLAS kernel,
-        with other round-off), so a cached column equals a recomputed one and a run does not
-        depend on the runs before it (tests/test_static.py checks it on this machine)."""
+        rows Gn (3 per cell, free dofs): the cached cells' columns, and for each other cell ONE
+        MUMPS multiple-right-hand-side solve of BATCH_COLUMNS columns (its three and zero
+        padding): 2.3 ms a column against 4.7-6.1 ms for single solves (14.6k dofs). A cell's
+        columns always come from the same call with the same data, so a cached column equals a
+        recomputed one on any machine and a run does not depend on the runs before it. (Several
+        cells in one solve would be faster still, 1.2 ms a column for 24, but a column's bits
+        then depend on its position unless the column count is a multiple of the BLAS kernel's
+        width: 4 with OpenBLAS on this machine, unknown on others.)"""
         out = np.empty((self.n, 3 * cells.size), order="F")
         todo = []
         for i, c in enumerate(cells):                            # the cached ones first (storing the
@@ -370,17 +371,13 @@ class ElasticFactor:
                 todo.append(i)
             else:
                 out[:, 3 * i:3 * i + 3] = cached
-        if todo:
-            rows = (3 * np.asarray(todo)[:, None] + np.arange(3)).ravel()
-            A = Gn[rows].toarray().T
-            pad = -A.shape[1] % BATCH_COLUMNS
-            if pad:
-                A = np.column_stack([A, np.zeros((self.n, pad))])
+        for i in todo:                                          # one call of the same layout per cell
+            A = np.zeros((self.n, BATCH_COLUMNS))
+            A[:, :3] = Gn[3 * i:3 * i + 3].toarray().T
             X = self.solve_cols(A)
-            self.solves -= A.shape[1] - rows.size               # the padding is no solve of a cell
-            for j, i in enumerate(todo):
-                out[:, 3 * i:3 * i + 3] = X[:, 3 * j:3 * j + 3]
-                self._store(int(cells[i]), np.asfortranarray(X[:, 3 * j:3 * j + 3]))
+            self.solves -= BATCH_COLUMNS - 3                    # the padding is no solve of a cell
+            out[:, 3 * i:3 * i + 3] = X[:, :3]
+            self._store(int(cells[i]), np.asfortranarray(X[:, :3]))
         return out, len(todo)
 
     def _store(self, cell: int, cols: np.ndarray) -> None:

@@ -325,9 +325,9 @@ def test_reduced_step_reaches_the_point_of_the_whole_mesh_step(kind, monkeypatch
 
 
 def test_batched_woodbury_columns_do_not_depend_on_their_batch():
-    """ElasticFactor.cells_columns: a cell's three columns K_el^-1 G_c^T from one multi-column
-    solve have the same bits alone (zero-padded to BATCH_COLUMNS), in a batch of 9 cells,
-    and from the cache, and they solve K_el x = G_c^T (so a run does not depend on
+    """ElasticFactor.cells_columns: a cell's three columns K_el^-1 G_c^T (one padded
+    BATCH_COLUMNS-column solve per cell) have the same bits asked alone, in a set update of 9
+    cells, and from the cache, and they solve K_el x = G_c^T (so a run does not depend on
     the runs before it on a shared factor)."""
     from rvehom import static
     model, prob, d = _box_model_12()
