@@ -77,7 +77,6 @@ REDUCED_CANDIDATE = 0.9    # live brittle cells at least this share of their thr
 REDUCED_MAX_CANDIDATES = 3000   # at most this many of them (the nearest),
 REDUCED_TOP = 32           # and the live brittle cells nearest to their control target
 REDUCED_TOL = 0.5          # the reduced iterations stop at this share of TOL_RESIDUAL (then the whole-mesh check)
-REDUCED_PROJECTED_RETRY = False  # a failed reduced Newton once more from the projected start (see _newton_reduced)
 REDUCED_SECANT_MAX_ITER = 60   # its iterations before the whole-mesh fallbacks
 REDUCED_SECANT = True      # a failed reduced Newton: the secant fixed point on the damaged cells next
 REDUCED_THEN_FULL = True   # after a failed reduced Newton, _newton before the secant iterations
@@ -431,6 +430,7 @@ class ElasticWoodbury:
         self.n = self.K.shape[0]
         self.cells = np.zeros(0, np.int64)
         self.slot = {}
+        self._slot = np.full(Gfree.shape[0] // 3, -1, np.int64)   # slot of each cell, -1: not in the set
         self._Zbuf = np.zeros((self.n, 0), order="F")    # Z's columns, capacity doubled as cells come
         self.Z = self._Zbuf
         self.S = np.zeros((0, 0))
@@ -454,7 +454,8 @@ class ElasticWoodbury:
     def add(self, cells: np.ndarray) -> bool:
         """Add the cells not yet in the set (their Z columns); False if they do not fit (the set
         is then left as it is, and this solve goes to CG)."""
-        new = np.array([c for c in cells if c not in self.slot], np.int64)
+        cells = np.asarray(cells, np.int64)
+        new = cells[self._slot[cells] < 0]
         if new.size == 0:
             return True
         if not self.fits(self.cells.size + new.size):
@@ -479,6 +480,7 @@ class ElasticWoodbury:
                 self.reused += 1 - fresh
         for c in new:
             self.slot[int(c)] = len(self.slot)
+        self._slot[new] = np.arange(k0 // 3, k1 // 3)
         self.cells = np.concatenate([self.cells, new])
         self.Z = self._Zbuf[:, :k1]
         # S = G_d Z grown by its new rows and columns (symmetric: the new columns are the rows' transpose)
@@ -490,6 +492,10 @@ class ElasticWoodbury:
         self.S = S
         self.Gd = sp.vstack([self.Gd, Gn], format="csr") if self.Gd is not None else Gn.tocsr()
         return True
+
+    def slots(self, cells: np.ndarray) -> np.ndarray:
+        """The set slots of cells (-1 for a cell not in the set)."""
+        return self._slot[np.asarray(cells, np.int64)]
 
     def solve(self, Wc: np.ndarray, y0: np.ndarray, b: np.ndarray, w0: np.ndarray | None = None) -> np.ndarray:
         """x with K x = b, K = K_el - G_d^T blockdiag(Wc) G_d (Wc: (m, 3, 3) for self.cells),
@@ -567,6 +573,23 @@ def _operator(prob: StaticProblem, C: np.ndarray) -> dict:
     Ke = np.matmul(np.matmul(Bc.transpose(0, 2, 1), W), Bc).reshape(len(Bc), 36)
     ops["Kel"] = np.bincount(pos[ok], weights=Ke[ok], minlength=ops["nnz"])
     return ops
+
+
+def _forward_tangent(law4, state4, e: np.ndarray) -> np.ndarray:
+    """Forward-difference tangent (m, 3, 3) Pa of the law at strains e (m, 3): law4 / state4 are
+    the m cells' law and state taken four times (the point and its three perturbations, one call;
+    step FD_REL x the cell's largest strain)."""
+    m = e.shape[0]
+    h = FD_REL * np.maximum(np.max(np.abs(e), axis=1), 1e-300)
+    e4 = np.tile(e, (4, 1))
+    for k in range(3):
+        e4[(k + 1) * m:(k + 2) * m, k] += h
+    s4 = law4.update(e4, state4)[0]                          # (per-cell law: the same as 4 calls)
+    s0 = s4[:m]
+    D = np.empty((m, 3, 3))
+    for k in range(3):
+        D[:, :, k] = (s4[(k + 1) * m:(k + 2) * m] - s0) / h[:, None]
+    return D
 
 
 class _Anderson:
@@ -654,7 +677,6 @@ class StaticModel:
         self.newton_full_checks = 0                      # whole-mesh checks of the reduced Newton
         self.reduced_fallbacks = 0                       # reduced steps handed to _newton
         self.reduced_secant_steps = 0                    # steps converged by _secant_reduced
-        self.reduced_retries = 0                         # reduced Newton steps retried from the projected start
         self.reduced_secant_iterations = 0
         self.secant_iterations = 0
         self.t_solve = 0.0
@@ -823,19 +845,7 @@ class StaticModel:
         if getattr(self, "_tangent_key", None) != key:       # the subset's law and state, once per set
             four = np.tile(cells, 4)                          # the point and its 3 perturbations: one call
             self._tangent_key, self._tangent_sub = key, (self.law.take(four), state0.take(four))
-        lw, st0 = self._tangent_sub
-        e = eps[cells]
-        m = cells.size
-        h = FD_REL * np.maximum(np.max(np.abs(e), axis=1), 1e-300)
-        e4 = np.tile(e, (4, 1))
-        for k in range(3):
-            e4[(k + 1) * m:(k + 2) * m, k] += h
-        s4 = lw.update(e4, st0)[0]                            # (per-cell law: the same as 4 calls)
-        s0 = s4[:m]
-        D = np.empty((m, 3, 3))
-        for k in range(3):
-            D[:, :, k] = (s4[(k + 1) * m:(k + 2) * m] - s0) / h[:, None]
-        return D
+        return _forward_tangent(*self._tangent_sub, eps[cells])
 
     def _newton(self, target: np.ndarray, live: np.ndarray, predictor: tuple | None):
         """Consistent-tangent Newton on (u, lambda) with the local control as a bordered constraint:
@@ -1003,8 +1013,7 @@ class StaticModel:
                                b=self._bidx[V],
                                GG=(w.Gd @ w.Gd.T).toarray() if w.cells.size else np.zeros((0, 0)))
 
-    def _newton_reduced(self, target: np.ndarray, live: np.ndarray, predictor: tuple | None,
-                        start: str = "faithful"):
+    def _newton_reduced(self, target: np.ndarray, live: np.ndarray, predictor: tuple | None):
         """The consistent-tangent Newton of _newton written on the damaged cells only.
 
         The cells outside the low-rank set are elastic, so with the cells' stress drops
@@ -1019,11 +1028,11 @@ class StaticModel:
         work instead of the whole mesh. A converged iterate is checked on the whole mesh (the
         strains, the law, the residual and the control of every cell, as in _newton); a cell
         outside V that is damaged or over its target joins V and the iterations go on.
-        start "faithful" (default) begins where _newton begins: at the committed strains
-        themselves, or at run_path's predictor extrapolated in the reduced variables (the last two
-        committed points' stress drops), so both follow the same branch; "projected" begins at
-        r from the law at the predicted strains (converges more often, other branches:
-        docs/static.md, Method 3c).
+        It begins where _newton begins: at the committed strains themselves, or at run_path's
+        predictor extrapolated in the reduced variables (the last two committed points' stress
+        drops), so both follow the same branch (a start projected from the law at the predicted
+        strains converged more often but took other branches: docs/static.md, Method 3c); with
+        no such history (a predictor without two committed points), that projected start.
         Returns what _newton returns, or None (the caller then runs _newton's fallbacks)."""
         p, w = self.prob, self.wood
         f = p.free
@@ -1035,8 +1044,7 @@ class StaticModel:
         u, lam = (self.u, self.lam) if predictor is None else (predictor[0], float(predictor[1]))
         # a predictor extrapolates the committed points: in the reduced variables the same
         # extrapolation of their stress drops (the predicted u is kappa (lam y_el + Z r) then)
-        extrapolate = start == "faithful" and predictor is not None and len(predictor) > 2 \
-            and getattr(self, "_drops_prev", None) is not None
+        extrapolate = predictor is not None and len(predictor) > 2 and getattr(self, "_drops_prev", None) is not None
         bl_all = self.brittle
         thr = np.maximum(state0.kappa[bl_all], t.e0[bl_all])
         # the equivalent strains and the residual's scale at the committed point: kept by the
@@ -1061,15 +1069,12 @@ class StaticModel:
         r = np.zeros(3 * w.cells.size)
         if dmg0.size:
             dl0 = stV0.damaged
-            r.reshape(-1, 3)[[w.slot[int(i)] for i in dmg0]] = \
+            r.reshape(-1, 3)[w.slots(dmg0)] = \
                 (np.einsum("mkl,ml->mk", vw.C[dl0], eV0[dl0]) - sV0[dl0]) * vw.A[dl0, None]
         self.newton_best = None
         best = np.inf
         iters = 0
         checks = 0
-
-        def view(V):
-            return self._reduced_view(V)
 
         def evaluate(r, lam, V, vw):
             eV = lam * vw.E0 + kap * (vw.H @ r).reshape(-1, 3)
@@ -1082,8 +1087,7 @@ class StaticModel:
             dl = stV.damaged
             phi = np.zeros((w.cells.size, 3))
             if dl.size:
-                sl = np.array([w.slot[int(V[i])] for i in dl], np.int64)
-                phi[sl] = (np.einsum("mkl,ml->mk", vw.C[dl], eV[dl]) - sV[dl]) * vw.A[dl, None]
+                phi[w.slots(V[dl])] = (np.einsum("mkl,ml->mk", vw.C[dl], eV[dl]) - sV[dl]) * vw.A[dl, None]
             return phi.ravel(), dl
 
         if extrapolate:
@@ -1095,10 +1099,10 @@ class StaticModel:
             rc, ro = np.zeros((w.cells.size, 3)), np.zeros((w.cells.size, 3))
             for (cl, dr), rr in ((self._drops, rc), (self._drops_prev, ro)):
                 if cl.size:
-                    rr[[w.slot[int(i)] for i in cl]] = dr
+                    rr[w.slots(cl)] = dr
             r = (rc + (rc - ro) * float(predictor[2])).ravel()
             eV, sV, stV = evaluate(r, lam, V, vw)
-        elif start == "faithful" and predictor is None:
+        elif predictor is None:
             # the first linearisation at the committed point itself, as _newton's: its strains
             # (not their reduced representation, which differs by round-off and can count a cell
             # that sits exactly at its threshold, e.g. the onset cell, as damaged: docs/static.md)
@@ -1109,12 +1113,12 @@ class StaticModel:
         restarted = False
         while True:
             # new damage inside V: into the low-rank set (3 elastic solves each), r grows by zeros
-            newc = np.array([int(V[i]) for i in stV.damaged if int(V[i]) not in w.slot], np.int64)
+            newc = V[stV.damaged][w.slots(V[stV.damaged]) < 0]
             if newc.size:
                 if not w.add(newc):
                     return self._newton_fail("low-rank set full")
                 r = np.concatenate([r, np.zeros(3 * newc.size)])
-                vw = view(V)
+                vw = self._reduced_view(V)
             phi, dl = drops(eV, sV, stV, vw)
             F = r - phi
             res = float(np.sqrt(max(F @ vw.GG @ F, 0.0))) / scale
@@ -1150,7 +1154,7 @@ class StaticModel:
                 if checks > 4:
                     return self._reduced_fail("the evaluated set keeps growing")
                 V = out[0]
-                vw = view(V)
+                vw = self._reduced_view(V)
                 eV, sV, stV = evaluate(r, lam, V, vw)
                 continue
             if iters == REDUCED_MAX_ITER:
@@ -1167,7 +1171,7 @@ class StaticModel:
                 if kind != "grow" or out[1] > 4 + dl.size // 10:
                     return self._reduced_fail("not converged")
                 V, iters, r, lam = out[0], 0, rb, lb
-                vw = view(V)
+                vw = self._reduced_view(V)
                 eV, sV, stV = evaluate(r, lam, V, vw)
                 continue
             force = False
@@ -1179,22 +1183,12 @@ class StaticModel:
             m3 = 3 * w.cells.size
             J = np.zeros((w.cells.size, 3, 3))                  # A (C - D_t) per set slot
             if dl.size:
-                ed = eV[dl]
-                md = dl.size
-                h = FD_REL * np.maximum(np.max(np.abs(ed), axis=1), 1e-300)
-                four = np.tile(dl, 4)
-                e4 = np.tile(ed, (4, 1))
-                for k in range(3):
-                    e4[(k + 1) * md:(k + 2) * md, k] += h
                 key = (id(vw), dl.tobytes())                   # the subset's law and state, once per set
                 if getattr(vw, "fd_key", None) != key:
+                    four = np.tile(dl, 4)
                     vw.fd_key, vw.fd_sub = key, (vw.law.take(four), vw.state0.take(four))
-                s4 = vw.fd_sub[0].update(e4, vw.fd_sub[1])[0]
-                Dt = np.empty((md, 3, 3))
-                for k in range(3):
-                    Dt[:, :, k] = (s4[(k + 1) * md:(k + 2) * md] - s4[:md]) / h[:, None]
-                sl = np.array([w.slot[int(V[i])] for i in dl], np.int64)
-                J[sl] = (vw.C[dl] - Dt) * vw.A[dl, None, None]
+                Dt = _forward_tangent(*vw.fd_sub, eV[dl])
+                J[w.slots(V[dl])] = (vw.C[dl] - Dt) * vw.A[dl, None, None]
             # (I - Jphi kap S) dr - Jphi E0_d dlam = -F: only the damaged slots have Jphi != 0
             act = np.flatnonzero(np.any(J.reshape(-1, 9) != 0.0, axis=1))
             ia = (3 * act[:, None] + np.arange(3)).ravel()
@@ -1235,13 +1229,13 @@ class StaticModel:
                 if iters == 1 or last:
                     break
                 # the out-of-balance test needs the new cells in the set (as _newton's next iteration)
-                newN = np.array([int(V[i]) for i in stN.damaged if int(V[i]) not in w.slot], np.int64)
+                newN = V[stN.damaged][w.slots(V[stN.damaged]) < 0]
                 if newN.size:
                     if not w.add(newN):
                         return self._reduced_fail("low-rank set full")
                     z = np.zeros(3 * newN.size)
                     r, dr, rn_ = np.concatenate([r, z]), np.concatenate([dr, z]), np.concatenate([rn_, z])
-                    vw = view(V)
+                    vw = self._reduced_view(V)
                 phiN, _dl = drops(eN, sN, stN, vw)
                 FN = rn_ - phiN
                 if float(np.sqrt(max(FN @ vw.GG @ FN, 0.0))) / scale < res:
@@ -1276,7 +1270,7 @@ class StaticModel:
             ex = x[:-1].reshape(-1, 3)
             omega = vw.law.update(ex, vw.state0)[1].omega
             dl = np.flatnonzero(omega > 0)
-            newc = np.array([int(V[i]) for i in dl if int(V[i]) not in w.slot], np.int64)
+            newc = V[dl][w.slots(V[dl]) < 0]
             if newc.size:
                 if not w.add(newc):
                     return self._newton_fail("reduced secant: low-rank set full")
@@ -1286,8 +1280,7 @@ class StaticModel:
             if dl.size:
                 D = secant_stiffness(vw.law, ex, omega, vw.C)
                 Wl = (vw.C[dl] - D[dl]) * vw.A[dl, None, None]
-                sl = np.array([w.slot[int(V[i])] for i in dl], np.int64)
-                ia = (3 * sl[:, None] + np.arange(3)).ravel()
+                ia = (3 * w.slots(V[dl])[:, None] + np.arange(3)).ravel()
                 WS = np.einsum("akl,alj->akj", Wl, w.S[np.ix_(ia, ia)].reshape(dl.size, 3, ia.size))
                 tau[ia] = np.linalg.solve(np.eye(ia.size) - kap * WS.reshape(ia.size, ia.size),
                                           np.einsum("akl,al->ak", Wl, vw.E0[dl]).ravel())
@@ -1311,11 +1304,11 @@ class StaticModel:
             r = lam * tau
             phi = np.zeros((w.cells.size, 3))
             dn = st.damaged
-            if any(int(V[i]) not in w.slot for i in dn):
+            if (w.slots(V[dn]) < 0).any():
                 res = np.inf                                    # new damage at the new point: next iteration
             else:
                 if dn.size:
-                    phi[[w.slot[int(V[i])] for i in dn]] = \
+                    phi[w.slots(V[dn])] = \
                         (np.einsum("mkl,ml->mk", vw.C[dn], eps[dn]) - sig[dn]) * vw.A[dn, None]
                 Fv = r - phi.ravel()
                 res = float(np.sqrt(max(Fv @ vw.GG @ Fv, 0.0))) / scale
@@ -1407,23 +1400,20 @@ class StaticModel:
         target = thr + share * self.span[b]
         live = ~self.exhausted()[b]                       # a failed cell has nothing left to control
         if newton and self.newton and self.lam > 0 and self.wood is not None and self.linear == "woodbury" and live.any():
-            out = None
+            out, secant_step = None, False
             if REDUCED_NEWTON:
                 self._reduced_best = self._reduced_start = None
                 out = self._newton_reduced(target, live, predictor)
-                if out is None and REDUCED_PROJECTED_RETRY:
-                    self.reduced_retries += 1
-                    self._reduced_best = self._reduced_start = None
-                    out = self._newton_reduced(target, live, predictor, start="projected")
                 if out is None and REDUCED_SECANT:
                     out = self._secant_reduced(target, live)
-                    self.reduced_secant_steps += out is not None
+                    secant_step = out is not None
+                    self.reduced_secant_steps += secant_step
                 if out is None:
                     self.reduced_fallbacks += 1
             if out is None and (not REDUCED_NEWTON or REDUCED_THEN_FULL):
                 out = self._newton(target, live, predictor)
             if out is not None:
-                self.newton_steps += 1
+                self.newton_steps += not secant_step          # (a reduced secant step is no Newton step)
                 return True, out
             self.newton_fallbacks += 1
             if not secant:
@@ -1803,7 +1793,7 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                         "newton_overshoots": model.newton_overshoots,
                         "reduced_newton": bool(REDUCED_NEWTON), "newton_full_checks": model.newton_full_checks,
                         "reduced_fallbacks": model.reduced_fallbacks,
-                        "reduced_secant_steps": model.reduced_secant_steps, "reduced_retries": model.reduced_retries,
+                        "reduced_secant_steps": model.reduced_secant_steps,
                         "reduced_secant_iterations": model.reduced_secant_iterations,
                         "halvings": model.halvings, "unconverged_steps": model.unconverged,
                         "factorisations": model.solver.factorisations + int(fresh_factor),

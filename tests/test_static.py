@@ -108,7 +108,7 @@ def test_strength_command_static_json(tmp_path):
     assert a["method"] == "static" and a["inputs"]["strength"]["static"] is True
     # (every cell of this coarse laminate cracks at once: no low-rank set, the reduced Newton
     # hands every step to the whole-mesh solvers, and says so)
-    assert a["reduced_newton"] is True and a["reduced_fallbacks"] > 0 and a["newton_full_checks"] >= 0
+    assert a["reduced_newton"] is True and a["reduced_fallbacks"] > 0
     assert a["peak"]["sig22"] > 0
 
 
