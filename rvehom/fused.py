@@ -863,6 +863,48 @@ def state_tuple(d: dict) -> tuple:
     return out
 
 
+class _LawKernelArrays:
+    """A CellLaw's kernel arrays (law_update), built once per law object: the parameter columns,
+    the phase table, the compressive flag per cell, the softening and compressive switches."""
+
+    def __init__(self, law):
+        n = law.n
+        self.lawp = np.ascontiguousarray(np.column_stack(
+            [np.broadcast_to(np.asarray(getattr(getattr(law, part), k), float), (n,)) for part, k in LAW_PARAMS]
+        ).reshape(n, len(LAW_PARAMS)))
+        self.ptab, self.phase = phase_table(self.lawp)
+        self.comp_flags = np.where(np.asarray(law.compressive.comp, bool), F_COMP, 0).astype(np.uint8)
+        self.law_exp = law.tensile.law == "exponential"
+        self.comp = bool(law.has_compressive)
+
+
+def law_update(law, eps: np.ndarray, state):
+    """CellLaw.update(eps, state) (pure: `state` is not modified) by the compiled law_stress: the
+    stress (n, 3) Pa and a new LawState. The same operations in the same order as the numpy law
+    (tests/test_fused.py: bit-identical with linear softening; exponential softening to ~1e-13,
+    libm's exp against numpy's). For the static path's many small law calls on subsets of cells,
+    where numpy's per-call overhead (some 30 vectorised passes, each a few microseconds) dominates.
+    Call only when available() is True."""
+    from .laws.state import LawState
+    ka = getattr(law, "_kernel_arrays", None)
+    if ka is None:
+        ka = _LawKernelArrays(law)
+        object.__setattr__(law, "_kernel_arrays", ka)      # frozen dataclass: cached like its scratch
+    n = law.n
+    st = tuple(np.array(getattr(state, k), dtype=float, copy=True) for k in STATE_FIELDS)
+    flags = ka.comp_flags.copy()
+    flags[state.damaged] |= F_DAM
+    flags[state.crushed] |= F_CRUSH
+    e = np.ascontiguousarray(np.asarray(eps, dtype=float).T)
+    if e.shape != (3, n):
+        raise InputError("strain", f"{e.shape[1]} cells", f"{n} cells (one row per cell)")
+    sig = np.empty((3, n))
+    law_stress(e, sig, ka.phase, ka.ptab, ka.lawp, st, flags, ka.law_exp, ka.comp, True)
+    fields = dict(zip(STATE_FIELDS, st))
+    return np.ascontiguousarray(sig.T), LawState(
+        **fields, damaged=np.flatnonzero(flags & F_DAM), crushed=np.flatnonzero(flags & F_CRUSH))
+
+
 def _vertex_coefficients(model):
     """Per model row: local node of each vertex (nc, 3) and the assembled B entries (nc, 6)
     area dN_v/dx, area dN_v/dy, checked to be the only entries of the three strain rows."""

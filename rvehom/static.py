@@ -31,7 +31,7 @@ from types import SimpleNamespace
 import numpy as np
 import scipy.sparse as sp
 
-from . import laws
+from . import fused, laws
 from .averaging import CurveWriter, columns_block, curve_columns, find_peak, loading_measure, max_energy_error
 from .errors import InputError, SimulationError
 from .laws.tensile import principal
@@ -486,7 +486,7 @@ class ElasticWoodbury:
         # S = G_d Z grown by its new rows and columns (symmetric: the new columns are the rows' transpose)
         S = np.zeros((k1, k1))
         S[:k0, :k0] = self.S
-        S[k0:, :] = Gn @ self.Z
+        S[k0:, :] = _sparse_rows_times(Gn, self.Z)
         S[k0:, k0:] = 0.5 * (S[k0:, k0:] + S[k0:, k0:].T)
         S[:k0, k0:] = S[k0:, :k0].T
         self.S = S
@@ -575,21 +575,39 @@ def _operator(prob: StaticProblem, C: np.ndarray) -> dict:
     return ops
 
 
-def _forward_tangent(law4, state4, e: np.ndarray) -> np.ndarray:
+def _forward_tangent(law4, state4, e: np.ndarray, update=None) -> np.ndarray:
     """Forward-difference tangent (m, 3, 3) Pa of the law at strains e (m, 3): law4 / state4 are
     the m cells' law and state taken four times (the point and its three perturbations, one call;
-    step FD_REL x the cell's largest strain)."""
+    step FD_REL x the cell's largest strain); update(law, eps, state): the law's update (default
+    CellLaw.update)."""
+    update = update or _numpy_update
     m = e.shape[0]
     h = FD_REL * np.maximum(np.max(np.abs(e), axis=1), 1e-300)
     e4 = np.tile(e, (4, 1))
     for k in range(3):
         e4[(k + 1) * m:(k + 2) * m, k] += h
-    s4 = law4.update(e4, state4)[0]                          # (per-cell law: the same as 4 calls)
+    s4 = update(law4, e4, state4)[0]                         # (per-cell law: the same as 4 calls)
     s0 = s4[:m]
     D = np.empty((m, 3, 3))
     for k in range(3):
         D[:, :, k] = (s4[(k + 1) * m:(k + 2) * m] - s0) / h[:, None]
     return D
+
+
+def _sparse_rows_times(G: sp.csr_matrix, Z: np.ndarray) -> np.ndarray:
+    """G @ Z for a few sparse rows G and a tall dense Z (any memory order) without copying Z:
+    scipy's sparse @ dense first copies Z to C order (20 MB for 14.6k dofs x 168 columns, on each
+    new cell of the low-rank set); here only the rows G touches are gathered and multiplied by G
+    on those columns (the same entries in the same order: the same bits as G @ Z)."""
+    G = G.tocsr()
+    cols, inv = np.unique(G.indices, return_inverse=True)
+    Gc = sp.csr_matrix((G.data, inv.ravel(), G.indptr), shape=(G.shape[0], cols.size))
+    return Gc @ np.ascontiguousarray(Z[cols])
+
+
+def _numpy_update(law, eps: np.ndarray, state):
+    """CellLaw.update(eps, state): the numpy law (pure)."""
+    return law.update(eps, state)
 
 
 class _Anderson:
@@ -635,8 +653,15 @@ class StaticModel:
     """The static path's state on rank 0: problem, law, history, counters."""
 
     def __init__(self, prob: StaticProblem, materials: dict, direction, law_name: str, snap_margin: float,
-                 steps_per_band: int = STEPS_PER_BAND, shared: "StaticShared | None" = None):
+                 steps_per_band: int = STEPS_PER_BAND, shared: "StaticShared | None" = None,
+                 kernel: str = "numpy"):
         self.prob = prob
+        if kernel not in fused.KERNELS:
+            raise InputError("kernel", kernel, f"one of {fused.KERNELS}")
+        #: the law's update at every law call of the path: the compiled law (fused.law_update, the
+        #: same bits as the numpy law with linear softening) or CellLaw.update
+        self.kernel = kernel
+        self.law_update = fused.law_update if kernel == "compiled" else _numpy_update
         self.d = np.asarray(direction, float)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -845,7 +870,7 @@ class StaticModel:
         if getattr(self, "_tangent_key", None) != key:       # the subset's law and state, once per set
             four = np.tile(cells, 4)                          # the point and its 3 perturbations: one call
             self._tangent_key, self._tangent_sub = key, (self.law.take(four), state0.take(four))
-        return _forward_tangent(*self._tangent_sub, eps[cells])
+        return _forward_tangent(*self._tangent_sub, eps[cells], self.law_update)
 
     def _newton(self, target: np.ndarray, live: np.ndarray, predictor: tuple | None):
         """Consistent-tangent Newton on (u, lambda) with the local control as a bordered constraint:
@@ -866,7 +891,7 @@ class StaticModel:
         tg = target[live]
         lb, mb, Mb = t.lam[bl], t.mu[bl], t.M[bl]
         eps = self.strain_of(u, lam)
-        sig, st = self.law.update(eps, state0)
+        sig, st = self.law_update(self.law, eps, state0)
         res = self.residual(sig)
         self.newton_best, best = None, np.inf
         for _ in range(NEWTON_MAX_ITER + 1):
@@ -929,7 +954,7 @@ class StaticModel:
                 un = u.copy()
                 un[f] += du
                 en = self.strain_of(un, lam + dlam)
-                sn, stn = self.law.update(en, state0)
+                sn, stn = self.law_update(self.law, en, state0)
                 rn = self.residual(sn)
                 if _h == NEWTON_DAMPING or (stn.damaged.size <= nd + 4 + nd // 10 and (_ == 0 or rn < res)):
                     break
@@ -1060,7 +1085,7 @@ class StaticModel:
         vw = self._reduced_view(V)
         # the start: the stress drops of the damaged cells at the committed (or predicted) strains
         eV0 = lam * self.d[None, :] + (vw.Gv @ u[f][vw.used]).reshape(-1, 3)
-        sV0, stV0 = vw.law.update(eV0, vw.state0)
+        sV0, stV0 = self.law_update(vw.law, eV0, vw.state0)
         dmg0 = V[stV0.damaged]
         if not w.add(dmg0):
             return self._newton_fail("low-rank set full")
@@ -1078,7 +1103,7 @@ class StaticModel:
 
         def evaluate(r, lam, V, vw):
             eV = lam * vw.E0 + kap * (vw.H @ r).reshape(-1, 3)
-            sV, stV = vw.law.update(eV, vw.state0)
+            sV, stV = self.law_update(vw.law, eV, vw.state0)
             return eV, sV, stV
 
         def drops(eV, sV, stV, vw):
@@ -1187,7 +1212,7 @@ class StaticModel:
                 if getattr(vw, "fd_key", None) != key:
                     four = np.tile(dl, 4)
                     vw.fd_key, vw.fd_sub = key, (vw.law.take(four), vw.state0.take(four))
-                Dt = _forward_tangent(*vw.fd_sub, eV[dl])
+                Dt = _forward_tangent(*vw.fd_sub, eV[dl], self.law_update)
                 J[w.slots(V[dl])] = (vw.C[dl] - Dt) * vw.A[dl, None, None]
             # (I - Jphi kap S) dr - Jphi E0_d dlam = -F: only the damaged slots have Jphi != 0
             act = np.flatnonzero(np.any(J.reshape(-1, 9) != 0.0, axis=1))
@@ -1268,7 +1293,7 @@ class StaticModel:
         checks = 0
         for _ in range(REDUCED_SECANT_MAX_ITER):
             ex = x[:-1].reshape(-1, 3)
-            omega = vw.law.update(ex, vw.state0)[1].omega
+            omega = self.law_update(vw.law, ex, vw.state0)[1].omega
             dl = np.flatnonzero(omega > 0)
             newc = V[dl][w.slots(V[dl]) < 0]
             if newc.size:
@@ -1297,7 +1322,7 @@ class StaticModel:
                 return self._newton_fail("reduced secant: no stretched cell in the evaluated set")
             lam = float(np.min(target[bi][pos] / ehat[pos]))
             eps = lam * e1
-            sig, st = vw.law.update(eps, vw.state0)
+            sig, st = self.law_update(vw.law, eps, vw.state0)
             self.iterations += 1
             self.secant_iterations += 1
             self.reduced_secant_iterations += 1
@@ -1344,7 +1369,7 @@ class StaticModel:
         un = np.zeros(p.n_red)
         un[f] = (1.0 + RESIDUAL_STIFFNESS) * (lam * self._y_el + w.Z @ r)
         en = self.strain_of(un, lam)
-        sn, stn = self.law.update(en, self.state)
+        sn, stn = self.law_update(self.law, en, self.state)
         rn = self.residual(sn)
         ehat_n = self.eq_strain(en)
         self._reduced_cache = (en, ehat_n, self.last_scale)   # for the next step, once committed
@@ -1433,7 +1458,7 @@ class StaticModel:
                 eps_x, omega = np.tile(self.d, (self.n, 1)), state0.omega
             else:
                 eps_x = self.strain_of(x[:-1], x[-1] / scale)
-                omega = self.law.update(eps_x, state0)[1].omega
+                omega = self.law_update(self.law, eps_x, state0)[1].omega
             D = secant_stiffness(self.law, eps_x, omega, self.C)
             e1, u1 = self.unit_strain(D)
             ehat = self.eq_strain(e1)
@@ -1444,7 +1469,7 @@ class StaticModel:
             if x is None and ONSET_NUDGE:
                 lam *= 1.0 + ONSET_NUDGE
             eps = lam * e1
-            sig, st = self.law.update(eps, state0)
+            sig, st = self.law_update(self.law, eps, state0)
             self.iterations += 1
             self.secant_iterations += 1
             res = self.residual(sig)
@@ -1515,6 +1540,7 @@ class StaticModel:
         """Model summary for the result file."""
         return {"cells": int(self.n), "reduced_dofs": int(self.prob.n_red), "free_dofs": int(self.prob.free.size),
                 "law": self.law.info(self.state), "steps_per_band": self.steps_per_band,
+                "law_kernel": self.kernel,
                 "solver": ("exact low-rank (Woodbury) updates of one MUMPS Cholesky of the elastic stiffness, "
                            f"{self.solver.kind} once the damaged cells are too many (secant stiffness, rank 0)")}
 
@@ -1661,7 +1687,7 @@ def _finish_elastic(model, writer, rows: list, e: NoStretchedCell, strain_end: f
             # the committed state's secant stiffness gave e1, u1: the strains are linear in lambda
             # from the committed point on (no cell's damage grows), so the law is evaluated at lambda e1
             eps = lam * e.e1
-            sig, st = model.law.update(eps, model.state)
+            sig, st = model.law_update(model.law, eps, model.state)
             model.commit(lam, lam * e.u1, eps, sig, st)
             _refuse_crushing(model)
             rows.append(model.row())
@@ -1767,7 +1793,7 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                 sh.prob = _canonical(*gathered, n_red, lengths, bc)
             prob = sh.prob
             model = StaticModel(prob, mats, path.direction, params.explicit.law, params.explicit.snap_margin,
-                                shared=sh)
+                                shared=sh, kernel=fused.select_kernel(getattr(params.explicit, "kernel", None)))
             fresh_factor = sh.factor is None
             model.elastic_factor()
             warns = list(model.warnings)

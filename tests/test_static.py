@@ -444,3 +444,35 @@ def test_own_C_star_equals_the_implicit_one_and_shared_setup_gives_the_same_run(
         for k in ("peak", "dissipated_end", "crack_length", "steps", "solves", "elastic"):
             assert shared[th][0][k] == fresh[th][0][k]
     S._SHARED.clear()
+
+
+@pytest.mark.parametrize("theta", [45.0, 135.0])
+def test_compiled_law_gives_the_numpy_law_curve_byte_for_byte(tmp_path, theta):
+    """The static path's law calls through the compiled law (rvehom.fused.law_update, the
+    default where numba runs) and through the numpy CellLaw.update give the same curve byte for
+    byte and the same counts, past the peak (two phases, linear softening, the reduced Newton,
+    its whole-mesh checks and any fallback on both sides); the result names the kernel."""
+    from dataclasses import replace
+
+    from mpi4py import MPI
+    from rvehom import fused
+    from rvehom import static as S
+    from rvehom.materials import MaterialSet
+    if not fused.available():
+        pytest.skip("numba unavailable: no compiled law here")
+    rve = box_rve((14, 14), lengths=(L, L), comm=MPI.COMM_SELF,
+                  ceramic=lambda m: (np.abs(m[0] - L / 2) < 0.4 * L) & (np.abs(m[1] - L / 2) < 0.4 * L))
+    out = {}
+    for kernel in ("numpy", "compiled"):
+        S._SHARED.clear()                        # no columns shared between the two
+        p = StrengthParams(theta_deg=theta, static=True, refine=False, stop_drop=0.6)
+        p = replace(p, explicit=replace(p.explicit, kernel=kernel))
+        r = run_static(rve, MaterialSet(), p, tmp_path / f"{kernel}.csv").result
+        out[kernel] = (r, (tmp_path / f"{kernel}.csv").read_bytes())
+    (rn, cn), (rc, cc) = out["numpy"], out["compiled"]
+    assert rn["model"]["law_kernel"] == "numpy" and rc["model"]["law_kernel"] == "compiled"
+    assert rn["peak_found"] and rn["post_peak_drop"] >= 0.6 and rn["damaged_cells"] > 5
+    assert cc == cn
+    for k in ("peak", "dissipated_end", "crack_length", "steps", "solves", "newton_iterations",
+              "secant_iterations", "reduced_fallbacks"):
+        assert rc[k] == rn[k], k
