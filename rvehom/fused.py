@@ -878,6 +878,25 @@ class _LawKernelArrays:
         self.comp = bool(law.has_compressive)
 
 
+def _kernel_arrays(law) -> _LawKernelArrays:
+    ka = getattr(law, "_kernel_arrays", None)
+    if ka is None:
+        ka = _LawKernelArrays(law)
+        object.__setattr__(law, "_kernel_arrays", ka)      # frozen dataclass: cached like its scratch
+    return ka
+
+
+def law_take(law, idx):
+    """law.take(idx) with its kernel arrays taken from law's (no rebuild per subset)."""
+    sub = law.take(idx)
+    ka, kb = _kernel_arrays(law), object.__new__(_LawKernelArrays)
+    kb.lawp = np.ascontiguousarray(ka.lawp[idx])
+    kb.ptab, kb.phase = ka.ptab, np.ascontiguousarray(ka.phase[idx])
+    kb.comp_flags, kb.law_exp, kb.comp = ka.comp_flags[idx], ka.law_exp, bool(sub.has_compressive)
+    object.__setattr__(sub, "_kernel_arrays", kb)
+    return sub
+
+
 def law_update(law, eps: np.ndarray, state):
     """CellLaw.update(eps, state) (pure: `state` is not modified) by the compiled law_stress: the
     stress (n, 3) Pa and a new LawState. The same operations in the same order as the numpy law
@@ -886,10 +905,7 @@ def law_update(law, eps: np.ndarray, state):
     where numpy's per-call overhead (some 30 vectorised passes, each a few microseconds) dominates.
     Call only when available() is True."""
     from .laws.state import LawState
-    ka = getattr(law, "_kernel_arrays", None)
-    if ka is None:
-        ka = _LawKernelArrays(law)
-        object.__setattr__(law, "_kernel_arrays", ka)      # frozen dataclass: cached like its scratch
+    ka = _kernel_arrays(law)
     n = law.n
     st = tuple(np.array(getattr(state, k), dtype=float, copy=True) for k in STATE_FIELDS)
     flags = ka.comp_flags.copy()

@@ -662,6 +662,7 @@ class StaticModel:
         #: same bits as the numpy law with linear softening) or CellLaw.update
         self.kernel = kernel
         self.law_update = fused.law_update if kernel == "compiled" else _numpy_update
+        self.law_take = fused.law_take if kernel == "compiled" else (lambda law, idx: law.take(idx))
         self.d = np.asarray(direction, float)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -869,7 +870,7 @@ class StaticModel:
         key = (self._commits, cells.tobytes())
         if getattr(self, "_tangent_key", None) != key:       # the subset's law and state, once per set
             four = np.tile(cells, 4)                          # the point and its 3 perturbations: one call
-            self._tangent_key, self._tangent_sub = key, (self.law.take(four), state0.take(four))
+            self._tangent_key, self._tangent_sub = key, (self.law_take(self.law, four), state0.take(four))
         return _forward_tangent(*self._tangent_sub, eps[cells], self.law_update)
 
     def _newton(self, target: np.ndarray, live: np.ndarray, predictor: tuple | None):
@@ -1033,7 +1034,7 @@ class StaticModel:
         Gv = self.shared.Gfree[rows].tocsc()
         used = np.flatnonzero(np.diff(Gv.indptr))           # the dofs of V's cells: only those rows of Z
         Gv = Gv[:, used].tocsr()
-        return SimpleNamespace(law=self.law.take(V), state0=self.state.take(V), Gv=Gv, used=used,
+        return SimpleNamespace(law=self.law_take(self.law, V), state0=self.state.take(V), Gv=Gv, used=used,
                                H=Gv @ w.Z[used], C=self.C[V], A=self.prob.area[V], E0=self._E0[V],
                                b=self._bidx[V],
                                GG=(w.Gd @ w.Gd.T).toarray() if w.cells.size else np.zeros((0, 0)))
@@ -1211,7 +1212,7 @@ class StaticModel:
                 key = (id(vw), dl.tobytes())                   # the subset's law and state, once per set
                 if getattr(vw, "fd_key", None) != key:
                     four = np.tile(dl, 4)
-                    vw.fd_key, vw.fd_sub = key, (vw.law.take(four), vw.state0.take(four))
+                    vw.fd_key, vw.fd_sub = key, (self.law_take(vw.law, four), vw.state0.take(four))
                 Dt = _forward_tangent(*vw.fd_sub, eV[dl], self.law_update)
                 J[w.slots(V[dl])] = (vw.C[dl] - Dt) * vw.A[dl, None, None]
             # (I - Jphi kap S) dr - Jphi E0_d dlam = -F: only the damaged slots have Jphi != 0
