@@ -21,6 +21,10 @@
         the static peak against the largest control share of a load step while the stress rises
         (rvehom.static.PRE_PEAK_SHARE; 1 was the behaviour before 2026-12-24)
 
+    python bench/static_strength.py law-kernels [--angles 0 45 135 315] [--repeat 3] [--mesh M]
+        the static path with the numpy law (CellLaw.update) against the compiled law
+        (fused.law_update), interleaved in one process: fastest wall of each, ratio, same curve
+
     python bench/static_strength.py meshes [--angles 0 45 90 135 200] [--solver reduced] [--section S]
         every committed mesh (meshes/*.msh) x those angles in this process (the set-up shared across
         one mesh's angles, as a sweep does), default refinement and stop drop 0.5: exit status,
@@ -179,6 +183,47 @@ def meshes(args):
                               "load_end": load()})
 
 
+def law_kernels(args):
+    """The static path with the numpy law against the compiled law (fused.law_update), in this
+    process, interleaved: per angle `--repeat` pairs, each run with the set-up shared and no cached
+    Woodbury columns (each run solves its own); the fastest wall of each, their ratio, and whether
+    the two curves are byte-identical."""
+    import dataclasses
+
+    from rvehom import static
+    mesh = Path(args.mesh)
+    rve = MeshSource(file=str(mesh)).load(MPI.COMM_SELF)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        def run(th, kernel):
+            sp = StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop)
+            sp = dataclasses.replace(sp, explicit=dataclasses.replace(sp.explicit, kernel=kernel))
+            for sh in static._SHARED.values():
+                if sh.factor is not None:
+                    sh.factor._cols.clear()
+            csv = Path(tmp) / f"{kernel}.csv"
+            l0, t0 = load(), time.perf_counter()
+            r = run_strength(rve, MaterialSet(), sp, csv, force=True).result
+            return r, time.perf_counter() - t0, l0, csv.read_bytes()
+        run(args.angles[0], "compiled")                   # set-up, compilation or cache load: not timed
+        for th in args.angles:
+            best = {}
+            for _ in range(args.repeat):
+                for kernel in ("numpy", "compiled"):
+                    r, w, l0, curve = run(th, kernel)
+                    if kernel not in best or w < best[kernel][1]:
+                        best[kernel] = (r, w, l0, curve)
+            (rn, wn, ln, cn), (rc, wc, lc, cc) = best["numpy"], best["compiled"]
+            row = {"theta_deg": th, "numpy_wall_s": wn, "compiled_wall_s": wc, "ratio_numpy_over_compiled": wn / wc,
+                   "load": [ln, lc], "same_curve": cn == cc, "law_kernel": rc["model"]["law_kernel"],
+                   "steps": rc["steps"], "peak": rc["peak"], "woodbury_cells": rc.get("woodbury_cells"),
+                   "timings_compiled": rc.get("timings"), "timings_numpy": rn.get("timings")}
+            rows.append(row)
+            print(f"theta {th:g}: numpy {wn:.3f} s, compiled {wc:.3f} s: {wn / wc:.2f}x, same curve {cn == cc}",
+                  flush=True)
+    save(args.section, rows, {"mesh": _rel(mesh), "stop_drop": args.stop_drop, "repeat": args.repeat})
+
+
 def surface(args):
     extra = use_solver(args.solver)
     world = MPI.COMM_WORLD
@@ -291,6 +336,12 @@ def main():
     g.add_argument("--stop-drop", type=float, default=0.5)
     g.add_argument("--solver", default="reduced", choices=sorted(SOLVERS))
     g.add_argument("--section", default="meshes", help="JSON section to write (default meshes)")
+    k = sub.add_parser("law-kernels")
+    k.add_argument("--angles", type=float, nargs="+", default=[0, 45, 135, 315])
+    k.add_argument("--stop-drop", type=float, default=0.5)
+    k.add_argument("--repeat", type=int, default=3)
+    k.add_argument("--mesh", default=str(MESH), help="the cell's mesh file (default meshes/rectangular_95.msh)")
+    k.add_argument("--section", default="law_kernels", help="JSON section to write (default law_kernels)")
     o = sub.add_parser("objectivity")
     o.add_argument("--h", type=float, nargs="+", default=[2.8e-4, 1.4e-4, 0.7e-4])
     o.add_argument("--angles", type=float, nargs="+", default=[0, 90])
@@ -307,7 +358,8 @@ def main():
     t.add_argument("--stop-drop", type=float, default=0.5)
     t.add_argument("--section", default="steps", help="JSON section to write (default steps)")
     args = ap.parse_args()
-    {"compare": compare, "surface": surface, "objectivity": objectivity, "steps": steps, "meshes": meshes}[args.mode](args)
+    {"compare": compare, "surface": surface, "objectivity": objectivity, "steps": steps, "meshes": meshes,
+     "law-kernels": law_kernels}[args.mode](args)
 
 
 if __name__ == "__main__":
