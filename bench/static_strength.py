@@ -25,6 +25,11 @@
         the static path with the numpy law (CellLaw.update) against the compiled law
         (fused.law_update), interleaved in one process: fastest wall of each, ratio, same curve
 
+    python bench/static_strength.py explicit-check [--angles 0 45 90] [--rate 10] [--meshes M ...]
+        static against explicit on every committed mesh x angles: the explicit peak and the static
+        peaks of both stop rules (STOP_RULE "stress", the default, and "envelope"), read from one
+        static curve
+
     python bench/static_strength.py meshes [--angles 0 45 90 135 200] [--solver reduced] [--section S]
         every committed mesh (meshes/*.msh) x those angles in this process (the set-up shared across
         one mesh's angles, as a sweep does), default refinement and stop drop 0.5: exit status,
@@ -53,6 +58,7 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 import dolfinx_solver  # noqa: F401
+import numpy as np
 from mpi4py import MPI
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -224,6 +230,54 @@ def law_kernels(args):
     save(args.section, rows, {"mesh": _rel(mesh), "stop_drop": args.stop_drop, "repeat": args.repeat})
 
 
+def explicit_check(args):
+    """Static against explicit (--rate, default 10 1/s) on every committed mesh x --angles, both at
+    stop drop --stop-drop, default refinement, one process. The static run uses the "envelope"
+    stop rule, so its curve goes on through the snap-back dips; the peak of the default "stress"
+    rule is read from the same curve (the paths are the same rows up to the first row below
+    (1 - stop_drop) x the maximum so far, where that rule stops): both peaks against the explicit one."""
+    from rvehom import static
+    from rvehom.averaging import loading_measure, read_curve
+    rows = []
+    meshes = sorted((ROOT / "meshes").glob("*.msh")) if not args.meshes else [Path(m) for m in args.meshes]
+    with tempfile.TemporaryDirectory() as tmp:
+        for mesh in meshes:
+            static._SHARED.clear()
+            rve = MeshSource(file=str(mesh)).load(MPI.COMM_SELF)
+            for th in args.angles:
+                row = {"mesh": _rel(mesh), "theta_deg": th}
+                for kind in ("static", "explicit"):
+                    sp = StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop) if kind == "static" \
+                        else StrengthParams(theta_deg=th, rate=args.rate, stop_drop=args.stop_drop)
+                    old, static.STOP_RULE = static.STOP_RULE, "envelope"
+                    try:
+                        r, w, a, b = one(rve, sp, tmp)
+                    finally:
+                        static.STOP_RULE = old
+                    if isinstance(r, str):
+                        row[kind] = {"error": r[:300]}
+                        continue
+                    d = np.asarray(r["direction"], float)
+                    out = {"peak": float(loading_measure([r["peak"]], d)[0]), "peak_found": r["peak_found"],
+                           "damaged_cells": r["damaged_cells"], "wall_s": w, "load": [a, b]}
+                    if kind == "static":
+                        s = loading_measure([read_curve(Path(tmp) / "c.csv")], d)[0]   # (columns: one array)
+                        top = np.maximum.accumulate(s)
+                        fell = np.flatnonzero((top > 0) & (s < (1.0 - args.stop_drop) * top))
+                        out["peak_envelope_rule"] = out["peak"]
+                        out["peak_stress_rule"] = float(top[fell[0]] if fell.size else top[-1])
+                    row[kind] = out
+                e, st = row.get("explicit", {}).get("peak"), row.get("static", {})
+                if e and st.get("peak"):
+                    row["envelope_rule_diff_rel"] = st["peak_envelope_rule"] / e - 1.0
+                    row["stress_rule_diff_rel"] = st["peak_stress_rule"] / e - 1.0
+                rows.append(row)
+                print(f"{mesh.stem} {th:g}: explicit {(e or float('nan')) / 1e6:.1f} MPa, static envelope rule "
+                      f"{100 * row.get('envelope_rule_diff_rel', float('nan')):+.1f} %, stress rule "
+                      f"{100 * row.get('stress_rule_diff_rel', float('nan')):+.1f} %", flush=True)
+                save(args.section, rows, {"rate": args.rate, "stop_drop": args.stop_drop})
+
+
 def surface(args):
     extra = use_solver(args.solver)
     world = MPI.COMM_WORLD
@@ -342,6 +396,12 @@ def main():
     k.add_argument("--repeat", type=int, default=3)
     k.add_argument("--mesh", default=str(MESH), help="the cell's mesh file (default meshes/rectangular_95.msh)")
     k.add_argument("--section", default="law_kernels", help="JSON section to write (default law_kernels)")
+    x = sub.add_parser("explicit-check")
+    x.add_argument("--angles", type=float, nargs="+", default=[0, 45, 90])
+    x.add_argument("--rate", type=float, default=10.0)
+    x.add_argument("--stop-drop", type=float, default=0.5)
+    x.add_argument("--meshes", nargs="*", default=[], help="mesh files (default: every meshes/*.msh)")
+    x.add_argument("--section", default="explicit_check", help="JSON section to write (default explicit_check)")
     o = sub.add_parser("objectivity")
     o.add_argument("--h", type=float, nargs="+", default=[2.8e-4, 1.4e-4, 0.7e-4])
     o.add_argument("--angles", type=float, nargs="+", default=[0, 90])
@@ -359,7 +419,7 @@ def main():
     t.add_argument("--section", default="steps", help="JSON section to write (default steps)")
     args = ap.parse_args()
     {"compare": compare, "surface": surface, "objectivity": objectivity, "steps": steps, "meshes": meshes,
-     "law-kernels": law_kernels}[args.mode](args)
+     "law-kernels": law_kernels, "explicit-check": explicit_check}[args.mode](args)
 
 
 if __name__ == "__main__":

@@ -57,6 +57,13 @@ TOL_RESIDUAL = 1e-4        # relative out-of-balance force of the law's stresses
 MAX_STEPS = 20000
 ELASTIC_ROWS = 10         # rows of the elastic rest of a path with no stretched brittle cell
 FULL_SEPARATION = 1e-3     # the run ends once the loading stress is below this share of its peak
+#: what the stop drop reads: "stress", the loading stress of the last row (the explicit path's
+#: rule: a snap-back dip below (1 - stop_drop) x the peak ends the run, so a crack that pops in
+#: and would reload to a higher top is taken as the failure: measured against the explicit pass at
+#: 10 1/s, docs/static.md "Stop rule"), or "envelope", the saw-tooth tops (before 2026-12-24: the
+#: run went on through such dips, and a later higher top became the peak: +16 to +30 % above the
+#: explicit peak on three of 39 committed-mesh cases)
+STOP_RULE = "stress"
 DEFAULT_STOP_DROP = 0.5    # static runs always end on a drop (there is no time): this one if none given
 #                           (0.5: the same peaks as 0.8 on all 19 paper angles, 20x less work: bench/RESULTS.md)
 RESIDUAL_STIFFNESS = 1e-9  # share of C kept in the solver matrix of a cell (never in the stress)
@@ -1548,15 +1555,18 @@ class StaticModel:
 
 def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | None, max_steps: int | None = None,
              steps_per_crack: int = STEPS_PER_CRACK):
-    """The load-step loop on rank 0: rows until the envelope of the loading stress fell by
-    stop_drop of its peak (or the stress below FULL_SEPARATION of it, or a step that would take the
-    strain magnitude beyond strain_end (default DEFAULT_STRAIN_END, as the explicit path's end)
-    with the loading stress at its maximum so far, or max_steps).
+    """The load-step loop on rank 0: rows until the loading stress fell by stop_drop of its
+    peak (STOP_RULE "stress", the explicit path's rule; "envelope": its saw-tooth tops fell so) or
+    below FULL_SEPARATION of it, or a step that would take the strain magnitude beyond strain_end
+    (default DEFAULT_STRAIN_END, as the explicit path's end) with the loading stress at its maximum
+    so far, or max_steps.
 
-    Envelope: the cells near the snap-back size soften one by one, each with its own small
-    snap-back, so the static curve is a saw-tooth whose dips are not the cell's strength; the
-    stop rule reads the saw-tooth tops (rows after which the stress fell while the damage grew:
-    where the next cell's damage resumed), which is what a loading at a finite rate follows.
+    The static curve is a saw-tooth: each softening event snaps back (the local control lowers
+    the macro strain while the event's cells soften), then the path reloads. A crack that pops in
+    at a tile corner can dip the stress below the stop level and reload to a higher top; under a
+    macro strain that only grows the explicit pass does not reload there (docs/static.md "Stop
+    rule"), so the default ends the run at such a dip. The tops (rows after which the stress fell
+    while the damage grew) are the "envelope" rule's measure.
 
     The control share adapts so that a step dissipates about G_f x side / steps_per_crack
     (halved / doubled at most per step, within [MIN_SHARE, 1]); a step that does not converge
@@ -1654,8 +1664,8 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
             # a saw-tooth top: damage resumed here (strictly: a reload of zero length repeats a
             # row of a falling branch, which is no top)
             envelope.append(float(s[-2]))
-        if s.max() > 0 and (min(envelope[-1:] or [s.max()]) < (1.0 - stop_drop) * s.max()
-                            or s[-1] < FULL_SEPARATION * s.max()):
+        fell = s[-1] if STOP_RULE == "stress" else min(envelope[-1:] or [s.max()])
+        if s.max() > 0 and (fell < (1.0 - stop_drop) * s.max() or s[-1] < FULL_SEPARATION * s.max()):
             break
         if strain_end is not None and model.lam > strain_end and not rows[-1]["damaged_cells"]:
             notes.append(f"strain magnitude passed {strain_end:g} without damage")

@@ -465,13 +465,13 @@ def test_compiled_law_gives_the_numpy_law_curve_byte_for_byte(tmp_path, theta):
     out = {}
     for kernel in ("numpy", "compiled"):
         S._SHARED.clear()                        # no columns shared between the two
-        p = StrengthParams(theta_deg=theta, static=True, refine=False, stop_drop=0.6)
+        p = StrengthParams(theta_deg=theta, static=True, refine=False, stop_drop=0.95)
         p = replace(p, explicit=replace(p.explicit, kernel=kernel))
         r = run_static(rve, MaterialSet(), p, tmp_path / f"{kernel}.csv").result
         out[kernel] = (r, (tmp_path / f"{kernel}.csv").read_bytes())
     (rn, cn), (rc, cc) = out["numpy"], out["compiled"]
     assert rn["model"]["law_kernel"] == "numpy" and rc["model"]["law_kernel"] == "compiled"
-    assert rn["peak_found"] and rn["post_peak_drop"] >= 0.6 and rn["damaged_cells"] > 5
+    assert rn["peak_found"] and rn["post_peak_drop"] >= 0.9 and rn["damaged_cells"] > 5
     assert cc == cn
     for k in ("peak", "dissipated_end", "crack_length", "steps", "solves", "newton_iterations",
               "secant_iterations", "reduced_fallbacks"):
