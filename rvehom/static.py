@@ -64,6 +64,9 @@ FULL_SEPARATION = 1e-3     # the run ends once the loading stress is below this 
 #: run went on through such dips, and a later higher top became the peak: +16 to +30 % above the
 #: explicit peak on three of 39 committed-mesh cases)
 STOP_RULE = "stress"
+#: the static peak: the largest row up to the first row whose loading stress is below this share
+#: of the maximum so far (a snap-back dip), whatever the stop drop (static_peak)
+POPIN_FALL = 0.5
 DEFAULT_STOP_DROP = 0.5    # static runs always end on a drop (there is no time): this one if none given
 #                           (0.5: the same peaks as 0.8 on all 19 paper angles, 20x less work: bench/RESULTS.md)
 RESIDUAL_STIFFNESS = 1e-9  # share of C kept in the solver matrix of a cell (never in the stress)
@@ -1707,6 +1710,30 @@ def _finish_elastic(model, writer, rows: list, e: NoStretchedCell, strain_end: f
             f"the rest is elastic, loaded to the strain magnitude {max(end, lam0):g}")
 
 
+def static_peak(rows: list, direction) -> tuple[dict, dict | None]:
+    """The static peak (find_peak's fields) and a later higher top, if any ({"measure" Pa, "index"}).
+
+    The peak is the largest row up to the first row whose loading stress falls below POPIN_FALL
+    of the maximum so far: a crack that pops in at a tile corner snaps back (the static path
+    dips) and reloads, possibly to a higher top, which the explicit pass at 10 1/s does not
+    reach (its macro strain only grows and the crack runs on: docs/static.md "Stop rule"). With
+    a stop drop above POPIN_FALL the run goes on through such a dip (for the post-peak curve),
+    but the peak stays the one before it; post_peak_drop and at_end are over all rows."""
+    s = loading_measure(rows, direction)
+    top = np.maximum.accumulate(s)
+    fell = np.flatnonzero((top > 0) & (s < POPIN_FALL * top))
+    k = int(fell[0]) if fell.size else len(rows) - 1
+    peak = find_peak(rows[:k + 1], direction)
+    peak["post_peak_drop"] = float(1.0 - s[-1] / peak["measure"]) if peak["measure"] > 0 else 0.0
+    peak["at_end"] = peak["index"] == len(rows) - 1
+    later = None
+    if k + 1 < len(rows):
+        j = k + 1 + int(np.argmax(s[k + 1:]))
+        if s[j] > peak["measure"]:
+            later = {"measure": float(s[j]), "index": j}
+    return peak, later
+
+
 def assess_static(result: dict, rows: list, path, C, bc: str) -> None:
     """peak_found, the elastic C* (3, 3) Pa of the same mesh and the initial slope of a static
     result; a static cell has no inertia, so no validity in time. C: StaticModel.elastic_C, the
@@ -1714,7 +1741,7 @@ def assess_static(result: dict, rows: list, path, C, bc: str) -> None:
     rvehom.elastic's implicit C* of the same mesh to 1e-9 (tests/test_static.py)."""
     from . import assess
     from .materials import E_nu_from_C
-    peak = find_peak(rows, path.direction)
+    peak, _ = static_peak(rows, path.direction)
     result.update(assess.peak_status(rows, path.direction, peak, hint="raise --strain-end"))
     C = np.asarray(C, float).copy()
     if bc == "simplified":
@@ -1846,7 +1873,7 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
     _, rows, notes, warns, info, crack, counts, timings, field, Cstar = payload
     if on_setup is not None:
         on_setup(warns)
-    peak = find_peak(rows, path.direction)
+    peak, later = static_peak(rows, path.direction)
     columns = curve_columns(2)
     cols = columns_block(columns, 2)
     cols[0] = {"name": "t", "unit": "-", "description": "load-step count (static path: no time)"}
@@ -1860,6 +1887,11 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
         "energy_balance_error_end": float(rows[-1]["energy_error"]),
         "energy_residual_over_work_at_peak": rows[peak["index"]]["energy_error_work"],
         "post_peak_drop": peak["post_peak_drop"], "peak_at_end": peak["at_end"], "stop_drop": stop_drop,
+        "peak_later_top": None if later is None else {
+            "measure_Pa": later["measure"], "row": later["index"],
+            "note": (f"after a snap-back dip below {POPIN_FALL:g} x the peak the path reloaded to this higher "
+                     "loading stress (a crack that popped in and arrested); not the peak: docs/static.md "
+                     "'Stop rule'")},
         "damaged_cells": rows[-1]["damaged_cells"], "dissipated_end": rows[-1]["dissipated"],
         "external_end": rows[-1]["external"], **crack,
         "crack_length_method": ("sum of area / band width h over the brittle cells whose strength fell "

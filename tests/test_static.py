@@ -476,3 +476,76 @@ def test_compiled_law_gives_the_numpy_law_curve_byte_for_byte(tmp_path, theta):
     for k in ("peak", "dissipated_end", "crack_length", "steps", "solves", "newton_iterations",
               "secant_iterations", "reduced_fallbacks"):
         assert rc[k] == rn[k], k
+
+
+def test_static_peak_is_the_top_before_the_first_snap_back_dip():
+    """static_peak: the largest row up to the first row below POPIN_FALL x the maximum so far (a
+    crack that pops in and reloads to a higher top keeps the first top as the peak; the higher
+    one is reported as peak_later_top); without such a dip it is find_peak's row; post_peak_drop
+    over all rows."""
+    from rvehom.averaging import find_peak
+    from rvehom.static import POPIN_FALL, static_peak
+    d = (1.0, 0.0, 0.0)
+
+    def rows(vals):
+        return [{"sig11": v, "sig22": 0.0, "sig12": 0.0, "eps11": 1e-6 * i, "eps22": 0.0, "eps12": 0.0, "t": float(i)}
+                for i, v in enumerate(vals)]
+
+    r = rows([0.0, 100.0, 131.0, 125.0, 42.0, 136.0, 175.0, 60.0])
+    assert POPIN_FALL == 0.5
+    peak, later = static_peak(r, d)
+    assert peak["index"] == 2 and peak["sig11"] == 131.0
+    assert later == {"measure": 175.0, "index": 6}
+    assert peak["post_peak_drop"] == pytest.approx(1.0 - 60.0 / 131.0) and not peak["at_end"]
+    r = rows([0.0, 100.0, 131.0, 70.0, 136.0, 50.0])               # 70 > 0.5 x 131: no dip, 136 is the peak
+    peak, later = static_peak(r, d)
+    assert peak["index"] == 4 and later is None
+    assert {k: v for k, v in peak.items()} == find_peak(r, d)
+    peak, later = static_peak(rows([0.0, 50.0, 100.0]), d)         # rising to the end
+    assert peak["at_end"] and later is None
+
+
+def _failure_s1(curve: dict) -> float:
+    """The largest major principal macro stress (Pa) up to the first row where it falls below half
+    of its maximum so far (the tension failure; at 315 deg the explicit loading stress has no peak,
+    its compressive part carries on)."""
+    s11, s22, s12 = (np.asarray(curve[k]) for k in ("sig11", "sig22", "sig12"))
+    s1 = 0.5 * (s11 + s22) + np.sqrt((0.5 * (s11 - s22)) ** 2 + s12 ** 2)
+    top = np.maximum.accumulate(s1)
+    fell = np.flatnonzero((top > 0) & (s1 < 0.5 * top))
+    return float(top[fell[0]] if fell.size else top[-1])
+
+
+@pytest.mark.parametrize("mesh, theta, tol", [
+    ("rectangular_95", 0.0, 0.02), ("rectangular_95", 45.0, 0.02), ("rectangular_95", 135.0, 0.02),
+    ("rectangular_95", 315.0, 0.02),
+    # a crack pops in at a tile corner and the static path reloads to higher tops (163 MPa); the
+    # explicit pass fails at 135.3 MPa; the static peak is the top before the dip (131.1 MPa)
+    ("diamond_95", 90.0, 0.04)])
+def test_static_peak_equals_the_explicit_peak_at_10_per_s(tmp_path, mesh, theta, tol):
+    """Inertia is negligible at 10 1/s on these 20 mm cells (explicit slope = implicit C11 to
+    1e-4, test_explicit), so the static strength is the explicit one: the major principal macro
+    stress at the tension failure (the first fall below half its maximum), within 2 % on the
+    refined committed 95 % rectangular cell at the issue's four angles, within 4 % where a crack
+    pops in first (diamond_95 at 90 deg: docs/static.md "Stop rule"). Where the explicit loading
+    stress peaks (all but 315 deg) the static peak row is that row too."""
+    from mpi4py import MPI
+    from rvehom.materials import MaterialSet
+    from rvehom.source import MeshSource
+    rve = MeshSource(file=str(MESHES / f"{mesh}.msh")).load(MPI.COMM_SELF)
+    out = {}
+    for kind in ("static", "explicit"):
+        p = StrengthParams(theta_deg=theta, static=True, stop_drop=0.5) if kind == "static" else \
+            StrengthParams(theta_deg=theta, rate=10.0, stop_drop=0.5)
+        r = run_strength(rve, MaterialSet(), p, tmp_path / f"{kind}.csv", force=True).result
+        out[kind] = (r, _failure_s1(read_curve(tmp_path / f"{kind}.csv")))
+    (rs, s1s), (re_, s1e) = out["static"], out["explicit"]
+    assert rs["peak_found"] and s1s > 0
+    assert s1s == pytest.approx(s1e, rel=tol)
+    if theta != 315.0:
+        assert re_["peak_found"]
+        ps = (rs["peak"]["sig11"], rs["peak"]["sig22"])
+        pe = (re_["peak"]["sig11"], re_["peak"]["sig22"])
+        assert np.allclose(ps, pe, rtol=tol, atol=tol * max(map(abs, pe)))
+    else:                                   # compression carries on in the explicit pass: no peak there
+        assert not re_["peak_found"]

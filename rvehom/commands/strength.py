@@ -182,6 +182,11 @@ def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: 
                   f"over the run) -> {paths['json']}, {paths['csv']}")
         for line in result_warnings(result):
             print(f"rvehom strength: warning: {line}", file=sys.stderr)
+        later = result.get("peak_later_top")
+        if later and not quiet:
+            print(f"rvehom strength: note: the path reloaded to {later['measure_Pa'] / 1e6:.2f} MPa (loading "
+                  f"stress, row {later['row']}) after a snap-back dip; the peak is the top before the dip "
+                  "(docs/static.md 'Stop rule')", file=sys.stderr)
         note = (result.get("refinement") or {}).get("note")
         if note and not quiet:
             print(f"rvehom strength: note: {note}", file=sys.stderr)
