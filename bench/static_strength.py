@@ -119,7 +119,10 @@ def save(mode, rows, extra=None):
 
 
 def compare(args):
-    from rvehom import static
+    from rvehom import fused, static
+    # the compiled kernels (the explicit step's and the static path's law) load once per process:
+    # before any timed run, so the first (cold static) run does not pay the explicit kernels' load
+    fused.available()
     mesh = Path(args.mesh)
     rve = MeshSource(file=str(mesh)).load(MPI.COMM_SELF)
     rows = []
