@@ -243,13 +243,26 @@ def explicit_check(args):
     from rvehom.averaging import loading_measure, read_curve
     rows = []
     meshes = sorted((ROOT / "meshes").glob("*.msh")) if not args.meshes else [Path(m) for m in args.meshes]
+    known = {}
+    if args.explicit_from:                  # the explicit rows of an earlier section (same rate and stop drop)
+        sec = json.loads(OUT.read_text())[args.explicit_from]
+        if (sec.get("rate"), sec.get("stop_drop")) != (args.rate, args.stop_drop):
+            raise SystemExit(f"--explicit-from {args.explicit_from}: rate {sec.get('rate')}, stop drop "
+                             f"{sec.get('stop_drop')}, not {args.rate}, {args.stop_drop}")
+        known = {(r["mesh"], r["theta_deg"]): r["explicit"] for r in sec["rows"]}
+    if args.pre_peak_share is not None:
+        static.PRE_PEAK_SHARE = args.pre_peak_share
     with tempfile.TemporaryDirectory() as tmp:
         for mesh in meshes:
             static._SHARED.clear()
             rve = MeshSource(file=str(mesh)).load(MPI.COMM_SELF)
             for th in args.angles:
                 row = {"mesh": _rel(mesh), "theta_deg": th}
+                if (row["mesh"], th) in known:
+                    row["explicit"] = dict(known[(row["mesh"], th)], from_section=args.explicit_from)
                 for kind in ("static", "explicit"):
+                    if kind in row:
+                        continue
                     sp = StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop) if kind == "static" \
                         else StrengthParams(theta_deg=th, rate=args.rate, stop_drop=args.stop_drop)
                     old, static.STOP_RULE = static.STOP_RULE, "envelope"
@@ -278,7 +291,8 @@ def explicit_check(args):
                 print(f"{mesh.stem} {th:g}: explicit {(e or float('nan')) / 1e6:.1f} MPa, static envelope rule "
                       f"{100 * row.get('envelope_rule_diff_rel', float('nan')):+.1f} %, stress rule "
                       f"{100 * row.get('stress_rule_diff_rel', float('nan')):+.1f} %", flush=True)
-                save(args.section, rows, {"rate": args.rate, "stop_drop": args.stop_drop})
+                save(args.section, rows, {"rate": args.rate, "stop_drop": args.stop_drop,
+                                          "pre_peak_share": static.PRE_PEAK_SHARE})
 
 
 def surface(args):
@@ -405,6 +419,10 @@ def main():
     x.add_argument("--stop-drop", type=float, default=0.5)
     x.add_argument("--meshes", nargs="*", default=[], help="mesh files (default: every meshes/*.msh)")
     x.add_argument("--section", default="explicit_check", help="JSON section to write (default explicit_check)")
+    x.add_argument("--explicit-from", default=None, metavar="SECTION",
+                   help="take the explicit rows from this earlier section (the explicit path is unchanged)")
+    x.add_argument("--pre-peak-share", type=float, default=None,
+                   help="rvehom.static.PRE_PEAK_SHARE for the static runs (default: the package's)")
     o = sub.add_parser("objectivity")
     o.add_argument("--h", type=float, nargs="+", default=[2.8e-4, 1.4e-4, 0.7e-4])
     o.add_argument("--angles", type=float, nargs="+", default=[0, 90])
