@@ -832,15 +832,20 @@ class FusedCells:
                 "phase": 0 if self.ptab.shape[0] == 1 else 1, "thr_c_lo": 8 if comp else 0}
 
 
+def _law_columns(law) -> np.ndarray:
+    """The per-cell parameter columns (n, 17) of a CellLaw (LAW_PARAMS), C-contiguous."""
+    n = law.n
+    return np.ascontiguousarray(np.column_stack(
+        [np.broadcast_to(np.asarray(getattr(getattr(law, part), k), float), (n,)) for part, k in LAW_PARAMS]
+    ).reshape(n, len(LAW_PARAMS)))
+
+
 def law_arrays(law, state):
     """Per-cell parameter columns (n, 17) of a CellLaw and the flags (uint8, no OWNED/LAST bits)
     of its state: damaged (omega > 0), crushed (omega_c > 0), compressive cell."""
-    n = law.n
-    lawp = np.column_stack([np.broadcast_to(np.asarray(getattr(getattr(law, part), k), float), (n,))
-                            for part, k in LAW_PARAMS])
     flags = (np.where(state.omega > 0, F_DAM, 0) | np.where(state.omega_c > 0, F_CRUSH, 0)
              | np.where(np.asarray(law.compressive.comp, bool), F_COMP, 0)).astype(np.uint8)
-    return np.ascontiguousarray(lawp), flags
+    return _law_columns(law), flags
 
 
 def phase_table(lawp: np.ndarray):
@@ -868,10 +873,7 @@ class _LawKernelArrays:
     the phase table, the compressive flag per cell, the softening and compressive switches."""
 
     def __init__(self, law):
-        n = law.n
-        self.lawp = np.ascontiguousarray(np.column_stack(
-            [np.broadcast_to(np.asarray(getattr(getattr(law, part), k), float), (n,)) for part, k in LAW_PARAMS]
-        ).reshape(n, len(LAW_PARAMS)))
+        self.lawp = _law_columns(law)
         self.ptab, self.phase = phase_table(self.lawp)
         self.comp_flags = np.where(np.asarray(law.compressive.comp, bool), F_COMP, 0).astype(np.uint8)
         self.law_exp = law.tensile.law == "exponential"

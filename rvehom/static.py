@@ -68,7 +68,8 @@ STOP_RULE = "stress"
 #: of the maximum so far (a snap-back dip), whatever the stop drop (static_peak)
 POPIN_FALL = 0.5
 DEFAULT_STOP_DROP = 0.5    # static runs always end on a drop (there is no time): this one if none given
-#                           (0.5: the same peaks as 0.8 on all 19 paper angles, 20x less work: bench/RESULTS.md)
+#                           (the peak does not depend on it: static_peak; a larger drop only lengthens the
+#                           post-peak curve)
 RESIDUAL_STIFFNESS = 1e-9  # share of C kept in the solver matrix of a cell (never in the stress)
 CRACKED_SHARE = 0.5        # a cell counts in the crack length once its strength fell below this share
 NEWTON = True              # consistent-tangent Newton first in each step (the secant fixed point as fallback)
@@ -1718,14 +1719,17 @@ def static_peak(rows: list, direction) -> tuple[dict, dict | None]:
     dips) and reloads, possibly to a higher top, which the explicit pass at 10 1/s does not
     reach (its macro strain only grows and the crack runs on: docs/static.md "Stop rule"). With
     a stop drop above POPIN_FALL the run goes on through such a dip (for the post-peak curve),
-    but the peak stays the one before it; post_peak_drop and at_end are over all rows."""
+    but the peak stays the one before it; post_peak_drop is the largest fall after the peak (the
+    last row's on a path that does not reload), at_end whether the peak is the last row."""
     s = loading_measure(rows, direction)
     top = np.maximum.accumulate(s)
     fell = np.flatnonzero((top > 0) & (s < POPIN_FALL * top))
     k = int(fell[0]) if fell.size else len(rows) - 1
     peak = find_peak(rows[:k + 1], direction)
-    peak["post_peak_drop"] = float(1.0 - s[-1] / peak["measure"]) if peak["measure"] > 0 else 0.0
-    peak["at_end"] = peak["index"] == len(rows) - 1
+    i = peak["index"]
+    # the largest fall after the peak (the dip, when the path reloaded past it later)
+    peak["post_peak_drop"] = float(1.0 - s[i:].min() / peak["measure"]) if peak["measure"] > 0 else 0.0
+    peak["at_end"] = i == len(rows) - 1
     later = None
     if k + 1 < len(rows):
         j = k + 1 + int(np.argmax(s[k + 1:]))

@@ -482,7 +482,7 @@ def test_static_peak_is_the_top_before_the_first_snap_back_dip():
     """static_peak: the largest row up to the first row below POPIN_FALL x the maximum so far (a
     crack that pops in and reloads to a higher top keeps the first top as the peak; the higher
     one is reported as peak_later_top); without such a dip it is find_peak's row; post_peak_drop
-    over all rows."""
+    is the largest fall after the peak."""
     from rvehom.averaging import find_peak
     from rvehom.static import POPIN_FALL, static_peak
     d = (1.0, 0.0, 0.0)
@@ -496,7 +496,7 @@ def test_static_peak_is_the_top_before_the_first_snap_back_dip():
     peak, later = static_peak(r, d)
     assert peak["index"] == 2 and peak["sig11"] == 131.0
     assert later == {"measure": 175.0, "index": 6}
-    assert peak["post_peak_drop"] == pytest.approx(1.0 - 60.0 / 131.0) and not peak["at_end"]
+    assert peak["post_peak_drop"] == pytest.approx(1.0 - 42.0 / 131.0) and not peak["at_end"]   # the dip
     r = rows([0.0, 100.0, 131.0, 70.0, 136.0, 50.0])               # 70 > 0.5 x 131: no dip, 136 is the peak
     peak, later = static_peak(r, d)
     assert peak["index"] == 4 and later is None
