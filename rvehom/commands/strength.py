@@ -52,7 +52,8 @@ def add_arguments(p) -> None:
     p.add_argument("--kernel", choices=("auto", "numpy", "compiled"), default="auto",
                    help="explicit step: the compiled fused kernel (numba) or the numpy path (default auto: "
                         "compiled when it can run here, else numpy with a one-line note; 3D cells: compiled "
-                        "strain and force passes, numpy law)")
+                        "strain and force passes, numpy law); --static: the compiled law or the numpy law "
+                        "(the same bits with linear softening)")
     p.add_argument("--assembly", choices=("scatter", "deterministic"), default="scatter",
                    help="compiled kernel's force sums: scatter (default) or deterministic (bit-identical results "
                         "on any rank count; costs 20-50 %% more per step on one rank, docs/explicit.md)")
