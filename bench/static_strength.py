@@ -237,8 +237,9 @@ def explicit_check(args):
     """Static against explicit (--rate, default 10 1/s) on every committed mesh x --angles, both at
     stop drop --stop-drop, default refinement, one process. The static run uses the "envelope"
     stop rule, so its curve goes on through the snap-back dips; the peak of the default "stress"
-    rule is read from the same curve (the paths are the same rows up to the first row below
-    (1 - stop_drop) x the maximum so far, where that rule stops): both peaks against the explicit one."""
+    rule is rvehom.static.static_peak on that curve up to the first row below (1 - stop_drop) x
+    the maximum so far, where that rule stops (the paths are the same rows up to there): both
+    peaks against the explicit one."""
     from rvehom import static
     from rvehom.averaging import loading_measure, read_curve
     rows = []
@@ -276,12 +277,15 @@ def explicit_check(args):
                     d = np.asarray(r["direction"], float)
                     out = {"peak": float(loading_measure([r["peak"]], d)[0]), "peak_found": r["peak_found"],
                            "damaged_cells": r["damaged_cells"], "wall_s": w, "load": [a, b]}
-                    if kind == "static":
-                        s = loading_measure([read_curve(Path(tmp) / "c.csv")], d)[0]   # (columns: one array)
+                    if kind == "static":              # the package's own peak rule on the same curve
+                        cols = read_curve(Path(tmp) / "c.csv")
+                        curve = [dict(zip(cols, v)) for v in zip(*cols.values())]
+                        s = loading_measure(curve, d)
                         top = np.maximum.accumulate(s)
                         fell = np.flatnonzero((top > 0) & (s < (1.0 - args.stop_drop) * top))
-                        out["peak_envelope_rule"] = out["peak"]
-                        out["peak_stress_rule"] = float(top[fell[0]] if fell.size else top[-1])
+                        stop = int(fell[0]) if fell.size else len(curve) - 1      # where "stress" stops
+                        out["peak_envelope_rule"] = float(s.max())     # the former peak: the curve's maximum
+                        out["peak_stress_rule"] = static.static_peak(curve[:stop + 1], d)[0]["measure"]
                     row[kind] = out
                 e, st = row.get("explicit", {}).get("peak"), row.get("static", {})
                 if e and st.get("peak"):
