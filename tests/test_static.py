@@ -549,3 +549,26 @@ def test_static_peak_equals_the_explicit_peak_at_10_per_s(tmp_path, mesh, theta,
         assert np.allclose(ps, pe, rtol=tol, atol=tol * max(map(abs, pe)))
     else:                                   # compression carries on in the explicit pass: no peak there
         assert not re_["peak_found"]
+
+
+def test_cli_reports_a_later_top_after_a_pop_in_and_keeps_the_peak_before_it(tmp_path, capsys):
+    """diamond_95 at 90 deg with a stop drop of 0.8: the run goes on through the pop-in's dip
+    (below half the top) and reloads to a higher top; the peak stays the top before the dip (the
+    one a 0.5 stop drop gives), the later top is in the JSON (peak_later_top) and in one CLI line."""
+    from rvehom.cli import main
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        args = ["strength", "--mesh", str(MESHES / "diamond_95.msh"), "--theta", "90", "--static"]
+        assert main([*args, "--stop-drop", "0.8", "--json", str(tmp_path / "a.json"),
+                     "--csv", str(tmp_path / "a.csv")]) == 0
+        err = capsys.readouterr().err
+        assert main([*args, "--stop-drop", "0.5", "--json", str(tmp_path / "b.json"),
+                     "--csv", str(tmp_path / "b.csv"), "--quiet"]) == 0
+    a, b = (json.loads((tmp_path / f"{k}.json").read_text()) for k in "ab")
+    assert a["peak"] == b["peak"] and a["peak_found"] and a["steps"] > b["steps"]
+    later = a["peak_later_top"]
+    assert later is not None and later["measure_Pa"] > 1.1 * a["peak"]["sig22"]
+    curve = read_curve(tmp_path / "a.csv")
+    assert curve["sig22"][later["row"]] == pytest.approx(later["measure_Pa"], rel=1e-12)
+    assert "the path reloaded to" in err and "after a snap-back dip" in err
+    assert b["peak_later_top"] is None
