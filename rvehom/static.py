@@ -1738,6 +1738,16 @@ def static_peak(rows: list, direction) -> tuple[dict, dict | None]:
     return peak, later
 
 
+def first_top(rows: list, direction) -> dict | None:
+    """The first local maximum of the loading stress ({"measure" Pa, "index"}), None when it is
+    the peak row itself or there is none: the lower bound of the strength where a crack pops in
+    and the path reloads to a higher top (whether it would arrest is a dynamic question:
+    docs/static.md "Stop rule")."""
+    s = loading_measure(rows, direction)
+    tops = np.flatnonzero((s[1:-1] > s[:-2]) & (s[1:-1] > s[2:])) + 1 if len(s) > 2 else np.zeros(0, int)
+    return {"measure": float(s[tops[0]]), "index": int(tops[0])} if tops.size else None
+
+
 def assess_static(result: dict, rows: list, path, C, bc: str) -> None:
     """peak_found, the elastic C* (3, 3) Pa of the same mesh and the initial slope of a static
     result; a static cell has no inertia, so no validity in time. C: StaticModel.elastic_C, the
@@ -1878,6 +1888,7 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
     if on_setup is not None:
         on_setup(warns)
     peak, later = static_peak(rows, path.direction)
+    first = first_top(rows, path.direction)
     columns = curve_columns(2)
     cols = columns_block(columns, 2)
     cols[0] = {"name": "t", "unit": "-", "description": "load-step count (static path: no time)"}
@@ -1891,6 +1902,11 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
         "energy_balance_error_end": float(rows[-1]["energy_error"]),
         "energy_residual_over_work_at_peak": rows[peak["index"]]["energy_error_work"],
         "post_peak_drop": peak["post_peak_drop"], "peak_at_end": peak["at_end"], "stop_drop": stop_drop,
+        "peak_first_top": None if first is None or first["index"] == peak["index"] else {
+            "measure_Pa": first["measure"], "row": first["index"],
+            "note": ("the first top of the loading stress, below the peak: a crack popped in there and the path "
+                     "reloaded; the strength lies between this and the peak where the crack would not arrest "
+                     "(docs/static.md 'Stop rule')")},
         "peak_later_top": None if later is None else {
             "measure_Pa": later["measure"], "row": later["index"],
             "note": (f"after a snap-back dip below {POPIN_FALL:g} x the peak the path reloaded to this higher "

@@ -484,7 +484,7 @@ def test_static_peak_is_the_top_before_the_first_snap_back_dip():
     one is reported as peak_later_top); without such a dip it is find_peak's row; post_peak_drop
     is the largest fall after the peak."""
     from rvehom.averaging import find_peak
-    from rvehom.static import POPIN_FALL, static_peak
+    from rvehom.static import POPIN_FALL, first_top, static_peak
     d = (1.0, 0.0, 0.0)
 
     def rows(vals):
@@ -503,6 +503,10 @@ def test_static_peak_is_the_top_before_the_first_snap_back_dip():
     assert {k: v for k, v in peak.items()} == find_peak(r, d)
     peak, later = static_peak(rows([0.0, 50.0, 100.0]), d)         # rising to the end
     assert peak["at_end"] and later is None
+    # the first local maximum: the lower bound where the path reloaded past a pop-in
+    assert first_top(rows([0.0, 100.0, 165.0, 137.0, 182.0, 80.0]), d) == {"measure": 165.0, "index": 2}
+    assert first_top(rows([0.0, 50.0, 100.0, 40.0]), d) == {"measure": 100.0, "index": 2}
+    assert first_top(rows([0.0, 50.0, 100.0]), d) is None
 
 
 def _failure_s1(curve: dict) -> float:
@@ -572,3 +576,4 @@ def test_cli_reports_a_later_top_after_a_pop_in_and_keeps_the_peak_before_it(tmp
     assert curve["sig22"][later["row"]] == pytest.approx(later["measure_Pa"], rel=1e-12)
     assert "the path reloaded to" in err and "after a snap-back dip" in err
     assert b["peak_later_top"] is None
+    assert a["peak_first_top"] is None               # the first top is the peak here (131.1 MPa)

@@ -188,6 +188,11 @@ def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: 
             print(f"rvehom strength: note: the path reloaded to {later['measure_Pa'] / 1e6:.2f} MPa (loading "
                   f"stress, row {later['row']}) after a snap-back dip; the peak is the top before the dip "
                   "(docs/static.md 'Stop rule')", file=sys.stderr)
+        first = result.get("peak_first_top")
+        if first and not quiet:
+            print(f"rvehom strength: note: a crack popped in at {first['measure_Pa'] / 1e6:.2f} MPa (loading stress, "
+                  f"row {first['row']}) and the path reloaded to the peak; if that crack would not arrest, the "
+                  "strength is the lower value (docs/static.md 'Stop rule')", file=sys.stderr)
         note = (result.get("refinement") or {}).get("note")
         if note and not quiet:
             print(f"rvehom strength: note: {note}", file=sys.stderr)
