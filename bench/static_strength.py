@@ -281,9 +281,7 @@ def explicit_check(args):
                         cols = read_curve(Path(tmp) / "c.csv")
                         curve = [dict(zip(cols, v)) for v in zip(*cols.values())]
                         s = loading_measure(curve, d)
-                        top = np.maximum.accumulate(s)
-                        fell = np.flatnonzero((top > 0) & (s < (1.0 - args.stop_drop) * top))
-                        stop = int(fell[0]) if fell.size else len(curve) - 1      # where "stress" stops
+                        stop = static.first_fall(s, 1.0 - args.stop_drop)        # where "stress" stops
                         out["peak_envelope_rule"] = float(s.max())     # the former peak: the curve's maximum
                         out["peak_stress_rule"] = static.static_peak(curve[:stop + 1], d)[0]["measure"]
                     row[kind] = out

@@ -440,7 +440,6 @@ class ElasticWoodbury:
         self.Gfree = Gfree
         self.n = self.K.shape[0]
         self.cells = np.zeros(0, np.int64)
-        self.slot = {}
         self._slot = np.full(Gfree.shape[0] // 3, -1, np.int64)   # slot of each cell, -1: not in the set
         self._Zbuf = np.zeros((self.n, 0), order="F")    # Z's columns, capacity doubled as cells come
         self.Z = self._Zbuf
@@ -489,8 +488,6 @@ class ElasticWoodbury:
                 self._Zbuf[:, k0 + 3 * i:k0 + 3 * i + 3] = cols
                 self.solves += 3 * fresh
                 self.reused += 1 - fresh
-        for c in new:
-            self.slot[int(c)] = len(self.slot)
         self._slot[new] = np.arange(k0 // 3, k1 // 3)
         self.cells = np.concatenate([self.cells, new])
         self.Z = self._Zbuf[:, :k1]
@@ -805,7 +802,7 @@ class StaticModel:
             w = self.wood
             if w.add(dam):
                 Wc = np.zeros((w.cells.size, 3, 3))
-                Wc[[w.slot[int(c)] for c in dam]] = dWa
+                Wc[w.slots(dam)] = dWa
                 Wd = np.einsum("mkl,l->mk", Wc, self.d).ravel()
                 b = self._b_el + (w.Gd.T @ Wd if w.cells.size else 0.0)
                 x = w.solve(Wc, self._y_el, b, Wd)
@@ -927,13 +924,13 @@ class StaticModel:
             if not w.add(sub):
                 return self._newton_fail("low-rank set full")
             Wc = np.zeros((w.cells.size, 3, 3))
-            Wc[[w.slot[int(i)] for i in sub]] = (self.C[sub] - Dt) * p.area[sub, None, None]
+            Wc[w.slots(sub)] = (self.C[sub] - Dt) * p.area[sub, None, None]
             Wd = np.einsum("mkl,l->mk", Wc, self.d).ravel()
             Rf = self.force(sig)
             # K_el^-1 (-R) with no solve: sigma = C eps - r/A, r nonzero on the damaged cells only, so
             # -R = lam b_el - K_el u / (1 + rho) + G_d^T r, i.e. K_el^-1 (-R) = lam y_el - u / (1 + rho) + Z r
             r = np.zeros((w.cells.size, 3))
-            r[[w.slot[int(i)] for i in sub]] = (np.einsum("mkl,ml->mk", self.C[sub], eps[sub]) - sig[sub]) \
+            r[w.slots(sub)] = (np.einsum("mkl,ml->mk", self.C[sub], eps[sub]) - sig[sub]) \
                 * p.area[sub, None]
             Y0 = np.column_stack([lam * self._y_el - u[f] / (1.0 + RESIDUAL_STIFFNESS), self._y_el])
             W0 = np.column_stack([r.ravel(), Wd])
@@ -1711,6 +1708,13 @@ def _finish_elastic(model, writer, rows: list, e: NoStretchedCell, strain_end: f
             f"the rest is elastic, loaded to the strain magnitude {max(end, lam0):g}")
 
 
+def first_fall(s: np.ndarray, share: float) -> int:
+    """Index of the first value of s below share x the maximum so far (the last index if none)."""
+    top = np.maximum.accumulate(s)
+    fell = np.flatnonzero((top > 0) & (s < share * top))
+    return int(fell[0]) if fell.size else len(s) - 1
+
+
 def static_peak(rows: list, direction) -> tuple[dict, dict | None]:
     """The static peak (find_peak's fields) and a later higher top, if any ({"measure" Pa, "index"}).
 
@@ -1722,9 +1726,7 @@ def static_peak(rows: list, direction) -> tuple[dict, dict | None]:
     but the peak stays the one before it; post_peak_drop is the largest fall after the peak (the
     last row's on a path that does not reload), at_end whether the peak is the last row."""
     s = loading_measure(rows, direction)
-    top = np.maximum.accumulate(s)
-    fell = np.flatnonzero((top > 0) & (s < POPIN_FALL * top))
-    k = int(fell[0]) if fell.size else len(rows) - 1
+    k = first_fall(s, POPIN_FALL)
     peak = find_peak(rows[:k + 1], direction)
     i = peak["index"]
     # the largest fall after the peak (the dip, when the path reloaded past it later)

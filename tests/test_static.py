@@ -249,7 +249,7 @@ def test_newton_tangent_solve_and_step_agree_with_direct_solves_and_the_secant_s
     w = model.wood
     assert w.add(sub)
     Wc = np.zeros((w.cells.size, 3, 3))
-    Wc[[w.slot[int(i)] for i in sub]] = (model.C[sub] - Dt) * prob.area[sub, None, None]
+    Wc[w.slots(sub)] = (model.C[sub] - Dt) * prob.area[sub, None, None]
     f = prob.free
     B = rng.normal(size=(f.size, 2))
     X = w.solve_many(Wc, np.column_stack([w.kel_solve(B[:, 0]), w.kel_solve(B[:, 1])]), B, None)
