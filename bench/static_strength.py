@@ -126,15 +126,28 @@ def compare(args):
     mesh = Path(args.mesh)
     rve = MeshSource(file=str(mesh)).load(MPI.COMM_SELF)
     rows = []
+    known = {}
+    if args.explicit_from:                  # the explicit rows of an earlier section (same rate, stop drop, mesh)
+        sec = json.loads(OUT.read_text())[args.explicit_from]
+        if (sec.get("rate"), sec.get("stop_drop"), sec.get("mesh")) != (args.rate, args.stop_drop, _rel(mesh)):
+            raise SystemExit(f"--explicit-from {args.explicit_from}: rate {sec.get('rate')}, stop drop "
+                             f"{sec.get('stop_drop')}, mesh {sec.get('mesh')}: not this run's")
+        known = {r["theta_deg"]: r for r in sec["rows"]}
     with tempfile.TemporaryDirectory() as tmp:
         for th in args.angles:
-            sp = StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop)
+            sp = StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop, popin=args.popin)
             getattr(static, "_SHARED", {}).clear()        # cold: this run pays the whole set-up
             rc, wc, lc0, lc1 = one(rve, sp, tmp)
             for sh in getattr(static, "_SHARED", {}).values():
                 sh.factor._cols.clear()                   # not this angle's own Woodbury columns
             rs, ws, ls0, ls1 = one(rve, sp, tmp)          # the set-up shared (a sweep's later angles)
-            re, we, le0, le1 = one(rve, StrengthParams(theta_deg=th, rate=args.rate, stop_drop=args.stop_drop), tmp)
+            if th in known:                       # the explicit run of an earlier section: its wall and CPU
+                k = known[th]
+                re, we, le0, le1 = dict(k["explicit"]), k["explicit_wall_s"], *k["explicit_load"]
+                re["bench_cpu_s"] = k["cpu_ratio_explicit_over_static"] * k["static"].get("bench_cpu_s", np.nan)
+            else:
+                re, we, le0, le1 = one(rve, StrengthParams(theta_deg=th, rate=args.rate, stop_drop=args.stop_drop),
+                                       tmp)
             row = {"theta_deg": th, "static": summary(rs), "static_wall_s": ws, "static_load": [ls0, ls1],
                    "static_cold": summary(rc), "static_cold_wall_s": wc, "static_cold_load": [lc0, lc1],
                    "explicit": summary(re), "explicit_wall_s": we, "explicit_load": [le0, le1],
@@ -147,9 +160,16 @@ def compare(args):
                 row["peak_sig11_diff_rel"] = rs["peak"]["sig11"] / re["peak"]["sig11"] - 1
                 row["peak_sig22_diff_rel"] = rs["peak"]["sig22"] / re["peak"]["sig22"] - 1 \
                     if abs(re["peak"]["sig22"]) > 1e6 else None
+            if th in known:
+                row["explicit_from_section"] = args.explicit_from
+            rs_ = rs if isinstance(rs, dict) else {}
+            row["peak_source"] = rs_.get("peak_source")
+            row["popin_checks"] = [{k: c[k] for k in ("outcome", "row", "steps", "wall_s")}
+                                   for c in (rs_.get("popin") or {}).get("checks", [])]
             rows.append(row)
             print(json.dumps({k: row[k] for k in row if k not in ("static", "explicit", "static_cold")}), flush=True)
-            save(args.section, rows, {"stop_drop": args.stop_drop, "rate": args.rate, "mesh": _rel(mesh)})
+            save(args.section, rows, {"stop_drop": args.stop_drop, "rate": args.rate, "mesh": _rel(mesh),
+                                      "popin": args.popin, "explicit_from": args.explicit_from})
 
 
 def _rel(p: Path) -> str:
@@ -235,11 +255,10 @@ def law_kernels(args):
 
 def explicit_check(args):
     """Static against explicit (--rate, default 10 1/s) on every committed mesh x --angles, both at
-    stop drop --stop-drop, default refinement, one process. The static run uses the "envelope"
-    stop rule, so its curve goes on through the snap-back dips; the peak of the default "stress"
-    rule is rvehom.static.static_peak on that curve up to the first row below (1 - stop_drop) x
-    the maximum so far, where that rule stops (the paths are the same rows up to there): both
-    peaks against the explicit one."""
+    stop drop --stop-drop, default refinement, one process. The static run's own peak (with the
+    pop-in continuations of rvehom.popin) and, from the same curve, the peak without them
+    (rvehom.static.static_peak's POPIN_FALL rule: the checks do not change the curve), both
+    against the explicit one; the continuations' outcomes and wall time."""
     from rvehom import static
     from rvehom.averaging import loading_measure, read_curve
     rows = []
@@ -264,37 +283,36 @@ def explicit_check(args):
                 for kind in ("static", "explicit"):
                     if kind in row:
                         continue
-                    sp = StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop) if kind == "static" \
+                    sp = StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop, popin=args.popin) \
+                        if kind == "static" \
                         else StrengthParams(theta_deg=th, rate=args.rate, stop_drop=args.stop_drop)
-                    old, static.STOP_RULE = static.STOP_RULE, "envelope"
-                    try:
-                        r, w, a, b = one(rve, sp, tmp)
-                    finally:
-                        static.STOP_RULE = old
+                    r, w, a, b = one(rve, sp, tmp)
                     if isinstance(r, str):
                         row[kind] = {"error": r[:300]}
                         continue
                     d = np.asarray(r["direction"], float)
                     out = {"peak": float(loading_measure([r["peak"]], d)[0]), "peak_found": r["peak_found"],
                            "damaged_cells": r["damaged_cells"], "wall_s": w, "load": [a, b]}
-                    if kind == "static":              # the package's own peak rule on the same curve
+                    if kind == "static":              # the peak without the pop-in checks, same curve
                         cols = read_curve(Path(tmp) / "c.csv")
                         curve = [dict(zip(cols, v)) for v in zip(*cols.values())]
-                        s = loading_measure(curve, d)
-                        stop = static.first_fall(s, 1.0 - args.stop_drop)        # where "stress" stops
-                        out["peak_envelope_rule"] = float(s.max())     # the former peak: the curve's maximum
-                        out["peak_stress_rule"] = static.static_peak(curve[:stop + 1], d)[0]["measure"]
+                        out["peak_no_popin_check"] = static.static_peak(curve, d)[0]["measure"]
+                        out["peak_source"] = r["peak_source"]
+                        out["popin_checks"] = [{k: c[k] for k in ("outcome", "row", "steps", "time_units", "wall_s",
+                                                                    "stress_max_Pa")} for c in r["popin"]["checks"]]
+                        out["path_s"] = r["timings"]["path_s"]
                     row[kind] = out
                 e, st = row.get("explicit", {}).get("peak"), row.get("static", {})
                 if e and st.get("peak"):
-                    row["envelope_rule_diff_rel"] = st["peak_envelope_rule"] / e - 1.0
-                    row["stress_rule_diff_rel"] = st["peak_stress_rule"] / e - 1.0
+                    row["diff_rel"] = st["peak"] / e - 1.0
+                    row["no_popin_check_diff_rel"] = st["peak_no_popin_check"] / e - 1.0
                 rows.append(row)
-                print(f"{mesh.stem} {th:g}: explicit {(e or float('nan')) / 1e6:.1f} MPa, static envelope rule "
-                      f"{100 * row.get('envelope_rule_diff_rel', float('nan')):+.1f} %, stress rule "
-                      f"{100 * row.get('stress_rule_diff_rel', float('nan')):+.1f} %", flush=True)
+                print(f"{mesh.stem} {th:g}: explicit {(e or float('nan')) / 1e6:.1f} MPa, static "
+                      f"{100 * row.get('diff_rel', float('nan')):+.2f} % (without the pop-in checks "
+                      f"{100 * row.get('no_popin_check_diff_rel', float('nan')):+.2f} %), checks "
+                      f"{[(c['outcome'], round(c['wall_s'], 2)) for c in st.get('popin_checks', [])]}", flush=True)
                 save(args.section, rows, {"rate": args.rate, "stop_drop": args.stop_drop,
-                                          "pre_peak_share": static.PRE_PEAK_SHARE})
+                                          "pre_peak_share": static.PRE_PEAK_SHARE, "popin": args.popin})
 
 
 def surface(args):
@@ -397,6 +415,11 @@ def main():
     c.add_argument("--stop-drop", type=float, default=0.8, help="envelope drop that ends both runs")
     c.add_argument("--section", default="compare", help="JSON section to write (default compare)")
     c.add_argument("--mesh", default=str(MESH), help="the cell's mesh file (default meshes/rectangular_95.msh)")
+    c.add_argument("--popin", default="always", choices=["always", "reload", "off"],
+                   help="the static runs' pop-in continuations (default always, the package's)")
+    c.add_argument("--explicit-from", default=None, metavar="SECTION",
+                   help="take the explicit runs (peaks, wall and CPU time) from this earlier section; the "
+                        "ratios then compare runs of two sessions (said in the section)")
     s = sub.add_parser("surface")
     s.add_argument("--angles", type=float, nargs="+", default=list(PAPER_ANGLES_DEG))
     s.add_argument("--stop-drop", type=float, default=0.8,
@@ -425,6 +448,8 @@ def main():
                    help="take the explicit rows from this earlier section (the explicit path is unchanged)")
     x.add_argument("--pre-peak-share", type=float, default=None,
                    help="rvehom.static.PRE_PEAK_SHARE for the static runs (default: the package's)")
+    x.add_argument("--popin", default="always", choices=["always", "reload", "off"],
+                   help="the static runs' pop-in continuations (default always, the package's)")
     o = sub.add_parser("objectivity")
     o.add_argument("--h", type=float, nargs="+", default=[2.8e-4, 1.4e-4, 0.7e-4])
     o.add_argument("--angles", type=float, nargs="+", default=[0, 90])

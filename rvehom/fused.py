@@ -437,6 +437,24 @@ def run_steps(nsteps, t, dt, dt_prev, W_int, P_prev, nstep, E, Edot, u, f, dofs,
     return t, W_int, P_prev, Dd, nstep, hit
 
 
+@_jit
+def hold_steps(nsteps, E, E0, dE, d, u, f, dofs, grad, area, phase, ptab, lawp, st, flags, law_exp, comp, rows,
+               st_model, eps_out, sig_out, va, vb, inv_m, m, dt, out):
+    """nsteps (even) undamped central-difference steps under the macro strain E0 + k dE at step k
+    (rvehom.popin: does a crack that popped in on the static path arrest?), E the strain array the
+    step reads (written here), v alternating between va and vb (ends in va); out[k] = sum over the
+    OWNED cells of area sigma . d after step k's law call; eps_out / sig_out (3, n) store the last
+    step's strains and stresses."""
+    for k in range(nsteps):
+        E[0], E[1], E[2] = E0[0] + k * dE[0], E0[1] + k * dE[1], E0[2] + k * dE[2]
+        v_old, v_new = (va, vb) if k % 2 == 0 else (vb, va)
+        P, _ = fused_step(E, d, u, f, dofs, grad, area, phase, ptab, lawp, st, flags, law_exp, comp, rows,
+                          st_model, False, eps_out, sig_out, k == nsteps - 1, False, v_old, v_new, inv_m, m, dt,
+                          dt, 0.0)
+        move_nodes(f, inv_m, m, v_old, v_new, u, dt, dt, 0.0)
+        out[k] = P
+
+
 # ---------------------------------------------------------------------------------------
 # penalty contact on node pairs (rvehom.crack.contact.PenaltyContact.forces, compiled) and the
 # integrator's nodal access of a force contributor (ExplicitRVE._contributor_forces / _work)

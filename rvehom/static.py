@@ -36,6 +36,7 @@ from .averaging import CurveWriter, columns_block, curve_columns, find_peak, loa
 from .errors import InputError, SimulationError
 from .laws.tensile import principal
 from .ordering import vertex_order
+from .popin import POPIN_MODES
 from .strength_run import DEFAULT_STRAIN_END, StrengthRun
 
 #: control increment: this share of a cell's softening span (ef - e0) per load step
@@ -67,6 +68,8 @@ STOP_RULE = "stress"
 #: the static peak: the largest row up to the first row whose loading stress is below this share
 #: of the maximum so far (a snap-back dip), whatever the stop drop (static_peak)
 POPIN_FALL = 0.5
+POPIN_MAX_TIME = 40.0          # time units (L / c_s) of a continuation that looks for the arrest
+POPIN_MAX_TIME_AT_END = 10.0   # ... of one at the end of the path ("always"): runs, or undecided
 DEFAULT_STOP_DROP = 0.5    # static runs always end on a drop (there is no time): this one if none given
 #                           (the peak does not depend on it: static_peak; a larger drop only lengthens the
 #                           post-peak curve)
@@ -664,6 +667,7 @@ class StaticModel:
                  steps_per_band: int = STEPS_PER_BAND, shared: "StaticShared | None" = None,
                  kernel: str = "numpy"):
         self.prob = prob
+        self.materials = materials
         if kernel not in fused.KERNELS:
             raise InputError("kernel", kernel, f"one of {fused.KERNELS}")
         #: the law's update at every law call of the path: the compiled law (fused.law_update, the
@@ -1545,6 +1549,13 @@ class StaticModel:
         return {"crack_length": float(np.sum(A[cracked] / h[cracked])),
                 "crack_length_damaged": float(np.sum(A[dam] / h[dam])), "cracked_cells": int(cracked.sum())}
 
+    def popin_dynamics(self):
+        """The pop-in hold run of this model (rvehom.popin), None where it does not apply."""
+        if getattr(self, "_popin", None) is None:
+            from .popin import PopinDynamics
+            self._popin = PopinDynamics(self, self.materials)
+        return self._popin if self._popin.supported else None
+
     def info(self) -> dict:
         """Model summary for the result file."""
         return {"cells": int(self.n), "reduced_dofs": int(self.prob.n_red), "free_dofs": int(self.prob.free.size),
@@ -1555,7 +1566,7 @@ class StaticModel:
 
 
 def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | None, max_steps: int | None = None,
-             steps_per_crack: int = STEPS_PER_CRACK):
+             steps_per_crack: int = STEPS_PER_CRACK, popin: str = "always"):
     """The load-step loop on rank 0: rows until the loading stress fell by stop_drop of its
     peak (STOP_RULE "stress", the explicit path's rule; "envelope": its saw-tooth tops fell so) or
     below FULL_SEPARATION of it, or a step that would take the strain magnitude beyond strain_end
@@ -1588,6 +1599,7 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
     envelope = []
     reload = True                                         # the next step goes to a threshold, no growth
     n_exhausted = 0
+    watch = PopinWatch(model, popin)
     while model.nstep < max_steps:
         step_share = 0.0 if reload else share
         pred = None
@@ -1639,10 +1651,12 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
             rows.append(model.row())
             writer.write(rows[-1])
         old = (model.u, model.lam)
+        before = (len(rows) - 1, model.lam, model.u, model.state)
         d_before = rows[-1]["dissipated"]
         model.commit(*res)
         rows.append(model.row())
         writer.write(rows[-1])
+        watch.after_commit(rows, before, s_top)
         _refuse_crushing(model)
         last_share = step_share
         dD = rows[-1]["dissipated"] - d_before
@@ -1673,7 +1687,59 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
             break
     else:
         notes.append(f"stopped after {max_steps} load steps")
+    watch.at_end(rows)
     return rows, notes
+
+
+class PopinWatch:
+    """The pop-in continuations of one static path (rvehom.popin; docs/static.md "Pop-in").
+
+    A pop-in is a row after which the macro strain magnitude falls (the local control passes a
+    snap-back) at a larger magnitude than any earlier pop-in's; only the first one after the
+    loading stress last rose to its maximum is kept. The explicit continuation from it decides:
+    mode "reload" runs it when the static path rises above that maximum again (did the crack
+    arrest there, under a macro strain that only grows?); "always" (default) also at the end of
+    the path (where the static path ended in its dip, the crack may have arrested and the
+    continuation's top be above the static one); "off": none (static_peak's POPIN_FALL rule).
+    Where the crack runs, the peak is the larger of the static maximum before the pop-in and the
+    continuation's top (model.popin_limit: the pop-in row; model.popin_checks: every run)."""
+
+    def __init__(self, model, mode: str):
+        if mode not in POPIN_MODES:
+            raise InputError("--popin", mode, f"one of {POPIN_MODES}")
+        self.model, self.mode = model, mode
+        self.hold = model.popin_dynamics() if mode != "off" else None
+        self.pending = None                               # (row, lambda, u, state, the maximum before it)
+        self.lam_turn = -np.inf
+        model.popin_checks, model.popin_limit = [], None
+
+    def _run(self, rows, lam_cross: float, max_time: float) -> None:
+        row, lam_p, u_p, st_p, s_max = self.pending
+        out = self.hold.check(lam_p, u_p, st_p, s_max, POPIN_FALL, lam_cross, max_time=max_time)
+        out.update(row=row, measure_Pa=float(loading_measure(rows[row:row + 1], self.model.d)[0]), max_before_Pa=s_max)
+        self.model.popin_checks.append(out)
+        if out["outcome"] == "runs":
+            self.model.popin_limit = row
+        self.pending = None
+
+    def after_commit(self, rows, before, s_top: float) -> None:
+        """After a committed row; before: (row, lambda, u, state) of the row before it, s_top the
+        loading stress's maximum up to that row."""
+        m = self.model
+        if self.hold is None or m.popin_limit is not None:
+            return
+        s_now = float(loading_measure(rows[-1:], m.d)[0])
+        if s_now > s_top and self.pending is not None:   # above the maximum: did that crack arrest?
+            self._run(rows, m.lam, POPIN_MAX_TIME)
+        elif self.pending is None and m.lam < before[1] and before[1] > self.lam_turn and before[0] > 0:
+            self.pending = (*before, s_top)               # the macro strain turns at a new largest magnitude
+            self.lam_turn = before[1]
+
+    def at_end(self, rows) -> None:
+        """At the end of the path: mode "always" runs the pending pop-in's continuation."""
+        if self.mode == "always" and self.hold is not None and self.pending is not None \
+                and self.model.popin_limit is None:
+            self._run(rows, np.inf, POPIN_MAX_TIME_AT_END)
 
 
 def _refuse_crushing(model) -> None:
@@ -1715,19 +1781,31 @@ def first_fall(s: np.ndarray, share: float) -> int:
     return int(fell[0]) if fell.size else len(s) - 1
 
 
-def static_peak(rows: list, direction) -> tuple[dict, dict | None]:
+def static_peak(rows: list, direction, popin: dict | None = None) -> tuple[dict, dict | None]:
     """The static peak (find_peak's fields) and a later higher top, if any ({"measure" Pa, "index"}).
 
-    The peak is the largest row up to the first row whose loading stress falls below POPIN_FALL
-    of the maximum so far: a crack that pops in at a tile corner snaps back (the static path
-    dips) and reloads, possibly to a higher top, which the explicit pass at 10 1/s does not
-    reach (its macro strain only grows and the crack runs on: docs/static.md "Stop rule"). With
-    a stop drop above POPIN_FALL the run goes on through such a dip (for the post-peak curve),
-    but the peak stays the one before it; post_peak_drop is the largest fall after the peak (the
-    last row's on a path that does not reload), at_end whether the peak is the last row."""
+    With the pop-in continuations (popin: run_static's block, "checked"; PopinWatch): the largest
+    row up to the pop-in whose crack the explicit continuation found to run through the cell
+    (popin["limit"], every row if none), or that continuation's top where it is higher
+    ("source" says which). Without them: the largest row up to the first row whose loading
+    stress falls below POPIN_FALL of the maximum so far: a crack that pops in at a tile corner
+    snaps back (the static path dips) and reloads, possibly to a higher top, which the explicit
+    pass at 10 1/s need not reach (its macro strain only grows: docs/static.md "Stop rule").
+    post_peak_drop is the largest fall after the peak (the last row's on a path that does not
+    reload), at_end whether the peak is the last row."""
     s = loading_measure(rows, direction)
-    k = first_fall(s, POPIN_FALL)
+    if popin is not None and popin.get("checked"):        # the pop-ins were decided by hold runs
+        k = len(rows) - 1 if popin.get("limit") is None else int(popin["limit"])
+    else:
+        k = first_fall(s, POPIN_FALL)
     peak = find_peak(rows[:k + 1], direction)
+    peak["source"] = "static path"
+    if popin is not None and popin.get("checked") and popin.get("limit") is not None:
+        top = popin["checks"][-1]["top"]                  # the continuation whose crack ran
+        if top["measure"] > peak["measure"]:
+            peak = dict(peak, **{c: top[c] for c in ("sig11", "sig22", "sig12", "eps11", "eps22", "eps12")},
+                        measure=top["measure"], index=k, t=rows[k]["t"],
+                        source=f"explicit continuation from the pop-in at row {k} (rvehom.popin)")
     i = peak["index"]
     # the largest fall after the peak (the dip, when the path reloaded past it later)
     peak["post_peak_drop"] = float(1.0 - s[i:].min() / peak["measure"]) if peak["measure"] > 0 else 0.0
@@ -1757,7 +1835,7 @@ def assess_static(result: dict, rows: list, path, C, bc: str) -> None:
     rvehom.elastic's implicit C* of the same mesh to 1e-9 (tests/test_static.py)."""
     from . import assess
     from .materials import E_nu_from_C
-    peak, _ = static_peak(rows, path.direction)
+    peak, _ = static_peak(rows, path.direction, result.get("popin"))
     result.update(assess.peak_status(rows, path.direction, peak, hint="raise --strain-end"))
     C = np.asarray(C, float).copy()
     if bc == "simplified":
@@ -1858,13 +1936,18 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
             writer = CurveWriter(csv, None, columns=curve_columns(2))
             t2 = time.perf_counter()
             try:
-                rows, notes = run_path(model, writer, stop_drop, params.strain_end)
+                rows, notes = run_path(model, writer, stop_drop, params.strain_end, popin=params.popin)
             finally:
                 writer.close()
             t_path = time.perf_counter() - t2
             t3 = time.perf_counter()
             Cstar = model.elastic_C()
             t_cstar = time.perf_counter() - t3
+            hold = getattr(model, "_popin", None)
+            popin = {"mode": params.popin, "checked": bool(params.popin != "off" and hold is not None and hold.supported),
+                     "reason": "" if hold is None or hold.supported else hold.reason,
+                     "limit": model.popin_limit, "checks": model.popin_checks,
+                     **(hold.info() if hold is not None and hold.supported else {})}
             payload = ("ok", rows, notes, warns, model.info(), model.crack_length(),
                        {"solves": model.solves, "iterations": model.iterations, "steps": model.nstep,
                         "newton_steps": model.newton_steps, "newton_iterations": model.newton_iterations,
@@ -1880,23 +1963,24 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                         "cg_iterations": model.solver.cg_iterations, **model.linear_counts()},
                        {"refine_s": t_refine, "gather_s": t_gather, "setup_s": t_setup, "path_s": t_path,
                         "solve_s": model.t_solve, "assemble_s": model.t_assemble, "assess_s": t_cstar},
-                       model.strength_field, Cstar)
+                       model.strength_field, Cstar, popin)
         except Exception as e:          # noqa: BLE001 (re-raised on every rank below)
             payload = ("error", e)
     payload = comm.bcast(payload, root=0) if comm.size > 1 else payload
     if payload[0] == "error":
         raise payload[1]
-    _, rows, notes, warns, info, crack, counts, timings, field, Cstar = payload
+    _, rows, notes, warns, info, crack, counts, timings, field, Cstar, popin = payload
     if on_setup is not None:
         on_setup(warns)
-    peak, later = static_peak(rows, path.direction)
-    first = first_top(rows, path.direction)
+    peak, later = static_peak(rows, path.direction, popin)
+    # the first top as a lower bound only where no continuation decided the pop-ins
+    first = None if popin["checked"] else first_top(rows, path.direction)
     columns = curve_columns(2)
     cols = columns_block(columns, 2)
     cols[0] = {"name": "t", "unit": "-", "description": "load-step count (static path: no time)"}
     result = {
         "peak": {k: v for k, v in peak.items() if k.startswith(("sig", "eps")) or k == "t"}, "dim": 2,
-        "peak_index": peak["index"], "theta_deg": path.theta_deg, "rate": "static", "bc": bc,
+        "peak_index": peak["index"], "peak_source": peak["source"], "theta_deg": path.theta_deg, "rate": "static", "bc": bc,
         "direction": list(path.direction), "method": "static",
         "steps": counts["steps"], "rows": len(rows), "t_end": rows[-1]["t"],
         "energy_balance_error": max_energy_error(rows, until_t=peak["t"]),
@@ -1911,9 +1995,13 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                      "(docs/static.md 'Stop rule')")},
         "peak_later_top": None if later is None else {
             "measure_Pa": later["measure"], "row": later["index"],
-            "note": (f"after a snap-back dip below {POPIN_FALL:g} x the peak the path reloaded to this higher "
+            "note": (f"after the pop-in at row {popin['limit']} the static path reloaded to this higher loading "
+                     "stress; the explicit continuation from the pop-in says its crack runs through the cell "
+                     "(rvehom.popin): not the peak (docs/static.md 'Pop-in')" if popin["limit"] is not None else
+                     f"after a snap-back dip below {POPIN_FALL:g} x the peak the path reloaded to this higher "
                      "loading stress (a crack that popped in and arrested); not the peak: docs/static.md "
                      "'Stop rule'")},
+        "popin": popin,
         "damaged_cells": rows[-1]["damaged_cells"], "dissipated_end": rows[-1]["dissipated"],
         "external_end": rows[-1]["external"], **crack,
         "crack_length_method": ("sum of area / band width h over the brittle cells whose strength fell "

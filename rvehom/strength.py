@@ -57,7 +57,8 @@ class StrengthParams:
     it in uniform rounds on a quasi-uniform mesh, a sixth in local rounds on a graded one;
     docs/static.md "Objectivity"); refine_mode:
     "auto" (uniform rounds for refine_h "auto" on a quasi-uniform mesh, else local), "local" or
-    "uniform" (rvehom.refine mode, docs/refine.md "Modes")."""
+    "uniform" (rvehom.refine mode, docs/refine.md "Modes"); popin: the static path's pop-in
+    continuations (rvehom.static.PopinWatch: "reload", "always" or "off"; docs/static.md "Pop-in")."""
 
     theta_deg: float = 0.0
     rate: float = 100.0
@@ -76,8 +77,12 @@ class StrengthParams:
     static: bool = False
     refine_h: float | str | None = None
     refine_mode: str = "auto"
+    popin: str = "always"
 
     def __post_init__(self):
+        from .popin import POPIN_MODES
+        if self.popin not in POPIN_MODES:
+            raise InputError("--popin", self.popin, f"one of {POPIN_MODES}")
         check_range("--rate", self.rate, 0.0, 1e6, lo_open=True)
         if self.refine_h is not None:
             object.__setattr__(self, "refine_h", check_band_limit("--refine-h", self.refine_h))

@@ -49,7 +49,7 @@ from .strength import DEFAULT_STRAIN_END, StrengthParams, run_strength
 SCENE_KEYS = {
     "": {"name", "description", "mesh", "meshes", "materials", "load", "explicit", "fracture", "output"},
     "load": {"thetas", "rates", "bc", "strain_end", "t_end", "stop_drop", "refine", "refine_h", "refine_mode",
-             "plane"},
+             "plane", "popin"},
     "explicit": {"dt", "dt_factor", "dt_factor_damaged", "damping", "law", "snap_margin", "kernel", "assembly"},
     "output": {"n_output"},
 }
@@ -83,6 +83,7 @@ class Scene:
     refine_h: float | str | None = None
     refine_mode: str = "auto"
     plane: str = "strain"
+    popin: str = "always"          # the static cases' pop-in continuations (rvehom.static.PopinWatch)
     materials: dict = field(default_factory=dict)
     explicit: dict = field(default_factory=dict)
     fracture: dict = field(default_factory=dict)
@@ -182,6 +183,10 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
     if refine_mode != "auto" and not refine:
         raise InputError("scene load.refine_mode", refine_mode, "auto (the default) with refine = false")
     plane = check_plane(load.get("plane", "strain"), "scene load.plane")
+    from .popin import POPIN_MODES
+    popin = load.get("popin", "always")
+    if popin not in POPIN_MODES:
+        raise InputError("scene load.popin", popin, f"one of {POPIN_MODES}")
     sd = load.get("stop_drop")
     if sd is not None:
         check_range("scene load.stop_drop", sd, 0.0, 1.0, lo_open=True, hi_open=True)
@@ -204,7 +209,7 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
                  thetas=[float(t) for t in thetas], rates=[r if r == STATIC else float(r) for r in rates], bc=bc,
                  strain_end=None if strain_end is None else float(strain_end),
                  t_end=None if t_end is None else float(t_end), stop_drop=sd, refine=refine, refine_h=refine_h,
-                 refine_mode=refine_mode, plane=plane, materials=mats,
+                 refine_mode=refine_mode, plane=plane, popin=popin, materials=mats,
                  explicit=dict(ex), fracture=fr, n_output=n_output, path=path, sha256=sha256,
                  fracture_params=fparams)
 
@@ -288,6 +293,7 @@ def case_hash(case: Case, scene: Scene) -> str:
     if case.static:                                 # the path's step rule before the peak (2026-12-24)
         from .static import PRE_PEAK_SHARE
         blob["static_pre_peak_share"] = PRE_PEAK_SHARE
+        blob["static_popin"] = scene.popin          # the pop-in continuations decide the peak (2026-12-24)
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
 
@@ -329,7 +335,7 @@ def case_params(case: Case, scene: Scene) -> StrengthParams:
         return StrengthParams(theta_deg=case.theta_deg, static=True, strain_end=scene.strain_end,
                               stop_drop=scene.stop_drop, n_output=scene.n_output,
                               explicit=ExplicitOptions(bc=scene.bc, **scene.explicit), refine=scene.refine,
-                              refine_h=scene.refine_h, refine_mode=scene.refine_mode)
+                              refine_h=scene.refine_h, refine_mode=scene.refine_mode, popin=scene.popin)
     return StrengthParams(theta_deg=case.theta_deg, rate=case.rate, t_end=case.t_end, stop_drop=scene.stop_drop,
                           n_output=scene.n_output, explicit=ExplicitOptions(bc=scene.bc, **scene.explicit),
                           fracture=scene.fracture_params, refine=scene.refine, plane=scene.plane,

@@ -500,7 +500,7 @@ def test_static_peak_is_the_top_before_the_first_snap_back_dip():
     r = rows([0.0, 100.0, 131.0, 70.0, 136.0, 50.0])               # 70 > 0.5 x 131: no dip, 136 is the peak
     peak, later = static_peak(r, d)
     assert peak["index"] == 4 and later is None
-    assert {k: v for k, v in peak.items()} == find_peak(r, d)
+    assert peak.pop("source") == "static path" and peak == find_peak(r, d)
     peak, later = static_peak(rows([0.0, 50.0, 100.0]), d)         # rising to the end
     assert peak["at_end"] and later is None
     # the first local maximum: the lower bound where the path reloaded past a pop-in
@@ -523,16 +523,18 @@ def _failure_s1(curve: dict) -> float:
 @pytest.mark.parametrize("mesh, theta, tol", [
     ("rectangular_95", 0.0, 0.02), ("rectangular_95", 45.0, 0.02), ("rectangular_95", 135.0, 0.02),
     ("rectangular_95", 315.0, 0.02),
-    # a crack pops in at a tile corner and the static path reloads to higher tops (163 MPa); the
-    # explicit pass fails at 135.3 MPa; the static peak is the top before the dip (131.1 MPa)
-    ("diamond_95", 90.0, 0.04)])
+    # a crack pops in at a tile corner (131.1 MPa) and the static path dips below half of it; the
+    # explicit pass survives that pop-in and fails at 135.3 MPa; the continuation from the pop-in
+    # gives that (without it, the static peak was the top before the dip: -3.1 %)
+    ("diamond_95", 90.0, 0.01)])
 def test_static_peak_equals_the_explicit_peak_at_10_per_s(tmp_path, mesh, theta, tol):
     """Inertia is negligible at 10 1/s on these 20 mm cells (explicit slope = implicit C11 to
     1e-4, test_explicit), so the static strength is the explicit one: the major principal macro
-    stress at the tension failure (the first fall below half its maximum), within 2 % on the
-    refined committed 95 % rectangular cell at the issue's four angles, within 4 % where a crack
-    pops in first (diamond_95 at 90 deg: docs/static.md "Stop rule"). Where the explicit loading
-    stress peaks (all but 315 deg) the static peak row is that row too."""
+    stress at the tension failure (explicit: the first fall below half its maximum along the
+    curve; static: at the result's peak, which the pop-in continuation may have set), within 2 %
+    on the refined committed 95 % rectangular cell at the issue's four angles, within 1 % where a
+    crack pops in first (diamond_95 at 90 deg: docs/static.md "Pop-in"). Where the explicit
+    loading stress peaks (all but 315 deg) the static peak is that peak too."""
     from mpi4py import MPI
     from rvehom.materials import MaterialSet
     from rvehom.source import MeshSource
@@ -542,7 +544,9 @@ def test_static_peak_equals_the_explicit_peak_at_10_per_s(tmp_path, mesh, theta,
         p = StrengthParams(theta_deg=theta, static=True, stop_drop=0.5) if kind == "static" else \
             StrengthParams(theta_deg=theta, rate=10.0, stop_drop=0.5)
         r = run_strength(rve, MaterialSet(), p, tmp_path / f"{kind}.csv", force=True).result
-        out[kind] = (r, _failure_s1(read_curve(tmp_path / f"{kind}.csv")))
+        curve = read_curve(tmp_path / f"{kind}.csv") if kind == "explicit" else \
+            {k: [r["peak"][k]] for k in ("sig11", "sig22", "sig12")}
+        out[kind] = (r, _failure_s1(curve))
     (rs, s1s), (re_, s1e) = out["static"], out["explicit"]
     assert rs["peak_found"] and s1s > 0
     assert s1s == pytest.approx(s1e, rel=tol)
@@ -553,27 +557,3 @@ def test_static_peak_equals_the_explicit_peak_at_10_per_s(tmp_path, mesh, theta,
         assert np.allclose(ps, pe, rtol=tol, atol=tol * max(map(abs, pe)))
     else:                                   # compression carries on in the explicit pass: no peak there
         assert not re_["peak_found"]
-
-
-def test_cli_reports_a_later_top_after_a_pop_in_and_keeps_the_peak_before_it(tmp_path, capsys):
-    """diamond_95 at 90 deg with a stop drop of 0.8: the run goes on through the pop-in's dip
-    (below half the top) and reloads to a higher top; the peak stays the top before the dip (the
-    one a 0.5 stop drop gives), the later top is in the JSON (peak_later_top) and in one CLI line."""
-    from rvehom.cli import main
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        args = ["strength", "--mesh", str(MESHES / "diamond_95.msh"), "--theta", "90", "--static"]
-        assert main([*args, "--stop-drop", "0.8", "--json", str(tmp_path / "a.json"),
-                     "--csv", str(tmp_path / "a.csv")]) == 0
-        err = capsys.readouterr().err
-        assert main([*args, "--stop-drop", "0.5", "--json", str(tmp_path / "b.json"),
-                     "--csv", str(tmp_path / "b.csv"), "--quiet"]) == 0
-    a, b = (json.loads((tmp_path / f"{k}.json").read_text()) for k in "ab")
-    assert a["peak"] == b["peak"] and a["peak_found"] and a["steps"] > b["steps"]
-    later = a["peak_later_top"]
-    assert later is not None and later["measure_Pa"] > 1.1 * a["peak"]["sig22"]
-    curve = read_curve(tmp_path / "a.csv")
-    assert curve["sig22"][later["row"]] == pytest.approx(later["measure_Pa"], rel=1e-12)
-    assert "the path reloaded to" in err and "after a snap-back dip" in err
-    assert b["peak_later_top"] is None
-    assert a["peak_first_top"] is None               # the first top is the peak here (131.1 MPa)

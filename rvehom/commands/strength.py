@@ -86,6 +86,11 @@ def add_arguments(p) -> None:
                    help="local: split the marked cells only; uniform: every cell in each round that has a "
                         "marked one; auto (default): uniform for --refine-h auto on a quasi-uniform mesh "
                         "(widest band <= 2x the median), else local (docs/refine.md 'Modes')")
+    p.add_argument("--popin", choices=("always", "reload", "off"), default="always",
+                   help="--static: where a crack pops in (the macro strain turns), an explicit continuation at "
+                        "10 1/s from that state decides whether it arrests and gives the peak: always (default: "
+                        "at the end of the path, and where the static path rises above the maximum before a "
+                        "pop-in), reload (only the latter), off (docs/static.md 'Pop-in')")
     add_plane(p)
     add_fields(p, "of every output row (a time series; a fractured run: one file per mesh stage)")
     add_material_arguments(p)
@@ -123,7 +128,7 @@ def run(args) -> int:
         stop_drop=args.stop_drop, n_output=args.n_output, explicit=opts, fracture=fracture_params_from_args(args),
         picture=args.picture, crack_dir=args.crack_dir, refine=not args.no_refine,
         direction=None if args.direction is None else tuple(args.direction), fields=args.fields,
-        plane=args.plane, refine_h=args.refine_h, refine_mode=args.refine_mode))
+        plane=args.plane, refine_h=args.refine_h, refine_mode=args.refine_mode, popin=args.popin))
     ck = Checkpoint(args.checkpoint, args.checkpoint_every, args.resume) if args.checkpoint else None
     paths = output_paths(args)                 # checked (and folders made) once the inputs are valid
     check_fields_folder(args.fields)
@@ -184,10 +189,17 @@ def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: 
         for line in result_warnings(result):
             print(f"rvehom strength: warning: {line}", file=sys.stderr)
         later = result.get("peak_later_top")
+        lim = (result.get("popin") or {}).get("limit")
         if later and not quiet:
+            why = (f"after the pop-in at row {lim}, whose crack the explicit continuation found to run through the "
+                   "cell; the peak is before it (docs/static.md 'Pop-in')" if lim is not None else
+                   "after a snap-back dip; the peak is the top before the dip (docs/static.md 'Stop rule')")
             print(f"rvehom strength: note: the path reloaded to {later['measure_Pa'] / 1e6:.2f} MPa (loading "
-                  f"stress, row {later['row']}) after a snap-back dip; the peak is the top before the dip "
-                  "(docs/static.md 'Stop rule')", file=sys.stderr)
+                  f"stress, row {later['row']}) {why}", file=sys.stderr)
+        if str(result.get("peak_source", "")).startswith("explicit") and not quiet:
+            print(f"rvehom strength: note: the peak is the top of the explicit continuation "
+                  f"({result['popin'].get('rate_per_s', 10):g} 1/s) from the pop-in at row {lim}, above the static "
+                  "path's (docs/static.md 'Pop-in')", file=sys.stderr)
         first = result.get("peak_first_top")
         if first and not quiet:
             print(f"rvehom strength: note: a crack popped in at {first['measure_Pa'] / 1e6:.2f} MPa (loading stress, "
