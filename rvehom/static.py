@@ -70,6 +70,8 @@ STOP_RULE = "stress"
 POPIN_FALL = 0.5
 POPIN_MAX_TIME = 40.0          # time units (L / c_s) of a continuation that looks for the arrest
 POPIN_MAX_TIME_AT_END = 10.0   # ... of one at the end of the path ("always"): runs, or undecided
+POPIN_START = 0.9              # ... which starts from the first damaged row at this share of the maximum or above
+POPIN_NEAR_MAX = 64            # rows kept for that start (references to their states; the earliest stay)
 DEFAULT_STOP_DROP = 0.5    # static runs always end on a drop (there is no time): this one if none given
 #                           (the peak does not depend on it: static_peak; a larger drop only lengthens the
 #                           post-peak curve)
@@ -1699,10 +1701,13 @@ class PopinWatch:
     loading stress last rose to its maximum is kept. The explicit continuation from it decides:
     mode "reload" runs it when the static path rises above that maximum again (did the crack
     arrest there, under a macro strain that only grows?); "always" (default) also at the end of
-    the path (where the static path ended in its dip, the crack may have arrested and the
-    continuation's top be above the static one); "off": none (static_peak's POPIN_FALL rule).
-    Where the crack runs, the peak is the larger of the static maximum before the pop-in and the
-    continuation's top (model.popin_limit: the pop-in row; model.popin_checks: every run)."""
+    the path, from the first damaged row at POPIN_START of the maximum or above (where the
+    static path ended in its dip the crack may have arrested; where damage spread before the
+    peak the static path's finite steps put the peak a few % high, and the continuation is the
+    explicit pass over that stretch); "off": none (static_peak's POPIN_FALL rule). Where the crack
+    runs, the peak is the larger of the static maximum up to the continuation's start and the
+    continuation's top (model.popin_limit: the pop-in row; model.popin_checks: every run, with
+    its start_row)."""
 
     def __init__(self, model, mode: str):
         if mode not in POPIN_MODES:
@@ -1711,12 +1716,15 @@ class PopinWatch:
         self.hold = model.popin_dynamics() if mode != "off" else None
         self.pending = None                               # (row, lambda, u, state, the maximum before it)
         self.lam_turn = -np.inf
+        self.near = []                                    # (row, lambda, u, state, stress) near the maximum
         model.popin_checks, model.popin_limit = [], None
 
-    def _run(self, rows, lam_cross: float, max_time: float) -> None:
+    def _run(self, rows, lam_cross: float, max_time: float, start=None) -> None:
         row, lam_p, u_p, st_p, s_max = self.pending
-        out = self.hold.check(lam_p, u_p, st_p, s_max, POPIN_FALL, lam_cross, max_time=max_time)
-        out.update(row=row, measure_Pa=float(loading_measure(rows[row:row + 1], self.model.d)[0]), max_before_Pa=s_max)
+        r0, lam0, u0, st0 = (row, lam_p, u_p, st_p) if start is None else start[:4]
+        out = self.hold.check(lam0, u0, st0, s_max, POPIN_FALL, lam_cross, max_time=max_time)
+        out.update(row=row, start_row=r0, measure_Pa=float(loading_measure(rows[row:row + 1], self.model.d)[0]),
+                   max_before_Pa=s_max)
         self.model.popin_checks.append(out)
         if out["outcome"] == "runs":
             self.model.popin_limit = row
@@ -1729,6 +1737,12 @@ class PopinWatch:
         if self.hold is None or m.popin_limit is not None:
             return
         s_now = float(loading_measure(rows[-1:], m.d)[0])
+        top = max(s_top, s_now)
+        if self.mode == "always" and s_now >= POPIN_START * top and rows[-1]["damaged_cells"]:
+            # the damaged rows near the maximum (references; the undamaged rows are exactly elastic)
+            near = [x for x in self.near if x[4] >= POPIN_START * top]
+            self.near = (near if len(near) < POPIN_NEAR_MAX else near[:-1]) + [(len(rows) - 1, m.lam, m.u, m.state,
+                                                                                  s_now)]
         if s_now > s_top and self.pending is not None:   # above the maximum: did that crack arrest?
             self._run(rows, m.lam, POPIN_MAX_TIME)
         elif self.pending is None and m.lam < before[1] and before[1] > self.lam_turn and before[0] > 0:
@@ -1739,7 +1753,8 @@ class PopinWatch:
         """At the end of the path: mode "always" runs the pending pop-in's continuation."""
         if self.mode == "always" and self.hold is not None and self.pending is not None \
                 and self.model.popin_limit is None:
-            self._run(rows, np.inf, POPIN_MAX_TIME_AT_END)
+            first = [x for x in self.near if x[0] <= self.pending[0] and x[0] > 0]
+            self._run(rows, np.inf, POPIN_MAX_TIME_AT_END, start=first[0] if first else None)
 
 
 def _refuse_crushing(model) -> None:
@@ -1798,14 +1813,17 @@ def static_peak(rows: list, direction, popin: dict | None = None) -> tuple[dict,
         k = len(rows) - 1 if popin.get("limit") is None else int(popin["limit"])
     else:
         k = first_fall(s, POPIN_FALL)
+    ran = popin is not None and popin.get("checked") and popin.get("limit") is not None
+    if ran:                                               # the continuation supersedes the rows after its start
+        k = min(k, int(popin["checks"][-1].get("start_row", k)))
     peak = find_peak(rows[:k + 1], direction)
     peak["source"] = "static path"
-    if popin is not None and popin.get("checked") and popin.get("limit") is not None:
+    if ran:
         top = popin["checks"][-1]["top"]                  # the continuation whose crack ran
         if top["measure"] > peak["measure"]:
             peak = dict(peak, **{c: top[c] for c in ("sig11", "sig22", "sig12", "eps11", "eps22", "eps12")},
                         measure=top["measure"], index=k, t=rows[k]["t"],
-                        source=f"explicit continuation from the pop-in at row {k} (rvehom.popin)")
+                        source=f"explicit continuation from row {k} (rvehom.popin)")
     i = peak["index"]
     # the largest fall after the peak (the dip, when the path reloaded past it later)
     peak["post_peak_drop"] = float(1.0 - s[i:].min() / peak["measure"]) if peak["measure"] > 0 else 0.0
@@ -1995,9 +2013,9 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                      "(docs/static.md 'Stop rule')")},
         "peak_later_top": None if later is None else {
             "measure_Pa": later["measure"], "row": later["index"],
-            "note": (f"after the pop-in at row {popin['limit']} the static path reloaded to this higher loading "
-                     "stress; the explicit continuation from the pop-in says its crack runs through the cell "
-                     "(rvehom.popin): not the peak (docs/static.md 'Pop-in')" if popin["limit"] is not None else
+            "note": ("the static path reached this higher loading stress after the row the explicit continuation "
+                     f"started from (row {peak['index']}), whose crack ran through the cell (rvehom.popin): not "
+                     "the peak (docs/static.md 'Pop-in')" if popin["limit"] is not None else
                      f"after a snap-back dip below {POPIN_FALL:g} x the peak the path reloaded to this higher "
                      "loading stress (a crack that popped in and arrested); not the peak: docs/static.md "
                      "'Stop rule'")},

@@ -134,7 +134,7 @@ def test_continuation_decides_a_pop_in_with_either_stop_drop(tmp_path, capsys):
     assert later is not None and later["measure_Pa"] > 1.1 * a["peak"]["sig22"]
     curve = read_curve(tmp_path / "a.csv")
     assert curve["sig22"][later["row"]] == pytest.approx(later["measure_Pa"], rel=1e-12)
-    assert "the path reloaded to" in err and "the explicit continuation found to run" in err
+    assert "the path reloaded to" in err and "the explicit continuation found the crack to run" in err
     assert "the peak is the top of the explicit continuation" in err
     assert b["peak_later_top"] is None and a["peak_first_top"] is None
 
@@ -157,3 +157,29 @@ def test_continuation_where_the_static_path_reloads_gives_the_explicit_peak(tmp_
     curve = read_curve(tmp_path / "s.csv")
     s = loading_measure([dict(zip(curve, v)) for v in zip(*curve.values())], d)
     assert s[chk[0]["row"]] < 0.93 * pe and s.max() > s[chk[0]["row"]]     # the static path's first top
+
+
+def test_continuation_over_a_damaged_pre_peak_stretch_gives_the_explicit_peak(tmp_path):
+    """diamond_99 at 90 deg: damage spreads over the pre-peak path (22 cells), and the static
+    path's finite steps put its peak 2.1 % above the explicit pass at 10 1/s (172.07 MPa,
+    `python bench/static_strength.py explicit-check`: rate-converged there); the continuation at
+    the end starts from the first damaged row at 0.9 x the maximum or above (not the pop-in) and
+    gives the explicit peak within 1 %; from the pop-in alone ("reload": no continuation here,
+    the path does not reload) the peak stays 2 % high."""
+    from rvehom.source import MeshSource
+    rve = MeshSource(file=str(MESHES / "diamond_99.msh")).load(MPI.COMM_SELF)
+    out = {}
+    for mode in ("always", "reload"):
+        r = run_strength(rve, MaterialSet(), StrengthParams(theta_deg=90.0, static=True, popin=mode),
+                         tmp_path / f"{mode}.csv", force=True).result
+        out[mode] = (r, float(loading_measure([r["peak"]], r["direction"])[0]))
+    (ra, pa), (rr, pr) = out["always"], out["reload"]
+    chk = ra["popin"]["checks"][-1]
+    assert chk["outcome"] == "runs" and chk["start_row"] < chk["row"] and ra["peak_index"] == chk["start_row"]
+    curve = read_curve(tmp_path / "always.csv")
+    s = loading_measure([dict(zip(curve, v)) for v in zip(*curve.values())], ra["direction"])
+    k = chk["start_row"]
+    assert curve["damaged_cells"][k] > 0 and s[k] >= 0.9 * s[:chk["row"] + 1].max()
+    assert curve["damaged_cells"][k - 1] == 0 or s[k - 1] < 0.9 * s[:chk["row"] + 1].max()
+    assert pa == pytest.approx(172.07e6, rel=0.01)
+    assert pr > 1.015 * 172.07e6 and not rr["popin"]["checks"]

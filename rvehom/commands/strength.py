@@ -191,15 +191,15 @@ def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: 
         later = result.get("peak_later_top")
         lim = (result.get("popin") or {}).get("limit")
         if later and not quiet:
-            why = (f"after the pop-in at row {lim}, whose crack the explicit continuation found to run through the "
-                   "cell; the peak is before it (docs/static.md 'Pop-in')" if lim is not None else
+            why = (f"after row {result['peak_index']}, from which the explicit continuation found the crack to run "
+                   "through the cell; the peak is not taken after it (docs/static.md 'Pop-in')" if lim is not None else
                    "after a snap-back dip; the peak is the top before the dip (docs/static.md 'Stop rule')")
             print(f"rvehom strength: note: the path reloaded to {later['measure_Pa'] / 1e6:.2f} MPa (loading "
                   f"stress, row {later['row']}) {why}", file=sys.stderr)
         if str(result.get("peak_source", "")).startswith("explicit") and not quiet:
             print(f"rvehom strength: note: the peak is the top of the explicit continuation "
-                  f"({result['popin'].get('rate_per_s', 10):g} 1/s) from the pop-in at row {lim}, above the static "
-                  "path's (docs/static.md 'Pop-in')", file=sys.stderr)
+                  f"({result['popin'].get('rate_per_s', 10):g} 1/s) from row {result['peak_index']} of the static "
+                  "path (docs/static.md 'Pop-in')", file=sys.stderr)
         first = result.get("peak_first_top")
         if first and not quiet:
             print(f"rvehom strength: note: a crack popped in at {first['measure_Pa'] / 1e6:.2f} MPa (loading stress, "
