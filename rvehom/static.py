@@ -69,7 +69,8 @@ STOP_RULE = "stress"
 #: of the maximum so far (a snap-back dip), whatever the stop drop (static_peak)
 POPIN_FALL = 0.5
 POPIN_MAX_TIME = 40.0          # time units (L / c_s) of a continuation that looks for the arrest
-POPIN_MAX_TIME_AT_END = 10.0   # ... of one at the end of the path ("always"): runs, or undecided
+POPIN_MAX_TIME_AT_END = 5.0    # ... of one at the end of the path ("always"): runs, or undecided (the cracks measured
+                               # ran within 0.6-2.4; at 315 deg on a 197k-cell cell 10 units cost 35 s, undecided)
 POPIN_START = 0.9              # ... which starts from the first damaged row at this share of the maximum or above
 POPIN_NEAR_MAX = 64            # rows kept for that start (references to their states; the earliest stay)
 DEFAULT_STOP_DROP = 0.5    # static runs always end on a drop (there is no time): this one if none given
