@@ -98,11 +98,12 @@ class PopinDynamics:
         return 1.05 * lam
 
     def check(self, lam: float, u: np.ndarray, state, s_ref: float, fall: float, lam_cross: float,
-              max_time: float = MAX_TIME) -> dict:
+              max_time: float = MAX_TIME, lam_end: float = np.inf) -> dict:
         """The explicit continuation from the static state (lam, u, state), the macro strain
         magnitude rising at RATE from there (the fluctuation moving at RATE u / lam): "runs" when the loading stress falls below fall x s_ref (Pa);
         "arrests" once the magnitude passed lam_cross (where the static path rose above s_ref
-        again) and MIN_TIME time units have passed; "undecided" at max_time units. With the times (s),
+        again) and MIN_TIME time units have passed; "undecided" at max_time units or once the
+        magnitude reaches lam_end (the path's strain end, as the explicit pass). With the times (s),
         steps, the loading stress's largest, smallest and last values (Pa), the magnitude reached,
         the largest kinetic energy (J/m) and the cells whose history grew."""
         t0 = time.perf_counter()
@@ -165,6 +166,8 @@ class PopinDynamics:
                 break
             if lam_t >= lam_cross and t >= MIN_TIME * self.tau:
                 outcome = "arrests"
+                break
+            if lam_t >= lam_end:
                 break
         E = best[2] * d
         top = {"sig11": float(best[1][0]), "sig22": float(best[1][1]), "sig12": float(best[1][2]),

@@ -69,8 +69,10 @@ STOP_RULE = "stress"
 #: of the maximum so far (a snap-back dip), whatever the stop drop (static_peak)
 POPIN_FALL = 0.5
 POPIN_MAX_TIME = 40.0          # time units (L / c_s) of a continuation that looks for the arrest
-POPIN_MAX_TIME_AT_END = 5.0    # ... of one at the end of the path ("always"): runs, or undecided (the cracks measured
-                               # ran within 0.6-2.4; at 315 deg on a 197k-cell cell 10 units cost 35 s, undecided)
+POPIN_MAX_TIME_AT_END = 4.0    # ... of one at the end of the path ("always"): runs, or undecided (the cracks measured
+                               # ran within 0.6-2.4; at 315 deg on a 197k-cell cell 10 units cost 35 s, undecided;
+                               # pellets 0.6 at 0 deg: the crack arrests and runs after 13.6 units, top +1.7 % above
+                               # the explicit peak, the static one -2.4 %: not extended)
 POPIN_START = 0.9              # ... which starts from the first damaged row at this share of the maximum or above
 POPIN_NEAR_MAX = 64            # rows kept for that start (references to their states; the earliest stay)
 DEFAULT_STOP_DROP = 0.5    # static runs always end on a drop (there is no time): this one if none given
@@ -1602,7 +1604,7 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
     envelope = []
     reload = True                                         # the next step goes to a threshold, no growth
     n_exhausted = 0
-    watch = PopinWatch(model, popin)
+    watch = PopinWatch(model, popin, cap)
     while model.nstep < max_steps:
         step_share = 0.0 if reload else share
         pred = None
@@ -1710,10 +1712,10 @@ class PopinWatch:
     continuation's top (model.popin_limit: the pop-in row; model.popin_checks: every run, with
     its start_row)."""
 
-    def __init__(self, model, mode: str):
+    def __init__(self, model, mode: str, lam_end: float = np.inf):
         if mode not in POPIN_MODES:
             raise InputError("--popin", mode, f"one of {POPIN_MODES}")
-        self.model, self.mode = model, mode
+        self.model, self.mode, self.lam_end = model, mode, lam_end
         self.hold = model.popin_dynamics() if mode != "off" else None
         self.pending = None                               # (row, lambda, u, state, the maximum before it)
         self.lam_turn = -np.inf
@@ -1723,7 +1725,7 @@ class PopinWatch:
     def _run(self, rows, lam_cross: float, max_time: float, start=None) -> None:
         row, lam_p, u_p, st_p, s_max = self.pending
         r0, lam0, u0, st0 = (row, lam_p, u_p, st_p) if start is None else start[:4]
-        out = self.hold.check(lam0, u0, st0, s_max, POPIN_FALL, lam_cross, max_time=max_time)
+        out = self.hold.check(lam0, u0, st0, s_max, POPIN_FALL, lam_cross, max_time=max_time, lam_end=self.lam_end)
         out.update(row=row, start_row=r0, measure_Pa=float(loading_measure(rows[row:row + 1], self.model.d)[0]),
                    max_before_Pa=s_max)
         self.model.popin_checks.append(out)
