@@ -183,3 +183,19 @@ def test_continuation_over_a_damaged_pre_peak_stretch_gives_the_explicit_peak(tm
     assert curve["damaged_cells"][k - 1] == 0 or s[k - 1] < 0.9 * s[:chk["row"] + 1].max()
     assert pa == pytest.approx(172.07e6, rel=0.01)
     assert pr > 1.015 * 172.07e6 and not rr["popin"]["checks"]
+
+
+def test_simplified_cell_has_no_continuation_and_says_why(tmp_path):
+    """bc 'simplified' (restrained sides: nodes with a fixed dof): the continuation does not run,
+    the result says why, and the peak is the POPIN_FALL rule's."""
+    from dataclasses import replace
+    rve = _two_phase(10)
+    p = StrengthParams(theta_deg=0.0, static=True, refine=False)
+    p = replace(p, explicit=replace(p.explicit, bc="simplified"))
+    S._SHARED.clear()
+    r = S.run_static(rve, MaterialSet(), p, tmp_path / "c.csv").result
+    assert r["popin"]["checked"] is False and "simplified" in r["popin"]["reason"] and not r["popin"]["checks"]
+    assert r["peak_source"] == "static path" and r["peak_found"]
+    curve = read_curve(tmp_path / "c.csv")
+    rows = [dict(zip(curve, v)) for v in zip(*curve.values())]
+    assert r["peak_index"] == S.static_peak(rows, r["direction"])[0]["index"]

@@ -196,6 +196,10 @@ def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: 
                    "after a snap-back dip; the peak is the top before the dip (docs/static.md 'Stop rule')")
             print(f"rvehom strength: note: the path reloaded to {later['measure_Pa'] / 1e6:.2f} MPa (loading "
                   f"stress, row {later['row']}) {why}", file=sys.stderr)
+        why_not = (result.get("popin") or {}).get("reason")
+        if why_not and not quiet:
+            print(f"rvehom strength: note: no pop-in continuation: {why_not}; the peak is the top before the "
+                  "first dip below half the maximum (docs/static.md 'Pop-in')", file=sys.stderr)
         if str(result.get("peak_source", "")).startswith("explicit") and not quiet:
             print(f"rvehom strength: note: the peak is the top of the explicit continuation "
                   f"({result['popin'].get('rate_per_s', 10):g} 1/s) from row {result['peak_index']} of the static "
