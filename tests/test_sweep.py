@@ -182,3 +182,18 @@ def test_scene_refine_h_and_static_stop_drop_in_the_case_hash(monkeypatch):
         parse_scene({**base, "load": {**base["load"], "refine_mode": "even"}})
     with pytest.raises(InputError, match=r"scene load.refine_mode = 'uniform' is not allowed"):
         parse_scene({**base, "load": {**base["load"], "refine_mode": "uniform", "refine": False}})
+
+
+def test_scene_popin_reaches_the_static_cases_and_their_hash():
+    """load.popin reaches a static case's parameters and its hash (not an explicit case's); a bad
+    value is refused naming the key."""
+    from rvehom.sweep import case_hash, case_params, make_cases, parse_scene
+    base = {"mesh": {"file": str(MESHES / "rectangular_95.msh")}, "load": {"thetas": [0], "rates": ["static", 100]}}
+    a, r = parse_scene(base), parse_scene({**base, "load": {**base["load"], "popin": "reload"}})
+    ca, cr = make_cases(a), make_cases(r)
+    assert [case_params(c, a).popin for c in ca if c.static] == ["always"]
+    assert [case_params(c, r).popin for c in cr if c.static] == ["reload"]
+    for x, y in zip(ca, cr):
+        assert (case_hash(x, a) != case_hash(y, r)) == x.static
+    with pytest.raises(InputError, match=r"scene load.popin = 'never' is not allowed: expected one of"):
+        parse_scene({**base, "load": {**base["load"], "popin": "never"}})
