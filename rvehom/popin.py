@@ -1,23 +1,25 @@
-"""Does a crack that pops in on the static path arrest? A short explicit run at a held macro strain.
+"""Does a crack that pops in on the static path arrest? An explicit continuation from a static state.
 
 The static path (rvehom.static) follows the equilibrium path with a local control, so it passes
 every snap-back: where the macro strain has to fall (a crack pops in at a tile corner) the path
 dips and reloads, possibly to a higher top. Under a macro strain that only grows (the explicit
 pass, a structure) the cell cannot follow that branch: at the turning point of the macro strain
 the crack jumps, and the elastic energy it releases becomes kinetic energy that may carry the
-crack on through the cell (docs/static.md "Stop rule"). Whether it arrests is a dynamic question.
+crack on through the cell (docs/static.md "Pop-in"). Whether it arrests is a dynamic question.
 
-`PopinDynamics.check` answers it from the static state at the turning point: the same cells, the
-same law (the compiled `fused_step`, or CellLaw.update on the numpy path), a lumped mass, the
-macro strain held at the turning point's (a nudge HOLD_NUDGE above it, so the unstable state
-leaves its equilibrium), no damping, central differences at DT_FACTOR of the critical step. The
-crack **runs** when the loading stress falls below `fall` x the static maximum so far; it has
-**arrested** when no cell's history grew for QUIET time units; the run is **undecided** at MAX_TIME
-time units (taken as arrested, and reported). A time unit is L / c_s, the cell's larger side over
-the fastest phase's shear-wave speed.
+`PopinDynamics.check` answers it with the explicit pass started from a static state: the same
+canonical cells, the same law (the compiled `fused_step` of the explicit path in `fused.hold_steps`,
+or its numpy form, operation by operation: the same bits), a lumped mass, no damping, central
+differences at DT_FACTOR of the critical step, the macro strain magnitude rising at RATE and the
+fluctuation starting at the static path's own rate. The crack **runs** when the loading stress
+falls below `fall` x the static maximum; it has **arrested** once the magnitude has passed the
+static path's next crossing of that maximum and MIN_TIME time units have passed; the run is
+**undecided** at its time cap or at the strain end. A time unit is L / c_s, the cell's larger side
+over the fastest phase's shear-wave speed. Its largest mean stress (every CHUNK steps) is the
+continuation's top.
 
-The check runs on rank 0 on the static path's canonical (partition-independent) problem, so it
-gives the same answer on any rank count. SI units.
+It runs on rank 0 on the static path's canonical (partition-independent) problem, so it gives the
+same answer on any rank count. SI units.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ POWER_ITERATIONS = 40  # for the critical step (largest eigenvalue of M^-1 K_el)
 
 
 class PopinDynamics:
-    """The explicit hold run on a StaticModel's canonical problem (built once per model)."""
+    """The explicit continuation on a StaticModel's canonical problem (built once per model)."""
 
     def __init__(self, model, materials: dict):
         self.model = model
@@ -71,9 +73,16 @@ class PopinDynamics:
         self.inv_m = 1.0 / self.m
         self.m_dof = np.repeat(self.m, 2)
         self.tau = float(np.max(p.lengths)) / cs                 # the time unit (s)
-        self.lambda_max = self._largest_eigenvalue()
-        self.dt = DT_FACTOR * 2.0 / math.sqrt(self.lambda_max)
+        self._dt = None                                          # at the first continuation (power iteration)
         self.nd = float(np.linalg.norm(model.d[:2]) or 1.0)
+
+    @property
+    def dt(self) -> float:
+        """The step (s): DT_FACTOR x the critical step of M^-1 K_el (computed once, on first use)."""
+        if self._dt is None:
+            self.lambda_max = self._largest_eigenvalue()
+            self._dt = DT_FACTOR * 2.0 / math.sqrt(self.lambda_max)
+        return self._dt
 
     @property
     def supported(self) -> bool:
@@ -158,6 +167,10 @@ class PopinDynamics:
             steps += CHUNK
             t += CHUNK * self.dt
             lam_t += CHUNK * dlam
+            if not np.all(np.isfinite(s)) or float(np.max(np.abs(s))) > 100.0 * abs(s_ref):
+                from .errors import SimulationError
+                raise SimulationError(f"pop-in continuation unstable at {t:.3g} s (loading stress {float(s[-1]):.3g} Pa, "
+                                      f"static maximum {s_ref:.3g} Pa, dt {self.dt:.3g} s): run with --popin off")
             s_min, s_max = min(s_min, float(s.min())), max(s_max, float(s.max()))
             s_last = float(s[-1])
             k_max = max(k_max, 0.5 * float(np.dot(self.m_dof * va, va)))
@@ -208,6 +221,6 @@ class PopinDynamics:
         return sig, law_state, float(P)
 
     def info(self) -> dict:
-        """Settings for the result file."""
-        return {"dt_s": self.dt, "dt_factor": DT_FACTOR, "time_unit_s": self.tau, "rate_per_s": RATE,
+        """Settings for the result file (dt only once a continuation ran)."""
+        return {"dt_s": self._dt, "dt_factor": DT_FACTOR, "time_unit_s": self.tau, "rate_per_s": RATE,
                 "min_time_units": MIN_TIME}
