@@ -73,6 +73,7 @@ POPIN_MAX_TIME_AT_END = 4.0    # ... of one at the end of the path ("always"): r
                                # ran within 0.6-2.4; at 315 deg on a 197k-cell cell 10 units cost 35 s, undecided;
                                # pellets 0.6 at 0 deg: the crack arrests and runs after 13.6 units, top +1.7 % above
                                # the explicit peak, the static one -2.4 %: not extended)
+POPIN_FALL_NOTE = 0.9         # an undecided continuation that dipped below this share of the maximum gets a note
 POPIN_START = 0.9              # ... which starts from the first damaged row at this share of the maximum or above
 POPIN_NEAR_MAX = 64            # rows kept for that start (references to their states; the earliest stay)
 DEFAULT_STOP_DROP = 0.5    # static runs always end on a drop (there is no time): this one if none given
@@ -1994,6 +1995,12 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
     if on_setup is not None:
         on_setup(warns)
     peak, later = static_peak(rows, path.direction, popin)
+    for c in popin["checks"]:
+        if c["outcome"] == "undecided" and c["stress_min_Pa"] < POPIN_FALL_NOTE * c["max_before_Pa"]:
+            notes.append(f"the pop-in continuation from row {c['start_row']} dipped to {c['stress_min_Pa'] / 1e6:.4g} MPa "
+                         f"and carried on to {c['stress_last_Pa'] / 1e6:.4g} MPa without running through the cell in "
+                         f"{c['time_units']:.3g} time units: a crack that arrested, or a load carried in compression; "
+                         "the explicit pass (--rate 10) may find a higher peak (docs/static.md 'Pop-in')")
     # the first top as a lower bound only where no continuation decided the pop-ins
     first = None if popin["checked"] else first_top(rows, path.direction)
     columns = curve_columns(2)
