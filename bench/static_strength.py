@@ -415,8 +415,8 @@ def main():
     c.add_argument("--stop-drop", type=float, default=0.8, help="envelope drop that ends both runs")
     c.add_argument("--section", default="compare", help="JSON section to write (default compare)")
     c.add_argument("--mesh", default=str(MESH), help="the cell's mesh file (default meshes/rectangular_95.msh)")
-    c.add_argument("--popin", default="always", choices=["always", "reload", "off"],
-                   help="the static runs' pop-in continuations (default always, the package's)")
+    c.add_argument("--popin", default="stretch", choices=["stretch", "always", "reload", "off"],
+                   help="the static runs' continuations (default stretch, the package's)")
     c.add_argument("--explicit-from", default=None, metavar="SECTION",
                    help="take the explicit runs (peaks, wall and CPU time) from this earlier section; the "
                         "ratios then compare runs of two sessions (said in the section)")
@@ -448,8 +448,8 @@ def main():
                    help="take the explicit rows from this earlier section (the explicit path is unchanged)")
     x.add_argument("--pre-peak-share", type=float, default=None,
                    help="rvehom.static.PRE_PEAK_SHARE for the static runs (default: the package's)")
-    x.add_argument("--popin", default="always", choices=["always", "reload", "off"],
-                   help="the static runs' pop-in continuations (default always, the package's)")
+    x.add_argument("--popin", default="stretch", choices=["stretch", "always", "reload", "off"],
+                   help="the static runs' continuations (default stretch, the package's)")
     o = sub.add_parser("objectivity")
     o.add_argument("--h", type=float, nargs="+", default=[2.8e-4, 1.4e-4, 0.7e-4])
     o.add_argument("--angles", type=float, nargs="+", default=[0, 90])

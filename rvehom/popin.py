@@ -31,8 +31,9 @@ import numpy as np
 
 from . import fused
 
-#: the static path's pop-in continuations (rvehom.static.PopinWatch): "always" (default), "reload", "off"
-POPIN_MODES = ("always", "reload", "off")
+#: the static path's explicit continuations (rvehom.static.PopinWatch): "stretch" (default), "always",
+#: "reload", "off"
+POPIN_MODES = ("stretch", "always", "reload", "off")
 DT_FACTOR = 0.7        # share of the critical step (the tops move <= 0.2 % between 0.35, 0.7 and 0.9: docs/static.md)
 RATE = 10.0            # 1/s: the macro strain magnitude's rate (the explicit pass equals the static path there)
 CHUNK = 32             # steps between two looks at the stress (even); a row of the continuation at each

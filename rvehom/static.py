@@ -1572,7 +1572,7 @@ class StaticModel:
 
 
 def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | None, max_steps: int | None = None,
-             steps_per_crack: int = STEPS_PER_CRACK, popin: str = "always"):
+             steps_per_crack: int = STEPS_PER_CRACK, popin: str = "stretch"):
     """The load-step loop on rank 0: rows until the loading stress fell by stop_drop of its
     peak (STOP_RULE "stress", the explicit path's rule; "envelope": its saw-tooth tops fell so) or
     below FULL_SEPARATION of it, or a step that would take the strain magnitude beyond strain_end
@@ -1742,23 +1742,28 @@ class PopinWatch:
             return
         s_now = float(loading_measure(rows[-1:], m.d)[0])
         top = max(s_top, s_now)
-        if self.mode == "always" and s_now >= POPIN_START * top and rows[-1]["damaged_cells"]:
+        if self.mode in ("always", "stretch") and s_now >= POPIN_START * top and rows[-1]["damaged_cells"]:
             # the damaged rows near the maximum (references; the undamaged rows are exactly elastic)
             near = [x for x in self.near if x[4] >= POPIN_START * top]
             self.near = (near if len(near) < POPIN_NEAR_MAX else near[:-1]) + [(len(rows) - 1, m.lam, m.u, m.state,
                                                                                   s_now)]
-        if s_now > s_top and self.pending is not None:   # above the maximum: did that crack arrest?
+        if s_now > s_top and self.pending is not None and self.mode != "stretch":   # did that crack arrest?
             self._run(rows, m.lam, POPIN_MAX_TIME)
         elif self.pending is None and m.lam < before[1] and before[1] > self.lam_turn and before[0] > 0:
             self.pending = (*before, s_top)               # the macro strain turns at a new largest magnitude
             self.lam_turn = before[1]
 
     def at_end(self, rows) -> None:
-        """At the end of the path: mode "always" runs the pending pop-in's continuation."""
-        if self.mode == "always" and self.hold is not None and self.pending is not None \
-                and self.model.popin_limit is None:
-            first = [x for x in self.near if x[0] <= self.pending[0] and x[0] > 0]
-            self._run(rows, np.inf, POPIN_MAX_TIME_AT_END, start=first[0] if first else None)
+        """At the end of the path: mode "always" runs the pending pop-in's continuation, "stretch"
+        only where a damaged stretch of the path before the pop-in starts at POPIN_START of the
+        maximum or above (its first row before the pop-in row)."""
+        if self.mode not in ("always", "stretch") or self.hold is None or self.pending is None \
+                or self.model.popin_limit is not None:
+            return
+        first = [x for x in self.near if x[0] <= self.pending[0] and x[0] > 0]
+        if self.mode == "stretch" and not (first and first[0][0] < self.pending[0]):
+            return
+        self._run(rows, np.inf, POPIN_MAX_TIME_AT_END, start=first[0] if first else None)
 
 
 def _refuse_crushing(model) -> None:
@@ -1813,8 +1818,11 @@ def static_peak(rows: list, direction, popin: dict | None = None) -> tuple[dict,
     post_peak_drop is the largest fall after the peak (the last row's on a path that does not
     reload), at_end whether the peak is the last row."""
     s = loading_measure(rows, direction)
-    if popin is not None and popin.get("checked"):        # the pop-ins were decided by hold runs
-        k = len(rows) - 1 if popin.get("limit") is None else int(popin["limit"])
+    decided = popin is not None and popin.get("checked") and popin.get("mode") in ("always", "reload")
+    if popin is not None and popin.get("checked") and popin.get("limit") is not None:
+        k = int(popin["limit"])                           # a continuation found the crack to run
+    elif decided:                                         # the continuations decided every pop-in
+        k = len(rows) - 1
     else:
         k = first_fall(s, POPIN_FALL)
     ran = popin is not None and popin.get("checked") and popin.get("limit") is not None
@@ -2002,7 +2010,8 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                          f"{c['time_units']:.3g} time units: a crack that arrested, or a load carried in compression; "
                          "the explicit pass (--rate 10) may find a higher peak (docs/static.md 'Pop-in')")
     # the first top as a lower bound only where no continuation decided the pop-ins
-    first = None if popin["checked"] else first_top(rows, path.direction)
+    decided = popin["checked"] and (popin["mode"] in ("always", "reload") or popin["limit"] is not None)
+    first = None if decided else first_top(rows, path.direction)
     columns = curve_columns(2)
     cols = columns_block(columns, 2)
     cols[0] = {"name": "t", "unit": "-", "description": "load-step count (static path: no time)"}
@@ -2019,8 +2028,9 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
         "peak_first_top": None if first is None or first["index"] == peak["index"] else {
             "measure_Pa": first["measure"], "row": first["index"],
             "note": ("the first top of the loading stress, below the peak: a crack popped in there and the path "
-                     "reloaded; the strength lies between this and the peak where the crack would not arrest "
-                     "(docs/static.md 'Stop rule')")},
+                     "reloaded; under a fast enough loading its crack runs on and the strength is this lower "
+                     "value (a 197k-cell 95 % cell at 45 deg: the explicit pass at 1 1/s reloads past the "
+                     "pop-in, at 10 1/s it fails there; docs/static.md 'Pop-in')")},
         "peak_later_top": None if later is None else {
             "measure_Pa": later["measure"], "row": later["index"],
             "note": ("the static path reached this higher loading stress after the row the explicit continuation "

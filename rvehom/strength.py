@@ -58,7 +58,8 @@ class StrengthParams:
     docs/static.md "Objectivity"); refine_mode:
     "auto" (uniform rounds for refine_h "auto" on a quasi-uniform mesh, else local), "local" or
     "uniform" (rvehom.refine mode, docs/refine.md "Modes"); popin: the static path's pop-in
-    continuations (rvehom.static.PopinWatch: "reload", "always" or "off"; docs/static.md "Pop-in")."""
+    continuations (rvehom.static.PopinWatch: "stretch", "always", "reload" or "off"; docs/static.md
+    "Pop-in")."""
 
     theta_deg: float = 0.0
     rate: float = 100.0
@@ -77,7 +78,7 @@ class StrengthParams:
     static: bool = False
     refine_h: float | str | None = None
     refine_mode: str = "auto"
-    popin: str = "always"
+    popin: str = "stretch"
 
     def __post_init__(self):
         from .popin import POPIN_MODES

@@ -83,7 +83,7 @@ class Scene:
     refine_h: float | str | None = None
     refine_mode: str = "auto"
     plane: str = "strain"
-    popin: str = "always"          # the static cases' pop-in continuations (rvehom.static.PopinWatch)
+    popin: str = "stretch"         # the static cases' pop-in continuations (rvehom.static.PopinWatch)
     materials: dict = field(default_factory=dict)
     explicit: dict = field(default_factory=dict)
     fracture: dict = field(default_factory=dict)
@@ -184,7 +184,7 @@ def parse_scene(data: dict, base: Path | str = ".", path: str | None = None, sha
         raise InputError("scene load.refine_mode", refine_mode, "auto (the default) with refine = false")
     plane = check_plane(load.get("plane", "strain"), "scene load.plane")
     from .popin import POPIN_MODES
-    popin = load.get("popin", "always")
+    popin = load.get("popin", "stretch")
     if popin not in POPIN_MODES:
         raise InputError("scene load.popin", popin, f"one of {POPIN_MODES}")
     sd = load.get("stop_drop")

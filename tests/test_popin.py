@@ -101,8 +101,10 @@ def test_static_peak_with_continuations():
     low = {"checked": True, "limit": 2, "checks": [{"outcome": "runs", "top": dict(top, measure=120.0)}]}
     peak, _ = S.static_peak(rows, d, low)
     assert peak["sig11"] == 131.0 and peak["source"] == "static path"
-    peak, later = S.static_peak(rows, d, {"checked": True, "limit": None, "checks": []})
-    assert peak["sig11"] == 175.0 and later is None
+    peak, later = S.static_peak(rows, d, {"checked": True, "mode": "always", "limit": None, "checks": []})
+    assert peak["sig11"] == 175.0 and later is None          # every pop-in decided: none ran through
+    peak, _ = S.static_peak(rows, d, {"checked": True, "mode": "stretch", "limit": None, "checks": []})
+    assert peak["sig11"] == 131.0                     # "stretch" without a run: the POPIN_FALL rule
     peak, _ = S.static_peak(rows, d, {"checked": False})
     assert peak["sig11"] == 131.0                     # the dip to 42 < 0.5 x 131
 
@@ -110,22 +112,27 @@ def test_static_peak_with_continuations():
 def test_continuation_decides_a_pop_in_with_either_stop_drop(tmp_path, capsys):
     """diamond_95 at 90 deg: a crack pops in at a tile corner (131.1 MPa), the static path dips to a
     third and reloads to higher tops; the explicit pass at 10 1/s survives that pop-in and fails at
-    135.3 MPa. With a stop drop of 0.8 the static path reloads above 131.1 and the continuation from
-    the pop-in runs then; with 0.5 the path ends in the dip and the continuation runs at the end:
-    the same peak (the continuation's top) both ways, within 1 % of the explicit peak (the former
-    rule gave 131.1, -3.1 %); the later top is reported, with one CLI line."""
+    135.3 MPa (at 1 1/s at 130.2: the crack runs at the first pop-in). With `--popin always` and a
+    stop drop of 0.8 the static path reloads above 131.1 and the continuation (10 1/s) from the
+    pop-in runs then; with 0.5 the path ends in the dip and the continuation runs at the end: the
+    same peak (the continuation's top) both ways, within 1 % of the 10 1/s explicit peak; the later
+    top is reported, with one CLI line. The default ("stretch": no damaged stretch before this
+    pop-in, so no continuation) and `--popin off` keep the top before the dip, 131.1 MPa."""
     from rvehom.cli import main
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        args = ["strength", "--mesh", str(MESHES / "diamond_95.msh"), "--theta", "90", "--static"]
+        args = ["strength", "--mesh", str(MESHES / "diamond_95.msh"), "--theta", "90", "--static", "--popin",
+                "always"]
         assert main([*args, "--stop-drop", "0.8", "--json", str(tmp_path / "a.json"),
                      "--csv", str(tmp_path / "a.csv")]) == 0
         err = capsys.readouterr().err
         assert main([*args, "--stop-drop", "0.5", "--json", str(tmp_path / "b.json"),
                      "--csv", str(tmp_path / "b.csv"), "--quiet"]) == 0
-        assert main([*args, "--stop-drop", "0.5", "--popin", "off", "--json", str(tmp_path / "c.json"),
+        assert main([*args[:-2], "--stop-drop", "0.5", "--popin", "off", "--json", str(tmp_path / "c.json"),
                      "--csv", str(tmp_path / "c.csv"), "--quiet"]) == 0
-    a, b, c = (json.loads((tmp_path / f"{k}.json").read_text()) for k in "abc")
+        assert main([*args[:-2], "--json", str(tmp_path / "d.json"), "--csv", str(tmp_path / "d.csv"), "--quiet"]) == 0
+    a, b, c, dd = (json.loads((tmp_path / f"{k}.json").read_text()) for k in "abcd")
+    assert dd["peak"] == c["peak"] and dd["popin"]["mode"] == "stretch" and not dd["popin"]["checks"]
     assert a["peak"] == b["peak"] and a["peak_found"] and a["steps"] > b["steps"]
     assert a["peak_source"].startswith("explicit continuation") and a["popin"]["limit"] == b["popin"]["limit"]
     assert a["peak"]["sig22"] == pytest.approx(135.3e6, rel=0.01)

@@ -523,18 +523,19 @@ def _failure_s1(curve: dict) -> float:
 @pytest.mark.parametrize("mesh, theta, tol", [
     ("rectangular_95", 0.0, 0.02), ("rectangular_95", 45.0, 0.02), ("rectangular_95", 135.0, 0.02),
     ("rectangular_95", 315.0, 0.02),
-    # a crack pops in at a tile corner (131.1 MPa) and the static path dips below half of it; the
-    # explicit pass survives that pop-in and fails at 135.3 MPa; the continuation from the pop-in
-    # gives that (without it, the static peak was the top before the dip: -3.1 %)
-    ("diamond_95", 90.0, 0.01)])
+    # a crack pops in at a tile corner (131.1 MPa) and the static path dips below half of it; at
+    # 10 1/s the explicit pass survives that pop-in and fails at 135.3 MPa, at 1 1/s at 130.2 MPa
+    # (the crack runs during the pop-in, and at 10 1/s the macro strain grows ~10 % meanwhile)
+    ("diamond_95", 90.0, 0.04)])
 def test_static_peak_equals_the_explicit_peak_at_10_per_s(tmp_path, mesh, theta, tol):
     """Inertia is negligible at 10 1/s on these 20 mm cells (explicit slope = implicit C11 to
     1e-4, test_explicit), so the static strength is the explicit one: the major principal macro
     stress at the tension failure (explicit: the first fall below half its maximum along the
     curve; static: at the result's peak, which the pop-in continuation may have set), within 2 %
-    on the refined committed 95 % rectangular cell at the issue's four angles, within 1 % where a
-    crack pops in first (diamond_95 at 90 deg: docs/static.md "Pop-in"). Where the explicit
-    loading stress peaks (all but 315 deg) the static peak is that peak too."""
+    on the refined committed 95 % rectangular cell at the issue's four angles, within 4 % where a
+    crack pops in first (diamond_95 at 90 deg, where 10 1/s is not quasi-static for the crack:
+    docs/static.md "Pop-in"). Where the explicit loading stress peaks (all but 315 deg) the static
+    peak is that peak too."""
     from mpi4py import MPI
     from rvehom.materials import MaterialSet
     from rvehom.source import MeshSource

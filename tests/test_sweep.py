@@ -191,7 +191,7 @@ def test_scene_popin_reaches_the_static_cases_and_their_hash():
     base = {"mesh": {"file": str(MESHES / "rectangular_95.msh")}, "load": {"thetas": [0], "rates": ["static", 100]}}
     a, r = parse_scene(base), parse_scene({**base, "load": {**base["load"], "popin": "reload"}})
     ca, cr = make_cases(a), make_cases(r)
-    assert [case_params(c, a).popin for c in ca if c.static] == ["always"]
+    assert [case_params(c, a).popin for c in ca if c.static] == ["stretch"]
     assert [case_params(c, r).popin for c in cr if c.static] == ["reload"]
     for x, y in zip(ca, cr):
         assert (case_hash(x, a) != case_hash(y, r)) == x.static

@@ -86,11 +86,12 @@ def add_arguments(p) -> None:
                    help="local: split the marked cells only; uniform: every cell in each round that has a "
                         "marked one; auto (default): uniform for --refine-h auto on a quasi-uniform mesh "
                         "(widest band <= 2x the median), else local (docs/refine.md 'Modes')")
-    p.add_argument("--popin", choices=("always", "reload", "off"), default="always",
-                   help="--static: where a crack pops in (the macro strain turns), an explicit continuation at "
-                        "10 1/s from that state decides whether it arrests and gives the peak: always (default: "
-                        "at the end of the path, and where the static path rises above the maximum before a "
-                        "pop-in), reload (only the latter), off (docs/static.md 'Pop-in')")
+    p.add_argument("--popin", choices=("stretch", "always", "reload", "off"), default="stretch",
+                   help="--static: explicit continuations at 10 1/s from static states (docs/static.md 'Pop-in'): "
+                        "stretch (default: over a damaged stretch before the final pop-in, where the static "
+                        "path's finite steps put the peak a few %% high), always (also from every pop-in: the "
+                        "10 1/s answer, which differs from the quasi-static one where a crack pops in), reload "
+                        "(only where the path rises above a pop-in's maximum), off")
     add_plane(p)
     add_fields(p, "of every output row (a time series; a fractured run: one file per mesh stage)")
     add_material_arguments(p)
@@ -207,8 +208,8 @@ def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: 
         first = result.get("peak_first_top")
         if first and not quiet:
             print(f"rvehom strength: note: a crack popped in at {first['measure_Pa'] / 1e6:.2f} MPa (loading stress, "
-                  f"row {first['row']}) and the path reloaded to the peak; if that crack would not arrest, the "
-                  "strength is the lower value (docs/static.md 'Stop rule')", file=sys.stderr)
+                  f"row {first['row']}) and the path reloaded to the peak; where a faster loading lets that crack "
+                  "run on, the strength is the lower value (docs/static.md 'Pop-in')", file=sys.stderr)
         note = (result.get("refinement") or {}).get("note")
         if note and not quiet:
             print(f"rvehom strength: note: {note}", file=sys.stderr)
