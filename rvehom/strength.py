@@ -84,6 +84,9 @@ class StrengthParams:
         from .popin import POPIN_MODES
         if self.popin not in POPIN_MODES:
             raise InputError("--popin", self.popin, f"one of {POPIN_MODES}")
+        if self.popin != POPIN_MODES[0] and not self.static:
+            raise InputError("--popin", self.popin, "the default with an explicit run (--rate)",
+                             "the continuations belong to the static path (--static)")
         check_range("--rate", self.rate, 0.0, 1e6, lo_open=True)
         if self.refine_h is not None:
             object.__setattr__(self, "refine_h", check_band_limit("--refine-h", self.refine_h))

@@ -84,6 +84,8 @@ def test_compiled_continuation_equals_the_numpy_one_bit_for_bit(monkeypatch):
 def test_popin_mode_refused_with_its_name():
     with pytest.raises(InputError, match="--popin"):
         StrengthParams(static=True, popin="sometimes")
+    with pytest.raises(InputError, match=r"--popin = 'off' is not allowed: expected the default with an explicit run"):
+        StrengthParams(rate=10.0, popin="off")
 
 
 def test_static_peak_with_continuations():
