@@ -208,3 +208,21 @@ def test_simplified_cell_has_no_continuation_and_says_why(tmp_path):
     curve = read_curve(tmp_path / "c.csv")
     rows = [dict(zip(curve, v)) for v in zip(*curve.values())]
     assert r["peak_index"] == S.static_peak(rows, r["direction"])[0]["index"]
+
+
+def test_where_a_crack_pops_in_the_static_peak_is_the_slow_explicit_one(tmp_path):
+    """diamond_95 at 90 deg: a crack pops in at a tile corner. The explicit pass is not rate-converged
+    at 10 1/s there (the macro strain grows ~10 % while the popped-in crack runs): 1 1/s gives a
+    peak at least 3 % below 10 1/s. The default static path (no continuation at a pop-in alone)
+    is within 1.5 % of the 1 1/s explicit peak (docs/static.md "Pop-in")."""
+    from rvehom.source import MeshSource
+    rve = MeshSource(file=str(MESHES / "diamond_95.msh")).load(MPI.COMM_SELF)
+    peaks = {}
+    for kind, p in (("static", StrengthParams(theta_deg=90.0, static=True)),
+                    ("1", StrengthParams(theta_deg=90.0, rate=1.0, stop_drop=0.5)),
+                    ("10", StrengthParams(theta_deg=90.0, rate=10.0, stop_drop=0.5))):
+        r = run_strength(rve, MaterialSet(), p, tmp_path / f"{kind}.csv", force=True).result
+        assert r["peak_found"]
+        peaks[kind] = float(loading_measure([r["peak"]], r["direction"])[0])
+    assert peaks["1"] < 0.97 * peaks["10"]
+    assert peaks["static"] == pytest.approx(peaks["1"], rel=0.015)

@@ -246,11 +246,13 @@ def test_property_bad_materials_toml_exit_2_with_one_line(tmp_path, capsys, tabl
 # ------------------------------------------------------------------ kill -9 and resume
 
 def _kill_at_random(cmd, seed, t_max, cwd):
-    """Start cmd, kill -9 it after a seeded random time below t_max (s); True if it was killed."""
+    """Start cmd, kill -9 it after a seeded random time between 0.15 and 0.7 x t_max (s, the
+    reference run's time: a later run may be faster when the machine's load falls, so the kill
+    stays well inside it); True if it was killed."""
     rng = np.random.default_rng(seed)
     p = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        p.wait(timeout=float(rng.uniform(0.3, 1.0) * t_max))
+        p.wait(timeout=float(rng.uniform(0.15, 0.7) * t_max))
         return False
     except subprocess.TimeoutExpired:
         os.kill(p.pid, signal.SIGKILL)
