@@ -143,8 +143,7 @@ def compare(args):
             rs, ws, ls0, ls1 = one(rve, sp, tmp)          # the set-up shared (a sweep's later angles)
             if th in known:                       # the explicit run of an earlier section: its wall and CPU
                 k = known[th]
-                re, we, le0, le1 = dict(k["explicit"]), k["explicit_wall_s"], *k["explicit_load"]
-                re["bench_cpu_s"] = k["cpu_ratio_explicit_over_static"] * k["static"].get("bench_cpu_s", np.nan)
+                re, we, le0, le1 = dict(k["explicit"]), k["explicit_wall_s"], *k["explicit_load"]   # (its bench_cpu_s)
             else:
                 re, we, le0, le1 = one(rve, StrengthParams(theta_deg=th, rate=args.rate, stop_drop=args.stop_drop),
                                        tmp)

@@ -52,7 +52,7 @@ class PopinDynamics:
         cols = np.asarray(p.dofs).reshape(n, 3, 2)
         self.reason = ""
         if np.any(cols < 0) or np.any(cols[..., 0] % 2) or np.any(cols[..., 1] != cols[..., 0] + 1):
-            self.reason = "a node with a fixed dof (bc 'simplified'): the hold run needs the periodic kind"
+            self.reason = "a node with a fixed dof (bc 'simplified'): the continuation needs the periodic kind"
             return
         self.dofs = np.ascontiguousarray(cols[..., 0].astype(np.uint32).ravel())
         B = p.B
@@ -198,10 +198,14 @@ class PopinDynamics:
         returns the stresses (n, 3), the new law state and the sum of area sigma . d."""
         model = self.model
         E = E0 + k * dE
-        i = self.dofs.reshape(-1, 3).astype(np.int64)
-        i0, i1, i2 = i[:, 0], i[:, 1], i[:, 2]
-        g = self.grad.reshape(-1, 4)
-        g1x, g1y, g2x, g2y = g[:, 0], g[:, 1], g[:, 2], g[:, 3]
+        if getattr(self, "_np", None) is None:            # the index and gradient columns, once per model
+            i = self.dofs.reshape(-1, 3).astype(np.int64)
+            i0, i1, i2 = i[:, 0], i[:, 1], i[:, 2]
+            g = self.grad.reshape(-1, 4)
+            # idx: the kernel's per-cell order of the force sums at every dof (bincount adds in input order)
+            self._np = (i0, i1, i2, *(np.ascontiguousarray(g[:, c]) for c in range(4)),
+                        np.stack([i1, i1 + 1, i2, i2 + 1, i0, i0 + 1], axis=1).ravel(), np.repeat(self.inv_m, 2))
+        i0, i1, i2, g1x, g1y, g2x, g2y, idx, inv_m = self._np
         d1x, d1y = u[i1] - u[i0], u[i1 + 1] - u[i0 + 1]
         d2x, d2y = u[i2] - u[i0], u[i2 + 1] - u[i0 + 1]
         eps = np.stack([E[0] + (g1x * d1x + g2x * d2x), E[1] + (g1y * d1y + g2y * d2y),
@@ -211,11 +215,9 @@ class PopinDynamics:
         t11, t22, t12 = a * sig[:, 0], a * sig[:, 1], a * sig[:, 2]
         f1x, f1y = g1x * t11 + g1y * t12, g1y * t22 + g1x * t12
         f2x, f2y = g2x * t11 + g2y * t12, g2y * t22 + g2x * t12
-        # the kernel's per-cell order of the sums at every dof (bincount adds in input order)
-        idx = np.stack([i1, i1 + 1, i2, i2 + 1, i0, i0 + 1], axis=1).ravel()
         w = np.stack([f1x, f1y, f2x, f2y, -(f1x + f2x), -(f1y + f2y)], axis=1).ravel()
         f = np.bincount(idx, weights=w, minlength=u.size)
-        vn = v - (f * np.repeat(self.inv_m, 2)) * self.dt
+        vn = v - (f * inv_m) * self.dt
         v[:] = vn
         u += vn * self.dt
         P = d[0] * np.cumsum(t11)[-1] + d[1] * np.cumsum(t22)[-1] + d[2] * np.cumsum(t12)[-1]

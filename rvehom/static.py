@@ -1556,7 +1556,7 @@ class StaticModel:
                 "crack_length_damaged": float(np.sum(A[dam] / h[dam])), "cracked_cells": int(cracked.sum())}
 
     def popin_dynamics(self):
-        """The pop-in hold run of this model (rvehom.popin), None where it does not apply."""
+        """The explicit continuation of this model (rvehom.popin.PopinDynamics), None where it does not apply."""
         if getattr(self, "_popin", None) is None:
             from .popin import PopinDynamics
             self._popin = PopinDynamics(self, self.materials)
@@ -1701,17 +1701,18 @@ class PopinWatch:
     """The pop-in continuations of one static path (rvehom.popin; docs/static.md "Pop-in").
 
     A pop-in is a row after which the macro strain magnitude falls (the local control passes a
-    snap-back) at a larger magnitude than any earlier pop-in's; only the first one after the
-    loading stress last rose to its maximum is kept. The explicit continuation from it decides:
-    mode "reload" runs it when the static path rises above that maximum again (did the crack
-    arrest there, under a macro strain that only grows?); "always" (default) also at the end of
-    the path, from the first damaged row at POPIN_START of the maximum or above (where the
-    static path ended in its dip the crack may have arrested; where damage spread before the
-    peak the static path's finite steps put the peak a few % high, and the continuation is the
-    explicit pass over that stretch); "off": none (static_peak's POPIN_FALL rule). Where the crack
-    runs, the peak is the larger of the static maximum up to the continuation's start and the
-    continuation's top (model.popin_limit: the pop-in row; model.popin_checks: every run, with
-    its start_row)."""
+    snap-back) at a larger magnitude than any earlier pop-in's; one is pending at a time (modes
+    "always" and "reload": the first one after the loading stress last rose to its maximum; mode
+    "stretch" runs none before the end, so its pending pop-in is the path's first). Mode
+    "stretch" (default) runs one continuation at the end of the path, from the first damaged
+    row at POPIN_START of the maximum or above, only where that row lies before the pending
+    pop-in (a damaged stretch, where the static path's finite steps put the peak a few % high;
+    at a pop-in alone static_peak's POPIN_FALL rule stands); "always" runs it at the end from
+    the same row (or the pop-in) and also where the static path rises above a pending pop-in's
+    maximum (did the crack arrest there under a macro strain that only grows? the 10 1/s
+    answer); "reload" only the latter; "off" none. Where the crack runs, the peak is the larger
+    of the static maximum up to the continuation's start and the continuation's top
+    (model.popin_limit: the pop-in row; model.popin_checks: every run, with its start_row)."""
 
     def __init__(self, model, mode: str, lam_end: float = np.inf):
         if mode not in POPIN_MODES:
@@ -1818,16 +1819,13 @@ def static_peak(rows: list, direction, popin: dict | None = None) -> tuple[dict,
     post_peak_drop is the largest fall after the peak (the last row's on a path that does not
     reload), at_end whether the peak is the last row."""
     s = loading_measure(rows, direction)
-    decided = popin is not None and popin.get("checked") and popin.get("mode") in ("always", "reload")
-    if popin is not None and popin.get("checked") and popin.get("limit") is not None:
-        k = int(popin["limit"])                           # a continuation found the crack to run
-    elif decided:                                         # the continuations decided every pop-in
-        k = len(rows) - 1
+    ran = bool(popin and popin.get("checked") and popin.get("limit") is not None)
+    if ran:                                               # a continuation found the crack to run: it
+        k = min(int(popin["limit"]), int(popin["checks"][-1].get("start_row", popin["limit"])))
+    elif popin_decided(popin):                            # supersedes the rows after its start
+        k = len(rows) - 1                                 # the continuations decided every pop-in
     else:
         k = first_fall(s, POPIN_FALL)
-    ran = popin is not None and popin.get("checked") and popin.get("limit") is not None
-    if ran:                                               # the continuation supersedes the rows after its start
-        k = min(k, int(popin["checks"][-1].get("start_row", k)))
     peak = find_peak(rows[:k + 1], direction)
     peak["source"] = "static path"
     if ran:
@@ -1846,6 +1844,14 @@ def static_peak(rows: list, direction, popin: dict | None = None) -> tuple[dict,
         if s[j] > peak["measure"]:
             later = {"measure": float(s[j]), "index": j}
     return peak, later
+
+
+def popin_decided(popin: dict | None) -> bool:
+    """True when the continuations of a result's popin block decided the pop-ins (a continuation
+    found a crack to run, or modes "always" / "reload", which decide every pop-in), so neither
+    POPIN_FALL nor the first top as a lower bound applies."""
+    return bool(popin and popin.get("checked")
+                and (popin.get("mode") in ("always", "reload") or popin.get("limit") is not None))
 
 
 def first_top(rows: list, direction) -> dict | None:
@@ -2010,8 +2016,7 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                          f"{c['time_units']:.3g} time units: a crack that arrested, or a load carried in compression; "
                          "the explicit pass (--rate 10) may find a higher peak (docs/static.md 'Pop-in')")
     # the first top as a lower bound only where no continuation decided the pop-ins
-    decided = popin["checked"] and (popin["mode"] in ("always", "reload") or popin["limit"] is not None)
-    first = None if decided else first_top(rows, path.direction)
+    first = None if popin_decided(popin) else first_top(rows, path.direction)
     columns = curve_columns(2)
     cols = columns_block(columns, 2)
     cols[0] = {"name": "t", "unit": "-", "description": "load-step count (static path: no time)"}

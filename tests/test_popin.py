@@ -60,7 +60,7 @@ def test_continuation_from_an_elastic_state_follows_the_elastic_line(theta, monk
     assert out["stress_min_Pa"] == pytest.approx(s0, rel=1e-7)
 
 
-def test_compiled_continuation_equals_the_numpy_one_bit_for_bit(monkeypatch):
+def test_compiled_continuation_equals_the_numpy_one_bit_for_bit(tmp_path):
     """hold_steps (compiled, the default where numba runs) and its numpy form (the same operations
     in the same order, CellLaw.update for the law) give the same continuation bit for bit from a
     damaged state, through the crack's run (two phases, linear softening)."""
@@ -73,7 +73,7 @@ def test_compiled_continuation_equals_the_numpy_one_bit_for_bit(monkeypatch):
         p = StrengthParams(theta_deg=45.0, static=True, refine=False, stop_drop=0.5, popin="always")
         from dataclasses import replace
         p = replace(p, explicit=replace(p.explicit, kernel=kernel))
-        out[kernel] = S.run_static(rve, MaterialSet(), p, f"/tmp/popin_{kernel}.csv").result
+        out[kernel] = S.run_static(rve, MaterialSet(), p, tmp_path / f"{kernel}.csv").result
     a, b = out["numpy"]["popin"], out["compiled"]["popin"]
     assert a["checks"] and a["checks"][0]["outcome"] == "runs" and a["checks"][0]["cells_grown"] > 3
     for ca, cb in zip(a["checks"], b["checks"]):

@@ -88,7 +88,7 @@ def add_arguments(p) -> None:
                         "(widest band <= 2x the median), else local (docs/refine.md 'Modes')")
     p.add_argument("--popin", choices=("stretch", "always", "reload", "off"), default="stretch",
                    help="--static: explicit continuations at 10 1/s from static states (docs/static.md 'Pop-in'): "
-                        "stretch (default: over a damaged stretch before the final pop-in, where the static "
+                        "stretch (default: over a damaged stretch before the first pop-in, where the static "
                         "path's finite steps put the peak a few %% high), always (also from every pop-in: the "
                         "10 1/s answer, which differs from the quasi-static one where a crack pops in), reload "
                         "(only where the path rises above a pop-in's maximum), off")
