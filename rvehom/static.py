@@ -307,6 +307,11 @@ class SparseSPD:
         self.cg_iterations += its
         if self.ksp.getConvergedReason() < 0:
             if self._refactor:
+                if x0 is not None:
+                    # the initial guess itself can fail the divergence test: when most of the cell
+                    # softened in one step, the last fluctuation is far larger than the new one (a
+                    # uniformly failing cell: |b| ~ 1e-2, |K x0| ~ 1e9); once more from zero
+                    return self.solve_csr(ip, ix, data, b, same=True, x0=None)
                 raise SimulationError(f"static: the linear solve failed (reason {self.ksp.getConvergedReason()})")
             self._refactor = True
             return self.solve_csr(ip, ix, data, b, x0=x0)
@@ -1613,24 +1618,34 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
             f = min(step_share / last_share, 4.0)
             pred = (model.u + (model.u - old[0]) * f, model.lam + (model.lam - old[1]) * f, f)
         try:
-            ok, res = model.step(step_share, pred, secant=False)
-            for _n in range(NEWTON_HALVINGS):              # Newton failed: half the share, Newton again
-                if res is not None or step_share <= 0:
-                    break
+            try:
+                ok, res = model.step(step_share, pred, secant=False)
+                for _n in range(NEWTON_HALVINGS):          # Newton failed: half the share, Newton again
+                    if res is not None or step_share <= 0:
+                        break
+                    step_share *= 0.5
+                    model.newton_halvings += 1
+                    ok, res = model.step(step_share, None, secant=_n == NEWTON_HALVINGS - 1)
+                if res is None:                            # the secant from Newton's best iterate
+                    ok, res = model.step(step_share, model.newton_best, newton=False)
+            except NoStretchedCell as e:
+                notes.append(_finish_elastic(model, writer, rows, e, strain_end))
+                break
+            h = 0
+            while not ok and h < MAX_HALVINGS and step_share > 0:
                 step_share *= 0.5
-                model.newton_halvings += 1
-                ok, res = model.step(step_share, None, secant=_n == NEWTON_HALVINGS - 1)
-            if res is None:                                # the secant from Newton's best iterate
-                ok, res = model.step(step_share, model.newton_best, newton=False)
-        except NoStretchedCell as e:
-            notes.append(_finish_elastic(model, writer, rows, e, strain_end))
+                h += 1
+                model.halvings += 1
+                ok, res = model.step(step_share)
+        except SimulationError as e:
+            # after the peak, a step that cannot be solved ends the run with the rows so far (the
+            # curve, the peak, the dissipation up to there); before it, the error stands
+            s = loading_measure(rows, model.d) if rows else np.zeros(1)
+            if not (s.max() > 0 and s[-1] < s.max()):
+                raise
+            notes.append(f"load step {model.nstep + 1} could not be solved ({e}): the run ends at row "
+                         f"{len(rows) - 1}, its loading stress {s[-1] / s.max():.3g} x the maximum")
             break
-        h = 0
-        while not ok and h < MAX_HALVINGS and step_share > 0:
-            step_share *= 0.5
-            h += 1
-            model.halvings += 1
-            ok, res = model.step(step_share)
         if not ok:
             model.unconverged += 1
         # the explicit path's strain end, here while the loading stress is still at its maximum
@@ -1797,6 +1812,9 @@ def _finish_elastic(model, writer, rows: list, e: NoStretchedCell, strain_end: f
             writer.write(rows[-1])
     return (f"no live brittle cell is stretched along this path after load step {len(rows) - 1 - ELASTIC_ROWS}: "
             f"the rest is elastic, loaded to the strain magnitude {max(end, lam0):g}")
+
+
+ENERGY_NOTE_ABOVE = 0.01      # a static result notes why its whole-run energy error exceeds this
 
 
 def first_fall(s: np.ndarray, share: float) -> int:
@@ -2055,6 +2073,16 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
     }
     if field is not None:
         result["strength_field"] = field
+    whole = result["energy_balance_error_max"]
+    if whole > ENERGY_NOTE_ABOVE:
+        result["energy_balance_note"] = (
+            f"the whole-run energy error {whole:.2g} is that of the external work's trapezoid rule over the "
+            "load steps that follow a snap-back (mostly after the peak): such a step goes from one equilibrium "
+            "state to the next, the static path has no states between them, and the macro stress along it is "
+            "not linear in the strain; the elastic energy and the dissipation are the law's closed forms at "
+            "the rows (the dissipation per crack length is the objective measure: docs/static.md 'Energy'); "
+            f"up to the peak the error is {result['energy_balance_error']:.2g}")
+        notes.append(result["energy_balance_note"])
     assess_static(result, rows, path, Cstar, bc)
     result["timings"]["run_s"] = time.perf_counter() - t0
     return StrengthRun(None, None, peak, None, columns, result, [])

@@ -10,6 +10,7 @@ import pytest
 
 from conftest import MESHES, ROOT
 from rvehom import laws
+from rvehom import static as S
 from rvehom.averaging import CSV_COLUMNS, read_curve
 from rvehom.errors import InputError
 from rvehom.materials import ceramic, plane_strain_C
@@ -69,9 +70,57 @@ def test_weak_column_dissipation_is_Gf_times_crack_length(tmp_path):
     assert r["crack_length"] > 3 * L / 52                                         # a crack grew
     assert r["dissipated_end"] == pytest.approx(mat.G_f * r["crack_length"], rel=0.05)
     assert r["energy_balance_error_max"] < 0.05
+    # a whole-run error above 1 % carries its explanation (the trapezoid over snap-back steps)
+    assert ("energy_balance_note" in r) == (r["energy_balance_error_max"] > 0.01)
+    assert r["energy_balance_error"] < 1e-6
     c = read_curve(tmp_path / "c.csv")
     lam = np.hypot(c["eps11"], c["eps22"])
     assert np.min(np.diff(lam[c["damaged_cells"] > 0])) < 0                        # snap-back passed
+
+
+def test_a_cell_failing_everywhere_at_once_runs_to_separation(tmp_path):
+    """The notched column on 16 x 16 cells without refinement (cells far above the snap-back
+    size): every cell softens, and all run out of strength in the same load step. The secant
+    solve after it (the stiffness down to the cracked cells' remainder, the last fluctuation a
+    far too large initial guess for CG: its divergence test fired at iteration 0) stopped such a
+    run with 'the linear solve failed'. It now runs to separation."""
+    from mpi4py import MPI
+    rve, mats, mat = notched_column(16, MPI.COMM_WORLD)
+    r = run_static(rve, mats, StrengthParams(theta_deg=0.0, static=True, refine=False, stop_drop=0.99),
+                   tmp_path / "c.csv").result
+    c = read_curve(tmp_path / "c.csv")
+    assert r["post_peak_drop"] > 0.99 and c["sig11"][-1] < 0.01 * c["sig11"].max()
+    assert r["dissipated_end"] == pytest.approx(mat.G_f * r["crack_length"], rel=0.05)
+    assert r["energy_balance_error"] < 1e-6
+
+
+def test_a_step_that_cannot_be_solved_after_the_peak_ends_the_run_with_its_rows(tmp_path, monkeypatch):
+    """A SimulationError in a load step after the peak ends the path with the rows so far and a
+    note (the result and the curve are kept); before the peak the error stands."""
+    from mpi4py import MPI
+    from rvehom.errors import SimulationError
+    rve, mats, mat = notched_column(24, MPI.COMM_WORLD)
+    params = StrengthParams(theta_deg=0.0, static=True, refine=False, stop_drop=0.8)
+    ref = run_static(rve, mats, params, tmp_path / "ref.csv").result
+    step = S.StaticModel.step
+
+    def failing(at):
+        def f(self, *a, **k):
+            if self.nstep >= at:
+                raise SimulationError("static: the linear solve failed (a test)")
+            return step(self, *a, **k)
+        return f
+
+    at = ref["peak_index"] + 2
+    assert at < ref["rows"] - 1                                 # a row after the peak, before the end
+    monkeypatch.setattr(S.StaticModel, "step", failing(at))
+    r = run_static(rve, mats, params, tmp_path / "c.csv").result
+    assert r["peak"]["sig11"] == ref["peak"]["sig11"] and r["rows"] < ref["rows"]
+    assert any("could not be solved" in n and "a test" in n for n in r["notes"])
+    assert len(read_curve(tmp_path / "c.csv")["sig11"]) == r["rows"]
+    monkeypatch.setattr(S.StaticModel, "step", failing(1))
+    with pytest.raises(SimulationError, match="a test"):
+        run_static(rve, mats, params, tmp_path / "c2.csv")
 
 
 def test_rate_with_static_refused_and_no_checkpoint(tmp_path):

@@ -210,6 +210,9 @@ def execute(source, materials, params: StrengthParams, paths: dict, checkpoint: 
             print(f"rvehom strength: note: a crack popped in at {first['measure_Pa'] / 1e6:.2f} MPa (loading stress, "
                   f"row {first['row']}) and the path reloaded to the peak; where a faster loading lets that crack "
                   "run on, the strength is the lower value (docs/static.md 'Pop-in')", file=sys.stderr)
+        if params.static and not quiet:
+            for line in result.get("notes") or []:          # the path's own notes (the energy one among them)
+                print(f"rvehom strength: note: {line}", file=sys.stderr)
         note = (result.get("refinement") or {}).get("note")
         if note and not quiet:
             print(f"rvehom strength: note: {note}", file=sys.stderr)
