@@ -723,6 +723,7 @@ class StaticModel:
         self.newton_dampings = 0
         self.newton_halvings = 0                         # Newton steps retried with half the share
         self.newton_overshoots = 0
+        self.newton_reversals = 0                        # Newton steps rejected for a lambda <= 0
         self.newton_full_checks = 0                      # whole-mesh checks of the reduced Newton
         self.reduced_fallbacks = 0                       # reduced steps handed to _newton
         self.reduced_secant_steps = 0                    # steps converged by _secant_reduced
@@ -1461,6 +1462,11 @@ class StaticModel:
                     self.reduced_fallbacks += 1
             if out is None and (not REDUCED_NEWTON or REDUCED_THEN_FULL):
                 out = self._newton(target, live, predictor)
+            if out is not None and not out[0] > 0:
+                # the control met on the reversed path (lambda <= 0: a cell that cracks under the
+                # opposite macro strain): not this path's step, the secant iterations decide
+                out = None
+                self.newton_reversals += 1
             if out is not None:
                 self.newton_steps += not secant_step          # (a reduced secant step is no Newton step)
                 return True, out
@@ -2007,7 +2013,7 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
                         "newton_steps": model.newton_steps, "newton_iterations": model.newton_iterations,
                         "newton_fallbacks": model.newton_fallbacks, "newton_dampings": model.newton_dampings,
                         "newton_halvings": model.newton_halvings, "secant_iterations": model.secant_iterations,
-                        "newton_overshoots": model.newton_overshoots,
+                        "newton_overshoots": model.newton_overshoots, "newton_reversals": model.newton_reversals,
                         "reduced_newton": bool(REDUCED_NEWTON), "newton_full_checks": model.newton_full_checks,
                         "reduced_fallbacks": model.reduced_fallbacks,
                         "reduced_secant_steps": model.reduced_secant_steps,

@@ -123,6 +123,26 @@ def test_a_step_that_cannot_be_solved_after_the_peak_ends_the_run_with_its_rows(
         run_static(rve, mats, params, tmp_path / "c2.csv")
 
 
+def test_the_macro_strain_never_reverses_after_the_peak(tmp_path):
+    """theta 135 (tension along y, compression along x) on a 20 x 20 cell with a 95 % ceramic
+    square, to separation: once the crack along x is open, the consistent-tangent Newton found
+    a step with lambda < 0 (the control met by a cell that cracks under the opposite macro strain):
+    the path jumped to the reversed strain (row 82: eps11 +2.5e-4, eps22 -2.5e-4), the loading
+    stress to -0.69 x the peak and the whole-run energy error to 20 %. Such a step is rejected
+    (newton_reversals) and the secant iterations, whose lambda is positive, take it."""
+    from mpi4py import MPI
+    from rvehom.materials import MaterialSet
+    rve = box_rve((20, 20), lengths=(L, L), comm=MPI.COMM_SELF,
+                  ceramic=lambda m: (np.abs(m[0] - L / 2) < 0.475 * L) & (np.abs(m[1] - L / 2) < 0.475 * L))
+    r = run_static(rve, MaterialSet().by_tag(), StrengthParams(theta_deg=135.0, static=True, refine=False,
+                                                               stop_drop=0.99), tmp_path / "c.csv").result
+    c = read_curve(tmp_path / "c.csv")
+    d = np.asarray(r["direction"])
+    along = c["eps11"] * d[0] + c["eps22"] * d[1] + 2 * c["eps12"] * d[2]
+    assert r["rows"] > 100 and np.all(along >= 0) and r["newton_reversals"] > 0
+    assert r["post_peak_drop"] <= 1.0 and r["energy_balance_error_max"] < 0.1
+
+
 def test_rate_with_static_refused_and_no_checkpoint(tmp_path):
     from rvehom.cli import main
     base = ["strength", "--mesh", str(MESHES / "rectangular_95.msh"), "--theta", "0", "--json",
