@@ -100,6 +100,7 @@ REDUCED_TOL = 0.5          # the reduced iterations stop at this share of TOL_RE
 REDUCED_SECANT_MAX_ITER = 60   # its iterations before the whole-mesh fallbacks
 REDUCED_SECANT = True      # a failed reduced Newton: the secant fixed point on the damaged cells next
 REDUCED_THEN_FULL = True   # after a failed reduced Newton, _newton before the secant iterations
+SPARSE_NEWTON = True       # a full low-rank set of K_el: _newton on the assembled tangent (one MUMPS LU an iteration)
 REDUCED_MAX_ITER = 12      # reduced Newton iterations of a step before the fallbacks
 TOL_CONTROL = 1e-6         # Newton: |max_i e_i / target_i - 1| of the local control at a converged step
 
@@ -318,6 +319,55 @@ class SparseSPD:
         self._refactor = its > self.REFACTOR_ITS
         return x.getArray().copy()
 
+
+
+class SparseLU:
+    """Direct solves of a sequence of (non-symmetric) matrices of one CSR pattern: MUMPS LU
+    (petsc4py, one process), the symbolic analysis once, a numeric factorisation per matrix.
+    The whole-mesh Newton's tangent once the low-rank set of K_el is full (_newton)."""
+
+    def __init__(self, ip: np.ndarray, ix: np.ndarray):
+        self.ip, self.ix = ip, ix
+        self.A = self.ksp = None
+        self.factorisations = 0
+
+    def solve(self, data: np.ndarray, B: np.ndarray) -> np.ndarray | None:
+        """X (n, k) with A X = B for A = CSR(ip, ix, data); None if the factorisation fails."""
+        from petsc4py import PETSc
+        n = len(self.ip) - 1
+        if self.A is None:
+            self.A = PETSc.Mat().createAIJ(size=(n, n), csr=(self.ip, self.ix, data), comm=PETSc.COMM_SELF)
+            self.A.assemble()
+            self.ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+            self.ksp.setType("preonly")
+            pc = self.ksp.getPC()
+            pc.setType("lu")
+            pc.setFactorSolverType("mumps")
+        else:
+            self.A.setValuesCSR(self.ip, self.ix, data)
+            self.A.assemble()
+        self.ksp.setOperators(self.A)
+        try:
+            self.ksp.setUp()
+        except PETSc.Error:
+            return None
+        self.factorisations += 1
+        F = self.ksp.getPC().getFactorMatrix()
+        B = np.asfortranarray(B, dtype=float)
+        k = B.shape[1]
+        Bm = PETSc.Mat().createDense((n, k), array=B.ravel(order="F"), comm=PETSc.COMM_SELF)
+        X = np.zeros((n, k), order="F")
+        Xm = PETSc.Mat().createDense((n, k), array=X.ravel(order="F"), comm=PETSc.COMM_SELF)
+        Bm.assemble()
+        Xm.assemble()
+        try:
+            F.matSolve(Bm, Xm)
+        except PETSc.Error:
+            return None
+        out = Xm.getDenseArray(readonly=True).copy()
+        Bm.destroy()
+        Xm.destroy()
+        return out if np.all(np.isfinite(out)) else None
 
 
 class ElasticFactor:
@@ -724,6 +774,9 @@ class StaticModel:
         self.newton_halvings = 0                         # Newton steps retried with half the share
         self.newton_overshoots = 0
         self.newton_reversals = 0                        # Newton steps rejected for a lambda <= 0
+        self.wood_full = False                           # the low-rank set of K_el can take no more cells
+        self._lu = None                                  # SparseLU of the whole-mesh tangent (_newton)
+        self.sparse_newton_iterations = 0                # _newton iterations on the assembled tangent
         self.newton_full_checks = 0                      # whole-mesh checks of the reduced Newton
         self.reduced_fallbacks = 0                       # reduced steps handed to _newton
         self.reduced_secant_steps = 0                    # steps converged by _secant_reduced
@@ -849,7 +902,8 @@ class StaticModel:
                 "elastic_solves": w.solves if w else 0, "woodbury_cells": int(w.cells.size) if w else 0,
                 "woodbury_refinements": w.refinements if w else 0, "woodbury_to_cg": w.failures if w else 0,
                 "woodbury_cells_reused": w.reused if w else 0,
-                "cg_fallback_solves": self.cg_fallbacks}
+                "cg_fallback_solves": self.cg_fallbacks, "sparse_newton_iterations": self.sparse_newton_iterations,
+                "sparse_lu_factorisations": self._lu.factorisations if self._lu is not None else 0}
 
     def strain_of(self, u: np.ndarray, lam: float) -> np.ndarray:
         """Cell strains (n, 3) of the fluctuation u (reduced dofs, m) under the macro strain lam d."""
@@ -937,27 +991,22 @@ class StaticModel:
             t0 = time.perf_counter()
             sub = st.damaged
             Dt = self.law_tangent(eps, sub, state0)
-            if not w.add(sub):
-                return self._newton_fail("low-rank set full")
-            Wc = np.zeros((w.cells.size, 3, 3))
-            Wc[w.slots(sub)] = (self.C[sub] - Dt) * p.area[sub, None, None]
-            Wd = np.einsum("mkl,l->mk", Wc, self.d).ravel()
-            Rf = self.force(sig)
-            # K_el^-1 (-R) with no solve: sigma = C eps - r/A, r nonzero on the damaged cells only, so
-            # -R = lam b_el - K_el u / (1 + rho) + G_d^T r, i.e. K_el^-1 (-R) = lam y_el - u / (1 + rho) + Z r
-            r = np.zeros((w.cells.size, 3))
-            r[w.slots(sub)] = (np.einsum("mkl,ml->mk", self.C[sub], eps[sub]) - sig[sub]) \
-                * p.area[sub, None]
-            Y0 = np.column_stack([lam * self._y_el - u[f] / (1.0 + RESIDUAL_STIFFNESS), self._y_el])
-            W0 = np.column_stack([r.ravel(), Wd])
-            B = np.column_stack([-Rf, self._b_el + (w.Gd.T @ Wd if w.cells.size else 0.0)])
-            X = w.solve_many(Wc, Y0, B, W0, rtol=NEWTON_RTOL)
-            self.solves += 1
-            self.newton_iterations += 1
-            self.iterations += 1
-            self.t_solve += time.perf_counter() - t0
-            if X is None:
-                return self._newton_fail("inaccurate tangent solve")
+            if SPARSE_NEWTON and (self.wood_full or not w.fits(np.union1d(w.cells, sub).size)):
+                # the low-rank set of K_el can take no more cells (for the rest of the run: cells
+                # never leave it): the same Newton iteration on the assembled tangent, one LU each
+                self.wood_full = True
+                X = self._sparse_tangent_solve(sub, Dt, self.force(sig))
+                self.sparse_newton_iterations += 1
+                self.solves += 1
+                self.newton_iterations += 1
+                self.iterations += 1
+                self.t_solve += time.perf_counter() - t0
+                if X is None:
+                    return self._newton_fail("sparse tangent solve failed")
+            else:
+                X = self._woodbury_tangent_solve(w, sub, Dt, u, lam, eps, sig, t0)
+                if isinstance(X, str):
+                    return self._newton_fail(X)
             # the linearised control over every live brittle cell: r_i = s1_i / (M_i target_i) is
             # alpha_i + beta_i dlam after du = a + dlam b; {dlam: max_i r_i <= 1} = [x_lo, x_hi];
             # the control is met at either end: take the one nearer the iterate (dlam = 0)
@@ -987,6 +1036,48 @@ class StaticModel:
                 self.newton_dampings += 1
             u, lam, eps, sig, st, res = un, lam + dlam, en, sn, stn, rn
         return None
+
+    def _sparse_tangent_solve(self, sub: np.ndarray, Dt: np.ndarray, Rf: np.ndarray) -> np.ndarray | None:
+        """X (free dofs, 2): K_t X = [-R, b_t] on the assembled tangent K_t = K_el - sum over the
+        damaged cells sub of B^T A (C - D_t) B (MUMPS LU; D_t need not be symmetric), b_t the unit
+        macro strain's right-hand side -G^T A D_t d; None if the factorisation fails."""
+        p = self.prob
+        Wa = (self.C[sub] - Dt) * p.area[sub, None, None]
+        data = self._Kel - self._element_sum(sub, Wa) if sub.size else self._Kel
+        D = self.C.copy()
+        D[sub] = Dt
+        b = -(self.GT @ (np.einsum("nij,j->ni", D, self.d) * p.area[:, None]).ravel())[p.free]
+        if self._lu is None:
+            self._lu = SparseLU(self._ip, self._ix)
+        return self._lu.solve(data, np.column_stack([-Rf, b]))
+
+    def _woodbury_tangent_solve(self, w, sub, Dt, u, lam, eps, sig, t0):
+        """_newton's tangent solves by the low-rank updates of K_el (X (free dofs, 2)), or the
+        reason they failed (str)."""
+        p = self.prob
+        f = p.free
+        if not w.add(sub):
+            return "low-rank set full"
+        Wc = np.zeros((w.cells.size, 3, 3))
+        Wc[w.slots(sub)] = (self.C[sub] - Dt) * p.area[sub, None, None]
+        Wd = np.einsum("mkl,l->mk", Wc, self.d).ravel()
+        Rf = self.force(sig)
+        # K_el^-1 (-R) with no solve: sigma = C eps - r/A, r nonzero on the damaged cells only, so
+        # -R = lam b_el - K_el u / (1 + rho) + G_d^T r, i.e. K_el^-1 (-R) = lam y_el - u / (1 + rho) + Z r
+        r = np.zeros((w.cells.size, 3))
+        r[w.slots(sub)] = (np.einsum("mkl,ml->mk", self.C[sub], eps[sub]) - sig[sub]) \
+            * p.area[sub, None]
+        Y0 = np.column_stack([lam * self._y_el - u[f] / (1.0 + RESIDUAL_STIFFNESS), self._y_el])
+        W0 = np.column_stack([r.ravel(), Wd])
+        B = np.column_stack([-Rf, self._b_el + (w.Gd.T @ Wd if w.cells.size else 0.0)])
+        X = w.solve_many(Wc, Y0, B, W0, rtol=NEWTON_RTOL)
+        self.solves += 1
+        self.newton_iterations += 1
+        self.iterations += 1
+        self.t_solve += time.perf_counter() - t0
+        if X is None:
+            return "inaccurate tangent solve"
+        return X
 
     def _control_dlam(self, alpha: np.ndarray, beta: np.ndarray) -> float | None:
         """dlam of the linearised control r_i = alpha_i + beta_i dlam over the live brittle cells:
@@ -1451,7 +1542,7 @@ class StaticModel:
         live = ~self.exhausted()[b]                       # a failed cell has nothing left to control
         if newton and self.newton and self.lam > 0 and self.wood is not None and self.linear == "woodbury" and live.any():
             out, secant_step = None, False
-            if REDUCED_NEWTON:
+            if REDUCED_NEWTON and not self.wood_full:
                 self._reduced_best = self._reduced_start = None
                 out = self._newton_reduced(target, live, predictor)
                 if out is None and REDUCED_SECANT:

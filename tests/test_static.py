@@ -143,6 +143,26 @@ def test_the_macro_strain_never_reverses_after_the_peak(tmp_path):
     assert r["post_peak_drop"] <= 1.0 and r["energy_balance_error_max"] < 0.1
 
 
+def test_newton_on_the_assembled_tangent_once_the_low_rank_set_is_full(tmp_path, monkeypatch):
+    """With the low-rank set capped at 10 cells, the weak column's path fills it early. From
+    there on the whole-mesh Newton solves its tangent by one MUMPS LU an iteration (the
+    Woodbury iterations before that are unchanged). The same peak, D = G_f x crack length, and
+    Newton, not the secant iterations by CG, takes most of the steps."""
+    from mpi4py import MPI
+    rve, mats, mat = notched_column(52, MPI.COMM_WORLD)
+    params = StrengthParams(theta_deg=0.0, static=True, refine=False, stop_drop=0.8)
+    ref = run_static(rve, mats, params, tmp_path / "ref.csv").result
+    monkeypatch.setattr(S.ElasticWoodbury, "MAX_DENSE", 30)
+    r = run_static(rve, mats, params, tmp_path / "c.csv").result
+    assert ref["sparse_newton_iterations"] == 0 and r["sparse_newton_iterations"] > 0
+    assert r["peak"]["sig11"] == pytest.approx(ref["peak"]["sig11"], rel=1e-6)
+    assert r["dissipated_end"] == pytest.approx(mat.G_f * r["crack_length"], rel=0.05)
+    assert r["newton_steps"] > r["newton_fallbacks"] and r["unconverged_steps"] == 0
+    monkeypatch.setattr(S, "SPARSE_NEWTON", False)           # the former path: the secant by CG
+    old = run_static(rve, mats, params, tmp_path / "old.csv").result
+    assert old["sparse_newton_iterations"] == 0 and old["cg_fallback_solves"] > r["cg_fallback_solves"]
+
+
 def test_rate_with_static_refused_and_no_checkpoint(tmp_path):
     from rvehom.cli import main
     base = ["strength", "--mesh", str(MESHES / "rectangular_95.msh"), "--theta", "0", "--json",
