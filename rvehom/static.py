@@ -321,6 +321,35 @@ class SparseSPD:
 
 
 
+def _mumps_direct(kind: str):
+    """A preonly KSP (one process) whose preconditioner is the MUMPS factorisation kind ("cholesky", "lu")."""
+    from petsc4py import PETSc
+    ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+    ksp.setType("preonly")
+    pc = ksp.getPC()
+    pc.setType(kind)
+    pc.setFactorSolverType("mumps")
+    return ksp
+
+
+def _factor_solve(F, B: np.ndarray) -> np.ndarray:
+    """F^-1 B for the k columns of B (n, k) in one solve (MUMPS multiple right-hand sides)."""
+    from petsc4py import PETSc
+    B = np.asfortranarray(B, dtype=float)
+    n, k = B.shape
+    Bm = PETSc.Mat().createDense((n, k), array=B.ravel(order="F"), comm=PETSc.COMM_SELF)
+    X = np.zeros((n, k), order="F")
+    Xm = PETSc.Mat().createDense((n, k), array=X.ravel(order="F"), comm=PETSc.COMM_SELF)
+    Bm.assemble()
+    Xm.assemble()
+    try:
+        F.matSolve(Bm, Xm)
+        return Xm.getDenseArray(readonly=True).copy()
+    finally:
+        Bm.destroy()
+        Xm.destroy()
+
+
 class SparseLU:
     """Direct solves of a sequence of (non-symmetric) matrices of one CSR pattern: MUMPS LU
     (petsc4py, one process), the symbolic analysis once, a numeric factorisation per matrix.
@@ -338,11 +367,7 @@ class SparseLU:
         if self.A is None:
             self.A = PETSc.Mat().createAIJ(size=(n, n), csr=(self.ip, self.ix, data), comm=PETSc.COMM_SELF)
             self.A.assemble()
-            self.ksp = PETSc.KSP().create(PETSc.COMM_SELF)
-            self.ksp.setType("preonly")
-            pc = self.ksp.getPC()
-            pc.setType("lu")
-            pc.setFactorSolverType("mumps")
+            self.ksp = _mumps_direct("lu")
         else:
             self.A.setValuesCSR(self.ip, self.ix, data)
             self.A.assemble()
@@ -352,21 +377,10 @@ class SparseLU:
         except PETSc.Error:
             return None
         self.factorisations += 1
-        F = self.ksp.getPC().getFactorMatrix()
-        B = np.asfortranarray(B, dtype=float)
-        k = B.shape[1]
-        Bm = PETSc.Mat().createDense((n, k), array=B.ravel(order="F"), comm=PETSc.COMM_SELF)
-        X = np.zeros((n, k), order="F")
-        Xm = PETSc.Mat().createDense((n, k), array=X.ravel(order="F"), comm=PETSc.COMM_SELF)
-        Bm.assemble()
-        Xm.assemble()
         try:
-            F.matSolve(Bm, Xm)
+            out = _factor_solve(self.ksp.getPC().getFactorMatrix(), B)
         except PETSc.Error:
             return None
-        out = Xm.getDenseArray(readonly=True).copy()
-        Bm.destroy()
-        Xm.destroy()
         return out if np.all(np.isfinite(out)) else None
 
 
@@ -392,11 +406,8 @@ class ElasticFactor:
         self.A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         self.A.setOption(PETSc.Mat.Option.SPD, True)
         self.A.assemble()
-        self.ksp = PETSc.KSP().create(PETSc.COMM_SELF)
-        self.ksp.setType("preonly")
+        self.ksp = _mumps_direct("cholesky")
         pc = self.ksp.getPC()
-        pc.setType("cholesky")
-        pc.setFactorSolverType("mumps")
         self.ksp.setOperators(self.A)
         self.ksp.setUp()
         self.F = pc.getFactorMatrix()
@@ -412,19 +423,8 @@ class ElasticFactor:
 
     def solve_cols(self, B: np.ndarray) -> np.ndarray:
         """K_el^-1 B for the k columns of B (n, k) in one solve (MUMPS multiple right-hand sides)."""
-        from petsc4py import PETSc
-        B = np.asfortranarray(B, dtype=float)
-        k = B.shape[1]
-        Bm = PETSc.Mat().createDense((self.n, k), array=B.ravel(order="F"), comm=PETSc.COMM_SELF)
-        X = np.zeros((self.n, k), order="F")
-        Xm = PETSc.Mat().createDense((self.n, k), array=X.ravel(order="F"), comm=PETSc.COMM_SELF)
-        Bm.assemble()
-        Xm.assemble()
-        self.F.matSolve(Bm, Xm)
-        out = Xm.getDenseArray(readonly=True).copy()
-        Bm.destroy()
-        Xm.destroy()
-        self.solves += k
+        out = _factor_solve(self.F, B)
+        self.solves += B.shape[1]
         return out
 
     def cells_columns(self, cells: np.ndarray, Gn: sp.csr_matrix) -> tuple[np.ndarray, int]:
