@@ -995,18 +995,18 @@ class StaticModel:
                 # the low-rank set of K_el can take no more cells (for the rest of the run: cells
                 # never leave it): the same Newton iteration on the assembled tangent, one LU each
                 self.wood_full = True
-                X = self._sparse_tangent_solve(sub, Dt, self.force(sig))
+                X, why = self._sparse_tangent_solve(sub, Dt, self.force(sig)), "sparse tangent solve failed"
                 self.sparse_newton_iterations += 1
-                self.solves += 1
-                self.newton_iterations += 1
-                self.iterations += 1
-                self.t_solve += time.perf_counter() - t0
-                if X is None:
-                    return self._newton_fail("sparse tangent solve failed")
             else:
-                X = self._woodbury_tangent_solve(w, sub, Dt, u, lam, eps, sig, t0)
-                if isinstance(X, str):
-                    return self._newton_fail(X)
+                if not w.add(sub):
+                    return self._newton_fail("low-rank set full")
+                X, why = self._woodbury_tangent_solve(w, sub, Dt, u, lam, eps, sig), "inaccurate tangent solve"
+            self.solves += 1
+            self.newton_iterations += 1
+            self.iterations += 1
+            self.t_solve += time.perf_counter() - t0
+            if X is None:
+                return self._newton_fail(why)
             # the linearised control over every live brittle cell: r_i = s1_i / (M_i target_i) is
             # alpha_i + beta_i dlam after du = a + dlam b; {dlam: max_i r_i <= 1} = [x_lo, x_hi];
             # the control is met at either end: take the one nearer the iterate (dlam = 0)
@@ -1051,13 +1051,11 @@ class StaticModel:
             self._lu = SparseLU(self._ip, self._ix)
         return self._lu.solve(data, np.column_stack([-Rf, b]))
 
-    def _woodbury_tangent_solve(self, w, sub, Dt, u, lam, eps, sig, t0):
-        """_newton's tangent solves by the low-rank updates of K_el (X (free dofs, 2)), or the
-        reason they failed (str)."""
+    def _woodbury_tangent_solve(self, w, sub, Dt, u, lam, eps, sig) -> np.ndarray | None:
+        """X (free dofs, 2) of _newton's tangent solves by the low-rank updates of K_el (the cells
+        sub already in w's set); None if a column misses its accuracy."""
         p = self.prob
         f = p.free
-        if not w.add(sub):
-            return "low-rank set full"
         Wc = np.zeros((w.cells.size, 3, 3))
         Wc[w.slots(sub)] = (self.C[sub] - Dt) * p.area[sub, None, None]
         Wd = np.einsum("mkl,l->mk", Wc, self.d).ravel()
@@ -1070,14 +1068,7 @@ class StaticModel:
         Y0 = np.column_stack([lam * self._y_el - u[f] / (1.0 + RESIDUAL_STIFFNESS), self._y_el])
         W0 = np.column_stack([r.ravel(), Wd])
         B = np.column_stack([-Rf, self._b_el + (w.Gd.T @ Wd if w.cells.size else 0.0)])
-        X = w.solve_many(Wc, Y0, B, W0, rtol=NEWTON_RTOL)
-        self.solves += 1
-        self.newton_iterations += 1
-        self.iterations += 1
-        self.t_solve += time.perf_counter() - t0
-        if X is None:
-            return "inaccurate tangent solve"
-        return X
+        return w.solve_many(Wc, Y0, B, W0, rtol=NEWTON_RTOL)
 
     def _control_dlam(self, alpha: np.ndarray, beta: np.ndarray) -> float | None:
         """dlam of the linearised control r_i = alpha_i + beta_i dlam over the live brittle cells:
