@@ -91,14 +91,18 @@ class MeshSource:
         return rve
 
     @staticmethod
-    def check_phases(rve, materials) -> list[str]:
+    def check_phases(rve, materials, warn: bool = True) -> list[str]:
         """Warnings about a cell whose tag 1 (ceramic) covers less than half the cell while
-        being the stiffer phase: the phase tags may be swapped."""
+        being the stiffer phase: the phase tags may be swapped. warn: also issue them as a
+        UserWarning (library callers); the commands print the returned lines themselves.
+        A cell of exactly half ceramic (a 50 % laminate; its measured vf 1e-16 below 0.5) is not
+        flagged."""
         vf = rve.report.get("vf")
-        if vf is not None and vf < 0.5 and materials.ceramic.E > materials.polymer.E:
+        if vf is not None and vf < 0.5 - 1e-9 and materials.ceramic.E > materials.polymer.E:
             msg = (f"tag 1 (ceramic, E {materials.ceramic.E / 1e9:g} GPa) covers only {100 * vf:.1f} % of the "
                    f"cell, the softer tag 2 the rest: are the phase tags of {rve.path} swapped?")
-            warnings.warn(msg, stacklevel=2)
+            if warn:
+                warnings.warn(msg, stacklevel=2)
             return [msg]
         return []
 

@@ -2073,7 +2073,7 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
             warns = list(model.warnings)
             if hasattr(materials, "ceramic"):
                 from .source import MeshSource
-                warns += MeshSource.check_phases(rve, materials)
+                warns += MeshSource.check_phases(rve, materials, warn=False)
             t_setup = time.perf_counter() - t1
             writer = CurveWriter(csv, None, columns=curve_columns(2))
             t2 = time.perf_counter()

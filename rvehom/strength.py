@@ -312,7 +312,7 @@ def run_strength(rve, materials, params: StrengthParams, csv, *, progress: bool 
     columns = curve_columns(dim) + (("contact", "opened_facets") if hook is not None else ())
     warns = [str(w.message) for w in caught]
     if hasattr(materials, "ceramic"):
-        warns += MeshSource.check_phases(rve, materials)
+        warns += MeshSource.check_phases(rve, materials, warn=False)
     if on_setup is not None:
         on_setup(warns)
     resumed = False

@@ -364,3 +364,24 @@ def test_stale_temporaries_of_killed_writers_are_removed(tmp_path):
     write_json(tmp_path / "x.json", {"a": 1})
     assert not dead.exists() and live.exists()
     assert json.loads((tmp_path / "x.json").read_text()) == {"a": 1}
+
+
+def test_phase_warning_once_on_the_command_line_and_not_at_half(tmp_path, capsys):
+    """The swapped-tags warning of a strength run is one 'rvehom strength: warning:' line (it also
+    leaked as a raw Python UserWarning with its source line); a 50 % laminate is not flagged."""
+    import warnings
+    for vf, flagged in ((0.4, True), (0.5, False)):
+        msh = tmp_path / f"lam{vf}.msh"
+        assert cli("mesh", "laminate", "--vf", vf, "-o", msh, "--quiet", capsys=capsys)[0] == 0
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            rc, lines = cli("strength", "--static", "--mesh", msh, "--theta", 0, "--stop-drop", 0.2,
+                            "--json", tmp_path / "p.json", "--csv", tmp_path / "c.csv", "--quiet", capsys=capsys)
+        assert rc == 0, lines
+        assert not [w for w in caught if "swapped" in str(w.message)]
+        hits = [line for line in lines if "swapped" in line]
+        assert len(hits) == (1 if flagged else 0), lines
+        if flagged:
+            assert hits[0].startswith("rvehom strength: warning: tag 1") and "40.0 %" in hits[0]
+        res = json.loads((tmp_path / "p.json").read_text())
+        assert any("swapped" in w for w in res.get("warnings", [])) == flagged

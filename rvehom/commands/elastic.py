@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import warnings
 
 from ..errors import check_range
 from .options import (add_bc, add_common_outputs, add_fields, add_material_arguments, add_mesh_cache, add_mesh_source,
@@ -137,9 +136,7 @@ def execute(source, mats, bc: str = "periodic", degree: int = 1, solver: str = "
     rve = source.load(cache=mesh_cache)
     if card_path is not None and rve.mesh.geometry.dim != 3:
         raise InputError("--card", card_path, "a 3D cell (the anisotropic card needs the 6x6 C*)")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        notes = source.check_phases(rve, mats)
+    notes = source.check_phases(rve, mats, warn=False)
     r = homogenise(rve, mats, bc=bc, degree=degree, solver=solver, rtol=rtol,
                    symmetry_tol=SYMMETRY_TOL if symmetry_tol is None else symmetry_tol,
                    keep_fields=fields_dir is not None, plane=plane, energy_tol=energy_tol)

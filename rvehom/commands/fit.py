@@ -261,7 +261,7 @@ def run(args) -> int:
               f"sigma_t {fmt(L.get('sigma_t'))} MPa, psi {fmt(g['dilation']['psi_deg'], 1)} deg, "
               f"G_f {fmt(g['fracture_energy']['G_f'], 1, '.1f')} N/m (curve area x L: "
               f"{fmt(g['fracture_energy']['G_f_curve'], 1, '.1f')} N/m); "
-              f"{sum(p['reached'] for p in g['points'])}/{len(g['points'])} cases failed")
+              f"{sum(p['reached'] for p in g['points'])}/{len(g['points'])} cases reached a failure (a peak)")
         for n in L.get("notes", []):
             print(f"  note: {n}")
         print(f"  reference: {g['reference_note']}")
