@@ -503,3 +503,115 @@ n_output = 40
     assert fr["params"]["every"] == 7 and fr["params"]["contact"]["friction"] == 0.2
     assert fr["opened_facets"] > 0 and fr["contact"]["opened_facets"] == fr["opened_facets"]
     assert "contact_energy_gain" in fr["contact"]
+
+
+def _duplicate_nodes_by_loops(topo, opened):
+    """The node duplication as first written (a union-find over each affected class's cells, then
+    Python loops over its nodes): the oracle of the vectorised topology.duplicate_nodes."""
+    import scipy.sparse as sp
+
+    from rvehom.crack.topology import canonical_opened, face_pairs, node_cells_csr
+    opened = canonical_opened(topo, opened)
+    nn = len(topo.coords)
+    is_open = np.zeros(topo.n_facets, dtype=bool)
+    is_open[opened] = True
+    has_p = topo.partner >= 0
+    is_open[topo.partner[is_open & has_p]] = True
+    cls = topo.node_class
+    corder = np.argsort(cls, kind="stable")
+    ucls, cstart = np.unique(cls[corder], return_index=True)
+    cstart = np.append(cstart, nn)
+    cls_pos = {int(c): i for i, c in enumerate(ucls)}
+    n2c = node_cells_csr(topo.cells, nn)
+    nf = topo.n_facets
+    n2f = sp.csr_matrix((np.ones(2 * nf, np.int8), (topo.facets.reshape(-1), np.repeat(np.arange(nf), 2))),
+                        shape=(nn, nf))
+    n2f.sort_indices()
+
+    def groups_of(members):
+        inc = np.unique(np.concatenate([n2c.indices[n2c.indptr[m]:n2c.indptr[m + 1]] for m in members]))
+        pos = {int(c): i for i, c in enumerate(inc)}
+        uf = list(range(len(inc)))
+
+        def find(i):
+            while uf[i] != i:
+                uf[i] = uf[uf[i]]
+                i = uf[i]
+            return i
+        facs = np.unique(np.concatenate([n2f.indices[n2f.indptr[m]:n2f.indptr[m + 1]] for m in members]))
+        for f in facs:
+            if is_open[f]:
+                continue
+            c1, c2 = topo.facet_cells[f]
+            if c2 < 0:
+                if topo.partner[f] < 0:
+                    continue
+                c2 = topo.facet_cells[topo.partner[f], 0]
+            r1, r2 = find(pos[int(c1)]), find(pos[int(c2)])
+            if r1 != r2:
+                uf[max(r1, r2)] = min(r1, r2)
+        roots = np.array([find(i) for i in range(len(inc))])
+        return [inc[roots == r] for r in np.unique(roots)]
+
+    new_cells = topo.cells.copy()
+    new_coords, parent, keys, next_node = [topo.coords], [np.arange(nn)], {}, nn
+    affected = np.unique(cls[topo.facets[opened].reshape(-1)]) if len(opened) else np.zeros(0, int)
+    for k in affected:
+        members = corder[cstart[cls_pos[int(k)]]:cstart[cls_pos[int(k)] + 1]]
+        groups = groups_of(members)
+        if len(groups) < 2:
+            continue
+        for m in np.sort(members):
+            touching = [gi for gi, g in enumerate(groups) if (topo.cells[g] == m).any()]
+            for gi in touching:
+                if gi == touching[0]:
+                    node = int(m)
+                else:
+                    node, next_node = next_node, next_node + 1
+                    new_coords.append(topo.coords[m][None, :])
+                    parent.append(np.array([m]))
+                    rows = new_cells[groups[gi]]
+                    rows[topo.cells[groups[gi]] == m] = node
+                    new_cells[groups[gi]] = rows
+                keys[node] = (int(k), gi)
+    coords = np.concatenate(new_coords, axis=0)
+    node_class = np.concatenate([cls, np.zeros(next_node - nn, dtype=np.int64)])
+    by_key = {}
+    for node in sorted(keys):
+        by_key.setdefault(keys[node], []).append(node)
+    for nodes in by_key.values():
+        node_class[nodes] = min(nodes)
+    return (new_cells, coords, np.concatenate(parent), node_class, next_node - nn,
+            face_pairs(topo, opened, new_cells, coords))
+
+
+@pytest.mark.parametrize("mesh", ["grid", "grid-periodic", "delaunay"])
+def test_vectorised_node_duplication_equals_the_loops(mesh):
+    """duplicate_nodes (vectorised over all classes) gives the former per-class loops' split exactly:
+    cells, coordinates, parents, classes, new-node count and face pairs, on random crack sets
+    (scattered facets, straight cracks across the periodic boundary, a crack wrapping around)."""
+    from scipy.spatial import Delaunay
+    rng = np.random.default_rng(11)
+    if mesh == "delaunay":
+        pts = np.r_[rng.random((200, 2)), [[0, 0], [1, 0], [0, 1], [1, 1]]]
+        topo = build_topology(Delaunay(pts).simplices, pts)
+    else:
+        cells, coords = grid(12)
+        topo = build_topology(cells, coords, (0, 0), (1, 1) if mesh == "grid-periodic" else None)
+    candidates = np.flatnonzero((topo.facet_cells[:, 1] >= 0) | (topo.partner >= 0))
+    sets = [candidates[:0], rng.choice(candidates, 1), rng.choice(candidates, 40, replace=False),
+            rng.choice(candidates, len(candidates) // 2, replace=False)]
+    if mesh != "delaunay":
+        sets += [facets_on_line(topo, 1, 0.5), facets_on_line(topo, 0, 0.0), facets_on_line(topo, 1, 0.0, hi=0.5),
+                 np.r_[facets_on_line(topo, 1, 0.5), facets_on_line(topo, 0, 0.5, lo=0.5)]]
+    split_some = False
+    for opened in sets:
+        opened = np.intersect1d(opened, candidates)          # a free boundary edge never opens
+        s = duplicate_nodes(topo, opened)
+        c, x, par, ncls, n_new, pairs = _duplicate_nodes_by_loops(topo, opened)
+        assert np.array_equal(s.cells, c) and np.array_equal(s.coords, x) and np.array_equal(s.parent, par)
+        assert np.array_equal(s.node_class, ncls) and s.n_new_nodes == n_new
+        for f in ("a1", "b1", "a2", "b2", "c1", "c2", "shift", "length", "normal", "facet"):
+            assert np.array_equal(getattr(s.pairs, f), getattr(pairs, f)), f
+        split_some |= n_new > 0
+    assert split_some

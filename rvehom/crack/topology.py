@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
 from ..errors import InputError
@@ -400,94 +401,97 @@ def duplicate_nodes(topo: Topology, opened) -> Split:
 
     Always call with the full set of opened facets of the original (uncracked) mesh: the
     split is then a pure function of that set (rank and history independent).
+
+    Around every periodic node class touching an opened facet, the incident cells are grouped
+    by connection through unopened facets (the connected components of a graph whose vertices
+    are the (class, cell) incidences; groups ordered by their smallest cell). A class with two
+    or more groups is split: each of its nodes keeps its index in the first group that touches
+    it and gets a new node in every further one; new nodes are numbered by (class, node, group).
+    The new nodes of one (class, group) form a new class (id: their smallest node index).
+    Vectorised over all classes (it runs at every insertion event on the whole cumulative set).
     """
     opened = canonical_opened(topo, opened)
     nn = len(topo.coords)
+    cls = topo.node_class
+    cells = topo.cells
+    nc = len(cells)
+    new_cells = cells.copy()
+    if len(opened) == 0:
+        return Split(new_cells, topo.coords.copy(), np.arange(nn), cls.copy(), opened, FacePairs.empty(), 0)
     is_open = np.zeros(topo.n_facets, dtype=bool)
     is_open[opened] = True
     has_p = topo.partner >= 0
     is_open[topo.partner[is_open & has_p]] = True
+    affected = np.zeros(max(nn, int(cls.max()) + 1), dtype=bool)
+    affected[cls[topo.facets[opened].reshape(-1)]] = True
 
-    cls = topo.node_class
-    # class -> member nodes
-    corder = np.argsort(cls, kind="stable")
-    ucls, cstart = np.unique(cls[corder], return_index=True)
-    cstart = np.append(cstart, nn)
-    cls_pos = {int(c): i for i, c in enumerate(ucls)} if len(opened) else {}
-    n2c = node_cells_csr(topo.cells, nn)
-    # node -> facets (CSR)
-    nf = topo.n_facets
-    n2f = sp.csr_matrix((np.ones(2 * nf, np.int8), (topo.facets.reshape(-1), np.repeat(np.arange(nf), 2))),
-                        shape=(nn, nf))
-    n2f.sort_indices()
+    # vertices: the (class, cell) incidences of the affected classes, sorted by (class, cell)
+    inc_m = cells.reshape(-1)
+    inc_c = np.repeat(np.arange(nc, dtype=np.int64), 3)
+    inc_k = cls[inc_m]
+    sel = np.flatnonzero(affected[inc_k])
+    vkey = np.unique(inc_k[sel] * nc + inc_c[sel])
+    # edges: an unopened facet joins its two cells around the class of each of its ends
+    f = np.flatnonzero(~is_open)
+    c1, c2 = topo.facet_cells[f, 0], topo.facet_cells[f, 1].copy()
+    p = topo.partner[f]
+    across = (c2 < 0) & (p >= 0)
+    c2[across] = topo.facet_cells[p[across], 0]    # neighbour across the periodic boundary
+    keep = c2 >= 0
+    f, c1, c2 = f[keep], c1[keep], c2[keep]
+    ek = cls[topo.facets[f]]                        # (k, 2): the class of each end
+    ea, eb = [], []
+    for end in (0, 1):
+        on = affected[ek[:, end]]
+        k = ek[on, end]
+        ea.append(np.searchsorted(vkey, k * nc + c1[on]))
+        eb.append(np.searchsorted(vkey, k * nc + c2[on]))
+    ea, eb = np.concatenate(ea), np.concatenate(eb)
+    nv = len(vkey)
+    g = sp.csr_matrix((np.ones(len(ea), np.int8), (ea, eb)), shape=(nv, nv))
+    _, label = csgraph.connected_components(g, directed=False)
+    vk, vc = vkey // nc, vkey % nc
+    # groups: per class, ordered by their smallest cell
+    nl = int(label.max()) + 1
+    lmin = np.full(nl, nc, dtype=np.int64)
+    np.minimum.at(lmin, label, vc)
+    lk = np.empty(nl, dtype=np.int64)
+    lk[label] = vk
+    lorder = np.lexsort((lmin, lk))
+    first_of_class = np.ones(nl, dtype=bool)
+    first_of_class[1:] = lk[lorder][1:] != lk[lorder][:-1]
+    start = np.maximum.accumulate(np.where(first_of_class, np.arange(nl), 0))
+    gi_of_label = np.empty(nl, dtype=np.int64)
+    gi_of_label[lorder] = np.arange(nl) - start
+    ngroups = np.zeros(len(affected), dtype=np.int64)
+    np.maximum.at(ngroups, lk, gi_of_label + 1)
+    split = ngroups >= 2
 
-    new_cells = topo.cells.copy()
-    new_coords = [topo.coords]
-    parent = [np.arange(nn)]
-    keys: dict[int, tuple[int, int]] = {}         # node -> (old class, group) for split classes
-    next_node = nn
-    affected = np.unique(cls[topo.facets[opened].reshape(-1)]) if len(opened) else np.zeros(0, int)
-    for k in affected:                            # only the nodes along the cracks
-        members = corder[cstart[cls_pos[int(k)]]:cstart[cls_pos[int(k)] + 1]]
-        groups = _cell_groups(topo, members, n2c, n2f, is_open)
-        if len(groups) < 2:
-            continue
-        for m in np.sort(members):
-            touching = [gi for gi, g in enumerate(groups) if (topo.cells[g] == m).any()]
-            for gi in touching:
-                if gi == touching[0]:
-                    node = int(m)                 # the first group touching m keeps it
-                else:
-                    node = next_node
-                    next_node += 1
-                    new_coords.append(topo.coords[m][None, :])
-                    parent.append(np.array([m]))
-                    g = groups[gi]
-                    rows = new_cells[g]
-                    rows[topo.cells[g] == m] = node
-                    new_cells[g] = rows
-                keys[node] = (int(k), gi)
-
-    coords = np.concatenate(new_coords, axis=0)
-    parent = np.concatenate(parent)
-    node_class = np.concatenate([cls, np.zeros(next_node - nn, dtype=np.int64)])
-    by_key: dict = {}
-    for node in sorted(keys):
-        by_key.setdefault(keys[node], []).append(node)
-    for nodes in by_key.values():
-        node_class[nodes] = min(nodes)
+    # node copies: one per (node, group touching it) of a split class, numbered by (class, node, group)
+    sel = sel[split[inc_k[sel]]]
+    v_of = np.searchsorted(vkey, inc_k[sel] * nc + inc_c[sel])
+    gi = gi_of_label[label[v_of]]
+    m, k = inc_m[sel], inc_k[sel]
+    G = int(ngroups.max()) + 1
+    trip, tinv = np.unique((k * nn + m) * G + gi, return_inverse=True)
+    tk, tm, tg = trip // G // nn, trip // G % nn, trip % G
+    first = np.ones(len(trip), dtype=bool)          # sorted by (class, node, group): a node's first group
+    first[1:] = (tk * nn + tm)[1:] != (tk * nn + tm)[:-1]
+    node = tm.copy()
+    n_new = int((~first).sum())
+    node[~first] = nn + np.arange(n_new)
+    rows = sel // 3
+    new_cells[rows, sel % 3] = node[tinv]
+    coords = np.concatenate([topo.coords, topo.coords[tm[~first]]], axis=0)
+    parent = np.concatenate([np.arange(nn), tm[~first]])
+    node_class = np.concatenate([cls, np.zeros(n_new, dtype=np.int64)])
+    gkey = tk * G + tg                               # the new classes: one per (class, group)
+    ug, ginv = np.unique(gkey, return_inverse=True)
+    gmin = np.full(len(ug), nn + n_new, dtype=np.int64)
+    np.minimum.at(gmin, ginv, node)
+    node_class[node] = gmin[ginv]
     pairs = face_pairs(topo, opened, new_cells, coords)
-    return Split(new_cells, coords, parent, node_class, opened, pairs, next_node - nn)
-
-
-def _cell_groups(topo: Topology, members, n2c, n2f, is_open) -> list[np.ndarray]:
-    """Cells around one periodic node class, grouped by connection through unopened facets."""
-    inc = np.unique(np.concatenate([n2c.indices[n2c.indptr[m]:n2c.indptr[m + 1]] for m in members]))
-    pos = {int(c): i for i, c in enumerate(inc)}
-    uf = list(range(len(inc)))
-
-    def find(i):
-        while uf[i] != i:
-            uf[i] = uf[uf[i]]
-            i = uf[i]
-        return i
-
-    facs = np.unique(np.concatenate([n2f.indices[n2f.indptr[m]:n2f.indptr[m + 1]] for m in members]))
-    for f in facs:
-        if is_open[f]:
-            continue
-        c1, c2 = topo.facet_cells[f]
-        if c2 < 0:
-            p = topo.partner[f]
-            if p < 0:
-                continue
-            c2 = topo.facet_cells[p, 0]   # neighbour across the periodic boundary
-        if int(c1) in pos and int(c2) in pos:
-            r1, r2 = find(pos[int(c1)]), find(pos[int(c2)])
-            if r1 != r2:
-                uf[max(r1, r2)] = min(r1, r2)
-    roots = np.array([find(i) for i in range(len(inc))])
-    return [inc[roots == r] for r in np.unique(roots)]   # ordered by their smallest cell
+    return Split(new_cells, coords, parent, node_class, opened, pairs, n_new)
 
 
 def face_pairs(topo: Topology, opened, new_cells, new_coords) -> FacePairs:
