@@ -3,9 +3,11 @@
 Pure numpy/scipy on (cells (n, 3) int, coords (m, 2) float, m) arrays: no DOLFINx, no MPI.
 Written by hand for rvehom: no well-kept library inserts inter-element cracks into a
 DOLFINx mesh (Akantu's cohesive insertion works on its own mesh type only). It runs only
-at insertion events (a few per run), so plain Python sets and loops over the few
-*affected* nodes are used there; everything per cell or per facet (facet extraction,
-scoring, adjacency) is vectorised. Nothing here runs inside a time step.
+at insertion events; the node duplication is vectorised over the whole cumulative crack
+(it is redone from the original mesh at every event, and a run past the peak has an event
+every few check intervals: 146 on a 15.6k-cell cell, the former per-node Python loops took
+40 % of that run), the facet choice loops over the newly failed cells. Nothing here runs
+inside a time step.
 
 Method (the paper's section 3.3, Fig 2c "along element boundary"):
 1. facets = edges of the triangles; a facet on the periodic boundary is identified with
@@ -258,15 +260,20 @@ def choose_facets(topo: Topology, failed_cells, directions, opened=None,
     # unit normals of the opened facets, by node class (for the shadow test)
     X = topo.coords
 
-    def facet_normal(f):
-        t = X[topo.facets[f, 1]] - X[topo.facets[f, 0]]
-        return np.array([t[1], -t[0]]) / np.linalg.norm(t)
+    normals: dict[int, np.ndarray] = {}
 
-    class_normals: dict[int, list] = {}
-    for f in np.flatnonzero(is_open):
-        nf = facet_normal(f)
-        for c in cls[topo.facets[f]]:
-            class_normals.setdefault(int(c), []).append(nf)
+    def facet_normal(f):
+        """Unit normal of facet f (computed when a shadow test first needs it)."""
+        nf = normals.get(f)
+        if nf is None:
+            t = X[topo.facets[f, 1]] - X[topo.facets[f, 0]]
+            nf = normals[f] = np.array([t[1], -t[0]]) / np.linalg.norm(t)
+        return nf
+
+    class_facets: dict[int, list] = {}           # node class -> the opened facets touching it
+    of = np.flatnonzero(is_open)
+    for f, c in zip(np.repeat(of, 2).tolist(), cls[topo.facets[of]].reshape(-1).tolist()):
+        class_facets.setdefault(c, []).append(f)
     edge_cls = cls[topo.facets[cf]]                          # (k, 3, 2)
     cell_cls = cls[topo.cells[failed_cells]]                 # (k, 3)
     remaining = np.ones(k, dtype=bool)
@@ -278,10 +285,9 @@ def choose_facets(topo: Topology, failed_cells, directions, opened=None,
         for ff in (f, int(topo.partner[f])):
             if ff >= 0:
                 is_open[ff] = True
-        nf = facet_normal(f)
         for c in cls[topo.facets[f]]:
             crack_class[c] = True
-            class_normals.setdefault(int(c), []).append(nf)
+            class_facets.setdefault(int(c), []).append(f)
 
     while remaining.any():                                   # few cells per insertion event
         s = np.where(is_open[cf], -1.0, score)
@@ -301,8 +307,8 @@ def choose_facets(topo: Topology, failed_cells, directions, opened=None,
         for i in best:
             shade = False
             for c in cell_cls[i]:
-                for nf in class_normals.get(int(c), ()):
-                    if abs(float(nf @ dn[i])) >= shadow_cos:
+                for ff in class_facets.get(int(c), ()):
+                    if abs(float(facet_normal(ff) @ dn[i])) >= shadow_cos:
                         shade = True
                         break
                 if shade:
