@@ -446,14 +446,22 @@ def duplicate_nodes(topo: Topology, opened) -> Split:
     keep = c2 >= 0
     f, c1, c2 = f[keep], c1[keep], c2[keep]
     ek = cls[topo.facets[f]]                        # (k, 2): the class of each end
+    nv = len(vkey)
+
+    def vertex(key):
+        """Index of the (class, cell) vertices key in vkey (each must be an incidence)."""
+        i = np.searchsorted(vkey, key)
+        if len(key) and not np.array_equal(vkey[np.minimum(i, nv - 1)], key):
+            raise RuntimeError("a facet's cell does not hold its node's class (topology inconsistent)")
+        return i
+
     ea, eb = [], []
     for end in (0, 1):
         on = affected[ek[:, end]]
         k = ek[on, end]
-        ea.append(np.searchsorted(vkey, k * nc + c1[on]))
-        eb.append(np.searchsorted(vkey, k * nc + c2[on]))
+        ea.append(vertex(k * nc + c1[on]))
+        eb.append(vertex(k * nc + c2[on]))
     ea, eb = np.concatenate(ea), np.concatenate(eb)
-    nv = len(vkey)
     g = sp.csr_matrix((np.ones(len(ea), np.int8), (ea, eb)), shape=(nv, nv))
     _, label = csgraph.connected_components(g, directed=False)
     vk, vc = vkey // nc, vkey % nc
