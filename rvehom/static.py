@@ -23,6 +23,7 @@ matrices, the same factorisations and the same curve, bit for bit. Linear solves
 
 from __future__ import annotations
 
+import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -1664,8 +1665,41 @@ class StaticModel:
                            f"{self.solver.kind} once the damaged cells are too many (secant stiffness, rank 0)")}
 
 
+class StaticProgress:
+    """One progress line on stderr for a static path (redrawn at most twice a second): the load
+    step, the strain magnitude, the loading stress against its maximum and the stop level, the
+    damaged cells, the dissipation and the elapsed time. A static path has no time to scale an
+    estimate by (the saw-tooth reloads), so it shows no ETA."""
+
+    def __init__(self, enabled: bool, stop_drop: float, stream=None):
+        self.enabled, self.stop_drop = enabled, stop_drop
+        self.stream = sys.stderr if stream is None else stream
+        self.t0, self.last, self.drawn = time.perf_counter(), -1.0, False
+
+    def update(self, step: int, lam: float, s: np.ndarray, row: dict, force: bool = False) -> None:
+        """Redraw after load step `step` (s: the loading stress of every row so far)."""
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if not force and now - self.last < 0.5:
+            return
+        self.last, self.drawn = now, True
+        top = float(s.max())
+        rel = float(s[-1]) / top if top > 0 else 1.0
+        self.stream.write(f"\r[static] step {step} strain {lam:.3e} loading stress {s[-1] / 1e6:.2f} MPa = {rel:.3f} x "
+                          f"max {top / 1e6:.2f} (stop below {1.0 - self.stop_drop:.2f}) damaged "
+                          f"{row['damaged_cells']} dissipated {row['dissipated']:.4g} J/m {now - self.t0:.0f} s")
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End the line (if one was drawn)."""
+        if self.enabled and self.drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
 def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | None, max_steps: int | None = None,
-             steps_per_crack: int = STEPS_PER_CRACK, popin: str = "stretch"):
+             steps_per_crack: int = STEPS_PER_CRACK, popin: str = "stretch", progress: bool = False):
     """The load-step loop on rank 0: rows until the loading stress fell by stop_drop of its
     peak (STOP_RULE "stress", the explicit path's rule; "envelope": its saw-tooth tops fell so) or
     below FULL_SEPARATION of it, or a step that would take the strain magnitude beyond strain_end
@@ -1681,7 +1715,17 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
 
     The control share adapts so that a step dissipates about G_f x side / steps_per_crack
     (halved / doubled at most per step, within [MIN_SHARE, 1]); a step that does not converge
-    is retried with half the share (MAX_HALVINGS times, then accepted and counted)."""
+    is retried with half the share (MAX_HALVINGS times, then accepted and counted). progress: a
+    StaticProgress line on stderr."""
+    bar = StaticProgress(progress, stop_drop)
+    try:
+        return _run_path(model, writer, stop_drop, strain_end, max_steps, steps_per_crack, popin, bar)
+    finally:
+        bar.close()
+
+
+def _run_path(model, writer, stop_drop, strain_end, max_steps, steps_per_crack, popin, bar):
+    """run_path's loop (bar: its StaticProgress)."""
     max_steps = MAX_STEPS if max_steps is None else max_steps
     cap = DEFAULT_STRAIN_END if strain_end is None else float(strain_end)
     rows = [model.row()]
@@ -1782,6 +1826,7 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
         n_exhausted = ne
         s = loading_measure(rows, model.d)
         s_top = float(s.max())
+        bar.update(model.nstep, model.lam, s, rows[-1])
         if s[-1] >= s_top:                                # rising to a new maximum: small steps (the
             share = min(share, PRE_PEAK_SHARE)            # peak follows the path: docs/static.md, Method 4)
         if len(s) >= 3 and s[-2] > s[-3] and s[-2] > s[-1]:
@@ -1796,6 +1841,8 @@ def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | N
             break
     else:
         notes.append(f"stopped after {max_steps} load steps")
+    if bar.drawn:                                         # the line ends on the last row
+        bar.update(model.nstep, model.lam, loading_measure(rows, model.d), rows[-1], force=True)
     watch.at_end(rows)
     return rows, notes
 
@@ -2078,7 +2125,8 @@ def run_static(rve, materials, params, csv, *, progress: bool = False, on_setup=
             writer = CurveWriter(csv, None, columns=curve_columns(2))
             t2 = time.perf_counter()
             try:
-                rows, notes = run_path(model, writer, stop_drop, params.strain_end, popin=params.popin)
+                rows, notes = run_path(model, writer, stop_drop, params.strain_end, popin=params.popin,
+                                       progress=progress)
             finally:
                 writer.close()
             t_path = time.perf_counter() - t2

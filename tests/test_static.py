@@ -647,3 +647,29 @@ def test_static_peak_equals_the_explicit_peak_at_10_per_s(tmp_path, mesh, theta,
         assert np.allclose(ps, pe, rtol=tol, atol=tol * max(map(abs, pe)))
     else:                                   # compression carries on in the explicit pass: no peak there
         assert not re_["peak_found"]
+
+
+def test_progress_line_on_stderr(tmp_path, monkeypatch, capsys):
+    """`rvehom strength --static` with RVEHOM_PROGRESS=1 redraws one progress line (load step,
+    strain, loading stress against its maximum and the stop level, damaged cells, dissipation),
+    ending on the last row; without it (or --quiet) none. The static path took `progress` and
+    printed nothing before."""
+    from rvehom.cli import main
+    args = ["strength", "--mesh", str(MESHES / "laminate_90.msh"), "--theta", "90", "--static", "--no-refine",
+            "--ceramic-G_f", "400", "--json", str(tmp_path / "p.json"), "--csv", str(tmp_path / "c.csv")]
+    monkeypatch.setattr(S.time, "perf_counter", iter(np.arange(0.0, 1e6, 1.0)).__next__)   # every row redraws
+    monkeypatch.setenv("RVEHOM_PROGRESS", "1")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(args) == 0
+    err = capsys.readouterr().err
+    lines = [x for x in err.split("\r") if x.startswith("[static] step")]
+    a = json.loads((tmp_path / "p.json").read_text())
+    assert len(lines) >= 2 and "stop below 0.50" in lines[0]
+    last = lines[-1].split("\n")[0]
+    assert f"damaged {a['damaged_cells']} " in last and last.endswith(" s")
+    monkeypatch.delenv("RVEHOM_PROGRESS")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(args + ["--quiet"]) == 0
+    assert "[static]" not in capsys.readouterr().err
