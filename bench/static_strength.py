@@ -12,7 +12,7 @@
         the paper's 19-angle static surface on that mesh, cases spread over the ranks (one rank
         per case: the static path runs on one rank), total wall time
     python bench/static_strength.py objectivity [--h 2.8e-4 1.4e-4 0.7e-4] [--angles 0 90]
-            [--mesh meshes/rectangular_95.msh] [--refine-h auto] [--stop-drop 0.5] [--section S]
+            [--mesh meshes/rectangular_95.msh] [--refine-h auto] [--stop-drop 0.5] [--section S] [--progress]
         95 % rectangular cells generated at those ceramic sizes (and the --mesh files), each run with
         that --refine-h: static peak, dissipated energy, measured crack length, dissipation /
         (G_f x crack length), the refinement (cells, rounds, mode) and the spread of the peaks
@@ -80,13 +80,13 @@ def load() -> float:
     return os.getloadavg()[0]
 
 
-def one(rve, params, tmp):
+def one(rve, params, tmp, progress: bool = False):
     """(result dict or error text, wall s, load before, load after) of one strength run; the
     result carries bench_cpu_s, the process CPU time of the run (less sensitive than the wall to
-    the other sessions' load on the shared cores)."""
+    the other sessions' load on the shared cores). progress: the static path's progress line."""
     l0, t0, c0 = load(), time.perf_counter(), time.process_time()
     try:
-        r = run_strength(rve, MaterialSet(), params, Path(tmp) / "c.csv", force=True).result
+        r = run_strength(rve, MaterialSet(), params, Path(tmp) / "c.csv", force=True, progress=progress).result
         r["bench_cpu_s"] = time.process_time() - c0
     except (InputError, SimulationError) as e:
         r = f"{type(e).__name__}: {e}"
@@ -355,7 +355,7 @@ def objectivity(args):
             G_f = MaterialSet().ceramic.G_f
             for th in args.angles:
                 r, w, a, b = one(rve, StrengthParams(theta_deg=th, static=True, stop_drop=args.stop_drop,
-                                                     refine_h=refine_h), tmp)
+                                                     refine_h=refine_h), tmp, progress=args.progress)
                 row = {"mesh": name, "h_ceramic": h, "cells": cells, "mesh_s": t_mesh, "theta_deg": th,
                        "refine_h": refine_h, "stop_drop": args.stop_drop, "wall_s": w, "load": [a, b], **summary(r)}
                 if not isinstance(r, str):
@@ -456,6 +456,7 @@ def main():
     o.add_argument("--refine-h", default="none", help='the runs\' --refine-h: "auto", a length (m) or "none"')
     o.add_argument("--stop-drop", type=float, default=0.8)
     o.add_argument("--section", default="objectivity", help="JSON section to write (default objectivity)")
+    o.add_argument("--progress", action="store_true", help="the static path's progress line on stderr")
     t = sub.add_parser("steps")
     t.add_argument("--mesh", default=str(MESH))
     t.add_argument("--theta", type=float, default=0.0)
