@@ -102,6 +102,8 @@ REDUCED_SECANT_MAX_ITER = 60   # its iterations before the whole-mesh fallbacks
 REDUCED_SECANT = True      # a failed reduced Newton: the secant fixed point on the damaged cells next
 REDUCED_THEN_FULL = True   # after a failed reduced Newton, _newton before the secant iterations
 SPARSE_NEWTON = True       # a full low-rank set of K_el: _newton on the assembled tangent (one MUMPS LU an iteration)
+EVICT_AT = 0.75            # a committed step with the low-rank set above this share of its capacity drops the
+                           # set's undamaged cells (0: never; cells then stay in the set for the rest of the run)
 REDUCED_MAX_ITER = 12      # reduced Newton iterations of a step before the fallbacks
 TOL_CONTROL = 1e-6         # Newton: |max_i e_i / target_i - 1| of the local control at a converged step
 
@@ -514,6 +516,7 @@ class ElasticWoodbury:
         self.reused = 0                                   # cells whose Z columns came from the shared factor
         self.refinements = 0
         self.failures = 0
+        self.evicted = 0                                  # cells dropped from the set (keep_only)
 
     def kel_solve(self, b: np.ndarray) -> np.ndarray:
         self.solves += 1
@@ -565,6 +568,32 @@ class ElasticWoodbury:
         self.S = S
         self.Gd = sp.vstack([self.Gd, Gn], format="csr") if self.Gd is not None else Gn.tocsr()
         return True
+
+    def capacity(self) -> int:
+        """The most cells the set can hold (fits)."""
+        return int(min(self.MAX_DOUBLES // (3 * max(self.n, 1)), self.MAX_RANK_SHARE * self.n / 3, self.MAX_DENSE // 3))
+
+    def keep_only(self, keep: np.ndarray) -> int:
+        """Drop the set's cells that are not in keep (their Z columns, rows and columns of S, rows
+        of G_d; the others keep their order, so their products are the same numbers); -> how many
+        were dropped. A cell whose Newton iterate damaged it but whose committed state is undamaged
+        needs no column (W = 0 there), yet held its place: the set then filled with half of its
+        cells undamaged (a 197k-cell cell: 270 cells held, 129 damaged)."""
+        stay = self.cells[np.isin(self.cells, np.asarray(keep, np.int64))]
+        gone = self.cells.size - stay.size
+        if gone == 0:
+            return 0
+        cols = (3 * self._slot[stay][:, None] + np.arange(3)).ravel()
+        k = cols.size
+        self._Zbuf[:, :k] = self._Zbuf[:, cols]
+        self.Z = self._Zbuf[:, :k]
+        self.S = self.S[np.ix_(cols, cols)]
+        self.Gd = self.Gd[cols] if k else None
+        self._slot[self.cells] = -1
+        self._slot[stay] = np.arange(stay.size)
+        self.cells = stay
+        self.evicted += gone
+        return gone
 
     def slots(self, cells: np.ndarray) -> np.ndarray:
         """The set slots of cells (-1 for a cell not in the set)."""
@@ -902,6 +931,7 @@ class StaticModel:
         return {"linear_solver": self.linear if w is not None else "none",
                 "elastic_solves": w.solves if w else 0, "woodbury_cells": int(w.cells.size) if w else 0,
                 "woodbury_refinements": w.refinements if w else 0, "woodbury_to_cg": w.failures if w else 0,
+                "woodbury_evicted": w.evicted if w else 0,
                 "woodbury_cells_reused": w.reused if w else 0,
                 "cg_fallback_solves": self.cg_fallbacks, "sparse_newton_iterations": self.sparse_newton_iterations,
                 "sparse_lu_factorisations": self._lu.factorisations if self._lu is not None else 0}
@@ -1606,6 +1636,9 @@ class StaticModel:
         dm = st.damaged                                   # the stress drops A (C eps - sigma) of the damaged
         self._drops_prev, self._drops = getattr(self, "_drops", None), \
             (dm, (np.einsum("mkl,ml->mk", self.C[dm], eps[dm]) - sig[dm]) * self.prob.area[dm, None])
+        w = self.wood
+        if EVICT_AT and w is not None and not self.wood_full and w.cells.size > EVICT_AT * w.capacity():
+            w.keep_only(dm)                               # damage never heals: dm holds every damaged cell
         s_new = self.mean_stress()
         dE = (lam - self._lam_committed) * self.d if hasattr(self, "_lam_committed") else lam * self.d
         self.work += V * float(np.dot(0.5 * (s_old + s_new), dE))

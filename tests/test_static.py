@@ -673,3 +673,43 @@ def test_progress_line_on_stderr(tmp_path, monkeypatch, capsys):
         warnings.simplefilter("ignore")
         assert main(args + ["--quiet"]) == 0
     assert "[static]" not in capsys.readouterr().err
+
+
+def test_dropping_undamaged_cells_from_the_low_rank_set_keeps_the_solves_exact():
+    """ElasticWoodbury.keep_only drops cells from the low-rank set (a Newton iterate damaged them,
+    the committed state did not): the solves after it equal the solves before it and a direct
+    solve, the remaining cells keep their order, and a dropped cell comes back when it damages."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+    from rvehom.static import RESIDUAL_STIFFNESS
+    model, prob, d = _box_model_12()
+    rng = np.random.default_rng(5)
+    omega = np.zeros(model.n)
+    cells = np.sort(rng.choice(model.n, int(0.04 * model.n), replace=False))
+    omega[cells] = rng.uniform(0.2, 0.95, cells.size)
+    eps = rng.normal(size=(model.n, 3)) * 1e-4 + 3e-4 * d
+    D = secant_stiffness(model.law, eps, omega)
+    _, u1 = model.unit_strain(D)
+    w = model.wood
+    assert np.array_equal(np.sort(w.cells), cells)
+    healed = omega.copy()
+    healed[cells[::2]] = 0.0
+    D2 = secant_stiffness(model.law, eps, healed)
+    _, ua = model.unit_strain(D2)                         # the set still holds every cell (W = 0 on half)
+    keep = np.flatnonzero(healed)
+    order = w.cells[np.isin(w.cells, keep)]
+    assert w.keep_only(keep) == cells[::2].size and w.evicted == cells[::2].size
+    assert np.array_equal(w.cells, order) and np.array_equal(w.slots(order), np.arange(order.size))
+    assert w.Z.shape[1] == 3 * order.size and w.S.shape == (3 * order.size,) * 2 and w.Gd.shape[0] == 3 * order.size
+    assert w.keep_only(keep) == 0
+    _, ub = model.unit_strain(D2)
+    assert np.max(np.abs(ub - ua)) <= 1e-12 * np.max(np.abs(ua))
+    W = (D2 + RESIDUAL_STIFFNESS * model.C) * prob.area[:, None, None]
+    Gf = prob.G[:, prob.free]
+    K = (Gf.T @ sp.block_diag(list(W), format="csr") @ Gf).tocsc()
+    ref = spla.spsolve(K, -(Gf.T @ (np.einsum("nij,j->ni", D2, d) * prob.area[:, None]).ravel()))
+    assert np.max(np.abs(ub[prob.free] - ref)) < 1e-8 * np.max(np.abs(ref))
+    _, uc = model.unit_strain(D)                          # the dropped cells damage again: back in the set
+    assert w.cells.size == cells.size and model.cg_fallbacks == 0
+    assert np.max(np.abs(uc - u1)) <= 1e-10 * np.max(np.abs(u1))
+    assert 0 < w.capacity() and w.fits(w.capacity()) and not w.fits(w.capacity() + 1)
