@@ -101,6 +101,8 @@ def nodepass(u, f, bptr, bind, bdat):
             fy += bdat[k,1,0]*ux + bdat[k,1,1]*uy
         f[2*i] = fx; f[2*i+1] = fy
 
+# the same strain and check lines as cellpass, written out again on purpose: a shared inlined helper
+# changed numba's code for cellpass (11.7-12.0 instead of 10.7-10.9 ns per cell in one idle run)
 @numba.njit(cache=False, error_model="numpy")
 def checkpass(u, dofs, grad, thr, M, lam, mu, E0, E1, E2):
     hot = 0
