@@ -13,6 +13,7 @@
         per case: the static path runs on one rank), total wall time
     python bench/static_strength.py objectivity [--h 2.8e-4 1.4e-4 0.7e-4] [--angles 0 90]
             [--mesh meshes/rectangular_95.msh] [--refine-h auto] [--stop-drop 0.5] [--section S] [--progress]
+            [--max-steps N]
         95 % rectangular cells generated at those ceramic sizes (and the --mesh files), each run with
         that --refine-h: static peak, dissipated energy, measured crack length, dissipation /
         (G_f x crack length), the refinement (cells, rounds, mode) and the spread of the peaks
@@ -341,6 +342,9 @@ def surface(args):
 
 
 def objectivity(args):
+    from rvehom import static
+    if args.max_steps:
+        static.MAX_STEPS = args.max_steps              # a run's first load steps only (the rest of its path)
     refine_h = None if args.refine_h == "none" else length_or_auto(args.refine_h)
     sources = [(f"generated h_ceramic {h:g} m", h, dict(config="rectangular", vf=0.95, h=h, h_ceramic=h))
                for h in args.h]
@@ -457,6 +461,7 @@ def main():
     o.add_argument("--stop-drop", type=float, default=0.8)
     o.add_argument("--section", default="objectivity", help="JSON section to write (default objectivity)")
     o.add_argument("--progress", action="store_true", help="the static path's progress line on stderr")
+    o.add_argument("--max-steps", type=int, default=0, help="end each static run after this many load steps (0: no limit)")
     t = sub.add_parser("steps")
     t.add_argument("--mesh", default=str(MESH))
     t.add_argument("--theta", type=float, default=0.0)
