@@ -23,7 +23,6 @@ matrices, the same factorisations and the same curve, bit for bit. Linear solves
 
 from __future__ import annotations
 
-import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -38,6 +37,7 @@ from .errors import InputError, SimulationError
 from .laws.tensile import principal
 from .ordering import vertex_order
 from .popin import POPIN_MODES
+from .progress import ProgressLine
 from .strength_run import DEFAULT_STRAIN_END, StrengthRun
 
 #: control increment: this share of a cell's softening span (ef - e0) per load step
@@ -1023,8 +1023,9 @@ class StaticModel:
             sub = st.damaged
             Dt = self.law_tangent(eps, sub, state0)
             if SPARSE_NEWTON and (self.wood_full or not w.fits(np.union1d(w.cells, sub).size)):
-                # the low-rank set of K_el can take no more cells (for the rest of the run: cells
-                # never leave it): the same Newton iteration on the assembled tangent, one LU each
+                # the low-rank set of K_el can take no more cells: the same Newton iteration on the
+                # assembled tangent, one LU each, for the rest of the run (the set is frozen from here:
+                # commit drops undamaged cells (EVICT_AT) only while it is not full)
                 self.wood_full = True
                 X, why = self._sparse_tangent_solve(sub, Dt, self.force(sig)), "sparse tangent solve failed"
                 self.sparse_newton_iterations += 1
@@ -1698,37 +1699,26 @@ class StaticModel:
                            f"{self.solver.kind} once the damaged cells are too many (secant stiffness, rank 0)")}
 
 
-class StaticProgress:
+class StaticProgress(ProgressLine):
     """One progress line on stderr for a static path (redrawn at most twice a second): the load
     step, the strain magnitude, the loading stress against its maximum and the stop level, the
     damaged cells, the dissipation and the elapsed time. A static path has no time to scale an
     estimate by (the saw-tooth reloads), so it shows no ETA."""
 
     def __init__(self, enabled: bool, stop_drop: float, stream=None):
-        self.enabled, self.stop_drop = enabled, stop_drop
-        self.stream = sys.stderr if stream is None else stream
-        self.t0, self.last, self.drawn = time.perf_counter(), -1.0, False
+        super().__init__(enabled, stream)
+        self.stop_drop = stop_drop
 
     def update(self, step: int, lam: float, s: np.ndarray, row: dict, force: bool = False) -> None:
         """Redraw after load step `step` (s: the loading stress of every row so far)."""
-        if not self.enabled:
+        now = self.due(force)
+        if now is None:
             return
-        now = time.perf_counter()
-        if not force and now - self.last < 0.5:
-            return
-        self.last, self.drawn = now, True
         top = float(s.max())
         rel = float(s[-1]) / top if top > 0 else 1.0
-        self.stream.write(f"\r[static] step {step} strain {lam:.3e} loading stress {s[-1] / 1e6:.2f} MPa = {rel:.3f} x "
-                          f"max {top / 1e6:.2f} (stop below {1.0 - self.stop_drop:.2f}) damaged "
-                          f"{row['damaged_cells']} dissipated {row['dissipated']:.4g} J/m {now - self.t0:.0f} s")
-        self.stream.flush()
-
-    def close(self) -> None:
-        """End the line (if one was drawn)."""
-        if self.enabled and self.drawn:
-            self.stream.write("\n")
-            self.stream.flush()
+        self.draw(f"[static] step {step} strain {lam:.3e} loading stress {s[-1] / 1e6:.2f} MPa = {rel:.3f} x "
+                  f"max {top / 1e6:.2f} (stop below {1.0 - self.stop_drop:.2f}) damaged "
+                  f"{row['damaged_cells']} dissipated {row['dissipated']:.4g} J/m {now - self.t0:.0f} s")
 
 
 def run_path(model: StaticModel, writer, stop_drop: float, strain_end: float | None, max_steps: int | None = None,

@@ -657,7 +657,7 @@ def test_progress_line_on_stderr(tmp_path, monkeypatch, capsys):
     from rvehom.cli import main
     args = ["strength", "--mesh", str(MESHES / "laminate_90.msh"), "--theta", "90", "--static", "--no-refine",
             "--ceramic-G_f", "400", "--json", str(tmp_path / "p.json"), "--csv", str(tmp_path / "c.csv")]
-    monkeypatch.setattr(S.time, "perf_counter", iter(np.arange(0.0, 1e6, 1.0)).__next__)   # every row redraws
+    monkeypatch.setattr(S.StaticProgress, "MIN_INTERVAL", 0.0)          # every row redraws
     monkeypatch.setenv("RVEHOM_PROGRESS", "1")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -16,7 +16,6 @@ state (transfer.py). Energies are J/m (per unit thickness).
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 
@@ -28,6 +27,7 @@ from .. import fused, laws
 from ..averaging import find_peak
 from ..errors import InputError, SimulationError, check_range
 from ..loading import StrainPath, check_bc
+from ..progress import ProgressLine
 from . import stable
 from .contrib import ForceContributor, StepCallback
 from .ledger import ENERGY_KEYS, EnergyLedger, balance, check_row, dot
@@ -821,29 +821,16 @@ def _matvec_add(A, x, y) -> None:
     _csr_matvec(A.shape[0], A.shape[1], A.indptr, A.indices, A.data, x, y)
 
 
-class Progress:
+class Progress(ProgressLine):
     """A one-line progress bar on stderr (rank 0), driven by the simulated-time fraction."""
-
-    def __init__(self, enabled: bool = True):
-        self.enabled, self.t0, self.last = enabled, time.perf_counter(), 0.0
 
     def update(self, frac: float, step: int, row: dict) -> None:
         """Redraw (at most twice a second) at run fraction frac in [0, 1]."""
-        if not self.enabled:
+        now = self.due(force=frac >= 1.0)
+        if now is None:
             return
-        now = time.perf_counter()
-        if now - self.last < 0.5 and frac < 1.0:
-            return
-        self.last = now
         n = int(30 * frac)
         eta = (now - self.t0) * (1 - frac) / max(frac, 1e-9)
-        sys.stderr.write(f"\r[{'#' * n}{'.' * (30 - n)}] {100 * frac:5.1f}% step {step} "
-                         f"sig11 {row['sig11'] / 1e6:8.2f} MPa sig22 {row['sig22'] / 1e6:8.2f} MPa "
-                         f"damaged {row['damaged_cells']} eta {eta:5.0f} s")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        """End the line."""
-        if self.enabled:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+        self.draw(f"[{'#' * n}{'.' * (30 - n)}] {100 * frac:5.1f}% step {step} "
+                  f"sig11 {row['sig11'] / 1e6:8.2f} MPa sig22 {row['sig22'] / 1e6:8.2f} MPa "
+                  f"damaged {row['damaged_cells']} eta {eta:5.0f} s")
